@@ -1,0 +1,28 @@
+"""trajopt: collision-free paths for teams of vehicles and keep-out-cone attitude
+manoeuvres for teams of spacecraft (consensus + Q-CAC, and direct NLPs), on CasADi.
+
+Quick start::
+
+    import trajopt
+    problem = trajopt.load("rendezvous_10")        # a bundled problem, or a path
+    result = trajopt.solve(problem)                 # the family's default method
+    print(result.summary["status"], result.summary["min_clearance"])
+    result.save("out/rendezvous_10")
+
+Conventions: SI units inside the code (m, rad, s); quaternions scalar-last [x, y, z, w].
+"""
+
+from .api import compare, methods, solve
+from .bundled import bundled_problems
+from .errors import ProblemError, SolverError, SolverNotFound, TrajoptError
+from .loader import load
+from .metrics import evaluate
+from .problem import Problem
+from .result import Result, Status
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Problem", "ProblemError", "Result", "SolverError", "SolverNotFound", "Status",
+    "TrajoptError", "bundled_problems", "compare", "evaluate", "load", "methods", "solve",
+]

@@ -1,0 +1,92 @@
+"""The public Python API: load a problem, solve it, compare its methods."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from . import planners
+from .errors import SolverError, TrajoptError
+from .loader import load
+from .metrics import evaluate
+from .problem import Problem
+from .progress import Progress
+from .result import Outcome, Result
+
+
+def solve(problem: Problem | str | Path, method: str | None = None, *,
+          progress: bool | Progress = False, **options: Any) -> Result:
+    """Solve ``problem`` with ``method`` (the file's default, else the family's) and judge it.
+
+    Parameters
+    ----------
+    problem
+        A :class:`Problem`, a path to a problem file, or a bundled problem's name.
+    method
+        A method of the problem's family (see :func:`methods`).
+    progress
+        True draws a progress bar on stderr for solves longer than a second.
+    **options
+        Method options overriding the file's ``[method.<name>]`` table.
+
+    Returns
+    -------
+    Result
+        With ``result.summary`` filled in by :func:`trajopt.metrics.evaluate`. A solver
+        that raises :class:`SolverError` yields a result with status ``error``.
+    """
+    if not isinstance(problem, Problem):
+        problem = load(problem)
+    m = planners.get(problem.family, method or problem.method or None)
+    opts = planners.resolve_options(problem, m, options)
+    prog = progress if isinstance(progress, Progress) else Progress(enabled=bool(progress))
+    t0 = time.perf_counter()
+    try:
+        result = m.run(problem, opts, prog)
+    except SolverError as e:
+        result = _failed(problem, m.name, str(e), time.perf_counter() - t0)
+    finally:
+        prog.close()
+    evaluate(result)
+    return result
+
+
+def _failed(problem: Problem, method: str, message: str, wall: float) -> Result:
+    import numpy as np
+
+    from .families import initial_states
+
+    x0, kind, radii, safety = initial_states(problem)
+    arrays = {kind: x0[None]}
+    return Result(problem=problem, method=method, outcome=Outcome.ERROR, t=np.zeros(1),
+                  radii=radii, safety_radii=safety, solve_wall_s=wall, message=message,
+                  **arrays)
+
+
+def methods(family: str) -> list[str]:
+    """Names of the methods of ``family``, default first."""
+    return [m.name for m in planners.methods(family)]
+
+
+def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
+            progress: bool = False) -> list[Result]:
+    """Solve ``problem`` with every method of its family (or ``methods_``); one result each.
+
+    A method that fails with a :class:`TrajoptError` other than a bad problem still yields
+    a result (status ``error``) so that the comparison is complete.
+    """
+    if not isinstance(problem, Problem):
+        problem = load(problem)
+    names = methods_ or methods(problem.family)
+    out = []
+    for name in names:
+        try:
+            out.append(solve(problem, name, progress=progress))
+        except TrajoptError as e:
+            if type(e).__name__ == "ProblemError":
+                raise
+            r = _failed(problem, name, str(e), 0.0)
+            evaluate(r)
+            out.append(r)
+    return out

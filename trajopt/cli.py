@@ -1,0 +1,215 @@
+"""The ``trajopt`` command. Thin: every subcommand is a call of the public API.
+
+Exit codes: 0 when every solved status is ``reached`` (or a check passes), 1 for any
+other solve outcome, 2 for bad input (an invalid problem file, an unknown method).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from . import api
+from .bundled import bundled_problems, describe
+from .errors import ProblemError, SolverNotFound, TrajoptError
+from .loader import load
+from .planners import get as get_method
+from .planners import methods as family_methods
+from .planners import resolve_options
+from .result import Result
+
+EXIT_OK, EXIT_OUTCOME, EXIT_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
+
+
+def _fmt(v: Any, spec: str = ".4g") -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return format(v, spec)
+    return str(v)
+
+
+def summary_lines(s: dict[str, Any]) -> list[str]:
+    """The summary as aligned ``key: value`` lines."""
+    width = max(len(k) for k in s)
+    return [f"{k:<{width}}  {_fmt(v)}" for k, v in s.items() if v not in (None, "")]
+
+
+#: Columns of the comparison table: (header, summary key).
+COMPARE_COLUMNS = (
+    ("method", "method"), ("status", "status"), ("wall s", "solve_wall_s"),
+    ("steps", "steps"), ("min clear", "min_clearance"), ("collisions", "collisions"),
+    ("max viol", "max_violation"), ("path len", "path_length_total"),
+    ("goal err", "goal_error_max"), ("path gap %", "path_gap_pct"),
+)
+
+
+def comparison_rows(summaries: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Summaries with ``path_gap_pct``: path length relative to the first method's, in %."""
+    ref = summaries[0].get("path_length_total") if summaries else None
+    rows = []
+    for s in summaries:
+        r = dict(s)
+        pl = s.get("path_length_total")
+        r["path_gap_pct"] = (100.0 * (pl - ref) / ref) if (ref and pl is not None) else None
+        rows.append(r)
+    return rows
+
+
+def comparison_table(summaries: Sequence[dict[str, Any]]) -> str:
+    """A plain-text table of several summaries (one row per method)."""
+    rows = comparison_rows(summaries)
+    extra = []
+    for s in rows:  # family-specific numeric fields common to every row
+        for k, v in s.items():
+            if k not in {c[1] for c in COMPARE_COLUMNS} and k not in extra and isinstance(
+                    v, float) and all(isinstance(r.get(k), float) for r in rows) and k not in (
+                    "min_safety_clearance",):
+                extra.append(k)
+    cols = list(COMPARE_COLUMNS) + [(k, k) for k in extra]
+    cells = [[h for h, _ in cols]] + [[_fmt(r.get(k)) for _, k in cols] for r in rows]
+    w = [max(len(row[i]) for row in cells) for i in range(len(cols))]
+    lines = ["  ".join(c.ljust(w[i]) for i, c in enumerate(row)) for row in cells]
+    lines.insert(1, "  ".join("-" * x for x in w))
+    return "\n".join(lines)
+
+
+def _record(results: list[Result], path: str | None, stream: bool) -> None:
+    if not path and not stream:
+        return
+    from . import record
+
+    record.record_results(results, path=path, stream=stream)
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    probs = bundled_problems()
+    if not probs:
+        print("no bundled problems found", file=sys.stderr)
+        return EXIT_INPUT
+    width = max(len(n) for n in probs)
+    for name, path in probs.items():
+        family, title = describe(path)
+        print(f"{name:<{width}}  {family:<10} {title}")
+    return EXIT_OK
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    p = load(args.file)
+    for m in family_methods(p.family):
+        resolve_options(p, m, None)
+    print(f"{p.source}: ok ({p.family}, {getattr(p, 'n', '?')} agents; methods: "
+          + ", ".join(m.name for m in family_methods(p.family)) + ")")
+    return EXIT_OK
+
+
+def _solve_one(args: argparse.Namespace) -> Result:
+    p = load(args.file)
+    get_method(p.family, args.method)  # unknown method -> exit 2 before any work
+    return api.solve(p, args.method, progress=sys.stderr.isatty() and not args.json)
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    r = _solve_one(args)
+    if args.out:
+        r.save(args.out)
+    _record([r], args.record, args.stream)
+    if args.json:
+        print(json.dumps(r.summary))
+    else:
+        print("\n".join(summary_lines(r.summary)))
+        if args.out:
+            print(f"saved to {args.out}/")
+    return EXIT_OK if r.summary["status"] == "reached" else EXIT_OUTCOME
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    p = load(args.file)
+    names = args.methods.split(",") if args.methods else None
+    for n in names or []:
+        get_method(p.family, n)
+    results = api.compare(p, names, progress=sys.stderr.isatty() and not args.json)
+    if args.out:
+        for r in results:
+            r.save(Path(args.out) / r.method)
+    _record(results, args.record, args.stream)
+    summaries = [r.summary for r in results]
+    if args.json:
+        print(json.dumps(comparison_rows(summaries)))
+    else:
+        print(f"{p.name} ({p.family})")
+        print(comparison_table(summaries))
+    return EXIT_OK if all(s["status"] == "reached" for s in summaries) else EXIT_OUTCOME
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (subcommands register their handler as ``func``)."""
+    ap = argparse.ArgumentParser(prog="trajopt", description=__doc__.split("\n")[0])
+    ap.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+    sub = ap.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("list", help="list the bundled problems")
+    s.set_defaults(func=cmd_list)
+    s = sub.add_parser("check", help="validate a problem file")
+    s.add_argument("file", help="problem file, or a bundled problem's name")
+    s.set_defaults(func=cmd_check)
+    for name, func, hlp in (("solve", cmd_solve, "solve a problem with one method"),
+                            ("compare", cmd_compare, "solve with every method, one table")):
+        s = sub.add_parser(name, help=hlp)
+        s.add_argument("file", help="problem file, or a bundled problem's name")
+        if name == "solve":
+            s.add_argument("--method", help="method name (default: the file's, else the "
+                           "family's first)")
+        else:
+            s.add_argument("--methods", help="comma-separated methods (default: all)")
+        s.add_argument("--out", help="folder to save results in (summary.json, "
+                       "trajectory.npz%s)" % ("" if name == "solve" else ", one per method"))
+        s.add_argument("--json", action="store_true", help="print JSON on stdout only")
+        s.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
+        s.add_argument("--stream", action="store_true",
+                       help="stream the recording to a running Rerun viewer")
+        s.set_defaults(func=func)
+    _extend_parser(sub)
+    return ap
+
+
+def _extend_parser(sub: argparse._SubParsersAction) -> None:
+    """Subcommands contributed by optional modules (``track``, ``view``)."""
+    for modname in ("trajopt.tracking_cli", "trajopt.record_cli"):
+        try:
+            mod = __import__(modname, fromlist=["add_subcommand"])
+        except ModuleNotFoundError as e:
+            if e.name != modname:
+                raise
+            continue
+        mod.add_subcommand(sub)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``trajopt`` console script; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ProblemError, SolverNotFound) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    except TrajoptError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_OUTCOME
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # an internal error: short message, traceback on --debug
+        if args.debug:
+            traceback.print_exc()
+        print(f"internal error: {type(e).__name__}: {e} (rerun with --debug and report it)",
+              file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

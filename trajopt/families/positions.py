@@ -1,0 +1,274 @@
+"""The ``positions`` family: vehicles in 2D or 3D (thesis chapter 3).
+
+File layout (see docs/problem-format.md)::
+
+    family = "positions"
+    units = { length = "mm" }
+    [team]            # defaults for every agent: radius (r*), safety (E), max_step
+    [[agents]]        # name, start, goal, offset, radius, safety, max_step
+    [graph]           # topology = "..." or edges = [[i, j], ...]
+    [consensus]       # protocol, log_scaled, gain, eta, beta, dt, max_steps, goal_tolerance
+    [[obstacles]]     # type = "sphere" | "polygon" | "box"
+    [method]          # default = "relax"; [method.<name>] parameter tables
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..geometry import point_obstacle_distance
+from ..loader import Reader, parse_graph
+from ..problem import (
+    Agent,
+    BoxObstacle,
+    GraphSpec,
+    Obstacle,
+    PolygonObstacle,
+    Problem,
+    SphereObstacle,
+)
+
+FAMILY = "positions"
+
+#: Consensus protocols of chapter 3 (section numbers of the thesis).
+PROTOCOLS = {
+    "rendezvous": "xdot = -L x (3.2.2)",
+    "formation": "xdot = -L (x - x_off) (3.2.3)",
+    "leader_follower": "u = -G (x - x_off) + K (x_off - x) (3.4.1); log-scaled: (3.4.12)",
+    "leaderless": "u = -G (x - x_off) + K (x_d - x) (3.4.2); log-scaled: (3.4.13)",
+}
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class PositionsProblem(Problem):
+    """Vehicles in 2D or 3D (thesis chapter 3).
+
+    Attributes
+    ----------
+    dim
+        2 or 3.
+    agents
+        The team, in graph order.
+    graph
+        Communication graph.
+    protocol
+        A key of :data:`PROTOCOLS`.
+    log_scaled
+        Use the log-scaled gains (3.4.12)/(3.4.13) instead of a constant gain.
+    gain, eta, beta
+        Consensus gain eps of K = eps I (3.4.1)/(3.4.2), 1/s; eta and beta of
+        (3.4.12)/(3.4.13), dimensionless.
+    bias
+        Input bias b of (3.2.1) multiplying every Laplacian term, 1/s.
+    dt
+        Time step, seconds.
+    max_steps
+        Step budget of a per-step planner.
+    goal_tolerance
+        Distance to its target within which an agent has arrived, metres.
+    obstacles
+        Static obstacles.
+    """
+
+    dim: int
+    agents: tuple[Agent, ...]
+    graph: GraphSpec
+    protocol: str = "leaderless"
+    log_scaled: bool = False
+    gain: float = 0.5
+    bias: float = 1.0
+    eta: float = 0.5
+    beta: float = 0.5
+    dt: float = 0.1
+    max_steps: int = 2000
+    goal_tolerance: float = 1e-3
+    obstacles: tuple[Obstacle, ...] = ()
+
+    @property
+    def n(self) -> int:
+        """Number of agents."""
+        return len(self.agents)
+
+    @property
+    def starts(self) -> np.ndarray:
+        """x(0), shape (n, dim), metres."""
+        return np.array([a.start for a in self.agents])
+
+    @property
+    def goals(self) -> np.ndarray | None:
+        """x_d, shape (n, dim), metres, or None when no agent has a goal."""
+        if any(a.goal is None for a in self.agents):
+            return None
+        return np.array([a.goal for a in self.agents])
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """x_off, shape (n, dim): the file's offsets, else the goals, else zeros."""
+        rows = []
+        for a in self.agents:
+            if a.offset is not None:
+                rows.append(a.offset)
+            elif a.goal is not None and self.protocol in ("leader_follower", "leaderless"):
+                rows.append(a.goal)
+            else:
+                rows.append(np.zeros(self.dim))
+        return np.array(rows)
+
+    @property
+    def radii(self) -> np.ndarray:
+        """Physical radii r*, shape (n,), metres."""
+        return np.array([a.radius for a in self.agents])
+
+    @property
+    def safety_radii(self) -> np.ndarray:
+        """Safety radii r* + E, shape (n,), metres."""
+        return np.array([a.safety_radius for a in self.agents])
+
+    @property
+    def step_limits(self) -> np.ndarray:
+        """Per-step displacement bounds, shape (n,), metres."""
+        return np.array([a.step_limit for a in self.agents])
+
+
+def parse_agents(r: Reader, dims: tuple[int, ...] = (2, 3)) -> tuple[tuple[Agent, ...], int]:
+    """The ``[team]`` defaults and the ``[[agents]]`` list; returns (agents, dim)."""
+    team = r.table("team")
+    d_radius = team.float("radius", 0.0, unit="length", min=0.0)
+    d_safety = team.float("safety", 0.0, unit="length", min=0.0)
+    d_step = team.float("max_step", None, unit="length", positive=True)
+    team.finish()
+    tables = r.tables("agents", required=True, min_count=1)
+    dim = None
+    agents = []
+    names: set[str] = set()
+    for i, a in enumerate(tables):
+        name = a.str("name", f"agent{i}")
+        if name in names:
+            raise a.error("name", f"'{name}' is used by two agents", fix="give unique names")
+        names.add(name)
+        start = a.vector("start", dims if dim is None else dim, unit="length")
+        dim = dim or start.size
+        goal = a.vector("goal", dim, None, unit="length")
+        offset = a.vector("offset", dim, None, unit="length")
+        radius = a.float("radius", d_radius, unit="length", min=0.0)
+        safety = a.float("safety", d_safety, unit="length", min=0.0)
+        step = a.float("max_step", d_step, unit="length", positive=True)
+        if step is None and radius <= 0:
+            raise a.error("radius", "is 0, so the default step bound r*/2 is 0",
+                          fix="give the agent a radius, or set max_step")
+        a.finish()
+        agents.append(Agent(name=name, start=start, goal=goal, offset=offset, radius=radius,
+                            safety=safety, max_step=step))
+    return tuple(agents), int(dim)
+
+
+def parse_obstacles(r: Reader, dim: int) -> tuple[Obstacle, ...]:
+    """The ``[[obstacles]]`` list: spheres/circles, 2D polygons and axis-aligned boxes."""
+    out: list[Obstacle] = []
+    for i, o in enumerate(r.tables("obstacles")):
+        kind = o.str("type", choices=["sphere", "polygon", "box"])
+        name = o.str("name", f"obstacle{i}")
+        if kind == "sphere":
+            out.append(SphereObstacle(name=name, center=o.vector("center", dim, unit="length"),
+                                      radius=o.float("radius", unit="length", positive=True)))
+        elif kind == "polygon":
+            if dim != 2:
+                raise o.error("type", "polygons are 2D only, this problem is 3D",
+                              fix='use type = "box" or "sphere" in 3D')
+            v = o.matrix("vertices", 2, unit="length", min_rows=3)
+            from shapely.geometry import Polygon
+
+            if not Polygon(v).is_valid:
+                raise o.error("vertices", "do not form a simple polygon (edges cross)",
+                              fix="list the vertices in order around the boundary")
+            out.append(PolygonObstacle(name=name, vertices=v))
+        else:
+            lo, hi = o.vector("lo", dim, unit="length"), o.vector("hi", dim, unit="length")
+            if not (hi > lo).all():
+                raise o.error("hi", "must be greater than 'lo' in every coordinate")
+            out.append(BoxObstacle(name=name, lo=lo, hi=hi))
+        o.finish()
+    return tuple(out)
+
+
+def check_free_space(r: Reader, agents: tuple[Agent, ...], obstacles: tuple[Obstacle, ...]
+                     ) -> None:
+    """Starts and goals must not lie in an obstacle or overlap another agent."""
+    for what in ("start", "goal"):
+        pts = [(i, a, getattr(a, what)) for i, a in enumerate(agents)
+               if getattr(a, what) is not None]
+        for i, a, p in pts:
+            for ob in obstacles:
+                d = point_obstacle_distance(p, ob)
+                if d < a.radius:
+                    raise r.error(f"agents[{i}].{what}",
+                                  f"lies inside obstacle '{ob.name}' (clearance "
+                                  f"{d - a.radius:.4g} m)",
+                                  fix=f"move the {what} out of the obstacle")
+        for x, (_i, a, p) in enumerate(pts):
+            for j, b, q in pts[x + 1:]:
+                d = float(np.linalg.norm(p - q))
+                if d < a.radius + b.radius:
+                    raise r.error(f"agents[{j}].{what}",
+                                  f"overlaps agent '{a.name}' (centres {d:.4g} m apart, radii "
+                                  f"sum {a.radius + b.radius:.4g} m)",
+                                  fix=f"move the {what}s apart")
+
+
+def check_step_stability(c: Reader, graph: GraphSpec, f: dict[str, Any]) -> None:
+    """The discrete step ``x+ = x - dt (b L + eps I) x`` must be stable before saturation:
+    with Gershgorin's bound on the eigenvalues, ``dt (2 b d_max + eps) <= 2``."""
+    d_max = float(graph.adjacency.sum(axis=1).max(initial=0.0))
+    bound = f["dt"] * (2 * f["bias"] * d_max + f["gain"])
+    if bound > 2.0:
+        raise c.error("dt", f"dt = {f['dt']:g} s is too large for this graph (dt (2 b d_max + "
+                      f"eps) = {bound:.3g} > 2: the consensus step would oscillate)",
+                      fix=f"set dt <= {2 / (2 * f['bias'] * d_max + f['gain']):.3g} s, or "
+                      "lower bias")
+
+
+def parse(r: Reader, common: dict[str, Any]) -> PositionsProblem:
+    """Parse a ``family = "positions"`` file (see the module docstring)."""
+    agents, dim = parse_agents(r)
+    graph = parse_graph(r, [a.name for a in agents])
+    c = r.table("consensus")
+    protocol = c.str("protocol", "leaderless" if agents[0].goal is not None else "rendezvous",
+                     choices=list(PROTOCOLS))
+    fields = dict(
+        protocol=protocol,
+        log_scaled=c.bool("log_scaled", False),
+        gain=c.float("gain", 0.5, positive=True),
+        bias=c.float("bias", 1.0, positive=True),
+        eta=c.float("eta", 0.5, positive=True),
+        beta=c.float("beta", 0.5, positive=True),
+        dt=c.float("dt", 0.1, unit="time", positive=True),
+        max_steps=c.int("max_steps", 2000, min=1),
+    )
+    tol = c.float("goal_tolerance", None, unit="length", positive=True)
+    c.finish()
+    if tol is None:
+        tol = 0.05 * float(min(a.radius for a in agents) or 1e-3) or 1e-3
+    needs_goal = protocol in ("leader_follower", "leaderless")
+    for i, a in enumerate(agents):
+        if needs_goal and a.goal is None and a.offset is None:
+            raise r.error(f"agents[{i}]", f"has no 'goal', which protocol '{protocol}' needs",
+                          fix="give every agent a goal = [...]")
+        if protocol == "formation" and a.offset is None:
+            raise r.error(f"agents[{i}]", "has no 'offset', which protocol 'formation' needs",
+                          fix="give every agent an offset = [...]")
+    check_step_stability(c, graph, fields)
+    obstacles = parse_obstacles(r, dim)
+    check_free_space(r, agents, obstacles)
+    problem = PositionsProblem(**common, dim=dim, agents=agents, graph=graph,
+                               goal_tolerance=tol, obstacles=obstacles, **fields)
+    if protocol == "leaderless" and problem.goals is not None:
+        diff = problem.goals - problem.offsets
+        if np.abs(diff - diff.mean(axis=0)).max() > 1e-9 and graph.adjacency.any():
+            raise r.error("agents", "offsets are inconsistent with the goals: the leaderless "
+                          "protocol (3.4.2) then settles away from the goals (SPEC item 8)",
+                          fix="omit 'offset' (the goals are used), or make goal - offset the "
+                          "same vector for every agent")
+    return problem

@@ -1,0 +1,104 @@
+"""Distances between points, straight segments and obstacles (NumPy, vectorised).
+
+All lengths in metres. "Segment" means the straight path a vehicle follows between two
+consecutive samples; clearances are checked on these continuous segments, not only at
+the samples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .problem import BoxObstacle, Obstacle, PolygonObstacle, SphereObstacle
+
+#: Golden-section iterations for convex segment-box distances (error ~ 0.618**n of the
+#: segment length).
+_GOLDEN_ITERS = 80
+
+
+def min_norm_on_segments(d0: np.ndarray, d1: np.ndarray) -> np.ndarray:
+    """Minimum of ``|d0 + s (d1 - d0)|`` over ``s`` in [0, 1], for stacked vectors.
+
+    Parameters
+    ----------
+    d0, d1
+        Shape (..., d): the relative position of two linearly moving points at the start
+        and the end of an interval.
+
+    Returns
+    -------
+    ndarray, shape (...): the closest approach during the interval.
+    """
+    e = d1 - d0
+    ee = np.einsum("...i,...i->...", e, e)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(ee > 0, -np.einsum("...i,...i->...", d0, e) / ee, 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    return np.linalg.norm(d0 + s[..., None] * e, axis=-1)
+
+
+def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from fixed point(s) ``p`` to segments ``a``-``b`` (broadcast, shape (..., d))."""
+    return min_norm_on_segments(a - p, b - p)
+
+
+def point_obstacle_distance(p: np.ndarray, ob: Obstacle) -> float:
+    """Distance from point ``p`` to the obstacle's surface (0 inside), metres."""
+    p = np.asarray(p, float)
+    if isinstance(ob, SphereObstacle):
+        return max(0.0, float(np.linalg.norm(p - ob.center)) - ob.radius)
+    if isinstance(ob, BoxObstacle):
+        return float(np.linalg.norm(np.maximum(0.0, np.maximum(ob.lo - p, p - ob.hi))))
+    if isinstance(ob, PolygonObstacle):
+        import shapely
+
+        return float(shapely.distance(shapely.Point(p), shapely.Polygon(ob.vertices)))
+    raise TypeError(f"unknown obstacle {ob!r}")
+
+
+def segments_obstacle_distance(a: np.ndarray, b: np.ndarray, ob: Obstacle) -> np.ndarray:
+    """Distance from each segment ``a[k]``-``b[k]`` to the obstacle (0 where they meet).
+
+    Parameters
+    ----------
+    a, b
+        Shape (m, d): segment end points, metres.
+
+    Returns
+    -------
+    ndarray, shape (m,), metres.
+    """
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    if isinstance(ob, SphereObstacle):
+        return np.maximum(0.0, point_segment_distance(ob.center, a, b) - ob.radius)
+    if isinstance(ob, PolygonObstacle):
+        import shapely
+
+        lines = shapely.linestrings(np.stack([a, b], axis=1))
+        return shapely.distance(lines, shapely.Polygon(ob.vertices))
+    if isinstance(ob, BoxObstacle):
+        # the distance to a convex set is convex along a segment: golden-section search
+        def dist(s: np.ndarray) -> np.ndarray:
+            p = a + s[:, None] * (b - a)
+            return np.linalg.norm(np.maximum(0.0, np.maximum(ob.lo - p, p - ob.hi)), axis=1)
+
+        lo = np.zeros(len(a))
+        hi = np.ones(len(a))
+        g = (np.sqrt(5) - 1) / 2
+        for _ in range(_GOLDEN_ITERS):
+            m1 = hi - g * (hi - lo)
+            m2 = lo + g * (hi - lo)
+            left = dist(m1) < dist(m2)
+            hi = np.where(left, m2, hi)
+            lo = np.where(left, lo, m1)
+        return np.minimum.reduce([dist(np.zeros(len(a))), dist(np.ones(len(a))),
+                                  dist((lo + hi) / 2)])
+    raise TypeError(f"unknown obstacle {ob!r}")
+
+
+def path_length(x: np.ndarray) -> np.ndarray:
+    """Polyline length of each agent's samples ``x`` (K, n, d) -> (n,), metres."""
+    if x.shape[0] < 2:
+        return np.zeros(x.shape[1])
+    return np.linalg.norm(np.diff(x, axis=0), axis=-1).sum(axis=0)

@@ -1,0 +1,84 @@
+"""The one place that judges a trajectory.
+
+:func:`evaluate` fills ``result.summary`` with the common fields (below) and the
+family's own, computed by ``trajopt.metrics.<family>.measure(result)``, and decides the
+status. Every method of a family is judged by the same code.
+
+Common summary fields (``None`` where a family has no such notion):
+
+``problem, family, method, status, outcome, message, n_agents, steps, solve_wall_s,
+min_clearance, collisions, min_safety_clearance, max_violation, goal_error_max,
+path_length_total``
+
+Status rules: the planner's ``infeasible``/``error`` stand; otherwise any collision, or a
+``max_violation`` above the family's tolerance, is ``collided``; otherwise a converged run
+whose ``goal_error_max`` is within the goal tolerance is ``reached``; anything else is
+``stalled``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..result import Outcome, Result, Status
+
+COMMON_FIELDS = (
+    "problem", "family", "method", "status", "outcome", "message", "n_agents", "steps",
+    "solve_wall_s", "min_clearance", "collisions", "min_safety_clearance", "max_violation",
+    "goal_error_max", "path_length_total",
+)
+
+
+@dataclass
+class Measures:
+    """What a family's ``measure`` returns: summary fields and the tolerances that turn
+    them into a verdict."""
+
+    fields: dict[str, Any]
+    goal_tolerance: float
+    violation_tolerance: float = 1e-6
+    extra_status_checks: list[str] = field(default_factory=list)  #: reasons for 'collided'
+
+
+def _clean(v: Any) -> Any:
+    """JSON-friendly scalars (NaN/inf become None)."""
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def evaluate(result: Result) -> dict[str, Any]:
+    """Judge ``result`` and store the summary in ``result.summary`` (also returned)."""
+    p = result.problem
+    module = importlib.import_module(f"trajopt.metrics.{p.family}")
+    m: Measures = module.measure(result)
+    f = {k: None for k in COMMON_FIELDS}
+    f.update(
+        problem=p.name, family=p.family, method=result.method, outcome=str(result.outcome),
+        message=result.message, n_agents=int(result.states.shape[1]),
+        steps=int(result.stats.get("steps", len(result.t) - 1)),
+        solve_wall_s=float(result.solve_wall_s),
+    )
+    f.update(m.fields)
+    if result.outcome in (Outcome.INFEASIBLE, Outcome.ERROR):
+        status = Status(str(result.outcome))
+    elif (f.get("collisions") or 0) > 0 or (f.get("max_violation") or 0) > m.violation_tolerance \
+            or m.extra_status_checks:
+        status = Status.COLLIDED
+    elif result.outcome == Outcome.CONVERGED and (
+            f.get("goal_error_max") is None or f["goal_error_max"] <= m.goal_tolerance):
+        status = Status.REACHED
+    else:
+        status = Status.STALLED
+    f["status"] = str(status)
+    if m.extra_status_checks and not f["message"]:
+        f["message"] = "; ".join(m.extra_status_checks)
+    result.summary = {k: _clean(v) for k, v in f.items()}
+    return result.summary

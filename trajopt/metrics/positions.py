@@ -1,0 +1,125 @@
+"""Judging trajectories of vehicles in 2D/3D (positions, tracking and any family whose
+result holds ``x`` (K, n, d) in metres with radii).
+
+Clearances are measured on the continuous straight segments between samples: for two
+vehicles moving linearly during an interval the closest approach is found in closed form
+(:func:`trajopt.geometry.min_norm_on_segments`); for a static obstacle the distance from
+the segment to the obstacle.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..geometry import min_norm_on_segments, path_length, segments_obstacle_distance
+from ..problem import Obstacle
+from ..result import Result
+from . import Measures
+
+#: Intervals processed at once in the pairwise clearance (bounds memory for big teams).
+_CHUNK = 256
+
+
+def pair_clearances(x: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest approach minus the radii sum for every pair and interval.
+
+    Parameters
+    ----------
+    x
+        Shape (K, n, d), metres.
+    radii
+        Shape (n,), metres.
+
+    Returns
+    -------
+    (clearance, pairs): clearance of shape (K-1, P) in metres for the P = n(n-1)/2 pairs
+    listed in ``pairs`` (P, 2); at K = 1 the single sample is used.
+    """
+    K, n, _ = x.shape
+    iu, ju = np.triu_indices(n, 1)
+    if K == 1:
+        d = np.linalg.norm(x[0, iu] - x[0, ju], axis=-1)[None, :]
+        return d - (radii[iu] + radii[ju]), np.stack([iu, ju], 1)
+    out = np.empty((K - 1, iu.size))
+    for s in range(0, K - 1, _CHUNK):
+        e = min(K - 1, s + _CHUNK)
+        d0 = x[s:e, iu] - x[s:e, ju]
+        d1 = x[s + 1:e + 1, iu] - x[s + 1:e + 1, ju]
+        out[s:e] = min_norm_on_segments(d0, d1)
+    return out - (radii[iu] + radii[ju]), np.stack([iu, ju], 1)
+
+
+def obstacle_clearances(x: np.ndarray, radii: np.ndarray, obstacles: tuple[Obstacle, ...]
+                        ) -> np.ndarray:
+    """Distance from every vehicle segment to every obstacle minus the vehicle radius.
+
+    Returns shape (K-1, n, m) (or (1, n, m) for a single sample), metres.
+    """
+    K, n, d = x.shape
+    a = x[:-1] if K > 1 else x
+    b = x[1:] if K > 1 else x
+    out = np.empty((a.shape[0], n, len(obstacles)))
+    for j, ob in enumerate(obstacles):
+        dist = segments_obstacle_distance(a.reshape(-1, d), b.reshape(-1, d), ob)
+        out[:, :, j] = dist.reshape(a.shape[0], n) - radii[None, :]
+    return out
+
+
+def clearance_fields(x: np.ndarray, radii: np.ndarray, safety_radii: np.ndarray,
+                     obstacles: tuple[Obstacle, ...]) -> dict[str, Any]:
+    """``min_clearance``, ``collisions``, ``min_safety_clearance`` of a trajectory.
+
+    ``collisions`` counts (pair or vehicle-obstacle) x interval combinations with negative
+    clearance. Obstacles have no safety width: the safety clearance to an obstacle uses the
+    vehicle's safety radius alone.
+    """
+    mins, minsafe, collisions = [np.inf], [np.inf], 0
+    if x.shape[1] > 1:
+        c, _ = pair_clearances(x, radii)
+        cs = c + (radii[:, None] + radii[None, :])[np.triu_indices(x.shape[1], 1)] \
+            - (safety_radii[:, None] + safety_radii[None, :])[np.triu_indices(x.shape[1], 1)]
+        mins.append(float(c.min()))
+        minsafe.append(float(cs.min()))
+        collisions += int((c < 0).sum())
+    if obstacles:
+        c = obstacle_clearances(x, radii, obstacles)
+        mins.append(float(c.min()))
+        minsafe.append(float((c + radii[None, :, None] - safety_radii[None, :, None]).min()))
+        collisions += int((c < 0).sum())
+    return {
+        "min_clearance": min(mins),
+        "collisions": collisions,
+        "min_safety_clearance": min(minsafe),
+    }
+
+
+def step_violation(x: np.ndarray, limits: np.ndarray) -> float:
+    """Largest excess of a per-step displacement over its bound (n,), metres (0 if none)."""
+    if x.shape[0] < 2:
+        return 0.0
+    steps = np.linalg.norm(np.diff(x, axis=0), axis=-1)
+    return float(max(0.0, (steps - limits[None, :]).max()))
+
+
+#: Relative tolerance on the step bound (solvers meet bounds to ~1e-8 relative).
+STEP_TOL_REL = 1e-6
+
+
+def measure(result: Result) -> Measures:
+    """Summary fields for a positions result (see :mod:`trajopt.metrics`)."""
+    p = result.problem
+    x = result.x
+    radii = np.asarray(result.radii, float)
+    safety = np.asarray(result.safety_radii, float)
+    fields = clearance_fields(x, radii, safety, tuple(getattr(p, "obstacles", ())))
+    limits = p.step_limits if hasattr(p, "step_limits") else None
+    viol = 0.0
+    if limits is not None and result.stats.get("step_bounded", True):
+        viol = step_violation(x, limits * (1 + STEP_TOL_REL))
+    fields["max_violation"] = max(viol, max(0.0, -fields["min_clearance"]))
+    if result.targets is not None:
+        fields["goal_error_max"] = float(np.linalg.norm(x[-1] - result.targets, axis=1).max())
+    fields["path_length_total"] = float(path_length(x).sum())
+    return Measures(fields=fields, goal_tolerance=float(getattr(p, "goal_tolerance", 1e-3)))

@@ -1,0 +1,80 @@
+"""Method ``consensus`` of the positions family: the protocol alone, no avoidance.
+
+Propagates the file's protocol (3.2.2, 3.2.3, 3.4.1, 3.4.2, or the log-scaled 3.4.12 /
+3.4.13) with every step saturated at the agent's step bound (r*/2 by default). It is the
+baseline the avoiding methods are measured against; collisions it meets are reported, not
+avoided.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from .. import consensus as cs
+from ..families.positions import PositionsProblem
+from ..progress import Progress
+from ..result import Outcome, Result
+from . import register
+
+#: Protocols whose consensus value must survive saturation (see consensus.saturate_team).
+TEAM_SATURATED = ("rendezvous", "formation")
+
+
+def consensus_velocity(p: PositionsProblem) -> cs.Velocity:
+    """The protocol of ``p`` as a function ``u(x, k)`` (metres per second)."""
+    L = p.graph.laplacian
+    x_off = p.offsets
+    x_d = p.goals
+    eps = p.gain
+    b = p.bias
+    lam2 = p.graph.lambda2
+    if p.protocol == "rendezvous":
+        return lambda x, k: cs.rendezvous(L, x, b)
+    if p.protocol == "formation":
+        return lambda x, k: cs.formation(L, x, x_off, b)
+    if p.protocol == "leader_follower":
+        if p.log_scaled:
+            return lambda x, k: cs.leader_follower_log(L, x, x_off, k, p.dt, p.eta, p.beta,
+                                                       eps, lam2)
+        return lambda x, k: cs.leader_follower(L, x, x_off, eps, b)
+    if p.protocol == "leaderless":
+        if p.log_scaled:
+            return lambda x, k: cs.leaderless_log(L, x, x_off, x_d, k, p.dt, p.eta, p.beta,
+                                                  eps, lam2)
+        return lambda x, k: cs.leaderless(L, x, x_off, x_d, eps, b)
+    raise ValueError(f"unknown protocol {p.protocol}")
+
+
+def consensus_targets(p: PositionsProblem) -> np.ndarray:
+    """Where the protocol must bring the team, shape (n, d), metres."""
+    return cs.equilibrium(p.protocol, p.graph.adjacency, p.starts, p.offsets, p.goals, p.gain,
+                          p.bias)
+
+
+@register("positions", "consensus", defaults={}, priority=50,
+          description="consensus protocol alone, steps saturated at r*/2, no avoidance")
+def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
+    """Consensus protocol alone (no avoidance)."""
+    t0 = time.perf_counter()
+    target = consensus_targets(p)
+    progress.start(p.max_steps, f"{p.name} consensus")
+    xs, converged = cs.simulate(
+        consensus_velocity(p), p.starts, dt=p.dt, step_limits=p.step_limits,
+        max_steps=p.max_steps, target=target, tol=p.goal_tolerance,
+        on_step=lambda k, x: progress.update(),
+        team_saturation=p.protocol in TEAM_SATURATED,
+    )
+    progress.close()
+    wall = time.perf_counter() - t0
+    steps = xs.shape[0] - 1
+    return Result(
+        problem=p, method="consensus",
+        outcome=Outcome.CONVERGED if converged else Outcome.STALLED,
+        t=np.arange(xs.shape[0]) * p.dt, x=xs, targets=target, radii=p.radii,
+        safety_radii=p.safety_radii, solve_wall_s=wall, stats={"steps": steps},
+        message="" if converged else f"not within {p.goal_tolerance:g} m of the targets "
+        f"after {steps} steps",
+    )
