@@ -1,0 +1,62 @@
+"""Shared helper of the benchmark scripts: write one section of docs/BENCHMARKS.md.
+
+Each script owns the section between ``<!-- BEGIN <name> -->`` and ``<!-- END <name> -->``
+and rewrites only that, stamped with the machine and the date, so scripts can be rerun
+independently.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+import re
+from pathlib import Path
+
+DOC = Path(__file__).resolve().parent.parent / "docs" / "BENCHMARKS.md"
+
+HEADER = """# Benchmarks
+
+Every number here is written by a script in `benchmarks/`; rerun it to refresh its
+section (`python benchmarks/<script>.py`). Each section says the machine and the date.
+Timings are wall-clock seconds on that machine; they are goals to watch, never test asserts.
+"""
+
+
+def machine() -> str:
+    """A one-line description of this machine."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+            f"{platform.system()} {platform.release()}")
+
+
+def write_section(name: str, title: str, body: str) -> None:
+    """Replace (or append) the section ``name`` of docs/BENCHMARKS.md."""
+    DOC.parent.mkdir(parents=True, exist_ok=True)
+    text = DOC.read_text() if DOC.exists() else HEADER
+    stamp = f"_Machine: {machine()}. Date: {_dt.date.today().isoformat()}._"
+    block = (f"<!-- BEGIN {name} -->\n## {title}\n\n{stamp}\n\n{body.strip()}\n"
+             f"<!-- END {name} -->")
+    pat = re.compile(rf"<!-- BEGIN {re.escape(name)} -->.*?<!-- END {re.escape(name)} -->",
+                     re.S)
+    text = pat.sub(lambda _: block, text) if pat.search(text) else text.rstrip() + "\n\n" + block + "\n"
+    DOC.write_text(text)
+
+
+def markdown_table(headers: list[str], rows: list[list[object]]) -> str:
+    """A GitHub-flavoured Markdown table."""
+    def cell(v: object) -> str:
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return "-" if v is None else str(v)
+
+    out = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    out += ["| " + " | ".join(cell(v) for v in r) + " |" for r in rows]
+    return "\n".join(out)
