@@ -1,0 +1,33 @@
+"""Shared fixtures: the bundled problems, a scratch problem writer."""
+
+from __future__ import annotations
+
+import textwrap
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from trajopt.bundled import bundled_problems
+
+ROOT = Path(__file__).resolve().parent.parent
+PROBLEMS = ROOT / "problems"
+
+
+@pytest.fixture
+def write_problem(tmp_path: Path) -> Callable[[str, str], Path]:
+    """Write TOML text (dedented) to ``tmp_path/<name>.toml`` and return the path."""
+
+    def _write(text: str, name: str = "p") -> Path:
+        p = tmp_path / f"{name}.toml"
+        p.write_text(textwrap.dedent(text))
+        return p
+
+    return _write
+
+
+def bundled(family: str | None = None) -> list[str]:
+    """Names of bundled problems (of one family)."""
+    from trajopt.bundled import describe
+
+    return [n for n, p in bundled_problems().items() if family is None or describe(p)[0] == family]
