@@ -169,14 +169,19 @@ def test_random_bad_files_give_problem_error(data):
     for _ in range(data.draw(st.integers(1, 3))):
         path = data.draw(st.sampled_from(paths))
         node = doc
-        for k in path[:-1]:
-            node = node[k]
+        try:  # an earlier mutation may have replaced part of the path
+            for k in path[:-1]:
+                node = node[k]
+        except (KeyError, IndexError, TypeError):
+            continue
+        if not isinstance(node, dict | list):
+            continue
         action = data.draw(st.sampled_from(["set", "delete", "add"]))
         if action == "delete":
             node.pop(path[-1], None) if isinstance(node, dict) else None
         elif action == "add" and isinstance(node, dict):
             node[data.draw(st.text(min_size=1, max_size=6))] = data.draw(VALUES)
-        elif isinstance(node, dict | list):
+        else:
             try:
                 node[path[-1]] = data.draw(VALUES)
             except (IndexError, TypeError):
