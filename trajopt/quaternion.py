@@ -219,22 +219,27 @@ def arithmetic_mean(qs: np.ndarray) -> np.ndarray:
     return normalize(np.mean(_as(qs), axis=0))
 
 
-def sign_aware_mean(qs: np.ndarray) -> np.ndarray:
-    """Sign-invariant average attitude of quaternions (n, 4), shape (4,).
+def align_signs(qs: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Flip each quaternion of ``qs`` (n, 4) into the hemisphere of ``reference`` (4,)."""
+    qs = _as(qs)
+    return np.where((qs @ _as(reference))[:, None] < 0, -qs, qs)
 
-    The principal eigenvector of ``Σ q qᵀ`` (Markley et al. 2007), returned with the sign
-    that agrees with the arithmetic mean of the sign-aligned inputs (``w >= 0`` if that is
-    ambiguous). Invariant to flipping any input's sign; equals :func:`arithmetic_mean`
-    when the inputs lie close together in one hemisphere.
+
+def sign_aware_mean(qs: np.ndarray) -> np.ndarray:
+    """Sign-invariant average attitude of quaternions (n, 4), shape (4,): the default.
+
+    The inputs are first flipped into the hemisphere of the principal eigenvector ``e``
+    of ``Σ q qᵀ`` (Markley et al. 2007), then averaged and normalised. Flipping the sign
+    of any input leaves the result unchanged (SPEC item 10), and consensus on the aligned
+    quaternions converges to exactly this point. The sign returned has ``e · mean >= 0``
+    with ``w >= 0`` breaking a tie; the result is ``±`` the same attitude either way.
     """
     qs = normalize(_as(qs))
-    m = qs.T @ qs
-    vals, vecs = np.linalg.eigh(m)
+    _, vecs = np.linalg.eigh(qs.T @ qs)
     e = vecs[:, -1]
-    aligned = np.where((qs @ e)[:, None] < 0, -qs, qs).sum(axis=0)
-    if aligned @ e < 0 or (abs(aligned @ e) < _TINY and e[3] < 0):
+    if e[3] < 0 or (abs(e[3]) < _TINY and e[np.argmax(np.abs(e))] < 0):
         e = -e
-    return e
+    return normalize(align_signs(qs, e).mean(axis=0))
 
 
 def slerp(p: np.ndarray, q: np.ndarray, s: float) -> np.ndarray:
