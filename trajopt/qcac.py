@@ -286,3 +286,110 @@ def best_direction_2d(v: np.ndarray, ws: np.ndarray, phis: np.ndarray, *,
     else:
         k = int(np.argmin(np.mod(sense * delta, 2 * np.pi)))
     return dirs[ok][k]
+
+
+# -- attitude keep-out cones (chapter 4, 4.4.13 / 4.4.14) ---------------------------------
+# A camera fixed in a spacecraft's body (unit ``c``, body frame) must stay at least
+# ``theta`` from a unit obstacle vector ``y`` given in the inertial frame. With the
+# quaternion conventions of trajopt.quaternion (q maps body vectors to the inertial frame,
+# A(q) the attitude matrix inertial -> body) the camera's inertial direction is A(q)^T c,
+# and for unit q
+#
+#     (A(q)^T c) . y - cos(theta) = c^T A(q) y - cos(theta) q^T q = q^T At q     (4.4.13)
+#
+# with At = [[A, b], [b^T, d]] and, expanding A(q) = (q4^2 - qb.qb) I + 2 qb qb^T
+# - 2 q4 [qb x] and using c^T (qb x y) = qb . (y x c):
+#
+#     A = c y^T + y c^T - (c . y + cos theta) I,   b = c x y,   d = c . y - cos theta.
+#
+# The thesis prints d without "- cos theta" and b = -(c x y): its b belongs to the opposite
+# quaternion convention, its d is a typo (SPEC item 3; both are property-tested against the
+# constraint's own value). The eigenvalues of At are 1 - cos theta and -1 - cos theta
+# (each twice), so mu I + At is positive semidefinite for mu >= 1 + cos theta, and
+#
+#     q^T (mu I + At) q <= mu                                                    (4.4.14)
+#
+# (LMI [[mu, q^T], [q, (mu I + At)^-1]] >= 0, or exactly the SOC ||S q|| <= sqrt(mu) with
+# S^T S = mu I + At) is convex in q. On unit q it is (4.4.13); for |q| >= 1 -- the
+# unnormalised Euler step q + dt/2 Pi(q) w of a unit q -- it implies q^T At q <= 0, so
+# the normalised q meets the cone too (attitude_normalised_cone_holds).
+
+
+def attitude_cone_matrix(camera_body: np.ndarray, obstacle: np.ndarray, theta: float
+                         ) -> np.ndarray:
+    """``Ã`` of (4.4.13), shape (4, 4): ``qᵀ Ã q = rotate(q, c)·y − cos θ`` for unit q.
+
+    Parameters
+    ----------
+    camera_body
+        Unit camera axis in the body frame, shape (3,).
+    obstacle
+        Unit obstacle vector in the inertial frame, shape (3,).
+    theta
+        Required angle between the two, radians.
+    """
+    c, y = _unit(camera_body), _unit(obstacle)
+    cy = float(c @ y)
+    ct = float(np.cos(theta))
+    out = np.empty((4, 4))
+    out[:3, :3] = np.outer(c, y) + np.outer(y, c) - (cy + ct) * np.eye(3)
+    out[:3, 3] = out[3, :3] = np.cross(c, y)
+    out[3, 3] = cy - ct
+    return out
+
+
+def attitude_cone_shift(theta: float, margin: float = 0.1) -> float:
+    """A shift ``mu = 1 + cos θ + margin`` making ``mu I + Ã`` positive definite (4.4.14)."""
+    if margin <= 0:
+        raise ValueError("margin must be positive (mu I + At must be positive definite)")
+    return float(1.0 + np.cos(theta) + margin)
+
+
+def attitude_cone_factor(At: np.ndarray, mu: float) -> np.ndarray:
+    """Symmetric ``S`` with ``S S = mu I + Ã`` (shape (4, 4)); raises if not PSD."""
+    vals, vecs = np.linalg.eigh(mu * np.eye(4) + At)
+    if vals.min() < -1e-12:
+        raise ValueError(f"mu = {mu} is too small: mu I + At has eigenvalue {vals.min():.3g}")
+    return (vecs * np.sqrt(np.clip(vals, 0.0, None))) @ vecs.T
+
+
+def attitude_cone_soc_rows(At: np.ndarray, mu: float) -> tuple[np.ndarray, np.ndarray]:
+    """(4.4.14) as the SOC ``s = b − A q ∈ SOC(5)``: ``s_0 = √mu``, ``s_1.. = S q``.
+
+    Returns (A, b) of shapes (5, 4), (5,).
+    """
+    A = np.zeros((5, 4))
+    A[1:] = -attitude_cone_factor(At, mu)
+    b = np.zeros(5)
+    b[0] = np.sqrt(mu)
+    return A, b
+
+
+def attitude_cone_lmi_terms(At: np.ndarray, mu: float) -> tuple[np.ndarray, list[np.ndarray]]:
+    """LMI (4.4.14) ``[[mu, qᵀ], [q, (mu I + Ã)⁻¹]] ⪰ 0`` as ``F0 + Σ q_k F_k ⪰ 0``.
+
+    Returns (F0, [F_1..F_4]), symmetric (5, 5) matrices.
+    """
+    F0 = np.zeros((5, 5))
+    F0[0, 0] = mu
+    F0[1:, 1:] = np.linalg.inv(mu * np.eye(4) + At)
+    Fs = []
+    for k in range(4):
+        F = np.zeros((5, 5))
+        F[0, 1 + k] = F[1 + k, 0] = 1.0
+        Fs.append(F)
+    return F0, Fs
+
+
+def attitude_cone_lmi_holds(q: np.ndarray, At: np.ndarray, mu: float, tol: float = 1e-9
+                            ) -> bool:
+    """True when the LMI (4.4.14) matrix at ``q`` is PSD."""
+    F0, Fs = attitude_cone_lmi_terms(At, mu)
+    M = F0 + sum(qk * F for qk, F in zip(np.asarray(q, float), Fs, strict=True))
+    return bool(np.linalg.eigvalsh(M).min() >= -tol)
+
+
+def attitude_cone_soc_holds(q: np.ndarray, At: np.ndarray, mu: float, tol: float = 1e-9
+                            ) -> bool:
+    """True when ``||S q|| <= sqrt(mu)`` (the SOC form of (4.4.14))."""
+    return bool(np.linalg.norm(attitude_cone_factor(At, mu) @ q) <= np.sqrt(mu) + tol)
