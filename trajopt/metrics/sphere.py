@@ -1,0 +1,128 @@
+"""Judging trajectories on a sphere (the ``sphere`` family).
+
+``result.x`` holds **unit vectors**, shape (K, n, 3) (scaled positions in metres are in
+``result.arrays["positions"]``). Between two samples a vehicle follows the shorter
+great-circle arc at constant angular speed; every angle constraint is checked on these
+continuous arcs:
+
+- keep-out cones: the smallest angle between an arc and the cone axis, in closed form
+  (:func:`trajopt.sphere_geometry.arc_min_angle_to`);
+- pairwise minimum angles β^ij: a certified lower bound on the smallest angle between two
+  simultaneously moving vehicles (:func:`trajopt.sphere_geometry.pair_arc_min_angles`),
+  refined wherever it could decide the minimum or a violation.
+
+Fields (angles in radians unless the name says ``_deg``):
+
+``min_clearance``  smallest margin over all constraints and intervals (angle - bound);
+``collisions``  constrained (pair or vehicle-cone) x interval combinations with a margin
+below ``-VIOLATION_TOL``; ``min_pair_margin``, ``min_obstacle_margin``; ``min_pair_angle_deg``
+(over all pairs, constrained or not); ``min_separation_km``: the smallest pair angle times
+the radius of the sphere the problem is posed on: for aircraft the great-circle distance
+at the mean Earth radius (6371.0088 km), otherwise the problem's ``[sphere] radius``;
+``norm_error_max`` = max | |x| - 1 |; ``goal_error_max``: largest angle between a final
+position and its target (None for a formation); ``path_length_total``: summed arc length on
+the unit sphere (rad); ``path_length_km`` the same on the real sphere(s).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..result import Result
+from ..sphere_geometry import angle, arc_length, arc_min_angle_to, pair_arc_min_angles
+from . import Measures
+
+#: A margin below -VIOLATION_TOL (rad) counts as a violation (solver accuracy ~1e-8).
+VIOLATION_TOL = 1e-6
+#: Largest accepted | |x| - 1 | of a stored unit vector.
+NORM_TOL = 1e-6
+
+
+def pair_margins(x: np.ndarray, sep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Certified smallest angle per pair and interval, and its margin over β^ij.
+
+    Parameters
+    ----------
+    x
+        Unit vectors, shape (K, n, 3).
+    sep
+        β^ij, shape (n, n), radians (0 where unconstrained).
+
+    Returns
+    -------
+    (angles, margins, pairs): angles and margins of shape (max(K-1, 1), P) in radians
+    for the P = n(n-1)/2 pairs listed in ``pairs`` (P, 2). Angles are lower bounds on the
+    continuous arcs; margins are ``angles - β^ij``.
+    """
+    K, n, _ = x.shape
+    iu, ju = np.triu_indices(n, 1)
+    beta = sep[iu, ju]
+    if K == 1:
+        th = angle(x[0, iu], x[0, ju])[None]
+        return th, th - beta[None], np.stack([iu, ju], 1)
+    a0, a1 = x[:-1, iu].reshape(-1, 3), x[1:, iu].reshape(-1, 3)
+    b0, b1 = x[:-1, ju].reshape(-1, 3), x[1:, ju].reshape(-1, 3)
+    bb = np.tile(beta, K - 1)
+    # coarse pass: the smallest sampled margin bounds the global minimum from above, so
+    # only intervals whose coarse lower bound falls below it (or below beta) can matter
+    _, sampled = pair_arc_min_angles(a0, a1, b0, b1, refine_below=-np.inf)
+    upper = float((sampled - bb).min())
+    lower, _ = pair_arc_min_angles(a0, a1, b0, b1, refine_below=bb + max(upper, 0.0))
+    th = lower.reshape(K - 1, -1)
+    return th, th - beta[None], np.stack([iu, ju], 1)
+
+
+def obstacle_margins(x: np.ndarray, obstacles: tuple) -> np.ndarray:
+    """Smallest angle from each arc to each cone axis minus its half-angle, closed form.
+
+    Returns shape (max(K-1, 1), n, m), radians.
+    """
+    K, n, _ = x.shape
+    a = x[:-1] if K > 1 else x
+    b = x[1:] if K > 1 else x
+    out = np.empty((a.shape[0], n, len(obstacles)))
+    for j, ob in enumerate(obstacles):
+        th = arc_min_angle_to(a.reshape(-1, 3), b.reshape(-1, 3), ob.axis)
+        out[:, :, j] = th.reshape(a.shape[0], n) - ob.half_angle
+    return out
+
+
+def measure(result: Result) -> Measures:
+    """Summary fields for a sphere result (see the module docstring)."""
+    p = result.problem
+    x = np.asarray(result.x, float)
+    norm_err = float(np.abs(np.linalg.norm(x, axis=-1) - 1.0).max())
+    xu = x / np.linalg.norm(x, axis=-1, keepdims=True)
+    sep = np.asarray(p.separation, float)
+    constrained = sep[np.triu_indices(x.shape[1], 1)] > 0
+    fields: dict[str, Any] = {"norm_error_max": norm_err}
+    margins = [np.inf]
+    collisions = 0
+    if x.shape[1] > 1:
+        th, marg, _ = pair_margins(xu, sep)
+        fields["min_pair_angle_deg"] = float(np.degrees(th.min()))
+        radius = float(p.radius)
+        fields["min_separation_km"] = float(th.min() * radius / 1000.0)
+        if constrained.any():
+            mc = marg[:, constrained]
+            fields["min_pair_margin"] = float(mc.min())
+            margins.append(fields["min_pair_margin"])
+            collisions += int((mc < -VIOLATION_TOL).sum())
+    if p.obstacles:
+        om = obstacle_margins(xu, p.obstacles)
+        fields["min_obstacle_margin"] = float(om.min())
+        margins.append(fields["min_obstacle_margin"])
+        collisions += int((om < -VIOLATION_TOL).sum())
+    fields["min_clearance"] = min(margins)
+    fields["collisions"] = collisions
+    viol = max(0.0, -fields["min_clearance"]) if np.isfinite(fields["min_clearance"]) else 0.0
+    fields["max_violation"] = max(viol, norm_err if norm_err > NORM_TOL else 0.0)
+    if result.targets is not None:
+        fields["goal_error_max"] = float(angle(xu[-1], result.targets).max())
+    lengths = arc_length(xu)
+    fields["path_length_total"] = float(lengths.sum())
+    fields["path_length_km"] = float((lengths * p.scales).sum() / 1000.0)
+    return Measures(fields=fields, goal_tolerance=float(p.goal_tolerance),
+                    violation_tolerance=VIOLATION_TOL)

@@ -1,0 +1,189 @@
+"""Method ``relax`` of the sphere family: the thesis's per-step SDP (chapter 5).
+
+Each step solves one semidefinite program for the whole team
+(:mod:`trajopt.formulations.sphere_step`): Λ^i ∈ S^3 in real PSD cones, the norm
+constraint (5.4.3), keep-out cones (5.4.4)-(5.4.9) and pairwise angles (5.4.10), with
+margins that make every constraint hold on the great-circle arcs between samples.
+
+The protocols:
+
+- ``reconfigure``: one static virtual leader per vehicle at its goal; the pair Laplacian is
+  ``[[0, 0], [-1, 1]]`` (SPEC item 7), so ``y^i = x^i - x_v^i``;
+- ``formation``: ``y = (L ⊗ I3) x`` with the pairwise angles; done when the shape (every
+  pairwise angle) stops changing, then the optional rigid rotation (5.6.1) runs with
+  ``x(k+1) = R x(k)``, ``R = A(q)ᵀ`` for the quaternion q of the rotation (SPEC item 1);
+- ``rendezvous`` with ``leader = "mean"``: every vehicle also follows a static virtual
+  leader at the target (the thesis's remedy, figure 5.9 left);
+- ``rendezvous`` without leader: no cone constraints take part, so the norm constraint is
+  not needed (thesis 4.6, 5.7) and Λ^i = I is the program's solution; the method runs
+  (5.4.1)-(5.4.2) on lifted states z ∈ R^3 (x = z/|z|), whose consensus-weighted mean w·z
+  is invariant under the step (wᵀL = 0), with one common step factor (which keeps the
+  invariance) bounding every vehicle's angle step. The team therefore meets at
+  normalize(w·x(0)) by construction (SPEC item 9) instead of drifting ~20° as in 5.6.1.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from .. import quaternion as quat
+from ..backends import SolveStatus, get_backend, solve_conic
+from ..errors import SolverError
+from ..families.sphere import SphereProblem
+from ..formulations import sphere_step as fs
+from ..progress import Progress
+from ..result import Outcome, Result
+from ..sphere_geometry import angle, normalize, pairwise_angles, unit_to_latlon
+from . import register
+
+#: A formation is settled when no pairwise angle changes by more than this in a step, rad.
+SHAPE_TOL = 1e-7
+#: Consecutive failed SDP solves after which the run is an error.
+MAX_FAILURES = 5
+
+
+def directions(p: SphereProblem, x: np.ndarray) -> np.ndarray:
+    """Consensus directions y (n, 3), gain included: rows of (L ⊗ I3) x plus the
+    virtual-leader terms x^i - x_v^i (reconfigure; rendezvous with a leader)."""
+    L = p.graph.laplacian
+    y = L @ x
+    if p.protocol == "reconfigure":
+        y = y + (x - p.goals)
+    elif p.protocol == "rendezvous" and p.leader == "mean":
+        y = y + (x - p.target)
+    return p.gain * y
+
+
+def constraints_in_play(p: SphereProblem, x: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, list[tuple[int, np.ndarray, float]]]:
+    """Pair and cone constraints that one step of at most δ could reach (others hold
+    whatever the step): (pairs (P, 2), cos bounds (P,), obstacle triples)."""
+    d = p.max_step
+    th = pairwise_angles(x)
+    iu, ju = np.triu_indices(p.n, 1)
+    beta = p.separation[iu, ju]
+    near = (beta > 0) & (th[iu, ju] - 2 * d <= beta + d + 1e-9)
+    pairs = np.stack([iu[near], ju[near]], 1)
+    pair_cos = np.cos(beta[near] + d)
+    obs = []
+    for ob in p.obstacles:
+        a = angle(x, ob.axis)
+        for i in np.flatnonzero(a - d <= ob.half_angle + d / 2 + 1e-9):
+            obs.append((int(i), ob.axis, float(np.cos(ob.half_angle + d / 2))))
+    return pairs, pair_cos, obs
+
+
+def _lifted_rendezvous(p: SphereProblem, progress: Progress) -> tuple[list[np.ndarray], bool]:
+    """(5.4.1)-(5.4.2) with Λ^i = I on lifted states; returns (unit samples, converged)."""
+    L = p.graph.laplacian
+    z = p.starts.copy()
+    target = p.target[0]
+    xs = [normalize(z)]
+    tan_d = np.tan(p.max_step)
+    for _ in range(p.max_steps):
+        dz = -p.dt * p.gain * (L @ z)
+        nz = np.linalg.norm(z, axis=1)
+        par = np.einsum("ni,ni->n", dz, z) / nz
+        perp = np.linalg.norm(dz - (par / nz)[:, None] * z, axis=1)
+        # the angle of z -> z + s dz is atan(s perp / (|z| + s par)): the largest s <= 1
+        # keeping it <= δ for every vehicle (one common factor keeps w·z invariant)
+        den = perp - tan_d * par
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s_i = np.where(den > 0, tan_d * nz / den, np.inf)
+        z = z + min(1.0, float(s_i.min())) * dz
+        xs.append(normalize(z))
+        progress.update()
+        if angle(xs[-1], target).max() <= p.goal_tolerance:
+            return xs, True
+    return xs, False
+
+
+def _rotate(p: SphereProblem, x: np.ndarray) -> list[np.ndarray]:
+    """The rigid rotation phase (5.6.1): x(k+1) = (I_n ⊗ R) x(k)."""
+    rot = p.rotation
+    axis = rot.axis if rot.axis is not None else normalize(p.starts.mean(axis=0))
+    R = quat.rotation_matrix(quat.from_axis_angle(axis, rot.angle)).T
+    out = []
+    for _ in range(rot.steps):
+        x = normalize(x @ R.T)
+        out.append(x)
+    return out
+
+
+@register("sphere", "relax", defaults={"solver": "clarabel", "mu": 2.0}, priority=10,
+          description="per-step SDP: Λ^i in PSD cones, norm constraint, Q-CAC cones on arcs")
+def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result:
+    """Consensus on the sphere with Q-CAC cones, one SDP per step (thesis chapter 5)."""
+    t0 = time.perf_counter()
+    solver = str(options["solver"])
+    mu = float(options["mu"])
+    get_backend(solver, kind="conic", cones=["zero", "soc", "psd"])
+    progress.start(p.max_steps, f"{p.name} relax")
+    stats: dict[str, Any] = {"solver": solver, "sdp_solves": 0, "sdp_time_s": 0.0,
+                             "hold_steps": 0, "max_pairs_in_play": 0}
+    outcome, message = Outcome.STALLED, ""
+    if p.protocol == "rendezvous" and p.leader == "none":
+        xs, ok = _lifted_rendezvous(p, progress)
+        outcome = Outcome.CONVERGED if ok else Outcome.STALLED
+    else:
+        xs = [p.starts.copy()]
+        target = p.target
+        failures = 0
+        for _ in range(p.max_steps):
+            x = xs[-1]
+            pairs, pcos, obs = constraints_in_play(p, x)
+            stats["max_pairs_in_play"] = max(stats["max_pairs_in_play"], len(pairs))
+            d = fs.StepData(x=x, y=directions(p, x), dt=p.dt, max_step=p.max_step,
+                            pairs=pairs, pair_cos=pcos, obstacles=obs, mu=mu)
+            sol = solve_conic(fs.build(d), solver)
+            stats["sdp_solves"] += 1
+            stats["sdp_time_s"] += float(sol.solve_time_s or 0.0)
+            if sol.status == SolveStatus.INFEASIBLE:
+                outcome = Outcome.INFEASIBLE
+                message = f"step {len(xs) - 1}: the SDP is infeasible ({sol.raw_status})"
+                break
+            if not sol.status.ok:
+                failures += 1
+                stats["hold_steps"] += 1
+                if failures >= MAX_FAILURES:
+                    raise SolverError(f"step {len(xs) - 1}: {solver} failed {failures} times "
+                                      f"in a row ({sol.raw_status})")
+                xs.append(x.copy())  # holding still is always safe
+                continue
+            failures = 0
+            x_new, _ = fs.decode(d, sol.x)
+            xs.append(x_new)
+            progress.update()
+            if target is not None:
+                if angle(x_new, target).max() <= p.goal_tolerance:
+                    outcome = Outcome.CONVERGED
+                    break
+            elif np.abs(pairwise_angles(x_new) - pairwise_angles(x)).max() <= SHAPE_TOL:
+                outcome = Outcome.CONVERGED
+                break
+        if outcome == Outcome.STALLED and not message:
+            message = f"not settled after {p.max_steps} steps"
+        if outcome == Outcome.CONVERGED and p.rotation is not None:
+            xs.extend(_rotate(p, xs[-1]))
+    if outcome == Outcome.STALLED and not message:
+        message = f"not within {p.goal_tolerance:g} rad of the target after {p.max_steps} steps"
+    progress.close()
+    X = np.array(xs)
+    stats["steps"] = X.shape[0] - 1
+    return make_result(p, "relax", outcome, X, time.perf_counter() - t0, stats, message)
+
+
+def make_result(p: SphereProblem, method: str, outcome: Outcome, X: np.ndarray, wall: float,
+                stats: dict[str, Any], message: str) -> Result:
+    """A Result with unit vectors in ``x`` and the scaled positions (and, for aircraft,
+    latitude/longitude in degrees) as extra arrays."""
+    arrays = {"positions": X * p.scales[None, :, None]}
+    if p.earth:
+        lat, lon = unit_to_latlon(X)
+        arrays["latlon_deg"] = np.degrees(np.stack([lat, lon], axis=-1))
+    return Result(problem=p, method=method, outcome=outcome, t=np.arange(X.shape[0]) * p.dt,
+                  x=X, targets=p.target, solve_wall_s=wall, stats=stats, arrays=arrays,
+                  message=message)
