@@ -11,12 +11,13 @@ from .errors import SolverError, TrajoptError
 from .loader import load
 from .metrics import evaluate
 from .problem import Problem
-from .progress import Progress
+from .progress import Progress, StepHook
 from .result import Outcome, Result
 
 
 def solve(problem: Problem | str | Path, method: str | None = None, *,
-          progress: bool | Progress = False, **options: Any) -> Result:
+          progress: bool | Progress = False, on_step: StepHook | None = None,
+          **options: Any) -> Result:
     """Solve ``problem`` with ``method`` (the file's default, else the family's) and judge it.
 
     Parameters
@@ -27,6 +28,10 @@ def solve(problem: Problem | str | Path, method: str | None = None, *,
         A method of the problem's family (see :func:`methods`).
     progress
         True draws a progress bar on stderr for solves longer than a second.
+    on_step
+        Called with a :class:`~trajopt.progress.StepState` for every state the planner
+        reports while it runs (e.g. ``trajopt.record.live_hook(problem)`` streams them to
+        a Rerun viewer); planners that do not report never call it.
     **options
         Method options overriding the file's ``[method.<name>]`` table.
 
@@ -41,6 +46,9 @@ def solve(problem: Problem | str | Path, method: str | None = None, *,
     m = planners.get(problem.family, method or problem.method or None)
     opts = planners.resolve_options(problem, m, options)
     prog = progress if isinstance(progress, Progress) else Progress(enabled=bool(progress))
+    if on_step is not None:
+        prog.on_step = on_step
+    prog.method = m.name
     t0 = time.perf_counter()
     try:
         result = m.run(problem, opts, prog)
@@ -70,8 +78,11 @@ def methods(family: str) -> list[str]:
 
 
 def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
-            progress: bool = False) -> list[Result]:
+            progress: bool = False, on_step: StepHook | None = None) -> list[Result]:
     """Solve ``problem`` with every method of its family (or ``methods_``); one result each.
+
+    ``on_step`` receives the states of every method in turn (see :func:`solve`); each
+    :class:`~trajopt.progress.StepState` names its method.
 
     A method that fails with a :class:`TrajoptError` other than a bad problem still yields
     a result (status ``error``) so that the comparison is complete.
@@ -82,7 +93,7 @@ def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
     out = []
     for name in names:
         try:
-            out.append(solve(problem, name, progress=progress))
+            out.append(solve(problem, name, progress=progress, on_step=on_step))
         except TrajoptError as e:
             if type(e).__name__ == "ProblemError":
                 raise

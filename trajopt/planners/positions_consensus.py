@@ -61,10 +61,16 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     t0 = time.perf_counter()
     target = consensus_targets(p)
     progress.start(p.max_steps, f"{p.name} consensus")
+    progress.report(0, 0.0, x=p.starts)
+
+    def on_step(k: int, x: np.ndarray) -> None:  # x is sample k + 1
+        progress.update()
+        progress.report(k + 1, (k + 1) * p.dt, x=x)
+
     xs, converged = cs.simulate(
         consensus_velocity(p), p.starts, dt=p.dt, step_limits=p.step_limits,
         max_steps=p.max_steps, target=target, tol=p.goal_tolerance,
-        on_step=lambda k, x: progress.update(),
+        on_step=on_step,
         team_saturation=p.protocol in TEAM_SATURATED,
     )
     progress.close()
