@@ -297,15 +297,15 @@ def retime_result(result: Any, v_max: float | np.ndarray = DEFAULT_V_MAX,
 
     ``result.x`` (K, n, d) is used in metres. For a result on the unit sphere (family
     ``sphere``) the positions are first scaled to metres: by ``scale`` (a scalar or one
-    radius per vehicle, shape (n,), metres), else by the problem's ``scale`` attribute;
-    a sphere result without either is an error (the unit-sphere positions have no size).
-    Options are those of :func:`retime`.
+    radius per vehicle, shape (n,), metres), else by the problem's ``scales`` (n,) (each
+    vehicle's distance from the sphere's centre: the sphere radius, or Earth radius plus
+    altitude for aircraft). Options are those of :func:`retime`.
     """
     if result.x is None:
         raise ValueError("only results with positions x (K, n, d) can be retimed")
     x = np.asarray(result.x, float)
     if scale is None and getattr(result.problem, "family", "") == "sphere":
-        scale = getattr(result.problem, "scale", None)
+        scale = getattr(result.problem, "scales", None)
         if scale is None:
             raise ValueError("a sphere result needs scale= (metres per unit radius, scalar "
                              "or one per vehicle) to be retimed")

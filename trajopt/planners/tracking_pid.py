@@ -1,0 +1,137 @@
+"""Method ``pid`` of the tracking family: plan, retime with toppra, fly with the PID.
+
+1. Plan: the file's waypoints (straight segments start -> w1 -> w2 ...), or the positions
+   planner through the public API ``trajopt.solve(positions_problem, method)`` with the
+   first installed method of the file's list (``["relax", "consensus"]`` by default).
+2. Retime the team's plan jointly under the per-axis limits (:func:`trajopt.retime.retime`)
+   and check the limits on the output samples.
+3. Fly: sample the retimed reference every ``dt`` up to its end plus ``settle_time`` (the
+   reference holds its end point) and simulate the PID on the double integrator with the
+   file's noise, drop-outs and gusts (:func:`trajopt.tracking.simulate`).
+
+The Result's ``x`` is the *flown* trajectory (K, n, d); ``arrays`` hold the reference on
+the same times (``x_ref``, ``v_ref``, ``a_ref``), the flown velocity ``v``, measurements
+``y``, drop-outs ``dropped``, commands ``u`` and ``saturated``, disturbances ``gust``, and the
+plan (``x_plan`` (P, n, d) with ``t_plan`` (P,), the retimed time of each plan sample).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from ..errors import SolverNotFound
+from ..families.tracking import TrackingProblem
+from ..progress import Progress
+from ..result import Outcome, Result
+from ..retime import check_limits, retime
+from ..tracking import simulate, spectral_radius
+from . import register
+
+
+def waypoint_plan(p: TrackingProblem) -> np.ndarray:
+    """The straight-segment plan of a waypoints file, shape (P, n, d), metres.
+
+    Drones with fewer waypoints wait at their last point while the others continue; a
+    drone's k-th waypoint is its k+1-th plan sample (every segment is retimed from rest to
+    rest when the joint path turns, see :mod:`trajopt.retime`).
+    """
+    m = max((len(w) for w in p.waypoints), default=0)
+    plan = np.empty((m + 1, p.n, p.dim))
+    for i, (a, w) in enumerate(zip(p.agents, p.waypoints, strict=True)):
+        pts = np.vstack([a.start[None], w]) if len(w) else a.start[None]
+        plan[:, i] = np.vstack([pts, np.repeat(pts[-1:], m + 1 - len(pts), axis=0)])
+    return plan
+
+
+def planner_method(p: TrackingProblem) -> str:
+    """The first of ``p.plan_methods`` that the positions family has installed."""
+    from .. import api
+
+    installed = api.methods("positions")
+    for m in p.plan_methods:
+        if m in installed:
+            return m
+    raise SolverNotFound(f"none of the plan methods {list(p.plan_methods)} is installed; "
+                         "positions methods: " + ", ".join(installed))
+
+
+def loop_stability(p: TrackingProblem) -> float:
+    """Largest spectral radius over axes of the sampled PID loop (< 1: stable)."""
+    kp, ki, kd = (np.broadcast_to(np.asarray(g, float), (p.dim,))
+                  for g in (p.pid.kp, p.pid.ki, p.pid.kd))
+    return max(spectral_radius(kp[a], ki[a], kd[a], p.dt, p.drag, p.pid.derivative_filter)
+               for a in range(p.dim))
+
+
+def _failed(p: TrackingProblem, outcome: Outcome, message: str, wall: float,
+            stats: dict[str, Any]) -> Result:
+    return Result(problem=p, method="pid", outcome=outcome, t=np.zeros(1),
+                  x=p.starts[None], radii=p.radii, safety_radii=p.safety_radii,
+                  solve_wall_s=wall, stats=stats, message=message)
+
+
+@register("tracking", "pid", defaults={"seed": -1}, priority=50,
+          description="plan, retime with toppra, fly a PID per axis on the double integrator")
+def run(p: TrackingProblem, options: dict[str, Any], progress: Progress) -> Result:
+    """Plan, retime with toppra and fly the PID tracker (options: ``seed``, -1 = file's)."""
+    t0 = time.perf_counter()
+    stats: dict[str, Any] = {"plan_source": p.plan_source}
+    targets = None
+    plan_outcome = Outcome.CONVERGED
+    if p.plan_source == "planner":
+        from .. import api
+
+        method = planner_method(p)
+        plan_res = api.solve(p.planner, method)
+        stats.update(plan_method=method, plan_status=plan_res.summary["status"],
+                     plan_wall_s=plan_res.solve_wall_s)
+        if plan_res.outcome in (Outcome.INFEASIBLE, Outcome.ERROR):
+            return _failed(p, plan_res.outcome, f"planner '{method}' failed: "
+                           f"{plan_res.message}", time.perf_counter() - t0, stats)
+        plan_outcome = plan_res.outcome
+        x_plan = np.asarray(plan_res.x, float)
+        targets = plan_res.targets
+    else:
+        stats.update(plan_method="waypoints", plan_status="given")
+        x_plan = waypoint_plan(p)
+    t1 = time.perf_counter()
+    traj = retime(x_plan, p.v_max, p.a_max, corner_angle=p.corner_angle, margin=p.margin)
+    check = check_limits(traj, p.dt)
+    stats.update(retime_duration=traj.duration, retime_pieces=traj.pieces,
+                 retime_max_velocity_ratio=check.max_velocity_ratio,
+                 retime_max_accel_ratio=check.max_accel_ratio,
+                 retime_path_deviation=traj.path_deviation,
+                 retime_wall_s=time.perf_counter() - t1)
+    K = int(math.ceil((traj.duration + p.settle_time) / p.dt - 1e-9)) + 1
+    t = np.arange(K) * p.dt
+    x_ref, v_ref, a_ref = traj(t, 0), traj(t, 1), traj(t, 2)
+    dist = p.disturbances
+    if options["seed"] >= 0:
+        from dataclasses import replace
+
+        dist = replace(dist, seed=options["seed"])
+    progress.start(1, f"{p.name} pid")
+    t2 = time.perf_counter()
+    flight = simulate(x_ref, p.dt, p.pid, disturbances=dist, v_ref=v_ref, a_ref=a_ref,
+                      drag=p.drag)
+    progress.update()
+    rho = loop_stability(p)
+    stats.update(steps=K - 1, seed=dist.seed, sim_wall_s=time.perf_counter() - t2,
+                 loop_spectral_radius=rho)
+    msg = ""
+    if rho >= 1.0:
+        msg = (f"the PID loop is unstable on this model (sampled spectral radius {rho:.6f} "
+               ">= 1; Routh-Hurwitz for (A.4.3) needs (Kd + drag) Kp > Ki)")
+    return Result(
+        problem=p, method="pid", outcome=plan_outcome, t=t, x=flight.x,
+        targets=traj.end if targets is None else np.asarray(targets, float),
+        radii=p.radii, safety_radii=p.safety_radii, solve_wall_s=time.perf_counter() - t0,
+        stats=stats, message=msg,
+        arrays={"x_ref": x_ref, "v_ref": v_ref, "a_ref": a_ref, "v": flight.v, "y": flight.y,
+                "dropped": flight.dropped, "u": flight.u, "saturated": flight.saturated,
+                "gust": flight.gust, "x_plan": x_plan, "t_plan": traj.sample_times},
+    )
