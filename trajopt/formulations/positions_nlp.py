@@ -1,0 +1,342 @@
+"""The positions family as one nonlinear program over a horizon of N steps (CasADi + Ipopt).
+
+Notation: n vehicles in d = 2 or 3 dimensions, knots k = 0..N a time step dt apart,
+x_k^i (d,) metres; x_0 is the parameter ``p`` (the current state), x_1..x_N are decision
+variables. Vehicles are single integrators, as in the thesis: the step x_{k+1} - x_k is the
+control u_k dt (Algorithm 1), so the dynamics are the steps themselves. x*^i are the
+targets (``consensus_targets``: the goals, or where a goal-less protocol settles), s_i the
+step bound (r*/2 by default, section 3.4.4), L_i = max(|x_0^i - x*^i|, s_i) a length scale.
+
+The program::
+
+    minimise    w_len  sum_{k,i} (sqrt(|x_{k+1}^i - x_k^i|^2 + delta_i^2) - delta_i)  (path length)
+              + w_eff  sum_{k,i} |x_{k+1}^i - x_k^i|^2 / s_i                          (effort)
+              + w_time sum_{k>=1,i} |x_k^i - x*^i|^2 / L_i                            (time)
+              + V(x_N)                                                   (cost to go, below)
+    subject to  |x_{k+1}^i - x_k^i|^2 <= s_i^2 (1 - 1e-6)       k = 0..N-1   (step bound)
+                |x_k^i - x_k^j|^2 >= kappa_ij^2                 k = 1..N     (pairs)
+                |x_k^i - c_o|^2 >= kappa_io^2                   k = 1..N     (spheres)
+                |a|^2 <= 1,  a^T v - b <= 0  for every vertex v of a convex piece P,
+                a^T x_k^i - b >= rho_i,  a^T x_{k+1}^i - b >= rho_i  k = 0..N-1 (polygons,
+                                                                              boxes)
+                x_N = x*                                          (``terminal="equality"``)
+
+The separations are the exact nonconvex form of the thesis's conflict test
+D^ij = |x^i - x^j| <= r^i + r^j (section 3.4.3; r = r* + E the safety radius). They are
+imposed on the knots with an inflated radius that guards the straight segments between
+them: if both ends of a segment of length <= l lie outside the ball of radius
+kappa = sqrt(sigma^2 + (l/2)^2), every point of it lies outside the ball of radius sigma
+(the closest point y is perpendicular to the segment, so |y|^2 >= kappa^2 - (l/2)^2). For a
+pair, l = s_i + s_j bounds the relative step; for an obstacle, l = s_i. The wanted
+separation sigma is the sum of safety radii (plus the sphere's radius), and kappa is capped
+at the start and target distances so that the boundary knots are feasible; the guaranteed
+segment clearance sqrt(kappa^2 - l^2/4) is reported and is never below the physical radii
+unless the file's starts or goals already are. Polygons (split into convex pieces) and
+boxes get one separating hyperplane (a, b) per vehicle, piece and step: a segment and a
+convex set are at distance >= rho exactly when such a unit a exists (the two ends being
+on the far side implies the whole segment is), so that guard is exact, with
+rho_i = r*_i + E_i.
+
+V is a lower bound of the cost still to pay from x_N when moving straight at full speed
+(ignoring the others), zero at the target; it keeps a short horizon (receding mode, or
+``terminal="cost"``) from stopping short::
+
+    V(x) = (w_len + w_eff) sum_i (sqrt(|e_i|^2 + delta_i^2) - delta_i)
+         + w_time sum_i ((|e_i|^2 + delta_i^2)^(3/2) - delta_i^3) / (3 s_i L_i),  e = x - x*
+
+:func:`objective` evaluates the same cost on any sampled trajectory (NumPy), so every
+method's answer can be scored in it; it does not change when a trajectory that has arrived
+is padded with copies of its last sample.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..geometry import point_obstacle_distance
+from ..problem import BoxObstacle, Obstacle, PolygonObstacle, SphereObstacle
+
+#: Smoothing length delta of the path-length and time terms, as a fraction of the step
+#: bound (smaller values make Ipopt slow on teams that wait at their targets).
+DELTA_FRACTION = 0.1
+#: The step bound is imposed as |u|^2 / s^2 <= 1 - STEP_MARGIN, so that a point Ipopt
+#: accepts (constraint violation ~1e-9) still meets the metrics' relative tolerance 1e-6.
+STEP_MARGIN = 1e-6
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Objective weights: path length (1), effort (1), time (1/m); see the module docstring."""
+
+    length: float = 0.1
+    effort: float = 0.1
+    time: float = 1.0
+
+
+@dataclass(frozen=True)
+class Scales:
+    """Per-agent constants of the objective: step bounds s (n,), length scales L (n,),
+    smoothing lengths delta (n,), metres."""
+
+    s: np.ndarray
+    L: np.ndarray
+    delta: np.ndarray
+
+    @classmethod
+    def of(cls, starts: np.ndarray, targets: np.ndarray, step_limits: np.ndarray) -> Scales:
+        """Scales for a team starting at ``starts`` (n, d) bound for ``targets`` (n, d)."""
+        s = np.asarray(step_limits, float)
+        L = np.maximum(np.linalg.norm(starts - targets, axis=1), s)
+        return cls(s=s, L=L, delta=DELTA_FRACTION * s)
+
+
+def objective(x: np.ndarray, targets: np.ndarray, scales: Scales, weights: Weights
+              ) -> float:
+    """The NLP's cost of a sampled trajectory ``x`` (K, n, d), metres (NumPy twin of the
+    symbolic objective built by :class:`HorizonNLP`; both include the cost to go V)."""
+    s, L, dl = scales.s, scales.L, scales.delta
+    sq = np.sum(np.diff(x, axis=0) ** 2, axis=-1)  # (K-1, n)
+    length = np.sum(np.sqrt(sq + dl**2) - dl)
+    effort = np.sum(sq / s)
+    time = np.sum(np.sum((x[1:] - targets) ** 2, axis=-1) / L)
+    ef = np.sqrt(np.sum((x[-1] - targets) ** 2, axis=-1) + dl**2) - dl
+    v = np.sum((weights.length + weights.effort) * ef + weights.time * ef**3 / (3 * s * L))
+    return float(weights.length * length + weights.effort * effort + weights.time * time + v)
+
+
+# -- separations -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Separation:
+    """One knot separation: agent ``i`` from agent ``j`` (``center`` None) or from a
+    sphere's ``center``; ``kappa`` the knot radius and ``guaranteed`` the clearance it
+    guarantees on the segments (centre distance), metres."""
+
+    i: int
+    j: int | None
+    center: np.ndarray | None
+    kappa: float
+    guaranteed: float
+    physical: float
+
+
+@dataclass(frozen=True)
+class HyperplaneGuard:
+    """Agent ``i`` keeps ``rho`` metres from the convex piece with ``vertices`` (m, d)."""
+
+    i: int
+    vertices: np.ndarray
+    rho: float
+
+
+def convex_pieces(ob: Obstacle) -> list[np.ndarray]:
+    """Vertex arrays (m, d) of convex pieces whose union is the polygon or box ``ob``.
+
+    A convex polygon is one piece; a non-convex one is split into the triangles of its
+    constrained Delaunay triangulation; a box is the piece of its 2^d corners.
+    """
+    if isinstance(ob, BoxObstacle):
+        d = ob.lo.size
+        corners = np.array(np.meshgrid(*[[0, 1]] * d, indexing="ij")).reshape(d, -1).T
+        return [np.where(corners == 1, ob.hi, ob.lo)]
+    if isinstance(ob, PolygonObstacle):
+        import shapely
+
+        poly = shapely.Polygon(ob.vertices)
+        if poly.convex_hull.area - poly.area <= 1e-12 * max(poly.area, 1e-300):
+            return [np.asarray(ob.vertices, float)]
+        tris = shapely.constrained_delaunay_triangles(poly)
+        return [np.asarray(t.exterior.coords)[:-1] for t in tris.geoms]
+    raise TypeError(f"{ob!r} is not a polygon or a box")
+
+
+def _knot_radius(sigma: float, ell: float, caps: list[float]) -> tuple[float, float]:
+    """(kappa, guaranteed) for wanted segment separation ``sigma``, segment bound ``ell``
+    and boundary distances ``caps``; ``guaranteed`` is sqrt(kappa^2 - ell^2/4)."""
+    kappa = float(np.sqrt(sigma**2 + (ell / 2) ** 2))
+    kappa = min([kappa, *caps])
+    guaranteed = float(np.sqrt(max(kappa**2 - (ell / 2) ** 2, 0.0)))
+    return kappa, guaranteed
+
+
+def _caps(start: float, target: float, physical: float) -> list[float]:
+    """Boundary distances that cap a knot radius: the start's always, the target's when it
+    is reachable at all (not below the physical separation; see :func:`unreachable`)."""
+    return [float(start)] + ([float(target)] if target >= physical else [])
+
+
+def unreachable(targets: np.ndarray, radii: np.ndarray, obstacles: tuple[Obstacle, ...]
+                ) -> list[str]:
+    """Why no collision-free trajectory can end at ``targets`` (n, d): pairs of targets
+    closer than the radii sum, targets inside an obstacle (empty list when none)."""
+    out = []
+    n = targets.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            dist = float(np.linalg.norm(targets[i] - targets[j]))
+            if dist < radii[i] + radii[j]:
+                out.append(f"targets of agents {i} and {j} are {dist:.4g} m apart, less than "
+                           f"their radii sum {radii[i] + radii[j]:.4g} m")
+        for ob in obstacles:
+            if point_obstacle_distance(targets[i], ob) < radii[i]:
+                out.append(f"target of agent {i} lies inside obstacle '{ob.name}'")
+    return out
+
+
+def separations(starts: np.ndarray, targets: np.ndarray, radii: np.ndarray,
+                safety_radii: np.ndarray, step_limits: np.ndarray,
+                obstacles: tuple[Obstacle, ...]) -> tuple[list[Separation],
+                                                          list[HyperplaneGuard]]:
+    """The knot separations and hyperplane guards of the program (module docstring).
+
+    Parameters
+    ----------
+    starts, targets
+        Shape (n, d), metres: the boundary states that cap the knot radii.
+    radii, safety_radii, step_limits
+        Shape (n,), metres: r*, r* + E and s.
+    obstacles
+        The problem's static obstacles.
+    """
+    n = starts.shape[0]
+    seps: list[Separation] = []
+    for i in range(n):
+        for j in range(i + 1, n):
+            sigma = safety_radii[i] + safety_radii[j]
+            if sigma <= 0:
+                continue
+            caps = _caps(np.linalg.norm(starts[i] - starts[j]),
+                         np.linalg.norm(targets[i] - targets[j]), radii[i] + radii[j])
+            kappa, g = _knot_radius(sigma, step_limits[i] + step_limits[j], caps)
+            if kappa > 0:
+                seps.append(Separation(i, j, None, kappa, g, float(radii[i] + radii[j])))
+    guards: list[HyperplaneGuard] = []
+    for ob in obstacles:
+        for i in range(n):
+            if isinstance(ob, SphereObstacle):
+                sigma = ob.radius + safety_radii[i]
+                caps = _caps(np.linalg.norm(starts[i] - ob.center),
+                             np.linalg.norm(targets[i] - ob.center), ob.radius + radii[i])
+                kappa, g = _knot_radius(sigma, step_limits[i], caps)
+                seps.append(Separation(i, None, np.asarray(ob.center, float), kappa, g,
+                                       float(ob.radius + radii[i])))
+            else:
+                rho = min([float(safety_radii[i]), *_caps(
+                    point_obstacle_distance(starts[i], ob),
+                    point_obstacle_distance(targets[i], ob), radii[i])])
+                guards.extend(HyperplaneGuard(i, v, rho) for v in convex_pieces(ob))
+    return seps, guards
+
+
+# -- the program ---------------------------------------------------------------------------
+@dataclass
+class HorizonNLP:
+    """The program of the module docstring for N steps, as a CasADi ``nlpsol`` problem.
+
+    Build once, solve many times with different initial states ``p = x_0`` (the receding
+    horizon reuses one instance).
+
+    Attributes
+    ----------
+    nlp
+        ``{"x", "p", "f", "g"}`` SX expressions for :func:`trajopt.backends.ipopt.build`.
+    lbx, ubx, lbg, ubg
+        Bounds, shape (nx,) and (ng,).
+    n_knot_vars
+        Number of position variables N n d (the hyperplane variables follow them).
+    """
+
+    N: int
+    targets: np.ndarray
+    scales: Scales
+    weights: Weights
+    seps: list[Separation]
+    guards: list[HyperplaneGuard]
+    terminal: str = "equality"
+    nlp: dict[str, Any] = field(init=False)
+    lbx: np.ndarray = field(init=False)
+    ubx: np.ndarray = field(init=False)
+    lbg: np.ndarray = field(init=False)
+    ubg: np.ndarray = field(init=False)
+    n_knot_vars: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        import casadi as ca
+
+        N, (n, d) = self.N, self.targets.shape
+        w, sc, tg = self.weights, self.scales, self.targets
+        X = ca.SX.sym("x", n * d, N)
+        P = ca.SX.sym("x0", n * d)
+        Z = ca.horzcat(P, X)
+        H = ca.SX.sym("h", d + 1, N * len(self.guards))
+        rows = [slice(i * d, (i + 1) * d) for i in range(n)]
+        g, lo, hi = [], [], []
+
+        def add(expr: Any, lower: float, upper: float) -> None:
+            g.append(ca.vec(expr))
+            lo.append(np.full(expr.numel(), lower))
+            hi.append(np.full(expr.numel(), upper))
+
+        f = 0
+        for i in range(n):
+            zi = Z[rows[i], :]
+            sq = ca.sum1((zi[:, 1:] - zi[:, :-1]) ** 2)
+            add(sq / sc.s[i] ** 2, -np.inf, 1.0 - STEP_MARGIN)
+            dl = sc.delta[i]
+            f += w.length * ca.sum2(ca.sqrt(sq + dl**2) - dl) + w.effort * ca.sum2(sq) / sc.s[i]
+            f += w.time * ca.sum2(ca.sum1((zi[:, 1:] - tg[i]) ** 2)) / sc.L[i]
+            if self.terminal == "cost":
+                ef = ca.sqrt(ca.sumsqr(zi[:, N] - tg[i]) + dl**2) - dl
+                f += (w.length + w.effort) * ef + w.time * ef**3 / (3 * sc.s[i] * sc.L[i])
+        for s in self.seps:
+            other = Z[rows[s.j], 1:] if s.j is not None else s.center
+            add(ca.sum1((Z[rows[s.i], 1:] - other) ** 2) / s.kappa**2, 1.0, np.inf)
+        for q, gd in enumerate(self.guards):
+            h = H[:, q * N:(q + 1) * N]
+            a, b = h[:d, :], h[d, :]
+            zi = Z[rows[gd.i], :]
+            add(ca.sum1(a**2), -np.inf, 1.0)
+            add(ca.mtimes(ca.DM(gd.vertices), a) - ca.repmat(b, gd.vertices.shape[0], 1),
+                -np.inf, 0.0)
+            add(ca.sum1(a * zi[:, :-1]) - b, gd.rho, np.inf)
+            add(ca.sum1(a * zi[:, 1:]) - b, gd.rho, np.inf)
+        self.n_knot_vars = n * d * N
+        self.nlp = {"x": ca.vertcat(ca.vec(X), ca.vec(H)), "p": P, "f": f,
+                    "g": ca.vertcat(*g)}
+        nx = self.nlp["x"].numel()
+        self.lbx, self.ubx = np.full(nx, -np.inf), np.full(nx, np.inf)
+        if self.terminal == "equality":
+            last = slice(n * d * (N - 1), n * d * N)
+            self.lbx[last] = self.ubx[last] = tg.ravel()
+        self.lbg, self.ubg = np.concatenate(lo), np.concatenate(hi)
+
+    def pack(self, knots: np.ndarray) -> np.ndarray:
+        """An initial point from a guess of the knots (N+1, n, d) (row 0 is x_0): the
+        positions and, for each guard, the unit normal from the piece's centroid to the
+        segment's midpoint with the tightest offset b."""
+        N = self.N
+        xs = knots[1:].reshape(N, -1).T.ravel(order="F")
+        hs = []
+        for gd in self.guards:
+            mid = 0.5 * (knots[:-1, gd.i] + knots[1:, gd.i])  # (N, d)
+            a = mid - gd.vertices.mean(axis=0)
+            a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
+            b = (a @ gd.vertices.T).max(axis=1)
+            hs.append(np.hstack([a, b[:, None]]).ravel())
+        return np.concatenate([xs, *hs]) if hs else xs
+
+    def decode(self, sol: np.ndarray, x0: np.ndarray) -> np.ndarray:
+        """The knots (N+1, n, d) of a solution vector, with ``x0`` (n, d) as row 0."""
+        n, d = self.targets.shape
+        X = np.asarray(sol[:self.n_knot_vars]).reshape(self.N, n * d)
+        return np.concatenate([x0[None], X.reshape(self.N, n, d)], axis=0)
+
+    def jacobian_sparsity(self) -> tuple[int, int, int]:
+        """(rows, columns, structural non-zeros) of the constraint Jacobian dg/dx, as
+        CasADi sees it."""
+        import casadi as ca
+
+        sp = ca.jacobian_sparsity(self.nlp["g"], self.nlp["x"])
+        return sp.size1(), sp.size2(), sp.nnz()

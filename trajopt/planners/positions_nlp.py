@@ -1,0 +1,302 @@
+"""Method ``nlp`` of the positions family: one nonlinear program over a horizon, by Ipopt.
+
+The program (exact nonconvex separations, step bounds, segment guards, path-length /
+effort / time objective) is :mod:`trajopt.formulations.positions_nlp`. Two modes:
+
+- **full horizon**: one NLP over N steps with the goals as equality constraints
+  (``terminal = "equality"``) or as the cost to go (``"cost"``); N is chosen from the
+  straight-line distances and the step bounds unless ``horizon`` is set;
+- **receding horizon** (``receding = "on"``, or ``"auto"`` for large teams / long
+  horizons): one NLP over ``window`` steps with the cost to go at its end, built once and
+  re-solved from the state reached after each ``commit`` executed steps.
+
+The initial point comes from the ``relax`` method's trajectory (``warm_start =
+"relax"``, falling back to ``consensus`` while that method is not installed), from the
+``consensus`` method's, or from straight lines at 95 % of the step bound. Ipopt's
+infeasible / failed statuses are the run's outcome (``infeasible`` / ``error``), never a
+success.
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+from typing import Any
+
+import numpy as np
+
+from .. import consensus as cs
+from ..backends import SolveStatus
+from ..backends import ipopt as ipopt_backend
+from ..errors import ProblemError
+from ..families.positions import PositionsProblem
+from ..formulations.positions_nlp import (
+    HorizonNLP,
+    Scales,
+    Weights,
+    objective,
+    separations,
+    unreachable,
+)
+from ..progress import Progress
+from ..result import Outcome, Result
+from . import methods, register
+from .positions_consensus import consensus_targets
+
+#: Automatic horizon: N = ceil(HORIZON_SLACK * straight-line steps) + HORIZON_EXTRA.
+HORIZON_SLACK = 1.25
+HORIZON_EXTRA = 10
+#: ``receding = "auto"`` switches to the receding horizon above this many knot
+#: separations (pairs and spheres times knots) in the full program.
+RECEDING_ABOVE = 6000
+#: Straight-line guesses move at this fraction of the step bound.
+GUESS_SPEED = 0.95
+#: Symmetry-breaking sideways bump of straight-line guesses, fraction of the step bound.
+GUESS_BUMP = 0.05
+#: The returned trajectory ends once every agent stays within this fraction of the goal
+#: tolerance of its target (the knots after it are only the final approach).
+ARRIVAL_FRACTION = 0.5
+#: A receding-horizon run stalls after this many windows without progress.
+STALL_WINDOWS = 5
+
+DEFAULTS: dict[str, Any] = {
+    "horizon": 0,              # N steps of the full program (0: from distances and bounds)
+    "receding": "auto",        # "auto" | "on" | "off"
+    "window": 40,              # receding: steps per program
+    "commit": 10,              # receding: steps executed per program
+    "terminal": "equality",    # full horizon: "equality" (x_N = x*) or "cost" (V(x_N))
+    "w_length": Weights.length,
+    "w_effort": Weights.effort,
+    "w_time": Weights.time,
+    "warm_start": "relax",     # "relax" | "consensus" | "straight"
+    "max_iter": 1000,          # Ipopt iterations per program
+    "tol": 1e-8,               # Ipopt tolerance
+    "max_wall_s": 0.0,         # Ipopt wall-time limit per program (0: none)
+}
+CHOICES = {"receding": ("auto", "on", "off"), "terminal": ("equality", "cost"),
+           "warm_start": ("relax", "consensus", "straight")}
+
+#: Warm-start results already computed for a problem (``compare`` solves relax anyway).
+_WARM: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _check(p: PositionsProblem, o: dict[str, Any]) -> None:
+    for k, allowed in CHOICES.items():
+        if o[k] not in allowed:
+            raise ProblemError(f"'{o[k]}' is not one of {', '.join(allowed)}",
+                               file=p.source, field=f"method.nlp.{k}",
+                               fix=f"{k} = \"{allowed[0]}\"")
+    for k in ("horizon", "window", "commit", "max_iter"):
+        if o[k] < (0 if k == "horizon" else 1):
+            raise ProblemError(f"must be {'>= 0' if k == 'horizon' else '>= 1'}",
+                               file=p.source, field=f"method.nlp.{k}")
+    if o["commit"] > o["window"]:
+        raise ProblemError("commit exceeds window", file=p.source, field="method.nlp.commit",
+                           fix=f"commit <= window ({o['window']})")
+    if min(o["w_length"], o["w_effort"], o["w_time"]) < 0 or o["w_time"] == 0 and (
+            o["terminal"] == "cost" or o["receding"] == "on"):
+        raise ProblemError("weights must be >= 0, and w_time > 0 when the goals are a cost "
+                           "(nothing else makes the team move)", file=p.source,
+                           field="method.nlp.w_time", fix="w_time = 0.05")
+
+
+def weights_of(options: dict[str, Any]) -> Weights:
+    """The objective weights in ``options``."""
+    return Weights(length=options["w_length"], effort=options["w_effort"],
+                   time=options["w_time"])
+
+
+def score(result: Result, options: dict[str, Any]) -> float:
+    """Any positions result's trajectory scored in this method's objective (for compare)."""
+    p = result.problem
+    tg = consensus_targets(p)
+    return objective(np.asarray(result.x), tg, Scales.of(p.starts, tg, p.step_limits),
+                     weights_of(options))
+
+
+def auto_horizon(p: PositionsProblem, targets: np.ndarray) -> int:
+    """N from the longest straight-line distance in steps, with slack for detours."""
+    steps = np.linalg.norm(p.starts - targets, axis=1) / p.step_limits
+    return int(np.ceil(HORIZON_SLACK * steps.max())) + HORIZON_EXTRA
+
+
+def straight_guess(x0: np.ndarray, targets: np.ndarray, limits: np.ndarray, N: int
+                   ) -> np.ndarray:
+    """Straight lines at GUESS_SPEED of the step bound, waiting at the target; a small
+    sideways bump (deterministic) keeps head-on guesses off the degenerate centre line.
+    Shape (N+1, n, d)."""
+    n, d = x0.shape
+    out = [x0]
+    for _ in range(N):
+        out.append(out[-1] + cs.saturate(targets - out[-1], GUESS_SPEED * limits))
+    out = np.array(out)
+    side = np.random.default_rng(0).standard_normal((n, d))
+    k = np.arange(N + 1)[:, None, None]
+    bump = np.sin(np.pi * k / max(N, 1)) * GUESS_BUMP * limits[None, :, None]
+    return out + bump * side[None] / np.linalg.norm(side, axis=1)[None, :, None]
+
+
+def fit_guess(traj: np.ndarray, N: int) -> np.ndarray:
+    """A trajectory (K, n, d) as N+1 knots: padded with its last sample, or resampled in
+    time when it is longer."""
+    K = traj.shape[0]
+    if K - 1 <= N:
+        return np.concatenate([traj, np.repeat(traj[-1:], N + 1 - K, axis=0)])
+    s = np.linspace(0, K - 1, N + 1)
+    k = np.minimum(np.floor(s).astype(int), K - 2)
+    w = (s - k)[:, None, None]
+    return (1 - w) * traj[k] + w * traj[k + 1]
+
+
+def warm_trajectory(p: PositionsProblem, kind: str) -> tuple[np.ndarray | None, str, float,
+                                                              bool]:
+    """(trajectory (K, n, d) or None, what it came from, its wall time s, converged)."""
+    from ..api import solve
+
+    names = [m.name for m in methods("positions")]
+    if kind == "relax" and "relax" not in names:
+        kind = "consensus"
+    if kind == "straight":
+        return None, "straight", 0.0, False
+    cache = _WARM.setdefault(p, {})
+    if kind not in cache:
+        cache[kind] = solve(p, kind)
+    r = cache[kind]
+    if r.x is None or r.x.shape[0] < 2:
+        return None, f"straight ({kind} gave no trajectory)", r.solve_wall_s, False
+    return np.asarray(r.x), kind, r.solve_wall_s, r.summary.get("status") == "reached"
+
+
+def _ipopt_options(o: dict[str, Any]) -> dict[str, Any]:
+    opts: dict[str, Any] = {"ipopt.max_iter": o["max_iter"], "ipopt.tol": o["tol"],
+                            "ipopt.constr_viol_tol": 1e-9,
+                            "ipopt.acceptable_constr_viol_tol": 1e-9}
+    if o["max_wall_s"] > 0:
+        opts["ipopt.max_wall_time"] = o["max_wall_s"]
+    return opts
+
+
+def _outcome(status: SolveStatus) -> Outcome:
+    if status.ok:
+        return Outcome.CONVERGED
+    return Outcome.INFEASIBLE if status == SolveStatus.INFEASIBLE else Outcome.ERROR
+
+
+def arrival_trim(knots: np.ndarray, targets: np.ndarray, tol: float) -> np.ndarray:
+    """The knots (K, n, d) up to arrival: the first knot from which every agent stays
+    within ``tol`` of its target (all of them when the team never arrives)."""
+    err = np.linalg.norm(knots - targets, axis=-1).max(axis=1)  # (K,)
+    away = np.nonzero(err > tol)[0]
+    if away.size and away[-1] == knots.shape[0] - 1:
+        return knots
+    return knots[:(int(away[-1]) + 1 if away.size else 0) + 1]
+
+
+def _full(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np.ndarray,
+          stats: dict[str, Any]) -> tuple[np.ndarray, Outcome, str]:
+    solver = ipopt_backend.build(nlp.nlp, _ipopt_options(o))
+    sol = ipopt_backend.solve(solver, x0=nlp.pack(guess), lbx=nlp.lbx, ubx=nlp.ubx,
+                              lbg=nlp.lbg, ubg=nlp.ubg, p=p.starts.ravel())
+    stats.update(iterations=sol.iterations, ipopt_status=sol.raw_status,
+                 ipopt_s=sol.solve_time_s, nlp_objective=sol.objective, windows=1)
+    return nlp.decode(sol.x, p.starts), _outcome(sol.status), sol.raw_status
+
+
+def _receding(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np.ndarray,
+              targets: np.ndarray, stats: dict[str, Any], progress: Progress
+              ) -> tuple[np.ndarray, Outcome, str]:
+    W, C = nlp.N, o["commit"]
+    solver = ipopt_backend.build(nlp.nlp, _ipopt_options(o))
+    x, done, best, idle = p.starts, [p.starts], np.inf, 0
+    outcome, message, iters, ipopt_s = Outcome.STALLED, "", 0, 0.0
+    max_windows = int(np.ceil(p.max_steps / C))
+    progress.start(max_windows, f"{p.name} nlp (receding)")
+    for w in range(max_windows):
+        sol = ipopt_backend.solve(solver, x0=nlp.pack(guess), lbx=nlp.lbx, ubx=nlp.ubx,
+                                  lbg=nlp.lbg, ubg=nlp.ubg, p=x.ravel())
+        iters += sol.iterations
+        ipopt_s += sol.solve_time_s
+        stats["windows"] = w + 1
+        progress.update()
+        if not sol.status.ok:
+            outcome, message = _outcome(sol.status), f"window {w + 1}: {sol.raw_status}"
+            break
+        plan = nlp.decode(sol.x, x)
+        if np.linalg.norm(plan[-1] - targets, axis=1).max() <= p.goal_tolerance:
+            done.extend(plan[1:])
+            outcome = Outcome.CONVERGED
+            break
+        done.extend(plan[1:C + 1])
+        x = plan[C]
+        if len(done) - 1 >= p.max_steps:
+            message = f"not at the targets after {len(done) - 1} steps"
+            break
+        err = float(np.linalg.norm(x - targets, axis=1).sum())
+        idle = idle + 1 if err > best - p.goal_tolerance else 0
+        best = min(best, err)
+        if idle >= STALL_WINDOWS:
+            message = f"no progress in {STALL_WINDOWS} windows (a deadlock of the horizon)"
+            break
+        tail = [plan[-1]]
+        for _ in range(C):
+            tail.append(tail[-1] + cs.saturate(targets - tail[-1], GUESS_SPEED * p.step_limits))
+        guess = np.concatenate([plan[C:], np.array(tail[1:])])
+    stats.update(iterations=iters, ipopt_s=ipopt_s, ipopt_status=sol.raw_status)
+    return np.array(done), outcome, message
+
+
+@register("positions", "nlp", defaults=DEFAULTS, priority=20,
+          description="one NLP over a horizon (exact separations), Ipopt; receding for big "
+          "teams")
+def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
+    """Direct NLP over a horizon, solved by Ipopt (full or receding horizon)."""
+    t0 = time.perf_counter()
+    o = options
+    _check(p, o)
+    targets = consensus_targets(p)
+    radii, safety, limits = p.radii, p.safety_radii, p.step_limits
+    base = dict(problem=p, method="nlp", targets=targets, radii=radii, safety_radii=safety)
+    stats: dict[str, Any] = {"solver": "ipopt"}
+    why = unreachable(targets, radii, p.obstacles)
+    if why and (o["terminal"] == "equality" or o["receding"] == "on"):
+        return Result(**base, outcome=Outcome.INFEASIBLE, t=np.zeros(1), x=p.starts[None],
+                      solve_wall_s=time.perf_counter() - t0, stats={**stats, "steps": 0},
+                      message="no collision-free trajectory ends at the targets: "
+                      + "; ".join(why))
+    warm, source, warm_s, warm_ok = warm_trajectory(p, o["warm_start"])
+    N = o["horizon"] or auto_horizon(p, targets)
+    if not o["horizon"] and warm is not None and warm_ok:
+        N = max(N, warm.shape[0] - 1)
+    seps, guards = separations(p.starts, targets, radii, safety, limits, p.obstacles)
+    receding = o["receding"] == "on" or (o["receding"] == "auto" and (
+        N * len(seps) > RECEDING_ABOVE))
+    H = min(o["window"], N) if receding and o["receding"] == "auto" else (
+        o["window"] if receding else N)
+    if warm is None:
+        guess = straight_guess(p.starts, targets, limits, H)
+    else:  # receding: the warm trajectory's first H steps; full: all of it in N steps
+        guess = fit_guess(warm[:H + 1] if receding else warm, H)
+    if not receding and o["terminal"] == "equality":
+        guess[-1] = targets
+    tb = time.perf_counter()
+    nlp = HorizonNLP(N=H, targets=targets, scales=Scales.of(p.starts, targets, limits),
+                     weights=weights_of(o), seps=seps, guards=guards,
+                     terminal="cost" if receding else o["terminal"])
+    rows, cols, nnz = nlp.jacobian_sparsity()
+    stats.update(mode="receding" if receding else "full", horizon=H, warm_start=source,
+                 warm_start_s=warm_s, build_s=time.perf_counter() - tb, n_variables=cols,
+                 n_constraints=rows, jacobian_nnz=nnz,
+                 guaranteed_margin=min([s.guaranteed - s.physical for s in seps], default=None))
+    if receding:
+        knots, outcome, msg = _receding(p, o, nlp, guess, targets, stats, progress)
+    else:
+        progress.start(1, f"{p.name} nlp")
+        knots, outcome, msg = _full(p, o, nlp, guess, stats)
+        progress.update()
+    if outcome == Outcome.CONVERGED:
+        knots = arrival_trim(knots, targets, ARRIVAL_FRACTION * p.goal_tolerance)
+        msg = ""
+    stats["steps"] = knots.shape[0] - 1
+    stats["objective"] = objective(knots, targets, nlp.scales, nlp.weights)
+    return Result(**base, outcome=outcome, t=np.arange(knots.shape[0]) * p.dt, x=knots,
+                  solve_wall_s=time.perf_counter() - t0 + warm_s, stats=stats, message=msg)
