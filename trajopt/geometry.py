@@ -102,3 +102,31 @@ def path_length(x: np.ndarray) -> np.ndarray:
     if x.shape[0] < 2:
         return np.zeros(x.shape[1])
     return np.linalg.norm(np.diff(x, axis=0), axis=-1).sum(axis=0)
+
+
+def nearest_point(p: np.ndarray, ob: Obstacle) -> tuple[np.ndarray, float]:
+    """Nearest point of a convex obstacle region to ``p`` and its distance, metres.
+
+    Spheres and boxes are convex; a polygon is replaced by its convex hull (which holds
+    it, so avoiding the hull avoids the polygon). For a convex region the half-space
+    beyond the nearest point holds the whole obstacle, so moving with
+    ``v . (q - p) <= 0`` cannot bring ``p`` closer (the Q-CAC obstacle vector).
+    """
+    p = np.asarray(p, float)
+    if isinstance(ob, SphereObstacle):
+        r = p - ob.center
+        n = float(np.linalg.norm(r))
+        q = ob.center + (r / n if n > 0 else np.eye(len(p))[0]) * ob.radius
+        return q, max(0.0, n - ob.radius)
+    if isinstance(ob, BoxObstacle):
+        q = np.clip(p, ob.lo, ob.hi)
+        return q, float(np.linalg.norm(p - q))
+    if isinstance(ob, PolygonObstacle):
+        import shapely
+        from shapely.ops import nearest_points
+
+        hull = shapely.Polygon(ob.vertices).convex_hull
+        pt = shapely.Point(p)
+        q = np.array(nearest_points(hull.exterior, pt)[0].coords[0])
+        return q, float(hull.distance(pt))
+    raise TypeError(f"unknown obstacle {ob!r}")

@@ -1,0 +1,132 @@
+"""The per-vehicle, per-step Q-CAC avoidance program of the ``relax`` positions method.
+
+Given a vehicle's desired unit motion vector ``v_des`` (the consensus direction) and the
+unit vectors ``w_k`` it must keep at least ``phi_k`` from, find the unit direction ``v``
+nearest to ``v_des``. The convex program posed at a unit anchor ``a`` is (thesis 3.4.2 with
+the norm-preserving step of SPEC item 4)::
+
+    minimise    1/2 |v - v_des|^2
+    subject to  a^T v = 1                                  (tangent plane, v^T vdot = 0)
+                [2 (mu + cos phi_k), [v; w_k]^T;
+                 [v; w_k],           M          ] >= 0     (3.4.9)-(3.4.11), each k
+
+with the LMI posed either as the equivalent second-order cone
+``|R [v; w_k]| <= sqrt(2 (mu + cos phi_k))`` (``form = "soc"``, what SuperSCS takes through
+casadi.conic) or as a PSD cone (``form = "lmi"``, Clarabel/SCS). ``decode`` returns
+``v / |v|``, which meets every (3.4.4) exactly (see :mod:`trajopt.qcac`).
+
+:func:`choose_direction` tries the closed forms first (fast path): with one cone, the
+smallest rotation; with several, the best single-cone answer that happens to satisfy all
+(then it is optimal: it solves a relaxation); in 2D, the arc intersection. Otherwise the
+conic program is solved at anchors taken from the single-cone answers and the escape
+direction ``-sum w_k``; None means no admissible direction (the vehicle holds still).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import qcac
+from ..backends import ConicProgram, solve_conic, svec, svec_operator
+
+#: Accepted violation of cos-constraints after decoding a conic solution.
+DECODE_TOL = 1e-6
+
+
+def tangent_program(v_des: np.ndarray, anchor: np.ndarray, ws: np.ndarray,
+                    phis: np.ndarray, mu: float = qcac.DEFAULT_MU, form: str = "soc"
+                    ) -> ConicProgram:
+    """The conic program of the module docstring in standard form (variables ``v`` (d,)).
+
+    Parameters
+    ----------
+    v_des, anchor
+        Unit vectors, shape (d,).
+    ws, phis
+        Shape (m, d) unit vectors and (m,) angles, radians.
+    form
+        ``"soc"`` or ``"lmi"``.
+    """
+    d = len(v_des)
+    A_rows = [np.asarray(anchor, float)[None, :]]
+    b_rows = [np.ones(1)]
+    cones: list[tuple[str, int]] = [("zero", 1)]
+    for w, phi in zip(ws, phis, strict=True):
+        if form == "soc":
+            A, b = qcac.soc_rows(w, phi, mu)
+            cones.append(("soc", 2 * d + 1))
+        elif form == "lmi":
+            F0, Fs = qcac.lmi_terms(w, phi, mu)
+            A = -svec_operator([(F, k) for k, F in enumerate(Fs)], d, 2 * d + 1)
+            b = svec(F0)
+            cones.append(("psd", 2 * d + 1))
+        else:
+            raise ValueError(f"unknown form '{form}' (soc or lmi)")
+        A_rows.append(A)
+        b_rows.append(b)
+    return ConicProgram(P=np.eye(d), q=-np.asarray(v_des, float), A=np.vstack(A_rows),
+                        b=np.concatenate(b_rows), cones=cones)
+
+
+def decode(x: np.ndarray | None) -> np.ndarray | None:
+    """The unit direction ``v / |v|`` from a solution (None passes through)."""
+    if x is None:
+        return None
+    n = float(np.linalg.norm(x))
+    return None if n < 1e-12 else np.asarray(x, float) / n
+
+
+@dataclass
+class Choice:
+    """A chosen direction (None: blocked) and how it was found (``free``,
+    ``closed_form``, ``closed_form_2d``, ``conic``, ``blocked``), with the number of
+    conic solves spent."""
+
+    v: np.ndarray | None
+    how: str
+    conic_solves: int = 0
+
+
+def choose_direction(v_des: np.ndarray, ws: list[np.ndarray] | np.ndarray,
+                     phis: list[float] | np.ndarray, *, fast_path: bool = True,
+                     solver: str = "superscs", mu: float = qcac.DEFAULT_MU,
+                     form: str = "soc", sense: int = 0,
+                     solver_options: dict | None = None) -> Choice:
+    """The admissible unit direction nearest to ``v_des`` (see the module docstring).
+
+    ``sense`` (+1 / -1) asks the 2D closed form for the first admissible direction turning
+    counter-clockwise / clockwise (the counter-clockwise rule); 0 for the nearest.
+    """
+    v_des = np.asarray(v_des, float)
+    ws = np.asarray(ws, float).reshape(-1, len(v_des))
+    phis = np.asarray(phis, float).reshape(-1)
+    if qcac.feasible(v_des, ws, phis):
+        return Choice(v_des, "free")
+    singles = [qcac.smallest_rotation(v_des, w, p, fallback=qcac.perpendicular(w))
+               for w, p in zip(ws, phis, strict=True)]
+    order = np.argsort([-float(v_des @ s) for s in singles])
+    if fast_path:
+        if len(ws) == 1 and sense == 0:
+            return Choice(singles[0], "closed_form")
+        if sense == 0:
+            for k in order:
+                if qcac.feasible(singles[k], ws, phis):
+                    return Choice(singles[k], "closed_form")
+        if len(v_des) == 2:
+            v = qcac.best_direction_2d(v_des, ws, phis, sense=sense)
+            return Choice(v, "closed_form_2d" if v is not None else "blocked")
+    anchors = [singles[k] for k in order]
+    escape = decode(-ws.sum(axis=0))
+    if escape is not None:
+        anchors.append(escape)
+    solves = 0
+    for a in anchors:
+        prog = tangent_program(v_des, a, ws, phis, mu, form)
+        sol = solve_conic(prog, solver, solver_options)
+        solves += 1
+        v = decode(sol.x) if sol.status.ok else None
+        if v is not None and qcac.feasible(v, ws, phis, DECODE_TOL):
+            return Choice(v, "conic", solves)
+    return Choice(None, "blocked", solves)

@@ -1,0 +1,298 @@
+"""Method ``relax`` of the positions family: consensus with Q-CAC avoidance (Algorithm 1).
+
+Every step (thesis Algorithm 1 and section 3.4.5):
+
+1. the protocol of the file (3.2.2, 3.2.3, 3.4.1, 3.4.2 or the log-scaled 3.4.12/3.4.13)
+   gives each vehicle a desired step, bounded so that ``0 < |u| <= r*/2`` (Steps 8-9);
+2. conflicts are detected where ``D^ij <= r_i + r_j + margin`` now or in the look-ahead
+   (the protocol propagated ``look_ahead`` steps without avoidance, x_c of Algorithm 1)
+   and classified (simple / head-on / cross-path, :mod:`trajopt.conflicts`); static
+   obstacles within a vehicle's safety radius give a cone on the vector to their nearest
+   point;
+3. each vehicle whose desired direction violates a cone gets the nearest admissible unit
+   direction (:func:`trajopt.formulations.qcac_step.choose_direction`: closed forms, else the
+   SOC/LMI program through the conic backend) and keeps its step length (Step 7);
+4. the team moves (Step 10).
+
+The cones act on the current obstacle vectors, which is what makes the step safe: with
+``phi >= pi/2`` both vehicles of a detected pair move without approaching each other, so
+their distance cannot shrink on the continuous segment; an undetected pair closes by at
+most ``s_i + s_j <= E_i + E_j`` (when E >= r*/2, the thesis's condition). A vehicle with no
+admissible direction holds still for the step (counted as ``blocked``).
+
+Modes: ``centralized`` computes all vehicles from one stored state and moves them together;
+``decentralized`` lets each vehicle in turn sense the others within ``sensing_range`` (their
+current positions and last motion), decide, and move at once.
+
+Protocol scaling: the log-scaled protocols already carry dt in their gain, so their ``u``
+is the step itself (Step 10: x(t + dt) = x(t) + u(t)); the plain protocols are velocities
+and the step is ``dt u``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from .. import conflicts as cf
+from .. import consensus as cs
+from ..errors import ProblemError
+from ..families.positions import PositionsProblem
+from ..formulations.qcac_step import choose_direction
+from ..geometry import nearest_point
+from ..progress import Progress
+from ..result import Outcome, Result
+from . import register
+from .positions_consensus import TEAM_SATURATED, consensus_targets, consensus_velocity
+
+DEFAULTS: dict[str, Any] = {
+    "solver": "superscs",
+    "form": "soc",
+    "mode": "centralized",
+    "sensing_range": 0.0,
+    "look_ahead": 2,
+    "phi_deg": 90.0,
+    "mu": 1.5,
+    "margin": 0.0,
+    "psi_deg": 15.0,
+    "head_on_deg": 10.0,
+    "fast_path": True,
+    "swap": True,
+    "stall_steps": 200,
+    "trap_deg": 90.0,
+}
+#: A step shorter than this fraction of the step bound counts as "no motion".
+_STILL = 1e-9
+
+
+def _check_options(o: dict[str, Any]) -> None:
+    def bad(key: str, msg: str, fix: str) -> ProblemError:
+        return ProblemError(msg, field=f"method.relax.{key}", fix=fix)
+
+    if o["mode"] not in ("centralized", "decentralized"):
+        raise bad("mode", f"'{o['mode']}' is not a mode", "centralized or decentralized")
+    if o["form"] not in ("soc", "lmi"):
+        raise bad("form", f"'{o['form']}' is not a form", "soc or lmi")
+    if not 90.0 <= o["phi_deg"] < 180.0:
+        raise bad("phi_deg", f"is {o['phi_deg']:g}; the no-approach guarantee needs "
+                  "phi >= 90 deg (thesis: phi >= pi/2)", "use 90 <= phi_deg < 180")
+    if not o["mu"] > 1.0:
+        raise bad("mu", f"is {o['mu']:g}; mu I + G is positive definite only for mu > 1",
+                  "use mu > 1, e.g. 1.5")
+    if o["look_ahead"] < 0:
+        raise bad("look_ahead", "must be >= 0", "e.g. look_ahead = 2")
+    if o["margin"] < 0 or o["sensing_range"] < 0:
+        raise bad("margin", "margin and sensing_range must be >= 0", "use >= 0")
+
+
+def _check_goals(p: PositionsProblem, target: np.ndarray, margin: float) -> None:
+    """Goals closer than the detection distance can never both be reached."""
+    r = p.safety_radii
+    for i in range(p.n):
+        for j in range(i + 1, p.n):
+            thr = r[i] + r[j] + margin
+            d = float(np.linalg.norm(target[i] - target[j]))
+            if thr > 0 and d <= thr:
+                raise ProblemError(
+                    f"targets of '{p.agents[i].name}' and '{p.agents[j].name}' are {d:.4g} m "
+                    f"apart, within the avoidance distance r_i + r_j = {thr:.4g} m, so Q-CAC "
+                    "would keep them from ever both arriving", file=p.source,
+                    field=f"agents[{j}].goal",
+                    fix="move the goals further apart, or reduce safety (E)")
+
+
+def _desired_steps(p: PositionsProblem, velocity: cs.Velocity, x: np.ndarray, k: int
+                   ) -> np.ndarray:
+    """Bounded desired steps (n, d), metres (Steps 8-9)."""
+    u = velocity(x, k)
+    step = u if p.log_scaled else p.dt * u
+    if p.protocol in TEAM_SATURATED:
+        return cs.saturate_team(step, p.step_limits)
+    return cs.saturate(step, p.step_limits)
+
+
+def _unit_or_none(s: np.ndarray, limit: float) -> np.ndarray | None:
+    n = float(np.linalg.norm(s))
+    return None if n <= _STILL * max(limit, 1e-300) else s / n
+
+
+class _Planner:
+    """State shared by the steps of one run."""
+
+    def __init__(self, p: PositionsProblem, o: dict[str, Any]) -> None:
+        self.p, self.o = p, o
+        self.phi = np.deg2rad(o["phi_deg"])
+        self.velocity = consensus_velocity(p)
+        self.r = p.safety_radii
+        self.limits = p.step_limits
+        self.sense = np.zeros(p.n, int)
+        self.stats: dict[str, Any] = {
+            "avoidance_attempts": 0, "conic_solves": 0, "closed_form": 0, "blocked": 0,
+            "simple": 0, "head_on": 0, "cross_path": 0, "obstacle_cones": 0,
+            "boundary_following": 0}
+
+    # -- detection ----------------------------------------------------------------------
+    def predicted(self, x: np.ndarray, k: int) -> list[np.ndarray]:
+        """x_c: the protocol propagated ``look_ahead`` steps without avoidance."""
+        out, xc = [], x
+        for m in range(self.o["look_ahead"]):
+            xc = xc + _desired_steps(self.p, self.velocity, xc, k + m)
+            out.append(xc)
+        return out
+
+    def pairs(self, x: np.ndarray, future: list[np.ndarray], r: np.ndarray | None = None
+              ) -> list[tuple[int, int]]:
+        """Pairs within r_i + r_j + margin now or in ``future``; point vehicles (zero
+        radii and margin) have no extent and never conflict."""
+        r = self.r if r is None else r
+        found: set[tuple[int, int]] = set()
+        for xc in [x, *future]:
+            found |= {(i, j) for i, j, _ in cf.detect(xc, r, self.o["margin"])
+                      if r[i] + r[j] + self.o["margin"] > 0}
+        return sorted(found)
+
+    def obstacle_cones(self, av: cf.Avoidance, xi: np.ndarray, i: int, reach: float) -> None:
+        for ob in self.p.obstacles:
+            q, dist = nearest_point(xi, ob)
+            if dist <= self.r[i] + self.o["margin"] + reach and dist > 0:
+                av.add((q - xi) / dist, self.phi, "obstacle")
+                self.stats["obstacle_cones"] += 1
+
+    # -- decision -----------------------------------------------------------------------
+    def choose(self, av: cf.Avoidance, sense: int):
+        return choose_direction(av.v, av.ws, av.phis, fast_path=self.o["fast_path"],
+                                solver=self.o["solver"], mu=self.o["mu"],
+                                form=self.o["form"], sense=sense)
+
+    def direct(self, av: cf.Avoidance, step: np.ndarray, i: int) -> np.ndarray:
+        """The step of vehicle ``i`` after avoidance (same length, admissible direction).
+
+        In 2D, a vehicle whose nearest admissible direction turns more than ``trap_deg``
+        from its desired one is trapped in a concave pocket of safety regions; it then
+        applies the counter-clockwise rule -- the first admissible direction turning
+        counter-clockwise -- until it is out of every conflict (boundary following).
+        """
+        length = float(np.linalg.norm(step))
+        if av.v is None or not av.ws:
+            self.sense[i] = 0
+            return step
+        planar = self.p.dim == 2
+        choice = self.choose(av, int(self.sense[i]) if planar else 0)
+        if choice.how == "free":
+            return length * choice.v
+        if planar and self.sense[i] == 0 and choice.v is not None and float(
+                choice.v @ av.v) < np.cos(np.deg2rad(self.o["trap_deg"])):
+            self.sense[i] = 1
+            self.stats["boundary_following"] += 1
+            choice = self.choose(av, 1)
+        self.stats["avoidance_attempts"] += 1
+        self.stats["conic_solves"] += choice.conic_solves
+        if choice.how.startswith("closed_form"):
+            self.stats["closed_form"] += 1
+        if choice.v is None:
+            self.stats["blocked"] += 1
+            return np.zeros_like(step)
+        return length * choice.v
+
+    def resolve(self, x: np.ndarray, v: list, pairs: list[tuple[int, int]]
+                ) -> list[cf.Avoidance]:
+        psi = np.deg2rad(self.o["psi_deg"])
+        head = np.deg2rad(self.o["head_on_deg"])
+        avs, counts = cf.resolve(x, v, pairs, self.phi, psi=psi, head_on_angle=head,
+                                 swap=self.o["swap"])
+        for kk, c in counts.items():
+            self.stats[kk] += c
+        return avs
+
+    def centralized(self, x: np.ndarray, k: int) -> np.ndarray:
+        steps = _desired_steps(self.p, self.velocity, x, k)
+        pairs = self.pairs(x, self.predicted(x, k))
+        v = [_unit_or_none(steps[i], self.limits[i]) for i in range(self.p.n)]
+        avs = self.resolve(x, v, pairs)
+        out = steps.copy()
+        for i, av in enumerate(avs):
+            if av.v is not None:
+                self.obstacle_cones(av, x[i], i, self.o["look_ahead"] * self.limits[i])
+            out[i] = self.direct(av, steps[i], i)
+        return x + out
+
+    def decentralized(self, x: np.ndarray, x_prev: np.ndarray, k: int) -> np.ndarray:
+        steps = _desired_steps(self.p, self.velocity, x, k)  # from communicated x(k)
+        last = x - x_prev
+        cur = x.copy()
+        rng = self.o["sensing_range"] or 2 * (self.r.max() + self.limits.max()) * (
+            1 + self.o["look_ahead"])
+        for i in range(self.p.n):
+            near = [j for j in range(self.p.n) if j != i
+                    and np.linalg.norm(cur[j] - cur[i]) <= rng]
+            idx = [i] + near
+            xs = cur[idx]
+            vi = _unit_or_none(steps[i], self.limits[i])
+            vs = [vi] + [_unit_or_none(last[j], self.limits[j]) for j in near]
+            fut = []
+            for m in range(1, self.o["look_ahead"] + 1):
+                f = xs.copy()
+                f[0] = cur[i] + m * steps[i]
+                f[1:] = xs[1:] + m * last[near] if near else xs[1:]
+                fut.append(f)
+            mine = [pr for pr in self.pairs(xs, fut, self.r[idx]) if 0 in pr]
+            avs = self.resolve(xs, vs, mine)
+            av = avs[0]
+            if av.v is not None:
+                self.obstacle_cones(av, cur[i], i, self.o["look_ahead"] * self.limits[i])
+            cur[i] = cur[i] + self.direct(av, steps[i], i)
+        return cur
+
+
+@register("positions", "relax", defaults=DEFAULTS, priority=10,
+          description="consensus with Q-CAC avoidance (thesis Algorithm 1): per-step cone "
+          "programs, closed forms as fast path")
+def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
+    """Consensus with Q-CAC avoidance (thesis chapter 3, Algorithm 1)."""
+    _check_options(options)
+    t0 = time.perf_counter()
+    target = consensus_targets(p)
+    _check_goals(p, target, options["margin"])
+    pl = _Planner(p, options)
+    xs = [p.starts.astype(float)]
+    step_ms: list[float] = []
+    still = 0
+    outcome = Outcome.STALLED
+    message = ""
+    progress.start(p.max_steps, f"{p.name} relax")
+    for k in range(p.max_steps):
+        ts = time.perf_counter()
+        x = xs[-1]
+        if options["mode"] == "centralized":
+            x_new = pl.centralized(x, k)
+        else:
+            x_new = pl.decentralized(x, xs[-2] if len(xs) > 1 else x, k)
+        step_ms.append(1e3 * (time.perf_counter() - ts))
+        xs.append(x_new)
+        progress.update()
+        if np.linalg.norm(x_new - target, axis=1).max() <= p.goal_tolerance:
+            outcome = Outcome.CONVERGED
+            break
+        moved = np.linalg.norm(x_new - x, axis=1) > _STILL * pl.limits
+        still = 0 if moved.any() or k == 0 else still + 1
+        if still >= options["stall_steps"]:
+            message = f"deadlock: no vehicle moved for {still} steps"
+            break
+    progress.close()
+    X = np.array(xs)
+    steps = X.shape[0] - 1
+    if outcome != Outcome.CONVERGED and not message:
+        err = np.linalg.norm(X[-1] - target, axis=1)
+        message = (f"{int((err > p.goal_tolerance).sum())} vehicle(s) not within "
+                   f"{p.goal_tolerance:g} m of their targets after {steps} steps "
+                   f"(worst {err.max():.4g} m)")
+    stats = dict(pl.stats)
+    stats.update(steps=steps, solver=options["solver"], mode=options["mode"],
+                 step_ms_mean=float(np.mean(step_ms)) if step_ms else 0.0,
+                 step_ms_max=float(np.max(step_ms)) if step_ms else 0.0)
+    return Result(problem=p, method="relax", outcome=outcome, t=np.arange(X.shape[0]) * p.dt,
+                  x=X, targets=target, radii=p.radii, safety_radii=p.safety_radii,
+                  solve_wall_s=time.perf_counter() - t0, stats=stats,
+                  arrays={"step_ms": np.array(step_ms)}, message=message)
