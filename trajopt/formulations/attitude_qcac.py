@@ -1,0 +1,108 @@
+"""Consensus-based Q-CAC (4.4.4): one small convex program per spacecraft and step.
+
+Given the spacecraft's ``q(k+1)`` (already fixed by ``w(k)``), ``w(k)`` and a guidance
+attitude ``q_N`` (the look-ahead consensus attitude), the unknowns
+``z = [τ(k), w(k+1), q(k+2)]`` (10 variables) solve::
+
+    minimise    a ‖w(k+1) − w_N‖² + ‖q(k+2) − q_N‖² + ε ‖τ(k)‖²
+    subject to  F(k) z = y(k)                                  (4.3.4)/(4.3.5), 7 rows
+                |w_j(k+1)| <= w_max,  |τ_j(k)| <= τ_max          (per axis), 12 rows
+                q(k+2)ᵀ (mu I + Ã_c) q(k+2) <= mu               (4.4.14), one per cone
+
+``‖q(k+2) − q_N‖`` equals ``‖q(k+2) ⊖ q_N − [0,0,0,1]‖`` (``Q(q_N)`` is orthogonal), the
+thesis's ``q(k+2) ⊖ q_N`` objective with ``q_N`` taken on ``q(k+1)``'s side; ``w_N = 0``.
+The cone constraint is posed as the SOC ``‖S q‖ <= √mu`` (default) or as the LMI
+(4.4.14) with a PSD cone of order 5; both describe the same set (tested). ``q(k+2)`` is
+the unnormalised Euler step of a unit ``q(k+1)``, so ``|q(k+2)| >= 1`` and the convex
+constraint implies ``q̂ᵀ Ã q̂ <= 0`` for the normalised ``q̂`` (see :mod:`trajopt.qcac`):
+every sample of the flown trajectory meets the cone it was planned against.
+
+The rate weight ``a`` is set from a time constant ``T`` (s): without limits the program
+commands ``w ≈ e / T`` for a small rotation error ``e``, i.e. ``a = dt T / 4 − dt² / 4``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .. import dynamics as dyn
+from .. import qcac
+from ..backends import ConicProgram, ConicSolution, solve_conic, svec, svec_operator
+
+#: Regularisation of the torques in the objective (keeps the minimiser unique).
+TORQUE_WEIGHT = 1e-6
+N_VARS = 10  #: τ (3), w(k+1) (3), q(k+2) (4)
+
+
+@dataclass
+class Cone:
+    """One active keep-out constraint: body camera (3,), inertial obstacle (3,), angle
+    (rad, the required angle plus any planning margin)."""
+
+    camera: np.ndarray
+    obstacle: np.ndarray
+    angle: float
+
+
+def rate_weight(dt: float, time_constant: float) -> float:
+    """``a`` of the module docstring, clipped to stay positive."""
+    return max(dt * time_constant / 4 - dt * dt / 4, 1e-6)
+
+
+def program(J: np.ndarray, q_next: np.ndarray, w: np.ndarray, q_goal: np.ndarray,
+            cones: list[Cone], dt: float, max_rate: float, max_torque: float,
+            weight: float, cone_form: str = "soc", mu_margin: float = 0.1) -> ConicProgram:
+    """The program of the module docstring in standard conic form (variables ``z``)."""
+    F, y = dyn.dynamics_constraint(J, q_next, w, dt)
+    q_goal = -q_goal if q_goal @ q_next < 0 else q_goal
+    A_rows: list[np.ndarray] = [F]
+    b_rows: list[np.ndarray] = [y]
+    cone_list: list[tuple[str, int]] = [("zero", 7)]
+    box = np.zeros((12, N_VARS))
+    box[0:3, 3:6] = np.eye(3)
+    box[3:6, 3:6] = -np.eye(3)
+    box[6:9, 0:3] = np.eye(3)
+    box[9:12, 0:3] = -np.eye(3)
+    A_rows.append(box)
+    b_rows.append(np.r_[np.full(6, max_rate), np.full(6, max_torque)])
+    cone_list.append(("nonneg", 12))
+    for c in cones:
+        At = qcac.attitude_cone_matrix(c.camera, c.obstacle, c.angle)
+        mu = qcac.attitude_cone_shift(c.angle, mu_margin)
+        if cone_form == "soc":
+            a, b = qcac.attitude_cone_soc_rows(At, mu)
+            rows = np.zeros((5, N_VARS))
+            rows[:, 6:10] = a
+            A_rows.append(rows)
+            b_rows.append(b)
+            cone_list.append(("soc", 5))
+        else:
+            F0, Fs = qcac.attitude_cone_lmi_terms(At, mu)
+            # F0 + Σ q_k F_k ⪰ 0  ->  -Σ q_k svec(F_k) + s = svec(F0), s ∈ PSD(5)
+            op = svec_operator([(Fk, 6 + k) for k, Fk in enumerate(Fs)], N_VARS, 5)
+            A_rows.append(-op)
+            b_rows.append(svec(F0))
+            cone_list.append(("psd", 5))
+    P = np.diag(np.r_[np.full(3, 2 * TORQUE_WEIGHT), np.full(3, 2 * weight), np.full(4, 2.0)])
+    q = np.r_[np.zeros(6), -2 * q_goal]
+    return ConicProgram(P=sp.csc_matrix(P), q=q, A=sp.csc_matrix(np.vstack(A_rows)),
+                        b=np.concatenate(b_rows), cones=cone_list)
+
+
+def solve(prog: ConicProgram, solver: str = "clarabel") -> tuple[ConicSolution, dict]:
+    """Solve; returns the solution and ``{"tau", "w", "q"}`` (None entries on failure)."""
+    sol = solve_conic(prog, solver)
+    if not sol.status.ok or sol.x is None:
+        return sol, {"tau": None, "w": None, "q": None}
+    x = sol.x
+    return sol, {"tau": x[0:3], "w": x[3:6], "q": x[6:10]}
+
+
+def size(n_cones: int, cone_form: str = "soc") -> tuple[int, int]:
+    """(decision variables, constraints) of one program with ``n_cones`` active cones:
+    7 dynamics equalities + 12 bound inequalities + one constraint per cone (Table 4.1
+    counts each LMI or inequality as one constraint)."""
+    return N_VARS, 7 + 12 + n_cones

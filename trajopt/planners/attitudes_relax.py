@@ -1,0 +1,193 @@
+"""Method ``relax`` of the attitudes family: consensus + decentralised Q-CAC (thesis CURR).
+
+Each step ``k`` (sections 4.4.1-4.4.4, "first way" with look-ahead β):
+
+1. The consensus reference ``p`` (offset-removed attitudes, :mod:`..formulations.
+   attitude_consensus`) is propagated up to step ``k + β`` by the SDP-synthesised
+   ``P = Λ (L ⊗ I4)`` (real PSD cones; Clarabel by default). For protocol
+   ``independent`` the reference is each spacecraft's goal.
+2. Spacecraft ``i`` takes as guidance ``q_N = q_off^i ⊗ p^i(k+s)`` for the largest
+   ``s <= β`` whose attitude is safe against the obstacle vectors predicted for ``k + 2``
+   (``q_safe`` of 4.4.4; the largest ``s`` when none is).
+3. Every spacecraft solves its own convex program (:mod:`..formulations.attitude_qcac`):
+   torque ``τ(k)`` out, dynamics (4.3.4), rate/torque bounds and one cone (4.4.14) per
+   active obstacle vector, found by ray-sphere intersection (4.4.3) from the other
+   spacecraft's attitudes predicted two steps ahead.
+4. The bodies are propagated with (4.3.1)/(4.3.3) (the attitude renormalised, 4.6).
+
+The run ends ``converged`` when every spacecraft is within the goal tolerance of its target
+at rest, ``stalled`` when the team stops moving short of it or the step budget runs out
+(a cone can make a target unreachable: the cones are hard, the targets soft, 4.5.4), and
+``infeasible`` when some spacecraft's program has no solution.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from .. import dynamics as dyn
+from .. import quaternion as qt
+from ..families.attitudes import AttitudesProblem
+from ..formulations import attitude_cones as cones_mod
+from ..formulations import attitude_consensus as ac
+from ..formulations import attitude_qcac as qcac_prog
+from ..progress import Progress
+from ..result import Outcome, Result
+from . import register
+
+DEFAULTS: dict[str, Any] = {
+    "look_ahead": 2,  #: β of 4.4.4, steps
+    "mode": "normalize",  #: "normalize" (4.6) or "norm_constraint" (4.4.2)
+    "cone_form": "soc",  #: "soc" or "lmi" for (4.4.14)
+    "solver": "clarabel",  #: conic backend (needs PSD cones for the SDP)
+    "time_constant": 3.0,  #: s, of the tracking program's rate command
+    "margin_deg": 1.0,  #: planning margin added to every keep-out angle, degrees
+    "reference_rate": 0.8,  #: reference turn-rate bound as a fraction of max_rate
+    "mu_margin": 0.1,  #: mu = 1 + cos(angle) + mu_margin in (4.4.14)
+    "rest_rate": 1e-3,  #: rad/s: "at rest" for convergence
+    "stall_steps": 40,  #: steps without motion before a run is declared stalled
+}
+
+MODES = ("normalize", "norm_constraint")
+CONE_FORMS = ("soc", "lmi")
+
+
+def _check(options: dict[str, Any]) -> None:
+    from ..errors import ProblemError
+
+    if options["mode"] not in MODES:
+        raise ProblemError(f"mode '{options['mode']}' is unknown", field="method.relax.mode",
+                           fix="one of: " + ", ".join(MODES))
+    if options["cone_form"] not in CONE_FORMS:
+        raise ProblemError(f"cone_form '{options['cone_form']}' is unknown",
+                           field="method.relax.cone_form", fix="one of: soc, lmi")
+    if options["look_ahead"] < 1:
+        raise ProblemError("look_ahead must be at least 1", field="method.relax.look_ahead")
+
+
+class Reference:
+    """The consensus reference, extended lazily; ``at(k)`` is p(k), shape (n, 4)."""
+
+    def __init__(self, p: AttitudesProblem, options: dict[str, Any]) -> None:
+        self.law, p0 = ac.law_for(p)
+        self.fixed = p.protocol == "independent"
+        self.steps = [self.law.setpoints.copy() if self.fixed else p0]
+        self.dt = p.dt
+        self.rate = options["reference_rate"] * p.max_rate
+        self.mode = options["mode"]
+        self.solver = options["solver"]
+        self.sdp_solves = 0
+
+    def at(self, k: int) -> np.ndarray:
+        while len(self.steps) <= k:
+            if self.fixed:
+                self.steps.append(self.steps[-1])
+                continue
+            nxt, _ = ac.step(self.steps[-1], self.law, self.dt, self.rate, self.mode,
+                             self.solver)
+            self.sdp_solves += 1
+            self.steps.append(nxt)
+        return self.steps[k]
+
+
+def _guidance(p: AttitudesProblem, i: int, ref: Reference, k: int, beta: int,
+              q_pred: np.ndarray, margin: float) -> np.ndarray:
+    """``q_N`` for spacecraft ``i``: the furthest safe look-ahead reference attitude."""
+    off = p.offsets[i]
+    first = None
+    for s in range(beta, 0, -1):
+        cand = qt.normalize(qt.multiply(off, ref.at(k + s)[i]))
+        first = cand if first is None else first
+        trial = q_pred.copy()
+        trial[i] = cand
+        mine = [c for c, cone in enumerate(p.cones) if cone.i == i]
+        if not mine or (cones_mod.cone_margins(p, trial)[mine] >= margin).all():
+            return cand
+    return first
+
+
+@register("attitudes", "relax", defaults=DEFAULTS, priority=10,
+          description="thesis CURR: SDP consensus + per-spacecraft Q-CAC SOC/LMI programs")
+def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Result:
+    """Consensus-based Q-CAC (4.4.4) with the SDP-synthesised consensus (4.4.1)."""
+    _check(options)
+    t0 = time.perf_counter()
+    n, dt = p.n, p.dt
+    beta = int(options["look_ahead"])
+    margin = np.radians(options["margin_deg"])
+    weight = qcac_prog.rate_weight(dt, options["time_constant"])
+    targets = p.targets()
+    ref = Reference(p, options)
+    J = p.inertias
+    q = qt.normalize(p.q0)
+    w = p.w0.copy()
+    qs, ws, taus, refs = [q.copy()], [w.copy()], [], [q.copy()]
+    q_next = np.array([dyn.step_attitude(q[i], w[i], dt) for i in range(n)])
+    outcome, message = Outcome.STALLED, ""
+    still, solves, max_cones, solver_time = 0, 0, 0, 0.0
+    progress.start(p.max_steps, f"{p.name} relax")
+    for k in range(p.max_steps):
+        # others' attitudes two steps ahead, assuming their rates hold
+        q_pred = np.array([dyn.step_attitude(q_next[j], w[j], dt) for j in range(n)])
+        tau_k = np.zeros((n, 3))
+        w_new = np.empty((n, 3))
+        guide = np.empty((n, 4))
+        for i in range(n):
+            guide[i] = _guidance(p, i, ref, k, beta, q_pred, margin)
+            active = [qcac_prog.Cone(camera=p.spacecraft[i].cameras[c.camera], obstacle=y,
+                                     angle=c.angle + margin)
+                      for c, y in cones_mod.active_cones(p, q_pred, i)]
+            max_cones = max(max_cones, len(active))
+            prog = qcac_prog.program(J[i], q_next[i], w[i], guide[i], active, dt, p.max_rate,
+                                     p.max_torque, weight, options["cone_form"],
+                                     options["mu_margin"])
+            sol, z = qcac_prog.solve(prog, options["solver"])
+            solves += 1
+            solver_time += sol.solve_time_s or 0.0
+            if z["tau"] is None:
+                outcome = Outcome.INFEASIBLE
+                message = (f"step {k}: the Q-CAC program of '{p.spacecraft[i].name}' is "
+                           f"{sol.status} ({sol.raw_status}) with {len(active)} active cones")
+                break
+            tau_k[i] = np.clip(z["tau"], -p.max_torque, p.max_torque)
+        if outcome == Outcome.INFEASIBLE:
+            break
+        for i in range(n):
+            w_new[i] = dyn.step_rate(J[i], w[i], tau_k[i], dt)
+        q, w = q_next, w_new
+        q_next = np.array([dyn.step_attitude(q[i], w[i], dt) for i in range(n)])
+        qs.append(q.copy())
+        ws.append(w.copy())
+        taus.append(tau_k)
+        refs.append(guide)
+        progress.update()
+        err = max(qt.angle_between(q[i], targets[i]) for i in range(n))
+        rate = float(np.abs(w).max())
+        if err <= p.goal_tolerance and rate <= options["rest_rate"]:
+            outcome = Outcome.CONVERGED
+            break
+        still = still + 1 if rate <= options["rest_rate"] else 0
+        if still >= options["stall_steps"]:
+            message = (f"stopped at step {k + 1}: the team is at rest "
+                       f"{np.degrees(err):.3g} deg from its targets")
+            break
+    else:
+        message = f"step budget of {p.max_steps} used up"
+    progress.close()
+    K = len(qs)
+    taus.append(np.zeros((n, 3)))
+    return Result(
+        problem=p, method="relax", outcome=outcome, t=np.arange(K) * dt, q=np.array(qs),
+        targets=targets, solve_wall_s=time.perf_counter() - t0,
+        stats={"steps": K - 1, "sdp_solves": ref.sdp_solves, "qcac_solves": solves,
+               "solver": options["solver"], "mode": options["mode"],
+               "cone_form": options["cone_form"], "solver_time_s": solver_time,
+               "program_variables": qcac_prog.N_VARS,
+               "program_constraints_max": qcac_prog.size(max_cones)[1],
+               "max_active_cones": max_cones},
+        arrays={"w": np.array(ws), "tau": np.array(taus), "guidance": np.array(refs)},
+        message=message,
+    )
