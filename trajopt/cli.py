@@ -108,10 +108,20 @@ def cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _live(args: argparse.Namespace, problem: Any) -> Any:
+    """With ``--stream``: the hook that streams the planner's states while it runs."""
+    if not getattr(args, "stream", False):
+        return None
+    from . import record
+
+    return record.live_hook(problem)
+
+
 def _solve_one(args: argparse.Namespace) -> Result:
     p = load(args.file)
     get_method(p.family, args.method)  # unknown method -> exit 2 before any work
-    return api.solve(p, args.method, progress=sys.stderr.isatty() and not args.json)
+    return api.solve(p, args.method, progress=sys.stderr.isatty() and not args.json,
+                     on_step=_live(args, p))
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
@@ -133,7 +143,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     names = args.methods.split(",") if args.methods else None
     for n in names or []:
         get_method(p.family, n)
-    results = api.compare(p, names, progress=sys.stderr.isatty() and not args.json)
+    results = api.compare(p, names, progress=sys.stderr.isatty() and not args.json,
+                          on_step=_live(args, p))
     if args.out:
         for r in results:
             r.save(Path(args.out) / r.method)

@@ -5,7 +5,11 @@ Entities under ``/<method>`` besides those of :mod:`.positions`::
 
     vehicles/<i>/reference        the reference path, static, faint
     vehicles/<i>/reference/now    where the reference is at the current time
+    vehicles/<i>/plan             the planned path before retiming (``x_plan``), static
+    vehicles/<i>/measured         what the tracker measured (``y``: noise, held drop-outs)
+    arena                         the box the drones must stay in (tracking problems)
     metrics/tracking_error/<i>    |x_i(k) - x_ref_i(k)|, metres
+    metrics/control_norm/<i>      |u_i(k)|, the commanded acceleration, m/s^2
 """
 
 from __future__ import annotations
@@ -63,15 +67,50 @@ def log_reference(rec: rr.RecordingStream, root: str, t: np.ndarray, x: np.ndarr
                           f"tracking error {names[i]}", colors[i])
 
 
+def log_flight_extras(rec: rr.RecordingStream, root: str, t: np.ndarray, result: Result
+                      ) -> None:
+    """The plan before retiming (``x_plan``, static) and the measurements (``y``, moving)."""
+    x = np.asarray(result.x, float)
+    n, d = x.shape[1:]
+    colors = palette(n)
+    plan = result.arrays.get("x_plan")
+    if plan is not None and np.ndim(plan) == 3 and np.shape(plan)[1:] == (n, d):
+        plan3 = pad3(plan)
+        log_paths(rec, root, plan3, colors, line_width(pad3(x)), name="plan", alpha=120)
+    y = result.arrays.get("y")
+    if y is not None and np.shape(y) == x.shape:
+        y3 = pad3(y)
+        for i in range(n):
+            path = entity(root, "vehicles", i, "measured")
+            log_points_over_time(rec, path, t, y3[:, i])
+            rec.log(path, rr.Points3D.from_fields(radii=[POINT_UI_RADIUS / 2],
+                                                  colors=[with_alpha(colors[i], 110)]),
+                    static=True)
+
+
+def log_arena(rec: rr.RecordingStream, root: str, problem: object) -> None:
+    """The arena box ``arena_lo``..``arena_hi`` (d,) metres as a wireframe (static)."""
+    lo, hi = getattr(problem, "arena_lo", None), getattr(problem, "arena_hi", None)
+    if lo is None or hi is None:
+        return
+    lo3, hi3 = pad3(lo), pad3(hi)
+    rec.log(entity(root, "arena"), rr.Boxes3D(
+        mins=[lo3], sizes=[hi3 - lo3], colors=[[200, 200, 200, 120]],
+        radii=[line_width(np.stack([lo3, hi3]))]), static=True)
+
+
 def log_tracking_result(rec: rr.RecordingStream, result: Result, root: str) -> None:
     """A tracked flight: everything :func:`.positions.log_positions_result` logs for the
-    flown path, plus the reference (when the result carries one)."""
+    flown path (with the reference), the plan, the measurements and the arena."""
     log_positions_result(rec, result, root)
+    log_flight_extras(rec, root, np.asarray(result.t, float), result)
+    log_arena(rec, root, result.problem)
 
 
 def log_scene(rec: rr.RecordingStream, root: str, problem: object) -> None:
-    """The static scene before a tracking result exists (same as a positions scene)."""
+    """The static scene before a tracking result exists: a positions scene and the arena."""
     log_positions_scene(rec, root, problem)
+    log_arena(rec, root, problem)
 
 
 __all__ = ["agent_names", "log_reference", "log_scene", "log_tracking_result", "reference_of"]
