@@ -29,7 +29,7 @@ def frozen_array(values: Any, dtype: type = float) -> np.ndarray:
     return a
 
 
-def frozen_mapping(m: Mapping[str, Any] | None) -> Mapping[str, Any]:
+def frozen_mapping(m: Mapping[str, Any] | None = None) -> Mapping[str, Any]:
     """A read-only view of a (copied) mapping; nested dicts are frozen too."""
     if m is None:
         return MappingProxyType({})
