@@ -7,7 +7,17 @@ Entities under ``/<method>``::
     spacecraft/<i>                 a moving frame: Transform3D (translation, quaternion)
     spacecraft/<i>/body            the body, a box in its own frame, labelled (static)
     spacecraft/<i>/axes            the body axes (static, in the body frame)
-    spacecraft/<i>/target          the goal attitude's axes, faint (static, world frame)
+    spacecraft/<i>/cameras         camera boresights, arrows in the body frame (static)
+    spacecraft/<i>/thrusters       thruster plume directions, arrows in the body frame
+    spacecraft/<i>/sphere          the sphere of radius r_i whose plume entry gives the
+                                   obstacle vector (4.4.3), faint wireframe (static)
+    targets/<i>                    the goal attitude's axes at spacecraft i, faint (static)
+    cones/<k>                      keep-out cone k: a line fan of its half-angle about the
+                                   obstacle vector, at the camera owner (world frame; empty
+                                   while inactive)
+    cones/<k>/camera               the constrained camera's direction, world frame
+    metrics/cone_margin/<k>        camera-to-obstacle angle minus the required angle, rad
+    metrics/min_cone_margin        the smallest of them at each sample, rad
     metrics/attitude_error/<i>     angle from the current to the target attitude, rad
     metrics/rate_norm/<i>          |w_i|, rad/s (when the result has ``w``)
     metrics/control_norm/<i>       |tau_i|, N m (when the result has ``tau``)
@@ -34,6 +44,13 @@ from .scene import (
 ROW_SPACING = 3.0
 #: Size of a drawn body and of its axes as fractions of the spacing between spacecraft.
 BODY_FRACTION, AXES_FRACTION = 0.25, 0.45
+#: Length of camera/thruster arrows and of cone fans, fraction of the spacing.
+ARROW_FRACTION, FAN_FRACTION = 0.6, 0.5
+#: Lines of a cone fan.
+FAN_LINES = 16
+#: Colours of cameras, thrusters and cones, RGBA.
+CAMERA_COLOR, THRUSTER_COLOR = (40, 170, 255, 255), (255, 120, 30, 255)
+CONE_COLOR = (255, 60, 60, 150)
 
 
 def spacecraft_positions(problem: object, n: int) -> np.ndarray:
@@ -73,7 +90,94 @@ def log_spacecraft_styles(rec: rr.RecordingStream, root: str, problem: object, n
             vectors=np.eye(3) * AXES_FRACTION * size,
             colors=[[230, 60, 60], [60, 200, 60], [60, 90, 230]]), static=True)
         rec.log(sc, rr.TransformAxes3D(AXES_FRACTION * size / 3), static=True)
+        craft = _craft(problem, i)
+        if craft is None:
+            continue
+        cams = np.asarray(getattr(craft, "cameras", np.zeros((0, 3))), float).reshape(-1, 3)
+        if len(cams):
+            rec.log(entity(root, "spacecraft", i, "cameras"), rr.Arrows3D(
+                vectors=cams * ARROW_FRACTION * size, colors=[CAMERA_COLOR] * len(cams),
+                labels=[f"camera {c}" for c in range(len(cams))]), static=True)
+        thr = [np.asarray(th.direction, float) for th in getattr(craft, "thrusters", ())]
+        if thr:
+            rec.log(entity(root, "spacecraft", i, "thrusters"), rr.Arrows3D(
+                vectors=np.array(thr) * ARROW_FRACTION * size,
+                colors=[THRUSTER_COLOR] * len(thr)), static=True)
+        r = float(getattr(craft, "sphere_radius", 0.0) or 0.0)
+        if r > 0:
+            rec.log(entity(root, "spacecraft", i, "sphere"), rr.Ellipsoids3D(
+                half_sizes=[[r, r, r]], colors=[with_alpha(colors[i], 40)],
+                fill_mode=rr.components.FillMode.MajorWireframe), static=True)
     return pos
+
+
+def _craft(problem: object, i: int) -> object | None:
+    """Spacecraft ``i`` of an attitudes problem (``problem.spacecraft[i]``), if any."""
+    team = getattr(problem, "spacecraft", None)
+    return team[i] if team is not None and i < len(team) else None
+
+
+def cone_fan(origin: np.ndarray, axis: np.ndarray, half_angle: float, length: float,
+             lines: int = FAN_LINES) -> list[np.ndarray]:
+    """A cone drawn as ``lines`` segments from ``origin`` (3,) at ``half_angle`` (rad)
+    about the unit ``axis`` (3,), each ``length`` long, plus the closed rim; a list of
+    strips (2, 3) and one (lines+1, 3)."""
+    from .sphere import cone_circle
+
+    rim = origin + length * cone_circle(axis, half_angle, lines)
+    return [np.stack([origin, p]) for p in rim[:-1]] + [rim]
+
+
+def log_cones(rec: rr.RecordingStream, root: str, problem: object, t: np.ndarray,
+              q: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Keep-out cones over time and their margins; returns the margins (K, C) rad with
+    NaN where a cone is inactive (no plume intersection).
+
+    Cone k of camera ``c`` of spacecraft ``i`` is the set of directions within
+    ``cone.angle`` of its obstacle vector y_k(t) (plume entry, other camera or inertial
+    vector; :func:`trajopt.formulations.attitude_cones.obstacle_vector`): the camera
+    must stay outside it. Drawn at spacecraft i's position, world frame.
+    """
+    from ..formulations.attitude_cones import obstacle_vector
+
+    cones = tuple(getattr(problem, "cones", ()) or ())
+    K = len(t)
+    margins = np.full((K, len(cones)), np.nan)
+    if not cones:
+        return margins
+    length = FAN_FRACTION * spacing(positions)
+    for k, cone in enumerate(cones):
+        strips, cams = [], []
+        cam_body = np.asarray(problem.spacecraft[cone.i].cameras[cone.camera], float)
+        for s in range(K):
+            y = obstacle_vector(problem, cone, q[s])
+            cam = rotate(q[s, cone.i], cam_body)
+            cams.append([cam * length * 1.2])
+            if y is None:
+                strips.append([])
+                continue
+            margins[s, k] = np.arccos(np.clip(cam @ y, -1.0, 1.0)) - cone.angle
+            strips.append(cone_fan(positions[cone.i], y, cone.angle, length))
+        path = entity(root, "cones", k)
+        lengths = [len(st) for st in strips]
+        rec.send_columns(path, indexes=[time_column(t)], columns=rr.LineStrips3D.columns(
+            strips=[st for row in strips for st in row]).partition(lengths))
+        rec.log(path, rr.LineStrips3D.from_fields(
+            colors=[CONE_COLOR], radii=[length / 200],
+            labels=[f"{cone.kind} cone of camera {cone.camera} of {cone.i}"]), static=True)
+        cam_path = entity(root, "cones", k, "camera")
+        rec.send_columns(cam_path, indexes=[time_column(t)], columns=rr.Arrows3D.columns(
+            vectors=np.array(cams).reshape(-1, 3)).partition([1] * K))
+        rec.log(cam_path, rr.Arrows3D.from_fields(
+            origins=[positions[cone.i]], colors=[CAMERA_COLOR]), static=True)
+        log_scalar_series(rec, entity(root, "metrics", "cone_margin", k), t, margins[:, k],
+                          f"cone {k} margin (rad)")
+    with np.errstate(all="ignore"):
+        best = np.where(np.isnan(margins).all(axis=1), np.nan, np.nanmin(
+            np.where(np.isnan(margins), np.inf, margins), axis=1))
+    log_scalar_series(rec, entity(root, "metrics", "min_cone_margin"), t, best,
+                      "min cone margin (rad)")
+    return margins
 
 
 def log_targets(rec: rr.RecordingStream, root: str, positions: np.ndarray,
@@ -82,7 +186,7 @@ def log_targets(rec: rr.RecordingStream, root: str, positions: np.ndarray,
     size = spacing(positions)
     for i, q in enumerate(np.asarray(targets, float)):
         axes = rotate(np.tile(q, (3, 1)), np.eye(3) * AXES_FRACTION * size)
-        rec.log(entity(root, "spacecraft", i, "target"), rr.Arrows3D(
+        rec.log(entity(root, "targets", i), rr.Arrows3D(
             origins=np.tile(positions[i], (3, 1)), vectors=axes,
             colors=[with_alpha(c, GHOST_ALPHA) for c in ([230, 60, 60], [60, 200, 60],
                                                          [60, 90, 230])]), static=True)
@@ -130,7 +234,9 @@ def log_scene(rec: rr.RecordingStream, root: str, problem: object) -> None:
         return
     n = len(q0)
     pos = log_spacecraft_styles(rec, root, problem, n)
-    goals = getattr(problem, "q_goal", None)
+    goals = getattr(problem, "goals", None)
+    if goals is None and callable(getattr(problem, "targets", None)):
+        goals = problem.targets()
     if goals is not None and np.shape(goals) == (n, 4):
         log_targets(rec, root, pos, goals)
 
@@ -153,3 +259,4 @@ def log_attitudes_result(rec: rr.RecordingStream, result: Result, root: str) -> 
             log_scalar_series(rec, entity(root, "metrics", "attitude_error", i), t,
                               err[:, i], f"attitude error {names[i]}", colors[i])
     log_rate_series(rec, root, t, result, names, colors)
+    log_cones(rec, root, p, t, q, pos)

@@ -54,10 +54,12 @@ GOAL_SIZE_WIDTHS = 20
 
 
 def agent_names(problem: object, n: int) -> list[str]:
-    """The agents' names from ``problem.agents`` (or ``problem.names``), else ``"0".."n-1"``."""
-    agents = getattr(problem, "agents", None)
-    if agents is not None and len(agents) == n:
-        return [str(getattr(a, "name", i)) for i, a in enumerate(agents)]
+    """The agents' names from ``problem.agents`` (or ``.spacecraft``, ``.names``), else
+    ``"0".."n-1"``."""
+    for team in ("agents", "spacecraft"):
+        agents = getattr(problem, team, None)
+        if agents is not None and len(agents) == n:
+            return [str(getattr(a, "name", i)) for i, a in enumerate(agents)]
     names = getattr(problem, "names", None)
     if names is not None and len(names) == n:
         return [str(s) for s in names]
