@@ -38,6 +38,7 @@ import numpy as np
 
 from .. import conflicts as cf
 from .. import consensus as cs
+from .. import qcac
 from ..errors import ProblemError
 from ..families.positions import PositionsProblem
 from ..formulations.qcac_step import choose_direction
@@ -63,6 +64,11 @@ DEFAULTS: dict[str, Any] = {
     "stall_steps": 200,
     "trap_deg": 90.0,
 }
+#: Boundary following ends when the nearest safety region is further than this many
+#: step bounds (contact lost).
+_CONTACT_BAND = 4.0
+#: Boundary following heads this far (degrees) into the followed region, to keep contact.
+_HUG_DEG = 20.0
 #: A step shorter than this fraction of the step bound counts as "no motion".
 _STILL = 1e-9
 
@@ -128,6 +134,9 @@ class _Planner:
         self.r = p.safety_radii
         self.limits = p.step_limits
         self.sense = np.zeros(p.n, int)
+        self.hit = np.full(p.n, np.inf)  # distance to target where boundary following began
+        self.target = consensus_targets(p)
+        self.x = p.starts
         self.stats: dict[str, Any] = {
             "avoidance_attempts": 0, "conic_solves": 0, "closed_form": 0, "blocked": 0,
             "simple": 0, "head_on": 0, "cross_path": 0, "obstacle_cones": 0,
@@ -161,6 +170,25 @@ class _Planner:
                 self.stats["obstacle_cones"] += 1
 
     # -- decision -----------------------------------------------------------------------
+    def contact(self, i: int) -> tuple[np.ndarray | None, float]:
+        """Unit vector to the nearest static thing -- an obstacle or a vehicle parked within
+        a step bound of its target -- and the clearance between their safety regions,
+        metres (None when there is nothing). Moving vehicles are not followed."""
+        best, w = np.inf, None
+        xi = self.x[i]
+        parked = np.linalg.norm(self.x - self.target, axis=1) <= self.limits
+        for j in range(self.p.n):
+            if j != i and parked[j]:
+                d = float(np.linalg.norm(self.x[j] - xi))
+                c = d - self.r[i] - self.r[j]
+                if c < best and d > 0:
+                    best, w = c, (self.x[j] - xi) / d
+        for ob in self.p.obstacles:
+            q, d = nearest_point(xi, ob)
+            if d - self.r[i] < best and d > 0:
+                best, w = d - self.r[i], (q - xi) / d
+        return w, best
+
     def choose(self, av: cf.Avoidance, sense: int):
         return choose_direction(av.v, av.ws, av.phis, fast_path=self.o["fast_path"],
                                 solver=self.o["solver"], mu=self.o["mu"],
@@ -169,22 +197,36 @@ class _Planner:
     def direct(self, av: cf.Avoidance, step: np.ndarray, i: int) -> np.ndarray:
         """The step of vehicle ``i`` after avoidance (same length, admissible direction).
 
-        In 2D, a vehicle whose nearest admissible direction turns more than ``trap_deg``
-        from its desired one is trapped in a concave pocket of safety regions; it then
+        In 2D, a vehicle held by two or more cones whose nearest admissible direction turns
+        more than ``trap_deg`` from its desired one is trapped in a concave pocket of
+        safety regions; it then
         applies the counter-clockwise rule -- the first admissible direction turning
-        counter-clockwise -- until it is out of every conflict (boundary following).
+        counter-clockwise -- and keeps it (boundary following) until its desired direction
+        is admissible again at a point closer to its target than where it began (the
+        leave rule of the Bug algorithms, which prevents returning into the pocket).
         """
         length = float(np.linalg.norm(step))
-        if av.v is None or not av.ws:
-            self.sense[i] = 0
-            return step
+        gap = float(np.linalg.norm(self.x[i] - self.target[i]))
         planar = self.p.dim == 2
+        if self.sense[i]:
+            w_near, clear = self.contact(i)
+            admissible = av.v is None or qcac.feasible(
+                av.v, np.array(av.ws).reshape(-1, len(step)), np.array(av.phis))
+            if (gap < self.hit[i] and admissible) or w_near is None or (
+                    clear > _CONTACT_BAND * self.limits[i] + self.o["margin"]):
+                self.sense[i] = 0
+            elif av.v is not None:
+                # follow the boundary: keep the nearest safety region on the right
+                av.v = cf.evasive_rotation(w_near, np.pi / 2 - np.deg2rad(_HUG_DEG))
+        if av.v is None or not av.ws:
+            return step if not self.sense[i] or av.v is None else length * av.v
         choice = self.choose(av, int(self.sense[i]) if planar else 0)
         if choice.how == "free":
             return length * choice.v
-        if planar and self.sense[i] == 0 and choice.v is not None and float(
-                choice.v @ av.v) < np.cos(np.deg2rad(self.o["trap_deg"])):
+        if planar and self.sense[i] == 0 and len(av.ws) >= 2 and choice.v is not None and \
+                float(choice.v @ av.v) < np.cos(np.deg2rad(self.o["trap_deg"])):
             self.sense[i] = 1
+            self.hit[i] = gap
             self.stats["boundary_following"] += 1
             choice = self.choose(av, 1)
         self.stats["avoidance_attempts"] += 1
@@ -207,6 +249,7 @@ class _Planner:
         return avs
 
     def centralized(self, x: np.ndarray, k: int) -> np.ndarray:
+        self.x = x
         steps = _desired_steps(self.p, self.velocity, x, k)
         pairs = self.pairs(x, self.predicted(x, k))
         v = [_unit_or_none(steps[i], self.limits[i]) for i in range(self.p.n)]
@@ -222,6 +265,7 @@ class _Planner:
         steps = _desired_steps(self.p, self.velocity, x, k)  # from communicated x(k)
         last = x - x_prev
         cur = x.copy()
+        self.x = cur
         rng = self.o["sensing_range"] or 2 * (self.r.max() + self.limits.max()) * (
             1 + self.o["look_ahead"])
         for i in range(self.p.n):
