@@ -48,8 +48,9 @@ from ..backends import ConicProgram, smat, svec
 NSV = 6
 #: svec basis matrices of S^3.
 _BASIS = [smat(np.eye(NSV)[k]) for k in range(NSV)]
-#: Extra tightening of every cosine bound (keeps the true bounds strict), dimensionless.
-COS_TIGHTEN = 1e-9
+#: Tightening of every cosine bound in the program, so that a solution accurate to the
+#: solver's tolerance (~1e-8) still meets the exact bound, dimensionless.
+COS_TIGHTEN = 1e-7
 
 
 def g_matrix() -> np.ndarray:
@@ -71,6 +72,11 @@ def pair_lmi(v: np.ndarray, cos_bound: float, mu: float) -> np.ndarray:
     M = np.linalg.inv(mu * np.eye(6) + g_matrix())
     top = np.concatenate([[2 * (mu + cos_bound)], v])
     return np.block([[top[None, :]], [v[:, None], M]])
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """[v x], shape (3, 3)."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 def lambda_operator(y: np.ndarray) -> np.ndarray:
@@ -99,6 +105,9 @@ class StepData:
         (vehicle, axis (3,), cosine bound cos(α + δ/2)) triples in play.
     mu
         The μ of the shift (3.4.8), > 1.
+    skew
+        Add a skew-symmetric part [k x] to each Λ^i (3 more variables): sideways motion
+        without changing the Lyapunov decrease yᵀΛy of Theorem 4.1 (not in the thesis).
     """
 
     x: np.ndarray
@@ -109,6 +118,7 @@ class StepData:
     pair_cos: np.ndarray
     obstacles: list[tuple[int, np.ndarray, float]]
     mu: float = 2.0
+    skew: bool = False
 
 
 def nominal_step(x: np.ndarray, y: np.ndarray, dt: float, max_step: float
@@ -122,69 +132,100 @@ def nominal_step(x: np.ndarray, y: np.ndarray, dt: float, max_step: float
     return u * sig[:, None], sig
 
 
-def build(d: StepData, rho: float = 1e-6) -> ConicProgram:
+def build(d: StepData, rho: float = 1.0) -> ConicProgram:
     """The conic program of the module docstring for one step.
 
-    Variable order: ``[u^1 .. u^n (3 each), svec(Λ^1) .. svec(Λ^n) (6 each)]``.
+    The variables are, per vehicle, ``svec(Λ^i)`` (6) and, with ``d.skew``, the 3
+    entries k^i of the skew part ``[k^i x]``; the steps are eliminated,
+    ``u^i = C_i [svec(Λ^i); k^i]`` with ``C_i = -dt [B(y^i), -[y^i x]]``
+    (:func:`lambda_operator`), which keeps the program small and well conditioned.
     """
     n = d.x.shape[0]
-    nu, nv = 3 * n, 9 * n
-    lam0 = nu
+    nb = NSV + (3 if d.skew else 0)
+    nv = nb * n
     u_nom, sig = nominal_step(d.x, d.y, d.dt, d.max_step)
     tan_d = np.tan(d.max_step)
     w_u = 1.0 / tan_d**2
-    blocks: list[tuple[str, int, np.ndarray, np.ndarray]] = []  # (cone, size, A, b)
+    C = [-d.dt * (np.hstack([lambda_operator(d.y[i]), -_skew(d.y[i])]) if d.skew
+                  else lambda_operator(d.y[i])) for i in range(n)]
 
-    # zero cone: dynamics u + dt Λ y = 0 (3n rows) and tangent xᵀu = 0 (n rows)
-    Az = np.zeros((4 * n, nv))
+    def cols(i: int) -> slice:
+        return slice(nb * i, nb * (i + 1))
+
+    def lam_cols(i: int) -> slice:
+        return slice(nb * i, nb * i + NSV)
+
+    blocks: list[tuple[str, int, np.ndarray, np.ndarray]] = []  # (cone, size, A, b)
+    # zero cone: tangent x_kᵀ u = 0 (5.4.3)
+    Az = np.zeros((n, nv))
     for i in range(n):
-        Az[3 * i:3 * i + 3, 3 * i:3 * i + 3] = np.eye(3)
-        Az[3 * i:3 * i + 3, lam0 + NSV * i:lam0 + NSV * (i + 1)] = d.dt * lambda_operator(d.y[i])
-        Az[3 * n + i, 3 * i:3 * i + 3] = d.x[i]
-    blocks.append(("zero", 4 * n, Az, np.zeros(4 * n)))
+        Az[i, cols(i)] = d.x[i] @ C[i]
+    blocks.append(("zero", n, Az, np.zeros(n)))
     # nonnegative cone: obstacle cones, c·u <= cos - c·x
     if d.obstacles:
         An = np.zeros((len(d.obstacles), nv))
         bn = np.zeros(len(d.obstacles))
         for r, (i, c, cb) in enumerate(d.obstacles):
-            An[r, 3 * i:3 * i + 3] = c
+            An[r, cols(i)] = c @ C[i]
             bn[r] = cb - COS_TIGHTEN - c @ d.x[i]
         blocks.append(("nonneg", len(d.obstacles), An, bn))
-    # second-order cones: step bounds
+    # second-order cones: step bounds |u| <= tan δ
     for i in range(n):
         A = np.zeros((4, nv))
-        A[1:, 3 * i:3 * i + 3] = -np.eye(3)
+        A[1:, cols(i)] = -C[i]
         blocks.append(("soc", 4, A, np.array([tan_d, 0.0, 0.0, 0.0])))
-    # second-order cones: pairwise angles, |S (xv + E u)| <= sqrt(2 (mu + cos))
+    # second-order cones: pairwise angles vᵀQv <= r², Q = μI + G, v = xv + E u, written
+    # as the rotated cone |S E u|² <= t·1 with t = r² - xvᵀQxv - 2 xvᵀQ E u (scaled by
+    # γ = tan δ: |[2 S E u; t/γ - γ]| <= t/γ + γ), which keeps every entry of the size
+    # of the step and so stays well conditioned when the constraint is active
     if len(d.pairs):
         S = pair_soc_factor(d.mu)
+        Q = S @ S
+        gam = tan_d
         for (i, j), cb in zip(d.pairs, d.pair_cos, strict=True):
-            A = np.zeros((7, nv))
-            A[1:, 3 * i:3 * i + 3] = -S[:, :3]
-            A[1:, 3 * j:3 * j + 3] = -S[:, 3:]
             xv = np.concatenate([d.x[i], d.x[j]])
-            b = np.concatenate([[np.sqrt(2 * (d.mu + cb - COS_TIGHTEN))], S @ xv])
-            blocks.append(("soc", 7, A, b))
+            SEu = np.zeros((6, nv))
+            SEu[:, cols(i)] = S[:, :3] @ C[i]
+            SEu[:, cols(j)] = S[:, 3:] @ C[j]
+            g = np.zeros(nv)
+            g[cols(i)] = 2 * (Q @ xv)[:3] @ C[i]
+            g[cols(j)] = 2 * (Q @ xv)[3:] @ C[j]
+            t0 = 2 * (d.mu + cb - COS_TIGHTEN) - xv @ Q @ xv  # t = t0 - g·z
+            A = np.zeros((8, nv))
+            A[0] = g / gam  # s0 = (t0 - g z)/γ + γ
+            A[1:7] = -2 * SEu
+            A[7] = g / gam  # s7 = (t0 - g z)/γ - γ
+            b = np.concatenate([[t0 / gam + gam], np.zeros(6), [t0 / gam - gam]])
+            blocks.append(("soc", 8, A, b))
     # PSD cones: Λ^i ⪰ 0, s = svec(Λ^i)
     for i in range(n):
         A = np.zeros((NSV, nv))
-        A[:, lam0 + NSV * i:lam0 + NSV * (i + 1)] = -np.eye(NSV)
+        A[:, lam_cols(i)] = -np.eye(NSV)
         blocks.append(("psd", 3, A, np.zeros(NSV)))
 
-    P_diag = np.concatenate([np.full(nu, 2 * w_u), np.full(NSV * n, 2 * rho)])
-    lam_nom = np.concatenate([
-        svec(s * (np.eye(3) - np.outer(xi, xi))) for xi, s in zip(d.x, sig, strict=True)])
-    q = np.concatenate([-2 * w_u * u_nom.ravel(), -2 * rho * lam_nom])
+    P = np.zeros((nv, nv))
+    q = np.zeros(nv)
+    for i in range(n):
+        lam_nom = np.zeros(nb)
+        lam_nom[:NSV] = svec(sig[i] * (np.eye(3) - np.outer(d.x[i], d.x[i])))
+        P[cols(i), cols(i)] = 2 * (w_u * C[i].T @ C[i] + rho * np.eye(nb))
+        q[cols(i)] = -2 * (w_u * C[i].T @ u_nom[i] + rho * lam_nom)
     A = sp.csc_matrix(np.vstack([blk[2] for blk in blocks]))
     b = np.concatenate([blk[3] for blk in blocks])
     return ConicProgram(q=q, A=A, b=b, cones=[(k, s) for k, s, _, _ in blocks],
-                        P=sp.diags(P_diag))
+                        P=sp.csc_matrix(P))
 
 
 def decode(d: StepData, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(next unit positions (n, 3), Λ (n, 3, 3)) from a solution vector."""
+    """(next unit positions (n, 3), Λ (n, 3, 3)) from a solution vector; the step is
+    projected on the tangent plane (the solver meets (5.4.3) only to its tolerance)."""
     n = d.x.shape[0]
-    u = z[:3 * n].reshape(n, 3)
-    lam = np.array([smat(z[3 * n + NSV * i:3 * n + NSV * (i + 1)]) for i in range(n)])
+    nb = NSV + (3 if d.skew else 0)
+    lam = np.array([smat(z[nb * i:nb * i + NSV]) + (_skew(z[nb * i + NSV:nb * (i + 1)])
+                                                    if d.skew else 0.0) for i in range(n)])
+    u = -d.dt * np.einsum("nij,nj->ni", lam, d.y)
+    # (5.4.3) exactly: remove the radial part the solver left at its tolerance, so that
+    # |x + u| >= 1 and normalising can only widen the angles
+    u = u - np.einsum("ni,ni->n", u, d.x)[:, None] * d.x
     x = d.x + u
     return x / np.linalg.norm(x, axis=1, keepdims=True), lam

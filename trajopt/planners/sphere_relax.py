@@ -31,12 +31,16 @@ import numpy as np
 
 from .. import quaternion as quat
 from ..backends import SolveStatus, get_backend, solve_conic
-from ..errors import SolverError
 from ..families.sphere import SphereProblem
 from ..formulations import sphere_step as fs
 from ..progress import Progress
 from ..result import Outcome, Result
-from ..sphere_geometry import angle, normalize, pairwise_angles, unit_to_latlon
+from ..sphere_geometry import (
+    angle,
+    normalize,
+    pairwise_angles,
+    unit_to_latlon,
+)
 from . import register
 
 #: A formation is settled when no pairwise angle changes by more than this in a step, rad.
@@ -113,17 +117,54 @@ def _rotate(p: SphereProblem, x: np.ndarray) -> list[np.ndarray]:
     return out
 
 
-@register("sphere", "relax", defaults={"solver": "clarabel", "mu": 2.0}, priority=10,
+def safe_fraction(p: SphereProblem, x: np.ndarray, x_next: np.ndarray,
+                  halvings: int = 30) -> tuple[np.ndarray, float]:
+    """The largest ``α = 2^-m`` for which ``normalize(x + α (x_next - x))`` keeps the
+    invariant the program relies on, checked exactly: steps of at most δ, pairwise angles
+    at least β^ij + δ and cone angles at least α_o + δ/2 at the new sample. Those imply
+    the constraints on the whole arcs (see :mod:`trajopt.formulations.sphere_step`).
+
+    The SDP's solution passes with ``α = 1`` up to solver accuracy (its bounds are
+    tightened by ``COS_TIGHTEN``); the check makes safety independent of that accuracy,
+    and ``α = 0`` (hold) always passes. Returns (next positions, α).
+    """
+    d = p.max_step
+    iu, ju = np.triu_indices(p.n, 1)
+    beta = p.separation[iu, ju]
+    on = beta > 0
+    alpha = 1.0
+    for _ in range(halvings):
+        xn = normalize(x + alpha * (x_next - x))
+        ok = angle(x, xn).max() <= d * (1 + 1e-9)
+        if ok and on.any():
+            ok = bool((angle(xn[iu], xn[ju]) >= beta + d)[on].all())
+        for ob in p.obstacles if ok else ():
+            if (angle(xn, ob.axis) < ob.half_angle + d / 2).any():
+                ok = False
+                break
+        if ok:
+            return xn, alpha
+        alpha /= 2
+    return x.copy(), 0.0
+
+
+@register("sphere", "relax",
+          defaults={"solver": "clarabel", "mu": 2.0, "rho": 1.0, "skew": False},
+          priority=10,
           description="per-step SDP: Λ^i in PSD cones, norm constraint, Q-CAC cones on arcs")
 def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result:
-    """Consensus on the sphere with Q-CAC cones, one SDP per step (thesis chapter 5)."""
+    """Consensus on the sphere with Q-CAC cones, one SDP per step (thesis chapter 5).
+
+    Options: ``solver`` (a conic backend with PSD cones), ``mu`` (the shift of (3.4.8),
+    > 1), ``rho`` (weight pulling Λ^i towards the nominal P_i), ``skew`` (see
+    :class:`~trajopt.formulations.sphere_step.StepData`).
+    """
     t0 = time.perf_counter()
     solver = str(options["solver"])
-    mu = float(options["mu"])
     get_backend(solver, kind="conic", cones=["zero", "soc", "psd"])
     progress.start(p.max_steps, f"{p.name} relax")
     stats: dict[str, Any] = {"solver": solver, "sdp_solves": 0, "sdp_time_s": 0.0,
-                             "hold_steps": 0, "max_pairs_in_play": 0}
+                             "hold_steps": 0, "shortened_steps": 0, "max_pairs_in_play": 0}
     outcome, message = Outcome.STALLED, ""
     if p.protocol == "rendezvous" and p.leader == "none":
         xs, ok = _lifted_rendezvous(p, progress)
@@ -137,8 +178,9 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
             pairs, pcos, obs = constraints_in_play(p, x)
             stats["max_pairs_in_play"] = max(stats["max_pairs_in_play"], len(pairs))
             d = fs.StepData(x=x, y=directions(p, x), dt=p.dt, max_step=p.max_step,
-                            pairs=pairs, pair_cos=pcos, obstacles=obs, mu=mu)
-            sol = solve_conic(fs.build(d), solver)
+                            pairs=pairs, pair_cos=pcos, obstacles=obs,
+                            mu=float(options["mu"]), skew=bool(options["skew"]))
+            sol = solve_conic(fs.build(d, rho=float(options["rho"])), solver)
             stats["sdp_solves"] += 1
             stats["sdp_time_s"] += float(sol.solve_time_s or 0.0)
             if sol.status == SolveStatus.INFEASIBLE:
@@ -149,12 +191,15 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
                 failures += 1
                 stats["hold_steps"] += 1
                 if failures >= MAX_FAILURES:
-                    raise SolverError(f"step {len(xs) - 1}: {solver} failed {failures} times "
-                                      f"in a row ({sol.raw_status})")
+                    outcome = Outcome.ERROR
+                    message = (f"step {len(xs) - 1}: {solver} failed {failures} times in a "
+                               f"row ({sol.raw_status})")
+                    break
                 xs.append(x.copy())  # holding still is always safe
                 continue
             failures = 0
-            x_new, _ = fs.decode(d, sol.x)
+            x_new, alpha = safe_fraction(p, x, fs.decode(d, sol.x)[0])
+            stats["shortened_steps"] += int(alpha < 1.0)
             xs.append(x_new)
             progress.update()
             if target is not None:
