@@ -56,9 +56,13 @@ def read_recording(path: str | Path) -> dict[str, EntityData]:
     dict from entity path (``"/consensus/vehicles/3"``) to :class:`EntityData`. Rerun's
     own property entities (``/__properties``) are left out.
     """
+    import warnings
+
     import rerun as rr
 
-    store = rr.chunk.RrdReader(str(path)).stream().collect()
+    with warnings.catch_warnings():  # a streamed (--save) file has no footer: fine here
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        store = rr.chunk.RrdReader(str(path)).stream().collect()
     rows: dict[str, list[tuple[float, dict]]] = {}
     out: dict[str, EntityData] = {}
     for chunk in store.stream():
