@@ -26,7 +26,7 @@ EARTH_RADIUS_M = 6_371_008.8
 #: Steps shorter than this (rad) are treated as no motion.
 _TINY = 1e-15
 #: Default accuracy of the certified pair bound, on the cosine of the angle.
-PAIR_DOT_TOL = 1e-10
+PAIR_DOT_TOL = 1e-8
 #: Most subdivisions of one interval in the pair bound.
 _MAX_SUB = 4096
 #: Interval x subdivision evaluations done at once (bounds memory).
