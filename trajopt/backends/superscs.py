@@ -13,6 +13,12 @@ Mapping from the standard form ``A x + s = b, s in K``: a ``zero`` row is
 becomes the arrow block with ``t = s_0`` and ``u = s_1..``. The CasADi Function is built
 once per sparsity structure and cached, so a stream of same-shaped programs (one per
 vehicle and step) pays the construction once.
+
+The quadratic objective is NOT passed to CasADi: its SuperSCS interface returns wrong
+minimisers for ``h`` (casadi 3.8.2: ``min 1/2 c x^2 - x`` gives x = 1.414 for c = 1 and
+x = 1 for c = 2; tested in tests/test_qcac.py). Instead ``1/2 x^T P x`` is moved into an
+exact epigraph: with ``P = L L^T``, a new variable ``t`` and the cone
+``|(L^T x, t - 1/2)| <= t + 1/2`` (i.e. ``|L^T x|^2 <= 2 t``), the objective is ``q^T x + t``.
 """
 
 from __future__ import annotations
@@ -90,8 +96,9 @@ def _function(n: int, A_lin: sp.csc_matrix, H: sp.csc_matrix, Qsp: Any, Psp: Any
     import casadi as ca
 
     key = (n, A_lin.shape, A_lin.indices.tobytes(), A_lin.indptr.tobytes(),
-           H.indices.tobytes(), H.indptr.tobytes(), str(Qsp), Qsp.get_triplet().__repr__(),
-           Psp.get_triplet().__repr__(), tuple(sorted(options.items())))
+           H.indices.tobytes(), H.indptr.tobytes(),
+           None if Qsp is None else (repr(Qsp.get_triplet()), repr(Psp.get_triplet())),
+           tuple(sorted(options.items())))
     f = _cache.get(key)
     if f is not None:
         _cache.move_to_end(key)
@@ -113,10 +120,36 @@ def _function(n: int, A_lin: sp.csc_matrix, H: sp.csc_matrix, Qsp: Any, Psp: Any
     return f
 
 
+def epigraph(program: ConicProgram) -> ConicProgram:
+    """The same program with a linear objective: ``1/2 x^T P x`` becomes ``t`` with the
+    SOC ``|(L^T x, t - 1/2)| <= t + 1/2`` (P = L L^T); the extra variable ``t`` is last."""
+    P = sp.csc_matrix(program.P)
+    if P.nnz == 0:
+        return program
+    lam, U = np.linalg.eigh(P.toarray())
+    keep = lam > 1e-12 * max(1.0, float(lam.max(initial=0.0)))
+    Lt = (U[:, keep] * np.sqrt(lam[keep])).T  # (r, n): |Lt x|^2 = x^T P x
+    n, r = program.q.size, Lt.shape[0]
+    A0 = sp.hstack([sp.csc_matrix(program.A), sp.csc_matrix((program.A.shape[0], 1))])
+    # s = b - A [x; t]: s_0 = t + 1/2, s_1..r = Lt x, s_r+1 = t - 1/2
+    Ae = np.zeros((r + 2, n + 1))
+    Ae[0, n] = -1.0
+    Ae[1:r + 1, :n] = -Lt
+    Ae[r + 1, n] = -1.0
+    be = np.zeros(r + 2)
+    be[0], be[r + 1] = 0.5, -0.5
+    return ConicProgram(q=np.append(program.q, 1.0), A=sp.vstack([A0, sp.csc_matrix(Ae)]),
+                        b=np.concatenate([program.b, be]),
+                        cones=[*program.cones, ("soc", r + 2)])
+
+
 def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
     """Solve ``program`` with SuperSCS via ``casadi.conic``; ``options`` are SuperSCS
     settings (``eps``, ``max_iters``, ``do_super_scs``, ...)."""
     import casadi as ca
+
+    n_user = program.q.size
+    program = epigraph(program)
 
     opts = dict(DEFAULTS)
     opts.update(options)
@@ -165,7 +198,7 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
     status = SolveStatus.OPTIMAL if st.get("success") else _STATUS.get(raw, SolveStatus.ERROR)
     if status == SolveStatus.OPTIMAL and raw in _STATUS and raw != "SOLVER_RET_SUCCESS":
         status = _STATUS[raw]
-    x = np.array(sol["x"]).ravel()
+    x = np.array(sol["x"]).ravel()[:n_user]
     ok = status.ok and np.isfinite(x).all()
     return ConicSolution(status=status if ok or not status.ok else SolveStatus.ERROR,
                          x=x if ok else None,
