@@ -65,8 +65,9 @@ class Spacecraft:
 
     ``q0``/``goal``/``offset`` are unit quaternions (4,) scalar-last; ``position`` (3,) m is
     the origin of its frame F_SC^I; ``w0`` (3,) rad/s; ``inertia`` (3,) kg m²; ``cameras``
-    (c, 3) body unit vectors; ``avoid_cameras`` pairs (index of another spacecraft, angle
-    in rad).
+    (c, 3) body unit vectors; ``max_rate`` (rad/s) and ``max_torque`` (N m) per-axis
+    bounds; ``avoid_cameras`` / ``avoid_attitudes`` pairs (index of another spacecraft,
+    angle in rad).
     """
 
     name: str
@@ -79,7 +80,10 @@ class Spacecraft:
     sphere_radius: float
     cameras: np.ndarray
     thrusters: tuple[Thruster, ...]
+    max_rate: float
+    max_torque: float
     avoid_cameras: tuple[tuple[int, float], ...] = ()
+    avoid_attitudes: tuple[tuple[int, float], ...] = ()
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -88,7 +92,9 @@ class ConeSpec:
 
     ``kind`` is ``"plume"`` (thruster ``source`` of spacecraft ``j``, through the
     ray-sphere intersection of 4.4.3), ``"camera"`` (camera ``source`` of spacecraft
-    ``j``, same frame) or ``"inertial"`` (fixed unit ``vector``). ``angle`` in rad.
+    ``j``, same frame), ``"inertial"`` (fixed unit ``vector``) or ``"attitude"`` (the
+    rotation angle between the attitudes of ``i`` and ``j``, 4.5.2; ``camera`` unused).
+    ``angle`` in rad.
     """
 
     kind: str
@@ -117,7 +123,9 @@ class AttitudesProblem(Problem):
     dt
         Step, seconds. ``max_steps`` bounds the run.
     max_rate, max_torque
-        Per-axis bounds ``|w_j| <= max_rate`` (rad/s), ``|τ_j| <= max_torque`` (N m).
+        Team defaults of the per-axis bounds ``|w_j| <= max_rate`` (rad/s),
+        ``|τ_j| <= max_torque`` (N m); each spacecraft may override them
+        (:attr:`rate_limits`, :attr:`torque_limits`).
     goal_tolerance
         Rotation angle to its target within which a spacecraft has arrived, rad.
     cones
@@ -173,6 +181,16 @@ class AttitudesProblem(Problem):
         """Principal inertias, shape (n, 3), kg m²."""
         return np.array([s.inertia for s in self.spacecraft])
 
+    @property
+    def rate_limits(self) -> np.ndarray:
+        """Per-axis rate bounds, shape (n,), rad/s."""
+        return np.array([s.max_rate for s in self.spacecraft])
+
+    @property
+    def torque_limits(self) -> np.ndarray:
+        """Per-axis torque bounds, shape (n,), N m."""
+        return np.array([s.max_torque for s in self.spacecraft])
+
     def targets(self) -> np.ndarray:
         """Where the protocol must bring the team, shape (n, 4) (see :data:`PROTOCOLS`).
 
@@ -223,7 +241,7 @@ def _cameras(r: Reader, default: np.ndarray) -> np.ndarray:
 
 
 def _spacecraft(r: Reader, order: str, team: dict[str, Any]
-                ) -> tuple[Spacecraft, list[tuple[str, float]]]:
+                ) -> tuple[Spacecraft, list[tuple[str, str, float]]]:
     name = r.str("name")
     q0 = r.quaternion("q0", order=order)
     thrusters = []
@@ -232,9 +250,11 @@ def _spacecraft(r: Reader, order: str, team: dict[str, Any]
                                   keep_out=t.float("keep_out", unit="angle", positive=True)))
         t.finish()
     avoid = []
-    for a in r.tables("avoid_cameras"):
-        avoid.append((a.str("spacecraft"), a.float("angle", unit="angle", positive=True)))
-        a.finish()
+    for kind in ("avoid_cameras", "avoid_attitudes"):
+        for a in r.tables(kind):
+            avoid.append((kind, a.str("spacecraft"), a.float("angle", unit="angle",
+                                                              positive=True)))
+            a.finish()
     inertia = r.vector("inertia", 3, team["inertia"])
     if np.any(np.asarray(inertia) <= 0):
         raise r.error("inertia", "must be three positive principal moments (kg m^2)")
@@ -247,6 +267,8 @@ def _spacecraft(r: Reader, order: str, team: dict[str, Any]
         sphere_radius=r.float("sphere_radius", team["sphere_radius"], unit="length",
                               positive=True),
         cameras=_cameras(r, team["cameras"]), thrusters=tuple(thrusters),
+        max_rate=r.float("max_rate", team["max_rate"], unit="angle", positive=True),
+        max_torque=r.float("max_torque", team["max_torque"], positive=True),
     )
     r.finish()
     return sc, avoid
@@ -266,6 +288,8 @@ def _cones(team: tuple[Spacecraft, ...], keep_out: list[tuple[np.ndarray, float]
                         for k in range(len(team[j].cameras))]
             out += [ConeSpec(kind="inertial", i=i, camera=c, vector=v, angle=ang)
                     for v, ang in keep_out]
+        out += [ConeSpec(kind="attitude", i=i, camera=-1, j=j, angle=ang)
+                for j, ang in s.avoid_attitudes]
     return tuple(out)
 
 
@@ -293,13 +317,17 @@ def parse(r: Reader, common: dict[str, Any]) -> AttitudesProblem:
         avoids.append(av)
     fixed = []
     for i, (sc, av) in enumerate(zip(team_list, avoids, strict=True)):
-        pairs = []
-        for name, ang in av:
+        pairs: dict[str, list[tuple[int, float]]] = {"avoid_cameras": [],
+                                                      "avoid_attitudes": []}
+        for kind, name, ang in av:
             if name not in names or names.index(name) == i:
-                raise r.error(f"spacecraft[{i}].avoid_cameras", f"names '{name}', which is "
+                raise r.error(f"spacecraft[{i}].{kind}", f"names '{name}', which is "
                               "not another spacecraft", fix="use another spacecraft's name")
-            pairs.append((names.index(name), ang))
-        fixed.append(Spacecraft(**{**sc.__dict__, "avoid_cameras": tuple(pairs)}))
+            if kind == "avoid_cameras" and not len(sc.cameras):
+                raise r.error(f"spacecraft[{i}].{kind}", "this spacecraft has no camera",
+                              fix="give it cameras = [[1, 0, 0]]")
+            pairs[kind].append((names.index(name), ang))
+        fixed.append(Spacecraft(**{**sc.__dict__, **{k: tuple(v) for k, v in pairs.items()}}))
     spacecraft = tuple(fixed)
     keep = []
     for k in r.tables("keep_out"):

@@ -42,9 +42,11 @@ def ray_sphere_entry(origin: np.ndarray, direction: np.ndarray, centre: np.ndarr
     return (m + s * d) / radius
 
 
-def obstacle_vector(p: AttitudesProblem, cone: ConeSpec, q: np.ndarray) -> np.ndarray | None:
+def obstacle_vector(p: AttitudesProblem, cone: ConeSpec, q: np.ndarray, inflate: float = 1.0
+                    ) -> np.ndarray | None:
     """The inertial unit obstacle vector of ``cone`` for team attitudes ``q`` (n, 4), or
-    None when the constraint is inactive."""
+    None when the constraint is inactive. ``inflate`` > 1 intersects plume rays with a
+    sphere that many times larger (a planner's anticipation of plumes about to arrive)."""
     if cone.kind == "inertial":
         return np.asarray(cone.vector, float)
     src = p.spacecraft[cone.j]
@@ -52,28 +54,43 @@ def obstacle_vector(p: AttitudesProblem, cone: ConeSpec, q: np.ndarray) -> np.nd
         return qt.rotate(q[cone.j], src.cameras[cone.source])
     own = p.spacecraft[cone.i]
     d = qt.rotate(q[cone.j], src.thrusters[cone.source].direction)
-    return ray_sphere_entry(src.position, d, own.position, own.sphere_radius)
+    return ray_sphere_entry(src.position, d, own.position, own.sphere_radius * inflate)
 
 
-def active_cones(p: AttitudesProblem, q: np.ndarray, i: int | None = None
-                 ) -> list[tuple[ConeSpec, np.ndarray]]:
+def active_cones(p: AttitudesProblem, q: np.ndarray, i: int | None = None,
+                 inflate: float = 1.0) -> list[tuple[ConeSpec, np.ndarray]]:
     """(cone, obstacle vector) for every active constraint (of spacecraft ``i`` only, when
-    given) at attitudes ``q`` (n, 4)."""
+    given) at attitudes ``q`` (n, 4). With ``inflate`` > 1 a plume that meets the
+    inflated sphere adds its (anticipated) obstacle vector as well."""
     out = []
     for cone in p.cones:
-        if i is not None and cone.i != i:
+        if (i is not None and cone.i != i) or cone.kind == "attitude":
             continue
         y = obstacle_vector(p, cone, q)
         if y is not None:
             out.append((cone, y))
+        if inflate > 1.0 and cone.kind == "plume":
+            ya = obstacle_vector(p, cone, q, inflate)
+            if ya is not None and (y is None or np.abs(ya - y).max() > 1e-12):
+                out.append((cone, ya))
     return out
 
 
+def separations(p: AttitudesProblem, q: np.ndarray, i: int
+                ) -> list[tuple[ConeSpec, np.ndarray]]:
+    """(cone, other spacecraft's attitude (4,)) for the ``attitude`` constraints of ``i``."""
+    return [(c, q[c.j]) for c in p.cones if c.kind == "attitude" and c.i == i]
+
+
 def cone_margins(p: AttitudesProblem, q: np.ndarray) -> np.ndarray:
-    """Angle between camera and obstacle vector minus the required angle, per cone, rad,
+    """Angle between camera and obstacle vector (or, for ``attitude`` constraints, the
+    rotation angle between the two attitudes) minus the required angle, per cone, rad,
     shape (len(p.cones),); ``+inf`` for an inactive constraint."""
     out = np.full(len(p.cones), np.inf)
     for k, cone in enumerate(p.cones):
+        if cone.kind == "attitude":
+            out[k] = float(qt.angle_between(q[cone.i], q[cone.j])) - cone.angle
+            continue
         y = obstacle_vector(p, cone, q)
         if y is None:
             continue

@@ -8,6 +8,7 @@ attitude ``q_N`` (the look-ahead consensus attitude), the unknowns
     subject to  F(k) z = y(k)                                  (4.3.4)/(4.3.5), 7 rows
                 |w_j(k+1)| <= w_max,  |τ_j(k)| <= τ_max          (per axis), 12 rows
                 q(k+2)ᵀ (mu I + Ã_c) q(k+2) <= mu               (4.4.14), one per cone
+                |q(k+2) · q_o| <= cos(φ/2)       attitude separation from q_o (4.5.2)
 
 ``‖q(k+2) − q_N‖`` equals ``‖q(k+2) ⊖ q_N − [0,0,0,1]‖`` (``Q(q_N)`` is orthogonal), the
 thesis's ``q(k+2) ⊖ q_N`` objective with ``q_N`` taken on ``q(k+1)``'s side; ``w_N = 0``.
@@ -54,7 +55,8 @@ def rate_weight(dt: float, time_constant: float) -> float:
 
 def program(J: np.ndarray, q_next: np.ndarray, w: np.ndarray, q_goal: np.ndarray,
             cones: list[Cone], dt: float, max_rate: float, max_torque: float,
-            weight: float, cone_form: str = "soc", mu_margin: float = 0.1) -> ConicProgram:
+            weight: float, cone_form: str = "soc", mu_margin: float = 0.1,
+            separations: list[tuple[np.ndarray, float]] = ()) -> ConicProgram:
     """The program of the module docstring in standard conic form (variables ``z``)."""
     F, y = dyn.dynamics_constraint(J, q_next, w, dt)
     q_goal = -q_goal if q_goal @ q_next < 0 else q_goal
@@ -86,6 +88,15 @@ def program(J: np.ndarray, q_next: np.ndarray, w: np.ndarray, q_goal: np.ndarray
             A_rows.append(-op)
             b_rows.append(svec(F0))
             cone_list.append(("psd", 5))
+    if separations:
+        rows = np.zeros((2 * len(separations), N_VARS))
+        b = np.empty(2 * len(separations))
+        for k, (q_o, angle) in enumerate(separations):
+            rows[2 * k, 6:10], rows[2 * k + 1, 6:10] = q_o, -np.asarray(q_o)
+            b[2 * k:2 * k + 2] = np.cos(angle / 2)
+        A_rows.append(rows)
+        b_rows.append(b)
+        cone_list.append(("nonneg", len(b)))
     P = np.diag(np.r_[np.full(3, 2 * TORQUE_WEIGHT), np.full(3, 2 * weight), np.full(4, 2.0)])
     q = np.r_[np.zeros(6), -2 * q_goal]
     return ConicProgram(P=sp.csc_matrix(P), q=q, A=sp.csc_matrix(np.vstack(A_rows)),

@@ -83,15 +83,16 @@ def measure(result: Result) -> Measures:
         "max_torque": None,
     }
     w, tau = result.arrays.get("w"), result.arrays.get("tau")
-    if w is not None:
-        fields["max_rate"] = float(np.abs(w).max())
-        if fields["max_rate"] > p.max_rate * (1 + _BOUND_SLACK) + 1e-9:
-            checks.append(f"rate bound exceeded ({fields['max_rate']:.4g} > "
-                          f"{p.max_rate:.4g} rad/s)")
-    if tau is not None:
-        fields["max_torque"] = float(np.abs(tau).max())
-        if fields["max_torque"] > p.max_torque * (1 + _BOUND_SLACK) + 1e-9:
-            checks.append(f"torque bound exceeded ({fields['max_torque']:.4g} > "
-                          f"{p.max_torque:.4g} N m)")
+    for name, arr, limits, unit in (("rate", w, p.rate_limits, "rad/s"),
+                                    ("torque", tau, p.torque_limits, "N m")):
+        if arr is None:
+            continue
+        peak = np.abs(np.asarray(arr)).max(axis=(0, 2))  # per spacecraft
+        fields[f"max_{name}"] = float(peak.max())
+        over = peak - limits * (1 + _BOUND_SLACK) - 1e-9
+        if (over > 0).any():
+            i = int(np.argmax(over))
+            checks.append(f"{name} bound of '{p.spacecraft[i].name}' exceeded "
+                          f"({peak[i]:.4g} > {limits[i]:.4g} {unit})")
     return Measures(fields=fields, goal_tolerance=p.goal_tolerance, violation_tolerance=1e-6,
                     extra_status_checks=checks)

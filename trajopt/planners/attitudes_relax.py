@@ -49,6 +49,8 @@ DEFAULTS: dict[str, Any] = {
     "mu_margin": 0.1,  #: mu = 1 + cos(angle) + mu_margin in (4.4.14)
     "rest_rate": 1e-3,  #: rad/s: "at rest" for convergence
     "stall_steps": 40,  #: steps without motion before a run is declared stalled
+    "anticipation": 1.0,  #: plume rays are also met with a sphere this many times larger
+    "braking": 1.5,  #: keep-out angles grow by this times the stopping angles (0 = off)
 }
 
 MODES = ("normalize", "norm_constraint")
@@ -94,19 +96,33 @@ class Reference:
 
 
 def _guidance(p: AttitudesProblem, i: int, ref: Reference, k: int, beta: int,
-              q_pred: np.ndarray, margin: float) -> np.ndarray:
-    """``q_N`` for spacecraft ``i``: the furthest safe look-ahead reference attitude."""
+              q_pred: np.ndarray, margin: float, last: np.ndarray) -> np.ndarray:
+    """``q_N`` for spacecraft ``i``: the furthest safe look-ahead reference attitude
+    (``q_safe`` of 4.4.4), or the last safe guidance ``last[i]`` when none is safe.
+
+    Safe means: no cone of ``i`` violated (with ``margin``), the other spacecraft taken
+    both at their predicted attitudes ``q_pred`` and at their last guidance ``last`` (so
+    that two spacecraft are never guided into each other's cones).
+    """
     off = p.offsets[i]
-    first = None
+    mine = [c for c, cone in enumerate(p.cones) if cone.i == i]
     for s in range(beta, 0, -1):
         cand = qt.normalize(qt.multiply(off, ref.at(k + s)[i]))
-        first = cand if first is None else first
-        trial = q_pred.copy()
-        trial[i] = cand
-        mine = [c for c, cone in enumerate(p.cones) if cone.i == i]
-        if not mine or (cones_mod.cone_margins(p, trial)[mine] >= margin).all():
+        if not mine:
             return cand
-    return first
+        ok = True
+        for others in (q_pred, last):
+            trial = others.copy()
+            trial[i] = cand
+            ok = ok and bool((cones_mod.cone_margins(p, trial)[mine] >= margin).all())
+        if ok:
+            return cand
+    return last[i]
+
+
+def _at(extra: np.ndarray, cone) -> float:
+    """The braking margin of ``cone``: its source spacecraft's entry (0 for inertial)."""
+    return float(extra[cone.j]) if cone.j >= 0 else float(extra[cone.i])
 
 
 @register("attitudes", "relax", defaults=DEFAULTS, priority=10,
@@ -122,6 +138,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     targets = p.targets()
     ref = Reference(p, options)
     J = p.inertias
+    decel = p.torque_limits / J.max(axis=1)  # rad/s^2 any body axis can brake at
     q = qt.normalize(p.q0)
     w = p.w0.copy()
     qs, ws, taus, refs = [q.copy()], [w.copy()], [], [q.copy()]
@@ -135,24 +152,32 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         tau_k = np.zeros((n, 3))
         w_new = np.empty((n, 3))
         guide = np.empty((n, 4))
+        stop = options["braking"] * np.linalg.norm(w, axis=1) ** 2 / (2 * decel)
         for i in range(n):
-            guide[i] = _guidance(p, i, ref, k, beta, q_pred, margin)
-            active = [qcac_prog.Cone(camera=p.spacecraft[i].cameras[c.camera], obstacle=y,
-                                     angle=c.angle + margin)
-                      for c, y in cones_mod.active_cones(p, q_pred, i)]
-            max_cones = max(max_cones, len(active))
-            prog = qcac_prog.program(J[i], q_next[i], w[i], guide[i], active, dt, p.max_rate,
-                                     p.max_torque, weight, options["cone_form"],
-                                     options["mu_margin"])
-            sol, z = qcac_prog.solve(prog, options["solver"])
-            solves += 1
-            solver_time += sol.solve_time_s or 0.0
+            guide[i] = _guidance(p, i, ref, k, beta, q_pred, margin, refs[-1])
+            plumes = cones_mod.active_cones(p, q_pred, i, options["anticipation"])
+            pairs = cones_mod.separations(p, q_pred, i)
+            max_cones = max(max_cones, len(plumes) + len(pairs))
+            # with braking margins (room to stop), then the planning margin, then none
+            for extra in ((stop[i] + stop), np.zeros(n), np.full(n, -margin)):
+                active = [qcac_prog.Cone(camera=p.spacecraft[i].cameras[c.camera],
+                                         obstacle=y, angle=c.angle + margin + _at(extra, c))
+                          for c, y in plumes]
+                seps = [(q_o, c.angle + margin + _at(extra, c)) for c, q_o in pairs]
+                prog = qcac_prog.program(J[i], q_next[i], w[i], guide[i], active, dt,
+                                         p.rate_limits[i], p.torque_limits[i], weight,
+                                         options["cone_form"], options["mu_margin"], seps)
+                sol, z = qcac_prog.solve(prog, options["solver"])
+                solves += 1
+                solver_time += sol.solve_time_s or 0.0
+                if z["tau"] is not None or not (active or seps):
+                    break
             if z["tau"] is None:
                 outcome = Outcome.INFEASIBLE
                 message = (f"step {k}: the Q-CAC program of '{p.spacecraft[i].name}' is "
                            f"{sol.status} ({sol.raw_status}) with {len(active)} active cones")
                 break
-            tau_k[i] = np.clip(z["tau"], -p.max_torque, p.max_torque)
+            tau_k[i] = np.clip(z["tau"], -p.torque_limits[i], p.torque_limits[i])
         if outcome == Outcome.INFEASIBLE:
             break
         for i in range(n):
