@@ -1,0 +1,130 @@
+"""The ``relax`` method of the positions family (thesis Algorithm 1) on the bundled
+problems and on constructed cases."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import trajopt
+from trajopt.bundled import bundled_problems
+from trajopt.errors import ProblemError
+from trajopt.loader import load, parse_data
+from trajopt.metrics.positions import clearance_fields
+
+POSITIONS = [name for name, path in bundled_problems().items()
+             if load(path).family == "positions"]
+
+
+def check_safe_and_reached(r):
+    s = r.summary
+    assert s["status"] == "reached", s["message"]
+    assert s["collisions"] == 0 and s["min_clearance"] >= 0
+    # independent re-check on the continuous segments
+    f = clearance_fields(r.x, r.radii, r.safety_radii, r.problem.obstacles)
+    assert f["collisions"] == 0 and f["min_clearance"] >= 0
+    # bounded control 0 <= |u| <= r*/2 every step
+    steps = np.linalg.norm(np.diff(r.x, axis=0), axis=-1)
+    assert (steps <= r.problem.step_limits * (1 + 1e-9)).all()
+
+
+@pytest.mark.parametrize("name", POSITIONS)
+def test_every_bundled_positions_problem_is_reached_without_collision(name):
+    r = trajopt.solve(name, "relax")
+    check_safe_and_reached(r)
+    assert r.stats["steps"] == len(r.t) - 1
+
+
+def test_relax_is_the_family_default():
+    assert trajopt.methods("positions")[0] == "relax"
+
+
+@pytest.mark.parametrize("name,kind", [("head_on_2", "head_on"),
+                                       ("cross_path_2d_2", "cross_path"),
+                                       ("cross_path_2d_3", "cross_path"),
+                                       ("cross_path_3d_3", "cross_path")])
+def test_each_conflict_type_occurs_and_is_resolved(name, kind):
+    r = trajopt.solve(name, "relax")
+    assert r.stats[kind] > 0 and r.stats["avoidance_attempts"] > 0
+    check_safe_and_reached(r)
+
+
+def test_without_avoidance_the_same_problems_collide():
+    """The conflicts are real: the consensus protocol alone collides."""
+    for name in ("head_on_2", "cross_path_2d_3", "cross_path_3d_4", "soccer_play_off"):
+        r = trajopt.solve(name, "consensus")
+        assert r.summary["collisions"] > 0, name
+
+
+@pytest.mark.parametrize("name", ["soccer_play_off", "cross_path_3d_4", "polygons_2d"])
+def test_decentralized_mode(name):
+    r = trajopt.solve(name, "relax", mode="decentralized")
+    check_safe_and_reached(r)
+    assert r.stats["mode"] == "decentralized"
+
+
+@pytest.mark.parametrize("opts", [dict(solver="clarabel"), dict(solver="clarabel", form="lmi"),
+                                  dict(fast_path=False)])
+def test_conic_routes_in_3d(opts):
+    r = trajopt.solve("cross_path_3d_4", "relax", **opts)
+    check_safe_and_reached(r)
+    assert r.stats["conic_solves"] > 0
+
+
+BOXED = """
+family = "positions"
+[team]
+radius = 0.1
+safety = 0.1
+[graph]
+topology = "complete"
+[consensus]
+protocol = "leaderless"
+max_steps = 300
+[[agents]]
+start = [0.0, 0.0]
+goal = [3.0, 0.0]
+[[obstacles]]
+type = "polygon"
+vertices = [[0.5, -1.0], [0.7, -1.0], [0.7, 1.0], [0.5, 1.0]]
+[[obstacles]]
+type = "polygon"
+vertices = [[-0.7, -1.0], [-0.5, -1.0], [-0.5, 1.0], [-0.7, 1.0]]
+[[obstacles]]
+type = "polygon"
+vertices = [[-0.7, 0.5], [0.7, 0.5], [0.7, 0.7], [-0.7, 0.7]]
+[[obstacles]]
+type = "polygon"
+vertices = [[-0.7, -0.7], [0.7, -0.7], [0.7, -0.5], [-0.7, -0.5]]
+"""
+
+
+def test_enclosed_vehicle_is_reported_stalled_not_reached():
+    import tomllib
+
+    p = parse_data(tomllib.loads(BOXED), Path("boxed.toml"), default_name="boxed")
+    r = trajopt.solve(p, "relax")
+    assert r.summary["status"] == "stalled" and r.summary["collisions"] == 0
+    assert r.summary["goal_error_max"] > 2.0 and r.summary["message"]
+
+
+def test_goals_inside_the_avoidance_distance_are_a_problem_error():
+    import tomllib
+
+    data = tomllib.loads(BOXED.split("[[obstacles]]")[0] + """
+[[agents]]
+start = [0.0, 2.0]
+goal = [3.0, 0.3]
+""")
+    p = parse_data(data, Path("close.toml"), default_name="close")
+    with pytest.raises(ProblemError, match="avoidance distance"):
+        trajopt.solve(p, "relax")
+
+
+@pytest.mark.parametrize("bad", [dict(mode="swarm"), dict(phi_deg=60.0), dict(mu=1.0),
+                                 dict(form="sdp")])
+def test_bad_options_are_problem_errors(bad):
+    with pytest.raises(ProblemError):
+        trajopt.solve("head_on_2", "relax", **bad)
