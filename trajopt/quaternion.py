@@ -148,14 +148,17 @@ def rotation_matrix(q: np.ndarray) -> np.ndarray:
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Body-frame vector(s) ``v`` (..., 3) expressed in the inertial frame: ``A(q)ᵀ v``.
 
-    Same as ``Rotation.from_quat(q).apply(v)``.
+    Same as ``Rotation.from_quat(q).apply(v)`` for unit ``q``; computed as
+    ``v + 2 q̄ × (q̄ × v + q4 v)``.
     """
-    return np.einsum("...ji,...j->...i", rotation_matrix(q), _as(v))
+    q, v = _as(q), _as(v)
+    qv, w = q[..., :3], q[..., 3:]
+    return v + 2 * np.cross(qv, np.cross(qv, v) + w * v)
 
 
 def rotate_inverse(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Inertial vector(s) ``v`` (..., 3) expressed in the body frame: ``A(q) v``."""
-    return np.einsum("...ij,...j->...i", rotation_matrix(q), _as(v))
+    return rotate(conjugate(q), v)
 
 
 def camera_vector(q: np.ndarray, camera_body: np.ndarray | None = None) -> np.ndarray:

@@ -35,7 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .. import quaternion as qt
-from ..backends import ConicProgram, smat, solve_conic, svec
+from ..backends import Backend, ConicProgram, smat, solve_conic, svec
 from ..errors import SolverError
 from ..families.attitudes import AttitudesProblem
 
@@ -152,7 +152,7 @@ def sdp_program(p: np.ndarray, y: np.ndarray, rate_limit: float, mode: str,
 
 
 def synthesise(p: np.ndarray, law: ConsensusLaw, rate_limit: float, mode: str,
-               solver: str = "clarabel") -> tuple[np.ndarray, np.ndarray]:
+               solver: str | Backend = "clarabel") -> tuple[np.ndarray, np.ndarray]:
     """Solve the SDP at ``p`` (n, 4); returns (Λ blocks (n, 4, 4), y (n, 4)).
 
     Raises :class:`SolverError` when the conic solver fails (the problem is always
@@ -161,15 +161,17 @@ def synthesise(p: np.ndarray, law: ConsensusLaw, rate_limit: float, mode: str,
     y = law.drive(p)
     if np.abs(y).max() < 1e-14:
         return np.repeat(np.eye(4)[None], len(p), axis=0), y
-    sol = solve_conic(sdp_program(p, y, rate_limit, mode, law.mean), solver)
+    prog = sdp_program(p, y, rate_limit, mode, law.mean)
+    sol = solve_conic(prog, solver) if isinstance(solver, str) else solver.solve(prog, {})
     if not sol.status.ok:
-        raise SolverError(f"consensus SDP: {solver} returned {sol.status} ({sol.raw_status})")
+        name = solver if isinstance(solver, str) else solver.name
+        raise SolverError(f"consensus SDP: {name} returned {sol.status} ({sol.raw_status})")
     lam = np.array([smat(v) for v in sol.x.reshape(len(p), _NSV)])
     return lam, y
 
 
 def step(p: np.ndarray, law: ConsensusLaw, dt: float, rate_limit: float, mode: str,
-         solver: str = "clarabel") -> tuple[np.ndarray, np.ndarray]:
+         solver: str | Backend = "clarabel") -> tuple[np.ndarray, np.ndarray]:
     """One consensus step: returns (p(k+1) (n, 4), Λ (n, 4, 4))."""
     lam, y = synthesise(p, law, rate_limit, mode, solver)
     nxt = p - dt * np.einsum("iab,ib->ia", lam, y)

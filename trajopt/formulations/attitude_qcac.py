@@ -31,7 +31,7 @@ import scipy.sparse as sp
 
 from .. import dynamics as dyn
 from .. import qcac
-from ..backends import ConicProgram, ConicSolution, solve_conic, svec, svec_operator
+from ..backends import Backend, ConicProgram, ConicSolution, solve_conic, svec, svec_operator
 
 #: Regularisation of the torques in the objective (keeps the minimiser unique).
 TORQUE_WEIGHT = 1e-6
@@ -103,9 +103,11 @@ def program(J: np.ndarray, q_next: np.ndarray, w: np.ndarray, q_goal: np.ndarray
                         b=np.concatenate(b_rows), cones=cone_list)
 
 
-def solve(prog: ConicProgram, solver: str = "clarabel") -> tuple[ConicSolution, dict]:
-    """Solve; returns the solution and ``{"tau", "w", "q"}`` (None entries on failure)."""
-    sol = solve_conic(prog, solver)
+def solve(prog: ConicProgram, solver: str | Backend = "clarabel"
+          ) -> tuple[ConicSolution, dict]:
+    """Solve with a backend name or an already resolved :class:`Backend` (faster in a
+    loop); returns the solution and ``{"tau", "w", "q"}`` (None entries on failure)."""
+    sol = solve_conic(prog, solver) if isinstance(solver, str) else solver.solve(prog, {})
     if not sol.status.ok or sol.x is None:
         return sol, {"tau": None, "w": None, "q": None}
     x = sol.x

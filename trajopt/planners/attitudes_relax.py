@@ -30,6 +30,7 @@ import numpy as np
 
 from .. import dynamics as dyn
 from .. import quaternion as qt
+from ..backends import get_backend
 from ..families.attitudes import AttitudesProblem
 from ..formulations import attitude_cones as cones_mod
 from ..formulations import attitude_consensus as ac
@@ -80,7 +81,7 @@ class Reference:
         self.dt = p.dt
         self.rate = options["reference_rate"] * p.max_rate
         self.mode = options["mode"]
-        self.solver = options["solver"]
+        self.solver = get_backend(options["solver"], kind="conic", cones=["psd", "soc"])
         self.sdp_solves = 0
 
     def at(self, k: int) -> np.ndarray:
@@ -138,6 +139,8 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     targets = p.targets()
     ref = Reference(p, options)
     J = p.inertias
+    backend = get_backend(options["solver"], kind="conic",
+                          cones=["soc"] if options["cone_form"] == "soc" else ["psd"])
     decel = p.torque_limits / J.max(axis=1)  # rad/s^2 any body axis can brake at
     q = qt.normalize(p.q0)
     w = p.w0.copy()
@@ -167,7 +170,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                 prog = qcac_prog.program(J[i], q_next[i], w[i], guide[i], active, dt,
                                          p.rate_limits[i], p.torque_limits[i], weight,
                                          options["cone_form"], options["mu_margin"], seps)
-                sol, z = qcac_prog.solve(prog, options["solver"])
+                sol, z = qcac_prog.solve(prog, backend)
                 solves += 1
                 solver_time += sol.solve_time_s or 0.0
                 if z["tau"] is not None or not (active or seps):
