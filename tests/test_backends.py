@@ -19,6 +19,9 @@ from trajopt.backends import (
 from trajopt.errors import SolverNotFound
 
 PSD_SOLVERS = [b.name for b in backends("conic", ["psd"])]
+#: Solvers that return an infeasibility certificate (CasADi's SuperSCS interface reports
+#: only "unknown" for an infeasible program, which must still not count as solved).
+CERTIFY_INFEASIBILITY = {"clarabel", "scs"}
 
 
 @settings(max_examples=50, deadline=None)
@@ -58,7 +61,9 @@ def test_infeasible_is_reported(solver):
     """x >= 1 and x <= 0."""
     prog = ConicProgram(q=[1.0], A=[[-1.0], [1.0]], b=[-1.0, 0.0], cones=[("nonneg", 2)])
     sol = solve_conic(prog, solver)
-    assert sol.status == SolveStatus.INFEASIBLE and sol.x is None
+    assert not sol.status.ok and sol.x is None
+    if solver in CERTIFY_INFEASIBILITY:
+        assert sol.status == SolveStatus.INFEASIBLE
 
 
 def test_unknown_or_unsuitable_solver_lists_alternatives():
