@@ -122,7 +122,7 @@ def _check_options(p):
 
 
 def test_missing_file_and_bad_toml(tmp_path, capsys):
-    with pytest.raises(ProblemError, match="no such file"):
+    with pytest.raises(ProblemError, match="no such file or bundled problem"):
         trajopt.load(tmp_path / "nope.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("family = positions\n")

@@ -358,9 +358,12 @@ def load(path: str | Path) -> Problem:
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ProblemError("no such file", file=p,
-                           fix="check the path, or run 'trajopt list' for bundled problems"
-                           ) from None
+        from .bundled import bundled_problems
+
+        close = difflib.get_close_matches(p.stem, list(bundled_problems()), n=3)
+        fix = ("did you mean " + " or ".join(f"'{c}'" for c in close) + "? "
+               if close else "") + "check the path, or run 'trajopt list' for bundled problems"
+        raise ProblemError("no such file or bundled problem", file=p, fix=fix) from None
     except (OSError, UnicodeDecodeError) as e:
         raise ProblemError(f"cannot be read ({e})", file=p) from None
     try:
