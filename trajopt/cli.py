@@ -34,10 +34,19 @@ def _fmt(v: Any, spec: str = ".4g") -> str:
     return str(v)
 
 
+#: Units shown beside summary values in the text output (fields whose name does not say).
+FIELD_UNITS = {
+    "solve_wall_s": "s", "min_clearance": "m", "min_safety_clearance": "m",
+    "goal_error_max": "m", "path_length_total": "m", "tracking_rmse": "m",
+    "tracking_max_error": "m",
+}
+
+
 def summary_lines(s: dict[str, Any]) -> list[str]:
-    """The summary as aligned ``key: value`` lines."""
+    """The summary as aligned ``key  value [unit]`` lines (empty values left out)."""
     width = max(len(k) for k in s)
-    return [f"{k:<{width}}  {_fmt(v)}" for k, v in s.items() if v not in (None, "")]
+    return [f"{k:<{width}}  {_fmt(v)}" + (f" {FIELD_UNITS[k]}" if k in FIELD_UNITS else "")
+            for k, v in s.items() if v not in (None, "")]
 
 
 #: Columns of the comparison table: (header, summary key).
@@ -135,6 +144,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
         print("\n".join(summary_lines(r.summary)))
         if args.out:
             print(f"saved to {args.out}/")
+        if args.record:
+            print(f"recording: {args.record} (open it with: trajopt view {args.record})")
     return EXIT_OK if r.summary["status"] == "reached" else EXIT_OUTCOME
 
 

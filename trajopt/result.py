@@ -149,6 +149,9 @@ class Result:
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+        umask = os.umask(0)
+        os.umask(umask)
+        tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; a result folder is not
         try:
             np.savez_compressed(tmp / "trajectory.npz", **self.trajectory_arrays())
             (tmp / "summary.json").write_text(json.dumps(self.summary, indent=2) + "\n")
