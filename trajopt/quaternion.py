@@ -40,6 +40,13 @@ def _as(q: np.ndarray) -> np.ndarray:
     return np.asarray(q, dtype=float)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (faster than ``np.cross`` for small arrays)."""
+    a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2]
+    b1, b2, b3 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], axis=-1)
+
+
 def normalize(q: np.ndarray) -> np.ndarray:
     """``q / |q|``, shape (..., 4). Raises ``ValueError`` on a zero quaternion."""
     q = _as(q)
@@ -69,7 +76,7 @@ def multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     p, q = np.broadcast_arrays(_as(p), _as(q))
     pv, pw = p[..., :3], p[..., 3:]
     qv, qw = q[..., :3], q[..., 3:]
-    vec = pw * qv + qw * pv + np.cross(pv, qv)
+    vec = pw * qv + qw * pv + _cross(pv, qv)
     sca = pw * qw - np.sum(pv * qv, axis=-1, keepdims=True)
     return np.concatenate([vec, sca], axis=-1)
 
@@ -153,7 +160,7 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """
     q, v = _as(q), _as(v)
     qv, w = q[..., :3], q[..., 3:]
-    return v + 2 * np.cross(qv, np.cross(qv, v) + w * v)
+    return v + 2 * _cross(qv, _cross(qv, v) + w * v)
 
 
 def rotate_inverse(q: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -1,0 +1,178 @@
+"""One nonlinear program over a horizon for the whole team (method ``nlp``), for Ipopt.
+
+Knots ``k = 0..N`` with step ``h = horizon / N``; unknowns per spacecraft ``i``: attitudes
+``q_k`` (4), body rates ``w_k`` (3), torques ``τ_k`` (3, k < N). The program::
+
+    minimise  Σ_i Σ_k [ c_q (1 − (q_k^i · t^i)²) + c_w |w_k^i|² h + c_τ |τ_k^i|² h ]
+              + c_N Σ_i [ (1 − (q_N^i · t^i)²) + |w_N^i|² ]
+    s.t.      q_0 = q0, w_0 = w0
+              |q_{k+1}|² = 1                                  exact unit norm
+              vec(q_k* ⊗ q_{k+1}) = h/2 w_k scal(q_k* ⊗ q_{k+1})  (4.3.1), normalised
+              w_{k+1} = w_k + h J⁻¹(τ_k − w_k × J w_k)         (4.3.3)
+              |w_j| <= w_max, |τ_j| <= τ_max                   (bounds on the variables)
+              rotate(q_k^i, c) · y_k − cos(θ + margin) <= 0     every active cone (4.2.1)
+              (q_k^i · q_k^j)² <= cos²((φ + margin)/2)          attitude separation (4.5.2)
+
+``t^i`` is the consensus target (the same as the relax method's; ``1 − (q·t)²`` is blind
+to the sign of ``q``). The obstacle vector of a plume is the smooth entry point of the
+thruster ray into the other spacecraft's sphere, ``y = (m + s d) / r`` with
+``s = −m·d − sqrt((m·d)² − |m|² + r²)``, ``m`` the offset of the thruster's spacecraft and
+``d = rotate(q_k^j, thruster)``, so it moves with the other spacecraft's attitude. Whether
+a ray meets a sphere is not smooth, so plume constraints are imposed on an active set of
+(cone, knot) pairs: those whose ray meets a slightly inflated sphere on the current
+iterate; after each solve the set grows by the pairs the solution activates, and the
+program is solved again from the previous solution (at most ``outer_iterations`` times).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .. import dynamics as dyn
+from .. import quaternion as qt
+from .. import quaternion_casadi as qc
+from ..families.attitudes import AttitudesProblem, ConeSpec
+from .attitude_cones import obstacle_vector
+
+
+@dataclass
+class Weights:
+    """Objective weights (dimensionless; rates in rad/s, torques in N m)."""
+
+    attitude: float = 1.0
+    rate: float = 1.0
+    torque: float = 10.0
+    terminal: float = 50.0
+
+
+@dataclass
+class Layout:
+    """Where every variable sits in the flat decision vector."""
+
+    n: int
+    N: int
+    q: np.ndarray = field(init=False)  # (n, N+1, 4) indices
+    w: np.ndarray = field(init=False)  # (n, N+1, 3)
+    tau: np.ndarray = field(init=False)  # (n, N, 3)
+    size: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        n, N = self.n, self.N
+        nq, nw, nt = n * (N + 1) * 4, n * (N + 1) * 3, n * N * 3
+        self.q = np.arange(nq).reshape(n, N + 1, 4)
+        self.w = nq + np.arange(nw).reshape(n, N + 1, 3)
+        self.tau = nq + nw + np.arange(nt).reshape(n, N, 3)
+        self.size = nq + nw + nt
+
+
+def initial_guess(p: AttitudesProblem, lay: Layout, h: float) -> np.ndarray:
+    """Slerp from each start to its target along the shorter arc; rates to match."""
+    x = np.zeros(lay.size)
+    targets = p.targets()
+    for i in range(p.n):
+        qs = np.array([qt.slerp(p.q0[i], targets[i], k / lay.N) for k in range(lay.N + 1)])
+        qs = qt.align_signs(qs, p.q0[i])
+        x[lay.q[i]] = qs
+        for k in range(lay.N):
+            d = qt.difference(qs[k + 1], qs[k])
+            x[lay.w[i, k]] = np.clip(2 * d[:3] / (h * max(d[3], 1e-3)), -p.rate_limits[i],
+                                     p.rate_limits[i])
+        x[lay.w[i, 0]] = p.w0[i]
+    return x
+
+
+def _plume_expr(p: AttitudesProblem, cone: ConeSpec, qj: ca.SX, qi: ca.SX, angle: float
+                ) -> ca.SX:
+    """``rotate(q_i, c) · y(q_j) − cos(angle)`` with the smooth ray-sphere entry ``y``."""
+    own, src = p.spacecraft[cone.i], p.spacecraft[cone.j]
+    m = ca.DM(src.position - own.position)
+    d = qc.rotate(qj, src.thrusters[cone.source].direction)
+    b = ca.dot(m, d)
+    disc = ca.fmax(b * b - float(m.T @ m) + own.sphere_radius**2, 1e-9)
+    s = -b - ca.sqrt(disc)
+    y = (m + s * d) / own.sphere_radius
+    cam = qc.rotate(qi, own.cameras[cone.camera])
+    return ca.dot(cam, y) / ca.norm_2(y) - np.cos(angle)
+
+
+def cone_expr(p: AttitudesProblem, cone: ConeSpec, Q: list[list[ca.SX]], k: int,
+              margin: float) -> ca.SX:
+    """The constraint ``g <= 0`` of ``cone`` at knot ``k`` (``Q[i][k]`` symbolic attitudes)."""
+    qi = Q[cone.i][k]
+    angle = cone.angle + margin
+    if cone.kind == "attitude":
+        return ca.dot(qi, Q[cone.j][k]) ** 2 - np.cos(angle / 2) ** 2
+    cam = qc.rotate(qi, p.spacecraft[cone.i].cameras[cone.camera])
+    if cone.kind == "inertial":
+        return ca.dot(cam, ca.DM(cone.vector)) - np.cos(angle)
+    if cone.kind == "camera":
+        other = qc.rotate(Q[cone.j][k], p.spacecraft[cone.j].cameras[cone.source])
+        return ca.dot(cam, other) - np.cos(angle)
+    return _plume_expr(p, cone, Q[cone.j][k], qi, angle)
+
+
+def active_pairs(p: AttitudesProblem, lay: Layout, x: np.ndarray, inflate: float
+                 ) -> set[tuple[int, int]]:
+    """(cone index, knot) pairs active at the point ``x``: every non-plume cone at every
+    knot, and plume cones whose ray meets the sphere inflated by ``inflate``."""
+    out = set()
+    for k in range(1, lay.N + 1):
+        q = np.array([qt.normalize(x[lay.q[i, k]]) for i in range(p.n)])
+        for c, cone in enumerate(p.cones):
+            if cone.kind != "plume" or obstacle_vector(p, cone, q, inflate) is not None:
+                out.add((c, k))
+    return out
+
+
+def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]],
+          margin: float, weights: Weights) -> tuple[dict, np.ndarray, np.ndarray]:
+    """The CasADi NLP ``{"x", "f", "g"}`` and the bounds (lbg, ubg) of ``g``."""
+    X = ca.SX.sym("x", lay.size)
+    Q = [[X[lay.q[i, k].tolist()] for k in range(lay.N + 1)] for i in range(p.n)]
+    W = [[X[lay.w[i, k].tolist()] for k in range(lay.N + 1)] for i in range(p.n)]
+    T = [[X[lay.tau[i, k].tolist()] for k in range(lay.N)] for i in range(p.n)]
+    targets = p.targets()
+    f = 0
+    g, lbg, ubg = [], [], []
+    for i in range(p.n):
+        J = p.inertias[i]
+        t = ca.DM(targets[i])
+        for k in range(lay.N):
+            f += weights.attitude * (1 - ca.dot(Q[i][k + 1], t) ** 2) * h
+            f += weights.rate * ca.sumsqr(W[i][k]) * h + weights.torque * ca.sumsqr(T[i][k]) * h
+            g += [ca.sumsqr(Q[i][k + 1]) - 1, qc.kinematics_residual(Q[i][k], Q[i][k + 1],
+                                                                    W[i][k], h),
+                  W[i][k + 1] - dyn.step_rate_ca(J, W[i][k], T[i][k], h)]
+            lbg += [0.0] * 7
+            ubg += [0.0] * 7
+        f += weights.terminal * ((1 - ca.dot(Q[i][lay.N], t) ** 2) + ca.sumsqr(W[i][lay.N]))
+    for c, k in sorted(pairs):
+        g.append(cone_expr(p, p.cones[c], Q, k, margin))
+        lbg.append(-np.inf)
+        ubg.append(0.0)
+    return {"x": X, "f": f, "g": ca.vertcat(*g)}, np.array(lbg), np.array(ubg)
+
+
+def bounds(p: AttitudesProblem, lay: Layout) -> tuple[np.ndarray, np.ndarray]:
+    """(lbx, ubx): fixed starts, rate and torque boxes, |q_j| <= 1.1."""
+    lbx = np.full(lay.size, -np.inf)
+    ubx = np.full(lay.size, np.inf)
+    for i in range(p.n):
+        lbx[lay.q[i]], ubx[lay.q[i]] = -1.1, 1.1
+        lbx[lay.w[i]], ubx[lay.w[i]] = -p.rate_limits[i], p.rate_limits[i]
+        lbx[lay.tau[i]], ubx[lay.tau[i]] = -p.torque_limits[i], p.torque_limits[i]
+        lbx[lay.q[i, 0]] = ubx[lay.q[i, 0]] = p.q0[i]
+        lbx[lay.w[i, 0]] = ubx[lay.w[i, 0]] = p.w0[i]
+    return lbx, ubx
+
+
+def decode(lay: Layout, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """q (N+1, n, 4), w (N+1, n, 3), τ (N+1, n, 3) (last torque row zero)."""
+    q = np.transpose(x[lay.q], (1, 0, 2))
+    w = np.transpose(x[lay.w], (1, 0, 2))
+    tau = np.concatenate([np.transpose(x[lay.tau], (1, 0, 2)),
+                          np.zeros((1, lay.n, 3))], axis=0)
+    return q, w, tau
