@@ -13,7 +13,10 @@ by toppra's reachability analysis (TOPP-RA, Pham & Pham 2018). Conventions:
   along the plan and a plan that is collision-free as a joint path stays so. The slowest
   vehicle (or axis) sets the pace.
 - The path parameter is the cumulative chord length of the joint samples (metres).
-  Consecutive samples closer than :data:`MIN_STEP` are merged.
+  Consecutive samples closer than :data:`MIN_STEP` are merged. With ``simplify = eps > 0``
+  the samples are first thinned by Ramer-Douglas-Peucker in joint space: every dropped
+  sample lies within eps (joint norm, hence within eps for each vehicle) of the kept
+  polyline, which removes the step-to-step jitter of per-step planners.
 - The path is split at *corners* (joint direction turning by more than ``corner_angle``)
   into rest-to-rest pieces: toppra needs a twice-differentiable path, and a cubic spline
   through a sharp corner would overshoot. Each piece is a cubic spline through its samples
@@ -101,9 +104,9 @@ class TimedPath:
         Time at which each input sample is reached, shape (K,), seconds (nondecreasing;
         merged duplicates share a time).
     path_deviation
-        Largest distance, over vehicles and input segments, between the smoothed path and
-        the straight segment between two input samples, measured at the segment's
-        midpoint, metres (0 for straight pieces).
+        Largest distance of a vehicle's retimed path from its input polyline, metres: the
+        larger of the simplification error (dropped samples to the kept chords) and the
+        spline's distance from each kept chord's midpoint (0 for straight pieces).
     pieces
         Number of rest-to-rest pieces.
     """
@@ -189,6 +192,44 @@ def _split_corners(P: np.ndarray, corner_angle: float) -> list[tuple[int, int]]:
     return list(zip(bounds[:-1], bounds[1:], strict=True))
 
 
+def simplify_path(P: np.ndarray, eps: float) -> np.ndarray:
+    """Indices of the samples of ``P`` (m, D) that Ramer-Douglas-Peucker keeps at
+    tolerance ``eps`` (joint Euclidean distance to the kept chord, metres); first and last
+    are always kept."""
+    keep = np.zeros(len(P), bool)
+    keep[[0, -1]] = True
+    stack = [(0, len(P) - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j <= i + 1:
+            continue
+        a, c = P[i], P[j] - P[i]
+        cc = float(c @ c)
+        q = P[i + 1:j] - a
+        lam = np.clip(q @ c / cc, 0.0, 1.0) if cc > 0 else np.zeros(j - i - 1)
+        dist = np.linalg.norm(q - lam[:, None] * c, axis=1)
+        k = int(np.argmax(dist))
+        if dist[k] > eps:
+            keep[i + 1 + k] = True
+            stack += [(i, i + 1 + k), (i + 1 + k, j)]
+    return np.nonzero(keep)[0]
+
+
+def _chord_deviation(P: np.ndarray, kept: np.ndarray, n: int, d: int) -> float:
+    """Largest per-vehicle distance of the dropped samples of ``P`` (m, n*d) to the chord
+    of the kept samples around them (at the joint projection), metres."""
+    worst = 0.0
+    for i, j in zip(kept[:-1], kept[1:], strict=True):
+        if j > i + 1:
+            c = P[j] - P[i]
+            q = P[i + 1:j] - P[i]
+            cc = float(c @ c)
+            lam = np.clip(q @ c / cc, 0.0, 1.0) if cc > 0 else np.zeros(len(q))
+            off = (q - lam[:, None] * c).reshape(-1, n, d)
+            worst = max(worst, float(np.linalg.norm(off, axis=-1).max()))
+    return worst
+
+
 def _grid(ss: np.ndarray, grid_step: float | None) -> np.ndarray:
     """toppra gridpoints: the knots ``ss`` plus uniform subdivisions of each interval."""
     h = ss[-1] / MIN_GRID
@@ -204,7 +245,7 @@ def _grid(ss: np.ndarray, grid_step: float | None) -> np.ndarray:
 def retime(path: np.ndarray, v_max: float | np.ndarray = DEFAULT_V_MAX,
            a_max: float | np.ndarray = DEFAULT_A_MAX, *,
            corner_angle: float = DEFAULT_CORNER_ANGLE, margin: float = DEFAULT_MARGIN,
-           grid_step: float | None = None) -> TimedPath:
+           grid_step: float | None = None, simplify: float = 0.0) -> TimedPath:
     """Time-optimal timing of a sampled path under per-axis velocity/acceleration limits.
 
     Parameters
@@ -221,6 +262,9 @@ def retime(path: np.ndarray, v_max: float | np.ndarray = DEFAULT_V_MAX,
         toppra gets the limits times ``1 - margin`` (it enforces them on its grid only).
     grid_step
         Largest toppra grid interval along the path, metres (default: 1/100 of a piece).
+    simplify
+        Ramer-Douglas-Peucker tolerance, metres (0: keep every sample). Dropped samples
+        are reached at the time of the closest kept sample before them.
 
     Returns
     -------
@@ -255,17 +299,23 @@ def retime(path: np.ndarray, v_max: float | np.ndarray = DEFAULT_V_MAX,
         if np.linalg.norm(P[k] - P[keep[-1]]) > MIN_STEP:
             keep.append(k)
         owner[k] = len(keep) - 1
+    deviation = 0.0
+    if simplify > 0 and len(keep) > 2:
+        sub = simplify_path(P[keep], simplify)
+        deviation = _chord_deviation(P[keep], sub, n, d)
+        owner = np.searchsorted(sub, owner, side="right") - 1
+        keep = [keep[i] for i in sub]
     Q = P[keep]
     rest = Q[-1].copy()
     if Q.shape[0] < 2:
-        return TimedPath((n, d), [], np.zeros(1), rest, vlim, alim, np.zeros(K), 0.0)
+        return TimedPath((n, d), [], np.zeros(0), rest, vlim, alim, np.zeros(K), 0.0)
     toppra.setup_logging("WARNING")
     vl = np.tile(vlim * (1 - margin), n)
     al = np.tile(alim * (1 - margin), n)
     cons = [constraint.JointVelocityConstraint(np.stack([-vl, vl], 1)),
             constraint.JointAccelerationConstraint(np.stack([-al, al], 1))]
     pieces, offsets, knot_t = [], [], np.zeros(Q.shape[0])
-    deviation, t0 = 0.0, 0.0
+    t0 = 0.0
     for i0, i1 in _split_corners(Q, corner_angle):
         pts = Q[i0:i1 + 1]
         ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])

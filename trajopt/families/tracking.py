@@ -11,7 +11,7 @@ File layout (see docs/problem-format.md, "tracking")::
     [plan]        # source = "waypoints" | "planner"; waypoints = { name = [[x, y], ...] };
                   # method = ["relax", "consensus"] (first installed positions method)
     [graph] / [consensus]                 # the positions planner's, when source = "planner"
-    [retime]      # v_max, a_max (scalars or per axis), corner_angle, margin
+    [retime]      # v_max, a_max (scalars or per axis), corner_angle, margin, simplify
     [pid]         # kp, ki, kd (scalars or per axis), command_limit, anti_windup,
                   # derivative_filter, feedforward
     [sim]         # dt, settle_time, drag, goal_tolerance, seed
@@ -41,6 +41,8 @@ DEFAULT_DT = 1.0 / 30.0
 DEFAULT_SETTLE = 10.0
 #: Default arrival tolerance of the flown end point, metres.
 DEFAULT_GOAL_TOL = 0.05
+#: Default Ramer-Douglas-Peucker tolerance of the plan before retiming, metres.
+DEFAULT_SIMPLIFY = 0.01
 #: Positions methods tried in order when a planner block names none.
 DEFAULT_PLAN_METHODS = ("relax", "consensus")
 
@@ -68,8 +70,8 @@ class TrackingProblem(Problem):
         Positions methods to try, in order; the first installed one is used.
     v_max, a_max
         Per-axis retiming limits, shape (dim,), m/s and m/s^2.
-    corner_angle, margin
-        Retiming options (radians; fraction), see :func:`trajopt.retime.retime`.
+    corner_angle, margin, simplify
+        Retiming options (radians; fraction; metres), see :func:`trajopt.retime.retime`.
     pid
         Gains, command limit and controller options (:class:`trajopt.tracking.PID`).
     disturbances
@@ -95,6 +97,7 @@ class TrackingProblem(Problem):
     a_max: np.ndarray = field(default_factory=lambda: frozen_array([DEFAULT_A_MAX] * 2))
     corner_angle: float = DEFAULT_CORNER_ANGLE
     margin: float = DEFAULT_MARGIN
+    simplify: float = DEFAULT_SIMPLIFY
     pid: PID = field(default_factory=PID)
     disturbances: Disturbances = field(default_factory=Disturbances)
     dt: float = DEFAULT_DT
@@ -246,6 +249,7 @@ def parse(r: Reader, common: dict[str, Any]) -> TrackingProblem:
         corner_angle=rt.float("corner_angle", DEFAULT_CORNER_ANGLE, unit="angle",
                               positive=True),
         margin=rt.float("margin", DEFAULT_MARGIN, min=0.0, max=0.5),
+        simplify=rt.float("simplify", DEFAULT_SIMPLIFY, unit="length", min=0.0),
     )
     rt.finish()
 

@@ -3,8 +3,8 @@
 1. Plan: the file's waypoints (straight segments start -> w1 -> w2 ...), or the positions
    planner through the public API ``trajopt.solve(positions_problem, method)`` with the
    first installed method of the file's list (``["relax", "consensus"]`` by default).
-2. Retime the team's plan jointly under the per-axis limits (:func:`trajopt.retime.retime`)
-   and check the limits on the output samples.
+2. Retime the team's plan jointly under the per-axis limits (:func:`trajopt.retime.retime`,
+   after thinning it to ``simplify`` metres) and check the limits on the output samples.
 3. Fly: sample the retimed reference every ``dt`` up to its end plus ``settle_time`` (the
    reference holds its end point) and simulate the PID on the double integrator with the
    file's noise, drop-outs and gusts (:func:`trajopt.tracking.simulate`).
@@ -99,7 +99,8 @@ def run(p: TrackingProblem, options: dict[str, Any], progress: Progress) -> Resu
         stats.update(plan_method="waypoints", plan_status="given")
         x_plan = waypoint_plan(p)
     t1 = time.perf_counter()
-    traj = retime(x_plan, p.v_max, p.a_max, corner_angle=p.corner_angle, margin=p.margin)
+    traj = retime(x_plan, p.v_max, p.a_max, corner_angle=p.corner_angle, margin=p.margin,
+                  simplify=p.simplify)
     check = check_limits(traj, p.dt)
     stats.update(retime_duration=traj.duration, retime_pieces=traj.pieces,
                  retime_max_velocity_ratio=check.max_velocity_ratio,
