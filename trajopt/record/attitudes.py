@@ -171,12 +171,12 @@ def log_cones(rec: rr.RecordingStream, root: str, problem: object, t: np.ndarray
         rec.log(cam_path, rr.Arrows3D.from_fields(
             origins=[positions[cone.i]], colors=[CAMERA_COLOR]), static=True)
         log_scalar_series(rec, entity(root, "metrics", "cone_margin", k), t, margins[:, k],
-                          f"cone {k} margin (rad)")
+                          f"{root} cone {k} margin (rad)")
     with np.errstate(all="ignore"):
         best = np.where(np.isnan(margins).all(axis=1), np.nan, np.nanmin(
             np.where(np.isnan(margins), np.inf, margins), axis=1))
     log_scalar_series(rec, entity(root, "metrics", "min_cone_margin"), t, best,
-                      "min cone margin (rad)")
+                      f"{root} min cone margin (rad)")
     return margins
 
 
@@ -224,7 +224,7 @@ def log_rate_series(rec: rr.RecordingStream, root: str, t: np.ndarray, result: R
         norms = np.linalg.norm(np.asarray(a, float), axis=-1)
         for i in range(n):
             log_scalar_series(rec, entity(root, "metrics", series, i), t[: len(a)],
-                              norms[:, i], f"|{array}| {names[i]} ({unit})", colors[i])
+                              norms[:, i], f"{root} |{array}| {names[i]} ({unit})", colors[i])
 
 
 def log_scene(rec: rr.RecordingStream, root: str, problem: object) -> None:
@@ -257,6 +257,6 @@ def log_attitudes_result(rec: rr.RecordingStream, result: Result, root: str) -> 
         err = angle_between(q, targets[None])
         for i in range(n):
             log_scalar_series(rec, entity(root, "metrics", "attitude_error", i), t,
-                              err[:, i], f"attitude error {names[i]}", colors[i])
+                              err[:, i], f"{root} attitude error {names[i]}", colors[i])
     log_rate_series(rec, root, t, result, names, colors)
     log_cones(rec, root, p, t, q, pos)

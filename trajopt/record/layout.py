@@ -14,12 +14,15 @@ import numpy as np
 import rerun.blueprint as rrb
 
 from ..result import Result
-from .scene import entity, pad3
+from .scene import TIMELINE, entity, pad3
 
 #: Series drawn together in the "safety" plot (entity names under ``<method>/metrics``).
 SAFETY_SERIES = ("min_clearance", "min_cone_margin")
+#: Parts of the safety series, left out of the other plot (they would repeat it).
+SAFETY_PARTS = ("min_pair_clearance", "min_obstacle_clearance", "min_pair_margin",
+                "min_obstacle_margin")
 #: Height of the eye above a 2D scene, as a multiple of the scene's extent.
-EYE_HEIGHT = 1.6
+EYE_HEIGHT = 1.1
 
 
 def _eye_2d(results: Sequence[Result]) -> rrb.EyeControls3D | None:
@@ -42,8 +45,14 @@ def _eye_2d(results: Sequence[Result]) -> rrb.EyeControls3D | None:
                              look_target=center, eye_up=[0.0, 1.0, 0.0])
 
 
-def blueprint(results: Sequence[Result], roots: Sequence[str] | None = None) -> rrb.Blueprint:
-    """The default layout for ``results`` logged under ``roots`` (default: method names)."""
+def blueprint(results: Sequence[Result], roots: Sequence[str] | None = None
+              ) -> rrb.Blueprint:
+    """The default layout for ``results`` logged under ``roots`` (default: method names).
+
+    The time cursor follows the newest data: a file opens at the end of the run (whole
+    trails), a live stream shows the state that just arrived. The side panels start
+    collapsed and the time panel small (its play bar stays).
+    """
     roots = list(roots or [r.method for r in results])
     eye = _eye_2d(results)
     scenes = [rrb.Spatial3DView(origin=entity(root), name=root,
@@ -52,7 +61,8 @@ def blueprint(results: Sequence[Result], roots: Sequence[str] | None = None) -> 
                                 eye_controls=eye)
               for root in roots]
     safety = [f"{entity(root, 'metrics', s)}" for root in roots for s in SAFETY_SERIES]
-    others = [f"{entity(root, 'metrics')}/**" for root in roots] + [f"- {s}" for s in safety]
+    others = [f"{entity(root, 'metrics')}/**" for root in roots] + [
+        f"- {entity(root, 'metrics', s)}" for root in roots for s in SAFETY_SERIES + SAFETY_PARTS]
     docs = [rrb.TextDocumentView(origin=entity(root, "summary"), name=f"{root} summary")
             for root in roots]
     bottom = rrb.Horizontal(
@@ -61,5 +71,8 @@ def blueprint(results: Sequence[Result], roots: Sequence[str] | None = None) -> 
         rrb.Tabs(*docs) if len(docs) > 1 else docs[0],
         column_shares=[2, 2, 1],
     )
+    play = rrb.components.PlayState.Following
     return rrb.Blueprint(rrb.Vertical(rrb.Horizontal(*scenes), bottom, row_shares=[3, 2]),
-                         collapse_panels=False)
+                         rrb.BlueprintPanel(state="collapsed"),
+                         rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state=play))
