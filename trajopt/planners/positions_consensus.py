@@ -35,15 +35,18 @@ def consensus_velocity(p: PositionsProblem) -> cs.Velocity:
         return lambda x, k: cs.rendezvous(L, x, b)
     if p.protocol == "formation":
         return lambda x, k: cs.formation(L, x, x_off, b)
+    # The log-scaled laws (3.4.12)/(3.4.13) already carry dt in their gain: their u is the
+    # step itself (thesis section 3.4.5, step 10), so it is divided by dt here to give the
+    # velocity that simulate() integrates. The relax method uses the same reading.
     if p.protocol == "leader_follower":
         if p.log_scaled:
             return lambda x, k: cs.leader_follower_log(L, x, x_off, k, p.dt, p.eta, p.beta,
-                                                       eps, lam2)
+                                                       eps, lam2) / p.dt
         return lambda x, k: cs.leader_follower(L, x, x_off, eps, b)
     if p.protocol == "leaderless":
         if p.log_scaled:
             return lambda x, k: cs.leaderless_log(L, x, x_off, x_d, k, p.dt, p.eta, p.beta,
-                                                  eps, lam2)
+                                                  eps, lam2) / p.dt
         return lambda x, k: cs.leaderless(L, x, x_off, x_d, eps, b)
     raise ValueError(f"unknown protocol {p.protocol}")
 
