@@ -112,8 +112,7 @@ def _check_goals(p: PositionsProblem, target: np.ndarray, margin: float) -> None
 def _desired_steps(p: PositionsProblem, velocity: cs.Velocity, x: np.ndarray, k: int
                    ) -> np.ndarray:
     """Bounded desired steps (n, d), metres (Steps 8-9)."""
-    u = velocity(x, k)
-    step = u if p.log_scaled else p.dt * u
+    step = p.dt * velocity(x, k)  # the log-scaled laws' u is a step: velocity() divides it
     if p.protocol in TEAM_SATURATED:
         return cs.saturate_team(step, p.step_limits)
     return cs.saturate(step, p.step_limits)
