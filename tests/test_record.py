@@ -462,3 +462,37 @@ def test_unwritable_path_and_empty_results(tmp_path, positions_2d):
     with pytest.raises(record.RecordingError):
         record.record_results([], path=str(tmp_path / "y.rrd"))
     assert not (tmp_path / "y.rrd").exists()
+
+
+def test_an_unknown_family_gets_its_trajectory_logged(tmp_path):
+    from trajopt.problem import Problem
+
+    p = Problem(name="odd", family="unknown")
+    t = np.arange(4) * 0.5
+    x = np.random.default_rng(1).normal(size=(4, 2, 3))
+    q = np.tile([0.0, 0.0, math.sin(0.3), math.cos(0.3)], (4, 3, 1))
+    rx = Result(problem=p, method="mx", outcome=Outcome.CONVERGED, t=t, x=x)
+    rq = Result(problem=p, method="mq", outcome=Outcome.CONVERGED, t=t, q=q)
+    _, data = recorded(tmp_path, [rx, rq])
+    _, pos = data["/mx/vehicles/1"].values("Points3D:positions")
+    np.testing.assert_allclose(np.array(pos)[:, 0], x[:, 1], rtol=F32, atol=1e-6)
+    assert len(data["/mx/vehicles/1/trail"].times) == 4
+    _, quats = data["/mq/spacecraft/2"].values("Transform3D:quaternion")
+    np.testing.assert_allclose(np.array(quats)[:, 0], q[:, 2], atol=1e-7)
+
+
+def test_live_attitudes_log_frames(tmp_path, write_problem):
+    p = trajopt.load(write_problem(ATTITUDES))
+    rec = record.new_recording()
+    rec.save(tmp_path / "att_live.rrd")
+    hook = LiveRecorder(p, rec)
+    prog = Progress(on_step=hook, method="live_att")
+    for k in range(3):
+        prog.report(k, 0.2 * k, q=p.q0)
+    rec.flush()
+    rec.disconnect()
+    data = read_recording(tmp_path / "att_live.rrd")
+    t, quats = data["/live_att/spacecraft/0"].values("Transform3D:quaternion")
+    np.testing.assert_allclose(t, [0, 0.2, 0.4])
+    np.testing.assert_allclose(np.array(quats)[:, 0], np.tile(p.q0[0], (3, 1)), atol=1e-7)
+    assert "/live_att/spacecraft/1/thrusters" in data  # the static scene came first
