@@ -43,7 +43,7 @@ from .scene import (
     palette,
     scene_scale,
     time_column,
-    trail_strip,
+    trail_indices,
     trail_vertices,
     with_alpha,
 )
@@ -126,9 +126,10 @@ def log_trails(rec: rr.RecordingStream, root: str, t: np.ndarray, x3: np.ndarray
     K, n, _ = x3.shape
     ks = frame_indices(K)
     v = trail_vertices(n, len(ks))
+    idx = [trail_indices(int(k), v) for k in ks]  # shared by every vehicle
     for i in range(n):
         path = entity(root, "vehicles", i, name)
-        strips = [trail_strip(x3[:, i], int(k), v) for k in ks]
+        strips = [x3[ix, i] for ix in idx]
         rec.send_columns(path, indexes=[time_column(t[ks])],
                          columns=rr.LineStrips3D.columns(strips=strips))
 

@@ -106,13 +106,18 @@ def trail_vertices(n: int, frames: int) -> int:
     return int(np.clip(v, TRAIL_MIN_VERTICES, TRAIL_VERTICES))
 
 
-def trail_strip(path: np.ndarray, k: int, vertices: int) -> np.ndarray:
-    """The path travelled up to sample ``k``: ``path[0..k]`` (K, 3), evenly subsampled to at
-    most ``vertices`` vertices, keeping the first and the current sample."""
+def trail_indices(k: int, vertices: int) -> np.ndarray:
+    """Sample indices of the trail up to sample ``k``: ``0..k`` evenly subsampled to at most
+    ``vertices``, keeping the first and the current sample."""
     if k + 1 <= vertices:
-        return path[: k + 1]
-    idx = np.unique(np.r_[np.linspace(0, k, vertices).round().astype(int), k])
-    return path[idx]
+        return np.arange(k + 1)
+    return np.unique(np.r_[np.linspace(0, k, vertices).round().astype(int), k])
+
+
+def trail_strip(path: np.ndarray, k: int, vertices: int) -> np.ndarray:
+    """The path travelled up to sample ``k``: ``path[trail_indices(k, vertices)]``, from a
+    path of shape (K, 3)."""
+    return path[trail_indices(k, vertices)]
 
 
 def log_scalar_series(rec: rr.RecordingStream, path: str, t: np.ndarray, values: np.ndarray,
