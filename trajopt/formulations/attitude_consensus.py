@@ -95,11 +95,10 @@ def law_for(problem: AttitudesProblem) -> tuple[ConsensusLaw, np.ndarray]:
         else:
             mean = qt.arithmetic_mean(p0)
     else:
-        goals = problem.goals if problem.goals is not None else np.tile(qt.IDENTITY, (n, 1))
         rows = [problem.leader] if problem.protocol == "leader_follower" else range(n)
         for i in rows:
             k[i] = 1.0
-            pd[i] = qt.difference(goals[i], off[i])
+            pd[i] = qt.difference(problem.spacecraft[i].goal, off[i])
     return ConsensusLaw(laplacian=L, setpoint_gains=k, setpoints=pd, gain=problem.gain,
                         mean=mean), p0
 
