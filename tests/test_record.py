@@ -496,3 +496,13 @@ def test_live_attitudes_log_frames(tmp_path, write_problem):
     np.testing.assert_allclose(t, [0, 0.2, 0.4])
     np.testing.assert_allclose(np.array(quats)[:, 0], np.tile(p.q0[0], (3, 1)), atol=1e-7)
     assert "/live_att/spacecraft/1/thrusters" in data  # the static scene came first
+
+
+def test_sphere_solve_records_the_metrics_margins(tmp_path):
+    r = trajopt.solve("sphere_formation_t2")
+    _, data = recorded(tmp_path, [r])
+    t, m = data[f"/{r.method}/metrics/min_clearance"].series()
+    np.testing.assert_allclose(t, r.t)
+    assert m.min() == pytest.approx(r.summary["min_clearance"], rel=1e-12)
+    _, pos = data[f"/{r.method}/vehicles/0"].values("Points3D:positions")
+    np.testing.assert_allclose(np.linalg.norm(np.array(pos)[:, 0], axis=1), 1.0, atol=1e-6)
