@@ -55,13 +55,19 @@ CONE_COLOR = (255, 60, 60, 150)
 
 def spacecraft_positions(problem: object, n: int) -> np.ndarray:
     """Where each spacecraft is drawn, shape (n, 3) metres: the problem's ``positions``
-    (or its agents' ``position``), else a row along x, :data:`ROW_SPACING` apart."""
+    (or its agents' ``position``), else a row along x, :data:`ROW_SPACING` apart. A team
+    whose frames coincide (the same-frame problems of 4.5.1-4.5.2) is drawn side by side
+    in a row too, so that every spacecraft can be seen."""
     pos = getattr(problem, "positions", None)
-    if pos is not None and np.shape(pos) == (n, 3):
-        return np.asarray(pos, float)
-    agents = getattr(problem, "agents", None) or ()
-    if len(agents) == n and all(getattr(a, "position", None) is not None for a in agents):
-        return np.array([a.position for a in agents], float)
+    if pos is None or np.shape(pos) != (n, 3):
+        agents = getattr(problem, "agents", None) or ()
+        pos = (np.array([a.position for a in agents], float) if len(agents) == n and all(
+            getattr(a, "position", None) is not None for a in agents) else None)
+    if pos is not None:
+        pos = np.asarray(pos, float)
+        d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)[np.triu_indices(n, 1)]
+        if n < 2 or d.min() > 0:
+            return pos
     return np.c_[ROW_SPACING * np.arange(n), np.zeros(n), np.zeros(n)]
 
 
