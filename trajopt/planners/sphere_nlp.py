@@ -1,0 +1,58 @@
+"""Method ``nlp`` of the sphere family: one Ipopt NLP over the whole horizon with the exact
+unit-norm and angle constraints (:mod:`trajopt.formulations.sphere_nlp`).
+
+It solves the same problem files as ``relax`` and is judged by the same metrics, so
+``trajopt compare`` puts the two side by side. A formation (no prescribed place) ends
+where the consensus energy of the graph is smallest subject to the pairwise angles.
+The rigid rotation of a formed formation (5.6.1) is appended as in ``relax``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from ..backends import SolveStatus, get_backend
+from ..backends import ipopt as ipopt_backend
+from ..families.sphere import SphereProblem
+from ..formulations import sphere_nlp as fn
+from ..progress import Progress
+from ..result import Outcome, Result
+from ..sphere_geometry import normalize
+from . import register
+from .sphere_relax import _rotate, make_result
+
+_OUTCOME = {SolveStatus.OPTIMAL: Outcome.CONVERGED, SolveStatus.INACCURATE: Outcome.CONVERGED,
+            SolveStatus.INFEASIBLE: Outcome.INFEASIBLE}
+
+
+@register("sphere", "nlp", defaults={"knots": 0, "max_iter": 3000, "formation_weight": 10.0},
+          priority=20, description="Ipopt over a horizon: exact |x| = 1 and exact angles")
+def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result:
+    """Horizon NLP with exact constraints (Ipopt).
+
+    Options: ``knots`` (horizon N; 0 chooses it from the longest route and the step
+    bound), ``max_iter`` (Ipopt iterations), ``formation_weight`` (w_f).
+    """
+    t0 = time.perf_counter()
+    get_backend("ipopt", kind="nlp")
+    prob = fn.build(p, knots=int(options["knots"]),
+                    formation_weight=float(options["formation_weight"]))
+    progress.start(None, f"{p.name} nlp")
+    solver = ipopt_backend.build(prob.nlp, {"ipopt.max_iter": int(options["max_iter"])})
+    sol = ipopt_backend.solve(solver, x0=prob.x0, lbx=prob.lbx, ubx=prob.ubx, lbg=prob.lbg,
+                              ubg=prob.ubg)
+    progress.close()
+    X = prob.decode(sol.x)
+    norm_dev = float(np.abs(np.linalg.norm(X, axis=-1) - 1.0).max())
+    X = normalize(X)
+    outcome = _OUTCOME.get(sol.status, Outcome.ERROR)
+    if outcome == Outcome.CONVERGED and p.rotation is not None:
+        X = np.concatenate([X, np.array(_rotate(p, X[-1]))])
+    stats = {"solver": "ipopt", "iterations": sol.iterations, "knots": prob.knots,
+             "ipopt_status": sol.raw_status, "objective": sol.objective,
+             "norm_deviation_before_normalising": norm_dev, "steps": X.shape[0] - 1}
+    message = "" if outcome == Outcome.CONVERGED else f"Ipopt: {sol.raw_status}"
+    return make_result(p, "nlp", outcome, X, time.perf_counter() - t0, stats, message)
