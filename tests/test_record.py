@@ -417,14 +417,25 @@ def test_stream_to_a_running_viewer(tmp_path, monkeypatch, capsys):
         monkeypatch.setenv(record.STREAM_URL_ENV, url)
         assert main(["solve", "formation_wedge_lf", "--method", "consensus", "--stream",
                      "--record", str(tmp_path / "file.rrd")]) == 0
+        saved = read_recording(tmp_path / "file.rrd")
+        t_file, _ = saved["/consensus/vehicles/0"].values("Points3D:positions")
+        # the receiver writes what it gets as it arrives; on a loaded machine that lags,
+        # so wait (bounded) for the whole stream before stopping it
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                streamed = read_recording(out)
+                t_live, _ = streamed["/consensus/vehicles/0"].values("Points3D:positions")
+                if len(t_live) >= 2 * len(t_file) or time.monotonic() > deadline:
+                    break
+            except Exception:  # a file still being written may not parse yet
+                if time.monotonic() > deadline:
+                    raise
+            time.sleep(0.25)
     finally:
         proc.terminate()
         proc.wait(timeout=30)
-    streamed = read_recording(out)
-    saved = read_recording(tmp_path / "file.rrd")
     # live states plus the final result, in one recording; the file has the final only
-    t_live, _ = streamed["/consensus/vehicles/0"].values("Points3D:positions")
-    t_file, _ = saved["/consensus/vehicles/0"].values("Points3D:positions")
     assert len(t_live) == 2 * len(t_file)
     assert set(saved) <= set(streamed)
 

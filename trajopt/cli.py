@@ -134,7 +134,12 @@ def _solve_one(args: argparse.Namespace) -> Result:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    r = _solve_one(args)
+    return finish_run(_solve_one(args), args)
+
+
+def finish_run(r: Result, args: argparse.Namespace) -> int:
+    """Save (``--out``), record (``--record``/``--stream``) and print one run's summary
+    (text, or JSON with ``--json``); returns the exit code for its status."""
     if args.out:
         r.save(args.out)
     _record([r], args.record, args.stream)

@@ -8,11 +8,10 @@ is then flown with the default limits and gains and no disturbances
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from . import api
-from .cli import EXIT_OK, EXIT_OUTCOME, _record, summary_lines
+from .cli import _live, finish_run
 from .errors import ProblemError
 from .families.tracking import from_positions
 from .loader import load
@@ -35,17 +34,9 @@ def cmd_track(args: argparse.Namespace) -> int:
     """Run ``trajopt track``."""
     p = tracking_problem(args.file)
     r = api.solve(p, "pid", progress=sys.stderr.isatty() and not args.json,
+                  on_step=_live(args, p),
                   **({"seed": args.seed} if args.seed is not None else {}))
-    if args.out:
-        r.save(args.out)
-    _record([r], args.record, args.stream)
-    if args.json:
-        print(json.dumps(r.summary))
-    else:
-        print("\n".join(summary_lines(r.summary)))
-        if args.out:
-            print(f"saved to {args.out}/")
-    return EXIT_OK if r.summary["status"] == "reached" else EXIT_OUTCOME
+    return finish_run(r, args)
 
 
 def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
