@@ -18,6 +18,22 @@ POSITIONS = [name for name, path in bundled_problems().items()
              if load(path).family == "positions"]
 
 
+def legs_visited(r):
+    """Sample indices at which every vehicle is first within goal_tolerance of each leg's
+    goals, each after the previous one (-1 from the first leg never visited)."""
+    p = r.problem
+    out, k = [], 0
+    for m in range(p.n_legs):
+        goal = p.legs[m] if p.legs else r.targets
+        err = np.linalg.norm(r.x[k + 1:] - goal, axis=-1).max(axis=1)
+        hit = np.flatnonzero(err <= p.goal_tolerance)
+        if not hit.size:
+            return out + [-1] * (p.n_legs - m)
+        k = k + 1 + int(hit[0])
+        out.append(k)
+    return out
+
+
 def check_safe_and_reached(r):
     s = r.summary
     assert s["status"] == "reached", s["message"]
@@ -28,6 +44,12 @@ def check_safe_and_reached(r):
     # bounded control 0 <= |u| <= r*/2 every step
     steps = np.linalg.norm(np.diff(r.x, axis=0), axis=-1)
     assert (steps <= r.problem.step_limits * (1 + 1e-9)).all()
+    # a tour visits every leg, in order, and ends at the last one (the final goals)
+    visited = legs_visited(r)
+    assert min(visited) > 0 and visited[-1] == len(r.t) - 1
+    assert list(r.arrays["leg_done"]) == visited
+    if r.problem.n_legs > 1:
+        np.testing.assert_allclose(r.targets, r.problem.legs[-1], atol=1e-12)
 
 
 @pytest.mark.parametrize("name", POSITIONS)
@@ -35,6 +57,20 @@ def test_every_bundled_positions_problem_is_reached_without_collision(name):
     r = trajopt.solve(name, "relax")
     check_safe_and_reached(r)
     assert r.stats["steps"] == len(r.t) - 1
+
+
+def test_uav_tour_is_the_thesis_experiment():
+    """3.5.4: twelve UAVs, r* = 0.045, E = 0.09, Topology 1, (3.4.12); three legs about
+    the three regions, the last back home (the metrics judge the final leg)."""
+    p = load(bundled_problems()["uav_three_region_tour"])
+    assert p.n == 12 and p.n_legs == 3 and p.protocol == "leader_follower" and p.log_scaled
+    assert np.allclose(p.radii, 0.045) and np.allclose(p.safety_radii, 0.135)
+    assert p.graph.topology == "leader_follower"
+    np.testing.assert_array_equal(p.legs[-1], p.starts)
+    regions = ([-4, -4, -4], [3.5, 3.5, 4], [-4.1, -3.26, 3.2])
+    for pts, centre, radius in zip((p.starts, *p.legs[:2]), regions, (1.2, 1.5, 1.2),
+                                   strict=True):
+        assert np.linalg.norm(pts - centre, axis=1).max() <= radius + 1e-2
 
 
 def test_relax_is_the_family_default():
@@ -53,7 +89,8 @@ def test_each_conflict_type_occurs_and_is_resolved(name, kind):
 
 def test_without_avoidance_the_same_problems_collide():
     """The conflicts are real: the consensus protocol alone collides."""
-    for name in ("head_on_2", "cross_path_2d_3", "cross_path_3d_4", "soccer_play_off"):
+    for name in ("head_on_2", "cross_path_2d_3", "cross_path_3d_4", "soccer_play_off",
+                 "uav_three_region_tour"):
         r = trajopt.solve(name, "consensus")
         assert r.summary["collisions"] > 0, name
 

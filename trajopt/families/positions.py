@@ -5,7 +5,7 @@ File layout (see docs/problem-format.md)::
     family = "positions"
     units = { length = "mm" }
     [team]            # defaults for every agent: radius (r*), safety (E), max_step
-    [[agents]]        # name, start, goal, offset, radius, safety, max_step
+    [[agents]]        # name, start, waypoints, goal, offset, radius, safety, max_step
     [graph]           # topology = "..." or edges = [[i, j], ...]
     [consensus]       # protocol, log_scaled, gain, eta, beta, dt, max_steps, goal_tolerance
     [[obstacles]]     # type = "sphere" | "polygon" | "box"
@@ -14,11 +14,12 @@ File layout (see docs/problem-format.md)::
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
+from ..errors import ProblemError
 from ..geometry import point_obstacle_distance
 from ..loader import Reader, parse_graph
 from ..problem import (
@@ -29,6 +30,7 @@ from ..problem import (
     PolygonObstacle,
     Problem,
     SphereObstacle,
+    frozen_array,
 )
 
 FAMILY = "positions"
@@ -71,6 +73,12 @@ class PositionsProblem(Problem):
         Distance to its target within which an agent has arrived, metres.
     obstacles
         Static obstacles.
+    legs
+        A tour: the team goals visited in order, each of shape (n, dim), metres, the last
+        one equal to :attr:`goals`; empty for a plain single-goal problem. A leg is done
+        when every agent is within ``goal_tolerance`` of its leg goal; then the next
+        leg's goals become x_d (and x_off). :meth:`leg` gives leg ``k`` as a single-goal
+        problem.
     """
 
     dim: int
@@ -86,11 +94,29 @@ class PositionsProblem(Problem):
     max_steps: int = 2000
     goal_tolerance: float = 1e-3
     obstacles: tuple[Obstacle, ...] = ()
+    legs: tuple[np.ndarray, ...] = ()
 
     @property
     def n(self) -> int:
         """Number of agents."""
         return len(self.agents)
+
+    @property
+    def n_legs(self) -> int:
+        """Number of legs of the tour (1 for a plain problem)."""
+        return max(1, len(self.legs))
+
+    def leg(self, k: int) -> PositionsProblem:
+        """Leg ``k`` (0-based) as a single-goal problem: every agent's goal (and thereby
+        x_off) is its leg-``k`` goal; starts, graph, protocol and limits are unchanged. A
+        plain problem is its own leg 0."""
+        if not 0 <= k < self.n_legs:
+            raise IndexError(f"leg {k} of a tour of {self.n_legs}")
+        if not self.legs:
+            return self
+        agents = tuple(replace(a, goal=frozen_array(g))
+                       for a, g in zip(self.agents, self.legs[k], strict=True))
+        return replace(self, agents=agents, legs=())
 
     @property
     def starts(self) -> np.ndarray:
@@ -133,8 +159,14 @@ class PositionsProblem(Problem):
         return np.array([a.step_limit for a in self.agents])
 
 
-def parse_agents(r: Reader, dims: tuple[int, ...] = (2, 3)) -> tuple[tuple[Agent, ...], int]:
-    """The ``[team]`` defaults and the ``[[agents]]`` list; returns (agents, dim)."""
+def parse_agents(r: Reader, dims: tuple[int, ...] = (2, 3),
+                 waypoints: list[np.ndarray] | None = None) -> tuple[tuple[Agent, ...], int]:
+    """The ``[team]`` defaults and the ``[[agents]]`` list; returns (agents, dim).
+
+    When a list is passed as ``waypoints``, each agent's optional ``waypoints`` (the goals
+    it visits in order before ``goal``, shape (k, dim), metres; k = 0 when absent) is
+    appended to it; otherwise that key is rejected like any unknown key.
+    """
     team = r.table("team")
     d_radius = team.float("radius", 0.0, unit="length", min=0.0)
     d_safety = team.float("safety", 0.0, unit="length", min=0.0)
@@ -153,6 +185,8 @@ def parse_agents(r: Reader, dims: tuple[int, ...] = (2, 3)) -> tuple[tuple[Agent
         dim = dim or start.size
         goal = a.vector("goal", dim, None, unit="length")
         offset = a.vector("offset", dim, None, unit="length")
+        if waypoints is not None:
+            waypoints.append(a.matrix("waypoints", dim, np.zeros((0, dim)), unit="length"))
         radius = a.float("radius", d_radius, unit="length", min=0.0)
         safety = a.float("safety", d_safety, unit="length", min=0.0)
         step = a.float("max_step", d_step, unit="length", positive=True)
@@ -194,12 +228,17 @@ def parse_obstacles(r: Reader, dim: int) -> tuple[Obstacle, ...]:
     return tuple(out)
 
 
-def check_free_space(r: Reader, agents: tuple[Agent, ...], obstacles: tuple[Obstacle, ...]
-                     ) -> None:
-    """Starts and goals must not lie in an obstacle or overlap another agent."""
-    for what in ("start", "goal"):
-        pts = [(i, a, getattr(a, what)) for i, a in enumerate(agents)
-               if getattr(a, what) is not None]
+def check_free_space(r: Reader, agents: tuple[Agent, ...], obstacles: tuple[Obstacle, ...],
+                     waypoints: list[np.ndarray] | None = None) -> None:
+    """Starts, goals and every leg of waypoints (``waypoints[i]`` (k, dim) of agent i,
+    the same k for all) must not lie in an obstacle or overlap another agent."""
+    sets = [(what, [getattr(a, what) for a in agents]) for what in ("start", "goal")]
+    for k in range(len(waypoints[0]) if waypoints else 0):
+        sets.append((f"waypoints[{k}]", [w[k] for w in waypoints]))
+    for what, points in sets:
+        pts = [(i, a, p) for i, (a, p) in enumerate(zip(agents, points, strict=True))
+               if p is not None]
+        noun = what.split("[")[0].rstrip("s")
         for i, a, p in pts:
             for ob in obstacles:
                 d = point_obstacle_distance(p, ob)
@@ -207,7 +246,7 @@ def check_free_space(r: Reader, agents: tuple[Agent, ...], obstacles: tuple[Obst
                     raise r.error(f"agents[{i}].{what}",
                                   f"lies inside obstacle '{ob.name}' (clearance "
                                   f"{d - a.radius:.4g} m)",
-                                  fix=f"move the {what} out of the obstacle")
+                                  fix=f"move the {noun} out of the obstacle")
         for x, (_i, a, p) in enumerate(pts):
             for j, b, q in pts[x + 1:]:
                 d = float(np.linalg.norm(p - q))
@@ -215,7 +254,43 @@ def check_free_space(r: Reader, agents: tuple[Agent, ...], obstacles: tuple[Obst
                     raise r.error(f"agents[{j}].{what}",
                                   f"overlaps agent '{a.name}' (centres {d:.4g} m apart, radii "
                                   f"sum {a.radius + b.radius:.4g} m)",
-                                  fix=f"move the {what}s apart")
+                                  fix=f"move the {noun}s apart")
+
+
+def _check_waypoints(r: Reader, agents: tuple[Agent, ...], waypoints: list[np.ndarray],
+                     protocol: str) -> None:
+    """A tour needs the same number of waypoints for every agent, goals, no explicit
+    offsets, and a protocol that drives the team to goals."""
+    counts = [len(w) for w in waypoints]
+    if not any(counts):
+        return
+    for i, (a, c) in enumerate(zip(agents, counts, strict=True)):
+        if c != counts[0]:
+            raise r.error(f"agents[{i}].waypoints",
+                          f"has {c} waypoints, agent '{agents[0].name}' has {counts[0]}: the "
+                          "team visits its legs together",
+                          fix="give every agent the same number of waypoints")
+        if a.goal is None:
+            raise r.error(f"agents[{i}]", "has waypoints but no 'goal' (the tour's last leg)",
+                          fix="give every agent a goal = [...]")
+        if a.offset is not None:
+            raise r.error(f"agents[{i}].offset", "cannot be combined with waypoints: each "
+                          "leg's goals are that leg's offsets x_off",
+                          fix="remove the offset")
+    if protocol not in ("leader_follower", "leaderless"):
+        raise r.error("consensus.protocol", f"'{protocol}' has no goals, so it cannot visit "
+                      "waypoints", fix='use protocol = "leader_follower" or "leaderless"')
+
+
+def require_no_legs(problem: PositionsProblem, method: str) -> None:
+    """Raise a :class:`ProblemError` when ``problem`` is a tour (it has waypoints) and
+    ``method`` can only plan to a single goal."""
+    if problem.n_legs > 1:
+        raise ProblemError(
+            f"method '{method}' plans to one goal, but this problem is a tour of "
+            f"{problem.n_legs} legs (agents have waypoints)", file=problem.source,
+            field="agents[0].waypoints",
+            fix="use method relax or consensus, or remove the waypoints")
 
 
 def check_step_stability(c: Reader, graph: GraphSpec, f: dict[str, Any]) -> None:
@@ -232,7 +307,8 @@ def check_step_stability(c: Reader, graph: GraphSpec, f: dict[str, Any]) -> None
 
 def parse(r: Reader, common: dict[str, Any]) -> PositionsProblem:
     """Parse a ``family = "positions"`` file (see the module docstring)."""
-    agents, dim = parse_agents(r)
+    waypoints: list[np.ndarray] = []
+    agents, dim = parse_agents(r, waypoints=waypoints)
     graph = parse_graph(r, [a.name for a in agents])
     c = r.table("consensus")
     protocol = c.str("protocol", "leaderless" if agents[0].goal is not None else "rendezvous",
@@ -259,11 +335,17 @@ def parse(r: Reader, common: dict[str, Any]) -> PositionsProblem:
         if protocol == "formation" and a.offset is None:
             raise r.error(f"agents[{i}]", "has no 'offset', which protocol 'formation' needs",
                           fix="give every agent an offset = [...]")
+    _check_waypoints(r, agents, waypoints, protocol)
     check_step_stability(c, graph, fields)
     obstacles = parse_obstacles(r, dim)
-    check_free_space(r, agents, obstacles)
+    check_free_space(r, agents, obstacles, waypoints)
+    legs: tuple[np.ndarray, ...] = ()
+    if waypoints[0].shape[0]:
+        legs = tuple(frozen_array([w[k] for w in waypoints])
+                     for k in range(waypoints[0].shape[0]))
+        legs += (frozen_array([a.goal for a in agents]),)
     problem = PositionsProblem(**common, dim=dim, agents=agents, graph=graph,
-                               goal_tolerance=tol, obstacles=obstacles, **fields)
+                               goal_tolerance=tol, obstacles=obstacles, legs=legs, **fields)
     if protocol == "leaderless" and problem.goals is not None:
         diff = problem.goals - problem.offsets
         if np.abs(diff - diff.mean(axis=0)).max() > 1e-9 and graph.adjacency.any():

@@ -3,7 +3,9 @@
 Propagates the file's protocol (3.2.2, 3.2.3, 3.4.1, 3.4.2, or the log-scaled 3.4.12 /
 3.4.13) with every step saturated at the agent's step bound (r*/2 by default). It is the
 baseline the avoiding methods are measured against; collisions it meets are reported, not
-avoided.
+avoided. A tour (waypoints) is flown leg by leg, as by ``relax``: when every agent is within
+``goal_tolerance`` of its leg goal the next leg begins, with the protocol's step index
+restarted; ``max_steps`` is the budget of the whole tour.
 """
 
 from __future__ import annotations
@@ -65,17 +67,27 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     target = consensus_targets(p)
     progress.start(p.max_steps, f"{p.name} consensus")
     progress.report(0, 0.0, x=p.starts)
+    xs = np.array([p.starts], float)
+    leg_done = np.full(p.n_legs, -1)
+    converged = False
+    for m in range(p.n_legs):
+        leg = p.leg(m)
+        k0 = xs.shape[0] - 1  # samples so far, before this leg
 
-    def on_step(k: int, x: np.ndarray) -> None:  # x is sample k + 1
-        progress.update()
-        progress.report(k + 1, (k + 1) * p.dt, x=x)
+        def on_step(k: int, x: np.ndarray, k0: int = k0) -> None:  # x is sample k0 + k + 1
+            progress.update()
+            progress.report(k0 + k + 1, (k0 + k + 1) * p.dt, x=x)
 
-    xs, converged = cs.simulate(
-        consensus_velocity(p), p.starts, dt=p.dt, step_limits=p.step_limits,
-        max_steps=p.max_steps, target=target, tol=p.goal_tolerance,
-        on_step=on_step,
-        team_saturation=p.protocol in TEAM_SATURATED,
-    )
+        part, converged = cs.simulate(
+            consensus_velocity(leg), xs[-1], dt=p.dt, step_limits=p.step_limits,
+            max_steps=p.max_steps - k0, target=consensus_targets(leg), tol=p.goal_tolerance,
+            on_step=on_step,
+            team_saturation=p.protocol in TEAM_SATURATED,
+        )
+        xs = np.concatenate([xs, part[1:]])
+        if not converged:
+            break
+        leg_done[m] = xs.shape[0] - 1
     progress.close()
     wall = time.perf_counter() - t0
     steps = xs.shape[0] - 1
@@ -83,7 +95,10 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
         problem=p, method="consensus",
         outcome=Outcome.CONVERGED if converged else Outcome.STALLED,
         t=np.arange(xs.shape[0]) * p.dt, x=xs, targets=target, radii=p.radii,
-        safety_radii=p.safety_radii, solve_wall_s=wall, stats={"steps": steps},
+        safety_radii=p.safety_radii, solve_wall_s=wall,
+        stats={"steps": steps, "legs": p.n_legs, "legs_done": int((leg_done >= 0).sum())},
+        arrays={"leg_done": leg_done},
         message="" if converged else f"not within {p.goal_tolerance:g} m of the targets "
-        f"after {steps} steps",
+        f"after {steps} steps" + (f" (leg {int((leg_done >= 0).sum()) + 1} of {p.n_legs})"
+                                  if p.n_legs > 1 else ""),
     )

@@ -24,6 +24,11 @@ Modes: ``centralized`` computes all vehicles from one stored state and moves the
 ``decentralized`` lets each vehicle in turn sense the others within ``sensing_range`` (their
 current positions and last motion), decide, and move at once.
 
+Tours: a problem with waypoints (``PositionsProblem.legs``) is flown leg by leg. A leg is
+done when every vehicle is within ``goal_tolerance`` of its leg goal; the next leg's goals
+then become x_d / x_off, and the protocol's step index (the k of the log-scaled gain)
+restarts, as for a new reconfiguration. The run converges when the last leg is done.
+
 Protocol scaling: the log-scaled protocols already carry dt in their gain, so their ``u``
 is the step itself (Step 10: x(t + dt) = x(t) + u(t)); the plain protocols are velocities
 and the step is ``dt u``.
@@ -93,8 +98,10 @@ def _check_options(o: dict[str, Any]) -> None:
         raise bad("margin", "margin and sensing_range must be >= 0", "use >= 0")
 
 
-def _check_goals(p: PositionsProblem, target: np.ndarray, margin: float) -> None:
-    """Goals closer than the detection distance can never both be reached."""
+def _check_goals(p: PositionsProblem, target: np.ndarray, margin: float, what: str = "goal"
+                 ) -> None:
+    """Goals (``what``: the agent field they come from) closer than the detection distance
+    can never both be reached."""
     r = p.safety_radii
     for i in range(p.n):
         for j in range(i + 1, p.n):
@@ -105,8 +112,8 @@ def _check_goals(p: PositionsProblem, target: np.ndarray, margin: float) -> None
                     f"targets of '{p.agents[i].name}' and '{p.agents[j].name}' are {d:.4g} m "
                     f"apart, within the avoidance distance r_i + r_j = {thr:.4g} m, so Q-CAC "
                     "would keep them from ever both arriving", file=p.source,
-                    field=f"agents[{j}].goal",
-                    fix="move the goals further apart, or reduce safety (E)")
+                    field=f"agents[{j}].{what}",
+                    fix=f"move the {what.split('[')[0]} further apart, or reduce safety (E)")
 
 
 def _desired_steps(p: PositionsProblem, velocity: cs.Velocity, x: np.ndarray, k: int
@@ -134,12 +141,20 @@ class _Planner:
         self.limits = p.step_limits
         self.sense = np.zeros(p.n, int)
         self.hit = np.full(p.n, np.inf)  # distance to target where boundary following began
-        self.target = consensus_targets(p)
+        self.set_leg(p.leg(0))
         self.x = p.starts
         self.stats: dict[str, Any] = {
             "avoidance_attempts": 0, "conic_solves": 0, "closed_form": 0, "blocked": 0,
             "simple": 0, "head_on": 0, "cross_path": 0, "obstacle_cones": 0,
             "boundary_following": 0}
+
+    def set_leg(self, leg: PositionsProblem) -> None:
+        """Steer to the goals of ``leg`` (a :meth:`PositionsProblem.leg`) from now on;
+        boundary following starts afresh."""
+        self.velocity = consensus_velocity(leg)
+        self.target = consensus_targets(leg)
+        self.sense[:] = 0
+        self.hit[:] = np.inf
 
     # -- detection ----------------------------------------------------------------------
     def predicted(self, x: np.ndarray, k: int) -> list[np.ndarray]:
@@ -296,28 +311,37 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     """Consensus with Q-CAC avoidance (thesis chapter 3, Algorithm 1)."""
     _check_options(options)
     t0 = time.perf_counter()
-    target = consensus_targets(p)
-    _check_goals(p, target, options["margin"])
+    targets = [consensus_targets(p.leg(m)) for m in range(p.n_legs)]
+    for m, tg in enumerate(targets):
+        _check_goals(p, tg, options["margin"], "goal" if m == p.n_legs - 1 else
+                     f"waypoints[{m}]")
+    target = targets[-1]
     pl = _Planner(p, options)
     xs = [p.starts.astype(float)]
     step_ms: list[float] = []
     still = 0
     outcome = Outcome.STALLED
     message = ""
+    leg, k0 = 0, 0  # current leg and the step at which it began
+    leg_done = np.full(p.n_legs, -1)  # sample index at which each leg was done
     progress.start(p.max_steps, f"{p.name} relax")
     for k in range(p.max_steps):
         ts = time.perf_counter()
         x = xs[-1]
         if options["mode"] == "centralized":
-            x_new = pl.centralized(x, k)
+            x_new = pl.centralized(x, k - k0)
         else:
-            x_new = pl.decentralized(x, xs[-2] if len(xs) > 1 else x, k)
+            x_new = pl.decentralized(x, xs[-2] if len(xs) > 1 else x, k - k0)
         step_ms.append(1e3 * (time.perf_counter() - ts))
         xs.append(x_new)
         progress.update()
-        if np.linalg.norm(x_new - target, axis=1).max() <= p.goal_tolerance:
-            outcome = Outcome.CONVERGED
-            break
+        if np.linalg.norm(x_new - targets[leg], axis=1).max() <= p.goal_tolerance:
+            leg_done[leg] = k + 1
+            if leg == p.n_legs - 1:
+                outcome = Outcome.CONVERGED
+                break
+            leg, k0 = leg + 1, k + 1
+            pl.set_leg(p.leg(leg))
         moved = np.linalg.norm(x_new - x, axis=1) > _STILL * pl.limits
         still = 0 if moved.any() or k == 0 else still + 1
         if still >= options["stall_steps"]:
@@ -327,15 +351,19 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     X = np.array(xs)
     steps = X.shape[0] - 1
     if outcome != Outcome.CONVERGED and not message:
-        err = np.linalg.norm(X[-1] - target, axis=1)
+        err = np.linalg.norm(X[-1] - targets[leg], axis=1)
         message = (f"{int((err > p.goal_tolerance).sum())} vehicle(s) not within "
                    f"{p.goal_tolerance:g} m of their targets after {steps} steps "
                    f"(worst {err.max():.4g} m)")
+    if outcome != Outcome.CONVERGED and p.n_legs > 1:
+        message += f"; stopped in leg {leg + 1} of {p.n_legs}"
     stats = dict(pl.stats)
     stats.update(steps=steps, solver=options["solver"], mode=options["mode"],
+                 legs=p.n_legs, legs_done=int((leg_done >= 0).sum()),
                  step_ms_mean=float(np.mean(step_ms)) if step_ms else 0.0,
                  step_ms_max=float(np.max(step_ms)) if step_ms else 0.0)
     return Result(problem=p, method="relax", outcome=outcome, t=np.arange(X.shape[0]) * p.dt,
                   x=X, targets=target, radii=p.radii, safety_radii=p.safety_radii,
                   solve_wall_s=time.perf_counter() - t0, stats=stats,
-                  arrays={"step_ms": np.array(step_ms)}, message=message)
+                  arrays={"step_ms": np.array(step_ms), "leg_done": leg_done},
+                  message=message)
