@@ -182,7 +182,8 @@ def pair_arc_min_angles(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.n
     Returns
     -------
     (lower, sampled): shape (P,) each, radians. ``lower`` is a certified lower bound on
-    the minimum angle over the interval; ``sampled`` the smallest angle seen at the
+    the minimum angle over the interval (up to floating-point rounding: the arccos of a
+    cosine near 1 resolves about sqrt(2 eps) = 2e-8 rad); ``sampled`` the smallest angle seen at the
     sample points, an upper bound. ``sampled - lower`` is ~``dot_tol / sin(angle)``
     where refined.
     """

@@ -22,8 +22,9 @@ Why these constraints are exact enough:
 
 - the μ-shifted form (3.4.8) is, for unit vectors, exactly x^iᵀx^j <= cos β; it is the
   Schur-complement LMI (3.4.9) ``[[2(μ + cos β), vᵀ], [v, M]] ⪰ 0``, M = (μI + G)^-1,
-  posed here as the equivalent second-order cone ``|(μI + G)^½ v| <= sqrt(2(μ + cos β))``
-  (:func:`pair_lmi` and :func:`pair_soc_factor` give both; the tests check they agree);
+  posed here (through :mod:`trajopt.qcac`) as the equivalent second-order cone
+  ``|R v| <= sqrt(2(μ + cos β))``, RᵀR = μI + G, in rotated form (the tests check it
+  against ``qcac.lmi_holds``);
 - after the tangent step |x + u| >= 1, and both the linear cone constraint and the
   μ-shifted one imply the same inequality for the *normalised* vectors when the cosine
   bound is positive (``x̂ᵀc = xᵀc/|x|``), so the constraints hold at the samples;
@@ -42,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from .. import qcac
 from ..backends import ConicProgram, smat, svec
 
 #: Variables of Λ^i in svec form.
@@ -51,27 +53,6 @@ _BASIS = [smat(np.eye(NSV)[k]) for k in range(NSV)]
 #: Tightening of every cosine bound in the program, so that a solution accurate to the
 #: solver's tolerance (~1e-8) still meets the exact bound, dimensionless.
 COS_TIGHTEN = 1e-7
-
-
-def g_matrix() -> np.ndarray:
-    """G = [[0, I3], [I3, 0]] of (3.4.7), shape (6, 6)."""
-    z, i = np.zeros((3, 3)), np.eye(3)
-    return np.block([[z, i], [i, z]])
-
-
-def pair_soc_factor(mu: float) -> np.ndarray:
-    """(μ I6 + G)^½, shape (6, 6); μ must exceed 1 = max |eig(G)| (3.4.8)."""
-    if mu <= 1.0:
-        raise ValueError("mu must be larger than 1, the largest |eigenvalue| of G")
-    w, V = np.linalg.eigh(mu * np.eye(6) + g_matrix())
-    return (V * np.sqrt(w)) @ V.T
-
-
-def pair_lmi(v: np.ndarray, cos_bound: float, mu: float) -> np.ndarray:
-    """The 7x7 matrix of the LMI (3.4.9)/(5.4.10) for a stacked pair v (6,)."""
-    M = np.linalg.inv(mu * np.eye(6) + g_matrix())
-    top = np.concatenate([[2 * (mu + cos_bound)], v])
-    return np.block([[top[None, :]], [v[:, None], M]])
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -179,8 +160,8 @@ def build(d: StepData, rho: float = 1.0) -> ConicProgram:
     # γ = tan δ: |[2 S E u; t/γ - γ]| <= t/γ + γ), which keeps every entry of the size
     # of the step and so stays well conditioned when the constraint is active
     if len(d.pairs):
-        S = pair_soc_factor(d.mu)
-        Q = S @ S
+        S = qcac.soc_factor(3, d.mu)
+        Q = qcac.shifted_matrix(3, d.mu)
         gam = tan_d
         for (i, j), cb in zip(d.pairs, d.pair_cos, strict=True):
             xv = np.concatenate([d.x[i], d.x[j]])
