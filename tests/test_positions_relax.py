@@ -95,11 +95,72 @@ def test_without_avoidance_the_same_problems_collide():
         assert r.summary["collisions"] > 0, name
 
 
-@pytest.mark.parametrize("name", ["soccer_play_off", "cross_path_3d_4", "polygons_2d"])
+@pytest.mark.parametrize("name", ["soccer_play_off", "soccer_free_kick_defence",
+                                  "soccer_corner_kick_defence", "cross_path_3d_4",
+                                  "polygons_2d"])
 def test_decentralized_mode(name):
     r = trajopt.solve(name, "relax", mode="decentralized")
     check_safe_and_reached(r)
     assert r.stats["mode"] == "decentralized"
+
+
+@pytest.mark.parametrize("mode", ["centralized", "decentralized"])
+def test_a_swap_alone_does_not_start_boundary_following(mode):
+    """Two vehicles crossing: the swap half-space says which side to pass on, it does not
+    hold the vehicle in a pocket (it used to start boundary following, which could then
+    circle a parked robot forever: soccer_corner_kick_defence, decentralized)."""
+    r = trajopt.solve("cross_path_2d_2", "relax", mode=mode)
+    check_safe_and_reached(r)
+    assert r.stats["cross_path"] > 0 and r.stats["boundary_following"] == 0
+
+
+CIRCUIT = """
+family = "positions"
+[team]
+radius = 0.1
+safety = 0.075
+[graph]
+topology = "leader_follower"
+[consensus]
+protocol = "leader_follower"
+max_steps = 400
+[[agents]]
+name = "post"
+start = [0.0, 0.0]
+goal = [0.0, 0.0]
+[[agents]]
+name = "runner"
+start = [0.4, 0.0]
+goal = [3.0, 0.0]
+"""
+
+
+@pytest.mark.parametrize("fallback", [True, False])
+def test_boundary_following_leaves_after_one_circuit(fallback):
+    """A vehicle following the boundary of a parked robot whose Bug2 leave threshold can
+    never be met (the pocket that began it has gone) leaves after one circuit, near the
+    closest point of it (Bug1); without that rule it circles forever."""
+    import tomllib
+
+    from trajopt.planners import positions_relax as pr
+
+    p = parse_data(tomllib.loads(CIRCUIT), Path("circuit.toml"), default_name="circuit")
+    pl = pr._Planner(p, dict(pr.DEFAULTS))
+    pl._start_following(1, 0.0)  # leave threshold 0: unreachable
+    if not fallback:
+        pl._circuit = lambda i, out: None
+    xs = [p.starts]
+    for k in range(p.max_steps):
+        xs.append(pl.centralized(xs[-1], k))
+    X = np.array(xs)
+    angle = np.unwrap(np.arctan2(X[:, 1, 1], X[:, 1, 0]))
+    err = np.linalg.norm(X[-1, 1] - p.goals[1])
+    assert np.linalg.norm(X[:, 1] - X[:, 0], axis=1).min() > p.radii.sum()
+    if fallback:
+        assert err <= p.goal_tolerance and pl.sense[1] == 0
+        assert abs(angle[-1] - angle[0]) >= 2 * np.pi  # it did go round once
+    else:
+        assert err > 2.5 and pl.sense[1] == 1 and abs(angle[-1] - angle[0]) > 6 * np.pi
 
 
 @pytest.mark.parametrize("opts", [dict(solver="clarabel"), dict(solver="clarabel", form="lmi"),

@@ -136,11 +136,16 @@ class _Planner:
     def __init__(self, p: PositionsProblem, o: dict[str, Any]) -> None:
         self.p, self.o = p, o
         self.phi = np.deg2rad(o["phi_deg"])
-        self.velocity = consensus_velocity(p)
         self.r = p.safety_radii
         self.limits = p.step_limits
+        # boundary following: sense of turning (0: not following), distance to the target
+        # at which it began (the leave threshold), the closest distance since, the heading
+        # of the last step and the heading's total signed turn (radians) since it began
         self.sense = np.zeros(p.n, int)
-        self.hit = np.full(p.n, np.inf)  # distance to target where boundary following began
+        self.hit = np.full(p.n, np.inf)
+        self.best = np.full(p.n, np.inf)
+        self.heading = np.full((p.n, p.dim), np.nan)
+        self.turn = np.zeros(p.n)
         self.set_leg(p.leg(0))
         self.x = p.starts
         self.stats: dict[str, Any] = {
@@ -211,14 +216,48 @@ class _Planner:
     def direct(self, av: cf.Avoidance, step: np.ndarray, i: int) -> np.ndarray:
         """The step of vehicle ``i`` after avoidance (same length, admissible direction).
 
-        In 2D, a vehicle held by two or more cones whose nearest admissible direction turns
-        more than ``trap_deg`` from its desired one is trapped in a concave pocket of
-        safety regions; it then
-        applies the counter-clockwise rule -- the first admissible direction turning
-        counter-clockwise -- and keeps it (boundary following) until its desired direction
-        is admissible again at a point closer to its target than where it began (the
-        leave rule of the Bug algorithms, which prevents returning into the pocket).
+        In 2D, a vehicle held by two or more cones of other vehicles or obstacles (a swap
+        half-space does not hold: it only says which side to pass on) whose nearest
+        admissible direction turns more than ``trap_deg`` from its desired one is trapped
+        in a concave pocket of safety regions; it then applies the counter-clockwise rule
+        -- the first admissible direction turning counter-clockwise -- and keeps it
+        (boundary following) until its desired direction is admissible again at a point
+        closer to its target than where it began (the leave rule of Bug2, which prevents
+        returning into the pocket).
+
+        The others move, so the point where following began may have been closer than any
+        point of the boundary that remains. A vehicle whose heading has turned a full
+        circle while following has been round the boundary once: it then leaves within a
+        step of the closest point it met on the way (the leave rule of Bug1), which ends
+        the endless circling the Bug2 rule alone would give.
         """
+        out = self._steer(av, step, i)
+        if self.sense[i]:
+            self._circuit(i, out)
+        return out
+
+    def _start_following(self, i: int, gap: float) -> None:
+        self.sense[i] = 1
+        self.hit[i] = self.best[i] = gap
+        self.heading[i] = np.nan
+        self.turn[i] = 0.0
+        self.stats["boundary_following"] += 1
+
+    def _circuit(self, i: int, out: np.ndarray) -> None:
+        """Track a following vehicle's closest distance and total turn (see direct)."""
+        self.best[i] = min(self.best[i], float(np.linalg.norm(self.x[i] - self.target[i])))
+        u = _unit_or_none(out, self.limits[i])
+        if u is None:
+            return
+        if not np.isnan(self.heading[i, 0]):
+            self.turn[i] += cf.signed_angle(self.heading[i], u)
+        self.heading[i] = u
+        if abs(self.turn[i]) >= 2 * np.pi:  # one circuit: leave near its closest point
+            self.hit[i] = self.best[i] + self.limits[i]
+            self.best[i] = np.inf
+            self.turn[i] = 0.0
+
+    def _steer(self, av: cf.Avoidance, step: np.ndarray, i: int) -> np.ndarray:
         length = float(np.linalg.norm(step))
         gap = float(np.linalg.norm(self.x[i] - self.target[i]))
         planar = self.p.dim == 2
@@ -237,11 +276,10 @@ class _Planner:
         choice = self.choose(av, int(self.sense[i]) if planar else 0)
         if choice.how == "free":
             return length * choice.v
-        if planar and self.sense[i] == 0 and len(av.ws) >= 2 and choice.v is not None and \
+        holding = sum(kind != "swap" for kind in av.kinds)
+        if planar and self.sense[i] == 0 and holding >= 2 and choice.v is not None and \
                 float(choice.v @ av.v) < np.cos(np.deg2rad(self.o["trap_deg"])):
-            self.sense[i] = 1
-            self.hit[i] = gap
-            self.stats["boundary_following"] += 1
+            self._start_following(i, gap)
             choice = self.choose(av, 1)
         self.stats["avoidance_attempts"] += 1
         self.stats["conic_solves"] += choice.conic_solves
