@@ -76,8 +76,9 @@ def test_arc_cone_closed_form_matches_dense_sampling(a, b, c):
     assume(angle(a, b) < np.pi - 1e-2)
     exact = float(arc_min_angle_to(a[None], b[None], c)[0])
     dense = float(angle(dense_arc(a, b), c).min())
-    assert exact <= dense + 1e-9
-    assert exact >= dense - angle(a, b) / 4000 - 1e-9
+    # exact up to rounding (~1e-8 rad for arcs and angles near 0)
+    assert exact <= dense + 3e-8
+    assert exact >= dense - angle(a, b) / 4000 - 3e-8
 
 
 def test_arc_cone_catches_a_crossing_between_samples():

@@ -139,9 +139,9 @@ def arc_min_angle_to(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     p = np.einsum("...i,...i", a, c)
     q = np.einsum("...i,...i", u, c)
     th = np.arctan2(q, p)
-    inside = (th >= 0) & (th <= w)
+    inside = (th >= 0) & (th <= w) & (w > _TINY)
     # angle from c to the interior maximiser: the point of the circle nearest to c
-    perp = np.sqrt(np.maximum(0.0, 1.0 - p * p - q * q))  # |component of c off the plane|
+    perp = np.linalg.norm(c - p[..., None] * a - q[..., None] * u, axis=-1)  # off-plane part
     interior = np.arctan2(perp, np.hypot(p, q))
     ends = np.minimum(angle(a, c), angle(b, c))
     return np.where(inside, np.minimum(interior, ends), ends)

@@ -31,9 +31,9 @@ Why these constraints are exact enough:
 - the margins δ/2 (cones) and δ (pairs) make them hold on the whole great-circle arc
   between samples: every point of a step of at most δ is within δ/2 of one of its ends,
   and for a pair the arc minimum is at least (θ_k + θ_{k+1} - 2δ)/2 (triangle inequality);
-- u = 0, Λ = 0 is feasible whenever x_k satisfies the constraints, so the program never
-  becomes infeasible (recursive feasibility), and Λ ⪰ 0 keeps the Lyapunov decrease of
-  Theorem 4.1/5.1 (yᵀu <= 0).
+- u = 0, Λ = 0 is always feasible (a bound the current state already misses by the last
+  solve's rounding is relaxed to the current value), so the program never becomes
+  infeasible, and Λ ⪰ 0 keeps the Lyapunov decrease of Theorem 4.1/5.1 (yᵀu <= 0).
 """
 
 from __future__ import annotations
@@ -148,7 +148,9 @@ def build(d: StepData, rho: float = 1.0) -> ConicProgram:
         bn = np.zeros(len(d.obstacles))
         for r, (i, c, cb) in enumerate(d.obstacles):
             An[r, cols(i)] = c @ C[i]
-            bn[r] = cb - COS_TIGHTEN - c @ d.x[i]
+            # never ask more than u = 0 gives (a state on the bound, met by the last
+            # step only to the solver's accuracy, keeps u = 0 feasible)
+            bn[r] = max(cb - COS_TIGHTEN - c @ d.x[i], 0.0)
         blocks.append(("nonneg", len(d.obstacles), An, bn))
     # second-order cones: step bounds |u| <= tan δ
     for i in range(n):
@@ -171,7 +173,7 @@ def build(d: StepData, rho: float = 1.0) -> ConicProgram:
             g = np.zeros(nv)
             g[cols(i)] = 2 * (Q @ xv)[:3] @ C[i]
             g[cols(j)] = 2 * (Q @ xv)[3:] @ C[j]
-            t0 = 2 * (d.mu + cb - COS_TIGHTEN) - xv @ Q @ xv  # t = t0 - g·z
+            t0 = max(2 * (d.mu + cb - COS_TIGHTEN) - xv @ Q @ xv, 0.0)  # t = t0 - g·z
             A = np.zeros((8, nv))
             A[0] = g / gam  # s0 = (t0 - g z)/γ + γ
             A[1:7] = -2 * SEu

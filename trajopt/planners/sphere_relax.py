@@ -47,6 +47,12 @@ from . import register
 SHAPE_TOL = 1e-7
 #: Consecutive failed SDP solves after which the run is an error.
 MAX_FAILURES = 5
+#: Settings for one retry of a step whose solve failed, by backend: a looser tolerance
+#: (safety does not depend on it: :func:`safe_fraction` checks every step exactly).
+RETRY_OPTIONS: dict[str, dict[str, Any]] = {
+    "clarabel": {"tol_feas": 1e-6, "tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6},
+    "scs": {"eps_abs": 1e-6, "eps_rel": 1e-6},
+}
 
 
 def directions(p: SphereProblem, x: np.ndarray) -> np.ndarray:
@@ -180,9 +186,14 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
             d = fs.StepData(x=x, y=directions(p, x), dt=p.dt, max_step=p.max_step,
                             pairs=pairs, pair_cos=pcos, obstacles=obs,
                             mu=float(options["mu"]), skew=bool(options["skew"]))
-            sol = solve_conic(fs.build(d, rho=float(options["rho"])), solver)
+            prog = fs.build(d, rho=float(options["rho"]))
+            sol = solve_conic(prog, solver)
             stats["sdp_solves"] += 1
             stats["sdp_time_s"] += float(sol.solve_time_s or 0.0)
+            if not sol.status.ok and sol.status != SolveStatus.INFEASIBLE:
+                sol = solve_conic(prog, solver, RETRY_OPTIONS.get(solver, {}))
+                stats["sdp_retries"] = stats.get("sdp_retries", 0) + 1
+                stats["sdp_time_s"] += float(sol.solve_time_s or 0.0)
             if sol.status == SolveStatus.INFEASIBLE:
                 outcome = Outcome.INFEASIBLE
                 message = f"step {len(xs) - 1}: the SDP is infeasible ({sol.raw_status})"
