@@ -24,10 +24,9 @@ Modes: ``centralized`` computes all vehicles from one stored state and moves the
 ``decentralized`` lets each vehicle in turn sense the others within ``sensing_range`` (their
 current positions and last motion), decide, and move at once.
 
-Tours: a problem with waypoints (``PositionsProblem.legs``) is flown leg by leg. A leg is
-done when every vehicle is within ``goal_tolerance`` of its leg goal; the next leg's goals
-then become x_d / x_off, and the protocol's step index (the k of the log-scaled gain)
-restarts, as for a new reconfiguration. The run converges when the last leg is done.
+Tours (``PositionsProblem.legs``) are flown leg by leg: when every vehicle is within
+``goal_tolerance`` of its leg goal, the next leg's goals become x_d / x_off and the
+protocol's step index (the k of the log-scaled gain) restarts.
 
 Protocol scaling: the log-scaled protocols already carry dt in their gain, so their ``u``
 is the step itself (Step 10: x(t + dt) = x(t) + u(t)); the plain protocols are velocities
@@ -138,9 +137,8 @@ class _Planner:
         self.phi = np.deg2rad(o["phi_deg"])
         self.r = p.safety_radii
         self.limits = p.step_limits
-        # boundary following: sense of turning (0: not following), distance to the target
-        # at which it began (the leave threshold), the closest distance since, the heading
-        # of the last step and the heading's total signed turn (radians) since it began
+        # boundary following: turning sense (0: off), leave threshold (distance to the
+        # target), closest distance in this circuit, last heading, its total turn (rad)
         self.sense = np.zeros(p.n, int)
         self.hit = np.full(p.n, np.inf)
         self.best = np.full(p.n, np.inf)
