@@ -335,3 +335,13 @@ def test_compare_runs_both_methods(solved):
     rs = trajopt.compare("sphere_formation_4")
     assert [r.method for r in rs] == ["relax", "nlp"]
     assert all(r.summary["status"] == "reached" for r in rs)
+
+
+def test_sampling_a_result_stays_on_the_sphere(solved):
+    r = solve(solved, "sphere_formation_4", "relax")
+    t = np.linspace(r.t[0], r.t[-1], 101)
+    y = r(t)
+    assert np.abs(np.linalg.norm(y, axis=-1) - 1).max() < 1e-12
+    k = 5
+    mid = r(0.5 * (r.t[k] + r.t[k + 1]))
+    assert np.allclose(mid, slerp(r.x[k], r.x[k + 1], 0.5), atol=1e-12)

@@ -108,7 +108,8 @@ class Result:
         """Sample the trajectory at time(s) ``t`` (seconds), clamped to the run.
 
         Positions are linearly interpolated (the straight segments the metrics check);
-        quaternions by normalised linear interpolation on the shorter arc.
+        quaternions by normalised linear interpolation on the shorter arc; the unit
+        vectors of the sphere family likewise (a point of the great-circle arc).
         """
         tt = np.clip(np.atleast_1d(np.asarray(t, float)), self.t[0], self.t[-1])
         k = np.clip(np.searchsorted(self.t, tt, side="right") - 1, 0, len(self.t) - 2)
@@ -120,7 +121,7 @@ class Result:
             if self.q is not None:
                 b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
             out = (1 - s) * a + s * b
-            if self.q is not None:
+            if self.q is not None or self.problem.family == "sphere":
                 out = out / np.linalg.norm(out, axis=-1, keepdims=True)
         return out[0] if np.ndim(t) == 0 else out
 
