@@ -34,7 +34,7 @@ def euler_rate(J: np.ndarray, w: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """``ẇ = J⁻¹(τ − w × J w)`` (4.3.2), rad/s², shape (3,)."""
     J = _inertia(J)
     w = np.asarray(w, float)
-    return (np.asarray(tau, float) - np.cross(w, J * w)) / J
+    return (np.asarray(tau, float) - qt.cross(w, J * w)) / J
 
 
 def upsilon(J: np.ndarray, w: np.ndarray) -> np.ndarray:

@@ -43,6 +43,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .quaternion import cross
+
 #: Default eigenvalue shift of (3.4.8); must exceed max |eig(G)| = 1.
 DEFAULT_MU = 1.5
 #: Below this norm a vector counts as zero (parallel vectors, no motion).
@@ -333,7 +335,7 @@ def attitude_cone_matrix(camera_body: np.ndarray, obstacle: np.ndarray, theta: f
     ct = float(np.cos(theta))
     out = np.empty((4, 4))
     out[:3, :3] = np.outer(c, y) + np.outer(y, c) - (cy + ct) * np.eye(3)
-    out[:3, 3] = out[3, :3] = np.cross(c, y)
+    out[:3, 3] = out[3, :3] = cross(c, y)  # same bits as np.cross, faster
     out[3, 3] = cy - ct
     return out
 

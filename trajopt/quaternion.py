@@ -40,11 +40,23 @@ def _as(q: np.ndarray) -> np.ndarray:
     return np.asarray(q, dtype=float)
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product over the last axis (faster than ``np.cross`` for small arrays)."""
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of float arrays over the last axis (length 3), shape (..., 3).
+
+    The same floating-point operations as ``np.cross``, so the same bits, but several
+    times faster for single vectors and small stacks (``np.cross`` moves axes around).
+    """
     a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2]
     b1, b2, b3 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], axis=-1)
+    first = a2 * b3 - a3 * b2
+    out = np.empty(np.shape(first) + (3,), first.dtype)
+    out[..., 0] = first
+    out[..., 1] = a3 * b1 - a1 * b3
+    out[..., 2] = a1 * b2 - a2 * b1
+    return out
+
+
+_cross = cross
 
 
 def normalize(q: np.ndarray) -> np.ndarray:

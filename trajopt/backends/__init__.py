@@ -84,9 +84,9 @@ class ConicProgram:
     def __post_init__(self) -> None:
         self.q = np.asarray(self.q, float).ravel()
         self.b = np.asarray(self.b, float).ravel()
-        self.A = sp.csc_matrix(self.A, dtype=float)
+        self.A = _as_csc(self.A)
         n = self.q.size
-        self.P = sp.csc_matrix((n, n)) if self.P is None else sp.csc_matrix(self.P, dtype=float)
+        self.P = sp.csc_matrix((n, n)) if self.P is None else _as_csc(self.P)
         rows = sum(cone_rows(k, s) for k, s in self.cones)
         for k, _ in self.cones:
             if k not in CONE_KINDS:
@@ -99,6 +99,31 @@ class ConicProgram:
     def cone_kinds(self) -> set[str]:
         """The kinds of cone used."""
         return {k for k, _ in self.cones}
+
+
+def _as_csc(M: Any) -> sp.csc_matrix:
+    """``M`` as a float64 ``csc_matrix``; one that already is one is kept as it is (the
+    conversion would only wrap the same arrays again)."""
+    if type(M) is sp.csc_matrix and M.dtype == np.float64:
+        return M
+    return sp.csc_matrix(M, dtype=float)
+
+
+def upper_triangle(P: sp.csc_matrix) -> sp.csc_matrix:
+    """The upper triangle (diagonal included) of a CSC matrix, as ``scipy.sparse.triu(P,
+    format="csc")`` gives it (same entries, same order, explicit zeros kept), but found
+    by masking the stored entries: ~20x faster for the small programs solved per step.
+    ``P`` itself is returned when it is already upper triangular."""
+    if not (isinstance(P, sp.csc_matrix) and P.has_canonical_format):
+        return sp.triu(P, format="csc")
+    n = P.shape[1]
+    cols = np.repeat(np.arange(n, dtype=P.indices.dtype), np.diff(P.indptr))
+    keep = P.indices <= cols
+    if keep.all():
+        return P
+    indptr = np.zeros(n + 1, dtype=P.indptr.dtype)
+    np.cumsum(np.bincount(cols[keep], minlength=n), out=indptr[1:])
+    return sp.csc_matrix((P.data[keep], P.indices[keep], indptr), shape=P.shape)
 
 
 @dataclass
@@ -134,11 +159,23 @@ class Backend:
 
 _REGISTRY: dict[str, Backend] = {}
 _LOADED = False
+_AVAILABLE: dict[str, bool] = {}  #: ``available()`` of each backend, asked once per process
+
+
+def _available(b: Backend) -> bool:
+    """``b.available()``, cached: whether a solver is installed does not change while
+    trajopt runs, and finding out costs tens of microseconds per ask (the per-step
+    planners resolve their backend for every small program)."""
+    ok = _AVAILABLE.get(b.name)
+    if ok is None:
+        ok = _AVAILABLE[b.name] = bool(b.available())
+    return ok
 
 
 def register(backend: Backend) -> Backend:
     """Add a backend to the registry (called by the adapter modules)."""
     _REGISTRY[backend.name] = backend
+    _AVAILABLE.pop(backend.name, None)
     return backend
 
 
@@ -156,7 +193,7 @@ def backends(kind: str | None = None, cones: Sequence[str] = (), available_only:
     """Registered backends of ``kind`` accepting all of ``cones``, sorted by name."""
     _load_all()
     out = [b for b in _REGISTRY.values() if (kind is None or b.kind == kind)
-           and set(cones) <= b.cones and (not available_only or b.available())]
+           and set(cones) <= b.cones and (not available_only or _available(b))]
     return sorted(out, key=lambda b: b.name)
 
 
@@ -165,22 +202,21 @@ def get_backend(name: str, *, kind: str | None = None, cones: Sequence[str] = ()
     when it is unknown, not installed, of another kind, or lacks a needed cone."""
     _load_all()
     b = _REGISTRY.get(name)
-    usable = backends(kind, cones)
-    names = ", ".join(x.name for x in usable) or "none"
+    missing = set(cones) - b.cones if b is not None else set()
+    if b is not None and _available(b) and not (kind and b.kind != kind) and not missing:
+        return b  # the common case: no need to list the alternatives
+    names = ", ".join(x.name for x in backends(kind, cones)) or "none"
     need = f" {kind}" if kind else ""
     if b is None:
         raise SolverNotFound(f"unknown solver '{name}'; available{need} solvers: {names}")
-    if not b.available():
+    if not _available(b):
         raise SolverNotFound(f"solver '{name}' is not installed here; available{need} "
                              f"solvers: {names}")
     if kind and b.kind != kind:
         raise SolverNotFound(f"solver '{name}' is a {b.kind} solver, a {kind} solver is "
                              f"needed; available: {names}")
-    missing = set(cones) - b.cones
-    if missing:
-        raise SolverNotFound(f"solver '{name}' does not accept {', '.join(sorted(missing))} "
-                             f"cones; solvers that do: {names}")
-    return b
+    raise SolverNotFound(f"solver '{name}' does not accept {', '.join(sorted(missing))} "
+                         f"cones; solvers that do: {names}")
 
 
 def solve_conic(program: ConicProgram, solver: str, options: dict[str, Any] | None = None

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
-from . import Backend, ConicProgram, ConicSolution, SolveStatus, register
+from . import Backend, ConicProgram, ConicSolution, SolveStatus, register, upper_triangle
 
 _STATUS = {
     "Solved": SolveStatus.OPTIMAL,
@@ -28,18 +28,32 @@ def _available() -> bool:
     return importlib.util.find_spec("clarabel") is not None
 
 
-def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
-    """Solve with Clarabel; ``options`` are ``DefaultSettings`` attributes."""
+@functools.cache
+def _cone_types() -> dict[str, Any]:
+    """Clarabel's cone constructors by our cone kind (imported on first use)."""
     import clarabel
 
-    cone_map = {"zero": clarabel.ZeroConeT, "nonneg": clarabel.NonnegativeConeT,
-                "soc": clarabel.SecondOrderConeT, "psd": clarabel.PSDTriangleConeT}
+    return {"zero": clarabel.ZeroConeT, "nonneg": clarabel.NonnegativeConeT,
+            "soc": clarabel.SecondOrderConeT, "psd": clarabel.PSDTriangleConeT}
+
+
+def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
+    """Solve with Clarabel; ``options`` are ``DefaultSettings`` attributes.
+
+    Every call builds a fresh ``DefaultSolver``. Clarabel 0.11's data-update API
+    (``solver.update``) was measured for the per-step programs and not used: it saves
+    ~8 us of a ~110 us solve and keeps the first program's equilibration, so its answers
+    differ from a fresh solve's by up to ~1e-8.
+    """
+    import clarabel
+
+    cone_map = _cone_types()
     cones = [cone_map[k](s) for k, s in program.cones]
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     for k, v in options.items():
         setattr(settings, k, v)
-    P = sp.triu(program.P, format="csc")
+    P = upper_triangle(program.P)
     solver = clarabel.DefaultSolver(P, program.q, program.A, program.b, cones, settings)
     sol = solver.solve()
     raw = str(sol.status).split(".")[-1]

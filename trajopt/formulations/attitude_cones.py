@@ -14,6 +14,8 @@ Angles in radians, positions in metres, quaternions scalar-last (:mod:`trajopt.q
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from .. import quaternion as qt
@@ -85,15 +87,133 @@ def separations(p: AttitudesProblem, q: np.ndarray, i: int
 def cone_margins(p: AttitudesProblem, q: np.ndarray) -> np.ndarray:
     """Angle between camera and obstacle vector (or, for ``attitude`` constraints, the
     rotation angle between the two attitudes) minus the required angle, per cone, rad,
-    shape (len(p.cones),); ``+inf`` for an inactive constraint."""
-    out = np.full(len(p.cones), np.inf)
-    for k, cone in enumerate(p.cones):
-        if cone.kind == "attitude":
-            out[k] = float(qt.angle_between(q[cone.i], q[cone.j])) - cone.angle
-            continue
-        y = obstacle_vector(p, cone, q)
-        if y is None:
-            continue
-        cam = qt.rotate(q[cone.i], p.spacecraft[cone.i].cameras[cone.camera])
-        out[k] = np.arccos(np.clip(cam @ y, -1.0, 1.0)) - cone.angle
-    return out
+    shape (..., len(p.cones)) for attitudes ``q`` of shape (..., n, 4) (any leading axes,
+    e.g. the frames of a whole run); ``+inf`` for an inactive constraint."""
+    return geometry(p).margins(q)
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Dot products over the last axis, shape (...). Computed as stacked (1 x 3)(3 x 1)
+    matrix products of contiguous rows, which NumPy hands to the same BLAS dot kernel as
+    ``a @ b`` for two vectors: the vectorised cones get the same bits as the per-cone
+    functions above (and so the relax method the same answers as before)."""
+    a, b = np.broadcast_arrays(a, b)
+    return np.matmul(np.ascontiguousarray(a)[..., None, :],
+                     np.ascontiguousarray(b)[..., :, None])[..., 0, 0]
+
+
+class ConeGeometry:
+    """The keep-out constraints of a problem as arrays, evaluated for all cones (and any
+    number of team attitudes) at once; the vectorised twin of :func:`obstacle_vector`
+    and :func:`active_cones` (same values up to round-off, tested).
+
+    Built once per problem (:func:`geometry` caches it). Row ``k`` of every array belongs
+    to ``p.cones[k]``.
+    """
+
+    def __init__(self, p: AttitudesProblem) -> None:
+        self.problem = p
+        cones = p.cones
+        m = len(cones)
+        kinds = [c.kind for c in cones]
+        self.plume = np.array([k == "plume" for k in kinds], bool)
+        self.inertial = np.array([k == "inertial" for k in kinds], bool)
+        self.attitude = np.array([k == "attitude" for k in kinds], bool)
+        self.i = np.array([c.i for c in cones], int)
+        self.j = np.array([c.j for c in cones], int)
+        #: spacecraft whose attitude turns the source vector (its owner for inertial ones)
+        self.turned_by = np.where(self.j >= 0, self.j, self.i)
+        self.angle = np.array([c.angle for c in cones], float)
+        self.camera = np.zeros((m, 3))  # camera axis of the owner, body frame
+        self.source = np.zeros((m, 3))  # thruster / other camera (body) or inertial vector
+        self.origin = np.zeros((m, 3))  # plume: the thruster's spacecraft's position
+        self.centre = np.zeros((m, 3))  # plume: the camera owner's position
+        self.radius = np.ones(m)  # plume: the owner's sphere radius
+        for k, c in enumerate(cones):
+            own = p.spacecraft[c.i]
+            if c.kind != "attitude":
+                self.camera[k] = own.cameras[c.camera]
+            if c.kind == "inertial":
+                self.source[k] = c.vector
+            elif c.kind == "camera":
+                self.source[k] = p.spacecraft[c.j].cameras[c.source]
+            elif c.kind == "plume":
+                src = p.spacecraft[c.j]
+                self.source[k] = src.thrusters[c.source].direction
+                self.origin[k], self.centre[k] = src.position, own.position
+                self.radius[k] = own.sphere_radius
+        self._any_plume, self._any_inertial = bool(self.plume.any()), bool(self.inertial.any())
+        self._any_attitude = bool(self.attitude.any())
+        self._plume_idx = np.flatnonzero(self.plume)
+        self._mm = self.origin[self._plume_idx] - self.centre[self._plume_idx]  # m of 4.4.3
+        self._mm2 = _dot(self._mm, self._mm)
+
+    def obstacles(self, q: np.ndarray, inflate: float = 1.0
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """Obstacle vectors of every cone at attitudes ``q`` (..., n, 4): unit vectors
+        (..., m, 3) and whether each constraint is active (..., m) (an ``attitude``
+        constraint has no vector and counts as inactive here; see :meth:`margins`)."""
+        q = np.asarray(q, float)
+        y = qt.rotate(q[..., self.turned_by, :], self.source)
+        if self._any_inertial:
+            y[..., self.inertial, :] = self.source[self.inertial]
+        active = np.broadcast_to(~self.attitude, y.shape[:-1]).copy()
+        if self._any_plume:
+            pl = self._plume_idx
+            d = y[..., pl, :]
+            d = d / np.sqrt(_dot(d, d))[..., None]
+            r = self.radius[pl] * inflate
+            b = _dot(self._mm, d)
+            c = self._mm2 - r**2
+            disc = b * b - c
+            root = np.sqrt(np.maximum(disc, 0.0))
+            s = np.where(c > 0, -b - root, -b + root)
+            y[..., pl, :] = (self._mm + s[..., None] * d) / r[:, None]
+            active[..., pl] = (disc >= 0) & (s >= 0)
+        return y, active
+
+    def margins(self, q: np.ndarray) -> np.ndarray:
+        """:func:`cone_margins` for attitudes ``q`` (..., n, 4): shape (..., m), rad."""
+        q = np.asarray(q, float)
+        y, active = self.obstacles(q)
+        cam = qt.rotate(q[..., self.i, :], self.camera)
+        dots = np.clip(_dot(cam, y), -1.0, 1.0)
+        out = np.where(active, np.arccos(dots) - self.angle, np.inf)
+        if self._any_attitude:
+            a = self.attitude
+            out[..., a] = qt.angle_between(q[..., self.i[a], :], q[..., self.j[a], :]) \
+                - self.angle[a]
+        return out
+
+    def active(self, q: np.ndarray, inflate: float = 1.0
+               ) -> list[list[tuple[ConeSpec, np.ndarray]]]:
+        """:func:`active_cones` ``(p, q, i, inflate)`` for every spacecraft ``i`` at once
+        (the obstacle vectors are found once): entry ``i`` is the same list, in the same
+        order. ``q`` has shape (n, 4)."""
+        y, on = self.obstacles(q)
+        grow = inflate > 1.0 and self._any_plume
+        if grow:
+            ya, on_a = self.obstacles(q, inflate)
+        out: list[list[tuple[ConeSpec, np.ndarray]]] = [[] for _ in self.problem.spacecraft]
+        for k, cone in enumerate(self.problem.cones):
+            if self.attitude[k]:
+                continue
+            if on[k]:
+                out[cone.i].append((cone, y[k]))
+            if grow and self.plume[k] and on_a[k] and (
+                    not on[k] or np.abs(ya[k] - y[k]).max() > 1e-12):
+                out[cone.i].append((cone, ya[k]))
+        return out
+
+
+_GEOMETRY: weakref.WeakKeyDictionary[AttitudesProblem, ConeGeometry] = \
+    weakref.WeakKeyDictionary()
+
+
+def geometry(p: AttitudesProblem) -> ConeGeometry:
+    """The :class:`ConeGeometry` of ``p``, built on first use and kept while ``p`` lives
+    (problems are frozen, so it never goes stale)."""
+    g = _GEOMETRY.get(p)
+    if g is None:
+        g = _GEOMETRY[p] = ConeGeometry(p)
+    return g

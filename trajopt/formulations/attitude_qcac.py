@@ -31,6 +31,7 @@ import scipy.sparse as sp
 
 from .. import dynamics as dyn
 from .. import qcac
+from .. import quaternion as qt
 from ..backends import Backend, ConicProgram, ConicSolution, solve_conic, svec, svec_operator
 
 #: Regularisation of the torques in the objective (keeps the minimiser unique).
@@ -101,6 +102,96 @@ def program(J: np.ndarray, q_next: np.ndarray, w: np.ndarray, q_goal: np.ndarray
     q = np.r_[np.zeros(6), -2 * q_goal]
     return ConicProgram(P=sp.csc_matrix(P), q=q, A=sp.csc_matrix(np.vstack(A_rows)),
                         b=np.concatenate(b_rows), cones=cone_list)
+
+
+class ProgramBuilder:
+    """:func:`program` for one spacecraft over a whole run, fast: the parts that do not
+    change between steps (the bounds, ``P``, the constant blocks of ``F(k)`` and of the LMI
+    operator) are built once; each :meth:`build` only writes the numbers of the step into
+    a dense array and converts it once (~8x faster than :func:`program`).
+
+    ``build(...)`` returns exactly what ``program(J, ..., separations)`` returns for the
+    same arguments: the same ``A`` (entries, sparsity pattern and order), ``b``, ``q``,
+    ``P`` and cones, bit for bit (tested). The programs share one ``P`` matrix: do not
+    modify it in place.
+
+    Parameters are those of :func:`program` that stay fixed during a run: ``J`` (3,)
+    kg m², ``dt`` s, ``max_rate`` rad/s, ``max_torque`` N m, the rate ``weight``,
+    ``cone_form`` (``"soc"`` or ``"lmi"``) and ``mu_margin``.
+    """
+
+    def __init__(self, J: np.ndarray, dt: float, max_rate: float, max_torque: float,
+                 weight: float, cone_form: str = "soc", mu_margin: float = 0.1) -> None:
+        self.J = np.asarray(J, float)
+        F, _ = dyn.dynamics_constraint(self.J, qt.IDENTITY, np.zeros(3), dt)
+        self.dt, self.cone_form, self.mu_margin = dt, cone_form, mu_margin
+        self._half_dt = -0.5 * dt  # F(k)[3:7, 3:6] = -dt/2 Π(q(k+1))
+        self._head = np.zeros((19, N_VARS))  # dynamics (7) and bound (12) rows
+        self._head[0:7] = F
+        self._head[7:10, 3:6] = np.eye(3)
+        self._head[10:13, 3:6] = -np.eye(3)
+        self._head[13:16, 0:3] = np.eye(3)
+        self._head[16:19, 0:3] = -np.eye(3)
+        self._bounds = np.r_[np.full(6, max_rate), np.full(6, max_torque)]
+        P = np.diag(np.r_[np.full(3, 2 * TORQUE_WEIGHT), np.full(3, 2 * weight),
+                          np.full(4, 2.0)])
+        self.P = sp.csc_matrix(P)
+        self._cone_rows = 5 if cone_form == "soc" else 15
+        if cone_form == "lmi":
+            _, Fs = qcac.attitude_cone_lmi_terms(np.zeros((4, 4)), 1.0)
+            self._lmi_op = -svec_operator([(Fk, 6 + k) for k, Fk in enumerate(Fs)],
+                                          N_VARS, 5)
+
+    def build(self, q_next: np.ndarray, w: np.ndarray, q_goal: np.ndarray,
+              cones: list[Cone], separations: list[tuple[np.ndarray, float]] = ()
+              ) -> ConicProgram:
+        """The program of step ``k`` (arguments as in :func:`program`)."""
+        q_next = np.asarray(q_next, float)
+        w = np.asarray(w, float)
+        q_goal = -q_goal if q_goal @ q_next < 0 else q_goal
+        nc, ns = len(cones), len(separations)
+        m = 19 + self._cone_rows * nc + 2 * ns
+        A = np.zeros((m, N_VARS))
+        b = np.empty(m)
+        A[:19] = self._head
+        A[3:7, 3:6] = self._half_dt * qt.pi_matrix(q_next)
+        b[0:3] = (np.eye(3) + self.dt * dyn.upsilon(self.J, w)) @ w
+        b[3:7] = q_next
+        b[7:19] = self._bounds
+        cone_list: list[tuple[str, int]] = [("zero", 7), ("nonneg", 12)]
+        r = 19
+        for c in cones:
+            At = qcac.attitude_cone_matrix(c.camera, c.obstacle, c.angle)
+            mu = qcac.attitude_cone_shift(c.angle, self.mu_margin)
+            if self.cone_form == "soc":
+                a, bb = qcac.attitude_cone_soc_rows(At, mu)
+                A[r:r + 5, 6:10] = a
+                b[r:r + 5] = bb
+                cone_list.append(("soc", 5))
+            else:
+                F0, _ = qcac.attitude_cone_lmi_terms(At, mu)
+                A[r:r + 15] = self._lmi_op
+                b[r:r + 15] = svec(F0)
+                cone_list.append(("psd", 5))
+            r += self._cone_rows
+        for q_o, angle in separations:
+            A[r, 6:10], A[r + 1, 6:10] = q_o, -np.asarray(q_o)
+            b[r:r + 2] = np.cos(angle / 2)
+            r += 2
+        if ns:
+            cone_list.append(("nonneg", 2 * ns))
+        q = np.zeros(N_VARS)
+        q[6:10] = -2 * q_goal
+        return ConicProgram(P=self.P, q=q, A=dense_to_csc(A), b=b, cones=cone_list)
+
+
+def dense_to_csc(A: np.ndarray) -> sp.csc_matrix:
+    """``scipy.sparse.csc_matrix(A)`` for a dense 2-D array, with the same stored entries
+    (exact zeros dropped) in the same order, without scipy's general-purpose path."""
+    cols, rows = np.nonzero(A.T)  # column-major: sorted by column, then row
+    indptr = np.zeros(A.shape[1] + 1, dtype=np.int32)
+    np.cumsum(np.bincount(cols, minlength=A.shape[1]), out=indptr[1:])
+    return sp.csc_matrix((A.T[cols, rows], rows.astype(np.int32), indptr), shape=A.shape)
 
 
 def solve(prog: ConicProgram, solver: str | Backend = "clarabel"

@@ -45,16 +45,15 @@ def min_cone_margin(result: Result, subsamples: int = SUBSAMPLES) -> float | Non
     p = result.problem
     if not p.cones:
         return None
-    t = result.t
+    t = np.asarray(result.t, float)
     if len(t) > 1:
-        fine = np.concatenate([np.linspace(t[k], t[k + 1], subsamples, endpoint=False)
-                               for k in range(len(t) - 1)] + [t[-1:]])
+        # linspace(t[k], t[k + 1], subsamples, endpoint=False) for every k, at once
+        step = ((t[1:] - t[:-1]) / subsamples)[:, None]
+        fine = np.concatenate([(np.arange(subsamples) * step + t[:-1, None]).ravel(), t[-1:]])
         frames = result(fine)
     else:
-        frames = result.q
-    best = np.inf
-    for q in frames:
-        best = min(best, float(cone_margins(p, q).min()))
+        frames = np.asarray(result.q)
+    best = float(cone_margins(p, frames).min())  # all frames at once, (F, cones)
     return None if not np.isfinite(best) else best
 
 

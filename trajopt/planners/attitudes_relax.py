@@ -96,27 +96,28 @@ class Reference:
         return self.steps[k]
 
 
-def _guidance(p: AttitudesProblem, i: int, ref: Reference, k: int, beta: int,
-              q_pred: np.ndarray, margin: float, last: np.ndarray) -> np.ndarray:
+def _guidance(i: int, ref: Reference, k: int, beta: int, q_pred: np.ndarray,
+              margin: float, last: np.ndarray, offset: np.ndarray, mine: np.ndarray,
+              geo: cones_mod.ConeGeometry) -> np.ndarray:
     """``q_N`` for spacecraft ``i``: the furthest safe look-ahead reference attitude
     (``q_safe`` of 4.4.4), or the last safe guidance ``last[i]`` when none is safe.
 
-    Safe means: no cone of ``i`` violated (with ``margin``), the other spacecraft taken
-    both at their predicted attitudes ``q_pred`` and at their last guidance ``last`` (so
-    that two spacecraft are never guided into each other's cones).
+    Safe means: no cone of ``i`` (indices ``mine`` into ``p.cones``) violated (with
+    ``margin``), the other spacecraft taken both at their predicted attitudes ``q_pred``
+    and at their last guidance ``last`` (so that two spacecraft are never guided into
+    each other's cones). ``offset`` is ``q_off^i``. All look-ahead candidates are judged
+    in one vectorised evaluation; the furthest safe one wins.
     """
-    off = p.offsets[i]
-    mine = [c for c, cone in enumerate(p.cones) if cone.i == i]
-    for s in range(beta, 0, -1):
-        cand = qt.normalize(qt.multiply(off, ref.at(k + s)[i]))
-        if not mine:
-            return cand
-        ok = True
-        for others in (q_pred, last):
-            trial = others.copy()
-            trial[i] = cand
-            ok = ok and bool((cones_mod.cone_margins(p, trial)[mine] >= margin).all())
-        if ok:
+    steps = range(beta, 0, -1)
+    cands = [qt.normalize(qt.multiply(offset, ref.at(k + s)[i])) for s in steps] \
+        if len(mine) else [qt.normalize(qt.multiply(offset, ref.at(k + beta)[i]))]
+    if not len(mine):
+        return cands[0]
+    trials = np.repeat(np.stack([q_pred, last])[None], len(cands), axis=0)  # (S, 2, n, 4)
+    trials[:, :, i] = np.asarray(cands)[:, None]
+    ok = (geo.margins(trials)[..., mine] >= margin).all(axis=(1, 2))
+    for cand, safe in zip(cands, ok, strict=True):
+        if safe:
             return cand
     return last[i]
 
@@ -139,9 +140,16 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     targets = p.targets()
     ref = Reference(p, options)
     J = p.inertias
+    rate_limits, torque_limits, offsets = p.rate_limits, p.torque_limits, p.offsets
     backend = get_backend(options["solver"], kind="conic",
                           cones=["soc"] if options["cone_form"] == "soc" else ["psd"])
-    decel = p.torque_limits / J.max(axis=1)  # rad/s^2 any body axis can brake at
+    builders = [qcac_prog.ProgramBuilder(J[i], dt, rate_limits[i], torque_limits[i], weight,
+                                         options["cone_form"], options["mu_margin"])
+                for i in range(n)]
+    geo = cones_mod.geometry(p)
+    mine = [np.flatnonzero(geo.i == i) for i in range(n)]
+    cameras = [s.cameras for s in p.spacecraft]
+    decel = torque_limits / J.max(axis=1)  # rad/s^2 any body axis can brake at
     q = qt.normalize(p.q0)
     w = p.w0.copy()
     qs, ws, taus, refs = [q.copy()], [w.copy()], [], [q.copy()]
@@ -156,20 +164,20 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         w_new = np.empty((n, 3))
         guide = np.empty((n, 4))
         stop = options["braking"] * np.linalg.norm(w, axis=1) ** 2 / (2 * decel)
+        plumes_of = geo.active(q_pred, options["anticipation"])
         for i in range(n):
-            guide[i] = _guidance(p, i, ref, k, beta, q_pred, margin, refs[-1])
-            plumes = cones_mod.active_cones(p, q_pred, i, options["anticipation"])
+            guide[i] = _guidance(i, ref, k, beta, q_pred, margin, refs[-1], offsets[i],
+                                 mine[i], geo)
+            plumes = plumes_of[i]
             pairs = cones_mod.separations(p, q_pred, i)
             max_cones = max(max_cones, len(plumes) + len(pairs))
             # with braking margins (room to stop), then the planning margin, then none
             for extra in ((stop[i] + stop), np.zeros(n), np.full(n, -margin)):
-                active = [qcac_prog.Cone(camera=p.spacecraft[i].cameras[c.camera],
-                                         obstacle=y, angle=c.angle + margin + _at(extra, c))
+                active = [qcac_prog.Cone(camera=cameras[i][c.camera], obstacle=y,
+                                         angle=c.angle + margin + _at(extra, c))
                           for c, y in plumes]
                 seps = [(q_o, c.angle + margin + _at(extra, c)) for c, q_o in pairs]
-                prog = qcac_prog.program(J[i], q_next[i], w[i], guide[i], active, dt,
-                                         p.rate_limits[i], p.torque_limits[i], weight,
-                                         options["cone_form"], options["mu_margin"], seps)
+                prog = builders[i].build(q_next[i], w[i], guide[i], active, seps)
                 sol, z = qcac_prog.solve(prog, backend)
                 solves += 1
                 solver_time += sol.solve_time_s or 0.0
@@ -180,7 +188,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                 message = (f"step {k}: the Q-CAC program of '{p.spacecraft[i].name}' is "
                            f"{sol.status} ({sol.raw_status}) with {len(active)} active cones")
                 break
-            tau_k[i] = np.clip(z["tau"], -p.torque_limits[i], p.torque_limits[i])
+            tau_k[i] = np.clip(z["tau"], -torque_limits[i], torque_limits[i])
         if outcome == Outcome.INFEASIBLE:
             break
         for i in range(n):
@@ -192,7 +200,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         taus.append(tau_k)
         refs.append(guide)
         progress.update()
-        err = max(qt.angle_between(q[i], targets[i]) for i in range(n))
+        err = float(qt.angle_between(q, targets).max())
         rate = float(np.abs(w).max())
         if err <= p.goal_tolerance and rate <= options["rest_rate"]:
             outcome = Outcome.CONVERGED
