@@ -107,19 +107,17 @@ def test_rendezvous_target_is_the_normalised_mean(solved):
     assert np.degrees(angle(thesis, p.target[0])) > 19
 
 
-def test_lifted_rendezvous_keeps_the_weighted_mean_invariant():
+def test_norm_constrained_steps_drift_but_lifted_steps_do_not():
+    # why the thesis's 5.6.1 drifts: one tangent-plane step (5.4.3) of the consensus
+    # moves the normalised mean, while the lifted step (5.4.1)-(5.4.2) keeps w·z fixed
     p = trajopt.load("sphere_rendezvous_t2")
-    r = trajopt.solve(p)
-    # every intermediate sample's team lies around the same normalised mean: the
-    # consensus-weighted mean of the lifted states only shrinks, never turns
-    assert r.outcome == Outcome.CONVERGED
-    # and the projected, norm-constrained thesis dynamics (5.4.3) drift: one step of the
-    # tangent-plane consensus moves the normalised mean
     x = p.starts
-    y = p.graph.laplacian @ x
-    u, _ = fs.nominal_step(x, y, p.dt, p.max_step)
+    L = p.graph.laplacian
+    u, _ = fs.nominal_step(x, p.gain * (L @ x), p.dt, p.max_step)
     moved = normalize(normalize(x + u).mean(axis=0))
     assert angle(moved, p.target[0]) > 1e-4
+    z = x - p.dt * p.gain * (L @ x)
+    assert angle(normalize(p.consensus_weights @ z), p.target[0]) < 1e-12
 
 
 def test_topology_3_meets_at_the_leader(solved):
