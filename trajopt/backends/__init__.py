@@ -109,6 +109,19 @@ def _as_csc(M: Any) -> sp.csc_matrix:
     return sp.csc_matrix(M, dtype=float)
 
 
+def csc_from_dense(A: np.ndarray) -> sp.csc_matrix:
+    """``scipy.sparse.csc_matrix(A)`` for a dense 2-D float array: the same stored entries
+    (exact zeros dropped), in the same order, found with one ``np.nonzero`` instead of
+    scipy's general-purpose conversion. For programs assembled densely each step (a
+    few dozen rows): ~5x faster than ``csc_matrix(A)`` and far faster than stacking sparse
+    blocks."""
+    A = np.asarray(A, float)
+    cols, rows = np.nonzero(A.T)  # column-major: sorted by column, then row
+    indptr = np.zeros(A.shape[1] + 1, dtype=np.int32)
+    np.cumsum(np.bincount(cols, minlength=A.shape[1]), out=indptr[1:])
+    return sp.csc_matrix((A.T[cols, rows], rows.astype(np.int32), indptr), shape=A.shape)
+
+
 def upper_triangle(P: sp.csc_matrix) -> sp.csc_matrix:
     """The upper triangle (diagonal included) of a CSC matrix, as ``scipy.sparse.triu(P,
     format="csc")`` gives it (same entries, same order, explicit zeros kept), but found

@@ -29,13 +29,22 @@ shorter than 1), which is why the thesis saw "erroneous averages" with (4.4.2) a
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
 from .. import quaternion as qt
-from ..backends import Backend, ConicProgram, smat, solve_conic, svec
+from ..backends import (
+    Backend,
+    ConicProgram,
+    csc_from_dense,
+    smat,
+    solve_conic,
+    svec,
+    svec_indices,
+)
 from ..errors import SolverError
 from ..families.attitudes import AttitudesProblem
 
@@ -118,36 +127,41 @@ def sdp_program(p: np.ndarray, y: np.ndarray, rate_limit: float, mode: str,
     n = len(p)
     nv = _NSV * n
     M = np.einsum("kab,ib->iak", _BASIS, y)  # (n, 4, 10): Λ^i y^i = M[i] @ svec(Λ^i)
-    blocks: list[tuple[str, int, np.ndarray, np.ndarray]] = []  # (cone, size, A, b)
-
-    def block(i: int, rows: np.ndarray) -> np.ndarray:
-        a = np.zeros((rows.shape[0], nv))
-        a[:, _NSV * i:_NSV * (i + 1)] = rows
-        return a
-
-    zero_rows = []
+    # rows: the zero block, then per agent PSD(-Λ) 10, PSD(I - Λ) 10, SOC 5; assembled
+    # densely and converted once (the same matrix as stacking the blocks as sparse ones)
+    n_zero = (n if mode == "norm_constraint" else 0) + (3 if mean is not None else 0)
+    per = 2 * _NSV + 5
+    A = np.zeros((n_zero + per * n, nv))
+    b = np.zeros(n_zero + per * n)
+    r = 0
     if mode == "norm_constraint":
-        zero_rows += [block(i, (p[i] @ M[i])[None]) for i in range(n)]
+        for i in range(n):
+            A[r, _NSV * i:_NSV * (i + 1)] = p[i] @ M[i]
+            r += 1
     if mean is not None:
         B = _complement(mean)
         tangent = np.eye(4)[None] - np.einsum("ia,ib->iab", p, p)
-        zero_rows.append(np.hstack([B.T @ tangent[i] @ M[i] for i in range(n)]))
-    if zero_rows:
-        a = np.vstack(zero_rows)
-        blocks.append(("zero", a.shape[0], a, np.zeros(a.shape[0])))
+        A[r:r + 3] = np.hstack([B.T @ tangent[i] @ M[i] for i in range(n)])
+        r += 3
+    cones: list[tuple[str, int]] = [("zero", n_zero)] if n_zero else []
     eye10 = np.eye(_NSV)
     for i in range(n):
-        blocks.append(("psd", 4, block(i, -eye10), np.zeros(_NSV)))
-        blocks.append(("psd", 4, block(i, eye10), _SVEC_I))
-        soc_a = np.zeros((5, nv))
-        soc_a[1:] = block(i, -M[i])
-        b = np.zeros(5)
-        b[0] = rate_limit / 2
-        blocks.append(("soc", 5, soc_a, b))
-    A = sp.vstack([sp.csc_matrix(a) for _, _, a, _ in blocks], format="csc")
-    b = np.concatenate([bb for _, _, _, bb in blocks])
-    return ConicProgram(P=2 * sp.identity(nv, format="csc"), q=-2 * np.tile(_SVEC_I, n), A=A,
-                        b=b, cones=[(k, s) for k, s, _, _ in blocks])
+        cols = slice(_NSV * i, _NSV * (i + 1))
+        A[r:r + _NSV, cols] = -eye10
+        A[r + _NSV:r + 2 * _NSV, cols] = eye10
+        b[r + _NSV:r + 2 * _NSV] = _SVEC_I
+        A[r + 2 * _NSV + 1:r + per, cols] = -M[i]
+        b[r + 2 * _NSV] = rate_limit / 2
+        cones += [("psd", 4), ("psd", 4), ("soc", 5)]
+        r += per
+    return ConicProgram(P=_objective_matrix(nv), q=-2 * np.tile(_SVEC_I, n),
+                        A=csc_from_dense(A), b=b, cones=cones)
+
+
+@functools.lru_cache(maxsize=16)
+def _objective_matrix(nv: int) -> sp.csc_matrix:
+    """``P = 2 I`` of the SDP's objective (shared by the programs: do not modify)."""
+    return 2 * sp.identity(nv, format="csc")
 
 
 def synthesise(p: np.ndarray, law: ConsensusLaw, rate_limit: float, mode: str,
@@ -165,8 +179,22 @@ def synthesise(p: np.ndarray, law: ConsensusLaw, rate_limit: float, mode: str,
     if not sol.status.ok:
         name = solver if isinstance(solver, str) else solver.name
         raise SolverError(f"consensus SDP: {name} returned {sol.status} ({sol.raw_status})")
-    lam = np.array([smat(v) for v in sol.x.reshape(len(p), _NSV)])
+    lam = _smat_rows(sol.x.reshape(len(p), _NSV))
     return lam, y
+
+
+_ROWS, _COLS = svec_indices(4)
+_SCALE = np.where(_ROWS == _COLS, 1.0, np.sqrt(2.0))
+
+
+def _smat_rows(v: np.ndarray) -> np.ndarray:
+    """:func:`~trajopt.backends.smat` of every row of ``v`` (n, 10): shape (n, 4, 4), the
+    same operations (so the same bits) without a Python loop."""
+    vals = v / _SCALE
+    out = np.zeros((len(v), 4, 4))
+    out[:, _ROWS, _COLS] = vals
+    out[:, _COLS, _ROWS] = vals
+    return out
 
 
 def step(p: np.ndarray, law: ConsensusLaw, dt: float, rate_limit: float, mode: str,

@@ -32,7 +32,15 @@ import scipy.sparse as sp
 from .. import dynamics as dyn
 from .. import qcac
 from .. import quaternion as qt
-from ..backends import Backend, ConicProgram, ConicSolution, solve_conic, svec, svec_operator
+from ..backends import (
+    Backend,
+    ConicProgram,
+    ConicSolution,
+    csc_from_dense,
+    solve_conic,
+    svec,
+    svec_operator,
+)
 
 #: Regularisation of the torques in the objective (keeps the minimiser unique).
 TORQUE_WEIGHT = 1e-6
@@ -182,16 +190,7 @@ class ProgramBuilder:
             cone_list.append(("nonneg", 2 * ns))
         q = np.zeros(N_VARS)
         q[6:10] = -2 * q_goal
-        return ConicProgram(P=self.P, q=q, A=dense_to_csc(A), b=b, cones=cone_list)
-
-
-def dense_to_csc(A: np.ndarray) -> sp.csc_matrix:
-    """``scipy.sparse.csc_matrix(A)`` for a dense 2-D array, with the same stored entries
-    (exact zeros dropped) in the same order, without scipy's general-purpose path."""
-    cols, rows = np.nonzero(A.T)  # column-major: sorted by column, then row
-    indptr = np.zeros(A.shape[1] + 1, dtype=np.int32)
-    np.cumsum(np.bincount(cols, minlength=A.shape[1]), out=indptr[1:])
-    return sp.csc_matrix((A.T[cols, rows], rows.astype(np.int32), indptr), shape=A.shape)
+        return ConicProgram(P=self.P, q=q, A=csc_from_dense(A), b=b, cones=cone_list)
 
 
 def solve(prog: ConicProgram, solver: str | Backend = "clarabel"
