@@ -31,3 +31,16 @@ def bundled(family: str | None = None) -> list[str]:
     from trajopt.bundled import describe
 
     return [n for n, p in bundled_problems().items() if family is None or describe(p)[0] == family]
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``slow`` run only with TRAJOPT_SLOW=1 (skipped visibly otherwise);
+    each must have a fast test covering the same code in the default run."""
+    import os
+
+    if os.environ.get("TRAJOPT_SLOW"):
+        return
+    skip = pytest.mark.skip(reason="slow: set TRAJOPT_SLOW=1 to run")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
