@@ -53,8 +53,9 @@ def main() -> None:
         ["CURR (thesis, Matlab/Sedumi, Core 2 Duo)", 2, 3, 13, 12, "1 min 50.3 s", "", ""],
         ["trajopt relax (CURR, Clarabel)", 2, 3, r.stats["program_variables"],
          r.stats["program_constraints_max"], f"{t_relax:.3f} s",
-         f"{s['steps']} steps, {r.stats['qcac_solves']} programs, solver "
-         f"{r.stats['solver_time_s']:.3f} s", f"{s['min_cone_margin_deg']:.3f}"],
+         f"{s['steps']} steps, {r.stats['qcac_solves']} programs; Clarabel calls "
+         f"{r.stats['qcac_backend_wall_s']:.3f} s (solving {r.stats['solver_time_s']:.3f} s)",
+         f"{s['min_cone_margin_deg']:.3f}"],
         ["trajopt nlp (Ipopt, whole horizon)", 2, 3, rn.stats["variables"],
          rn.stats["constraints"], f"{t_nlp:.3f} s",
          f"{rn.stats['steps']} knots, {rn.stats['rounds']} rounds, "
@@ -69,9 +70,16 @@ def main() -> None:
         f"its goal ({s['status']} / {sn['status']}), as in the thesis.\n\n"
         + markdown_table(["approach", "n", "n_t", "n_d", "m", "t", "notes",
                           "min cone margin (deg)"], rows)
-        + "\n\nGoal: relax under 1 s on the 2-core machine. The relax wall time is mostly "
-        "Python (building each small conic program); the conic solves themselves take the "
-        "'solver' time shown.\n"
+        + f"\n\nGoal (issue #5): relax under 1 s on the 2-core machine (thesis: 110 s). "
+        f"Measured {t_relax:.3f} s for the whole `trajopt.solve` (planning and judging), "
+        f"{'met' if t_relax < 1.0 else 'NOT met'}. 'Clarabel calls' is the time inside the "
+        "conic backend (solver setup, data hand-over and solve; 'solving' is Clarabel's own "
+        "solve time); the rest is Python: the guidance and cone geometry, assembling each "
+        "program (its constant structure is built once per run, each step only writes "
+        "its numbers into a dense array converted once to CSC) and the metrics. Before "
+        "issue #5 the same run took 0.49 s on the quiet machine and 1.2-1.8 s while other "
+        "jobs ran (the previous table: 1.842 s), with the same answers bit for bit "
+        "(tests/test_attitudes_regression.py pins them).\n"
     )
     write_section("attitudes-table41", "Attitudes: Table 4.1 (experiment 4.5.4)", body)
     print(body)

@@ -8,7 +8,15 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from . import Backend, ConicProgram, ConicSolution, SolveStatus, register, svec_indices
+from . import (
+    Backend,
+    ConicProgram,
+    ConicSolution,
+    SolveStatus,
+    register,
+    svec_indices,
+    upper_triangle,
+)
 
 _STATUS = {
     "solved": SolveStatus.OPTIMAL,
@@ -67,7 +75,7 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
             cone["s"].append(s)
     settings = {"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7}
     settings.update(options)
-    data = {"P": sp.triu(program.P, format="csc"), "A": A, "b": b, "c": program.q}
+    data = {"P": upper_triangle(program.P), "A": A, "b": b, "c": program.q}
     solver = scs.SCS(data, cone, **settings)
     sol = solver.solve()
     raw = sol["info"]["status"]

@@ -155,7 +155,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     qs, ws, taus, refs = [q.copy()], [w.copy()], [], [q.copy()]
     q_next = np.array([dyn.step_attitude(q[i], w[i], dt) for i in range(n)])
     outcome, message = Outcome.STALLED, ""
-    still, solves, max_cones, solver_time = 0, 0, 0, 0.0
+    still, solves, max_cones, solver_time, solver_wall = 0, 0, 0, 0.0, 0.0
     progress.start(p.max_steps, f"{p.name} relax")
     for k in range(p.max_steps):
         # others' attitudes two steps ahead, assuming their rates hold
@@ -178,7 +178,9 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                           for c, y in plumes]
                 seps = [(q_o, c.angle + margin + _at(extra, c)) for c, q_o in pairs]
                 prog = builders[i].build(q_next[i], w[i], guide[i], active, seps)
+                t_solve = time.perf_counter()
                 sol, z = qcac_prog.solve(prog, backend)
+                solver_wall += time.perf_counter() - t_solve
                 solves += 1
                 solver_time += sol.solve_time_s or 0.0
                 if z["tau"] is not None or not (active or seps):
@@ -221,6 +223,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         stats={"steps": K - 1, "sdp_solves": ref.sdp_solves, "qcac_solves": solves,
                "solver": options["solver"], "mode": options["mode"],
                "cone_form": options["cone_form"], "solver_time_s": solver_time,
+               "qcac_backend_wall_s": solver_wall,
                "program_variables": qcac_prog.N_VARS,
                "program_constraints_max": qcac_prog.size(max_cones)[1],
                "max_active_cones": max_cones},
