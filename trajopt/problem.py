@@ -182,3 +182,42 @@ class Agent:
     def step_limit(self) -> float:
         """Largest displacement per step, metres (r*/2 unless the file says otherwise)."""
         return self.max_step if self.max_step is not None else self.radius / 2
+
+
+class TeamMixin:
+    """Shared views of a problem whose ``agents`` tuple holds items with ``start`` and
+    ``goal`` arrays (positions, sphere, tracking)."""
+
+    agents: tuple
+
+    @property
+    def n(self) -> int:
+        """Number of agents."""
+        return len(self.agents)
+
+    @property
+    def starts(self) -> np.ndarray:
+        """Initial states x(0), shape (n, d)."""
+        return np.array([a.start for a in self.agents])
+
+    @property
+    def goals(self) -> np.ndarray | None:
+        """Goals x_d, shape (n, d), or None when some agent has none."""
+        if any(getattr(a, "goal", None) is None for a in self.agents):
+            return None
+        return np.array([a.goal for a in self.agents])
+
+
+class RadiiMixin(TeamMixin):
+    """Radii views of a team of :class:`Agent` (physical r* and safety r* + E)."""
+
+    @property
+    def radii(self) -> np.ndarray:
+        """Physical radii r*, shape (n,), metres."""
+        return np.array([a.radius for a in self.agents])
+
+    @property
+    def safety_radii(self) -> np.ndarray:
+        """Safety radii r* + E, shape (n,), metres."""
+        return np.array([a.safety_radius for a in self.agents])
+

@@ -29,6 +29,7 @@ from ..problem import (
     Obstacle,
     PolygonObstacle,
     Problem,
+    RadiiMixin,
     SphereObstacle,
     frozen_array,
 )
@@ -45,7 +46,7 @@ PROTOCOLS = {
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
-class PositionsProblem(Problem):
+class PositionsProblem(RadiiMixin, Problem):
     """Vehicles in 2D or 3D (thesis chapter 3).
 
     Attributes
@@ -97,11 +98,6 @@ class PositionsProblem(Problem):
     legs: tuple[np.ndarray, ...] = ()
 
     @property
-    def n(self) -> int:
-        """Number of agents."""
-        return len(self.agents)
-
-    @property
     def n_legs(self) -> int:
         """Number of legs of the tour (1 for a plain problem)."""
         return max(1, len(self.legs))
@@ -119,18 +115,6 @@ class PositionsProblem(Problem):
         return replace(self, agents=agents, legs=())
 
     @property
-    def starts(self) -> np.ndarray:
-        """x(0), shape (n, dim), metres."""
-        return np.array([a.start for a in self.agents])
-
-    @property
-    def goals(self) -> np.ndarray | None:
-        """x_d, shape (n, dim), metres, or None when no agent has a goal."""
-        if any(a.goal is None for a in self.agents):
-            return None
-        return np.array([a.goal for a in self.agents])
-
-    @property
     def offsets(self) -> np.ndarray:
         """x_off, shape (n, dim): the file's offsets, else the goals, else zeros."""
         rows = []
@@ -142,16 +126,6 @@ class PositionsProblem(Problem):
             else:
                 rows.append(np.zeros(self.dim))
         return np.array(rows)
-
-    @property
-    def radii(self) -> np.ndarray:
-        """Physical radii r*, shape (n,), metres."""
-        return np.array([a.radius for a in self.agents])
-
-    @property
-    def safety_radii(self) -> np.ndarray:
-        """Safety radii r* + E, shape (n,), metres."""
-        return np.array([a.safety_radius for a in self.agents])
 
     @property
     def step_limits(self) -> np.ndarray:

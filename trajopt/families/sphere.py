@@ -34,7 +34,7 @@ import numpy as np
 
 from .. import graph as _graph
 from ..loader import Reader, parse_graph
-from ..problem import GraphSpec, Problem, frozen_array
+from ..problem import GraphSpec, Problem, TeamMixin, frozen_array
 from ..sphere_geometry import (
     EARTH_RADIUS_M,
     angle,
@@ -100,7 +100,7 @@ class RotationSpec:
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
-class SphereProblem(Problem):
+class SphereProblem(TeamMixin, Problem):
     """Vehicles on a sphere (thesis chapter 5).
 
     Attributes
@@ -150,23 +150,6 @@ class SphereProblem(Problem):
     max_steps: int = 3000
     goal_tolerance: float = 1e-4
     rotation: RotationSpec | None = None
-
-    @property
-    def n(self) -> int:
-        """Number of vehicles."""
-        return len(self.agents)
-
-    @property
-    def starts(self) -> np.ndarray:
-        """x(0) as unit vectors, shape (n, 3)."""
-        return np.array([a.start for a in self.agents])
-
-    @property
-    def goals(self) -> np.ndarray | None:
-        """Goals as unit vectors (n, 3), or None when some vehicle has none."""
-        if any(a.goal is None for a in self.agents):
-            return None
-        return np.array([a.goal for a in self.agents])
 
     @property
     def scales(self) -> np.ndarray:

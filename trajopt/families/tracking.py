@@ -29,7 +29,7 @@ import numpy as np
 
 from ..geometry import point_obstacle_distance
 from ..loader import Reader
-from ..problem import Agent, Obstacle, Problem, frozen_array, frozen_mapping
+from ..problem import Agent, Obstacle, Problem, RadiiMixin, frozen_array, frozen_mapping
 from ..retime import DEFAULT_A_MAX, DEFAULT_CORNER_ANGLE, DEFAULT_MARGIN, DEFAULT_V_MAX
 from ..tracking import PID, Disturbances
 from . import positions as pos
@@ -48,7 +48,7 @@ DEFAULT_PLAN_METHODS = ("relax", "consensus")
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
-class TrackingProblem(Problem):
+class TrackingProblem(RadiiMixin, Problem):
     """Drones flying a planned path with a PID tracker (appendix A).
 
     Attributes
@@ -107,25 +107,9 @@ class TrackingProblem(Problem):
     arena_lo: np.ndarray | None = None
     arena_hi: np.ndarray | None = None
 
-    @property
-    def n(self) -> int:
-        """Number of drones."""
-        return len(self.agents)
 
-    @property
-    def starts(self) -> np.ndarray:
-        """x(0), shape (n, dim), metres."""
-        return np.array([a.start for a in self.agents])
 
-    @property
-    def radii(self) -> np.ndarray:
-        """Physical radii r*, shape (n,), metres."""
-        return np.array([a.radius for a in self.agents])
 
-    @property
-    def safety_radii(self) -> np.ndarray:
-        """Safety radii r* + E, shape (n,), metres."""
-        return np.array([a.safety_radius for a in self.agents])
 
 
 def from_positions(p: pos.PositionsProblem, **fields: Any) -> TrackingProblem:
