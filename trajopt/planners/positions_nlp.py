@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import time
 import weakref
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -38,6 +39,7 @@ from ..formulations.positions_nlp import (
     separations,
     unreachable,
 )
+from ..problem import frozen_array
 from ..progress import Progress
 from ..result import Outcome, Result
 from . import methods, register
@@ -72,9 +74,11 @@ DEFAULTS: dict[str, Any] = {
     "max_iter": 1000,          # Ipopt iterations per program
     "tol": 1e-8,               # Ipopt tolerance
     "max_wall_s": 0.0,         # Ipopt wall-time limit per program (0: none)
+    "mu_strategy": "monotone",  # Ipopt barrier update tried first; the other is the fallback
 }
 CHOICES = {"receding": ("auto", "on", "off"), "terminal": ("equality", "cost"),
-           "warm_start": ("relax", "consensus", "straight")}
+           "warm_start": ("relax", "consensus", "straight"),
+           "mu_strategy": ("monotone", "adaptive")}
 
 #: Warm-start results already computed for a problem (``compare`` solves relax anyway).
 _WARM: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -104,14 +108,6 @@ def weights_of(options: dict[str, Any]) -> Weights:
     """The objective weights in ``options``."""
     return Weights(length=options["w_length"], effort=options["w_effort"],
                    time=options["w_time"])
-
-
-def score(result: Result, options: dict[str, Any]) -> float:
-    """Any positions result's trajectory scored in this method's objective (for compare)."""
-    p = result.problem
-    tg = consensus_targets(p)
-    return objective(np.asarray(result.x), tg, Scales.of(p.starts, tg, p.step_limits),
-                     weights_of(options))
 
 
 def auto_horizon(p: PositionsProblem, targets: np.ndarray) -> int:
@@ -148,9 +144,10 @@ def fit_guess(traj: np.ndarray, N: int) -> np.ndarray:
     return (1 - w) * traj[k] + w * traj[k + 1]
 
 
-def warm_trajectory(p: PositionsProblem, kind: str) -> tuple[np.ndarray | None, str, float,
-                                                              bool]:
-    """(trajectory (K, n, d) or None, what it came from, its wall time s, converged)."""
+def warm_trajectory(p: PositionsProblem, kind: str) -> tuple[list[np.ndarray] | None, str,
+                                                              float, bool]:
+    """The initial trajectory: (per-leg pieces (K_m, n, d) or None for straight lines, what
+    it came from, its wall time in seconds, whether that run reached its targets)."""
     from ..api import solve
 
     names = [m.name for m in methods("positions")]
@@ -164,16 +161,50 @@ def warm_trajectory(p: PositionsProblem, kind: str) -> tuple[np.ndarray | None, 
     r = cache[kind]
     if r.x is None or r.x.shape[0] < 2:
         return None, f"straight ({kind} gave no trajectory)", r.solve_wall_s, False
-    return np.asarray(r.x), kind, r.solve_wall_s, r.summary.get("status") == "reached"
+    pieces = split_legs(np.asarray(r.x), r.arrays.get("leg_done"), p.n_legs)
+    if len(pieces) != p.n_legs:
+        pieces += [pieces[-1][-1:]] * (p.n_legs - len(pieces))
+    return pieces, kind, r.solve_wall_s, r.summary.get("status") == "reached"
 
 
-def _ipopt_options(o: dict[str, Any]) -> dict[str, Any]:
-    opts: dict[str, Any] = {"ipopt.max_iter": o["max_iter"], "ipopt.tol": o["tol"],
-                            "ipopt.constr_viol_tol": 1e-9,
-                            "ipopt.acceptable_constr_viol_tol": 1e-9}
-    if o["max_wall_s"] > 0:
-        opts["ipopt.max_wall_time"] = o["max_wall_s"]
-    return opts
+#: Largest constraint violation of a feasible point (the step bound and separations are
+#: scaled to 1, so this is relative).
+FEASIBLE_TOL = 1e-7
+
+
+class _Solver:
+    """Ipopt for one program, with the other barrier strategy as a fallback: the
+    monotone update is fast on most problems, the adaptive one rescues the rest."""
+
+    def __init__(self, nlp: HorizonNLP, o: dict[str, Any]) -> None:
+        base: dict[str, Any] = {"ipopt.max_iter": o["max_iter"], "ipopt.tol": o["tol"],
+                                "ipopt.constr_viol_tol": 1e-9,
+                                "ipopt.acceptable_constr_viol_tol": 1e-9}
+        if o["max_wall_s"] > 0:
+            base["ipopt.max_wall_time"] = o["max_wall_s"]
+        order = [o["mu_strategy"]] + [m for m in CHOICES["mu_strategy"] if m != o["mu_strategy"]]
+        self.nlp = nlp
+        self.solvers = [ipopt_backend.build(nlp.nlp, {**base, "ipopt.mu_strategy": m})
+                        for m in order]
+
+    def __call__(self, guess: np.ndarray, x0: np.ndarray) -> tuple[Any, int]:
+        """Solve from the knots ``guess`` with initial state ``x0`` (n, d): (the first
+        usable solution, else the last attempt; iterations over all attempts)."""
+        n = self.nlp
+        iters = 0
+        for solver in self.solvers:
+            sol = ipopt_backend.solve(solver, x0=n.pack(guess), lbx=n.lbx, ubx=n.ubx,
+                                      lbg=n.lbg, ubg=n.ubg, p=x0.ravel())
+            iters += sol.iterations
+            if sol.status.ok or sol.status == SolveStatus.INFEASIBLE:
+                break
+        return sol, iters
+
+    def feasible(self, sol: Any) -> bool:
+        """Whether a (not optimal) solution meets every constraint."""
+        n = self.nlp
+        viol = np.maximum(n.lbg - sol.g, sol.g - n.ubg)
+        return bool(viol.max(initial=0.0) <= FEASIBLE_TOL)
 
 
 def _outcome(status: SolveStatus) -> Outcome:
@@ -194,33 +225,35 @@ def arrival_trim(knots: np.ndarray, targets: np.ndarray, tol: float) -> np.ndarr
 
 def _full(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np.ndarray,
           stats: dict[str, Any]) -> tuple[np.ndarray, Outcome, str]:
-    solver = ipopt_backend.build(nlp.nlp, _ipopt_options(o))
-    sol = ipopt_backend.solve(solver, x0=nlp.pack(guess), lbx=nlp.lbx, ubx=nlp.ubx,
-                              lbg=nlp.lbg, ubg=nlp.ubg, p=p.starts.ravel())
-    stats.update(iterations=sol.iterations, ipopt_status=sol.raw_status,
-                 ipopt_s=sol.solve_time_s, nlp_objective=sol.objective, windows=1)
+    sol, iters = _Solver(nlp, o)(guess, p.starts)
+    stats.update(iterations=iters, ipopt_status=sol.raw_status, ipopt_s=sol.solve_time_s,
+                 nlp_objective=sol.objective, windows=1)
     return nlp.decode(sol.x, p.starts), _outcome(sol.status), sol.raw_status
 
 
 def _receding(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np.ndarray,
               targets: np.ndarray, stats: dict[str, Any], progress: Progress
               ) -> tuple[np.ndarray, Outcome, str]:
-    W, C = nlp.N, o["commit"]
-    solver = ipopt_backend.build(nlp.nlp, _ipopt_options(o))
+    C = o["commit"]
+    solve = _Solver(nlp, o)
     x, done, best, idle = p.starts, [p.starts], np.inf, 0
-    outcome, message, iters, ipopt_s = Outcome.STALLED, "", 0, 0.0
+    outcome, message, iters, ipopt_s, suboptimal = Outcome.STALLED, "", 0, 0.0, 0
     max_windows = int(np.ceil(p.max_steps / C))
     progress.start(max_windows, f"{p.name} nlp (receding)")
     for w in range(max_windows):
-        sol = ipopt_backend.solve(solver, x0=nlp.pack(guess), lbx=nlp.lbx, ubx=nlp.ubx,
-                                  lbg=nlp.lbg, ubg=nlp.ubg, p=x.ravel())
-        iters += sol.iterations
-        ipopt_s += sol.solve_time_s
+        t = time.perf_counter()
+        sol, it = solve(guess, x)
+        iters += it
+        ipopt_s += time.perf_counter() - t
         stats["windows"] = w + 1
         progress.update()
         if not sol.status.ok:
-            outcome, message = _outcome(sol.status), f"window {w + 1}: {sol.raw_status}"
-            break
+            # a feasible plan that Ipopt could not prove optimal is still a safe plan to
+            # execute (the metrics verify it); anything else ends the run
+            if sol.status == SolveStatus.INFEASIBLE or not solve.feasible(sol):
+                outcome, message = _outcome(sol.status), f"window {w + 1}: {sol.raw_status}"
+                break
+            suboptimal += 1
         plan = nlp.decode(sol.x, x)
         if np.linalg.norm(plan[-1] - targets, axis=1).max() <= p.goal_tolerance:
             done.extend(plan[1:])
@@ -241,29 +274,63 @@ def _receding(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np
         for _ in range(C):
             tail.append(tail[-1] + cs.saturate(targets - tail[-1], GUESS_SPEED * p.step_limits))
         guess = np.concatenate([plan[C:], np.array(tail[1:])])
-    stats.update(iterations=iters, ipopt_s=ipopt_s, ipopt_status=sol.raw_status)
+    stats.update(iterations=iters, ipopt_s=ipopt_s, ipopt_status=sol.raw_status,
+                 windows_suboptimal=suboptimal)
     return np.array(done), outcome, message
 
 
-@register("positions", "nlp", defaults=DEFAULTS, priority=20,
-          description="one NLP over a horizon (exact separations), Ipopt; receding for big "
-          "teams")
-def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
-    """Direct NLP over a horizon, solved by Ipopt (full or receding horizon)."""
-    t0 = time.perf_counter()
-    o = options
-    _check(p, o)
+def leg_problems(p: PositionsProblem) -> list[PositionsProblem]:
+    """The legs of a tour as single-goal problems (``[p]`` for a plain problem)."""
+    return [p.leg(m) for m in range(p.n_legs)]
+
+
+def from_state(p: PositionsProblem, x: np.ndarray) -> PositionsProblem:
+    """``p`` with every agent starting at ``x`` (n, d)."""
+    agents = tuple(replace(a, start=frozen_array(xi)) for a, xi in zip(p.agents, x,
+                                                                      strict=True))
+    return replace(p, agents=agents)
+
+
+def split_legs(x: np.ndarray, leg_done: np.ndarray | None, n_legs: int) -> list[np.ndarray]:
+    """A tour's trajectory (K, n, d) cut at the sample indices ``leg_done`` where each leg
+    was done (-1: not done); consecutive pieces share their boundary sample."""
+    if n_legs == 1 or leg_done is None:
+        return [x]
+    out, k0 = [], 0
+    for k in np.asarray(leg_done, int):
+        if k < 0:
+            break
+        out.append(x[k0:k + 1])
+        k0 = k
+    if k0 < x.shape[0] - 1 or not out:
+        out.append(x[k0:])
+    return out
+
+
+def score(result: Result, options: dict[str, Any]) -> float:
+    """Any positions result's trajectory scored in this method's objective (for compare):
+    the sum over the legs of a tour, each leg scored against its own targets."""
+    p = result.problem
+    legs = leg_problems(p)
+    pieces = split_legs(np.asarray(result.x), result.arrays.get("leg_done"), len(legs))
+    total, w = 0.0, weights_of(options)
+    for leg, piece in zip(legs, pieces, strict=False):
+        tg = consensus_targets(leg)
+        total += objective(piece, tg, Scales.of(piece[0], tg, p.step_limits), w)
+    return total
+
+
+def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
+               warm_ok: bool, progress: Progress) -> tuple[np.ndarray, Outcome, str,
+                                                           dict[str, Any]]:
+    """One single-goal problem (a plain problem, or one leg of a tour from its start):
+    (knots (K, n, d), outcome, message, stats)."""
     targets = consensus_targets(p)
     radii, safety, limits = p.radii, p.safety_radii, p.step_limits
-    base = dict(problem=p, method="nlp", targets=targets, radii=radii, safety_radii=safety)
-    stats: dict[str, Any] = {"solver": "ipopt"}
     why = unreachable(targets, radii, p.obstacles)
     if why and (o["terminal"] == "equality" or o["receding"] == "on"):
-        return Result(**base, outcome=Outcome.INFEASIBLE, t=np.zeros(1), x=p.starts[None],
-                      solve_wall_s=time.perf_counter() - t0, stats={**stats, "steps": 0},
-                      message="no collision-free trajectory ends at the targets: "
-                      + "; ".join(why))
-    warm, source, warm_s, warm_ok = warm_trajectory(p, o["warm_start"])
+        return p.starts[None], Outcome.INFEASIBLE, ("no collision-free trajectory ends at "
+                                                    "the targets: " + "; ".join(why)), {}
     N = o["horizon"] or auto_horizon(p, targets)
     if not o["horizon"] and warm is not None and warm_ok:
         N = max(N, warm.shape[0] - 1)
@@ -283,10 +350,10 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
                      weights=weights_of(o), seps=seps, guards=guards,
                      terminal="cost" if receding else o["terminal"])
     rows, cols, nnz = nlp.jacobian_sparsity()
-    stats.update(mode="receding" if receding else "full", horizon=H, warm_start=source,
-                 warm_start_s=warm_s, build_s=time.perf_counter() - tb, n_variables=cols,
-                 n_constraints=rows, jacobian_nnz=nnz,
-                 guaranteed_margin=min([s.guaranteed - s.physical for s in seps], default=None))
+    stats: dict[str, Any] = dict(
+        mode="receding" if receding else "full", horizon=H, build_s=time.perf_counter() - tb,
+        n_variables=cols, n_constraints=rows, jacobian_nnz=nnz,
+        guaranteed_margin=min([s.guaranteed - s.physical for s in seps], default=None))
     if receding:
         knots, outcome, msg = _receding(p, o, nlp, guess, targets, stats, progress)
     else:
@@ -296,7 +363,47 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     if outcome == Outcome.CONVERGED:
         knots = arrival_trim(knots, targets, ARRIVAL_FRACTION * p.goal_tolerance)
         msg = ""
-    stats["steps"] = knots.shape[0] - 1
-    stats["objective"] = objective(knots, targets, nlp.scales, nlp.weights)
-    return Result(**base, outcome=outcome, t=np.arange(knots.shape[0]) * p.dt, x=knots,
-                  solve_wall_s=time.perf_counter() - t0 + warm_s, stats=stats, message=msg)
+    return knots, outcome, msg, stats
+
+
+#: Per-leg statistics that add up over the legs of a tour.
+_SUMMED = ("build_s", "ipopt_s", "iterations", "windows", "windows_suboptimal")
+
+
+@register("positions", "nlp", defaults=DEFAULTS, priority=20,
+          description="one NLP over a horizon (exact separations), Ipopt; receding for big "
+          "teams")
+def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
+    """Direct NLP over a horizon, solved by Ipopt (full or receding horizon)."""
+    t0 = time.perf_counter()
+    o = options
+    _check(p, o)
+    warm, source, warm_s, warm_ok = warm_trajectory(p, o["warm_start"])
+    legs = leg_problems(p)
+    x, pieces, leg_done = p.starts, [], np.full(len(legs), -1)
+    stats: dict[str, Any] = {"solver": "ipopt", "warm_start": source, "warm_start_s": warm_s,
+                             "legs": len(legs)}
+    outcome, msg = Outcome.CONVERGED, ""
+    for m, leg in enumerate(legs):
+        leg = from_state(leg, x) if m else leg
+        wl = warm[m] if warm is not None and warm[m].shape[0] > 1 else None
+        knots, outcome, msg, st = _solve_leg(leg, o, wl, warm_ok, progress)
+        for k, v in st.items():
+            stats[k] = stats.get(k, 0) + v if k in _SUMMED else v
+        pieces.append(knots if m == 0 else knots[1:])
+        x = knots[-1]
+        if outcome != Outcome.CONVERGED:
+            if len(legs) > 1:
+                msg = f"leg {m + 1} of {len(legs)}: {msg}"
+            break
+        leg_done[m] = sum(len(q) for q in pieces) - 1
+    X = np.concatenate(pieces)
+    stats["steps"] = X.shape[0] - 1
+    stats["legs_done"] = int((leg_done >= 0).sum())
+    targets = consensus_targets(legs[-1])
+    result = Result(problem=p, method="nlp", outcome=outcome, t=np.arange(X.shape[0]) * p.dt,
+                    x=X, targets=targets, radii=p.radii, safety_radii=p.safety_radii,
+                    solve_wall_s=time.perf_counter() - t0 + warm_s, stats=stats,
+                    arrays={"leg_done": leg_done}, message=msg)
+    stats["objective"] = score(result, o)
+    return result
