@@ -100,4 +100,21 @@ def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
             r = _failed(problem, name, str(e), 0.0)
             evaluate(r)
             out.append(r)
+    score_in_objectives(problem, out)
     return out
+
+
+def score_in_objectives(problem: Problem, results: list[Result]) -> None:
+    """Score every result in the objective of each method of the family that has one (a
+    planner module's ``score(result, options) -> float``, e.g. ``nlp``), stored as
+    ``summary["<method>_objective"]``, so that methods compare in the same objective."""
+    import sys
+
+    for m in planners.methods(problem.family):
+        scorer = getattr(sys.modules.get(m.run.__module__), "score", None)
+        if scorer is None:
+            continue
+        opts = planners.resolve_options(problem, m, None)
+        for r in results:
+            if r.x is not None or r.q is not None:
+                r.summary[f"{m.name}_objective"] = float(scorer(r, opts))

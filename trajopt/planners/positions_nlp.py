@@ -29,7 +29,7 @@ import numpy as np
 from .. import consensus as cs
 from ..backends import SolveStatus
 from ..backends import ipopt as ipopt_backend
-from ..errors import ProblemError
+from ..errors import ProblemError, TrajoptError
 from ..families.positions import PositionsProblem
 from ..formulations.positions_nlp import (
     HorizonNLP,
@@ -118,18 +118,23 @@ def auto_horizon(p: PositionsProblem, targets: np.ndarray) -> int:
 
 def straight_guess(x0: np.ndarray, targets: np.ndarray, limits: np.ndarray, N: int
                    ) -> np.ndarray:
-    """Straight lines at GUESS_SPEED of the step bound, waiting at the target; a small
-    sideways bump (deterministic) keeps head-on guesses off the degenerate centre line.
-    Shape (N+1, n, d)."""
-    n, d = x0.shape
+    """Straight lines at GUESS_SPEED of the step bound, waiting at the target; shape
+    (N+1, n, d)."""
     out = [x0]
     for _ in range(N):
         out.append(out[-1] + cs.saturate(targets - out[-1], GUESS_SPEED * limits))
-    out = np.array(out)
+    return np.array(out)
+
+
+def bump(guess: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """``guess`` (N+1, n, d) plus a small deterministic sideways bump, zero at both ends:
+    exactly head-on guesses lie where the separations' gradients have no sideways part,
+    from which Ipopt cannot choose a side."""
+    N1, n, d = guess.shape
     side = np.random.default_rng(0).standard_normal((n, d))
-    k = np.arange(N + 1)[:, None, None]
-    bump = np.sin(np.pi * k / max(N, 1)) * GUESS_BUMP * limits[None, :, None]
-    return out + bump * side[None] / np.linalg.norm(side, axis=1)[None, :, None]
+    k = np.arange(N1)[:, None, None]
+    amp = np.sin(np.pi * k / max(N1 - 1, 1)) * GUESS_BUMP * limits[None, :, None]
+    return guess + amp * side[None] / np.linalg.norm(side, axis=1)[None, :, None]
 
 
 def fit_guess(traj: np.ndarray, N: int) -> np.ndarray:
@@ -157,7 +162,10 @@ def warm_trajectory(p: PositionsProblem, kind: str) -> tuple[list[np.ndarray] | 
         return None, "straight", 0.0, False
     cache = _WARM.setdefault(p, {})
     if kind not in cache:
-        cache[kind] = solve(p, kind)
+        try:
+            cache[kind] = solve(p, kind)
+        except TrajoptError as e:  # e.g. relax refuses goals inside its detection distance
+            return None, f"straight ({kind} failed: {e})", 0.0, False
     r = cache[kind]
     if r.x is None or r.x.shape[0] < 2:
         return None, f"straight ({kind} gave no trajectory)", r.solve_wall_s, False
@@ -273,7 +281,7 @@ def _receding(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np
         tail = [plan[-1]]
         for _ in range(C):
             tail.append(tail[-1] + cs.saturate(targets - tail[-1], GUESS_SPEED * p.step_limits))
-        guess = np.concatenate([plan[C:], np.array(tail[1:])])
+        guess = bump(np.concatenate([plan[C:], np.array(tail[1:])]), p.step_limits)
     stats.update(iterations=iters, ipopt_s=ipopt_s, ipopt_status=sol.raw_status,
                  windows_suboptimal=suboptimal)
     return np.array(done), outcome, message
@@ -343,6 +351,7 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
         guess = straight_guess(p.starts, targets, limits, H)
     else:  # receding: the warm trajectory's first H steps; full: all of it in N steps
         guess = fit_guess(warm[:H + 1] if receding else warm, H)
+    guess = bump(guess, limits)
     if not receding and o["terminal"] == "equality":
         guess[-1] = targets
     tb = time.perf_counter()

@@ -1,0 +1,326 @@
+"""Method ``nlp`` of the positions family and ``trajopt compare``.
+
+Oracles: the NumPy objective against CasADi's evaluation of the same program; the segment
+guard against the closed-form closest approach of the metrics; Ipopt's infeasibility on a
+horizon too short to arrive; every bundled positions problem judged collision-free by the
+same metrics code as the relaxation; the NLP warm-started from ``relax`` never ending worse
+in its own objective than the relaxation's trajectory.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import trajopt
+from trajopt.bundled import bundled_problems, describe
+from trajopt.cli import main
+from trajopt.formulations.positions_nlp import (
+    HorizonNLP,
+    Scales,
+    Weights,
+    convex_pieces,
+    objective,
+    separations,
+)
+from trajopt.geometry import min_norm_on_segments
+from trajopt.metrics.positions import pair_clearances
+from trajopt.planners import positions_nlp as nlp_method
+from trajopt.planners.positions_consensus import consensus_targets
+from trajopt.problem import BoxObstacle, PolygonObstacle, SphereObstacle
+
+HAS_RELAX = "relax" in trajopt.methods("positions")
+POSITIONS = [n for n, p in bundled_problems().items() if describe(p)[0] == "positions"]
+#: Fast problems solved in full with the default options.
+FULL = ["head_on_2", "cross_path_2d_3", "cross_path_2d_4", "cross_path_3d_2",
+        "formation_wedge_lf", "rendezvous_10"]
+#: Tolerances: objective agreement (relative), metric clearance slack (m).
+TOL = {"objective": 1e-9, "clearance": 1e-7}
+
+HEAD_ON_FAR = """
+family = "positions"
+[team]
+radius = 0.1
+safety = 0.1
+[graph]
+topology = "complete"
+[[agents]]
+start = [0, 0]
+goal = [{goal}, 0]
+[[agents]]
+start = [{goal}, 0]
+goal = [0, 0]
+"""
+
+
+def _team(n: int = 3, d: int = 2, seed: int = 0) -> tuple[np.ndarray, np.ndarray,
+                                                            np.ndarray]:
+    rng = np.random.default_rng(seed)
+    starts = rng.uniform(-3, 3, (n, d))
+    targets = rng.uniform(-3, 3, (n, d))
+    return starts, targets, np.full(n, 0.05)
+
+
+@pytest.mark.parametrize("terminal", ["equality", "cost"])
+def test_numpy_objective_is_the_programs(terminal):
+    starts, targets, s = _team()
+    sc = Scales.of(starts, targets, s)
+    w = Weights(length=0.3, effort=0.2, time=0.7)
+    nlp = HorizonNLP(N=8, targets=targets, scales=sc, weights=w, seps=[], guards=[],
+                     terminal=terminal)
+    knots = np.random.default_rng(1).uniform(-3, 3, (9, 3, 2))
+    knots[0] = starts
+    if terminal == "equality":
+        knots[-1] = targets  # where the program's x_N is fixed, V vanishes
+    f = ca.Function("f", [nlp.nlp["x"], nlp.nlp["p"]], [nlp.nlp["f"]])
+    got = float(f(nlp.pack(knots), starts.ravel()))
+    assert got == pytest.approx(objective(knots, targets, sc, w), rel=TOL["objective"])
+    np.testing.assert_allclose(nlp.decode(nlp.pack(knots), starts), knots)
+
+
+def test_objective_ignores_padding_after_arrival_and_grows_with_delay():
+    starts, targets, s = _team(seed=3)
+    sc = Scales.of(starts, targets, s)
+    x = nlp_method.straight_guess(starts, targets, s, 200)
+    x[-1] = targets
+    pad = np.concatenate([x, np.repeat(x[-1:], 30, axis=0)])
+    assert objective(pad, targets, sc, Weights()) == pytest.approx(
+        objective(x, targets, sc, Weights()), rel=1e-12)
+    late = np.concatenate([np.repeat(x[:1], 10, axis=0), x])  # wait 10 steps, then go
+    assert objective(late, targets, sc, Weights()) > objective(x, targets, sc, Weights())
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.05, 2.0), st.floats(0.01, 0.5), st.floats(0.0, 1.0),
+       st.floats(-np.pi, np.pi), st.floats(-np.pi, np.pi), st.floats(1.0, 2.0))
+def test_knot_radius_guards_the_whole_segment(sigma, ell, frac, a0, da, grow):
+    """Both ends outside kappa = sqrt(sigma^2 + (l/2)^2), length <= l => the segment
+    stays outside sigma (the worst case is the chord of length l)."""
+    kappa = np.sqrt(sigma**2 + (ell / 2) ** 2)
+    p = grow * kappa * np.array([np.cos(a0), np.sin(a0)])
+    step = frac * ell * np.array([np.cos(a0 + da), np.sin(a0 + da)])
+    q = p + step
+    if np.linalg.norm(q) < kappa:
+        q = q / np.linalg.norm(q) * kappa  # pull the far end onto the knot sphere
+        if np.linalg.norm(q - p) > ell:
+            return
+    assert min_norm_on_segments(p, q) >= sigma * (1 - 1e-12)
+
+
+def test_separations_radii_and_caps():
+    starts = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 0.35]])
+    targets = np.array([[3.0, 0.0], [0.0, 0.0], [1.0, 3.0]])
+    r, safety, s = np.full(3, 0.1), np.full(3, 0.2), np.full(3, 0.05)
+    ball = SphereObstacle(name="b", center=np.array([1.5, 1.5]), radius=0.3)
+    seps, guards = separations(starts, targets, r, safety, s, (ball,))
+    by = {(x.i, x.j): x for x in seps if x.j is not None}
+    # far apart at both ends: the inflated radius, and it guarantees the safety sum
+    assert by[0, 1].kappa == pytest.approx(np.hypot(0.4, 0.05))
+    assert by[0, 1].guaranteed == pytest.approx(0.4)
+    # agents 0 and 2 start 0.35 apart: capped at the start distance, which still
+    # guarantees more than the physical radii on the segments
+    assert by[0, 2].kappa == pytest.approx(0.35)
+    assert by[0, 2].guaranteed == pytest.approx(np.sqrt(0.35**2 - 0.05**2))
+    assert by[0, 2].guaranteed > by[0, 2].physical
+    sph = [x for x in seps if x.j is None]
+    assert len(sph) == 3 and not guards
+    assert sph[0].kappa == pytest.approx(np.hypot(0.5, 0.025))
+
+
+def test_convex_pieces_cover_a_nonconvex_polygon_and_a_box():
+    import shapely
+
+    L = PolygonObstacle(name="L", vertices=np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2],
+                                                     [0, 2.0]]))
+    pieces = convex_pieces(L)
+    assert len(pieces) > 1
+    polys = [shapely.Polygon(v) for v in pieces]
+    assert all(abs(q.convex_hull.area - q.area) < 1e-12 for q in polys)
+    assert shapely.union_all(polys).symmetric_difference(shapely.Polygon(L.vertices)).area \
+        < 1e-12
+    box = BoxObstacle(name="b", lo=np.zeros(3), hi=np.array([1.0, 2.0, 3.0]))
+    (corners,) = convex_pieces(box)
+    assert corners.shape == (8, 3) and {tuple(c) for c in corners} == {
+        (x, y, z) for x in (0, 1) for y in (0, 2) for z in (0, 3)}
+
+
+def test_casadi_sees_the_sparsity():
+    """Every constraint row touches at most two knots of two agents (or one hyperplane and
+    one segment), so dg/dx has O(rows) non-zeros, not rows x columns."""
+    n, d, N = 6, 3, 20
+    starts, targets, s = _team(n, d, seed=5)
+    box = BoxObstacle(name="b", lo=np.full(d, 10.0), hi=np.full(d, 11.0))
+    seps, guards = separations(starts, targets, np.full(n, 0.1), np.full(n, 0.2), s, (box,))
+    nlp = HorizonNLP(N=N, targets=targets, scales=Scales.of(starts, targets, s),
+                     weights=Weights(), seps=seps, guards=guards)
+    sp = ca.jacobian_sparsity(nlp.nlp["g"], nlp.nlp["x"])
+    rows, cols, nnz = nlp.jacobian_sparsity()
+    assert (rows, cols, nnz) == (sp.size1(), sp.size2(), sp.nnz())
+    per_row = np.bincount(np.array(sp.get_triplet()[0]), minlength=rows)
+    assert per_row.max() <= 2 * d + 1
+    assert nnz <= (2 * d + 1) * rows and nnz / (rows * cols) < 0.01
+    hess = ca.hessian(nlp.nlp["f"] + ca.dot(ca.SX.sym("l", rows), nlp.nlp["g"]),
+                      nlp.nlp["x"])[0].sparsity()
+    assert hess.nnz() / cols**2 < 0.02
+
+
+def _judged_safe(r: trajopt.Result) -> None:
+    s = r.summary
+    assert s["collisions"] == 0 and s["max_violation"] == 0.0
+    if r.x.shape[1] > 1:  # the segments keep the guaranteed centre distance
+        c, _ = pair_clearances(r.x, r.radii)
+        assert c.min() >= -TOL["clearance"]
+
+
+@pytest.mark.parametrize("name", FULL)
+def test_full_horizon_reaches_collision_free(name):
+    r = trajopt.solve(name, "nlp")
+    assert r.summary["status"] == "reached", r.message
+    _judged_safe(r)
+    margin = r.stats["guaranteed_margin"]
+    if margin is not None and margin > 0:  # the safety radii hold on every segment
+        assert r.summary["min_safety_clearance"] >= -TOL["clearance"]
+    assert r.stats["objective"] == pytest.approx(trajopt.compare(name, ["nlp"])[0]
+                                                 .summary["nlp_objective"])
+
+
+@pytest.mark.parametrize("name", POSITIONS)
+def test_every_bundled_problem_short_receding_run_is_safe(name):
+    """Small horizons: three receding windows of 8 steps on every bundled problem; the
+    answer is judged by the metrics (collision-free, within the step bound)."""
+    p = trajopt.load(name)
+    short = replace(p, max_steps=24)
+    r = trajopt.solve(short, "nlp", receding="on", window=8, commit=8, warm_start="straight")
+    assert r.summary["status"] in ("reached", "stalled"), r.message
+    assert r.summary["steps"] <= 24
+    _judged_safe(r)
+
+
+@pytest.mark.skipif(not HAS_RELAX, reason="method relax not installed")
+@pytest.mark.parametrize("name", ["head_on_2", "cross_path_2d_4", "cross_path_3d_3"])
+def test_warm_started_from_relax_never_worse_in_its_objective(name):
+    relax, nlp = trajopt.compare(name, ["relax", "nlp"])
+    assert relax.summary["status"] == "reached" and nlp.summary["status"] == "reached"
+    assert nlp.stats["warm_start"] == "relax"
+    assert nlp.summary["nlp_objective"] <= relax.summary["nlp_objective"] + 1e-9
+    _judged_safe(nlp)
+
+
+def test_horizon_too_short_is_reported_infeasible():
+    r = trajopt.solve("head_on_2", "nlp", horizon=20, warm_start="straight")
+    assert r.outcome == trajopt.result.Outcome.INFEASIBLE
+    assert r.summary["status"] == "infeasible" and "Infeasible" in r.message
+
+
+def test_failed_solve_is_an_error_not_a_success():
+    r = trajopt.solve("head_on_2", "nlp", max_iter=2, warm_start="straight")
+    assert r.summary["status"] == "error" and "Maximum_Iterations" in r.message
+
+
+def test_overlapping_targets_are_infeasible_before_solving(write_problem):
+    path = write_problem("""
+        family = "positions"
+        [team]
+        radius = 0.1
+        [graph]
+        topology = "complete"
+        [consensus]
+        protocol = "rendezvous"
+        [[agents]]
+        start = [0, 0]
+        [[agents]]
+        start = [1, 0]
+        """)
+    r = trajopt.solve(path, "nlp")
+    assert r.summary["status"] == "infeasible" and "radii sum" in r.message
+    # as a cost, the goals are approached as closely as the knot radius allows:
+    # kappa = sqrt(sigma^2 + (l/2)^2), sigma = 0.2 m the radii sum, l = 2 x 0.05 m
+    r = trajopt.solve(path, "nlp", terminal="cost", warm_start="straight")
+    assert r.summary["collisions"] == 0 and r.summary["status"] == "stalled"
+    assert np.linalg.norm(r.x[-1, 0] - r.x[-1, 1]) == pytest.approx(np.hypot(0.2, 0.05),
+                                                                    rel=1e-6)
+
+
+def test_receding_horizon_matches_the_goals_and_steps_are_bounded(write_problem):
+    path = write_problem(HEAD_ON_FAR.format(goal=6))
+    r = trajopt.solve(path, "nlp", receding="on", window=20, commit=5)
+    assert r.summary["status"] == "reached", r.message
+    assert r.stats["mode"] == "receding" and r.stats["windows"] > 5
+    _judged_safe(r)
+
+
+def test_tour_is_flown_leg_by_leg(write_problem):
+    path = write_problem("""
+        family = "positions"
+        [team]
+        radius = 0.1
+        safety = 0.05
+        [graph]
+        topology = "complete"
+        [[agents]]
+        start = [0, 0]
+        waypoints = [[2, 1]]
+        goal = [0, 0.5]
+        [[agents]]
+        start = [2, 0]
+        waypoints = [[0, 1]]
+        goal = [2, 0.5]
+        """)
+    r = trajopt.solve(path, "nlp", warm_start="straight")
+    assert r.summary["status"] == "reached", r.message
+    k = int(r.arrays["leg_done"][0])
+    assert np.linalg.norm(r.x[k] - [[2, 1], [0, 1]], axis=1).max() <= r.problem.goal_tolerance
+    _judged_safe(r)
+
+
+def test_polygon_guard_keeps_segments_clear(write_problem):
+    path = write_problem("""
+        family = "positions"
+        [team]
+        radius = 0.1
+        safety = 0.05
+        [graph]
+        topology = "complete"
+        [[agents]]
+        start = [0, 0]
+        goal = [3, 0]
+        [[obstacles]]
+        type = "polygon"
+        vertices = [[1.2, -0.6], [1.8, -0.6], [1.8, 0.3], [1.5, 0.05], [1.2, 0.3]]
+        """)
+    r = trajopt.solve(path, "nlp", warm_start="consensus")
+    assert r.summary["status"] == "reached", r.message
+    _judged_safe(r)
+    assert r.summary["min_safety_clearance"] >= -TOL["clearance"]
+
+
+def test_bad_options_name_the_field():
+    with pytest.raises(trajopt.ProblemError, match="method.nlp.warm_start"):
+        trajopt.solve("head_on_2", "nlp", warm_start="magic")
+    with pytest.raises(trajopt.ProblemError, match="method.nlp.commit"):
+        trajopt.solve("head_on_2", "nlp", window=5, commit=6)
+
+
+def test_compare_cli_table_and_json(capsys):
+    assert main(["compare", "head_on_2", "--methods", "nlp,consensus"]) == 1  # consensus
+    out = capsys.readouterr().out                                          # collides
+    assert "nlp_objective" in out and "path gap %" in out
+    rows = {line.split()[0]: line.split() for line in out.splitlines()[3:]}
+    assert rows["nlp"][1] == "reached" and rows["consensus"][1] == "collided"
+    assert main(["compare", "head_on_2", "--methods", "nlp,consensus", "--json"]) == 1
+    data = json.loads(capsys.readouterr().out)
+    assert [d["method"] for d in data] == ["nlp", "consensus"]
+    assert all(isinstance(d["nlp_objective"], float) for d in data)
+    assert data[0]["path_gap_pct"] == 0.0
+
+
+def test_consensus_targets_are_the_nlp_goals():
+    r = trajopt.solve("rendezvous_10", "nlp", warm_start="straight")
+    np.testing.assert_allclose(r.targets, consensus_targets(r.problem))
+    assert r.summary["goal_error_max"] <= r.problem.goal_tolerance
