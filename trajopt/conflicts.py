@@ -36,6 +36,8 @@ import numpy as np
 HEAD_ON_ANGLE = np.deg2rad(10.0)
 #: Default evasive rotation psi of the head-on response, radians.
 PSI = np.deg2rad(15.0)
+#: A vehicle slower than this fraction of its partner is static to the classification.
+SLOW_RATIO = 0.25
 _EZ = np.array([0.0, 0.0, 1.0])
 _EPS = 1e-12
 
@@ -237,7 +239,8 @@ class Avoidance:
 
 def resolve(x: np.ndarray, v: list[np.ndarray | None], pairs: list[tuple[int, int]],
             phi: float, *, psi: float = PSI, head_on_angle: float = HEAD_ON_ANGLE,
-            swap: bool = True) -> tuple[list[Avoidance], dict[str, int]]:
+            swap: bool = True, speeds: np.ndarray | None = None,
+            slow_ratio: float = SLOW_RATIO) -> tuple[list[Avoidance], dict[str, int]]:
     """Plan the responses to the conflicts of one step (centralized: from one stored state).
 
     Parameters
@@ -251,6 +254,13 @@ def resolve(x: np.ndarray, v: list[np.ndarray | None], pairs: list[tuple[int, in
     phi
         Q-CAC angle for vehicle-vehicle cones, radians (>= pi/2 for the no-approach
         guarantee).
+    speeds
+        Desired step lengths (n,), metres, or None. A vehicle slower than ``slow_ratio``
+        times its partner is a static obstacle to the pair's classification (the conflict
+        is simple): the heading of a vehicle creeping to its goal, or drifting with the
+        consensus coupling, says nothing about where it is going, and reading it as a
+        motion makes the head-on / cross-path decisions flip from step to step (a
+        two-step livelock of the faster vehicle). Both still get their cones.
 
     Returns
     -------
@@ -261,7 +271,13 @@ def resolve(x: np.ndarray, v: list[np.ndarray | None], pairs: list[tuple[int, in
     counts = {c.value: 0 for c in Conflict}
     cross: dict[int, list[int]] = {i: [] for i in range(n)}
     for i, j in pairs:
-        kind = classify(x[i], v[i], x[j], v[j], head_on_angle)
+        vi, vj = v[i], v[j]
+        if speeds is not None:
+            if speeds[i] < slow_ratio * speeds[j]:
+                vi = None
+            elif speeds[j] < slow_ratio * speeds[i]:
+                vj = None
+        kind = classify(x[i], vi, x[j], vj, head_on_angle)
         counts[kind.value] += 1
         if kind == Conflict.HEAD_ON:
             for k in (i, j):

@@ -73,6 +73,9 @@ DEFAULTS: dict[str, Any] = {
 _CONTACT_BAND = 4.0
 #: Boundary following heads this far (degrees) into the followed region, to keep contact.
 _HUG_DEG = 20.0
+#: A vehicle whose last step was at most this fraction of its step bound is static for
+#: boundary following (see _Planner.contact).
+_SLOW = 0.25
 #: A step shorter than this fraction of the step bound counts as "no motion".
 _STILL = 1e-9
 
@@ -146,6 +149,7 @@ class _Planner:
         self.turn = np.zeros(p.n)
         self.set_leg(p.leg(0))
         self.x = p.starts
+        self.last = np.zeros((p.n, p.dim))  # every vehicle's last step, metres
         self.stats: dict[str, Any] = {
             "avoidance_attempts": 0, "conic_solves": 0, "closed_form": 0, "blocked": 0,
             "simple": 0, "head_on": 0, "cross_path": 0, "obstacle_cones": 0,
@@ -188,18 +192,21 @@ class _Planner:
 
     # -- decision -----------------------------------------------------------------------
     def contact(self, i: int) -> tuple[np.ndarray | None, float]:
-        """Unit vector to the nearest static thing -- an obstacle or a vehicle parked within
-        a step bound of its target -- and the clearance between their safety regions,
-        metres (None when there is nothing). Moving vehicles are not followed."""
+        """Unit vector to the nearest static thing -- an obstacle or a vehicle that moved
+        at most ``_SLOW`` step bounds in the last step (parked at or near its target, held,
+        or drifting with the consensus coupling) -- and the clearance between their safety
+        regions, metres (None when there is nothing). Moving vehicles are not followed."""
         best, w = np.inf, None
         xi = self.x[i]
-        parked = np.linalg.norm(self.x - self.target, axis=1) <= self.limits
-        for j in range(self.p.n):
-            if j != i and parked[j]:
-                d = float(np.linalg.norm(self.x[j] - xi))
-                c = d - self.r[i] - self.r[j]
-                if c < best and d > 0:
-                    best, w = c, (self.x[j] - xi) / d
+        static = np.linalg.norm(self.last, axis=1) <= _SLOW * self.limits
+        static[i] = False
+        if static.any():
+            rel = self.x[static] - xi
+            d = np.linalg.norm(rel, axis=1)
+            c = np.where(d > 0, d - self.r[i] - self.r[static], np.inf)
+            k = int(np.argmin(c))
+            if np.isfinite(c[k]):
+                best, w = float(c[k]), rel[k] / d[k]
         for ob in self.p.obstacles:
             q, d = nearest_point(xi, ob)
             if d - self.r[i] < best and d > 0:
@@ -288,22 +295,24 @@ class _Planner:
             return np.zeros_like(step)
         return length * choice.v
 
-    def resolve(self, x: np.ndarray, v: list, pairs: list[tuple[int, int]]
-                ) -> list[cf.Avoidance]:
+    def resolve(self, x: np.ndarray, v: list, pairs: list[tuple[int, int]],
+                speeds: np.ndarray) -> list[cf.Avoidance]:
         psi = np.deg2rad(self.o["psi_deg"])
         head = np.deg2rad(self.o["head_on_deg"])
         avs, counts = cf.resolve(x, v, pairs, self.phi, psi=psi, head_on_angle=head,
-                                 swap=self.o["swap"])
+                                 swap=self.o["swap"], speeds=speeds)
         for kk, c in counts.items():
             self.stats[kk] += c
         return avs
 
-    def centralized(self, x: np.ndarray, k: int) -> np.ndarray:
+    def centralized(self, x: np.ndarray, k: int, x_prev: np.ndarray | None = None
+                    ) -> np.ndarray:
         self.x = x
+        self.last = np.zeros_like(x) if x_prev is None else x - x_prev
         steps = _desired_steps(self.p, self.velocity, x, k)
         pairs = self.pairs(x, self.predicted(x, k))
         v = [_unit_or_none(steps[i], self.limits[i]) for i in range(self.p.n)]
-        avs = self.resolve(x, v, pairs)
+        avs = self.resolve(x, v, pairs, np.linalg.norm(steps, axis=1))
         out = steps.copy()
         for i, av in enumerate(avs):
             if av.v is not None:
@@ -316,6 +325,7 @@ class _Planner:
         last = x - x_prev
         cur = x.copy()
         self.x = cur
+        self.last = last
         rng = self.o["sensing_range"] or 2 * (self.r.max() + self.limits.max()) * (
             1 + self.o["look_ahead"])
         for i in range(self.p.n):
@@ -332,7 +342,10 @@ class _Planner:
                 f[1:] = xs[1:] + m * last[near] if near else xs[1:]
                 fut.append(f)
             mine = [pr for pr in self.pairs(xs, fut, self.r[idx]) if 0 in pr]
-            avs = self.resolve(xs, vs, mine)
+            speeds = np.concatenate([[np.linalg.norm(steps[i])],
+                                     np.linalg.norm(last[near], axis=1)]) if near else \
+                np.array([np.linalg.norm(steps[i])])
+            avs = self.resolve(xs, vs, mine, speeds)
             av = avs[0]
             if av.v is not None:
                 self.obstacle_cones(av, cur[i], i, self.o["look_ahead"] * self.limits[i])
@@ -365,7 +378,7 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
         ts = time.perf_counter()
         x = xs[-1]
         if options["mode"] == "centralized":
-            x_new = pl.centralized(x, k - k0)
+            x_new = pl.centralized(x, k - k0, xs[-2] if len(xs) > 1 else None)
         else:
             x_new = pl.decentralized(x, xs[-2] if len(xs) > 1 else x, k - k0)
         step_ms.append(1e3 * (time.perf_counter() - ts))

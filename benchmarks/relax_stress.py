@@ -1,0 +1,102 @@
+"""Stress harness: ``relax`` on generated reconfigurations, counted reached / stalled /
+collided.
+
+Sets (see :mod:`trajopt.scenarios`): random 2D and 3D teams of 10, 25 and 50 vehicles over
+20 seeds each, and antipodal swaps on a circle / sphere. Prints one line per run and a
+table per set, and writes the ``relax_stress`` section of docs/BENCHMARKS.md.
+
+Run from the repository root: ``python benchmarks/relax_stress.py [--quick] [--jobs 2]
+[--no-write] [--only 2d_25]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from _report import markdown_table, write_section  # noqa: E402
+
+SEEDS = 20
+SIZES = (10, 25, 50)
+ANTIPODAL = ((2, 4), (2, 8), (2, 12), (2, 20), (3, 8), (3, 20), (3, 40))
+
+
+def cases(seeds: int) -> list[tuple[str, str, int, int, int]]:
+    """(set name, kind, dim, n, seed) of every run."""
+    out = []
+    for dim in (2, 3):
+        for n in SIZES:
+            out += [(f"random {dim}D n={n}", "random", dim, n, s) for s in range(seeds)]
+    out += [(f"antipodal {dim}D n={n}", "antipodal", dim, n, 0) for dim, n in ANTIPODAL]
+    return out
+
+
+def run_case(case: tuple[str, str, int, int, int]) -> dict:
+    """Solve one case; the summary fields the tables need."""
+    import trajopt
+    from trajopt.scenarios import antipodal_swap, random_reconfiguration
+
+    name, kind, dim, n, seed = case
+    p = (random_reconfiguration(n, dim, seed) if kind == "random"
+         else antipodal_swap(n, dim))
+    t0 = time.perf_counter()
+    r = trajopt.solve(p, "relax")
+    s, st = r.summary, r.stats
+    return dict(set=name, seed=seed, status=s["status"], steps=st["steps"],
+                wall=time.perf_counter() - t0, collisions=s["collisions"],
+                clearance=s["min_clearance"], error=s["goal_error_max"],
+                attempts=st["avoidance_attempts"], following=st["boundary_following"],
+                message=s["message"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=SEEDS)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--only", default="", help="run only the sets whose name contains this, e.g. '2D n=25'")
+    ap.add_argument("--no-write", action="store_true")
+    a = ap.parse_args()
+    todo = [c for c in cases(a.seeds) if a.only in c[0]]
+    rows: dict[str, list[dict]] = {}
+    with ProcessPoolExecutor(a.jobs) as ex:
+        for res in ex.map(run_case, todo):
+            rows.setdefault(res["set"], []).append(res)
+            if res["status"] != "reached":
+                print(f"{res['set']} seed {res['seed']}: {res['status']} {res['message']}",
+                      flush=True)
+    table = []
+    for name, rs in rows.items():
+        c = Counter(r["status"] for r in rs)
+        table.append([name, len(rs), c["reached"], c["stalled"], c["collided"],
+                      round(100 * c["reached"] / len(rs), 1),
+                      max(r["steps"] for r in rs), round(max(r["wall"] for r in rs), 2),
+                      round(min(r["clearance"] for r in rs), 4),
+                      ", ".join(str(r["seed"]) for r in rs if r["status"] != "reached")
+                      or "-"])
+    head = ["set", "runs", "reached", "stalled", "collided", "reached %", "max steps",
+            "max wall (s)", "min clearance (m)", "not reached (seeds)"]
+    md = markdown_table(head, table)
+    print(md)
+    if not a.no_write:
+        total = sum(len(rs) for rs in rows.values())
+        ok = sum(r["status"] == "reached" for rs in rows.values() for r in rs)
+        body = (
+            "`relax` (default options, centralized) on generated reconfigurations "
+            "(`trajopt.scenarios`): leaderless protocol on the complete graph, bias 0.5/n, "
+            "r* = 0.1 m, E = 0.1 m, dt = 0.1 s, 3000 steps. Random sets: starts and goals "
+            "uniform in a square/cube of side 1.2 n^(1/d) m, 0.6 m apart, seeds "
+            f"0..{a.seeds - 1}. Antipodal: every vehicle crosses the centre of a circle / "
+            f"sphere. Total: {ok} of {total} reached "
+            f"({100 * ok / max(total, 1):.1f} %).\n\n" + md)
+        write_section("relax_stress", "Relax stress sets (positions)", body)
+
+
+if __name__ == "__main__":
+    main()

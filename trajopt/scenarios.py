@@ -1,0 +1,114 @@
+"""Generated positions problems for stress tests and scale benchmarks.
+
+Two kinds of team reconfiguration, built as ordinary :class:`PositionsProblem` objects (the
+same validation as a problem file, through :func:`trajopt.loader.parse_data`):
+
+- :func:`random_reconfiguration`: starts and goals sampled uniformly, with a minimum
+  spacing, in a square (2D) or cube (3D) whose side grows with the team so that the density
+  stays the same (side ``density * n^(1/d)``, metres);
+- :func:`antipodal_swap`: vehicles evenly on a circle (2D) or a sphere (3D, Fibonacci
+  points), each flying to the diametrically opposite point -- every path passes through
+  the centre, the classic hard case for reactive avoidance.
+
+Both use the leaderless protocol (3.4.2) on the complete graph with bias ``0.5 / n`` (so the
+Laplacian term does not grow with the team), r* = 0.1 m and E = 0.1 m by default.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .families.positions import PositionsProblem
+from .loader import parse_data
+
+
+def _sample(rng: np.random.Generator, n: int, dim: int, half: float, spacing: float,
+            tries: int = 200_000) -> np.ndarray:
+    """``n`` points uniform in ``[-half, half]^dim`` at least ``spacing`` apart (sequential
+    rejection), shape (n, dim)."""
+    pts: list[np.ndarray] = []
+    for _ in range(tries):
+        if len(pts) == n:
+            break
+        p = rng.uniform(-half, half, dim)
+        if all(np.linalg.norm(p - q) > spacing for q in pts):
+            pts.append(p)
+    if len(pts) < n:
+        raise ValueError(f"could not place {n} points {spacing} m apart in a box of side "
+                         f"{2 * half:g} m; lower the density")
+    return np.array(pts)
+
+
+def _problem(name: str, starts: np.ndarray, goals: np.ndarray, *, radius: float,
+             safety: float, dt: float, max_steps: int, bias: float | None) -> PositionsProblem:
+    n = len(starts)
+    doc: dict[str, Any] = {
+        "family": "positions", "name": name,
+        "team": {"radius": radius, "safety": safety},
+        "agents": [{"start": [float(v) for v in s], "goal": [float(v) for v in g]}
+                   for s, g in zip(starts, goals, strict=True)],
+        "graph": {"topology": "complete"},
+        "consensus": {"protocol": "leaderless", "dt": dt,
+                      "bias": 0.5 / n if bias is None else bias, "max_steps": max_steps},
+    }
+    return parse_data(doc, Path(f"{name}.toml"))
+
+
+def random_reconfiguration(n: int, dim: int = 2, seed: int = 0, *, spacing: float = 0.6,
+                           density: float = 1.2, radius: float = 0.1, safety: float = 0.1,
+                           dt: float = 0.1, max_steps: int = 3000, bias: float | None = None
+                           ) -> PositionsProblem:
+    """Random starts and goals of ``n`` vehicles in 2D or 3D.
+
+    Parameters
+    ----------
+    n, dim
+        Team size and dimension (2 or 3).
+    seed
+        Seed of ``numpy.random.default_rng``; starts are drawn first, then goals.
+    spacing
+        Minimum distance between two starts and between two goals, metres (must exceed
+        the avoidance distance ``2 (radius + safety)``).
+    density
+        The box has side ``density * n^(1/dim)`` metres (2D: ``1.2 sqrt(n)``).
+    radius, safety
+        r* and E of every vehicle, metres.
+    dt, max_steps, bias
+        Consensus step (s), step budget and Laplacian bias (1/s; default ``0.5 / n``).
+    """
+    rng = np.random.default_rng(seed)
+    half = 0.5 * density * n ** (1.0 / dim)
+    starts = _sample(rng, n, dim, half, spacing)
+    goals = _sample(rng, n, dim, half, spacing)
+    return _problem(f"random_{dim}d_{n}_s{seed}", starts, goals, radius=radius,
+                    safety=safety, dt=dt, max_steps=max_steps, bias=bias)
+
+
+def antipodal_swap(n: int, dim: int = 2, *, spacing: float = 0.6, radius: float = 0.1,
+                   safety: float = 0.1, dt: float = 0.1, max_steps: int = 3000,
+                   bias: float | None = None, jitter: float = 0.0, seed: int = 0
+                   ) -> PositionsProblem:
+    """``n`` vehicles on a circle (2D) or sphere (3D) flying to the antipodal points.
+
+    The radius of the circle/sphere is the smallest that keeps neighbouring starts
+    ``spacing`` apart (at least 1 m). ``jitter`` (radians, uniform, seeded) turns each
+    vehicle's position on the circle a little, which breaks the exact symmetry.
+    """
+    rng = np.random.default_rng(seed)
+    if dim == 2:
+        ang = 2 * np.pi * np.arange(n) / n + rng.uniform(-jitter, jitter, n)
+        unit = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        ring = max(1.0, spacing / (2 * np.sin(np.pi / n)) * 1.05)
+    else:
+        k = np.arange(n) + 0.5
+        z = 1 - 2 * k / n
+        az = np.pi * (1 + 5 ** 0.5) * k + rng.uniform(-jitter, jitter, n)
+        unit = np.stack([np.sqrt(1 - z ** 2) * np.cos(az), np.sqrt(1 - z ** 2) * np.sin(az),
+                         z], axis=1)
+        ring = max(1.0, spacing * np.sqrt(n / 3.0))  # Fibonacci spacing ~ 3.5 R / sqrt(n)
+    starts = ring * unit
+    return _problem(f"antipodal_{dim}d_{n}", starts, -starts, radius=radius, safety=safety,
+                    dt=dt, max_steps=max_steps, bias=bias)
