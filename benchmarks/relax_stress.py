@@ -60,7 +60,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=SEEDS)
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--only", default="", help="run only the sets whose name contains this, e.g. '2D n=25'")
+    ap.add_argument("--only", default="",
+                    help="run only the sets whose name contains this, e.g. '2D n=25'")
     ap.add_argument("--no-write", action="store_true")
     a = ap.parse_args()
     todo = [c for c in cases(a.seeds) if a.only in c[0]]
