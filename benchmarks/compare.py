@@ -34,8 +34,10 @@ def _reading(name: str, rows: dict[str, dict], nlp: trajopt.Result) -> str:
     gap = 100.0 * (jn - jr) / jr
     mode = nlp.stats.get("mode", "?")
     warm = nlp.stats.get("warm_start", "?")
+    start = (f"warm-started from {warm}" if mode == "full" else
+             f"the first window warm-started from {warm}")
     head = (f"- **{name}**: NLP {jn:.4g} vs relax's trajectory {jr:.4g} in the NLP objective "
-            f"({gap:+.1f} %), {mode} horizon warm-started from {warm}; ")
+            f"({gap:+.1f} %), {mode} horizon, {start}; ")
     if n["status"] != "reached":
         return head + f"the NLP did not reach the goals ({n['status']}: {n['message']})."
     if jn <= jr * (1 + 1e-9):
