@@ -164,9 +164,10 @@ def test_boundary_following_leaves_after_one_circuit(fallback):
 
 
 @pytest.mark.parametrize("opts", [dict(solver="clarabel"), dict(solver="clarabel", form="lmi"),
-                                  dict(fast_path=False)])
+                                  dict()])
 def test_conic_routes_in_3d(opts):
-    r = trajopt.solve("cross_path_3d_4", "relax", **opts)
+    """Without the closed forms every multi-cone step is the thesis's program (3.4.9)."""
+    r = trajopt.solve("cross_path_3d_4", "relax", fast_path=False, **opts)
     check_safe_and_reached(r)
     assert r.stats["conic_solves"] > 0
 

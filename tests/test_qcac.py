@@ -183,3 +183,53 @@ def test_quadratic_objectives_are_solved_exactly(solver):
         sol = solve_conic(p, solver)
         assert sol.status.ok and np.isclose(sol.x[0], 1 / c, rtol=1e-5)
         assert np.isclose(sol.objective, -0.5 / c, rtol=1e-5)
+
+
+def _fibonacci_sphere(m):
+    k = np.arange(m) + 0.5
+    z = 1 - 2 * k / m
+    az = np.pi * (1 + 5 ** 0.5) * k
+    return np.stack([np.sqrt(1 - z ** 2) * np.cos(az), np.sqrt(1 - z ** 2) * np.sin(az), z], 1)
+
+
+def test_best_direction_3d_matches_dense_search_and_beats_the_conic_step():
+    """The 3D closed form (single-cone rotations and pairwise boundary intersections) is
+    feasible, at least as near to v as any of 100k feasible sphere points (to the grid's
+    resolution), None only when none is feasible, and never worse than the thesis's
+    tangent-plane program (whose normalised answer is feasible, so it is a lower bound)."""
+    from trajopt.formulations.qcac_step import best_direction_3d
+
+    rng = np.random.default_rng(5)
+    dirs = _fibonacci_sphere(100_000)
+    seen = {"none": 0, "vertex": 0}
+    for _ in range(40):
+        m = int(rng.integers(2, 6))
+        v = unit(rng.normal(size=3))
+        ws = np.array([unit(v + 0.9 * rng.normal(size=3)) for _ in range(m)])
+        phis = rng.uniform(np.pi / 2, 0.7 * np.pi, m)
+        got = best_direction_3d(v, ws, phis)
+        ok = (dirs @ ws.T <= np.cos(phis)).all(axis=1)
+        if got is None:
+            assert not ok.any()
+            seen["none"] += 1
+            continue
+        assert np.isclose(np.linalg.norm(got), 1) and qcac.feasible(got, ws, phis, 1e-9)
+        if ok.any():
+            assert got @ v >= (dirs[ok] @ v).max() - 1e-4
+        active = int((np.abs(ws @ got - np.cos(phis)) < 1e-6).sum())
+        seen["vertex"] += active >= 2
+        conic = choose_direction(v, ws, phis, fast_path=False, solver="clarabel")
+        if conic.v is not None:
+            assert got @ v >= conic.v @ v - 1e-7
+    assert seen["none"] > 0 and seen["vertex"] > 5  # both branches were exercised
+
+
+def test_choose_direction_takes_the_3d_closed_form():
+    v = np.array([1.0, 0, 0])
+    ws = [unit([1, 1, 0.2]), unit([1, -1, 0.2])]
+    both = choose_direction(v, ws, [np.pi / 2] * 2)
+    assert both.how == "closed_form_3d" and both.conic_solves == 0
+    # no single-cone answer meets both half-spaces: the nearest admissible direction is
+    # where their boundaries meet, along w1 x w2, which is (0.4, 0, -2) up to scale
+    assert np.allclose(both.v, unit([1, 0, -5]))
+    assert qcac.feasible(both.v, np.array(ws), np.full(2, np.pi / 2), 1e-9)

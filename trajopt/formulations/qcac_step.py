@@ -17,7 +17,10 @@ casadi.conic) or as a PSD cone (``form = "lmi"``, Clarabel/SCS). ``decode`` retu
 
 :func:`choose_direction` tries the closed forms first (fast path): with one cone, the
 smallest rotation; with several, the best single-cone answer that happens to satisfy all
-(then it is optimal: it solves a relaxation); in 2D, the arc intersection. Otherwise the
+(then it is optimal: it solves a relaxation); in 2D, the arc intersection; in 3D, the
+nearest of the single-cone answers and the pairwise intersections of the cone boundaries
+(:func:`best_direction_3d`), or the 2D arc intersection when the desired direction and all
+cones are level (the same-altitude case). Otherwise (``fast_path = False``, or d > 3) the
 conic program is solved at anchors taken from the single-cone answers and the escape
 direction ``-sum w_k``; None means no admissible direction (the vehicle holds still).
 """
@@ -33,6 +36,8 @@ from ..backends import ConicProgram, solve_conic, svec, svec_operator
 
 #: Accepted violation of cos-constraints after decoding a conic solution.
 DECODE_TOL = 1e-6
+#: Vertical components below this make a 3D step "level" (the same-altitude case).
+_LEVEL = 1e-12
 
 
 def tangent_program(v_des: np.ndarray, anchor: np.ndarray, ws: np.ndarray,
@@ -78,6 +83,60 @@ def decode(x: np.ndarray | None) -> np.ndarray | None:
     return None if n < 1e-12 else np.asarray(x, float) / n
 
 
+def best_direction_3d(v: np.ndarray, ws: np.ndarray, phis: np.ndarray, tol: float = 1e-9
+                      ) -> np.ndarray | None:
+    """Closed form in 3D for any number of cones: the feasible unit direction nearest in
+    angle to ``v``, or None when there is none.
+
+    The feasible set is an intersection of spherical caps (cone ``k`` allows the cap of
+    angular radius ``pi - phi_k`` about ``-w_k``). The point of it nearest to ``v`` is
+    ``v`` itself, or lies on the boundary circle of one cap (then it is that cone's
+    :func:`~trajopt.qcac.smallest_rotation` of ``v``: the only local maximum of ``v . u``
+    on the circle), or where two boundary circles meet (a vertex). So the candidates are
+    the single-cone rotations and the (at most two) intersection points of every pair of
+    circles, each moved ``1e-9`` inside both caps; the answer is the feasible candidate
+    nearest to ``v``. Exact up to that shrink, O(m^2) candidates for m cones.
+
+    Parameters
+    ----------
+    v
+        Desired unit direction, shape (3,).
+    ws, phis
+        Obstacle unit vectors, shape (m, 3), and their angles, shape (m,), radians.
+    """
+    v = np.asarray(v, float)
+    ws = np.asarray(ws, float).reshape(-1, 3)
+    phis = np.broadcast_to(np.asarray(phis, float), (len(ws),))
+    if qcac.feasible(v, ws, phis, tol):
+        return v
+    c = np.cos(phis) - 1e-9  # aim slightly inside every cap
+    cand = [qcac.smallest_rotation(v, w, p, fallback=qcac.perpendicular(w))
+            for w, p in zip(ws, phis, strict=True)]
+    ia, ib = np.triu_indices(len(ws), 1)
+    if ia.size:
+        wa, wb, ca, cb = ws[ia], ws[ib], c[ia], c[ib]
+        g = np.einsum("ij,ij->i", wa, wb)
+        det = 1.0 - g ** 2
+        ok = det > 1e-12
+        wa, wb, ca, cb, g, det = wa[ok], wb[ok], ca[ok], cb[ok], g[ok], det[ok]
+        # u = alpha wa + beta wb + gamma (wa x wb)/|wa x wb| with wa.u = ca, wb.u = cb
+        alpha = (ca - g * cb) / det
+        beta = (cb - g * ca) / det
+        base = alpha[:, None] * wa + beta[:, None] * wb
+        rest = 1.0 - np.einsum("ij,ij->i", base, base)
+        meet = rest >= 0.0
+        nrm = np.cross(wa[meet], wb[meet]) / np.sqrt(det[meet])[:, None]
+        gamma = np.sqrt(rest[meet])[:, None]
+        cand += list(base[meet] + gamma * nrm) + list(base[meet] - gamma * nrm)
+    u = np.array(cand)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    good = (u @ ws.T - np.cos(phis)[None, :] <= tol).all(axis=1)
+    if not good.any():
+        return None
+    u = u[good]
+    return u[int(np.argmax(u @ v))]
+
+
 @dataclass
 class Choice:
     """A chosen direction (None: blocked) and how it was found (``free``,
@@ -117,6 +176,17 @@ def choose_direction(v_des: np.ndarray, ws: list[np.ndarray] | np.ndarray,
         if len(v_des) == 2:
             v = qcac.best_direction_2d(v_des, ws, phis, sense=sense)
             return Choice(v, "closed_form_2d" if v is not None else "blocked")
+        if len(v_des) == 3:
+            if abs(v_des[2]) <= _LEVEL and np.abs(ws[:, 2]).max() <= _LEVEL:
+                # the same-altitude case: solved as in 2D (end of thesis 3.4.3.4), which is
+                # also what the tangent-plane program gives by the symmetry in z; the exact
+                # 3D optimum of a pocket would be straight up or down, which a whole level
+                # team then takes together, step after step
+                h = qcac.best_direction_2d(v_des[:2], ws[:, :2], phis, sense=sense)
+                v = None if h is None else np.array([h[0], h[1], 0.0])
+                return Choice(v, "closed_form_2d" if v is not None else "blocked")
+            v = best_direction_3d(v_des, ws, phis)
+            return Choice(v, "closed_form_3d" if v is not None else "blocked")
     anchors = [singles[k] for k in order]
     escape = decode(-ws.sum(axis=0))
     if escape is not None:
