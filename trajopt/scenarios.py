@@ -94,18 +94,22 @@ def antipodal_swap(n: int, dim: int = 2, *, spacing: float = 0.6, radius: float 
     """``n`` vehicles on a circle (2D) or sphere (3D) flying to the antipodal points.
 
     The radius of the circle/sphere is the smallest that keeps neighbouring starts
-    ``spacing`` apart (at least 1 m). ``jitter`` (radians, uniform, seeded) turns each
-    vehicle's position on the circle a little, which breaks the exact symmetry.
+    ``spacing`` apart (at least 1 m). ``jitter`` (2D only, a fraction in [0, 1)) moves each
+    vehicle along the circle by up to that fraction of half the angular gap (uniform,
+    seeded), which breaks the exact symmetry; the circle grows to keep the spacing.
     """
+    if not 0.0 <= jitter < 1.0 or (jitter and dim != 2):
+        raise ValueError("jitter is a fraction in [0, 1), for 2D teams only")
     rng = np.random.default_rng(seed)
     if dim == 2:
-        ang = 2 * np.pi * np.arange(n) / n + rng.uniform(-jitter, jitter, n)
+        gap = 2 * np.pi / n
+        ang = gap * np.arange(n) + rng.uniform(-jitter, jitter, n) * gap / 2
         unit = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        ring = max(1.0, spacing / (2 * np.sin(np.pi / n)) * 1.05)
+        ring = max(1.0, spacing / (2 * np.sin(np.pi / n * (1 - jitter))) * 1.05)
     else:
         k = np.arange(n) + 0.5
         z = 1 - 2 * k / n
-        az = np.pi * (1 + 5 ** 0.5) * k + rng.uniform(-jitter, jitter, n)
+        az = np.pi * (1 + 5 ** 0.5) * k
         unit = np.stack([np.sqrt(1 - z ** 2) * np.cos(az), np.sqrt(1 - z ** 2) * np.sin(az),
                          z], axis=1)
         ring = max(1.0, spacing * np.sqrt(n / 3.0))  # Fibonacci spacing ~ 3.5 R / sqrt(n)
