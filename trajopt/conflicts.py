@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 #: Default tolerance for "opposite" motion vectors in the head-on test, radians.
 HEAD_ON_ANGLE = np.deg2rad(10.0)
@@ -74,12 +75,23 @@ def detect(x: np.ndarray, radii: np.ndarray, margin: float = 0.0
 
     Returns
     -------
-    ``[(i, j, D^ij), ...]`` with i < j.
+    ``[(i, j, D^ij), ...]`` with i < j, sorted.
+
+    Candidates within the largest threshold ``2 max(r) + margin`` come from a k-d tree
+    (:class:`scipy.spatial.cKDTree`, O(n log n) instead of all n(n-1)/2 pairs), queried with
+    a relative slack of 1e-9; the test above is then applied to them exactly as written.
     """
     n = len(x)
     if n < 2:
         return []
-    iu, ju = np.triu_indices(n, 1)
+    reach = 2.0 * float(np.max(radii)) + margin
+    if reach < 0:
+        return []
+    cand = cKDTree(x).query_pairs(reach * (1 + 1e-9) + 1e-300, output_type="ndarray")
+    if not len(cand):
+        return []
+    cand = cand[np.lexsort((cand[:, 1], cand[:, 0]))]
+    iu, ju = cand[:, 0], cand[:, 1]
     dist = np.linalg.norm(x[iu] - x[ju], axis=1)
     hit = dist <= radii[iu] + radii[ju] + margin
     return [(int(i), int(j), float(d)) for i, j, d in zip(iu[hit], ju[hit], dist[hit],

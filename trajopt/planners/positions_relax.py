@@ -132,6 +132,14 @@ def _unit_or_none(s: np.ndarray, limit: float) -> np.ndarray | None:
     return None if n <= _STILL * max(limit, 1e-300) else s / n
 
 
+def _units(steps: np.ndarray, limits: np.ndarray) -> list[np.ndarray | None]:
+    """:func:`_unit_or_none` of every row of ``steps`` (n, d), at once."""
+    n = np.linalg.norm(steps, axis=1)
+    moving = n > _STILL * np.maximum(limits, 1e-300)
+    u = steps / np.where(moving, n, 1.0)[:, None]
+    return [u[i] if moving[i] else None for i in range(len(steps))]
+
+
 class _Planner:
     """State shared by the steps of one run."""
 
@@ -311,10 +319,14 @@ class _Planner:
         self.last = np.zeros_like(x) if x_prev is None else x - x_prev
         steps = _desired_steps(self.p, self.velocity, x, k)
         pairs = self.pairs(x, self.predicted(x, k))
-        v = [_unit_or_none(steps[i], self.limits[i]) for i in range(self.p.n)]
+        v = _units(steps, self.limits)
         avs = self.resolve(x, v, pairs, np.linalg.norm(steps, axis=1))
         out = steps.copy()
-        for i, av in enumerate(avs):
+        # a vehicle in no pair, not following a boundary and without obstacles keeps its
+        # desired step (what direct() would return); only the others are decided
+        busy = set(np.flatnonzero(self.sense)) | {i for pr in pairs for i in pr}
+        for i in range(self.p.n) if self.p.obstacles else sorted(busy):
+            av = avs[i]
             if av.v is not None:
                 self.obstacle_cones(av, x[i], i, self.o["look_ahead"] * self.limits[i])
             out[i] = self.direct(av, steps[i], i)
@@ -328,25 +340,31 @@ class _Planner:
         self.last = last
         rng = self.o["sensing_range"] or 2 * (self.r.max() + self.limits.max()) * (
             1 + self.o["look_ahead"])
+        last_v = _units(last, self.limits)
+        last_s = np.linalg.norm(last, axis=1)
+        margin = self.o["margin"]
         for i in range(self.p.n):
-            near = [j for j in range(self.p.n) if j != i
-                    and np.linalg.norm(cur[j] - cur[i]) <= rng]
-            idx = [i] + near
-            xs = cur[idx]
-            vi = _unit_or_none(steps[i], self.limits[i])
-            vs = [vi] + [_unit_or_none(last[j], self.limits[j]) for j in near]
-            fut = []
+            close = np.linalg.norm(cur - cur[i], axis=1) <= rng
+            close[i] = False
+            near = np.flatnonzero(close)
+            if not near.size and not self.sense[i] and not self.p.obstacles:
+                cur[i] = cur[i] + steps[i]  # nothing to avoid: what direct() would return
+                continue
+            # its conflicts (0 = itself, 1.. = the sensed), now and in the look-ahead with
+            # everyone's motion extrapolated (the others' last steps)
+            thr = self.r[i] + self.r[near] + margin
+            hit = np.linalg.norm(cur[i] - cur[near], axis=1) <= thr
             for m in range(1, self.o["look_ahead"] + 1):
-                f = xs.copy()
-                f[0] = cur[i] + m * steps[i]
-                f[1:] = xs[1:] + m * last[near] if near else xs[1:]
-                fut.append(f)
-            mine = [pr for pr in self.pairs(xs, fut, self.r[idx]) if 0 in pr]
-            speeds = np.concatenate([[np.linalg.norm(steps[i])],
-                                     np.linalg.norm(last[near], axis=1)]) if near else \
-                np.array([np.linalg.norm(steps[i])])
-            avs = self.resolve(xs, vs, mine, speeds)
-            av = avs[0]
+                hit |= np.linalg.norm((cur[i] + m * steps[i]) - (cur[near] + m * last[near]),
+                                      axis=1) <= thr
+            mine = [(0, 1 + int(a)) for a in np.flatnonzero(hit & (thr > 0))]
+            if not mine and not self.sense[i] and not self.p.obstacles:
+                cur[i] = cur[i] + steps[i]
+                continue
+            xs = cur[np.concatenate([[i], near])]
+            vs = [_unit_or_none(steps[i], self.limits[i])] + [last_v[j] for j in near]
+            speeds = np.concatenate([[np.linalg.norm(steps[i])], last_s[near]])
+            av = self.resolve(xs, vs, mine, speeds)[0]
             if av.v is not None:
                 self.obstacle_cones(av, cur[i], i, self.o["look_ahead"] * self.limits[i])
             cur[i] = cur[i] + self.direct(av, steps[i], i)
