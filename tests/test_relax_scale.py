@@ -64,6 +64,27 @@ def test_antipodal_swap_goals_are_opposite_and_spaced(dim, jitter):
     assert d.min() > 0.6 * (0.8 if dim == 3 else 1.0)
 
 
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(0, 60), dim=st.sampled_from([2, 3]), seed=st.integers(0, 2 ** 16),
+       margin=st.sampled_from([0.0, 0.05]), touching=st.integers(0, 5))
+def test_detect_finds_exactly_the_all_pairs_conflicts(n, dim, seed, margin, touching):
+    """The k-d tree detection equals the all-pairs test D^ij <= r_i + r_j + margin, also
+    for pairs placed exactly at the threshold."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1.5, 1.5, (n, dim))
+    radii = rng.choice([0.0, 0.1, 0.2, 0.25], n)
+    for k in range(min(touching, n // 2)):  # pairs exactly r_i + r_j + margin apart
+        e = rng.normal(size=dim)
+        x[2 * k + 1] = x[2 * k] + (radii[2 * k] + radii[2 * k + 1] + margin) * e / \
+            np.linalg.norm(e)
+    iu, ju = np.triu_indices(n, 1)
+    dist = np.linalg.norm(x[iu] - x[ju], axis=1)
+    hit = dist <= radii[iu] + radii[ju] + margin
+    want = [(int(i), int(j), float(d)) for i, j, d in zip(iu[hit], ju[hit], dist[hit],
+                                                          strict=True)]
+    assert cf.detect(x, radii, margin) == want
+
+
 # -- the seeds that stalled, now reached ----------------------------------------------------
 #: (n, seed) of random 2D teams that ended ``stalled`` before vehicles drifting with the
 #: consensus coupling counted as static (a trapped vehicle started and stopped boundary
