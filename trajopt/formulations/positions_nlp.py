@@ -1,19 +1,24 @@
 """The positions family as one nonlinear program over a horizon of N steps (CasADi + Ipopt).
 
-Notation: n vehicles in d = 2 or 3 dimensions, knots k = 0..N a time step dt apart,
-x_k^i (d,) metres; x_0 is the parameter ``p`` (the current state), x_1..x_N are decision
-variables. Vehicles are single integrators, as in the thesis: the step x_{k+1} - x_k is the
-control u_k dt (Algorithm 1), so the dynamics are the steps themselves. x*^i are the
-targets (``consensus_targets``: the goals, or where a goal-less protocol settles), s_i the
-step bound (r*/2 by default, section 3.4.4), L_i = max(|x_0^i - x*^i|, s_i) a length scale.
+Notation: n vehicles in d = 2 or 3 dimensions, knots k = 0..N a stride S of time steps
+apart (S dt seconds; S = 1 puts a knot on every step of the problem's dt grid), x_k^i (d,)
+metres; x_0 is the parameter ``p`` (the current state), x_1..x_N are decision variables.
+Vehicles are single integrators, as in the thesis: the step x_{k+1} - x_k is the control
+u_k dt (Algorithm 1), so the dynamics are the steps themselves. Between two knots a vehicle
+moves on the straight segment at constant speed, and the trajectory on the dt grid is the
+knots with every segment split into S equal parts (:func:`resample`). x*^i are the targets
+(``consensus_targets``: the goals, or where a goal-less protocol settles), s_i the step
+bound per dt (r*/2 by default, section 3.4.4), L_i = max(|x_0^i - x*^i|, s_i) a length
+scale, Delta_k^i = x_{k+1}^i - x_k^i a knot segment and e_k^i = x_k^i - x*^i.
 
 The program::
 
-    minimise    w_len  sum_{k,i} (sqrt(|x_{k+1}^i - x_k^i|^2 + delta_i^2) - delta_i)  (path length)
-              + w_eff  sum_{k,i} |x_{k+1}^i - x_k^i|^2 / s_i                          (effort)
-              + w_time sum_{k>=1,i} |x_k^i - x*^i|^2 / L_i                            (time)
+    minimise    w_len  sum_{k,i} (sqrt(|Delta_k^i|^2 + (S delta_i)^2) - S delta_i)  (path length)
+              + w_eff  sum_{k,i} |Delta_k^i|^2 / (S s_i)                          (effort)
+              + w_time sum_{k,i} sum_{j=1..S} |(1 - j/S) e_k^i + (j/S) e_{k+1}^i|^2 / L_i
+                                                                                  (time)
               + V(x_N)                                                   (cost to go, below)
-    subject to  |x_{k+1}^i - x_k^i|^2 <= s_i^2 (1 - 1e-6)       k = 0..N-1   (step bound)
+    subject to  |Delta_k^i|^2 <= (S s_i)^2 (1 - 1e-6)           k = 0..N-1   (step bound)
                 |x_k^i - x_k^j|^2 >= kappa_ij^2                 k = 1..N     (pairs)
                 |x_k^i - c_o|^2 >= kappa_io^2                   k = 1..N     (spheres)
                 |a|^2 <= 1,  a^T v - b <= 0  for every vertex v of a convex piece P,
@@ -21,20 +26,37 @@ The program::
                                                                               boxes)
                 x_N = x*                                          (``terminal="equality"``)
 
+The objective is the fine one evaluated on the resampled trajectory, in closed form: a
+knot segment is S sub-steps of length |Delta|/S, so S (sqrt(|Delta|^2/S^2 + delta^2) -
+delta) and S |Delta|^2 / (S^2 s) are its length and effort terms, and the sub-samples
+(1 - j/S) x_k + (j/S) x_{k+1}, j = 1..S, are the time term's samples. Hence the program's
+value at any knots equals :func:`objective` of ``resample(knots, S)``, and S = 1 is the
+program on the dt grid. The step bound per knot is S s_i, so every sub-step is <= s_i.
+
 The separations are the exact nonconvex form of the thesis's conflict test
 D^ij = |x^i - x^j| <= r^i + r^j (section 3.4.3; r = r* + E the safety radius). They are
 imposed on the knots with an inflated radius that guards the straight segments between
-them: if both ends of a segment of length <= l lie outside the ball of radius
-kappa = sqrt(sigma^2 + (l/2)^2), every point of it lies outside the ball of radius sigma
-(the closest point y is perpendicular to the segment, so |y|^2 >= kappa^2 - (l/2)^2). For a
-pair, l = s_i + s_j bounds the relative step; for an obstacle, l = s_i. The wanted
-separation sigma is the sum of safety radii (plus the sphere's radius), and kappa is capped
-at the start and target distances so that the boundary knots are feasible; the guaranteed
-segment clearance sqrt(kappa^2 - l^2/4) is reported and is never below the physical radii
-unless the file's starts or goals already are. Polygons (split into convex pieces) and
-boxes get one separating hyperplane (a, b) per vehicle, piece and step: a segment and a
-convex set are at distance >= rho exactly when such a unit a exists (the two ends being
-on the far side implies the whole segment is), so that guard is exact, with
+them. Two vehicles move on x^i(tau) = (1 - tau) x_k^i + tau x_{k+1}^i, tau in [0, 1], at
+the same tau (the resampled sub-samples are tau = j/S for both), so their relative
+position r(tau) = x^i(tau) - x^j(tau) = (1 - tau) r_k + tau r_{k+1} runs along one straight
+segment, of length |Delta_k^i - Delta_k^j| <= S s_i + S s_j =: l. If both ends lie outside
+the ball of radius kappa = sqrt(sigma^2 + (l/2)^2), every point of the segment lies
+outside the ball of radius sigma: the closest point y to the origin is an end (|y| >=
+kappa) or the foot of the perpendicular, at distances a and b from the two ends along the
+segment with a + b <= l, so min(a, b) <= l/2 and |y|^2 = |r_end|^2 - min(a, b)^2 >=
+kappa^2 - (l/2)^2 = sigma^2. The bound is tight (ends at +-l/2 on a tangent at distance
+sigma). The metrics check the segments between consecutive resampled samples, which are
+pieces of the same relative segment, so they judge what is guaranteed. For an obstacle,
+l = S s_i (the obstacle does not move). The wanted separation sigma is the sum of safety
+radii (plus the sphere's radius), and kappa is capped at the start and target distances so
+that the boundary knots are feasible; the guaranteed segment clearance
+sqrt(kappa^2 - l^2/4) is reported and is never below the physical radii unless the file's
+starts or goals already are (or the stride is so long that the cap eats the margin:
+:func:`guaranteed_margin` tells, and the automatic stride never lets that happen). Polygons
+(split into convex pieces) and boxes get one separating hyperplane (a, b) per vehicle,
+piece and knot segment: a segment and a convex set are at distance >= rho exactly when such
+a unit a exists (the two ends being on the far side implies the whole segment is, and with
+it every sub-segment of the resampled trajectory), so that guard is exact for any S, with
 rho_i = r*_i + E_i.
 
 V is a lower bound of the cost still to pay from x_N when moving straight at full speed
@@ -93,6 +115,38 @@ class Scales:
         return cls(s=s, L=L, delta=DELTA_FRACTION * s)
 
 
+def resample(knots: np.ndarray, stride: int) -> np.ndarray:
+    """Knots (M+1, n, d) a stride of ``stride`` steps apart as the trajectory on the dt grid,
+    shape (M stride + 1, n, d): every knot segment split into ``stride`` equal parts (the
+    samples lie on the straight segments, so the segments between them are pieces of the
+    knot segments). ``stride = 1`` returns the knots."""
+    knots = np.asarray(knots, float)
+    if stride == 1 or knots.shape[0] < 2:
+        return knots
+    tau = (np.arange(stride) / stride)[None, :, None, None]
+    a, b = knots[:-1, None], knots[1:, None]
+    fine = ((1 - tau) * a + tau * b).reshape(-1, *knots.shape[1:])
+    return np.concatenate([fine, knots[-1:]])
+
+
+def subsample(traj: np.ndarray, stride: int) -> np.ndarray:
+    """A trajectory (K, n, d) on the dt grid as knots every ``stride`` steps, shape
+    (ceil((K-1)/stride) + 1, n, d): samples 0, stride, 2 stride, ... and the last sample
+    (consecutive knots are at most ``stride`` steps of the trajectory apart)."""
+    traj = np.asarray(traj, float)
+    idx = np.arange(0, traj.shape[0], stride)
+    if idx[-1] != traj.shape[0] - 1:
+        idx = np.append(idx, traj.shape[0] - 1)
+    return traj[idx]
+
+
+def _time_coefficients(stride: int) -> tuple[float, float, float]:
+    """(A, B, C) with sum_{j=1..S} |(1 - t_j) a + t_j b|^2 = A |a|^2 + B a.b + C |b|^2,
+    t_j = j/S: the time term of a knot segment's S sub-samples ((0, 0, 1) at S = 1)."""
+    t = np.arange(1, stride + 1) / stride
+    return float(np.sum((1 - t) ** 2)), float(np.sum(2 * t * (1 - t))), float(np.sum(t**2))
+
+
 def objective(x: np.ndarray, targets: np.ndarray, scales: Scales, weights: Weights
               ) -> float:
     """The NLP's cost of a sampled trajectory ``x`` (K, n, d), metres (NumPy twin of the
@@ -111,8 +165,9 @@ def objective(x: np.ndarray, targets: np.ndarray, scales: Scales, weights: Weigh
 @dataclass(frozen=True)
 class Separation:
     """One knot separation: agent ``i`` from agent ``j`` (``center`` None) or from a
-    sphere's ``center``; ``kappa`` the knot radius and ``guaranteed`` the clearance it
-    guarantees on the segments (centre distance), metres."""
+    sphere's ``center``; ``kappa`` the knot radius, ``guaranteed`` the clearance it
+    guarantees on the segments (centre distance), ``physical`` the radii sum, ``sigma`` the
+    wanted segment separation and ``ell`` the segment length bound, metres."""
 
     i: int
     j: int | None
@@ -120,6 +175,14 @@ class Separation:
     kappa: float
     guaranteed: float
     physical: float
+    sigma: float
+    ell: float
+
+
+def guaranteed_margin(seps: list[Separation]) -> float | None:
+    """Smallest guaranteed segment clearance minus the physical separation, metres (None
+    without separations); negative means a cap ate the inflation (see the docstring)."""
+    return min([s.guaranteed - s.physical for s in seps], default=None)
 
 
 @dataclass(frozen=True)
@@ -187,8 +250,8 @@ def unreachable(targets: np.ndarray, radii: np.ndarray, obstacles: tuple[Obstacl
 
 def separations(starts: np.ndarray, targets: np.ndarray, radii: np.ndarray,
                 safety_radii: np.ndarray, step_limits: np.ndarray,
-                obstacles: tuple[Obstacle, ...]) -> tuple[list[Separation],
-                                                          list[HyperplaneGuard]]:
+                obstacles: tuple[Obstacle, ...], stride: int = 1
+                ) -> tuple[list[Separation], list[HyperplaneGuard]]:
     """The knot separations and hyperplane guards of the program (module docstring).
 
     Parameters
@@ -196,11 +259,14 @@ def separations(starts: np.ndarray, targets: np.ndarray, radii: np.ndarray,
     starts, targets
         Shape (n, d), metres: the boundary states that cap the knot radii.
     radii, safety_radii, step_limits
-        Shape (n,), metres: r*, r* + E and s.
+        Shape (n,), metres: r*, r* + E and s (per dt step).
     obstacles
         The problem's static obstacles.
+    stride
+        Steps per knot segment S: the segments' length bound is S s.
     """
     n = starts.shape[0]
+    step_limits = stride * np.asarray(step_limits, float)
     seps: list[Separation] = []
     for i in range(n):
         for j in range(i + 1, n):
@@ -209,9 +275,11 @@ def separations(starts: np.ndarray, targets: np.ndarray, radii: np.ndarray,
                 continue
             caps = _caps(np.linalg.norm(starts[i] - starts[j]),
                          np.linalg.norm(targets[i] - targets[j]), radii[i] + radii[j])
-            kappa, g = _knot_radius(sigma, step_limits[i] + step_limits[j], caps)
+            ell = float(step_limits[i] + step_limits[j])
+            kappa, g = _knot_radius(sigma, ell, caps)
             if kappa > 0:
-                seps.append(Separation(i, j, None, kappa, g, float(radii[i] + radii[j])))
+                seps.append(Separation(i, j, None, kappa, g, float(radii[i] + radii[j]),
+                                       float(sigma), ell))
     guards: list[HyperplaneGuard] = []
     for ob in obstacles:
         for i in range(n):
@@ -221,7 +289,8 @@ def separations(starts: np.ndarray, targets: np.ndarray, radii: np.ndarray,
                              np.linalg.norm(targets[i] - ob.center), ob.radius + radii[i])
                 kappa, g = _knot_radius(sigma, step_limits[i], caps)
                 seps.append(Separation(i, None, np.asarray(ob.center, float), kappa, g,
-                                       float(ob.radius + radii[i])))
+                                       float(ob.radius + radii[i]), float(sigma),
+                                       float(step_limits[i])))
             else:
                 rho = min([float(safety_radii[i]), *_caps(
                     point_obstacle_distance(starts[i], ob),
@@ -233,10 +302,12 @@ def separations(starts: np.ndarray, targets: np.ndarray, radii: np.ndarray,
 # -- the program ---------------------------------------------------------------------------
 @dataclass
 class HorizonNLP:
-    """The program of the module docstring for N steps, as a CasADi ``nlpsol`` problem.
+    """The program of the module docstring for N knot segments of ``stride`` steps each, as
+    a CasADi ``nlpsol`` problem.
 
     Build once, solve many times with different initial states ``p = x_0`` (the receding
-    horizon reuses one instance).
+    horizon reuses one instance). ``scales`` are per dt step; the separations must have
+    been made with the same ``stride`` (:func:`separations`).
 
     Attributes
     ----------
@@ -255,6 +326,7 @@ class HorizonNLP:
     seps: list[Separation]
     guards: list[HyperplaneGuard]
     terminal: str = "equality"
+    stride: int = 1
     nlp: dict[str, Any] = field(init=False)
     lbx: np.ndarray = field(init=False)
     ubx: np.ndarray = field(init=False)
@@ -280,13 +352,20 @@ class HorizonNLP:
             hi.append(np.full(expr.numel(), upper))
 
         f = 0
+        S = self.stride
+        ta, tb, tc = _time_coefficients(S)
         for i in range(n):
             zi = Z[rows[i], :]
             sq = ca.sum1((zi[:, 1:] - zi[:, :-1]) ** 2)
-            add(sq / sc.s[i] ** 2, -np.inf, 1.0 - STEP_MARGIN)
+            add(sq / (S * sc.s[i]) ** 2, -np.inf, 1.0 - STEP_MARGIN)
             dl = sc.delta[i]
-            f += w.length * ca.sum2(ca.sqrt(sq + dl**2) - dl) + w.effort * ca.sum2(sq) / sc.s[i]
-            f += w.time * ca.sum2(ca.sum1((zi[:, 1:] - tg[i]) ** 2)) / sc.L[i]
+            f += w.length * ca.sum2(ca.sqrt(sq + (S * dl) ** 2) - S * dl)
+            f += w.effort * ca.sum2(sq) / (S * sc.s[i])
+            e = zi - tg[i]
+            tm = tc * ca.sum1(e[:, 1:] ** 2)
+            if S > 1:
+                tm += ta * ca.sum1(e[:, :-1] ** 2) + tb * ca.sum1(e[:, :-1] * e[:, 1:])
+            f += w.time * ca.sum2(tm) / sc.L[i]
             if self.terminal == "cost":
                 ef = ca.sqrt(ca.sumsqr(zi[:, N] - tg[i]) + dl**2) - dl
                 f += (w.length + w.effort) * ef + w.time * ef**3 / (3 * sc.s[i] * sc.L[i])

@@ -6,9 +6,15 @@ effort / time objective) is :mod:`trajopt.formulations.positions_nlp`. Two modes
 - **full horizon**: one NLP over N steps with the goals as equality constraints
   (``terminal = "equality"``) or as the cost to go (``"cost"``); N is chosen from the
   straight-line distances and the step bounds unless ``horizon`` is set;
-- **receding horizon** (``receding = "on"``, or ``"auto"`` for large teams / long
-  horizons): one NLP over ``window`` steps with the cost to go at its end, built once and
-  re-solved from the state reached after each ``commit`` executed steps.
+- **receding horizon** (``receding = "on"``, or ``"auto"`` when even the longest automatic
+  stride leaves the program above the size budget): one NLP over ``window`` knots with the
+  cost to go at its end, built once and re-solved from the state reached after each
+  ``commit`` executed knots.
+
+Knots are ``stride`` steps apart (automatic: the smallest stride that keeps the full
+program within :data:`SIZE_BUDGET` knot separations, no longer than the inflation and
+margin limits allow; see :func:`auto_stride`), and the answer is resampled onto the
+problem's dt grid by splitting every knot segment into ``stride`` equal parts.
 
 The initial point comes from the ``relax`` method's trajectory (``warm_start =
 "relax"``, falling back to ``consensus`` while that method is not installed), from the
@@ -35,8 +41,11 @@ from ..formulations.positions_nlp import (
     HorizonNLP,
     Scales,
     Weights,
+    guaranteed_margin,
     objective,
+    resample,
     separations,
+    subsample,
     unreachable,
 )
 from ..problem import frozen_array
@@ -48,9 +57,13 @@ from .positions_consensus import consensus_targets
 #: Automatic horizon: N = ceil(HORIZON_SLACK * straight-line steps) + HORIZON_EXTRA.
 HORIZON_SLACK = 1.25
 HORIZON_EXTRA = 10
-#: ``receding = "auto"`` switches to the receding horizon above this many knot
-#: separations (pairs and spheres times knots) in the full program.
-RECEDING_ABOVE = 6000
+#: Size budget of one program: knot separations (pairs and spheres times knots). The
+#: automatic stride keeps the full program within it; ``receding = "auto"`` switches to the
+#: receding horizon when no admissible stride does.
+SIZE_BUDGET = 6000
+#: The automatic stride keeps the half segment bound l/2 = S (s_i + s_j)/2 (S s_i/2 for a
+#: sphere) within this fraction of the wanted separation sigma, i.e. kappa <= 1.25 sigma.
+MAX_INFLATION = 0.75
 #: Straight-line guesses move at this fraction of the step bound.
 GUESS_SPEED = 0.95
 #: Symmetry-breaking sideways bump of straight-line guesses, fraction of the step bound.
@@ -63,9 +76,10 @@ STALL_WINDOWS = 5
 
 DEFAULTS: dict[str, Any] = {
     "horizon": 0,              # N steps of the full program (0: from distances and bounds)
+    "stride": 0,               # steps per knot segment (0: automatic, within SIZE_BUDGET)
     "receding": "auto",        # "auto" | "on" | "off"
-    "window": 40,              # receding: steps per program
-    "commit": 10,              # receding: steps executed per program
+    "window": 40,              # receding: knots per program
+    "commit": 10,              # receding: knots executed per program
     "terminal": "equality",    # full horizon: "equality" (x_N = x*) or "cost" (V(x_N))
     "w_length": Weights.length,
     "w_effort": Weights.effort,
@@ -90,10 +104,11 @@ def _check(p: PositionsProblem, o: dict[str, Any]) -> None:
             raise ProblemError(f"'{o[k]}' is not one of {', '.join(allowed)}",
                                file=p.source, field=f"method.nlp.{k}",
                                fix=f"{k} = \"{allowed[0]}\"")
-    for k in ("horizon", "window", "commit", "max_iter"):
-        if o[k] < (0 if k == "horizon" else 1):
-            raise ProblemError(f"must be {'>= 0' if k == 'horizon' else '>= 1'}",
-                               file=p.source, field=f"method.nlp.{k}")
+    for k in ("horizon", "stride", "window", "commit", "max_iter"):
+        low = 0 if k in ("horizon", "stride") else 1
+        if o[k] < low:
+            raise ProblemError(f"must be >= {low}", file=p.source, field=f"method.nlp.{k}",
+                               fix=f"{k} = {low}")
     if o["commit"] > o["window"]:
         raise ProblemError("commit exceeds window", file=p.source, field="method.nlp.commit",
                            fix=f"commit <= window ({o['window']})")
@@ -114,6 +129,26 @@ def auto_horizon(p: PositionsProblem, targets: np.ndarray) -> int:
     """N from the longest straight-line distance in steps, with slack for detours."""
     steps = np.linalg.norm(p.starts - targets, axis=1) / p.step_limits
     return int(np.ceil(HORIZON_SLACK * steps.max())) + HORIZON_EXTRA
+
+
+def auto_stride(p: PositionsProblem, targets: np.ndarray, steps: int) -> int:
+    """Steps per knot segment for a program over ``steps`` steps: the smallest stride S
+    with ceil(steps / S) knots times the knot separations within :data:`SIZE_BUDGET`, but
+    no longer than the largest S that keeps the half segment bound S l/2 within
+    MAX_INFLATION sigma for every separation and the guaranteed margin positive (1 when no
+    longer stride does)."""
+    args = (p.starts, targets, p.radii, p.safety_radii, p.step_limits, p.obstacles)
+    seps, _ = separations(*args)
+    if not seps:
+        return 1
+    knots = SIZE_BUDGET // len(seps)
+    need = int(np.ceil(steps / knots)) if knots else steps
+    longest = min(int(np.floor(2 * MAX_INFLATION * x.sigma / x.ell)) for x in seps)
+    for S in range(min(need, longest), 1, -1):
+        margin = guaranteed_margin(separations(*args, stride=S)[0])
+        if margin is not None and margin > 0:
+            return S
+    return 1
 
 
 def straight_guess(x0: np.ndarray, targets: np.ndarray, limits: np.ndarray, N: int
@@ -190,19 +225,26 @@ class _Solver:
                                 "ipopt.acceptable_constr_viol_tol": 1e-9}
         if o["max_wall_s"] > 0:
             base["ipopt.max_wall_time"] = o["max_wall_s"]
-        order = [o["mu_strategy"]] + [m for m in CHOICES["mu_strategy"] if m != o["mu_strategy"]]
-        self.nlp = nlp
-        self.solvers = [ipopt_backend.build(nlp.nlp, {**base, "ipopt.mu_strategy": m})
-                        for m in order]
+        self.order = [o["mu_strategy"]] + [m for m in CHOICES["mu_strategy"]
+                                           if m != o["mu_strategy"]]
+        self.base, self.nlp, self.solvers = base, nlp, {}
+
+    def _solver(self, mu: str) -> Any:
+        """The solver with barrier update ``mu``, built on first use (a build costs about
+        as much as a solve on the big programs)."""
+        if mu not in self.solvers:
+            self.solvers[mu] = ipopt_backend.build(self.nlp.nlp,
+                                                   {**self.base, "ipopt.mu_strategy": mu})
+        return self.solvers[mu]
 
     def __call__(self, guess: np.ndarray, x0: np.ndarray) -> tuple[Any, int]:
         """Solve from the knots ``guess`` with initial state ``x0`` (n, d): (the first
         usable solution, else the last attempt; iterations over all attempts)."""
         n = self.nlp
         iters = 0
-        for solver in self.solvers:
-            sol = ipopt_backend.solve(solver, x0=n.pack(guess), lbx=n.lbx, ubx=n.ubx,
-                                      lbg=n.lbg, ubg=n.ubg, p=x0.ravel())
+        for mu in self.order:
+            sol = ipopt_backend.solve(self._solver(mu), x0=n.pack(guess), lbx=n.lbx,
+                                      ubx=n.ubx, lbg=n.lbg, ubg=n.ubg, p=x0.ravel())
             iters += sol.iterations
             if sol.status.ok or sol.status == SolveStatus.INFEASIBLE:
                 break
@@ -233,6 +275,7 @@ def arrival_trim(knots: np.ndarray, targets: np.ndarray, tol: float) -> np.ndarr
 
 def _full(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np.ndarray,
           stats: dict[str, Any]) -> tuple[np.ndarray, Outcome, str]:
+    """One program over the whole horizon: (knots (N+1, n, d), outcome, message)."""
     sol, iters = _Solver(nlp, o)(guess, p.starts)
     stats.update(iterations=iters, ipopt_status=sol.raw_status, ipopt_s=sol.solve_time_s,
                  nlp_objective=sol.objective, windows=1)
@@ -242,11 +285,13 @@ def _full(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np.nda
 def _receding(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np.ndarray,
               targets: np.ndarray, stats: dict[str, Any], progress: Progress
               ) -> tuple[np.ndarray, Outcome, str]:
-    C = o["commit"]
+    """Windows of ``nlp.N`` knots, ``commit`` executed each: (knots executed, outcome,
+    message); the knots may run past ``p.max_steps`` by less than one window."""
+    C, S = o["commit"], nlp.stride
     solve = _Solver(nlp, o)
     x, done, best, idle = p.starts, [p.starts], np.inf, 0
     outcome, message, iters, ipopt_s, suboptimal = Outcome.STALLED, "", 0, 0.0, 0
-    max_windows = int(np.ceil(p.max_steps / C))
+    max_windows = int(np.ceil(p.max_steps / (C * S)))
     progress.start(max_windows, f"{p.name} nlp (receding)")
     for w in range(max_windows):
         t = time.perf_counter()
@@ -269,8 +314,8 @@ def _receding(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np
             break
         done.extend(plan[1:C + 1])
         x = plan[C]
-        if len(done) - 1 >= p.max_steps:
-            message = f"not at the targets after {len(done) - 1} steps"
+        if (len(done) - 1) * S >= p.max_steps:
+            message = f"not at the targets after {p.max_steps} steps"
             break
         err = float(np.linalg.norm(x - targets, axis=1).sum())
         idle = idle + 1 if err > best - p.goal_tolerance else 0
@@ -280,8 +325,9 @@ def _receding(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np
             break
         tail = [plan[-1]]
         for _ in range(C):
-            tail.append(tail[-1] + cs.saturate(targets - tail[-1], GUESS_SPEED * p.step_limits))
-        guess = bump(np.concatenate([plan[C:], np.array(tail[1:])]), p.step_limits)
+            tail.append(tail[-1] + cs.saturate(targets - tail[-1],
+                                               GUESS_SPEED * S * p.step_limits))
+        guess = bump(np.concatenate([plan[C:], np.array(tail[1:])]), S * p.step_limits)
     stats.update(iterations=iters, ipopt_s=ipopt_s, ipopt_status=sol.raw_status,
                  windows_suboptimal=suboptimal)
     return np.array(done), outcome, message
@@ -342,33 +388,40 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
     N = o["horizon"] or auto_horizon(p, targets)
     if not o["horizon"] and warm is not None and warm_ok:
         N = max(N, warm.shape[0] - 1)
-    seps, guards = separations(p.starts, targets, radii, safety, limits, p.obstacles)
+    S = o["stride"] or auto_stride(p, targets, N)
+    M = int(np.ceil(N / S))  # knot segments of the full program
+    seps, guards = separations(p.starts, targets, radii, safety, limits, p.obstacles,
+                               stride=S)
     receding = o["receding"] == "on" or (o["receding"] == "auto" and (
-        N * len(seps) > RECEDING_ABOVE))
-    H = min(o["window"], N) if receding and o["receding"] == "auto" else (
-        o["window"] if receding else N)
+        M * len(seps) > SIZE_BUDGET))
+    H = min(o["window"], M) if receding and o["receding"] == "auto" else (
+        o["window"] if receding else M)
     if warm is None:
-        guess = straight_guess(p.starts, targets, limits, H)
-    else:  # receding: the warm trajectory's first H steps; full: all of it in N steps
-        guess = fit_guess(warm[:H + 1] if receding else warm, H)
-    guess = bump(guess, limits)
+        guess = straight_guess(p.starts, targets, S * limits, H)
+    else:  # receding: the warm knots' first H segments; full: all of them in M segments
+        wk = subsample(warm, S)
+        guess = fit_guess(wk[:H + 1] if receding else wk, H)
+    guess = bump(guess, S * limits)
     if not receding and o["terminal"] == "equality":
         guess[-1] = targets
     tb = time.perf_counter()
     nlp = HorizonNLP(N=H, targets=targets, scales=Scales.of(p.starts, targets, limits),
                      weights=weights_of(o), seps=seps, guards=guards,
-                     terminal="cost" if receding else o["terminal"])
+                     terminal="cost" if receding else o["terminal"], stride=S)
     rows, cols, nnz = nlp.jacobian_sparsity()
     stats: dict[str, Any] = dict(
-        mode="receding" if receding else "full", horizon=H, build_s=time.perf_counter() - tb,
-        n_variables=cols, n_constraints=rows, jacobian_nnz=nnz,
-        guaranteed_margin=min([s.guaranteed - s.physical for s in seps], default=None))
+        mode="receding" if receding else "full", horizon=H * S, knots=H, stride=S,
+        build_s=time.perf_counter() - tb, n_variables=cols, n_constraints=rows,
+        jacobian_nnz=nnz, guaranteed_margin=guaranteed_margin(seps))
     if receding:
         knots, outcome, msg = _receding(p, o, nlp, guess, targets, stats, progress)
     else:
         progress.start(1, f"{p.name} nlp")
         knots, outcome, msg = _full(p, o, nlp, guess, stats)
         progress.update()
+    knots = resample(knots, S)
+    if receding and outcome != Outcome.CONVERGED:  # whole knots may overshoot the budget
+        knots = knots[:p.max_steps + 1]
     if outcome == Outcome.CONVERGED:
         knots = arrival_trim(knots, targets, ARRIVAL_FRACTION * p.goal_tolerance)
         msg = ""
@@ -397,8 +450,12 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
         leg = from_state(leg, x) if m else leg
         wl = warm[m] if warm is not None and warm[m].shape[0] > 1 else None
         knots, outcome, msg, st = _solve_leg(leg, o, wl, warm_ok, progress)
+        margin = stats.get("guaranteed_margin")
         for k, v in st.items():
             stats[k] = stats.get(k, 0) + v if k in _SUMMED else v
+        if margin is not None and st.get("guaranteed_margin") is not None:
+            stats["guaranteed_margin"] = min(margin, st["guaranteed_margin"])  # worst leg
+        stats.setdefault("strides", []).append(st.get("stride"))
         pieces.append(knots if m == 0 else knots[1:])
         x = knots[-1]
         if outcome != Outcome.CONVERGED:
