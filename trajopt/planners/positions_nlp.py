@@ -26,8 +26,6 @@ success.
 from __future__ import annotations
 
 import time
-import weakref
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -35,7 +33,7 @@ import numpy as np
 from .. import consensus as cs
 from ..backends import SolveStatus
 from ..backends import ipopt as ipopt_backend
-from ..errors import ProblemError, TrajoptError
+from ..errors import ProblemError
 from ..families.positions import PositionsProblem
 from ..formulations.positions_nlp import (
     HorizonNLP,
@@ -48,10 +46,19 @@ from ..formulations.positions_nlp import (
     subsample,
     unreachable,
 )
-from ..problem import frozen_array
 from ..progress import Progress
 from ..result import Outcome, Result
-from . import methods, register
+from . import register
+from ._positions_nlp_guess import (
+    GUESS_SPEED,
+    bump,
+    fit_guess,
+    from_state,
+    leg_problems,
+    split_legs,
+    straight_guess,
+    warm_trajectory,
+)
 from .positions_consensus import consensus_targets
 
 #: Automatic horizon: N = ceil(HORIZON_SLACK * straight-line steps) + HORIZON_EXTRA.
@@ -64,10 +71,6 @@ SIZE_BUDGET = 6000
 #: The automatic stride keeps the half segment bound l/2 = S (s_i + s_j)/2 (S s_i/2 for a
 #: sphere) within this fraction of the wanted separation sigma, i.e. kappa <= 1.25 sigma.
 MAX_INFLATION = 0.75
-#: Straight-line guesses move at this fraction of the step bound.
-GUESS_SPEED = 0.95
-#: Symmetry-breaking sideways bump of straight-line guesses, fraction of the step bound.
-GUESS_BUMP = 0.05
 #: The returned trajectory ends once every agent stays within this fraction of the goal
 #: tolerance of its target (the knots after it are only the final approach).
 ARRIVAL_FRACTION = 0.5
@@ -93,10 +96,6 @@ DEFAULTS: dict[str, Any] = {
 CHOICES = {"receding": ("auto", "on", "off"), "terminal": ("equality", "cost"),
            "warm_start": ("relax", "consensus", "straight"),
            "mu_strategy": ("monotone", "adaptive")}
-
-#: Warm-start results already computed for a problem (``compare`` solves relax anyway).
-_WARM: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
 
 def _check(p: PositionsProblem, o: dict[str, Any]) -> None:
     for k, allowed in CHOICES.items():
@@ -149,65 +148,6 @@ def auto_stride(p: PositionsProblem, targets: np.ndarray, steps: int) -> int:
         if margin is not None and margin > 0:
             return S
     return 1
-
-
-def straight_guess(x0: np.ndarray, targets: np.ndarray, limits: np.ndarray, N: int
-                   ) -> np.ndarray:
-    """Straight lines at GUESS_SPEED of the step bound, waiting at the target; shape
-    (N+1, n, d)."""
-    out = [x0]
-    for _ in range(N):
-        out.append(out[-1] + cs.saturate(targets - out[-1], GUESS_SPEED * limits))
-    return np.array(out)
-
-
-def bump(guess: np.ndarray, limits: np.ndarray) -> np.ndarray:
-    """``guess`` (N+1, n, d) plus a small deterministic sideways bump, zero at both ends:
-    exactly head-on guesses lie where the separations' gradients have no sideways part,
-    from which Ipopt cannot choose a side."""
-    N1, n, d = guess.shape
-    side = np.random.default_rng(0).standard_normal((n, d))
-    k = np.arange(N1)[:, None, None]
-    amp = np.sin(np.pi * k / max(N1 - 1, 1)) * GUESS_BUMP * limits[None, :, None]
-    return guess + amp * side[None] / np.linalg.norm(side, axis=1)[None, :, None]
-
-
-def fit_guess(traj: np.ndarray, N: int) -> np.ndarray:
-    """A trajectory (K, n, d) as N+1 knots: padded with its last sample, or resampled in
-    time when it is longer."""
-    K = traj.shape[0]
-    if K - 1 <= N:
-        return np.concatenate([traj, np.repeat(traj[-1:], N + 1 - K, axis=0)])
-    s = np.linspace(0, K - 1, N + 1)
-    k = np.minimum(np.floor(s).astype(int), K - 2)
-    w = (s - k)[:, None, None]
-    return (1 - w) * traj[k] + w * traj[k + 1]
-
-
-def warm_trajectory(p: PositionsProblem, kind: str) -> tuple[list[np.ndarray] | None, str,
-                                                              float, bool]:
-    """The initial trajectory: (per-leg pieces (K_m, n, d) or None for straight lines, what
-    it came from, its wall time in seconds, whether that run reached its targets)."""
-    from ..api import solve
-
-    names = [m.name for m in methods("positions")]
-    if kind == "relax" and "relax" not in names:
-        kind = "consensus"
-    if kind == "straight":
-        return None, "straight", 0.0, False
-    cache = _WARM.setdefault(p, {})
-    if kind not in cache:
-        try:
-            cache[kind] = solve(p, kind)
-        except TrajoptError as e:  # e.g. relax refuses goals inside its detection distance
-            return None, f"straight ({kind} failed: {e})", 0.0, False
-    r = cache[kind]
-    if r.x is None or r.x.shape[0] < 2:
-        return None, f"straight ({kind} gave no trajectory)", r.solve_wall_s, False
-    pieces = split_legs(np.asarray(r.x), r.arrays.get("leg_done"), p.n_legs)
-    if len(pieces) != p.n_legs:
-        pieces += [pieces[-1][-1:]] * (p.n_legs - len(pieces))
-    return pieces, kind, r.solve_wall_s, r.summary.get("status") == "reached"
 
 
 #: Largest constraint violation of a feasible point (the step bound and separations are
@@ -331,34 +271,6 @@ def _receding(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np
     stats.update(iterations=iters, ipopt_s=ipopt_s, ipopt_status=sol.raw_status,
                  windows_suboptimal=suboptimal)
     return np.array(done), outcome, message
-
-
-def leg_problems(p: PositionsProblem) -> list[PositionsProblem]:
-    """The legs of a tour as single-goal problems (``[p]`` for a plain problem)."""
-    return [p.leg(m) for m in range(p.n_legs)]
-
-
-def from_state(p: PositionsProblem, x: np.ndarray) -> PositionsProblem:
-    """``p`` with every agent starting at ``x`` (n, d)."""
-    agents = tuple(replace(a, start=frozen_array(xi)) for a, xi in zip(p.agents, x,
-                                                                      strict=True))
-    return replace(p, agents=agents)
-
-
-def split_legs(x: np.ndarray, leg_done: np.ndarray | None, n_legs: int) -> list[np.ndarray]:
-    """A tour's trajectory (K, n, d) cut at the sample indices ``leg_done`` where each leg
-    was done (-1: not done); consecutive pieces share their boundary sample."""
-    if n_legs == 1 or leg_done is None:
-        return [x]
-    out, k0 = [], 0
-    for k in np.asarray(leg_done, int):
-        if k < 0:
-            break
-        out.append(x[k0:k + 1])
-        k0 = k
-    if k0 < x.shape[0] - 1 or not out:
-        out.append(x[k0:])
-    return out
 
 
 def score(result: Result, options: dict[str, Any]) -> float:
