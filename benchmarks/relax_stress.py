@@ -28,26 +28,40 @@ SIZES = (10, 25, 50)
 ANTIPODAL = ((2, 4), (2, 8), (2, 12), (2, 20), (3, 8), (3, 20), (3, 40))
 
 
-def cases(seeds: int) -> list[tuple[str, str, int, int, int]]:
-    """(set name, kind, dim, n, seed) of every run."""
+#: What the same harness measured before the fixes of the scale issue (commit fc9cdef).
+BEFORE = (
+    "Before the scale fixes (commit fc9cdef, same sets, centralized): random 2D reached "
+    "19/20 (n = 10), 13/20 (n = 25), 17/20 (n = 50), 81.7 % overall; 3D 60/60; antipodal "
+    "7/7 (but the 3D swap of 40 took 47 s, 190 ms per step, on conic solves). The 11 "
+    "stalled 2D seeds are regression tests in tests/test_relax_scale.py.")
+#: Decentralized sets: (dim, n).
+DECENTRALIZED = ((2, 25), (3, 25))
+
+
+def cases(seeds: int) -> list[tuple[str, str, int, int, int, str]]:
+    """(set name, kind, dim, n, seed, mode) of every run."""
     out = []
     for dim in (2, 3):
         for n in SIZES:
-            out += [(f"random {dim}D n={n}", "random", dim, n, s) for s in range(seeds)]
-    out += [(f"antipodal {dim}D n={n}", "antipodal", dim, n, 0) for dim, n in ANTIPODAL]
+            out += [(f"random {dim}D n={n}", "random", dim, n, s, "centralized")
+                    for s in range(seeds)]
+    out += [(f"random {dim}D n={n} decentralized", "random", dim, n, s, "decentralized")
+            for dim, n in DECENTRALIZED for s in range(seeds)]
+    out += [(f"antipodal {dim}D n={n}", "antipodal", dim, n, 0, "centralized")
+            for dim, n in ANTIPODAL]
     return out
 
 
-def run_case(case: tuple[str, str, int, int, int]) -> dict:
+def run_case(case: tuple[str, str, int, int, int, str]) -> dict:
     """Solve one case; the summary fields the tables need."""
     import trajopt
     from trajopt.scenarios import antipodal_swap, random_reconfiguration
 
-    name, kind, dim, n, seed = case
+    name, kind, dim, n, seed, mode = case
     p = (random_reconfiguration(n, dim, seed) if kind == "random"
          else antipodal_swap(n, dim))
     t0 = time.perf_counter()
-    r = trajopt.solve(p, "relax")
+    r = trajopt.solve(p, "relax", mode=mode)
     s, st = r.summary, r.stats
     return dict(set=name, seed=seed, status=s["status"], steps=st["steps"],
                 wall=time.perf_counter() - t0, collisions=s["collisions"],
@@ -89,13 +103,14 @@ def main() -> None:
         total = sum(len(rs) for rs in rows.values())
         ok = sum(r["status"] == "reached" for rs in rows.values() for r in rs)
         body = (
-            "`relax` (default options, centralized) on generated reconfigurations "
+            "`relax` (default options; centralized unless the set says decentralized) on "
+            "generated reconfigurations "
             "(`trajopt.scenarios`): leaderless protocol on the complete graph, bias 0.5/n, "
             "r* = 0.1 m, E = 0.1 m, dt = 0.1 s, 3000 steps. Random sets: starts and goals "
             "uniform in a square/cube of side 1.2 n^(1/d) m, 0.6 m apart, seeds "
             f"0..{a.seeds - 1}. Antipodal: every vehicle crosses the centre of a circle / "
             f"sphere. Total: {ok} of {total} reached "
-            f"({100 * ok / max(total, 1):.1f} %).\n\n" + md)
+            f"({100 * ok / max(total, 1):.1f} %).\n\n" + md + "\n\n" + BEFORE)
         write_section("relax_stress", "Relax stress sets (positions)", body)
 
 

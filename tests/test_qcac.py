@@ -233,3 +233,21 @@ def test_choose_direction_takes_the_3d_closed_form():
     # where their boundaries meet, along w1 x w2, which is (0.4, 0, -2) up to scale
     assert np.allclose(both.v, unit([1, 0, -5]))
     assert qcac.feasible(both.v, np.array(ws), np.full(2, np.pi / 2), 1e-9)
+
+
+def test_single_rotations_are_the_one_cone_closed_forms():
+    """The vectorised single-cone answers equal smallest_rotation cone by cone, with the
+    perpendicular fallback for a cone (anti)parallel to v, in 2D and 3D."""
+    from trajopt.formulations.qcac_step import single_rotations
+
+    rng = np.random.default_rng(9)
+    for d in (2, 3):
+        for _ in range(40):
+            v = unit(rng.normal(size=d))
+            ws = [unit(rng.normal(size=d)) for _ in range(4)] + [v.copy(), -v]
+            ws = np.array(ws)
+            phis = rng.uniform(np.pi / 2, 0.9 * np.pi, len(ws))
+            got = single_rotations(v, ws, phis)
+            want = [qcac.smallest_rotation(v, w, p, fallback=qcac.perpendicular(w))
+                    for w, p in zip(ws, phis, strict=True)]
+            np.testing.assert_allclose(got, want, atol=1e-12)

@@ -83,6 +83,22 @@ def decode(x: np.ndarray | None) -> np.ndarray | None:
     return None if n < 1e-12 else np.asarray(x, float) / n
 
 
+def single_rotations(v: np.ndarray, ws: np.ndarray, phis: np.ndarray) -> np.ndarray:
+    """:func:`trajopt.qcac.smallest_rotation` of unit ``v`` (d,) for every cone at once,
+    with :func:`trajopt.qcac.perpendicular` as the fallback of a cone (anti)parallel to
+    ``v``: shape (m, d), row k the nearest direction to ``v`` meeting cone k alone."""
+    c = ws @ v
+    e = v[None, :] - c[:, None] * ws
+    ne = np.linalg.norm(e, axis=1)
+    flat = ne < 1e-9
+    if flat.any():
+        e[flat] = [qcac.perpendicular(w) for w in ws[flat]]
+        ne[flat] = 1.0
+    out = np.cos(phis)[:, None] * ws + np.sin(phis)[:, None] * (e / ne[:, None])
+    out[c <= np.cos(phis)] = v
+    return out
+
+
 def best_direction_3d(v: np.ndarray, ws: np.ndarray, phis: np.ndarray, tol: float = 1e-9
                       ) -> np.ndarray | None:
     """Closed form in 3D for any number of cones: the feasible unit direction nearest in
@@ -110,8 +126,7 @@ def best_direction_3d(v: np.ndarray, ws: np.ndarray, phis: np.ndarray, tol: floa
     if qcac.feasible(v, ws, phis, tol):
         return v
     c = np.cos(phis) - 1e-9  # aim slightly inside every cap
-    cand = [qcac.smallest_rotation(v, w, p, fallback=qcac.perpendicular(w))
-            for w, p in zip(ws, phis, strict=True)]
+    cand = list(single_rotations(v, ws, phis))
     ia, ib = np.triu_indices(len(ws), 1)
     if ia.size:
         wa, wb, ca, cb = ws[ia], ws[ib], c[ia], c[ib]
@@ -163,16 +178,15 @@ def choose_direction(v_des: np.ndarray, ws: list[np.ndarray] | np.ndarray,
     phis = np.asarray(phis, float).reshape(-1)
     if qcac.feasible(v_des, ws, phis):
         return Choice(v_des, "free")
-    singles = [qcac.smallest_rotation(v_des, w, p, fallback=qcac.perpendicular(w))
-               for w, p in zip(ws, phis, strict=True)]
-    order = np.argsort([-float(v_des @ s) for s in singles])
+    singles = single_rotations(v_des, ws, phis)
+    order = np.argsort(-(singles @ v_des))
     if fast_path:
         if len(ws) == 1 and sense == 0:
             return Choice(singles[0], "closed_form")
         if sense == 0:
-            for k in order:
-                if qcac.feasible(singles[k], ws, phis):
-                    return Choice(singles[k], "closed_form")
+            ok = (singles[order] @ ws.T - np.cos(phis)[None, :] <= 1e-9).all(axis=1)
+            if ok.any():  # the nearest single-cone answer that meets every cone
+                return Choice(singles[order[int(np.argmax(ok))]], "closed_form")
         if len(v_des) == 2:
             v = qcac.best_direction_2d(v_des, ws, phis, sense=sense)
             return Choice(v, "closed_form_2d" if v is not None else "blocked")

@@ -118,13 +118,15 @@ def _check_goals(p: PositionsProblem, target: np.ndarray, margin: float, what: s
                     fix=f"move the {what.split('[')[0]} further apart, or reduce safety (E)")
 
 
-def _desired_steps(p: PositionsProblem, velocity: cs.Velocity, x: np.ndarray, k: int
-                   ) -> np.ndarray:
-    """Bounded desired steps (n, d), metres (Steps 8-9)."""
+def _desired_steps(p: PositionsProblem, velocity: cs.Velocity, x: np.ndarray, k: int,
+                   limits: np.ndarray | None = None) -> np.ndarray:
+    """Bounded desired steps (n, d), metres (Steps 8-9); ``limits`` is ``p.step_limits``
+    (passed in to avoid rebuilding it every step)."""
+    limits = p.step_limits if limits is None else limits
     step = p.dt * velocity(x, k)  # the log-scaled laws' u is a step: velocity() divides it
     if p.protocol in TEAM_SATURATED:
-        return cs.saturate_team(step, p.step_limits)
-    return cs.saturate(step, p.step_limits)
+        return cs.saturate_team(step, limits)
+    return cs.saturate(step, limits)
 
 
 def _unit_or_none(s: np.ndarray, limit: float) -> np.ndarray | None:
@@ -176,7 +178,7 @@ class _Planner:
         """x_c: the protocol propagated ``look_ahead`` steps without avoidance."""
         out, xc = [], x
         for m in range(self.o["look_ahead"]):
-            xc = xc + _desired_steps(self.p, self.velocity, xc, k + m)
+            xc = xc + _desired_steps(self.p, self.velocity, xc, k + m, self.limits)
             out.append(xc)
         return out
 
@@ -317,7 +319,7 @@ class _Planner:
                     ) -> np.ndarray:
         self.x = x
         self.last = np.zeros_like(x) if x_prev is None else x - x_prev
-        steps = _desired_steps(self.p, self.velocity, x, k)
+        steps = _desired_steps(self.p, self.velocity, x, k, self.limits)
         pairs = self.pairs(x, self.predicted(x, k))
         v = _units(steps, self.limits)
         avs = self.resolve(x, v, pairs, np.linalg.norm(steps, axis=1))
@@ -333,7 +335,8 @@ class _Planner:
         return x + out
 
     def decentralized(self, x: np.ndarray, x_prev: np.ndarray, k: int) -> np.ndarray:
-        steps = _desired_steps(self.p, self.velocity, x, k)  # from communicated x(k)
+        # from the communicated x(k)
+        steps = _desired_steps(self.p, self.velocity, x, k, self.limits)
         last = x - x_prev
         cur = x.copy()
         self.x = cur
