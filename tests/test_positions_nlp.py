@@ -1,10 +1,12 @@
 """Method ``nlp`` of the positions family and ``trajopt compare``.
 
-Oracles: the NumPy objective against CasADi's evaluation of the same program; the segment
-guard against the closed-form closest approach of the metrics; Ipopt's infeasibility on a
-horizon too short to arrive; every bundled positions problem judged collision-free by the
-same metrics code as the relaxation; the NLP warm-started from ``relax`` never ending worse
-in its own objective than the relaxation's trajectory.
+Oracles: the NumPy objective of the resampled trajectory against CasADi's evaluation of the
+program at any stride; the segment guards (one moving vehicle, and two vehicles moving up to
+a stride of steps each) against the closed-form closest approach of the metrics; Ipopt's
+infeasibility on a horizon too short to arrive; every bundled positions problem judged
+collision-free by the same metrics code as the relaxation (the UAV tour in full, legs in
+order); the NLP warm-started from ``relax`` never ending worse in its own objective than the
+relaxation's trajectory.
 """
 
 from __future__ import annotations
@@ -26,8 +28,11 @@ from trajopt.formulations.positions_nlp import (
     Scales,
     Weights,
     convex_pieces,
+    guaranteed_margin,
     objective,
+    resample,
     separations,
+    subsample,
 )
 from trajopt.geometry import min_norm_on_segments
 from trajopt.metrics.positions import pair_clearances
@@ -67,21 +72,43 @@ def _team(n: int = 3, d: int = 2, seed: int = 0) -> tuple[np.ndarray, np.ndarray
     return starts, targets, np.full(n, 0.05)
 
 
+@pytest.mark.parametrize("stride", [1, 2, 7])
 @pytest.mark.parametrize("terminal", ["equality", "cost"])
-def test_numpy_objective_is_the_programs(terminal):
+def test_numpy_objective_is_the_programs(terminal, stride):
+    """At any stride the program's cost of some knots is the fine objective of the knots
+    resampled onto the dt grid, and its step rows are |Delta|^2 / (stride s)^2."""
     starts, targets, s = _team()
     sc = Scales.of(starts, targets, s)
     w = Weights(length=0.3, effort=0.2, time=0.7)
     nlp = HorizonNLP(N=8, targets=targets, scales=sc, weights=w, seps=[], guards=[],
-                     terminal=terminal)
+                     terminal=terminal, stride=stride)
     knots = np.random.default_rng(1).uniform(-3, 3, (9, 3, 2))
     knots[0] = starts
     if terminal == "equality":
         knots[-1] = targets  # where the program's x_N is fixed, V vanishes
-    f = ca.Function("f", [nlp.nlp["x"], nlp.nlp["p"]], [nlp.nlp["f"]])
-    got = float(f(nlp.pack(knots), starts.ravel()))
-    assert got == pytest.approx(objective(knots, targets, sc, w), rel=TOL["objective"])
+    f = ca.Function("f", [nlp.nlp["x"], nlp.nlp["p"]], [nlp.nlp["f"], nlp.nlp["g"]])
+    got, g = f(nlp.pack(knots), starts.ravel())
+    fine = resample(knots, stride)
+    assert fine.shape[0] == 8 * stride + 1
+    assert float(got) == pytest.approx(objective(fine, targets, sc, w), rel=TOL["objective"])
+    steps = np.sum(np.diff(knots, axis=0) ** 2, axis=-1) / (stride * s) ** 2  # (N, n)
+    np.testing.assert_allclose(np.array(g).ravel(), steps.T.ravel(), rtol=1e-12)
     np.testing.assert_allclose(nlp.decode(nlp.pack(knots), starts), knots)
+
+
+def test_resample_splits_every_knot_segment_into_equal_parts():
+    knots = np.random.default_rng(2).uniform(-1, 1, (6, 3, 3))
+    fine = resample(knots, 4)
+    np.testing.assert_array_equal(fine[::4], knots)  # the knots themselves are samples
+    sub = np.diff(fine, axis=0).reshape(5, 4, 3, 3)  # (segment, part, agent, xyz)
+    np.testing.assert_allclose(sub, np.repeat(np.diff(knots, axis=0)[:, None] / 4, 4, 1),
+                               atol=1e-15)
+    np.testing.assert_array_equal(resample(knots, 1), knots)
+    np.testing.assert_array_equal(subsample(fine, 4), knots)
+    # a trajectory whose length is no multiple of the stride keeps its last sample
+    odd = subsample(fine[:-2], 4)
+    np.testing.assert_array_equal(odd[-1], fine[-3])
+    assert odd.shape[0] == 6 and np.all(np.diff(np.arange(0, 19, 4)) <= 4)
 
 
 def test_objective_ignores_padding_after_arrival_and_grows_with_delay():
@@ -113,6 +140,63 @@ def test_knot_radius_guards_the_whole_segment(sigma, ell, frac, a0, da, grow):
     assert min_norm_on_segments(p, q) >= sigma * (1 - 1e-12)
 
 
+def _direction(v) -> np.ndarray:
+    v = np.asarray(v, float)
+    n = np.linalg.norm(v)
+    return v / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
+
+
+vec3 = st.lists(st.floats(-1, 1), min_size=3, max_size=3)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(1, 12), st.floats(0.05, 1.0), st.floats(0.005, 0.05),
+       st.floats(0.005, 0.05), vec3, vec3, vec3, st.floats(0, 1), st.floats(0, 1),
+       st.floats(1.0, 1.5))
+def test_pair_guard_holds_on_the_resampled_segments(stride, sigma, si, sj, r0, ui, uj, fi,
+                                                    fj, grow):
+    """Two vehicles each moving up to stride * s along straight knot segments: both knot
+    separations >= kappa = sqrt(sigma^2 + (stride (si + sj)/2)^2) => every segment of the
+    resampled trajectory keeps sigma, as the metrics measure it (radii sigma/2 each)."""
+    ell = stride * (si + sj)
+    (sep,), _ = separations(np.array([[0, 0, 0], [9, 9, 9.0]]), np.array([[9, 9, 0],
+                            [0, 0, 9.0]]), np.zeros(2), np.full(2, sigma / 2),
+                            np.array([si, sj]), (), stride=stride)
+    assert sep.kappa == pytest.approx(np.hypot(sigma, ell / 2)) and sep.ell == pytest.approx(ell)
+    kappa = sep.kappa
+    xj0 = np.zeros(3)
+    xi0 = grow * kappa * _direction(r0)
+    dj = fj * stride * sj * _direction(uj)
+    di = fi * stride * si * _direction(ui)
+    r1 = xi0 + di - (xj0 + dj)
+    if np.linalg.norm(r1) < kappa:  # pull the relative end onto the knot sphere
+        r1 = kappa * _direction(r1)
+        di = r1 + dj - xi0
+        if np.linalg.norm(di) > stride * si:
+            return
+    knots = np.array([[xi0, xj0], [xi0 + di, xj0 + dj]])
+    fine = resample(knots, stride)
+    assert np.linalg.norm(np.diff(fine, axis=0), axis=-1).max() <= max(si, sj) * (1 + 1e-12)
+    clear, _ = pair_clearances(fine, np.full(2, sigma / 2))
+    assert clear.min() >= -1e-12 * sigma
+
+
+def test_pair_guard_is_tight():
+    """Ends exactly at kappa on a tangent at distance sigma, both vehicles at full speed in
+    opposite directions: the middle sample (even stride) is at sigma exactly, so no smaller
+    knot radius would guard the segments."""
+    stride, sigma, s = 6, 0.27, 0.0225
+    ell = 2 * stride * s
+    knots = np.array([[[sigma, -ell / 4], [0, ell / 4]], [[sigma, ell / 4], [0, -ell / 4]]])
+    ends = np.linalg.norm(knots[:, 0] - knots[:, 1], axis=-1)
+    np.testing.assert_allclose(ends, np.hypot(sigma, ell / 2))
+    fine = resample(knots, stride)
+    mid = np.linalg.norm(fine[stride // 2, 0] - fine[stride // 2, 1])
+    assert mid == pytest.approx(sigma, rel=1e-12)
+    clear, _ = pair_clearances(fine, np.full(2, sigma / 2))
+    assert clear.min() == pytest.approx(0.0, abs=1e-12)
+
+
 def test_separations_radii_and_caps():
     starts = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 0.35]])
     targets = np.array([[3.0, 0.0], [0.0, 0.0], [1.0, 3.0]])
@@ -131,6 +215,14 @@ def test_separations_radii_and_caps():
     sph = [x for x in seps if x.j is None]
     assert len(sph) == 3 and not guards
     assert sph[0].kappa == pytest.approx(np.hypot(0.5, 0.025))
+    # a stride of 4: the segments are 4x longer, and the caps now eat agent 2's margin
+    seps4, _ = separations(starts, targets, r, safety, s, (ball,), stride=4)
+    by4 = {(x.i, x.j): x for x in seps4 if x.j is not None}
+    assert by4[0, 1].kappa == pytest.approx(np.hypot(0.4, 0.2))
+    assert by4[0, 1].guaranteed == pytest.approx(0.4)
+    assert [x.kappa for x in seps4 if x.j is None][0] == pytest.approx(np.hypot(0.5, 0.1))
+    assert by4[0, 2].guaranteed == pytest.approx(np.sqrt(0.35**2 - 0.2**2))
+    assert guaranteed_margin(seps4) == pytest.approx(np.sqrt(0.35**2 - 0.2**2) - 0.2)
 
 
 def test_convex_pieces_cover_a_nonconvex_polygon_and_a_box():
@@ -247,12 +339,78 @@ def test_overlapping_targets_are_infeasible_before_solving(write_problem):
                                                                     rel=1e-6)
 
 
-def test_receding_horizon_matches_the_goals_and_steps_are_bounded(write_problem):
+@pytest.mark.parametrize("stride", [1, 3])
+def test_receding_horizon_matches_the_goals_and_steps_are_bounded(write_problem, stride):
     path = write_problem(HEAD_ON_FAR.format(goal=6))
-    r = trajopt.solve(path, "nlp", receding="on", window=20, commit=5)
+    r = trajopt.solve(path, "nlp", receding="on", window=20, commit=5, stride=stride)
     assert r.summary["status"] == "reached", r.message
-    assert r.stats["mode"] == "receding" and r.stats["windows"] > 5
+    assert r.stats["mode"] == "receding" and r.stats["windows"] > 5 // stride
+    assert r.stats["stride"] == stride and r.stats["horizon"] == 20 * stride
     _judged_safe(r)
+
+
+def test_automatic_stride_fits_the_budget_within_the_inflation_limit(monkeypatch):
+    """Small problems keep a knot on every step; the UAV tour's legs get the smallest
+    stride within the size budget, which keeps the inflation bounded and the margin
+    positive; when the budget needs more than that, the stride stops at the limit and the
+    program goes receding."""
+    p = trajopt.load("head_on_2")
+    tg = consensus_targets(p)
+    assert nlp_method.auto_stride(p, tg, nlp_method.auto_horizon(p, tg)) == 1
+    leg = trajopt.load("uav_three_region_tour").leg(0)
+    tg = consensus_targets(leg)
+    args = (leg.starts, tg, leg.radii, leg.safety_radii, leg.step_limits, ())
+    n_seps = len(separations(*args)[0])
+    for steps in (100, 755, 2000):
+        S = nlp_method.auto_stride(leg, tg, steps)
+        seps = separations(*args, stride=S)[0]
+        fits = int(np.ceil(steps / S)) * n_seps <= nlp_method.SIZE_BUDGET
+        assert all(x.ell / 2 <= nlp_method.MAX_INFLATION * x.sigma + 1e-15 for x in seps)
+        assert guaranteed_margin(seps) > 0
+        if fits:  # and the smallest such stride
+            assert S == 1 or int(np.ceil(steps / (S - 1))) * n_seps > nlp_method.SIZE_BUDGET
+        else:  # capped: one more step per knot would break the inflation limit
+            assert (S + 1) * 2 * leg.step_limits[0] / 2 > nlp_method.MAX_INFLATION * 0.27
+    assert nlp_method.auto_stride(leg, tg, 100) == 2  # 66 pairs x 50 knots
+    assert nlp_method.auto_stride(leg, tg, 2000) == 9  # 0.75 x 0.27 m / 22.5 mm
+    monkeypatch.setattr(nlp_method, "SIZE_BUDGET", 66 * 20)
+    r = trajopt.solve(replace(trajopt.load("uav_three_region_tour"), max_steps=60), "nlp",
+                      window=4, commit=2, warm_start="straight")
+    assert r.stats["mode"] == "receding" and r.stats["strides"] == [9]
+    assert r.summary["steps"] == 60
+    _judged_safe(r)
+
+
+def _visits(r: trajopt.Result) -> list[int]:
+    """First sample after the previous leg's visit at which every vehicle is within the goal
+    tolerance of each leg's goals (-1 when never), as in test_positions_tour."""
+    p, k, out = r.problem, 0, []
+    for goal in p.legs:
+        err = np.linalg.norm(r.x[k + 1:] - goal, axis=-1).max(axis=1)
+        hit = np.flatnonzero(err <= p.goal_tolerance)
+        k = k + 1 + int(hit[0]) if hit.size and k >= 0 else -1
+        out.append(k)
+    return out
+
+
+def test_uav_tour_reaches_every_leg_in_order_collision_free():
+    """The bundled 12-UAV tour with the default options: a full-horizon program per leg
+    with knots several steps apart, resampled onto the dt grid (the step bound r*/2 holds
+    on every step, the samples between knots lie on the knot segments)."""
+    r = trajopt.solve("uav_three_region_tour", "nlp")
+    assert r.summary["status"] == "reached", r.message
+    _judged_safe(r)
+    v = _visits(r)
+    assert min(v) > 0 and v == sorted(v), v
+    done = list(r.arrays["leg_done"])
+    assert all(a <= b for a, b in zip(v, done, strict=True)) and done[-1] == r.x.shape[0] - 1
+    assert r.stats["legs_done"] == 3 and r.stats["mode"] == "full"
+    assert all(S > 1 for S in r.stats["strides"]) and r.stats["guaranteed_margin"] > 0
+    S, k0 = r.stats["strides"][0], 0  # leg 1 starts at sample 0: constant steps per knot
+    steps = np.diff(r.x[k0:done[0] + 1], axis=0)
+    whole = (steps.shape[0] // S) * S
+    parts = steps[:whole].reshape(-1, S, *steps.shape[1:])
+    np.testing.assert_allclose(parts, np.repeat(parts[:, :1], S, axis=1), atol=1e-12)
 
 
 def test_tour_is_flown_leg_by_leg(write_problem):
@@ -279,7 +437,8 @@ def test_tour_is_flown_leg_by_leg(write_problem):
     _judged_safe(r)
 
 
-def test_polygon_guard_keeps_segments_clear(write_problem):
+@pytest.mark.parametrize("stride", [1, 4])
+def test_polygon_guard_keeps_segments_clear(write_problem, stride):
     path = write_problem("""
         family = "positions"
         [team]
@@ -294,8 +453,9 @@ def test_polygon_guard_keeps_segments_clear(write_problem):
         type = "polygon"
         vertices = [[1.2, -0.6], [1.8, -0.6], [1.8, 0.3], [1.5, 0.05], [1.2, 0.3]]
         """)
-    r = trajopt.solve(path, "nlp", warm_start="consensus")
+    r = trajopt.solve(path, "nlp", warm_start="consensus", stride=stride)
     assert r.summary["status"] == "reached", r.message
+    assert r.stats["stride"] == stride
     _judged_safe(r)
     assert r.summary["min_safety_clearance"] >= -TOL["clearance"]
 
@@ -305,6 +465,8 @@ def test_bad_options_name_the_field():
         trajopt.solve("head_on_2", "nlp", warm_start="magic")
     with pytest.raises(trajopt.ProblemError, match="method.nlp.commit"):
         trajopt.solve("head_on_2", "nlp", window=5, commit=6)
+    with pytest.raises(trajopt.ProblemError, match="method.nlp.stride"):
+        trajopt.solve("head_on_2", "nlp", stride=-1)
 
 
 def test_compare_cli_table_and_json(capsys):
