@@ -51,6 +51,15 @@ class Conflict(StrEnum):
     CROSS_PATH = "cross_path"
 
 
+def slow_pair(si: float | np.ndarray, sj: float | np.ndarray, ratio: float = SLOW_RATIO
+              ) -> bool | np.ndarray:
+    """True where one of two vehicles with step lengths ``si``, ``sj`` (metres, scalars or
+    arrays) is slower than ``ratio`` times the other: a static partner."""
+    si, sj = np.asarray(si, float), np.asarray(sj, float)
+    out = (si < ratio * sj) | (sj < ratio * si)
+    return bool(out) if out.ndim == 0 else out
+
+
 def _unit(v: np.ndarray) -> np.ndarray | None:
     n = float(np.linalg.norm(v))
     return None if n < _EPS else np.asarray(v, float) / n
@@ -284,10 +293,10 @@ def resolve(x: np.ndarray, v: list[np.ndarray | None], pairs: list[tuple[int, in
     cross: dict[int, list[int]] = {i: [] for i in range(n)}
     for i, j in pairs:
         vi, vj = v[i], v[j]
-        if speeds is not None:
-            if speeds[i] < slow_ratio * speeds[j]:
+        if speeds is not None and slow_pair(speeds[i], speeds[j], slow_ratio):
+            if speeds[i] < speeds[j]:
                 vi = None
-            elif speeds[j] < slow_ratio * speeds[i]:
+            else:
                 vj = None
         kind = classify(x[i], vi, x[j], vj, head_on_angle)
         counts[kind.value] += 1

@@ -182,16 +182,29 @@ class _Planner:
             out.append(xc)
         return out
 
-    def pairs(self, x: np.ndarray, future: list[np.ndarray], r: np.ndarray | None = None
-              ) -> list[tuple[int, int]]:
+    def pairs(self, x: np.ndarray, future: list[np.ndarray], r: np.ndarray | None = None,
+              speeds: np.ndarray | None = None) -> list[tuple[int, int]]:
         """Pairs within r_i + r_j + margin now or in ``future``; point vehicles (zero
-        radii and margin) have no extent and never conflict."""
+        radii and margin) have no extent and never conflict.
+
+        With ``speeds`` (desired step lengths, metres), a pair in which one vehicle is
+        slower than ``cf.SLOW_RATIO`` times the other (a static partner) is detected on
+        the current positions only. The look-ahead is for two vehicles closing on each
+        other; against a static one it only widens the cone's reach, by look_ahead
+        steps, until a gap narrower than about 2 (r_i + r_j + look_ahead s) between two
+        parked vehicles cannot be entered. Safety does not need it: an undetected pair
+        closes by at most s_i + s_j <= r* in a step and is detected at the next one.
+        """
         r = self.r if r is None else r
-        found: set[tuple[int, int]] = set()
-        for xc in [x, *future]:
-            found |= {(i, j) for i, j, _ in cf.detect(xc, r, self.o["margin"])
-                      if r[i] + r[j] + self.o["margin"] > 0}
-        return sorted(found)
+        m = self.o["margin"]
+        found = {(i, j) for i, j, _ in cf.detect(x, r, m) if r[i] + r[j] + m > 0}
+        ahead: set[tuple[int, int]] = set()
+        for xc in future:
+            ahead |= {(i, j) for i, j, _ in cf.detect(xc, r, m) if r[i] + r[j] + m > 0}
+        if speeds is not None:
+            ahead = {(i, j) for i, j in ahead - found
+                     if not cf.slow_pair(speeds[i], speeds[j])}
+        return sorted(found | ahead)
 
     def obstacle_cones(self, av: cf.Avoidance, xi: np.ndarray, i: int, reach: float) -> None:
         for ob in self.p.obstacles:
@@ -320,9 +333,10 @@ class _Planner:
         self.x = x
         self.last = np.zeros_like(x) if x_prev is None else x - x_prev
         steps = _desired_steps(self.p, self.velocity, x, k, self.limits)
-        pairs = self.pairs(x, self.predicted(x, k))
+        speeds = np.linalg.norm(steps, axis=1)
+        pairs = self.pairs(x, self.predicted(x, k), speeds=speeds)
         v = _units(steps, self.limits)
-        avs = self.resolve(x, v, pairs, np.linalg.norm(steps, axis=1))
+        avs = self.resolve(x, v, pairs, speeds)
         out = steps.copy()
         # a vehicle in no pair, not following a boundary and without obstacles keeps its
         # desired step (what direct() would return); only the others are decided
@@ -357,16 +371,19 @@ class _Planner:
             # everyone's motion extrapolated (the others' last steps)
             thr = self.r[i] + self.r[near] + margin
             hit = np.linalg.norm(cur[i] - cur[near], axis=1) <= thr
+            ahead = np.zeros_like(hit)
             for m in range(1, self.o["look_ahead"] + 1):
-                hit |= np.linalg.norm((cur[i] + m * steps[i]) - (cur[near] + m * last[near]),
-                                      axis=1) <= thr
-            mine = [(0, 1 + int(a)) for a in np.flatnonzero(hit & (thr > 0))]
+                ahead |= np.linalg.norm((cur[i] + m * steps[i]) - (cur[near] + m * last[near]),
+                                        axis=1) <= thr
+            si = float(np.linalg.norm(steps[i]))
+            ahead &= ~cf.slow_pair(si, last_s[near])  # see pairs()
+            mine = [(0, 1 + int(a)) for a in np.flatnonzero((hit | ahead) & (thr > 0))]
             if not mine and not self.sense[i] and not self.p.obstacles:
                 cur[i] = cur[i] + steps[i]
                 continue
             xs = cur[np.concatenate([[i], near])]
             vs = [_unit_or_none(steps[i], self.limits[i])] + [last_v[j] for j in near]
-            speeds = np.concatenate([[np.linalg.norm(steps[i])], last_s[near]])
+            speeds = np.concatenate([[si], last_s[near]])
             av = self.resolve(xs, vs, mine, speeds)[0]
             if av.v is not None:
                 self.obstacle_cones(av, cur[i], i, self.o["look_ahead"] * self.limits[i])
