@@ -101,6 +101,31 @@ def test_random_teams_that_used_to_stall_are_reached(n, seed):
     check_safe(r)
 
 
+@pytest.mark.parametrize("n,dim,seed,density", [(50, 2, 7, 0.85), (50, 3, 3, 0.8)])
+def test_dense_teams_that_stalled_in_pockets_are_reached(n, dim, seed, density):
+    """Twice the usual density: these stalled while the look-ahead also applied to parked
+    partners (a vehicle in a pocket of parked vehicles could not enter its ~0.9 m gaps;
+    in 3D it went back and forth at the mouth)."""
+    p = random_reconfiguration(n, dim, seed, density=density)
+    r = trajopt.solve(p, "relax")
+    assert r.summary["status"] == "reached", r.summary["message"]
+    check_safe(r)
+
+
+def test_a_static_partner_is_detected_on_current_positions_only():
+    """The look-ahead finds pairs that will be within r_i + r_j; for a pair with a static
+    partner (a quarter of the other's speed or less) only the current distance counts."""
+    p = random_reconfiguration(3, 2, seed=0)
+    pl = pr._Planner(p, dict(pr.DEFAULTS))
+    x = np.array([[0.0, 0.0], [0.45, 0.0], [5.0, 5.0]])  # 0.45 apart: not yet in conflict
+    future = [x + np.array([[0.05, 0.0], [0.0, 0.0], [0.0, 0.0]]) * m for m in (1, 2)]
+    assert pl.pairs(x, future) == [(0, 1)]  # in two steps: 0.35 <= 0.4
+    assert pl.pairs(x, future, speeds=np.array([0.05, 0.04, 0.0])) == [(0, 1)]
+    assert pl.pairs(x, future, speeds=np.array([0.05, 0.01, 0.0])) == []
+    x[1, 0] = 0.4  # within r_i + r_j now: detected whatever the speeds
+    assert pl.pairs(x, [], speeds=np.array([0.05, 0.0, 0.0])) == [(0, 1)]
+
+
 def test_a_vehicle_held_off_its_goal_by_the_coupling_is_followed():
     """A vehicle that does not move is static to boundary following even when the
     consensus coupling holds it 0.135 m off its goal (more than a step bound): before, only
