@@ -25,6 +25,13 @@ HEADERS = ["problem", "method", "status", "wall s", "steps", "min clear (m)", "c
            "NLP mode"]
 
 
+def _mode(nlp: trajopt.Result) -> str:
+    """The NLP's mode and knot stride(s), e.g. ``full, stride 9/7/6`` (one per leg)."""
+    strides = [s for s in nlp.stats.get("strides", []) if s is not None]
+    mode = nlp.stats.get("mode", "-")
+    return f"{mode}, stride {'/'.join(map(str, strides))}" if strides else mode
+
+
 def _reading(name: str, rows: dict[str, dict], nlp: trajopt.Result) -> str:
     """One sentence: the NLP's objective against relax's trajectory in that objective."""
     r, n = rows.get("relax"), rows["nlp"]
@@ -36,8 +43,11 @@ def _reading(name: str, rows: dict[str, dict], nlp: trajopt.Result) -> str:
     warm = nlp.stats.get("warm_start", "?")
     start = (f"warm-started from {warm}" if mode == "full" else
              f"the first window warm-started from {warm}")
+    strides = sorted({s for s in nlp.stats.get("strides", []) if s is not None})
+    knots = ("a knot every step" if strides == [1] else
+             f"a knot every {'/'.join(map(str, strides))} steps")
     head = (f"- **{name}**: NLP {jn:.4g} vs relax's trajectory {jr:.4g} in the NLP objective "
-            f"({gap:+.1f} %), {mode} horizon, {start}; ")
+            f"({gap:+.1f} %), {mode} horizon with {knots}, {start}; ")
     if n["status"] != "reached":
         return head + f"the NLP did not reach the goals ({n['status']}: {n['message']})."
     if jn <= jr * (1 + 1e-9):
@@ -72,7 +82,7 @@ def main(names: list[str]) -> None:
                           s["min_clearance"], s["collisions"], s["max_violation"],
                           s["path_length_total"], s["goal_error_max"], s["path_gap_pct"],
                           s.get("nlp_objective"),
-                          nlp.stats.get("mode", "-") if m == "nlp" else "-"])
+                          _mode(nlp) if m == "nlp" else "-"])
         notes.append(_reading(name, rows, nlp))
         print(f"{name}: " + ", ".join(f"{m} {s['status']} {s['solve_wall_s']:.2f}s "
                                       f"J={s.get('nlp_objective', 0):.4g}"
@@ -89,8 +99,11 @@ def main(names: list[str]) -> None:
         + "\n\nIn short: relax is one to two orders of magnitude faster and always "
         "returns a trajectory step by step; the NLP, warm-started from it, shortens the "
         "paths and lowers the objective (it optimises the whole horizon with exact "
-        "separations instead of one greedy step at a time), and takes a few more steps "
-        "at the end, where its quadratic time term makes the final approach gradual."
+        "separations instead of one greedy step at a time), and sometimes takes a few more "
+        "steps at the end, where its quadratic time term makes the final approach gradual. "
+        "On long horizons (the soccer problems, the UAV tour) the NLP places a knot every "
+        "few steps (`NLP mode` gives the stride of each leg), so that one full-horizon "
+        "program stays within its size budget, and resamples the answer onto the dt grid."
     )
     write_section("compare", "Relaxation against NLP (trajopt compare)", body)
 
