@@ -2,11 +2,13 @@
 collided.
 
 Sets (see :mod:`trajopt.scenarios`): random 2D and 3D teams of 10, 25 and 50 vehicles over
-20 seeds each, and antipodal swaps on a circle / sphere. Prints one line per run and a
-table per set, and writes the ``relax_stress`` section of docs/BENCHMARKS.md.
+20 seeds each (and 25 in decentralized mode), antipodal swaps on a circle / sphere, and a
+dense 2D set of 50 at twice the density (beyond the target: it shows the limits). Prints
+one line per run and a table per set, and writes the ``relax_stress`` section of
+docs/BENCHMARKS.md.
 
-Run from the repository root: ``python benchmarks/relax_stress.py [--quick] [--jobs 2]
-[--no-write] [--only 2d_25]``.
+Run from the repository root: ``python benchmarks/relax_stress.py [--seeds 20] [--jobs 2]
+[--no-write] [--only "2D n=25"]``.
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ BEFORE = (
     "19/20 (n = 10), 13/20 (n = 25), 17/20 (n = 50), 81.7 % overall; 3D 60/60; antipodal "
     "7/7 (but the 3D swap of 40 took 47 s, 190 ms per step, on conic solves). The 11 "
     "stalled 2D seeds are regression tests in tests/test_relax_scale.py.")
+#: The dense set (beyond the target): twice the density, side 0.85 sqrt(n) m.
+DENSE, DENSE_N = 0.85, 50
 #: Decentralized sets: (dim, n).
 DECENTRALIZED = ((2, 25), (3, 25))
 
@@ -49,6 +53,8 @@ def cases(seeds: int) -> list[tuple[str, str, int, int, int, str]]:
             for dim, n in DECENTRALIZED for s in range(seeds)]
     out += [(f"antipodal {dim}D n={n}", "antipodal", dim, n, 0, "centralized")
             for dim, n in ANTIPODAL]
+    out += [(f"dense 2D n={DENSE_N} (side {DENSE} sqrt(n))", "dense", 2, DENSE_N, s,
+             "centralized") for s in range(seeds)]
     return out
 
 
@@ -58,8 +64,10 @@ def run_case(case: tuple[str, str, int, int, int, str]) -> dict:
     from trajopt.scenarios import antipodal_swap, random_reconfiguration
 
     name, kind, dim, n, seed, mode = case
-    p = (random_reconfiguration(n, dim, seed) if kind == "random"
-         else antipodal_swap(n, dim))
+    if kind == "antipodal":
+        p = antipodal_swap(n, dim)
+    else:
+        p = random_reconfiguration(n, dim, seed, density=DENSE if kind == "dense" else 1.2)
     t0 = time.perf_counter()
     r = trajopt.solve(p, "relax", mode=mode)
     s, st = r.summary, r.stats
@@ -100,8 +108,13 @@ def main() -> None:
     md = markdown_table(head, table)
     print(md)
     if not a.no_write:
-        total = sum(len(rs) for rs in rows.values())
-        ok = sum(r["status"] == "reached" for rs in rows.values() for r in rs)
+        target = [r for name, rs in rows.items() if not name.startswith("dense")
+                  for r in rs]
+        dense = [r for name, rs in rows.items() if name.startswith("dense") for r in rs]
+        total, ok = len(target), sum(r["status"] == "reached" for r in target)
+        nd, okd = len(dense), sum(r["status"] == "reached" for r in dense)
+        bad = sum(r["status"] == "collided" for r in target)
+        badd = sum(r["status"] == "collided" for r in dense)
         body = (
             "`relax` (default options; centralized unless the set says decentralized) on "
             "generated reconfigurations "
@@ -109,8 +122,11 @@ def main() -> None:
             "r* = 0.1 m, E = 0.1 m, dt = 0.1 s, 3000 steps. Random sets: starts and goals "
             "uniform in a square/cube of side 1.2 n^(1/d) m, 0.6 m apart, seeds "
             f"0..{a.seeds - 1}. Antipodal: every vehicle crosses the centre of a circle / "
-            f"sphere. Total: {ok} of {total} reached "
-            f"({100 * ok / max(total, 1):.1f} %).\n\n" + md + "\n\n" + BEFORE)
+            f"sphere. Target sets: {ok} of {total} reached "
+            f"({100 * ok / max(total, 1):.1f} %), {bad} collided. The dense set (twice the "
+            f"density, beyond the target) shows the limits: {okd} of {nd} reached, "
+            f"{badd} collided, the others stalled (see docs/positions.md).\n\n"
+            + md + "\n\n" + BEFORE)
         write_section("relax_stress", "Relax stress sets (positions)", body)
 
 

@@ -42,7 +42,6 @@ import numpy as np
 
 from .. import conflicts as cf
 from .. import consensus as cs
-from .. import qcac
 from ..errors import ProblemError
 from ..families.positions import PositionsProblem
 from ..formulations.qcac_step import choose_direction
@@ -50,6 +49,7 @@ from ..geometry import nearest_point
 from ..progress import Progress
 from ..result import Outcome, Result
 from . import register
+from ._boundary import _STILL, BoundaryFollowing, _unit_or_none
 from .positions_consensus import TEAM_SATURATED, consensus_targets, consensus_velocity
 
 DEFAULTS: dict[str, Any] = {
@@ -68,18 +68,6 @@ DEFAULTS: dict[str, Any] = {
     "stall_steps": 200,
     "trap_deg": 90.0,
 }
-#: Boundary following ends when the nearest safety region is further than this many
-#: step bounds (contact lost).
-_CONTACT_BAND = 4.0
-#: Boundary following heads this far (degrees) into the followed region, to keep contact.
-_HUG_DEG = 20.0
-#: A vehicle whose last step was at most this fraction of its step bound is static for
-#: boundary following (see _Planner.contact).
-_SLOW = 0.25
-#: A step shorter than this fraction of the step bound counts as "no motion".
-_STILL = 1e-9
-
-
 def _check_options(o: dict[str, Any]) -> None:
     def bad(key: str, msg: str, fix: str) -> ProblemError:
         return ProblemError(msg, field=f"method.relax.{key}", fix=fix)
@@ -129,11 +117,6 @@ def _desired_steps(p: PositionsProblem, velocity: cs.Velocity, x: np.ndarray, k:
     return cs.saturate(step, limits)
 
 
-def _unit_or_none(s: np.ndarray, limit: float) -> np.ndarray | None:
-    n = float(np.linalg.norm(s))
-    return None if n <= _STILL * max(limit, 1e-300) else s / n
-
-
 def _units(steps: np.ndarray, limits: np.ndarray) -> list[np.ndarray | None]:
     """:func:`_unit_or_none` of every row of ``steps`` (n, d), at once."""
     n = np.linalg.norm(steps, axis=1)
@@ -142,7 +125,7 @@ def _units(steps: np.ndarray, limits: np.ndarray) -> list[np.ndarray | None]:
     return [u[i] if moving[i] else None for i in range(len(steps))]
 
 
-class _Planner:
+class _Planner(BoundaryFollowing):
     """State shared by the steps of one run."""
 
     def __init__(self, p: PositionsProblem, o: dict[str, Any]) -> None:
@@ -150,13 +133,7 @@ class _Planner:
         self.phi = np.deg2rad(o["phi_deg"])
         self.r = p.safety_radii
         self.limits = p.step_limits
-        # boundary following: turning sense (0: off), leave threshold (distance to the
-        # target), closest distance in this circuit, last heading, its total turn (rad)
-        self.sense = np.zeros(p.n, int)
-        self.hit = np.full(p.n, np.inf)
-        self.best = np.full(p.n, np.inf)
-        self.heading = np.full((p.n, p.dim), np.nan)
-        self.turn = np.zeros(p.n)
+        self.init_following(p.n, p.dim)
         self.set_leg(p.leg(0))
         self.x = p.starts
         self.last = np.zeros((p.n, p.dim))  # every vehicle's last step, metres
@@ -214,28 +191,6 @@ class _Planner:
                 self.stats["obstacle_cones"] += 1
 
     # -- decision -----------------------------------------------------------------------
-    def contact(self, i: int) -> tuple[np.ndarray | None, float]:
-        """Unit vector to the nearest static thing -- an obstacle or a vehicle that moved
-        at most ``_SLOW`` step bounds in the last step (parked at or near its target, held,
-        or drifting with the consensus coupling) -- and the clearance between their safety
-        regions, metres (None when there is nothing). Moving vehicles are not followed."""
-        best, w = np.inf, None
-        xi = self.x[i]
-        static = np.linalg.norm(self.last, axis=1) <= _SLOW * self.limits
-        static[i] = False
-        if static.any():
-            rel = self.x[static] - xi
-            d = np.linalg.norm(rel, axis=1)
-            c = np.where(d > 0, d - self.r[i] - self.r[static], np.inf)
-            k = int(np.argmin(c))
-            if np.isfinite(c[k]):
-                best, w = float(c[k]), rel[k] / d[k]
-        for ob in self.p.obstacles:
-            q, d = nearest_point(xi, ob)
-            if d - self.r[i] < best and d > 0:
-                best, w = d - self.r[i], (q - xi) / d
-        return w, best
-
     def choose(self, av: cf.Avoidance, sense: int):
         return choose_direction(av.v, av.ws, av.phis, fast_path=self.o["fast_path"],
                                 solver=self.o["solver"], mu=self.o["mu"],
@@ -264,41 +219,12 @@ class _Planner:
             self._circuit(i, out)
         return out
 
-    def _start_following(self, i: int, gap: float) -> None:
-        self.sense[i] = 1
-        self.hit[i] = self.best[i] = gap
-        self.heading[i] = np.nan
-        self.turn[i] = 0.0
-        self.stats["boundary_following"] += 1
-
-    def _circuit(self, i: int, out: np.ndarray) -> None:
-        """Track a following vehicle's closest distance and total turn (see direct)."""
-        self.best[i] = min(self.best[i], float(np.linalg.norm(self.x[i] - self.target[i])))
-        u = _unit_or_none(out, self.limits[i])
-        if u is None:
-            return
-        if not np.isnan(self.heading[i, 0]):
-            self.turn[i] += cf.signed_angle(self.heading[i], u)
-        self.heading[i] = u
-        if abs(self.turn[i]) >= 2 * np.pi:  # one circuit: leave near its closest point
-            self.hit[i] = self.best[i] + self.limits[i]
-            self.best[i] = np.inf
-            self.turn[i] = 0.0
-
     def _steer(self, av: cf.Avoidance, step: np.ndarray, i: int) -> np.ndarray:
         length = float(np.linalg.norm(step))
         gap = float(np.linalg.norm(self.x[i] - self.target[i]))
         planar = self.p.dim == 2
         if self.sense[i]:
-            w_near, clear = self.contact(i)
-            admissible = av.v is None or qcac.feasible(
-                av.v, np.array(av.ws).reshape(-1, len(step)), np.array(av.phis))
-            if (gap < self.hit[i] and admissible) or w_near is None or (
-                    clear > _CONTACT_BAND * self.limits[i] + self.o["margin"]):
-                self.sense[i] = 0
-            elif av.v is not None:
-                # follow the boundary: keep the nearest safety region on the right
-                av.v = cf.evasive_rotation(w_near, np.pi / 2 - np.deg2rad(_HUG_DEG))
+            self.keep_or_leave(av, i, gap)
         if av.v is None or not av.ws:
             return step if not self.sense[i] or av.v is None else length * av.v
         choice = self.choose(av, int(self.sense[i]) if planar else 0)
