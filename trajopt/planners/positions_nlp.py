@@ -345,8 +345,8 @@ _SUMMED = ("build_s", "ipopt_s", "iterations", "windows", "windows_suboptimal")
 
 
 @register("positions", "nlp", defaults=DEFAULTS, priority=20,
-          description="one NLP over a horizon (exact separations), Ipopt; receding for big "
-          "teams")
+          description="one NLP over a horizon (exact separations, knots every few steps "
+          "on long horizons), Ipopt")
 def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Direct NLP over a horizon, solved by Ipopt (full or receding horizon)."""
     t0 = time.perf_counter()
