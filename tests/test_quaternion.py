@@ -173,3 +173,14 @@ def test_zero_quaternion_is_rejected():
         qt.normalize(np.zeros(4))
     with pytest.raises(ValueError):
         qt.from_axis_angle(np.zeros(3), 1.0)
+
+
+def test_sign_aware_mean_with_an_input_orthogonal_to_the_principal_axis():
+    """An input at 90 deg (in R^4) from the principal axis belongs to neither hemisphere;
+    the mean must still not depend on the signs of the inputs."""
+    qs = np.array([[0, 0, 0, 1.0], [0.1, 0, 0, 0.995], [0, 0.1, 0, 0.995],
+                   [0, 0, 0.1, 0.995], [1.0, 0, 0, 0]])
+    qs = qs / np.linalg.norm(qs, axis=1, keepdims=True)
+    m = qt.sign_aware_mean(qs)
+    for flips in ([1, 1, 1, 1, -1], [-1, 1, -1, 1, 1], [-1, -1, -1, -1, -1]):
+        assert same_attitude(qt.sign_aware_mean(qs * np.array(flips)[:, None]), m, tol=1e-12)

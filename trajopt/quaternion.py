@@ -34,6 +34,9 @@ IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
 
 #: Below this norm a vector is treated as zero (no direction).
 _TINY = 1e-12
+#: |q . e| below which an input is taken as orthogonal to the principal axis (its own
+#: canonical sign is kept).
+_HEMISPHERE_TOL = 1e-9
 
 
 def _as(q: np.ndarray) -> np.ndarray:
@@ -257,11 +260,17 @@ def sign_aware_mean(qs: np.ndarray) -> np.ndarray:
     with ``w >= 0`` breaking a tie; the result is ``±`` the same attitude either way.
     """
     qs = normalize(_as(qs))
+    # canonical sign first (largest component positive), so that an input (nearly)
+    # orthogonal to e, which belongs to neither hemisphere, does not depend on its sign
+    big = qs[np.arange(len(qs)), np.argmax(np.abs(qs), axis=1)]
+    qs = np.where(big[:, None] < 0, -qs, qs)
     _, vecs = np.linalg.eigh(qs.T @ qs)
     e = vecs[:, -1]
     if e[3] < 0 or (abs(e[3]) < _TINY and e[np.argmax(np.abs(e))] < 0):
         e = -e
-    return normalize(align_signs(qs, e).mean(axis=0))
+    dots = qs @ e
+    aligned = np.where((dots < -_HEMISPHERE_TOL)[:, None], -qs, qs)
+    return normalize(aligned.mean(axis=0))
 
 
 def slerp(p: np.ndarray, q: np.ndarray, s: float) -> np.ndarray:
