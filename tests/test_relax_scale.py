@@ -61,7 +61,7 @@ def test_antipodal_swap_goals_are_opposite_and_spaced(dim, jitter):
     radius = np.linalg.norm(p.starts, axis=1)
     assert np.allclose(radius, radius[0])
     d = np.linalg.norm(p.starts[:, None] - p.starts[None], axis=-1) + np.eye(24) * 9
-    assert d.min() > 0.6 * (0.8 if dim == 3 else 1.0)
+    assert d.min() > 0.6
 
 
 @settings(max_examples=60, deadline=None)

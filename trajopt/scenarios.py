@@ -93,10 +93,12 @@ def antipodal_swap(n: int, dim: int = 2, *, spacing: float = 0.6, radius: float 
                    ) -> PositionsProblem:
     """``n`` vehicles on a circle (2D) or sphere (3D) flying to the antipodal points.
 
-    The radius of the circle/sphere is the smallest that keeps neighbouring starts
-    ``spacing`` apart (at least 1 m). ``jitter`` (2D only, a fraction in [0, 1)) moves each
-    vehicle along the circle by up to that fraction of half the angular gap (uniform,
-    seeded), which breaks the exact symmetry; the circle grows to keep the spacing.
+    The circle's radius is the smallest that keeps neighbouring starts ``spacing`` apart
+    (at least 1 m); the sphere's is ``spacing sqrt(n / 3)`` (at least 1 m), which keeps
+    the Fibonacci points about 1.8 ``spacing`` apart. ``jitter`` (2D only, a fraction in
+    [0, 1)) moves each vehicle along the circle by up to that fraction of half the angular
+    gap (uniform, seeded), which breaks the exact symmetry; the circle grows to keep the
+    spacing.
     """
     if not 0.0 <= jitter < 1.0 or (jitter and dim != 2):
         raise ValueError("jitter is a fraction in [0, 1), for 2D teams only")
@@ -112,7 +114,7 @@ def antipodal_swap(n: int, dim: int = 2, *, spacing: float = 0.6, radius: float 
         az = np.pi * (1 + 5 ** 0.5) * k
         unit = np.stack([np.sqrt(1 - z ** 2) * np.cos(az), np.sqrt(1 - z ** 2) * np.sin(az),
                          z], axis=1)
-        ring = max(1.0, spacing * np.sqrt(n / 3.0))  # Fibonacci spacing ~ 3.5 R / sqrt(n)
+        ring = max(1.0, spacing * np.sqrt(n / 3.0))
     starts = ring * unit
     return _problem(f"antipodal_{dim}d_{n}", starts, -starts, radius=radius, safety=safety,
                     dt=dt, max_steps=max_steps, bias=bias)
