@@ -50,7 +50,9 @@ def test_rotation_matrix_is_spec_item_1_formula_not_the_typo(a):
     A = qt.rotation_matrix(q)
     np.testing.assert_allclose(A, spec, atol=1e-12)
     np.testing.assert_allclose(A @ A.T, np.eye(3), atol=1e-12)
-    if abs(q4**2 - (qb @ qb) - (4 * q4**2 - 1)) > 1e-6:
+    # the typo differs on the diagonal only; where that difference exceeds allclose's
+    # tolerance (atol 1e-8 + rtol 1e-5 for entries <= 1), the typo must be told apart
+    if abs(q4**2 - (qb @ qb) - (4 * q4**2 - 1)) > 1e-4:
         assert not np.allclose(A, typo)
 
 
