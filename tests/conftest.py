@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import os
 import textwrap
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from trajopt.bundled import bundled_problems
+
+# CI runs the property tests with a fixed derandomised search, so that a green main stays
+# green; local runs explore new examples every time (set CI=1 to reproduce CI's search).
+settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 ROOT = Path(__file__).resolve().parent.parent
 PROBLEMS = ROOT / "problems"
@@ -36,8 +44,6 @@ def bundled(family: str | None = None) -> list[str]:
 def pytest_collection_modifyitems(config, items):
     """Tests marked ``slow`` run only with TRAJOPT_SLOW=1 (skipped visibly otherwise);
     each must have a fast test covering the same code in the default run."""
-    import os
-
     if os.environ.get("TRAJOPT_SLOW"):
         return
     skip = pytest.mark.skip(reason="slow: set TRAJOPT_SLOW=1 to run")
