@@ -35,7 +35,7 @@ from trajopt.formulations.positions_nlp import (
     subsample,
 )
 from trajopt.geometry import min_norm_on_segments
-from trajopt.metrics.positions import pair_clearances
+from trajopt.metrics.positions import leg_visits, pair_clearances
 from trajopt.planners import positions_nlp as nlp_method
 from trajopt.planners.positions_consensus import consensus_targets
 from trajopt.problem import BoxObstacle, PolygonObstacle, SphereObstacle
@@ -381,16 +381,9 @@ def test_automatic_stride_fits_the_budget_within_the_inflation_limit(monkeypatch
     _judged_safe(r)
 
 
-def _visits(r: trajopt.Result) -> list[int]:
-    """First sample after the previous leg's visit at which every vehicle is within the goal
-    tolerance of each leg's goals (-1 when never), as in test_positions_tour."""
-    p, k, out = r.problem, 0, []
-    for goal in p.legs:
-        err = np.linalg.norm(r.x[k + 1:] - goal, axis=-1).max(axis=1)
-        hit = np.flatnonzero(err <= p.goal_tolerance)
-        k = k + 1 + int(hit[0]) if hit.size and k >= 0 else -1
-        out.append(k)
-    return out
+def _visits(r) -> list[int]:
+    """Leg visits judged by the metrics' own rule."""
+    return leg_visits(r.x, r.problem.legs, r.problem.goal_tolerance)
 
 
 def test_uav_tour_reaches_every_leg_in_order_collision_free():

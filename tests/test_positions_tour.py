@@ -13,6 +13,7 @@ import trajopt
 from trajopt.errors import ProblemError
 from trajopt.families.positions import require_no_legs
 from trajopt.loader import parse_data
+from trajopt.metrics.positions import leg_visits
 
 # Two vehicles on a square tour: A -> B -> C -> D(goal); they swap sides on the second leg
 # (a head-on encounter), so avoidance is needed mid-tour.
@@ -44,16 +45,9 @@ def parse(text: str):
     return parse_data(tomllib.loads(text), Path("tour.toml"), default_name="tour")
 
 
-def visits(r):
-    """First sample after the previous leg at which every vehicle is within tolerance of
-    each leg's goals (-1 when never)."""
-    p, k, out = r.problem, 0, []
-    for goal in p.legs:
-        err = np.linalg.norm(r.x[k + 1:] - goal, axis=-1).max(axis=1)
-        hit = np.flatnonzero(err <= p.goal_tolerance)
-        k = k + 1 + int(hit[0]) if hit.size and k >= 0 else -1
-        out.append(k)
-    return out
+def visits(r) -> list[int]:
+    """Leg visits judged by the metrics' own rule."""
+    return leg_visits(r.x, r.problem.legs, r.problem.goal_tolerance)
 
 
 def test_waypoints_become_legs_with_the_goal_last():
@@ -157,3 +151,23 @@ waypoints = { d = [[1.0, 1.0]] }
 """
     with pytest.raises(ProblemError, match="not a known key"):
         parse(text)
+
+
+def test_a_run_that_skips_a_leg_is_not_reached():
+    """The metrics judge the tour itself: arriving at the final goals without visiting the
+    waypoints in order is 'stalled', whatever the planner says."""
+    from trajopt.metrics import evaluate
+    from trajopt.result import Outcome, Result
+
+    p = parse(TOUR.split('[[agents]]\nname = "b"')[0])  # vehicle "a" alone
+    s = np.linspace(0.0, 1.0, 200)[:, None, None]
+    goal = p.legs[-1]
+    x = (1 - s) * p.starts[None] + s * goal[None]  # straight to the goal, no waypoints
+    r = Result(problem=p, method="handmade", outcome=Outcome.CONVERGED, t=s[:, 0, 0] * 20,
+               x=x, targets=goal, radii=p.radii, safety_radii=p.safety_radii,
+               stats={"step_bounded": False})
+    summary = evaluate(r)
+    assert summary["goal_error_max"] < 1e-12
+    assert summary["status"] == "stalled"
+    assert summary["legs_visited"] == 0 and "tour legs" in summary["message"]
+    assert leg_visits(x, p.legs, p.goal_tolerance) == [-1, -1, -1]

@@ -13,7 +13,8 @@ path_length_total``
 Status rules: the planner's ``infeasible``/``error`` stand; otherwise any collision, or a
 ``max_violation`` above the family's tolerance, is ``collided``; otherwise a converged run
 whose ``goal_error_max`` is within the goal tolerance is ``reached``; anything else is
-``stalled``.
+``stalled`` (as is a run the family finds short of its task, e.g. a tour whose legs were
+not all visited in order).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ class Measures:
     goal_tolerance: float
     violation_tolerance: float = 1e-6
     extra_status_checks: list[str] = field(default_factory=list)  #: reasons for 'collided'
+    unmet: list[str] = field(default_factory=list)  #: reasons a run is not 'reached'
 
 
 def _clean(v: Any) -> Any:
@@ -72,13 +74,13 @@ def evaluate(result: Result) -> dict[str, Any]:
     elif (f.get("collisions") or 0) > 0 or (f.get("max_violation") or 0) > m.violation_tolerance \
             or m.extra_status_checks:
         status = Status.COLLIDED
-    elif result.outcome == Outcome.CONVERGED and (
+    elif result.outcome == Outcome.CONVERGED and not m.unmet and (
             f.get("goal_error_max") is None or f["goal_error_max"] <= m.goal_tolerance):
         status = Status.REACHED
     else:
         status = Status.STALLED
     f["status"] = str(status)
-    if m.extra_status_checks and not f["message"]:
-        f["message"] = "; ".join(m.extra_status_checks)
+    if (m.extra_status_checks or m.unmet) and not f["message"]:
+        f["message"] = "; ".join(m.extra_status_checks + m.unmet)
     result.summary = {k: _clean(v) for k, v in f.items()}
     return result.summary

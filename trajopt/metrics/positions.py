@@ -107,6 +107,25 @@ def step_violation(x: np.ndarray, limits: np.ndarray) -> float:
 STEP_TOL_REL = 1e-6
 
 
+def leg_visits(x: np.ndarray, legs: tuple[np.ndarray, ...], tol: float) -> list[int]:
+    """For a tour, the sample at which each leg was completed, in order.
+
+    Leg k counts as visited at the first sample after leg k-1's visit at which every
+    vehicle is within ``tol`` (metres) of its leg-k goal; -1 marks a leg (and all after it)
+    never visited. ``x`` is (K, n, d), each leg (n, d).
+    """
+    k, out = 0, []
+    for goal in legs:
+        if k < 0:
+            out.append(-1)
+            continue
+        err = np.linalg.norm(x[k + 1:] - goal, axis=-1).max(axis=1)
+        hit = np.flatnonzero(err <= tol)
+        k = k + 1 + int(hit[0]) if hit.size else -1
+        out.append(k)
+    return out
+
+
 def measure(result: Result) -> Measures:
     """Summary fields for a positions result (see :mod:`trajopt.metrics`)."""
     p = result.problem
@@ -122,4 +141,12 @@ def measure(result: Result) -> Measures:
     if result.targets is not None:
         fields["goal_error_max"] = float(np.linalg.norm(x[-1] - result.targets, axis=1).max())
     fields["path_length_total"] = float(path_length(x).sum())
-    return Measures(fields=fields, goal_tolerance=float(getattr(p, "goal_tolerance", 1e-3)))
+    tol = float(getattr(p, "goal_tolerance", 1e-3))
+    unmet = []
+    legs = tuple(getattr(p, "legs", ()))
+    if legs:
+        visits = leg_visits(x, legs, tol)
+        fields["legs_visited"] = sum(v >= 0 for v in visits)
+        if visits[-1] < 0 or min(visits) < 0:
+            unmet.append(f"visited {fields['legs_visited']} of {len(legs)} tour legs in order")
+    return Measures(fields=fields, goal_tolerance=tol, unmet=unmet)
