@@ -157,6 +157,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     outcome, message = Outcome.STALLED, ""
     still, solves, max_cones, solver_time, solver_wall = 0, 0, 0, 0.0, 0.0
     progress.start(p.max_steps, f"{p.name} relax")
+    progress.report(0, 0.0, q=qs[0])  # live states for --stream (trajopt.progress)
     for k in range(p.max_steps):
         # others' attitudes two steps ahead, assuming their rates hold
         q_pred = np.array([dyn.step_attitude(q_next[j], w[j], dt) for j in range(n)])
@@ -202,6 +203,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         taus.append(tau_k)
         refs.append(guide)
         progress.update()
+        progress.report(len(qs) - 1, (len(qs) - 1) * dt, q=q)
         err = float(qt.angle_between(q, targets).max())
         rate = float(np.abs(w).max())
         if err <= p.goal_tolerance and rate <= options["rest_rate"]:

@@ -338,6 +338,7 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     leg, k0 = 0, 0  # current leg and the step at which it began
     leg_done = np.full(p.n_legs, -1)  # sample index at which each leg was done
     progress.start(p.max_steps, f"{p.name} relax")
+    progress.report(0, 0.0, x=xs[0])  # live states for --stream (trajopt.progress)
     for k in range(p.max_steps):
         ts = time.perf_counter()
         x = xs[-1]
@@ -348,6 +349,7 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
         step_ms.append(1e3 * (time.perf_counter() - ts))
         xs.append(x_new)
         progress.update()
+        progress.report(k + 1, (k + 1) * p.dt, x=x_new)
         if np.linalg.norm(x_new - targets[leg], axis=1).max() <= p.goal_tolerance:
             leg_done[leg] = k + 1
             if leg == p.n_legs - 1:

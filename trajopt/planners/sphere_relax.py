@@ -106,6 +106,7 @@ def _lifted_rendezvous(p: SphereProblem, progress: Progress) -> tuple[list[np.nd
         z = z + min(1.0, float(s_i.min())) * dz
         xs.append(normalize(z))
         progress.update()
+        progress.report(len(xs) - 1, (len(xs) - 1) * p.dt, x=xs[-1])
         if angle(xs[-1], target).max() <= p.goal_tolerance:
             return xs, True
     return xs, False
@@ -172,6 +173,7 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
     stats: dict[str, Any] = {"solver": solver, "sdp_solves": 0, "sdp_time_s": 0.0,
                              "hold_steps": 0, "shortened_steps": 0, "max_pairs_in_play": 0}
     outcome, message = Outcome.STALLED, ""
+    progress.report(0, 0.0, x=p.starts)  # live states for --stream (trajopt.progress)
     if p.protocol == "rendezvous" and p.leader == "none":
         xs, ok = _lifted_rendezvous(p, progress)
         outcome = Outcome.CONVERGED if ok else Outcome.STALLED
@@ -207,12 +209,14 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
                                f"row ({sol.raw_status})")
                     break
                 xs.append(x.copy())  # holding still is always safe
+                progress.report(len(xs) - 1, (len(xs) - 1) * p.dt, x=xs[-1])
                 continue
             failures = 0
             x_new, alpha = safe_fraction(p, x, fs.decode(d, sol.x)[0])
             stats["shortened_steps"] += int(alpha < 1.0)
             xs.append(x_new)
             progress.update()
+            progress.report(len(xs) - 1, (len(xs) - 1) * p.dt, x=x_new)
             if target is not None:
                 if angle(x_new, target).max() <= p.goal_tolerance:
                     outcome = Outcome.CONVERGED
