@@ -31,8 +31,9 @@ from typing import Any
 import numpy as np
 
 from .. import quaternion as qt
-from ..loader import Reader, parse_graph
+from ..loader import parse_graph
 from ..problem import GraphSpec, Problem, frozen_array
+from ..reader import Reader
 
 FAMILY = "attitudes"
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import ProblemError
 from ..geometry import point_obstacle_distance
-from ..loader import Reader, parse_graph
+from ..loader import parse_graph
 from ..problem import (
     Agent,
     BoxObstacle,
@@ -33,6 +33,7 @@ from ..problem import (
     SphereObstacle,
     frozen_array,
 )
+from ..reader import Reader
 
 FAMILY = "positions"
 

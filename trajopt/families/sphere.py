@@ -33,8 +33,9 @@ from typing import Any
 import numpy as np
 
 from .. import graph as _graph
-from ..loader import Reader, parse_graph
+from ..loader import parse_graph
 from ..problem import GraphSpec, Problem, TeamMixin, frozen_array
+from ..reader import Reader
 from ..sphere_geometry import (
     EARTH_RADIUS_M,
     angle,

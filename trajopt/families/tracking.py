@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 
 from ..geometry import point_obstacle_distance
-from ..loader import Reader
 from ..problem import Agent, Obstacle, Problem, RadiiMixin, frozen_array, frozen_mapping
+from ..reader import Reader
 from ..retime import DEFAULT_A_MAX, DEFAULT_CORNER_ANGLE, DEFAULT_MARGIN, DEFAULT_V_MAX
 from ..tracking import PID, Disturbances
 from . import positions as pos
