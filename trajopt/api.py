@@ -6,8 +6,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from . import planners
-from .errors import SolverError, TrajoptError
+from .errors import ProblemError, SolverError, TrajoptError
+from .families import initial_states
 from .loader import load
 from .metrics import evaluate
 from .problem import Problem
@@ -61,9 +64,7 @@ def solve(problem: Problem | str | Path, method: str | None = None, *,
 
 
 def _failed(problem: Problem, method: str, message: str, wall: float) -> Result:
-    import numpy as np
-
-    from .families import initial_states
+    """A result holding only the initial state, for a solve that failed."""
 
     x0, kind, radii, safety = initial_states(problem)
     arrays = {kind: x0[None]}
@@ -94,9 +95,9 @@ def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
     for name in names:
         try:
             out.append(solve(problem, name, progress=progress, on_step=on_step))
+        except ProblemError:
+            raise
         except TrajoptError as e:
-            if type(e).__name__ == "ProblemError":
-                raise
             r = _failed(problem, name, str(e), 0.0)
             evaluate(r)
             out.append(r)

@@ -77,9 +77,9 @@ def clearance_fields(x: np.ndarray, radii: np.ndarray, safety_radii: np.ndarray,
     """
     mins, minsafe, collisions = [np.inf], [np.inf], 0
     if x.shape[1] > 1:
-        c, _ = pair_clearances(x, radii)
-        cs = c + (radii[:, None] + radii[None, :])[np.triu_indices(x.shape[1], 1)] \
-            - (safety_radii[:, None] + safety_radii[None, :])[np.triu_indices(x.shape[1], 1)]
+        c, pairs = pair_clearances(x, radii)
+        i, j = pairs.T
+        cs = c + (radii[i] + radii[j]) - (safety_radii[i] + safety_radii[j])
         mins.append(float(c.min()))
         minsafe.append(float(cs.min()))
         collisions += int((c < 0).sum())
