@@ -71,8 +71,7 @@ def blueprint(results: Sequence[Result], roots: Sequence[str] | None = None
         rrb.Tabs(*docs) if len(docs) > 1 else docs[0],
         column_shares=[2, 2, 1],
     )
-    play = rrb.components.PlayState.Following
     return rrb.Blueprint(rrb.Vertical(rrb.Horizontal(*scenes), bottom, row_shares=[3, 2]),
                          rrb.BlueprintPanel(state="collapsed"),
                          rrb.SelectionPanel(state="collapsed"),
-                         rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state=play))
+                         rrb.TimePanel(state="collapsed", timeline=TIMELINE))
