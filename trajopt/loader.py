@@ -16,6 +16,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .errors import ProblemError
 from .problem import GraphSpec, Problem, frozen_array, frozen_mapping
 from .reader import Reader
@@ -33,11 +35,7 @@ def families() -> list[str]:
 
 
 def _family_parser(name: str, reader: Reader) -> FamilyParser:
-    known = families()
-    if name not in known:
-        raise reader.error("family", f"'{name}' is not a known family",
-                           fix="one of: " + ", ".join(known))
-    module = importlib.import_module(f"trajopt.families.{name}")
+    module = importlib.import_module(f"trajopt.families.{_family_name(name, reader)}")
     return module.parse
 
 
@@ -51,11 +49,108 @@ def parse_units(reader: Reader) -> dict[str, str]:
     return units
 
 
+#: Top-level keys a generator may not produce (the file's own header).
+_HEADER_KEYS = ("family", "name", "title", "units", "generate", "method")
+
+
+def to_file_units(reader: Reader, value: Any, kind: str) -> Any:
+    """An SI ``value`` (a number or a nested list/array of numbers) expressed in the
+    file's unit of ``kind`` (``"length"``, ``"angle"``, ``"time"``), as plain Python
+    floats: what a generator writes so its output reads like the rest of the file."""
+    factor = UNIT_KINDS[kind][reader.units[kind]]
+    return (np.asarray(value, dtype=float) / factor).tolist()
+
+
+def _describe_generate(table: dict[str, Any]) -> str:
+    """The generator parameters as one line, e.g. ``generate: kind = "antipodal", n = 100``."""
+    def fmt(v: Any) -> str:
+        if isinstance(v, str):
+            return f'"{v}"'
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        return str(v)
+
+    return "generate: " + ", ".join(f"{k} = {fmt(v)}" for k, v in table.items())
+
+
+def _merge(explicit: dict[str, Any], generated: dict[str, Any], gen: Reader,
+           path: str = "") -> dict[str, Any]:
+    """Merge generated data under the file's: tables key by key (recursively) with the
+    file's keys winning; anything else set by both at the top level is an error."""
+    out = dict(explicit)
+    for key, value in generated.items():
+        where = f"{path}.{key}" if path else key
+        if key not in explicit:
+            out[key] = value
+        elif isinstance(value, dict) and isinstance(explicit[key], dict):
+            out[key] = _merge(explicit[key], value, gen, where)
+        elif path:
+            continue  # a key inside a table: the file's explicit value wins
+        else:
+            raise gen.error(None, f"generates '{where}', which the file also sets explicitly",
+                            fix=f"remove '{where}' from the file (or the [generate] table)")
+    return out
+
+
+def apply_generate(data: dict[str, Any], file: str | Path | None,
+                   units: dict[str, str] | None = None) -> dict[str, Any]:
+    """Expand a ``[generate]`` table (docs/problem-format.md, "Generated problems").
+
+    ``trajopt.families.<family>.GENERATORS[kind](reader)`` turns the table (through a
+    :class:`Reader` named ``generate``, in the file's units) into TOML-like data, written
+    in the file's units (see :func:`to_file_units`), which is merged into the document:
+    tables key by key with the file's explicit keys winning, any other key set by both is
+    a :class:`ProblemError`. The generator parameters are appended to ``description``.
+    Returns the document without ``generate``; a document without it is returned as is.
+    """
+    if "generate" not in data:
+        return data
+    top = Reader(data, file, units=units)
+    family = top.str("family")
+    gen = top.table("generate", required=True)
+    module = importlib.import_module(f"trajopt.families.{_family_name(family, top)}")
+    generators: dict[str, Callable[[Reader], dict[str, Any]]] = getattr(module, "GENERATORS",
+                                                                        {})
+    if not generators:
+        raise gen.error(None, f"family '{family}' has no generators",
+                        fix="remove [generate] and write the data out, or use a family that "
+                        "has generators")
+    if not gen.has("kind"):
+        raise gen.error("kind", "is required but missing",
+                        fix="add kind = \"...\", one of: " + ", ".join(sorted(generators)))
+    kind = gen.str("kind", choices=sorted(generators))
+    generated = generators[kind](gen)
+    gen.finish()
+    for key in generated:
+        if key in _HEADER_KEYS:
+            raise RuntimeError(f"generator {family}.{kind} produced header key '{key}'")
+    explicit = {k: v for k, v in data.items() if k != "generate"}
+    text = generated.pop("description", "")
+    merged = _merge(explicit, generated, gen)
+    parts = [p for p in (explicit.get("description", ""), text,
+                         _describe_generate(data["generate"])) if p]
+    merged["description"] = "\n".join(parts)
+    return merged
+
+
+def _family_name(name: str, reader: Reader) -> str:
+    known = families()
+    if name not in known:
+        raise reader.error("family", f"'{name}' is not a known family",
+                           fix="one of: " + ", ".join(known))
+    return name
+
+
 def parse_data(data: dict[str, Any], file: str | Path | None = None,
                default_name: str = "problem") -> Problem:
-    """Build a Problem from an already-parsed TOML document (see :func:`load`)."""
+    """Build a Problem from an already-parsed TOML document (see :func:`load`); a
+    ``[generate]`` table is expanded first (:func:`apply_generate`)."""
     top = Reader(data, file)
     units = parse_units(top)
+    if "generate" in data:
+        data = apply_generate(data, file, units)
+        top = Reader(data, file)
+        parse_units(top)
     top.units = units
     family = top.str("family")
     parser = _family_parser(family, top)
