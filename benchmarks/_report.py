@@ -14,6 +14,8 @@ import re
 from pathlib import Path
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "BENCHMARKS.md"
+#: the thesis's published numbers, with their provenance (shared with the tests)
+THESIS = Path(__file__).resolve().parent.parent / "tests" / "data" / "thesis_experiments.json"
 
 HEADER = """# Benchmarks
 
@@ -35,6 +37,17 @@ def machine() -> str:
         pass
     return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
             f"{platform.system()} {platform.release()}")
+
+
+def thesis_reference(key: str) -> dict:
+    """The numbers the thesis prints for experiment ``key`` (``tests/data``); a missing
+    file or key raises, so a published figure is never silently left out of a table."""
+    import json
+
+    data = json.loads(THESIS.read_text())
+    if key not in data:
+        raise KeyError(f"no thesis reference '{key}' in {THESIS}")
+    return data[key]
 
 
 def write_section(name: str, title: str, body: str) -> None:

@@ -7,7 +7,6 @@ Run from the repository root: ``python benchmarks/soccer.py``.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -15,7 +14,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from _report import markdown_table, write_section  # noqa: E402
+from _report import markdown_table, thesis_reference, write_section  # noqa: E402
 
 import trajopt  # noqa: E402
 
@@ -25,9 +24,7 @@ REPEATS = 3
 
 
 def main() -> None:
-    ref = json.loads((HERE.parent.parent / "shared" / "reference" / "experiments.json")
-                     .read_text()).get("3.5_soccer", {}).get("published", {}) if (
-        HERE.parent.parent / "shared" / "reference" / "experiments.json").exists() else {}
+    ref = thesis_reference("3.5_soccer")["published"]
     rows = []
     for mode in ("centralized", "decentralized"):
         for name, key in PROBLEMS.items():

@@ -7,7 +7,6 @@ Run from the repository root: ``python benchmarks/uav_tour.py``.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -15,7 +14,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from _report import markdown_table, write_section  # noqa: E402
+from _report import markdown_table, thesis_reference, write_section  # noqa: E402
 
 import trajopt  # noqa: E402
 
@@ -26,8 +25,7 @@ RUNS = [("relax", {"mode": "centralized"}), ("relax", {"mode": "decentralized"})
 
 
 def main() -> None:
-    ref_path = HERE.parent.parent / "shared" / "reference" / "experiments.json"
-    ref = json.loads(ref_path.read_text()).get("3.5.4_uavs", {}) if ref_path.exists() else {}
+    ref = thesis_reference("3.5.4_uavs")
     rows = []
     for method, opts in RUNS:
         best = None

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import json
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from oracles import thesis
 
 import trajopt
 from trajopt import dynamics as dyn
@@ -26,8 +26,6 @@ from trajopt.result import Outcome, Result
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"
-EXPERIMENTS = json.loads((ROOT.parent / "shared" / "reference" / "experiments.json")
-                         .read_text()) if (ROOT.parent / "shared").exists() else {}
 
 raw = arrays(float, 4, elements=st.floats(-1, 1)).filter(lambda v: np.linalg.norm(v) > 0.1)
 raw3 = arrays(float, 3, elements=st.floats(-1, 1)).filter(lambda v: np.linalg.norm(v) > 0.1)
@@ -184,8 +182,7 @@ CONE_EXPERIMENTS = ["att_4_5_2_avoid_same_frame", "att_4_5_4_dynamic_avoidance",
 def test_rendezvous_ends_at_the_thesis_final(name, key, method):
     r = solved(name, method)
     assert r.summary["status"] == "reached", r.summary
-    published = np.array(EXPERIMENTS[key]["published_final"]) if EXPERIMENTS else \
-        qt.arithmetic_mean(r.problem.q0)
+    published = np.array(thesis(key)["published_final"])
     for q in r.q[-1]:
         assert np.abs(qt.canonical(q) * np.sign(published[3]) - published).max() < 0.01
     assert np.abs(np.linalg.norm(r.q, axis=-1) - 1).max() < 1e-9

@@ -4,12 +4,11 @@ problem, the 5.6.1 rendezvous target, rigid rotation, air-traffic separation."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
-from pathlib import Path
 
 import numpy as np
 import pytest
+from oracles import thesis
 from scipy.spatial.transform import Rotation
 
 import trajopt
@@ -31,8 +30,6 @@ from trajopt.sphere_geometry import (
     slerp,
 )
 
-REF = json.loads((Path("/work/shared/reference/experiments.json")).read_text()) if Path(
-    "/work/shared/reference/experiments.json").exists() else None
 SPHERE = [n for n, f in bundled_problems().items() if describe(f)[0] == "sphere"]
 #: the 10-vehicle formations take ~1 min under Ipopt; the 4-vehicle one covers them fast
 SLOW_NLP = {"sphere_formation_t2", "sphere_formation_t4"}
@@ -91,10 +88,10 @@ def test_ten_vehicle_formation_nlp(solved, name):
 # -- 5.6.1: the rendezvous reaches its stated consensus point (SPEC item 9) ------------
 def test_rendezvous_target_is_the_normalised_mean(solved):
     p = trajopt.load("sphere_rendezvous_t2")
-    x0 = np.array(REF["5.6.1_sphere_rendezvous"]["x0"]) if REF else p.starts
+    ref = thesis("5.6.1_sphere_rendezvous")
+    x0 = np.array(ref["x0"])
     assert np.allclose(p.starts, normalize(x0))
-    published = REF["5.6.1_sphere_rendezvous"]["normalised_mean"] if REF else [
-        0.0579, -0.9042, -0.4231]
+    published = ref["normalised_mean"]
     assert p.target[0] == pytest.approx(published, abs=6e-5)
     for method in ("relax", "nlp"):
         r = solve(solved, "sphere_rendezvous_t2", method)
@@ -103,8 +100,8 @@ def test_rendezvous_target_is_the_normalised_mean(solved):
     # relax meets it by construction, to its stopping tolerance
     assert angle(solve(solved, "sphere_rendezvous_t2", "relax").x[-1], p.target).max() <= 1e-4
     # the thesis's end point is ~20 deg away from it
-    thesis = normalize(np.array([0.3818, -0.8794, -0.2845]))
-    assert np.degrees(angle(thesis, p.target[0])) > 19
+    thesis_end = normalize(np.array(ref["published_final_thesis"]))
+    assert np.degrees(angle(thesis_end, p.target[0])) > 19
 
 
 def test_norm_constrained_steps_drift_but_lifted_steps_do_not():
