@@ -4,8 +4,11 @@ the results hold: positions, radii, obstacles, trails, clearances, cones, quater
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -397,12 +400,37 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _end_process_group(proc: subprocess.Popen) -> None:
+    """Stop ``proc`` and every process it started (``python -m rerun_cli`` runs the viewer
+    binary as a child, which a plain ``terminate`` of the wrapper left running), and check
+    that none is left."""
+    pgid = proc.pid  # started with start_new_session=True: its own process group
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(pgid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(pgid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    deadline = time.monotonic() + 10
+    while True:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return
+        if time.monotonic() > deadline:
+            os.killpg(pgid, signal.SIGKILL)
+            raise AssertionError("a process of the viewer's group outlived the test")
+        time.sleep(0.1)
+
+
 def test_stream_to_a_running_viewer(tmp_path, monkeypatch, capsys):
     port = _free_port()
     out = tmp_path / "received.rrd"
     proc = subprocess.Popen([sys.executable, "-m", "rerun_cli", "--serve-grpc", "--bind",
                              "127.0.0.1", "--port", str(port), "--save", str(out)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
     try:
         url = f"rerun+http://127.0.0.1:{port}/proxy"
         deadline = time.monotonic() + 30
@@ -433,8 +461,7 @@ def test_stream_to_a_running_viewer(tmp_path, monkeypatch, capsys):
                     raise
             time.sleep(0.25)
     finally:
-        proc.terminate()
-        proc.wait(timeout=30)
+        _end_process_group(proc)
     # live states plus the final result, in one recording; the file has the final only
     assert len(t_live) == 2 * len(t_file)
     assert set(saved) <= set(streamed)
