@@ -14,11 +14,13 @@ File layout (see docs/problem-format.md)::
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
+from .. import scenarios as _scenarios
 from ..errors import ProblemError
 from ..geometry import point_obstacle_distance
 from ..loader import parse_graph
@@ -36,6 +38,9 @@ from ..problem import (
 from ..reader import Reader
 
 FAMILY = "positions"
+
+#: ``[generate]`` kinds (docs/problem-format.md): Reader over the table -> TOML-like data.
+GENERATORS: dict[str, Callable[[Reader], dict[str, Any]]] = dict(_scenarios.GENERATORS)
 
 #: Consensus protocols of chapter 3 (section numbers of the thesis).
 PROTOCOLS = {

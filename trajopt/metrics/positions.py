@@ -126,6 +126,50 @@ def leg_visits(x: np.ndarray, legs: tuple[np.ndarray, ...], tol: float) -> list[
     return out
 
 
+def path_ratio(x: np.ndarray, goals: tuple[np.ndarray, ...] | list[np.ndarray]
+               ) -> float | None:
+    """Total path length over the sum of the straight distances, dimensionless.
+
+    ``x`` (K, n, d) metres; ``goals`` the goals visited in order, each (n, d) (one entry
+    for a plain problem, the legs for a tour): the straight distance of agent i is the
+    polyline ``x[0, i] -> goals[0][i] -> ... -> goals[-1][i]``. None when that sum is 0.
+    """
+    chain = np.concatenate([x[:1]] + [np.asarray(g, float)[None] for g in goals])
+    straight = float(np.linalg.norm(np.diff(chain, axis=0), axis=-1).sum())
+    if straight <= 0.0:
+        return None
+    return float(path_length(x).sum()) / straight
+
+
+def makespan(t: np.ndarray, x: np.ndarray, targets: np.ndarray, tol: float) -> float | None:
+    """Time after which every vehicle stays within ``tol`` of its target, seconds from
+    ``t[0]``.
+
+    Positions move on straight segments between samples, and a ball is convex, so once
+    every vehicle is inside at a sample it stays inside until a sample where one is out.
+    The time is exact on the segments: the last interval on which a vehicle is outside at
+    its start gives the entry times (the first root of ``|a + s (b - a) - g| = tol``); the
+    latest of them is the makespan. ``t`` (K,) s, ``x`` (K, n, d) and ``targets`` (n, d)
+    metres. None when a vehicle is outside at the last sample (the team never settles).
+    """
+    err = np.linalg.norm(x - targets[None], axis=-1)  # (K, n)
+    out = np.flatnonzero((err > tol).any(axis=1))
+    if out.size == 0:
+        return 0.0
+    k = int(out[-1])
+    if k == len(t) - 1:
+        return None
+    a = x[k] - targets
+    v = x[k + 1] - x[k]
+    late = err[k] > tol
+    A = (v[late] ** 2).sum(axis=1)
+    B = 2 * (a[late] * v[late]).sum(axis=1)
+    C = (a[late] ** 2).sum(axis=1) - tol ** 2  # > 0, and A + B + C <= 0 (inside at k + 1)
+    disc = np.maximum(B ** 2 - 4 * A * C, 0.0)
+    s = (-B - np.sqrt(disc)) / (2 * A)
+    return float(t[k] - t[0] + np.clip(s, 0.0, 1.0).max() * (t[k + 1] - t[k]))
+
+
 def measure(result: Result) -> Measures:
     """Summary fields for a positions result (see :mod:`trajopt.metrics`)."""
     p = result.problem
@@ -144,6 +188,11 @@ def measure(result: Result) -> Measures:
     tol = float(getattr(p, "goal_tolerance", 1e-3))
     unmet = []
     legs = tuple(getattr(p, "legs", ()))
+    fields["path_ratio"] = fields["makespan_s"] = None
+    if result.targets is not None:
+        fields["path_ratio"] = path_ratio(x, legs or (result.targets,))
+        fields["makespan_s"] = makespan(np.asarray(result.t, float), x,
+                                        np.asarray(result.targets, float), tol)
     if legs:
         visits = leg_visits(x, legs, tol)
         fields["legs_visited"] = sum(v >= 0 for v in visits)
