@@ -1,0 +1,113 @@
+"""OSQP (operator splitting; quadratic programs with linear constraints).
+
+Two entry points:
+
+- the registry adapter :func:`solve` for a :class:`~trajopt.backends.ConicProgram` with
+  ``zero`` and ``nonneg`` cones only (``A x + s = b``: a zero-cone row is ``A x = b``, a
+  nonnegative row ``A x <= b``);
+- :class:`QPSession` for programs solved every step of a run: OSQP's own form
+  ``min 1/2 x^T P x + q^T x  s.t.  l <= A x <= u``, set up once and then, while the
+  sparsity pattern of ``A`` stays the same, updated in place (``update``: no new setup)
+  and warm-started from the previous solution.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import Backend, ConicProgram, ConicSolution, SolveStatus, register, upper_triangle
+
+_STATUS = {
+    "solved": SolveStatus.OPTIMAL,
+    "solved inaccurate": SolveStatus.INACCURATE,
+    "primal infeasible": SolveStatus.INFEASIBLE,
+    "primal infeasible inaccurate": SolveStatus.INFEASIBLE,
+    "dual infeasible": SolveStatus.UNBOUNDED,
+    "dual infeasible inaccurate": SolveStatus.UNBOUNDED,
+    "maximum iterations reached": SolveStatus.MAX_ITER,
+    "run time limit reached": SolveStatus.MAX_ITER,
+}
+
+#: Settings of every solve unless the caller overrides them.
+DEFAULT_SETTINGS: dict[str, Any] = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6,
+                                    "polishing": False, "max_iter": 4000}
+
+
+def _available() -> bool:
+    return importlib.util.find_spec("osqp") is not None
+
+
+def status_of(raw: str) -> SolveStatus:
+    """Our :class:`SolveStatus` for OSQP's status string."""
+    return _STATUS.get(str(raw).lower(), SolveStatus.ERROR)
+
+
+class QPSession:
+    """One OSQP solver kept across the steps of a run.
+
+    ``solve(P, q, A, l, u)`` sets the solver up on the first call and whenever the
+    sparsity pattern of ``A`` (or ``P``) changes; otherwise it only updates the values
+    (``q``, ``l``, ``u``, ``A``'s entries) and warm-starts from ``x0`` (or the last
+    solution). ``P`` and ``A`` are CSC matrices in canonical form. With
+    ``keep_unconverged`` the last iterate of a solve that ran out of iterations is returned
+    too (for callers that repair the point themselves, such as :mod:`trajopt.safety`).
+    """
+
+    def __init__(self, settings: dict[str, Any] | None = None,
+                 keep_unconverged: bool = False) -> None:
+        self.settings = {**DEFAULT_SETTINGS, **(settings or {})}
+        self.keep_unconverged = keep_unconverged
+        self._solver: Any = None
+        self._key: tuple | None = None
+        self.setups = 0
+        self.updates = 0
+
+    def solve(self, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, l: np.ndarray,
+              u: np.ndarray, x0: np.ndarray | None = None) -> ConicSolution:
+        """Solve and return the status and point (None unless the status is ok)."""
+        import osqp
+
+        P = upper_triangle(P)
+        key = (P.shape, A.shape, P.indptr.tobytes(), P.indices.tobytes(),
+               A.indptr.tobytes(), A.indices.tobytes())
+        if self._solver is None or key != self._key:
+            self._solver = osqp.OSQP()
+            self._solver.setup(P, q, A, l, u, **self.settings)
+            self._key = key
+            self.setups += 1
+        else:
+            self._solver.update(q=q, l=l, u=u, Px=P.data, Ax=A.data)
+            self.updates += 1
+        if x0 is not None:
+            self._solver.warm_start(x=np.asarray(x0, float))
+        res = self._solver.solve(raise_error=False)
+        status = status_of(res.info.status)
+        x = np.array(res.x) if status.ok or (
+            self.keep_unconverged and status == SolveStatus.MAX_ITER
+            and np.isfinite(res.x).all()) else None
+        return ConicSolution(status=status, x=x, objective=res.info.obj_val if status.ok
+                             else None, iterations=int(res.info.iter),
+                             solve_time_s=float(res.info.run_time),
+                             raw_status=str(res.info.status))
+
+
+def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
+    """Solve a ``zero``/``nonneg`` cone program with OSQP (``options``: OSQP settings)."""
+    lo, hi = [], []
+    for kind, size in program.cones:
+        hi.append(np.zeros(size))
+        lo.append(np.zeros(size) if kind == "zero" else np.full(size, -np.inf))
+    b = program.b
+    # A x + s = b, s = 0 or s >= 0  <=>  b - s = A x:  A x = b or A x <= b
+    lo_b = np.concatenate(lo) + b if lo else b
+    hi_b = np.concatenate(hi) + b if hi else b
+    return QPSession(options).solve(program.P, program.q, program.A, lo_b, hi_b)
+
+
+register(Backend(name="osqp", kind="conic", cones=frozenset({"zero", "nonneg"}),
+                 available=_available, solve=solve,
+                 description="OSQP operator-splitting QP solver (linear constraints)"))

@@ -1,0 +1,420 @@
+"""A safety layer for vehicles that move on straight segments: given the desired steps
+of a team, the nearest steps that keep every pair of vehicles, and every vehicle and
+static obstacle, at least the sum of their physical radii apart on the whole segment.
+
+Separating half-spaces (docs/positions.md, "The safety layer", has the proof). For a
+pair at distance ``d = |x_i - x_j|`` with unit ``n = (x_i - x_j) / d`` the constraint::
+
+    n . (x_i - x_j + u_i - u_j) >= R~,   R~ = min(r_i + r_j + margin, d)
+
+is linear in the steps; along the segment the left side is affine in the fraction
+``s`` in [0, 1] and at least ``R~`` at both ends, hence everywhere, and
+``|x_i - x_j + s (u_i - u_j)| >= n . (...)``. So the distance never drops below
+``R~ >= r_i + r_j`` (given that it starts there). ``u = 0`` satisfies every constraint.
+A convex obstacle piece (circle or ball, box, an edge of a polygon) with nearest point
+``q`` to ``x_i`` gives ``n . (x_i + u_i - q) >= min(r_i + margin, |x_i - q|)`` with
+``n = (x_i - q) / |x_i - q|``: the piece lies in the half-space ``n . (y - q) <= 0``.
+
+Only pairs that can meet this step (``d <= r_i + r_j + s_i + s_j``, found with a k-d
+tree) and pieces within ``r_i + s_i`` get a constraint: the others cannot close the gap
+with ``|u_i| <= s_i``. The step bound is kept with a polytope inscribed in the ball of
+radius ``s_i`` (2D: a regular polygon; 3D: an icosahedron), turned so that one vertex
+points along the desired step (a full desired step stays feasible).
+
+Modes. ``centralized``: one sparse QP ``min sum |u_i - u_des,i|^2`` over all vehicles
+in a constraint (OSQP, kept across steps, warm-started). ``decentralized``: each vehicle
+takes half of every pair constraint (``n . u_i >= (R~ - d) / 2`` and
+``-n . u_j >= (R~ - d) / 2``, which add up to the pair's), so it needs only the
+neighbours' current positions; the per-vehicle QPs are independent (solved together).
+
+OSQP is approximate; the answer is made exact afterwards: steps longer than ``s_i`` are
+shortened onto the ball; then every group of vehicles coupled by constraints (centralized:
+a connected component; decentralized: one vehicle) whose constraints are not all met is
+scaled back along its segment to the largest feasible fraction (the constraints are
+affine in that fraction and hold at 0); last, every candidate pair and piece is checked
+on the new positions exactly as the judge measures it, and a group that still fails
+(rounding) does not move.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from .backends.osqp import QPSession
+from .geometry import min_norm_on_segments
+from .problem import BoxObstacle, Obstacle, PolygonObstacle, SphereObstacle
+
+#: Sides of the 2D step polygon (worst direction keeps cos(pi/m) of the step bound).
+POLYGON_SIDES = 12
+#: Extra clearance the QP asks for, in step bounds, beyond ``margin`` (covers OSQP's
+#: tolerance so that the exact repair seldom has anything to do).
+QP_BUFFER = 1e-5
+
+
+def _icosahedron() -> tuple[np.ndarray, float]:
+    """Unit facet normals (20, 3) of an icosahedron with a vertex at +z, and the facet
+    offset (its inradius over its circumradius)."""
+    from scipy.spatial import ConvexHull
+
+    g = (1 + 5 ** 0.5) / 2
+    v = np.array([[0, s1, s2 * g] for s1 in (-1, 1) for s2 in (-1, 1)], float)
+    v = np.vstack([v, np.roll(v, 1, axis=1), np.roll(v, 2, axis=1)])
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    a = v[0]  # rotate vertex a onto +z (Householder reflection)
+    w = a - np.array([0.0, 0.0, 1.0])
+    v = v - 2 * np.outer(v @ w, w) / (w @ w)
+    eq = ConvexHull(v).equations  # normal . y + offset <= 0
+    return eq[:, :3], float(-eq[0, 3])
+
+
+_ICO_N, _ICO_H = _icosahedron()
+
+
+def step_polytope(directions: np.ndarray) -> tuple[np.ndarray, float]:
+    """Facet normals of the step polytope of each vehicle, one vertex along its row of
+    ``directions`` (n, d) (unit, or zero for any orientation).
+
+    Returns (normals (n, m, d), h): vehicle ``i``'s polytope is ``c . u <= h s_i`` for its
+    m normals ``c``; its vertices lie on the sphere of radius ``s_i``.
+    """
+    n, d = directions.shape
+    if d == 2:
+        m = POLYGON_SIDES
+        base = np.arctan2(directions[:, 1], directions[:, 0])
+        ang = base[:, None] + (2 * np.arange(m) + 1) * np.pi / m
+        return np.stack([np.cos(ang), np.sin(ang)], axis=-1), float(np.cos(np.pi / m))
+    e = directions.copy()
+    e[np.linalg.norm(e, axis=1) < 0.5] = [0.0, 0.0, 1.0]
+    w = np.array([0.0, 0.0, 1.0])[None, :] - e  # reflection taking +z to e
+    ww = np.einsum("ij,ij->i", w, w)
+    flip = ww > 1e-24
+    c = np.broadcast_to(_ICO_N, (n, *_ICO_N.shape)).copy()
+    cw = np.einsum("kj,ij->ik", _ICO_N, w)
+    c[flip] -= 2 * cw[flip, :, None] * w[flip, None, :] / ww[flip, None, None]
+    return c, _ICO_H
+
+
+def _clip(u: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Rows of ``u`` (n, d) longer than ``s`` (n,) shortened radially to just within it."""
+    nu = np.linalg.norm(u, axis=1)
+    f = np.where(nu > s, s / np.where(nu > 0, nu, 1.0) * (1 - 1e-12), 1.0)
+    return u * f[:, None]
+
+
+class _Pieces:
+    """Static obstacles as convex pieces (circles/balls, boxes, polygon edges)."""
+
+    def __init__(self, obstacles: Sequence[Obstacle]) -> None:
+        sph = [o for o in obstacles if isinstance(o, SphereObstacle)]
+        box = [o for o in obstacles if isinstance(o, BoxObstacle)]
+        pol = [o for o in obstacles if isinstance(o, PolygonObstacle)]
+        self.c = np.array([o.center for o in sph], float)
+        self.rad = np.array([o.radius for o in sph], float)
+        self.lo = np.array([o.lo for o in box], float)
+        self.hi = np.array([o.hi for o in box], float)
+        a = [o.vertices for o in pol]
+        self.a = np.vstack(a) if a else np.zeros((0, 2))
+        self.b = np.vstack([np.roll(v, -1, axis=0) for v in a]) if a else np.zeros((0, 2))
+        self.count = len(self.c) + len(self.lo) + len(self.a)
+
+    def nearest(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest points (n, m, d) of the m pieces to each position of ``x`` (n, d) and
+        their distances (n, m), metres (0 on or inside a piece)."""
+        qs = []
+        if len(self.c):
+            r = x[:, None, :] - self.c[None]
+            nr = np.linalg.norm(r, axis=-1, keepdims=True)
+            qs.append(self.c[None] + r / np.where(nr > 0, nr, 1.0) * np.minimum(
+                nr, self.rad[None, :, None]))
+        if len(self.lo):
+            qs.append(np.clip(x[:, None, :], self.lo[None], self.hi[None]))
+        if len(self.a):
+            e = self.b - self.a
+            t = np.einsum("nmd,md->nm", x[:, None, :] - self.a[None], e) / np.einsum(
+                "md,md->m", e, e)[None]
+            qs.append(self.a[None] + np.clip(t, 0.0, 1.0)[..., None] * e[None])
+        q = np.concatenate(qs, axis=1) if qs else np.zeros((len(x), 0, x.shape[1]))
+        return q, np.linalg.norm(x[:, None, :] - q, axis=-1)
+
+
+class SafetyFilter:
+    """The safety layer (module docstring) for a team of ``n`` vehicles in 2D or 3D.
+
+    Parameters
+    ----------
+    radii
+        Physical radii r*, shape (n,), metres. A vehicle of radius 0 has no extent and is
+        not constrained against obstacles; a pair with zero radii sum is not constrained.
+    max_step
+        Step bounds, shape (n,), metres per step; every returned step has
+        ``|u_i| <= max_step_i``.
+    obstacles
+        Static obstacles (:mod:`trajopt.problem`).
+    margin
+        Clearance kept beyond the radii sum, metres (a pair already closer than that may
+        not approach).
+    mode
+        ``"centralized"`` or ``"decentralized"`` (module docstring).
+    """
+
+    def __init__(self, radii: np.ndarray, max_step: np.ndarray,
+                 obstacles: Sequence[Obstacle] = (), margin: float = 1e-9,
+                 mode: str = "centralized") -> None:
+        if mode not in ("centralized", "decentralized"):
+            raise ValueError(f"mode '{mode}': centralized or decentralized")
+        self.r = np.asarray(radii, float).copy()
+        self.s = np.asarray(max_step, float).copy()
+        if self.r.shape != self.s.shape or self.r.ndim != 1 or (self.s <= 0).any():
+            raise ValueError("radii and max_step must be (n,) arrays, max_step > 0")
+        self.pieces = _Pieces(obstacles)
+        self.margin = float(margin)
+        self.mode = mode
+        self.scale = float(self.s.max())
+        self.buffer = QP_BUFFER * self.scale
+        self.session = QPSession()
+        self._last = np.zeros((len(self.r), 0))
+        self.stats = {"qp_solves": 0, "qp_failed": 0, "scaled_groups": 0,
+                      "stopped_groups": 0, "pairs": 0}
+
+    # -- constraints --------------------------------------------------------------------
+    def pairs(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Candidate pairs (P, 2) that can meet this step, their unit normals (P, d)
+        (from j to i) and distances (P,)."""
+        rmax = 2 * float(self.r.max(initial=0.0)) + 2 * float(self.s.max(initial=0.0))
+        if len(x) < 2 or rmax <= 0:
+            return np.zeros((0, 2), int), np.zeros((0, x.shape[1])), np.zeros(0)
+        ij = cKDTree(x).query_pairs(rmax * (1 + 1e-9) + self.margin + self.buffer,
+                                    output_type="ndarray")
+        if not len(ij):
+            return np.zeros((0, 2), int), np.zeros((0, x.shape[1])), np.zeros(0)
+        i, j = ij[:, 0], ij[:, 1]
+        R = self.r[i] + self.r[j]
+        diff = x[i] - x[j]
+        d = np.linalg.norm(diff, axis=1)
+        keep = (R > 0) & (d <= R + self.s[i] + self.s[j] + self.margin + 2 * self.buffer)
+        ij, d, diff = ij[keep], d[keep], diff[keep]
+        return ij, diff / np.where(d > 0, d, 1.0)[:, None], d
+
+    def obstacle_rows(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Vehicle index (Q,), unit normals away from the piece (Q, d) and distances (Q,)
+        of the vehicle-piece pairs within reach this step."""
+        d = x.shape[1]
+        if not self.pieces.count:
+            return np.zeros(0, int), np.zeros((0, d)), np.zeros(0)
+        q, dist = self.pieces.nearest(x)
+        reach = (self.r + self.s + self.margin + 2 * self.buffer)[:, None]
+        veh, piece = np.nonzero((dist <= reach) & (self.r[:, None] > 0) & (dist > 0))
+        nrm = (x[veh] - q[veh, piece]) / dist[veh, piece][:, None]
+        return veh, nrm, dist[veh, piece]
+
+    # -- the filter ---------------------------------------------------------------------
+    def filter(self, x: np.ndarray, u_des: np.ndarray) -> np.ndarray:
+        """Safe steps (n, d), metres, nearest to ``u_des`` (n, d) from positions ``x``
+        (n, d): every pair and obstacle keeps its distance at least its radii sum (or, if
+        already closer than radii sum + margin, does not approach) on the whole segment,
+        and ``|u_i| <= max_step_i``."""
+        x = np.asarray(x, float)
+        u_des = np.asarray(u_des, float)
+        n, dim = x.shape
+        u0 = _clip(u_des, self.s)
+        ij, pn, pd = self.pairs(x)
+        veh, on, od = self.obstacle_rows(x)
+        self.stats["pairs"] += len(ij)
+        if not len(ij) and not len(veh):
+            return u0
+        u = u0.copy()
+        active = np.unique(np.concatenate([ij.ravel(), veh]))
+        sol = self._solve_qp(x, u0, active, ij, pn, pd, veh, on, od)
+        if sol is None:
+            u[active] = 0.0
+        else:
+            u[active] = sol
+        return self._repair(x, u, ij, pn, pd, veh, on, od)
+
+    def _rhs(self, R: np.ndarray, d: np.ndarray, extra: float) -> np.ndarray:
+        """``R~ - d`` (<= 0) of each constraint, with ``extra`` clearance asked for."""
+        return np.minimum(R + self.margin + extra, d) - d
+
+    def _solve_qp(self, x, u0, active, ij, pn, pd, veh, on, od) -> np.ndarray | None:
+        n, dim = x.shape
+        na = len(active)
+        col = np.full(n, -1)
+        col[active] = np.arange(na)
+        S = self.scale
+        rows, cols, vals, lo = [], [], [], []
+        P = len(ij)
+        b_pair = self._rhs(self.r[ij[:, 0]] + self.r[ij[:, 1]], pd, self.buffer) / S
+        k_dim = np.arange(dim)
+        if self.mode == "centralized":
+            r_pair = np.arange(P)
+            for side, sign in ((0, 1.0), (1, -1.0)):
+                rows.append(np.repeat(r_pair, dim))
+                cols.append((col[ij[:, side]][:, None] * dim + k_dim).ravel())
+                vals.append((sign * pn).ravel())
+            lo.append(b_pair)
+            nrows = P
+        else:
+            for side, sign in ((0, 1.0), (1, -1.0)):
+                rows.append(np.repeat(side * P + np.arange(P), dim))
+                cols.append((col[ij[:, side]][:, None] * dim + k_dim).ravel())
+                vals.append((sign * pn).ravel())
+                lo.append(b_pair / 2)
+            nrows = 2 * P
+        if len(veh):
+            rows.append(np.repeat(nrows + np.arange(len(veh)), dim))
+            cols.append((col[veh][:, None] * dim + k_dim).ravel())
+            vals.append(on.ravel())
+            lo.append(self._rhs(self.r[veh], od, self.buffer) / S)
+            nrows += len(veh)
+        # step polytopes of the active vehicles
+        ua = u0[active]
+        na_norm = np.linalg.norm(ua, axis=1)
+        dirs = ua / np.where(na_norm > 0, na_norm, 1.0)[:, None]
+        C, h = step_polytope(dirs)
+        m = C.shape[1]
+        rows.append(np.repeat(nrows + np.arange(na * m), dim))
+        cols.append(np.repeat(np.arange(na), m * dim) * dim + np.tile(k_dim, na * m))
+        vals.append(C.ravel())
+        lo_all = np.concatenate(lo + [np.full(na * m, -np.inf)])
+        hi_all = np.concatenate([np.full(nrows, np.inf),
+                                 np.repeat(h * self.s[active] / S, m)])
+        A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(nrows + na * m, na * dim))
+        A.sum_duplicates()
+        A.sort_indices()
+        Pm = sp.identity(na * dim, format="csc")
+        q = -(ua / S).ravel()
+        x0 = self._warm(active, ua) / S
+        res = self.session.solve(Pm, q, A, lo_all, hi_all, x0=x0.ravel())
+        self.stats["qp_solves"] += 1
+        if res.x is None:
+            self.stats["qp_failed"] += 1
+            return None
+        z = res.x.reshape(na, dim) * S
+        self._last = np.zeros((n, dim))
+        self._last[active] = z
+        self._active_prev = set(active.tolist())
+        return z
+
+    def _warm(self, active: np.ndarray, ua: np.ndarray) -> np.ndarray:
+        """Warm start: last step's solution of a vehicle that was in the QP, else its
+        desired step."""
+        if self._last.shape[1] != ua.shape[1]:
+            return ua
+        prev = getattr(self, "_active_prev", set())
+        was = np.array([a in prev for a in active.tolist()], bool)
+        out = ua.copy()
+        out[was] = self._last[active[was]]
+        return out
+
+    # -- exactness ----------------------------------------------------------------------
+    def _repair(self, x, u, ij, pn, pd, veh, on, od) -> np.ndarray:
+        n = len(x)
+        u[np.linalg.norm(u, axis=1) <= 1e-12 * self.s] = 0.0  # the QP's round-off
+        u = _clip(u, self.s)
+        if self.mode == "centralized":
+            _, group = connected_components(
+                sp.coo_matrix((np.ones(len(ij)), (ij[:, 0], ij[:, 1])), shape=(n, n)),
+                directed=False)
+        else:
+            group = np.arange(n)
+        b_pair = self._rhs(self.r[ij[:, 0]] + self.r[ij[:, 1]], pd, 0.0)
+        b_obs = self._rhs(self.r[veh], od, 0.0)
+        share = 0.5 if self.mode == "decentralized" else 1.0
+        # each constraint as  g(a) = -b + a * slope >= 0  on the scaled segment
+        if self.mode == "centralized":
+            slopes = [np.einsum("pd,pd->p", pn, u[ij[:, 0]] - u[ij[:, 1]])]
+            slack = [-b_pair]
+            owners = [group[ij[:, 0]]]
+        else:
+            slopes = [np.einsum("pd,pd->p", pn, u[ij[:, 0]]),
+                      -np.einsum("pd,pd->p", pn, u[ij[:, 1]])]
+            slack = [-b_pair * share] * 2
+            owners = [ij[:, 0], ij[:, 1]]
+        slopes.append(np.einsum("qd,qd->q", on, u[veh]))
+        slack.append(-b_obs)
+        owners.append(group[veh])
+        g_slope, g_slack, g_own = map(np.concatenate, (slopes, slack, owners))
+        bad = g_slack + g_slope < 0
+        if bad.any():
+            frac = np.ones(n)
+            alpha = g_slack[bad] / -g_slope[bad] * (1 - 1e-9)
+            np.minimum.at(frac, g_own[bad], np.clip(alpha, 0.0, 1.0))
+            self.stats["scaled_groups"] += int((frac < 1).sum())
+            u *= frac[group][:, None] if self.mode == "centralized" else frac[:, None]
+        return self._verify(x, u, ij, veh, group)
+
+    def _verify(self, x, u, ij, veh, group) -> np.ndarray:
+        """Check the new positions as the judge does; a failing group stays still."""
+        for _ in range(len(x) + 1):
+            xn = x + u
+            R = self.r[ij[:, 0]] + self.r[ij[:, 1]]
+            dmin = min_norm_on_segments(x[ij[:, 0]] - x[ij[:, 1]], xn[ij[:, 0]] - xn[ij[:, 1]])
+            fail_p = dmin < np.minimum(R, np.linalg.norm(x[ij[:, 0]] - x[ij[:, 1]], axis=1))
+            fail = set(ij[fail_p].ravel().tolist())
+            if len(veh):
+                _, d1 = self.pieces.nearest(xn)
+                _, d0 = self.pieces.nearest(x)
+                lim = np.minimum(self.r[:, None], d0)
+                # the distance to a convex piece is convex along the segment: its ends
+                # and the half-space (kept by the repair) bound it; check both ends
+                fail |= set(np.nonzero(((d1 < lim) & (self.r[:, None] > 0)).any(axis=1))[0]
+                            .tolist())
+            if not fail:
+                return u
+            groups = {int(group[i]) for i in fail}
+            stop = np.isin(group, list(groups)) if self.mode == "centralized" else \
+                np.isin(np.arange(len(x)), list(fail))
+            if not (np.abs(u[stop]) > 0).any():
+                return u
+            u[stop] = 0.0
+            self.stats["stopped_groups"] += len(groups)
+        return u
+
+
+def safe_replay(x: np.ndarray, radii: np.ndarray, max_step: np.ndarray,
+                obstacles: Sequence[Obstacle] = (), margin: float = 1e-9,
+                max_steps: int | None = None) -> np.ndarray:
+    """Replay a reference trajectory through the safety layer.
+
+    Parameters
+    ----------
+    x
+        Reference samples (K, n, d), metres; ``x[0]`` must be collision-free.
+    radii, max_step, obstacles, margin
+        As for :class:`SafetyFilter`.
+    max_steps
+        Step budget (default ``4 K``): the replay steps toward reference sample ``k`` while
+        it lags, then toward ``k + 1``, and stops when every vehicle is at the last one.
+
+    Returns
+    -------
+    (K', n, d): the replayed samples, ``[0]`` = ``x[0]``; collision-free on every segment
+    by construction; the desired step of each vehicle is toward the next reference sample
+    it has not reached.
+    """
+    x = np.asarray(x, float)
+    K = x.shape[0]
+    f = SafetyFilter(radii, max_step, obstacles, margin)
+    out = [x[0].copy()]
+    cur = x[0].copy()
+    tol = 1e-9 * f.scale
+    target = np.minimum(np.arange(1, K + 1), K - 1)
+    idx = np.minimum(1, K - 1) * np.ones(len(cur), int)
+    budget = max_steps if max_steps is not None else 4 * K
+    for _ in range(budget):
+        goal = x[idx, np.arange(len(cur))]
+        u_des = goal - cur
+        u = f.filter(cur, u_des)
+        cur = cur + u
+        out.append(cur.copy())
+        reached = np.linalg.norm(x[idx, np.arange(len(cur))] - cur, axis=1) <= tol
+        idx = np.where(reached, target[idx], idx)
+        if (idx == K - 1).all() and np.linalg.norm(cur - x[-1], axis=1).max() <= tol:
+            break
+    return np.array(out)
