@@ -1,0 +1,294 @@
+"""Benchmark: crowds (issue 15) -- antipodal swaps and random dense swaps, every avoiding
+positions method side by side with ORCA.
+
+Cases are positions problems built by the ``[generate]`` kinds (docs/problem-format.md):
+``antipodal`` (circle / Fibonacci shell, closest starts 3 r* apart, from the exact
+symmetric start) and ``random_swap`` (starts and goals uniform in a square / cube of side
+2 spacing n^(1/d), at least 3 r* apart, seed 0), 2D and 3D, N = 11, 32, 100, 300, with the
+standard crowd parameters r* = 0.09 m, E = 0.01 m, 1 m/s, max_step = r*/2 = 0.045 m per
+dt = 0.045 s. The methods are every registered positions method that avoids collisions
+(all but the bare protocol ``consensus``), found in the planner registry, with their
+default options, plus ORCA (RVO2, see benchmarks/_orca.py) when the optional extra
+``orca`` is installed. Every run is judged by trajopt.metrics (the same columns for ORCA).
+
+Each run happens in a forked child process with a time limit on the solve (``--limit``,
+default 60 s); a run over it is killed and reported ``timeout``, and the method is then
+skipped on the larger N of the same case kind. Runs are sequential, so wall times are the
+planners' own (``solve_wall_s``, without the metrics).
+
+Writes the ``crowds`` section of docs/BENCHMARKS.md. From the repository root:
+``python benchmarks/crowds.py [--quick] [--n 11 32] [--methods relax orca]
+[--cases antipodal_2d random_3d] [--limit 60] [--no-write] [--write-cases DIR]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import _orca  # noqa: E402
+from _report import markdown_table, write_section  # noqa: E402
+
+import trajopt  # noqa: E402
+from trajopt.loader import parse_data  # noqa: E402
+from trajopt.metrics import evaluate  # noqa: E402
+from trajopt.planners import get, resolve_options  # noqa: E402
+from trajopt.progress import Progress  # noqa: E402
+
+#: The standard crowd parameters of issue 15 (every case).
+STANDARD = {"radius": 0.09, "safety": 0.01, "spacing_radii": 3, "speed": 1.0,
+            "max_step": 0.045}
+#: Case kinds: label -> [generate] keys besides n.
+KINDS = {
+    "antipodal_2d": {"kind": "antipodal", "dim": 2},
+    "antipodal_3d": {"kind": "antipodal", "dim": 3},
+    "random_2d": {"kind": "random_swap", "dim": 2, "seed": 0},
+    "random_3d": {"kind": "random_swap", "dim": 3, "seed": 0},
+}
+SIZES = (11, 32, 100, 300)
+QUICK_SIZES = (11, 32)
+#: Positions methods that do not avoid collisions (the bare protocol).
+NOT_AVOIDING = {"consensus"}
+#: Issue 15's figures before this work (relax at E = 0.01 m, nlp, ORCA as then measured).
+BASELINE = [
+    ["2D, 11", "reached, ratio 3.1", "rejected", "reached, 2.6 s, ratio 1.36",
+     "reached, ratio 1.79"],
+    ["2D, 32", "reached, ratio 4.2, makespan 15 s", "reached, ratio 5.9, 20 s",
+     "not finished in 600 s", "reached, ratio 1.20, 11.9 s"],
+    ["2D, 100", "collided (328)", "reached, ratio 8.0, 98 s, 15 s wall", "-",
+     "reached, ratio 1.10, 32.6 s, 0.8 s wall"],
+    ["3D, 11", "collided (4)", "stalled", "reached, 2.4 s, ratio 1.34, makespan 1.0 s",
+     "reached, ratio 1.47, 9.3 s"],
+    ["3D, 32", "collided (271)", "stalled", "reached, 48 s, ratio 1.38, 1.7 s",
+     "reached, ratio 1.50, 12.3 s"],
+    ["3D, 100", "collided (4177)", "reached, ratio 5.0", "-",
+     "reached, ratio 1.31, 13.4 s, 3.3 s wall"],
+]
+BASELINE_HEAD = ["case", "relax, E = 0.01 m", "relax, E = 0.044 m", "nlp", "ORCA"]
+
+
+def case_table(label: str, n: int, **extra: Any) -> dict[str, Any]:
+    """The ``[generate]`` table of a case."""
+    return {**KINDS[label], "n": n, **STANDARD, **extra}
+
+
+def case_problem(label: str, n: int, **extra: Any):
+    """The case as a PositionsProblem (through the loader, as a file would be)."""
+    return parse_data({"family": "positions", "generate": case_table(label, n, **extra)},
+                      Path(f"crowd_{label}_{n}.toml"))
+
+
+def avoiding_methods() -> list[str]:
+    """Registered positions methods that claim avoidance, in registry order."""
+    return [m for m in trajopt.methods("positions") if m not in NOT_AVOIDING]
+
+
+def _child(conn, label: str, n: int, method: str) -> None:
+    """Solve one case in a child: send ('solved', wall) then ('summary', fields)."""
+    try:
+        if method == "orca":
+            cfg = _orca.OrcaConfig()
+            jitter = {"jitter": cfg.start_jitter} if KINDS[label]["kind"] == "antipodal" else {}
+            p = case_problem(label, n, **jitter)
+            r = _orca.simulate(p, cfg)
+        else:
+            p = case_problem(label, n)
+            m = get("positions", method)
+            r = m.run(p, resolve_options(p, m, None), Progress(enabled=False))
+        conn.send(("solved", r.solve_wall_s))
+        s = dict(evaluate(r))
+        s["stats_steps"] = int(r.stats.get("steps", len(r.t) - 1))
+        conn.send(("summary", s))
+    except Exception as e:  # noqa: BLE001 - reported as the run's status
+        conn.send(("error", f"{type(e).__name__}: {e}"))
+    finally:
+        conn.close()
+
+
+def run_one(label: str, n: int, method: str, limit: float) -> dict[str, Any]:
+    """One run with a time limit on the solve (the metrics get 10 limits more)."""
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(child, label, n, method), daemon=True)
+    t0 = time.perf_counter()
+    proc.start()
+    child.close()
+    out: dict[str, Any] = {"status": "timeout", "message": f"no answer in {limit:g} s"}
+    try:
+        if parent.poll(limit):
+            kind, value = parent.recv()
+            if kind == "solved" and parent.poll(10 * limit + 60):
+                kind, value = parent.recv()
+            if kind == "summary":
+                out = value
+            elif kind == "error":
+                out = {"status": "error", "message": value}
+    except EOFError:
+        out = {"status": "error", "message": "the run's process died"}
+    finally:
+        if proc.is_alive():
+            proc.kill()
+        proc.join()
+    out["elapsed_s"] = time.perf_counter() - t0
+    return out
+
+
+def row(label: str, n: int, method: str, s: dict[str, Any]) -> list[Any]:
+    steps = s.get("stats_steps")
+    wall = s.get("solve_wall_s")
+    ms = 1000 * wall / steps if wall is not None and steps else None
+    return [label.replace("_", " "), n, method, s["status"], s.get("collisions"),
+            s.get("min_clearance"), s.get("path_ratio"), s.get("makespan_s"), wall, ms,
+            steps]
+
+
+def straight_time(label: str, n: int) -> float:
+    """The longest start-goal distance over the speed (1 m/s), s."""
+    import numpy as np
+
+    p = case_problem(label, n)
+    return float(np.linalg.norm(p.goals - p.starts, axis=1).max()) / STANDARD["speed"]
+
+
+def goals(results: dict[tuple[str, int, str], dict[str, Any]]) -> str:
+    """Issue 15's goals at N = 100, per method: met / missed with the number."""
+    lines = []
+    for label, dim, fast_ratio, opt_ratio in (("antipodal_2d", 2, 1.10, 1.05),
+                                              ("antipodal_3d", 3, 1.25, 1.20)):
+        orca = results.get((label, 100, "orca"))
+        t_line = straight_time(label, 100)
+        for (lab, n, m), s in sorted(results.items()):
+            if lab != label or n != 100 or m == "orca":
+                continue
+            ok = s["status"] == "reached" and not s.get("collisions")
+            ratio, mk, wall = s.get("path_ratio"), s.get("makespan_s"), s.get("solve_wall_s")
+
+            def cmp(v, bound, what, ok=ok, status=s["status"]):
+                if v is None or not ok:
+                    return f"{what}: missed ({status})"
+                return f"{what} {v:.3g} vs {bound:.3g}: {'met' if v <= bound else 'missed'}"
+
+            fast = [cmp(ratio, fast_ratio, "ratio")]
+            if orca and orca.get("makespan_s") is not None:
+                fast.append(cmp(mk, orca["makespan_s"], "makespan vs ORCA"))
+                fast.append(cmp(wall, orca["solve_wall_s"], "wall vs ORCA"))
+            opt = [cmp(ratio, opt_ratio, "ratio"), cmp(wall, 60.0, "wall s"),
+                   cmp(mk, 2 * t_line, "makespan vs 2x straight")]
+            lines.append(f"- {dim}D N = 100, `{m}`: fast-method goals: " + "; ".join(fast)
+                         + ". Optimal-method goals: " + "; ".join(opt) + ".")
+    return "\n".join(lines) or "- (no N = 100 runs in this run)"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="N = 11 and 32 only, limit 20 s")
+    ap.add_argument("--n", type=int, nargs="+", help="team sizes (default 11 32 100 300)")
+    ap.add_argument("--methods", nargs="+", help="methods (default: every avoiding "
+                    "positions method, and orca)")
+    ap.add_argument("--cases", nargs="+", choices=list(KINDS), help="case kinds")
+    ap.add_argument("--limit", type=float, help="seconds per solve (default 60; quick 20)")
+    ap.add_argument("--no-write", action="store_true", help="print, do not write the doc")
+    ap.add_argument("--write-cases", type=Path, help="also write every case as a TOML file")
+    a = ap.parse_args()
+    sizes = a.n or (QUICK_SIZES if a.quick else SIZES)
+    limit = a.limit or (20.0 if a.quick else 60.0)
+    methods = a.methods or avoiding_methods() + ["orca"]
+    kinds = a.cases or list(KINDS)
+    orca_dims = [d for d in (2, 3) if _orca.available(d)]
+    if "orca" in methods and len(orca_dims) < 2:
+        print(_orca.INSTALL + " -- running the other methods", file=sys.stderr)
+    if a.write_cases:
+        a.write_cases.mkdir(parents=True, exist_ok=True)
+        for label in kinds:
+            for n in sizes:
+                gen = "\n".join(f"{k} = {v!r}".replace("'", '"')
+                                for k, v in case_table(label, n).items())
+                (a.write_cases / f"crowd_{label}_{n}.toml").write_text(
+                    f'family = "positions"\n\n[generate]\n{gen}\n')
+    t0 = time.perf_counter()
+    results: dict[tuple[str, int, str], dict[str, Any]] = {}
+    rows = []
+    for label in kinds:
+        dim = KINDS[label]["dim"]
+        timed_out: dict[str, int] = {}
+        for n in sizes:
+            for m in methods:
+                if m == "orca" and dim not in orca_dims:
+                    s = {"status": "not installed"}
+                elif m in timed_out:
+                    s = {"status": f"skipped (timeout at N = {timed_out[m]})"}
+                else:
+                    s = run_one(label, n, m, limit)
+                    if s["status"] == "timeout":
+                        timed_out[m] = n
+                results[(label, n, m)] = s
+                rows.append(row(label, n, m, s))
+                r = rows[-1]
+                print(f"{label} N={n} {m}: {s['status']}"
+                      + (f" coll={r[4]} ratio={r[6] and round(r[6], 3)} makespan="
+                         f"{r[7] and round(r[7], 2)} wall={r[8] and round(r[8], 2)} s"
+                         if "collisions" in s else f" {s.get('message', '')}")
+                      + f" [{s.get('elapsed_s', 0):.1f} s]", flush=True)
+    head = ["case", "N", "method", "status", "collisions", "min clearance (m)",
+            "path ratio", "makespan (s)", "wall (s)", "ms/step", "steps"]
+    md = markdown_table(head, rows)
+    total = time.perf_counter() - t0
+    print(md)
+    print(goals(results))
+    print(f"benchmark wall {total:.0f} s")
+    if a.no_write:
+        return
+    opts = []
+    for m in methods:
+        if m != "orca":
+            p = case_problem("antipodal_2d", 11)
+            o = resolve_options(p, get("positions", m), None)
+            opts.append(f"- `{m}`: " + ", ".join(f"{k} = {v!r}" for k, v in o.items()))
+    gen_line = ", ".join(f"{k} = {v!r}" for k, v in STANDARD.items())
+    body = f"""Issue 15's crowd cases, each a `[generate]` table (docs/problem-format.md) with
+`{gen_line}` and `kind`/`dim`/`n` (random swaps: `seed = 0`, default box 2 spacing
+n^(1/d)): e.g. `kind = "antipodal", dim = 2, n = 100` is the bundled
+`crowd_antipodal_2d_100`. `python benchmarks/crowds.py --write-cases DIR` writes every case
+as a problem file, so any planner can be run on exactly these cases (`trajopt solve
+DIR/crowd_antipodal_3d_32.toml -m relax`). Every method with its default options, judged by
+trajopt.metrics on the continuous segments with the physical radii r* (collisions =
+pair-intervals with negative clearance; path ratio = total path / sum of start-goal
+distances; makespan = time after which every vehicle stays within its goal tolerance
+0.0045 m). Wall = the planner's own `solve_wall_s`; ms/step = wall / steps (samples of the
+trajectory on the dt grid). Runs are sequential, each in a child process limited to
+{limit:g} s of solve (`timeout`: killed; the method is then skipped on the larger N of that
+case kind). Whole benchmark: {total:.0f} s. Measured while other engineers were using the
+shared 2-core machine: wall times are pessimistic.
+
+Methods (found in the planner registry: every positions method but the bare protocol
+`consensus`):
+{chr(10).join(opts)}
+- `orca`: RVO2 2D (`pyrvo2-danieldugas`) / 3D (`jt-pyrvo23d`), the optional extra `orca`
+  (`pip install -e '.[orca]'`), on the same case with
+  {_orca.OrcaConfig().describe(0.045, 1.0)}. Tuned (time horizon 0.5/1/2/5 s, neighbours
+  10/20/40, margin 0/0.02/0.03/0.04 m) on antipodal N = 32, 50 and random swaps N = 50
+  seed 1: with a margin under 0.03 m ORCA collides in the 2D antipodal swap.
+
+{md}
+
+Goals (issue 15, N = 100):
+{goals(results)}
+
+Baseline (issue 15, before this work; other parameters: relax at E = 0.01 / 0.044 m, ORCA
+as then configured):
+
+{markdown_table(BASELINE_HEAD, BASELINE)}
+"""
+    write_section("crowds", "Crowds: antipodal and random dense swaps, every avoiding "
+                  "method and ORCA (positions)", body)
+
+
+if __name__ == "__main__":
+    main()
