@@ -219,7 +219,7 @@ goal = [3.0, 0.3]
 """)
     p = parse_data(data, Path("close.toml"), default_name="close")
     with pytest.raises(ProblemError, match="avoidance distance"):
-        trajopt.solve(p, "relax")
+        trajopt.solve(p, "relax", safety_layer=False)  # Q-CAC alone could not reach both
 
 
 @pytest.mark.parametrize("bad", [dict(mode="swarm"), dict(phi_deg=60.0), dict(mu=1.0),

@@ -45,6 +45,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from .backends import SolveStatus
 from .backends.osqp import QPSession
 from .geometry import min_norm_on_segments
 from .problem import BoxObstacle, Obstacle, PolygonObstacle, SphereObstacle
@@ -53,7 +54,11 @@ from .problem import BoxObstacle, Obstacle, PolygonObstacle, SphereObstacle
 POLYGON_SIDES = 12
 #: Extra clearance the QP asks for, in step bounds, beyond ``margin`` (covers OSQP's
 #: tolerance so that the exact repair seldom has anything to do).
-QP_BUFFER = 1e-5
+QP_BUFFER = 2e-3
+
+#: OSQP settings of the layer's QP (its answer is repaired exactly afterwards, so a
+#: moderate accuracy with a clearance buffer 20 times the tolerance is enough).
+QP_SETTINGS = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 200}
 
 
 def _icosahedron() -> tuple[np.ndarray, float]:
@@ -176,8 +181,9 @@ class SafetyFilter:
         self.mode = mode
         self.scale = float(self.s.max())
         self.buffer = QP_BUFFER * self.scale
-        self.session = QPSession()
-        self._last = np.zeros((len(self.r), 0))
+        self.session = QPSession(QP_SETTINGS, keep_unconverged=True)
+        self._last = np.zeros((len(self.r), 0))  # last QP answer of each vehicle, metres
+        self._warm_ok = np.zeros(len(self.r), bool)
         self.stats = {"qp_solves": 0, "qp_failed": 0, "scaled_groups": 0,
                       "stopped_groups": 0, "pairs": 0}
 
@@ -217,164 +223,165 @@ class SafetyFilter:
         """Safe steps (n, d), metres, nearest to ``u_des`` (n, d) from positions ``x``
         (n, d): every pair and obstacle keeps its distance at least its radii sum (or, if
         already closer than radii sum + margin, does not approach) on the whole segment,
-        and ``|u_i| <= max_step_i``."""
+        and ``|u_i| <= max_step_i``. A desired step that meets every constraint is
+        returned as it is (clipped to the bound); only the groups of vehicles with a
+        violated constraint go through the QP."""
         x = np.asarray(x, float)
-        u_des = np.asarray(u_des, float)
+        u = _clip(np.asarray(u_des, float), self.s)
+        rows = self._rows(x)
+        if rows is None:
+            return u
+        self.stats["pairs"] += rows.pairs
+        bad = rows.slope(u) < rows.b
+        if not bad.any():
+            return u
+        active_groups = np.zeros(len(x), bool)
+        active_groups[rows.group[bad]] = True
+        active = np.flatnonzero(active_groups[rows.vehicle_group])
+        sol = self._solve_qp(u, active, rows, active_groups[rows.group])
+        u[active] = 0.0 if sol is None else sol
+        return self._repair(x, u, rows)
+
+    def _rows(self, x: np.ndarray) -> _Rows | None:
+        """The constraints of this step (None when there are none)."""
         n, dim = x.shape
-        u0 = _clip(u_des, self.s)
         ij, pn, pd = self.pairs(x)
         veh, on, od = self.obstacle_rows(x)
-        self.stats["pairs"] += len(ij)
         if not len(ij) and not len(veh):
-            return u0
-        u = u0.copy()
-        active = np.unique(np.concatenate([ij.ravel(), veh]))
-        sol = self._solve_qp(x, u0, active, ij, pn, pd, veh, on, od)
-        if sol is None:
-            u[active] = 0.0
-        else:
-            u[active] = sol
-        return self._repair(x, u, ij, pn, pd, veh, on, od)
+            return None
+        R = self.r[ij[:, 0]] + self.r[ij[:, 1]]
+        # exact rows: R~ - d <= 0; the QP asks for R + margin + buffer - d (which opens a
+        # gap closer than that by up to the buffer; if that is infeasible, R~ - d again)
+        pb, pbb = self._rhs(R, pd, 0.0), R + self.margin + self.buffer - pd
+        ob = self._rhs(self.r[veh], od, 0.0)
+        obb = self.r[veh] + self.margin + self.buffer - od
+        none = np.full(len(veh), -1)
+        zero = np.zeros_like(on)
+        if self.mode == "centralized":
+            group = connected_components(sp.coo_matrix(
+                (np.ones(len(ij)), (ij[:, 0], ij[:, 1])), shape=(n, n)), directed=False)[1]
+            va, vb = np.r_[ij[:, 0], veh], np.r_[ij[:, 1], none]
+            ca, cb = np.vstack([pn, on]), np.vstack([-pn, zero])
+            b, bb = np.r_[pb, ob], np.r_[pbb, obb]
+        else:  # each vehicle's share of every pair: half the pair's room
+            group = np.arange(n)
+            va, vb = np.r_[ij[:, 0], ij[:, 1], veh], np.full(2 * len(ij) + len(veh), -1)
+            ca, cb = np.vstack([pn, -pn, on]), np.zeros((2 * len(ij) + len(veh), dim))
+            b, bb = np.r_[pb / 2, pb / 2, ob], np.r_[pbb / 2, pbb / 2, obb]
+        return _Rows(va, vb, ca, cb, b, bb, group, ij)
 
     def _rhs(self, R: np.ndarray, d: np.ndarray, extra: float) -> np.ndarray:
         """``R~ - d`` (<= 0) of each constraint, with ``extra`` clearance asked for."""
         return np.minimum(R + self.margin + extra, d) - d
 
-    def _solve_qp(self, x, u0, active, ij, pn, pd, veh, on, od) -> np.ndarray | None:
-        n, dim = x.shape
-        na = len(active)
-        col = np.full(n, -1)
+    def _solve_qp(self, u0: np.ndarray, active: np.ndarray, rows: _Rows, use: np.ndarray
+                  ) -> np.ndarray | None:
+        """min sum |u_i - u0_i|^2 over the ``active`` vehicles, subject to the rows
+        ``use`` (mask) and the step polytopes; None when OSQP gives no point."""
+        n, dim = u0.shape
+        na, S = len(active), self.scale
+        if self._last.shape != u0.shape:
+            self._last = np.zeros_like(u0)
+        col = np.full(n + 1, -1)
         col[active] = np.arange(na)
-        S = self.scale
-        rows, cols, vals, lo = [], [], [], []
-        P = len(ij)
-        b_pair = self._rhs(self.r[ij[:, 0]] + self.r[ij[:, 1]], pd, self.buffer) / S
-        k_dim = np.arange(dim)
-        if self.mode == "centralized":
-            r_pair = np.arange(P)
-            for side, sign in ((0, 1.0), (1, -1.0)):
-                rows.append(np.repeat(r_pair, dim))
-                cols.append((col[ij[:, side]][:, None] * dim + k_dim).ravel())
-                vals.append((sign * pn).ravel())
-            lo.append(b_pair)
-            nrows = P
-        else:
-            for side, sign in ((0, 1.0), (1, -1.0)):
-                rows.append(np.repeat(side * P + np.arange(P), dim))
-                cols.append((col[ij[:, side]][:, None] * dim + k_dim).ravel())
-                vals.append((sign * pn).ravel())
-                lo.append(b_pair / 2)
-            nrows = 2 * P
-        if len(veh):
-            rows.append(np.repeat(nrows + np.arange(len(veh)), dim))
-            cols.append((col[veh][:, None] * dim + k_dim).ravel())
-            vals.append(on.ravel())
-            lo.append(self._rhs(self.r[veh], od, self.buffer) / S)
-            nrows += len(veh)
-        # step polytopes of the active vehicles
+        va, vb, ca, cb = rows.va[use], rows.vb[use], rows.ca[use], rows.cb[use]
+        two = vb >= 0
+        k = np.arange(dim)
+        nr = len(va)
+        r_idx = [np.repeat(np.arange(nr), dim), np.repeat(np.flatnonzero(two), dim)]
+        c_idx = [(col[va][:, None] * dim + k).ravel(), (col[vb[two]][:, None] * dim + k).ravel()]
+        vals = [ca.ravel(), cb[two].ravel()]
         ua = u0[active]
-        na_norm = np.linalg.norm(ua, axis=1)
-        dirs = ua / np.where(na_norm > 0, na_norm, 1.0)[:, None]
-        C, h = step_polytope(dirs)
+        nrm = np.linalg.norm(ua, axis=1)
+        C, h = step_polytope(ua / np.where(nrm > 0, nrm, 1.0)[:, None])
         m = C.shape[1]
-        rows.append(np.repeat(nrows + np.arange(na * m), dim))
-        cols.append(np.repeat(np.arange(na), m * dim) * dim + np.tile(k_dim, na * m))
+        r_idx.append(nr + np.repeat(np.arange(na * m), dim))
+        c_idx.append(np.repeat(np.arange(na), m * dim) * dim + np.tile(k, na * m))
         vals.append(C.ravel())
-        lo_all = np.concatenate(lo + [np.full(na * m, -np.inf)])
-        hi_all = np.concatenate([np.full(nrows, np.inf),
-                                 np.repeat(h * self.s[active] / S, m)])
-        A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(nrows + na * m, na * dim))
+        A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(r_idx), np.concatenate(c_idx))),
+                          shape=(nr + na * m, na * dim))
         A.sum_duplicates()
         A.sort_indices()
-        Pm = sp.identity(na * dim, format="csc")
-        q = -(ua / S).ravel()
-        x0 = self._warm(active, ua) / S
-        res = self.session.solve(Pm, q, A, lo_all, hi_all, x0=x0.ravel())
-        self.stats["qp_solves"] += 1
+        hi = np.r_[np.full(nr, np.inf), np.repeat(h * self.s[active] / S, m)]
+        warm = np.where(self._warm_ok[active, None], self._last[active], ua)
+        for bounds in (rows.bb[use], np.minimum(rows.bb[use], rows.b[use])):
+            lo = np.r_[bounds / S, np.full(na * m, -np.inf)]
+            res = self.session.solve(sp.identity(na * dim, format="csc"), -(ua / S).ravel(),
+                                     A, lo, hi, x0=(warm / S).ravel())
+            self.stats["qp_solves"] += 1
+            if res.status != SolveStatus.INFEASIBLE:
+                break
+        self._warm_ok[:] = False
         if res.x is None:
             self.stats["qp_failed"] += 1
             return None
         z = res.x.reshape(na, dim) * S
-        self._last = np.zeros((n, dim))
         self._last[active] = z
-        self._active_prev = set(active.tolist())
+        self._warm_ok[active] = True
         return z
 
-    def _warm(self, active: np.ndarray, ua: np.ndarray) -> np.ndarray:
-        """Warm start: last step's solution of a vehicle that was in the QP, else its
-        desired step."""
-        if self._last.shape[1] != ua.shape[1]:
-            return ua
-        prev = getattr(self, "_active_prev", set())
-        was = np.array([a in prev for a in active.tolist()], bool)
-        out = ua.copy()
-        out[was] = self._last[active[was]]
-        return out
-
     # -- exactness ----------------------------------------------------------------------
-    def _repair(self, x, u, ij, pn, pd, veh, on, od) -> np.ndarray:
-        n = len(x)
+    def _repair(self, x: np.ndarray, u: np.ndarray, rows: _Rows) -> np.ndarray:
+        """Make ``u`` exactly safe: onto the ball, then each group with a violated row
+        scaled to the largest feasible fraction of its steps, then the judge's check."""
         u[np.linalg.norm(u, axis=1) <= 1e-12 * self.s] = 0.0  # the QP's round-off
         u = _clip(u, self.s)
-        if self.mode == "centralized":
-            _, group = connected_components(
-                sp.coo_matrix((np.ones(len(ij)), (ij[:, 0], ij[:, 1])), shape=(n, n)),
-                directed=False)
-        else:
-            group = np.arange(n)
-        b_pair = self._rhs(self.r[ij[:, 0]] + self.r[ij[:, 1]], pd, 0.0)
-        b_obs = self._rhs(self.r[veh], od, 0.0)
-        share = 0.5 if self.mode == "decentralized" else 1.0
-        # each constraint as  g(a) = -b + a * slope >= 0  on the scaled segment
-        if self.mode == "centralized":
-            slopes = [np.einsum("pd,pd->p", pn, u[ij[:, 0]] - u[ij[:, 1]])]
-            slack = [-b_pair]
-            owners = [group[ij[:, 0]]]
-        else:
-            slopes = [np.einsum("pd,pd->p", pn, u[ij[:, 0]]),
-                      -np.einsum("pd,pd->p", pn, u[ij[:, 1]])]
-            slack = [-b_pair * share] * 2
-            owners = [ij[:, 0], ij[:, 1]]
-        slopes.append(np.einsum("qd,qd->q", on, u[veh]))
-        slack.append(-b_obs)
-        owners.append(group[veh])
-        g_slope, g_slack, g_own = map(np.concatenate, (slopes, slack, owners))
-        bad = g_slack + g_slope < 0
+        slope = rows.slope(u)
+        bad = slope < rows.b
         if bad.any():
-            frac = np.ones(n)
-            alpha = g_slack[bad] / -g_slope[bad] * (1 - 1e-9)
-            np.minimum.at(frac, g_own[bad], np.clip(alpha, 0.0, 1.0))
+            # row k at fraction a: a * slope_k >= b_k, b_k <= 0: holds for a <= b/slope
+            frac = np.ones(len(x))
+            alpha = np.clip(rows.b[bad] / slope[bad] * (1 - 1e-9), 0.0, 1.0)
+            np.minimum.at(frac, rows.group[bad], alpha)
             self.stats["scaled_groups"] += int((frac < 1).sum())
-            u *= frac[group][:, None] if self.mode == "centralized" else frac[:, None]
-        return self._verify(x, u, ij, veh, group)
+            u *= frac[rows.vehicle_group][:, None]
+        return self._verify(x, u, rows)
 
-    def _verify(self, x, u, ij, veh, group) -> np.ndarray:
-        """Check the new positions as the judge does; a failing group stays still."""
+    def _verify(self, x: np.ndarray, u: np.ndarray, rows: _Rows) -> np.ndarray:
+        """Check the new positions as the judge does; a failing group holds still."""
+        ij = rows.ij
+        R = self.r[ij[:, 0]] + self.r[ij[:, 1]]
+        d0 = x[ij[:, 0]] - x[ij[:, 1]]
+        need = np.minimum(R, np.linalg.norm(d0, axis=1))
+        d_obs0 = self.pieces.nearest(x)[1] if self.pieces.count else None
         for _ in range(len(x) + 1):
             xn = x + u
-            R = self.r[ij[:, 0]] + self.r[ij[:, 1]]
-            dmin = min_norm_on_segments(x[ij[:, 0]] - x[ij[:, 1]], xn[ij[:, 0]] - xn[ij[:, 1]])
-            fail_p = dmin < np.minimum(R, np.linalg.norm(x[ij[:, 0]] - x[ij[:, 1]], axis=1))
-            fail = set(ij[fail_p].ravel().tolist())
-            if len(veh):
-                _, d1 = self.pieces.nearest(xn)
-                _, d0 = self.pieces.nearest(x)
-                lim = np.minimum(self.r[:, None], d0)
-                # the distance to a convex piece is convex along the segment: its ends
-                # and the half-space (kept by the repair) bound it; check both ends
-                fail |= set(np.nonzero(((d1 < lim) & (self.r[:, None] > 0)).any(axis=1))[0]
-                            .tolist())
-            if not fail:
+            fail_p = min_norm_on_segments(d0, xn[ij[:, 0]] - xn[ij[:, 1]]) < need
+            fail = np.zeros(len(x), bool)
+            fail[ij[fail_p].ravel()] = True
+            if d_obs0 is not None:
+                # the distance to a convex piece is convex along the segment; the half-space
+                # (kept above) holds between the ends: check the ends
+                d1 = self.pieces.nearest(xn)[1]
+                fail |= ((d1 < np.minimum(self.r[:, None], d_obs0)) &
+                         (self.r[:, None] > 0)).any(axis=1)
+            if not fail.any():
                 return u
-            groups = {int(group[i]) for i in fail}
-            stop = np.isin(group, list(groups)) if self.mode == "centralized" else \
-                np.isin(np.arange(len(x)), list(fail))
-            if not (np.abs(u[stop]) > 0).any():
+            stop = np.isin(rows.vehicle_group, rows.vehicle_group[fail])
+            if not (u[stop] != 0).any():
                 return u
             u[stop] = 0.0
-            self.stats["stopped_groups"] += len(groups)
+            self.stats["stopped_groups"] += int(len(np.unique(rows.vehicle_group[fail])))
         return u
+
+
+class _Rows:
+    """The linear constraints of one step: row k is
+    ``ca_k . u[va_k] + cb_k . u[vb_k] >= b_k`` (``vb_k = -1``: no second vehicle); ``bb``
+    the QP's bounds (with the buffer); ``group`` of each row and ``vehicle_group`` of each
+    vehicle (centralized: connected components of the pairs; decentralized: the vehicle
+    itself); ``ij`` the candidate pairs."""
+
+    def __init__(self, va, vb, ca, cb, b, bb, vehicle_group, ij) -> None:
+        self.va, self.vb, self.ca, self.cb, self.b, self.bb = va, vb, ca, cb, b, bb
+        self.vehicle_group = vehicle_group
+        self.group = vehicle_group[va]
+        self.pairs, self.ij = len(ij), ij
+
+    def slope(self, u: np.ndarray) -> np.ndarray:
+        """Left sides of the rows at steps ``u`` (n, d)."""
+        ub = np.vstack([u, np.zeros((1, u.shape[1]))])[self.vb]  # row -1: zeros
+        return np.einsum("kd,kd->k", self.ca, u[self.va]) + np.einsum("kd,kd->k", self.cb, ub)
 
 
 def safe_replay(x: np.ndarray, radii: np.ndarray, max_step: np.ndarray,

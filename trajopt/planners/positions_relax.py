@@ -39,6 +39,7 @@ import time
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .. import conflicts as cf
 from .. import consensus as cs
@@ -48,6 +49,7 @@ from ..formulations.qcac_step import choose_direction
 from ..geometry import nearest_point
 from ..progress import Progress
 from ..result import Outcome, Result
+from ..safety import SafetyFilter
 from . import register
 from ._boundary import _STILL, BoundaryFollowing, _unit_or_none
 from .positions_consensus import TEAM_SATURATED, consensus_targets, consensus_velocity
@@ -67,6 +69,7 @@ DEFAULTS: dict[str, Any] = {
     "swap": True,
     "stall_steps": 200,
     "trap_deg": 90.0,
+    "safety_layer": True,
 }
 def _check_options(o: dict[str, Any]) -> None:
     def bad(key: str, msg: str, fix: str) -> ProblemError:
@@ -88,22 +91,62 @@ def _check_options(o: dict[str, Any]) -> None:
         raise bad("margin", "margin and sensing_range must be >= 0", "use >= 0")
 
 
-def _check_goals(p: PositionsProblem, target: np.ndarray, margin: float, what: str = "goal"
-                 ) -> None:
-    """Goals (``what``: the agent field they come from) closer than the detection distance
-    can never both be reached."""
-    r = p.safety_radii
-    for i in range(p.n):
-        for j in range(i + 1, p.n):
-            thr = r[i] + r[j] + margin
-            d = float(np.linalg.norm(target[i] - target[j]))
-            if thr > 0 and d <= thr:
-                raise ProblemError(
-                    f"targets of '{p.agents[i].name}' and '{p.agents[j].name}' are {d:.4g} m "
-                    f"apart, within the avoidance distance r_i + r_j = {thr:.4g} m, so Q-CAC "
-                    "would keep them from ever both arriving", file=p.source,
-                    field=f"agents[{j}].{what}",
-                    fix=f"move the {what.split('[')[0]} further apart, or reduce safety (E)")
+def _close_pairs(x: np.ndarray, thr: np.ndarray, strict: bool
+                 ) -> list[tuple[int, int, float]]:
+    """Pairs (i < j, distance) of ``x`` (n, d) closer than ``thr[i] + thr[j]`` (or at
+    exactly that distance unless ``strict``), from a k-d tree."""
+    if len(x) < 2 or thr.max() <= 0:
+        return []
+    ij = cKDTree(x).query_pairs(2 * thr.max() * (1 + 1e-9), output_type="ndarray")
+    out = []
+    for i, j in sorted(map(tuple, ij)):
+        d, t = float(np.linalg.norm(x[i] - x[j])), thr[i] + thr[j]
+        if t > 0 and (d < t or (d == t and not strict)):
+            out.append((int(i), int(j), d))
+    return out
+
+
+def _check_goals(p: PositionsProblem, target: np.ndarray, margin: float, what: str = "goal",
+                 safety_layer: bool = False) -> None:
+    """Goals (``what``: the agent field they come from) that can never both be reached.
+
+    Without the safety layer, Q-CAC keeps apart every pair within the detection distance
+    r_i + r_j + margin (r = r* + E), so goals that close are rejected. With it, only goals
+    closer than the physical radii sum r*_i + r*_j cannot both be occupied; the safety
+    widths of the vehicles whose goals are closer than the detection distance are reduced
+    instead (:func:`_fitted_safety_radii`)."""
+    if safety_layer:
+        for i, j, d in _close_pairs(target, p.radii, strict=True)[:1]:
+            raise ProblemError(
+                f"targets of '{p.agents[i].name}' and '{p.agents[j].name}' are {d:.4g} m "
+                f"apart, closer than their radii sum {p.radii[i] + p.radii[j]:.4g} m, so they "
+                "cannot both be occupied", file=p.source, field=f"agents[{j}].{what}",
+                fix=f"move the {what.split('[')[0]}s at least r*_i + r*_j apart")
+        return
+    for i, j, d in _close_pairs(target, p.safety_radii + margin / 2, strict=False)[:1]:
+        thr = p.safety_radii[i] + p.safety_radii[j] + margin
+        raise ProblemError(
+            f"targets of '{p.agents[i].name}' and '{p.agents[j].name}' are {d:.4g} m "
+            f"apart, within the avoidance distance r_i + r_j = {thr:.4g} m, so Q-CAC "
+            "would keep them from ever both arriving", file=p.source,
+            field=f"agents[{j}].{what}",
+            fix=f"move the {what.split('[')[0]} further apart, reduce safety (E), or use "
+            "the safety layer (safety_layer = true)")
+
+
+def _fitted_safety_radii(p: PositionsProblem, targets: list[np.ndarray], margin: float
+                         ) -> np.ndarray:
+    """Safety radii r* + E' (n,) for Q-CAC with the safety layer: E' = E, except that a
+    vehicle whose target is within the detection distance of another's gets at most 0.49
+    of the pair's free gap (distance - r*_i - r*_j - margin), so that no two targets are in
+    conflict and both can be reached (the safety layer keeps the physical radii apart)."""
+    r = p.safety_radii.copy()
+    for tg in targets:
+        for i, j, d in _close_pairs(tg, r + margin / 2, strict=False):
+            cap = max(0.0, 0.49 * (d - p.radii[i] - p.radii[j] - margin))
+            for k in (i, j):
+                r[k] = min(r[k], p.radii[k] + cap)
+    return r
 
 
 def _desired_steps(p: PositionsProblem, velocity: cs.Velocity, x: np.ndarray, k: int,
@@ -131,7 +174,7 @@ class _Planner(BoundaryFollowing):
     def __init__(self, p: PositionsProblem, o: dict[str, Any]) -> None:
         self.p, self.o = p, o
         self.phi = np.deg2rad(o["phi_deg"])
-        self.r = p.safety_radii
+        self.r = p.safety_radii if o.get("fitted_radii") is None else o["fitted_radii"]
         self.limits = p.step_limits
         self.init_following(p.n, p.dim)
         self.set_leg(p.leg(0))
@@ -325,11 +368,15 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     _check_options(options)
     t0 = time.perf_counter()
     targets = [consensus_targets(p.leg(m)) for m in range(p.n_legs)]
+    layer = options["safety_layer"]
     for m, tg in enumerate(targets):
         _check_goals(p, tg, options["margin"], "goal" if m == p.n_legs - 1 else
-                     f"waypoints[{m}]")
+                     f"waypoints[{m}]", layer)
     target = targets[-1]
-    pl = _Planner(p, options)
+    fitted = _fitted_safety_radii(p, targets, options["margin"]) if layer else None
+    pl = _Planner(p, {**options, "fitted_radii": fitted})
+    guard = SafetyFilter(p.radii, p.step_limits, p.obstacles, mode=options["mode"]) \
+        if layer else None
     xs = [p.starts.astype(float)]
     step_ms: list[float] = []
     still = 0
@@ -346,6 +393,8 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
             x_new = pl.centralized(x, k - k0, xs[-2] if len(xs) > 1 else None)
         else:
             x_new = pl.decentralized(x, xs[-2] if len(xs) > 1 else x, k - k0)
+        if guard is not None:
+            x_new = x + guard.filter(x, x_new - x)
         step_ms.append(1e3 * (time.perf_counter() - ts))
         xs.append(x_new)
         progress.update()
@@ -373,6 +422,11 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     if outcome != Outcome.CONVERGED and p.n_legs > 1:
         message += f"; stopped in leg {leg + 1} of {p.n_legs}"
     stats = dict(pl.stats)
+    if guard is not None:
+        stats.update(safety_qp_solves=guard.stats["qp_solves"],
+                     safety_scaled=guard.stats["scaled_groups"],
+                     safety_stopped=guard.stats["stopped_groups"],
+                     safety_width_fitted=int((fitted < p.safety_radii).sum()))
     stats.update(steps=steps, solver=options["solver"], mode=options["mode"],
                  legs=p.n_legs, legs_done=int((leg_done >= 0).sum()),
                  step_ms_mean=float(np.mean(step_ms)) if step_ms else 0.0,
@@ -382,3 +436,4 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
                   solve_wall_s=time.perf_counter() - t0, stats=stats,
                   arrays={"step_ms": np.array(step_ms), "leg_done": leg_done},
                   message=message)
+

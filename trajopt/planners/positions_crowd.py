@@ -1,0 +1,204 @@
+"""Method ``crowd`` of the positions family: goal-directed steps through the safety layer,
+for dense teams (crowd swaps) where the thesis's consensus + Q-CAC takes long detours.
+
+Every step:
+
+1. each vehicle's desired step points straight at its target, at full speed
+   (``max_step``), shortened to land exactly on the target;
+2. a vehicle with another vehicle ahead within ``look_ahead`` steps that it closes on turns
+   its desired step by ``turn_deg`` to the right (a consistent right-hand rule: two
+   vehicles meeting head-on pass left shoulder to left shoulder, and a crowd converging on
+   one point circulates counter-clockwise instead of jamming); in 3D "right" is
+   ``g x z`` for the goal direction ``g`` (about the x axis for a vertical ``g``);
+3. a vehicle that has not come closer to its target for ``stuck_steps`` steps turns by
+   ``unstick_deg`` instead until it makes progress again (the deadlock breaker);
+4. the safety layer (:class:`trajopt.safety.SafetyFilter`, physical radii, in the mode of
+   the option ``mode``) gives the nearest steps that keep every pair and obstacle apart on
+   the whole segment -- the guarantee does not depend on the safety width E, which this
+   method does not use.
+
+Tours (``PositionsProblem.legs``) are flown leg by leg, as by ``relax``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..errors import ProblemError
+from ..families.positions import PositionsProblem
+from ..progress import Progress
+from ..result import Outcome, Result
+from ..safety import SafetyFilter
+from . import register
+from .positions_consensus import consensus_targets
+from .positions_relax import _check_goals
+
+DEFAULTS: dict[str, Any] = {
+    "mode": "centralized",
+    "turn_deg": 15.0,
+    "look_ahead": 4.0,
+    "stuck_steps": 20,
+    "unstick_deg": 60.0,
+    "stall_steps": 400,
+}
+
+
+def _check_options(o: dict[str, Any]) -> None:
+    def bad(key: str, msg: str, fix: str) -> ProblemError:
+        return ProblemError(msg, field=f"method.crowd.{key}", fix=fix)
+
+    if o["mode"] not in ("centralized", "decentralized"):
+        raise bad("mode", f"'{o['mode']}' is not a mode", "centralized or decentralized")
+    for key in ("turn_deg", "unstick_deg"):
+        if not 0.0 <= o[key] < 90.0:
+            raise bad(key, f"is {o[key]:g}", "use 0 <= angle < 90 degrees")
+    if o["look_ahead"] < 0 or o["stuck_steps"] < 1 or o["stall_steps"] < 1:
+        raise bad("look_ahead", "look_ahead must be >= 0, stuck_steps and stall_steps >= 1",
+                  "e.g. look_ahead = 4, stuck_steps = 20")
+
+
+def _right(g: np.ndarray) -> np.ndarray:
+    """Unit "right" of each unit direction (n, d): 2D (g_y, -g_x); 3D g x z, or g x x for
+    a (nearly) vertical g."""
+    if g.shape[1] == 2:
+        return np.stack([g[:, 1], -g[:, 0]], axis=1)
+    axis = np.zeros_like(g)
+    vertical = np.linalg.norm(g[:, :2], axis=1) < 1e-3
+    axis[~vertical, 2] = 1.0
+    axis[vertical, 0] = 1.0
+    r = np.cross(g, axis)
+    return r / np.maximum(np.linalg.norm(r, axis=1, keepdims=True), 1e-300)
+
+
+class _Crowd:
+    """State of one run: targets, progress counters, the safety layer."""
+
+    def __init__(self, p: PositionsProblem, o: dict[str, Any]) -> None:
+        self.p, self.o = p, o
+        self.s = p.step_limits
+        self.r = p.radii
+        self.guard = SafetyFilter(self.r, self.s, p.obstacles, mode=o["mode"])
+        self.best = np.full(p.n, np.inf)
+        self.stuck = np.zeros(p.n, int)
+        self.stats = {"turned": 0, "unstuck": 0}
+
+    def set_targets(self, target: np.ndarray) -> None:
+        self.target = target
+        self.best[:] = np.inf
+        self.stuck[:] = 0
+
+    def desired(self, x: np.ndarray) -> np.ndarray:
+        """Desired steps (n, d), metres (items 1-3 of the module docstring)."""
+        gap = self.target - x
+        dist = np.linalg.norm(gap, axis=1)
+        here = dist <= 1e-12
+        g = gap / np.where(here, 1.0, dist)[:, None]
+        length = np.minimum(dist, self.s)
+        # progress counters for the deadlock breaker
+        better = dist < self.best - 0.1 * self.s
+        self.best = np.where(better, dist, self.best)
+        self.stuck = np.where(better | here, 0, self.stuck + 1)
+        angle = np.zeros(len(x))
+        ahead = self._closing_ahead(x, g, length)
+        angle[ahead] = np.deg2rad(self.o["turn_deg"])
+        stuck = self.stuck >= self.o["stuck_steps"]
+        angle[stuck] = np.deg2rad(self.o["unstick_deg"])
+        self.stats["turned"] += int(ahead.sum())
+        self.stats["unstuck"] += int(stuck.sum())
+        angle[here] = 0.0
+        v = np.cos(angle)[:, None] * g + np.sin(angle)[:, None] * _right(g)
+        return length[:, None] * v
+
+    def _closing_ahead(self, x: np.ndarray, g: np.ndarray, length: np.ndarray) -> np.ndarray:
+        """Vehicles with another within ``look_ahead`` steps ahead that they close on."""
+        n = len(x)
+        out = np.zeros(n, bool)
+        reach = 2 * self.r.max() + self.o["look_ahead"] * 2 * self.s.max()
+        if n < 2 or reach <= 0:
+            return out
+        ij = cKDTree(x).query_pairs(reach, output_type="ndarray")
+        if not len(ij):
+            return out
+        ij = np.vstack([ij, ij[:, ::-1]])
+        i, j = ij[:, 0], ij[:, 1]
+        rel = x[j] - x[i]
+        vel = g[i] * length[i, None] - g[j] * length[j, None]  # i's closing velocity
+        front = np.einsum("kd,kd->k", rel, g[i]) > 0
+        closing = np.einsum("kd,kd->k", rel, vel) > 0
+        out[i[front & closing & (length[i] > 0)]] = True
+        return out
+
+    def step(self, x: np.ndarray) -> np.ndarray:
+        return x + self.guard.filter(x, self.desired(x))
+
+
+@register("positions", "crowd", defaults=DEFAULTS, priority=30,
+          description="goal-directed steps with a right-hand rule through the separating "
+          "half-space safety layer (OSQP): collision-free for any E, for dense crowds")
+def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
+    """Goal-directed crowd planner (module docstring)."""
+    validate(p, options)
+    t0 = time.perf_counter()
+    targets = [consensus_targets(p.leg(m)) for m in range(p.n_legs)]
+    pl = _Crowd(p, options)
+    leg = 0
+    pl.set_targets(targets[0])
+    xs = [p.starts.astype(float)]
+    step_ms: list[float] = []
+    leg_done = np.full(p.n_legs, -1)
+    outcome, message, still = Outcome.STALLED, "", 0
+    progress.start(p.max_steps, f"{p.name} crowd")
+    progress.report(0, 0.0, x=xs[0])
+    for k in range(p.max_steps):
+        ts = time.perf_counter()
+        x = xs[-1]
+        x_new = pl.step(x)
+        step_ms.append(1e3 * (time.perf_counter() - ts))
+        xs.append(x_new)
+        progress.update()
+        progress.report(k + 1, (k + 1) * p.dt, x=x_new)
+        if np.linalg.norm(x_new - targets[leg], axis=1).max() <= p.goal_tolerance:
+            leg_done[leg] = k + 1
+            if leg == p.n_legs - 1:
+                outcome = Outcome.CONVERGED
+                break
+            leg += 1
+            pl.set_targets(targets[leg])
+        moved = np.linalg.norm(x_new - x, axis=1) > 1e-9 * pl.s
+        still = 0 if moved.any() else still + 1
+        if still >= options["stall_steps"]:
+            message = f"deadlock: no vehicle moved for {still} steps"
+            break
+    progress.close()
+    X = np.array(xs)
+    steps = X.shape[0] - 1
+    if outcome != Outcome.CONVERGED and not message:
+        err = np.linalg.norm(X[-1] - targets[leg], axis=1)
+        message = (f"{int((err > p.goal_tolerance).sum())} vehicle(s) not within "
+                   f"{p.goal_tolerance:g} m of their targets after {steps} steps "
+                   f"(worst {err.max():.4g} m)")
+    stats = dict(pl.stats)
+    g = pl.guard.stats
+    stats.update(steps=steps, mode=options["mode"], legs=p.n_legs,
+                 legs_done=int((leg_done >= 0).sum()), safety_qp_solves=g["qp_solves"],
+                 safety_scaled=g["scaled_groups"], safety_stopped=g["stopped_groups"],
+                 step_ms_mean=float(np.mean(step_ms)) if step_ms else 0.0,
+                 step_ms_max=float(np.max(step_ms)) if step_ms else 0.0)
+    return Result(problem=p, method="crowd", outcome=outcome, t=np.arange(X.shape[0]) * p.dt,
+                  x=X, targets=targets[-1], radii=p.radii, safety_radii=p.safety_radii,
+                  solve_wall_s=time.perf_counter() - t0, stats=stats,
+                  arrays={"step_ms": np.array(step_ms), "leg_done": leg_done},
+                  message=message)
+
+
+def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
+    """Reject what ``crowd`` cannot run with: bad options, targets closer than the
+    physical radii sum (they cannot both be occupied)."""
+    _check_options(options)
+    for m in range(p.n_legs):
+        _check_goals(p, consensus_targets(p.leg(m)), 0.0,
+                     "goal" if m == p.n_legs - 1 else f"waypoints[{m}]", True)
