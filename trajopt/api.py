@@ -55,6 +55,8 @@ def solve(problem: Problem | str | Path, method: str | None = None, *,
     t0 = time.perf_counter()
     try:
         result = m.run(problem, opts, prog)
+    except ProblemError as e:
+        raise e.located(problem.source) from None
     except SolverError as e:
         result = _failed(problem, m.name, str(e), time.perf_counter() - t0)
     finally:
@@ -79,11 +81,13 @@ def methods(family: str) -> list[str]:
 
 
 def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
-            progress: bool = False, on_step: StepHook | None = None) -> list[Result]:
+            progress: bool = False, on_step: StepHook | None = None,
+            options: dict[str, dict[str, Any]] | None = None) -> list[Result]:
     """Solve ``problem`` with every method of its family (or ``methods_``); one result each.
 
     ``on_step`` receives the states of every method in turn (see :func:`solve`); each
-    :class:`~trajopt.progress.StepState` names its method.
+    :class:`~trajopt.progress.StepState` names its method. ``options`` maps a method's name
+    to option overrides for it (as the keyword arguments of :func:`solve`).
 
     A method that fails with a :class:`TrajoptError` other than a bad problem still yields
     a result (status ``error``) so that the comparison is complete.
@@ -94,7 +98,8 @@ def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
     out = []
     for name in names:
         try:
-            out.append(solve(problem, name, progress=progress, on_step=on_step))
+            out.append(solve(problem, name, progress=progress, on_step=on_step,
+                             **(options or {}).get(name, {})))
         except ProblemError:
             raise
         except TrajoptError as e:

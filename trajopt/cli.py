@@ -1,14 +1,19 @@
 """The ``trajopt`` command. Thin: every subcommand is a call of the public API.
 
-Exit codes: 0 when every solved status is ``reached`` (or a check passes), 1 for any
-other solve outcome, 2 for bad input (an invalid problem file, an unknown method).
+Exit codes: 0 when every solved status is ``reached`` (for ``compare``: every method that
+plans avoidance; a baseline such as ``consensus`` may collide) or a check passes, 1 for any
+other solve outcome, 2 for bad input (an invalid problem file, an unknown method, a bad
+``--set``), 3 for an internal error, 141 when stdout's reader closed the pipe.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import sys
+import tomllib
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,12 +23,14 @@ from . import api
 from .bundled import bundled_problems, describe
 from .errors import ProblemError, SolverNotFound, TrajoptError
 from .loader import load
+from .planners import Method, resolve_options
 from .planners import get as get_method
 from .planners import methods as family_methods
-from .planners import resolve_options
 from .result import Result
 
 EXIT_OK, EXIT_OUTCOME, EXIT_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
+#: exit code after the reader of stdout closed the pipe (128 + SIGPIPE, as a shell reports)
+EXIT_SIGPIPE = 141
 
 
 def _fmt(v: Any, spec: str = ".4g") -> str:
@@ -81,7 +88,9 @@ def comparison_table(summaries: Sequence[dict[str, Any]]) -> str:
                     "min_safety_clearance",):
                 extra.append(k)
     cols = list(COMPARE_COLUMNS) + [(k, k) for k in extra]
-    cells = [[h for h, _ in cols]] + [[_fmt(r.get(k)) for _, k in cols] for r in rows]
+    cells = [[h for h, _ in cols]] + [
+        [_fmt(r.get(k)) + (" (baseline)" if k == "method" and r.get("baseline") else "")
+         for _, k in cols] for r in rows]
     w = [max(len(row[i]) for row in cells) for i in range(len(cols))]
     lines = ["  ".join(c.ljust(w[i]) for i, c in enumerate(row)) for row in cells]
     lines.insert(1, "  ".join("-" * x for x in w))
@@ -108,10 +117,51 @@ def cmd_list(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def parse_sets(items: Sequence[str] | None) -> dict[str, dict[str, Any]]:
+    """``--set METHOD.KEY=VALUE`` arguments as ``{method: {key: value}}``; VALUE is read as
+    a TOML value (``100``, ``1.5``, ``true``, ``"soc"``), and a bare word as a string."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in items or []:
+        name, eq, text = item.partition("=")
+        method, dot, key = name.strip().partition(".")
+        if not eq or not dot or not method or not key:
+            raise ProblemError(f"--set '{item}' is not METHOD.KEY=VALUE",
+                               field="--set", fix="e.g. --set relax.phi_deg=100")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        out.setdefault(method, {})[key] = value
+    return out
+
+
+def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str]) -> dict[str, dict]:
+    """The ``--set`` overrides, each for a method that runs (else exit 2 naming it), and
+    validated like the file's ``[method.<name>]`` tables before any work."""
+    sets = parse_sets(getattr(args, "set", None))
+    for method in sets:
+        if method not in names:
+            raise ProblemError(f"--set names method '{method}', which does not run here",
+                               file=p.source, field="--set",
+                               fix="methods: " + ", ".join(names))
+    for m in family_methods(p.family):
+        if m.name not in names:
+            continue
+        try:
+            resolve_options(p, m, sets.get(m.name))
+        except ProblemError as e:
+            key = (e.field or "").removeprefix(f"method.{m.name}.")
+            if key in sets.get(m.name, {}):  # the bad value came from the command line
+                raise ProblemError(e.message, file=p.source, field=f"--set {m.name}.{key}",
+                                   fix=e.fix) from None
+            raise
+    return sets
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     p = load(args.file)
-    for m in family_methods(p.family):
-        resolve_options(p, m, None)
+    _overrides(p, args, [m.name for m in family_methods(p.family)])
+    get_method(p.family, p.method or None)  # the file's default method must exist
     print(f"{p.source}: ok ({p.family}, {getattr(p, 'n', '?')} agents; methods: "
           + ", ".join(m.name for m in family_methods(p.family)) + ")")
     return EXIT_OK
@@ -128,9 +178,10 @@ def _live(args: argparse.Namespace, problem: Any) -> Any:
 
 def _solve_one(args: argparse.Namespace) -> Result:
     p = load(args.file)
-    get_method(p.family, args.method)  # unknown method -> exit 2 before any work
-    return api.solve(p, args.method, progress=sys.stderr.isatty() and not args.json,
-                     on_step=_live(args, p))
+    m = get_method(p.family, args.method or p.method or None)  # unknown -> exit 2 first
+    sets = _overrides(p, args, [m.name])
+    return api.solve(p, m.name, progress=sys.stderr.isatty() and not args.json,
+                     on_step=_live(args, p), **sets.get(m.name, {}))
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
@@ -156,22 +207,31 @@ def finish_run(r: Result, args: argparse.Namespace) -> int:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     p = load(args.file)
-    names = args.methods.split(",") if args.methods else None
-    for n in names or []:
-        get_method(p.family, n)
-    results = api.compare(p, names, progress=sys.stderr.isatty() and not args.json,
-                          on_step=_live(args, p))
+    names = [n.strip() for n in args.methods.split(",")] if args.methods else None
+    ms: list[Method] = ([get_method(p.family, n) for n in names] if names
+                        else family_methods(p.family))
+    sets = _overrides(p, args, [m.name for m in ms])
+    results = api.compare(p, [m.name for m in ms],
+                          progress=sys.stderr.isatty() and not args.json,
+                          on_step=_live(args, p), options=sets)
     if args.out:
         for r in results:
             r.save(Path(args.out) / r.method)
     _record(results, args.record, args.stream)
-    summaries = [r.summary for r in results]
+    rows = comparison_rows([r.summary for r in results])
+    for row, m in zip(rows, ms, strict=True):
+        row["baseline"] = not m.avoids
     if args.json:
-        print(json.dumps(comparison_rows(summaries)))
+        print(json.dumps(rows))
     else:
         print(f"{p.name} ({p.family})")
-        print(comparison_table(summaries))
-    return EXIT_OK if all(s["status"] == "reached" for s in summaries) else EXIT_OUTCOME
+        print(comparison_table(rows))
+        if any(row["baseline"] for row in rows):
+            print("(baseline): plans no avoidance; its collisions do not fail the comparison")
+    # the comparison passes when every method that plans avoidance reached; the baselines
+    # are there to be compared against, and collide by design
+    judged = [row for row in rows if not row["baseline"]] or rows
+    return EXIT_OK if all(row["status"] == "reached" for row in judged) else EXIT_OUTCOME
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -201,6 +261,13 @@ def build_parser() -> argparse.ArgumentParser:
                        help="stream the recording to a running Rerun viewer")
         s.set_defaults(func=func)
     _extend_parser(sub)
+    for s in sub.choices.values():  # options every subcommand takes after its name too
+        s.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show tracebacks of internal errors")
+        if s.prog.split()[-1] in ("check", "solve", "compare"):
+            s.add_argument("--set", action="append", metavar="METHOD.KEY=VALUE",
+                           help="override a method option, validated like the file's "
+                           "[method.METHOD] table (repeatable), e.g. --set relax.phi_deg=100")
     return ap
 
 
@@ -230,6 +297,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader went away (``trajopt list | head -1``): stop quietly, as Unix tools
+        # do, and keep the interpreter's final flush from failing on the closed pipe
+        with contextlib.suppress(OSError, ValueError):  # stdout may have no descriptor
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_SIGPIPE
     except Exception as e:  # an internal error: short message, traceback on --debug
         if args.debug:
             traceback.print_exc()

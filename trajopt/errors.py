@@ -42,6 +42,13 @@ class ProblemError(TrajoptError):
         self.fix = fix
         super().__init__(self.__str__())
 
+    def located(self, file: str | Path | None) -> ProblemError:
+        """This error, naming ``file`` when it does not name one yet (errors raised deep in
+        a planner know the field, the caller knows the file)."""
+        if self.file is not None or file is None:
+            return self
+        return ProblemError(self.message, file=file, field=self.field, fix=self.fix)
+
     def __str__(self) -> str:
         where = self.file or "<problem>"
         if self.field:

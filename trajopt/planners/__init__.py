@@ -5,13 +5,20 @@ imported on first use, so adding a method needs no edit here. A method is a func
 ``run(problem, options, progress) -> Result`` plus its option defaults; the options a user
 may set are exactly the keys of ``defaults`` (file ``[method.<name>]`` table, then keyword
 arguments of :func:`trajopt.solve`).
+
+A planner module may also define ``validate(problem, options) -> None``, which raises
+:class:`~trajopt.errors.ProblemError` (or :class:`~trajopt.errors.SolverNotFound`) for option
+values the method cannot run with (an unknown mode, an out-of-range angle, a solver that is
+not installed). :func:`resolve_options` calls it, so ``trajopt check`` rejects exactly what
+``trajopt solve`` would, before any work.
 """
 
 from __future__ import annotations
 
 import importlib
 import pkgutil
-from collections.abc import Callable, Mapping
+import sys
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
@@ -35,6 +42,9 @@ class Method:
     description: str = ""
     #: lower sorts first when choosing a family's default method
     priority: int = 100
+    #: False for a baseline that plans no avoidance (positions ``consensus``): it is
+    #: compared, but its collisions do not fail a comparison
+    avoids: bool = True
 
 
 _REGISTRY: dict[tuple[str, str], Method] = {}
@@ -42,17 +52,32 @@ _LOADED = False
 
 
 def register(family: str, name: str, *, defaults: Mapping[str, Any] | None = None,
-             description: str = "", priority: int = 100) -> Callable[[Run], Run]:
-    """Decorator: register ``run`` as method ``name`` of ``family``."""
+             description: str = "", priority: int = 100, avoids: bool = True
+             ) -> Callable[[Run], Run]:
+    """Decorator: register ``run`` as method ``name`` of ``family`` (``avoids=False`` for a
+    baseline without avoidance)."""
 
     def deco(run: Run) -> Run:
         _REGISTRY[(family, name)] = Method(family, name, run,
                                            MappingProxyType(dict(defaults or {})),
                                            description or (run.__doc__ or "").strip()
-                                           .split("\n")[0], priority)
+                                           .split("\n")[0], priority, avoids)
         return run
 
     return deco
+
+
+def check_solver(method: str, options: Mapping[str, Any], *, key: str = "solver",
+                 kind: str = "conic", cones: Sequence[str] = ()) -> None:
+    """For a planner's ``validate``: the backend named by ``options[key]`` exists, is
+    installed and accepts ``cones``; otherwise :class:`SolverNotFound` naming the field
+    ``method.<method>.<key>`` and the solvers that would do."""
+    from ..backends import get_backend
+
+    try:
+        get_backend(str(options[key]), kind=kind, cones=cones)
+    except SolverNotFound as e:
+        raise SolverNotFound(f"field 'method.{method}.{key}': {e}") from None
 
 
 def _load_all() -> None:
@@ -107,6 +132,9 @@ def resolve_options(problem: Problem, method: Method, overrides: Mapping[str, An
                                    file=problem.source if source == "file" else None,
                                    field=f"method.{method.name}.{k}",
                                    fix=f"e.g. {k} = {d!r}")
+            if isinstance(v, float) and v != v:
+                raise ProblemError("is NaN", file=problem.source if source == "file" else None,
+                                   field=f"method.{method.name}.{k}", fix=f"e.g. {k} = {d!r}")
             opts[k] = float(v) if isinstance(d, float) else v
     for k in problem.options:
         if k not in {m.name for m in methods(problem.family)}:
@@ -114,4 +142,12 @@ def resolve_options(problem: Problem, method: Method, overrides: Mapping[str, An
                                file=problem.source, field=f"method.{k}",
                                fix="methods: " + ", ".join(
                                    m.name for m in methods(problem.family)))
+    validate = getattr(sys.modules.get(method.run.__module__), "validate", None)
+    if validate is not None:
+        try:
+            validate(problem, opts)
+        except ProblemError as e:
+            raise e.located(problem.source) from None
+        except SolverNotFound as e:
+            raise SolverNotFound(f"{problem.source or '<problem>'}: {e}") from None
     return opts

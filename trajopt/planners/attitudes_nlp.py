@@ -82,3 +82,21 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                "ipopt_status": sol.raw_status if sol is not None else ""},
         arrays={"w": w, "tau": tau}, message=message,
     )
+
+
+def validate(p: AttitudesProblem, options: dict[str, Any]) -> None:
+    """Reject option values the attitude NLP cannot run with (``trajopt check``, every
+    solve)."""
+    from ..errors import ProblemError
+
+    for key, low in (("knots", 2), ("outer_iterations", 1), ("max_iter", 1)):
+        if options[key] < low:
+            raise ProblemError(f"{key} is {options[key]}; it must be >= {low}",
+                               field=f"method.nlp.{key}", fix=f"{key} = {low}")
+    for key, ok, fix in (("horizon", options["horizon"] >= 0, "0 (automatic) or seconds > 0"),
+                         ("margin_deg", options["margin_deg"] >= 0, "margin_deg = 2.0"),
+                         ("inflate", options["inflate"] >= 1, "inflate = 1.3"),
+                         ("tol", options["tol"] > 0, "tol = 1e-8")):
+        if not ok:
+            raise ProblemError(f"{key} = {options[key]:g} is out of range",
+                               field=f"method.nlp.{key}", fix=fix)

@@ -37,7 +37,7 @@ from ..formulations import attitude_consensus as ac
 from ..formulations import attitude_qcac as qcac_prog
 from ..progress import Progress
 from ..result import Outcome, Result
-from . import register
+from . import check_solver, register
 
 DEFAULTS: dict[str, Any] = {
     "look_ahead": 2,  #: β of 4.4.4, steps
@@ -232,3 +232,10 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         arrays={"w": np.array(ws), "tau": np.array(taus), "guidance": np.array(refs)},
         message=message,
     )
+
+
+def validate(p: AttitudesProblem, options: dict[str, Any]) -> None:
+    """Reject what relax cannot run with, before any work (``trajopt check`` and every
+    solve): an unknown mode or cone form, a solver without the cones it needs."""
+    _check(options)
+    check_solver("relax", options, cones=["soc"] if options["cone_form"] == "soc" else ["psd"])

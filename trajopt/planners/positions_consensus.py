@@ -59,7 +59,7 @@ def consensus_targets(p: PositionsProblem) -> np.ndarray:
                           p.bias)
 
 
-@register("positions", "consensus", defaults={}, priority=50,
+@register("positions", "consensus", defaults={}, priority=50, avoids=False,
           description="consensus protocol alone, steps saturated at r*/2, no avoidance")
 def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Consensus protocol alone (no avoidance)."""

@@ -385,3 +385,8 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
                     arrays={"leg_done": leg_done}, message=msg)
     stats["objective"] = score(result, o)
     return result
+
+
+def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
+    """Reject option values the NLP cannot run with (``trajopt check`` and every solve)."""
+    _check(p, options)

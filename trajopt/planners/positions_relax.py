@@ -50,7 +50,7 @@ from ..geometry import nearest_point
 from ..progress import Progress
 from ..result import Outcome, Result
 from ..safety import SafetyFilter
-from . import register
+from . import check_solver, register
 from ._boundary import _STILL, BoundaryFollowing, _unit_or_none
 from .positions_consensus import TEAM_SATURATED, consensus_targets, consensus_velocity
 
@@ -437,3 +437,13 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
                   arrays={"step_ms": np.array(step_ms), "leg_done": leg_done},
                   message=message)
 
+
+def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
+    """Reject what relax cannot run with, before any work (``trajopt check`` and every
+    solve call it): bad option values, a solver that is not there, targets too close."""
+    _check_options(options)
+    check_solver("relax", options, cones=["soc"] if options["form"] == "soc" else ["psd"])
+    for m in range(p.n_legs):
+        _check_goals(p, consensus_targets(p.leg(m)), options["margin"],
+                     "goal" if m == p.n_legs - 1 else f"waypoints[{m}]",
+                     options["safety_layer"])

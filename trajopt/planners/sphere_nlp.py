@@ -56,3 +56,16 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
              "norm_deviation_before_normalising": norm_dev, "steps": X.shape[0] - 1}
     message = "" if outcome == Outcome.CONVERGED else f"Ipopt: {sol.raw_status}"
     return make_result(p, "nlp", outcome, X, time.perf_counter() - t0, stats, message)
+
+
+def validate(p: SphereProblem, options: dict[str, Any]) -> None:
+    """Reject option values the sphere NLP cannot run with (``trajopt check``, every solve)."""
+    from ..errors import ProblemError
+
+    for key, low in (("knots", 0), ("max_iter", 1)):
+        if options[key] < low:
+            raise ProblemError(f"{key} is {options[key]}; it must be >= {low} (knots = 0: "
+                               "automatic)", field=f"method.nlp.{key}", fix=f"{key} = {low}")
+    if not options["formation_weight"] >= 0.0:
+        raise ProblemError("a weight must be >= 0", field="method.nlp.formation_weight",
+                           fix="formation_weight = 10.0")

@@ -41,7 +41,7 @@ from ..sphere_geometry import (
     pairwise_angles,
     unit_to_latlon,
 )
-from . import register
+from . import check_solver, register
 
 #: A formation is settled when no pairwise angle changes by more than this in a step, rad.
 SHAPE_TOL = 1e-7
@@ -247,3 +247,18 @@ def make_result(p: SphereProblem, method: str, outcome: Outcome, X: np.ndarray, 
     return Result(problem=p, method=method, outcome=outcome, t=np.arange(X.shape[0]) * p.dt,
                   x=X, targets=p.target, solve_wall_s=wall, stats=stats, arrays=arrays,
                   message=message)
+
+
+def validate(p: SphereProblem, options: dict[str, Any]) -> None:
+    """Reject what relax cannot run with, before any work (``trajopt check`` and every
+    solve): a solver without PSD cones, mu <= 1 (mu I + G must be positive definite,
+    (3.4.8)), a negative weight rho."""
+    from ..errors import ProblemError
+
+    check_solver("relax", options, cones=["zero", "soc", "psd"])
+    if not options["mu"] > 1.0:
+        raise ProblemError(f"mu is {options['mu']:g}; the shift (3.4.8) needs mu > 1",
+                           field="method.relax.mu", fix="mu = 2.0")
+    if not options["rho"] >= 0.0:
+        raise ProblemError(f"rho is {options['rho']:g}; a weight must be >= 0",
+                           field="method.relax.rho", fix="rho = 1.0")
