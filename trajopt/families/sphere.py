@@ -410,3 +410,6 @@ def parse(r: Reader, common: dict[str, Any]) -> SphereProblem:
                           "sphere's centre, so there is no consensus point on the sphere",
                           fix="move some starts")
     return problem
+
+
+from ._sphere_airspace import GENERATORS  # noqa: E402,F401  (the [generate] kinds)

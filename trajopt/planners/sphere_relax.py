@@ -31,6 +31,7 @@ import numpy as np
 
 from .. import quaternion as quat
 from ..backends import SolveStatus, get_backend, solve_conic
+from ..errors import ProblemError
 from ..families.sphere import SphereProblem
 from ..formulations import sphere_step as fs
 from ..progress import Progress
@@ -42,6 +43,7 @@ from ..sphere_geometry import (
     unit_to_latlon,
 )
 from . import check_solver, register
+from ._sphere_filter import filter_run
 
 #: A formation is settled when no pairwise angle changes by more than this in a step, rad.
 SHAPE_TOL = 1e-7
@@ -155,18 +157,43 @@ def safe_fraction(p: SphereProblem, x: np.ndarray, x_next: np.ndarray,
     return x.copy(), 0.0
 
 
+#: ``mode = "auto"`` runs the thesis's SDP up to this many vehicles, the filter beyond.
+AUTO_SDP_MAX_N = 12
+MODES = ("auto", "sdp", "filter")
+
+
+def chosen_mode(p: SphereProblem, options: dict[str, Any]) -> str:
+    """``sdp`` or ``filter``: ``auto`` is the filter for reconfigurations of more than
+    :data:`AUTO_SDP_MAX_N` vehicles (airspaces), the thesis's SDP otherwise."""
+    mode = str(options["mode"])
+    if mode == "auto":
+        return ("filter" if p.protocol == "reconfigure" and p.n > AUTO_SDP_MAX_N
+                else "sdp")
+    return mode
+
+
 @register("sphere", "relax",
-          defaults={"solver": "clarabel", "mu": 2.0, "rho": 1.0, "skew": False},
+          defaults={"solver": "clarabel", "mu": 2.0, "rho": 1.0, "skew": False,
+                    "mode": "auto", "turn_deg": 45.0, "patience": 400},
           priority=10,
-          description="per-step SDP: Λ^i in PSD cones, norm constraint, Q-CAC cones on arcs")
+          description="per-step SDP: Λ^i in PSD cones, norm constraint, Q-CAC cones on arcs "
+                      "(airspaces: the tangent-plane filter)")
 def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Consensus on the sphere with Q-CAC cones, one SDP per step (thesis chapter 5).
 
     Options: ``solver`` (a conic backend with PSD cones), ``mu`` (the shift of (3.4.8),
     > 1), ``rho`` (weight pulling Λ^i towards the nominal P_i), ``skew`` (see
-    :class:`~trajopt.formulations.sphere_step.StepData`).
+    :class:`~trajopt.formulations.sphere_step.StepData`); ``mode`` (``auto``, ``sdp``,
+    ``filter``: the per-vehicle tangent-plane QPs of :mod:`trajopt.sphere_safety`,
+    reconfigure only), ``turn_deg`` (its right-hand rule), ``patience`` (steps without
+    progress after which the filter reports ``stalled``).
     """
     t0 = time.perf_counter()
+    if chosen_mode(p, options) == "filter":
+        outcome, xs, stats, message = filter_run(p, options, progress)
+        X = np.array(xs)
+        stats["steps"] = X.shape[0] - 1
+        return make_result(p, "relax", outcome, X, time.perf_counter() - t0, stats, message)
     solver = str(options["solver"])
     get_backend(solver, kind="conic", cones=["zero", "soc", "psd"])
     progress.start(p.max_steps, f"{p.name} relax")
@@ -262,3 +289,23 @@ def validate(p: SphereProblem, options: dict[str, Any]) -> None:
     if not options["rho"] >= 0.0:
         raise ProblemError(f"rho is {options['rho']:g}; a weight must be >= 0",
                            field="method.relax.rho", fix="rho = 1.0")
+    _validate_filter(p, options)
+
+
+def _validate_filter(p: SphereProblem, options: dict[str, Any]) -> None:
+    """Reject an unknown ``mode``, ``mode = "filter"`` for a protocol it lacks, and
+    out-of-range filter options."""
+    mode = str(options["mode"])
+    if mode not in MODES:
+        raise ProblemError(f"method relax: mode '{mode}' is not one of {', '.join(MODES)}",
+                           field="method.relax.mode", fix="use auto, sdp or filter")
+    if mode == "filter" and p.protocol != "reconfigure":
+        raise ProblemError(f"method relax: mode 'filter' needs protocol 'reconfigure' (this "
+                           f"problem is '{p.protocol}')", field="method.relax.mode",
+                           fix='use mode = "sdp" or "auto"')
+    if not 0.0 <= float(options["turn_deg"]) < 90.0:
+        raise ProblemError("method relax: turn_deg must be in [0, 90)",
+                           field="method.relax.turn_deg", fix="e.g. 45")
+    if int(options["patience"]) < 1:
+        raise ProblemError("method relax: patience must be at least 1 step",
+                           field="method.relax.patience", fix="e.g. 400")
