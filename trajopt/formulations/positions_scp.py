@@ -1,0 +1,374 @@
+"""The positions family's horizon problem as a sequence of convex QPs (SCP on OSQP).
+
+Notation as in :mod:`trajopt.formulations.positions_nlp`: n vehicles in d = 2 or 3
+dimensions, knots k = 0..M a stride S of dt steps apart, x_k^i (d,) metres, x_0 the starts,
+x_M = x* the targets (fixed), x_1..x_{M-1} the decision variables, s_i the step bound per
+dt, L_i = max(|x_0^i - x*^i|, s_i), sigma_ij = r_i + r_j the wanted separation (safety
+radii r = r* + E). Given the previous iterate xbar, one iteration solves::
+
+    minimise    w_eff  sum_{k,i} |x_{k+1}^i - x_k^i|^2 / (S s_i)           (effort)
+              + w_time sum_{k,i} S |x_k^i - x*^i|^2 / L_i                   (time to goal)
+              + mu sum_{(k,i,j) violated} t_kij                              (l1 penalty)
+    subject to  ubar_k^i . (x_{k+1}^i - x_k^i) <= S s_i                  (step, linearised)
+                n_kij . (x_m^i - x_m^j) >= sigma_ij + margin - t_kij,  m = k, k+1
+                                              (pairs within reach, one normal per interval)
+                nu_kio . x_m^i >= nu_kio . b_kio + rho_i + margin - t_kio,  m = k, k+1
+                                              (obstacles: b the nearest obstacle point)
+                |x_k^i - xbar_k^i|_inf <= tr                                (trust region)
+                t >= 0 (slacks only on the constraints xbar violates)
+
+with ubar the unit direction of xbar's knot segment and n_kij the unit direction from the
+point of the relative segment r(tau) = (1 - tau) rbar_k + tau rbar_{k+1} nearest the origin
+(the normal of the separating half-space). **Lemma (per-interval half-space).** If
+n . r_k >= sigma and n . r_{k+1} >= sigma for a unit n, then n . r(tau) = (1 - tau) n . r_k
++ tau n . r_{k+1} >= sigma for all tau in [0, 1], so |r(tau)| >= sigma on the whole
+segment: the constraint is exact on the continuous motion, at any stride. Conversely the
+previous iterate satisfies its own linearisation whenever it is clear: the nearest point c
+of a segment to the origin is its projection, so the segment lies in n . r >= |c| with
+n = c / |c| (likewise for a convex obstacle and the nearest-point pair). Hence once an
+iterate is feasible every later QP is feasible at the previous iterate and the (exact,
+convex) objective never increases. Pairs outside the candidate list cannot collide either:
+with the trust region tr every knot moves by at most tr sqrt(d), so relative positions on a
+segment change by at most 2 tr sqrt(d) (:func:`reach`), and only pairs that came closer
+than sigma plus that reach are constrained.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from ..backends import ConicProgram
+from ..problem import BoxObstacle, Obstacle, PolygonObstacle, SphereObstacle
+
+#: Step cones use S s_i (1 - STEP_MARGIN), so that a solver's tolerance stays within the
+#: metrics' relative tolerance on the step bound.
+STEP_MARGIN = 1e-7
+
+
+def closest_on_segments(d0: np.ndarray, d1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Point of each segment ``d0``-``d1`` (..., d) nearest the origin and its norm."""
+    e = d1 - d0
+    ee = np.einsum("...i,...i->...", e, e)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(ee > 0, -np.einsum("...i,...i->...", d0, e) / ee, 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    c = d0 + s[..., None] * e
+    return c, np.linalg.norm(c, axis=-1)
+
+
+def reach(trust: float, d: int) -> float:
+    """Largest change of a relative position on a segment when every knot moves within
+    the trust region ``trust`` (infinity norm), metres."""
+    return 2.0 * trust * np.sqrt(d)
+
+
+def unit_or(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Rows of ``v`` (m, d) normalised; rows shorter than 1e-9 take ``fallback`` (m, d)."""
+    nv = np.linalg.norm(v, axis=1, keepdims=True)
+    nf = np.linalg.norm(fallback, axis=1, keepdims=True)
+    f = np.where(nf > 1e-12, fallback / np.maximum(nf, 1e-300), 0.0)
+    f[nf[:, 0] <= 1e-12, 0] = 1.0
+    return np.where(nv > 1e-9, v / np.maximum(nv, 1e-300), f)
+
+
+@dataclass
+class Cuts:
+    """Separating half-spaces of one iteration, one per (interval k, agent i, partner):
+    pairs ``(k, i, j)`` with normal ``normal`` (m, d) and ``rhs`` the wanted value of
+    n . (x^i - x^j); obstacle cuts ``(k, i)`` with n . x^i >= ``rhs``. ``dist`` is the
+    current clearance value n . r at the nearest point (distance to the origin / obstacle)."""
+
+    k: np.ndarray
+    i: np.ndarray
+    j: np.ndarray      # partner agent, -1 for an obstacle cut
+    normal: np.ndarray
+    rhs: np.ndarray
+    dist: np.ndarray
+    want: np.ndarray   # wanted distance (sigma, or obstacle clearance rho)
+
+    @property
+    def violated(self) -> np.ndarray:
+        return self.dist < self.want
+
+    @classmethod
+    def concat(cls, parts: list[Cuts]) -> Cuts:
+        f = [np.concatenate([getattr(p, a) for p in parts])
+             for a in ("k", "i", "j", "normal", "rhs", "dist", "want")]
+        return cls(*f)
+
+
+def pair_cuts(knots: np.ndarray, sigma: np.ndarray, extra: float, margin: float) -> Cuts:
+    """Pair half-spaces for every interval and pair of ``knots`` (M+1, n, d) whose relative
+    segment comes closer than ``sigma`` (n, n) plus ``extra`` (found with a k-d tree on the
+    segment midpoints); the wanted value is sigma + margin."""
+    M1, n, d = knots.shape
+    smax = float(sigma.max()) if n > 1 else 0.0
+    ks, iis, js = [], [], []
+    for k in range(M1 - 1):
+        a, b = knots[k], knots[k + 1]
+        mid, half = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
+        pr = cKDTree(mid).query_pairs(smax + extra + 2 * half.max() + 1e-9,
+                                      output_type="ndarray")
+        if pr.size:
+            ks.append(np.full(len(pr), k))
+            iis.append(pr[:, 0])
+            js.append(pr[:, 1])
+    if not ks:
+        z = np.zeros(0, int)
+        return Cuts(z, z, z, np.zeros((0, d)), np.zeros(0), np.zeros(0), np.zeros(0))
+    k, i, j = np.concatenate(ks), np.concatenate(iis), np.concatenate(js)
+    r0, r1 = knots[k, i] - knots[k, j], knots[k + 1, i] - knots[k + 1, j]
+    c, dist = closest_on_segments(r0, r1)
+    want = sigma[i, j]
+    keep = dist < want + extra
+    k, i, j, c, dist, want = k[keep], i[keep], j[keep], c[keep], dist[keep], want[keep]
+    r0, r1 = r0[keep], r1[keep]
+    # degenerate (the segment passes through the origin): the start-side relative
+    # position, else the end side, else a fixed axis (deterministic)
+    nrm = unit_or(c, np.where(np.linalg.norm(r0, axis=1, keepdims=True) > 1e-9, r0, r1))
+    return Cuts(k, i, j, nrm, want + margin, np.einsum("md,md->m", nrm, c), want)
+
+
+def _segment_box_nearest(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                         iters: int = 60) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest points (segment point, box point) for segments a-b (m, d) and a box
+    (golden section on the convex distance along the segment)."""
+    g = (np.sqrt(5) - 1) / 2
+    lo_t, hi_t = np.zeros(len(a)), np.ones(len(a))
+
+    def f(t: np.ndarray) -> np.ndarray:
+        p = a + t[:, None] * (b - a)
+        return np.linalg.norm(p - np.clip(p, lo, hi), axis=1)
+
+    for _ in range(iters):
+        t1, t2 = hi_t - g * (hi_t - lo_t), lo_t + g * (hi_t - lo_t)
+        left = f(t1) <= f(t2)
+        hi_t, lo_t = np.where(left, t2, hi_t), np.where(left, lo_t, t1)
+    t = 0.5 * (lo_t + hi_t)
+    p = a + t[:, None] * (b - a)
+    return p, np.clip(p, lo, hi)
+
+
+def _segment_polygon_nearest(a: np.ndarray, b: np.ndarray, piece: np.ndarray
+                             ) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest points (segment point, polygon point) for 2D segments and a convex piece."""
+    import shapely
+
+    lines = shapely.linestrings(np.stack([a, b], axis=1))
+    sl = shapely.shortest_line(lines, shapely.Polygon(piece))
+    co = shapely.get_coordinates(sl).reshape(-1, 2, 2)
+    return co[:, 0], co[:, 1]
+
+
+def obstacle_cuts(knots: np.ndarray, rho: np.ndarray, pieces: list[tuple[Obstacle, object]],
+                  extra: float, margin: float) -> Cuts:
+    """Half-spaces keeping every agent's knot segments at least ``rho`` (n,) from each
+    obstacle piece it comes within ``extra`` of: the plane through the nearest obstacle
+    point, normal to the nearest-point pair (spheres, boxes, convex polygon pieces)."""
+    M1, n, d = knots.shape
+    a, b = knots[:-1].reshape(-1, d), knots[1:].reshape(-1, d)
+    kk, ii = np.divmod(np.arange(a.shape[0]), n)
+    parts = []
+    for ob, piece in pieces:
+        if isinstance(ob, SphereObstacle):
+            c, dc = closest_on_segments(a - ob.center, b - ob.center)
+            sel = dc - ob.radius < rho[ii] + extra
+            mids = 0.5 * (a[sel] + b[sel]) - ob.center
+            nrm = unit_or(c[sel], mids)
+            q = ob.center + ob.radius * nrm
+            dist = np.einsum("md,md->m", nrm, c[sel]) - ob.radius
+        else:
+            lo_all = np.min(np.stack([a, b]), axis=0)
+            hi_all = np.max(np.stack([a, b]), axis=0)
+            plo, phi = np.min(piece, axis=0), np.max(piece, axis=0)
+            gap = np.maximum(0, np.maximum(plo - hi_all, lo_all - phi))
+            sel = np.linalg.norm(gap, axis=1) < rho[ii] + extra
+            if not sel.any():
+                continue
+            if isinstance(ob, BoxObstacle):
+                p, q = _segment_box_nearest(a[sel], b[sel], ob.lo, ob.hi)
+            else:
+                p, q = _segment_polygon_nearest(a[sel], b[sel], piece)
+            centre = piece.mean(axis=0)
+            nrm = unit_or(p - q, 0.5 * (a[sel] + b[sel]) - centre)
+            dist = np.einsum("md,md->m", nrm, p - q)
+        if not sel.any():
+            continue
+        want = rho[ii[sel]]
+        rhs = np.einsum("md,md->m", nrm, q) + want + margin
+        parts.append(Cuts(kk[sel], ii[sel], np.full(sel.sum(), -1), nrm, rhs, dist, want))
+    if not parts:
+        z = np.zeros(0, int)
+        return Cuts(z, z, z, np.zeros((0, d)), np.zeros(0), np.zeros(0), np.zeros(0))
+    return Cuts.concat(parts)
+
+
+def obstacle_pieces(obstacles: tuple[Obstacle, ...]) -> list[tuple[Obstacle, object]]:
+    """(obstacle, convex piece vertices or None) for every obstacle: spheres whole, boxes
+    as their corners, polygons split into convex pieces."""
+    from .positions_nlp import convex_pieces
+
+    out: list[tuple[Obstacle, object]] = []
+    for ob in obstacles:
+        if isinstance(ob, SphereObstacle):
+            out.append((ob, None))
+        elif isinstance(ob, (BoxObstacle, PolygonObstacle)):
+            out.extend((ob, pc) for pc in convex_pieces(ob))
+        else:
+            raise TypeError(f"unknown obstacle {ob!r}")
+    return out
+
+
+@dataclass
+class HorizonQP:
+    """The constant part of every iteration's QP: the objective over the free knots
+    x_1..x_{M-1} (variables z = vec(x_1..x_{M-1}), row-major (k, i, c)), with the fixed
+    ends ``starts`` and ``targets`` (n, d)."""
+
+    M: int
+    starts: np.ndarray
+    targets: np.ndarray
+    stride: int
+    step: np.ndarray        # s_i (n,)
+    L: np.ndarray           # L_i (n,)
+    w_effort: float
+    w_time: float
+
+    def __post_init__(self) -> None:
+        n, d = self.starts.shape
+        self.n, self.d = n, d
+        self.nv = (self.M - 1) * n * d
+        a = np.repeat(self.w_effort / (self.stride * self.step), d)       # per (i, c)
+        bt = np.repeat(self.w_time * self.stride / self.L, d)
+        nd = n * d
+        m = self.M - 1
+        diag = np.tile(2 * a + bt, m)
+        q = np.tile(-2 * bt * self.targets.ravel(), m)
+        q[:nd] += -2 * a * self.starts.ravel()
+        q[-nd:] += -2 * a * self.targets.ravel()
+        off = np.tile(-a, max(m - 1, 0))
+        rows = np.concatenate([np.arange(self.nv), np.arange(self.nv - nd)])
+        cols = np.concatenate([np.arange(self.nv), np.arange(nd, self.nv)])
+        vals = 2 * np.concatenate([diag, off])  # OSQP's P = 2 H, upper triangle
+        self.P = sp.csc_matrix((vals, (rows, cols)), shape=(self.nv, self.nv))
+        self.q = q
+        self.const = float(a @ (self.starts.ravel() ** 2 + self.targets.ravel() ** 2)
+                           + m * bt @ self.targets.ravel() ** 2)
+
+    def pack(self, knots: np.ndarray) -> np.ndarray:
+        return np.asarray(knots[1:-1], float).ravel()
+
+    def unpack(self, z: np.ndarray) -> np.ndarray:
+        inner = z[:self.nv].reshape(self.M - 1, self.n, self.d)
+        return np.concatenate([self.starts[None], inner, self.targets[None]])
+
+    def objective(self, knots: np.ndarray) -> float:
+        """The objective's smooth part (effort + time) at ``knots`` (M+1, n, d)."""
+        z = self.pack(knots)
+        return float(0.5 * z @ (self.P @ z + sp.triu(self.P, 1).T @ z) + self.q @ z
+                     + self.const)
+
+    def _var(self, k: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """Index of coordinate 0 of knot k agent i (-1 where the knot is fixed)."""
+        free = (k >= 1) & (k <= self.M - 1)
+        return np.where(free, ((k - 1) * self.n + i) * self.d, -1)
+
+    def _fixed(self, k: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """Value (m, d) of a fixed knot (zeros where free)."""
+        out = np.zeros((k.size, self.d))
+        out[k == 0] = self.starts[i[k == 0]]
+        out[k == self.M] = self.targets[i[k == self.M]]
+        return out
+
+    def assemble(self, knots: np.ndarray, cuts: Cuts, trust: float, mu: float
+                 ) -> tuple[ConicProgram, int]:
+        """The QP about ``knots`` (M+1, n, d) in the backends' conic form (A z + s = b;
+        nonnegative rows, then one second-order cone (S s_i (1 - STEP_MARGIN), x_{k+1}^i -
+        x_k^i) per agent and knot segment), and the number of slacks. Variables z: the free
+        knots, then one slack per cut that ``knots`` violates."""
+        n, d, M, nv = self.n, self.d, self.M, self.nv
+        R, C, V, B = [], [], [], []
+        row = 0
+
+        def put(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray) -> None:
+            R.append(rows)
+            C.append(cols)
+            V.append(vals)
+
+        # trust region on the free knots: z <= zb + tr, -z <= -(zb - tr)
+        zb = self.pack(knots)
+        ar = np.arange(nv)
+        put(ar, ar, np.ones(nv))
+        put(nv + ar, ar, -np.ones(nv))
+        B += [zb + trust, -(zb - trust)]
+        row += 2 * nv
+        # separations at both ends of each cut's interval:
+        # -n . (x^i - x^j) - t <= -(rhs - fixed part)
+        viol = cuts.violated
+        ns = int(viol.sum())
+        slack = np.full(cuts.k.size, -1)
+        slack[viol] = nv + np.arange(ns)
+        m = cuts.k.size
+        for end in (0, 1):
+            kn = cuts.k + end
+            cst = np.zeros(m)
+            for ag, sgn in ((cuts.i, 1.0), (cuts.j, -1.0)):
+                real = ag >= 0
+                a0 = np.maximum(ag, 0)
+                var = np.where(real, self._var(kn, a0), -1)
+                f = var >= 0
+                cst += sgn * np.einsum("md,md->m", cuts.normal, self._fixed(kn, a0)) * (
+                    ~f & real)
+                for c in range(d):
+                    put(row + np.nonzero(f)[0], var[f] + c, -sgn * cuts.normal[f, c])
+            put(row + np.nonzero(viol)[0], slack[viol], -np.ones(ns))
+            B.append(-(cuts.rhs - cst))
+            row += m
+        # slacks >= 0
+        put(row + np.arange(ns), nv + np.arange(ns), -np.ones(ns))
+        B.append(np.zeros(ns))
+        row += ns
+        n_nonneg = row
+        # step cones: s = (S s_i, x_{k+1} - x_k) = b - A z
+        kk, ii = np.divmod(np.arange(M * n), n)
+        base = row + (d + 1) * np.arange(kk.size)
+        bc = np.zeros((kk.size, d + 1))
+        bc[:, 0] = self.stride * self.step[ii] * (1 - STEP_MARGIN)
+        for kn, sgn in ((kk + 1, 1.0), (kk, -1.0)):
+            var = self._var(kn, ii)
+            f = var >= 0
+            bc[:, 1:] += sgn * self._fixed(kn, ii)
+            for c in range(d):
+                put(base[f] + 1 + c, var[f] + c, -sgn * np.ones(int(f.sum())))
+        B.append(bc.ravel())
+        row += (d + 1) * kk.size
+        nz = nv + ns
+        A = sp.csc_matrix((np.concatenate(V), (np.concatenate(R), np.concatenate(C))),
+                          shape=(row, nz))
+        P = sp.block_diag([self.P, sp.csc_matrix((ns, ns))], format="csc")
+        q = np.concatenate([self.q, np.full(ns, mu)])
+        cones = [("nonneg", n_nonneg)] + [("soc", d + 1)] * kk.size
+        return ConicProgram(P=P, q=q, A=A, b=np.concatenate(B), cones=cones), ns
+
+
+def retime(knots: np.ndarray, stride: int, step: np.ndarray) -> np.ndarray:
+    """Knots (M+1, n, d) on the dt grid: knot segment k split into max(stride, the fewest
+    sub-steps that keep every agent within its step bound ``step`` (n,)) equal parts.
+    Every agent is split at the same fractions, so the relative segments are unchanged
+    (the separation guarantee carries over) and every sub-step is within its bound."""
+    knots = np.asarray(knots, float)
+    if knots.shape[0] < 2:
+        return knots
+    out = []
+    for k in range(knots.shape[0] - 1):
+        a, b = knots[k], knots[k + 1]
+        ratio = (np.linalg.norm(b - a, axis=1) / step).max()
+        m = max(stride, int(np.ceil(ratio / (1 + 5e-7))))
+        tau = (np.arange(m) / m)[:, None, None]
+        out.append((1 - tau) * a[None] + tau * b[None])
+    out.append(knots[-1:])
+    return np.concatenate(out)
