@@ -35,8 +35,8 @@ from ..loader import to_file_units
 from ..reader import Reader
 from ..sphere_geometry import EARTH_RADIUS_M, latlon_to_unit, unit_to_latlon
 
-#: Dart-throwing attempts per aircraft before the generator gives up.
-ATTEMPTS_PER_POINT = 5000
+#: Consecutive rejected darts after which the generator gives up.
+MAX_REJECTIONS = 20_000
 
 
 def cap_radius_for_density(n: int, n_ref: int = 30, radius_ref: float = math.radians(25.0)
@@ -60,15 +60,19 @@ def sample_cap(rng: np.random.Generator, n: int, center: np.ndarray, radius: flo
     e2 = np.cross(z, e1)
     cos_s = math.cos(spacing)
     pts: list[np.ndarray] = []
-    for _ in range(ATTEMPTS_PER_POINT * n):
+    rejected = 0
+    while rejected < MAX_REJECTIONS:
         c = 1.0 - rng.uniform() * (1.0 - math.cos(radius))  # uniform by area
         phi = rng.uniform(0.0, 2 * math.pi)
         s = math.sqrt(max(0.0, 1.0 - c * c))
         q = c * z + s * (math.cos(phi) * e1 + math.sin(phi) * e2)
         if not pts or float(np.max(np.array(pts) @ q)) < cos_s:
             pts.append(q)
+            rejected = 0
             if len(pts) == n:
                 return np.array(pts)
+        else:
+            rejected += 1
     return None
 
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..result import Result
 from ..sphere_geometry import angle, arc_length, arc_min_angle_to, pair_arc_min_angles
@@ -38,6 +39,9 @@ from . import Measures
 VIOLATION_TOL = 1e-6
 #: Largest accepted | |x| - 1 | of a stored unit vector.
 NORM_TOL = 1e-6
+#: Above this many (interval, pair) combinations only the pairs that can come near are
+#: bounded on the arcs (:func:`_pair_angles_near`, k-d trees); below it all of them.
+DENSE_LIMIT = 2_000_000
 
 
 def pair_margins(x: np.ndarray, sep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -62,6 +66,9 @@ def pair_margins(x: np.ndarray, sep: np.ndarray) -> tuple[np.ndarray, np.ndarray
     if K == 1:
         th = angle(x[0, iu], x[0, ju])[None]
         return th, th - beta[None], np.stack([iu, ju], 1)
+    if (K - 1) * iu.size > DENSE_LIMIT:
+        th = _pair_angles_near(x, sep, float(beta.max(initial=0.0)))
+        return th, th - beta[None], np.stack([iu, ju], 1)
     a0, a1 = x[:-1, iu].reshape(-1, 3), x[1:, iu].reshape(-1, 3)
     b0, b1 = x[:-1, ju].reshape(-1, 3), x[1:, ju].reshape(-1, 3)
     bb = np.tile(beta, K - 1)
@@ -72,6 +79,44 @@ def pair_margins(x: np.ndarray, sep: np.ndarray) -> tuple[np.ndarray, np.ndarray
     lower, _ = pair_arc_min_angles(a0, a1, b0, b1, refine_below=bb + max(upper, 0.0))
     th = lower.reshape(K - 1, -1)
     return th, th - beta[None], np.stack([iu, ju], 1)
+
+
+def _pair_angles_near(x: np.ndarray, sep: np.ndarray, beta_max: float) -> np.ndarray:
+    """:func:`pair_margins`' angles for large teams, (K-1, P): only the (interval, pair)
+    combinations that can come within ``T`` are bounded on the arcs, the others get the
+    valid lower bound ``T`` (at sample k a pair θ_k apart stays >= θ_k - ω_i - ω_j over
+    the interval, so pairs with θ_k >= T + 2 max ω are found out of reach by a k-d tree
+    on the chords). T starts at β_max + 2 max ω and doubles until some pair comes
+    closer than T, so the smallest angle is exact and every violation is counted."""
+    K, n, _ = x.shape
+    w = angle(x[:-1], x[1:])
+    wk = w.max(axis=1)
+    T = max(beta_max, 1e-6) + 2.0 * float(wk.max())
+    while True:
+        ks, ii, jj = [], [], []
+        for k in range(K - 1):
+            chord = 2.0 * np.sin(min(T + 2.0 * wk[k], np.pi) / 2.0)
+            pr = cKDTree(x[k]).query_pairs(chord, output_type="ndarray").reshape(-1, 2)
+            pr.sort(axis=1)
+            ks.append(np.full(len(pr), k))
+            ii.append(pr[:, 0])
+            jj.append(pr[:, 1])
+        k_, i_, j_ = (np.concatenate(v).astype(int) for v in (ks, ii, jj))
+        th = np.full((K - 1, n * (n - 1) // 2), T)
+        if k_.size:
+            bb = sep[i_, j_]
+            _, sampled = pair_arc_min_angles(x[k_, i_], x[k_ + 1, i_], x[k_, j_],
+                                             x[k_ + 1, j_], refine_below=-np.inf)
+            upper = float((sampled - bb).min())
+            lower, _ = pair_arc_min_angles(x[k_, i_], x[k_ + 1, i_], x[k_, j_],
+                                           x[k_ + 1, j_], refine_below=bb + max(upper, 0.0))
+            col = i_ * n - i_ * (i_ + 1) // 2 + (j_ - i_ - 1)
+            th[k_, col] = np.minimum(lower, T)
+            if lower.min() < T or T >= np.pi:
+                return th
+        elif T >= np.pi:
+            return th
+        T = min(2.0 * T, np.pi)
 
 
 def obstacle_margins(x: np.ndarray, obstacles: tuple) -> np.ndarray:
