@@ -34,6 +34,7 @@ from .. import quaternion as qt
 from ..loader import parse_graph
 from ..problem import GraphSpec, Problem, frozen_array
 from ..reader import Reader
+from ._attitude_checks import check_cones
 
 FAMILY = "attitudes"
 
@@ -361,6 +362,7 @@ def parse(r: Reader, common: dict[str, Any]) -> AttitudesProblem:
                                max_rate=team["max_rate"], max_torque=team["max_torque"],
                                cones=_cones(spacecraft, keep), **fields)
     _check_protocol(r, problem)
+    check_cones(r, problem)
     return problem
 
 
@@ -381,3 +383,6 @@ def _check_protocol(r: Reader, p: AttitudesProblem) -> None:
             qt.angle_between(s.offset, qt.IDENTITY) < 1e-12 for s in p.spacecraft):
         raise r.error("consensus.protocol", "'formation' needs offsets",
                       fix="give the spacecraft offset quaternions, or use 'rendezvous'")
+
+
+from ._attitude_teams import GENERATORS  # noqa: E402,F401  ([generate] kinds)

@@ -5,9 +5,12 @@ Family fields of the summary (besides the common ones, see :mod:`trajopt.metrics
 ``min_cone_margin_deg``
     Over the whole run, the smallest angle between a camera and an active obstacle vector
     minus the angle it must keep, degrees (negative = violation; None when no keep-out
-    constraint was ever active). Measured at every sample and at
-    :data:`SUBSAMPLES` - 1 points inside every interval (attitudes interpolated on the
-    shorter arc, obstacle vectors recomputed from the interpolated attitudes).
+    constraint was ever active). Measured on the continuous motion: every interval is
+    cut into slerp sub-steps of at most 0.2 deg of rotation (at least :data:`SUBSAMPLES`),
+    obstacle vectors recomputed from the interpolated attitudes with the judge's own
+    geometry (:mod:`trajopt.metrics.attitude_cones`, independent of the planners').
+``min_cone_margin_where``
+    Which constraint it was: ``"camera 0 of S2 vs plume 0 of S1"`` (None without cones).
 ``consensus_error_deg``
     Largest rotation angle between any two offset-removed final attitudes
     ``q^i ⊖ q_off^i``, degrees (None for protocol ``independent``).
@@ -29,10 +32,9 @@ from typing import Any
 import numpy as np
 
 from .. import quaternion as qt
-from ..formulations.attitude_cones import cone_margins
-from ..formulations.attitude_consensus import consensus_error
 from ..result import Result
 from . import Measures
+from . import attitude_cones as judge
 
 #: Points per interval at which the cone margins are evaluated (1 = samples only).
 SUBSAMPLES = 4
@@ -40,21 +42,48 @@ SUBSAMPLES = 4
 _BOUND_SLACK = 1e-6
 
 
+def _consensus_error(p: np.ndarray) -> float:
+    """Largest rotation angle between any two rows of ``p`` (n, 4), rad."""
+    dots = np.abs(np.clip(p @ p.T, -1.0, 1.0))
+    return float(2 * np.arccos(dots.min())) if len(p) > 1 else 0.0
+
+
+def _describe(p, k: int) -> str | None:
+    if k < 0:
+        return None
+    spec = p.cones[k]
+    me = f"camera {spec.camera} of {p.spacecraft[spec.i].name}"
+    if spec.kind == "inertial":
+        return f"{me} vs inertial direction {np.round(spec.vector, 3).tolist()}"
+    other = p.spacecraft[spec.j].name
+    if spec.kind == "attitude":
+        return f"attitude of {p.spacecraft[spec.i].name} vs attitude of {other}"
+    what = "plume" if spec.kind == "plume" else "camera"
+    return f"{me} vs {what} {spec.source} of {other}"
+
+
 def min_cone_margin(result: Result, subsamples: int = SUBSAMPLES) -> float | None:
-    """Smallest cone margin of the run, rad (None when no cone was ever active)."""
+    """Smallest cone margin of the run on the slerp motion between samples, rad (None
+    when no cone was ever active)."""
+    return cone_margin_and_where(result, subsamples)[0]
+
+
+def cone_margin_and_where(result: Result, subsamples: int = SUBSAMPLES
+                          ) -> tuple[float | None, str | None]:
+    """:func:`min_cone_margin` and which constraint it was (see the module docstring)."""
     p = result.problem
     if not p.cones:
-        return None
-    t = np.asarray(result.t, float)
-    if len(t) > 1:
-        # linspace(t[k], t[k + 1], subsamples, endpoint=False) for every k, at once
-        step = ((t[1:] - t[:-1]) / subsamples)[:, None]
-        fine = np.concatenate([(np.arange(subsamples) * step + t[:-1, None]).ravel(), t[-1:]])
-        frames = result(fine)
-    else:
-        frames = np.asarray(result.q)
-    best = float(cone_margins(p, frames).min())  # all frames at once, (F, cones)
-    return None if not np.isfinite(best) else best
+        return None, None
+    cones = judge.cones_of(p)
+    q = np.asarray(result.q, float)
+    step = judge.MAX_STEP
+    if len(q) > 1:  # at least `subsamples` points per interval
+        turn = 2 * np.arccos(np.clip(np.abs(np.einsum("kia,kia->ki", q[:-1], q[1:])), 0, 1))
+        step = min(step, max(float(turn.max()) / subsamples, 1e-6))
+    best, k = judge.min_margin_on_motion(cones, q, step)
+    if not np.isfinite(best):
+        return None, None
+    return best, _describe(p, k)
 
 
 def measure(result: Result) -> Measures:
@@ -65,17 +94,18 @@ def measure(result: Result) -> Measures:
     final = q[-1]
     goal_err = max(float(qt.angle_between(final[i], targets[i])) for i in range(p.n))
     path = float(np.sum(qt.angle_between(q[:-1], q[1:]))) if len(q) > 1 else 0.0
-    margin = min_cone_margin(result)
+    margin, where = cone_margin_and_where(result)
     cons = None
     if p.protocol != "independent":
         pf = np.array([qt.difference(final[i], p.offsets[i]) for i in range(p.n)])
-        cons = float(np.degrees(consensus_error(pf)))
+        cons = float(np.degrees(_consensus_error(qt.normalize(pf))))
     checks = []
     fields: dict[str, Any] = {
         "goal_error_max": goal_err,
         "path_length_total": path,
         "max_violation": max(0.0, -margin) if margin is not None else 0.0,
         "min_cone_margin_deg": float(np.degrees(margin)) if margin is not None else None,
+        "min_cone_margin_where": where,
         "consensus_error_deg": cons,
         "unit_norm_error": float(np.abs(np.linalg.norm(q, axis=-1) - 1).max()),
         "max_rate": None,

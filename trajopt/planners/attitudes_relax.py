@@ -34,6 +34,7 @@ from ..backends import get_backend
 from ..families.attitudes import AttitudesProblem
 from ..formulations import attitude_cones as cones_mod
 from ..formulations import attitude_consensus as ac
+from ..formulations import attitude_plumes as pl
 from ..formulations import attitude_qcac as qcac_prog
 from ..progress import Progress
 from ..result import Outcome, Result
@@ -52,6 +53,9 @@ DEFAULTS: dict[str, Any] = {
     "stall_steps": 40,  #: steps without motion before a run is declared stalled
     "anticipation": 1.0,  #: plume rays are also met with a sphere this many times larger
     "braking": 1.5,  #: keep-out angles grow by this times the stopping angles (0 = off)
+    "plume_zone": 1.5,  #: plume cones ramp in from a miss distance of this many radii
+    "plume_sharing": "auto",  #: "on": plume owners keep plumes off cameras too; "auto":
+    # on unless the protocol is "independent" (4.5.4: no cooperation), "off"
 }
 
 MODES = ("normalize", "norm_constraint")
@@ -67,6 +71,9 @@ def _check(options: dict[str, Any]) -> None:
     if options["cone_form"] not in CONE_FORMS:
         raise ProblemError(f"cone_form '{options['cone_form']}' is unknown",
                            field="method.relax.cone_form", fix="one of: soc, lmi")
+    if options["plume_sharing"] not in ("auto", "on", "off"):
+        raise ProblemError(f"plume_sharing '{options['plume_sharing']}' is unknown",
+                           field="method.relax.plume_sharing", fix="one of: auto, on, off")
     if options["look_ahead"] < 1:
         raise ProblemError("look_ahead must be at least 1", field="method.relax.look_ahead")
 
@@ -122,6 +129,62 @@ def _guidance(i: int, ref: Reference, k: int, beta: int, q_pred: np.ndarray,
     return last[i]
 
 
+#: The fallback chain of a spacecraft's program, tried in order until one is feasible:
+#: (name, braking margins on, planning margin on, the plume owner's bounds on). When all
+#: fail, the spacecraft brakes as hard as its torque allows ("brake").
+FALLBACKS = {
+    "full": (True, True, True),
+    "no_braking": (False, True, True),
+    "no_margin": (False, False, True),
+    "camera_only": (False, False, False),
+}
+#: A predicted sample deeper than this inside a cone ends the run as infeasible, rad.
+_ENTRY_TOL = 1e-7
+
+
+def _brake(J: np.ndarray, w: np.ndarray, dt: float, max_torque: float) -> np.ndarray:
+    """The torque (3,) N m that brings ``w(k+1)`` nearest to zero within the per-axis
+    bound (Euler's equations (4.3.3) solved for ``w(k+1) = 0`` and clipped)."""
+    J = np.asarray(J, float)
+    tau = qt.cross(w, J * w) - J * w / dt
+    return np.clip(tau, -max_torque, max_torque)
+
+
+def _plan(i, builder, q_next, w, guide, fixed, cam, pairs, margin, stop, share, p,
+          q_pred, zone, cameras, backend, counters):
+    """Run the fallback chain of spacecraft ``i``; returns (torque or None, index of the
+    rung that succeeded (len(FALLBACKS) when none did), largest cone count)."""
+    n_max = 0
+    for rung, (braking, margined, owner) in enumerate(FALLBACKS.values()):
+        extra = (stop[i] + stop) if braking else np.zeros(len(stop))
+        m = margin if margined else 0.0
+        active = [qcac_prog.Cone(camera=cameras[c.camera], obstacle=y,
+                                 angle=c.angle + m + _at(extra, c)) for c, y in fixed]
+        # plume cones ramp in (weight wt < 1 while the ray still misses the sphere)
+        active += [qcac_prog.Cone(camera=cameras[c.camera], obstacle=y,
+                                  angle=wt * (c.angle + m + _at(extra, c)))
+                   for c, y, wt in cam]
+        if share and owner:  # this spacecraft's plumes kept off the others' cameras
+            bounds = pl.thruster_bounds(p, q_pred, i, zone, np.full(len(stop), m),
+                                        stop[i] if braking else 0.0)
+            active += [qcac_prog.Cone(
+                camera=p.spacecraft[i].thrusters[c.source].direction, obstacle=v,
+                angle=float(np.arccos(np.clip(cphi, -0.999, 1.0)))) for c, v, cphi in bounds]
+        seps = [(q_o, c.angle + m + _at(extra, c)) for c, q_o in pairs]
+        prog = builder.build(q_next, w, guide, active, seps)
+        t_solve = time.perf_counter()
+        sol, z = qcac_prog.solve(prog, backend)
+        counters["solver_wall"] += time.perf_counter() - t_solve
+        counters["solves"] += 1
+        counters["solver_time"] += sol.solve_time_s or 0.0
+        n_max = max(n_max, len(active) + len(pairs))
+        if z["tau"] is not None:
+            return z["tau"], rung, n_max
+        if not (active or seps):
+            break
+    return None, len(FALLBACKS), n_max
+
+
 def _at(extra: np.ndarray, cone) -> float:
     """The braking margin of ``cone``: its source spacecraft's entry (0 for inertial)."""
     return float(extra[cone.j]) if cone.j >= 0 else float(extra[cone.i])
@@ -155,7 +218,12 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     qs, ws, taus, refs = [q.copy()], [w.copy()], [], [q.copy()]
     q_next = np.array([dyn.step_attitude(q[i], w[i], dt) for i in range(n)])
     outcome, message = Outcome.STALLED, ""
-    still, solves, max_cones, solver_time, solver_wall = 0, 0, 0, 0.0, 0.0
+    still, max_cones = 0, 0
+    counters = {"solves": 0, "solver_time": 0.0, "solver_wall": 0.0}
+    attempts = [0] * (len(FALLBACKS) + 1)  # steps planned by each rung; last = braking
+    zone = float(options["plume_zone"])
+    share = options["plume_sharing"] == "on" or (options["plume_sharing"] == "auto"
+                                                 and p.protocol != "independent")
     progress.start(p.max_steps, f"{p.name} relax")
     progress.report(0, 0.0, q=qs[0])  # live states for --stream (trajopt.progress)
     for k in range(p.max_steps):
@@ -169,35 +237,33 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         for i in range(n):
             guide[i] = _guidance(i, ref, k, beta, q_pred, margin, refs[-1], offsets[i],
                                  mine[i], geo)
-            plumes = plumes_of[i]
+            fixed = [(c, y) for c, y in plumes_of[i] if c.kind != "plume"]
+            cam = pl.camera_cones(p, q_pred, i, zone) if zone > 0 else \
+                [(c, y, 1.0) for c, y in plumes_of[i] if c.kind == "plume"]
             pairs = cones_mod.separations(p, q_pred, i)
-            max_cones = max(max_cones, len(plumes) + len(pairs))
-            # with braking margins (room to stop), then the planning margin, then none
-            for extra in ((stop[i] + stop), np.zeros(n), np.full(n, -margin)):
-                active = [qcac_prog.Cone(camera=cameras[i][c.camera], obstacle=y,
-                                         angle=c.angle + margin + _at(extra, c))
-                          for c, y in plumes]
-                seps = [(q_o, c.angle + margin + _at(extra, c)) for c, q_o in pairs]
-                prog = builders[i].build(q_next[i], w[i], guide[i], active, seps)
-                t_solve = time.perf_counter()
-                sol, z = qcac_prog.solve(prog, backend)
-                solver_wall += time.perf_counter() - t_solve
-                solves += 1
-                solver_time += sol.solve_time_s or 0.0
-                if z["tau"] is not None or not (active or seps):
-                    break
-            if z["tau"] is None:
-                outcome = Outcome.INFEASIBLE
-                message = (f"step {k}: the Q-CAC program of '{p.spacecraft[i].name}' is "
-                           f"{sol.status} ({sol.raw_status}) with {len(active)} active cones")
-                break
-            tau_k[i] = np.clip(z["tau"], -torque_limits[i], torque_limits[i])
-        if outcome == Outcome.INFEASIBLE:
-            break
+            tau, used, n_active = _plan(i, builders[i], q_next[i], w[i], guide[i], fixed, cam,
+                                        pairs, margin, stop, share, p, q_pred, zone,
+                                        cameras[i], backend, counters)
+            max_cones = max(max_cones, n_active)
+            attempts[used] += 1
+            if tau is None:  # every program failed: brake as hard as the limits allow
+                tau = _brake(J[i], w[i], dt, torque_limits[i])
+            tau_k[i] = np.clip(tau, -torque_limits[i], torque_limits[i])
         for i in range(n):
             w_new[i] = dyn.step_rate(J[i], w[i], tau_k[i], dt)
         q, w = q_next, w_new
         q_next = np.array([dyn.step_attitude(q[i], w[i], dt) for i in range(n)])
+        inside = geo.margins(q_next) if p.cones else np.zeros(1)
+        if inside.min() < -_ENTRY_TOL:
+            c = p.cones[int(np.argmin(inside))]
+            outcome = Outcome.INFEASIBLE
+            message = (f"step {k}: no admissible manoeuvre found: camera {c.camera} of "
+                       f"'{p.spacecraft[c.i].name}' enters the {c.kind} cone of "
+                       f"'{p.spacecraft[c.j].name if c.j >= 0 else 'inertial'}' "
+                       f"({np.degrees(inside.min()):.3g} deg) at step {k + 2} although "
+                       f"every program of the fallback chain was tried "
+                       f"({attempts[-1]} braking steps so far)")
+            break
         qs.append(q.copy())
         ws.append(w.copy())
         taus.append(tau_k)
@@ -222,10 +288,13 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     return Result(
         problem=p, method="relax", outcome=outcome, t=np.arange(K) * dt, q=np.array(qs),
         targets=targets, solve_wall_s=time.perf_counter() - t0,
-        stats={"steps": K - 1, "sdp_solves": ref.sdp_solves, "qcac_solves": solves,
+        stats={"steps": K - 1, "sdp_solves": ref.sdp_solves,
+               "qcac_solves": counters["solves"],
                "solver": options["solver"], "mode": options["mode"],
-               "cone_form": options["cone_form"], "solver_time_s": solver_time,
-               "qcac_backend_wall_s": solver_wall,
+               "cone_form": options["cone_form"], "solver_time_s": counters["solver_time"],
+               "qcac_backend_wall_s": counters["solver_wall"],
+               "fallback_steps": dict(zip([*FALLBACKS, "brake"], attempts, strict=True)),
+               "braking_steps": attempts[-1],
                "program_variables": qcac_prog.N_VARS,
                "program_constraints_max": qcac_prog.size(max_cones)[1],
                "max_active_cones": max_cones},

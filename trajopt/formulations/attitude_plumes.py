@@ -1,0 +1,165 @@
+"""Plume cones that never appear around a camera: both sides of every camera/plume pair.
+
+The keep-out cone of camera ``c`` of spacecraft ``i`` against the plume of thruster ``t``
+of spacecraft ``j`` exists only while the plume ray meets ``i``'s sphere (4.4.3), and its
+obstacle vector moves several times faster than ``j`` turns (a ray at distance ``D``
+sweeping at ``ω`` moves its entry point at about ``ω D / r``, unboundedly near grazing).
+A cone can therefore *appear* with the camera already inside it, or sweep onto a camera
+faster than any spacecraft can turn: no program of ``i`` alone can then be feasible
+(issue 17). Two changes make holding or braking admissible again (docs/attitudes.md,
+"Why relax does not give up"):
+
+1. **Continuous cones for the camera (i's side).** The obstacle vector is extended past
+   the grazing ray: for a ray that misses by ``r < b <= zone r`` (and whose sphere lies
+   ahead) it is the unit vector from ``x_i`` towards the ray's closest approach, equal to
+   the grazing entry point at ``b = r``; the required angle ramps from 0 at ``b = zone r``
+   to its full value at ``b = r``. The constraint now varies continuously with ``j``'s
+   attitude instead of switching on at full size.
+2. **The plume's owner shares the duty (j's side).** ``j``'s program keeps its thruster
+   out of the directions whose rays would put a cone on ``i``'s camera: the keep-out
+   function ``G(d) = y(d)·c_i − cos(angle(d))`` (``y`` the extended obstacle vector of
+   plume direction ``d``, ``c_i`` the camera's predicted inertial axis) is linearised at
+   ``j``'s predicted direction ``d0``: ``g·d <= g·d0 − G(d0) − |g| β_j`` with ``β_j`` the
+   angle ``j`` needs to stop. A linear bound on a body vector's inertial direction is a
+   Q-CAC cone (``d·v <= cos φ`` with ``v = g/|g|``), so it enters ``j``'s convex program
+   like any camera cone (body vector = the thruster).
+
+Angles in radians, lengths in metres, quaternions scalar-last.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import quaternion as qt
+from ..families.attitudes import AttitudesProblem, ConeSpec
+
+#: Finite-difference step of the linearisation (rad of plume direction): a secant over
+#: about a degree, which also smooths the square-root growth of the entry point at grazing.
+FD_STEP = 0.01
+
+
+def extended_obstacle(origin: np.ndarray, centre: np.ndarray, radius: float,
+                      d: np.ndarray, zone: float) -> tuple[np.ndarray, float] | None:
+    """(unit obstacle vector, ramp weight in [0, 1]) of the ray ``origin + s d`` for the
+    sphere (``centre``, ``radius``), or None when no constraint applies (the sphere is
+    behind the thruster, or the ray misses by more than ``zone * radius``).
+
+    Inside the sphere's shadow (miss distance ``b <= r``) this is the entry point of
+    4.4.3 (the exit point from an origin inside the sphere) with weight 1; for
+    ``r < b < zone r`` it is the direction of closest approach with weight
+    ``(zone r − b) / ((zone − 1) r)``.
+    """
+    d = np.asarray(d, float)
+    d = d / np.linalg.norm(d)
+    rel = np.asarray(centre, float) - np.asarray(origin, float)
+    s_c = float(d @ rel)
+    b2 = max(float(rel @ rel) - s_c * s_c, 0.0)
+    inside = float(rel @ rel) < radius * radius
+    if not inside and s_c <= 0:
+        return None
+    if b2 <= radius * radius:
+        h = np.sqrt(radius * radius - b2)
+        s = s_c - h if s_c - h >= 0 else s_c + h
+        if s < 0:
+            return None
+        return (s * d - rel) / radius, 1.0
+    b = np.sqrt(b2)
+    if zone <= 1.0 or b >= zone * radius:
+        return None
+    return (s_c * d - rel) / b, float((zone * radius - b) / ((zone - 1.0) * radius))
+
+
+def camera_cones(p: AttitudesProblem, q_pred: np.ndarray, i: int, zone: float
+                 ) -> list[tuple[ConeSpec, np.ndarray, float]]:
+    """(cone, obstacle vector, ramp weight) of every plume cone of spacecraft ``i`` at the
+    team attitudes ``q_pred`` (n, 4), with the extended obstacle vectors (item 1)."""
+    out = []
+    me = p.spacecraft[i]
+    for cone in p.cones:
+        if cone.i != i or cone.kind != "plume":
+            continue
+        src = p.spacecraft[cone.j]
+        d = qt.rotate(q_pred[cone.j], src.thrusters[cone.source].direction)
+        hit = extended_obstacle(src.position, me.position, me.sphere_radius, d, zone)
+        if hit is not None and hit[1] > 0:
+            out.append((cone, hit[0], hit[1]))
+    return out
+
+
+def _keep_out_value(origin, centre, radius, d, cam, angle, zone) -> float | None:
+    hit = extended_obstacle(origin, centre, radius, d, zone)
+    if hit is None:
+        return None
+    y, w = hit
+    return float(y @ cam - np.cos(w * angle))
+
+
+def _tangent_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.eye(3)[int(np.argmin(np.abs(d)))]
+    e1 = qt.cross(d, a)
+    e1 /= np.linalg.norm(e1)
+    return e1, qt.cross(d, e1)
+
+
+def thruster_bound(origin: np.ndarray, centre: np.ndarray, radius: float, d0: np.ndarray,
+                   cam: np.ndarray, angle: float, zone: float, brake: float
+                   ) -> tuple[np.ndarray, float] | None:
+    """The linearised keep-out of item 2 for plume direction ``d0`` (unit, inertial) of
+    the thruster at ``origin`` against the camera ``cam`` (unit, inertial) of the
+    spacecraft at ``centre``: (unit ``v``, ``cos φ``) meaning ``d·v <= cos φ``, or None
+    when it cannot bind (the ray is far from the sphere, or the bound is slack on the
+    whole sphere of directions). ``angle`` is the required angle (rad) and ``brake`` the
+    thruster's stopping angle (rad)."""
+    d0 = np.asarray(d0, float) / np.linalg.norm(d0)
+    rel = np.asarray(centre, float) - np.asarray(origin, float)
+    s_c = float(d0 @ rel)
+    dist2 = float(rel @ rel)
+    reach = zone * radius + np.sqrt(dist2) * FD_STEP  # the largest miss that can matter
+    if dist2 > radius * radius and (s_c <= -reach or dist2 - s_c * s_c > reach * reach):
+        return None
+    e1, e2 = _tangent_basis(d0)
+    g0 = _keep_out_value(origin, centre, radius, d0, cam, angle, zone)
+    samples = []
+    for e in (e1, e2):
+        vals = [_keep_out_value(origin, centre, radius,
+                                np.cos(FD_STEP) * d0 + sgn * np.sin(FD_STEP) * e, cam,
+                                angle, zone) for sgn in (1.0, -1.0)]
+        samples.append(vals)
+    if g0 is None and all(v is None for pair in samples for v in pair):
+        return None
+    base = g0 if g0 is not None else -1.0 - np.cos(angle)
+    grad = np.zeros(3)
+    for e, (plus, minus) in zip((e1, e2), samples, strict=True):
+        plus = base if plus is None else plus
+        minus = base if minus is None else minus
+        grad += (plus - minus) / (2 * np.sin(FD_STEP)) * e
+    norm = float(np.linalg.norm(grad))
+    if norm < 1e-9:
+        return None
+    cos_phi = (float(grad @ d0) - base) / norm - brake
+    if cos_phi >= 1.0:
+        return None
+    return grad / norm, cos_phi
+
+
+def thruster_bounds(p: AttitudesProblem, q_pred: np.ndarray, j: int, zone: float,
+                    extra: np.ndarray, brake: float) -> list[tuple[ConeSpec, np.ndarray, float]]:
+    """(cone, v, cos φ) for every plume cone whose thruster belongs to ``j`` (item 2),
+    at the predicted attitudes ``q_pred`` (n, 4); ``extra[i]`` (rad) is added to the
+    required angle of the cones of camera owner ``i``, ``brake`` (rad) is ``j``'s
+    stopping angle."""
+    out = []
+    src = p.spacecraft[j]
+    for cone in p.cones:
+        if cone.kind != "plume" or cone.j != j:
+            continue
+        own = p.spacecraft[cone.i]
+        d0 = qt.rotate(q_pred[j], src.thrusters[cone.source].direction)
+        cam = qt.rotate(q_pred[cone.i], own.cameras[cone.camera])
+        b = thruster_bound(src.position, own.position, own.sphere_radius, d0, cam,
+                           cone.angle + float(extra[cone.i]), zone, brake)
+        if b is not None:
+            out.append((cone, b[0], b[1]))
+    return out
+
