@@ -49,16 +49,21 @@ from .backends import SolveStatus
 from .backends.osqp import QPSession
 from .geometry import min_norm_on_segments
 from .problem import BoxObstacle, Obstacle, PolygonObstacle, SphereObstacle
+from .safety_local import project
 
 #: Sides of the 2D step polygon (worst direction keeps cos(pi/m) of the step bound).
-POLYGON_SIDES = 12
+POLYGON_SIDES = 8
 #: Extra clearance the QP asks for, in step bounds, beyond ``margin`` (covers OSQP's
 #: tolerance so that the exact repair seldom has anything to do).
 QP_BUFFER = 2e-3
 
+#: Vehicles whose desired step is at least this fraction of the bound get their step
+#: polytope in the QP's first round (the others only if their answer leaves the ball).
+BOX_FROM = 0.5
+
 #: OSQP settings of the layer's QP (its answer is repaired exactly afterwards, so a
 #: moderate accuracy with a clearance buffer 20 times the tolerance is enough).
-QP_SETTINGS = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 200}
+QP_SETTINGS = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 200, "rho": 1.0}
 
 
 def _icosahedron() -> tuple[np.ndarray, float]:
@@ -238,7 +243,10 @@ class SafetyFilter:
         active_groups = np.zeros(len(x), bool)
         active_groups[rows.group[bad]] = True
         active = np.flatnonzero(active_groups[rows.vehicle_group])
-        sol = self._solve_qp(u, active, rows, active_groups[rows.group])
+        if self.mode == "decentralized":
+            sol = self._solve_local(u, active, rows)
+        else:
+            sol = self._solve_qp(u, active, rows, active_groups[rows.group])
         u[active] = 0.0 if sol is None else sol
         return self._repair(x, u, rows)
 
@@ -277,7 +285,10 @@ class SafetyFilter:
     def _solve_qp(self, u0: np.ndarray, active: np.ndarray, rows: _Rows, use: np.ndarray
                   ) -> np.ndarray | None:
         """min sum |u_i - u0_i|^2 over the ``active`` vehicles, subject to the rows
-        ``use`` (mask) and the step polytopes; None when OSQP gives no point."""
+        ``use`` (mask) and step polytopes; None when OSQP gives no point.
+
+        The step polytopes are generated as needed: first none, then for the vehicles
+        whose answer leaves the ball (at most three rounds; the repair clips the rest)."""
         n, dim = u0.shape
         na, S = len(active), self.scale
         if self._last.shape != u0.shape:
@@ -295,30 +306,76 @@ class SafetyFilter:
         nrm = np.linalg.norm(ua, axis=1)
         C, h = step_polytope(ua / np.where(nrm > 0, nrm, 1.0)[:, None])
         m = C.shape[1]
-        r_idx.append(nr + np.repeat(np.arange(na * m), dim))
-        c_idx.append(np.repeat(np.arange(na), m * dim) * dim + np.tile(k, na * m))
-        vals.append(C.ravel())
-        A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(r_idx), np.concatenate(c_idx))),
-                          shape=(nr + na * m, na * dim))
-        A.sum_duplicates()
-        A.sort_indices()
-        hi = np.r_[np.full(nr, np.inf), np.repeat(h * self.s[active] / S, m)]
+        boxed = np.linalg.norm(ua, axis=1) >= BOX_FROM * self.s[active]
         warm = np.where(self._warm_ok[active, None], self._last[active], ua)
-        for bounds in (rows.bb[use], np.minimum(rows.bb[use], rows.b[use])):
-            lo = np.r_[bounds / S, np.full(na * m, -np.inf)]
-            res = self.session.solve(sp.identity(na * dim, format="csc"), -(ua / S).ravel(),
-                                     A, lo, hi, x0=(warm / S).ravel())
-            self.stats["qp_solves"] += 1
-            if res.status != SolveStatus.INFEASIBLE:
+        Pm = sp.identity(na * dim, format="csc")
+        res = None
+        for _ in range(3):
+            nb = int(boxed.sum())
+            A = sp.csc_matrix((np.concatenate(vals + [C[boxed].ravel()]), (
+                np.concatenate(r_idx + [nr + np.repeat(np.arange(nb * m), dim)]),
+                np.concatenate(c_idx + [np.repeat(np.flatnonzero(boxed), m * dim) * dim +
+                                        np.tile(k, nb * m)]))), shape=(nr + nb * m, na * dim))
+            A.sum_duplicates()
+            A.sort_indices()
+            hi = np.r_[np.full(nr, np.inf), np.repeat(h * self.s[active][boxed] / S, m)]
+            for bounds in (rows.bb[use], np.minimum(rows.bb[use], rows.b[use])):
+                lo = np.r_[bounds / S, np.full(nb * m, -np.inf)]
+                res = self.session.solve(Pm, -(ua / S).ravel(), A, lo, hi,
+                                         x0=(warm / S).ravel())
+                self.stats["qp_solves"] += 1
+                if res.status != SolveStatus.INFEASIBLE:
+                    break
+            if res.x is None:
                 break
+            z = res.x.reshape(na, dim) * S
+            out = (np.linalg.norm(z, axis=1) > self.s[active] * (1 + 1e-9)) & ~boxed
+            if not out.any():
+                break
+            boxed |= out
+            warm = z
         self._warm_ok[:] = False
-        if res.x is None:
+        if res is None or res.x is None:
             self.stats["qp_failed"] += 1
             return None
         z = res.x.reshape(na, dim) * S
         self._last[active] = z
         self._warm_ok[active] = True
         return z
+
+    def _solve_local(self, u0: np.ndarray, active: np.ndarray, rows: _Rows) -> np.ndarray:
+        """Decentralized: each active vehicle's own program (its shares of the pairs, its
+        obstacles, the ball |u| <= s), solved exactly by :func:`trajopt.safety_local.project`
+        -- first asking for the buffer, then (where that is infeasible) without it."""
+        n, dim = u0.shape
+        col = np.full(n, -1)
+        col[active] = np.arange(len(active))
+        use = np.flatnonzero(col[rows.va] >= 0)
+        use = use[np.argsort(rows.va[use], kind="stable")]
+        owner = col[rows.va[use]]
+        start = np.searchsorted(owner, np.arange(len(active)))
+        slot = np.arange(len(use)) - start[owner]
+        m = int(slot.max(initial=-1)) + 1
+        s = self.s[active]
+        A = np.zeros((len(active), m, dim))
+        A[..., 0] = 1.0
+        valid = np.zeros((len(active), m), bool)
+        A[owner, slot] = rows.ca[use]
+        valid[owner, slot] = True
+        p = u0[active]
+        out = np.zeros_like(p)
+        todo = np.ones(len(active), bool)
+        for bounds in (rows.bb[use], np.minimum(rows.bb[use], rows.b[use])):
+            b = np.repeat(-1e3 * s[:, None], m, axis=1)
+            b[owner, slot] = bounds
+            idx = np.flatnonzero(todo)
+            sol, ok = project(p[idx], A[idx], b[idx], valid[idx], s[idx])
+            out[idx[ok]] = sol[ok]
+            todo[idx[ok]] = False
+            self.stats["qp_solves"] += len(idx)
+            if not todo.any():
+                break
+        return out
 
     # -- exactness ----------------------------------------------------------------------
     def _repair(self, x: np.ndarray, u: np.ndarray, rows: _Rows) -> np.ndarray:

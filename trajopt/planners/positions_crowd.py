@@ -109,7 +109,7 @@ class _Crowd:
         angle[stuck] = np.deg2rad(self.o["unstick_deg"])
         self.stats["turned"] += int(ahead.sum())
         self.stats["unstuck"] += int(stuck.sum())
-        angle[here] = 0.0
+        angle[dist <= self.s] = 0.0  # the last step lands on the target
         v = np.cos(angle)[:, None] * g + np.sin(angle)[:, None] * _right(g)
         return length[:, None] * v
 

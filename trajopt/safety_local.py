@@ -1,0 +1,138 @@
+"""Many tiny QPs at once, solved exactly: the per-vehicle programs of the decentralized
+safety layer (:mod:`trajopt.safety`).
+
+Each problem ``k`` of a batch is::
+
+    minimise |u - p_k|^2   subject to   a_kj . u >= b_kj (j valid),   |u| <= s_k
+
+in 2D or 3D, with unit normals ``a_kj``. The feasible set is convex, so the answer is the
+projection of ``p_k`` onto it, which satisfies the KKT conditions with some active set of
+at most ``d`` constraints (the ball counts as one). The answer is therefore among the
+nearest points of ``p_k`` on the intersections of at most ``d`` constraint boundaries:
+``p`` itself; ``p`` on the sphere; on one plane; on one plane and the sphere; on two
+planes (2D: their vertex); 3D: on two planes and the sphere, on three planes (a vertex).
+All these candidates are formed at once (NumPy, padded to the largest number of
+constraints in the batch); the feasible one nearest to ``p_k`` is the optimum. A problem
+with no feasible candidate (an empty feasible set) is reported, not solved.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from itertools import combinations
+
+import numpy as np
+
+#: Feasibility tolerance of a candidate (relative to the ball radius).
+TOL = 1e-12
+
+
+@cache
+def _combos(m: int, k: int) -> np.ndarray:
+    """All k-subsets of range(m) as an (C, k) int array."""
+    return np.array(list(combinations(range(m), k)), int).reshape(-1, k)
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.einsum("...d,...d->...", a, b)
+
+
+def project(p: np.ndarray, A: np.ndarray, b: np.ndarray, valid: np.ndarray, s: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Solve the batch (module docstring).
+
+    Parameters
+    ----------
+    p
+        Points to project, shape (B, d), d = 2 or 3.
+    A, b, valid
+        Unit normals (B, m, d), bounds (B, m) and a mask (B, m) of the rows that exist.
+    s
+        Ball radii (B,), > 0.
+
+    Returns
+    -------
+    (u, ok): the projections (B, d) (zeros where not ok) and whether a feasible
+    candidate was found (B,).
+    """
+    B, m, d = A.shape
+    cands = [p[:, None, :], (p * np.minimum(1.0, s / np.maximum(
+        np.linalg.norm(p, axis=1), 1e-300))[:, None])[:, None, :]]
+    if m:
+        ap = _dot(A, p[:, None, :])  # (B, m)
+        on_plane = p[:, None, :] + (b - ap)[..., None] * A
+        cands.append(on_plane)
+        # plane and sphere: the (d-2)-sphere of centre b a, radius sqrt(s^2 - b^2)
+        rho = np.sqrt(np.maximum(s[:, None] ** 2 - b ** 2, 0.0))
+        w = p[:, None, :] - ap[..., None] * A
+        nw = np.linalg.norm(w, axis=-1, keepdims=True)
+        w = np.where(nw > 1e-300, w / np.maximum(nw, 1e-300), _perpendicular(A))
+        centre = b[..., None] * A
+        cands += [centre + rho[..., None] * w, centre - rho[..., None] * w]
+        cands += _pairs(p, A, b, s)
+        if d == 3 and m >= 3:
+            cands.append(_triples(A, b))
+    U = np.concatenate(cands, axis=1)  # (B, C, d)
+    finite = np.isfinite(U).all(axis=-1)
+    U = np.where(finite[..., None], U, 0.0)
+    slack = np.einsum("bcd,bmd->bcm", U, A) - b[:, None, :]
+    tol = TOL * s[:, None]
+    feas = finite & (np.where(valid[:, None, :], slack, 0.0) >= -tol[..., None]).all(-1)
+    feas &= np.linalg.norm(U, axis=-1) <= s[:, None] * (1 + TOL)
+    dist = np.where(feas, np.linalg.norm(U - p[:, None, :], axis=-1), np.inf)
+    best = np.argmin(dist, axis=1)
+    ok = np.isfinite(dist[np.arange(B), best])
+    u = np.where(ok[:, None], U[np.arange(B), best], 0.0)
+    return u, ok
+
+
+def _perpendicular(A: np.ndarray) -> np.ndarray:
+    """A unit vector perpendicular to each row of ``A`` (..., d)."""
+    if A.shape[-1] == 2:
+        return np.stack([-A[..., 1], A[..., 0]], axis=-1)
+    e = np.where((np.abs(A[..., :1]) < 0.9), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
+    c = np.cross(A, e)
+    return c / np.maximum(np.linalg.norm(c, axis=-1, keepdims=True), 1e-300)
+
+
+def _pairs(p: np.ndarray, A: np.ndarray, b: np.ndarray, s: np.ndarray) -> list[np.ndarray]:
+    """Candidates on two planes: the nearest point of their intersection (2D: the vertex)
+    and, in 3D, the two points where that line meets the sphere."""
+    B, m, d = A.shape
+    if m < 2:
+        return []
+    ij = _combos(m, 2)
+    a1, a2 = A[:, ij[:, 0]], A[:, ij[:, 1]]
+    b1, b2 = b[:, ij[:, 0]], b[:, ij[:, 1]]
+    g = _dot(a1, a2)
+    det = 1.0 - g ** 2
+    bad = det < 1e-12
+    det = np.where(bad, 1.0, det)
+
+    def onto(q: np.ndarray) -> np.ndarray:  # nearest point of the line/vertex to q
+        r1, r2 = b1 - _dot(a1, q), b2 - _dot(a2, q)
+        l1, l2 = (r1 - g * r2) / det, (r2 - g * r1) / det
+        out = q + l1[..., None] * a1 + l2[..., None] * a2
+        return np.where(bad[..., None], np.nan, out)
+
+    out = [onto(p[:, None, :])]
+    if d == 3:
+        q = onto(np.zeros_like(p)[:, None, :])  # closest point of the line to 0
+        e = np.cross(a1, a2)
+        e /= np.maximum(np.linalg.norm(e, axis=-1, keepdims=True), 1e-300)
+        with np.errstate(invalid="ignore"):
+            t = np.sqrt(s[:, None] ** 2 - _dot(q, q))  # nan when the line misses the ball
+        out += [q + t[..., None] * e, q - t[..., None] * e]
+    return out
+
+
+def _triples(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """3D vertices: the points on three planes (nan where they do not meet in a point)."""
+    ijk = _combos(A.shape[1], 3)
+    M = A[:, ijk]  # (B, C, 3, 3): rows are the normals
+    rhs = b[:, ijk]
+    det = np.linalg.det(M)
+    ok = np.abs(det) > 1e-12
+    M = np.where(ok[..., None, None], M, np.eye(3))
+    u = np.linalg.solve(M, rhs[..., None])[..., 0]
+    return np.where(ok[..., None], u, np.nan)
