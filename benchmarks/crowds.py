@@ -158,32 +158,40 @@ def straight_time(label: str, n: int) -> float:
 
 
 def goals(results: dict[tuple[str, int, str], dict[str, Any]]) -> str:
-    """Issue 15's goals at N = 100, per method: met / missed with the number."""
-    lines = []
-    for label, dim, fast_ratio, opt_ratio in (("antipodal_2d", 2, 1.10, 1.05),
-                                              ("antipodal_3d", 3, 1.25, 1.20)):
-        orca = results.get((label, 100, "orca"))
-        t_line = straight_time(label, 100)
-        for (lab, n, m), s in sorted(results.items()):
+    """Issue 15's goals at N = 100 as a table: per case and method, each figure against
+    its bound (fast method: ratio, makespan and wall against ORCA's; optimal method:
+    ratio, wall <= 60 s, makespan <= 2x the straight-line time)."""
+    rows = []
+    for label, fast_ratio, opt_ratio in (("antipodal_2d", 1.10, 1.05),
+                                         ("antipodal_3d", 1.25, 1.20)):
+        orca = results.get((label, 100, "orca")) or {}
+        if not any(k[0] == label and k[1] == 100 for k in results):
+            continue
+        t2 = 2 * straight_time(label, 100)
+        for (lab, n, m), s in results.items():
             if lab != label or n != 100 or m == "orca":
                 continue
             ok = s["status"] == "reached" and not s.get("collisions")
-            ratio, mk, wall = s.get("path_ratio"), s.get("makespan_s"), s.get("solve_wall_s")
 
-            def cmp(v, bound, what, ok=ok, status=s["status"]):
-                if v is None or not ok:
-                    return f"{what}: missed ({status})"
-                return f"{what} {v:.3g} vs {bound:.3g}: {'met' if v <= bound else 'missed'}"
+            def vs(key: str, bound: float | None, ok: bool = ok, s: dict = s) -> str:
+                v = s.get(key)
+                if not ok or v is None:
+                    return f"missed ({s['status']})"
+                if bound is None:
+                    return f"{v:.3g} (no ORCA figure)"
+                return f"{v:.3g} <= {bound:.3g}: " + ("met" if v <= bound else "missed")
 
-            fast = [cmp(ratio, fast_ratio, "ratio")]
-            if orca and orca.get("makespan_s") is not None:
-                fast.append(cmp(mk, orca["makespan_s"], "makespan vs ORCA"))
-                fast.append(cmp(wall, orca["solve_wall_s"], "wall vs ORCA"))
-            opt = [cmp(ratio, opt_ratio, "ratio"), cmp(wall, 60.0, "wall s"),
-                   cmp(mk, 2 * t_line, "makespan vs 2x straight")]
-            lines.append(f"- {dim}D N = 100, `{m}`: fast-method goals: " + "; ".join(fast)
-                         + ". Optimal-method goals: " + "; ".join(opt) + ".")
-    return "\n".join(lines) or "- (no N = 100 runs in this run)"
+            rows.append([label.replace("_", " "), m, vs("path_ratio", fast_ratio),
+                         vs("makespan_s", orca.get("makespan_s")),
+                         vs("solve_wall_s", orca.get("solve_wall_s")),
+                         vs("path_ratio", opt_ratio), vs("solve_wall_s", 60.0),
+                         vs("makespan_s", t2)])
+    if not rows:
+        return "(no N = 100 runs in this run)"
+    return markdown_table(["case (N = 100)", "method", "fast: path ratio",
+                           "fast: makespan vs ORCA (s)", "fast: wall vs ORCA (s)",
+                           "optimal: path ratio", "optimal: wall (s)",
+                           "optimal: makespan vs 2x straight line (s)"], rows)
 
 
 def main() -> None:
@@ -278,7 +286,9 @@ Methods (found in the planner registry: every positions method but the bare prot
 
 {md}
 
-Goals (issue 15, N = 100):
+Goals (issue 15, N = 100; each avoiding method against both the fast-method and the
+optimal-method goals; `missed (status)` where the run did not reach):
+
 {goals(results)}
 
 Baseline (issue 15, before this work; other parameters: relax at E = 0.01 / 0.044 m, ORCA
