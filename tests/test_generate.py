@@ -67,6 +67,14 @@ def test_antipodal_shell_closest_starts_exactly_spacing_apart(n):
     assert min_pair_distance(g) == pytest.approx(0.27, rel=1e-9)
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_spacing_just_above_touching_is_accepted(dim):
+    """The edge of what the generator accepts: neighbours 2.001 r* apart (gaps of 90 um)."""
+    p = parse_data(gen(kind="antipodal", n=20, dim=dim, spacing_radii=2.001), "t.toml")
+    assert min_pair_distance(p.starts) == pytest.approx(2.001 * 0.09, rel=1e-9)
+    assert min_pair_distance(p.starts) > 0.18
+
+
 def test_standard_crowd_case_defaults():
     """r* = 0.09 m, 1 m/s, max_step = r*/2 = 0.045 m, dt = 0.045 s, 3 r* spacing."""
     p = parse_data(gen(kind="antipodal", n=11), "d.toml")
@@ -187,6 +195,7 @@ BAD = [
     ({"n": 4}, "generate.kind", "antipodal, random_swap"),
     ({"kind": "antipodal"}, "generate.n", "required"),
     ({"kind": "antipodal", "n": 1}, "generate.n", "at least 2"),
+    ({"kind": "antipodal", "n": 2001}, "generate.n", "at most 2000"),
     ({"kind": "antipodal", "n": 4, "dim": 4}, "generate.dim", "at most 3"),
     ({"kind": "antipodal", "n": 4, "radius": 0}, "generate.radius", "positive"),
     ({"kind": "antipodal", "n": 4, "safety": -1}, "generate.safety", "at least 0"),
