@@ -174,7 +174,7 @@ class SafetyFilter:
 
     def __init__(self, radii: np.ndarray, max_step: np.ndarray,
                  obstacles: Sequence[Obstacle] = (), margin: float = 1e-9,
-                 mode: str = "centralized") -> None:
+                 mode: str = "centralized", lateral_weight: float = 0.0) -> None:
         if mode not in ("centralized", "decentralized"):
             raise ValueError(f"mode '{mode}': centralized or decentralized")
         self.r = np.asarray(radii, float).copy()
@@ -184,6 +184,7 @@ class SafetyFilter:
         self.pieces = _Pieces(obstacles)
         self.margin = float(margin)
         self.mode = mode
+        self.lateral = float(lateral_weight)
         self.scale = float(self.s.max())
         self.buffer = QP_BUFFER * self.scale
         self.session = QPSession(QP_SETTINGS, keep_unconverged=True)
@@ -308,7 +309,7 @@ class SafetyFilter:
         m = C.shape[1]
         boxed = np.linalg.norm(ua, axis=1) >= BOX_FROM * self.s[active]
         warm = np.where(self._warm_ok[active, None], self._last[active], ua)
-        Pm = sp.identity(na * dim, format="csc")
+        Pm, q = self._objective(ua)
         res = None
         for _ in range(3):
             nb = int(boxed.sum())
@@ -321,7 +322,7 @@ class SafetyFilter:
             hi = np.r_[np.full(nr, np.inf), np.repeat(h * self.s[active][boxed] / S, m)]
             for bounds in (rows.bb[use], np.minimum(rows.bb[use], rows.b[use])):
                 lo = np.r_[bounds / S, np.full(nb * m, -np.inf)]
-                res = self.session.solve(Pm, -(ua / S).ravel(), A, lo, hi,
+                res = self.session.solve(Pm, q, A, lo, hi,
                                          x0=(warm / S).ravel())
                 self.stats["qp_solves"] += 1
                 if res.status != SolveStatus.INFEASIBLE:
@@ -342,6 +343,23 @@ class SafetyFilter:
         self._last[active] = z
         self._warm_ok[active] = True
         return z
+
+    def _objective(self, ua: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
+        """P and q of ``sum (u - ua)^T W (u - ua)`` in step-bound units: ``W = I``, or with
+        a lateral weight w, ``I + w (I - g g^T)`` for the unit desired direction g (a
+        sidestep costs 1 + w times a slow-down of the same size)."""
+        na, dim = ua.shape
+        if not self.lateral:
+            return sp.identity(na * dim, format="csc"), -(ua / self.scale).ravel()
+        nrm = np.linalg.norm(ua, axis=1)
+        g = ua / np.where(nrm > 0, nrm, 1.0)[:, None]
+        W = (1 + self.lateral) * np.eye(dim)[None] - self.lateral * g[:, :, None] * g[:, None]
+        r = np.arange(na)[:, None, None] * dim + np.arange(dim)[None, :, None]
+        c = np.arange(na)[:, None, None] * dim + np.arange(dim)[None, None, :]
+        rr, cc = np.broadcast_arrays(r, c)
+        P = sp.csc_matrix((W.ravel(), (rr.ravel(), cc.ravel())), shape=(na * dim, na * dim))
+        q = -np.einsum("nij,nj->ni", W, ua / self.scale).ravel()
+        return P, q
 
     def _solve_local(self, u0: np.ndarray, active: np.ndarray, rows: _Rows) -> np.ndarray:
         """Decentralized: each active vehicle's own program (its shares of the pairs, its

@@ -39,11 +39,13 @@ from .positions_relax import _check_goals
 
 DEFAULTS: dict[str, Any] = {
     "mode": "centralized",
-    "turn_deg": 15.0,
+    "turn_deg": 12.0,
     "look_ahead": 4.0,
     "stuck_steps": 20,
     "unstick_deg": 60.0,
     "stall_steps": 400,
+    "lateral_weight": 2.0,
+    "speed_spread": 0.0,
 }
 
 
@@ -53,9 +55,10 @@ def _check_options(o: dict[str, Any]) -> None:
 
     if o["mode"] not in ("centralized", "decentralized"):
         raise bad("mode", f"'{o['mode']}' is not a mode", "centralized or decentralized")
-    for key in ("turn_deg", "unstick_deg"):
-        if not 0.0 <= o[key] < 90.0:
-            raise bad(key, f"is {o[key]:g}", "use 0 <= angle < 90 degrees")
+    if not 0.0 <= o["turn_deg"] < 90.0:
+        raise bad("turn_deg", f"is {o['turn_deg']:g}", "use 0 <= turn_deg < 90 degrees")
+    if not 0.0 <= o["unstick_deg"] <= 180.0:
+        raise bad("unstick_deg", f"is {o['unstick_deg']:g}", "use 0 <= unstick_deg <= 180")
     if o["look_ahead"] < 0 or o["stuck_steps"] < 1 or o["stall_steps"] < 1:
         raise bad("look_ahead", "look_ahead must be >= 0, stuck_steps and stall_steps >= 1",
                   "e.g. look_ahead = 4, stuck_steps = 20")
@@ -81,7 +84,11 @@ class _Crowd:
         self.p, self.o = p, o
         self.s = p.step_limits
         self.r = p.radii
-        self.guard = SafetyFilter(self.r, self.s, p.obstacles, mode=o["mode"])
+        self.guard = SafetyFilter(self.r, self.s, p.obstacles, mode=o["mode"],
+                                  lateral_weight=o["lateral_weight"])
+        # cruise speeds spread over [1 - speed_spread, 1] (golden-ratio sequence), so that
+        # vehicles bound for one point do not all arrive there together
+        self.speed = 1.0 - o["speed_spread"] * ((np.arange(p.n) * 0.6180339887498949) % 1.0)
         self.best = np.full(p.n, np.inf)
         self.stuck = np.zeros(p.n, int)
         self.stats = {"turned": 0, "unstuck": 0}
@@ -97,7 +104,7 @@ class _Crowd:
         dist = np.linalg.norm(gap, axis=1)
         here = dist <= 1e-12
         g = gap / np.where(here, 1.0, dist)[:, None]
-        length = np.minimum(dist, self.s)
+        length = np.minimum(dist, self.s * self.speed)
         # progress counters for the deadlock breaker
         better = dist < self.best - 0.1 * self.s
         self.best = np.where(better, dist, self.best)
@@ -109,7 +116,7 @@ class _Crowd:
         angle[stuck] = np.deg2rad(self.o["unstick_deg"])
         self.stats["turned"] += int(ahead.sum())
         self.stats["unstuck"] += int(stuck.sum())
-        angle[dist <= self.s] = 0.0  # the last step lands on the target
+        angle[dist <= length] = 0.0  # the last step lands on the target
         v = np.cos(angle)[:, None] * g + np.sin(angle)[:, None] * _right(g)
         return length[:, None] * v
 
