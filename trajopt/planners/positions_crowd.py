@@ -15,7 +15,10 @@ Every step:
 4. the safety layer (:class:`trajopt.safety.SafetyFilter`, physical radii, in the mode of
    the option ``mode``) gives the nearest steps that keep every pair and obstacle apart on
    the whole segment -- the guarantee does not depend on the safety width E, which this
-   method does not use.
+   method does not use. In centralized mode a sidestep costs ``1 + lateral_weight`` times
+   a slow-down of the same size in the layer's QP (crowded vehicles wait rather than
+   swerve: shorter paths, a little more time); ``speed_spread`` spreads the cruise
+   speeds over the team.
 
 Tours (``PositionsProblem.legs``) are flown leg by leg, as by ``relax``.
 """
