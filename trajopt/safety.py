@@ -48,11 +48,9 @@ from scipy.spatial import cKDTree
 from .backends import SolveStatus
 from .backends.osqp import QPSession
 from .geometry import min_norm_on_segments
-from .problem import BoxObstacle, Obstacle, PolygonObstacle, SphereObstacle
-from .safety_local import project
+from .problem import Obstacle
+from .safety_local import Pieces, clip, project, step_polytope
 
-#: Sides of the 2D step polygon (worst direction keeps cos(pi/m) of the step bound).
-POLYGON_SIDES = 8
 #: Extra clearance the QP asks for, in step bounds, beyond ``margin`` (covers OSQP's
 #: tolerance so that the exact repair seldom has anything to do).
 QP_BUFFER = 2e-3
@@ -64,92 +62,6 @@ BOX_FROM = 0.5
 #: OSQP settings of the layer's QP (its answer is repaired exactly afterwards, so a
 #: moderate accuracy with a clearance buffer 20 times the tolerance is enough).
 QP_SETTINGS = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 200, "rho": 1.0}
-
-
-def _icosahedron() -> tuple[np.ndarray, float]:
-    """Unit facet normals (20, 3) of an icosahedron with a vertex at +z, and the facet
-    offset (its inradius over its circumradius)."""
-    from scipy.spatial import ConvexHull
-
-    g = (1 + 5 ** 0.5) / 2
-    v = np.array([[0, s1, s2 * g] for s1 in (-1, 1) for s2 in (-1, 1)], float)
-    v = np.vstack([v, np.roll(v, 1, axis=1), np.roll(v, 2, axis=1)])
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
-    a = v[0]  # rotate vertex a onto +z (Householder reflection)
-    w = a - np.array([0.0, 0.0, 1.0])
-    v = v - 2 * np.outer(v @ w, w) / (w @ w)
-    eq = ConvexHull(v).equations  # normal . y + offset <= 0
-    return eq[:, :3], float(-eq[0, 3])
-
-
-_ICO_N, _ICO_H = _icosahedron()
-
-
-def step_polytope(directions: np.ndarray) -> tuple[np.ndarray, float]:
-    """Facet normals of the step polytope of each vehicle, one vertex along its row of
-    ``directions`` (n, d) (unit, or zero for any orientation).
-
-    Returns (normals (n, m, d), h): vehicle ``i``'s polytope is ``c . u <= h s_i`` for its
-    m normals ``c``; its vertices lie on the sphere of radius ``s_i``.
-    """
-    n, d = directions.shape
-    if d == 2:
-        m = POLYGON_SIDES
-        base = np.arctan2(directions[:, 1], directions[:, 0])
-        ang = base[:, None] + (2 * np.arange(m) + 1) * np.pi / m
-        return np.stack([np.cos(ang), np.sin(ang)], axis=-1), float(np.cos(np.pi / m))
-    e = directions.copy()
-    e[np.linalg.norm(e, axis=1) < 0.5] = [0.0, 0.0, 1.0]
-    w = np.array([0.0, 0.0, 1.0])[None, :] - e  # reflection taking +z to e
-    ww = np.einsum("ij,ij->i", w, w)
-    flip = ww > 1e-24
-    c = np.broadcast_to(_ICO_N, (n, *_ICO_N.shape)).copy()
-    cw = np.einsum("kj,ij->ik", _ICO_N, w)
-    c[flip] -= 2 * cw[flip, :, None] * w[flip, None, :] / ww[flip, None, None]
-    return c, _ICO_H
-
-
-def _clip(u: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Rows of ``u`` (n, d) longer than ``s`` (n,) shortened radially to just within it."""
-    nu = np.linalg.norm(u, axis=1)
-    f = np.where(nu > s, s / np.where(nu > 0, nu, 1.0) * (1 - 1e-12), 1.0)
-    return u * f[:, None]
-
-
-class _Pieces:
-    """Static obstacles as convex pieces (circles/balls, boxes, polygon edges)."""
-
-    def __init__(self, obstacles: Sequence[Obstacle]) -> None:
-        sph = [o for o in obstacles if isinstance(o, SphereObstacle)]
-        box = [o for o in obstacles if isinstance(o, BoxObstacle)]
-        pol = [o for o in obstacles if isinstance(o, PolygonObstacle)]
-        self.c = np.array([o.center for o in sph], float)
-        self.rad = np.array([o.radius for o in sph], float)
-        self.lo = np.array([o.lo for o in box], float)
-        self.hi = np.array([o.hi for o in box], float)
-        a = [o.vertices for o in pol]
-        self.a = np.vstack(a) if a else np.zeros((0, 2))
-        self.b = np.vstack([np.roll(v, -1, axis=0) for v in a]) if a else np.zeros((0, 2))
-        self.count = len(self.c) + len(self.lo) + len(self.a)
-
-    def nearest(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Nearest points (n, m, d) of the m pieces to each position of ``x`` (n, d) and
-        their distances (n, m), metres (0 on or inside a piece)."""
-        qs = []
-        if len(self.c):
-            r = x[:, None, :] - self.c[None]
-            nr = np.linalg.norm(r, axis=-1, keepdims=True)
-            qs.append(self.c[None] + r / np.where(nr > 0, nr, 1.0) * np.minimum(
-                nr, self.rad[None, :, None]))
-        if len(self.lo):
-            qs.append(np.clip(x[:, None, :], self.lo[None], self.hi[None]))
-        if len(self.a):
-            e = self.b - self.a
-            t = np.einsum("nmd,md->nm", x[:, None, :] - self.a[None], e) / np.einsum(
-                "md,md->m", e, e)[None]
-            qs.append(self.a[None] + np.clip(t, 0.0, 1.0)[..., None] * e[None])
-        q = np.concatenate(qs, axis=1) if qs else np.zeros((len(x), 0, x.shape[1]))
-        return q, np.linalg.norm(x[:, None, :] - q, axis=-1)
 
 
 class SafetyFilter:
@@ -181,7 +93,7 @@ class SafetyFilter:
         self.s = np.asarray(max_step, float).copy()
         if self.r.shape != self.s.shape or self.r.ndim != 1 or (self.s <= 0).any():
             raise ValueError("radii and max_step must be (n,) arrays, max_step > 0")
-        self.pieces = _Pieces(obstacles)
+        self.pieces = Pieces(obstacles)
         self.margin = float(margin)
         self.mode = mode
         self.lateral = float(lateral_weight)
@@ -233,7 +145,7 @@ class SafetyFilter:
         returned as it is (clipped to the bound); only the groups of vehicles with a
         violated constraint go through the QP."""
         x = np.asarray(x, float)
-        u = _clip(np.asarray(u_des, float), self.s)
+        u = clip(np.asarray(u_des, float), self.s)
         rows = self._rows(x)
         if rows is None:
             return u
@@ -297,28 +209,19 @@ class SafetyFilter:
         col = np.full(n + 1, -1)
         col[active] = np.arange(na)
         va, vb, ca, cb = rows.va[use], rows.vb[use], rows.ca[use], rows.cb[use]
-        two = vb >= 0
-        k = np.arange(dim)
         nr = len(va)
-        r_idx = [np.repeat(np.arange(nr), dim), np.repeat(np.flatnonzero(two), dim)]
-        c_idx = [(col[va][:, None] * dim + k).ravel(), (col[vb[two]][:, None] * dim + k).ravel()]
-        vals = [ca.ravel(), cb[two].ravel()]
         ua = u0[active]
         nrm = np.linalg.norm(ua, axis=1)
         C, h = step_polytope(ua / np.where(nrm > 0, nrm, 1.0)[:, None])
-        m = C.shape[1]
-        boxed = np.linalg.norm(ua, axis=1) >= BOX_FROM * self.s[active]
+        boxed = nrm >= BOX_FROM * self.s[active]
         warm = np.where(self._warm_ok[active, None], self._last[active], ua)
         Pm, q = self._objective(ua)
         res = None
         for _ in range(3):
+            A = _constraint_matrix(col[va], col[vb], ca, cb, C[boxed], np.flatnonzero(boxed),
+                                   na, dim)
             nb = int(boxed.sum())
-            A = sp.csc_matrix((np.concatenate(vals + [C[boxed].ravel()]), (
-                np.concatenate(r_idx + [nr + np.repeat(np.arange(nb * m), dim)]),
-                np.concatenate(c_idx + [np.repeat(np.flatnonzero(boxed), m * dim) * dim +
-                                        np.tile(k, nb * m)]))), shape=(nr + nb * m, na * dim))
-            A.sum_duplicates()
-            A.sort_indices()
+            m = C.shape[1]
             hi = np.r_[np.full(nr, np.inf), np.repeat(h * self.s[active][boxed] / S, m)]
             for bounds in (rows.bb[use], np.minimum(rows.bb[use], rows.b[use])):
                 lo = np.r_[bounds / S, np.full(nb * m, -np.inf)]
@@ -354,10 +257,13 @@ class SafetyFilter:
         nrm = np.linalg.norm(ua, axis=1)
         g = ua / np.where(nrm > 0, nrm, 1.0)[:, None]
         W = (1 + self.lateral) * np.eye(dim)[None] - self.lateral * g[:, :, None] * g[:, None]
-        r = np.arange(na)[:, None, None] * dim + np.arange(dim)[None, :, None]
-        c = np.arange(na)[:, None, None] * dim + np.arange(dim)[None, None, :]
-        rr, cc = np.broadcast_arrays(r, c)
-        P = sp.csc_matrix((W.ravel(), (rr.ravel(), cc.ravel())), shape=(na * dim, na * dim))
+        # its upper triangle in CSC, block by block: column j of block b holds rows b d..b d+j
+        iu, ju = np.triu_indices(dim)
+        order = np.lexsort((iu, ju))  # column-major
+        iu, ju = iu[order], ju[order]
+        rows = (np.arange(na)[:, None] * dim + iu).ravel()
+        indptr = np.r_[0, np.cumsum(np.tile(np.bincount(ju, minlength=dim), na))]
+        P = sp.csc_matrix((W[:, iu, ju].ravel(), rows, indptr), shape=(na * dim, na * dim))
         q = -np.einsum("nij,nj->ni", W, ua / self.scale).ravel()
         return P, q
 
@@ -400,7 +306,7 @@ class SafetyFilter:
         """Make ``u`` exactly safe: onto the ball, then each group with a violated row
         scaled to the largest feasible fraction of its steps, then the judge's check."""
         u[np.linalg.norm(u, axis=1) <= 1e-12 * self.s] = 0.0  # the QP's round-off
-        u = _clip(u, self.s)
+        u = clip(u, self.s)
         slope = rows.slope(u)
         bad = slope < rows.b
         if bad.any():
@@ -438,6 +344,37 @@ class SafetyFilter:
             u[stop] = 0.0
             self.stats["stopped_groups"] += int(len(np.unique(rows.vehicle_group[fail])))
         return u
+
+
+def _constraint_matrix(ca_col: np.ndarray, cb_col: np.ndarray, ca: np.ndarray,
+                       cb: np.ndarray, C: np.ndarray, boxed: np.ndarray, na: int, dim: int
+                       ) -> sp.csc_matrix:
+    """The QP's A (CSC): row k has ``ca[k]`` at vehicle ``ca_col[k]``'s columns and, when
+    ``cb_col[k] >= 0``, ``cb[k]`` at ``cb_col[k]``'s; then the step-polytope rows ``C``
+    (nb, m, dim) of the vehicles ``boxed`` (nb,). Built as CSR arrays (each row's columns
+    in order) and converted once: far cheaper than scipy's COO path for a program rebuilt
+    every step."""
+    two = cb_col >= 0
+    swap = two & (cb_col < ca_col)
+    c1 = np.where(swap, cb_col, ca_col)
+    c2 = np.where(swap, ca_col, cb_col)
+    v1 = np.where(swap[:, None], cb, ca)
+    v2 = np.where(swap[:, None], ca, cb)
+    k = np.arange(dim)
+    nr = len(ca_col)
+    m = C.shape[1]
+    nb = len(boxed)
+    counts = np.r_[np.where(two, 2 * dim, dim), np.full(nb * m, dim)]
+    indptr = np.zeros(len(counts) + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    cols_pair = np.concatenate([c1[:, None] * dim + k, c2[:, None] * dim + k], axis=1)
+    vals_pair = np.concatenate([v1, v2], axis=1)
+    keep = np.concatenate([np.ones((nr, dim), bool), np.repeat(two[:, None], dim, 1)], 1)
+    cols_box = np.repeat(boxed, m)[:, None] * dim + k
+    indices = np.r_[cols_pair[keep], cols_box.ravel()]
+    data = np.r_[vals_pair[keep], C.reshape(-1)]
+    A = sp.csr_matrix((data, indices, indptr), shape=(nr + nb * m, na * dim))
+    return A.tocsc()
 
 
 class _Rows:

@@ -1,5 +1,6 @@
-"""Many tiny QPs at once, solved exactly: the per-vehicle programs of the decentralized
-safety layer (:mod:`trajopt.safety`).
+"""Building blocks of the safety layer (:mod:`trajopt.safety`): static obstacles as convex
+pieces, the step polytopes, and many tiny QPs at once solved exactly (the per-vehicle
+programs of the decentralized mode).
 
 Each problem ``k`` of a batch is::
 
@@ -18,11 +19,16 @@ with no feasible candidate (an empty feasible set) is reported, not solved.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import cache
 from itertools import combinations
 
 import numpy as np
 
+from .problem import BoxObstacle, Obstacle, PolygonObstacle, SphereObstacle
+
+#: Sides of the 2D step polygon (worst direction keeps cos(pi/m) of the step bound).
+POLYGON_SIDES = 8
 #: Feasibility tolerance of a candidate (relative to the ball radius).
 TOL = 1e-12
 
@@ -136,3 +142,89 @@ def _triples(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     M = np.where(ok[..., None, None], M, np.eye(3))
     u = np.linalg.solve(M, rhs[..., None])[..., 0]
     return np.where(ok[..., None], u, np.nan)
+
+
+def _icosahedron() -> tuple[np.ndarray, float]:
+    """Unit facet normals (20, 3) of an icosahedron with a vertex at +z, and the facet
+    offset (its inradius over its circumradius)."""
+    from scipy.spatial import ConvexHull
+
+    g = (1 + 5 ** 0.5) / 2
+    v = np.array([[0, s1, s2 * g] for s1 in (-1, 1) for s2 in (-1, 1)], float)
+    v = np.vstack([v, np.roll(v, 1, axis=1), np.roll(v, 2, axis=1)])
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    a = v[0]  # rotate vertex a onto +z (Householder reflection)
+    w = a - np.array([0.0, 0.0, 1.0])
+    v = v - 2 * np.outer(v @ w, w) / (w @ w)
+    eq = ConvexHull(v).equations  # normal . y + offset <= 0
+    return eq[:, :3], float(-eq[0, 3])
+
+
+_ICO_N, _ICO_H = _icosahedron()
+
+
+def step_polytope(directions: np.ndarray) -> tuple[np.ndarray, float]:
+    """Facet normals of the step polytope of each vehicle, one vertex along its row of
+    ``directions`` (n, d) (unit, or zero for any orientation).
+
+    Returns (normals (n, m, d), h): vehicle ``i``'s polytope is ``c . u <= h s_i`` for its
+    m normals ``c``; its vertices lie on the sphere of radius ``s_i``.
+    """
+    n, d = directions.shape
+    if d == 2:
+        m = POLYGON_SIDES
+        base = np.arctan2(directions[:, 1], directions[:, 0])
+        ang = base[:, None] + (2 * np.arange(m) + 1) * np.pi / m
+        return np.stack([np.cos(ang), np.sin(ang)], axis=-1), float(np.cos(np.pi / m))
+    e = directions.copy()
+    e[np.linalg.norm(e, axis=1) < 0.5] = [0.0, 0.0, 1.0]
+    w = np.array([0.0, 0.0, 1.0])[None, :] - e  # reflection taking +z to e
+    ww = np.einsum("ij,ij->i", w, w)
+    flip = ww > 1e-24
+    c = np.broadcast_to(_ICO_N, (n, *_ICO_N.shape)).copy()
+    cw = np.einsum("kj,ij->ik", _ICO_N, w)
+    c[flip] -= 2 * cw[flip, :, None] * w[flip, None, :] / ww[flip, None, None]
+    return c, _ICO_H
+
+
+def clip(u: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Rows of ``u`` (n, d) longer than ``s`` (n,) shortened radially to just within it."""
+    nu = np.linalg.norm(u, axis=1)
+    f = np.where(nu > s, s / np.where(nu > 0, nu, 1.0) * (1 - 1e-12), 1.0)
+    return u * f[:, None]
+
+
+class Pieces:
+    """Static obstacles as convex pieces (circles/balls, boxes, polygon edges)."""
+
+    def __init__(self, obstacles: Sequence[Obstacle]) -> None:
+        sph = [o for o in obstacles if isinstance(o, SphereObstacle)]
+        box = [o for o in obstacles if isinstance(o, BoxObstacle)]
+        pol = [o for o in obstacles if isinstance(o, PolygonObstacle)]
+        self.c = np.array([o.center for o in sph], float)
+        self.rad = np.array([o.radius for o in sph], float)
+        self.lo = np.array([o.lo for o in box], float)
+        self.hi = np.array([o.hi for o in box], float)
+        a = [o.vertices for o in pol]
+        self.a = np.vstack(a) if a else np.zeros((0, 2))
+        self.b = np.vstack([np.roll(v, -1, axis=0) for v in a]) if a else np.zeros((0, 2))
+        self.count = len(self.c) + len(self.lo) + len(self.a)
+
+    def nearest(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest points (n, m, d) of the m pieces to each position of ``x`` (n, d) and
+        their distances (n, m), metres (0 on or inside a piece)."""
+        qs = []
+        if len(self.c):
+            r = x[:, None, :] - self.c[None]
+            nr = np.linalg.norm(r, axis=-1, keepdims=True)
+            qs.append(self.c[None] + r / np.where(nr > 0, nr, 1.0) * np.minimum(
+                nr, self.rad[None, :, None]))
+        if len(self.lo):
+            qs.append(np.clip(x[:, None, :], self.lo[None], self.hi[None]))
+        if len(self.a):
+            e = self.b - self.a
+            t = np.einsum("nmd,md->nm", x[:, None, :] - self.a[None], e) / np.einsum(
+                "md,md->m", e, e)[None]
+            qs.append(self.a[None] + np.clip(t, 0.0, 1.0)[..., None] * e[None])
+        q = np.concatenate(qs, axis=1) if qs else np.zeros((len(x), 0, x.shape[1]))
+        return q, np.linalg.norm(x[:, None, :] - q, axis=-1)

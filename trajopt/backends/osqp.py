@@ -75,7 +75,7 @@ class QPSession:
         key = (P.shape, A.shape, P.indptr.tobytes(), P.indices.tobytes(),
                A.indptr.tobytes(), A.indices.tobytes())
         if self._solver is None or key != self._key:
-            self._solver = osqp.OSQP()
+            self._solver = osqp.OSQP(algebra="builtin")  # no failed imports of the others
             self._solver.setup(P, q, A, l, u, **self.settings)
             self._key = key
             self.setups += 1
