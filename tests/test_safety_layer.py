@@ -212,19 +212,20 @@ def test_step_polytope_is_inside_the_ball_with_a_vertex_on_the_desired_direction
         assert (reach <= 1 + 1e-12).all()
 
 
-def test_safe_replay_of_a_colliding_reference_is_collision_free():
+@pytest.mark.parametrize("mode", ["centralized", "decentralized"])
+def test_safe_replay_of_a_colliding_reference_is_collision_free(mode):
     """A reference that drives four vehicles straight through each other is replayed
     without collision; a collision-free reference is replayed as it is."""
     K, r, s = 60, 0.1, 0.05
     t = np.linspace(0, 1, K)[:, None]
     starts = np.array([[-1.0, 0.05], [1.0, -0.05], [0.05, 1.0], [-0.05, -1.0]])
     ref = starts[None] * (1 - 2 * t[..., None])
-    out = safe_replay(ref, np.full(4, r), np.full(4, s))
+    out = safe_replay(ref, np.full(4, r), np.full(4, s), mode=mode)
     for k in range(len(out) - 1):
         assert violations(out[k], out[k + 1], np.full(4, r)) == []
     assert (np.linalg.norm(np.diff(out, axis=0), axis=-1) <= s).all()
     far = np.array([[0.0, 0.0], [3.0, 0.0]])
     ref2 = far[None] + np.linspace(0, 1, 20)[:, None, None] * np.array([0.0, 0.5])
-    out2 = safe_replay(ref2, np.full(2, r), np.full(2, s))
+    out2 = safe_replay(ref2, np.full(2, r), np.full(2, s), mode=mode)
     assert np.allclose(out2[-1], ref2[-1], atol=1e-9)
     assert len(out2) <= 2 * len(ref2)

@@ -398,7 +398,8 @@ class _Rows:
 
 def safe_replay(x: np.ndarray, radii: np.ndarray, max_step: np.ndarray,
                 obstacles: Sequence[Obstacle] = (), margin: float = 1e-9,
-                max_steps: int | None = None) -> np.ndarray:
+                max_steps: int | None = None, tol: float | None = None,
+                mode: str = "centralized") -> np.ndarray:
     """Replay a reference trajectory through the safety layer.
 
     Parameters
@@ -410,6 +411,11 @@ def safe_replay(x: np.ndarray, radii: np.ndarray, max_step: np.ndarray,
     max_steps
         Step budget (default ``4 K``): the replay steps toward reference sample ``k`` while
         it lags, then toward ``k + 1``, and stops when every vehicle is at the last one.
+    tol
+        Distance at which a vehicle has reached a reference sample, metres (default
+        ``1e-3 max(max_step)``: the QP's answers are accurate to about 1e-4 of a step).
+    mode
+        The filter's mode (``centralized`` or ``decentralized``).
 
     Returns
     -------
@@ -419,10 +425,10 @@ def safe_replay(x: np.ndarray, radii: np.ndarray, max_step: np.ndarray,
     """
     x = np.asarray(x, float)
     K = x.shape[0]
-    f = SafetyFilter(radii, max_step, obstacles, margin)
+    f = SafetyFilter(radii, max_step, obstacles, margin, mode=mode)
     out = [x[0].copy()]
     cur = x[0].copy()
-    tol = 1e-9 * f.scale
+    tol = 1e-3 * f.scale if tol is None else tol
     target = np.minimum(np.arange(1, K + 1), K - 1)
     idx = np.minimum(1, K - 1) * np.ones(len(cur), int)
     budget = max_steps if max_steps is not None else 4 * K
