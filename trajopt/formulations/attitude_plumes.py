@@ -34,6 +34,8 @@ import numpy as np
 from .. import quaternion as qt
 from ..families.attitudes import AttitudesProblem, ConeSpec
 
+#: Points sampled along a plume's stopping path.
+_PATH_SAMPLES = 8
 #: Finite-difference step of the linearisation (rad of plume direction): a secant over
 #: about a degree, which also smooths the square-root growth of the entry point at grazing.
 FD_STEP = 0.01
@@ -163,3 +165,142 @@ def thruster_bounds(p: AttitudesProblem, q_pred: np.ndarray, j: int, zone: float
             out.append((cone, b[0], b[1]))
     return out
 
+
+
+def _extended_many(rel: np.ndarray, radius: np.ndarray, d: np.ndarray, zone: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`extended_obstacle` for many rays at once: ``rel`` (..., 3) = centre − origin,
+    ``radius`` (...,), unit ``d`` (..., 3). Returns (y (..., 3), weight (...,), valid)."""
+    s_c = np.einsum("...k,...k->...", d, rel)
+    dist2 = np.einsum("...k,...k->...", rel, rel)
+    b2 = np.maximum(dist2 - s_c * s_c, 0.0)
+    r2 = radius * radius
+    inside = dist2 < r2
+    hit = b2 <= r2
+    h = np.sqrt(np.maximum(r2 - b2, 0.0))
+    s = np.where(s_c - h >= 0, s_c - h, s_c + h)
+    b = np.sqrt(b2)
+    near = ~hit & (zone > 1.0) & (b < zone * radius)
+    valid = (inside | (s_c > 0)) & ((hit & (s >= 0)) | near)
+    scale = np.where(hit, radius, np.maximum(b, 1e-300))
+    y = (np.where(hit, s, s_c)[..., None] * d - rel) / scale[..., None]
+    wt = np.where(hit, 1.0, (zone * radius - b) / max(zone - 1.0, 1e-300) / radius)
+    return y, np.where(valid, wt, 0.0), valid
+
+
+class PlumeField:
+    """Every camera/plume pair of a problem as arrays, evaluated once per step: the
+    vectorised twin of :func:`camera_cones` and :func:`thruster_bounds` (same values up
+    to round-off, tested)."""
+
+    def __init__(self, p: AttitudesProblem) -> None:
+        self.problem = p
+        self.index = [k for k, c in enumerate(p.cones) if c.kind == "plume"]
+        cones = [p.cones[k] for k in self.index]
+        self.cones = cones
+        self.i = np.array([c.i for c in cones], int)
+        self.j = np.array([c.j for c in cones], int)
+        sc = p.spacecraft
+        self.camera = np.array([sc[c.i].cameras[c.camera] for c in cones]).reshape(-1, 3)
+        self.thruster = np.array([sc[c.j].thrusters[c.source].direction for c in cones]
+                                 ).reshape(-1, 3)
+        self.rel = np.array([sc[c.i].position - sc[c.j].position for c in cones]
+                            ).reshape(-1, 3)
+        self.radius = np.array([sc[c.i].sphere_radius for c in cones], float)
+        self.angle = np.array([c.angle for c in cones], float)
+        self.of_camera = [np.flatnonzero(self.i == i) for i in range(p.n)]
+        self.of_owner = [np.flatnonzero(self.j == j) for j in range(p.n)]
+
+    def update(self, q_pred: np.ndarray, zone: float) -> None:
+        """Evaluate at the predicted team attitudes ``q_pred`` (n, 4)."""
+        self.zone = zone
+        if not self.cones:
+            return
+        d = qt.rotate(q_pred[self.j], self.thruster)
+        self.d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        cam = qt.rotate(q_pred[self.i], self.camera)
+        self.cam = cam / np.linalg.norm(cam, axis=1, keepdims=True)
+        self.y, self.wt, self.valid = _extended_many(self.rel, self.radius, self.d, zone)
+
+    def camera_cones(self, i: int) -> list[tuple[ConeSpec, np.ndarray, float]]:
+        """:func:`camera_cones` ``(p, q_pred, i, zone)``."""
+        ks = self.of_camera[i] if self.cones else []
+        return [(self.cones[k], self.y[k], float(self.wt[k])) for k in ks
+                if self.valid[k] and self.wt[k] > 0]
+
+    def _owned(self, j: int, q_j: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        ks = self.of_owner[j]
+        if q_j is None:
+            return ks, self.d[ks]
+        d = qt.rotate(q_j, self.thruster[ks])
+        return ks, d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+    def owner_excess(self, j: int, q_j: np.ndarray, extra: float) -> float:
+        """Largest keep-out value ``G`` (cosine; > 0 = a camera inside its ramped cone
+        with ``extra`` rad added) over the plumes of ``j`` at its attitude ``q_j``."""
+        if not self.cones or not self.of_owner[j].size:
+            return -np.inf
+        ks, d = self._owned(j, q_j)
+        y, wt, valid = _extended_many(self.rel[ks], self.radius[ks], d, self.zone)
+        g = np.einsum("kc,kc->k", y, self.cam[ks]) - np.cos(wt * (self.angle[ks] + extra))
+        return float(np.max(np.where(valid, g, -np.inf)))
+
+    def thruster_bounds(self, j: int, extra: np.ndarray, brake: float,
+                        q_j: np.ndarray | None = None, w_inertial: np.ndarray | None = None,
+                        span: float = 0.0) -> list[tuple[ConeSpec, np.ndarray, float]]:
+        """:func:`thruster_bounds` ``(p, q_pred, j, zone, extra, brake)``; linearised at
+        ``j``'s attitude ``q_j`` instead of its predicted one when given.
+
+        With ``j``'s inertial rate ``w_inertial`` (3,) rad/s and a stopping ``span`` (rad),
+        the value ``G`` is taken as its largest along the plume's stopping path (each
+        plume turned up to ``span`` along its current motion, sampled), not at ``d0``:
+        the entry point of a grazing ray swings by ``acos(b / r)`` as the ray enters the
+        sphere, which no linearisation at ``d0`` sees coming. The bound then stops the
+        plume before its stopping path reaches the camera's cone; ``brake`` is then 0."""
+        if not self.cones:
+            return []
+        ks, d0 = self._owned(j, q_j)
+        if not ks.size:
+            return []
+        rel, r = self.rel[ks], self.radius[ks]
+        s_c = np.einsum("kc,kc->k", d0, rel)
+        dist2 = np.einsum("kc,kc->k", rel, rel)
+        reach = self.zone * r + np.sqrt(dist2) * FD_STEP
+        keep = (dist2 <= r * r) | ((s_c > -reach) & (dist2 - s_c * s_c <= reach * reach))
+        ks, d0, rel, r = ks[keep], d0[keep], rel[keep], r[keep]
+        if not ks.size:
+            return []
+        cam = self.cam[ks]
+        angle = self.angle[ks] + extra[self.i[ks]]
+        pick = np.eye(3)[np.argmin(np.abs(d0), axis=1)]
+        e1 = np.cross(d0, pick)
+        e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+        e2 = np.cross(d0, e1)
+        c, s = np.cos(FD_STEP), np.sin(FD_STEP)
+        dirs = np.stack([d0, c * d0 + s * e1, c * d0 - s * e1, c * d0 + s * e2,
+                         c * d0 - s * e2])  # (5, m, 3)
+        y, wt, valid = _extended_many(rel[None], r[None], dirs, self.zone)
+        g = np.einsum("pkc,kc->pk", y, cam) - np.cos(wt * angle[None])
+        base = np.where(valid[0], g[0], -1.0 - np.cos(angle))
+        g = np.where(valid, g, base[None])
+        if w_inertial is not None and span > 0:
+            vel = np.cross(w_inertial[None], d0)
+            speed = np.linalg.norm(vel, axis=1)
+            mv = vel / np.maximum(speed, 1e-300)[:, None]
+            ss = np.linspace(0.0, span, _PATH_SAMPLES + 1)[1:, None, None]
+            path = np.cos(ss) * d0[None] + np.sin(ss) * mv[None]
+            yp, wp, vp = _extended_many(rel[None], r[None], path, self.zone)
+            gp = np.einsum("pkc,kc->pk", yp, cam) - np.cos(wp * angle[None])
+            worst = np.max(np.where(vp & (speed[None] > 1e-9), gp, -np.inf), axis=0)
+            any_path = np.isfinite(worst)
+            base = np.where(any_path, np.maximum(base, worst), base)
+            valid = valid | any_path[None]
+        any_valid = valid.any(axis=0)
+        grad = ((g[1] - g[2])[:, None] * e1 + (g[3] - g[4])[:, None] * e2) / (2 * s)
+        norm = np.linalg.norm(grad, axis=1)
+        cos_phi = (np.einsum("kc,kc->k", grad, d0) - base) / np.maximum(norm, 1e-300) - brake
+        out = []
+        for n_, k in enumerate(ks):
+            if any_valid[n_] and norm[n_] >= 1e-9 and cos_phi[n_] < 1.0:
+                out.append((self.cones[k], grad[n_] / norm[n_], float(cos_phi[n_])))
+        return out

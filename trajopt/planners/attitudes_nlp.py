@@ -5,6 +5,13 @@ bounds, the exact nonconvex keep-out constraints) is in
 :mod:`trajopt.formulations.attitude_nlp`. Plume constraints are imposed on an active set
 of (cone, knot) pairs grown between solves until the solution activates no new pair.
 The targets are the relax method's, so ``trajopt compare`` judges both on one footing.
+
+The guess is the slerp from every start to its target, or the relax method's run (option
+``guess``; ``auto`` tries slerp, then relax when the first solve fails or its plan enters a
+cone). Every solution is judged with the metrics' own cone geometry on the slerp motion
+between knots; a plan that enters a cone between knots gets that cone at every knot and a
+wider margin, and is solved again; one that still enters a cone is returned as ``error``,
+never as converged.
 """
 
 from __future__ import annotations
@@ -14,9 +21,11 @@ from typing import Any
 
 import numpy as np
 
+from .. import quaternion as qt
 from ..backends import ipopt
 from ..families.attitudes import AttitudesProblem
 from ..formulations import attitude_nlp as fn
+from ..metrics import attitude_cones as judge
 from ..progress import Progress
 from ..result import Outcome, Result
 from . import register
@@ -29,25 +38,44 @@ DEFAULTS: dict[str, Any] = {
     "outer_iterations": 4,  #: active-set rounds at most
     "max_iter": 1000,  #: Ipopt iterations per round
     "tol": 1e-8,  #: Ipopt tolerance
+    "guess": "auto",  #: "slerp", "relax" (the relax run resampled), "auto": slerp, then relax
 }
 
+GUESSES = ("auto", "slerp", "relax")
+#: A judged margin below this (rad) on the slerp motion means the plan enters a cone.
+_ENTRY_TOL = 1e-6
 
-@register("attitudes", "nlp", defaults=DEFAULTS, priority=20,
-          description="direct NLP over a horizon (Ipopt): exact unit norm, dynamics, cones")
-def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Result:
-    """Whole-team NLP with exact constraints, solved by Ipopt through CasADi."""
-    t0 = time.perf_counter()
-    N = int(options["knots"])
-    horizon = options["horizon"] or p.max_steps * p.dt / 2
-    h = horizon / N
-    lay = fn.Layout(n=p.n, N=N)
-    margin = np.radians(options["margin_deg"])
-    x = fn.initial_guess(p, lay, h)
+
+def _relax_guess(p: AttitudesProblem, lay: fn.Layout, h: float) -> np.ndarray | None:
+    """The relax method's trajectory on the knot grid (held at its last sample), or None
+    when relax produced no usable motion. Rates from the relax run, torques zero."""
+    from . import attitudes_relax
+
+    r = attitudes_relax.run(p, dict(attitudes_relax.DEFAULTS), Progress())
+    if len(r.t) < 2:
+        return None
+    t = np.arange(lay.N + 1) * h
+    q = r(t)  # (N+1, n, 4)
+    k = np.clip(np.round(t / p.dt).astype(int), 0, len(r.t) - 1)
+    w = np.asarray(r.arrays["w"])[k]
+    x = np.zeros(lay.size)
+    for i in range(p.n):
+        x[lay.q[i]] = qt.align_signs(q[:, i], p.q0[i])
+        x[lay.w[i]] = np.clip(w[:, i], -p.rate_limits[i], p.rate_limits[i])
+        x[lay.w[i, 0]] = p.w0[i]
+    x[lay.q[:, 0]] = p.q0
+    return x
+
+
+def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin: float,
+           options: dict[str, Any], progress: Progress):
+    """Active-set rounds from the guess ``x``; returns (x, sol, pairs, rounds, iterations,
+    judged margin (rad), where)."""
     lbx, ubx = fn.bounds(p, lay)
     pairs = fn.active_pairs(p, lay, x, options["inflate"])
     opts = {"ipopt.max_iter": int(options["max_iter"]), "ipopt.tol": options["tol"]}
-    rounds, iters, sol = 0, 0, None  # noqa: B007 (rounds is reported after the loop)
-    progress.start(int(options["outer_iterations"]), f"{p.name} nlp")
+    rounds, iters, sol, judged, where = 0, 0, None, np.inf, -1
+    cones = judge.cones_of(p)
     for rounds in range(1, int(options["outer_iterations"]) + 1):  # noqa: B007
         nlp, lbg, ubg = fn.build(p, lay, h, pairs, margin, fn.Weights())
         solver = ipopt.build(nlp, opts)
@@ -57,16 +85,56 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         if not sol.status.ok:
             break
         x = sol.x
+        q, _, _ = fn.decode(lay, x)
+        judged, where = judge.min_margin_on_motion(cones, q) if len(cones) else (np.inf, -1)
         new = fn.active_pairs(p, lay, x, options["inflate"]) - pairs
-        if not new:
+        if judged < _ENTRY_TOL:  # between knots: constrain the neighbours, widen the margin
+            new |= {(where, k) for k in range(1, lay.N + 1)}
+            margin += max(-judged, 0.0) + np.radians(0.5)
+        if not new and judged >= _ENTRY_TOL:
             break
         pairs |= new
+    return x, sol, pairs, rounds, iters, judged, where, margin
+
+
+@register("attitudes", "nlp", defaults=DEFAULTS, priority=20,
+          description="direct NLP over a horizon (Ipopt): exact unit norm, dynamics, cones")
+def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Result:
+    """Whole-team NLP with exact constraints, solved by Ipopt through CasADi."""
+    from ..errors import ProblemError
+
+    if options["guess"] not in GUESSES:
+        raise ProblemError(f"guess '{options['guess']}' is unknown",
+                           field="method.nlp.guess", fix="one of: " + ", ".join(GUESSES))
+    t0 = time.perf_counter()
+    N = int(options["knots"])
+    horizon = options["horizon"] or p.max_steps * p.dt / 2
+    h = horizon / N
+    lay = fn.Layout(n=p.n, N=N)
+    margin0 = np.radians(options["margin_deg"])
+    progress.start(2 * int(options["outer_iterations"]), f"{p.name} nlp")
+    tries = {"auto": ["slerp", "relax"], "slerp": ["slerp"], "relax": ["relax"]}[
+        options["guess"]]
+    for used in tries:
+        x0 = fn.initial_guess(p, lay, h) if used == "slerp" else _relax_guess(p, lay, h)
+        if x0 is None:
+            continue
+        x, sol, pairs, rounds, iters, judged, where, margin = _solve(
+            p, lay, h, x0, margin0, options, progress)
+        if sol is not None and sol.status.ok and judged >= -_ENTRY_TOL:
+            break
     progress.close()
     q, w, tau = fn.decode(lay, x)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     status = sol.status if sol is not None else None
-    if status is not None and status.ok:
+    if status is not None and status.ok and judged >= -_ENTRY_TOL:
         outcome, message = Outcome.CONVERGED, ""
+    elif status is not None and status.ok:  # solved, but the motion enters a cone
+        spec = p.cones[where]
+        outcome = Outcome.ERROR
+        message = (f"Ipopt converged but the plan enters the {spec.kind} cone of camera "
+                   f"{spec.camera} of '{p.spacecraft[spec.i].name}' by "
+                   f"{np.degrees(-judged):.3g} deg between knots")
     elif status is not None and str(status) == "infeasible":
         outcome, message = Outcome.INFEASIBLE, f"Ipopt: {sol.raw_status}"
     else:
@@ -79,24 +147,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         stats={"steps": N, "iterations": iters, "rounds": rounds, "solver": "ipopt",
                "variables": lay.size, "constraints": n_g, "cone_constraints": len(pairs),
                "objective": float(sol.objective) if sol is not None else None,
-               "ipopt_status": sol.raw_status if sol is not None else ""},
+               "ipopt_status": sol.raw_status if sol is not None else "", "guess": used,
+               "margin_deg": float(np.degrees(margin))},
         arrays={"w": w, "tau": tau}, message=message,
     )
-
-
-def validate(p: AttitudesProblem, options: dict[str, Any]) -> None:
-    """Reject option values the attitude NLP cannot run with (``trajopt check``, every
-    solve)."""
-    from ..errors import ProblemError
-
-    for key, low in (("knots", 2), ("outer_iterations", 1), ("max_iter", 1)):
-        if options[key] < low:
-            raise ProblemError(f"{key} is {options[key]}; it must be >= {low}",
-                               field=f"method.nlp.{key}", fix=f"{key} = {low}")
-    for key, ok, fix in (("horizon", options["horizon"] >= 0, "0 (automatic) or seconds > 0"),
-                         ("margin_deg", options["margin_deg"] >= 0, "margin_deg = 2.0"),
-                         ("inflate", options["inflate"] >= 1, "inflate = 1.3"),
-                         ("tol", options["tol"] > 0, "tol = 1e-8")):
-        if not ok:
-            raise ProblemError(f"{key} = {options[key]:g} is out of range",
-                               field=f"method.nlp.{key}", fix=fix)

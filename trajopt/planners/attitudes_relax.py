@@ -138,6 +138,8 @@ FALLBACKS = {
     "no_margin": (False, False, True),
     "camera_only": (False, False, False),
 }
+#: Extra solves of a program whose plan puts its plume on a camera (re-linearised there).
+_REFINE = 2
 #: A predicted sample deeper than this inside a cone ends the run as infeasible, rad.
 _ENTRY_TOL = 1e-7
 
@@ -150,8 +152,19 @@ def _brake(J: np.ndarray, w: np.ndarray, dt: float, max_torque: float) -> np.nda
     return np.clip(tau, -max_torque, max_torque)
 
 
-def _plan(i, builder, q_next, w, guide, fixed, cam, pairs, margin, stop, share, p,
-          q_pred, zone, cameras, backend, counters):
+HOLD = {"owner": False, "ramp": False}
+
+
+def _capped(required: float, brake_q: np.ndarray, body: np.ndarray, y: np.ndarray,
+            slack: float) -> float:
+    """``required``, lowered to the angle the braking attitude ``brake_q`` keeps between
+    ``body`` and ``y`` (minus ``slack``), so that braking stays admissible."""
+    at = float(np.arccos(np.clip(qt.rotate(brake_q, body) @ y, -1.0, 1.0)))
+    return min(required, at - slack / max(np.sin(at), 0.05))
+
+
+def _plan(i, builder, q_next, w, guide, fixed, cam, pairs, margin, stop, share, field,
+          cameras, backend, counters, q_brake=None):
     """Run the fallback chain of spacecraft ``i``; returns (torque or None, index of the
     rung that succeeded (len(FALLBACKS) when none did), largest cone count)."""
     n_max = 0
@@ -161,22 +174,42 @@ def _plan(i, builder, q_next, w, guide, fixed, cam, pairs, margin, stop, share, 
         active = [qcac_prog.Cone(camera=cameras[c.camera], obstacle=y,
                                  angle=c.angle + m + _at(extra, c)) for c, y in fixed]
         # plume cones ramp in (weight wt < 1 while the ray still misses the sphere)
-        active += [qcac_prog.Cone(camera=cameras[c.camera], obstacle=y,
-                                  angle=wt * (c.angle + m + _at(extra, c)))
-                   for c, y, wt in cam]
+        slack = 1.2 * builder.dt ** 2 * float(np.sum((2 * np.abs(w) + 1e-3) ** 2)) + 1e-6
+        for c, y, wt in cam:
+            ang = wt * (c.angle + m + _at(extra, c))
+            if HOLD["ramp"] and wt < 1 and q_brake is not None:
+                ang = max(0.0, _capped(ang, q_brake, cameras[c.camera], y, slack))
+            active.append(qcac_prog.Cone(camera=cameras[c.camera], obstacle=y, angle=ang))
         if share and owner:  # this spacecraft's plumes kept off the others' cameras
-            bounds = pl.thruster_bounds(p, q_pred, i, zone, np.full(len(stop), m),
-                                        stop[i] if braking else 0.0)
-            active += [qcac_prog.Cone(
-                camera=p.spacecraft[i].thrusters[c.source].direction, obstacle=v,
-                angle=float(np.arccos(np.clip(cphi, -0.999, 1.0)))) for c, v, cphi in bounds]
+            bounds = field.thruster_bounds(i, np.full(len(stop), m),
+                                           stop[i] if braking else 0.0)
+            for c, v, cphi in bounds:
+                t = field.problem.spacecraft[i].thrusters[c.source].direction
+                ang = float(np.arccos(np.clip(cphi, -0.999, 1.0)))
+                if HOLD["owner"] and q_brake is not None:
+                    ang = max(0.0, _capped(ang, q_brake, t, v, slack))
+                active.append(qcac_prog.Cone(camera=t, obstacle=v, angle=ang))
         seps = [(q_o, c.angle + m + _at(extra, c)) for c, q_o in pairs]
-        prog = builder.build(q_next, w, guide, active, seps)
-        t_solve = time.perf_counter()
-        sol, z = qcac_prog.solve(prog, backend)
-        counters["solver_wall"] += time.perf_counter() - t_solve
-        counters["solves"] += 1
-        counters["solver_time"] += sol.solve_time_s or 0.0
+        for _ in range(1 + (_REFINE if share and owner else 0)):
+            prog = builder.build(q_next, w, guide, active, seps)
+            t_solve = time.perf_counter()
+            sol, z = qcac_prog.solve(prog, backend)
+            counters["solver_wall"] += time.perf_counter() - t_solve
+            counters["solves"] += 1
+            counters["solver_time"] += sol.solve_time_s or 0.0
+            if z["tau"] is None or not (share and owner):
+                break
+            # the owner's bounds are linearised: check the planned attitude against the
+            # true (ramped) cones and, where it enters one, linearise there and solve again
+            q2 = qt.normalize(z["q"])
+            if field.owner_excess(i, q2, m / 2) <= 0:
+                break
+            counters["refinements"] += 1
+            for c, v, cphi in field.thruster_bounds(i, np.full(len(stop), m),
+                                                    stop[i] if braking else 0.0, q2):
+                t = field.problem.spacecraft[i].thrusters[c.source].direction
+                active.append(qcac_prog.Cone(camera=t, obstacle=v, angle=float(
+                    np.arccos(np.clip(cphi, -0.999, 1.0)))))
         n_max = max(n_max, len(active) + len(pairs))
         if z["tau"] is not None:
             return z["tau"], rung, n_max
@@ -219,9 +252,10 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     q_next = np.array([dyn.step_attitude(q[i], w[i], dt) for i in range(n)])
     outcome, message = Outcome.STALLED, ""
     still, max_cones = 0, 0
-    counters = {"solves": 0, "solver_time": 0.0, "solver_wall": 0.0}
+    counters = {"solves": 0, "solver_time": 0.0, "solver_wall": 0.0, "refinements": 0}
     attempts = [0] * (len(FALLBACKS) + 1)  # steps planned by each rung; last = braking
     zone = float(options["plume_zone"])
+    field = pl.PlumeField(p)
     share = options["plume_sharing"] == "on" or (options["plume_sharing"] == "auto"
                                                  and p.protocol != "independent")
     progress.start(p.max_steps, f"{p.name} relax")
@@ -234,16 +268,19 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         guide = np.empty((n, 4))
         stop = options["braking"] * np.linalg.norm(w, axis=1) ** 2 / (2 * decel)
         plumes_of = geo.active(q_pred, options["anticipation"])
+        field.update(q_pred, zone)
+        q_brake = np.array([dyn.step_attitude(q_next[i], dyn.step_rate(
+            J[i], w[i], _brake(J[i], w[i], dt, torque_limits[i]), dt), dt) for i in range(n)])
         for i in range(n):
             guide[i] = _guidance(i, ref, k, beta, q_pred, margin, refs[-1], offsets[i],
                                  mine[i], geo)
             fixed = [(c, y) for c, y in plumes_of[i] if c.kind != "plume"]
-            cam = pl.camera_cones(p, q_pred, i, zone) if zone > 0 else \
+            cam = field.camera_cones(i) if zone > 0 else \
                 [(c, y, 1.0) for c, y in plumes_of[i] if c.kind == "plume"]
             pairs = cones_mod.separations(p, q_pred, i)
             tau, used, n_active = _plan(i, builders[i], q_next[i], w[i], guide[i], fixed, cam,
-                                        pairs, margin, stop, share, p, q_pred, zone,
-                                        cameras[i], backend, counters)
+                                        pairs, margin, stop, share, field,
+                                        cameras[i], backend, counters, q_brake[i])
             max_cones = max(max_cones, n_active)
             attempts[used] += 1
             if tau is None:  # every program failed: brake as hard as the limits allow
@@ -295,6 +332,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                "qcac_backend_wall_s": counters["solver_wall"],
                "fallback_steps": dict(zip([*FALLBACKS, "brake"], attempts, strict=True)),
                "braking_steps": attempts[-1],
+               "owner_refinements": counters["refinements"],
                "program_variables": qcac_prog.N_VARS,
                "program_constraints_max": qcac_prog.size(max_cones)[1],
                "max_active_cones": max_cones},

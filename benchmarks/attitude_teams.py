@@ -1,0 +1,133 @@
+"""Random attitude teams (issue 17): success rates of relax and nlp on generated ring teams.
+
+Teams come from the ``ring_team`` generator (``[generate] kind = "ring_team"``, see
+docs/attitudes.md): n spacecraft on a ring, random seeded start attitudes, rendezvous on
+the complete graph, every camera kept ``keep_out`` from every other rear plume, the
+inertia and limits of att_4_5_5 (6 deg/s, 0.1 N m). Reporting seeds start at
+:data:`SEED0` (1000), disjoint from the tuning seeds (0-99) and the tests' seeds (< 100).
+
+For each (n, keep-out) and method: how many runs reached / stalled / infeasible / error
+/ collided (a cone entered), the wall time (median and max), steps, fallback steps of
+relax, and the judged cone margins (the metrics' own geometry on the slerp motion).
+Writes the "attitude-teams" section of docs/BENCHMARKS.md.
+
+Run from the repository root::
+
+    python benchmarks/attitude_teams.py [--seeds 50] [--nlp-seeds 50] [--jobs 2]
+        [--configs 6:45,10:30,20:30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from _report import markdown_table, write_section  # noqa: E402
+
+SEED0 = 1000  #: first reporting seed (tuning used 0-99)
+STATUSES = ("reached", "stalled", "infeasible", "error", "collided")
+
+
+def one(job: tuple[int, float, int, str]) -> dict:
+    """Solve one generated team with one method; the numbers the table needs."""
+    import trajopt
+    from trajopt.loader import parse_data
+
+    n, keep, seed, method = job
+    p = parse_data({"family": "attitudes", "name": f"ring_{n}_{keep:g}_{seed}",
+                    "generate": {"kind": "ring_team", "n": n, "keep_out": keep,
+                                 "seed": seed}})
+    t0 = time.perf_counter()
+    try:
+        r = trajopt.solve(p, method)
+        s = r.summary
+        out = {"status": s["status"], "steps": s["steps"],
+               "margin": s["min_cone_margin_deg"], "message": s["message"],
+               "braking": r.stats.get("braking_steps", 0),
+               "fallback": sum(v for k, v in r.stats.get("fallback_steps", {}).items()
+                               if k != "full")}
+    except Exception as e:  # a crash is reported, not hidden
+        out = {"status": "error", "steps": 0, "margin": None, "message": repr(e),
+               "braking": 0, "fallback": 0}
+    out.update(n=n, keep=keep, seed=seed, method=method, wall=time.perf_counter() - t0)
+    return out
+
+
+def table(rows: list[dict]) -> str:
+    """The markdown table of all (n, keep, method) groups."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["n"], r["keep"], r["method"]), []).append(r)
+    body = []
+    for (n, keep, method), rs in sorted(groups.items()):
+        count = {s: sum(r["status"] == s for r in rs) for s in STATUSES}
+        walls = [r["wall"] for r in rs]
+        margins = [r["margin"] for r in rs if r["margin"] is not None]
+        entered = sum(1 for m in margins if m < -1e-4)
+        body.append([f"{n}", f"{keep:g}", method, f"{len(rs)}",
+                     f"{count['reached']} ({100 * count['reached'] / len(rs):.0f} %)",
+                     f"{count['stalled']}", f"{count['infeasible']}", f"{count['error']}",
+                     f"{count['collided']}", f"{entered}",
+                     f"{statistics.median(walls):.2f} / {max(walls):.2f}",
+                     f"{statistics.median([r['steps'] for r in rs]):.0f}",
+                     f"{min(margins):.2f}" if margins else "-",
+                     f"{sum(r['fallback'] for r in rs)} / {sum(r['braking'] for r in rs)}"])
+    return markdown_table(
+        ["n", "keep-out (deg)", "method", "teams", "reached", "stalled", "infeasible",
+         "error", "collided", "cone entered", "wall s (median / max)", "steps (median)",
+         "min cone margin (deg)", "fallback / braking steps"], body)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=50, help="relax teams per configuration")
+    ap.add_argument("--nlp-seeds", type=int, default=50, help="nlp teams per configuration")
+    ap.add_argument("--configs", default="6:45,10:30,20:30",
+                    help="n:keep_out_deg[:seeds],...")
+    ap.add_argument("--nlp-configs", default=None, help="default: the same as --configs")
+    ap.add_argument("--jobs", type=int, default=2)
+    args = ap.parse_args(argv)
+    def parse(text: str, default: int) -> list[tuple[int, float, int]]:
+        out = []
+        for c in text.split(","):
+            parts = c.split(":")
+            out.append((int(parts[0]), float(parts[1]),
+                        int(parts[2]) if len(parts) > 2 else default))
+        return out
+
+    configs = parse(args.configs, args.seeds)
+    nlp_configs = parse(args.nlp_configs or args.configs, args.nlp_seeds)
+    jobs = [(n, k, SEED0 + s, "relax") for n, k, m in configs for s in range(m)]
+    jobs += [(n, k, SEED0 + s, "nlp") for n, k, m in nlp_configs for s in range(m)]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        rows = list(pool.map(one, jobs))
+    total = time.perf_counter() - t0
+    failures = [r for r in rows if r["status"] != "reached"]
+    lines = "\n".join(f"- n={r['n']}, {r['keep']:g} deg, seed {r['seed']}, {r['method']}: "
+                      f"{r['status']} -- {r['message'][:160]}" for r in failures[:40])
+    body = (
+        "Generated ring teams (`[generate] kind = \"ring_team\"`, admissible starts and "
+        "rendezvous attitude, 5 deg clearance), rendezvous on the complete graph, camera "
+        "+x vs every other rear plume, 6 deg/s and 0.1 N m. Reporting seeds "
+        f"{SEED0}..; `python benchmarks/attitude_teams.py --configs {args.configs}"
+        + (f" --nlp-configs {args.nlp_configs}" if args.nlp_configs else "")
+        + f"` ({args.jobs} processes, {total:.0f} s in all). Wall times were measured on "
+        "a machine shared with other work: pessimistic. \"cone entered\" counts runs whose "
+        "judged margin on the slerp motion is below -1e-4 deg; \"fallback / braking "
+        "steps\" are relax's steps planned by a lower rung of the fallback chain / by "
+        "braking (summed over the teams).\n\n" + table(rows)
+        + ("\n\nRuns that did not reach:\n\n" + lines if lines else ""))
+    write_section("attitude-teams", "Attitudes: random ring teams (issue 17)", body)
+    print(body)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,299 @@
+"""Issue 17: generated attitude teams, the judge's own cone geometry, load-time cone checks,
+relax's continuous plume cones and fallback chain, the NLP's refusal of cone-crossing plans.
+
+Seeds used here are below 100 (the benchmark reports seeds from 1000)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import trajopt
+from trajopt import quaternion as qt
+from trajopt.errors import ProblemError
+from trajopt.families._attitude_teams import random_attitudes, ring_positions, team_cones
+from trajopt.formulations import attitude_cones as planner
+from trajopt.formulations import attitude_plumes as pl
+from trajopt.loader import parse_data
+from trajopt.metrics import attitude_cones as judge
+from trajopt.planners import attitudes_relax as relax
+
+
+def ring(n: int, keep: float = 45.0, seed: int = 0, **extra):
+    return parse_data({"family": "attitudes", "name": f"ring{n}",
+                       "generate": {"kind": "ring_team", "n": n, "keep_out": keep,
+                                    "seed": seed, **extra}}, "ring.toml")
+
+
+def general(rng: np.random.Generator, n: int):
+    """A random non-ring team: random positions, 1-2 cameras, 1-2 thrusters, an inertial
+    keep-out and a camera-camera constraint (every cone kind the judge knows)."""
+    sc = []
+    for i in range(n):
+        cams = [list(qt.normalize(rng.normal(size=3))) for _ in range(rng.integers(1, 3))]
+        thr = [{"direction": list(qt.normalize(rng.normal(size=3))),
+                "keep_out": float(rng.uniform(10, 60))} for _ in range(rng.integers(1, 3))]
+        sc.append({"name": f"A{i}", "q0": [0, 0, 0, 1], "cameras": cams, "thrusters": thr,
+                   "position": list(rng.uniform(-3, 3, size=3)),
+                   "sphere_radius": float(rng.uniform(0.5, 1.5))})
+    sc[0]["avoid_cameras"] = [{"spacecraft": "A1", "angle": 20.0}]
+    sc[1]["avoid_attitudes"] = [{"spacecraft": "A0", "angle": 30.0}]
+    for _ in range(200):  # starts the loader accepts (outside every cone)
+        for s, q in zip(sc, random_attitudes(rng, n), strict=True):
+            s["q0"] = list(q)
+        try:
+            return parse_data({"family": "attitudes", "spacecraft": sc,
+                               "keep_out": [{"vector": [0, 0, 1], "angle": 15.0}],
+                               "graph": {"topology": "complete"}})
+        except ProblemError:
+            continue
+    raise AssertionError("no admissible start drawn")
+
+
+# -- item 2: planner and judge agree, from independent code -----------------------------
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 6))
+def test_judge_and_planner_cones_agree_on_random_configurations(seed, n):
+    rng = np.random.default_rng(seed)
+    p = general(rng, n)
+    q = random_attitudes(rng, n)[None].repeat(8, axis=0)
+    q[1:] = [random_attitudes(rng, n) for _ in range(7)]
+    a = planner.geometry(p).margins(q)
+    b = judge.margins(judge.cones_of(p), q)
+    assert a.shape == b.shape
+    np.testing.assert_array_equal(np.isinf(a), np.isinf(b))
+    np.testing.assert_allclose(a[np.isfinite(a)], b[np.isfinite(b)], atol=1e-9)
+
+
+def test_judge_plume_closed_forms():
+    # j at the origin, i at 3 m along x, radius 1; camera of i along body x
+    c = judge.Cones(kind=np.array([0]), i=np.array([1]), j=np.array([0]),
+                    camera=np.array([[1.0, 0, 0]]), source=np.array([[1.0, 0, 0]]),
+                    origin=np.zeros((1, 3)), centre=np.array([[3.0, 0, 0]]),
+                    radius=np.array([1.0]), angle=np.array([np.radians(30)]))
+    ident = np.array([0, 0, 0, 1.0])
+    face = qt.from_axis_angle([0, 0, 1], np.pi)  # i's camera looks back at j
+    # head-on plume: the obstacle vector is -x, the camera +x: 180 deg - 30 deg
+    assert judge.margins(c, np.array([ident, ident]))[0] == pytest.approx(np.radians(150))
+    assert judge.margins(c, np.array([ident, face]))[0] == pytest.approx(np.radians(-30))
+    # a plume turned 90 deg misses; turned 180 deg the sphere is behind: inactive
+    for turn in (np.pi / 2, np.pi):
+        qj = qt.from_axis_angle([0, 0, 1], turn)
+        assert np.isinf(judge.margins(c, np.array([qj, face]))[0])
+    # a ray at impact parameter b enters at acos(b / r) from the grazing point: the
+    # camera pointing at j (-x) is asin(b / r) from the entry point
+    b = 0.6
+    qj = qt.from_axis_angle([0, 0, 1], np.arcsin(b / 3))
+    got = judge.margins(c, np.array([qj, face]))[0] + np.radians(30)
+    assert got == pytest.approx(np.arcsin(b) - np.arcsin(b / 3), abs=1e-9) or \
+        got == pytest.approx(np.arcsin(b) + np.arcsin(b / 3), abs=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.01, 0.5))
+def test_slerp_frames_bound_the_rotation_per_substep(seed, step):
+    rng = np.random.default_rng(seed)
+    q = np.array([random_attitudes(rng, 3) for _ in range(4)])
+    f = judge.slerp_frames(q, step)
+    turn = 2 * np.arccos(np.clip(np.abs(np.einsum("kia,kia->ki", f[:-1], f[1:])), 0, 1))
+    assert turn.max() <= step + 1e-9
+    # every sample is one of the frames (same attitude, either sign)
+    for k in range(len(q)):
+        d = np.abs(np.einsum("fia,ia->fi", f, q[k])).min(axis=1)
+        assert d.max() > 1 - 1e-12
+
+
+def test_judge_sees_a_cone_crossed_between_samples():
+    # an inertial keep-out straight between two samples 40 deg apart either side of it
+    c = judge.Cones(kind=np.array([2]), i=np.array([0]), j=np.array([0]),
+                    camera=np.array([[1.0, 0, 0]]), source=np.array([[1.0, 0, 0]]),
+                    origin=np.zeros((1, 3)), centre=np.zeros((1, 3)), radius=np.ones(1),
+                    angle=np.array([np.radians(10)]))
+    a, b = qt.from_axis_angle([0, 0, 1], -np.radians(20)), qt.from_axis_angle(
+        [0, 0, 1], np.radians(20))
+    samples = np.array([[a], [b]])
+    assert judge.margins(c, samples).min() == pytest.approx(np.radians(10))
+    best, k = judge.min_margin_on_motion(c, samples)
+    assert best == pytest.approx(-np.radians(10), abs=np.radians(0.2)) and k == 0
+
+
+# -- the generator ----------------------------------------------------------------------
+def test_ring_team_is_deterministic_admissible_and_recorded():
+    a, b, c = ring(6, seed=3), ring(6, seed=3), ring(6, seed=4)
+    np.testing.assert_array_equal(a.q0, b.q0)
+    assert np.abs(a.q0 - c.q0).max() > 1e-3
+    np.testing.assert_allclose(a.positions, ring_positions(6, 3.0))
+    assert "ring_team" in a.description and "seed = 3" in a.description
+    assert a.protocol == "rendezvous" and a.average == "sign_aware"
+    cones = team_cones(a.positions, 1.0, np.radians(45))
+    assert len(a.cones) == len(cones) == 30
+    m = judge.margins(cones, np.stack([a.q0, a.targets()]))
+    assert m.min() >= np.radians(5) - 1e-9  # the default clearance, start and target
+    assert a.rate_limits[0] == pytest.approx(np.radians(6)) and a.torque_limits[0] == 0.1
+
+
+def test_ring_team_units_follow_the_file():
+    p = parse_data({"family": "attitudes", "units": {"angle": "rad", "length": "cm"},
+                    "generate": {"kind": "ring_team", "n": 4, "keep_out": 0.5,
+                                 "ring_radius": 400, "seed": 1}})
+    assert p.cones[0].angle == pytest.approx(0.5)
+    assert np.linalg.norm(p.positions[0]) == pytest.approx(4.0)
+
+
+@pytest.mark.parametrize("gen,field", [({"n": 20, "ring_radius": 2.0}, "ring_radius"),
+                                       ({"n": 4, "keep_out": 95}, "keep_out"),
+                                       ({"n": 1}, "n"), ({"n": 4, "bogus": 1}, "bogus")])
+def test_ring_team_rejects_bad_parameters(gen, field):
+    with pytest.raises(ProblemError) as e:
+        parse_data({"family": "attitudes", "generate": {"kind": "ring_team", **gen}},
+                   "team.toml")
+    assert "team.toml" in str(e.value) and field in str(e.value)
+
+
+# -- item 4: check rejects starts inside cones ------------------------------------------
+def _two(q1, goal=None, keep=None):
+    sc = [{"name": "A", "q0": [0, 0, 0, 1], "position": [0, 0, 0], "cameras": [[1, 0, 0]],
+           "thrusters": [{"direction": [1, 0, 0], "keep_out": 30}]},
+          {"name": "B", "q0": list(q1), "position": [3, 0, 0], "cameras": [[1, 0, 0]],
+           "thrusters": [{"direction": [-1, 0, 0], "keep_out": 30}]}]
+    if goal is not None:
+        sc[0]["goal"] = goal
+        sc[1]["goal"] = [0, 0, 0, 1]
+    doc = {"family": "attitudes", "spacecraft": sc, "graph": {"topology": "complete"}}
+    if keep:
+        doc["keep_out"] = keep
+        doc["consensus"] = {"protocol": "independent"}
+    return parse_data(doc, "two.toml")
+
+
+def test_check_rejects_a_start_inside_a_plume_cone():
+    face = qt.from_axis_angle([0, 0, 1], np.pi + np.radians(10))  # B looks at A's plume
+    with pytest.raises(ProblemError) as e:
+        _two(face)
+    msg = str(e.value)
+    assert "two.toml" in msg and "spacecraft[1].q0" in msg and "plume" in msg
+    assert "20 deg inside" in msg
+    _two(qt.from_axis_angle([0, 0, 1], np.pi + np.radians(31)))  # just outside: accepted
+
+
+def test_check_rejects_a_goal_inside_an_inertial_keep_out():
+    keep = [{"vector": [0, 1, 0], "angle": 20}]
+    goal = list(qt.from_axis_angle([0, 0, 1], np.radians(80)))  # camera 10 deg from +y
+    with pytest.raises(ProblemError) as e:
+        _two(qt.from_axis_angle([0, 0, 1], np.radians(90) + np.pi), goal, keep)
+    assert "spacecraft[0].goal" in str(e.value) and "never be reached" in str(e.value)
+
+
+def test_the_thesis_files_still_load():
+    for name in ("att_4_5_4_dynamic_avoidance", "att_4_5_5_consensus_plumes"):
+        trajopt.load(name)  # 4.5.4's goal lies in a plume on purpose: not rejected
+
+
+# -- item 1: continuous plume cones, the owner's bounds, braking --------------------------
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.2, 4.0), st.floats(-1.0, 1.0), st.floats(1.05, 2.0))
+def test_extended_obstacle_is_continuous_at_grazing_and_the_entry_inside(dist, side, zone):
+    origin, centre, r = np.zeros(3), np.array([dist + 1.5, 0, 0]), 1.0
+    graze = np.arcsin(r / np.linalg.norm(centre))
+    for a in (graze * (1 - 1e-7), graze * (1 + 1e-7)):
+        d = np.array([np.cos(a), np.sin(a) * side, np.sin(a) * np.sqrt(1 - side ** 2)])
+        y, wt = pl.extended_obstacle(origin, centre, r, d, zone)
+        assert abs(np.linalg.norm(y) - 1) < 1e-9
+        ref = planner.ray_sphere_entry(origin, d, centre, r) if a < graze else None
+        if ref is not None:
+            np.testing.assert_allclose(y, ref, atol=1e-9)
+            assert wt == 1.0
+        else:
+            assert wt == pytest.approx(1.0, abs=1e-5)
+    # the two sides meet at the tangent point
+    d1 = np.array([np.cos(graze * (1 - 1e-9)), np.sin(graze * (1 - 1e-9)), 0])
+    d2 = np.array([np.cos(graze * (1 + 1e-9)), np.sin(graze * (1 + 1e-9)), 0])
+    y1, _ = pl.extended_obstacle(origin, centre, r, d1, zone)
+    y2, _ = pl.extended_obstacle(origin, centre, r, d2, zone)
+    assert np.linalg.norm(y1 - y2) < 1e-3
+
+
+def test_plume_field_equals_the_plain_functions():
+    p = ring(6, seed=3)
+    f = pl.PlumeField(p)
+    rng = np.random.default_rng(0)
+    seen = 0
+    for _ in range(60):
+        q = random_attitudes(rng, 6)
+        f.update(q, 1.5)
+        for i in range(6):
+            a, b = pl.camera_cones(p, q, i, 1.5), f.camera_cones(i)
+            assert [c for c, *_ in a] == [c for c, *_ in b]
+            for x, y in zip(a, b, strict=True):
+                np.testing.assert_allclose(x[1], y[1], atol=1e-12)
+            extra = rng.uniform(0, 0.05, 6)
+            a = pl.thruster_bounds(p, q, i, 1.5, extra, 0.01)
+            b = f.thruster_bounds(i, extra, 0.01)
+            assert [c for c, *_ in a] == [c for c, *_ in b]
+            for x, y in zip(a, b, strict=True):
+                np.testing.assert_allclose(x[1], y[1], atol=1e-7)
+                assert x[2] == pytest.approx(y[2], abs=1e-7)
+            seen += len(a)
+    assert seen > 20
+
+
+def test_owner_bound_forbids_turning_the_plume_onto_the_camera():
+    # j at the origin fires along +x towards i (3 m away, camera looking back at j):
+    # the bound must exclude the head-on direction and allow turning away
+    origin, centre = np.zeros(3), np.array([3.0, 0, 0])
+    cam = np.array([-1.0, 0, 0])
+    d0 = qt.normalize(np.array([np.cos(0.3), np.sin(0.3), 0]))  # enters near the rim
+    v, cphi = pl.thruster_bound(origin, centre, 1.0, d0, cam, np.radians(30), 1.5, 0.0)
+    head_on = np.array([1.0, 0, 0])
+    away = qt.normalize(np.array([np.cos(0.6), np.sin(0.6), 0]))
+    assert head_on @ v > cphi and away @ v <= cphi and d0 @ v <= cphi + 1e-12
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.floats(-0.2, 0.2), min_size=3, max_size=3), st.floats(0.05, 0.5))
+def test_braking_torque_respects_the_bound_and_slows(w, torque):
+    J, w = np.array([1.2, 1.0, 0.8]), np.array(w)
+    tau = relax._brake(J, w, 0.2, torque)
+    assert np.abs(tau).max() <= torque + 1e-12
+    from trajopt import dynamics as dyn
+    assert np.linalg.norm(dyn.step_rate(J, w, tau, 0.2)) <= np.linalg.norm(w) + 1e-12
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_relax_on_random_teams_never_enters_a_cone(seed):
+    p = ring(4, 45, seed)
+    r = trajopt.solve(p, "relax")
+    s = r.summary
+    assert s["status"] in ("reached", "stalled", "infeasible"), s["message"]
+    if s["status"] == "infeasible":
+        assert "no admissible manoeuvre" in s["message"]
+    assert s["min_cone_margin_deg"] is None or s["min_cone_margin_deg"] >= -1e-6
+    assert set(r.stats["fallback_steps"]) == {*relax.FALLBACKS, "brake"}
+    assert sum(r.stats["fallback_steps"].values()) == r.stats["steps"] * p.n or \
+        s["status"] == "infeasible"
+
+
+# -- item 3: the NLP never returns a cone-crossing plan as converged ------------------------
+def _through_keep_out():
+    # one spacecraft turns 60 deg about z; an inertial keep-out sits on its way
+    goal = qt.from_axis_angle([0, 0, 1], np.radians(60))
+    return parse_data({"family": "attitudes", "spacecraft": [
+        {"name": "A", "q0": [0, 0, 0, 1], "goal": list(goal), "cameras": [[1, 0, 0]]}],
+        "keep_out": [{"vector": [np.cos(np.radians(30)), np.sin(np.radians(30)), 0],
+                      "angle": 8}],
+        "team": {"max_rate": 6, "max_torque": 0.1, "inertia": [1.2, 1, 0.8]},
+        "consensus": {"protocol": "independent", "dt": 0.2, "max_steps": 300}})
+
+
+def test_nlp_refuses_a_plan_through_a_cone(monkeypatch):
+    from trajopt.formulations import attitude_nlp as fn
+    p = _through_keep_out()
+    monkeypatch.setattr(fn, "active_pairs", lambda *a, **k: set())  # knots see no cone
+    r = trajopt.solve(p, "nlp", knots=12, outer_iterations=1, guess="slerp")
+    assert r.summary["status"] in ("error", "infeasible")
+    assert "cone" in r.summary["message"] or "Ipopt" in r.summary["message"]
+    r2 = trajopt.solve(p, "nlp", knots=12, outer_iterations=4, guess="slerp")
+    if r2.summary["status"] == "reached":
+        assert r2.summary["min_cone_margin_deg"] >= -1e-4
