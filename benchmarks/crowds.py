@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import sys
 import time
 from pathlib import Path
@@ -37,6 +38,7 @@ import _orca  # noqa: E402
 from _report import markdown_table, write_section  # noqa: E402
 
 import trajopt  # noqa: E402
+from trajopt.errors import ProblemError  # noqa: E402
 from trajopt.loader import parse_data  # noqa: E402
 from trajopt.metrics import evaluate  # noqa: E402
 from trajopt.planners import get, resolve_options  # noqa: E402
@@ -106,6 +108,8 @@ def _child(conn, label: str, n: int, method: str) -> None:
         s = dict(evaluate(r))
         s["stats_steps"] = int(r.stats.get("steps", len(r.t) - 1))
         conn.send(("summary", s))
+    except ProblemError as e:  # the method refuses the case (bad option, limits)
+        conn.send(("rejected", str(e)))
     except Exception as e:  # noqa: BLE001 - reported as the run's status
         conn.send(("error", f"{type(e).__name__}: {e}"))
     finally:
@@ -128,8 +132,8 @@ def run_one(label: str, n: int, method: str, limit: float) -> dict[str, Any]:
                 kind, value = parent.recv()
             if kind == "summary":
                 out = value
-            elif kind == "error":
-                out = {"status": "error", "message": value}
+            elif kind in ("error", "rejected"):
+                out = {"status": kind, "message": value}
     except EOFError:
         out = {"status": "error", "message": "the run's process died"}
     finally:
@@ -221,6 +225,7 @@ def main() -> None:
                 (a.write_cases / f"crowd_{label}_{n}.toml").write_text(
                     f'family = "positions"\n\n[generate]\n{gen}\n')
     t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
     results: dict[tuple[str, int, str], dict[str, Any]] = {}
     rows = []
     for label in kinds:
@@ -248,6 +253,7 @@ def main() -> None:
             "path ratio", "makespan (s)", "wall (s)", "ms/step", "steps"]
     md = markdown_table(head, rows)
     total = time.perf_counter() - t0
+    load = f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
     print(md)
     print(goals(results))
     print(f"benchmark wall {total:.0f} s")
@@ -272,8 +278,8 @@ distances; makespan = time after which every vehicle stays within its goal toler
 0.0045 m). Wall = the planner's own `solve_wall_s`; ms/step = wall / steps (samples of the
 trajectory on the dt grid). Runs are sequential, each in a child process limited to
 {limit:g} s of solve (`timeout`: killed; the method is then skipped on the larger N of that
-case kind). Whole benchmark: {total:.0f} s. Measured while other engineers were using the
-shared 2-core machine: wall times are pessimistic.
+case kind). Whole benchmark: {total:.0f} s; 1-minute load average {load} (on {os.cpu_count()}
+cores: above that, other work shared the machine and wall times are pessimistic).
 
 Methods (found in the planner registry: every positions method but the bare protocol
 `consensus`):
