@@ -242,6 +242,13 @@ def test_generate_must_be_a_table_and_family_must_have_generators():
         parse_data({"family": "crowds", "generate": {"kind": "x"}}, "t.toml")
 
 
+def test_bad_description_type_is_the_parsers_error():
+    doc = gen(kind="antipodal", n=3)
+    doc["description"] = 3
+    with pytest.raises(ProblemError, match="field 'description'.*must be a string"):
+        parse_data(doc, "d.toml")
+
+
 def test_generated_problem_still_validated_by_the_family():
     """The family's own checks apply to the merged document (here: dt too large for the
     consensus step, from an explicit gain)."""

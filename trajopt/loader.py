@@ -127,9 +127,10 @@ def apply_generate(data: dict[str, Any], file: str | Path | None,
     explicit = {k: v for k, v in data.items() if k != "generate"}
     text = generated.pop("description", "")
     merged = _merge(explicit, generated, gen)
-    parts = [p for p in (explicit.get("description", ""), text,
-                         _describe_generate(data["generate"])) if p]
-    merged["description"] = "\n".join(parts)
+    own = explicit.get("description", "")
+    if isinstance(own, str):  # else the family's parser reports the bad type
+        parts = [p for p in (own, text, _describe_generate(data["generate"])) if p]
+        merged["description"] = "\n".join(parts)
     return merged
 
 
