@@ -13,10 +13,12 @@ import scipy.signal as sig
 import trajopt
 from trajopt.cli import main
 from trajopt.errors import ProblemError
-from trajopt.families.tracking import TrackingProblem
+from trajopt.families.tracking import TrackingProblem, from_positions
 from trajopt.metrics import evaluate
 from trajopt.result import Outcome, Result
 from trajopt.tracking import (
+    DEFAULT_GAINS,
+    GAIN_SETS,
     PID,
     Disturbances,
     closed_loop_poles,
@@ -163,7 +165,7 @@ def test_feedforward_tracks_a_retimed_path_closely():
     t = np.arange(int(traj.duration * 30) + 60) / 30
     x, v, a = traj(t), traj(t, 1), traj(t, 2)
     ff = simulate(x, 1 / 30, PID(**A42, feedforward=True), v_ref=v, a_ref=a)
-    fb = simulate(x, 1 / 30, PID(**A42), v_ref=v, a_ref=a)
+    fb = simulate(x, 1 / 30, PID(**A42, feedforward=False), v_ref=v, a_ref=a)
     e_ff = np.linalg.norm(ff.x - x, axis=-1).max()
     assert e_ff < 0.01 < np.linalg.norm(fb.x - x, axis=-1).max()
 
@@ -245,11 +247,35 @@ def test_half_pitch_with_gusts_is_seeded():
     assert d[0, 1] < 0 < d[2, 1]
 
 
-def test_unstable_default_gains_are_reported():
+def test_the_thesis_flight_gains_are_a_named_option_reported_unstable(write_problem):
     p = trajopt.load("track_a61_waypoints")
-    r = trajopt.solve(replace(p, pid=PID(), settle_time=2.0))
+    r = trajopt.solve(replace(p, pid=PID(**A61), settle_time=2.0))
     assert r.summary["closed_loop_stable"] is False
     assert "unstable" in r.summary["message"]
+    f = write_problem('family = "tracking"\n[[agents]]\nstart = [0, 0]\nradius = 0.1\n'
+                      '[pid]\ngains = "thesis_flight"\n', "thesis_gains")
+    d = trajopt.load(f).pid
+    assert (d.kp.tolist(), d.ki.tolist(), d.kd.tolist()) == ([0.5] * 2, [0.5] * 2, [0.8] * 2)
+    with pytest.raises(ProblemError, match="gains"):
+        trajopt.load(write_problem('family = "tracking"\n[[agents]]\nstart = [0, 0]\n'
+                                   'radius = 0.1\n[pid]\ngains = "fast"\n', "bad_gains"))
+
+
+def test_the_default_gains_are_stable_with_feedforward():
+    pid = PID()
+    assert (pid.kp, pid.ki, pid.kd) == GAIN_SETS[DEFAULT_GAINS] == (0.9, 0.2, 1.0)
+    assert pid.feedforward
+    assert pid.kd * pid.kp > pid.ki  # Routh-Hurwitz for s^3 + kd s^2 + kp s + ki
+
+
+@pytest.mark.parametrize("name", ["cross_path_2d_4", "polygons_2d", "head_on_2"])
+def test_track_flies_bundled_positions_plans_without_collision(name):
+    # with the thesis's flight gains and no feedforward, cross_path_2d_4 collided 316
+    # times; polygons_2d's reference spline cut 0.26 m into an obstacle the plan avoided
+    r = trajopt.solve(from_positions(trajopt.load(name)), "pid")
+    s = r.summary
+    assert s["status"] == "reached" and s["collisions"] == 0, s
+    assert s["closed_loop_stable"] and s["reference_min_clearance"] > 0
 
 
 def test_units_are_converted(write_problem):
@@ -284,7 +310,8 @@ def test_units_are_converted(write_problem):
     np.testing.assert_allclose(m.waypoints[0], mm.waypoints[0])
     d = trajopt.load(write_problem('family = "tracking"\n[[agents]]\nstart = [0, 0]\n'
                                    "radius = 0.1\n", "defaults"))
-    assert isinstance(d, TrackingProblem) and d.pid.kp.tolist() == [0.5, 0.5]
+    assert isinstance(d, TrackingProblem) and d.pid.kp.tolist() == [0.9, 0.9]
+    assert d.pid.feedforward
     np.testing.assert_allclose((d.v_max, d.a_max), [[1.0, 1.0], [0.5, 0.5]])
 
 
@@ -327,9 +354,9 @@ def test_cli_track(tmp_path, capsys):
     assert s["status"] == "reached" and s["family"] == "tracking"
     with np.load(out / "trajectory.npz") as z:
         assert z["x"].shape == z["x_ref"].shape and z["u"].shape[0] == z["x"].shape[0] - 1
-    # a positions file is flown with the family defaults (unstable thesis gains: reported)
-    assert main(["track", "rendezvous_10", "--json"]) == 1
+    # a positions file is flown with the family defaults (stable A.4.2 gains, feedforward)
+    assert main(["track", "rendezvous_10", "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert s["plan_method"] == "consensus" and s["closed_loop_stable"] is False
+    assert s["plan_method"] == "consensus" and s["closed_loop_stable"] is True
     assert main(["solve", "track_a61_waypoints", "--json"]) == 0
     capsys.readouterr()

@@ -106,7 +106,8 @@ class TimedPath:
     path_deviation
         Largest distance of a vehicle's retimed path from its input polyline, metres: the
         larger of the simplification error (dropped samples to the kept chords) and the
-        spline's distance from each kept chord's midpoint (0 for straight pieces).
+        spline's distance from the kept polyline, measured densely (0 for straight
+        pieces).
     pieces
         Number of rest-to-rest pieces.
     """
@@ -230,6 +231,55 @@ def _chord_deviation(P: np.ndarray, kept: np.ndarray, n: int, d: int) -> float:
     return worst
 
 
+#: Dense evaluation points per knot interval when a piece's spline is measured against its
+#: polyline (the reported ``path_deviation``).
+CHECK_POINTS = 8
+#: Longest knot interval of a piece's spline, metres (joint chord): longer intervals get
+#: evenly spaced points of their chord as extra knots (see :func:`_fit_piece`).
+MAX_KNOT_GAP = 0.2
+
+
+def _polyline_offsets(geo: Any, pts: np.ndarray, ss: np.ndarray, n: int, d: int
+                      ) -> np.ndarray:
+    """Per interval of ``pts``, the largest per-vehicle distance of the spline ``geo`` from
+    the polyline segment at the same arc length, at :data:`CHECK_POINTS` points, metres."""
+    lam = (np.arange(1, CHECK_POINTS + 1) - 0.5) / CHECK_POINTS
+    s = ss[:-1, None] + lam[None, :] * np.diff(ss)[:, None]  # (m-1, C)
+    line = pts[:-1, None, :] + lam[None, :, None] * np.diff(pts, axis=0)[:, None, :]
+    off = (geo(s.ravel()).reshape(line.shape) - line).reshape(*s.shape, n, d)
+    return np.linalg.norm(off, axis=-1).max(axis=(1, 2))
+
+
+def _fit_piece(pts: np.ndarray, n: int, d: int) -> tuple[Any, np.ndarray, np.ndarray, float]:
+    """A cubic spline through ``pts`` (m, n*d) that keeps close to their polyline.
+
+    A spline through sparse knots (long straight runs kept by the simplification) swings
+    off the polyline where it turns, proportionally to the length of the runs: 0.26 m
+    into an obstacle that the plan of ``polygons_2d`` passed 0.16 m away from. Intervals
+    longer than :data:`MAX_KNOT_GAP` therefore get evenly spaced points of their chord as
+    extra knots (on the polyline, so within the simplification tolerance of the plan),
+    evenly so that no knot interval is short, which would concentrate the curvature, and
+    with it the acceleration, between toppra's grid points. Returns the spline, its knots
+    ``ss``, which of them are the samples ``pts`` (indices into ``ss``), and the largest
+    distance of the spline from the polyline of ``pts`` (per vehicle, metres).
+    """
+    import toppra
+
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    parts = np.maximum(1, np.ceil(seg / MAX_KNOT_GAP - 1e-9).astype(int))
+    dense = [pts[:1]]
+    for k, m in enumerate(parts):
+        lam = np.arange(1, m + 1)[:, None] / m
+        dense.append(pts[k] + lam * (pts[k + 1] - pts[k]))
+    knots = np.concatenate(dense)
+    original = np.concatenate([[0], np.cumsum(parts)])
+    ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(knots, axis=0), axis=1))])
+    geo = toppra.SplineInterpolator(ss, knots, bc_type="natural" if len(knots) < 4
+                                    else "not-a-knot")
+    off = _polyline_offsets(geo, knots, ss, n, d) if len(knots) > 2 else np.zeros(1)
+    return geo, ss, original, float(off.max())
+
+
 def _grid(ss: np.ndarray, grid_step: float | None) -> np.ndarray:
     """toppra gridpoints: the knots ``ss`` plus uniform subdivisions of each interval."""
     h = ss[-1] / MIN_GRID
@@ -317,10 +367,7 @@ def retime(path: np.ndarray, v_max: float | np.ndarray = DEFAULT_V_MAX,
     pieces, offsets, knot_t = [], [], np.zeros(Q.shape[0])
     t0 = 0.0
     for i0, i1 in _split_corners(Q, corner_angle):
-        pts = Q[i0:i1 + 1]
-        ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-        geo = toppra.SplineInterpolator(ss, pts, bc_type="natural" if len(pts) < 4
-                                        else "not-a-knot")
+        geo, ss, original, off = _fit_piece(Q[i0:i1 + 1], n, d)
         grid = _grid(ss, grid_step)
         inst = algo.TOPPRA(cons, geo, gridpoints=grid, parametrizer="ParametrizeConstAccel")
         traj = inst.compute_trajectory(0.0, 0.0)
@@ -330,11 +377,8 @@ def retime(path: np.ndarray, v_max: float | np.ndarray = DEFAULT_V_MAX,
         pieces.append(traj)
         offsets.append(t0)
         at_knot = np.searchsorted(grid, ss)
-        knot_t[i0:i1 + 1] = t0 + np.asarray(traj._ts)[at_knot]
-        if len(pts) > 2:
-            mid = geo((ss[:-1] + ss[1:]) / 2) - (pts[:-1] + pts[1:]) / 2
-            deviation = max(deviation, float(np.linalg.norm(
-                mid.reshape(-1, n, d), axis=-1).max()))
+        knot_t[i0:i1 + 1] = t0 + np.asarray(traj._ts)[at_knot[original]]
+        deviation = max(deviation, off)
         t0 += traj.duration
     return TimedPath((n, d), pieces, np.array(offsets), rest, vlim, alim, knot_t[owner],
                      deviation)

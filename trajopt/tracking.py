@@ -44,9 +44,22 @@ import numpy as np
 _DRAG_EPS = 1e-9
 
 
+#: Named PID gain sets (kp 1/s^2, ki 1/s^3, kd 1/s). ``a42``: the thesis's step-response
+#: gains of A.4.2, stable on the double integrator (Routh: kd kp = 0.9 > ki = 0.2), the
+#: default. ``thesis_flight``: the gains the thesis flew in A.6 (0.5 / 0.5 / 0.8), which are
+#: unstable on this model (kd kp = 0.4 < ki = 0.5): kept to reproduce the thesis, never a
+#: default.
+GAIN_SETS: dict[str, tuple[float, float, float]] = {
+    "a42": (0.9, 0.2, 1.0),
+    "thesis_flight": (0.5, 0.5, 0.8),
+}
+DEFAULT_GAINS = "a42"
+
+
 @dataclass(frozen=True, kw_only=True)
 class PID:
-    """PID gains per axis and the command limit.
+    """PID gains per axis and the command limit (defaults: the thesis's A.4.2 gains, which
+    are stable on the double integrator; see :data:`GAIN_SETS`).
 
     Attributes
     ----------
@@ -64,13 +77,13 @@ class PID:
         command.
     """
 
-    kp: float | np.ndarray = 0.5
-    ki: float | np.ndarray = 0.5
-    kd: float | np.ndarray = 0.8
+    kp: float | np.ndarray = 0.9
+    ki: float | np.ndarray = 0.2
+    kd: float | np.ndarray = 1.0
     command_limit: float | np.ndarray = 1.0
     anti_windup: bool = True
     derivative_filter: float = 0.0
-    feedforward: bool = False
+    feedforward: bool = True
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -199,7 +212,9 @@ def simulate(x_ref: np.ndarray, dt: float, pid: PID, *,
         Noise, drop-outs, gusts and seed (none by default).
     v_ref, a_ref
         Reference velocities (m/s) and accelerations (m/s^2), (K, n, d), used when
-        ``pid.feedforward`` (``v_ref`` only with drag).
+        ``pid.feedforward`` (``v_ref`` only with drag). ``None``: a set-point reference
+        (held between samples), whose velocity and acceleration are zero, so the
+        feedforward adds nothing.
     x0, v0
         Initial true state (n, d); default x_ref[0] and rest.
     drag
@@ -212,8 +227,6 @@ def simulate(x_ref: np.ndarray, dt: float, pid: PID, *,
     xr = np.asarray(x_ref, float)
     if xr.ndim != 3 or xr.shape[0] < 1:
         raise ValueError(f"x_ref must have shape (K, n, d), got {xr.shape}")
-    if pid.feedforward and (a_ref is None or (drag > 0 and v_ref is None)):
-        raise ValueError("pid.feedforward needs a_ref (and v_ref when drag > 0)")
     dist = disturbances or Disturbances()
     K, n, d = xr.shape
     kp, ki, kd = (np.broadcast_to(np.asarray(g, float), (d,)) for g in (pid.kp, pid.ki, pid.kd))
@@ -238,8 +251,10 @@ def simulate(x_ref: np.ndarray, dt: float, pid: PID, *,
     dfilt = np.zeros((n, d))
     g = dist.gust_std * white[0]
     ff = np.zeros((K, n, d))
-    if pid.feedforward:
-        ff = np.asarray(a_ref, float) + (drag * np.asarray(v_ref, float) if drag > 0 else 0.0)
+    if pid.feedforward and a_ref is not None:
+        ff = ff + np.asarray(a_ref, float)
+    if pid.feedforward and v_ref is not None and drag > 0:
+        ff = ff + drag * np.asarray(v_ref, float)
     e_prev = None
     for k in range(K):
         meas = x[k] + noise[k]

@@ -12,7 +12,8 @@ File layout (see docs/problem-format.md, "tracking")::
                   # method = ["relax", "consensus"] (first installed positions method)
     [graph] / [consensus]                 # the positions planner's, when source = "planner"
     [retime]      # v_max, a_max (scalars or per axis), corner_angle, margin, simplify
-    [pid]         # kp, ki, kd (scalars or per axis), command_limit, anti_windup,
+    [pid]         # gains = "a42" | "thesis_flight"; kp, ki, kd (scalars or per axis),
+                  # command_limit, anti_windup,
                   # derivative_filter, feedforward
     [sim]         # dt, settle_time, drag, goal_tolerance, seed
     [noise]       # std, dropout
@@ -31,7 +32,7 @@ from ..geometry import point_obstacle_distance
 from ..problem import Agent, Obstacle, Problem, RadiiMixin, frozen_array, frozen_mapping
 from ..reader import Reader
 from ..retime import DEFAULT_A_MAX, DEFAULT_CORNER_ANGLE, DEFAULT_MARGIN, DEFAULT_V_MAX
-from ..tracking import PID, Disturbances
+from ..tracking import DEFAULT_GAINS, GAIN_SETS, PID, Disturbances
 from . import positions as pos
 
 FAMILY = "tracking"
@@ -238,12 +239,14 @@ def parse(r: Reader, common: dict[str, Any]) -> TrackingProblem:
     rt.finish()
 
     pr = r.table("pid")
-    pid = PID(kp=_gain(pr, "kp", 0.5, dim, 2), ki=_gain(pr, "ki", 0.5, dim, 3),
-              kd=_gain(pr, "kd", 0.8, dim, 1),
+    gains = pr.str("gains", DEFAULT_GAINS, choices=tuple(GAIN_SETS))
+    kp, ki, kd = GAIN_SETS[gains]
+    pid = PID(kp=_gain(pr, "kp", kp, dim, 2), ki=_gain(pr, "ki", ki, dim, 3),
+              kd=_gain(pr, "kd", kd, dim, 1),
               command_limit=_rate(pr, "command_limit", 1.0, dim, 2),
               anti_windup=pr.bool("anti_windup", True),
               derivative_filter=pr.float("derivative_filter", 0.0, unit="time", min=0.0),
-              feedforward=pr.bool("feedforward", False))
+              feedforward=pr.bool("feedforward", True))
     pr.finish()
 
     s = r.table("sim")
