@@ -54,7 +54,8 @@ def solve(problem: Problem | str | Path, method: str | None = None, *,
     prog.method = m.name
     t0 = time.perf_counter()
     try:
-        result = m.run(problem, opts, prog)
+        with prog.activate():
+            result = m.run(problem, opts, prog)
     except ProblemError as e:
         raise e.located(problem.source) from None
     except SolverError as e:

@@ -1,11 +1,25 @@
 """Progress reporting for long solves: a tqdm bar on a terminal, silence elsewhere; and the
-optional per-step state hook (``on_step``) that live recordings listen to."""
+optional per-step state hook (``on_step``) that live recordings listen to.
+
+What the bar counts is what is known about the solve, not a step budget it will rarely use:
+
+- a per-step planner that gives :meth:`Progress.start` its ``target`` (the states it steers
+  to) shows the share of the initial distance to go that is covered, updated from the
+  states it reports (:meth:`Progress.report`), with the distance left beside it;
+- planners with natural units (tour legs, receding windows, active-set rounds) count those;
+- an Ipopt solve shows its iterations, objective and infeasibility as they happen (the
+  Ipopt backend's iteration callback calls :func:`active` 's :meth:`Progress.iteration`).
+
+When a bar was shown, :meth:`Progress.close` ends it with one plain line on stderr.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
@@ -14,6 +28,28 @@ import numpy as np
 
 #: A solve shows its bar only once it has run this long, seconds.
 SHOW_AFTER_S = 1.0
+#: Resolution of the distance-covered bar (its total), so the bar moves smoothly.
+DISTANCE_TICKS = 1000
+
+_ACTIVE: contextvars.ContextVar[Progress | None] = contextvars.ContextVar(
+    "trajopt_progress", default=None)
+
+
+def active() -> Progress | None:
+    """The :class:`Progress` of the solve running in this context (``None`` outside
+    :func:`trajopt.solve`); solver backends report their iterations to it."""
+    return _ACTIVE.get()
+
+
+def distance_to_go(values: Mapping[str, np.ndarray], target: np.ndarray) -> float | None:
+    """The largest distance of an agent to its target: metres for ``x`` (n, d), radians
+    for ``q`` (n, 4; the angle between attitudes, sign-blind); ``None`` if neither."""
+    if "x" in values and np.shape(values["x"]) == np.shape(target):
+        return float(np.max(np.linalg.norm(np.asarray(values["x"]) - target, axis=-1)))
+    if "q" in values and np.shape(values["q"]) == np.shape(target):
+        dots = np.abs(np.sum(np.asarray(values["q"]) * target, axis=-1))
+        return float(np.max(2.0 * np.arccos(np.clip(dots, 0.0, 1.0))))
+    return None
 
 
 @dataclass(frozen=True)
@@ -63,18 +99,50 @@ class Progress:
         self._bar: Any = None
         self._t0 = time.perf_counter()
         self._total: int | None = None
+        self._budget: int | None = None
         self._n = 0
         self._post: dict[str, Any] = {}
+        self._target: np.ndarray | None = None
+        self._d0: float | None = None
+        self._covered = 0
+        self._steps = 0
+        self._last_to_go: float | None = None
+        self._iterations = 0
 
-    def start(self, total: int | None, desc: str | None = None) -> None:
-        """Begin counting towards ``total`` steps (None: unknown)."""
-        self._total, self._n = total, 0
+    def start(self, total: int | None, desc: str | None = None, *,
+              target: np.ndarray | None = None) -> None:
+        """Begin counting towards ``total`` steps (None: unknown).
+
+        With ``target`` (the states the planner steers to: (n, d) metres or (n, 4)
+        quaternions), the bar shows the share of the initial distance to go covered so far,
+        read from the states given to :meth:`report`; ``total`` is then the step budget,
+        shown beside it.
+        """
+        self._total, self._n, self._budget = total, 0, total
         self._t0 = time.perf_counter()
+        self._target = None if target is None else np.asarray(target, float)
+        self._d0, self._covered, self._steps, self._last_to_go = None, 0, 0, None
+        if self._target is not None:
+            self._total = DISTANCE_TICKS
         if desc:
             self.desc = desc
 
     def update(self, n: int = 1, **postfix: Any) -> None:
-        """Advance by ``n`` steps; ``postfix`` values are shown beside the bar."""
+        """Advance by ``n`` steps; ``postfix`` values are shown beside the bar. With a
+        ``target`` (see :meth:`start`) the steps are counted beside the bar, which moves
+        with the distance covered instead."""
+        if self._target is not None:
+            self._steps += n
+            n = 0
+            postfix = {"step": self._steps, **postfix}
+        self._advance(n, postfix)
+
+    def iteration(self, k: int, objective: float, infeasibility: float) -> None:
+        """Report iteration ``k`` of an iterative solver (Ipopt): shown beside the bar."""
+        self._iterations += 1
+        self._advance(0, {"iter": k, "obj": f"{objective:.4g}", "inf": f"{infeasibility:.1e}"})
+
+    def _advance(self, n: int, postfix: Mapping[str, Any]) -> None:
         self._n += n
         self._post.update(postfix)
         if not self.enabled:
@@ -103,6 +171,8 @@ class Progress:
         hold at that sample (k = 0 is the initial state). Copies are handed to the hook;
         without a hook this does nothing.
         """
+        if self._target is not None:
+            self._measure(values)
         if self.on_step is None:
             return
         frozen = {}
@@ -112,8 +182,42 @@ class Progress:
             frozen[name] = a
         self.on_step(StepState(self.method, int(k), float(t), MappingProxyType(frozen)))
 
+    def _measure(self, values: Mapping[str, Any]) -> None:
+        """Move the distance bar to the share of the initial distance to go covered."""
+        to_go = distance_to_go(values, self._target)
+        if to_go is None:  # states of another shape than the target: count steps instead
+            self._target, self._total, self._n = None, self._budget, self._steps
+            if self._bar is not None:
+                self._bar.reset(total=self._total)
+                self._bar.update(self._n)
+            return
+        self._last_to_go = to_go
+        if self._d0 is None:
+            self._d0 = max(to_go, 1e-12)
+        ticks = int(DISTANCE_TICKS * min(1.0, max(0.0, 1.0 - to_go / self._d0)))
+        gain, self._covered = max(0, ticks - self._covered), max(ticks, self._covered)
+        self._advance(gain, {"to go": f"{to_go:.3g}"})
+
+    @contextlib.contextmanager
+    def activate(self) -> Iterator[Progress]:
+        """Make this the :func:`active` progress while the block runs."""
+        token = _ACTIVE.set(self)
+        try:
+            yield self
+        finally:
+            _ACTIVE.reset(token)
+
     def close(self) -> None:
-        """Remove the bar."""
+        """Remove the bar; if one was shown, say in one line what the solve did."""
         if self._bar is not None:
             self._bar.close()
             self._bar = None
+            parts = [f"{self.desc or 'solve'}: finished in "
+                     f"{time.perf_counter() - self._t0:.1f} s"]
+            if self._steps or (self._target is None and self._n):
+                parts.append(f"{self._steps or self._n} steps")
+            if self._last_to_go is not None:
+                parts.append(f"largest distance to go {self._last_to_go:.3g}")
+            if self._iterations:
+                parts.append(f"{self._iterations} solver iterations")
+            print(", ".join(parts), file=sys.stderr)

@@ -59,14 +59,88 @@ def _available() -> bool:
     return bool(ca.has_nlpsol("ipopt"))
 
 
-def build(nlp: dict[str, Any], options: dict[str, Any] | None = None) -> Any:
+def _iteration_callback(nlp: dict[str, Any]) -> Any:
+    """A CasADi callback that Ipopt calls after every iteration; it reports the iteration
+    to the :func:`trajopt.progress.active` progress of the running solve (if any)."""
+    import casadi as ca
+
+    sizes = {"x": nlp["x"].numel(), "g": nlp["g"].numel() if "g" in nlp else 0,
+             "p": nlp["p"].numel() if "p" in nlp else 0}
+
+    class _Iterations(ca.Callback):
+        def __init__(self) -> None:
+            ca.Callback.__init__(self)
+            self.k = 0
+            self.lbg: Any = -np.inf
+            self.ubg: Any = np.inf
+            self.construct("trajopt_ipopt_iterations", {})
+
+        def get_n_in(self) -> int:
+            return ca.nlpsol_n_out()
+
+        def get_n_out(self) -> int:
+            return 1
+
+        def get_name_in(self, i: int) -> str:
+            return ca.nlpsol_out(i)
+
+        def get_name_out(self, i: int) -> str:
+            return "ret"
+
+        def get_sparsity_in(self, i: int) -> Any:
+            name = ca.nlpsol_out(i)
+            if name == "f":
+                return ca.Sparsity.scalar()
+            key = {"x": "x", "lam_x": "x", "g": "g", "lam_g": "g", "lam_p": "p"}[name]
+            return ca.Sparsity.dense(sizes[key], 1)
+
+        def eval(self, arg: list[Any]) -> list[Any]:
+            from ..progress import active
+
+            self.k += 1
+            prog = active()
+            if prog is not None:
+                g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel()
+                viol = np.maximum(np.asarray(self.lbg) - g, g - np.asarray(self.ubg))
+                prog.iteration(self.k, float(arg[ca.nlpsol_out().index("f")]),
+                               float(max(0.0, np.max(viol))) if g.size else 0.0)
+            return [0]
+
+    return _Iterations()
+
+
+class Solver:
+    """An Ipopt ``nlpsol`` function and the iteration callback it holds (CasADi keeps only
+    a pointer to the callback, so it must live as long as the function)."""
+
+    def __init__(self, function: Any, callback: Any) -> None:
+        self.function, self.callback = function, callback
+
+    def __call__(self, **args: Any) -> Any:
+        cb = self.callback
+        cb.k, cb.lbg, cb.ubg = 0, args.get("lbg", -np.inf), args.get("ubg", np.inf)
+        return self.function(**args)
+
+    def stats(self) -> dict[str, Any]:
+        return self.function.stats()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.function, name)
+
+
+def build(nlp: dict[str, Any], options: dict[str, Any] | None = None) -> Solver:
     """A CasADi ``nlpsol`` function for ``nlp = {"x": ..., "f": ..., "g": ..., "p": ...}``
-    with :data:`DEFAULT_OPTIONS` updated by ``options`` (keys like ``"ipopt.max_iter"``)."""
+    with :data:`DEFAULT_OPTIONS` updated by ``options`` (keys like ``"ipopt.max_iter"``).
+
+    Every iteration is reported to the running solve's progress: its bar shows the
+    iteration, the objective and the largest violation of the constraint bounds."""
     import casadi as ca
 
     opts = dict(DEFAULT_OPTIONS)
     opts.update(options or {})
-    return ca.nlpsol("trajopt_nlp", "ipopt", nlp, opts)
+    callback = _iteration_callback(nlp)
+    opts.setdefault("iteration_callback", callback)
+    return Solver(ca.nlpsol("trajopt_nlp", "ipopt", nlp, opts), callback)
 
 
 def solve(solver: Any, *, x0: np.ndarray, lbx: Any = -np.inf, ubx: Any = np.inf,

@@ -95,7 +95,7 @@ def filter_run(p: SphereProblem, options: dict[str, Any], progress: Progress
     stats: dict[str, Any] = {"mode": "filter", "filter_time_s": 0.0, "pairs_in_play_max": 0,
                              "rows_per_vehicle_max": 0, "hold_vehicle_steps": 0,
                              "turn_vehicle_steps": 0, "follow_vehicle_steps": 0}
-    progress.start(p.max_steps, f"{p.name} relax (filter)")
+    progress.start(p.max_steps, f"{p.name} relax (filter)", target=goals)
     progress.report(0, 0.0, x=x)
     outcome, message = Outcome.STALLED, ""
     for k in range(1, p.max_steps + 1):

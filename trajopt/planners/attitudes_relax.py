@@ -258,7 +258,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     field = pl.PlumeField(p)
     share = options["plume_sharing"] == "on" or (options["plume_sharing"] == "auto"
                                                  and p.protocol != "independent")
-    progress.start(p.max_steps, f"{p.name} relax")
+    progress.start(p.max_steps, f"{p.name} relax", target=targets)
     progress.report(0, 0.0, q=qs[0])  # live states for --stream (trajopt.progress)
     for k in range(p.max_steps):
         # others' attitudes two steps ahead, assuming their rates hold

@@ -65,7 +65,8 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     """Consensus protocol alone (no avoidance)."""
     t0 = time.perf_counter()
     target = consensus_targets(p)
-    progress.start(p.max_steps, f"{p.name} consensus")
+    progress.start(p.max_steps, f"{p.name} consensus",
+                   target=target if p.n_legs == 1 else None)
     progress.report(0, 0.0, x=p.starts)
     xs = np.array([p.starts], float)
     leg_done = np.full(p.n_legs, -1)

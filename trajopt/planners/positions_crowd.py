@@ -161,7 +161,8 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     step_ms: list[float] = []
     leg_done = np.full(p.n_legs, -1)
     outcome, message, still = Outcome.STALLED, "", 0
-    progress.start(p.max_steps, f"{p.name} crowd")
+    progress.start(p.max_steps, f"{p.name} crowd",
+                   target=targets[0] if p.n_legs == 1 else None)
     progress.report(0, 0.0, x=xs[0])
     for k in range(p.max_steps):
         ts = time.perf_counter()

@@ -384,7 +384,7 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     message = ""
     leg, k0 = 0, 0  # current leg and the step at which it began
     leg_done = np.full(p.n_legs, -1)  # sample index at which each leg was done
-    progress.start(p.max_steps, f"{p.name} relax")
+    progress.start(p.max_steps, f"{p.name} relax", target=target if p.n_legs == 1 else None)
     progress.report(0, 0.0, x=xs[0])  # live states for --stream (trajopt.progress)
     for k in range(p.max_steps):
         ts = time.perf_counter()

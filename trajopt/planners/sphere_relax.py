@@ -196,7 +196,7 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
         return make_result(p, "relax", outcome, X, time.perf_counter() - t0, stats, message)
     solver = str(options["solver"])
     get_backend(solver, kind="conic", cones=["zero", "soc", "psd"])
-    progress.start(p.max_steps, f"{p.name} relax")
+    progress.start(p.max_steps, f"{p.name} relax", target=p.target)
     stats: dict[str, Any] = {"solver": solver, "sdp_solves": 0, "sdp_time_s": 0.0,
                              "hold_steps": 0, "shortened_steps": 0, "max_pairs_in_play": 0}
     outcome, message = Outcome.STALLED, ""
