@@ -78,13 +78,14 @@ def unit_or(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 @dataclass
 class Cuts:
     """Separating half-spaces of one iteration, one per (interval k, agent i, partner):
-    pairs ``(k, i, j)`` with normal ``normal`` (m, d) and ``rhs`` the wanted value of
-    n . (x^i - x^j); obstacle cuts ``(k, i)`` with n . x^i >= ``rhs``. ``dist`` is the
-    current clearance value n . r at the nearest point (distance to the origin / obstacle)."""
+    pairs ``(k, i, j)`` with normal ``normal`` (m, d) and ``rhs`` (m, 2) the wanted value
+    of n . (x^i - x^j) at knots k and k+1; one-sided cuts (j = -1: an obstacle, or a
+    partner held fixed) n . x^i >= ``rhs``. ``dist`` is the current value n . r at the
+    nearest point (the distance to the origin / obstacle), ``want`` the distance wanted."""
 
     k: np.ndarray
     i: np.ndarray
-    j: np.ndarray      # partner agent, -1 for an obstacle cut
+    j: np.ndarray      # partner agent, -1 for a one-sided cut
     normal: np.ndarray
     rhs: np.ndarray
     dist: np.ndarray
@@ -95,31 +96,68 @@ class Cuts:
         return self.dist < self.want
 
     @classmethod
+    def empty(cls, d: int) -> Cuts:
+        z = np.zeros(0, int)
+        return cls(z, z, z, np.zeros((0, d)), np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+
+    def take(self, sel: np.ndarray) -> Cuts:
+        return Cuts(self.k[sel], self.i[sel], self.j[sel], self.normal[sel], self.rhs[sel],
+                    self.dist[sel], self.want[sel])
+
+    def localise(self, block: np.ndarray, n: int, knots: np.ndarray) -> Cuts:
+        """These cuts (every one with ``i`` in ``block``) for a QP over the agents of
+        ``block`` alone: indices local to the block, partners outside it held at their
+        ``knots`` (M+1, n, d), i.e. one-sided cuts n . x^i >= rhs + n . x^j."""
+        loc = np.full(n, -1)
+        loc[block] = np.arange(block.size)
+        j = np.where(self.j >= 0, loc[np.maximum(self.j, 0)], -1)
+        out = self.take(np.ones(self.k.size, bool))
+        out.i, out.j = loc[self.i], j
+        fixed = (self.j >= 0) & (j < 0)
+        for e in (0, 1):
+            xj = knots[self.k[fixed] + e, self.j[fixed]]
+            out.rhs[fixed, e] += np.einsum("md,md->m", self.normal[fixed], xj)
+        return out
+
+    @classmethod
     def concat(cls, parts: list[Cuts]) -> Cuts:
         f = [np.concatenate([getattr(p, a) for p in parts])
              for a in ("k", "i", "j", "normal", "rhs", "dist", "want")]
         return cls(*f)
 
 
-def pair_cuts(knots: np.ndarray, sigma: np.ndarray, extra: float, margin: float) -> Cuts:
+def pair_cuts(knots: np.ndarray, sigma: np.ndarray, extra: float, margin: float,
+              subset: np.ndarray | None = None) -> Cuts:
     """Pair half-spaces for every interval and pair of ``knots`` (M+1, n, d) whose relative
     segment comes closer than ``sigma`` (n, n) plus ``extra`` (found with a k-d tree on the
-    segment midpoints); the wanted value is sigma + margin."""
+    segment midpoints); the wanted value is sigma + margin. With ``subset`` only the pairs
+    with an agent in it, listed with that agent as ``i``."""
     M1, n, d = knots.shape
     smax = float(sigma.max()) if n > 1 else 0.0
     ks, iis, js = [], [], []
+    inside = np.zeros(n, bool)
+    if subset is not None:
+        inside[subset] = True
     for k in range(M1 - 1):
         a, b = knots[k], knots[k + 1]
         mid, half = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
-        pr = cKDTree(mid).query_pairs(smax + extra + 2 * half.max() + 1e-9,
-                                      output_type="ndarray")
+        r = smax + extra + 2 * half.max() + 1e-9
+        tree = cKDTree(mid)
+        if subset is None:
+            pr = tree.query_pairs(r, output_type="ndarray")
+        else:
+            lists = tree.query_ball_point(mid[subset], r)
+            cnt = np.fromiter((len(x) for x in lists), int, len(lists))
+            pi = np.repeat(subset, cnt)
+            pj = np.fromiter((y for x in lists for y in x), int, int(cnt.sum()))
+            keep = (pj != pi) & (~inside[pj] | (pi < pj))
+            pr = np.stack([pi[keep], pj[keep]], axis=1)
         if pr.size:
             ks.append(np.full(len(pr), k))
             iis.append(pr[:, 0])
             js.append(pr[:, 1])
     if not ks:
-        z = np.zeros(0, int)
-        return Cuts(z, z, z, np.zeros((0, d)), np.zeros(0), np.zeros(0), np.zeros(0))
+        return Cuts.empty(d)
     k, i, j = np.concatenate(ks), np.concatenate(iis), np.concatenate(js)
     r0, r1 = knots[k, i] - knots[k, j], knots[k + 1, i] - knots[k + 1, j]
     c, dist = closest_on_segments(r0, r1)
@@ -130,7 +168,8 @@ def pair_cuts(knots: np.ndarray, sigma: np.ndarray, extra: float, margin: float)
     # degenerate (the segment passes through the origin): the start-side relative
     # position, else the end side, else a fixed axis (deterministic)
     nrm = unit_or(c, np.where(np.linalg.norm(r0, axis=1, keepdims=True) > 1e-9, r0, r1))
-    return Cuts(k, i, j, nrm, want + margin, np.einsum("md,md->m", nrm, c), want)
+    rhs = np.repeat((want + margin)[:, None], 2, axis=1)
+    return Cuts(k, i, j, nrm, rhs, np.einsum("md,md->m", nrm, c), want)
 
 
 def _segment_box_nearest(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -200,11 +239,9 @@ def obstacle_cuts(knots: np.ndarray, rho: np.ndarray, pieces: list[tuple[Obstacl
             continue
         want = rho[ii[sel]]
         rhs = np.einsum("md,md->m", nrm, q) + want + margin
-        parts.append(Cuts(kk[sel], ii[sel], np.full(sel.sum(), -1), nrm, rhs, dist, want))
-    if not parts:
-        z = np.zeros(0, int)
-        return Cuts(z, z, z, np.zeros((0, d)), np.zeros(0), np.zeros(0), np.zeros(0))
-    return Cuts.concat(parts)
+        parts.append(Cuts(kk[sel], ii[sel], np.full(sel.sum(), -1), nrm,
+                          np.repeat(rhs[:, None], 2, axis=1), dist, want))
+    return Cuts.concat(parts) if parts else Cuts.empty(d)
 
 
 def obstacle_pieces(obstacles: tuple[Obstacle, ...]) -> list[tuple[Obstacle, object]]:
@@ -326,7 +363,7 @@ class HorizonQP:
                 for c in range(d):
                     put(row + np.nonzero(f)[0], var[f] + c, -sgn * cuts.normal[f, c])
             put(row + np.nonzero(viol)[0], slack[viol], -np.ones(ns))
-            B.append(-(cuts.rhs - cst))
+            B.append(-(cuts.rhs[:, end] - cst))
             row += m
         # slacks >= 0
         put(row + np.arange(ns), nv + np.arange(ns), -np.ones(ns))
@@ -372,3 +409,23 @@ def retime(knots: np.ndarray, stride: int, step: np.ndarray) -> np.ndarray:
         out.append((1 - tau) * a[None] + tau * b[None])
     out.append(knots[-1:])
     return np.concatenate(out)
+
+
+def segment_collisions(x: np.ndarray, radii: np.ndarray, obstacles: tuple[Obstacle, ...] = ()
+                       ) -> tuple[int, float]:
+    """(pair and obstacle intervals closer than ``radii`` (n,), the smallest clearance in
+    metres, inf when nothing is near) on the straight segments between the samples of
+    ``x`` (K, n, d), every agent moving at constant speed on each (the closest approach in
+    closed form; pairs found with a k-d tree per interval)."""
+    rho = np.asarray(radii, float)
+    x = np.asarray(x, float)
+    if x.shape[0] == 1:
+        x = np.concatenate([x, x])
+    cuts = [pair_cuts(x, rho[:, None] + rho[None, :], 0.0, 0.0)]
+    if obstacles:
+        cuts.append(obstacle_cuts(x, rho, obstacle_pieces(obstacles), 0.0, 0.0))
+    c = Cuts.concat(cuts)
+    if c.k.size == 0:
+        return 0, float("inf")
+    gap = c.dist - c.want
+    return int((gap < 0).sum()), float(gap.min())

@@ -1,6 +1,7 @@
-"""Initial guesses and tour legs of the positions ``nlp`` method: straight lines, the
-symmetry-breaking bump, fitting a trajectory to a horizon, the warm-start run (relax,
-consensus) cut into legs, and the legs of a tour as single-goal problems."""
+"""Initial guesses and tour legs of the positions horizon methods (``nlp``, ``scp``):
+straight lines, the symmetry-breaking bump, fitting a trajectory to a horizon, the
+warm-start run (relax, consensus) cut into legs, the legs of a tour as single-goal
+problems, and the final collision guard (:func:`guard`)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from .. import consensus as cs
 from ..errors import TrajoptError
 from ..families.positions import PositionsProblem
 from ..problem import frozen_array
+from ..result import Outcome
 from . import methods
 
 #: Straight-line guesses move at this fraction of the step bound.
@@ -107,4 +109,49 @@ def split_legs(x: np.ndarray, leg_done: np.ndarray | None, n_legs: int) -> list[
         k0 = k
     if k0 < x.shape[0] - 1 or not out:
         out.append(x[k0:])
+    return out
+
+
+def guard(p: PositionsProblem, x: np.ndarray, outcome: Outcome, message: str,
+          stats: dict) -> tuple[np.ndarray, Outcome, str]:
+    """The final safety check of a horizon method's trajectory ``x`` (K, n, d): a
+    trajectory with an interval closer than the physical radii (on the continuous
+    segments) is replayed through the safety layer (:func:`trajopt.safety.safe_replay`)
+    and returned only if the replay is collision-free (``converged`` when it still ends at
+    the plan's end, ``stalled`` otherwise); else it is an ``error``. Never a colliding
+    trajectory as a plan. Records ``stats["collisions_planned"]`` and ``stats["repaired"]``."""
+    from ..formulations.positions_scp import segment_collisions
+
+    bad, gap = segment_collisions(x, p.radii, p.obstacles)
+    stats["collisions_planned"] = bad
+    stats["repaired"] = False
+    if not bad or outcome in (Outcome.INFEASIBLE, Outcome.ERROR):
+        return x, outcome, message
+    why = f"the plan had {bad} colliding intervals (clearance {gap:.3g} m)"
+    try:
+        from ..safety import safe_replay
+    except ImportError:  # the safety layer is not installed
+        return x, Outcome.ERROR, why + "; no safety layer to repair it"
+    y = safe_replay(x, p.radii, p.step_limits, p.obstacles)
+    if segment_collisions(y, p.radii, p.obstacles)[0]:
+        return x, Outcome.ERROR, why + "; the safe replay did not remove them"
+    stats["repaired"] = True
+    arrived = float(np.linalg.norm(y[-1] - x[-1], axis=1).max()) <= 0.5 * p.goal_tolerance
+    return y, outcome if arrived else Outcome.STALLED, why + (
+        "; replayed through the safety layer" + ("" if arrived else
+                                                  ", which did not finish the plan"))
+
+
+def leg_marks(x: np.ndarray, legs: list[PositionsProblem], tol: float) -> np.ndarray:
+    """For a trajectory (K, n, d) flying ``legs`` in order, the sample at which each leg
+    was done (every agent within ``tol`` of its leg goal, after the previous leg), -1 if
+    never."""
+    out, k = np.full(len(legs), -1), 0
+    for m, leg in enumerate(legs):
+        err = np.linalg.norm(x[k:] - leg.goals[None], axis=-1).max(axis=1)
+        hit = np.flatnonzero(err <= tol)
+        if not hit.size:
+            break
+        k = k + int(hit[0])
+        out[m] = k
     return out

@@ -20,7 +20,10 @@ The initial point comes from the ``relax`` method's trajectory (``warm_start =
 "relax"``, falling back to ``consensus`` while that method is not installed), from the
 ``consensus`` method's, or from straight lines at 95 % of the step bound. Ipopt's
 infeasible / failed statuses are the run's outcome (``infeasible`` / ``error``), never a
-success.
+success. The final trajectory is checked on its continuous segments against the physical
+radii (:func:`~trajopt.planners._positions_nlp_guess.guard`): one that collides (the knot
+radii guard the segments only up to Ipopt's tolerance, and a suboptimal receding window
+is executed) is replayed through the safety layer, or reported as an ``error``.
 """
 
 from __future__ import annotations
@@ -54,6 +57,8 @@ from ._positions_nlp_guess import (
     bump,
     fit_guess,
     from_state,
+    guard,
+    leg_marks,
     leg_problems,
     split_legs,
     straight_guess,
@@ -376,6 +381,9 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
             break
         leg_done[m] = sum(len(q) for q in pieces) - 1
     X = np.concatenate(pieces)
+    X, outcome, msg = guard(p, X, outcome, msg, stats)
+    if stats["repaired"] and len(legs) > 1:
+        leg_done = leg_marks(X, legs, p.goal_tolerance)
     stats["steps"] = X.shape[0] - 1
     stats["legs_done"] = int((leg_done >= 0).sum())
     targets = consensus_targets(legs[-1])

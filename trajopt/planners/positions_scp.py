@@ -17,8 +17,9 @@ feasible iterate collision-free on the continuous segments are in
 3. the run stops when the iterate is feasible and the merit stops improving, then the knots
    are split onto the dt grid (every agent at the same fractions, more sub-steps where a
    knot segment is longer than the stride allows) and trimmed after arrival;
-4. a final independent check of the knot segments against the physical radii: a
-   trajectory that still collides is never returned as converged (``error`` with the count).
+4. a final check of the continuous segments against the physical radii: a trajectory that
+   still collides is replayed through the safety layer or reported as an ``error``
+   (:func:`~trajopt.planners._positions_nlp_guess.guard`), never returned as a plan.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ from ..formulations.positions_scp import (
 from ..progress import Progress
 from ..result import Outcome, Result
 from . import register
-from ._positions_nlp_guess import from_state, leg_problems
+from ._positions_nlp_guess import from_state, guard, leg_marks, leg_problems
 from .positions_consensus import consensus_targets
 from .positions_nlp import ARRIVAL_FRACTION, arrival_trim
 
@@ -64,7 +65,8 @@ DEFAULTS: dict[str, Any] = {
     "mu": 100.0,          # initial l1 penalty on separation deficits (per metre)
     "bend": 0.1,          # guess: sideways bend, fraction of the distance
     "stagger": 0.0,       # guess: delays up to this fraction of the straight-line time
-    "max_iter": 60,       # SCP iterations per program
+    "max_iter": 60,       # SCP sweeps per program
+    "block": 25,          # agents per QP (a sweep solves one QP per block)
     "tol": 1e-3,          # relative merit decrease that ends the iterations
     "trust": 0.5,         # initial trust region, fraction of one knot step
     "max_wall_s": 0.0,    # wall-time limit of the iterations (0: none)
@@ -73,7 +75,8 @@ DEFAULTS: dict[str, Any] = {
 
 
 def _check(p: PositionsProblem, o: dict[str, Any]) -> None:
-    for k, low in (("horizon", 0), ("stride", 0), ("knots", 2), ("max_iter", 1)):
+    for k, low in (("horizon", 0), ("stride", 0), ("knots", 2), ("max_iter", 1),
+                   ("block", 1)):
         if o[k] < low:
             raise ProblemError(f"must be >= {low}", file=p.source, field=f"method.scp.{k}",
                                fix=f"{k} = {max(low, DEFAULTS[k])}")
@@ -119,11 +122,20 @@ def guess(starts: np.ndarray, targets: np.ndarray, step: np.ndarray, steps: int,
 
 
 def _cuts(knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pieces: list,
-          extra: float) -> Cuts:
-    parts = [pair_cuts(knots, sigma, extra, MARGIN)]
+          extra: float, block: np.ndarray | None = None) -> Cuts:
+    """The cuts of ``knots`` (M+1, n, d) within ``extra`` of their wanted distance: all of
+    them, or (``block``) those of the block's agents, localised to the block."""
+    n = knots.shape[1]
+    if block is None or block.size == n:
+        parts = [pair_cuts(knots, sigma, extra, MARGIN)]
+        if pieces:
+            parts.append(obstacle_cuts(knots, rho, pieces, extra, MARGIN))
+        return Cuts.concat(parts)
+    pc = pair_cuts(knots, sigma, extra, MARGIN, subset=block).localise(block, n, knots)
     if pieces:
-        parts.append(obstacle_cuts(knots, rho, pieces, extra, MARGIN))
-    return Cuts.concat(parts)
+        pc = Cuts.concat([pc, obstacle_cuts(knots[:, block], rho[block], pieces, extra,
+                                            MARGIN)])
+    return pc
 
 
 def _deficit(c: Cuts) -> float:
@@ -142,82 +154,97 @@ TRUST_MAX = 1.0
 BACKEND_OPTIONS: dict[str, dict[str, Any]] = {"clarabel": {}}
 
 
+def blocks_of(n: int, size: int, sweep: int) -> list[np.ndarray]:
+    """Agents in blocks of ``size`` consecutive indices, the cut points shifted by half a
+    block on even sweeps (so neighbours across a cut share a block next time)."""
+    if n <= size:
+        return [np.arange(n)]
+    edges = np.arange(0, n, size) + (size // 2 if sweep % 2 == 0 else 0)
+    edges = np.unique(np.concatenate([[0], edges[edges < n], [n]]))
+    return [np.arange(lo, hi) for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
+
+
 def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pieces: list,
         o: dict[str, Any], stats: dict[str, Any], progress: Progress) -> np.ndarray:
-    """The SCP iterations from ``knots`` (M+1, n, d): the last accepted iterate."""
-    d = knots.shape[2]
+    """The SCP iterations from ``knots`` (M+1, n, d): the last accepted iterate.
+
+    One sweep solves one QP per block of agents (all of them when the team fits in one
+    block), the others held at their current knots; a block's step is accepted when its
+    merit (its objective plus ``mu`` times the deficits of its cuts) decreases."""
+    n, d = knots.shape[1], knots.shape[2]
     knot_step = qp.stride * float(qp.step.max())
-    tr, tr_max, mu = o["trust"] * knot_step, TRUST_MAX * knot_step, o["mu"]
-    cuts = _cuts(knots, sigma, rho, pieces, reach(tr, d))
-    J = qp.objective(knots)
-    merit = J + mu * _penalty(qp, knots, cuts)
-    t0 = time.perf_counter()
-    it = acc = qp_iters = 0
+    mu = o["mu"]
     backend = get_backend(o["solver"], kind="conic", cones=("nonneg", "soc"))
+    sub: dict[tuple[int, ...], HorizonQP] = {}
+    trust: dict[tuple[int, ...], float] = {}
+    t0 = time.perf_counter()
+    sweeps = solves = acc = qp_iters = 0
     qp_s, history = 0.0, []
+
+    def merit_of(kn: np.ndarray) -> tuple[float, float]:
+        c = _cuts(kn, sigma, rho, pieces, 0.0)
+        return qp.objective(kn), _deficit(c)
+
+    J, dfc = merit_of(knots)
     progress.start(o["max_iter"], "scp")
-    for it in range(1, o["max_iter"] + 1):  # noqa: B007 (reported after the loop)
-        program, ns = qp.assemble(knots, cuts, tr, mu)
-        ts = time.perf_counter()
-        sol = backend.solve(program, BACKEND_OPTIONS.get(backend.name, {}))
-        qp_s += time.perf_counter() - ts
-        qp_iters += int(sol.iterations)
+    for sweeps in range(1, o["max_iter"] + 1):  # noqa: B007 (reported after the loop)
+        before = J + mu * dfc
+        for block in blocks_of(n, o["block"], sweeps):
+            key = (int(block[0]), int(block[-1]))
+            if key not in sub:
+                sub[key] = qp if block.size == n else HorizonQP(
+                    M=qp.M, starts=qp.starts[block], targets=qp.targets[block],
+                    stride=qp.stride, step=qp.step[block], L=qp.L[block],
+                    w_effort=qp.w_effort, w_time=qp.w_time)
+                trust[key] = o["trust"] * knot_step
+            bq, tr = sub[key], trust[key]
+            extra = reach(tr, d)
+            cuts = _cuts(knots, sigma, rho, pieces, extra, block)
+            local = knots[:, block]
+            m0 = bq.objective(local) + mu * _deficit(cuts)
+            program, ns = bq.assemble(local, cuts, tr, mu)
+            ts = time.perf_counter()
+            sol = backend.solve(program, BACKEND_OPTIONS.get(backend.name, {}))
+            qp_s += time.perf_counter() - ts
+            qp_iters += int(sol.iterations)
+            solves += 1
+            if not sol.status.ok or sol.x is None or not np.all(np.isfinite(sol.x)):
+                trust[key] = max(0.5 * tr, 1e-6 * knot_step)
+                continue
+            new = knots.copy()
+            new[:, block] = bq.unpack(sol.x)
+            model = bq.objective(new[:, block]) + mu * float(np.maximum(sol.x[bq.nv:], 0).sum())
+            m1 = bq.objective(new[:, block]) + mu * _deficit(
+                _cuts(new, sigma, rho, pieces, extra, block))
+            pred, actual = m0 - model, m0 - m1
+            if actual >= 0.1 * pred and actual >= -1e-12 * abs(m0):
+                acc += 1
+                knots = new
+                if actual > 0.75 * pred:
+                    trust[key] = min(2 * tr, TRUST_MAX * knot_step)
+            else:
+                trust[key] = max(0.5 * tr, 1e-6 * knot_step)
         progress.update()
-        if not sol.status.ok or sol.x is None or not np.all(np.isfinite(sol.x)):
-            tr *= 0.5
-            if tr < 1e-6 * knot_step:
-                break
-            cuts = _cuts(knots, sigma, rho, pieces, reach(tr, d))
-            continue
-        new = qp.unpack(sol.x)
-        Jn = qp.objective(new)
-        model = Jn + mu * float(np.maximum(sol.x[qp.nv:], 0).sum())
-        ncuts = _cuts(new, sigma, rho, pieces, reach(tr, d))
-        nmerit = Jn + mu * _penalty(qp, new, ncuts)
-        pred, actual = merit - model, merit - nmerit
-        history.append((round(nmerit, 6), round(_deficit(ncuts), 6), round(tr, 6),
-                        int(ncuts.k.size), round(time.perf_counter() - ts, 3),
-                        int(sol.iterations)))
-        if actual >= 0.1 * pred and actual >= -1e-12 * abs(merit):
-            acc += 1
-            knots, merit, J, cuts = new, nmerit, Jn, ncuts
-            feasible = _penalty(qp, knots, cuts) <= FEASIBLE_TOL * max(cuts.k.size, 1)
-            if actual > 0.75 * pred:
-                tr = min(2 * tr, tr_max)
-            small = actual <= o["tol"] * abs(merit)
-            if small and feasible:
-                break
-            if small and not feasible:
-                mu *= 10
-                merit = J + mu * _penalty(qp, knots, cuts)
-        else:
-            tr *= 0.5
-            if tr < 1e-6 * knot_step:
-                break
-        cuts = _cuts(knots, sigma, rho, pieces, reach(tr, d))
+        J, dfc = merit_of(knots)
+        after = J + mu * dfc
+        history.append((round(after, 6), round(dfc, 6), round(time.perf_counter() - t0, 3)))
+        feasible = dfc <= FEASIBLE_TOL
+        small = before - after <= o["tol"] * abs(after)
+        if small and feasible:
+            break
+        if small:
+            mu *= 10
+        if max(trust.values()) <= 1e-6 * knot_step:
+            break
         if o["max_wall_s"] and time.perf_counter() - t0 > o["max_wall_s"]:
             break
-    stats.update(iterations=stats.get("iterations", 0) + it,
+    stats.update(iterations=stats.get("iterations", 0) + sweeps,
+                 qp_solves=stats.get("qp_solves", 0) + solves,
                  accepted=stats.get("accepted", 0) + acc,
                  qp_iterations=stats.get("qp_iterations", 0) + qp_iters,
-                 qp_s=stats.get("qp_s", 0.0) + qp_s, mu=mu, trust=tr,
-                 deficit=_deficit(cuts), cuts=int(cuts.k.size),
-                 objective=J, history=history)
+                 qp_s=stats.get("qp_s", 0.0) + qp_s, mu=mu, deficit=dfc, objective=J,
+                 blocks=len(blocks_of(n, o["block"], 1)), history=history)
     return knots
-
-
-def segment_collisions(knots: np.ndarray, radii: np.ndarray, obstacles: tuple) -> tuple[
-        int, float]:
-    """(pair or obstacle intervals closer than the physical radii, smallest clearance) on
-    the knot segments (the dt samples lie on them, at the same fractions for all agents)."""
-    rho = np.asarray(radii, float)
-    sigma = rho[:, None] + rho[None, :]
-    pieces = obstacle_pieces(obstacles) if obstacles else []
-    c = _cuts(knots, sigma, rho, pieces, 0.0)
-    if c.k.size == 0:
-        return 0, np.inf
-    gap = c.dist - c.want
-    return int((gap < 0).sum()), float(gap.min())
 
 
 def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
@@ -234,6 +261,10 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
     if straight == 0:
         return p.starts[None], Outcome.CONVERGED, "", stats
     H = o["horizon"] or int(np.ceil(1.5 * straight)) + 10
+    if H < straight:
+        return p.starts[None], Outcome.INFEASIBLE, (
+            f"horizon {H} steps is shorter than the straight-line time of agent "
+            f"{int(np.argmax(dist / step))} ({straight} steps at its step bound)"), stats
     S = o["stride"] or max(1, int(round(H / o["knots"])))
     M = max(2, int(np.ceil(H / S)))
     traj = guess(p.starts, targets, step, M * S, o["bend"], o["stagger"])
@@ -246,13 +277,8 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
     stats.update(stride=S, knots=M, horizon=M * S, n_variables=qp.nv)
     pieces = obstacle_pieces(p.obstacles)
     knots = scp(qp, knots, sigma, rho, pieces, o, stats, progress)
-    bad, gap = segment_collisions(knots, p.radii, p.obstacles)
-    stats.update(collisions_found=bad, min_clearance_found=gap)
     fine = retime(knots, S, step)
-    if bad:
-        return fine, Outcome.ERROR, (f"SCP ended with {bad} colliding intervals "
-                                     f"(clearance {gap:.3g} m); not a plan"), stats
-    if stats["deficit"] > FEASIBLE_TOL * max(stats["cuts"], 1):
+    if stats["deficit"] > FEASIBLE_TOL:
         return fine, Outcome.STALLED, (
             f"SCP ended inside the safety radii (deficit {stats['deficit']:.3g} m over "
             f"the pairs, no physical collision) after {stats['iterations']} iterations"), stats
@@ -276,7 +302,8 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
         leg = from_state(leg, x) if m else leg
         traj, outcome, msg, st = _solve_leg(leg, o, progress)
         for k, v in st.items():
-            if k in ("iterations", "accepted", "qp_iterations", "qp_s") and k in stats:
+            if k in ("iterations", "qp_solves", "accepted", "qp_iterations", "qp_s") and (
+                    k in stats):
                 stats[k] += v
             else:
                 stats[k] = v
@@ -288,6 +315,9 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
             break
         leg_done[m] = sum(len(q) for q in pieces) - 1
     X = np.concatenate(pieces)
+    X, outcome, msg = guard(p, X, outcome, msg, stats)
+    if stats["repaired"] and len(legs) > 1:
+        leg_done = leg_marks(X, legs, p.goal_tolerance)
     stats["steps"] = X.shape[0] - 1
     stats["legs_done"] = int((leg_done >= 0).sum())
     return Result(problem=p, method="scp", outcome=outcome, t=np.arange(X.shape[0]) * p.dt,
