@@ -172,3 +172,48 @@ def test_filter_mode_needs_goals():
     with pytest.raises(ProblemError) as e:
         trajopt.solve("sphere_formation_4", "relax", mode="filter")
     assert e.value.field == "method.relax.mode"
+
+
+# -- the horizon method: nlp with solver = "scp" (OSQP) --------------------------------------
+def test_scp_horizon_is_feasible_on_the_arcs_and_shortens_the_seed():
+    p = airspace(16, seed=2)
+    r = trajopt.solve(p, "nlp", scp_iterations=4)
+    st = r.stats
+    assert st["solver"] == "scp-osqp" and st["iterations"] >= 1
+    assert r.summary["status"] == "reached" and r.summary["collisions"] == 0
+    assert st["objective"] <= st["seed_objective"]
+    assert arc_min_angle(r.x) >= p.separation[0, 1] - 1e-9
+    assert angle(r.x[:-1], r.x[1:]).max() <= p.max_step * (1 + 1e-9)
+    assert np.allclose(r.x[-1], p.goals)
+    assert r.stats["steps"] % st["stride"] == 0
+
+
+def test_scp_resampling_keeps_the_motion():
+    from trajopt.formulations.sphere_scp import resample
+    from trajopt.sphere_geometry import slerp
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(4, 3, 3))
+    X /= np.linalg.norm(X, axis=-1, keepdims=True)
+    Y = resample(X, 5)
+    assert Y.shape == (16, 3, 3)
+    assert np.allclose(Y[::5], X)
+    assert np.allclose(Y[7], slerp(X[1], X[2], 0.4))
+
+
+@pytest.mark.parametrize("opts, field", [
+    (dict(solver="gurobi"), "method.nlp.solver"),
+    (dict(stride=0), "method.nlp.stride"),
+    (dict(time_budget=0.0), "method.nlp.time_budget"),
+])
+def test_scp_options_are_validated(opts, field):
+    with pytest.raises(ProblemError) as e:
+        trajopt.solve("atc_frankfurt_sector", "nlp", **opts)
+    assert e.value.field == field
+
+
+def test_scp_refuses_cones_and_formations():
+    for name in ("sphere_no_fly_zones", "sphere_formation_4"):
+        with pytest.raises(ProblemError) as e:
+            trajopt.solve(name, "nlp", solver="scp")
+        assert e.value.field == "method.nlp.solver"

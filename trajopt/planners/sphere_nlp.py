@@ -22,21 +22,50 @@ from ..progress import Progress
 from ..result import Outcome, Result
 from ..sphere_geometry import normalize
 from . import register
+from ._sphere_scp import scp_run
 from .sphere_relax import _rotate, make_result
 
 _OUTCOME = {SolveStatus.OPTIMAL: Outcome.CONVERGED, SolveStatus.INACCURATE: Outcome.CONVERGED,
             SolveStatus.INFEASIBLE: Outcome.INFEASIBLE}
 
 
-@register("sphere", "nlp", defaults={"knots": 0, "max_iter": 3000, "formation_weight": 10.0},
-          priority=20, description="Ipopt over a horizon: exact |x| = 1 and exact angles")
+#: ``solver = "auto"`` uses Ipopt up to this many vehicles, the SCP beyond (reconfigure).
+AUTO_IPOPT_MAX_N = 12
+SOLVERS = ("auto", "ipopt", "scp")
+
+
+def chosen_solver(p: SphereProblem, options: dict[str, Any]) -> str:
+    """``ipopt`` or ``scp``: ``auto`` is the SCP for reconfigurations of more than
+    :data:`AUTO_IPOPT_MAX_N` vehicles without keep-out cones (airspaces), Ipopt otherwise."""
+    s = str(options["solver"])
+    if s == "auto":
+        return ("scp" if p.protocol == "reconfigure" and p.n > AUTO_IPOPT_MAX_N
+                and not p.obstacles else "ipopt")
+    return s
+
+
+@register("sphere", "nlp", defaults={"knots": 0, "max_iter": 3000, "formation_weight": 10.0,
+                                     "solver": "auto", "stride": 4, "scp_iterations": 12,
+                                     "time_budget": 40.0},
+          priority=20, description="Ipopt over a horizon: exact |x| = 1 and exact angles "
+                                   "(airspaces: sequential convex programming on OSQP)")
 def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result:
-    """Horizon NLP with exact constraints (Ipopt).
+    """Horizon NLP with exact constraints (Ipopt), or for airspaces sequential convex
+    programming on OSQP (:mod:`trajopt.planners._sphere_scp`).
 
     Options: ``knots`` (horizon N; 0 chooses it from the longest route and the step
-    bound), ``max_iter`` (Ipopt iterations), ``formation_weight`` (w_f).
+    bound), ``max_iter`` (Ipopt iterations), ``formation_weight`` (w_f); ``solver``
+    (``auto``, ``ipopt``, ``scp``), ``stride`` (SCP knots every stride steps),
+    ``scp_iterations`` (most SCP iterations), ``time_budget`` (s after which the SCP
+    returns its best feasible iterate).
     """
     t0 = time.perf_counter()
+    if chosen_solver(p, options) == "scp":
+        outcome, X, stats, message = scp_run(
+            p, {"stride": options["stride"], "max_iter": options["scp_iterations"],
+                "time_budget": options["time_budget"]}, progress)
+        stats["steps"] = X.shape[0] - 1
+        return make_result(p, "nlp", outcome, X, time.perf_counter() - t0, stats, message)
     get_backend("ipopt", kind="nlp")
     prob = fn.build(p, knots=int(options["knots"]),
                     formation_weight=float(options["formation_weight"]))
@@ -69,3 +98,16 @@ def validate(p: SphereProblem, options: dict[str, Any]) -> None:
     if not options["formation_weight"] >= 0.0:
         raise ProblemError("a weight must be >= 0", field="method.nlp.formation_weight",
                            fix="formation_weight = 10.0")
+    if options["solver"] not in SOLVERS:
+        raise ProblemError(f"solver '{options['solver']}' is not one of {', '.join(SOLVERS)}",
+                           field="method.nlp.solver", fix='solver = "auto"')
+    if options["solver"] == "scp" and (p.protocol != "reconfigure" or p.obstacles):
+        raise ProblemError("solver 'scp' plans reconfigurations without keep-out cones",
+                           field="method.nlp.solver", fix='solver = "ipopt"')
+    if not options["time_budget"] > 0:
+        raise ProblemError("time_budget must be > 0 s", field="method.nlp.time_budget",
+                           fix="time_budget = 40.0")
+    for key in ("stride", "scp_iterations"):
+        if options[key] < 1:
+            raise ProblemError(f"{key} must be >= 1", field=f"method.nlp.{key}",
+                               fix=f"{key} = 3")

@@ -1,0 +1,120 @@
+"""``nlp`` with ``solver = "scp"``: sequential convex programming on OSQP over the
+whole horizon, for reconfigurations of airspace size (:mod:`trajopt.formulations.sphere_scp`).
+
+1. **Seed**: the ``relax`` filter (:mod:`trajopt.planners._sphere_filter`) run with steps
+   of 0.9 ``stride`` δ: its samples are knots whose great-circle arcs keep every
+   separation by construction, so the seed is feasible on the arcs (a seed that stalls
+   is retried with a shorter stride, down to 1).
+2. **Iterations**: one QP per iteration around the current knots (tangent-plane steps,
+   bisector caps per interval, octagon step bounds, trust region ρ). An iterate is
+   accepted only if it passes the exact check (knot steps <= stride δ, certified pair
+   bound >= β on every arc) *and* shortens the paths; otherwise ρ is halved. Every
+   accepted iterate is feasible, so the result is, whenever the iterations stop (after
+   ``scp_iterations``, on a relative gain below 1e-3, or once ``time_budget`` seconds
+   have passed: the SCP is an anytime method).
+3. **Output**: each knot interval is cut into ``stride`` equal pieces of its arc (the same
+   continuous motion), so samples are dt apart and steps at most δ.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from ..families.sphere import SphereProblem
+from ..formulations import sphere_scp as fsc
+from ..progress import Progress
+from ..result import Outcome
+from ..sphere_geometry import angle
+from ._sphere_filter import filter_run
+
+#: OSQP settings of each iteration.
+OSQP_SETTINGS = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 400, "polish": False,
+                 "verbose": False}
+#: The seed's step as a share of the knot step (inside the QP's octagon, 0.92).
+SEED_SHARE = 0.9
+#: Slack weight (times the seed's objective over sin(β/2)) and proximal weight: a
+#: compromise between exactness (rejected iterates halve ρ) and OSQP's convergence.
+SLACK_WEIGHT = 1.0
+PROX = 0.5
+#: Stop when an accepted iterate shortens the objective by less than this share.
+REL_TOL = 1e-3
+
+
+def scp_run(p: SphereProblem, options: dict[str, Any], progress: Progress
+            ) -> tuple[Outcome, np.ndarray, dict[str, Any], str]:
+    """Run the SCP; returns (outcome, samples (K, n, 3), stats, message)."""
+    import osqp
+
+    beta = float(np.asarray(p.separation).max(initial=0.0))
+    t0 = time.perf_counter()
+    # the seed's steps fit inside the octagon the QP bounds the knot steps by; a seed
+    # that stalls at a long stride is retried at shorter ones (stride 1 is relax's filter)
+    for stride in range(int(options["stride"]), 0, -1):
+        delta = stride * p.max_step
+        coarse = dataclasses.replace(p, max_step=SEED_SHARE * delta)
+        seed_out, xs, _, seed_msg = filter_run(coarse, {"turn_deg": 45.0, "patience": 400},
+                                               Progress())
+        if seed_out == Outcome.CONVERGED:
+            break
+    stats: dict[str, Any] = {"solver": "scp-osqp", "stride": stride,
+                             "seed_steps": len(xs) - 1, "seed_s": time.perf_counter() - t0,
+                             "iterations": 0, "accepted": 0, "qp_s": 0.0}
+    X = np.array(xs)
+    if seed_out != Outcome.CONVERGED:
+        return seed_out, fsc.resample(X, stride), stats, f"seed (relax filter): {seed_msg}"
+    # a vehicle's knots from its arrival on are its goal and stay fixed
+    near_goal = angle(X, p.goals[None]) <= p.goal_tolerance
+    arrived = np.flip(np.logical_and.accumulate(np.flip(near_goal, 0), axis=0), 0)
+    X[arrived] = np.broadcast_to(p.goals, X.shape)[arrived]
+    X[-1] = p.goals
+    free = ~arrived
+    free[0] = False
+    ok, _ = fsc.check(X, beta, delta)
+    if not ok:
+        return (Outcome.ERROR, fsc.resample(X, stride), stats,
+                "the seed with its last knot on the goals fails the arc check")
+    J = fsc.length_objective(X)
+    stats["seed_objective"] = J
+    rho = math.tan(delta) / 4
+    weight = SLACK_WEIGHT * J / max(math.sin(beta / 2), 1e-9)
+    stats["variables"] = 2 * int(free.sum())
+    progress.start(int(options["max_iter"]), f"{p.name} nlp (scp)")
+    budget = float(options.get("time_budget", math.inf))
+    for _ in range(int(options["max_iter"])):
+        if time.perf_counter() - t0 > budget:
+            stats["stopped_by_time_budget"] = True
+            break
+        stats["iterations"] += 1
+        tq = time.perf_counter()
+        data, e1, e2, varidx = fsc.build_qp(X, free, beta, delta, rho, weight, PROX)
+        solver = osqp.OSQP()
+        solver.setup(data["P"], data["q"], data["A"], data["l"], data["u"], **OSQP_SETTINGS)
+        res = solver.solve()
+        stats["qp_s"] += time.perf_counter() - tq
+        progress.update()
+        status = str(res.info.status).lower()
+        if res.x is None or np.isnan(res.x).any() or "infeasible" in status:
+            rho /= 2
+            continue
+        Y = fsc.apply(X, res.x, e1, e2, varidx)
+        feasible, _ = fsc.check(Y, beta, delta)
+        Jy = fsc.length_objective(Y)
+        if feasible and Jy < J:
+            rel = (J - Jy) / J
+            X, J = Y, Jy
+            stats["accepted"] += 1
+            rho = min(1.5 * rho, math.tan(delta))
+            if rel < REL_TOL:
+                break
+        else:
+            rho /= 2
+            if rho < 1e-4 * delta:
+                break
+    progress.close()
+    stats["objective"] = J
+    return Outcome.CONVERGED, fsc.resample(X, stride), stats, ""
