@@ -138,10 +138,28 @@ FALLBACKS = {
     "no_margin": (False, False, True),
     "camera_only": (False, False, False),
 }
+#: The plume owner keeps its plumes this much further off the cameras than the cameras
+#: keep off the plumes (rad): the owner's bounds are linearised, the cameras' cones exact.
+_OWNER_MARGIN = float(np.radians(1.0))
 #: Extra solves of a program whose plan puts its plume on a camera (re-linearised there).
 _REFINE = 2
 #: A predicted sample deeper than this inside a cone ends the run as infeasible, rad.
 _ENTRY_TOL = 1e-7
+
+
+def _safe(geo, q_pred: np.ndarray, i: int, q_i: np.ndarray, mine: np.ndarray) -> bool:
+    """Whether spacecraft ``i`` at ``q_i`` (the others at ``q_pred``) clears its cones."""
+    trial = q_pred.copy()
+    trial[i] = q_i
+    return not len(mine) or bool(geo.margins(trial)[mine].min() >= 0)
+
+
+def _motion(a: np.ndarray, b: np.ndarray, parts: int = 4) -> np.ndarray:
+    """The slerp motion from team attitudes ``a`` to ``b`` (n, 4) at ``parts`` points
+    (the end included, the start not): (parts, n, 4)."""
+    b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
+    s = (np.arange(1, parts + 1) / parts)[:, None, None]
+    return qt.normalize((1 - s) * a[None] + s * b[None])
 
 
 def _brake(J: np.ndarray, w: np.ndarray, dt: float, max_torque: float) -> np.ndarray:
@@ -150,9 +168,6 @@ def _brake(J: np.ndarray, w: np.ndarray, dt: float, max_torque: float) -> np.nda
     J = np.asarray(J, float)
     tau = qt.cross(w, J * w) - J * w / dt
     return np.clip(tau, -max_torque, max_torque)
-
-
-HOLD = {"owner": False, "ramp": False}
 
 
 def _capped(required: float, brake_q: np.ndarray, body: np.ndarray, y: np.ndarray,
@@ -164,11 +179,13 @@ def _capped(required: float, brake_q: np.ndarray, body: np.ndarray, y: np.ndarra
 
 
 def _plan(i, builder, q_next, w, guide, fixed, cam, pairs, margin, stop, share, field,
-          cameras, backend, counters, q_brake=None):
+          cameras, backend, counters, q_brake=None, brake_safe=False):
     """Run the fallback chain of spacecraft ``i``; returns (torque or None, index of the
     rung that succeeded (len(FALLBACKS) when none did), largest cone count)."""
     n_max = 0
     for rung, (braking, margined, owner) in enumerate(FALLBACKS.values()):
+        if share and not owner and brake_safe:
+            break  # braking keeps this camera safe: brake rather than drop the plume duty
         extra = (stop[i] + stop) if braking else np.zeros(len(stop))
         m = margin if margined else 0.0
         active = [qcac_prog.Cone(camera=cameras[c.camera], obstacle=y,
@@ -177,16 +194,17 @@ def _plan(i, builder, q_next, w, guide, fixed, cam, pairs, margin, stop, share, 
         slack = 1.2 * builder.dt ** 2 * float(np.sum((2 * np.abs(w) + 1e-3) ** 2)) + 1e-6
         for c, y, wt in cam:
             ang = wt * (c.angle + m + _at(extra, c))
-            if HOLD["ramp"] and wt < 1 and q_brake is not None:
+            if wt < 1 and q_brake is not None:  # not a cone yet: braking stays admissible
                 ang = max(0.0, _capped(ang, q_brake, cameras[c.camera], y, slack))
             active.append(qcac_prog.Cone(camera=cameras[c.camera], obstacle=y, angle=ang))
         if share and owner:  # this spacecraft's plumes kept off the others' cameras
-            bounds = field.thruster_bounds(i, np.full(len(stop), m),
-                                           stop[i] if braking else 0.0)
+            span = (stop[i] if braking else 0.0) + 2 * float(np.linalg.norm(w)) * builder.dt
+            bounds = field.thruster_bounds(i, np.full(len(stop), m + _OWNER_MARGIN), 0.0,
+                                           w_inertial=qt.rotate(q_next, w), span=span)
             for c, v, cphi in bounds:
                 t = field.problem.spacecraft[i].thrusters[c.source].direction
                 ang = float(np.arccos(np.clip(cphi, -0.999, 1.0)))
-                if HOLD["owner"] and q_brake is not None:
+                if q_brake is not None:  # a courtesy bound never forbids braking
                     ang = max(0.0, _capped(ang, q_brake, t, v, slack))
                 active.append(qcac_prog.Cone(camera=t, obstacle=v, angle=ang))
         seps = [(q_o, c.angle + m + _at(extra, c)) for c, q_o in pairs]
@@ -202,10 +220,10 @@ def _plan(i, builder, q_next, w, guide, fixed, cam, pairs, margin, stop, share, 
             # the owner's bounds are linearised: check the planned attitude against the
             # true (ramped) cones and, where it enters one, linearise there and solve again
             q2 = qt.normalize(z["q"])
-            if field.owner_excess(i, q2, m / 2) <= 0:
+            if field.owner_excess(i, q2, m / 2 + _OWNER_MARGIN) <= 0:
                 break
             counters["refinements"] += 1
-            for c, v, cphi in field.thruster_bounds(i, np.full(len(stop), m),
+            for c, v, cphi in field.thruster_bounds(i, np.full(len(stop), m + _OWNER_MARGIN),
                                                     stop[i] if braking else 0.0, q2):
                 t = field.problem.spacecraft[i].thrusters[c.source].direction
                 active.append(qcac_prog.Cone(camera=t, obstacle=v, angle=float(
@@ -280,7 +298,8 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
             pairs = cones_mod.separations(p, q_pred, i)
             tau, used, n_active = _plan(i, builders[i], q_next[i], w[i], guide[i], fixed, cam,
                                         pairs, margin, stop, share, field,
-                                        cameras[i], backend, counters, q_brake[i])
+                                        cameras[i], backend, counters, q_brake[i],
+                                        brake_safe=_safe(geo, q_pred, i, q_brake[i], mine[i]))
             max_cones = max(max_cones, n_active)
             attempts[used] += 1
             if tau is None:  # every program failed: brake as hard as the limits allow
@@ -290,9 +309,9 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
             w_new[i] = dyn.step_rate(J[i], w[i], tau_k[i], dt)
         q, w = q_next, w_new
         q_next = np.array([dyn.step_attitude(q[i], w[i], dt) for i in range(n)])
-        inside = geo.margins(q_next) if p.cones else np.zeros(1)
+        inside = geo.margins(_motion(q, q_next)) if p.cones else np.zeros(1)
         if inside.min() < -_ENTRY_TOL:
-            c = p.cones[int(np.argmin(inside))]
+            c = p.cones[int(np.argmin(inside.min(axis=0)))]
             outcome = Outcome.INFEASIBLE
             message = (f"step {k}: no admissible manoeuvre found: camera {c.camera} of "
                        f"'{p.spacecraft[c.i].name}' enters the {c.kind} cone of "
