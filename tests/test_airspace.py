@@ -184,7 +184,7 @@ def test_scp_horizon_is_feasible_on_the_arcs_and_shortens_the_seed():
     assert st["objective"] <= st["seed_objective"]
     assert arc_min_angle(r.x) >= p.separation[0, 1] - 1e-9
     assert angle(r.x[:-1], r.x[1:]).max() <= p.max_step * (1 + 1e-9)
-    assert np.allclose(r.x[-1], p.goals)
+    assert angle(r.x[-1], p.goals).max() <= p.goal_tolerance
     assert r.stats["steps"] % st["stride"] == 0
 
 
@@ -217,3 +217,17 @@ def test_scp_refuses_cones_and_formations():
         with pytest.raises(ProblemError) as e:
             trajopt.solve(name, "nlp", solver="scp")
         assert e.value.field == "method.nlp.solver"
+
+
+# -- the bundled airspace ---------------------------------------------------------------------
+def test_bundled_central_europe_airspace_is_reached_with_5_nmi():
+    p = trajopt.load("airspace_central_europe")
+    assert p.earth and p.n >= 50 and "DESIGNED" in p.description
+    assert p.separation[0, 1] * 6371008.8 == pytest.approx(5 * 1852.0)
+    assert {round(a.altitude / 30.48) for a in p.agents} <= set(range(330, 390, 10))  # FL
+    r = trajopt.solve(p, "relax")
+    s = r.summary
+    assert s["status"] == "reached" and s["collisions"] == 0, r.message
+    # the certified bound is within 1 m of 9.26 km; dense samples agree
+    assert s["min_separation_km"] >= 9.26 - 1e-3
+    assert arc_min_angle(r.x) * 6371.0088 >= 9.26 - 1e-9

@@ -39,6 +39,8 @@ from scipy.spatial import cKDTree
 from ..sphere_geometry import angle, pair_arc_min_angles
 from ..sphere_safety import tangent_basis
 
+#: Accepted shortfall of the certified pair bound below β, rad (6 cm on the Earth).
+CHECK_TOL = 1e-8
 #: Octagon directions of the step constraint.
 _OCT = np.radians(np.arange(0.0, 360.0, 45.0))
 #: Share of the chord allowed out of the tangent plane of the interval midpoint.
@@ -77,9 +79,11 @@ def check(X: np.ndarray, beta: float, max_knot_step: float) -> tuple[bool, float
     if tri.size == 0:
         return True, math.pi
     k, i, j = tri.T
+    # the bound's error on the angle is dot_tol / sin(angle): ask for CHECK_TOL / 10
     lower, _ = pair_arc_min_angles(X[k, i], X[k + 1, i], X[k, j], X[k + 1, j],
-                                   refine_below=beta + 1e-6)
-    return bool(lower.min() >= beta - 1e-9), float(lower.min())
+                                   refine_below=beta + 1e-6,
+                                   dot_tol=min(1e-8, 0.1 * CHECK_TOL * math.sin(beta)))
+    return bool(lower.min() >= beta - CHECK_TOL), float(lower.min())
 
 
 def build_qp(X: np.ndarray, free: np.ndarray, beta: float, max_knot_step: float, rho: float,

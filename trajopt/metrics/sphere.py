@@ -32,7 +32,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..result import Result
-from ..sphere_geometry import angle, arc_length, arc_min_angle_to, pair_arc_min_angles
+from ..sphere_geometry import (
+    PAIR_DOT_TOL,
+    angle,
+    arc_length,
+    arc_min_angle_to,
+    pair_arc_min_angles,
+)
 from . import Measures
 
 #: A margin below -VIOLATION_TOL (rad) counts as a violation (solver accuracy ~1e-8).
@@ -76,9 +82,21 @@ def pair_margins(x: np.ndarray, sep: np.ndarray) -> tuple[np.ndarray, np.ndarray
     # only intervals whose coarse lower bound falls below it (or below beta) can matter
     _, sampled = pair_arc_min_angles(a0, a1, b0, b1, refine_below=-np.inf)
     upper = float((sampled - bb).min())
-    lower, _ = pair_arc_min_angles(a0, a1, b0, b1, refine_below=bb + max(upper, 0.0))
+    lower, _ = pair_arc_min_angles(a0, a1, b0, b1, refine_below=bb + max(upper, 0.0),
+                                   dot_tol=dot_tolerance(sep))
     th = lower.reshape(K - 1, -1)
     return th, th - beta[None], np.stack([iu, ju], 1)
+
+
+def dot_tolerance(sep: np.ndarray) -> float:
+    """Accuracy asked of the certified pair bound, on the cosine: an error e on the cosine
+    is e / sin θ on the angle, so for the small angles of air traffic (5 nmi is 1.5e-3
+    rad) the default 1e-8 would blur the bound by 7e-6 rad, above :data:`VIOLATION_TOL`;
+    this asks for a hundredth of it at the smallest separation."""
+    b = sep[sep > 0]
+    if b.size == 0:
+        return PAIR_DOT_TOL
+    return float(min(PAIR_DOT_TOL, 0.01 * VIOLATION_TOL * np.sin(b.min())))
 
 
 def _pair_angles_near(x: np.ndarray, sep: np.ndarray, beta_max: float) -> np.ndarray:
@@ -109,7 +127,8 @@ def _pair_angles_near(x: np.ndarray, sep: np.ndarray, beta_max: float) -> np.nda
                                              x[k_ + 1, j_], refine_below=-np.inf)
             upper = float((sampled - bb).min())
             lower, _ = pair_arc_min_angles(x[k_, i_], x[k_ + 1, i_], x[k_, j_],
-                                           x[k_ + 1, j_], refine_below=bb + max(upper, 0.0))
+                                           x[k_ + 1, j_], refine_below=bb + max(upper, 0.0),
+                                           dot_tol=dot_tolerance(sep))
             col = i_ * n - i_ * (i_ + 1) // 2 + (j_ - i_ - 1)
             th[k_, col] = np.minimum(lower, T)
             if lower.min() < T or T >= np.pi:

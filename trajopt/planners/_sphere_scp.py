@@ -33,8 +33,7 @@ from ..sphere_geometry import angle
 from ._sphere_filter import filter_run
 
 #: OSQP settings of each iteration.
-OSQP_SETTINGS = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 400, "polish": False,
-                 "verbose": False}
+OSQP_SETTINGS = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 400, "verbose": False}
 #: The seed's step as a share of the knot step (inside the QP's octagon, 0.92).
 SEED_SHARE = 0.9
 #: Slack weight (times the seed's objective over sin(β/2)) and proximal weight: a
@@ -49,6 +48,8 @@ def scp_run(p: SphereProblem, options: dict[str, Any], progress: Progress
             ) -> tuple[Outcome, np.ndarray, dict[str, Any], str]:
     """Run the SCP; returns (outcome, samples (K, n, 3), stats, message)."""
     import osqp
+
+    new_api = int(osqp.__version__.split(".")[0]) >= 1  # 1.x: solve(raise_error=...)
 
     beta = float(np.asarray(p.separation).max(initial=0.0))
     t0 = time.perf_counter()
@@ -67,17 +68,15 @@ def scp_run(p: SphereProblem, options: dict[str, Any], progress: Progress
     X = np.array(xs)
     if seed_out != Outcome.CONVERGED:
         return seed_out, fsc.resample(X, stride), stats, f"seed (relax filter): {seed_msg}"
-    # a vehicle's knots from its arrival on are its goal and stay fixed
+    # a vehicle's knots from its arrival on (within goal_tolerance, as the seed left
+    # them) stay fixed, as do the starts
     near_goal = angle(X, p.goals[None]) <= p.goal_tolerance
-    arrived = np.flip(np.logical_and.accumulate(np.flip(near_goal, 0), axis=0), 0)
-    X[arrived] = np.broadcast_to(p.goals, X.shape)[arrived]
-    X[-1] = p.goals
-    free = ~arrived
+    free = ~np.flip(np.logical_and.accumulate(np.flip(near_goal, 0), axis=0), 0)
     free[0] = False
     ok, _ = fsc.check(X, beta, delta)
     if not ok:
         return (Outcome.ERROR, fsc.resample(X, stride), stats,
-                "the seed with its last knot on the goals fails the arc check")
+                "the seed fails the arc check")
     J = fsc.length_objective(X)
     stats["seed_objective"] = J
     rho = math.tan(delta) / 4
@@ -94,7 +93,7 @@ def scp_run(p: SphereProblem, options: dict[str, Any], progress: Progress
         data, e1, e2, varidx = fsc.build_qp(X, free, beta, delta, rho, weight, PROX)
         solver = osqp.OSQP()
         solver.setup(data["P"], data["q"], data["A"], data["l"], data["u"], **OSQP_SETTINGS)
-        res = solver.solve()
+        res = solver.solve(**({"raise_error": False} if new_api else {}))
         stats["qp_s"] += time.perf_counter() - tq
         progress.update()
         status = str(res.info.status).lower()
