@@ -11,7 +11,7 @@ import pytest
 
 import trajopt
 from trajopt.errors import ProblemError
-from trajopt.families._sphere_airspace import cap_radius_for_density
+from trajopt.families._sphere_airspace import cap_radius_for_density, enclosed_goal_document
 from trajopt.families.sphere import SphereProblem
 from trajopt.loader import parse_data
 from trajopt.sphere_geometry import angle, latlon_to_unit
@@ -114,19 +114,7 @@ def test_thirty_aircraft_reach_with_the_separation_on_the_arcs():
 def _enclosed(patience=60):
     """A goal ringed by six parked aircraft 3.6° from it (a gap of 3.6° < 2β between
     neighbours): aircraft 'A' starting 12° away cannot get in."""
-    ring = [(3.6 * math.cos(a), 3.6 * math.sin(a)) for a in np.radians(np.arange(0, 360, 60))]
-    agents = [{"name": "A", "start_latlon": [12.0, 0.0], "goal_latlon": [0.0, 0.0]}]
-    agents += [{"name": f"R{i}", "start_latlon": [la, lo], "goal_latlon": [la, lo]}
-               for i, (la, lo) in enumerate(ring)]
-    agents += [{"name": f"F{i}", "start_latlon": [-10.0, 6.0 * i - 30], "goal_latlon":
-                [-20.0, 6.0 * i - 30]} for i in range(10)]  # others, to use the filter
-    return parse_data({
-        "family": "sphere", "name": "enclosed", "units": {"angle": "deg", "length": "km"},
-        "sphere": {"earth": True}, "team": {"separation": 3.0},
-        "graph": {"topology": "virtual_leaders"},
-        "consensus": {"protocol": "reconfigure", "gain": 0.5, "dt": 1.0, "max_step": 0.5,
-                      "max_steps": 5000},
-        "method": {"relax": {"patience": patience}}, "agents": agents})
+    return parse_data(enclosed_goal_document(patience))
 
 
 def test_an_enclosed_goal_stalls_in_bounded_time_and_safely():

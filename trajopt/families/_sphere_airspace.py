@@ -139,5 +139,27 @@ def generate_airspace(r: Reader) -> dict[str, Any]:
     }
 
 
+def enclosed_goal_document(patience: int = 60) -> dict[str, Any]:
+    """A problem document (for :func:`trajopt.loader.parse_data`) that cannot be solved:
+    aircraft "A" must reach a goal ringed by six parked aircraft 3.6° from it (gaps of
+    3.6° < 2β between neighbours, β = 3°), with ten other flights so that the relax
+    method runs its filter mode; ``patience`` is the filter's stall horizon (steps)."""
+    ring = [(3.6 * math.cos(a), 3.6 * math.sin(a))
+            for a in np.radians(np.arange(0, 360, 60))]
+    agents: list[dict[str, Any]] = [{"name": "A", "start_latlon": [12.0, 0.0],
+                                     "goal_latlon": [0.0, 0.0]}]
+    agents += [{"name": f"R{i}", "start_latlon": [la, lo], "goal_latlon": [la, lo]}
+               for i, (la, lo) in enumerate(ring)]
+    agents += [{"name": f"F{i}", "start_latlon": [-10.0, 6.0 * i - 30],
+                "goal_latlon": [-20.0, 6.0 * i - 30]} for i in range(10)]
+    return {"family": "sphere", "name": "enclosed_goal",
+            "units": {"angle": "deg", "length": "km"},
+            "sphere": {"earth": True}, "team": {"separation": 3.0},
+            "graph": {"topology": "virtual_leaders"},
+            "consensus": {"protocol": "reconfigure", "gain": 0.5, "dt": 1.0,
+                          "max_step": 0.5, "max_steps": 5000},
+            "method": {"relax": {"patience": patience}}, "agents": agents}
+
+
 #: ``[generate]`` kinds of the sphere family (trajopt.loader).
 GENERATORS: dict[str, Callable[[Reader], dict[str, Any]]] = {"airspace": generate_airspace}

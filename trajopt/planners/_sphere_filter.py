@@ -94,7 +94,8 @@ def filter_run(p: SphereProblem, options: dict[str, Any], progress: Progress
     heading = np.zeros((p.n, 3))
     stats: dict[str, Any] = {"mode": "filter", "filter_time_s": 0.0, "pairs_in_play_max": 0,
                              "rows_per_vehicle_max": 0, "hold_vehicle_steps": 0,
-                             "turn_vehicle_steps": 0, "follow_vehicle_steps": 0}
+                             "turn_vehicle_steps": 0, "follow_vehicle_steps": 0,
+                             "step_ms_max": 0.0}
     progress.start(p.max_steps, f"{p.name} relax (filter)", target=goals)
     progress.report(0, 0.0, x=x)
     outcome, message = Outcome.STALLED, ""
@@ -147,7 +148,9 @@ def filter_run(p: SphereProblem, options: dict[str, Any], progress: Progress
                                     + vf[moved, 1:] * prog.e2[rows[moved]])
             stats["follow_vehicle_steps"] += int(rows.size)
         x_new, st = prog.step(v)
-        stats["filter_time_s"] += time.perf_counter() - t0
+        dt_step = time.perf_counter() - t0
+        stats["filter_time_s"] += dt_step
+        stats["step_ms_max"] = max(stats["step_ms_max"], 1e3 * dt_step)
         stats["pairs_in_play_max"] = max(stats["pairs_in_play_max"], len(pairs))
         stats["rows_per_vehicle_max"] = max(stats["rows_per_vehicle_max"], st.max_rows)
         stats["hold_vehicle_steps"] += st.holds
@@ -175,4 +178,5 @@ def filter_run(p: SphereProblem, options: dict[str, Any], progress: Progress
         message = (f"not within {p.goal_tolerance:g} rad of the goals after {p.max_steps} "
                    f"steps ({int((angle(x, goals) > p.goal_tolerance).sum())} not arrived)")
     progress.close()
+    stats["step_ms_mean"] = 1e3 * stats["filter_time_s"] / max(len(xs) - 1, 1)
     return outcome, xs, stats, message
