@@ -56,8 +56,9 @@ from .safety_local import Pieces, clip, project, step_polytope
 QP_BUFFER = 2e-3
 
 #: Vehicles whose desired step is at least this fraction of the bound get their step
-#: polytope in the QP's first round (the others only if their answer leaves the ball).
-BOX_FROM = 0.5
+#: polytope in the QP's first round (the others only if their answer leaves the ball),
+#: by dimension: in 3D the 20-facet polytopes double the QP, and few answers leave it.
+BOX_FROM = {2: 0.5, 3: 1.5}
 
 #: OSQP settings of the layer's QP (its answer is repaired exactly afterwards, so a
 #: moderate accuracy with a clearance buffer 20 times the tolerance is enough).
@@ -213,7 +214,7 @@ class SafetyFilter:
         ua = u0[active]
         nrm = np.linalg.norm(ua, axis=1)
         C, h = step_polytope(ua / np.where(nrm > 0, nrm, 1.0)[:, None])
-        boxed = nrm >= BOX_FROM * self.s[active]
+        boxed = nrm >= BOX_FROM[dim] * self.s[active]
         warm = np.where(self._warm_ok[active, None], self._last[active], ua)
         Pm, q = self._objective(ua)
         res = None
