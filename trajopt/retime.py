@@ -234,9 +234,15 @@ def _chord_deviation(P: np.ndarray, kept: np.ndarray, n: int, d: int) -> float:
 #: Dense evaluation points per knot interval when a piece's spline is measured against its
 #: polyline (the reported ``path_deviation``).
 CHECK_POINTS = 8
-#: Longest knot interval of a piece's spline, metres (joint chord): longer intervals get
-#: evenly spaced points of their chord as extra knots (see :func:`_fit_piece`).
+#: Longest knot interval where a piece's spline strayed from its polyline, metres (joint
+#: chord): such intervals get evenly spaced points of their chord as extra knots (see
+#: :func:`_fit_piece`).
 MAX_KNOT_GAP = 0.2
+#: How far a spline may stray from its polyline before its knots there are refined, metres
+#: (per vehicle).
+FIT_TOL = 0.02
+#: Refinement rounds of :func:`_fit_piece`.
+MAX_REFINE = 3
 
 
 def _polyline_offsets(geo: Any, pts: np.ndarray, ss: np.ndarray, n: int, d: int
@@ -253,31 +259,85 @@ def _polyline_offsets(geo: Any, pts: np.ndarray, ss: np.ndarray, n: int, d: int
 def _fit_piece(pts: np.ndarray, n: int, d: int) -> tuple[Any, np.ndarray, np.ndarray, float]:
     """A cubic spline through ``pts`` (m, n*d) that keeps close to their polyline.
 
-    A spline through sparse knots (long straight runs kept by the simplification) swings
+    A spline through sparse knots (long straight runs kept by the simplification) can swing
     off the polyline where it turns, proportionally to the length of the runs: 0.26 m
-    into an obstacle that the plan of ``polygons_2d`` passed 0.16 m away from. Intervals
-    longer than :data:`MAX_KNOT_GAP` therefore get evenly spaced points of their chord as
-    extra knots (on the polyline, so within the simplification tolerance of the plan),
-    evenly so that no knot interval is short, which would concentrate the curvature, and
-    with it the acceleration, between toppra's grid points. Returns the spline, its knots
-    ``ss``, which of them are the samples ``pts`` (indices into ``ss``), and the largest
-    distance of the spline from the polyline of ``pts`` (per vehicle, metres).
+    into an obstacle of ``polygons_2d`` that the plan passed 0.16 m away from. Wherever the
+    spline strays more than :data:`FIT_TOL` from an interval (measured densely, per
+    vehicle), that interval and its neighbours get evenly spaced points of their chords
+    as extra knots, at most :data:`MAX_KNOT_GAP` apart (on the polyline, so within the
+    simplification tolerance of the plan); evenly, so that no knot interval is short,
+    which would concentrate the curvature, and with it the acceleration, between toppra's
+    grid points. Intervals where the spline keeps close are left as they are. Returns the
+    spline, its knots ``ss``, which of them are the samples ``pts`` (indices into ``ss``),
+    and the largest distance of the spline from the polyline of ``pts`` (metres).
     """
     import toppra
 
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    parts = np.maximum(1, np.ceil(seg / MAX_KNOT_GAP - 1e-9).astype(int))
-    dense = [pts[:1]]
-    for k, m in enumerate(parts):
-        lam = np.arange(1, m + 1)[:, None] / m
-        dense.append(pts[k] + lam * (pts[k + 1] - pts[k]))
-    knots = np.concatenate(dense)
-    original = np.concatenate([[0], np.cumsum(parts)])
-    ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(knots, axis=0), axis=1))])
-    geo = toppra.SplineInterpolator(ss, knots, bc_type="natural" if len(knots) < 4
-                                    else "not-a-knot")
-    off = _polyline_offsets(geo, knots, ss, n, d) if len(knots) > 2 else np.zeros(1)
+    knots, original = pts, np.arange(len(pts))
+    for _ in range(MAX_REFINE + 1):
+        ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(knots, axis=0),
+                                                             axis=1))])
+        geo = toppra.SplineInterpolator(ss, knots, bc_type="natural" if len(knots) < 4
+                                        else "not-a-knot")
+        off = _polyline_offsets(geo, knots, ss, n, d) if len(knots) > 2 else np.zeros(1)
+        bad = off > FIT_TOL
+        if not bad.any():
+            break
+        bad = bad | np.r_[bad[1:], False] | np.r_[False, bad[:-1]]
+        seg = np.linalg.norm(np.diff(knots, axis=0), axis=1)
+        parts = np.where(bad, np.maximum(1, np.ceil(seg / MAX_KNOT_GAP - 1e-9)), 1)
+        parts = parts.astype(int)
+        if np.all(parts[bad] == 1):
+            break  # already as dense as the knots may be
+        dense = [knots[:1]]
+        for k, m in enumerate(parts):
+            lam = np.arange(1, m + 1)[:, None] / m
+            dense.append(knots[k] + lam * (knots[k + 1] - knots[k]))
+        start = np.concatenate([[0], np.cumsum(parts)])
+        knots, original = np.concatenate(dense), start[original]
     return geo, ss, original, float(off.max())
+
+
+#: Fewest toppra grid intervals per knot interval of a spline: the spline's curvature
+#: changes within a knot interval, and toppra enforces the limits on its grid only.
+GRID_PER_KNOT = 4
+
+
+#: Points checked between two of toppra's grid points before a piece is accepted.
+SLOW_CHECK_POINTS = 3
+#: Extra fraction by which a piece that broke a limit is slowed beyond the measured ratio
+#: (the limits are measured on samples; the tracker samples at other times).
+SLOW_MARGIN = 1e-3
+
+
+class _Slowed:
+    """A toppra trajectory flown ``1 / alpha`` times slower: the same path, with velocity
+    times alpha and acceleration times alpha^2 (alpha <= 1)."""
+
+    def __init__(self, traj: Any, alpha: float) -> None:
+        self._traj, self._alpha = traj, alpha
+        self.duration = traj.duration / alpha
+        self._ts = np.asarray(traj._ts, float) / alpha
+
+    def __call__(self, t: np.ndarray, order: int = 0) -> np.ndarray:
+        return np.asarray(self._traj(np.asarray(t) * self._alpha, order)) * self._alpha ** order
+
+
+def _within_limits(traj: Any, vlim: np.ndarray, alim: np.ndarray, n: int, d: int) -> Any:
+    """``traj`` itself when it keeps the limits on its grid and at
+    :data:`SLOW_CHECK_POINTS` points between, else the same path uniformly slowed until it
+    does (with :data:`SLOW_MARGIN` to spare). toppra enforces the limits at its grid
+    points only; between them a spline's curvature can push the acceleration a little past
+    (0.1-0.2 % on the soccer plans, 20 % on a tight tour corner)."""
+    g = np.asarray(traj._ts, float)
+    lam = np.arange(1, SLOW_CHECK_POINTS + 1) / (SLOW_CHECK_POINTS + 1)
+    t = np.union1d(g, (g[:-1, None] + lam * np.diff(g)[:, None]).ravel())
+    rv, ra = limit_ratios(np.asarray(traj(t, 1)).reshape(-1, n, d),
+                          np.asarray(traj(t, 2)).reshape(-1, n, d), vlim, alim)
+    if rv <= 1.0 and ra <= 1.0:
+        return traj
+    alpha = min(1.0 / max(rv, 1.0), 1.0 / math.sqrt(max(ra, 1.0))) * (1.0 - SLOW_MARGIN)
+    return _Slowed(traj, alpha)
 
 
 def _grid(ss: np.ndarray, grid_step: float | None) -> np.ndarray:
@@ -287,7 +347,7 @@ def _grid(ss: np.ndarray, grid_step: float | None) -> np.ndarray:
         h = min(h, grid_step)
     pts = [ss[:1]]
     for a, b in zip(ss[:-1], ss[1:], strict=True):
-        m = max(1, int(math.ceil((b - a) / h - 1e-9)))
+        m = max(GRID_PER_KNOT, int(math.ceil((b - a) / h - 1e-9)))
         pts.append(np.linspace(a, b, m + 1)[1:])
     return np.concatenate(pts)
 
@@ -374,6 +434,7 @@ def retime(path: np.ndarray, v_max: float | np.ndarray = DEFAULT_V_MAX,
         if traj is None or not np.isfinite(traj.duration):
             raise SolverError(f"toppra found no time parameterisation of path piece "
                               f"{len(pieces)} (samples {i0}..{i1})")
+        traj = _within_limits(traj, vlim, alim, n, d)
         pieces.append(traj)
         offsets.append(t0)
         at_knot = np.searchsorted(grid, ss)
