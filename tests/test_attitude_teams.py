@@ -297,3 +297,32 @@ def test_nlp_refuses_a_plan_through_a_cone(monkeypatch):
     r2 = trajopt.solve(p, "nlp", knots=12, outer_iterations=4, guess="slerp")
     if r2.summary["status"] == "reached":
         assert r2.summary["min_cone_margin_deg"] >= -1e-4
+
+
+def _sweep_onto_the_rim():
+    """The issue's failure in miniature: j (3 m along x) turns its plume from +y to -x
+    (towards i), entering i's sphere at the grazing point where i's camera looks."""
+    rim = np.arccos(1 / 3)  # the tangent point seen from i, from +x
+    qi = qt.from_axis_angle([0, 0, 1], rim)
+    qj = qt.from_axis_angle([0, 0, 1], -np.pi / 2)
+    sc = [{"name": "I", "q0": list(qi), "goal": list(qi), "position": [0, 0, 0],
+           "thrusters": [{"direction": [-1, 0, 0], "keep_out": 45}]},
+          {"name": "J", "q0": list(qj), "goal": [0, 0, 0, 1], "position": [3, 0, 0],
+           "thrusters": [{"direction": [-1, 0, 0], "keep_out": 45}]}]
+    return parse_data({"family": "attitudes", "spacecraft": sc,
+                       "team": {"cameras": [[1, 0, 0]], "max_rate": 6, "max_torque": 0.1,
+                                "inertia": [1.2, 1.0, 0.8]},
+                       "consensus": {"protocol": "independent", "dt": 0.2,
+                                     "max_steps": 250, "goal_tolerance": 0.5}})
+
+
+def test_a_cone_that_appears_on_the_camera_is_what_the_owner_prevents():
+    p = _sweep_onto_the_rim()
+    # the thesis's switch-on cones, camera side only: the cone appears around the camera
+    old = trajopt.solve(p, "relax", plume_zone=0.0, plume_sharing="off")
+    assert old.summary["status"] in ("infeasible", "collided")
+    # ramped cones and the owner's duty: nobody enters a cone
+    new = trajopt.solve(p, "relax", plume_sharing="on")
+    assert new.summary["status"] in ("reached", "stalled"), new.summary["message"]
+    assert new.summary["min_cone_margin_deg"] is None or \
+        new.summary["min_cone_margin_deg"] >= -1e-6

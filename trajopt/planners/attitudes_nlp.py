@@ -136,7 +136,9 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                    f"{spec.camera} of '{p.spacecraft[spec.i].name}' by "
                    f"{np.degrees(-judged):.3g} deg between knots")
     elif status is not None and str(status) == "infeasible":
-        outcome, message = Outcome.INFEASIBLE, f"Ipopt: {sol.raw_status}"
+        outcome = Outcome.INFEASIBLE
+        message = (f"Ipopt: {sol.raw_status} (local infeasibility from the {used} guess: "
+                   "evidence, not a proof, that no admissible plan exists)")
     else:
         outcome = Outcome.ERROR
         message = f"Ipopt: {sol.raw_status if sol else 'not run'}"

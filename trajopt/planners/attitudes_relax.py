@@ -12,13 +12,18 @@ Each step ``k`` (sections 4.4.1-4.4.4, "first way" with look-ahead β):
 3. Every spacecraft solves its own convex program (:mod:`..formulations.attitude_qcac`):
    torque ``τ(k)`` out, dynamics (4.3.4), rate/torque bounds and one cone (4.4.14) per
    active obstacle vector, found by ray-sphere intersection (4.4.3) from the other
-   spacecraft's attitudes predicted two steps ahead.
+   spacecraft's attitudes predicted two steps ahead; plume cones ramp in continuously and
+   the plume's owner keeps its plume off the other cameras
+   (:mod:`..formulations.attitude_plumes`, docs/attitudes.md "Why relax does not give
+   up"). A program that fails goes down the fallback chain :data:`FALLBACKS`, ending in
+   braking at full torque; every rung is counted in ``stats["fallback_steps"]``.
 4. The bodies are propagated with (4.3.1)/(4.3.3) (the attitude renormalised, 4.6).
 
 The run ends ``converged`` when every spacecraft is within the goal tolerance of its target
 at rest, ``stalled`` when the team stops moving short of it or the step budget runs out
 (a cone can make a target unreachable: the cones are hard, the targets soft, 4.5.4), and
-``infeasible`` when some spacecraft's program has no solution.
+``infeasible`` only when the motion just committed enters a cone although the whole
+fallback chain was tried (no admissible manoeuvre found; the message names the cone).
 """
 
 from __future__ import annotations
