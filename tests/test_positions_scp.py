@@ -15,8 +15,8 @@ from hypothesis import strategies as st
 import trajopt
 from trajopt.errors import ProblemError
 from trajopt.families.positions import PositionsProblem
-from trajopt.loader import parse_data
 from trajopt.formulations.positions_scp import closest_on_segments, pair_cuts, retime
+from trajopt.loader import parse_data
 from trajopt.planners._positions_nlp_guess import guard
 from trajopt.planners.positions_scp import guess, right_of
 from trajopt.result import Outcome

@@ -14,7 +14,7 @@ radii r = r* + E). Given the previous iterate xbar, one iteration solves::
                                               (pairs within reach, one normal per interval)
                 nu_kio . x_m^i >= nu_kio . b_kio + rho_i + margin - t_kio,  m = k, k+1
                                               (obstacles: b the nearest obstacle point)
-                |x_k^i - xbar_k^i|_inf <= tr                                (trust region)
+                |x_k^i - xbar_k^i| <= tr                                    (trust region)
                 t >= 0 (slacks only on the constraints xbar violates)
 
 with ubar the unit direction of xbar's knot segment and n_kij the unit direction from the
@@ -28,8 +28,8 @@ of a segment to the origin is its projection, so the segment lies in n . r >= |c
 n = c / |c| (likewise for a convex obstacle and the nearest-point pair). Hence once an
 iterate is feasible every later QP is feasible at the previous iterate and the (exact,
 convex) objective never increases. Pairs outside the candidate list cannot collide either:
-with the trust region tr every knot moves by at most tr sqrt(d), so relative positions on a
-segment change by at most 2 tr sqrt(d) (:func:`reach`), and only pairs that came closer
+with the trust region tr every knot moves by at most tr, so relative positions on a
+segment change by at most 2 tr (:func:`reach`), and only pairs that came closer
 than sigma plus that reach are constrained.
 """
 
@@ -62,8 +62,9 @@ def closest_on_segments(d0: np.ndarray, d1: np.ndarray) -> tuple[np.ndarray, np.
 
 def reach(trust: float, d: int) -> float:
     """Largest change of a relative position on a segment when every knot moves within
-    the trust region ``trust`` (infinity norm), metres."""
-    return 2.0 * trust * np.sqrt(d)
+    the trust region |x - xbar| <= ``trust`` (Euclidean), metres (``d`` is unused: the
+    bound is the same in 2D and 3D)."""
+    return 2.0 * trust
 
 
 def unit_or(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -336,13 +337,6 @@ class HorizonQP:
             C.append(cols)
             V.append(vals)
 
-        # trust region on the free knots: z <= zb + tr, -z <= -(zb - tr)
-        zb = self.pack(knots)
-        ar = np.arange(nv)
-        put(ar, ar, np.ones(nv))
-        put(nv + ar, ar, -np.ones(nv))
-        B += [zb + trust, -(zb - trust)]
-        row += 2 * nv
         # separations at both ends of each cut's interval:
         # -n . (x^i - x^j) - t <= -(rhs - fixed part)
         viol = cuts.violated
@@ -370,6 +364,17 @@ class HorizonQP:
         B.append(np.zeros(ns))
         row += ns
         n_nonneg = row
+        # trust region: one cone (tr, x_k^i - xbar_k^i) per free knot and agent
+        zb = self.pack(knots)
+        nk = nv // d
+        tb = row + (d + 1) * np.arange(nk)
+        bt = np.zeros((nk, d + 1))
+        bt[:, 0] = trust
+        bt[:, 1:] = -zb.reshape(nk, d)
+        for c in range(d):
+            put(tb + 1 + c, d * np.arange(nk) + c, -np.ones(nk))
+        B.append(bt.ravel())
+        row += (d + 1) * nk
         # step cones: s = (S s_i, x_{k+1} - x_k) = b - A z
         kk, ii = np.divmod(np.arange(M * n), n)
         base = row + (d + 1) * np.arange(kk.size)
@@ -388,7 +393,7 @@ class HorizonQP:
                           shape=(row, nz))
         P = sp.block_diag([self.P, sp.csc_matrix((ns, ns))], format="csc")
         q = np.concatenate([self.q, np.full(ns, mu)])
-        cones = [("nonneg", n_nonneg)] + [("soc", d + 1)] * kk.size
+        cones = [("nonneg", n_nonneg)] + [("soc", d + 1)] * (nk + kk.size)
         return ConicProgram(P=P, q=q, A=A, b=np.concatenate(B), cones=cones), ns
 
 

@@ -62,13 +62,13 @@ DEFAULTS: dict[str, Any] = {
     "knots": 40,          # automatic stride: knot segments of the horizon
     "w_effort": 0.1,      # effort weight
     "w_time": 1.0,        # time-to-goal weight
-    "mu": 100.0,          # initial l1 penalty on separation deficits (per metre)
+    "mu": 1e4,            # initial l1 penalty on separation deficits (per metre)
     "bend": 0.1,          # guess: sideways bend, fraction of the distance
     "stagger": 0.0,       # guess: delays up to this fraction of the straight-line time
     "max_iter": 60,       # SCP sweeps per program
     "block": 25,          # agents per QP (a sweep solves one QP per block)
     "tol": 1e-3,          # relative merit decrease that ends the iterations
-    "trust": 0.5,         # initial trust region, fraction of one knot step
+    "trust": 0.5,         # initial trust region, fraction of the largest one
     "max_wall_s": 0.0,    # wall-time limit of the iterations (0: none)
     "solver": "clarabel",  # conic backend of the QPs (nonnegative and second-order cones)
 }
@@ -148,7 +148,8 @@ def _penalty(qp: HorizonQP, knots: np.ndarray, c: Cuts) -> float:
     return _deficit(c)
 
 
-#: Largest trust region, fraction of one knot step S s.
+#: Largest trust region, in units of the largest wanted separation sigma (the reach 2 tau
+#: of the pair search grows with it; bigger regions mean many more half-spaces).
 TRUST_MAX = 1.0
 #: Options of the QP backends.
 BACKEND_OPTIONS: dict[str, dict[str, Any]] = {"clarabel": {}}
@@ -173,6 +174,7 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
     merit (its objective plus ``mu`` times the deficits of its cuts) decreases."""
     n, d = knots.shape[1], knots.shape[2]
     knot_step = qp.stride * float(qp.step.max())
+    tr_max = TRUST_MAX * float(sigma.max()) if n > 1 else knot_step
     mu = o["mu"]
     backend = get_backend(o["solver"], kind="conic", cones=("nonneg", "soc"))
     sub: dict[tuple[int, ...], HorizonQP] = {}
@@ -188,7 +190,7 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
     J, dfc = merit_of(knots)
     progress.start(o["max_iter"], "scp")
     for sweeps in range(1, o["max_iter"] + 1):  # noqa: B007 (reported after the loop)
-        before = J + mu * dfc
+        before, accepted_before = J + mu * dfc, acc
         for block in blocks_of(n, o["block"], sweeps):
             key = (int(block[0]), int(block[-1]))
             if key not in sub:
@@ -196,7 +198,7 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
                     M=qp.M, starts=qp.starts[block], targets=qp.targets[block],
                     stride=qp.stride, step=qp.step[block], L=qp.L[block],
                     w_effort=qp.w_effort, w_time=qp.w_time)
-                trust[key] = o["trust"] * knot_step
+                trust[key] = o["trust"] * tr_max
             bq, tr = sub[key], trust[key]
             extra = reach(tr, d)
             cuts = _cuts(knots, sigma, rho, pieces, extra, block)
@@ -221,7 +223,7 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
                 acc += 1
                 knots = new
                 if actual > 0.75 * pred:
-                    trust[key] = min(2 * tr, TRUST_MAX * knot_step)
+                    trust[key] = min(2 * tr, tr_max)
             else:
                 trust[key] = max(0.5 * tr, 1e-6 * knot_step)
         progress.update()
@@ -230,9 +232,10 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
         history.append((round(after, 6), round(dfc, 6), round(time.perf_counter() - t0, 3)))
         feasible = dfc <= FEASIBLE_TOL
         small = before - after <= o["tol"] * abs(after)
-        if small and feasible:
+        if (small and feasible) or acc == accepted_before and max(
+                trust.values()) <= 1e-3 * knot_step:
             break
-        if small:
+        if small and acc > accepted_before:
             mu *= 10
         if max(trust.values()) <= 1e-6 * knot_step:
             break
