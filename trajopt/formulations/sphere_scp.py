@@ -4,18 +4,22 @@ Knots X_k^i, k = 0..N (X_0 the starts, X_N the goals), each the normalisation of
 ``X̄_k^i + E_k^i v_k^i``: the current iterate X̄ (unit) plus a step v ∈ R² in its tangent
 plane (basis E = [e1 e2]); one QP (OSQP) per iteration::
 
-    minimise    Σ_k Σ_i |X_{k+1}^i - X_k^i|²  +  w Σ σ + w₂ Σ σ²  (+ λ |v|²)
+    minimise    Σ_k Σ_i |X_{k+1}^i - X_k^i|²  (+ w Σ σ + w₂ Σ σ²)  (+ λ |v|²)
     subject to  |v_k^i|_∞ <= ρ                                             trust region
                 g_jᵀ(X_{k+1}^i - X_k^i) <= R cos(π/8) ...     steps: octagon, chord R
                 n_kᵀ X_k^i + σ >= s c_ρ,  n_kᵀ X_{k+1}^i + σ >= s c_ρ,
                 -n_kᵀ X_k^j + σ >= s c_ρ, -n_kᵀ X_{k+1}^j + σ >= s c_ρ    pairs near
                 σ >= 0
 
-plus a proximal term ``λ |v|²`` (option; it bounds the condition number of the length
+The slacks are optional (``slack_weight > 0``); without them v = 0 meets every row,
+so the QP is always feasible. Plus a proximal term ``λ |v|²`` (option; it bounds the
+condition number of the length
 objective, a discrete Laplacian over N knots, so that OSQP converges in few iterations),
 with ``s = sin(β/2)``, ``c_ρ = sqrt(1 + 2ρ²)`` (>= |X̄ + E v|, so the constraint holds
-for the normalised knot), and ``n_k`` the bisector of the two vehicles' interval
-midpoints. By the lemmas of :mod:`trajopt.sphere_safety` (caps are convex on arcs, caps
+for the normalised knot), and ``n_k`` the bisector of the two vehicles' knots at the
+start of the interval (the relax filter's plane, which its seed meets; a pair whose knots
+are not in its caps keeps them fixed for the iteration). By the lemmas of
+:mod:`trajopt.sphere_safety` (caps are convex on arcs, caps
 a plane apart by β/2 each are β apart) a solution with σ = 0 keeps the pair β apart on
 the **whole arcs** of the interval, whatever the two speeds; the steps' chord bound
 R = 2 sin(Δ/2) bounds every knot step by Δ (normalising is non-expansive outside the
@@ -41,6 +45,10 @@ from ..sphere_safety import tangent_basis
 
 #: Accepted shortfall of the certified pair bound below β, rad (6 cm on the Earth).
 CHECK_TOL = 1e-8
+#: Margin added to the pair and step rows, dimensionless: OSQP solves to ~1e-4, so an
+#: inexact solution still passes the exact check (the first iterate pushes the seed's
+#: tight contacts 3e-4 rad apart through the slacks).
+QP_MARGIN = 3e-4
 #: Octagon directions of the step constraint.
 _OCT = np.radians(np.arange(0.0, 360.0, 45.0))
 #: Share of the chord allowed out of the tangent plane of the interval midpoint.
@@ -99,6 +107,26 @@ def build_qp(X: np.ndarray, free: np.ndarray, beta: float, max_knot_step: float,
     K1, n, _ = X.shape
     e1, e2 = tangent_basis(X.reshape(-1, 3))
     e1, e2 = e1.reshape(K1, n, 3), e2.reshape(K1, n, 3)
+    s_b = math.sin(beta / 2)
+    c_rho = math.sqrt(1 + 2 * rho * rho)
+    reach = beta + 2 * max_knot_step + 2 * math.atan(math.sqrt(2) * rho) + 1e-6
+    tri = near_intervals(X, reach)
+    free = free.copy()
+    if len(tri):
+        t_k, t_i, t_j = tri.T
+        tri = tri[free[t_k, t_i] | free[t_k + 1, t_i] | free[t_k, t_j] | free[t_k + 1, t_j]]
+    nrm = np.zeros((0, 3))
+    if len(tri):
+        # the plane of each (interval, pair): the bisector of the knots at its start (the
+        # relax filter's plane, so the seed meets it); a pair whose knots do not meet it
+        # with the c_ρ factor keeps its four knots fixed in this iteration
+        k, i, j = tri.T
+        nrm = _unit(X[k, i] - X[k, j])
+        short = np.zeros(len(tri), bool)
+        for kd, who, sign in ((k, i, 1.0), (k + 1, i, 1.0), (k, j, -1.0), (k + 1, j, -1.0)):
+            short |= sign * np.einsum("mi,mi->m", nrm, X[kd, who]) < s_b
+        for kd, who in ((k, i), (k + 1, i), (k, j), (k + 1, j)):
+            free[kd[short], who[short]] = False
     varidx = np.full((K1, n), -1)
     varidx[free] = 2 * np.arange(int(free.sum()))
     nv = 2 * int(free.sum())
@@ -132,33 +160,33 @@ def build_qp(X: np.ndarray, free: np.ndarray, beta: float, max_knot_step: float,
     D = sp.csr_matrix((np.concatenate(vv), (np.concatenate(rr), np.concatenate(cc))),
                       shape=(3 * kk.size, nv))
     cvec = (X[kk + 1, ii] - X[kk, ii]).reshape(-1)
-    # pair rows with one slack per (interval, pair)
-    reach = beta + 2 * max_knot_step + 2 * math.atan(math.sqrt(2) * rho) + 1e-6
-    tri = near_intervals(X, reach)
-    if len(tri):
-        t_k, t_i, t_j = tri.T
-        tri = tri[free[t_k, t_i] | free[t_k + 1, t_i] | free[t_k, t_j] | free[t_k + 1, t_j]]
+    # pair rows (optionally with one slack per (interval, pair))
     ns = len(tri)
-    s_b = math.sin(beta / 2)
-    c_rho = math.sqrt(1 + 2 * rho * rho)
     A_r, A_c, A_v, lo, hi = [], [], [], [], []
     nrow = 0
     if ns:
         k, i, j = tri.T
-        mi = _unit(X[k, i] + X[k + 1, i])
-        mj = _unit(X[k, j] + X[k + 1, j])
-        nrm = _unit(mi - mj)
         for kd, who, sign in ((k, i, 1.0), (k + 1, i, 1.0), (k, j, -1.0), (k + 1, j, -1.0)):
             rows = nrow + np.arange(ns)
             r, c, v = lin_rows(rows, kd, who, nrm, sign)
-            A_r += [r, rows]
-            A_c += [c, nv + np.arange(ns)]
-            A_v += [v, np.ones(ns)]
+            A_r.append(r)
+            A_c.append(c)
+            A_v.append(v)
+            if slack_weight > 0:
+                A_r.append(rows)
+                A_c.append(nv + np.arange(ns))
+                A_v.append(np.ones(ns))
             const = sign * np.einsum("mi,mi->m", nrm, X[kd, who])
             fixed = col(kd, who) < 0
-            lo.append(np.where(fixed, s_b, s_b * c_rho) - const)
+            need_lo = np.where(fixed, s_b, s_b * c_rho) - const
+            # the margin only where v = 0 has it; a knot in its cap but short of the c_ρ
+            # factor (a tight contact: by ~s_b ρ²) must move away by that much
+            lo.append(need_lo + QP_MARGIN if slack_weight > 0 else
+                      np.minimum(need_lo + QP_MARGIN, np.maximum(need_lo, 0.0)))
             hi.append(np.full(ns, np.inf))
             nrow += ns
+        if slack_weight <= 0:
+            ns = 0
     # step rows: octagon + radial, only where the interval could exceed the chord
     R = 2 * math.sin(max_knot_step / 2)
     c_len = np.linalg.norm(X[kk + 1, ii] - X[kk, ii], axis=-1)
@@ -180,7 +208,7 @@ def build_qp(X: np.ndarray, free: np.ndarray, beta: float, max_knot_step: float,
             const = np.einsum("mi,mi->m", g, d0)
             if g_idx < len(_OCT):
                 lo.append(np.full(need.size, -np.inf))
-                hi.append(Rt - const)
+                hi.append(Rt - QP_MARGIN - const)
             else:
                 lo.append(-_RADIAL * R - const)
                 hi.append(_RADIAL * R - const)
@@ -196,8 +224,9 @@ def build_qp(X: np.ndarray, free: np.ndarray, beta: float, max_knot_step: float,
     nrow += nz
     A = sp.csc_matrix((np.concatenate(A_v), (np.concatenate(A_r), np.concatenate(A_c))),
                       shape=(nrow, nz))
-    P = sp.block_diag([2 * (D.T @ D) + 2 * prox * sp.identity(nv),
-                       slack_quad * sp.identity(ns)], format="csc")
+    P = 2 * (D.T @ D) + 2 * prox * sp.identity(nv)
+    if ns:
+        P = sp.block_diag([P, slack_quad * sp.identity(ns)], format="csc")
     q = np.concatenate([2 * (D.T @ cvec), np.full(ns, slack_weight)])
     data = {"P": sp.triu(P, format="csc"), "q": q, "A": A, "l": np.concatenate(lo),
             "u": np.concatenate(hi)}

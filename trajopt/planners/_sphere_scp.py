@@ -36,9 +36,9 @@ from ._sphere_filter import filter_run
 OSQP_SETTINGS = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 400, "verbose": False}
 #: The seed's step as a share of the knot step (inside the QP's octagon, 0.92).
 SEED_SHARE = 0.9
-#: Slack weight (times the seed's objective over sin(β/2)) and proximal weight: a
-#: compromise between exactness (rejected iterates halve ρ) and OSQP's convergence.
-SLACK_WEIGHT = 1.0
+#: Slack weight (times the seed's objective over sin(β/2); 0: no slacks, the rows v = 0
+#: misses are relaxed to it) and proximal weight (OSQP's conditioning).
+SLACK_WEIGHT = 0.0
 PROX = 0.5
 #: Stop when an accepted iterate shortens the objective by less than this share.
 REL_TOL = 1e-3
