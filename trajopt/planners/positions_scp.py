@@ -59,16 +59,16 @@ FEASIBLE_TOL = 1e-6
 DEFAULTS: dict[str, Any] = {
     "horizon": 0,         # steps (0: 1.5 x the longest straight-line time + 10 steps)
     "stride": 0,          # steps per knot segment (0: about `knots` knot segments)
-    "knots": 40,          # automatic stride: knot segments of the horizon
+    "knots": 24,          # automatic stride: knot segments of the horizon
     "w_effort": 0.1,      # effort weight
     "w_time": 1.0,        # time-to-goal weight
     "mu": 1e4,            # initial l1 penalty on separation deficits (per metre)
     "bend": 0.1,          # guess: sideways bend, fraction of the distance
-    "stagger": 0.0,       # guess: delays up to this fraction of the straight-line time
+    "stagger": 0.3,       # guess: delays up to this fraction of the straight-line time
     "max_iter": 60,       # SCP sweeps per program
-    "block": 25,          # agents per QP (a sweep solves one QP per block)
+    "block": 34,          # agents per QP (a sweep solves one QP per block)
     "tol": 1e-3,          # relative merit decrease that ends the iterations
-    "trust": 0.5,         # initial trust region, fraction of the largest one
+    "trust": 1.0,         # initial trust region, in knot steps S s
     "max_wall_s": 0.0,    # wall-time limit of the iterations (0: none)
     "solver": "clarabel",  # conic backend of the QPs (nonnegative and second-order cones)
 }
@@ -148,9 +148,9 @@ def _penalty(qp: HorizonQP, knots: np.ndarray, c: Cuts) -> float:
     return _deficit(c)
 
 
-#: Largest trust region, in units of the largest wanted separation sigma (the reach 2 tau
-#: of the pair search grows with it; bigger regions mean many more half-spaces).
-TRUST_MAX = 1.0
+#: Largest trust region, in knot steps S s (the reach 2 tau of the pair search grows with
+#: it: bigger regions mean more half-spaces, smaller ones slower progress).
+TRUST_MAX = 2.0
 #: Options of the QP backends.
 BACKEND_OPTIONS: dict[str, dict[str, Any]] = {"clarabel": {}}
 
@@ -174,7 +174,7 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
     merit (its objective plus ``mu`` times the deficits of its cuts) decreases."""
     n, d = knots.shape[1], knots.shape[2]
     knot_step = qp.stride * float(qp.step.max())
-    tr_max = TRUST_MAX * float(sigma.max()) if n > 1 else knot_step
+    tr_max = TRUST_MAX * knot_step
     mu = o["mu"]
     backend = get_backend(o["solver"], kind="conic", cones=("nonneg", "soc"))
     sub: dict[tuple[int, ...], HorizonQP] = {}
@@ -293,7 +293,7 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
           description="sequential convex programming over a horizon (per-interval "
           "separating half-spaces, k-d tree pairs, trust region), OSQP")
 def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
-    """Sequential convex programming over a horizon, solved by OSQP."""
+    """Sequential convex programming over a horizon (Clarabel QPs)."""
     t0 = time.perf_counter()
     o = options
     _check(p, o)
