@@ -18,7 +18,7 @@ objective, a discrete Laplacian over N knots, so that OSQP converges in few iter
 with ``s = sin(β/2)``, ``c_ρ = sqrt(1 + 2ρ²)`` (>= |X̄ + E v|, so the constraint holds
 for the normalised knot), and ``n_k`` the bisector of the two vehicles' knots at the
 start of the interval (the relax filter's plane, which its seed meets; a pair whose knots
-are not in its caps keeps them fixed for the iteration). By the lemmas of
+are not in its caps (with the c_ρ factor) keeps them fixed for the iteration). By the lemmas of
 :mod:`trajopt.sphere_safety` (caps are convex on arcs, caps
 a plane apart by β/2 each are β apart) a solution with σ = 0 keeps the pair β apart on
 the **whole arcs** of the interval, whatever the two speeds; the steps' chord bound
@@ -95,11 +95,16 @@ def check(X: np.ndarray, beta: float, max_knot_step: float) -> tuple[bool, float
 
 
 def build_qp(X: np.ndarray, free: np.ndarray, beta: float, max_knot_step: float, rho: float,
-             slack_weight: float, prox: float = 0.0, slack_quad: float = 100.0
+             slack_weight: float, prox: float = 0.0, slack_quad: float = 100.0,
+             freeze_tight: bool = True
              ) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
     """The QP of the module docstring at the iterate X (N+1, n, 3); only the knots marked
     in ``free`` (N+1, n) move (the starts, the goals and a vehicle's knots once it has
     arrived stay).
+
+    ``freeze_tight``: also fix the knots of tight contacts (in the cap, short of the c_ρ
+    factor); otherwise they must move away by that shortfall (~s_b ρ²), which a vehicle
+    held from two sides cannot: the QP may then be infeasible.
 
     Returns (OSQP data {P, q, A, l, u}, e1, e2 (N+1, n, 3) tangent bases, varidx (N+1, n):
     first variable of each knot, -1 when fixed).
@@ -122,11 +127,21 @@ def build_qp(X: np.ndarray, free: np.ndarray, beta: float, max_knot_step: float,
         # with the c_ρ factor keeps its four knots fixed in this iteration
         k, i, j = tri.T
         nrm = _unit(X[k, i] - X[k, j])
-        short = np.zeros(len(tri), bool)
-        for kd, who, sign in ((k, i, 1.0), (k + 1, i, 1.0), (k, j, -1.0), (k + 1, j, -1.0)):
-            short |= sign * np.einsum("mi,mi->m", nrm, X[kd, who]) < s_b
-        for kd, who in ((k, i), (k + 1, i), (k, j), (k + 1, j)):
-            free[kd[short], who[short]] = False
+        knots = ((k, i, 1.0), (k + 1, i, 1.0), (k, j, -1.0), (k + 1, j, -1.0))
+        val = [sign * np.einsum("mi,mi->m", nrm, X[kd, who]) for kd, who, sign in knots]
+        while True:  # until every row that v = 0 misses has only fixed knots
+            short = np.zeros(len(tri), bool)
+            for (kd, who, _), v in zip(knots, val, strict=True):
+                short |= v < np.where(free[kd, who] & freeze_tight, s_b * c_rho, s_b)
+            moving = np.zeros(len(tri), bool)
+            for kd, who, _ in knots:
+                moving |= free[kd, who]
+            if not (short & moving).any():
+                break
+            for kd, who, _ in knots:
+                free[kd[short], who[short]] = False
+        keep = moving  # an interval whose four knots are fixed is the iterate's: safe
+        tri, nrm = tri[keep], nrm[keep]
     varidx = np.full((K1, n), -1)
     varidx[free] = 2 * np.arange(int(free.sum()))
     nv = 2 * int(free.sum())
@@ -179,8 +194,8 @@ def build_qp(X: np.ndarray, free: np.ndarray, beta: float, max_knot_step: float,
             const = sign * np.einsum("mi,mi->m", nrm, X[kd, who])
             fixed = col(kd, who) < 0
             need_lo = np.where(fixed, s_b, s_b * c_rho) - const
-            # the margin only where v = 0 has it; a knot in its cap but short of the c_ρ
-            # factor (a tight contact: by ~s_b ρ²) must move away by that much
+            # the margin only where v = 0 has it (v = 0 meets every row: the pairs whose
+            # knots miss it, tight contacts included, are fixed above)
             lo.append(need_lo + QP_MARGIN if slack_weight > 0 else
                       np.minimum(need_lo + QP_MARGIN, np.maximum(need_lo, 0.0)))
             hi.append(np.full(ns, np.inf))
@@ -208,7 +223,7 @@ def build_qp(X: np.ndarray, free: np.ndarray, beta: float, max_knot_step: float,
             const = np.einsum("mi,mi->m", g, d0)
             if g_idx < len(_OCT):
                 lo.append(np.full(need.size, -np.inf))
-                hi.append(Rt - QP_MARGIN - const)
+                hi.append(np.maximum(Rt - QP_MARGIN - const, 0.0))  # v = 0 stays feasible
             else:
                 lo.append(-_RADIAL * R - const)
                 hi.append(_RADIAL * R - const)

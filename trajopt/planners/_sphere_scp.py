@@ -90,10 +90,15 @@ def scp_run(p: SphereProblem, options: dict[str, Any], progress: Progress
             break
         stats["iterations"] += 1
         tq = time.perf_counter()
-        data, e1, e2, varidx = fsc.build_qp(X, free, beta, delta, rho, weight, PROX)
-        solver = osqp.OSQP()
-        solver.setup(data["P"], data["q"], data["A"], data["l"], data["u"], **OSQP_SETTINGS)
-        res = solver.solve(**({"raise_error": False} if new_api else {}))
+        for freeze in (False, True):  # tight contacts free first, fixed if infeasible
+            data, e1, e2, varidx = fsc.build_qp(X, free, beta, delta, rho, weight, PROX,
+                                                freeze_tight=freeze)
+            solver = osqp.OSQP()
+            solver.setup(data["P"], data["q"], data["A"], data["l"], data["u"],
+                         **OSQP_SETTINGS)
+            res = solver.solve(**({"raise_error": False} if new_api else {}))
+            if "infeasible" not in str(res.info.status).lower():
+                break
         stats["qp_s"] += time.perf_counter() - tq
         progress.update()
         status = str(res.info.status).lower()

@@ -45,7 +45,7 @@ def chosen_solver(p: SphereProblem, options: dict[str, Any]) -> str:
 
 
 @register("sphere", "nlp", defaults={"knots": 0, "max_iter": 3000, "formation_weight": 10.0,
-                                     "solver": "auto", "stride": 2, "scp_iterations": 12,
+                                     "solver": "auto", "stride": 2, "scp_iterations": 30,
                                      "time_budget": 40.0},
           priority=20, description="Ipopt over a horizon: exact |x| = 1 and exact angles "
                                    "(airspaces: sequential convex programming on OSQP)")
