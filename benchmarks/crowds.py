@@ -180,7 +180,7 @@ def goals(results: dict[tuple[str, int, str], dict[str, Any]]) -> str:
             def vs(key: str, bound: float | None, ok: bool = ok, s: dict = s) -> str:
                 v = s.get(key)
                 if not ok or v is None:
-                    return f"missed ({s['status']})"
+                    return f"missed ({s['status'].split(' (')[0]})"
                 if bound is None:
                     return f"{v:.3g} (no ORCA figure)"
                 return f"{v:.3g} <= {bound:.3g}: " + ("met" if v <= bound else "missed")
