@@ -271,7 +271,7 @@ def main() -> None:
 n^(1/d)): e.g. `kind = "antipodal", dim = 2, n = 100` is the bundled
 `crowd_antipodal_2d_100`. `python benchmarks/crowds.py --write-cases DIR` writes every case
 as a problem file, so any planner can be run on exactly these cases (`trajopt solve
-DIR/crowd_antipodal_3d_32.toml -m relax`). Every method with its default options, judged by
+DIR/crowd_antipodal_3d_32.toml --method relax`). Every method with its default options, judged by
 trajopt.metrics on the continuous segments with the physical radii r* (collisions =
 pair-intervals with negative clearance; path ratio = total path / sum of start-goal
 distances; makespan = time after which every vehicle stays within its goal tolerance
