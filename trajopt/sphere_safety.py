@@ -60,6 +60,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+#: Added by the planners to every separation they pass to this layer, rad (0.25 m on the
+#: Earth): the layer's contacts are exact, and the metrics' certified bound (accurate to
+#: ~1e-8 rad) must not report them below β.
+PAIR_PAD = 4e-8
 #: Added to every sin(β/2) in the exact re-check, dimensionless (floating-point margin).
 CHECK_MARGIN = 1e-13
 #: Feasibility tolerance of a KKT candidate in the 2-D program (tangent-plane units).

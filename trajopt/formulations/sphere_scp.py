@@ -41,14 +41,15 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from ..sphere_geometry import angle, pair_arc_min_angles
-from ..sphere_safety import tangent_basis
+from ..sphere_safety import PAIR_PAD, tangent_basis
 
-#: Accepted shortfall of the certified pair bound below β, rad (6 cm on the Earth).
-CHECK_TOL = 1e-8
-#: Margin added to the pair and step rows, dimensionless: OSQP solves to ~1e-4, so an
-#: inexact solution still passes the exact check (the first iterate pushes the seed's
-#: tight contacts 3e-4 rad apart through the slacks).
-QP_MARGIN = 3e-4
+#: Accepted shortfall of the certified pair bound below β, rad (the planner plans with
+#: β + PAIR_PAD and checks β, so none is needed).
+CHECK_TOL = 0.0
+#: Margin added to the pair and step rows where v = 0 has it, as a share of the knot
+#: chord R: OSQP solves to ~1e-4 (in units of R, see :func:`build_qp`), so an inexact
+#: solution still passes the exact check.
+QP_MARGIN = 0.02
 #: Octagon directions of the step constraint.
 _OCT = np.radians(np.arange(0.0, 360.0, 45.0))
 #: Share of the chord allowed out of the tangent plane of the interval midpoint.
@@ -87,10 +88,10 @@ def check(X: np.ndarray, beta: float, max_knot_step: float) -> tuple[bool, float
     if tri.size == 0:
         return True, math.pi
     k, i, j = tri.T
-    # the bound's error on the angle is dot_tol / sin(angle): ask for CHECK_TOL / 10
+    # the bound's error on the angle is dot_tol / sin(angle): ask for PAIR_PAD / 10
     lower, _ = pair_arc_min_angles(X[k, i], X[k + 1, i], X[k, j], X[k + 1, j],
                                    refine_below=beta + 1e-6,
-                                   dot_tol=min(1e-8, 0.1 * CHECK_TOL * math.sin(beta)))
+                                   dot_tol=min(1e-8, 0.1 * PAIR_PAD * math.sin(beta)))
     return bool(lower.min() >= beta - CHECK_TOL), float(lower.min())
 
 
@@ -177,6 +178,8 @@ def build_qp(X: np.ndarray, free: np.ndarray, beta: float, max_knot_step: float,
     cvec = (X[kk + 1, ii] - X[kk, ii]).reshape(-1)
     # pair rows (optionally with one slack per (interval, pair))
     ns = len(tri)
+    R = 2 * math.sin(max_knot_step / 2)
+    margin = QP_MARGIN * R
     A_r, A_c, A_v, lo, hi = [], [], [], [], []
     nrow = 0
     if ns:
@@ -196,8 +199,8 @@ def build_qp(X: np.ndarray, free: np.ndarray, beta: float, max_knot_step: float,
             need_lo = np.where(fixed, s_b, s_b * c_rho) - const
             # the margin only where v = 0 has it (v = 0 meets every row: the pairs whose
             # knots miss it, tight contacts included, are fixed above)
-            lo.append(need_lo + QP_MARGIN if slack_weight > 0 else
-                      np.minimum(need_lo + QP_MARGIN, np.maximum(need_lo, 0.0)))
+            lo.append(need_lo + margin if slack_weight > 0 else
+                      np.minimum(need_lo + margin, np.maximum(need_lo, 0.0)))
             hi.append(np.full(ns, np.inf))
             nrow += ns
         if slack_weight <= 0:
@@ -223,7 +226,7 @@ def build_qp(X: np.ndarray, free: np.ndarray, beta: float, max_knot_step: float,
             const = np.einsum("mi,mi->m", g, d0)
             if g_idx < len(_OCT):
                 lo.append(np.full(need.size, -np.inf))
-                hi.append(np.maximum(Rt - QP_MARGIN - const, 0.0))  # v = 0 stays feasible
+                hi.append(np.maximum(Rt - margin - const, 0.0))  # v = 0 stays feasible
             else:
                 lo.append(-_RADIAL * R - const)
                 hi.append(_RADIAL * R - const)
@@ -243,8 +246,10 @@ def build_qp(X: np.ndarray, free: np.ndarray, beta: float, max_knot_step: float,
     if ns:
         P = sp.block_diag([P, slack_quad * sp.identity(ns)], format="csc")
     q = np.concatenate([2 * (D.T @ cvec), np.full(ns, slack_weight)])
-    data = {"P": sp.triu(P, format="csc"), "q": q, "A": A, "l": np.concatenate(lo),
-            "u": np.concatenate(hi)}
+    # scaled so that the variables are in units of the knot chord R (z = R w): OSQP's
+    # absolute tolerances then mean the same for 3° and for 5 nmi (1.5e-3 rad)
+    data = {"P": sp.triu(P, format="csc"), "q": q / R, "A": A, "l": np.concatenate(lo) / R,
+            "u": np.concatenate(hi) / R, "scale": R}
     return data, e1, e2, varidx
 
 

@@ -38,7 +38,13 @@ from ..formulations.sphere_step import nominal_step
 from ..progress import Progress
 from ..result import Outcome
 from ..sphere_geometry import angle
-from ..sphere_safety import TangentProgram, build_constraints, pairs_in_reach, rotate_right
+from ..sphere_safety import (
+    PAIR_PAD,
+    TangentProgram,
+    build_constraints,
+    pairs_in_reach,
+    rotate_right,
+)
 
 #: Steps without improvement after which a vehicle turns harder.
 ESCALATE = 20
@@ -111,7 +117,7 @@ def filter_run(p: SphereProblem, options: dict[str, Any], progress: Progress
             pairs, b = pairs[keep], b[keep]
         else:
             b = np.zeros(0)
-        cons = build_constraints(x, pairs, b, cones, d)
+        cons = build_constraints(x, pairs, b + PAIR_PAD, cones, d)
         prog = TangentProgram(x, cons, d)
         vn = prog.to2d(u_nom)
         blocked = prog.ahead(vn)

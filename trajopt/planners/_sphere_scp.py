@@ -30,6 +30,7 @@ from ..formulations import sphere_scp as fsc
 from ..progress import Progress
 from ..result import Outcome
 from ..sphere_geometry import angle
+from ..sphere_safety import PAIR_PAD
 from ._sphere_filter import filter_run
 
 #: OSQP settings of each iteration.
@@ -91,8 +92,8 @@ def scp_run(p: SphereProblem, options: dict[str, Any], progress: Progress
         stats["iterations"] += 1
         tq = time.perf_counter()
         for freeze in (False, True):  # tight contacts free first, fixed if infeasible
-            data, e1, e2, varidx = fsc.build_qp(X, free, beta, delta, rho, weight, PROX,
-                                                freeze_tight=freeze)
+            data, e1, e2, varidx = fsc.build_qp(X, free, beta + PAIR_PAD, delta, rho, weight,
+                                                PROX, freeze_tight=freeze)
             solver = osqp.OSQP()
             solver.setup(data["P"], data["q"], data["A"], data["l"], data["u"],
                          **OSQP_SETTINGS)
@@ -105,7 +106,7 @@ def scp_run(p: SphereProblem, options: dict[str, Any], progress: Progress
         if res.x is None or np.isnan(res.x).any() or "infeasible" in status:
             rho /= 2
             continue
-        Y = fsc.apply(X, res.x, e1, e2, varidx)
+        Y = fsc.apply(X, data["scale"] * res.x, e1, e2, varidx)
         feasible, _ = fsc.check(Y, beta, delta)
         Jy = fsc.length_objective(Y)
         if feasible and Jy < J:
