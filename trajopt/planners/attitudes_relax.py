@@ -146,6 +146,8 @@ FALLBACKS = {
 #: The plume owner keeps its plumes this much further off the cameras than the cameras
 #: keep off the plumes (rad): the owner's bounds are linearised, the cameras' cones exact.
 _OWNER_MARGIN = float(np.radians(1.0))
+#: Steps over which the net motion of a team at its targets counts as rest.
+_REST_WINDOW = 10
 #: Extra solves of a program whose plan puts its plume on a camera (re-linearised there).
 _REFINE = 2
 #: A predicted sample deeper than this inside a cone ends the run as infeasible, rad.
@@ -333,7 +335,11 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         progress.report(len(qs) - 1, (len(qs) - 1) * dt, q=q)
         err = float(qt.angle_between(q, targets).max())
         rate = float(np.abs(w).max())
-        if err <= p.goal_tolerance and rate <= options["rest_rate"]:
+        # at rest: no rate, or no net motion over the last _REST_WINDOW steps (a spacecraft
+        # held at a bound by its tracking can chatter with tiny rates of either sign)
+        net = float(qt.angle_between(q, qs[-1 - _REST_WINDOW]).max()) / (_REST_WINDOW * dt) \
+            if len(qs) > _REST_WINDOW else rate
+        if err <= p.goal_tolerance and min(rate, net) <= options["rest_rate"]:
             outcome = Outcome.CONVERGED
             break
         still = still + 1 if rate <= options["rest_rate"] else 0
