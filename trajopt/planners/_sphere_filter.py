@@ -20,6 +20,11 @@ samples by construction. Deadlocks are resolved by two rules:
   direction and the safe goal step at least 90 % of the nominal one), or after
   ``FOLLOW_MAX`` steps (the boundary of moving aircraft moves: start afresh).
 
+- **detours**: a vehicle that has made no progress for ``DETOUR_AFTER`` steps follows a
+  virtual leader placed 8° away in a random direction (seeded, deterministic) for up to
+  ``DETOUR_STEPS`` steps, then its goal again: it breaks the loops the rules above can
+  fall into (a cycle of boundary following around a cluster).
+
 A run whose vehicles all stop improving their best distance to the goal for ``patience``
 steps ends ``stalled`` with the vehicles that have not arrived (a goal enclosed by parked
 vehicles cannot be reached: this is bounded by ``patience``, not by ``max_steps``).
@@ -48,6 +53,13 @@ from ..sphere_safety import (
 
 #: Steps without improvement after which a vehicle turns harder.
 ESCALATE = 20
+#: Detours (random virtual leaders) of vehicles that make no progress: after this many
+#: steps without progress (and between two detours), this far away, for at most this
+#: many steps; the generator's seed (runs are deterministic).
+DETOUR_AFTER = 150
+DETOUR_ANGLE = math.radians(8.0)
+DETOUR_STEPS = 40
+DETOUR_SEED = 20121
 #: Steps after which a vehicle stops following a boundary (it may start again, afresh).
 FOLLOW_MAX = 80
 #: Headings of the scan when a vehicle starts following (right of its goal direction)
@@ -60,9 +72,11 @@ SCAN_ACCEPT = 0.5
 IMPROVE_REL = 1e-3
 
 
-def directions_reconfigure(p: SphereProblem, x: np.ndarray) -> np.ndarray:
-    """y = gain ((L ⊗ I3) x + x - x_v) for protocol reconfigure, (n, 3)."""
-    return p.gain * (p.graph.laplacian @ x + (x - p.goals))
+def directions_reconfigure(p: SphereProblem, x: np.ndarray, leaders: np.ndarray | None = None
+                           ) -> np.ndarray:
+    """y = gain ((L ⊗ I3) x + x - x_v) for protocol reconfigure, (n, 3); ``leaders`` the
+    virtual leaders x_v (default the goals)."""
+    return p.gain * (p.graph.laplacian @ x + (x - (p.goals if leaders is None else leaders)))
 
 
 def scan(prog: TangentProgram, ref: np.ndarray, rows: np.ndarray, length: np.ndarray,
@@ -90,6 +104,11 @@ def filter_run(p: SphereProblem, options: dict[str, Any], progress: Progress
     beta_max = float(sep.max(initial=0.0))
     cones = [(ob.axis, ob.half_angle) for ob in p.obstacles]
     goals = p.goals
+    leaders = goals.copy()
+    detour = np.zeros(p.n, bool)
+    until = np.zeros(p.n, int)
+    last_detour = np.full(p.n, -10 ** 9)
+    rng = np.random.default_rng(DETOUR_SEED)
     x = p.starts.copy()
     xs = [x]
     best = angle(x, goals)
@@ -100,15 +119,31 @@ def filter_run(p: SphereProblem, options: dict[str, Any], progress: Progress
     heading = np.zeros((p.n, 3))
     stats: dict[str, Any] = {"mode": "filter", "filter_time_s": 0.0, "pairs_in_play_max": 0,
                              "rows_per_vehicle_max": 0, "hold_vehicle_steps": 0,
-                             "turn_vehicle_steps": 0, "follow_vehicle_steps": 0,
+                             "turn_vehicle_steps": 0, "follow_vehicle_steps": 0, "detours": 0,
                              "step_ms_max": 0.0}
     progress.start(p.max_steps, f"{p.name} relax (filter)", target=goals)
     progress.report(0, 0.0, x=x)
     outcome, message = Outcome.STALLED, ""
     for k in range(1, p.max_steps + 1):
         t0 = time.perf_counter()
-        u_nom, _ = nominal_step(x, directions_reconfigure(p, x), p.dt, d)
         dist = angle(x, goals)
+        # detours: a vehicle with no progress for DETOUR_AFTER steps follows a virtual
+        # leader DETOUR_ANGLE away in a random direction for up to DETOUR_STEPS steps
+        start = (~detour & (k - 1 - last_improve >= DETOUR_AFTER)
+                 & (k - 1 - last_detour >= DETOUR_AFTER) & (dist > p.goal_tolerance))
+        if start.any():
+            rows = np.flatnonzero(start)
+            t = rng.normal(size=(rows.size, 3))
+            t -= np.einsum("ni,ni->n", t, x[rows])[:, None] * x[rows]
+            t /= np.linalg.norm(t, axis=1, keepdims=True)
+            leaders[rows] = x[rows] * np.cos(DETOUR_ANGLE) + t * np.sin(DETOUR_ANGLE)
+            detour[rows], until[rows], last_detour[rows] = True, k + DETOUR_STEPS, k
+            follow[rows] = False
+            stats["detours"] += int(rows.size)
+        done = detour & ((k > until) | (angle(x, leaders) < d))
+        detour[done] = False
+        leaders[done] = goals[done]
+        u_nom, _ = nominal_step(x, directions_reconfigure(p, x, leaders), p.dt, d)
         pairs = pairs_in_reach(x, beta_max + 2 * d)
         if len(pairs):
             b = sep[pairs[:, 0], pairs[:, 1]]
