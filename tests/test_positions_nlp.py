@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 import trajopt
 from trajopt.bundled import bundled_problems, describe
 from trajopt.cli import main
+from trajopt.errors import ProblemError
 from trajopt.formulations.positions_nlp import (
     HorizonNLP,
     Scales,
@@ -38,10 +39,14 @@ from trajopt.geometry import min_norm_on_segments
 from trajopt.metrics.positions import leg_visits, pair_clearances
 from trajopt.planners import positions_nlp as nlp_method
 from trajopt.planners.positions_consensus import consensus_targets
+from trajopt.planners.positions_nlp import MAX_AGENTS
 from trajopt.problem import BoxObstacle, PolygonObstacle, SphereObstacle
 
 HAS_RELAX = "relax" in trajopt.methods("positions")
-POSITIONS = [n for n, p in bundled_problems().items() if describe(p)[0] == "positions"]
+#: the bundled positions problems the NLP takes (the 100-vehicle crowds are scp's: see
+#: test_a_crowd_is_rejected_by_the_nlp_with_a_fix)
+POSITIONS = [n for n, p in bundled_problems().items() if describe(p)[0] == "positions"
+             and trajopt.load(n).n <= MAX_AGENTS]
 #: Fast problems solved in full with the default options.
 FULL = ["head_on_2", "cross_path_2d_3", "cross_path_2d_4", "cross_path_3d_2",
         "formation_wedge_lf", "rendezvous_10"]
@@ -463,12 +468,15 @@ def test_bad_options_name_the_field():
 
 
 def test_compare_cli_table_and_json(capsys):
-    assert main(["compare", "head_on_2", "--methods", "nlp,consensus"]) == 1  # consensus
-    out = capsys.readouterr().out                                          # collides
+    # consensus collides, but it is the avoidance-free baseline: the comparison passes
+    # because the avoiding method reached (issue 10; it used to exit 1 on every problem)
+    assert main(["compare", "head_on_2", "--methods", "nlp,consensus"]) == 0
+    out = capsys.readouterr().out
     assert "nlp_objective" in out and "path gap %" in out
-    rows = {line.split()[0]: line.split() for line in out.splitlines()[3:]}
-    assert rows["nlp"][1] == "reached" and rows["consensus"][1] == "collided"
-    assert main(["compare", "head_on_2", "--methods", "nlp,consensus", "--json"]) == 1
+    rows = {line.split()[0]: line.split() for line in out.splitlines()[3:] if line.strip()}
+    assert rows["nlp"][1] == "reached"
+    assert rows["consensus"][1:3] == ["(baseline)", "collided"]
+    assert main(["compare", "head_on_2", "--methods", "nlp,consensus", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert [d["method"] for d in data] == ["nlp", "consensus"]
     assert all(isinstance(d["nlp_objective"], float) for d in data)
@@ -479,3 +487,16 @@ def test_consensus_targets_are_the_nlp_goals():
     r = trajopt.solve("rendezvous_10", "nlp", warm_start="straight")
     np.testing.assert_allclose(r.targets, consensus_targets(r.problem))
     assert r.summary["goal_error_max"] <= r.problem.goal_tolerance
+
+
+def test_a_crowd_is_rejected_by_the_nlp_with_a_fix(capsys):
+    # a 100-vehicle receding window grew past 7 GB without finishing; now it is refused
+    # before any work, and a comparison records the refusal instead of stopping
+    crowd = "crowd_antipodal_2d_100"
+    with pytest.raises(ProblemError, match="scp"):
+        trajopt.solve(crowd, "nlp")
+    assert main(["solve", crowd, "--method", "nlp"]) == 2
+    assert main(["check", crowd]) == 0
+    assert "method nlp does not take this problem" in capsys.readouterr().out
+    r = trajopt.compare(crowd, ["nlp"])[0]
+    assert r.summary["status"] == "error" and r.message.startswith("rejected: ")

@@ -90,8 +90,10 @@ def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
     :class:`~trajopt.progress.StepState` names its method. ``options`` maps a method's name
     to option overrides for it (as the keyword arguments of :func:`solve`).
 
-    A method that fails with a :class:`TrajoptError` other than a bad problem still yields
-    a result (status ``error``) so that the comparison is complete.
+    A method that fails with a :class:`TrajoptError` other than a bad problem, or that
+    rejects the problem through its own options check (a :class:`ProblemError` on a field
+    ``method.<name>...``, e.g. a team too large for the NLP), still yields a result (status
+    ``error``, the reason in its message) so that the comparison is complete.
     """
     if not isinstance(problem, Problem):
         problem = load(problem)
@@ -101,8 +103,12 @@ def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
         try:
             out.append(solve(problem, name, progress=progress, on_step=on_step,
                              **(options or {}).get(name, {})))
-        except ProblemError:
-            raise
+        except ProblemError as e:
+            if not (e.field or "").startswith(f"method.{name}"):
+                raise  # the problem itself is bad: no method can run it
+            r = _failed(problem, name, f"rejected: {e.message} (fix: {e.fix})", 0.0)
+            evaluate(r)
+            out.append(r)
         except TrajoptError as e:
             r = _failed(problem, name, str(e), 0.0)
             evaluate(r)
@@ -121,7 +127,10 @@ def score_in_objectives(problem: Problem, results: list[Result]) -> None:
         scorer = getattr(sys.modules.get(m.run.__module__), "score", None)
         if scorer is None:
             continue
-        opts = planners.resolve_options(problem, m, None)
+        try:
+            opts = planners.resolve_options(problem, m, None)
+        except ProblemError:  # the method does not take this problem: no objective to score
+            continue
         for r in results:
             if r.x is not None or r.q is not None:
                 r.summary[f"{m.name}_objective"] = float(scorer(r, opts))

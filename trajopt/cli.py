@@ -135,9 +135,15 @@ def parse_sets(items: Sequence[str] | None) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str]) -> dict[str, dict]:
+def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str],
+               declined: dict[str, str] | None = None) -> dict[str, dict]:
     """The ``--set`` overrides, each for a method that runs (else exit 2 naming it), and
-    validated like the file's ``[method.<name>]`` tables before any work."""
+    validated like the file's ``[method.<name>]`` tables before any work.
+
+    With ``declined`` (``check`` of every method), a method other than the file's default
+    that turns the problem down as a whole (an error on the field ``method.<name>``, e.g.
+    a team too large for the NLP, not on one of its options) is noted there instead of
+    failing the check: ``solve`` with the default method would run."""
     sets = parse_sets(getattr(args, "set", None))
     for method in sets:
         if method not in names:
@@ -154,16 +160,24 @@ def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str]) -> dict[s
             if key in sets.get(m.name, {}):  # the bad value came from the command line
                 raise ProblemError(e.message, file=p.source, field=f"--set {m.name}.{key}",
                                    fix=e.fix) from None
+            default = get_method(p.family, p.method or None).name
+            if declined is not None and e.field == f"method.{m.name}" and m.name != default:
+                declined[m.name] = f"{e.message} (fix: {e.fix})" if e.fix else e.message
+                continue
             raise
     return sets
 
 
 def cmd_check(args: argparse.Namespace) -> int:
     p = load(args.file)
-    _overrides(p, args, [m.name for m in family_methods(p.family)])
     get_method(p.family, p.method or None)  # the file's default method must exist
+    declined: dict[str, str] = {}
+    _overrides(p, args, [m.name for m in family_methods(p.family)], declined)
     print(f"{p.source}: ok ({p.family}, {getattr(p, 'n', '?')} agents; methods: "
-          + ", ".join(m.name for m in family_methods(p.family)) + ")")
+          + ", ".join(m.name for m in family_methods(p.family) if m.name not in declined)
+          + ")")
+    for name, why in declined.items():
+        print(f"  method {name} does not take this problem: {why}")
     return EXIT_OK
 
 

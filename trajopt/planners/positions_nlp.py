@@ -395,6 +395,18 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     return result
 
 
+#: Largest team the NLP takes. Its program holds every pair at every knot with dense
+#: Ipopt linear algebra: 32 vehicles took 48 s in 3D, and a 100-vehicle receding window
+#: grew past 7 GB without finishing; the ``scp`` method is the horizon method for crowds.
+MAX_AGENTS = 40
+
+
 def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
-    """Reject option values the NLP cannot run with (``trajopt check`` and every solve)."""
+    """Reject what the NLP cannot run with (``trajopt check`` and every solve): bad option
+    values, and teams larger than :data:`MAX_AGENTS`."""
     _check(p, options)
+    if p.n > MAX_AGENTS:
+        raise ProblemError(f"{p.n} vehicles are more than the NLP takes ({MAX_AGENTS}): its "
+                           "program holds every pair at every knot", file=p.source,
+                           field="method.nlp", fix="use --method scp, the horizon method "
+                           "for crowds (or relax / crowd)")
