@@ -4,7 +4,7 @@ whole horizon, for reconfigurations of airspace size (:mod:`trajopt.formulations
 1. **Seed**: the ``relax`` filter (:mod:`trajopt.planners._sphere_filter`) run with steps
    of 0.9 ``stride`` δ: its samples are knots whose great-circle arcs keep every
    separation by construction, so the seed is feasible on the arcs (a seed that stalls
-   is retried with a shorter stride, down to 1).
+   is retried with a shorter stride, down to 1, and last with relax's own run at δ).
 2. **Iterations**: one QP per iteration around the current knots (tangent-plane steps,
    bisector caps per interval, octagon step bounds, trust region ρ). An iterate is
    accepted only if it passes the exact check (knot steps <= stride δ, certified pair
@@ -56,9 +56,10 @@ def scp_run(p: SphereProblem, options: dict[str, Any], progress: Progress
     t0 = time.perf_counter()
     # the seed's steps fit inside the octagon the QP bounds the knot steps by; a seed
     # that stalls at a long stride is retried at shorter ones (stride 1 is relax's filter)
-    for stride in range(int(options["stride"]), 0, -1):
+    tries = [(s, SEED_SHARE) for s in range(int(options["stride"]), 0, -1)] + [(1, 1.0)]
+    for stride, share in tries:  # the last: relax's own filter run
         delta = stride * p.max_step
-        coarse = dataclasses.replace(p, max_step=SEED_SHARE * delta)
+        coarse = dataclasses.replace(p, max_step=share * delta)
         seed_out, xs, _, seed_msg = filter_run(coarse, {"turn_deg": 45.0, "patience": 400},
                                                Progress())
         if seed_out == Outcome.CONVERGED:
