@@ -162,6 +162,9 @@ def test_cross_check_against_the_nlp() -> None:
     la, lb = a.summary["path_length_total"], b.summary["path_length_total"]
     assert la <= 1.05 * lb
     assert worst_clearance(a.x, p.radii) >= 0 and worst_clearance(b.x, p.radii) >= 0
+    # both methods ran the final guard, which found nothing to repair
+    for r in (a, b):
+        assert r.stats["collisions_planned"] == 0 and r.stats["repaired"] is False
 
 
 def test_goal_inside_a_closed_ring_is_not_a_plan() -> None:
