@@ -37,8 +37,8 @@ from ..progress import Progress
 from ..result import Outcome, Result
 from ..safety import SafetyFilter
 from . import register
+from ._targets import check_goals
 from .positions_consensus import consensus_targets
-from .positions_relax import _check_goals
 
 DEFAULTS: dict[str, Any] = {
     "mode": "centralized",
@@ -211,5 +211,5 @@ def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
     physical radii sum (they cannot both be occupied)."""
     _check_options(options)
     for m in range(p.n_legs):
-        _check_goals(p, consensus_targets(p.leg(m)), 0.0,
+        check_goals(p, consensus_targets(p.leg(m)), 0.0,
                      "goal" if m == p.n_legs - 1 else f"waypoints[{m}]", True)

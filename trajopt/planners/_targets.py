@@ -1,0 +1,68 @@
+"""Targets of the positions planners that use the safety layer (relax, crowd): which
+targets cannot both be reached, and the Q-CAC safety widths fitted to close targets."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..errors import ProblemError
+from ..families.positions import PositionsProblem
+
+
+def _close_pairs(x: np.ndarray, thr: np.ndarray, strict: bool
+                 ) -> list[tuple[int, int, float]]:
+    """Pairs (i < j, distance) of ``x`` (n, d) closer than ``thr[i] + thr[j]`` (or at
+    exactly that distance unless ``strict``), from a k-d tree."""
+    if len(x) < 2 or thr.max() <= 0:
+        return []
+    ij = cKDTree(x).query_pairs(2 * thr.max() * (1 + 1e-9), output_type="ndarray")
+    out = []
+    for i, j in sorted(map(tuple, ij)):
+        d, t = float(np.linalg.norm(x[i] - x[j])), thr[i] + thr[j]
+        if t > 0 and (d < t or (d == t and not strict)):
+            out.append((int(i), int(j), d))
+    return out
+
+
+def check_goals(p: PositionsProblem, target: np.ndarray, margin: float, what: str = "goal",
+                 safety_layer: bool = False) -> None:
+    """Goals (``what``: the agent field they come from) that can never both be reached.
+
+    Without the safety layer, Q-CAC keeps apart every pair within the detection distance
+    r_i + r_j + margin (r = r* + E), so goals that close are rejected. With it, only goals
+    closer than the physical radii sum r*_i + r*_j cannot both be occupied; the safety
+    widths of the vehicles whose goals are closer than the detection distance are reduced
+    instead (:func:`fitted_safety_radii`)."""
+    if safety_layer:
+        for i, j, d in _close_pairs(target, p.radii, strict=True)[:1]:
+            raise ProblemError(
+                f"targets of '{p.agents[i].name}' and '{p.agents[j].name}' are {d:.4g} m "
+                f"apart, closer than their radii sum {p.radii[i] + p.radii[j]:.4g} m, so they "
+                "cannot both be occupied", file=p.source, field=f"agents[{j}].{what}",
+                fix=f"move the {what.split('[')[0]}s at least r*_i + r*_j apart")
+        return
+    for i, j, d in _close_pairs(target, p.safety_radii + margin / 2, strict=False)[:1]:
+        thr = p.safety_radii[i] + p.safety_radii[j] + margin
+        raise ProblemError(
+            f"targets of '{p.agents[i].name}' and '{p.agents[j].name}' are {d:.4g} m "
+            f"apart, within the avoidance distance r_i + r_j = {thr:.4g} m, so Q-CAC "
+            "would keep them from ever both arriving", file=p.source,
+            field=f"agents[{j}].{what}",
+            fix=f"move the {what.split('[')[0]} further apart, reduce safety (E), or use "
+            "the safety layer (safety_layer = true)")
+
+
+def fitted_safety_radii(p: PositionsProblem, targets: list[np.ndarray], margin: float
+                         ) -> np.ndarray:
+    """Safety radii r* + E' (n,) for Q-CAC with the safety layer: E' = E, except that a
+    vehicle whose target is within the detection distance of another's gets at most 0.49
+    of the pair's free gap (distance - r*_i - r*_j - margin), so that no two targets are in
+    conflict and both can be reached (the safety layer keeps the physical radii apart)."""
+    r = p.safety_radii.copy()
+    for tg in targets:
+        for i, j, d in _close_pairs(tg, r + margin / 2, strict=False):
+            cap = max(0.0, 0.49 * (d - p.radii[i] - p.radii[j] - margin))
+            for k in (i, j):
+                r[k] = min(r[k], p.radii[k] + cap)
+    return r
