@@ -52,9 +52,16 @@ def check_safe_and_reached(r):
         np.testing.assert_allclose(r.targets, r.problem.legs[-1], atol=1e-12)
 
 
+#: teams larger than this are the bundled 100-vehicle crowds: relax plans them too (and
+#: benchmarks/crowds.py measures it, ~30 s each), but the suite flies them with their file's
+#: default method, ``crowd``; tests/test_crowd_relax.py covers relax in crowds
+CROWD = 40
+
+
 @pytest.mark.parametrize("name", POSITIONS)
 def test_every_bundled_positions_problem_is_reached_without_collision(name):
-    r = trajopt.solve(name, "relax")
+    p = load(bundled_problems()[name])
+    r = trajopt.solve(p, "relax" if p.n <= CROWD else None)
     check_safe_and_reached(r)
     assert r.stats["steps"] == len(r.t) - 1
 
