@@ -127,11 +127,9 @@ def guard(p: PositionsProblem, x: np.ndarray, outcome: Outcome, message: str,
     stats["repaired"] = False
     if not bad or outcome in (Outcome.INFEASIBLE, Outcome.ERROR):
         return x, outcome, message
+    from ..safety import safe_replay
+
     why = f"the plan had {bad} colliding intervals (clearance {gap:.3g} m)"
-    try:
-        from ..safety import safe_replay
-    except ImportError:  # the safety layer is not installed
-        return x, Outcome.ERROR, why + "; no safety layer to repair it"
     y = safe_replay(x, p.radii, p.step_limits, p.obstacles)
     if segment_collisions(y, p.radii, p.obstacles)[0]:
         return x, Outcome.ERROR, why + "; the safe replay did not remove them"
@@ -140,6 +138,22 @@ def guard(p: PositionsProblem, x: np.ndarray, outcome: Outcome, message: str,
     return y, outcome if arrived else Outcome.STALLED, why + (
         "; replayed through the safety layer" + ("" if arrived else
                                                   ", which did not finish the plan"))
+
+
+def finish_legs(p: PositionsProblem, pieces: list[np.ndarray], legs: list[PositionsProblem],
+                leg_done: np.ndarray, outcome: Outcome, message: str, stats: dict
+                ) -> tuple[np.ndarray, Outcome, str, np.ndarray]:
+    """The common end of a leg-by-leg horizon run (``nlp``, ``scp``): the legs' pieces
+    (each (K_m, n, d), metres) joined into one trajectory, the final :func:`guard`, the
+    legs re-marked on a repaired trajectory, and ``stats["steps"]`` /
+    ``stats["legs_done"]``. Returns (trajectory, outcome, message, leg_done)."""
+    x = np.concatenate(pieces)
+    x, outcome, message = guard(p, x, outcome, message, stats)
+    if stats["repaired"] and len(legs) > 1:
+        leg_done = leg_marks(x, legs, p.goal_tolerance)
+    stats["steps"] = x.shape[0] - 1
+    stats["legs_done"] = int((leg_done >= 0).sum())
+    return x, outcome, message, leg_done
 
 
 def leg_marks(x: np.ndarray, legs: list[PositionsProblem], tol: float) -> np.ndarray:

@@ -55,10 +55,9 @@ from . import register
 from ._positions_nlp_guess import (
     GUESS_SPEED,
     bump,
+    finish_legs,
     fit_guess,
     from_state,
-    guard,
-    leg_marks,
     leg_problems,
     split_legs,
     straight_guess,
@@ -380,12 +379,7 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
                 msg = f"leg {m + 1} of {len(legs)}: {msg}"
             break
         leg_done[m] = sum(len(q) for q in pieces) - 1
-    X = np.concatenate(pieces)
-    X, outcome, msg = guard(p, X, outcome, msg, stats)
-    if stats["repaired"] and len(legs) > 1:
-        leg_done = leg_marks(X, legs, p.goal_tolerance)
-    stats["steps"] = X.shape[0] - 1
-    stats["legs_done"] = int((leg_done >= 0).sum())
+    X, outcome, msg, leg_done = finish_legs(p, pieces, legs, leg_done, outcome, msg, stats)
     targets = consensus_targets(legs[-1])
     result = Result(problem=p, method="nlp", outcome=outcome, t=np.arange(X.shape[0]) * p.dt,
                     x=X, targets=targets, radii=p.radii, safety_radii=p.safety_radii,

@@ -45,7 +45,7 @@ from ..formulations.positions_scp import (
 from ..progress import Progress
 from ..result import Outcome, Result
 from . import register
-from ._positions_nlp_guess import from_state, guard, leg_marks, leg_problems
+from ._positions_nlp_guess import finish_legs, from_state, leg_problems
 from .positions_consensus import consensus_targets
 from .positions_nlp import ARRIVAL_FRACTION, arrival_trim
 
@@ -317,12 +317,7 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
                 msg = f"leg {m + 1} of {len(legs)}: {msg}"
             break
         leg_done[m] = sum(len(q) for q in pieces) - 1
-    X = np.concatenate(pieces)
-    X, outcome, msg = guard(p, X, outcome, msg, stats)
-    if stats["repaired"] and len(legs) > 1:
-        leg_done = leg_marks(X, legs, p.goal_tolerance)
-    stats["steps"] = X.shape[0] - 1
-    stats["legs_done"] = int((leg_done >= 0).sum())
+    X, outcome, msg, leg_done = finish_legs(p, pieces, legs, leg_done, outcome, msg, stats)
     return Result(problem=p, method="scp", outcome=outcome, t=np.arange(X.shape[0]) * p.dt,
                   x=X, targets=consensus_targets(legs[-1]), radii=p.radii,
                   safety_radii=p.safety_radii, solve_wall_s=time.perf_counter() - t0,
