@@ -1,5 +1,6 @@
 """Targets of the positions planners that use the safety layer (relax, crowd): which
-targets cannot both be reached, and the Q-CAC safety widths fitted to close targets."""
+targets cannot both be reached, the Q-CAC safety widths fitted to close targets, and the
+message of a run that ended short of its targets."""
 
 from __future__ import annotations
 
@@ -8,6 +9,14 @@ from scipy.spatial import cKDTree
 
 from ..errors import ProblemError
 from ..families.positions import PositionsProblem
+
+
+def unreached(x: np.ndarray, target: np.ndarray, tol: float, steps: int) -> str:
+    """The message of a per-step run that ended short of ``target`` (n, d): how many
+    vehicles of ``x`` (n, d) are farther than ``tol`` metres, and the worst distance."""
+    err = np.linalg.norm(x - target, axis=1)
+    return (f"{int((err > tol).sum())} vehicle(s) not within {tol:g} m of their targets "
+            f"after {steps} steps (worst {err.max():.4g} m)")
 
 
 def _close_pairs(x: np.ndarray, thr: np.ndarray, strict: bool

@@ -37,7 +37,7 @@ from ..progress import Progress
 from ..result import Outcome, Result
 from ..safety import SafetyFilter
 from . import register
-from ._targets import check_goals
+from ._targets import check_goals, unreached
 from .positions_consensus import consensus_targets
 
 DEFAULTS: dict[str, Any] = {
@@ -188,10 +188,7 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     X = np.array(xs)
     steps = X.shape[0] - 1
     if outcome != Outcome.CONVERGED and not message:
-        err = np.linalg.norm(X[-1] - targets[leg], axis=1)
-        message = (f"{int((err > p.goal_tolerance).sum())} vehicle(s) not within "
-                   f"{p.goal_tolerance:g} m of their targets after {steps} steps "
-                   f"(worst {err.max():.4g} m)")
+        message = unreached(X[-1], targets[leg], p.goal_tolerance, steps)
     stats = dict(pl.stats)
     g = pl.guard.stats
     stats.update(steps=steps, mode=options["mode"], legs=p.n_legs,

@@ -53,6 +53,7 @@ from . import check_solver, register
 from ._boundary import _STILL, BoundaryFollowing, _unit_or_none
 from ._targets import check_goals as _check_goals
 from ._targets import fitted_safety_radii as _fitted_safety_radii
+from ._targets import unreached
 from .positions_consensus import TEAM_SATURATED, consensus_targets, consensus_velocity
 
 DEFAULTS: dict[str, Any] = {
@@ -358,10 +359,7 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     X = np.array(xs)
     steps = X.shape[0] - 1
     if outcome != Outcome.CONVERGED and not message:
-        err = np.linalg.norm(X[-1] - targets[leg], axis=1)
-        message = (f"{int((err > p.goal_tolerance).sum())} vehicle(s) not within "
-                   f"{p.goal_tolerance:g} m of their targets after {steps} steps "
-                   f"(worst {err.max():.4g} m)")
+        message = unreached(X[-1], targets[leg], p.goal_tolerance, steps)
     if outcome != Outcome.CONVERGED and p.n_legs > 1:
         message += f"; stopped in leg {leg + 1} of {p.n_legs}"
     stats = dict(pl.stats)
