@@ -62,14 +62,17 @@ def test_broken_pipe_inside_a_command_is_exit_141(monkeypatch, capsys):
     ("phi_deg = 45", "method.relax.phi_deg"),
     ('solver = "mosek"', "method.relax.solver"),
     ("mu = nan", "method.relax.mu"),
+    ("[method.scp]\nblock = 0", "method.scp.block"),
+    ('[method.scp]\nsolver = "mosek"', "method.scp.solver"),
 ])
 def test_check_rejects_what_solve_would(write_problem, capsys, table, field):
-    f = write_problem(HEAD_ON + f"[method.relax]\n{table}\n")
+    text = table if table.startswith("[") else f"[method.relax]\n{table}"
+    f = write_problem(HEAD_ON + text + "\n")
     assert main(["check", str(f)]) == 2
     err = capsys.readouterr().err
     assert str(f) in err and field in err, err
     # and solve rejects it the same way, before any work
-    assert main(["solve", str(f), "--method", "relax"]) == 2
+    assert main(["solve", str(f), "--method", field.split(".")[1]]) == 2
     assert field in capsys.readouterr().err
 
 

@@ -1,4 +1,4 @@
-"""The positions family's horizon problem as a sequence of convex QPs (SCP on OSQP).
+"""The positions family's horizon problem as a sequence of convex QPs (SCP, Clarabel).
 
 Notation as in :mod:`trajopt.formulations.positions_nlp`: n vehicles in d = 2 or 3
 dimensions, knots k = 0..M a stride S of dt steps apart, x_k^i (d,) metres, x_0 the starts,
@@ -291,7 +291,7 @@ class HorizonQP:
         off = np.tile(-a, max(m - 1, 0))
         rows = np.concatenate([np.arange(self.nv), np.arange(self.nv - nd)])
         cols = np.concatenate([np.arange(self.nv), np.arange(nd, self.nv)])
-        vals = 2 * np.concatenate([diag, off])  # OSQP's P = 2 H, upper triangle
+        vals = 2 * np.concatenate([diag, off])  # the conic form's P = 2 H, upper triangle
         self.P = sp.csc_matrix((vals, (rows, cols)), shape=(self.nv, self.nv))
         self.q = q
         self.const = float(a @ (self.starts.ravel() ** 2 + self.targets.ravel() ** 2)

@@ -251,8 +251,8 @@ def _at(extra: np.ndarray, cone) -> float:
 @register("attitudes", "relax", defaults=DEFAULTS, priority=10,
           description="thesis CURR: SDP consensus + per-spacecraft Q-CAC SOC/LMI programs")
 def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Result:
-    """Consensus-based Q-CAC (4.4.4) with the SDP-synthesised consensus (4.4.1)."""
-    _check(options)
+    """Consensus-based Q-CAC (4.4.4) with the SDP-synthesised consensus (4.4.1).
+    ``options`` are resolved (checked by :func:`validate`)."""
     t0 = time.perf_counter()
     n, dt = p.n, p.dt
     beta = int(options["look_ahead"])

@@ -354,8 +354,7 @@ _SUMMED = ("build_s", "ipopt_s", "iterations", "windows", "windows_suboptimal")
 def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Direct NLP over a horizon, solved by Ipopt (full or receding horizon)."""
     t0 = time.perf_counter()
-    o = options
-    _check(p, o)
+    o = options  # resolved: validate has checked them
     warm, source, warm_s, warm_ok = warm_trajectory(p, o["warm_start"])
     legs = leg_problems(p)
     x, pieces, leg_done = p.starts, [], np.full(len(legs), -1)

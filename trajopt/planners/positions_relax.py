@@ -308,14 +308,11 @@ class _Planner(BoundaryFollowing):
           description="consensus with Q-CAC avoidance (thesis Algorithm 1): per-step cone "
           "programs, closed forms as fast path")
 def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
-    """Consensus with Q-CAC avoidance (thesis chapter 3, Algorithm 1)."""
-    _check_options(options)
+    """Consensus with Q-CAC avoidance (thesis chapter 3, Algorithm 1). ``options`` are
+    resolved, so :func:`validate` has checked them and the goals."""
     t0 = time.perf_counter()
     targets = [consensus_targets(p.leg(m)) for m in range(p.n_legs)]
     layer = options["safety_layer"]
-    for m, tg in enumerate(targets):
-        _check_goals(p, tg, options["margin"], "goal" if m == p.n_legs - 1 else
-                     f"waypoints[{m}]", layer)
     target = targets[-1]
     fitted = _fitted_safety_radii(p, targets, options["margin"]) if layer else None
     pl = _Planner(p, {**options, "fitted_radii": fitted})

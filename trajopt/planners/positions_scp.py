@@ -1,4 +1,4 @@
-"""Method ``scp`` of the positions family: sequential convex programming on OSQP.
+"""Method ``scp`` of the positions family: sequential convex programming (Clarabel QPs).
 
 The program of one iteration and the per-interval half-space lemma that makes every
 feasible iterate collision-free on the continuous segments are in
@@ -11,7 +11,8 @@ feasible iterate collision-free on the continuous segments are in
    degenerate;
 2. each iteration finds the pairs (and obstacle pieces) that come within reach on the
    previous iterate's knot segments (k-d tree per interval), linearises the separations as
-   one half-space per interval, and solves the QP with OSQP; the step is accepted when the
+   one half-space per interval, and solves the QP with the conic backend ``solver``
+   (Clarabel; docs/scp.md says why not OSQP); the step is accepted when the
    l1 merit (objective + ``mu`` times the separation deficit) decreases, and the trust region
    grows or shrinks with the ratio of actual to predicted decrease;
 3. the run stops when the iterate is feasible and the merit stops improving, then the knots
@@ -44,14 +45,14 @@ from ..formulations.positions_scp import (
 )
 from ..progress import Progress
 from ..result import Outcome, Result
-from . import register
+from . import check_solver, register
 from ._positions_nlp_guess import finish_legs, from_state, leg_problems
 from .positions_consensus import consensus_targets
 from .positions_nlp import ARRIVAL_FRACTION, arrival_trim
 
 #: Straight-line guesses move at this fraction of the step bound.
 GUESS_SPEED = 0.9
-#: Planning margin added to every separation (metres): covers OSQP's tolerances.
+#: Planning margin added to every separation (metres): covers the QP solver's tolerances.
 MARGIN = 2e-4
 #: Largest deficit (metres) below the wanted separation still counted as feasible.
 FEASIBLE_TOL = 1e-6
@@ -88,6 +89,13 @@ def _check(p: PositionsProblem, o: dict[str, Any]) -> None:
     if o["w_effort"] + o["w_time"] == 0:
         raise ProblemError("w_effort and w_time are both zero", file=p.source,
                            field="method.scp.w_time", fix="w_time = 1.0")
+
+
+def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
+    """Reject what scp cannot run with, before any work (``trajopt check`` and every
+    solve): out-of-range options, a solver without nonnegative and second-order cones."""
+    _check(p, options)
+    check_solver("scp", options, cones=["nonneg", "soc"])
 
 
 def right_of(direction: np.ndarray) -> np.ndarray:
@@ -291,12 +299,11 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
 
 @register("positions", "scp", defaults=DEFAULTS, priority=30,
           description="sequential convex programming over a horizon (per-interval "
-          "separating half-spaces, k-d tree pairs, trust region), OSQP")
+          "separating half-spaces, k-d tree pairs, trust region), Clarabel")
 def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Sequential convex programming over a horizon (Clarabel QPs)."""
     t0 = time.perf_counter()
-    o = options
-    _check(p, o)
+    o = options  # resolved: validate has checked them
     legs = leg_problems(p)
     x, pieces, leg_done = p.starts, [], np.full(len(legs), -1)
     stats: dict[str, Any] = {"solver": o["solver"], "legs": len(legs)}
