@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 #: Named topologies, as used by problem files (``graph.topology``).
@@ -184,14 +185,26 @@ def spanning_tree_roots(A: np.ndarray) -> list[int]:
     Information flows against the edge direction: edge ``(i, j)`` carries ``j``'s state
     to ``i``. The graph has a rooted directed spanning tree, the sufficient condition for
     consensus under ``xdot = -L x`` (Ren et al. 2005), exactly when this list is non-empty.
+
+    Linear in the number of edges (``scipy.sparse.csgraph``): the roots are the agents of
+    the one strongly connected component that no other component sends information to;
+    with two or more such source components nobody reaches everyone. ``A`` may be dense
+    or a SciPy sparse matrix.
     """
     n = A.shape[0]
-    flow = (A.T != 0).astype(int)  # flow[j, i] = 1: j's state reaches i in one step
-    reach = np.eye(n, dtype=int) | flow
-    # transitive closure by repeated squaring (n is small: tens to hundreds)
-    for _ in range(max(1, int(np.ceil(np.log2(max(n, 2))))) + 1):
-        reach = ((reach @ reach) > 0).astype(int)
-    return [r for r in range(n) if reach[r].all()]
+    if n == 0:
+        return []
+    flow = sp.csr_matrix(A).T.tocsr()  # flow[j, i] != 0: j's state reaches i in one step
+    flow.eliminate_zeros()
+    ncomp, label = connected_components(flow, directed=True, connection="strong")
+    coo = flow.tocoo()
+    between = label[coo.row] != label[coo.col]
+    has_input = np.zeros(ncomp, dtype=bool)
+    has_input[label[coo.col[between]]] = True  # a component some other component feeds
+    sources = np.flatnonzero(~has_input)
+    if sources.size != 1:
+        return []
+    return [int(r) for r in np.flatnonzero(label == sources[0])]
 
 
 def has_spanning_tree(A: np.ndarray) -> bool:
