@@ -286,8 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _extend_parser(sub: argparse._SubParsersAction) -> None:
-    """Subcommands contributed by optional modules (``track``, ``view``)."""
-    for modname in ("trajopt.tracking_cli", "trajopt.record_cli"):
+    """Subcommands contributed by optional modules (``track``, ``view``, ``sweep``,
+    ``report``)."""
+    for modname in ("trajopt.tracking_cli", "trajopt.record_cli", "trajopt.sweep_cli"):
         try:
             mod = __import__(modname, fromlist=["add_subcommand"])
         except ModuleNotFoundError as e:
