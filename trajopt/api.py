@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from . import planners
+from . import deadline, planners
 from .errors import ProblemError, SolverError, TrajoptError
 from .families import initial_states
 from .loader import load
@@ -20,7 +20,7 @@ from .result import Outcome, Result
 
 def solve(problem: Problem | str | Path, method: str | None = None, *,
           progress: bool | Progress = False, on_step: StepHook | None = None,
-          **options: Any) -> Result:
+          time_limit: float | None = None, **options: Any) -> Result:
     """Solve ``problem`` with ``method`` (the file's default, else the family's) and judge it.
 
     Parameters
@@ -35,14 +35,26 @@ def solve(problem: Problem | str | Path, method: str | None = None, *,
         Called with a :class:`~trajopt.progress.StepState` for every state the planner
         reports while it runs (e.g. ``trajopt.record.live_hook(problem)`` streams them to
         a Rerun viewer); planners that do not report never call it.
+    time_limit
+        Wall-clock budget of the solve, seconds (default: the file's ``[method]
+        time_limit``, else none). A solve that runs out of it returns a ``stalled`` result
+        holding the states computed so far, its message saying so (docs/results.md).
+        Inside another solve (a warm start) the enclosing budget applies too.
     **options
         Method options overriding the file's ``[method.<name>]`` table.
 
     Returns
     -------
     Result
-        With ``result.summary`` filled in by :func:`trajopt.metrics.evaluate`. A solver
-        that raises :class:`SolverError` yields a result with status ``error``.
+        With ``result.summary`` filled in by :func:`trajopt.metrics.evaluate` (including
+        the solver counts ``solver_calls``, ``solver_failures``, ``solver_inaccurate``). A
+        solver that raises :class:`SolverError` yields a result with status ``error``.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        After a Ctrl-C, also one that arrives inside Ipopt or a long conic solve (see
+        :mod:`trajopt.deadline`); nothing partial is returned.
     """
     if not isinstance(problem, Problem):
         problem = load(problem)
@@ -52,18 +64,44 @@ def solve(problem: Problem | str | Path, method: str | None = None, *,
     if on_step is not None:
         prog.on_step = on_step
     prog.method = m.name
+    limit = time_limit if time_limit is not None else getattr(problem, "time_limit", None)
+    budget = deadline.Deadline(limit)
     t0 = time.perf_counter()
     try:
-        with prog.activate():
+        with budget.activate(), prog.activate():
             result = m.run(problem, opts, prog)
     except ProblemError as e:
         raise e.located(problem.source) from None
+    except deadline.TimeLimitReached as e:
+        result = _partial(problem, m.name, prog, str(e), time.perf_counter() - t0)
     except SolverError as e:
         result = _failed(problem, m.name, str(e), time.perf_counter() - t0)
     finally:
         prog.close()
+    result.stats.update(budget.counts.summary())
     evaluate(result)
     return result
+
+
+def _partial(problem: Problem, method: str, prog: Progress, message: str, wall: float
+             ) -> Result:
+    """The result of a solve stopped by its time limit: the states the planner reported
+    so far (``progress.report``; the initial state when it reported none), outcome
+    ``stalled``, the targets it gave its progress bar."""
+    got = prog.samples()
+    x0, kind, radii, safety = initial_states(problem)
+    if got is None or got[1] != kind:
+        t, states = np.zeros(1), np.asarray(x0, float)[None]
+    else:
+        t, _, states = got
+    K = states.shape[0]
+    target = prog.target if prog.target is not None and prog.target.shape == states.shape[1:] \
+        else None
+    return Result(problem=problem, method=method, outcome=Outcome.STALLED, t=t,
+                  targets=target, radii=radii, safety_radii=safety, solve_wall_s=wall,
+                  message=f"{message} after {K - 1} steps; the result holds the states "
+                  "computed until then", stats={"steps": K - 1, "time_limited": True},
+                  **{kind: states})
 
 
 def _failed(problem: Problem, method: str, message: str, wall: float) -> Result:
@@ -83,12 +121,14 @@ def methods(family: str) -> list[str]:
 
 def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
             progress: bool = False, on_step: StepHook | None = None,
-            options: dict[str, dict[str, Any]] | None = None) -> list[Result]:
+            options: dict[str, dict[str, Any]] | None = None,
+            time_limit: float | None = None) -> list[Result]:
     """Solve ``problem`` with every method of its family (or ``methods_``); one result each.
 
     ``on_step`` receives the states of every method in turn (see :func:`solve`); each
     :class:`~trajopt.progress.StepState` names its method. ``options`` maps a method's name
-    to option overrides for it (as the keyword arguments of :func:`solve`).
+    to option overrides for it (as the keyword arguments of :func:`solve`). ``time_limit``
+    (seconds; default the file's) bounds each method's solve, not the whole comparison.
 
     A method that fails with a :class:`TrajoptError` other than a bad problem, or that
     rejects the problem through its own options check (a :class:`ProblemError` on a field
@@ -102,7 +142,7 @@ def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
     for name in names:
         try:
             out.append(solve(problem, name, progress=progress, on_step=on_step,
-                             **(options or {}).get(name, {})))
+                             time_limit=time_limit, **(options or {}).get(name, {})))
         except ProblemError as e:
             if not (e.field or "").startswith(f"method.{name}"):
                 raise  # the problem itself is bad: no method can run it

@@ -190,12 +190,32 @@ def _live(args: argparse.Namespace, problem: Any) -> Any:
     return record.live_hook(problem)
 
 
+def time_limit_arg(text: str) -> float:
+    """``--time-limit SECONDS``: a positive, finite number of seconds."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"'{text}' is not a positive number of seconds")
+    return v
+
+
+def add_time_limit(s: argparse.ArgumentParser, what: str = "the solve") -> None:
+    """Add ``--time-limit SECONDS`` to a subcommand's parser."""
+    s.add_argument("--time-limit", type=time_limit_arg, metavar="SECONDS",
+                   help=f"wall-clock budget of {what}, seconds (default: the file's [method] "
+                   "time_limit_s, else none); a run that runs out ends 'stalled' with the "
+                   "states computed so far")
+
+
 def _solve_one(args: argparse.Namespace) -> Result:
     p = load(args.file)
     m = get_method(p.family, args.method or p.method or None)  # unknown -> exit 2 first
     sets = _overrides(p, args, [m.name])
     return api.solve(p, m.name, progress=sys.stderr.isatty() and not args.json,
-                     on_step=_live(args, p), **sets.get(m.name, {}))
+                     on_step=_live(args, p), time_limit=getattr(args, "time_limit", None),
+                     **sets.get(m.name, {}))
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
@@ -227,7 +247,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     sets = _overrides(p, args, [m.name for m in ms])
     results = api.compare(p, [m.name for m in ms],
                           progress=sys.stderr.isatty() and not args.json,
-                          on_step=_live(args, p), options=sets)
+                          on_step=_live(args, p), options=sets,
+                          time_limit=getattr(args, "time_limit", None))
     if args.out:
         for r in results:
             r.save(Path(args.out) / r.method)
@@ -273,6 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
         s.add_argument("--stream", action="store_true",
                        help="stream the recording to a running Rerun viewer")
+        add_time_limit(s, "the solve" if name == "solve" else "each method's solve")
         s.set_defaults(func=func)
     _extend_parser(sub)
     for s in sub.choices.values():  # options every subcommand takes after its name too

@@ -157,9 +157,11 @@ def parse_data(data: dict[str, Any], file: str | Path | None = None,
     parser = _family_parser(family, top)
     method = top.table("method")
     default_method = method.str("default", "")
+    # wall-clock budget of a solve, seconds whatever the file's time unit (trajopt.deadline)
+    time_limit = method.float("time_limit_s", None, positive=True)
     options: dict[str, dict[str, Any]] = {}
     for key in method.keys():
-        if key == "default":
+        if key in ("default", "time_limit_s"):
             continue
         sub = method.raw(key)
         if not isinstance(sub, dict):
@@ -173,6 +175,7 @@ def parse_data(data: dict[str, Any], file: str | Path | None = None,
         "description": top.str("description", ""),
         "source": Path(file) if file is not None else None,
         "method": default_method,
+        "time_limit": time_limit,
         "options": frozen_mapping(options),
     }
     problem = parser(top, common)

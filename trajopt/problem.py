@@ -137,6 +137,9 @@ class Problem:
         The file it was loaded from, if any.
     method
         Default method name for :func:`trajopt.solve`.
+    time_limit
+        The file's ``[method] time_limit``: wall-clock budget of a solve, seconds, or
+        None (no limit); ``--time-limit`` and ``trajopt.solve(time_limit=...)`` override it.
     options
         Per-method parameter tables, ``options["relax"]["look_ahead"]`` etc., as the
         file's ``[method.<name>]`` tables give them (validated by the method).
@@ -148,6 +151,7 @@ class Problem:
     description: str = ""
     source: Path | None = None
     method: str = ""
+    time_limit: float | None = None
     options: Mapping[str, Mapping[str, Any]] = field(default_factory=frozen_mapping)
 
     def method_options(self, method: str) -> Mapping[str, Any]:

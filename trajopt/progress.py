@@ -11,6 +11,11 @@ What the bar counts is what is known about the solve, not a step budget it will 
   Ipopt backend's iteration callback calls :func:`active` 's :meth:`Progress.iteration`).
 
 When a bar was shown, :meth:`Progress.close` ends it with one plain line on stderr.
+
+:meth:`Progress.update` is also where a solve stops: it calls :func:`trajopt.deadline.check`
+(time limit, Ctrl-C), so every planner, which updates once per step, window or round, stops
+there without a check of its own; the states reported so far (:meth:`Progress.samples`) are
+what a solve that ran out of time returns.
 """
 
 from __future__ import annotations
@@ -25,6 +30,8 @@ from types import MappingProxyType
 from typing import Any
 
 import numpy as np
+
+from . import deadline
 
 #: A solve shows its bar only once it has run this long, seconds.
 SHOW_AFTER_S = 1.0
@@ -108,6 +115,7 @@ class Progress:
         self._steps = 0
         self._last_to_go: float | None = None
         self._iterations = 0
+        self._samples: dict[int, tuple[float, str, np.ndarray]] = {}
 
     def start(self, total: int | None, desc: str | None = None, *,
               target: np.ndarray | None = None) -> None:
@@ -118,6 +126,8 @@ class Progress:
         read from the states given to :meth:`report`; ``total`` is then the step budget,
         shown beside it.
         """
+        if target is not None:
+            self.target = np.asarray(target, float)
         self._total, self._n, self._budget = total, 0, total
         self._t0 = time.perf_counter()
         self._target = None if target is None else np.asarray(target, float)
@@ -136,6 +146,7 @@ class Progress:
             n = 0
             postfix = {"step": self._steps, **postfix}
         self._advance(n, postfix)
+        deadline.check()
 
     def iteration(self, k: int, objective: float, infeasibility: float) -> None:
         """Report iteration ``k`` of an iterative solver (Ipopt): shown beside the bar."""
@@ -169,8 +180,13 @@ class Progress:
         ``values``: ``x=`` (n, d) metres or ``q=`` (n, 4) scalar-last, plus optional
         extras. Report each sample once, in order, with the values the final result will
         hold at that sample (k = 0 is the initial state). Copies are handed to the hook;
-        without a hook this does nothing.
+        without a hook only the trajectory state (``x`` or ``q``) is kept, for the
+        partial result of a solve that runs out of time (:meth:`samples`).
         """
+        for name in ("x", "q"):
+            if name in values:
+                self._samples[int(k)] = (float(t), name, np.array(values[name], float))
+                break
         if self._target is not None:
             self._measure(values)
         if self.on_step is None:
@@ -197,6 +213,27 @@ class Progress:
         ticks = int(DISTANCE_TICKS * min(1.0, max(0.0, 1.0 - to_go / self._d0)))
         gain, self._covered = max(0, ticks - self._covered), max(ticks, self._covered)
         self._advance(gain, {"to go": f"{to_go:.3g}"})
+
+    #: The last target given to :meth:`start` ((n, d) or (n, 4)), or None.
+    target: np.ndarray | None = None
+
+    def samples(self) -> tuple[np.ndarray, str, np.ndarray] | None:
+        """The states reported so far, in sample order: (t (K,) s, ``"x"`` or ``"q"``,
+        states (K, n, d|4)); None when nothing was reported. Only samples 0, 1, ..., K-1
+        without a gap are returned (what a planner reports in order)."""
+        if 0 not in self._samples:
+            return None
+        ks = [0]
+        while ks[-1] + 1 in self._samples:
+            ks.append(ks[-1] + 1)
+        name = self._samples[0][1]
+        rows = [self._samples[k] for k in ks if self._samples[k][1] == name]
+        try:
+            states = np.stack([r[2] for r in rows])
+        except ValueError:  # states of different shapes: keep the first only
+            rows = rows[:1]
+            states = rows[0][2][None]
+        return np.array([r[0] for r in rows]), name, states
 
     @contextlib.contextmanager
     def activate(self) -> Iterator[Progress]:

@@ -11,7 +11,7 @@ import argparse
 import sys
 
 from . import api
-from .cli import _live, finish_run
+from .cli import _live, add_time_limit, finish_run
 from .errors import ProblemError
 from .families.tracking import from_positions
 from .loader import load
@@ -34,7 +34,7 @@ def cmd_track(args: argparse.Namespace) -> int:
     """Run ``trajopt track``."""
     p = tracking_problem(args.file)
     r = api.solve(p, "pid", progress=sys.stderr.isatty() and not args.json,
-                  on_step=_live(args, p),
+                  on_step=_live(args, p), time_limit=args.time_limit,
                   **({"seed": args.seed} if args.seed is not None else {}))
     return finish_run(r, args)
 
@@ -51,4 +51,5 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
     s.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
     s.add_argument("--stream", action="store_true",
                    help="stream the recording to a running Rerun viewer")
+    add_time_limit(s, "planning and flying")
     s.set_defaults(func=cmd_track)
