@@ -117,14 +117,17 @@ Velocity = Callable[[np.ndarray, int], np.ndarray]
 def simulate(velocity: Velocity, x0: np.ndarray, *, dt: float, step_limits: np.ndarray | float,
              max_steps: int, target: np.ndarray | None = None, tol: float = 1e-6,
              on_step: Callable[[int, np.ndarray], None] | None = None,
-             team_saturation: bool = False) -> tuple[np.ndarray, bool]:
+             team_saturation: bool = False,
+             until: Callable[[np.ndarray], bool] | None = None) -> tuple[np.ndarray, bool]:
     """Iterate ``x(k+1) = x(k) + saturate(dt * velocity(x, k), step_limits)``.
 
     With ``team_saturation`` the whole step is scaled by one factor
     (:func:`saturate_team`), which keeps the consensus value of (3.2.2)/(3.2.3) invariant.
 
-    Stops when every agent is within ``tol`` of ``target`` (if given) or when no agent
-    moves more than ``tol`` in a step, or after ``max_steps``.
+    Stops when every agent is within ``tol`` of ``target`` (if given), when ``until(x)``
+    holds (if given: a team that must agree, whose consensus value is not known in advance,
+    e.g. under a lossy network), or else when no agent moves more than ``tol`` in a step;
+    or after ``max_steps``.
 
     Returns
     -------
@@ -142,6 +145,9 @@ def simulate(velocity: Velocity, x0: np.ndarray, *, dt: float, step_limits: np.n
             on_step(k, x)
         if target is not None:
             if np.linalg.norm(x - target, axis=1).max() <= tol:
+                return np.array(xs), True
+        elif until is not None:
+            if until(x):
                 return np.array(xs), True
         elif k > 0 and np.linalg.norm(step, axis=1).max() <= tol:
             return np.array(xs), True

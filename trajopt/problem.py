@@ -143,6 +143,9 @@ class Problem:
     options
         Per-method parameter tables, ``options["relax"]["look_ahead"]`` etc., as the
         file's ``[method.<name>]`` tables give them (validated by the method).
+    network
+        The file's ``[network]`` table (:class:`trajopt.network.NetworkSpec`: switching
+        graphs, range, message loss), or None: every link of the graph works at every step.
     """
 
     name: str
@@ -153,6 +156,7 @@ class Problem:
     method: str = ""
     time_limit: float | None = None
     options: Mapping[str, Mapping[str, Any]] = field(default_factory=frozen_mapping)
+    network: Any = None
 
     def method_options(self, method: str) -> Mapping[str, Any]:
         """The parameter table for ``method`` (empty when the file gives none)."""

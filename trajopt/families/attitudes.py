@@ -11,6 +11,7 @@ File layout (see docs/problem-format.md, section "attitudes")::
     [graph]               # topology / edges (not needed by protocol "independent")
     [consensus]           # protocol, average, dt, max_steps, gain, goal_tolerance
     [[keep_out]]          # inertial keep-out directions (e.g. the Sun) for every camera
+    [network]             # optional: loss, seed, range (between positions), schedule
     [method]              # default = "relax"; [method.<name>] parameter tables
 
 Inside the code every quaternion is scalar-last and maps body vectors to the inertial
@@ -32,6 +33,7 @@ import numpy as np
 
 from .. import quaternion as qt
 from ..loader import parse_graph
+from ..network import parse_network
 from ..problem import GraphSpec, Problem, frozen_array
 from ..reader import Reader
 from ._attitude_checks import check_cones
@@ -358,9 +360,10 @@ def parse(r: Reader, common: dict[str, Any]) -> AttitudesProblem:
         if spacecraft[i].goal is None:
             raise r.error(f"spacecraft[{i}].goal", f"is required by protocol '{protocol}'",
                           fix="give goal = [x, y, z, w]")
+    network = parse_network(r, [s.name for s in spacecraft], graph.adjacency, fields["dt"])
     problem = AttitudesProblem(**common, spacecraft=spacecraft, graph=graph,
                                max_rate=team["max_rate"], max_torque=team["max_torque"],
-                               cones=_cones(spacecraft, keep), **fields)
+                               cones=_cones(spacecraft, keep), network=network, **fields)
     _check_protocol(r, problem)
     check_cones(r, problem)
     return problem

@@ -9,6 +9,7 @@ File layout (see docs/problem-format.md)::
     [graph]           # topology = "..." or edges = [[i, j], ...]
     [consensus]       # protocol, log_scaled, gain, eta, beta, dt, max_steps, goal_tolerance
     [[obstacles]]     # type = "sphere" | "polygon" | "box"
+    [network]         # optional: loss, seed, range, repeat, [[network.schedule]]
     [method]          # default = "relax"; [method.<name>] parameter tables
 """
 
@@ -24,6 +25,7 @@ from .. import scenarios as _scenarios
 from ..errors import ProblemError
 from ..geometry import point_obstacle_distance
 from ..loader import parse_graph
+from ..network import parse_network
 from ..problem import (
     Agent,
     BoxObstacle,
@@ -324,8 +326,10 @@ def parse(r: Reader, common: dict[str, Any]) -> PositionsProblem:
         legs = tuple(frozen_array([w[k] for w in waypoints])
                      for k in range(waypoints[0].shape[0]))
         legs += (frozen_array([a.goal for a in agents]),)
+    network = parse_network(r, [a.name for a in agents], graph.adjacency, fields["dt"])
     problem = PositionsProblem(**common, dim=dim, agents=agents, graph=graph,
-                               goal_tolerance=tol, obstacles=obstacles, legs=legs, **fields)
+                               goal_tolerance=tol, obstacles=obstacles, legs=legs,
+                               network=network, **fields)
     if protocol == "leaderless" and problem.goals is not None:
         diff = problem.goals - problem.offsets
         if np.abs(diff - diff.mean(axis=0)).max() > 1e-9 and graph.adjacency.any():

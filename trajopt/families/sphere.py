@@ -12,6 +12,7 @@ sphere of 1 km radius") or, for aircraft, by the distance to the Earth's centre
     [[agents]]        # name, start | start_latlon, goal | goal_latlon, altitude
     [graph]           # topology = "..." or edges = [[i, j], ...]
     [consensus]       # protocol, leader, gain, dt, max_step, max_steps, goal_tolerance
+    [network]         # optional: loss, seed, range (angle), repeat, [[network.schedule]]
     [[obstacles]]     # keep-out cones: center | center_latlon, half_angle | radius
     [rotation]        # optional rigid rotation of the formed formation (5.6.1)
     [method]
@@ -34,6 +35,7 @@ import numpy as np
 
 from .. import graph as _graph
 from ..loader import parse_graph
+from ..network import parse_network
 from ..problem import GraphSpec, Problem, TeamMixin, frozen_array
 from ..reader import Reader
 from ..sphere_geometry import (
@@ -400,9 +402,12 @@ def parse(r: Reader, common: dict[str, Any]) -> SphereProblem:
     if goals_given:
         _check_angles(r, "goal", np.array([a.goal for a in agents]), names, sep, obstacles,
                       fields["max_step"])
+    network = parse_network(r, names, graph.adjacency, fields["dt"], range_unit="angle",
+                            metric="angle")
     problem = SphereProblem(**common, agents=agents, graph=graph, protocol=protocol,
                             leader=leader, separation=frozen_array(sep), obstacles=obstacles,
-                            earth=earth, radius=float(radius), rotation=rotation, **fields)
+                            earth=earth, radius=float(radius), rotation=rotation,
+                            network=network, **fields)
     if protocol == "rendezvous":
         m = problem.consensus_weights @ starts
         if np.linalg.norm(m) < 1e-6:

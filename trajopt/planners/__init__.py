@@ -142,7 +142,16 @@ def resolve_options(problem: Problem, method: Method, overrides: Mapping[str, An
                                file=problem.source, field=f"method.{k}",
                                fix="methods: " + ", ".join(
                                    m.name for m in methods(problem.family)))
-    validate = getattr(sys.modules.get(method.run.__module__), "validate", None)
+    module = sys.modules.get(method.run.__module__)
+    if getattr(problem, "network", None) is not None and not getattr(module, "NETWORK", False):
+        raise ProblemError(f"method '{method.name}' does not model [network] (switching "
+                           "graphs, range, message loss)",
+                           file=problem.source, field=f"method.{method.name}",
+                           fix="use a method that does (" + ", ".join(
+                               m.name for m in methods(problem.family)
+                               if getattr(sys.modules.get(m.run.__module__), "NETWORK", False))
+                           + "), or remove [network]")
+    validate = getattr(module, "validate", None)
     if validate is not None:
         try:
             validate(problem, opts)

@@ -40,6 +40,7 @@ import numpy as np
 
 from ..families.sphere import SphereProblem
 from ..formulations.sphere_step import nominal_step
+from ..network import Network
 from ..progress import Progress
 from ..result import Outcome
 from ..sphere_geometry import angle
@@ -72,11 +73,13 @@ SCAN_ACCEPT = 0.5
 IMPROVE_REL = 1e-3
 
 
-def directions_reconfigure(p: SphereProblem, x: np.ndarray, leaders: np.ndarray | None = None
-                           ) -> np.ndarray:
+def directions_reconfigure(p: SphereProblem, x: np.ndarray, leaders: np.ndarray | None = None,
+                           net: Network | None = None) -> np.ndarray:
     """y = gain ((L ⊗ I3) x + x - x_v) for protocol reconfigure, (n, 3); ``leaders`` the
-    virtual leaders x_v (default the goals)."""
-    return p.gain * (p.graph.laplacian @ x + (x - (p.goals if leaders is None else leaders)))
+    virtual leaders x_v (default the goals); ``net`` the network of the run, if any
+    (:mod:`trajopt.network`: its current graph and held values replace L x)."""
+    L = p.graph.laplacian if net is None else net
+    return p.gain * (L @ x + (x - (p.goals if leaders is None else leaders)))
 
 
 def scan(prog: TangentProgram, ref: np.ndarray, rows: np.ndarray, length: np.ndarray,
@@ -94,9 +97,11 @@ def scan(prog: TangentProgram, ref: np.ndarray, rows: np.ndarray, length: np.nda
     return v[pick, np.arange(m)]
 
 
-def filter_run(p: SphereProblem, options: dict[str, Any], progress: Progress
+def filter_run(p: SphereProblem, options: dict[str, Any], progress: Progress,
+               net: Network | None = None
                ) -> tuple[Outcome, list[np.ndarray], dict[str, Any], str]:
-    """Run the filter mode; returns (outcome, samples, stats, message)."""
+    """Run the filter mode (over the network ``net``, if any); returns (outcome, samples,
+    stats, message)."""
     d = p.max_step
     turn0 = math.radians(float(options["turn_deg"]))
     patience = int(options["patience"])
@@ -143,7 +148,9 @@ def filter_run(p: SphereProblem, options: dict[str, Any], progress: Progress
         done = detour & ((k > until) | (angle(x, leaders) < d))
         detour[done] = False
         leaders[done] = goals[done]
-        u_nom, _ = nominal_step(x, directions_reconfigure(p, x, leaders), p.dt, d)
+        if net is not None:
+            net.step(k - 1, x)
+        u_nom, _ = nominal_step(x, directions_reconfigure(p, x, leaders, net), p.dt, d)
         pairs = pairs_in_reach(x, beta_max + 2 * d)
         if len(pairs):
             b = sep[pairs[:, 0], pairs[:, 1]]

@@ -5,7 +5,9 @@ Each step ``k`` (sections 4.4.1-4.4.4, "first way" with look-ahead β):
 1. The consensus reference ``p`` (offset-removed attitudes, :mod:`..formulations.
    attitude_consensus`) is propagated up to step ``k + β`` by the SDP-synthesised
    ``P = Λ (L ⊗ I4)`` (real PSD cones; Clarabel by default). For protocol
-   ``independent`` the reference is each spacecraft's goal.
+   ``independent`` the reference is each spacecraft's goal. With a ``[network]`` table
+   (:mod:`trajopt.network`) reference step m uses the graph of step m and the reference
+   values each spacecraft last received (range: between the spacecraft's positions).
 2. Spacecraft ``i`` takes as guidance ``q_N = q_off^i ⊗ p^i(k+s)`` for the largest
    ``s <= β`` whose attitude is safe against the obstacle vectors predicted for ``k + 2``
    (``q_safe`` of 4.4.4; the largest ``s`` when none is).
@@ -34,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from .. import dynamics as dyn
+from .. import network as nw
 from .. import quaternion as qt
 from ..backends import get_backend
 from ..families.attitudes import AttitudesProblem
@@ -64,6 +67,8 @@ DEFAULTS: dict[str, Any] = {
 }
 
 MODES = ("normalize", "norm_constraint")
+#: This method models the problem's [network] (trajopt.network.supports).
+NETWORK = True
 CONE_FORMS = ("soc", "lmi")
 
 
@@ -95,12 +100,18 @@ class Reference:
         self.mode = options["mode"]
         self.solver = get_backend(options["solver"], kind="conic", cones=["psd", "soc"])
         self.sdp_solves = 0
+        self.net = None if self.fixed else nw.make(p.network, p.graph.adjacency, p0)
+        self.where = p.positions
+        if self.net is not None:
+            self.law.laplacian = self.net  # type: ignore[assignment]  (net @ p is L p)
 
     def at(self, k: int) -> np.ndarray:
         while len(self.steps) <= k:
             if self.fixed:
                 self.steps.append(self.steps[-1])
                 continue
+            if self.net is not None:
+                self.net.step(len(self.steps) - 1, self.steps[-1], where=self.where)
             nxt, _ = ac.step(self.steps[-1], self.law, self.dt, self.rate, self.mode,
                              self.solver)
             self.sdp_solves += 1
@@ -350,6 +361,10 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     else:
         message = f"step budget of {p.max_steps} used up"
     progress.close()
+    if ref.net is not None and outcome == Outcome.STALLED and p.protocol in ("rendezvous",
+                                                                              "formation"):
+        why = ref.net.diagnosis(names=[s.name for s in p.spacecraft])
+        message += f"; {why}" if why else ""
     K = len(qs)
     taus.append(np.zeros((n, 3)))
     return Result(
@@ -365,7 +380,8 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                "owner_refinements": counters["refinements"],
                "program_variables": qcac_prog.N_VARS,
                "program_constraints_max": qcac_prog.size(max_cones)[1],
-               "max_active_cones": max_cones},
+               "max_active_cones": max_cones,
+               **({} if ref.net is None else {"network": dict(ref.net.stats)})},
         arrays={"w": np.array(ws), "tau": np.array(taus), "guidance": np.array(refs)},
         message=message,
     )

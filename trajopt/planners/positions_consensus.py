@@ -6,6 +6,11 @@ baseline the avoiding methods are measured against; collisions it meets are repo
 avoided. A tour (waypoints) is flown leg by leg, as by ``relax``: when every agent is within
 ``goal_tolerance`` of its leg goal the next leg begins, with the protocol's step index
 restarted; ``max_steps`` is the budget of the whole tour.
+
+With a ``[network]`` table (:mod:`trajopt.network`) every step uses the graph of that step
+and the values each agent last received; a rendezvous or formation then has no consensus
+value known in advance, and the run has converged when the team agrees
+(:func:`trajopt.network.agreement`) within ``goal_tolerance``.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from .. import consensus as cs
+from .. import network as nw
 from ..families.positions import PositionsProblem
 from ..progress import Progress
 from ..result import Outcome, Result
@@ -23,11 +29,16 @@ from . import register
 
 #: Protocols whose consensus value must survive saturation (see consensus.saturate_team).
 TEAM_SATURATED = ("rendezvous", "formation")
+#: Protocols without a set-point: under a network, the team only has to agree.
+AGREEMENT = TEAM_SATURATED
+#: This method models the problem's [network] (trajopt.network.supports).
+NETWORK = True
 
 
-def consensus_velocity(p: PositionsProblem) -> cs.Velocity:
-    """The protocol of ``p`` as a function ``u(x, k)`` (metres per second)."""
-    L = p.graph.laplacian
+def consensus_velocity(p: PositionsProblem, net: nw.Network | None = None) -> cs.Velocity:
+    """The protocol of ``p`` as a function ``u(x, k)`` (metres per second); with ``net``
+    the Laplacian terms use the network's graph and held values of its current step."""
+    L = p.graph.laplacian if net is None else net
     x_off = p.offsets
     x_d = p.goals
     eps = p.gain
@@ -65,6 +76,8 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     """Consensus protocol alone (no avoidance)."""
     t0 = time.perf_counter()
     target = consensus_targets(p)
+    net = nw.make(p.network, p.graph.adjacency, p.starts)
+    agree = net is not None and p.protocol in AGREEMENT
     progress.start(p.max_steps, f"{p.name} consensus",
                    target=target if p.n_legs == 1 else None)
     progress.report(0, 0.0, x=p.starts)
@@ -79,27 +92,40 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
             progress.update()
             progress.report(k0 + k + 1, (k0 + k + 1) * p.dt, x=x)
 
+        u = consensus_velocity(leg, net)
+
+        def networked(x: np.ndarray, k: int, k0: int = k0, u: cs.Velocity = u) -> np.ndarray:
+            net.step(k0 + k, x)  # the messages of this step, then the protocol
+            return u(x, k)
+
         part, converged = cs.simulate(
-            consensus_velocity(leg), xs[-1], dt=p.dt, step_limits=p.step_limits,
-            max_steps=p.max_steps - k0, target=consensus_targets(leg), tol=p.goal_tolerance,
-            on_step=on_step,
+            u if net is None else networked, xs[-1], dt=p.dt, step_limits=p.step_limits,
+            max_steps=p.max_steps - k0, target=None if agree else consensus_targets(leg),
+            tol=p.goal_tolerance, on_step=on_step,
             team_saturation=p.protocol in TEAM_SATURATED,
+            until=(lambda x, off=leg.offsets: nw.agreement(x, off)[1] <= p.goal_tolerance)
+            if agree else None,
         )
         xs = np.concatenate([xs, part[1:]])
+        if agree:  # settled is not enough: the team must have agreed
+            target, spread = nw.agreement(xs[-1], leg.offsets)
+            converged = spread <= p.goal_tolerance
         if not converged:
             break
         leg_done[m] = xs.shape[0] - 1
     progress.close()
     wall = time.perf_counter() - t0
     steps = xs.shape[0] - 1
+    why = net.diagnosis(names=[a.name for a in p.agents]) if agree and not converged else ""
     return Result(
         problem=p, method="consensus",
         outcome=Outcome.CONVERGED if converged else Outcome.STALLED,
         t=np.arange(xs.shape[0]) * p.dt, x=xs, targets=target, radii=p.radii,
         safety_radii=p.safety_radii, solve_wall_s=wall,
-        stats={"steps": steps, "legs": p.n_legs, "legs_done": int((leg_done >= 0).sum())},
+        stats={"steps": steps, "legs": p.n_legs, "legs_done": int((leg_done >= 0).sum()),
+               **({} if net is None else {"network": dict(net.stats)})},
         arrays={"leg_done": leg_done},
         message="" if converged else f"not within {p.goal_tolerance:g} m of the targets "
         f"after {steps} steps" + (f" (leg {int((leg_done >= 0).sum()) + 1} of {p.n_legs})"
-                                  if p.n_legs > 1 else ""),
+                                  if p.n_legs > 1 else "") + (f"; {why}" if why else ""),
     )

@@ -28,6 +28,11 @@ Tours (``PositionsProblem.legs``) are flown leg by leg: when every vehicle is wi
 ``goal_tolerance`` of its leg goal, the next leg's goals become x_d / x_off and the
 protocol's step index (the k of the log-scaled gain) restarts.
 
+Networks: with a ``[network]`` table (:mod:`trajopt.network`) the protocol (1. above)
+uses each step's graph and the values each vehicle last received (the look-ahead too, with
+the same held values); avoidance senses the others directly and is not affected by it. A
+rendezvous or formation then converges when the team agrees within ``goal_tolerance``.
+
 Protocol scaling: the log-scaled protocols already carry dt in their gain, so their ``u``
 is the step itself (Step 10: x(t + dt) = x(t) + u(t)); the plain protocols are velocities
 and the step is ``dt u``.
@@ -42,6 +47,7 @@ import numpy as np
 
 from .. import conflicts as cf
 from .. import consensus as cs
+from .. import network as nw
 from ..errors import ProblemError
 from ..families.positions import PositionsProblem
 from ..formulations.qcac_step import choose_direction
@@ -54,7 +60,15 @@ from ._boundary import _STILL, BoundaryFollowing, _unit_or_none
 from ._targets import check_goals as _check_goals
 from ._targets import fitted_safety_radii as _fitted_safety_radii
 from ._targets import unreached
-from .positions_consensus import TEAM_SATURATED, consensus_targets, consensus_velocity
+from .positions_consensus import (
+    AGREEMENT,
+    TEAM_SATURATED,
+    consensus_targets,
+    consensus_velocity,
+)
+
+#: This method models the problem's [network] (trajopt.network.supports).
+NETWORK = True
 
 DEFAULTS: dict[str, Any] = {
     "solver": "superscs",
@@ -115,8 +129,9 @@ def _units(steps: np.ndarray, limits: np.ndarray) -> list[np.ndarray | None]:
 class _Planner(BoundaryFollowing):
     """State shared by the steps of one run."""
 
-    def __init__(self, p: PositionsProblem, o: dict[str, Any]) -> None:
-        self.p, self.o = p, o
+    def __init__(self, p: PositionsProblem, o: dict[str, Any],
+                 net: nw.Network | None = None) -> None:
+        self.p, self.o, self.net = p, o, net
         self.phi = np.deg2rad(o["phi_deg"])
         self.r = p.safety_radii if o.get("fitted_radii") is None else o["fitted_radii"]
         self.limits = p.step_limits
@@ -132,7 +147,7 @@ class _Planner(BoundaryFollowing):
     def set_leg(self, leg: PositionsProblem) -> None:
         """Steer to the goals of ``leg`` (a :meth:`PositionsProblem.leg`) from now on;
         boundary following starts afresh."""
-        self.velocity = consensus_velocity(leg)
+        self.velocity = consensus_velocity(leg, self.net)
         self.target = consensus_targets(leg)
         self.sense[:] = 0
         self.hit[:] = np.inf
@@ -315,7 +330,9 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     layer = options["safety_layer"]
     target = targets[-1]
     fitted = _fitted_safety_radii(p, targets, options["margin"]) if layer else None
-    pl = _Planner(p, {**options, "fitted_radii": fitted})
+    net = nw.make(p.network, p.graph.adjacency, p.starts)
+    agree = net is not None and p.protocol in AGREEMENT
+    pl = _Planner(p, {**options, "fitted_radii": fitted}, net)
     guard = SafetyFilter(p.radii, p.step_limits, p.obstacles, mode=options["mode"]) \
         if layer else None
     xs = [p.starts.astype(float)]
@@ -330,6 +347,8 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     for k in range(p.max_steps):
         ts = time.perf_counter()
         x = xs[-1]
+        if net is not None:
+            net.step(k, x)  # this step's graph and messages, before the protocol
         if options["mode"] == "centralized":
             x_new = pl.centralized(x, k - k0, xs[-2] if len(xs) > 1 else None)
         else:
@@ -340,7 +359,12 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
         xs.append(x_new)
         progress.update()
         progress.report(k + 1, (k + 1) * p.dt, x=x_new)
-        if np.linalg.norm(x_new - targets[leg], axis=1).max() <= p.goal_tolerance:
+        if agree:
+            target, spread = nw.agreement(x_new, p.offsets)
+            arrived = spread <= p.goal_tolerance
+        else:
+            arrived = np.linalg.norm(x_new - targets[leg], axis=1).max() <= p.goal_tolerance
+        if arrived:
             leg_done[leg] = k + 1
             if leg == p.n_legs - 1:
                 outcome = Outcome.CONVERGED
@@ -356,10 +380,16 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     X = np.array(xs)
     steps = X.shape[0] - 1
     if outcome != Outcome.CONVERGED and not message:
-        message = unreached(X[-1], targets[leg], p.goal_tolerance, steps)
+        message = unreached(X[-1], target if agree else targets[leg], p.goal_tolerance,
+                            steps)
+    if outcome != Outcome.CONVERGED and agree:
+        why = net.diagnosis(names=[a.name for a in p.agents])
+        message += f"; {why}" if why else ""
     if outcome != Outcome.CONVERGED and p.n_legs > 1:
         message += f"; stopped in leg {leg + 1} of {p.n_legs}"
     stats = dict(pl.stats)
+    if net is not None:
+        stats["network"] = dict(net.stats)
     if guard is not None:
         stats.update(safety_qp_solves=guard.stats["qp_solves"],
                      safety_scaled=guard.stats["scaled_groups"],

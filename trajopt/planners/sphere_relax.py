@@ -20,6 +20,11 @@ The protocols:
   is invariant under the step (wᵀL = 0), with one common step factor (which keeps the
   invariance) bounding every vehicle's angle step. The team therefore meets at
   normalize(w·x(0)) by construction (SPEC item 9) instead of drifting ~20° as in 5.6.1.
+
+With a ``[network]`` table (:mod:`trajopt.network`) the Laplacian terms use each step's
+graph (range: the great-circle angle) and the values each vehicle last received; the
+lifted rendezvous then has no invariant mean and converges when the team agrees
+(every vehicle within ``goal_tolerance`` of their normalised mean).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import network as nw
 from .. import quaternion as quat
 from ..backends import SolveStatus, get_backend, solve_conic
 from ..errors import ProblemError
@@ -45,6 +51,9 @@ from ..sphere_geometry import (
 from . import check_solver, register
 from ._sphere_filter import filter_run
 
+#: This method models the problem's [network] (trajopt.network.supports).
+NETWORK = True
+
 #: A formation is settled when no pairwise angle changes by more than this in a step, rad.
 SHAPE_TOL = 1e-7
 #: Consecutive failed SDP solves after which the run is an error.
@@ -57,10 +66,12 @@ RETRY_OPTIONS: dict[str, dict[str, Any]] = {
 }
 
 
-def directions(p: SphereProblem, x: np.ndarray) -> np.ndarray:
+def directions(p: SphereProblem, x: np.ndarray, net: nw.Network | None = None
+               ) -> np.ndarray:
     """Consensus directions y (n, 3), gain included: rows of (L ⊗ I3) x plus the
-    virtual-leader terms x^i - x_v^i (reconfigure; rendezvous with a leader)."""
-    L = p.graph.laplacian
+    virtual-leader terms x^i - x_v^i (reconfigure; rendezvous with a leader); with
+    ``net`` the Laplacian of its current step and the held values."""
+    L = p.graph.laplacian if net is None else net
     y = L @ x
     if p.protocol == "reconfigure":
         y = y + (x - p.goals)
@@ -88,14 +99,19 @@ def constraints_in_play(p: SphereProblem, x: np.ndarray
     return pairs, pair_cos, obs
 
 
-def _lifted_rendezvous(p: SphereProblem, progress: Progress) -> tuple[list[np.ndarray], bool]:
-    """(5.4.1)-(5.4.2) with Λ^i = I on lifted states; returns (unit samples, converged)."""
-    L = p.graph.laplacian
+def _lifted_rendezvous(p: SphereProblem, progress: Progress, net: nw.Network | None = None
+                       ) -> tuple[list[np.ndarray], bool]:
+    """(5.4.1)-(5.4.2) with Λ^i = I on lifted states; returns (unit samples, converged).
+    With ``net`` the vehicles broadcast their lifted states and the target is where they
+    agree (the normalised mean of the current unit vectors)."""
+    L = p.graph.laplacian if net is None else net
     z = p.starts.copy()
     target = p.target[0]
     xs = [normalize(z)]
     tan_d = np.tan(p.max_step)
-    for _ in range(p.max_steps):
+    for k in range(p.max_steps):
+        if net is not None:
+            net.step(k, z, where=xs[-1])
         dz = -p.dt * p.gain * (L @ z)
         nz = np.linalg.norm(z, axis=1)
         par = np.einsum("ni,ni->n", dz, z) / nz
@@ -109,6 +125,8 @@ def _lifted_rendezvous(p: SphereProblem, progress: Progress) -> tuple[list[np.nd
         xs.append(normalize(z))
         progress.update()
         progress.report(len(xs) - 1, (len(xs) - 1) * p.dt, x=xs[-1])
+        if net is not None:
+            target = normalize(xs[-1].mean(axis=0))
         if angle(xs[-1], target).max() <= p.goal_tolerance:
             return xs, True
     return xs, False
@@ -189,10 +207,13 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
     progress after which the filter reports ``stalled``).
     """
     t0 = time.perf_counter()
+    net = nw.make(p.network, p.graph.adjacency, p.starts)
     if chosen_mode(p, options) == "filter":
-        outcome, xs, stats, message = filter_run(p, options, progress)
+        outcome, xs, stats, message = filter_run(p, options, progress, net)
         X = np.array(xs)
         stats["steps"] = X.shape[0] - 1
+        if net is not None:
+            stats["network"] = dict(net.stats)
         return make_result(p, "relax", outcome, X, time.perf_counter() - t0, stats, message)
     solver = str(options["solver"])
     get_backend(solver, kind="conic", cones=["zero", "soc", "psd"])
@@ -201,18 +222,23 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
                              "hold_steps": 0, "shortened_steps": 0, "max_pairs_in_play": 0}
     outcome, message = Outcome.STALLED, ""
     progress.report(0, 0.0, x=p.starts)  # live states for --stream (trajopt.progress)
+    targets = p.target
     if p.protocol == "rendezvous" and p.leader == "none":
-        xs, ok = _lifted_rendezvous(p, progress)
+        xs, ok = _lifted_rendezvous(p, progress, net)
         outcome = Outcome.CONVERGED if ok else Outcome.STALLED
+        if net is not None:
+            targets = np.tile(normalize(xs[-1].mean(axis=0)), (p.n, 1))
     else:
         xs = [p.starts.copy()]
         target = p.target
         failures = 0
         for _ in range(p.max_steps):
             x = xs[-1]
+            if net is not None:
+                net.step(len(xs) - 1, x)
             pairs, pcos, obs = constraints_in_play(p, x)
             stats["max_pairs_in_play"] = max(stats["max_pairs_in_play"], len(pairs))
-            d = fs.StepData(x=x, y=directions(p, x), dt=p.dt, max_step=p.max_step,
+            d = fs.StepData(x=x, y=directions(p, x, net), dt=p.dt, max_step=p.max_step,
                             pairs=pairs, pair_cos=pcos, obstacles=obs,
                             mu=float(options["mu"]), skew=bool(options["skew"]))
             prog = fs.build(d, rho=float(options["rho"]))
@@ -257,23 +283,31 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
             xs.extend(_rotate(p, xs[-1]))
     if outcome == Outcome.STALLED and not message:
         message = f"not within {p.goal_tolerance:g} rad of the target after {p.max_steps} steps"
+    if net is not None:
+        stats["network"] = dict(net.stats)
+        why = net.diagnosis(names=[a.name for a in p.agents]) \
+            if outcome == Outcome.STALLED and p.protocol != "reconfigure" else ""
+        message += f"; {why}" if why else ""
     progress.close()
     X = np.array(xs)
     stats["steps"] = X.shape[0] - 1
-    return make_result(p, "relax", outcome, X, time.perf_counter() - t0, stats, message)
+    return make_result(p, "relax", outcome, X, time.perf_counter() - t0, stats, message,
+                       targets)
 
 
 def make_result(p: SphereProblem, method: str, outcome: Outcome, X: np.ndarray, wall: float,
-                stats: dict[str, Any], message: str) -> Result:
+                stats: dict[str, Any], message: str, targets: np.ndarray | None = None
+                ) -> Result:
     """A Result with unit vectors in ``x`` and the scaled positions (and, for aircraft,
-    latitude/longitude in degrees) as extra arrays."""
+    latitude/longitude in degrees) as extra arrays; ``targets`` (n, 3) default
+    ``p.target``."""
     arrays = {"positions": X * p.scales[None, :, None]}
     if p.earth:
         lat, lon = unit_to_latlon(X)
         arrays["latlon_deg"] = np.degrees(np.stack([lat, lon], axis=-1))
     return Result(problem=p, method=method, outcome=outcome, t=np.arange(X.shape[0]) * p.dt,
-                  x=X, targets=p.target, solve_wall_s=wall, stats=stats, arrays=arrays,
-                  message=message)
+                  x=X, targets=p.target if targets is None else targets, solve_wall_s=wall,
+                  stats=stats, arrays=arrays, message=message)
 
 
 def validate(p: SphereProblem, options: dict[str, Any]) -> None:
