@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from . import limits
 from .errors import ProblemError
 from .problem import GraphSpec, Problem, frozen_array, frozen_mapping
 from .reader import Reader
@@ -142,14 +143,52 @@ def _family_name(name: str, reader: Reader) -> str:
     return name
 
 
+def _check_sizes(data: dict[str, Any], file: str | Path | None) -> None:
+    """Refuse, before any parsing work, nesting deeper than :data:`limits.MAX_DEPTH` and a
+    team (any top-level array of tables, or a generator's ``n``) beyond the family's
+    :func:`limits.max_agents` (docs/problem-format.md, "Input limits")."""
+    depth = limits.nesting_depth(data)
+    if depth > limits.MAX_DEPTH:
+        deepest = next((k for k, v in data.items()
+                        if limits.nesting_depth(v) + 1 >= depth), None)
+        raise ProblemError(f"nests arrays or tables more than {limits.MAX_DEPTH} levels deep",
+                           file=file, field=deepest,
+                           fix="problem files need a few levels; flatten or remove the field")
+    family = data.get("family")
+    family = family if isinstance(family, str) else ""
+    for key, v in data.items():
+        if isinstance(v, list) and v and all(isinstance(e, dict) for e in v):
+            limits.check_team(len(v), family, file=file, field=key)
+    gen = data.get("generate")
+    if isinstance(gen, dict):
+        n = gen.get("n")
+        if isinstance(n, int) and not isinstance(n, bool):
+            limits.check_team(n, family, file=file, field="generate.n")
+
+
+def _check_grid(problem: Problem) -> None:
+    """Refuse a step budget whose trajectory (every agent's state at every step, about
+    8 numbers each) would not fit in :func:`limits.max_memory_bytes`."""
+    n, steps = getattr(problem, "n", None), getattr(problem, "max_steps", None)
+    if not isinstance(n, int) or not isinstance(steps, int):
+        return
+    limits.check_memory(limits.grid_bytes(n, steps + 1, 8),
+                        f"the trajectory of {n} agents over max_steps = {steps} steps",
+                        file=problem.source, field="consensus.max_steps",
+                        fix="lower consensus.max_steps")
+
+
 def parse_data(data: dict[str, Any], file: str | Path | None = None,
                default_name: str = "problem") -> Problem:
     """Build a Problem from an already-parsed TOML document (see :func:`load`); a
-    ``[generate]`` table is expanded first (:func:`apply_generate`)."""
+    ``[generate]`` table is expanded first (:func:`apply_generate`). Sizes are checked
+    first (:mod:`trajopt.limits`)."""
     top = Reader(data, file)
+    _check_sizes(data, file)
     units = parse_units(top)
     if "generate" in data:
         data = apply_generate(data, file, units)
+        _check_sizes(data, file)
         top = Reader(data, file)
         parse_units(top)
     top.units = units
@@ -180,6 +219,7 @@ def parse_data(data: dict[str, Any], file: str | Path | None = None,
     }
     problem = parser(top, common)
     top.finish()
+    _check_grid(problem)
     return problem
 
 
@@ -198,6 +238,14 @@ def load(path: str | Path) -> Problem:
 
     p = resolve(path)
     try:
+        size = p.stat().st_size if p.is_file() else 0
+        if size > limits.max_file_bytes():
+            raise ProblemError(
+                f"is {size / 1e6:.1f} MB, more than the {limits.max_file_bytes() / 1e6:g} MB "
+                "trajopt reads", file=p, fix="use a [generate] table for large teams, or "
+                "raise the limit with the environment variable "
+                f"TRAJOPT_MAX_FILE_MB={int(size / 1e6) + 1} (docs/problem-format.md, "
+                "'Input limits')")
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         from .bundled import bundled_problems
@@ -213,6 +261,10 @@ def load(path: str | Path) -> Problem:
     except tomllib.TOMLDecodeError as e:
         raise ProblemError(f"is not valid TOML: {e}", file=p,
                            fix="see docs/problem-format.md for the syntax") from None
+    except RecursionError:  # tomllib recurses once per level of [ or {
+        raise ProblemError(f"nests arrays or tables more than {limits.MAX_DEPTH} levels deep "
+                           "(too deep to read)", file=p,
+                           fix="problem files need a few levels; flatten the nesting") from None
     return parse_data(data, p, default_name=p.stem)
 
 

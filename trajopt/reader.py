@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ProblemError
+from .limits import MAX_INT, MAX_MAGNITUDE, MIN_POSITIVE
 from .problem import frozen_array
 from .units import DEFAULT_UNITS, UNIT_KINDS
 
@@ -26,6 +27,12 @@ UNIT_VECTOR_NORM_TOL = 1e-3
 def _type_name(v: Any) -> str:
     return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
             list: "a list", dict: "a table"}.get(type(v), type(v).__name__)
+
+
+def _short(v: int) -> str:
+    """A huge integer for a message (its digit count, not its digits)."""
+    text = str(v)
+    return text if len(text) <= 20 else f"{text[:8]}... ({len(text)} digits)"
 
 
 class Reader:
@@ -141,6 +148,9 @@ class Reader:
         v = self.raw(key, default)
         if isinstance(v, bool) or not isinstance(v, int):
             raise self.error(key, f"must be an integer, not {_type_name(v)}")
+        if abs(v) > MAX_INT:
+            raise self.error(key, f"is {_short(v)}, beyond the largest integer trajopt "
+                             f"reads (2^53)", fix=f"use a value of at most {max or MAX_INT}")
         if min is not None and v < min:
             raise self.error(key, f"is {v}, must be at least {min}")
         if max is not None and v > max:
@@ -157,21 +167,40 @@ class Reader:
             return v
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise self.error(key, f"must be a number, not {_type_name(v)}")
-        v = float(v)
-        self._check_finite(key, [v])
+        v = self._number(key, v, unit)
         if positive and v <= 0:
             raise self.error(key, f"is {v:g}, must be positive")
+        if positive and v * self._unit_factor(unit) < MIN_POSITIVE:
+            raise self.error(key, f"is {v:g}, below the smallest positive value trajopt takes "
+                             f"({MIN_POSITIVE:g} in SI units: metres, radians, seconds)",
+                             fix="use a larger value, or other units")
         if min is not None and v < min:
             raise self.error(key, f"is {v:g}, must be at least {min:g}")
         if max is not None and v > max:
             raise self.error(key, f"is {v:g}, must be at most {max:g}")
         return v * self._unit_factor(unit)
 
-    def _check_finite(self, key: str | int, values: Sequence[float]) -> None:
+    def _number(self, key: str | int, v: int | float, unit: str | None) -> float:
+        """``v`` as a float after the checks every number of a file passes: finite, and at
+        most :data:`~trajopt.limits.MAX_MAGNITUDE` in SI units (``unit`` kind)."""
+        self._check_finite(key, [v], unit)
+        return float(v)
+
+    def _check_finite(self, key: str | int, values: Sequence[int | float],
+                      unit: str | None = None) -> None:
+        factor = self._unit_factor(unit)
         for v in values:
+            if isinstance(v, int) and abs(v) > MAX_INT:  # float(v) may overflow
+                raise self.error(key, f"contains {_short(v)}, too large for a number here",
+                                 fix=f"use numbers of magnitude at most {MAX_MAGNITUDE:g} "
+                                 "(in SI units)")
             if not math.isfinite(v):
                 raise self.error(key, f"contains {v}, which is not a finite number",
                                  fix="use finite numbers (TOML nan/inf are not allowed here)")
+            if abs(v) * factor > MAX_MAGNITUDE:
+                raise self.error(key, f"contains {v:g}, beyond the largest magnitude trajopt "
+                                 f"takes ({MAX_MAGNITUDE:g} in SI units: metres, radians, "
+                                 "seconds)", fix="use a smaller value, or other units")
 
     # -- arrays -----------------------------------------------------------------------
     def vector(self, key: str, length: int | Sequence[int] | None = None,
@@ -193,7 +222,7 @@ class Reader:
         if lengths is not None and len(v) not in lengths:
             want = " or ".join(str(n) for n in lengths)
             raise self.error(key, f"has {len(v)} entries, must have {want}")
-        self._check_finite(key, [float(e) for e in v])
+        self._check_finite(key, v, unit)
         return frozen_array(np.array(v, dtype=float) * self._unit_factor(unit))
 
     def matrix(self, key: str, cols: int | Sequence[int] | None = None, default: Any = _MISSING,

@@ -183,7 +183,8 @@ def antipodal_swap(n: int, dim: int = 2, *, spacing: float = 0.6, radius: float 
 
 # -- [generate] generators of the positions family (docs/problem-format.md) ---------------
 
-#: Largest team a generator builds (the complete graph is dense: n^2 entries).
+#: Largest team a generator builds by default (the complete graph is dense: n^2 entries);
+#: ``TRAJOPT_MAX_AGENTS`` raises it (:func:`trajopt.limits.max_agents`).
 MAX_GENERATED = 2000
 
 
@@ -198,7 +199,9 @@ def _to_file(doc: dict[str, Any], r: Reader) -> dict[str, Any]:
 def _team_params(r: Reader) -> dict[str, Any]:
     """The parameters both generators share: n, dim, radius, safety, spacing, speed /
     max_step / dt, seed (SI)."""
-    n = r.int("n", min=2, max=MAX_GENERATED)
+    from .limits import max_agents
+
+    n = r.int("n", min=2, max=max_agents("positions"))
     dim = r.int("dim", 2, min=2, max=3)
     radius = r.float("radius", 0.09, unit="length", positive=True)
     safety = r.float("safety", 0.1 * radius, unit="length", min=0.0)

@@ -111,6 +111,27 @@ def get(family: str, name: str | None) -> Method:
                          + ", ".join(m.name for m in ms))
 
 
+def _check_number(v: Any, default: Any, *, file: Any, field: str) -> None:
+    """Every number option: finite and within :data:`~trajopt.limits.MAX_MAGNITUDE` (an
+    integer within :data:`~trajopt.limits.MAX_INT`); a planner's ``validate`` then checks
+    its range."""
+    from ..limits import MAX_INT, MAX_MAGNITUDE
+
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return
+    key = field.rsplit(".", 1)[-1]
+    if isinstance(v, int) and abs(v) > MAX_INT:
+        raise ProblemError(f"is an integer of {len(str(abs(v)))} digits, too large here",
+                           file=file, field=field, fix=f"e.g. {key} = {default!r}")
+    if v != v or abs(v) == float("inf"):
+        raise ProblemError(f"is {v}, not a finite number", file=file, field=field,
+                           fix=f"e.g. {key} = {default!r}")
+    if abs(v) > MAX_MAGNITUDE:
+        raise ProblemError(f"is {v:g}, beyond the largest magnitude trajopt takes "
+                           f"({MAX_MAGNITUDE:g})", file=file, field=field,
+                           fix=f"e.g. {key} = {default!r}")
+
+
 def resolve_options(problem: Problem, method: Method, overrides: Mapping[str, Any] | None
                     ) -> dict[str, Any]:
     """Merge the method's defaults, the file's ``[method.<name>]`` table and ``overrides``;
@@ -132,9 +153,8 @@ def resolve_options(problem: Problem, method: Method, overrides: Mapping[str, An
                                    file=problem.source if source == "file" else None,
                                    field=f"method.{method.name}.{k}",
                                    fix=f"e.g. {k} = {d!r}")
-            if isinstance(v, float) and v != v:
-                raise ProblemError("is NaN", file=problem.source if source == "file" else None,
-                                   field=f"method.{method.name}.{k}", fix=f"e.g. {k} = {d!r}")
+            _check_number(v, d, file=problem.source if source == "file" else None,
+                          field=f"method.{method.name}.{k}")
             opts[k] = float(v) if isinstance(d, float) else v
     for k in problem.options:
         if k not in {m.name for m in methods(problem.family)}:
