@@ -16,10 +16,11 @@ this module is the ONE place that decides whether a solve must stop:
   for a long Clarabel or OSQP factorisation.
 
 SIGINT: while a deadline is active in the main thread, a handler is installed that sets a
-process-wide flag and raises :class:`KeyboardInterrupt`. CasADi swallows exceptions raised
-inside its callbacks (it prints a warning and Ipopt returns ``NonIpopt_Exception_Thrown``);
-the flag survives that, and the backend's :func:`check` raises again after the call, so no
-planner retries with another barrier strategy and ends ``reached``.
+process-wide flag and raises :class:`KeyboardInterrupt` -- except inside a native solver
+call that looks at the flag itself (:func:`native`: Ipopt, whose iteration callback returns
+"stop"). CasADi would swallow an exception raised in its callback (with a warning, and
+Ipopt returning ``NonIpopt_Exception_Thrown``, which a planner could retry with another
+barrier strategy and end ``reached``); the backend raises once Ipopt has returned.
 
 Solver accounting: every backend reports the status of each call to :func:`record`; the
 active deadline counts calls, failures (``error``, ``max_iter``, ``unbounded``, a point with
@@ -83,9 +84,24 @@ _ACTIVE: contextvars.ContextVar[Deadline | None] = contextvars.ContextVar(
 _INTERRUPTED = threading.Event()  #: set by the SIGINT handler, cleared by a new solve
 
 
+_NATIVE = threading.local()  #: depth of :func:`native` blocks in this thread
+
+
 def _on_sigint(signum: int, frame: Any) -> None:
     _INTERRUPTED.set()
-    raise KeyboardInterrupt
+    if not getattr(_NATIVE, "depth", 0):
+        raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def native() -> Iterator[None]:
+    """Mark a call into a solver that polls :func:`should_stop` itself (Ipopt's iteration
+    callback): a Ctrl-C inside only sets the flag, and the caller raises after the call."""
+    _NATIVE.depth = getattr(_NATIVE, "depth", 0) + 1
+    try:
+        yield
+    finally:
+        _NATIVE.depth -= 1
 
 
 class Deadline:

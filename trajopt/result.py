@@ -143,13 +143,15 @@ class Result:
 
         The files are written into a temporary sibling folder first and moved into place
         only when both are complete, so ``out`` holds a whole result or its previous
-        content, never half of one.
+        content, never half of one. Temporary siblings left by a save that was killed
+        (SIGKILL: no chance to clean up) are removed first (:func:`remove_stale_temporaries`).
         """
         if not self.summary:
             raise ValueError("evaluate the result (trajopt.metrics.evaluate) before saving")
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+        remove_stale_temporaries(out)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-{os.getpid()}-", dir=out.parent))
         umask = os.umask(0)
         os.umask(umask)
         tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; a result folder is not
@@ -167,6 +169,44 @@ class Result:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         return out
+
+
+def _pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists (on this machine)."""
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    except OSError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(out: str | Path) -> list[Path]:
+    """Remove the temporary siblings of the result folder ``out`` that a killed save left
+    behind: ``.<name>.tmp-<pid>-*`` (being written) and ``.<name>.old-<pid>`` (the previous
+    result being replaced) whose process ``pid`` no longer runs. A folder of a save still
+    running (its process alive) is left alone. Returns what was removed."""
+    out = Path(out)
+    removed = []
+    if not out.parent.is_dir():
+        return removed
+    prefix = f".{out.name}."
+    for p in out.parent.iterdir():
+        rest = p.name[len(prefix):] if p.name.startswith(prefix) else None
+        if rest is None or not p.is_dir():
+            continue
+        kind, _, tail = rest.partition("-")
+        pid_text = tail.split("-")[0] if kind in ("tmp", "old") else ""
+        if not pid_text.isdigit() or _pid_alive(int(pid_text)):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p)
+    return removed
 
 
 def load_result_arrays(folder: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:

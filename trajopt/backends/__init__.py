@@ -6,6 +6,17 @@ solver status maps into :class:`SolveStatus`. Each adapter lives in its own modu
 package (``trajopt/backends/<name>.py``) and registers itself; modules are imported on
 first use, so adding a backend needs no edit here.
 
+Every adapter ends each solve with :func:`finish`, the one place where answers are vetted
+and counted: a point holding NaN or inf becomes an ``error``; an ``inaccurate`` point
+(Clarabel ``AlmostSolved``/``InsufficientProgress``, Ipopt ``Solved_To_Acceptable_Level``/
+``Search_Direction_Becomes_Too_Small``, OSQP/SCS "inaccurate") is used only if it
+satisfies the program's constraints to :data:`INACCURATE_TOL` (else it is an ``error``);
+the outcome is counted in the running solve (:func:`trajopt.deadline.record`, the summary's
+``solver_calls``/``solver_failures``/``solver_inaccurate``); and the solve stops there after a
+Ctrl-C or when its time limit stopped the solver (:func:`trajopt.deadline.check`). Faults
+can be injected per backend with :func:`inject` (tests: every planner's handling of a
+failed, inaccurate or NaN answer).
+
 Standard conic form (Clarabel's)::
 
     minimise    1/2 x^T P x + q^T x
@@ -19,9 +30,10 @@ upper triangle column by column with off-diagonal entries scaled by sqrt(2).
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import pkgutil
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -29,6 +41,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from .. import deadline
 from ..errors import SolverNotFound
 
 
@@ -282,3 +295,147 @@ def svec_operator(terms: Sequence[tuple[np.ndarray, int]], n_vars: int, n: int
     for M, k in terms:
         out[:, k] += svec(M)
     return out
+
+
+# -- vetting, counting and fault injection of every answer -------------------------------
+#: Largest constraint violation (relative to 1 + the largest right-hand side) an
+#: ``inaccurate`` answer may have and still be used; above it, it is an ``error``.
+INACCURATE_TOL = 1e-6
+
+
+@dataclass
+class Fault:
+    """A fault injected into the answers of one backend (see :func:`inject`).
+
+    ``status`` replaces the status of the affected answers (a status that is not ``ok``
+    drops the point); ``nan`` fills the point with NaN instead. Answers are affected from
+    call ``start`` on (0-based, counted from the injection), then every ``every``-th
+    one, at most ``limit`` of them (None: no limit). ``calls`` and ``hits`` count what was
+    seen and changed."""
+
+    status: SolveStatus | None = None
+    nan: bool = False
+    raw_status: str = "injected"
+    start: int = 0
+    every: int = 1
+    limit: int | None = None
+    calls: int = 0
+    hits: int = 0
+
+    def applies(self) -> bool:
+        """Whether the current call is affected (advances the call counter)."""
+        i = self.calls
+        self.calls += 1
+        hit = i >= self.start and (i - self.start) % max(1, self.every) == 0 and (
+            self.limit is None or self.hits < self.limit)
+        self.hits += hit
+        return hit
+
+
+_FAULTS: dict[str, Fault] = {}
+
+
+@contextlib.contextmanager
+def inject(name: str, status: SolveStatus | str | None = SolveStatus.ERROR, *,
+           nan: bool = False, raw_status: str = "injected", start: int = 0, every: int = 1,
+           limit: int | None = None) -> Iterator[Fault]:
+    """Inject a fault into every answer of backend ``name`` while the block runs (for
+    tests: it acts in :func:`finish`, so it reaches every way a planner calls the backend,
+    the registry, :class:`~trajopt.backends.osqp.QPSession` and the Ipopt builder alike).
+
+    >>> with inject("clarabel", SolveStatus.ERROR) as f:   # every Clarabel call fails
+    ...     result = trajopt.solve(problem, "relax", solver="clarabel")
+    """
+    f = Fault(status=None if status is None else SolveStatus(status), nan=nan,
+              raw_status=raw_status, start=start, every=every, limit=limit)
+    previous = _FAULTS.get(name)
+    _FAULTS[name] = f
+    try:
+        yield f
+    finally:
+        if previous is None:
+            _FAULTS.pop(name, None)
+        else:
+            _FAULTS[name] = previous
+
+
+def _violation(program: ConicProgram, x: np.ndarray) -> float:
+    """Largest violation of ``A x + s = b, s in K`` by ``x`` (s = b - A x), relative to
+    1 + max |b|."""
+    s = program.b - program.A @ x
+    worst, r = 0.0, 0
+    for kind, size in program.cones:
+        rows = cone_rows(kind, size)
+        v = s[r:r + rows]
+        r += rows
+        if not v.size:
+            continue
+        if kind == "zero":
+            worst = max(worst, float(np.abs(v).max()))
+        elif kind == "nonneg":
+            worst = max(worst, float(max(0.0, -v.min())))
+        elif kind == "soc":
+            worst = max(worst, float(max(0.0, np.linalg.norm(v[1:]) - v[0])))
+        else:
+            worst = max(worst, float(max(0.0, -np.linalg.eigvalsh(smat(v)).min())))
+    return worst / (1.0 + float(np.abs(program.b).max(initial=0.0)))
+
+
+def finish(name: str, sol: Any, *, violation: Callable[[np.ndarray], float] | None = None,
+           ) -> Any:
+    """The last step of every solve of backend ``name`` (see the module docstring).
+
+    ``sol`` is a :class:`ConicSolution` or an Ipopt ``NLPSolution`` (fields ``status``,
+    ``x``, ``raw_status``); ``violation(x)`` measures how far a point is from feasible
+    (relative, see :data:`INACCURATE_TOL`), for vetting ``inaccurate`` answers. Returns
+    ``sol``, changed in place: injected fault applied, a non-finite point made an
+    ``error``, an inaccurate point that violates the constraints made an ``error``; then
+    counted. Raises :class:`KeyboardInterrupt` after a Ctrl-C and
+    :class:`~trajopt.deadline.TimeLimitReached` when the time limit stopped the solver
+    (an answer that is ``ok`` is returned even at the limit)."""
+    conic = isinstance(sol, ConicSolution)
+    fault = _FAULTS.get(name)
+    if fault is not None and fault.applies():
+        if fault.nan and sol.x is not None:
+            sol.x = np.full_like(np.asarray(sol.x, float), np.nan)
+        if fault.status is not None:
+            sol.status = fault.status
+            sol.raw_status = fault.raw_status
+            if conic and not sol.status.ok:
+                sol.x, sol.objective = None, None
+    x = None if sol.x is None else np.asarray(sol.x, float)
+    if x is not None and not np.isfinite(x).all():
+        sol.status = SolveStatus.ERROR
+        sol.raw_status = f"{sol.raw_status} (non-finite point)"
+        if conic:
+            sol.x, sol.objective = None, None
+    elif sol.status == SolveStatus.INACCURATE and x is not None and violation is not None:
+        v = violation(x)
+        if not v <= INACCURATE_TOL:
+            sol.status = SolveStatus.ERROR
+            sol.raw_status = f"{sol.raw_status} (violates the constraints by {v:.1e})"
+            if conic:
+                sol.x, sol.objective = None, None
+    deadline.record(name, sol.status)
+    if deadline.interrupted():
+        raise KeyboardInterrupt
+    if not sol.status.ok:
+        d = deadline.current()
+        if d is not None and d.expired():
+            raise deadline.TimeLimitReached(d.message())
+    return sol
+
+
+def finish_conic(name: str, program: ConicProgram, sol: ConicSolution) -> ConicSolution:
+    """:func:`finish` for a conic answer to ``program``."""
+    return finish(name, sol, violation=lambda x: _violation(program, x))
+
+
+def time_capped(seconds: float | None) -> float | None:
+    """``seconds`` (a solver's own time limit, None: none) capped at the time left to the
+    running solve (:func:`trajopt.deadline.remaining`); None when neither limits it."""
+    left = deadline.remaining()
+    if not np.isfinite(left):
+        return seconds
+    left = max(left, 1e-3)
+    return left if seconds is None else min(seconds, left)

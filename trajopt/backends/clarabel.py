@@ -8,7 +8,17 @@ from typing import Any
 
 import numpy as np
 
-from . import Backend, ConicProgram, ConicSolution, SolveStatus, register, upper_triangle
+from .. import deadline
+from . import (
+    Backend,
+    ConicProgram,
+    ConicSolution,
+    SolveStatus,
+    finish_conic,
+    register,
+    time_capped,
+    upper_triangle,
+)
 
 _STATUS = {
     "Solved": SolveStatus.OPTIMAL,
@@ -53,15 +63,18 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
     settings.verbose = False
     for k, v in options.items():
         setattr(settings, k, v)
+    cap = time_capped(options.get("time_limit"))
+    if cap is not None:
+        settings.time_limit = cap
     P = upper_triangle(program.P)
     solver = clarabel.DefaultSolver(P, program.q, program.A, program.b, cones, settings)
-    sol = solver.solve()
+    sol = deadline.run_interruptible(solver.solve, program.A.nnz + P.nnz)
     raw = str(sol.status).split(".")[-1]
     status = _STATUS.get(raw, SolveStatus.ERROR)
     x = np.array(sol.x) if status.ok else None
-    return ConicSolution(status=status, x=x, objective=float(sol.obj_val) if status.ok else None,
-                         iterations=int(sol.iterations), solve_time_s=float(sol.solve_time),
-                         raw_status=raw)
+    return finish_conic("clarabel", program, ConicSolution(
+        status=status, x=x, objective=float(sol.obj_val) if status.ok else None,
+        iterations=int(sol.iterations), solve_time_s=float(sol.solve_time), raw_status=raw))
 
 
 register(Backend(name="clarabel", kind="conic",

@@ -1,4 +1,19 @@
-"""Ipopt through CasADi's ``nlpsol`` (interior-point NLP solver)."""
+"""Ipopt through CasADi's ``nlpsol`` (interior-point NLP solver).
+
+Stopping: the iteration callback of every solver built here returns "stop" to Ipopt as
+soon as the running solve must end (:func:`trajopt.deadline.should_stop`: a Ctrl-C or the
+time limit), and :func:`solve` then raises (``KeyboardInterrupt`` or
+:class:`~trajopt.deadline.TimeLimitReached`) instead of returning the stopped point, so a
+planner never retries it (with another barrier strategy, say) as if it had failed. A
+Ctrl-C during the call only sets the interrupt flag of :mod:`trajopt.deadline`
+(:func:`trajopt.deadline.native`; an exception raised inside the callback would be swallowed
+by CasADi), and :func:`solve` raises once Ipopt has returned.
+
+Statuses: ``Solved_To_Acceptable_Level`` and ``Search_Direction_Becomes_Too_Small`` are
+``inaccurate``: counted as such, and used only if the point meets the bounds of ``g`` and
+``x`` to :data:`trajopt.backends.INACCURATE_TOL` (else ``error``; see
+:func:`trajopt.backends.finish`).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from . import Backend, SolveStatus, register
+from .. import deadline
+from . import Backend, SolveStatus, finish, register
 
 _STATUS = {
     "Solve_Succeeded": SolveStatus.OPTIMAL,
@@ -26,6 +42,7 @@ _STATUS = {
     "Invalid_Problem_Definition": SolveStatus.ERROR,
     "Internal_Error": SolveStatus.ERROR,
     "User_Requested_Stop": SolveStatus.ERROR,
+    "NonIpopt_Exception_Thrown": SolveStatus.ERROR,
 }
 
 #: Ipopt options used unless the caller overrides them.
@@ -61,7 +78,8 @@ def _available() -> bool:
 
 def _iteration_callback(nlp: dict[str, Any]) -> Any:
     """A CasADi callback that Ipopt calls after every iteration; it reports the iteration
-    to the :func:`trajopt.progress.active` progress of the running solve (if any)."""
+    to the :func:`trajopt.progress.active` progress of the running solve (if any) and
+    returns 1 (stop) when the solve must end (:func:`trajopt.deadline.should_stop`)."""
     import casadi as ca
 
     sizes = {"x": nlp["x"].numel(), "g": nlp["g"].numel() if "g" in nlp else 0,
@@ -71,6 +89,7 @@ def _iteration_callback(nlp: dict[str, Any]) -> Any:
         def __init__(self) -> None:
             ca.Callback.__init__(self)
             self.k = 0
+            self.stopped = False
             self.lbg: Any = -np.inf
             self.ubg: Any = np.inf
             self.construct("trajopt_ipopt_iterations", {})
@@ -97,6 +116,9 @@ def _iteration_callback(nlp: dict[str, Any]) -> Any:
         def eval(self, arg: list[Any]) -> list[Any]:
             from ..progress import active
 
+            if deadline.should_stop():
+                self.stopped = True
+                return [1]
             self.k += 1
             prog = active()
             if prog is not None:
@@ -119,6 +141,7 @@ class Solver:
     def __call__(self, **args: Any) -> Any:
         cb = self.callback
         cb.k, cb.lbg, cb.ubg = 0, args.get("lbg", -np.inf), args.get("ubg", np.inf)
+        cb.stopped = False
         return self.function(**args)
 
     def stats(self) -> dict[str, Any]:
@@ -149,18 +172,37 @@ def solve(solver: Any, *, x0: np.ndarray, lbx: Any = -np.inf, ubx: Any = np.inf,
     args: dict[str, Any] = {"x0": x0, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
     if p is not None:
         args["p"] = p
+    deadline.check()  # a solve already out of time or interrupted does not start Ipopt
     t0 = time.perf_counter()
-    out = solver(**args)
+    with deadline.native():
+        out = solver(**args)
     wall = time.perf_counter() - t0
+    if deadline.interrupted():
+        raise KeyboardInterrupt
     st = solver.stats()
     raw = str(st.get("return_status", "unknown"))
     status = _STATUS.get(raw, SolveStatus.OPTIMAL if st.get("success") else SolveStatus.ERROR)
-    return NLPSolution(status=status, x=np.array(out["x"]).ravel(),
-                       objective=float(out["f"]), g=np.array(out["g"]).ravel(),
-                       lam_g=np.array(out["lam_g"]).ravel(),
-                       iterations=int(st.get("iter_count", -1)), solve_time_s=wall,
-                       raw_status=raw, stats={k: v for k, v in st.items()
-                                              if isinstance(v, int | float | str | bool)})
+    sol = NLPSolution(status=status, x=np.array(out["x"]).ravel(),
+                      objective=float(out["f"]), g=np.array(out["g"]).ravel(),
+                      lam_g=np.array(out["lam_g"]).ravel(),
+                      iterations=int(st.get("iter_count", -1)), solve_time_s=wall,
+                      raw_status=raw, stats={k: v for k, v in st.items()
+                                             if isinstance(v, int | float | str | bool)})
+    if getattr(getattr(solver, "callback", None), "stopped", False) and not status.ok:
+        d = deadline.current()
+        raise deadline.TimeLimitReached(d.message() if d is not None else
+                                        "time limit reached")
+
+    def violation(x: np.ndarray) -> float:
+        g = sol.g
+        bounds = [np.broadcast_to(np.asarray(b, float), v.shape)
+                  for b, v in ((lbg, g), (ubg, g), (lbx, x), (ubx, x))]
+        over = max(float(np.maximum(bounds[0] - g, g - bounds[1]).max(initial=0.0)),
+                   float(np.maximum(bounds[2] - x, x - bounds[3]).max(initial=0.0)), 0.0)
+        finite = [np.abs(b[np.abs(b) < 1e19]).max(initial=0.0) for b in bounds]  # Ipopt's inf
+        return over / (1.0 + float(max(finite)))
+
+    return finish("ipopt", sol, violation=violation)
 
 
 register(Backend(name="ipopt", kind="nlp", cones=frozenset(), available=_available,

@@ -19,7 +19,18 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from . import Backend, ConicProgram, ConicSolution, SolveStatus, register, upper_triangle
+from .. import deadline
+from . import (
+    Backend,
+    ConicProgram,
+    ConicSolution,
+    SolveStatus,
+    finish,
+    finish_conic,
+    register,
+    time_capped,
+    upper_triangle,
+)
 
 _STATUS = {
     "solved": SolveStatus.OPTIMAL,
@@ -63,6 +74,7 @@ class QPSession:
         self.keep_unconverged = keep_unconverged
         self._solver: Any = None
         self._key: tuple | None = None
+        self.program: ConicProgram | None = None  #: set by :func:`solve` for vetting
         self.setups = 0
         self.updates = 0
 
@@ -84,15 +96,29 @@ class QPSession:
             self.updates += 1
         if x0 is not None:
             self._solver.warm_start(x=np.asarray(x0, float))
-        res = self._solver.solve(raise_error=False)
+        cap = time_capped(self.settings.get("time_limit") or None)
+        if cap is not None:
+            self._solver.update_settings(time_limit=cap)
+        res = deadline.run_interruptible(lambda: self._solver.solve(raise_error=False),
+                                         A.nnz + P.nnz)
         status = status_of(res.info.status)
         x = np.array(res.x) if status.ok or (
             self.keep_unconverged and status == SolveStatus.MAX_ITER
             and np.isfinite(res.x).all()) else None
-        return ConicSolution(status=status, x=x, objective=res.info.obj_val if status.ok
-                             else None, iterations=int(res.info.iter),
-                             solve_time_s=float(res.info.run_time),
-                             raw_status=str(res.info.status))
+        sol = ConicSolution(status=status, x=x, objective=res.info.obj_val if status.ok
+                            else None, iterations=int(res.info.iter),
+                            solve_time_s=float(res.info.run_time),
+                            raw_status=str(res.info.status))
+        if self.program is not None:
+            return finish_conic("osqp", self.program, sol)
+
+        def violation(z: np.ndarray) -> float:
+            Az = A @ z
+            v = np.maximum(np.maximum(l - Az, Az - u), 0.0)
+            finite = np.concatenate([np.abs(l[np.isfinite(l)]), np.abs(u[np.isfinite(u)])])
+            return float(v.max(initial=0.0)) / (1.0 + float(finite.max(initial=0.0)))
+
+        return finish("osqp", sol, violation=violation)
 
 
 def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
@@ -105,7 +131,9 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
     # A x + s = b, s = 0 or s >= 0  <=>  b - s = A x:  A x = b or A x <= b
     lo_b = np.concatenate(lo) + b if lo else b
     hi_b = np.concatenate(hi) + b if hi else b
-    return QPSession(options).solve(program.P, program.q, program.A, lo_b, hi_b)
+    session = QPSession(options)
+    session.program = program
+    return session.solve(program.P, program.q, program.A, lo_b, hi_b)
 
 
 register(Backend(name="osqp", kind="conic", cones=frozenset({"zero", "nonneg"}),

@@ -13,8 +13,10 @@ from . import (
     ConicProgram,
     ConicSolution,
     SolveStatus,
+    finish_conic,
     register,
     svec_indices,
+    time_capped,
     upper_triangle,
 )
 
@@ -75,16 +77,20 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
             cone["s"].append(s)
     settings = {"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7}
     settings.update(options)
+    cap = time_capped(settings.get("time_limit_secs") or None)
+    if cap is not None:
+        settings["time_limit_secs"] = cap
     data = {"P": upper_triangle(program.P), "A": A, "b": b, "c": program.q}
     solver = scs.SCS(data, cone, **settings)
     sol = solver.solve()
     raw = sol["info"]["status"]
     status = _STATUS.get(raw, SolveStatus.MAX_ITER if "iter" in raw else SolveStatus.ERROR)
     ok = status.ok
-    return ConicSolution(status=status, x=np.array(sol["x"]) if ok else None,
-                         objective=float(sol["info"]["pobj"]) if ok else None,
-                         iterations=int(sol["info"]["iter"]),
-                         solve_time_s=float(sol["info"]["solve_time"]) / 1e3, raw_status=raw)
+    return finish_conic("scs", program, ConicSolution(
+        status=status, x=np.array(sol["x"]) if ok else None,
+        objective=float(sol["info"]["pobj"]) if ok else None,
+        iterations=int(sol["info"]["iter"]),
+        solve_time_s=float(sol["info"]["solve_time"]) / 1e3, raw_status=raw))
 
 
 register(Backend(name="scs", kind="conic", cones=frozenset({"zero", "nonneg", "soc", "psd"}),

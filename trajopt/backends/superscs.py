@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from . import Backend, ConicProgram, ConicSolution, SolveStatus, register
+from . import Backend, ConicProgram, ConicSolution, SolveStatus, finish_conic, register
 
 #: Cached CasADi Functions (one per problem structure).
 _CACHE_SIZE = 64
@@ -149,6 +149,7 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
     import casadi as ca
 
     n_user = program.q.size
+    original = program
     program = epigraph(program)
 
     opts = dict(DEFAULTS)
@@ -200,11 +201,10 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
         status = _STATUS[raw]
     x = np.array(sol["x"]).ravel()[:n_user]
     ok = status.ok and np.isfinite(x).all()
-    return ConicSolution(status=status if ok or not status.ok else SolveStatus.ERROR,
-                         x=x if ok else None,
-                         objective=float(sol["cost"]) if ok else None,
-                         iterations=int(st.get("iter_count", -1)), raw_status=raw,
-                         solve_time_s=float(st.get("t_wall_total", 0.0)) or None)
+    return finish_conic("superscs", original, ConicSolution(
+        status=status if ok or not status.ok else SolveStatus.ERROR, x=x if ok else None,
+        objective=float(sol["cost"]) if ok else None, iterations=int(st.get("iter_count", -1)),
+        raw_status=raw, solve_time_s=float(st.get("t_wall_total", 0.0)) or None))
 
 
 register(Backend(name="superscs", kind="conic", cones=frozenset({"zero", "nonneg", "soc"}),

@@ -31,7 +31,8 @@ from ..result import Outcome, Result, Status
 COMMON_FIELDS = (
     "problem", "family", "method", "status", "outcome", "message", "n_agents", "steps",
     "solve_wall_s", "min_clearance", "collisions", "min_safety_clearance", "max_violation",
-    "goal_error_max", "path_length_total",
+    "goal_error_max", "path_length_total", "solver_calls", "solver_failures",
+    "solver_inaccurate",
 )
 
 
@@ -56,20 +57,53 @@ def _clean(v: Any) -> Any:
     return v
 
 
+def _has_nan(v: Any) -> bool:
+    """Whether ``v`` (a number or an array) holds a NaN."""
+    if isinstance(v, float | np.floating):
+        return bool(np.isnan(v))
+    if isinstance(v, np.ndarray) and v.dtype.kind in "fc":
+        return bool(np.isnan(v).any())
+    return False
+
+
+def nan_fields(result: Result, fields: dict[str, Any]) -> list[str]:
+    """Names of the trajectory arrays (``t``, ``x``/``q``, ``targets``, the per-sample
+    arrays of ``result.arrays``) and of the measured ``fields`` that hold a NaN."""
+    K = len(result.t)
+    arrays = {"t": result.t, "x": result.x, "q": result.q, "targets": result.targets}
+    arrays.update({k: v for k, v in result.arrays.items()
+                   if isinstance(v, np.ndarray) and v.ndim and v.shape[0] == K})
+    bad = [k for k, v in arrays.items() if v is not None and _has_nan(np.asarray(v))]
+    return bad + [k for k, v in fields.items() if _has_nan(v)]
+
+
 def evaluate(result: Result) -> dict[str, Any]:
     """Judge ``result`` and store the summary in ``result.summary`` (also returned)."""
     p = result.problem
     module = importlib.import_module(f"trajopt.metrics.{p.family}")
-    m: Measures = module.measure(result)
+    broken = nan_fields(result, {})
+    try:
+        m: Measures = module.measure(result)
+    except (ValueError, FloatingPointError, ArithmeticError):
+        if not broken:  # a trajectory without NaN that the measures cannot take is a bug
+            raise
+        m = Measures(fields={}, goal_tolerance=0.0)  # NaN states have no measures
     f = {k: None for k in COMMON_FIELDS}
     f.update(
         problem=p.name, family=p.family, method=result.method, outcome=str(result.outcome),
         message=result.message, n_agents=int(result.states.shape[1]),
         steps=int(result.stats.get("steps", len(result.t) - 1)),
         solve_wall_s=float(result.solve_wall_s),
+        **{k: int(result.stats[k]) for k in ("solver_calls", "solver_failures",
+                                             "solver_inaccurate") if k in result.stats},
     )
     f.update(m.fields)
-    if result.outcome in (Outcome.INFEASIBLE, Outcome.ERROR):
+    nans = nan_fields(result, m.fields)
+    if nans:
+        status = Status.ERROR
+        note = "NaN in " + ", ".join(nans)
+        f["message"] = f"{note}; {f['message']}" if f["message"] else note
+    elif result.outcome in (Outcome.INFEASIBLE, Outcome.ERROR):
         status = Status(str(result.outcome))
     elif (f.get("collisions") or 0) > 0 or (f.get("max_violation") or 0) > m.violation_tolerance \
             or m.extra_status_checks:
@@ -82,5 +116,9 @@ def evaluate(result: Result) -> dict[str, Any]:
     f["status"] = str(status)
     if (m.extra_status_checks or m.unmet) and not f["message"]:
         f["message"] = "; ".join(m.extra_status_checks + m.unmet)
+    if f.get("solver_failures") or f.get("solver_inaccurate"):
+        note = (f"{f.get('solver_failures') or 0} of {f.get('solver_calls')} solver calls "
+                f"failed, {f.get('solver_inaccurate') or 0} inaccurate")
+        f["message"] = f"{f['message']}; {note}" if f["message"] else note
     result.summary = {k: _clean(v) for k, v in f.items()}
     return result.summary

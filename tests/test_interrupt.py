@@ -1,0 +1,91 @@
+"""Ctrl-C (SIGINT) ends a solve within a second with exit 130, saves nothing, prints no
+traceback -- also when it arrives inside Ipopt, where CasADi would swallow the
+KeyboardInterrupt and the planner retry with another barrier strategy (issue 11).
+
+The child is ``trajopt solve`` run through :func:`trajopt.cli.main`, with the progress
+hooks wrapped to print a marker on stderr at the first Ipopt iteration (or per-step
+update), so that the signal is sent while the solver is known to be iterating."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+CHILD = textwrap.dedent("""
+    import sys
+    from trajopt import progress
+    from trajopt.cli import main
+
+    hook = sys.argv[1]
+    original = getattr(progress.Progress, hook)
+    seen = [0]
+
+    def marked(self, *a, **k):
+        seen[0] += 1
+        if seen[0] == 3:  # a few iterations in: the solver is running
+            print("ITERATING", file=sys.stderr, flush=True)
+        return original(self, *a, **k)
+
+    setattr(progress.Progress, hook, marked)
+    sys.exit(main(sys.argv[2:]))
+""")
+
+
+def _interrupt(args: list[str], hook: str, tmp_path: Path, wait_s: float = 120.0
+               ) -> tuple[int, float, str]:
+    """Start the child, SIGINT it at the marker; (exit code, seconds from the signal to
+    its exit, stderr)."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, hook, *args], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env)
+    err_lines = []
+    t_end = time.monotonic() + wait_s
+    assert proc.stderr is not None
+    while time.monotonic() < t_end:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        err_lines.append(line)
+        if "ITERATING" in line:
+            break
+    else:  # pragma: no cover - a hung child
+        proc.kill()
+        pytest.fail("the solve never started iterating")
+    assert any("ITERATING" in ln for ln in err_lines), "".join(err_lines)
+    time.sleep(0.2)  # well inside the solver's loop
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    try:
+        out, err = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:  # pragma: no cover
+        proc.kill()
+        pytest.fail("the solve did not end within 30 s of SIGINT")
+    return proc.returncode, time.monotonic() - t0, "".join(err_lines) + err
+
+
+@pytest.mark.parametrize("problem,method,hook", [
+    ("soccer_play_off", "nlp", "iteration"),  # one long Ipopt solve (~10 s)
+    ("att_4_5_5_consensus_plumes", "nlp", "iteration"),  # many Ipopt solves
+    ("crowd_antipodal_2d_100", "relax", "update"),  # per-step conic/QP solves
+])
+def test_sigint_ends_solve_with_130_and_saves_nothing(tmp_path: Path, problem: str,
+                                                      method: str, hook: str) -> None:
+    out = tmp_path / "out"
+    code, dt, err = _interrupt(["solve", problem, "--method", method, "--out", str(out)],
+                               hook, tmp_path)
+    assert code == 130, err
+    # within a second on a quiet machine; the margin is for the loaded CI machine
+    assert dt < 2.0, f"{dt:.2f} s from SIGINT to exit"
+    assert "Traceback" not in err and "internal error" not in err, err
+    assert "WARNING" not in err, err  # CasADi did not see (and swallow) an exception
+    assert "interrupted" in err
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
