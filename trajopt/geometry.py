@@ -1,5 +1,9 @@
 """Distances between points, straight segments and obstacles (NumPy, vectorised).
 
+Every distance is exact: closed forms for spheres, boxes
+(:func:`~trajopt.obstacles.segment_box_distance`) and convex polytopes
+(:mod:`trajopt.obstacles`), shapely for polygons.
+
 All lengths in metres. "Segment" means the straight path a vehicle follows between two
 consecutive samples; clearances are checked on these continuous segments, not only at
 the samples.
@@ -9,11 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .problem import BoxObstacle, Obstacle, PolygonObstacle, SphereObstacle
-
-#: Golden-section iterations for convex segment-box distances (error ~ 0.618**n of the
-#: segment length).
-_GOLDEN_ITERS = 80
+from . import obstacles as _poly
+from .problem import BoxObstacle, ConvexObstacle, Obstacle, PolygonObstacle, SphereObstacle
 
 
 def min_norm_on_segments(d0: np.ndarray, d1: np.ndarray) -> np.ndarray:
@@ -53,6 +54,8 @@ def point_obstacle_distance(p: np.ndarray, ob: Obstacle) -> float:
         import shapely
 
         return float(shapely.distance(shapely.Point(p), shapely.Polygon(ob.vertices)))
+    if isinstance(ob, ConvexObstacle):
+        return float(_poly.point_nearest(p[None], ob)[0][0])
     raise TypeError(f"unknown obstacle {ob!r}")
 
 
@@ -77,23 +80,10 @@ def segments_obstacle_distance(a: np.ndarray, b: np.ndarray, ob: Obstacle) -> np
 
         lines = shapely.linestrings(np.stack([a, b], axis=1))
         return shapely.distance(lines, shapely.Polygon(ob.vertices))
-    if isinstance(ob, BoxObstacle):
-        # the distance to a convex set is convex along a segment: golden-section search
-        def dist(s: np.ndarray) -> np.ndarray:
-            p = a + s[:, None] * (b - a)
-            return np.linalg.norm(np.maximum(0.0, np.maximum(ob.lo - p, p - ob.hi)), axis=1)
-
-        lo = np.zeros(len(a))
-        hi = np.ones(len(a))
-        g = (np.sqrt(5) - 1) / 2
-        for _ in range(_GOLDEN_ITERS):
-            m1 = hi - g * (hi - lo)
-            m2 = lo + g * (hi - lo)
-            left = dist(m1) < dist(m2)
-            hi = np.where(left, m2, hi)
-            lo = np.where(left, lo, m1)
-        return np.minimum.reduce([dist(np.zeros(len(a))), dist(np.ones(len(a))),
-                                  dist((lo + hi) / 2)])
+    if isinstance(ob, BoxObstacle):  # exact, closed form (trajopt.obstacles)
+        return _poly.segment_box_distance(a, b, ob.lo, ob.hi)
+    if isinstance(ob, ConvexObstacle):
+        return _poly.segment_nearest(a, b, ob)[0]
     raise TypeError(f"unknown obstacle {ob!r}")
 
 
@@ -107,8 +97,8 @@ def path_length(x: np.ndarray) -> np.ndarray:
 def nearest_point(p: np.ndarray, ob: Obstacle) -> tuple[np.ndarray, float]:
     """Nearest point of a convex obstacle region to ``p`` and its distance, metres.
 
-    Spheres and boxes are convex; a polygon is replaced by its convex hull (which holds
-    it, so avoiding the hull avoids the polygon). For a convex region the half-space
+    Spheres, boxes and convex polytopes are convex; a polygon is replaced by its convex
+    hull (which holds it, so avoiding the hull avoids the polygon). For a convex region the half-space
     beyond the nearest point holds the whole obstacle, so moving with
     ``v . (q - p) <= 0`` cannot bring ``p`` closer (the Q-CAC obstacle vector).
     """
@@ -129,4 +119,7 @@ def nearest_point(p: np.ndarray, ob: Obstacle) -> tuple[np.ndarray, float]:
         pt = shapely.Point(p)
         q = np.array(nearest_points(hull.exterior, pt)[0].coords[0])
         return q, float(hull.distance(pt))
+    if isinstance(ob, ConvexObstacle):
+        d, q = _poly.point_nearest(p[None], ob)
+        return q[0], float(d[0])
     raise TypeError(f"unknown obstacle {ob!r}")

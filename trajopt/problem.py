@@ -118,7 +118,9 @@ class BoxObstacle:
         return float(np.linalg.norm(self.hi - self.lo) / 2)
 
 
-Obstacle = SphereObstacle | PolygonObstacle | BoxObstacle
+from .obstacles import ConvexObstacle  # noqa: E402  (oriented boxes, convex polytopes)
+
+Obstacle = SphereObstacle | PolygonObstacle | BoxObstacle | ConvexObstacle
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

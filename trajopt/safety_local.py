@@ -25,7 +25,7 @@ from itertools import combinations
 
 import numpy as np
 
-from .problem import BoxObstacle, Obstacle, PolygonObstacle, SphereObstacle
+from .problem import BoxObstacle, ConvexObstacle, Obstacle, PolygonObstacle, SphereObstacle
 
 #: Sides of the 2D step polygon (worst direction keeps cos(pi/m) of the step bound).
 POLYGON_SIDES = 8
@@ -195,7 +195,8 @@ def clip(u: np.ndarray, s: np.ndarray) -> np.ndarray:
 
 
 class Pieces:
-    """Static obstacles as convex pieces (circles/balls, boxes, polygon edges)."""
+    """Static obstacles as convex pieces (circles/balls, boxes, polygon edges, convex
+    polytopes)."""
 
     def __init__(self, obstacles: Sequence[Obstacle]) -> None:
         sph = [o for o in obstacles if isinstance(o, SphereObstacle)]
@@ -208,7 +209,8 @@ class Pieces:
         a = [o.vertices for o in pol]
         self.a = np.vstack(a) if a else np.zeros((0, 2))
         self.b = np.vstack([np.roll(v, -1, axis=0) for v in a]) if a else np.zeros((0, 2))
-        self.count = len(self.c) + len(self.lo) + len(self.a)
+        self.convex = [o for o in obstacles if isinstance(o, ConvexObstacle)]
+        self.count = len(self.c) + len(self.lo) + len(self.a) + len(self.convex)
 
     def nearest(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Nearest points (n, m, d) of the m pieces to each position of ``x`` (n, d) and
@@ -226,5 +228,9 @@ class Pieces:
             t = np.einsum("nmd,md->nm", x[:, None, :] - self.a[None], e) / np.einsum(
                 "md,md->m", e, e)[None]
             qs.append(self.a[None] + np.clip(t, 0.0, 1.0)[..., None] * e[None])
+        if self.convex:  # exact nearest points (trajopt.obstacles)
+            from .obstacles import point_nearest
+
+            qs += [point_nearest(x, o)[1][:, None, :] for o in self.convex]
         q = np.concatenate(qs, axis=1) if qs else np.zeros((len(x), 0, x.shape[1]))
         return q, np.linalg.norm(x[:, None, :] - q, axis=-1)

@@ -21,6 +21,9 @@ from typing import Any
 
 import numpy as np
 
+from .. import assignment as _assignment
+from .. import obstacles as _convex
+from .. import sampling as _sampling
 from .. import scenarios as _scenarios
 from ..errors import ProblemError
 from ..geometry import point_obstacle_distance
@@ -88,6 +91,11 @@ class PositionsProblem(RadiiMixin, Problem):
         when every agent is within ``goal_tolerance`` of its leg goal; then the next
         leg's goals become x_d (and x_off). :meth:`leg` gives leg ``k`` as a single-goal
         problem.
+    sampling
+        The ``[sampling]`` front end (:class:`trajopt.sampling.SamplingSpec`), or None.
+    assignment
+        The goal assignment applied to the file (:class:`trajopt.assignment.Assignment`),
+        or None: every vehicle flies to the goal the file gives it.
     """
 
     dim: int
@@ -104,6 +112,8 @@ class PositionsProblem(RadiiMixin, Problem):
     goal_tolerance: float = 1e-3
     obstacles: tuple[Obstacle, ...] = ()
     legs: tuple[np.ndarray, ...] = ()
+    sampling: Any = None
+    assignment: Any = None
 
     @property
     def n_legs(self) -> int:
@@ -182,12 +192,16 @@ def parse_agents(r: Reader, dims: tuple[int, ...] = (2, 3),
 
 
 def parse_obstacles(r: Reader, dim: int) -> tuple[Obstacle, ...]:
-    """The ``[[obstacles]]`` list: spheres/circles, 2D polygons and axis-aligned boxes."""
+    """The ``[[obstacles]]`` list: spheres/circles, 2D polygons, axis-aligned boxes, and
+    the exact convex kinds of :mod:`trajopt.obstacles` (oriented boxes, polyhedra, walls
+    with windows)."""
     out: list[Obstacle] = []
     for i, o in enumerate(r.tables("obstacles")):
-        kind = o.str("type", choices=["sphere", "polygon", "box"])
+        kind = o.str("type", choices=["sphere", "polygon", "box", *_convex.KINDS])
         name = o.str("name", f"obstacle{i}")
-        if kind == "sphere":
+        if kind in _convex.KINDS:
+            out.extend(_convex.parse(o, kind, name, dim))
+        elif kind == "sphere":
             out.append(SphereObstacle(name=name, center=o.vector("center", dim, unit="length"),
                                       radius=o.float("radius", unit="length", positive=True)))
         elif kind == "polygon":
@@ -291,6 +305,7 @@ def parse(r: Reader, common: dict[str, Any]) -> PositionsProblem:
     """Parse a ``family = "positions"`` file (see the module docstring)."""
     waypoints: list[np.ndarray] = []
     agents, dim = parse_agents(r, waypoints=waypoints)
+    agents, waypoints, assignment = _assignment.apply(r, agents, waypoints)
     graph = parse_graph(r, [a.name for a in agents])
     c = r.table("consensus")
     protocol = c.str("protocol", "leaderless" if agents[0].goal is not None else "rendezvous",
@@ -327,9 +342,15 @@ def parse(r: Reader, common: dict[str, Any]) -> PositionsProblem:
                      for k in range(waypoints[0].shape[0]))
         legs += (frozen_array([a.goal for a in agents]),)
     network = parse_network(r, [a.name for a in agents], graph.adjacency, fields["dt"])
+    sampling = _sampling.parse(r, dim)
+    if sampling is not None and (legs or not needs_goal):
+        raise r.error("sampling", "the sampling front end plans to one goal per vehicle",
+                      fix="remove the waypoints (or [sampling]); use protocol leaderless "
+                      "or leader_follower")
     problem = PositionsProblem(**common, dim=dim, agents=agents, graph=graph,
                                goal_tolerance=tol, obstacles=obstacles, legs=legs,
-                               network=network, **fields)
+                               network=network, sampling=sampling, assignment=assignment,
+                               **fields)
     if protocol == "leaderless" and problem.goals is not None:
         diff = problem.goals - problem.offsets
         if np.abs(diff - diff.mean(axis=0)).max() > 1e-9 and graph.adjacency.any():

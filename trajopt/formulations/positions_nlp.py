@@ -79,7 +79,7 @@ from typing import Any
 import numpy as np
 
 from ..geometry import point_obstacle_distance
-from ..problem import BoxObstacle, Obstacle, PolygonObstacle, SphereObstacle
+from ..problem import BoxObstacle, ConvexObstacle, Obstacle, PolygonObstacle, SphereObstacle
 
 #: Smoothing length delta of the path-length and time terms, as a fraction of the step
 #: bound (smaller values make Ipopt slow on teams that wait at their targets).
@@ -200,6 +200,8 @@ def convex_pieces(ob: Obstacle) -> list[np.ndarray]:
     A convex polygon is one piece; a non-convex one is split into the triangles of its
     constrained Delaunay triangulation; a box is the piece of its 2^d corners.
     """
+    if isinstance(ob, ConvexObstacle):
+        return [np.asarray(ob.vertices, float)]
     if isinstance(ob, BoxObstacle):
         d = ob.lo.size
         corners = np.array(np.meshgrid(*[[0, 1]] * d, indexing="ij")).reshape(d, -1).T

@@ -193,6 +193,11 @@ def measure(result: Result) -> Measures:
         fields["path_ratio"] = path_ratio(x, legs or (result.targets,))
         fields["makespan_s"] = makespan(np.asarray(result.t, float), x,
                                         np.asarray(result.targets, float), tol)
+    a = getattr(p, "assignment", None)
+    if a is not None:  # trajopt.assignment
+        fields["assignment"] = a.describe([ag.name for ag in p.agents])
+        fields["assignment_cost"] = a.cost
+        fields["assignment_cost_file"] = a.cost_file
     if legs:
         visits = leg_visits(x, legs, tol)
         fields["legs_visited"] = sum(v >= 0 for v in visits)

@@ -144,6 +144,22 @@ class _Planner(BoundaryFollowing):
             "simple": 0, "head_on": 0, "cross_path": 0, "obstacle_cones": 0,
             "boundary_following": 0}
 
+    def steer_to(self, goals: np.ndarray) -> None:
+        """Steer to the sub-goals ``goals`` (n, d) of the sampling front end from now on
+        (:class:`trajopt.sampling.SubGoals`): the protocol with x_d = x_off = the
+        sub-goals; boundary following carries on."""
+        from dataclasses import replace
+
+        from ..problem import frozen_array
+
+        agents = tuple(replace(a, goal=frozen_array(g), offset=None)
+                       for a, g in zip(self.p.agents, goals, strict=True))
+        leg = replace(self.p, agents=agents, legs=())
+        net = getattr(self, "net", None)
+        self.velocity = consensus_velocity(leg) if net is None else \
+            consensus_velocity(leg, net)
+        self.target = consensus_targets(leg)
+
     def set_leg(self, leg: PositionsProblem) -> None:
         """Steer to the goals of ``leg`` (a :meth:`PositionsProblem.leg`) from now on;
         boundary following starts afresh."""
@@ -326,6 +342,9 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     """Consensus with Q-CAC avoidance (thesis chapter 3, Algorithm 1). ``options`` are
     resolved, so :func:`validate` has checked them and the goals."""
     t0 = time.perf_counter()
+    sub, front = _front_end(p)
+    if front is not None and not front.ok:
+        return _no_path(p, "relax", front, t0)
     targets = [consensus_targets(p.leg(m)) for m in range(p.n_legs)]
     layer = options["safety_layer"]
     target = targets[-1]
@@ -347,6 +366,10 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     for k in range(p.max_steps):
         ts = time.perf_counter()
         x = xs[-1]
+        if sub is not None:
+            goals, changed = sub.update(x)
+            if changed.any() or k == 0:
+                pl.steer_to(goals)
         if net is not None:
             net.step(k, x)  # this step's graph and messages, before the protocol
         if options["mode"] == "centralized":
@@ -395,6 +418,8 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
                      safety_scaled=guard.stats["scaled_groups"],
                      safety_stopped=guard.stats["stopped_groups"],
                      safety_width_fitted=int((fitted < p.safety_radii).sum()))
+    if front is not None:
+        stats.update(front.stats(), subgoals_advanced=sub.advanced)
     stats.update(steps=steps, solver=options["solver"], mode=options["mode"],
                  legs=p.n_legs, legs_done=int((leg_done >= 0).sum()),
                  step_ms_mean=float(np.mean(step_ms)) if step_ms else 0.0,
@@ -404,6 +429,30 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
                   solve_wall_s=time.perf_counter() - t0, stats=stats,
                   arrays={"step_ms": np.array(step_ms), "leg_done": leg_done},
                   message=message)
+
+
+def _front_end(p: PositionsProblem) -> tuple[Any, Any]:
+    """(sub-goals, the front end's paths) when the problem has ``[sampling]``
+    (:mod:`trajopt.sampling`), else (None, None); the sub-goals are None when a vehicle
+    has no path."""
+    if getattr(p, "sampling", None) is None:
+        return None, None
+    from ..sampling import SubGoals, guide_paths
+
+    front = guide_paths(p)
+    if not front.ok:
+        return None, front
+    return SubGoals(front.paths, p.safety_radii, p.obstacles), front
+
+
+def _no_path(p: PositionsProblem, method: str, front: Any, t0: float) -> Result:
+    """The result of a run whose front end found no path for some vehicle: infeasible,
+    with the front end's message, the team at its starts."""
+    X = p.starts[None].astype(float)
+    return Result(problem=p, method=method, outcome=Outcome.INFEASIBLE, t=np.zeros(1), x=X,
+                  targets=p.goals, radii=p.radii, safety_radii=p.safety_radii,
+                  solve_wall_s=time.perf_counter() - t0, stats={"steps": 0, **front.stats()},
+                  message=front.message)
 
 
 def validate(p: PositionsProblem, options: dict[str, Any]) -> None:

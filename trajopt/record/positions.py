@@ -27,7 +27,7 @@ import numpy as np
 import rerun as rr
 
 from ..metrics.positions import obstacle_clearances, pair_clearances
-from ..problem import BoxObstacle, PolygonObstacle, SphereObstacle
+from ..problem import BoxObstacle, ConvexObstacle, PolygonObstacle, SphereObstacle
 from ..result import Result
 from .scene import (
     GHOST_ALPHA,
@@ -48,7 +48,7 @@ from .scene import (
     with_alpha,
 )
 
-EUCLIDEAN_OBSTACLES = (SphereObstacle, PolygonObstacle, BoxObstacle)
+EUCLIDEAN_OBSTACLES = (SphereObstacle, PolygonObstacle, BoxObstacle, ConvexObstacle)
 #: Size of a goal cross, in line widths.
 GOAL_SIZE_WIDTHS = 20
 
@@ -183,6 +183,10 @@ def log_obstacles(rec: rr.RecordingStream, root: str, obstacles: Sequence[object
             rec.log(path, rr.Boxes3D(mins=[lo], sizes=[hi - lo], colors=[color], labels=label,
                                      radii=[width], fill_mode=rr.components.FillMode.Solid),
                     static=True)
+        elif isinstance(ob, ConvexObstacle):  # its hull edges
+            strips = [[pad3(ob.vertices[i]), pad3(ob.vertices[j])] for i, j in ob.edges]
+            rec.log(path, rr.LineStrips3D(strips, radii=[width], colors=[color],
+                                          labels=label * len(strips)), static=True)
         elif hasattr(ob, "center") and hasattr(ob, "bounding_radius"):
             r = float(ob.bounding_radius)
             rec.log(path, rr.Ellipsoids3D(
