@@ -22,6 +22,7 @@ from trajopt.geometry import nearest_point, point_obstacle_distance, segments_ob
 from trajopt.loader import parse_data
 from trajopt.problem import BoxObstacle
 
+
 def load_text(text: str):
     """A problem from TOML text."""
     import tomllib

@@ -98,8 +98,8 @@ def nearest_point(p: np.ndarray, ob: Obstacle) -> tuple[np.ndarray, float]:
     """Nearest point of a convex obstacle region to ``p`` and its distance, metres.
 
     Spheres, boxes and convex polytopes are convex; a polygon is replaced by its convex
-    hull (which holds it, so avoiding the hull avoids the polygon). For a convex region the half-space
-    beyond the nearest point holds the whole obstacle, so moving with
+    hull (which holds it, so avoiding the hull avoids the polygon). For a convex region
+    the half-space beyond the nearest point holds the whole obstacle, so moving with
     ``v . (q - p) <= 0`` cannot bring ``p`` closer (the Q-CAC obstacle vector).
     """
     p = np.asarray(p, float)

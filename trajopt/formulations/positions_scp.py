@@ -42,7 +42,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from ..backends import ConicProgram
-from ..problem import BoxObstacle, Obstacle, PolygonObstacle, SphereObstacle
+from ..problem import BoxObstacle, ConvexObstacle, Obstacle, PolygonObstacle, SphereObstacle
 
 #: Step cones use S s_i (1 - STEP_MARGIN), so that a solver's tolerance stays within the
 #: metrics' relative tolerance on the step bound.
@@ -231,6 +231,10 @@ def obstacle_cuts(knots: np.ndarray, rho: np.ndarray, pieces: list[tuple[Obstacl
                 continue
             if isinstance(ob, BoxObstacle):
                 p, q = _segment_box_nearest(a[sel], b[sel], ob.lo, ob.hi)
+            elif isinstance(ob, ConvexObstacle):  # exact (trajopt.obstacles)
+                from ..obstacles import segment_nearest
+
+                _, p, q = segment_nearest(a[sel], b[sel], ob)
             else:
                 p, q = _segment_polygon_nearest(a[sel], b[sel], piece)
             centre = piece.mean(axis=0)
@@ -254,7 +258,7 @@ def obstacle_pieces(obstacles: tuple[Obstacle, ...]) -> list[tuple[Obstacle, obj
     for ob in obstacles:
         if isinstance(ob, SphereObstacle):
             out.append((ob, None))
-        elif isinstance(ob, (BoxObstacle, PolygonObstacle)):
+        elif isinstance(ob, (BoxObstacle, PolygonObstacle, ConvexObstacle)):
             out.extend((ob, pc) for pc in convex_pieces(ob))
         else:
             raise TypeError(f"unknown obstacle {ob!r}")
