@@ -506,6 +506,21 @@ def _signal_name(status: int) -> str:
     return f"exited with code {os.WEXITSTATUS(status)}"
 
 
+def _die_with_parent() -> None:
+    """In a forked child: be killed when the parent (the worker) dies, so that a run
+    orphaned by a killed worker does not race the retry of the same run (Linux; elsewhere
+    the orphan finishes its run)."""
+    parent = os.getppid()
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the parent died before prctl
+        os._exit(70)
+
+
 def execute(run: Run, out: str | Path, time_limit_s: float | None = DEFAULT_TIME_LIMIT_S,
             solver: Solver | None = None) -> dict[str, Any]:
     """Execute one run (on a Dask worker, or in this process for a serial sweep) and return
@@ -531,6 +546,7 @@ def execute(run: Run, out: str | Path, time_limit_s: float | None = DEFAULT_TIME
         code = 0
         try:
             os.close(rfd)
+            _die_with_parent()
             signal.signal(signal.SIGINT, signal.SIG_DFL)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
             summary = _solve_and_save(run, folder, solver)
@@ -569,6 +585,14 @@ def execute(run: Run, out: str | Path, time_limit_s: float | None = DEFAULT_TIME
     if chunks and status == 0:
         return json.loads(b"".join(chunks))
     return _save_failed(run, folder, f"the run's process {_signal_name(status)}", wall)
+
+
+def _execute_packed(run: Run, out: str, time_limit_s: float | None,
+                    solver: bytes | None) -> dict[str, Any]:
+    """:func:`execute` with the solver as cloudpickle bytes (a Dask task)."""
+    import cloudpickle
+
+    return execute(run, out, time_limit_s, None if solver is None else cloudpickle.loads(solver))
 
 
 # -- the sweep ------------------------------------------------------------------------------
@@ -684,13 +708,21 @@ class SweepOutcome:
     table: Path
 
 
+#: Scheduler settings for sweeps (set for the local cluster; give them to a scheduler you
+#: start, e.g. as ``DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1`` and
+#: ``DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0``, see docs/sweeps.md).
+SCHEDULER_CONFIG = {"distributed.scheduler.allowed-failures": 1,
+                    "distributed.scheduler.worker-saturation": 1.0}
+
+
 def _local_cluster(workers: int | None) -> Any:
     import dask
     from distributed import LocalCluster
 
     # a run that kills its worker is retried once on another (the kill may not have been
-    # the run's fault), then recorded as error
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+    # the run's fault), then recorded as error; a worker holds one run at a time, so that a
+    # worker's death makes only the run it was executing suspect
+    with dask.config.set(SCHEDULER_CONFIG):
         return LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                             processes=True, host="127.0.0.1", dashboard_address=None)
 
@@ -778,8 +810,15 @@ def _run_on_dask(todo: list[Run], out: Path, limit: float | None, solver: Solver
     try:
         by_key = {}
         futures = []
+        # a solver other than trajopt.solve travels as cloudpickle bytes: Dask pickles a
+        # task by reference when it can, and the scheduler unpickles it
+        packed = None
+        if solver is not None:
+            import cloudpickle
+
+            packed = cloudpickle.dumps(solver)
         for run in todo:
-            fut = client.submit(execute, run, str(out), limit, solver,
+            fut = client.submit(_execute_packed, run, str(out), limit, packed,
                                 key=f"trajopt-run-{run.key}", pure=False)
             by_key[fut.key] = run
             futures.append(fut)
