@@ -317,3 +317,25 @@ def test_sphere_and_attitudes_run_over_lossy_networks(write_problem):
     r = api.solve(loader.load(write_problem(att + "\n[network]\nloss = 0.3\nseed = 2\n",
                                             "att")), "relax")
     assert r.summary["status"] == "reached" and r.stats["network"]["lost"] > 0
+
+
+def test_sphere_and_attitude_teams_split_without_a_spanning_tree(write_problem):
+    """The same documented behaviour in the other families: two groups that never hear
+    each other end stalled with the groups named."""
+    sph = (PROBLEMS / "sphere_rendezvous_t2.toml").read_text().replace(
+        "max_steps = 3000", "max_steps = 300")
+    sph += ('\n[network]\n[[network.schedule]]\nsteps = 2\ngraph = { edges = [["v1", "v2"], '
+            '["v2", "v3"], ["v3", "v1"]] }\n[[network.schedule]]\nsteps = 3\ngraph = { edges = '
+            '[["v4", "v5"], ["v5", "v6"], ["v6", "v7"], ["v7", "v8"], ["v8", "v9"], '
+            '["v9", "v10"], ["v10", "v4"]] }\n')
+    r = api.solve(loader.load(write_problem(sph, "sph_split")), "relax")
+    assert r.summary["status"] == "stalled"
+    assert "{v1, v2, v3}; {v4, v5, v6, v7, v8, v9, v10}" in r.message
+    att = (PROBLEMS / "att_4_5_1_rendezvous.toml").read_text().replace(
+        "max_steps = 600", "max_steps = 150")
+    att += ('\n[network]\n[[network.schedule]]\nsteps = 2\ngraph = { edges = [["SC1", "SC2"], '
+            '["SC2", "SC1"]] }\n[[network.schedule]]\nsteps = 3\ngraph = { edges = '
+            '[["SC3", "SC4"], ["SC4", "SC3"]] }\n')
+    r = api.solve(loader.load(write_problem(att, "att_split")), "relax")
+    assert r.summary["status"] == "stalled"
+    assert "{SC1, SC2}; {SC3, SC4}" in r.message

@@ -41,11 +41,15 @@ from typing import Any
 
 import numpy as np
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial.distance import cdist
 
 from . import graph as _graph
 
 #: Metrics of the range test: ``euclidean`` (metres) or ``angle`` (rad between unit rows).
 METRICS = ("euclidean", "angle")
+#: Largest team a lossy network takes: each agent holds a value of every neighbour it
+#: may hear, n x n x d numbers (2000 agents in 3D: 96 MB), updated every step.
+MAX_LOSSY_AGENTS = 2000
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -132,6 +136,11 @@ def parse_network(r: Any, names: Sequence[str], adjacency: np.ndarray, dt: float
     if loss >= 1.0:
         raise net.error("loss", f"is {loss:g}: with every message lost nobody ever hears "
                         "anybody", fix="use 0 <= loss < 1 (e.g. loss = 0.1 for 10 %)")
+    if loss > 0 and len(names) > MAX_LOSSY_AGENTS:
+        raise net.error("loss", f"is given for {len(names)} agents: a lossy network holds "
+                        f"n x n values, at most {MAX_LOSSY_AGENTS} agents are supported",
+                        fix="use loss = 0 (range and schedule have no such limit) or a "
+                        "smaller team; MAX_LOSSY_AGENTS in trajopt/network.py sets the limit")
     seed = net.int("seed", 0, min=0, max=2 ** 63 - 1)
     rng = net.float("range", None, unit=range_unit)
     if rng is not None and rng <= 0:
@@ -189,8 +198,7 @@ def _distances(where: np.ndarray, metric: str) -> np.ndarray:
     if metric == "angle":
         u = where / np.linalg.norm(where, axis=1, keepdims=True)
         return np.arccos(np.clip(u @ u.T, -1.0, 1.0))
-    diff = where[:, None, :] - where[None, :, :]
-    return np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    return cdist(where, where)
 
 
 class Network:
