@@ -339,3 +339,17 @@ def test_sphere_and_attitude_teams_split_without_a_spanning_tree(write_problem):
     r = api.solve(loader.load(write_problem(att, "att_split")), "relax")
     assert r.summary["status"] == "stalled"
     assert "{SC1, SC2}; {SC3, SC4}" in r.message
+
+
+def test_a_lossy_network_refuses_a_team_beyond_its_limit():
+    from trajopt.network import MAX_LOSSY_AGENTS, parse_network
+    from trajopt.reader import Reader
+
+    n = MAX_LOSSY_AGENTS + 1
+    r = Reader({"network": {"loss": 0.1}}, "big.toml")
+    with pytest.raises(ProblemError) as e:
+        parse_network(r, [f"a{i}" for i in range(n)], np.zeros((1, 1)), 0.1)
+    assert e.value.field == "network.loss" and "MAX_LOSSY_AGENTS" in e.value.fix
+    ok = parse_network(Reader({"network": {"range": 2.0}}, "big.toml"),
+                       [f"a{i}" for i in range(n)], np.zeros((1, 1)), 0.1)
+    assert ok.range == 2.0
