@@ -80,6 +80,29 @@ def check_solver(method: str, options: Mapping[str, Any], *, key: str = "solver"
         raise SolverNotFound(f"field 'method.{method}.{key}': {e}") from None
 
 
+def check_range(method: str, options: Mapping[str, Any], key: str, *,
+                lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+                hi_open: bool = False, example: Any = None, why: str = "") -> None:
+    """For a planner's ``validate``: ``options[key]`` lies in the interval from ``lo`` to
+    ``hi`` (closed unless ``lo_open`` / ``hi_open``; None: unbounded); otherwise a
+    :class:`ProblemError` naming ``method.<method>.<key>``, the interval and an example.
+    Upper bounds on counts (knots, look-ahead steps, iterations) keep a run's work and
+    memory bounded; ``why`` says what the bound protects."""
+    v = options[key]
+    below = lo is not None and (v <= lo if lo_open else v < lo)
+    above = hi is not None and (v >= hi if hi_open else v > hi)
+    if not (below or above) and v == v:
+        return
+    left = "-inf" if lo is None else f"{lo:g}"
+    right = "inf" if hi is None else f"{hi:g}"
+    interval = ("(" if lo_open or lo is None else "[") + f"{left}, {right}" + (
+        ")" if hi_open or hi is None else "]")
+    raise ProblemError(f"is {v:g}, must be in {interval}" + (f" ({why})" if why else ""),
+                       field=f"method.{method}.{key}",
+                       fix=f"e.g. {key} = {example!r}" if example is not None else
+                       f"use a value in {interval}")
+
+
 def _load_all() -> None:
     global _LOADED
     if _LOADED:

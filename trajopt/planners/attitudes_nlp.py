@@ -28,7 +28,7 @@ from ..formulations import attitude_nlp as fn
 from ..metrics import attitude_cones as judge
 from ..progress import Progress
 from ..result import Outcome, Result
-from . import register
+from . import check_range, register
 
 DEFAULTS: dict[str, Any] = {
     "knots": 40,  #: N, number of intervals
@@ -153,3 +153,27 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                "margin_deg": float(np.degrees(margin))},
         arrays={"w": w, "tau": tau}, message=message,
     )
+
+
+def validate(p: AttitudesProblem, options: dict[str, Any]) -> None:
+    """Reject what the NLP cannot run with, before any work (``trajopt check`` and every
+    solve): an unknown guess, out-of-range options, a program too large to build."""
+    from ..errors import ProblemError
+    from ..limits import check_memory, grid_bytes
+
+    if options["guess"] not in GUESSES:
+        raise ProblemError(f"guess '{options['guess']}' is unknown",
+                           field="method.nlp.guess", fix="one of: " + ", ".join(GUESSES))
+    for key, lo, hi, example in (("knots", 2, 10000, 40), ("horizon", 0.0, 1e6, 0.0),
+                                 ("margin_deg", 0.0, 89.0, 0.5), ("inflate", 1.0, 100.0, 1.3),
+                                 ("outer_iterations", 1, 100, 4),
+                                 ("max_iter", 1, 100000, 1000)):
+        check_range("nlp", options, key, lo=lo, hi=hi, example=example)
+    check_range("nlp", options, "tol", lo=0.0, hi=1.0, lo_open=True, example=1e-8)
+    if not options["horizon"] and not p.max_steps * p.dt / 2 > 0:
+        raise ProblemError("the default horizon (max_steps * dt / 2) is 0",
+                           field="method.nlp.horizon", fix="horizon = 60.0")
+    rows = p.n * 13 + len(p.cones)  # states, dynamics and every cone at every knot
+    check_memory(grid_bytes(options["knots"], rows, 250),  # about 2 kB per row and knot
+                 f"the NLP's {options['knots']} knots x {rows} rows", file=p.source,
+                 field="method.nlp", fix="lower knots")

@@ -46,7 +46,7 @@ from ..formulations import attitude_plumes as pl
 from ..formulations import attitude_qcac as qcac_prog
 from ..progress import Progress
 from ..result import Outcome, Result
-from . import check_solver, register
+from . import check_range, check_solver, register
 
 DEFAULTS: dict[str, Any] = {
     "look_ahead": 2,  #: β of 4.4.4, steps
@@ -391,4 +391,11 @@ def validate(p: AttitudesProblem, options: dict[str, Any]) -> None:
     """Reject what relax cannot run with, before any work (``trajopt check`` and every
     solve): an unknown mode or cone form, a solver without the cones it needs."""
     _check(options)
+    for key, lo, hi, example in (("look_ahead", 1, 50, 2), ("margin_deg", 0.0, 89.0, 1.0),
+                                 ("stall_steps", 1, 10**7, 40), ("anticipation", 1.0, 100.0, 1.0),
+                                 ("braking", 0.0, 100.0, 1.5), ("plume_zone", 1.0, 100.0, 1.5)):
+        check_range("relax", options, key, lo=lo, hi=hi, example=example)
+    for key, hi, example in (("time_constant", 1e4, 3.0), ("reference_rate", 1.0, 0.8),
+                             ("mu_margin", 10.0, 0.1), ("rest_rate", 1.0, 1e-3)):
+        check_range("relax", options, key, lo=0.0, lo_open=True, hi=hi, example=example)
     check_solver("relax", options, cones=["soc"] if options["cone_form"] == "soc" else ["psd"])

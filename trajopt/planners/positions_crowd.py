@@ -36,7 +36,7 @@ from ..families.positions import PositionsProblem
 from ..progress import Progress
 from ..result import Outcome, Result
 from ..safety import SafetyFilter
-from . import register
+from . import check_range, register
 from ._targets import check_goals, unreached
 from .positions_consensus import consensus_targets
 
@@ -207,6 +207,11 @@ def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
     """Reject what ``crowd`` cannot run with: bad options, targets closer than the
     physical radii sum (they cannot both be occupied)."""
     _check_options(options)
+    for key, lo, hi, example in (("look_ahead", 0.0, 100.0, 4.0), ("stuck_steps", 1, 10**7, 20),
+                                 ("stall_steps", 1, 10**7, 400),
+                                 ("lateral_weight", 0.0, 1e6, 2.0)):
+        check_range("crowd", options, key, lo=lo, hi=hi, example=example)
+    check_range("crowd", options, "speed_spread", lo=0.0, hi=1.0, hi_open=True, example=0.0)
     for m in range(p.n_legs):
         check_goals(p, consensus_targets(p.leg(m)), 0.0,
                      "goal" if m == p.n_legs - 1 else f"waypoints[{m}]", True)

@@ -51,7 +51,7 @@ from ..formulations.positions_nlp import (
 )
 from ..progress import Progress
 from ..result import Outcome, Result
-from . import register
+from . import check_range, register
 from ._positions_nlp_guess import (
     GUESS_SPEED,
     bump,
@@ -398,8 +398,24 @@ def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
     """Reject what the NLP cannot run with (``trajopt check`` and every solve): bad option
     values, and teams larger than :data:`MAX_AGENTS`."""
     _check(p, options)
+    for key, hi in (("horizon", 20000), ("stride", 1000), ("window", 1000),
+                    ("max_iter", 100000)):
+        check_range("nlp", options, key, hi=hi, example=DEFAULTS[key],
+                    why="a bound on the size of a program")
+    check_range("nlp", options, "tol", lo=0.0, hi=1.0, lo_open=True, example=1e-8)
+    check_range("nlp", options, "max_wall_s", lo=0.0, example=0.0)
     if p.n > MAX_AGENTS:
         raise ProblemError(f"{p.n} vehicles are more than the NLP takes ({MAX_AGENTS}): its "
                            "program holds every pair at every knot", file=p.source,
                            field="method.nlp", fix="use --method scp, the horizon method "
                            "for crowds (or relax / crowd)")
+    knots = options["window"] if options["receding"] == "on" else (
+        -(-options["horizon"] // options["stride"]) if options["receding"] == "off"
+        and options["horizon"] and options["stride"] else 0)  # 0: within SIZE_BUDGET
+    if knots:
+        from ..limits import check_memory, grid_bytes
+
+        rows = p.n * (p.n - 1) // 2 + p.n * len(p.obstacles) + p.n
+        check_memory(grid_bytes(knots, rows, 250),  # about 2 kB per separation and knot
+                     f"the NLP's {knots} knots x {rows} separations", file=p.source,
+                     field="method.nlp", fix="lower horizon or window, or raise stride")

@@ -55,7 +55,7 @@ from ..geometry import nearest_point
 from ..progress import Progress
 from ..result import Outcome, Result
 from ..safety import SafetyFilter
-from . import check_solver, register
+from . import check_range, check_solver, register
 from ._boundary import _STILL, BoundaryFollowing, _unit_or_none
 from ._targets import check_goals as _check_goals
 from ._targets import fitted_safety_radii as _fitted_safety_radii
@@ -459,6 +459,10 @@ def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
     """Reject what relax cannot run with, before any work (``trajopt check`` and every
     solve call it): bad option values, a solver that is not there, targets too close."""
     _check_options(options)
+    for key, lo, hi, example in (("look_ahead", 0, 50, 2), ("psi_deg", 0.0, 90.0, 15.0),
+                                 ("head_on_deg", 0.0, 90.0, 10.0), ("trap_deg", 0.0, 180.0, 90.0),
+                                 ("stall_steps", 1, 10**7, 200)):
+        check_range("relax", options, key, lo=lo, hi=hi, example=example)
     check_solver("relax", options, cones=["soc"] if options["form"] == "soc" else ["psd"])
     for m in range(p.n_legs):
         _check_goals(p, consensus_targets(p.leg(m)), options["margin"],

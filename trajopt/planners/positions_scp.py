@@ -45,7 +45,7 @@ from ..formulations.positions_scp import (
 )
 from ..progress import Progress
 from ..result import Outcome, Result
-from . import check_solver, register
+from . import check_range, check_solver, register
 from ._positions_nlp_guess import finish_legs, from_state, leg_problems
 from .positions_consensus import consensus_targets
 from .positions_nlp import ARRIVAL_FRACTION, arrival_trim
@@ -95,6 +95,12 @@ def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
     """Reject what scp cannot run with, before any work (``trajopt check`` and every
     solve): out-of-range options, a solver without nonnegative and second-order cones."""
     _check(p, options)
+    for key, hi in (("horizon", 100000), ("stride", 10000), ("knots", 1000),
+                    ("max_iter", 10000), ("block", 2000), ("tol", 1.0), ("trust", 1000.0),
+                    ("bend", 10.0), ("stagger", 10.0)):
+        check_range("scp", options, key, hi=hi, example=DEFAULTS[key],
+                    why="a bound on the work of a run")
+    check_range("scp", options, "max_wall_s", lo=0.0, example=0.0)
     check_solver("scp", options, cones=["nonneg", "soc"])
 
 

@@ -21,7 +21,7 @@ from ..formulations import sphere_nlp as fn
 from ..progress import Progress
 from ..result import Outcome, Result
 from ..sphere_geometry import normalize
-from . import register
+from . import check_range, register
 from ._sphere_scp import scp_run
 from .sphere_relax import _rotate, make_result
 
@@ -107,6 +107,20 @@ def validate(p: SphereProblem, options: dict[str, Any]) -> None:
     if not options["time_budget"] > 0:
         raise ProblemError("time_budget must be > 0 s", field="method.nlp.time_budget",
                            fix="time_budget = 40.0")
+    for key, hi, example in (("knots", 100000, 0), ("max_iter", 100000, 3000),
+                             ("stride", 100, 2), ("scp_iterations", 10000, 30)):
+        check_range("nlp", options, key, hi=hi, example=example,
+                    why="a bound on the size of the program")
+    if chosen_solver(p, options) == "ipopt":
+        from ..limits import check_memory, grid_bytes
+
+        knots = int(options["knots"]) or fn.horizon(p)
+        edges = int(np.count_nonzero(p.graph.adjacency))
+        rows = p.n * (1 + len(p.obstacles)) + edges + p.n * (p.n - 1) // 2
+        check_memory(grid_bytes(knots, rows, 250),  # about 2 kB per constraint and knot
+                     f"the NLP's {knots} knots x {rows} constraints", file=p.source,
+                     field="method.nlp", fix="lower knots, or raise "
+                     "consensus.max_step (knots = 0 takes the route over the step bound)")
     for key in ("stride", "scp_iterations"):
         if options[key] < 1:
             raise ProblemError(f"{key} must be >= 1", field=f"method.nlp.{key}",

@@ -48,7 +48,7 @@ from ..sphere_geometry import (
     pairwise_angles,
     unit_to_latlon,
 )
-from . import check_solver, register
+from . import check_range, check_solver, register
 from ._sphere_filter import filter_run
 
 #: This method models the problem's [network] (trajopt.network.supports).
@@ -324,6 +324,17 @@ def validate(p: SphereProblem, options: dict[str, Any]) -> None:
         raise ProblemError(f"rho is {options['rho']:g}; a weight must be >= 0",
                            field="method.relax.rho", fix="rho = 1.0")
     _validate_filter(p, options)
+    check_range("relax", options, "patience", hi=10**7, example=400)
+    if chosen_mode(p, options) == "sdp" and not (p.protocol == "rendezvous"
+                                                 and p.leader == "none"):
+        from ..limits import check_memory, grid_bytes
+
+        pairs = int((np.triu(np.asarray(p.separation), 1) > 0).sum())  # at most in play
+        rows = 11 * p.n + 8 * pairs + p.n * len(p.obstacles)
+        check_memory(grid_bytes(2, rows, 6 * p.n),  # the dense constraint matrix, twice
+                     f"the per-step SDP of {p.n} vehicles ({pairs} pairs with a separation)",
+                     file=p.source, field="method.relax",
+                     fix='use mode = "filter" (reconfigurations), or a smaller team')
 
 
 def _validate_filter(p: SphereProblem, options: dict[str, Any]) -> None:

@@ -29,7 +29,12 @@ from ..progress import Progress
 from ..result import Outcome, Result
 from ..retime import check_limits, retime
 from ..tracking import simulate, spectral_radius
-from . import register
+from . import check_range, register
+
+
+def validate(p: TrackingProblem, options: dict[str, Any]) -> None:
+    """Reject a seed the simulation cannot take (-1: the file's ``sim.seed``)."""
+    check_range("pid", options, "seed", lo=-1, hi=2**63 - 1, example=-1)
 
 
 def waypoint_plan(p: TrackingProblem) -> np.ndarray:
