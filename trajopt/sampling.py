@@ -197,7 +197,15 @@ class ScalarClearance:
         self.rho2 = chk.rho ** 2
         self.boxes = [(tuple(lo), tuple(hi), tuple(lo - chk.rho), tuple(hi + chk.rho))
                       for lo, hi in zip(chk.blo, chk.bhi, strict=True)]
-        self.d = chk.blo.shape[1] if len(chk.blo) else 0
+        self.d = chk.blo.shape[1] if len(chk.blo) else (chk.lo.shape[1] if len(chk.lo) else 0)
+        # other obstacles: bounding boxes grown by rho, and a polytope's facets
+        self.other = []
+        for ob, lo, hi in zip(chk.others, chk.lo, chk.hi, strict=True):
+            faces = None
+            if hasattr(ob, "normals"):
+                faces = [(tuple(a), float(c)) for a, c in zip(ob.normals, ob.offsets,
+                                                                strict=True)]
+            self.other.append((ob, tuple(lo - chk.rho), tuple(hi + chk.rho), faces))
 
     def point_ok(self, p: tuple[float, ...]) -> bool:
         """Whether the point keeps rho from every obstacle."""
@@ -212,7 +220,15 @@ class ScalarClearance:
                     g += (v - hi[k]) ** 2
             if g < r2:
                 return False
-        return not self.chk.others or self.chk.point_ok(np.array(p))
+        for ob, glo, ghi, faces in self.other:
+            if any(not glo[k] < p[k] < ghi[k] for k in range(self.d)):
+                continue
+            if faces is not None and max(sum(a[k] * p[k] for k in range(self.d)) - c
+                                         for a, c in faces) >= self.rho:
+                continue  # beyond a facet plane by rho
+            if point_obstacle_distance(np.array(p), ob) < self.rho:
+                return False
+        return True
 
     @staticmethod
     def _slab(a: tuple, e: tuple, lo: tuple, hi: tuple, d: int) -> bool:
@@ -277,8 +293,17 @@ class ScalarClearance:
                 continue
             if self._slab(a, e, lo, hi, d) or self._dist2(a, e, lo, hi, d) < self.rho2:
                 return False
-        return not self.chk.others or bool(self.chk.segments_ok(np.array(a)[None],
-                                                                np.array(b)[None])[0])
+        for ob, glo, ghi, faces in self.other:
+            if not self._slab(a, e, glo, ghi, d):
+                continue
+            if faces is not None and max(min(sum(n[k] * a[k] for k in range(d)),
+                                             sum(n[k] * b[k] for k in range(d))) - c
+                                         for n, c in faces) >= self.rho:
+                continue  # the whole segment lies beyond one facet plane by rho
+            if float(segments_obstacle_distance(np.array(a)[None], np.array(b)[None],
+                                                ob)[0]) < self.rho:
+                return False
+        return True
 
 
 # -- the paths ---------------------------------------------------------------------------
@@ -422,7 +447,7 @@ def _plan_one(ob: Any, og: Any, ou: Any, start: np.ndarray, goal: np.ndarray,
         path_out[0], path_out[-1] = start, goal
         del path
     del ss, planner, mv, si, space, bounds, s0, s1
-    gc.collect()  # free the OMPL objects now (nanobind reports leaks at exit otherwise)
+    gc.collect(0)  # free the OMPL objects now (nanobind reports leaks at exit otherwise)
     if path_out is not None and not chk.segments_ok(path_out[:-1], path_out[1:]).all():
         path_out = None  # cannot happen: every motion was checked exactly
     return path_out, t_plan, t_simp

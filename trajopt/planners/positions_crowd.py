@@ -153,6 +153,11 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     """Goal-directed crowd planner (module docstring)."""
     validate(p, options)
     t0 = time.perf_counter()
+    from .positions_relax import _front_end, _no_path
+
+    sub, front = _front_end(p)  # [sampling]: the targets become moving sub-goals
+    if front is not None and not front.ok:
+        return _no_path(p, "crowd", front, t0)
     targets = [consensus_targets(p.leg(m)) for m in range(p.n_legs)]
     pl = _Crowd(p, options)
     leg = 0
@@ -167,6 +172,9 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     for k in range(p.max_steps):
         ts = time.perf_counter()
         x = xs[-1]
+        if sub is not None:
+            pl.target, changed = sub.update(x)
+            pl.best[changed] = np.inf  # progress is measured to the new sub-goal
         x_new = pl.step(x)
         step_ms.append(1e3 * (time.perf_counter() - ts))
         xs.append(x_new)
@@ -190,6 +198,8 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     if outcome != Outcome.CONVERGED and not message:
         message = unreached(X[-1], targets[leg], p.goal_tolerance, steps)
     stats = dict(pl.stats)
+    if front is not None:
+        stats.update(front.stats(), subgoals_advanced=sub.advanced)
     g = pl.guard.stats
     stats.update(steps=steps, mode=options["mode"], legs=p.n_legs,
                  legs_done=int((leg_done >= 0).sum()), safety_qp_solves=g["qp_solves"],

@@ -146,18 +146,21 @@ class _Planner(BoundaryFollowing):
 
     def steer_to(self, goals: np.ndarray) -> None:
         """Steer to the sub-goals ``goals`` (n, d) of the sampling front end from now on
-        (:class:`trajopt.sampling.SubGoals`): the protocol with x_d = x_off = the
-        sub-goals; boundary following carries on."""
+        (:class:`trajopt.sampling.SubGoals`): each vehicle follows its sub-goal as the
+        thesis's single vehicle follows its virtual leader (section 3.5.5), by the goal
+        term ``eps (x_d - x)`` of (3.4.2) with x_d its sub-goal. The graph's coupling
+        term is left out: the vehicles' paths differ, so there is no formation for it to
+        hold, and a sub-goal moving on would pull every neighbour back. Boundary
+        following carries on."""
         from dataclasses import replace
 
-        from ..problem import frozen_array
+        from ..problem import GraphSpec, frozen_array
 
         agents = tuple(replace(a, goal=frozen_array(g), offset=None)
                        for a, g in zip(self.p.agents, goals, strict=True))
-        leg = replace(self.p, agents=agents, legs=())
-        net = getattr(self, "net", None)
-        self.velocity = consensus_velocity(leg) if net is None else \
-            consensus_velocity(leg, net)
+        leg = replace(self.p, agents=agents, legs=(), protocol="leaderless",
+                      log_scaled=False, graph=GraphSpec(adjacency=np.zeros((self.p.n,) * 2)))
+        self.velocity = consensus_velocity(leg)
         self.target = consensus_targets(leg)
 
     def set_leg(self, leg: PositionsProblem) -> None:

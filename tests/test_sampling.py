@@ -1,0 +1,118 @@
+"""The sampling front end (trajopt.sampling, OMPL RRT-Connect): exact-clearance paths,
+moving sub-goals, the walls-with-windows problems under the positions methods, a sealed
+goal, and the error without OMPL."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import trajopt
+from trajopt import sampling
+from trajopt.errors import ProblemError
+from trajopt.geometry import point_obstacle_distance
+from trajopt.loader import load
+
+pytest.importorskip("ompl")  # the 'plan' extra (in 'test': CI has it)
+
+DATA = Path(__file__).parent / "data"
+
+
+def _dense_clearance(path: np.ndarray, obstacles: tuple) -> float:
+    """Independent check: the least obstacle distance at 400 samples per segment."""
+    s = np.linspace(0.0, 1.0, 400)[:, None]
+    pts = np.vstack([a + s * (b - a) for a, b in zip(path[:-1], path[1:], strict=True)])
+    return min(point_obstacle_distance(p, ob) for p in pts[::7] for ob in obstacles)
+
+
+def test_room_paths_keep_their_clearance_and_join_start_to_goal():
+    p = load("room_windows_4")
+    g = sampling.guide_paths(p)
+    assert g.ok and g.message == ""
+    for a, q, rho in zip(p.agents, g.paths, g.rho, strict=True):
+        np.testing.assert_allclose(q[0], a.start)
+        np.testing.assert_allclose(q[-1], a.goal)
+        chk = sampling.Clearance(p.obstacles, rho)
+        assert chk.segments_ok(q[:-1], q[1:]).all()
+        assert _dense_clearance(q, p.obstacles) >= rho - 1e-9
+        # the walls force a detour: longer than the straight line, not absurdly so
+        length = np.linalg.norm(np.diff(q, axis=0), axis=1).sum()
+        assert np.linalg.norm(a.goal - a.start) < length < 1.3 * 14.8
+    assert sampling.guide_paths(p) is g  # computed once per problem
+
+
+def test_scalar_and_vector_clearance_agree():
+    p = load("warehouse_aisles_8")  # boxes and oriented boxes
+    chk = sampling.Clearance(p.obstacles, 0.45)
+    fast = sampling.ScalarClearance(chk)
+    rng = np.random.default_rng(0)
+    a = rng.uniform([0, 0], [24, 10], size=(300, 2))
+    b = a + rng.normal(size=(300, 2)) * 2
+    vec = chk.segments_ok(a, b)
+    assert vec.any() and not vec.all()
+    assert [fast.segment_ok(tuple(x), tuple(y)) for x, y in zip(a, b, strict=True)] == \
+        list(vec)
+    assert [fast.point_ok(tuple(x)) for x in a] == [chk.point_ok(x) for x in a]
+
+
+def test_subgoals_advance_only_along_clear_lines():
+    p = load("room_windows_1")
+    g = sampling.guide_paths(p)
+    sub = sampling.SubGoals(g.paths, p.safety_radii, p.obstacles)
+    goals, changed = sub.update(p.starts)
+    chk = sampling.Clearance(p.obstacles, p.safety_radii[0])
+    assert chk.segments_ok(p.starts, goals).all()
+    assert not np.allclose(goals, p.goals)  # the goal is behind the walls
+    # a vehicle moved along its path sees its sub-goal move on, to the goal at the end
+    seen = []
+    for q in g.paths[0]:
+        goals, _ = sub.update(q[None])
+        seen.append(int(sub.idx[0]))
+        assert chk.segments_ok(q[None], goals).all()
+    assert seen == sorted(seen)
+    np.testing.assert_allclose(goals, p.goals)
+
+
+@pytest.mark.parametrize("method", ["relax", "crowd", "scp"])
+def test_walls_with_windows_reached_without_collision(method):
+    r = trajopt.solve("room_windows_4", method)
+    s = r.summary
+    assert s["status"] == "reached", s["message"]
+    assert s["collisions"] == 0 and s["min_clearance"] >= 0
+
+
+def test_sealed_goal_ends_infeasible_with_a_message_in_bounded_time():
+    p = load(DATA / "sealed_room.toml")
+    t0 = time.perf_counter()
+    for method in ("relax", "crowd"):
+        r = trajopt.solve(p, method)
+        assert r.summary["status"] == "infeasible"
+        assert "no path" in r.message and "uav" in r.message
+    assert time.perf_counter() - t0 < 30.0  # time_s = 0.3 s each, plus the setup
+
+
+def test_missing_ompl_is_a_clear_error(monkeypatch):
+    p = load("room_windows_1")
+    from dataclasses import replace
+
+    q = replace(p)  # a fresh problem object: no cached paths
+    monkeypatch.setitem(sys.modules, "ompl", None)
+    with pytest.raises(ProblemError) as e:
+        trajopt.solve(q, "relax")
+    assert "pip install" in str(e.value) and "sampling" in str(e.value)
+
+
+def test_sampling_table_is_validated(write_problem):
+    text = (DATA / "sealed_room.toml").read_text()
+    bad = text.replace('planner = "rrt_connect"', 'planner = "prm"')
+    with pytest.raises(ProblemError) as e:
+        load(write_problem(bad))
+    assert "sampling.planner" in str(e.value)
+    bad = text.replace("time_s = 0.3", "time_s = -1")
+    with pytest.raises(ProblemError) as e:
+        load(write_problem(bad))
+    assert "sampling.time_s" in str(e.value)
