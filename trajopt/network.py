@@ -141,7 +141,7 @@ def parse_network(r: Any, names: Sequence[str], adjacency: np.ndarray, dt: float
                         f"n x n values, at most {MAX_LOSSY_AGENTS} agents are supported",
                         fix="use loss = 0 (range and schedule have no such limit) or a "
                         "smaller team; MAX_LOSSY_AGENTS in trajopt/network.py sets the limit")
-    seed = net.int("seed", 0, min=0, max=2 ** 63 - 1)
+    seed = net.int("seed", 0, min=0, max=2 ** 53)
     rng = net.float("range", None, unit=range_unit)
     if rng is not None and rng <= 0:
         raise net.error("range", "must be positive (agents farther apart than it do not hear "
@@ -174,6 +174,9 @@ def _phase(e: Any, names: Sequence[str], adjacency: np.ndarray, dt: float,
     else:
         duration = e.float("duration", unit="time", positive=True)
         steps = round(duration / dt)
+        if steps > 10 ** 9:
+            raise e.error("duration", f"is {duration:g} s, more than 10^9 steps of dt",
+                          fix="use a shorter duration (the schedule repeats by itself)")
         if steps < 1 or not math.isclose(steps * dt, duration, rel_tol=1e-6, abs_tol=1e-12):
             raise e.error("duration", f"is {duration:g} s, not a whole number of steps of "
                           f"dt = {dt:g} s", fix="use a multiple of consensus.dt, or steps")
