@@ -563,3 +563,18 @@ def path_guess(paths: list[np.ndarray], step: np.ndarray, steps: int) -> np.ndar
         for k in range(d):
             out[:, i, k] = np.interp(s, cum, q[:, k])
     return out
+
+
+def front_guess(p: Any, speed: np.ndarray) -> tuple[list[np.ndarray] | None, int]:
+    """For the horizon methods: the front end's paths of ``p`` (None without
+    ``[sampling]``) and the steps the slowest vehicle needs along its path at ``speed``
+    (n,) metres per step (0 without). Raises :class:`ProblemError` when some vehicle has
+    no path (the front end's message)."""
+    if getattr(p, "sampling", None) is None:
+        return None, 0
+    g = guide_paths(p)
+    if not g.ok:
+        raise ProblemError(g.message, file=p.source, field="sampling",
+                           fix="check that every goal can be reached, or raise time_s")
+    lengths = np.array([np.linalg.norm(np.diff(q, axis=0), axis=1).sum() for q in g.paths])
+    return g.paths, int(np.ceil((lengths / np.asarray(speed, float)).max()))

@@ -45,6 +45,7 @@ from ..formulations.positions_scp import (
 )
 from ..progress import Progress
 from ..result import Outcome, Result
+from ..sampling import front_guess, path_guess
 from . import check_range, check_solver, register
 from ._positions_nlp_guess import finish_legs, from_state, leg_problems
 from .positions_consensus import consensus_targets
@@ -278,13 +279,16 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
     if straight == 0:
         return p.starts[None], Outcome.CONVERGED, "", stats
     H = o["horizon"] or int(np.ceil(1.5 * straight)) + 10
+    paths, along = front_guess(p, GUESS_SPEED * step)  # [sampling]: trajopt.sampling
+    H = max(H, along + 10) if not o["horizon"] else H
     if H < straight:
         return p.starts[None], Outcome.INFEASIBLE, (
             f"horizon {H} steps is shorter than the straight-line time of agent "
             f"{int(np.argmax(dist / step))} ({straight} steps at its step bound)"), stats
     S = o["stride"] or max(1, int(round(H / o["knots"])))
     M = max(2, int(np.ceil(H / S)))
-    traj = guess(p.starts, targets, step, M * S, o["bend"], o["stagger"])
+    traj = guess(p.starts, targets, step, M * S, o["bend"], o["stagger"]) if paths is None \
+        else path_guess(paths, GUESS_SPEED * step, M * S)
     knots = traj[::S].copy()
     knots[-1] = targets
     rho = p.safety_radii
