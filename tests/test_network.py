@@ -285,7 +285,8 @@ def test_zero_loss_network_is_bit_identical_to_none(write_problem):
     assert np.array_equal(plain.x, netted.x)
 
 
-SOCCER = sorted(PROBLEMS.glob("soccer_*.toml"))
+SOCCER = [PROBLEMS / f"soccer_{k}.toml" for k in ("play_off", "free_kick_defence",
+                                                  "corner_kick_defence")]
 
 
 @pytest.mark.parametrize("loss", [0.1, 0.3])
