@@ -22,6 +22,15 @@ from .errors import ProblemError
 
 #: Port of the web viewer that ``--web`` serves (Rerun's default).
 WEB_VIEWER_PORT = 9090
+#: Port of the gRPC server that feeds the recording to the web viewer (Rerun's default).
+GRPC_PORT = 9876
+
+
+def web_viewer_url(port: int = WEB_VIEWER_PORT, grpc_port: int = GRPC_PORT) -> str:
+    """The address that opens the served recording in the web viewer (without the ``url``
+    parameter the viewer shows its welcome screen, not the recording)."""
+    return (f"http://127.0.0.1:{port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}"
+            "%2Fproxy")
 
 
 def rerun_command() -> list[str]:
@@ -42,8 +51,8 @@ def how_to_view(path: Path) -> str:
     """The instructions printed when no viewer can open here."""
     return (f"no display here, so the Rerun viewer cannot open. To look at {path}:\n"
             f"  trajopt view {path} --web     serve the web viewer on port {WEB_VIEWER_PORT} "
-            "and open http://localhost:9090 in a browser (ssh -L 9090:localhost:9090 ... "
-            "from another machine)\n"
+            f"and open {web_viewer_url()} in a browser (ssh -L 9090:localhost:9090 "
+            "-L 9876:localhost:9876 ... from another machine)\n"
             f"  trajopt view {path} --print   list its entities here\n"
             f"  rerun {path}                  on a machine with a display "
             "(pip install rerun-sdk)")
@@ -76,11 +85,12 @@ def cmd_view(args: argparse.Namespace) -> int:
         print(describe(path))
         return 0
     if args.web:
-        print(f"serving the Rerun web viewer for {path} at http://localhost:{args.port} "
-              "(Ctrl-C stops it)", file=sys.stderr)
+        print(f"serving the Rerun web viewer for {path}: open "
+              f"{web_viewer_url(args.port, args.grpc_port)} (Ctrl-C stops it)",
+              file=sys.stderr)
         return subprocess.call(rerun_command() + [
             "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(args.port),
-            str(path)])
+            "--port", str(args.grpc_port), str(path)])
     if not has_display():
         print(how_to_view(path), file=sys.stderr)
         return 1
@@ -95,6 +105,8 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
                    help="serve Rerun's web viewer here instead of opening a window")
     s.add_argument("--port", type=int, default=WEB_VIEWER_PORT,
                    help="port of the web viewer (with --web)")
+    s.add_argument("--grpc-port", type=int, default=GRPC_PORT,
+                   help="port of the gRPC server that feeds it the recording (with --web)")
     s.add_argument("--print", action="store_true",
                    help="list the recording's entities instead of opening a viewer")
     s.set_defaults(func=cmd_view)
