@@ -51,6 +51,7 @@ from ..formulations.positions_nlp import (
 )
 from ..progress import Progress
 from ..result import Outcome, Result
+from ..sampling import front_guess, path_guess
 from . import check_range, register
 from ._positions_nlp_guess import (
     GUESS_SPEED,
@@ -304,6 +305,13 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
     N = o["horizon"] or auto_horizon(p, targets)
     if not o["horizon"] and warm is not None and warm_ok:
         N = max(N, warm.shape[0] - 1)
+    try:  # [sampling]: the front end's paths (trajopt.sampling)
+        paths, along = front_guess(p, GUESS_SPEED * limits)
+    except ProblemError as e:  # a vehicle without a path
+        return p.starts[None], Outcome.INFEASIBLE, e.message, {}
+    if paths is not None and warm is None:
+        N = max(N, along + HORIZON_EXTRA) if not o["horizon"] else N
+        warm = path_guess(paths, GUESS_SPEED * limits, N)
     S = o["stride"] or auto_stride(p, targets, N)
     M = int(np.ceil(N / S))  # knot segments of the full program
     seps, guards = separations(p.starts, targets, radii, safety, limits, p.obstacles,
