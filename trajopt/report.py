@@ -70,30 +70,42 @@ def _sort_key(v: Any) -> tuple[int, Any]:
     return (0, v) if isinstance(v, int | float) and not isinstance(v, bool) else (1, str(v))
 
 
+def series(rows: Sequence[dict[str, Any]], variable: str, metric: Metric
+           ) -> tuple[list[Any], dict[str, list[tuple[Any, float]]]]:
+    """The values of ``variable`` (sorted) and, per method, the points (value, metric of
+    the runs of that method with that value, the other coordinates pooled); a value
+    without any run to measure is left out of the method's points."""
+    value = metric[3]
+    xs = sorted({r[variable] for r in rows if r.get(variable) is not None
+                 and not isinstance(r[variable], list | dict)}, key=_sort_key)
+    out: dict[str, list[tuple[Any, float]]] = {}
+    for m in dict.fromkeys(r["method"] for r in rows):
+        pts = []
+        for x in xs:
+            y = value([r for r in rows if r["method"] == m and r.get(variable) == x])
+            if y is not None:
+                pts.append((x, y))
+        out[m] = pts
+    return xs, out
+
+
 def plot(rows: Sequence[dict[str, Any]], variable: str, metric: Metric, path: Path) -> bool:
-    """One PNG: ``metric`` against ``variable``, a line per method (each point the metric
-    of the runs with that value, the other coordinates pooled). False when no method has
-    a value to plot."""
+    """One PNG: ``metric`` against ``variable``, a line per method (:func:`series`). False
+    (and no file) when no method has a point."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    stem, title, ylabel, value = metric
-    xs = sorted({r[variable] for r in rows if r.get(variable) is not None
-                 and not isinstance(r[variable], list | dict)}, key=_sort_key)
+    stem, title, ylabel, _ = metric
+    xs, lines = series(rows, variable, metric)
     numeric = all(isinstance(x, int | float) and not isinstance(x, bool) for x in xs)
-    methods = list(dict.fromkeys(r["method"] for r in rows))
+    pos = {x: (x if numeric else i) for i, x in enumerate(xs)}
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
     drawn = False
-    for m in methods:
-        pts = []
-        for i, x in enumerate(xs):
-            y = value([r for r in rows if r["method"] == m and r.get(variable) == x])
-            if y is not None:
-                pts.append((x if numeric else i, y))
+    for m, pts in lines.items():
         if pts:
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=m)
+            ax.plot([pos[p[0]] for p in pts], [p[1] for p in pts], marker="o", label=m)
             drawn = True
     if numeric and len(xs) > 1 and min(xs) > 0 and max(xs) / min(xs) >= 10:
         ax.set_xscale("log")
