@@ -23,7 +23,10 @@ from every obstacle, exactly.
 **Moving sub-goals** (:class:`SubGoals`): each vehicle steers to a point of its path; the
 point advances to the next path point as soon as the straight segment from the vehicle to
 that next point keeps the vehicle's safety radius from the obstacles (so the vehicle cuts
-no corner into an obstacle, and skips points it already sees past). The relax and crowd
+no corner into an obstacle, and skips points it already sees past). While that line to
+its sub-goal is clear (:attr:`SubGoals.clear`) and no other vehicle is in conflict with
+it, relax adds no obstacle cones for it: its desired step runs along a segment already
+known to keep the safety radius. The relax and crowd
 planners replace their targets by these sub-goals at every step; the horizon methods
 (nlp, scp) start from the paths (:func:`path_guess`).
 
@@ -532,21 +535,25 @@ class SubGoals:
     def __init__(self, paths: list[np.ndarray], radii: np.ndarray, obstacles: tuple) -> None:
         self.paths = [np.asarray(q, float) for q in paths]
         self.idx = np.array([min(1, len(q) - 1) for q in self.paths])
-        self.chk = [Clearance(obstacles, r) for r in np.asarray(radii, float)]
+        self.chk = [ScalarClearance(Clearance(obstacles, r)) for r in np.asarray(radii, float)]
         self.advanced = 0
+        #: per vehicle: whether the straight line from its last position to its sub-goal
+        #: keeps its clearance from every obstacle (set by :meth:`update`)
+        self.clear = np.zeros(len(self.paths), bool)
 
     def update(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Sub-goals (n, d) for positions ``x`` (n, d), and which vehicles' sub-goal moved
-        on (n,) this call."""
+        on (n,) this call; :attr:`clear` says whose line to its sub-goal is clear."""
         changed = np.zeros(len(self.paths), bool)
         for i, q in enumerate(self.paths):
+            xi = tuple(float(v) for v in x[i])
             while self.idx[i] < len(q) - 1:
-                nxt = q[self.idx[i] + 1]
-                if not self.chk[i].segments_ok(x[i][None], nxt[None])[0]:
+                if not self.chk[i].segment_ok(xi, tuple(q[self.idx[i] + 1])):
                     break
                 self.idx[i] += 1
                 changed[i] = True
                 self.advanced += 1
+            self.clear[i] = changed[i] or self.chk[i].segment_ok(xi, tuple(q[self.idx[i]]))
         return np.array([q[k] for q, k in zip(self.paths, self.idx, strict=True)]), changed
 
 

@@ -205,6 +205,9 @@ class _Planner(BoundaryFollowing):
         return sorted(found | ahead)
 
     def obstacle_cones(self, av: cf.Avoidance, xi: np.ndarray, i: int, reach: float) -> None:
+        clear = getattr(self, "line_clear", None)  # sampling front end: trajopt.sampling
+        if clear is not None and clear[i] and not av.ws:
+            return  # its step runs along a line that keeps r* + E from every obstacle
         for ob in self.p.obstacles:
             q, dist = nearest_point(xi, ob)
             if dist <= self.r[i] + self.o["margin"] + reach and dist > 0:
@@ -371,6 +374,7 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
         x = xs[-1]
         if sub is not None:
             goals, changed = sub.update(x)
+            pl.line_clear = sub.clear
             if changed.any() or k == 0:
                 pl.steer_to(goals)
         if net is not None:
