@@ -48,10 +48,15 @@ def test_spanning_tree_roots_match_a_search_per_agent(A):
     assert g.spanning_tree_roots(A) == _roots_by_search(A)
 
 
-def test_spanning_tree_roots_are_fast_on_large_dense_teams():
-    import time
+def test_spanning_tree_roots_scale_linearly_in_the_edges():
+    """No n x n work: a 200 000-agent chain (a dense matrix would need 320 GB) is answered
+    from its sparse form, and a 2000-agent complete graph from its dense one."""
+    import scipy.sparse as sp
 
-    t = time.perf_counter()
+    n = 200_000
+    chain = sp.csr_matrix((np.ones(n - 1), (np.arange(1, n), np.arange(n - 1))), shape=(n, n))
+    assert g.spanning_tree_roots(chain) == [0]  # i hears i - 1: agent 0 reaches everyone
+    assert g.spanning_tree_roots(chain + chain.T) == list(range(n))  # both ways: all roots
+    assert g.spanning_tree_roots(chain.T.tocsr()) == [n - 1]  # reversed: the last agent
     assert len(g.spanning_tree_roots(g.topology("complete", 2000))) == 2000
     assert g.spanning_tree_roots(g.topology("leader_follower", 2000)) == [0]
-    assert time.perf_counter() - t < 5.0  # the squaring took 21 s for 1000 agents
