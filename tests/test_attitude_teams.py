@@ -326,3 +326,55 @@ def test_a_cone_that_appears_on_the_camera_is_what_the_owner_prevents():
     assert new.summary["status"] in ("reached", "stalled"), new.summary["message"]
     assert new.summary["min_cone_margin_deg"] is None or \
         new.summary["min_cone_margin_deg"] >= -1e-6
+
+
+# --- issue 11: the NLP stays safe between its knots -----------------------------------
+
+def _past_a_keep_out(az: float = 60.0):
+    """Three spacecraft (the docs' team block); A turns 120 deg about z past a 25 deg
+    inertial keep-out at azimuth ``az``, B and C hold."""
+    goal = qt.from_axis_angle([0, 0, 1], np.radians(120))
+    v = np.array([np.cos(np.radians(az)), np.sin(np.radians(az)), 0.3])
+    sc = [{"name": "A", "q0": [0, 0, 0, 1], "goal": list(goal), "position": [0, 0, 0]},
+          {"name": "B", "q0": [0, 0, 0, 1], "goal": [0, 0, 0, 1], "position": [0, 0, 5]},
+          {"name": "C", "q0": list(goal), "goal": list(goal), "position": [0, 0, -5]}]
+    return parse_data({"family": "attitudes", "spacecraft": sc,
+                       "keep_out": [{"vector": list(v / np.linalg.norm(v)), "angle": 25}],
+                       "team": {"cameras": [[1, 0, 0]], "max_rate": 6, "max_torque": 0.1,
+                                "inertia": [1.2, 1.0, 0.8]},
+                       "consensus": {"protocol": "independent", "dt": 0.2,
+                                     "max_steps": 400}})
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.05, 3.0))
+def test_knot_margin_bounds_the_sweep_between_knots(seed, h):
+    """Every point of a segment of the NLP's kinematics (slerp about w_k) has its body
+    vector within (h/2)|w_k x v| of one end: the bound the knot margin rests on."""
+    rng = np.random.default_rng(seed)
+    q0 = qt.normalize(rng.normal(size=4))
+    w = rng.uniform(-1, 1, size=3) * np.radians(rng.uniform(0.1, 30))
+    q1 = qt.normalize(qt.multiply(q0, np.r_[h / 2 * w, 1.0]))
+    v = qt.normalize(rng.normal(size=3))
+    frames = judge.slerp_frames(np.stack([q0, q1])[:, None], max_step=np.radians(0.05))
+    c = np.array([qt.rotate(f[0], v) for f in frames])
+    to_ends = np.arccos(np.clip(c @ np.stack([c[0], c[-1]]).T, -1, 1)).min(axis=1)
+    assert to_ends.max() <= h / 2 * np.linalg.norm(np.cross(w, v)) + 1e-9
+
+
+def test_nlp_plans_are_safe_between_knots():
+    """Knots alone let the camera clip the cone between knots (the plan is refused as
+    error); with the knot margin the first solve is already safe on the dense slerp."""
+    for az in (50.0, 70.0):
+        p = _past_a_keep_out(az)
+        cones = judge.cones_of(p)
+        bare = trajopt.solve(p, "nlp", knot_margin=False, margin_deg=0.0,
+                             outer_iterations=1, guess="slerp")
+        assert judge.margins(cones, bare.q).min() > -1e-5  # the knots are outside
+        assert judge.min_margin_on_motion(cones, bare.q)[0] < -np.radians(0.01)
+        assert bare.summary["status"] == "error" and "between knots" in bare.summary["message"]
+        safe = trajopt.solve(p, "nlp", margin_deg=0.0, outer_iterations=1, guess="slerp")
+        assert safe.summary["status"] == "reached", safe.summary["message"]
+        dense = judge.min_margin_on_motion(cones, safe.q, max_step=np.radians(0.05))[0]
+        assert dense >= 0.0
+        assert safe.summary["min_cone_margin_deg"] >= 0.0

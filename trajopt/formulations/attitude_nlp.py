@@ -22,6 +22,32 @@ a ray meets a sphere is not smooth, so plume constraints are imposed on an activ
 (cone, knot) pairs: those whose ray meets a slightly inflated sphere on the current
 iterate; after each solve the set grows by the pairs the solution activates, and the
 program is solved again from the previous solution (at most ``outer_iterations`` times).
+
+**Safety between knots** (issue 11). Between knots every attitude moves on the slerp from
+``q_k`` to ``q_{k+1}`` (the judge's motion), a rotation about the body axis ``w_k`` by
+``φ = 2 atan(h |w_k| / 2)`` (the kinematics equation). A body vector ``v`` then runs along a
+circle arc of length ``φ |w_k × v| / |w_k| <= h |w_k × v|``; every point of segment k lies
+within half that length of one of its two ends. A keep-out ``angle(c, y) >= θ`` therefore
+holds on the whole segment when it holds at both ends with the *knot margin*
+
+    μ_k = (h / 2) (|w_k^i × c| + σ_k)
+
+(the camera's half-sweep plus the source's, by the triangle inequality on the sphere):
+``σ = 0`` for an inertial direction, ``|w_k^j × c_j|`` for another camera; for an attitude
+separation the rotation-angle distance moves by at most ``h (|w^i| + |w^j|)/2`` per half
+segment. These margins are exact bounds. A plume's obstacle vector (the entry point of the
+thruster ray) turns ``s / (r cos ι)`` times faster than the plume (``s`` the entry
+distance, ``ι`` the angle of incidence), without limit at grazing, so no finite margin in
+the plume's rate bounds it; coupling even that first-order gain to the rate unknowns (or
+fixing it at the previous solution's rates) made Ipopt stall on 4.5.4. Plume cones
+therefore carry the camera's half-sweep only, and the source's motion is left to the
+judge's dense check, which gates every answer: a plan that clips a plume between knots
+gets the cone at every knot and a wider margin and is solved again, and is ``error`` if it
+still clips one. Each (cone, knot k) pair is
+imposed with the margin of segment k−1 and of segment k; knot 1 takes the *whole* sweep of
+segment 0 (the start is only known to be outside the cone, not to have a margin). The
+rates are unknowns, so the margin adapts: a plan may pass close to a cone slowly. Option
+``knot_margin = false`` drops it (knots only, as before).
 """
 
 from __future__ import annotations
@@ -84,9 +110,27 @@ def initial_guess(p: AttitudesProblem, lay: Layout, h: float) -> np.ndarray:
     return x
 
 
-def _plume_expr(p: AttitudesProblem, cone: ConeSpec, qj: ca.SX, qi: ca.SX, angle: float
-                ) -> ca.SX:
-    """``rotate(q_i, c) · y(q_j) − cos(angle)`` with the smooth ray-sphere entry ``y``."""
+#: rad/s (times h/2): smooths |w × v| at rest (a sharper corner stalls Ipopt; it only
+#: adds to the margin).
+_SMOOTH = 1e-3
+
+
+def _sweep(w: ca.SX, v: np.ndarray) -> ca.SX:
+    """``|w × v|`` (rad/s) for body rate ``w`` and unit body vector ``v``, smoothed at 0."""
+    c = ca.cross(w, ca.DM(np.asarray(v, float)))
+    return ca.sqrt(ca.sumsqr(c) + _SMOOTH**2)
+
+
+def _cos_keep(angle: float, mu: ca.SX | float) -> ca.SX | float:
+    """``cos(angle + mu)`` with the sum capped at π (a margin never wraps the cone)."""
+    return ca.cos(ca.fmin(angle + mu, np.pi)) if isinstance(mu, ca.SX) else \
+        np.cos(min(angle + mu, np.pi))
+
+
+def _plume_expr(p: AttitudesProblem, cone: ConeSpec, qj: ca.SX, qi: ca.SX, angle: float,
+                mu: ca.SX | float = 0.0) -> ca.SX:
+    """``rotate(q_i, c) · y(q_j) − cos(angle + mu)`` with the smooth ray-sphere entry ``y``
+    (``mu`` the knot margin, rad)."""
     own, src = p.spacecraft[cone.i], p.spacecraft[cone.j]
     m = ca.DM(src.position - own.position)
     d = qc.rotate(qj, src.thrusters[cone.source].direction)
@@ -95,23 +139,46 @@ def _plume_expr(p: AttitudesProblem, cone: ConeSpec, qj: ca.SX, qi: ca.SX, angle
     s = -b - ca.sqrt(disc)
     y = (m + s * d) / own.sphere_radius
     cam = qc.rotate(qi, own.cameras[cone.camera])
-    return ca.dot(cam, y) / ca.norm_2(y) - np.cos(angle)
+    return ca.dot(cam, y) / ca.norm_2(y) - _cos_keep(angle, mu)
 
 
 def cone_expr(p: AttitudesProblem, cone: ConeSpec, Q: list[list[ca.SX]], k: int,
-              margin: float) -> ca.SX:
-    """The constraint ``g <= 0`` of ``cone`` at knot ``k`` (``Q[i][k]`` symbolic attitudes)."""
+              margin: float, sweep: tuple[ca.SX, ca.SX] | None = None) -> ca.SX:
+    """The constraint ``g <= 0`` of ``cone`` at knot ``k`` (``Q[i][k]`` symbolic attitudes).
+
+    ``sweep`` = (``f h · w^i``, ``f h · w^j``) of the segment the knot margin covers
+    (``f`` its factor, ``w^j`` ignored for inertial and plume cones); None = no knot
+    margin (a plume's source is not in it: module docstring)."""
     qi = Q[cone.i][k]
     angle = cone.angle + margin
-    if cone.kind == "attitude":
-        return ca.dot(qi, Q[cone.j][k]) ** 2 - np.cos(angle / 2) ** 2
-    cam = qc.rotate(qi, p.spacecraft[cone.i].cameras[cone.camera])
+    if sweep is not None:
+        hi, hj = sweep
+    if cone.kind == "attitude":  # rotation angle between q_i and q_j >= angle + μ
+        if sweep is None:
+            return ca.dot(qi, Q[cone.j][k]) ** 2 - np.cos(angle / 2) ** 2
+        mu = ca.sqrt(ca.sumsqr(hi) + _SMOOTH**2) + ca.sqrt(ca.sumsqr(hj) + _SMOOTH**2)
+        return ca.dot(qi, Q[cone.j][k]) ** 2 - ca.cos(ca.fmin((angle + mu) / 2,
+                                                              np.pi / 2)) ** 2
+    body = p.spacecraft[cone.i].cameras[cone.camera]
+    cam = qc.rotate(qi, body)
+    mu_i = 0.0 if sweep is None else _sweep(hi, body)
     if cone.kind == "inertial":
-        return ca.dot(cam, ca.DM(cone.vector)) - np.cos(angle)
+        return ca.dot(cam, ca.DM(cone.vector)) - _cos_keep(angle, mu_i)
     if cone.kind == "camera":
-        other = qc.rotate(Q[cone.j][k], p.spacecraft[cone.j].cameras[cone.source])
-        return ca.dot(cam, other) - np.cos(angle)
-    return _plume_expr(p, cone, Q[cone.j][k], qi, angle)
+        other_body = p.spacecraft[cone.j].cameras[cone.source]
+        other = qc.rotate(Q[cone.j][k], other_body)
+        mu = mu_i if sweep is None else mu_i + _sweep(hj, other_body)
+        return ca.dot(cam, other) - _cos_keep(angle, mu)
+    return _plume_expr(p, cone, Q[cone.j][k], qi, angle, mu_i)
+
+
+def knot_sweeps(k: int, N: int) -> list[tuple[int, float]]:
+    """(segment, factor) whose sweep the knot margin of knot ``k`` (1..N) covers: the
+    segment before (the whole sweep for segment 0, half otherwise) and the one after."""
+    out = [(k - 1, 1.0 if k == 1 else 0.5)]
+    if k < N:
+        out.append((k, 0.5))
+    return out
 
 
 def active_pairs(p: AttitudesProblem, lay: Layout, x: np.ndarray, inflate: float
@@ -128,8 +195,10 @@ def active_pairs(p: AttitudesProblem, lay: Layout, x: np.ndarray, inflate: float
 
 
 def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]],
-          margin: float, weights: Weights) -> tuple[dict, np.ndarray, np.ndarray]:
-    """The CasADi NLP ``{"x", "f", "g"}`` and the bounds (lbg, ubg) of ``g``."""
+          margin: float, weights: Weights, knot_margin: bool = True
+          ) -> tuple[dict, np.ndarray, np.ndarray]:
+    """The CasADi NLP ``{"x", "f", "g"}`` and the bounds (lbg, ubg) of ``g``; with
+    ``knot_margin`` every cone pair carries the knot margins of its two segments."""
     X = ca.SX.sym("x", lay.size)
     Q = [[X[lay.q[i, k].tolist()] for k in range(lay.N + 1)] for i in range(p.n)]
     W = [[X[lay.w[i, k].tolist()] for k in range(lay.N + 1)] for i in range(p.n)]
@@ -150,9 +219,18 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
             ubg += [0.0] * 7
         f += weights.terminal * ((1 - ca.dot(Q[i][lay.N], t) ** 2) + ca.sumsqr(W[i][lay.N]))
     for c, k in sorted(pairs):
-        g.append(cone_expr(p, p.cones[c], Q, k, margin))
-        lbg.append(-np.inf)
-        ubg.append(0.0)
+        cone = p.cones[c]
+        if not knot_margin:
+            g.append(cone_expr(p, cone, Q, k, margin))
+            lbg.append(-np.inf)
+            ubg.append(0.0)
+            continue
+        for seg, factor in knot_sweeps(k, lay.N):
+            wj = W[cone.j][seg] if cone.j >= 0 else W[cone.i][seg]
+            g.append(cone_expr(p, cone, Q, k, margin,
+                               (factor * h * W[cone.i][seg], factor * h * wj)))
+            lbg.append(-np.inf)
+            ubg.append(0.0)
     return {"x": X, "f": f, "g": ca.vertcat(*g)}, np.array(lbg), np.array(ubg)
 
 

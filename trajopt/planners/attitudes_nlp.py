@@ -6,6 +6,11 @@ bounds, the exact nonconvex keep-out constraints) is in
 of (cone, knot) pairs grown between solves until the solution activates no new pair.
 The targets are the relax method's, so ``trajopt compare`` judges both on one footing.
 
+Every cone carries a knot margin derived from the knot spacing and the segment's rates
+(:mod:`trajopt.formulations.attitude_nlp`, "Safety between knots"): an exact bound of
+the sweep between knots for every camera (and every source but a plume, whose motion
+between knots the dense check below covers).
+
 The guess is the slerp from every start to its target, or the relax method's run (option
 ``guess``; ``auto`` tries slerp, then relax when the first solve fails or its plan enters a
 cone). Every solution is judged with the metrics' own cone geometry on the slerp motion
@@ -33,7 +38,8 @@ from . import check_range, register
 DEFAULTS: dict[str, Any] = {
     "knots": 40,  #: N, number of intervals
     "horizon": 0.0,  #: s; 0 = half the file's step budget (max_steps * dt / 2)
-    "margin_deg": 2.0,  #: added to every keep-out angle (covers the motion between knots)
+    "margin_deg": 1.0,  #: added to every keep-out angle (deg), on top of the knot margin
+    "knot_margin": True,  #: every cone carries the sweep of its segments (safe between knots)
     "inflate": 1.3,  #: plume rays meeting a sphere this much larger are constrained
     "outer_iterations": 4,  #: active-set rounds at most
     "max_iter": 1000,  #: Ipopt iterations per round
@@ -77,7 +83,8 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
     rounds, iters, sol, judged, where = 0, 0, None, np.inf, -1
     cones = judge.cones_of(p)
     for rounds in range(1, int(options["outer_iterations"]) + 1):  # noqa: B007
-        nlp, lbg, ubg = fn.build(p, lay, h, pairs, margin, fn.Weights())
+        nlp, lbg, ubg = fn.build(p, lay, h, pairs, margin, fn.Weights(),
+                                 bool(options["knot_margin"]))
         solver = ipopt.build(nlp, opts)
         sol = ipopt.solve(solver, x0=x, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         iters += sol.iterations
@@ -142,7 +149,8 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     else:
         outcome = Outcome.ERROR
         message = f"Ipopt: {sol.raw_status if sol else 'not run'}"
-    n_g = int(len(fn.build(p, lay, h, pairs, margin, fn.Weights())[1]))
+    n_g = int(len(fn.build(p, lay, h, pairs, margin, fn.Weights(),
+                           bool(options["knot_margin"]))[1]))
     return Result(
         problem=p, method="nlp", outcome=outcome, t=np.arange(N + 1) * h, q=q,
         targets=p.targets(), solve_wall_s=time.perf_counter() - t0,
