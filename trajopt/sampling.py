@@ -291,7 +291,11 @@ class ScalarClearance:
         """Whether the segment keeps rho from every obstacle (exact)."""
         d = self.d
         e = tuple(b[k] - a[k] for k in range(d))
+        smin = tuple(min(a[k], b[k]) for k in range(d))
+        smax = tuple(max(a[k], b[k]) for k in range(d))
         for lo, hi, glo, ghi in self.boxes:
+            if any(smax[k] <= glo[k] or smin[k] >= ghi[k] for k in range(d)):
+                continue  # the bounding boxes are apart
             if not self._slab(a, e, glo, ghi, d):
                 continue
             if self._slab(a, e, lo, hi, d) or self._dist2(a, e, lo, hi, d) < self.rho2:
