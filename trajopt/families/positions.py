@@ -8,7 +8,9 @@ File layout (see docs/problem-format.md)::
     [[agents]]        # name, start, waypoints, goal, offset, radius, safety, max_step
     [graph]           # topology = "..." or edges = [[i, j], ...]
     [consensus]       # protocol, log_scaled, gain, eta, beta, dt, max_steps, goal_tolerance
-    [[obstacles]]     # type = "sphere" | "polygon" | "box"
+    [[obstacles]]     # type = "sphere" | "polygon" | "box" | "oriented_box" | "polyhedron" | "wall"
+    [sampling]        # optional front end: OMPL RRT-Connect paths as moving sub-goals
+    [assignment]      # optional: interchangeable goals (groups), linear_sum_assignment
     [network]         # optional: loss, seed, range, repeat, [[network.schedule]]
     [method]          # default = "relax"; [method.<name>] parameter tables
 """
@@ -243,14 +245,35 @@ def check_free_space(r: Reader, agents: tuple[Agent, ...], obstacles: tuple[Obst
                                   f"lies inside obstacle '{ob.name}' (clearance "
                                   f"{d - a.radius:.4g} m)",
                                   fix=f"move the {noun} out of the obstacle")
-        for x, (_i, a, p) in enumerate(pts):
-            for j, b, q in pts[x + 1:]:
-                d = float(np.linalg.norm(p - q))
-                if d < a.radius + b.radius:
-                    raise r.error(f"agents[{j}].{what}",
-                                  f"overlaps agent '{a.name}' (centres {d:.4g} m apart, radii "
-                                  f"sum {a.radius + b.radius:.4g} m)",
-                                  fix=f"move the {noun}s apart")
+        overlap = _first_overlap([p for _, _, p in pts], [a.radius for _, a, _ in pts])
+        if overlap is not None:
+            (_i, a, p), (j, b, q) = pts[overlap[0]], pts[overlap[1]]
+            d = float(np.linalg.norm(p - q))
+            raise r.error(f"agents[{j}].{what}",
+                          f"overlaps agent '{a.name}' (centres {d:.4g} m apart, radii "
+                          f"sum {a.radius + b.radius:.4g} m)",
+                          fix=f"move the {noun}s apart")
+
+
+def _first_overlap(points: list[np.ndarray], radii: list[float]) -> tuple[int, int] | None:
+    """The first pair (x, y), x < y in lexicographic order, of discs or balls that overlap
+    (centres closer than the radii sum), or None. A k-d tree finds the candidates within
+    twice the largest radius, so a team of thousands is checked in milliseconds (the
+    pairwise loop took a minute for 2000 agents)."""
+    if len(points) < 2:
+        return None
+    from scipy.spatial import cKDTree
+
+    X, rad = np.asarray(points, dtype=float), np.asarray(radii, dtype=float)
+    pairs = cKDTree(X).query_pairs(2.0 * float(rad.max()), output_type="ndarray")
+    if not len(pairs):
+        return None
+    d = np.linalg.norm(X[pairs[:, 0]] - X[pairs[:, 1]], axis=1)
+    bad = pairs[d < rad[pairs[:, 0]] + rad[pairs[:, 1]]]
+    if not len(bad):
+        return None
+    x, y = min(map(tuple, bad.tolist()))
+    return int(x), int(y)
 
 
 def _check_waypoints(r: Reader, agents: tuple[Agent, ...], waypoints: list[np.ndarray],
