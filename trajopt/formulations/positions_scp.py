@@ -15,7 +15,7 @@ radii r = r* + E). Given the previous iterate xbar, one iteration solves::
                 nu_kio . x_m^i >= nu_kio . b_kio + rho_i + margin - t_kio,  m = k, k+1
                                               (obstacles: b the nearest obstacle point)
                 |x_k^i - xbar_k^i| <= tr                                    (trust region)
-                t >= 0 (slacks only on the constraints xbar violates)
+                t >= 0 (slacks only on the constraints xbar misses or meets within SLACK_BAND)
 
 with ubar the unit direction of xbar's knot segment and n_kij the unit direction from the
 point of the relative segment r(tau) = (1 - tau) rbar_k + tau rbar_{k+1} nearest the origin
@@ -47,6 +47,9 @@ from ..problem import BoxObstacle, ConvexObstacle, Obstacle, PolygonObstacle, Sp
 #: Step cones use S s_i (1 - STEP_MARGIN), so that a solver's tolerance stays within the
 #: metrics' relative tolerance on the step bound.
 STEP_MARGIN = 1e-7
+#: Cuts that the previous iterate meets by less than this (metres; more than the planning
+#: margin of the callers) get an l1 slack in the QP, so that the QP is feasible there.
+SLACK_BAND = 1e-3
 
 
 def closest_on_segments(d0: np.ndarray, d1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -343,7 +346,11 @@ class HorizonQP:
 
         # separations at both ends of each cut's interval:
         # -n . (x^i - x^j) - t <= -(rhs - fixed part)
-        viol = cuts.violated
+        # a slack on every cut that ``knots`` does not meet with its margin (rhs is the
+        # wanted value plus the planning margin): a cut met only within the margin would
+        # otherwise make the QP infeasible at the previous iterate (dense crowds sit at
+        # the separation)
+        viol = cuts.dist < cuts.want + SLACK_BAND
         ns = int(viol.sum())
         slack = np.full(cuts.k.size, -1)
         slack[viol] = nv + np.arange(ns)

@@ -29,6 +29,7 @@ import time
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..backends import get_backend
 from ..errors import ProblemError
@@ -57,20 +58,30 @@ GUESS_SPEED = 0.9
 MARGIN = 2e-4
 #: Largest deficit (metres) below the wanted separation still counted as feasible.
 FEASIBLE_TOL = 1e-6
+#: Initial guesses (option ``warm``).
+WARM_KINDS = ("crowd", "bend")
+#: The crowd warm start flies step bounds this much (relative) below the true ones, so
+#: that its knot segments lie strictly inside the QP's step cones.
+WARM_STEP_MARGIN = 1e-6
+#: Longest knot segment of the automatic stride, in vehicle diameters 2 r*: one
+#: half-space per interval must hold over the whole segment, so longer segments make the
+#: crossing of a crowd much more constrained than the continuous problem.
+STRIDE_DIAMETERS = 1.0
 
 DEFAULTS: dict[str, Any] = {
     "horizon": 0,         # steps (0: 1.5 x the longest straight-line time + 10 steps)
     "stride": 0,          # steps per knot segment (0: about `knots` knot segments)
     "knots": 24,          # automatic stride: knot segments of the horizon
-    "w_effort": 0.1,      # effort weight
-    "w_time": 1.0,        # time-to-goal weight
+    "w_effort": 1.0,      # effort weight
+    "w_time": 0.1,        # time-to-goal weight
     "mu": 1e4,            # initial l1 penalty on separation deficits (per metre)
+    "warm": "crowd",      # initial guess: "crowd" (that method at the safety radii) or "bend"
     "bend": 0.1,          # guess: sideways bend, fraction of the distance
     "stagger": 0.3,       # guess: delays up to this fraction of the straight-line time
     "max_iter": 60,       # SCP sweeps per program
     "block": 34,          # agents per QP (a sweep solves one QP per block)
     "tol": 1e-3,          # relative merit decrease that ends the iterations
-    "trust": 1.0,         # initial trust region, in knot steps S s
+    "trust": 0.5,         # initial trust region, in knot steps S s (at most TRUST_MAX)
     "max_wall_s": 0.0,    # wall-time limit of the iterations (0: none)
     "solver": "clarabel",  # conic backend of the QPs (nonnegative and second-order cones)
 }
@@ -87,6 +98,9 @@ def _check(p: PositionsProblem, o: dict[str, Any]) -> None:
             raise ProblemError("must be positive" if k in ("mu", "trust")
                                else "must be >= 0", file=p.source, field=f"method.scp.{k}",
                                fix=f"{k} = {DEFAULTS[k]}")
+    if o["warm"] not in WARM_KINDS:
+        raise ProblemError(f"'{o['warm']}' is not an initial guess", file=p.source,
+                           field="method.scp.warm", fix=" or ".join(WARM_KINDS))
     if o["w_effort"] + o["w_time"] == 0:
         raise ProblemError("w_effort and w_time are both zero", file=p.source,
                            field="method.scp.w_time", fix="w_time = 1.0")
@@ -165,7 +179,7 @@ def _penalty(qp: HorizonQP, knots: np.ndarray, c: Cuts) -> float:
 
 #: Largest trust region, in knot steps S s (the reach 2 tau of the pair search grows with
 #: it: bigger regions mean more half-spaces, smaller ones slower progress).
-TRUST_MAX = 2.0
+TRUST_MAX = 0.5
 #: Options of the QP backends.
 BACKEND_OPTIONS: dict[str, dict[str, Any]] = {"clarabel": {}}
 
@@ -203,6 +217,7 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
         return qp.objective(kn), _deficit(c)
 
     J, dfc = merit_of(knots)
+    best = knots if dfc <= FEASIBLE_TOL else None   # the last feasible iterate
     progress.start(o["max_iter"], "scp")
     for sweeps in range(1, o["max_iter"] + 1):  # noqa: B007 (reported after the loop)
         before, accepted_before = J + mu * dfc, acc
@@ -213,7 +228,7 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
                     M=qp.M, starts=qp.starts[block], targets=qp.targets[block],
                     stride=qp.stride, step=qp.step[block], L=qp.L[block],
                     w_effort=qp.w_effort, w_time=qp.w_time)
-                trust[key] = o["trust"] * tr_max
+                trust[key] = min(o["trust"] * knot_step, tr_max)
             bq, tr = sub[key], trust[key]
             extra = reach(tr, d)
             cuts = _cuts(knots, sigma, rho, pieces, extra, block)
@@ -246,6 +261,8 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
         after = J + mu * dfc
         history.append((round(after, 6), round(dfc, 6), round(time.perf_counter() - t0, 3)))
         feasible = dfc <= FEASIBLE_TOL
+        if feasible:
+            best = knots
         small = before - after <= o["tol"] * abs(after)
         if (small and feasible) or acc == accepted_before and max(
                 trust.values()) <= 1e-3 * knot_step:
@@ -256,6 +273,8 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
             break
         if o["max_wall_s"] and time.perf_counter() - t0 > o["max_wall_s"]:
             break
+    if dfc > FEASIBLE_TOL and best is not None:   # an accepted step re-entered the radii
+        knots, (J, dfc) = best, merit_of(best)
     stats.update(iterations=stats.get("iterations", 0) + sweeps,
                  qp_solves=stats.get("qp_solves", 0) + solves,
                  accepted=stats.get("accepted", 0) + acc,
@@ -263,6 +282,36 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
                  qp_s=stats.get("qp_s", 0.0) + qp_s, mu=mu, deficit=dfc, objective=J,
                  blocks=len(blocks_of(n, o["block"], 1)), history=history)
     return knots
+
+
+def crowd_warm(p: PositionsProblem) -> tuple[np.ndarray | None, str]:
+    """The ``crowd`` method's trajectory (K+1, n, d) of ``p`` flown at the safety radii
+    r* + E (as physical radii) and step bounds WARM_STEP_MARGIN below the true ones, or
+    None and why not. Its continuous segments clear the safety radii, so sampled every S
+    steps it is an almost feasible iterate (the knot segments cut the corners a little)
+    inside every step cone; on the dt grid it is a feasible plan of the SCP's constraints."""
+    from dataclasses import replace
+
+    from .positions_crowd import DEFAULTS as CROWD
+    from .positions_crowd import run as crowd_run
+
+    rho = p.safety_radii
+    for pts, what in ((p.starts, "starts"), (consensus_targets(p), "targets")):
+        if p.n > 1:
+            pr = cKDTree(pts).query_pairs(2 * float(rho.max()), output_type="ndarray")
+            if len(pr) and (np.linalg.norm(pts[pr[:, 0]] - pts[pr[:, 1]], axis=1)
+                            < rho[pr[:, 0]] + rho[pr[:, 1]]).any():
+                return None, f"{what} closer than the safety radii"
+    q = replace(p, agents=tuple(
+        replace(a, radius=a.safety_radius, safety=0.0,
+                max_step=a.step_limit * (1 - WARM_STEP_MARGIN)) for a in p.agents))
+    try:
+        r = crowd_run(q, dict(CROWD), Progress(enabled=False))
+    except ProblemError as e:
+        return None, str(e)
+    if r.outcome != Outcome.CONVERGED:
+        return None, f"crowd {r.outcome.value}"
+    return np.asarray(r.x, float), "crowd"
 
 
 def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
@@ -285,24 +334,45 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
         return p.starts[None], Outcome.INFEASIBLE, (
             f"horizon {H} steps is shorter than the straight-line time of agent "
             f"{int(np.argmax(dist / step))} ({straight} steps at its step bound)"), stats
-    S = o["stride"] or max(1, int(round(H / o["knots"])))
+    warm, source = None, "bend"
+    if o["warm"] == "crowd":
+        tw = time.perf_counter()
+        warm, source = crowd_warm(p)
+        stats["warm_s"] = time.perf_counter() - tw
+        if warm is not None and o["horizon"] and warm.shape[0] - 1 > H:
+            warm, source = None, f"crowd took {warm.shape[0] - 1} steps > horizon {H}"
+        if warm is not None and not o["horizon"]:
+            H = warm.shape[0] - 1      # the crowd's arrival: no longer than it needs
+        if warm is None:
+            source = f"bend ({source})"
+    cap = max(1, int(STRIDE_DIAMETERS * 2 * float(p.radii.max()) / float(step.max())))
+    S = o["stride"] or min(cap, max(1, int(round(H / o["knots"]))))
     M = max(2, int(np.ceil(H / S)))
-    traj = guess(p.starts, targets, step, M * S, o["bend"], o["stagger"]) if paths is None \
-        else path_guess(paths, GUESS_SPEED * step, M * S)
+    if warm is not None:
+        traj = np.concatenate([warm, np.repeat(warm[-1:], M * S + 1 - warm.shape[0], 0)])
+    else:
+        traj = guess(p.starts, targets, step, M * S, o["bend"], o["stagger"]) \
+            if paths is None else path_guess(paths, GUESS_SPEED * step, M * S)
     knots = traj[::S].copy()
     knots[-1] = targets
     rho = p.safety_radii
     sigma = rho[:, None] + rho[None, :]
     qp = HorizonQP(M=M, starts=p.starts, targets=targets, stride=S, step=step,
                    L=np.maximum(dist, step), w_effort=o["w_effort"], w_time=o["w_time"])
-    stats.update(stride=S, knots=M, horizon=M * S, n_variables=qp.nv)
+    stats.update(stride=S, knots=M, horizon=M * S, n_variables=qp.nv, warm=source)
     pieces = obstacle_pieces(p.obstacles)
     knots = scp(qp, knots, sigma, rho, pieces, o, stats, progress)
+    if stats["deficit"] > FEASIBLE_TOL and warm is not None:
+        # the SCP never got its knots clear; the crowd's own trajectory is a plan
+        stats["plan"] = "warm start (crowd): the SCP ended inside the safety radii"
+        fine = arrival_trim(warm, targets, ARRIVAL_FRACTION * p.goal_tolerance)
+        return fine, Outcome.CONVERGED, "", stats
     fine = retime(knots, S, step)
     if stats["deficit"] > FEASIBLE_TOL:
         return fine, Outcome.STALLED, (
             f"SCP ended inside the safety radii (deficit {stats['deficit']:.3g} m over "
             f"the pairs, no physical collision) after {stats['iterations']} iterations"), stats
+    stats["plan"] = "scp"
     fine = arrival_trim(fine, targets, ARRIVAL_FRACTION * p.goal_tolerance)
     return fine, Outcome.CONVERGED, "", stats
 
