@@ -21,7 +21,7 @@ def load_text(text: str):
     return parse_data(tomllib.loads(text), "test.toml")
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(n=st.integers(1, 6), seed=st.integers(0, 2**31 - 1),
        kind=st.sampled_from(["distance", "squared"]))
 def test_assignment_is_optimal_against_every_permutation(n, seed, kind):

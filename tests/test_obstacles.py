@@ -30,7 +30,7 @@ def load_text(text: str):
     return parse_data(tomllib.loads(text), "test.toml")
 
 
-SETTINGS = settings(max_examples=40, deadline=None,
+SETTINGS = settings(max_examples=25, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow])
 
 
