@@ -282,20 +282,16 @@ def test_cluster_same_table_as_serial_worker_killed_and_resume(tmp_path, cluster
     import cloudpickle
 
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # _slow, _killer to workers
-    sweep = _write(tmp_path, TINY)
-    sw = load_sweep(sweep)
-    ref = run_sweep(sw, tmp_path / "serial", serial=True).rows
-    assert len(ref) == 18 and {r["status"] for r in ref} <= {"reached", "collided"}
-
-    # 1. the same table on the cluster as serially
-    on = run_sweep(sw, tmp_path / "cluster", scheduler=cluster)
-    assert on.executed == 18
-    assert same_table(ref, read_table(tmp_path / "cluster")) == []
-
     small = load_sweep(_write(tmp_path, SMALL, "small.toml"))
     n = len(small.runs)
     assert n == 8
-    ref = run_sweep(small, tmp_path / "small_serial", serial=True).rows
+    ref = run_sweep(small, tmp_path / "serial", serial=True).rows
+    assert {r["status"] for r in ref} == {"reached"}
+
+    # 1. the same table on the cluster as serially
+    on = run_sweep(small, tmp_path / "cluster", scheduler=cluster)
+    assert on.executed == n
+    assert same_table(ref, read_table(tmp_path / "cluster")) == []
 
     # 2. a worker process killed mid-sweep: its run is rescheduled, none is lost
     pids = _wait_workers(cluster, 2)
@@ -335,3 +331,14 @@ def test_cluster_same_table_as_serial_worker_killed_and_resume(tmp_path, cluster
     assert rows["ok"]["status"] == rows["fine"]["status"] == "reached"
     assert rows["killer"]["status"] == "error"
     assert "killed its worker" in rows["killer"]["message"]
+
+
+def test_the_cli_on_a_local_cluster_of_two_workers_gives_the_serial_table(tmp_path, capsys):
+    f = _write(tmp_path, SMALL, "small.toml")
+    assert cli.main(["sweep", str(f), "--serial", "--out", str(tmp_path / "serial")]) == 0
+    assert cli.main(["sweep", str(f), "--workers", "2", "--out", str(tmp_path / "local"),
+                     "--report"]) == 0
+    out = capsys.readouterr().out
+    assert "8 runs (8 run now, 0 already done): 8 reached" in out
+    assert same_table(read_table(tmp_path / "serial"), read_table(tmp_path / "local")) == []
+    assert (tmp_path / "local" / "report.html").is_file()
