@@ -547,7 +547,9 @@ def execute(run: Run, out: str | Path, time_limit_s: float | None = DEFAULT_TIME
         try:
             os.close(rfd)
             _die_with_parent()
-            signal.signal(signal.SIGINT, signal.SIG_DFL)
+            # Ctrl-C reaches the whole process group: the parent (worker or serial sweep)
+            # decides, and kills this child if it stops; a run is not an error for it
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
             summary = _solve_and_save(run, folder, solver)
             payload = json.dumps(summary, default=repr).encode()
@@ -562,6 +564,7 @@ def execute(run: Run, out: str | Path, time_limit_s: float | None = DEFAULT_TIME
     chunks: list[bytes] = []
     deadline = None if time_limit_s is None else t0 + time_limit_s
     timed_out = False
+    stop = True  # kill the child unless it finished (timed out, or this process stops)
     try:
         while True:
             wait = None if deadline is None else max(0.0, deadline - time.perf_counter())
@@ -571,11 +574,12 @@ def execute(run: Run, out: str | Path, time_limit_s: float | None = DEFAULT_TIME
                 break
             chunk = os.read(rfd, 1 << 16)
             if not chunk:
+                stop = False
                 break
             chunks.append(chunk)
     finally:
         os.close(rfd)
-        if timed_out:
+        if stop:
             os.kill(pid, signal.SIGKILL)
         _, status = os.waitpid(pid, 0)
     wall = time.perf_counter() - t0
@@ -824,6 +828,8 @@ def _run_on_dask(todo: list[Run], out: Path, limit: float | None, solver: Solver
             futures.append(fut)
         for fut in as_completed(futures):
             run = by_key[fut.key]
+            if fut.status == "cancelled":  # not run: a restart of the sweep does it
+                continue
             if fut.status == "finished":
                 summary = fut.result()
             else:
