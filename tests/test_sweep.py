@@ -342,3 +342,15 @@ def test_the_cli_on_a_local_cluster_of_two_workers_gives_the_serial_table(tmp_pa
     assert "8 runs (8 run now, 0 already done): 8 reached" in out
     assert same_table(read_table(tmp_path / "serial"), read_table(tmp_path / "local")) == []
     assert (tmp_path / "local" / "report.html").is_file()
+
+
+def test_an_unreachable_scheduler_is_an_input_error(tmp_path, capsys, monkeypatch):
+    import trajopt.sweep as sweep_mod
+
+    monkeypatch.setattr(sweep_mod, "CONNECT_TIMEOUT_S", 1)
+    f = _write(tmp_path, 'problems = ["head_on_2"]\n', "one.toml")
+    port = _free_port()  # nothing listens there
+    assert cli.main(["sweep", str(f), "--scheduler", f"tcp://127.0.0.1:{port}",
+                     "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot reach the Dask scheduler" in err and str(f) in err

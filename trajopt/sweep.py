@@ -51,6 +51,8 @@ _HEADER = ("family", "name", "title", "description", "units", "method")
 COORDINATES = ("run", "key", "problem", "source", "method", "seed", "repetition")
 #: Columns that differ between two executions of the same sweep (wall times).
 TIMING_COLUMNS = ("solve_wall_s",)
+#: How long to try to reach a given Dask scheduler, seconds.
+CONNECT_TIMEOUT_S = 10
 #: Default per-run time limit, seconds.
 DEFAULT_TIME_LIMIT_S = 600.0
 
@@ -785,7 +787,7 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
         else:
             _run_on_dask(todo, out, limit, solver, record,
                          client=client, scheduler=scheduler or sweep.scheduler,
-                         workers=workers or sweep.workers)
+                         workers=workers or sweep.workers, source=sweep.file)
     finally:
         prog.close()
         rows = [row(r, summaries[r.key]) for r in sweep.runs if r.key in summaries]
@@ -796,7 +798,8 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
 
 def _run_on_dask(todo: list[Run], out: Path, limit: float | None, solver: Solver | None,
                  record: Callable[[Run, dict[str, Any]], None], *, client: Any,
-                 scheduler: str | None, workers: int | None) -> None:
+                 scheduler: str | None, workers: int | None,
+                 source: Path | None = None) -> None:
     """Submit every run as a Dask task and record each as it completes; a task that fails
     outside the run (its worker died more often than the scheduler allows) is recorded as
     ``error`` with the scheduler's message."""
@@ -805,7 +808,14 @@ def _run_on_dask(todo: list[Run], out: Path, limit: float | None, solver: Solver
     own: list[Any] = []
     if client is None:
         if scheduler:
-            client = Client(scheduler)
+            try:
+                client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+            except (OSError, TimeoutError, ValueError) as e:
+                raise ProblemError(f"cannot reach the Dask scheduler at '{scheduler}' "
+                                   f"({type(e).__name__}: {e})", file=source,
+                                   field="scheduler (or --scheduler)",
+                                   fix="start one (dask scheduler; dask worker ADDRESS), or "
+                                   "leave the scheduler out for a local cluster") from None
         else:
             cluster = _local_cluster(workers)
             own.append(cluster)
