@@ -129,10 +129,17 @@ def _option_value(rng: random.Random, default: Any) -> Any:
 class Mutator:
     """The mutation operators over the bundled problems."""
 
-    def __init__(self, seed: int) -> None:
+    def __init__(self, seed: int, options_only: bool = False) -> None:
         self.rng = random.Random(seed)
-        self.sources = {p.stem: p.read_bytes() for p in sorted(PROBLEMS.glob("*.toml"))}
-        self.docs = {k: tomllib.loads(v.decode()) for k, v in self.sources.items()}
+        self.options_only = options_only
+        self.sources, self.docs = {}, {}
+        for p in sorted(PROBLEMS.glob("*.toml")):
+            raw = p.read_bytes()
+            try:  # a problem being written in the working tree is no seed
+                self.docs[p.stem] = tomllib.loads(raw.decode())
+            except (UnicodeDecodeError, tomllib.TOMLDecodeError):
+                continue
+            self.sources[p.stem] = raw
         self.options = _method_options()
 
     # -- data mutations (the document is valid TOML) ------------------------------------
@@ -290,6 +297,10 @@ class Mutator:
         rng = self.rng
         name = rng.choice(sorted(self.sources))
         r = rng.random()
+        if self.options_only:  # what solve sees: option values and step budgets
+            doc = copy.deepcopy(self.docs[name])
+            op = self.option if r < 0.8 else self.consensus
+            return f"{name}: {op(doc)}", dumps(doc).encode("utf-8", "surrogatepass")
         if r < 0.12:
             kind, raw = self.bytes_(self.sources[name])
             return f"{name}: bytes {kind}", raw
@@ -312,14 +323,16 @@ class Mutator:
         return f"{name}: " + "; ".join(labels), dumps(doc).encode("utf-8", "surrogatepass")
 
 
-def mutants(n: int, seed: int = 0, *, big: bool = True) -> Iterator[tuple[str, bytes]]:
+def mutants(n: int, seed: int = 0, *, big: bool = True, options_only: bool = False
+            ) -> Iterator[tuple[str, bytes]]:
     """``n`` mutants, reproducibly from ``seed``; ``big=False`` leaves out files over 2 MB
-    (big files and big teams are slow to write and read, not to refuse)."""
-    m = Mutator(seed)
+    and copied teams (slow to write and read, not to refuse); ``options_only``
+    mutates only method options and step budgets (what reaches ``solve``)."""
+    m = Mutator(seed, options_only)
     made = 0
     while made < n:
         label, raw = m.one()
-        if not big and len(raw) > 2 * 10**6:
+        if not big and (len(raw) > 2 * 10**6 or "big_team" in label):
             continue
         made += 1
         yield f"seed {seed} #{made}: {label}", raw

@@ -26,9 +26,12 @@ MAX_FILE_MB = 16.0
 #: default for ``TRAJOPT_MAX_MEMORY_GB``: the largest estimated planner array set
 MAX_MEMORY_GB = 4.0
 #: default team size per family (``TRAJOPT_MAX_AGENTS`` overrides every family)
-MAX_AGENTS = {"positions": 2000, "sphere": 1000, "attitudes": 200, "tracking": 500}
+MAX_AGENTS = {"positions": 2000, "sphere": 1000, "attitudes": 100, "tracking": 500}
 #: a team size for a family not listed in :data:`MAX_AGENTS`
 MAX_AGENTS_OTHER = 500
+#: numbers per agent and step of a family's trajectory (else the problem's ``dim``):
+#: attitudes q, w and torques; tracking positions and velocities
+STATE_FLOATS = {"attitudes": 10, "sphere": 3, "tracking": 6}
 #: nesting depth of arrays and tables in a problem file (the deepest bundled file has 4)
 MAX_DEPTH = 32
 #: largest magnitude of a number in SI units (metres, radians, seconds, ...); beyond it

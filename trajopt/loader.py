@@ -167,12 +167,13 @@ def _check_sizes(data: dict[str, Any], file: str | Path | None) -> None:
 
 
 def _check_grid(problem: Problem) -> None:
-    """Refuse a step budget whose trajectory (every agent's state at every step, about
-    8 numbers each) would not fit in :func:`limits.max_memory_bytes`."""
+    """Refuse a step budget whose trajectory (every agent's state at every step) would not
+    fit in :func:`limits.max_memory_bytes`."""
     n, steps = getattr(problem, "n", None), getattr(problem, "max_steps", None)
     if not isinstance(n, int) or not isinstance(steps, int):
         return
-    limits.check_memory(limits.grid_bytes(n, steps + 1, 8),
+    floats = limits.STATE_FLOATS.get(problem.family, getattr(problem, "dim", 3))
+    limits.check_memory(limits.grid_bytes(n, steps + 1, floats),
                         f"the trajectory of {n} agents over max_steps = {steps} steps",
                         file=problem.source, field="consensus.max_steps",
                         fix="lower consensus.max_steps")
@@ -219,8 +220,23 @@ def parse_data(data: dict[str, Any], file: str | Path | None = None,
     }
     problem = parser(top, common)
     top.finish()
+    _check_default_method(method, family, default_method)
     _check_grid(problem)
     return problem
+
+
+def _check_default_method(method: Reader, family: str, name: str) -> None:
+    """``[method] default`` must name an installed method of the family."""
+    if not name:
+        return
+    from .planners import methods
+
+    known = [m.name for m in methods(family)]
+    if known and name not in known:
+        close = difflib.get_close_matches(name, known, n=1)
+        raise method.error("default", f"'{name}' is not a method of family '{family}'",
+                           fix=(f"did you mean '{close[0]}'? " if close else "")
+                           + "one of: " + ", ".join(known))
 
 
 def load(path: str | Path) -> Problem:
@@ -246,7 +262,7 @@ def load(path: str | Path) -> Problem:
                 "raise the limit with the environment variable "
                 f"TRAJOPT_MAX_FILE_MB={int(size / 1e6) + 1} (docs/problem-format.md, "
                 "'Input limits')")
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark is no error
     except FileNotFoundError:
         from .bundled import bundled_problems
 
@@ -254,8 +270,12 @@ def load(path: str | Path) -> Problem:
         fix = ("did you mean " + " or ".join(f"'{c}'" for c in close) + "? "
                if close else "") + "check the path, or run 'trajopt list' for bundled problems"
         raise ProblemError("no such file or bundled problem", file=p, fix=fix) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ProblemError(f"cannot be read ({e})", file=p) from None
+    except UnicodeDecodeError as e:
+        raise ProblemError(f"is not UTF-8 text (byte {e.start}: {e.reason})", file=p,
+                           fix="save the file as UTF-8 (TOML files are UTF-8)") from None
+    except OSError as e:
+        raise ProblemError(f"cannot be read ({e.strerror or e})", file=p,
+                           fix="check that it is a readable file") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

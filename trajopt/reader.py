@@ -75,6 +75,8 @@ class Reader:
         """Dotted path of ``key`` inside this table."""
         if isinstance(key, int):
             return f"{self.path}[{key}]"
+        if not key or not key.strip():
+            key = f'"{key}"'  # an empty (or blank) TOML key, shown quoted
         return f"{self.path}.{key}" if self.path else key
 
     def error(self, key: str | int | None, message: str, fix: str | None = None) -> ProblemError:
