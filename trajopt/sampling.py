@@ -24,9 +24,9 @@ from every obstacle, exactly.
 point advances to the next path point as soon as the straight segment from the vehicle to
 that next point keeps the vehicle's safety radius from the obstacles (so the vehicle cuts
 no corner into an obstacle, and skips points it already sees past). While that line to
-its sub-goal is clear (:attr:`SubGoals.clear`) and no other vehicle is in conflict with
-it, relax adds no obstacle cones for it: its desired step runs along a segment already
-known to keep the safety radius. The relax and crowd
+its sub-goal is clear (:attr:`SubGoals.clear`), relax gives it obstacle cones only for the
+obstacles already within its safety radius (no look-ahead widening): its desired step runs
+along a segment known to keep that radius. The relax and crowd
 planners replace their targets by these sub-goals at every step; the horizon methods
 (nlp, scp) start from the paths (:func:`path_guess`).
 

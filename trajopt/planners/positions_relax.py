@@ -206,8 +206,8 @@ class _Planner(BoundaryFollowing):
 
     def obstacle_cones(self, av: cf.Avoidance, xi: np.ndarray, i: int, reach: float) -> None:
         clear = getattr(self, "line_clear", None)  # sampling front end: trajopt.sampling
-        if clear is not None and clear[i] and not av.ws:
-            return  # its step runs along a line that keeps r* + E from every obstacle
+        if clear is not None and clear[i]:
+            reach = 0.0  # its line to its sub-goal keeps r* + E: no look-ahead widening
         for ob in self.p.obstacles:
             q, dist = nearest_point(xi, ob)
             if dist <= self.r[i] + self.o["margin"] + reach and dist > 0:
