@@ -42,12 +42,13 @@ SMALL = ("head_on_2", "cross_path_2d_2", "cross_path_3d_3", "sphere_formation_4"
 
 
 def run_check(path: Path) -> tuple[int, str, float]:
-    """``trajopt check path`` in-process: (exit code, stderr, seconds)."""
+    """``trajopt check path`` in-process: (exit code, stderr, CPU seconds: wall time on a
+    loaded machine says little)."""
     err, out = io.StringIO(), io.StringIO()
-    t = time.perf_counter()
+    t = time.process_time()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
         rc = main(["check", str(path)])
-    return rc, err.getvalue(), time.perf_counter() - t
+    return rc, err.getvalue(), time.process_time() - t
 
 
 def escape(rc: int, err: str, path: Path) -> str | None:
@@ -75,7 +76,7 @@ def test_fuzz_check_never_escapes(tmp_path):
     assert not escapes, f"{len(escapes)} of {N_CHECK} escaped:\n" + "\n".join(escapes[:20])
     # the mutants reach every outcome of check: most are refused, some still pass
     assert codes[2] > N_CHECK // 2 and codes[0] > 0, codes
-    assert slowest[0] < 20.0, f"check took {slowest[0]:.1f} s on {slowest[1]}"
+    assert slowest[0] < 20.0, f"check took {slowest[0]:.1f} CPU s on {slowest[1]}"
 
 
 def test_fuzz_check_big_inputs(tmp_path):
@@ -89,7 +90,7 @@ def test_fuzz_check_big_inputs(tmp_path):
         path.write_bytes(raw)
         rc, err, dt = run_check(path)
         assert escape(rc, err, path) is None, f"{label}: {err[-300:]}"
-        assert dt < 20.0, f"check took {dt:.1f} s on {label}"
+        assert dt < 20.0, f"check took {dt:.1f} CPU s on {label}"
         if seen == 6:
             break
     assert seen >= 3

@@ -7,11 +7,24 @@ random mutations are in tests/test_fuzz_inputs.py.
 
 from __future__ import annotations
 
+import contextlib
+import copy
+import io
+import sys
+import time
+import tomllib
+from pathlib import Path
+
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trajopt import graph as g
+from trajopt.cli import main
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fuzz_problems import dumps  # noqa: E402
 
 
 def _roots_by_search(A: np.ndarray) -> list[int]:
@@ -60,3 +73,159 @@ def test_spanning_tree_roots_scale_linearly_in_the_edges():
     assert g.spanning_tree_roots(chain.T.tocsr()) == [n - 1]  # reversed: the last agent
     assert len(g.spanning_tree_roots(g.topology("complete", 2000))) == 2000
     assert g.spanning_tree_roots(g.topology("leader_follower", 2000)) == [0]
+
+
+# -- the escapes the issue found, one by one ----------------------------------------------
+
+PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
+
+
+def _doc(name: str) -> dict:
+    return tomllib.loads((PROBLEMS / f"{name}.toml").read_text())
+
+
+def _run(*argv: str) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(list(argv))
+    return rc, out.getvalue(), err.getvalue()
+
+
+def _set(doc: dict, dotted: str, value) -> dict:
+    doc = copy.deepcopy(doc)
+    *path, last = dotted.split(".")
+    node = doc
+    for k in path:
+        node = node[int(k)] if isinstance(node, list) else node.setdefault(k, {})
+    node[last] = value
+    return doc
+
+
+#: (bundled problem, dotted key, value, the method to solve with, field the error names)
+ESCAPES = [
+    ("head_on_2", "agents.1.goal", [10**40, 0], None, "agents[1].goal"),
+    ("head_on_2", "agents.0.start", [-1e308, 0.0], None, "agents[0].start"),
+    ("head_on_2", "team.radius", 10**400, None, "team.radius"),
+    ("cross_path_3d_3", "consensus.gain", 1e-300, None, "consensus.gain"),
+    ("head_on_2", "method.default", "bogus", None, "method.default"),
+    ("sphere_formation_4", "method.relax.mu", 0.5, "relax", "method.relax.mu"),
+    ("sphere_formation_4", "method.relax.mu", float("nan"), "relax", "method.relax.mu"),
+    ("sphere_formation_4", "method.relax.turn_deg", 10**70, "relax", "method.relax.turn_deg"),
+    ("att_4_5_1_rendezvous", "method.relax.mu_margin", float("nan"), "relax",
+     "method.relax.mu_margin"),
+    ("att_4_5_1_rendezvous", "method.relax.look_ahead", 1000000000, "relax",
+     "method.relax.look_ahead"),
+    ("att_4_5_1_rendezvous", "method.relax.time_constant", -3.0, "relax",
+     "method.relax.time_constant"),
+    ("att_4_5_1_rendezvous", "method.nlp.knots", 1000000, "nlp", "method.nlp.knots"),
+    ("sphere_formation_4", "method.nlp.knots", -1, "nlp", "method.nlp.knots"),
+    ("sphere_formation_4", "method.nlp.knots", 1000000, "nlp", "method.nlp.knots"),
+    ("sphere_formation_4", "consensus.max_step", 1e-12, "nlp", "consensus.max_step"),
+    ("head_on_2", "method.scp.knots", 1000000, "scp", "method.scp.knots"),
+    ("head_on_2", "method.nlp.max_iter", 10**12, "nlp", "method.nlp.max_iter"),
+    ("head_on_2", "method.relax.look_ahead", 10**9, "relax", "method.relax.look_ahead"),
+    ("head_on_2", "consensus.max_steps", 10**12, None, "consensus.max_steps"),
+]
+
+
+@pytest.mark.parametrize("name, key, value, method, field", ESCAPES)
+def test_each_known_escape_is_a_problem_error(tmp_path, name, key, value, method, field):
+    """check refuses it naming the file and the field, and so does solve, before any work
+    (the solve would have crashed, hung or allocated gigabytes)."""
+    path = tmp_path / f"{name}.toml"
+    path.write_text(dumps(_set(_doc(name), key, value)))
+    rc, out, err = _run("check", str(path))
+    assert rc == 2, (out, err)
+    assert err.startswith(f"error: {path}: field '{field}'"), err
+    assert "fix:" in err, err
+    argv = ["solve", str(path)] + (["--method", method] if method else [])
+    rc, out, err = _run(*argv)
+    assert rc == 2 and f"field '{field}'" in err, (out, err)
+
+
+def test_the_sphere_nlp_declines_a_step_bound_that_needs_a_billion_knots(tmp_path):
+    """max_step = 1e-6 deg passes the reader, but the NLP's automatic horizon would be
+    millions of knots (std::bad_alloc once): check notes that nlp declines, solve with it
+    is an input error naming method.nlp, the default relax still runs."""
+    path = tmp_path / "tiny_step.toml"
+    path.write_text(dumps(_set(_doc("sphere_formation_4"), "consensus.max_step", 1e-6)))
+    rc, out, err = _run("check", str(path))
+    assert rc == 0 and "method nlp does not take this problem" in out, (out, err)
+    assert "TRAJOPT_MAX_MEMORY_GB" in out
+    rc, out, err = _run("solve", str(path), "--method", "nlp")
+    assert rc == 2 and "field 'method.nlp'" in err, err
+
+
+def test_deep_nesting_is_refused_not_a_recursion_error(tmp_path):
+    for depth in (40, 5000, 100000):
+        for opener, closer in (("[", "]"), ("{a = ", "}")):
+            path = tmp_path / "deep.toml"
+            path.write_text("deep = " + opener * depth + "1" + closer * depth + "\n"
+                            + (PROBLEMS / "head_on_2.toml").read_text())
+            rc, out, err = _run("check", str(path))
+            assert rc == 2 and "levels deep" in err and str(path) in err, err
+
+
+def test_files_that_are_not_utf8_or_start_with_a_bom(tmp_path):
+    raw = (PROBLEMS / "head_on_2.toml").read_bytes()
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(raw.replace(b"head-on", b"head\xe9on"))
+    rc, _, err = _run("check", str(path))
+    assert rc == 2 and "is not UTF-8" in err and "fix:" in err, err
+    path.write_bytes(b"\xef\xbb\xbf" + raw)  # a byte-order mark is fine
+    assert _run("check", str(path))[0] == 0
+
+
+def test_team_limit_is_documented_and_raised_by_the_environment(tmp_path, monkeypatch):
+    """A team beyond the family's limit is refused before any n x n array, with the
+    variable that raises it; setting it lets the same file through."""
+    path = PROBLEMS / "rendezvous_10.toml"
+    monkeypatch.setenv("TRAJOPT_MAX_AGENTS", "5")
+    rc, _, err = _run("check", str(path))
+    assert rc == 2 and "field 'agents'" in err and "TRAJOPT_MAX_AGENTS=10" in err, err
+    monkeypatch.setenv("TRAJOPT_MAX_AGENTS", "10")
+    assert _run("check", str(path))[0] == 0
+    monkeypatch.delenv("TRAJOPT_MAX_AGENTS")
+    gen = tmp_path / "million.toml"
+    gen.write_text(dumps(_set(_doc("crowd_antipodal_2d_100"), "generate.n", 10**6)))
+    rc, _, err = _run("check", str(gen))
+    assert rc == 2 and "field 'generate.n'" in err and "TRAJOPT_MAX_AGENTS" in err, err
+
+
+def test_file_size_limit_is_raised_by_the_environment(tmp_path, monkeypatch):
+    path = tmp_path / "padded.toml"
+    path.write_text("# " + "x" * 300_000 + "\n" + (PROBLEMS / "head_on_2.toml").read_text())
+    monkeypatch.setenv("TRAJOPT_MAX_FILE_MB", "0.1")
+    rc, _, err = _run("check", str(path))
+    assert rc == 2 and "MB" in err and "TRAJOPT_MAX_FILE_MB=1" in err, err
+    monkeypatch.setenv("TRAJOPT_MAX_FILE_MB", "1")
+    assert _run("check", str(path))[0] == 0
+    monkeypatch.setenv("TRAJOPT_MAX_FILE_MB", "lots")
+    rc, _, err = _run("check", str(path))
+    assert rc == 2 and "TRAJOPT_MAX_FILE_MB" in err, err
+
+
+def test_sdp_of_a_thousand_vehicles_is_refused_by_its_memory_estimate(tmp_path):
+    """1000 aircraft on a complete graph through the per-step SDP: a 33 GiB array once;
+    the estimate refuses it at check, naming method.relax and the variable."""
+    doc = {"family": "sphere", "units": {"angle": "deg"},
+           "generate": {"kind": "airspace", "n": 1000, "cap_radius": 89.0,
+                        "separation": 1.0, "min_spacing": 2.0, "seed": 0},
+           "method": {"default": "relax", "relax": {"mode": "sdp"}}}
+    path = tmp_path / "air.toml"
+    path.write_text(dumps(doc))
+    rc, _, err = _run("check", str(path))
+    assert rc == 2 and "field 'method.relax'" in err and "TRAJOPT_MAX_MEMORY_GB" in err, err
+
+
+def test_check_of_a_large_team_takes_little_work(tmp_path):
+    """A generated crowd of 1000 checks in about a CPU second: no pairwise Python loop, no
+    dense squaring (the issue measured 22 s). CPU time, with a wide margin: wall time on
+    a loaded machine says little."""
+    doc = _set(_doc("crowd_antipodal_2d_100"), "generate.n", 1000)
+    path = tmp_path / "crowd1000.toml"
+    path.write_text(dumps(doc))
+    t = time.process_time()
+    rc, out, err = _run("check", str(path))
+    assert rc == 0, err
+    assert time.process_time() - t < 10.0
