@@ -126,6 +126,7 @@ class Progress:
         read from the states given to :meth:`report`; ``total`` is then the step budget,
         shown beside it.
         """
+        deadline.check()  # a phase (a leg, the horizon program) does not start past the limit
         if target is not None:
             self.target = np.asarray(target, float)
         self._total, self._n, self._budget = total, 0, total

@@ -40,6 +40,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import deadline
+
 #: Below this c*dt the drag ZOH coefficients use their c -> 0 limit.
 _DRAG_EPS = 1e-9
 
@@ -257,6 +259,8 @@ def simulate(x_ref: np.ndarray, dt: float, pid: PID, *,
         ff = ff + drag * np.asarray(v_ref, float)
     e_prev = None
     for k in range(K):
+        if k % 512 == 0:
+            deadline.check()  # the solve's time limit and Ctrl-C (trajopt.deadline)
         meas = x[k] + noise[k]
         y[k] = np.where(dropped[k][:, None], y[k - 1], meas) if k else meas
         if k == K - 1:

@@ -382,12 +382,14 @@ def _violation(program: ConicProgram, x: np.ndarray) -> float:
 
 
 def finish(name: str, sol: Any, *, violation: Callable[[np.ndarray], float] | None = None,
-           ) -> Any:
+           start: np.ndarray | None = None) -> Any:
     """The last step of every solve of backend ``name`` (see the module docstring).
 
     ``sol`` is a :class:`ConicSolution` or an Ipopt ``NLPSolution`` (fields ``status``,
     ``x``, ``raw_status``); ``violation(x)`` measures how far a point is from feasible
-    (relative, see :data:`INACCURATE_TOL`), for vetting ``inaccurate`` answers. Returns
+    (relative, see :data:`INACCURATE_TOL`), for vetting ``inaccurate`` answers; ``start``
+    (NLPs, whose answer always carries a point) replaces a non-finite point, so that a
+    planner that keeps the point of a failed solve keeps a finite one. Returns
     ``sol``, changed in place: injected fault applied, a non-finite point made an
     ``error``, an inaccurate point that violates the constraints made an ``error``; then
     counted. Raises :class:`KeyboardInterrupt` after a Ctrl-C and
@@ -409,6 +411,8 @@ def finish(name: str, sol: Any, *, violation: Callable[[np.ndarray], float] | No
         sol.raw_status = f"{sol.raw_status} (non-finite point)"
         if conic:
             sol.x, sol.objective = None, None
+        elif start is not None:
+            sol.x = np.array(start, float).ravel()
     elif sol.status == SolveStatus.INACCURATE and x is not None and violation is not None:
         v = violation(x)
         if not v <= INACCURATE_TOL:

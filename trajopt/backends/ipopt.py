@@ -159,6 +159,7 @@ def build(nlp: dict[str, Any], options: dict[str, Any] | None = None) -> Solver:
     iteration, the objective and the largest violation of the constraint bounds."""
     import casadi as ca
 
+    deadline.check()  # building costs about a solve on big programs: not past the limit
     opts = dict(DEFAULT_OPTIONS)
     opts.update(options or {})
     callback = _iteration_callback(nlp)
@@ -202,7 +203,8 @@ def solve(solver: Any, *, x0: np.ndarray, lbx: Any = -np.inf, ubx: Any = np.inf,
         finite = [np.abs(b[np.abs(b) < 1e19]).max(initial=0.0) for b in bounds]  # Ipopt's inf
         return over / (1.0 + float(max(finite)))
 
-    return finish("ipopt", sol, violation=violation)
+    return finish("ipopt", sol, violation=violation,
+                  start=np.broadcast_to(np.asarray(x0, float).ravel(), sol.x.shape))
 
 
 register(Backend(name="ipopt", kind="nlp", cones=frozenset(), available=_available,

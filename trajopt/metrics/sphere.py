@@ -22,6 +22,13 @@ at the mean Earth radius (6371.0088 km), otherwise the problem's ``[sphere] radi
 ``norm_error_max`` = max | |x| - 1 |; ``goal_error_max``: largest angle between a final
 position and its target (None for a formation); ``path_length_total``: summed arc length on
 the unit sphere (rad); ``path_length_km`` the same on the real sphere(s).
+
+A formation has no prescribed place, so its goal is judged by :func:`formation_residual`
+(field ``formation_residual``): at the formed state (before a [rotation] phase) every
+vehicle's consensus pull must be balanced by the separations and cones it presses
+against -- a run that stopped while the team still had somewhere to go (say, steps of
+1e-12 rad that change the shape by less than the planner's settling test) is not
+``reached``.
 """
 
 from __future__ import annotations
@@ -43,6 +50,9 @@ from . import Measures
 
 #: A margin below -VIOLATION_TOL (rad) counts as a violation (solver accuracy ~1e-8).
 VIOLATION_TOL = 1e-6
+#: A formation is formed when no vehicle's unbalanced consensus pull exceeds this share of
+#: the largest pull at the start (see :func:`formation_residual`).
+FORMATION_TOL = 1e-2
 #: Largest accepted | |x| - 1 | of a stored unit vector.
 NORM_TOL = 1e-6
 #: Above this many (interval, pair) combinations only the pairs that can come near are
@@ -153,6 +163,41 @@ def obstacle_margins(x: np.ndarray, obstacles: tuple) -> np.ndarray:
     return out
 
 
+def formation_residual(p: Any, x: np.ndarray) -> float:
+    """The largest consensus pull of a vehicle at the state ``x`` (n, 3) that the
+    constraints it presses against do not balance, over the largest pull at the start.
+
+    Vehicle i's pull is the tangent part of ``-(L x)_i``; it is balanced when it lies in
+    the cone of the tangent directions towards the neighbours whose pair angle is within
+    one step (``max_step``, plus 1e-3 rad) of its minimum beta^ij, and towards the axes of
+    the keep-out cones it is as close to (a non-negative least-squares fit; the residual
+    is what is left). 0 at a KKT point of the formation, ~1 for a team that has not moved.
+    """
+    from scipy.optimize import nnls
+
+    def pulls(z: np.ndarray) -> np.ndarray:
+        y = p.graph.laplacian @ z
+        return -(y - np.sum(y * z, axis=1, keepdims=True) * z)
+
+    g0 = float(np.linalg.norm(pulls(np.asarray(p.starts, float)), axis=1).max())
+    g = pulls(x)
+    sep = np.asarray(p.separation, float)
+    th = angle(x[:, None, :], x[None, :, :])
+    reach = float(p.max_step) + 1e-3
+    worst = 0.0
+    for i in range(x.shape[0]):
+        towards = [x[j] for j in range(x.shape[0])
+                   if j != i and sep[i, j] > 0 and th[i, j] - sep[i, j] <= reach]
+        towards += [ob.axis for ob in p.obstacles
+                    if float(angle(x[i], ob.axis)) - ob.half_angle <= reach]
+        N = [v - (v @ x[i]) * x[i] for v in towards]
+        N = [v / np.linalg.norm(v) for v in N if np.linalg.norm(v) > 1e-12]
+        res = float(np.linalg.norm(g[i])) if not N else float(nnls(np.stack(N, axis=1),
+                                                                  g[i])[1])
+        worst = max(worst, res)
+    return worst / max(g0, 1e-12)
+
+
 def measure(result: Result) -> Measures:
     """Summary fields for a sphere result (see the module docstring)."""
     p = result.problem
@@ -188,5 +233,13 @@ def measure(result: Result) -> Measures:
     lengths = arc_length(xu)
     fields["path_length_total"] = float(lengths.sum())
     fields["path_length_km"] = float((lengths * p.scales).sum() / 1000.0)
+    unmet = []
+    if p.protocol == "formation" and x.shape[1] > 1:
+        rot = getattr(p, "rotation", None)
+        k = x.shape[0] - 1 - (rot.steps if rot is not None and x.shape[0] > rot.steps else 0)
+        fields["formation_residual"] = formation_residual(p, xu[k])
+        if not fields["formation_residual"] <= FORMATION_TOL:
+            unmet.append(f"the formation is not formed: an unbalanced consensus pull of "
+                         f"{fields['formation_residual']:.3g} of the initial one remains")
     return Measures(fields=fields, goal_tolerance=float(p.goal_tolerance),
-                    violation_tolerance=VIOLATION_TOL)
+                    violation_tolerance=VIOLATION_TOL, unmet=unmet)
