@@ -378,3 +378,14 @@ def test_nlp_plans_are_safe_between_knots():
         dense = judge.min_margin_on_motion(cones, safe.q, max_step=np.radians(0.05))[0]
         assert dense >= 0.0
         assert safe.summary["min_cone_margin_deg"] >= 0.0
+
+
+def test_a_geometry_subset_is_the_full_geometry_bit_for_bit():
+    rng = np.random.default_rng(7)
+    for p in (ring(6, 45.0, seed=3), general(rng, 4)):
+        geo = planner.geometry(p)
+        q = qt.normalize(rng.normal(size=(5, 3, p.n, 4)))
+        full = geo.margins(q)
+        for i in range(p.n):
+            rows = np.flatnonzero(geo.i == i)
+            np.testing.assert_array_equal(geo.subset(rows).margins(q), full[..., rows])

@@ -148,6 +148,24 @@ class ConeGeometry:
         self._mm = self.origin[self._plume_idx] - self.centre[self._plume_idx]  # m of 4.4.3
         self._mm2 = _dot(self._mm, self._mm)
 
+    def subset(self, rows: np.ndarray) -> ConeGeometry:
+        """The same geometry restricted to the cones ``rows`` (indices into ``p.cones``):
+        row ``r`` of the subset is cone ``rows[r]``. Every evaluation is row by row, so
+        the subset's values are the full geometry's bit for bit, at ``len(rows) / m`` of
+        the work (relax judges one spacecraft's cones at a time)."""
+        rows = np.asarray(rows, int)
+        out = object.__new__(ConeGeometry)
+        out.problem = self.problem
+        for name in ("plume", "inertial", "attitude", "i", "j", "turned_by", "angle",
+                     "camera", "source", "origin", "centre", "radius"):
+            setattr(out, name, getattr(self, name)[rows])
+        out._any_plume, out._any_inertial = bool(out.plume.any()), bool(out.inertial.any())
+        out._any_attitude = bool(out.attitude.any())
+        out._plume_idx = np.flatnonzero(out.plume)
+        out._mm = out.origin[out._plume_idx] - out.centre[out._plume_idx]
+        out._mm2 = _dot(out._mm, out._mm)
+        return out
+
     def obstacles(self, q: np.ndarray, inflate: float = 1.0
                   ) -> tuple[np.ndarray, np.ndarray]:
         """Obstacle vectors of every cone at attitudes ``q`` (..., n, 4): unit vectors

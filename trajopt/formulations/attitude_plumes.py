@@ -36,6 +36,8 @@ from ..families.attitudes import AttitudesProblem, ConeSpec
 
 #: Points sampled along a plume's stopping path.
 _PATH_SAMPLES = 8
+#: Directions sampled on the ring ``span`` away from the plume (its motion may turn).
+_TURN_RING = 8
 #: Finite-difference step of the linearisation (rad of plume direction): a secant over
 #: about a degree, which also smooths the square-root growth of the entry point at grazing.
 FD_STEP = 0.01
@@ -289,6 +291,11 @@ class PlumeField:
             mv = vel / np.maximum(speed, 1e-300)[:, None]
             ss = np.linspace(0.0, span, _PATH_SAMPLES + 1)[1:, None, None]
             path = np.cos(ss) * d0[None] + np.sin(ss) * mv[None]
+            if _TURN_RING:  # the motion may turn: a ring of directions span away too
+                ph = np.linspace(0, 2 * np.pi, _TURN_RING, endpoint=False)[:, None, None]
+                ring = np.cos(span) * d0[None] + np.sin(span) * (
+                    np.cos(ph) * e1[None] + np.sin(ph) * e2[None])
+                path = np.concatenate([path, ring])
             yp, wp, vp = _extended_many(rel[None], r[None], path, self.zone)
             gp = np.einsum("pkc,kc->pk", yp, cam) - np.cos(wp * angle[None])
             worst = np.max(np.where(vp & (speed[None] > 1e-9), gp, -np.inf), axis=0)

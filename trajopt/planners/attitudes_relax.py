@@ -128,8 +128,9 @@ def _guidance(i: int, ref: Reference, k: int, beta: int, q_pred: np.ndarray,
     Safe means: no cone of ``i`` (indices ``mine`` into ``p.cones``) violated (with
     ``margin``), the other spacecraft taken both at their predicted attitudes ``q_pred``
     and at their last guidance ``last`` (so that two spacecraft are never guided into
-    each other's cones). ``offset`` is ``q_off^i``. All look-ahead candidates are judged
-    in one vectorised evaluation; the furthest safe one wins.
+    each other's cones). ``offset`` is ``q_off^i``; ``geo`` is the geometry of ``i``'s
+    cones only (``ConeGeometry.subset(mine)``). All look-ahead candidates are judged in
+    one vectorised evaluation; the furthest safe one wins.
     """
     steps = range(beta, 0, -1)
     cands = [qt.normalize(qt.multiply(offset, ref.at(k + s)[i])) for s in steps] \
@@ -138,7 +139,7 @@ def _guidance(i: int, ref: Reference, k: int, beta: int, q_pred: np.ndarray,
         return cands[0]
     trials = np.repeat(np.stack([q_pred, last])[None], len(cands), axis=0)  # (S, 2, n, 4)
     trials[:, :, i] = np.asarray(cands)[:, None]
-    ok = (geo.margins(trials)[..., mine] >= margin).all(axis=(1, 2))
+    ok = (geo.margins(trials) >= margin).all(axis=(1, 2))
     for cand, safe in zip(cands, ok, strict=True):
         if safe:
             return cand
@@ -163,19 +164,29 @@ _REST_WINDOW = 10
 _REFINE = 2
 #: A predicted sample deeper than this inside a cone ends the run as infeasible, rad.
 _ENTRY_TOL = 1e-7
+#: Largest rotation between two checked points of a committed motion, rad.
+_COMMIT_STEP = float(np.radians(0.1))
+#: Rounds of braking the spacecraft of a cone the committed motion would enter.
+_RESCUES = 2
 
 
 def _safe(geo, q_pred: np.ndarray, i: int, q_i: np.ndarray, mine: np.ndarray) -> bool:
-    """Whether spacecraft ``i`` at ``q_i`` (the others at ``q_pred``) clears its cones."""
+    """Whether spacecraft ``i`` at ``q_i`` (the others at ``q_pred``) clears its cones
+    (``geo``: the geometry of ``i``'s cones ``mine`` only)."""
     trial = q_pred.copy()
     trial[i] = q_i
-    return not len(mine) or bool(geo.margins(trial)[mine].min() >= 0)
+    return not len(mine) or bool(geo.margins(trial).min() >= 0)
 
 
-def _motion(a: np.ndarray, b: np.ndarray, parts: int = 4) -> np.ndarray:
-    """The slerp motion from team attitudes ``a`` to ``b`` (n, 4) at ``parts`` points
-    (the end included, the start not): (parts, n, 4)."""
+def _motion(a: np.ndarray, b: np.ndarray, parts: int | None = None) -> np.ndarray:
+    """The motion from team attitudes ``a`` to ``b`` (n, 4) along every shortest arc, at
+    ``parts`` points (the end included, the start not): (parts, n, 4). By default the
+    points are at most :data:`_COMMIT_STEP` of rotation apart (finer than the judge's
+    0.2 deg), so a cone the judge would see entered between samples is seen here."""
     b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
+    if parts is None:
+        turn = float(np.max(qt.angle_between(a, b))) if len(a) else 0.0
+        parts = max(4, int(np.ceil(turn / _COMMIT_STEP)))
     s = (np.arange(1, parts + 1) / parts)[:, None, None]
     return qt.normalize((1 - s) * a[None] + s * b[None])
 
@@ -197,9 +208,14 @@ def _capped(required: float, brake_q: np.ndarray, body: np.ndarray, y: np.ndarra
 
 
 def _plan(i, builder, q_next, w, guide, fixed, cam, pairs, margin, stop, share, field,
-          cameras, backend, counters, q_brake=None, brake_safe=False):
+          cameras, backend, counters, q_brake=None, brake_safe=False, reach=None):
     """Run the fallback chain of spacecraft ``i``; returns (torque or None, index of the
-    rung that succeeded (len(FALLBACKS) when none did), largest cone count)."""
+    rung that succeeded (len(FALLBACKS) when none did), largest cone count).
+
+    ``reach`` = (rate after a full-torque step (rad/s), stopping angle from it (rad)) of
+    ``i``: the plume's stopping path is judged from the fastest state this step can
+    reach, not from the current one (else the owner may speed up into a path it cannot
+    leave)."""
     n_max = 0
     for rung, (braking, margined, owner) in enumerate(FALLBACKS.values()):
         if share and not owner and brake_safe:
@@ -216,8 +232,13 @@ def _plan(i, builder, q_next, w, guide, fixed, cam, pairs, margin, stop, share, 
                 ang = max(0.0, _capped(ang, q_brake, cameras[c.camera], y, slack))
             active.append(qcac_prog.Cone(camera=cameras[c.camera], obstacle=y, angle=ang))
         if share and owner:  # this spacecraft's plumes kept off the others' cameras
-            span = (stop[i] if braking else 0.0) + 2 * float(np.linalg.norm(w)) * builder.dt
-            bounds = field.thruster_bounds(i, np.full(len(stop), m + _OWNER_MARGIN), 0.0,
+            w_hi, stop_hi = reach if reach is not None else (float(np.linalg.norm(w)),
+                                                             stop[i])
+            span = (stop_hi if braking else 0.0) + (float(np.linalg.norm(w)) + w_hi) \
+                * builder.dt
+            # the cameras may turn by their own stopping angles towards the plume too
+            keep = m + _OWNER_MARGIN + (stop if braking else 0.0)
+            bounds = field.thruster_bounds(i, np.full(len(stop), 1.0) * keep, 0.0,
                                            w_inertial=qt.rotate(q_next, w), span=span)
             for c, v, cphi in bounds:
                 t = field.problem.spacecraft[i].thrusters[c.source].direction
@@ -241,7 +262,7 @@ def _plan(i, builder, q_next, w, guide, fixed, cam, pairs, margin, stop, share, 
             if field.owner_excess(i, q2, m / 2 + _OWNER_MARGIN) <= 0:
                 break
             counters["refinements"] += 1
-            for c, v, cphi in field.thruster_bounds(i, np.full(len(stop), m + _OWNER_MARGIN),
+            for c, v, cphi in field.thruster_bounds(i, np.full(len(stop), 1.0) * keep,
                                                     stop[i] if braking else 0.0, q2):
                 t = field.problem.spacecraft[i].thrusters[c.source].direction
                 active.append(qcac_prog.Cone(camera=t, obstacle=v, angle=float(
@@ -280,6 +301,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                 for i in range(n)]
     geo = cones_mod.geometry(p)
     mine = [np.flatnonzero(geo.i == i) for i in range(n)]
+    own_geo = [geo.subset(m_i) for m_i in mine]  # each spacecraft's cones alone
     cameras = [s.cameras for s in p.spacecraft]
     decel = torque_limits / J.max(axis=1)  # rad/s^2 any body axis can brake at
     q = qt.normalize(p.q0)
@@ -288,7 +310,8 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     q_next = np.array([dyn.step_attitude(q[i], w[i], dt) for i in range(n)])
     outcome, message = Outcome.STALLED, ""
     still, max_cones = 0, 0
-    counters = {"solves": 0, "solver_time": 0.0, "solver_wall": 0.0, "refinements": 0}
+    counters = {"solves": 0, "solver_time": 0.0, "solver_wall": 0.0, "refinements": 0,
+                "rescues": 0}
     attempts = [0] * (len(FALLBACKS) + 1)  # steps planned by each rung; last = braking
     zone = float(options["plume_zone"])
     field = pl.PlumeField(p)
@@ -303,13 +326,15 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         w_new = np.empty((n, 3))
         guide = np.empty((n, 4))
         stop = options["braking"] * np.linalg.norm(w, axis=1) ** 2 / (2 * decel)
+        w_hi = np.minimum(np.linalg.norm(w, axis=1) + decel * dt, np.sqrt(3) * rate_limits)
+        stop_hi = options["braking"] * w_hi ** 2 / (2 * decel)
         plumes_of = geo.active(q_pred, options["anticipation"])
         field.update(q_pred, zone)
         q_brake = np.array([dyn.step_attitude(q_next[i], dyn.step_rate(
             J[i], w[i], _brake(J[i], w[i], dt, torque_limits[i]), dt), dt) for i in range(n)])
         for i in range(n):
             guide[i] = _guidance(i, ref, k, beta, q_pred, margin, refs[-1], offsets[i],
-                                 mine[i], geo)
+                                 mine[i], own_geo[i])
             fixed = [(c, y) for c, y in plumes_of[i] if c.kind != "plume"]
             cam = field.camera_cones(i) if zone > 0 else \
                 [(c, y, 1.0) for c, y in plumes_of[i] if c.kind == "plume"]
@@ -317,7 +342,9 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
             tau, used, n_active = _plan(i, builders[i], q_next[i], w[i], guide[i], fixed, cam,
                                         pairs, margin, stop, share, field,
                                         cameras[i], backend, counters, q_brake[i],
-                                        brake_safe=_safe(geo, q_pred, i, q_brake[i], mine[i]))
+                                        brake_safe=_safe(own_geo[i], q_pred, i, q_brake[i],
+                                                         mine[i]),
+                                        reach=(float(w_hi[i]), float(stop_hi[i])))
             max_cones = max(max_cones, n_active)
             attempts[used] += 1
             if tau is None:  # every program failed: brake as hard as the limits allow
@@ -325,9 +352,20 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
             tau_k[i] = np.clip(tau, -torque_limits[i], torque_limits[i])
         for i in range(n):
             w_new[i] = dyn.step_rate(J[i], w[i], tau_k[i], dt)
-        q, w = q_next, w_new
-        q_next = np.array([dyn.step_attitude(q[i], w[i], dt) for i in range(n)])
-        inside = geo.margins(_motion(q, q_next)) if p.cones else np.zeros(1)
+        q_after = np.array([dyn.step_attitude(q_next[i], w_new[i], dt) for i in range(n)])
+        inside = geo.margins(_motion(q_next, q_after)) if p.cones else np.zeros(1)
+        for _ in range(_RESCUES):  # the motion to k+2 enters a cone: its spacecraft brake
+            bad = np.flatnonzero(inside.min(axis=0) < -_ENTRY_TOL)
+            if not bad.size:
+                break
+            who = {int(x) for x in geo.i[bad]} | {int(x) for x in geo.j[bad] if x >= 0}
+            for i in who:
+                tau_k[i] = _brake(J[i], w[i], dt, torque_limits[i])
+                w_new[i] = dyn.step_rate(J[i], w[i], tau_k[i], dt)
+                q_after[i] = dyn.step_attitude(q_next[i], w_new[i], dt)
+            counters["rescues"] += 1
+            inside = geo.margins(_motion(q_next, q_after))
+        q, w, q_next = q_next, w_new, q_after
         if inside.min() < -_ENTRY_TOL:
             c = p.cones[int(np.argmin(inside.min(axis=0)))]
             outcome = Outcome.INFEASIBLE
@@ -378,6 +416,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                "fallback_steps": dict(zip([*FALLBACKS, "brake"], attempts, strict=True)),
                "braking_steps": attempts[-1],
                "owner_refinements": counters["refinements"],
+               "commit_rescues": counters["rescues"],
                "program_variables": qcac_prog.N_VARS,
                "program_constraints_max": qcac_prog.size(max_cones)[1],
                "max_active_cones": max_cones,
@@ -393,8 +432,11 @@ def validate(p: AttitudesProblem, options: dict[str, Any]) -> None:
     _check(options)
     for key, lo, hi, example in (("look_ahead", 1, 50, 2), ("margin_deg", 0.0, 89.0, 1.0),
                                  ("stall_steps", 1, 10**7, 40), ("anticipation", 1.0, 100.0, 1.0),
-                                 ("braking", 0.0, 100.0, 1.5), ("plume_zone", 1.0, 100.0, 1.5)):
+                                 ("braking", 0.0, 100.0, 1.5)):
         check_range("relax", options, key, lo=lo, hi=hi, example=example)
+    if options["plume_zone"] != 0:  # 0 = the thesis's switch-on cones (documented)
+        check_range("relax", options, "plume_zone", lo=1.0, hi=100.0, example=1.5,
+                    why="0 switches the ramp off")
     for key, hi, example in (("time_constant", 1e4, 3.0), ("reference_rate", 1.0, 0.8),
                              ("mu_margin", 10.0, 0.1), ("rest_rate", 1.0, 1e-3)):
         check_range("relax", options, key, lo=0.0, lo_open=True, hi=hi, example=example)
