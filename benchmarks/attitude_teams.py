@@ -51,11 +51,12 @@ def one(job: tuple[int, float, int, str]) -> dict:
         out = {"status": s["status"], "steps": s["steps"],
                "margin": s["min_cone_margin_deg"], "message": s["message"],
                "braking": r.stats.get("braking_steps", 0),
+               "rescues": r.stats.get("commit_rescues", 0),
                "fallback": sum(v for k, v in r.stats.get("fallback_steps", {}).items()
                                if k != "full")}
     except Exception as e:  # a crash is reported, not hidden
         out = {"status": "error", "steps": 0, "margin": None, "message": repr(e),
-               "braking": 0, "fallback": 0}
+               "braking": 0, "fallback": 0, "rescues": 0}
     out.update(n=n, keep=keep, seed=seed, method=method, wall=time.perf_counter() - t0)
     return out
 
@@ -78,11 +79,12 @@ def table(rows: list[dict]) -> str:
                      f"{statistics.median(walls):.2f} / {max(walls):.2f}",
                      f"{statistics.median([r['steps'] for r in rs]):.0f}",
                      f"{min(margins):.2f}" if margins else "-",
-                     f"{sum(r['fallback'] for r in rs)} / {sum(r['braking'] for r in rs)}"])
+                     f"{sum(r['fallback'] for r in rs)} / {sum(r['braking'] for r in rs)}"
+                     f" / {sum(r['rescues'] for r in rs)}"])
     return markdown_table(
         ["n", "keep-out (deg)", "method", "teams", "reached", "stalled", "infeasible",
          "error", "collided", "cone entered", "wall s (median / max)", "steps (median)",
-         "min cone margin (deg)", "fallback / braking steps"], body)
+         "min cone margin (deg)", "fallback / braking steps / rescues"], body)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -117,13 +119,17 @@ def main(argv: list[str] | None = None) -> None:
         "Generated ring teams (`[generate] kind = \"ring_team\"`, admissible starts and "
         "rendezvous attitude, 5 deg clearance), rendezvous on the complete graph, camera "
         "+x vs every other rear plume, 6 deg/s and 0.1 N m. Reporting seeds "
-        f"{SEED0}..; `python benchmarks/attitude_teams.py --configs {args.configs}"
+        f"{SEED0}.. (the planners were tuned on seeds 0-99 and the tests use seeds below "
+        "100: the reporting seeds were never looked at while tuning); "
+        f"`python benchmarks/attitude_teams.py --configs {args.configs}"
         + (f" --nlp-configs {args.nlp_configs}" if args.nlp_configs else "")
         + f"` ({args.jobs} processes, {total:.0f} s in all). Wall times were measured on "
         "a machine shared with other work: pessimistic. \"cone entered\" counts runs whose "
         "judged margin on the slerp motion is below -1e-4 deg; \"fallback / braking "
-        "steps\" are relax's steps planned by a lower rung of the fallback chain / by "
-        "braking (summed over the teams).\n\n" + table(rows)
+        "steps / rescues\" are relax's steps planned by a lower rung of the fallback chain "
+        "/ by braking / steps whose committed motion would have entered a cone and whose "
+        "spacecraft braked instead (summed over the teams). The nlp carries the knot "
+        "margin (docs/attitudes.md).\n\n" + table(rows)
         + ("\n\nRuns that did not reach:\n\n" + lines if lines else ""))
     write_section("attitude-teams", "Attitudes: random ring teams (issue 17)", body)
     print(body)
