@@ -389,3 +389,18 @@ def test_a_geometry_subset_is_the_full_geometry_bit_for_bit():
         for i in range(p.n):
             rows = np.flatnonzero(geo.i == i)
             np.testing.assert_array_equal(geo.subset(rows).margins(q), full[..., rows])
+
+
+def test_relax_checks_the_committed_motion_finer_than_the_judge():
+    """A 0.1 deg keep-out crossed between the old 4 check points of a 2 deg turn is seen."""
+    v = [np.cos(np.radians(0.25)), np.sin(np.radians(0.25)), 0.0]
+    p = parse_data({"family": "attitudes", "spacecraft": [
+        {"name": "A", "q0": [0, 0, 0, 1], "goal": [0, 0, 0, 1], "cameras": [[1, 0, 0]]}],
+        "keep_out": [{"vector": v, "angle": 0.1}],
+        "consensus": {"protocol": "independent"}})
+    geo = planner.geometry(p)
+    a = np.array([[0, 0, 0, 1.0]])
+    b = qt.from_axis_angle([0, 0, 1], np.radians(2.0))[None]
+    assert geo.margins(relax._motion(a, b, parts=4)).min() > 0  # the old check: clear
+    assert geo.margins(relax._motion(a, b)).min() < 0
+    assert judge.min_margin_on_motion(judge.cones_of(p), np.stack([a, b]))[0] < 0
