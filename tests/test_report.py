@@ -27,7 +27,6 @@ import pytest
 
 from trajopt import cli
 from trajopt.report import METRICS, series, variables, write_report
-from trajopt.sweep import load_sweep, run_sweep
 
 SWEEP = """
 name = "report_test"
@@ -51,7 +50,8 @@ def sweep_dir(tmp_path_factory) -> Path:
     tmp = tmp_path_factory.mktemp("report")
     f = tmp / "report_test.toml"
     f.write_text(SWEEP)
-    run_sweep(load_sweep(f), tmp / "out", serial=True)
+    assert cli.main(["sweep", str(f), "--serial", "--out", str(tmp / "out"), "--report"]) == 0
+    assert (tmp / "out" / "report.html").is_file()
     return tmp / "out"
 
 
@@ -224,8 +224,14 @@ def test_trajopt_view_web_serves_a_viewer_whose_canvas_appears(browser, tmp_path
                 break
             time.sleep(0.5)
         assert size and size[0] > 100 and size[1] > 100, size
-        time.sleep(3)  # the viewer draws its first frames
-        _not_blank(browser.get_screenshot_as_png())
+        while True:  # the viewer draws its first frames
+            try:
+                _not_blank(browser.get_screenshot_as_png())
+                break
+            except AssertionError:
+                if time.time() - t0 > 90:
+                    raise
+                time.sleep(0.5)
         # the viewer's page asks two hosts of the internet for a web font and its examples
         # list; here they resolve to nothing by design. Any other error is the viewer's.
         errors = [e for e in _errors(browser)
