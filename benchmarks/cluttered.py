@@ -131,7 +131,9 @@ def room_rows(quick: bool) -> tuple[list, list]:
             fe = st.get("front_end_plan_s", 0.0) + st.get("front_end_simplify_s", 0.0)
             res.append((s["status"] == "reached" and s["collisions"] == 0,
                         s["path_length_total"] / ref, st.get("front_end_path_length", 0) / ref,
-                        fe, wall, s["collisions"]))
+                        fe, wall, s["collisions"],
+                        "" if s["status"] == "reached" else f"{seed}: {s['status']}, "
+                        f"{s['message'][:90]}"))
         ok = [r for r in res if r[0]]
         seeds.append([name, f"{len(ok)}/{len(res)}", sum(r[5] for r in res),
                       round(statistics.median(r[1] for r in res), 4),
@@ -139,7 +141,8 @@ def room_rows(quick: bool) -> tuple[list, list]:
                       round(statistics.median(r[2] for r in res), 4),
                       round(statistics.median(r[3] for r in res), 3),
                       round(statistics.median(r[4] for r in res), 3),
-                      round(max(r[4] for r in res), 3)])
+                      round(max(r[4] for r in res), 3),
+                      "; ".join(r[6] for r in res if r[6]) or "-"])
         print(*seeds[-1], flush=True)
     return rows, seeds
 
@@ -162,13 +165,16 @@ def soccer_rows() -> list:
     rows = []
     for base in ("soccer_play_off", "soccer_free_kick_defence", "soccer_corner_kick_defence"):
         for name in (base, base + "_assigned"):
-            s, st, wall = run(load(name), "relax")
+            p = load(name)
+            s, st, wall = run(p, "relax")
             rows.append([name, s["status"], s["collisions"], st["steps"],
                          st["avoidance_attempts"], round(s["path_length_total"], 2),
                          None if s.get("assignment_cost") is None else
                          round(s["assignment_cost"], 2),
                          None if s.get("assignment_cost_file") is None else
-                         round(s["assignment_cost_file"], 2), round(wall, 3)])
+                         round(s["assignment_cost_file"], 2),
+                         None if p.assignment is None else p.assignment.cost_kind,
+                         round(wall, 3)])
             print(*rows[-1], flush=True)
     return rows
 
@@ -201,7 +207,9 @@ are pessimistic by about that factor; the front end's time includes OMPL's plann
 our simplification, not the one-off import of OMPL (0.2 s).
 
 **Fig. 3.28 room** (`room_windows_1`, `room_windows_4`: 10 m cube, two 0.2 m walls with a
-1 m window each, r* = 0.09 m, E = 0.05 m, front-end seed 0). "shortest" is the sum over
+1 m window each, r* = 0.09 m, E = 0.05 m, front-end seed 0, `time_s` = 3 s per vehicle:
+at 1 s, 2 of the 10 seeds of the 4-vehicle room ran out of time under this load and ended
+`infeasible`). "shortest" is the sum over
 the vehicles of the shortest path through the windows for a ball of radius r* (the
 convex program in the script's docstring); "front end" is RRT-Connect + simplification.
 
@@ -216,7 +224,7 @@ front-end and whole-plan wall times:
 """ + markdown_table(
         ["problem", "reached", "collisions", "path/shortest median", "worst",
          "front-end path/shortest", "front end (s)", "whole plan median (s)",
-         "whole plan max (s)"], seeds) + """
+         "whole plan max (s)", "not reached (seed: why)"], seeds) + """
 
 **Scenes**: warehouse aisles (8 robots, four shelf blocks as boxes, two turned pallets as
 oriented boxes, front end), the dense 2D clutter (14 obstacles: convex polygons, polytopes
@@ -228,13 +236,16 @@ polygons, no front end).
          "collisions", "min clearance (m)", "path (m)", "steps", "wall (s)"], scenes) + """
 
 **Soccer with goal assignment** (relax; `*_assigned` = the bundled file plus
-`[assignment]` over the ten field players, cost = straight-line distance; the bundled
-files' goals were chosen to make the travel long). Assignment cost: the sum of the
-straight-line distances of the assignment, and of the file's order (m).
+`[assignment]` over the ten field players; the bundled files' goals were chosen to make
+the travel long). Assignment cost: the sum over the field players of the squared
+straight-line distances (m^2) of the assignment, and of the file's order. With the plain
+distance as the cost the corner kick's assignment needed more avoidance attempts than the
+file's order (328 against 231) for a shorter path (36.8 m): the squared distance, which
+avoids long trips, is what these files use.
 
 """ + markdown_table(
         ["problem", "status", "collisions", "steps", "avoidance attempts", "path (m)",
-         "assignment cost (m)", "file's cost (m)", "wall (s)"], soccer) + """
+         "assignment cost", "file's cost", "cost", "wall (s)"], soccer) + """
 
 **Sealed room** (`tests/data/sealed_room.toml`: the goal inside a closed box of walls,
 `time_s = 0.3`):
