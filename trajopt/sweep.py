@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ProblemError, SolverNotFound
+from .progress import Progress
 from .result import Result
 
 #: Keys a sweep file may have.
@@ -761,8 +762,6 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
     client
         A ``distributed.Client`` to use as is.
     """
-    from .progress import Progress
-
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     _write_meta(sweep, out)
@@ -770,7 +769,7 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
     done = done_runs(sweep, out, retry_errors=retry_errors)
     todo = [r for r in sweep.runs if r.key not in done]
     summaries = dict(done)
-    prog = Progress(enabled=progress, desc=f"sweep {sweep.name}")
+    prog = _RunsProgress(enabled=progress, desc=f"sweep {sweep.name}")
     prog.start(len(todo))
     errors = 0
 
@@ -794,6 +793,18 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
         table = write_table(rows, out)
     return SweepOutcome(rows=rows, executed=len(summaries) - len(done), skipped=len(done),
                         table=table)
+
+
+class _RunsProgress(Progress):
+    """The progress bar of trajopt.progress, counting runs; its last line says how many
+    ran and how long they took."""
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+            print(f"{self.desc}: {self._n} runs in {time.perf_counter() - self._t0:.1f} s",
+                  file=sys.stderr)
 
 
 def _run_on_dask(todo: list[Run], out: Path, limit: float | None, solver: Solver | None,
