@@ -5,7 +5,7 @@ beyond these limits, with a :class:`~trajopt.errors.ProblemError` that names the
 and says how to raise the limit (docs/problem-format.md, "Input limits"). Each limit is
 raised through an environment variable, read when a file is loaded::
 
-    TRAJOPT_MAX_FILE_MB      size of a problem file, MB                 (default 16)
+    TRAJOPT_MAX_FILE_MB      size of a problem file, MB                 (default 8)
     TRAJOPT_MAX_AGENTS       vehicles / spacecraft / aircraft per team  (per family)
     TRAJOPT_MAX_MEMORY_GB    estimated size of a planner's arrays, GB   (default 4)
 
@@ -21,8 +21,8 @@ import os
 
 from .errors import ProblemError
 
-#: default for ``TRAJOPT_MAX_FILE_MB``: tomllib reads about 1-2 MB/s of dense arrays
-MAX_FILE_MB = 16.0
+#: default for ``TRAJOPT_MAX_FILE_MB``: tomllib reads dense arrays at about 2 MB per CPU second
+MAX_FILE_MB = 8.0
 #: default for ``TRAJOPT_MAX_MEMORY_GB``: the largest estimated planner array set
 MAX_MEMORY_GB = 4.0
 #: default team size per family (``TRAJOPT_MAX_AGENTS`` overrides every family)
