@@ -89,3 +89,44 @@ def test_sigint_ends_solve_with_130_and_saves_nothing(tmp_path: Path, problem: s
     assert "interrupted" in err
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
+
+
+BIG_PROGRAM = textwrap.dedent("""
+    import sys, time
+    import numpy as np, scipy.sparse as sp
+    from trajopt import deadline
+    from trajopt.backends import ConicProgram, solve_conic
+
+    n = 2500
+    rng = np.random.default_rng(0)
+    A = sp.random(2 * n, n, density=0.02, random_state=0, format="csc") + sp.eye(2 * n, n)
+    P = sp.random(n, n, density=0.01, random_state=1)
+    prog = ConicProgram(q=rng.normal(size=n), A=A, b=rng.uniform(0.5, 1, 2 * n),
+                        cones=[("nonneg", 2 * n)], P=(P @ P.T + sp.eye(n)).tocsc())
+    with deadline.Deadline().activate():
+        print("ITERATING", file=sys.stderr, flush=True)
+        t0 = time.monotonic()
+        try:
+            solve_conic(prog, sys.argv[1])
+        except KeyboardInterrupt:
+            deadline.exit_if_abandoned(130)  # as the CLI does
+            sys.exit(130)
+    print(f"solved in {time.monotonic() - t0:.1f} s", file=sys.stderr)
+""")
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "osqp"])
+def test_sigint_inside_a_long_conic_solve(tmp_path: Path, solver: str) -> None:
+    """Clarabel and OSQP never look at signals; a large program is solved in a worker
+    thread so that the main thread sees the Ctrl-C at once (the solve takes seconds)."""
+    proc = subprocess.Popen([sys.executable, "-c", BIG_PROGRAM, solver], cwd=tmp_path,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None
+    assert "ITERATING" in proc.stderr.readline()
+    time.sleep(0.5)  # into the factorisation / iterations
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    err = proc.communicate(timeout=60)[1]
+    dt = time.monotonic() - t0
+    assert proc.returncode == 130, err
+    assert dt < 2.0, f"{dt:.2f} s from SIGINT to exit"

@@ -333,6 +333,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_OUTCOME
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
+        from .deadline import exit_if_abandoned
+
+        exit_if_abandoned(130)  # a solver still working in a thread: leave at once
         return 130
     except BrokenPipeError:
         # the reader went away (``trajopt list | head -1``): stop quietly, as Unix tools

@@ -238,12 +238,33 @@ THREAD_NNZ = 20_000
 POLL_S = 0.05
 
 
+_ABANDONED: list[threading.Thread] = []  #: workers left running by an interrupt
+
+
+def exit_if_abandoned(code: int) -> None:
+    """End the process now with ``code`` if an interrupted solve left a solver working in
+    a worker thread (:func:`run_interruptible`). The interpreter's normal exit would
+    either wait for it or, finalising under it, abort the process (the native solver
+    cannot be unwound); the CLI calls this after a Ctrl-C. Standard streams are flushed
+    first; returns when no worker is left."""
+    if not any(th.is_alive() for th in _ABANDONED):
+        return
+    import os
+    import sys
+
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
+
+
 def run_interruptible(fn: Callable[[], T], size: int) -> T:
     """``fn()``, in a worker thread when ``size`` (nonzeros of the program) is at least
     :data:`THREAD_NNZ` and this is the main thread of a solve, so that a Ctrl-C is seen
     within :data:`POLL_S` even while the solver (Clarabel, OSQP: they release the GIL but
     never look at signals) works on a large program. On a Ctrl-C the worker is left to
-    finish on its own (a daemon thread: it does not keep the process alive)."""
+    finish on its own (a daemon thread); a program that exits right after the interrupt
+    should do so with :func:`exit_if_abandoned`, as the CLI does."""
     if size < THREAD_NNZ or _ACTIVE.get() is None or \
             threading.current_thread() is not threading.main_thread():
         return fn()
@@ -256,11 +277,16 @@ def run_interruptible(fn: Callable[[], T], size: int) -> T:
             box["error"] = e
 
     th = threading.Thread(target=work, name="trajopt-solver", daemon=True)
-    th.start()
-    while th.is_alive():
-        th.join(POLL_S)
-        if _INTERRUPTED.is_set():
-            raise KeyboardInterrupt
+    try:
+        th.start()  # returns once the worker runs (a setup holding the GIL delays that)
+        while th.is_alive():
+            th.join(POLL_S)  # the SIGINT handler may raise in here
+            if _INTERRUPTED.is_set():
+                raise KeyboardInterrupt
+    except BaseException:
+        if th.is_alive():
+            _ABANDONED.append(th)
+        raise
     if "error" in box:
         raise box["error"]
     return box["value"]

@@ -67,8 +67,12 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
     if cap is not None:
         settings.time_limit = cap
     P = upper_triangle(program.P)
-    solver = clarabel.DefaultSolver(P, program.q, program.A, program.b, cones, settings)
-    sol = deadline.run_interruptible(solver.solve, program.A.nnz + P.nnz)
+
+    def setup_and_solve() -> Any:  # the setup factorises too: both in the worker
+        return clarabel.DefaultSolver(P, program.q, program.A, program.b, cones,
+                                      settings).solve()
+
+    sol = deadline.run_interruptible(setup_and_solve, program.A.nnz + P.nnz)
     raw = str(sol.status).split(".")[-1]
     status = _STATUS.get(raw, SolveStatus.ERROR)
     x = np.array(sol.x) if status.ok else None

@@ -86,21 +86,29 @@ class QPSession:
         P = upper_triangle(P)
         key = (P.shape, A.shape, P.indptr.tobytes(), P.indices.tobytes(),
                A.indptr.tobytes(), A.indices.tobytes())
-        if self._solver is None or key != self._key:
-            self._solver = osqp.OSQP(algebra="builtin")  # no failed imports of the others
-            self._solver.setup(P, q, A, l, u, **self.settings)
+        fresh = self._solver is None or key != self._key
+        cap = time_capped(self.settings.get("time_limit") or None)
+
+        def setup_and_solve() -> Any:  # a setup factorises: in the worker thread too
+            if fresh:
+                self._solver = osqp.OSQP(algebra="builtin")  # no failed imports of others
+                self._solver.setup(P, q, A, l, u, **self.settings)
+            else:
+                self._solver.update(q=q, l=l, u=u, Px=P.data, Ax=A.data)
+            if x0 is not None:
+                self._solver.warm_start(x=np.asarray(x0, float))
+            if cap is not None:
+                self._solver.update_settings(time_limit=cap)
+            return self._solver.solve(raise_error=False)
+
+        if fresh:
+            self._solver, self._key = None, None  # a setup that does not finish leaves none
+        res = deadline.run_interruptible(setup_and_solve, A.nnz + P.nnz)
+        if fresh:
             self._key = key
             self.setups += 1
         else:
-            self._solver.update(q=q, l=l, u=u, Px=P.data, Ax=A.data)
             self.updates += 1
-        if x0 is not None:
-            self._solver.warm_start(x=np.asarray(x0, float))
-        cap = time_capped(self.settings.get("time_limit") or None)
-        if cap is not None:
-            self._solver.update_settings(time_limit=cap)
-        res = deadline.run_interruptible(lambda: self._solver.solve(raise_error=False),
-                                         A.nnz + P.nnz)
         status = status_of(res.info.status)
         x = np.array(res.x) if status.ok or (
             self.keep_unconverged and status == SolveStatus.MAX_ITER
