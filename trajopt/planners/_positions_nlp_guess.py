@@ -70,12 +70,14 @@ def warm_trajectory(p: PositionsProblem, kind: str) -> tuple[list[np.ndarray] | 
     if kind == "straight":
         return None, "straight", 0.0, False
     cache = _WARM.setdefault(p, {})
-    if kind not in cache:
+    r = cache.get(kind)
+    if r is None:
         try:
-            cache[kind] = solve(p, kind)
+            r = solve(p, kind)
         except TrajoptError as e:  # e.g. relax refuses goals inside its detection distance
             return None, f"straight ({kind} failed: {e})", 0.0, False
-    r = cache[kind]
+        if not r.stats.get("time_limited"):  # a run cut by a time limit is not reused
+            cache[kind] = r
     if r.x is None or r.x.shape[0] < 2:
         return None, f"straight ({kind} gave no trajectory)", r.solve_wall_s, False
     pieces = split_legs(np.asarray(r.x), r.arrays.get("leg_done"), p.n_legs)
