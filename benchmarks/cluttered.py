@@ -203,8 +203,9 @@ def main() -> None:
 (closed-form segment-box and segment-polytope distances, `trajopt.obstacles`). Timings
 were taken on a 2-core machine shared with several other jobs (1-minute load average
 {load0:.1f} at the start of the script and {load1:.1f} at its end, against 2 cores): they
-are pessimistic by about that factor; the front end's time includes OMPL's planning and
-our simplification, not the one-off import of OMPL (0.2 s).
+are pessimistic, by an unknown factor; the front end's time includes OMPL's planning and
+our simplification, not the one-off import of OMPL (0.2 s); for scp and nlp it is inside
+the whole plan (their warm starts run the front end) and the column shows 0.
 
 **Fig. 3.28 room** (`room_windows_1`, `room_windows_4`: 10 m cube, two 0.2 m walls with a
 1 m window each, r* = 0.09 m, E = 0.05 m, front-end seed 0, `time_s` = 3 s per vehicle:
@@ -212,6 +213,8 @@ at 1 s, 2 of the 10 seeds of the 4-vehicle room ran out of time under this load 
 `infeasible`). "shortest" is the sum over
 the vehicles of the shortest path through the windows for a ball of radius r* (the
 convex program in the script's docstring); "front end" is RRT-Connect + simplification.
+nlp runs on the 1-vehicle room only: its full-horizon program over 4 vehicles, hundreds
+of knots and the walls' hyperplane guards did not finish within 30 minutes at this load.
 
 """ + markdown_table(
         ["problem", "method", "status", "collisions", "min clearance (m)", "path (m)",
@@ -238,10 +241,10 @@ polygons, no front end).
 **Soccer with goal assignment** (relax; `*_assigned` = the bundled file plus
 `[assignment]` over the ten field players; the bundled files' goals were chosen to make
 the travel long). Assignment cost: the sum over the field players of the squared
-straight-line distances (m^2) of the assignment, and of the file's order. With the plain
-distance as the cost the corner kick's assignment needed more avoidance attempts than the
-file's order (328 against 231) for a shorter path (36.8 m): the squared distance, which
-avoids long trips, is what these files use.
+straight-line distances (m^2) of the assignment, and of the file's order. In an earlier
+run of this script with the plain distance as the cost, the corner kick's assignment
+needed more avoidance attempts than the file's order (328 against 231) for a shorter path
+(36.8 m): the squared distance, which avoids long trips, is what these files use.
 
 """ + markdown_table(
         ["problem", "status", "collisions", "steps", "avoidance attempts", "path (m)",
