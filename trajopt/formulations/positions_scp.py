@@ -8,6 +8,7 @@ radii r = r* + E). Given the previous iterate xbar, one iteration solves::
 
     minimise    w_eff  sum_{k,i} |x_{k+1}^i - x_k^i|^2 / (S s_i)           (effort)
               + w_time sum_{k,i} S |x_k^i - x*^i|^2 / L_i                   (time to goal)
+              + w_len  sum_{k,i} |x_{k+1}^i - x_k^i| / s_i                     (path length)
               + mu sum_{(k,i,j) violated} t_kij                              (l1 penalty)
     subject to  ubar_k^i . (x_{k+1}^i - x_k^i) <= S s_i                  (step, linearised)
                 n_kij . (x_m^i - x_m^j) >= sigma_ij + margin - t_kij,  m = k, k+1
@@ -282,6 +283,7 @@ class HorizonQP:
     L: np.ndarray           # L_i (n,)
     w_effort: float
     w_time: float
+    w_length: float = 0.0   # path length sum_{k,i} |x_{k+1}^i - x_k^i| / s_i (SOC epigraph)
 
     def __post_init__(self) -> None:
         n, d = self.starts.shape
@@ -314,8 +316,12 @@ class HorizonQP:
     def objective(self, knots: np.ndarray) -> float:
         """The objective's smooth part (effort + time) at ``knots`` (M+1, n, d)."""
         z = self.pack(knots)
-        return float(0.5 * z @ (self.P @ z + sp.triu(self.P, 1).T @ z) + self.q @ z
-                     + self.const)
+        out = float(0.5 * z @ (self.P @ z + sp.triu(self.P, 1).T @ z) + self.q @ z
+                    + self.const)
+        if self.w_length:
+            seg = np.linalg.norm(np.diff(np.asarray(knots, float), axis=0), axis=-1)
+            out += self.w_length * float((seg / self.step[None]).sum())
+        return out
 
     def _var(self, k: np.ndarray, i: np.ndarray) -> np.ndarray:
         """Index of coordinate 0 of knot k agent i (-1 where the knot is fixed)."""
@@ -334,7 +340,10 @@ class HorizonQP:
         """The QP about ``knots`` (M+1, n, d) in the backends' conic form (A z + s = b;
         nonnegative rows, then one second-order cone (S s_i (1 - STEP_MARGIN), x_{k+1}^i -
         x_k^i) per agent and knot segment), and the number of slacks. Variables z: the free
-        knots, then one slack per cut that ``knots`` violates."""
+        knots, then one slack per cut that ``knots`` violates, then (``w_length`` > 0) one
+        length l_k^i per agent and knot segment: the step cone is (l, x_{k+1}^i - x_k^i)
+        with the nonnegative row l <= S s_i (1 - STEP_MARGIN), and w_length l / s_i joins
+        the objective."""
         n, d, M, nv = self.n, self.d, self.M, self.nv
         R, C, V, B = [], [], [], []
         row = 0
@@ -374,6 +383,13 @@ class HorizonQP:
         put(row + np.arange(ns), nv + np.arange(ns), -np.ones(ns))
         B.append(np.zeros(ns))
         row += ns
+        kk, ii = np.divmod(np.arange(M * n), n)
+        bound = self.stride * self.step[ii] * (1 - STEP_MARGIN)
+        ell = nv + ns + np.arange(kk.size) if self.w_length else None
+        if ell is not None:   # l <= S s_i (1 - STEP_MARGIN)
+            put(row + np.arange(kk.size), ell, np.ones(kk.size))
+            B.append(bound)
+            row += kk.size
         n_nonneg = row
         # trust region: one cone (tr, x_k^i - xbar_k^i) per free knot and agent
         zb = self.pack(knots)
@@ -386,11 +402,13 @@ class HorizonQP:
             put(tb + 1 + c, d * np.arange(nk) + c, -np.ones(nk))
         B.append(bt.ravel())
         row += (d + 1) * nk
-        # step cones: s = (S s_i, x_{k+1} - x_k) = b - A z
-        kk, ii = np.divmod(np.arange(M * n), n)
+        # step cones: s = (S s_i or l, x_{k+1} - x_k) = b - A z
         base = row + (d + 1) * np.arange(kk.size)
         bc = np.zeros((kk.size, d + 1))
-        bc[:, 0] = self.stride * self.step[ii] * (1 - STEP_MARGIN)
+        if ell is None:
+            bc[:, 0] = bound
+        else:
+            put(base, ell, -np.ones(kk.size))
         for kn, sgn in ((kk + 1, 1.0), (kk, -1.0)):
             var = self._var(kn, ii)
             f = var >= 0
@@ -399,11 +417,13 @@ class HorizonQP:
                 put(base[f] + 1 + c, var[f] + c, -sgn * np.ones(int(f.sum())))
         B.append(bc.ravel())
         row += (d + 1) * kk.size
-        nz = nv + ns
+        nl = 0 if ell is None else kk.size
+        nz = nv + ns + nl
         A = sp.csc_matrix((np.concatenate(V), (np.concatenate(R), np.concatenate(C))),
                           shape=(row, nz))
-        P = sp.block_diag([self.P, sp.csc_matrix((ns, ns))], format="csc")
-        q = np.concatenate([self.q, np.full(ns, mu)])
+        P = sp.block_diag([self.P, sp.csc_matrix((ns + nl, ns + nl))], format="csc")
+        q = np.concatenate([self.q, np.full(ns, mu),
+                            self.w_length / self.step[ii] if nl else np.zeros(0)])
         cones = [("nonneg", n_nonneg)] + [("soc", d + 1)] * (nk + kk.size)
         return ConicProgram(P=P, q=q, A=A, b=np.concatenate(B), cones=cones), ns
 

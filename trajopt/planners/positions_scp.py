@@ -15,7 +15,9 @@ feasible iterate collision-free on the continuous segments are in
    (Clarabel; docs/scp.md says why not OSQP); the step is accepted when the
    l1 merit (objective + ``mu`` times the separation deficit) decreases, and the trust region
    grows or shrinks with the ratio of actual to predicted decrease;
-3. the run stops when the iterate is feasible and the merit stops improving, then the knots
+3. the run stops when the iterate is feasible and the merit stops improving, or when
+   ``max_wall_s`` has passed with a feasible iterate in hand (twice it without: then the
+   warm start's own trajectory is the plan, or the run is ``stalled``); the knots
    are split onto the dt grid (every agent at the same fractions, more sub-steps where a
    knot segment is longer than the stride allows) and trimmed after arrival;
 4. a final check of the continuous segments against the physical radii: a trajectory that
@@ -63,6 +65,11 @@ WARM_KINDS = ("crowd", "bend")
 #: The crowd warm start flies step bounds this much (relative) below the true ones, so
 #: that its knot segments lie strictly inside the QP's step cones.
 WARM_STEP_MARGIN = 1e-6
+#: The crowd warm start flies radii r* + WARM_INFLATE E: its trajectory is then within
+#: (1 - WARM_INFLATE) E of the SCP's separations (the first sweep pushes those pairs
+#: apart). 0: the crowd's own plan at the physical radii (3D crowd of 100: makespan 4.9 s
+#: and path ratio 1.22, against 7.4 s and 1.27 flown at r* + E).
+WARM_INFLATE = 0.0
 #: Longest knot segment of the automatic stride, in vehicle diameters 2 r*: one
 #: half-space per interval must hold over the whole segment, so longer segments make the
 #: crossing of a crowd much more constrained than the continuous problem.
@@ -74,6 +81,7 @@ DEFAULTS: dict[str, Any] = {
     "knots": 24,          # automatic stride: knot segments of the horizon
     "w_effort": 1.0,      # effort weight
     "w_time": 0.1,        # time-to-goal weight
+    "w_length": 1.0,      # path-length weight (sum of knot segment lengths / step bound)
     "mu": 1e4,            # initial l1 penalty on separation deficits (per metre)
     "warm": "crowd",      # initial guess: "crowd" (that method at the safety radii) or "bend"
     "bend": 0.1,          # guess: sideways bend, fraction of the distance
@@ -81,8 +89,9 @@ DEFAULTS: dict[str, Any] = {
     "max_iter": 60,       # SCP sweeps per program
     "block": 34,          # agents per QP (a sweep solves one QP per block)
     "tol": 1e-3,          # relative merit decrease that ends the iterations
-    "trust": 0.5,         # initial trust region, in knot steps S s (at most TRUST_MAX)
-    "max_wall_s": 0.0,    # wall-time limit of the iterations (0: none)
+    "trust": 0.5,         # initial trust region, in knot steps S s (at most trust_max)
+    "trust_max": 0.5,     # largest trust region, in knot steps S s
+    "max_wall_s": 40.0,   # wall-time budget of the sweeps, s (0: none; module docstring)
     "solver": "clarabel",  # conic backend of the QPs (nonnegative and second-order cones)
 }
 
@@ -93,15 +102,17 @@ def _check(p: PositionsProblem, o: dict[str, Any]) -> None:
         if o[k] < low:
             raise ProblemError(f"must be >= {low}", file=p.source, field=f"method.scp.{k}",
                                fix=f"{k} = {max(low, DEFAULTS[k])}")
-    for k in ("w_effort", "w_time", "mu", "bend", "stagger", "tol", "trust"):
-        if o[k] < 0 or (k in ("mu", "trust") and o[k] == 0):
-            raise ProblemError("must be positive" if k in ("mu", "trust")
+    for k in ("w_effort", "w_time", "w_length", "mu", "bend", "stagger", "tol", "trust",
+              "trust_max"):
+        pos = k in ("mu", "trust", "trust_max")
+        if o[k] < 0 or (pos and o[k] == 0):
+            raise ProblemError("must be positive" if pos
                                else "must be >= 0", file=p.source, field=f"method.scp.{k}",
                                fix=f"{k} = {DEFAULTS[k]}")
     if o["warm"] not in WARM_KINDS:
         raise ProblemError(f"'{o['warm']}' is not an initial guess", file=p.source,
                            field="method.scp.warm", fix=" or ".join(WARM_KINDS))
-    if o["w_effort"] + o["w_time"] == 0:
+    if o["w_effort"] + o["w_time"] == 0:   # w_length alone leaves the timing free
         raise ProblemError("w_effort and w_time are both zero", file=p.source,
                            field="method.scp.w_time", fix="w_time = 1.0")
 
@@ -177,9 +188,6 @@ def _penalty(qp: HorizonQP, knots: np.ndarray, c: Cuts) -> float:
     return _deficit(c)
 
 
-#: Largest trust region, in knot steps S s (the reach 2 tau of the pair search grows with
-#: it: bigger regions mean more half-spaces, smaller ones slower progress).
-TRUST_MAX = 0.5
 #: Options of the QP backends.
 BACKEND_OPTIONS: dict[str, dict[str, Any]] = {"clarabel": {}}
 
@@ -203,7 +211,7 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
     merit (its objective plus ``mu`` times the deficits of its cuts) decreases."""
     n, d = knots.shape[1], knots.shape[2]
     knot_step = qp.stride * float(qp.step.max())
-    tr_max = TRUST_MAX * knot_step
+    tr_max = o["trust_max"] * knot_step
     mu = o["mu"]
     backend = get_backend(o["solver"], kind="conic", cones=("nonneg", "soc"))
     sub: dict[tuple[int, ...], HorizonQP] = {}
@@ -218,16 +226,25 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
 
     J, dfc = merit_of(knots)
     best = knots if dfc <= FEASIBLE_TOL else None   # the last feasible iterate
+
+    def over_budget() -> bool:
+        """Past ``max_wall_s`` with a feasible iterate in hand, or past twice it."""
+        el = time.perf_counter() - t0
+        lim = o["max_wall_s"]
+        return bool(lim) and el > lim and (best is not None or el > 2 * lim)
+
     progress.start(o["max_iter"], "scp")
     for sweeps in range(1, o["max_iter"] + 1):  # noqa: B007 (reported after the loop)
         before, accepted_before = J + mu * dfc, acc
         for block in blocks_of(n, o["block"], sweeps):
+            if over_budget():
+                break
             key = (int(block[0]), int(block[-1]))
             if key not in sub:
                 sub[key] = qp if block.size == n else HorizonQP(
                     M=qp.M, starts=qp.starts[block], targets=qp.targets[block],
                     stride=qp.stride, step=qp.step[block], L=qp.L[block],
-                    w_effort=qp.w_effort, w_time=qp.w_time)
+                    w_effort=qp.w_effort, w_time=qp.w_time, w_length=qp.w_length)
                 trust[key] = min(o["trust"] * knot_step, tr_max)
             bq, tr = sub[key], trust[key]
             extra = reach(tr, d)
@@ -245,7 +262,8 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
                 continue
             new = knots.copy()
             new[:, block] = bq.unpack(sol.x)
-            model = bq.objective(new[:, block]) + mu * float(np.maximum(sol.x[bq.nv:], 0).sum())
+            model = bq.objective(new[:, block]) + mu * float(
+                np.maximum(sol.x[bq.nv:bq.nv + ns], 0).sum())
             m1 = bq.objective(new[:, block]) + mu * _deficit(
                 _cuts(new, sigma, rho, pieces, extra, block))
             pred, actual = m0 - model, m0 - m1
@@ -271,7 +289,7 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
             mu *= 10
         if max(trust.values()) <= 1e-6 * knot_step:
             break
-        if o["max_wall_s"] and time.perf_counter() - t0 > o["max_wall_s"]:
+        if over_budget():
             break
     if dfc > FEASIBLE_TOL and best is not None:   # an accepted step re-entered the radii
         knots, (J, dfc) = best, merit_of(best)
@@ -284,34 +302,55 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
     return knots
 
 
-def crowd_warm(p: PositionsProblem) -> tuple[np.ndarray | None, str]:
-    """The ``crowd`` method's trajectory (K+1, n, d) of ``p`` flown at the safety radii
-    r* + E (as physical radii) and step bounds WARM_STEP_MARGIN below the true ones, or
-    None and why not. Its continuous segments clear the safety radii, so sampled every S
-    steps it is an almost feasible iterate (the knot segments cut the corners a little)
-    inside every step cone; on the dt grid it is a feasible plan of the SCP's constraints."""
+def pair_sigma(starts: np.ndarray, targets: np.ndarray, radii: np.ndarray,
+               rho: np.ndarray) -> np.ndarray:
+    """The separations sigma_ij (n, n) the SCP plans with, metres: the safety radii sum
+    rho_i + rho_j, reduced for pairs whose starts or targets (fixed knots) are closer than
+    that (the loader accepts any safety width E) to their closest fixed gap less twice the
+    planning margin, but never below the physical radii sum r*_i + r*_j."""
+    sigma = rho[:, None] + rho[None, :]
+    n = len(rho)
+    if n < 2:
+        return sigma
+    for pts in (starts, targets):
+        pr = cKDTree(pts).query_pairs(float(sigma.max()) + 2 * MARGIN, output_type="ndarray")
+        if not len(pr):
+            continue
+        i, j = pr[:, 0], pr[:, 1]
+        gap = np.linalg.norm(pts[i] - pts[j], axis=1) - 2 * MARGIN
+        fit = np.maximum(np.minimum(sigma[i, j], gap), radii[i] + radii[j])
+        sigma[i, j] = sigma[j, i] = fit
+    return sigma
+
+
+def crowd_warm(p: PositionsProblem, sigma: np.ndarray) -> tuple[np.ndarray | None, str]:
+    """The ``crowd`` method's trajectory (K+1, n, d) of ``p`` flown with radii r* + e
+    (e = WARM_INFLATE E, or less where ``sigma`` was reduced for close starts or targets:
+    the largest uniform e with 2 (r* + e) within every sigma) and step bounds
+    WARM_STEP_MARGIN below the true ones, or None and why not. Its continuous segments
+    clear r* + e >= r* (the safety layer's guarantee), so on the dt grid it is a
+    collision-free plan, and sampled every S steps a near-feasible first iterate inside
+    every step cone (within E of the separations, the knot segments cutting corners)."""
     from dataclasses import replace
 
     from .positions_crowd import DEFAULTS as CROWD
     from .positions_crowd import run as crowd_run
 
-    rho = p.safety_radii
-    for pts, what in ((p.starts, "starts"), (consensus_targets(p), "targets")):
-        if p.n > 1:
-            pr = cKDTree(pts).query_pairs(2 * float(rho.max()), output_type="ndarray")
-            if len(pr) and (np.linalg.norm(pts[pr[:, 0]] - pts[pr[:, 1]], axis=1)
-                            < rho[pr[:, 0]] + rho[pr[:, 1]]).any():
-                return None, f"{what} closer than the safety radii"
+    r = p.radii
+    slack = sigma - (r[:, None] + r[None, :])
+    np.fill_diagonal(slack, np.inf)
+    e = WARM_INFLATE * np.minimum(p.safety_radii - r, max(0.0, 0.5 * float(slack.min())))
     q = replace(p, agents=tuple(
-        replace(a, radius=a.safety_radius, safety=0.0,
-                max_step=a.step_limit * (1 - WARM_STEP_MARGIN)) for a in p.agents))
+        replace(a, radius=a.radius + ei, safety=0.0,
+                max_step=a.step_limit * (1 - WARM_STEP_MARGIN))
+        for a, ei in zip(p.agents, e, strict=True)))
     try:
-        r = crowd_run(q, dict(CROWD), Progress(enabled=False))
-    except ProblemError as e:
-        return None, str(e)
-    if r.outcome != Outcome.CONVERGED:
-        return None, f"crowd {r.outcome.value}"
-    return np.asarray(r.x, float), "crowd"
+        res = crowd_run(q, dict(CROWD), Progress(enabled=False))
+    except ProblemError as err:
+        return None, str(err)
+    if res.outcome != Outcome.CONVERGED:
+        return None, f"crowd {res.outcome.value}"
+    return np.asarray(res.x, float), "crowd"
 
 
 def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
@@ -334,10 +373,12 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
         return p.starts[None], Outcome.INFEASIBLE, (
             f"horizon {H} steps is shorter than the straight-line time of agent "
             f"{int(np.argmax(dist / step))} ({straight} steps at its step bound)"), stats
+    rho = p.safety_radii
+    sigma = pair_sigma(p.starts, targets, p.radii, rho)
     warm, source = None, "bend"
     if o["warm"] == "crowd":
         tw = time.perf_counter()
-        warm, source = crowd_warm(p)
+        warm, source = crowd_warm(p, sigma)
         stats["warm_s"] = time.perf_counter() - tw
         if warm is not None and o["horizon"] and warm.shape[0] - 1 > H:
             warm, source = None, f"crowd took {warm.shape[0] - 1} steps > horizon {H}"
@@ -355,16 +396,16 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
             if paths is None else path_guess(paths, GUESS_SPEED * step, M * S)
     knots = traj[::S].copy()
     knots[-1] = targets
-    rho = p.safety_radii
-    sigma = rho[:, None] + rho[None, :]
     qp = HorizonQP(M=M, starts=p.starts, targets=targets, stride=S, step=step,
-                   L=np.maximum(dist, step), w_effort=o["w_effort"], w_time=o["w_time"])
+                   L=np.maximum(dist, step), w_effort=o["w_effort"], w_time=o["w_time"],
+                   w_length=o["w_length"])
     stats.update(stride=S, knots=M, horizon=M * S, n_variables=qp.nv, warm=source)
     pieces = obstacle_pieces(p.obstacles)
     knots = scp(qp, knots, sigma, rho, pieces, o, stats, progress)
     if stats["deficit"] > FEASIBLE_TOL and warm is not None:
         # the SCP never got its knots clear; the crowd's own trajectory is a plan
-        stats["plan"] = "warm start (crowd): the SCP ended inside the safety radii"
+        stats["plan"] = ("warm start (crowd): the SCP ended inside the safety radii "
+                         f"(deficit {stats['deficit']:.3g} m)")
         fine = arrival_trim(warm, targets, ARRIVAL_FRACTION * p.goal_tolerance)
         return fine, Outcome.CONVERGED, "", stats
     fine = retime(knots, S, step)
