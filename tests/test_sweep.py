@@ -136,7 +136,11 @@ FAULTS = "".join(f'[[generate]]\nfamily = "positions"\nname = "{n}"\nkind = "ant
                  f'n = 2\n' for n in ("ok", "raiser", "hang", "crash", "segv"))
 
 
-def test_a_run_that_raises_hangs_or_crashes_is_recorded_and_the_sweep_goes_on(tmp_path):
+def test_a_run_that_raises_hangs_or_crashes_is_recorded_and_the_sweep_goes_on(tmp_path,
+                                                                            monkeypatch):
+    import trajopt.sweep as sweep_mod
+
+    monkeypatch.setattr(sweep_mod, "KILL_GRACE_S", 1.0)  # the kill 4 s after the start
     sw = load_sweep(_write(tmp_path, 'methods = ["relax"]\ntime_limit_s = 3\n' + FAULTS))
     t0 = time.perf_counter()
     out = run_sweep(sw, tmp_path / "o", serial=True, solver=_faulty)
@@ -145,7 +149,7 @@ def test_a_run_that_raises_hangs_or_crashes_is_recorded_and_the_sweep_goes_on(tm
     assert rows["ok"]["status"] == "reached"
     assert rows["raiser"]["status"] == "error"
     assert "RuntimeError: boom" in rows["raiser"]["message"]
-    assert "timed out after 3 s" in rows["hang"]["message"]
+    assert "timed out: killed still running 4 s after its start" in rows["hang"]["message"]
     assert "exited with code 3" in rows["crash"]["message"]
     assert "killed by signal SIGKILL" in rows["segv"]["message"]
     for r in out.rows:  # every run has its result folder, written whole
@@ -352,3 +356,14 @@ def test_an_unreachable_scheduler_is_an_input_error(tmp_path, capsys, monkeypatc
                      "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "cannot reach the Dask scheduler" in err and str(f) in err
+
+
+def test_a_run_that_uses_up_its_time_limit_stops_at_it_with_its_states(tmp_path):
+    sw = load_sweep(_write(tmp_path, 'problems = ["crowd_antipodal_2d_100"]\n'
+                           'methods = ["relax"]\ntime_limit_s = 0.5\n', "limit.toml"))
+    row = run_sweep(sw, tmp_path / "o", serial=True).rows[0]
+    # trajopt.solve's own budget (not the kill, 10.5 s after the start): stalled, the
+    # states computed until then kept in the result folder
+    assert row["status"] == "stalled" and "time limit" in row["message"], row["message"]
+    _, arrays = load_result_arrays(tmp_path / "o" / "runs" / row["key"])
+    assert arrays["x"].shape[1] == 100

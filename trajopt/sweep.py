@@ -54,6 +54,8 @@ COORDINATES = ("run", "key", "problem", "source", "method", "seed", "repetition"
 TIMING_COLUMNS = ("solve_wall_s",)
 #: How long to try to reach a given Dask scheduler, seconds.
 CONNECT_TIMEOUT_S = 10
+#: Least grace between a run's time limit and the kill of its process, seconds.
+KILL_GRACE_S = 10.0
 #: Default per-run time limit, seconds.
 DEFAULT_TIME_LIMIT_S = 600.0
 
@@ -464,10 +466,22 @@ def _has_path(doc: dict[str, Any], path: str) -> bool:
 Solver = Callable[[Any, str], Result]
 
 
-def _default_solver(problem: Any, method: str) -> Result:
+def _default_solver(problem: Any, method: str, time_limit_s: float | None = None) -> Result:
+    """:func:`trajopt.solve` with the run's time limit as its own budget (the smaller of
+    the sweep's and the file's ``[method] time_limit``): a run that uses it up ends
+    ``stalled`` with the states computed so far, as ``trajopt solve --time-limit`` does."""
     from . import api
 
-    return api.solve(problem, method)
+    own = getattr(problem, "time_limit", None)
+    limits = [v for v in (time_limit_s, own) if v is not None]
+    return api.solve(problem, method, time_limit=min(limits) if limits else None)
+
+
+def hard_limit(time_limit_s: float) -> float:
+    """When a run's process is killed, seconds after its start: the time limit plus a grace
+    of a tenth of it (at least :data:`KILL_GRACE_S`) for the solve to stop at its own
+    budget and be saved."""
+    return time_limit_s + max(KILL_GRACE_S, 0.1 * time_limit_s)
 
 
 def _problem(run: Run) -> Any:
@@ -488,10 +502,12 @@ def _save_failed(run: Run, folder: Path, message: str, wall: float) -> dict[str,
     return r.summary
 
 
-def _solve_and_save(run: Run, folder: Path, solver: Solver) -> dict[str, Any]:
+def _solve_and_save(run: Run, folder: Path, solver: Solver | None,
+                    time_limit_s: float | None = None) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
-        r = solver(_problem(run), run.method)
+        r = (_default_solver(_problem(run), run.method, time_limit_s) if solver is None
+             else solver(_problem(run), run.method))
     except Exception as e:  # a run that raises is recorded, the sweep goes on
         return _save_failed(run, folder, f"raised {type(e).__name__}: {e}",
                             time.perf_counter() - t0)
@@ -529,17 +545,19 @@ def execute(run: Run, out: str | Path, time_limit_s: float | None = DEFAULT_TIME
     """Execute one run (on a Dask worker, or in this process for a serial sweep) and return
     its summary; its result folder ``out/runs/<key>`` is written whole.
 
-    The solve runs in a forked child process (where ``os.fork`` exists): a run that
-    exceeds ``time_limit_s`` seconds is killed and recorded as ``error`` ("timed out"), and
-    one that crashes (a signal, ``os._exit``) is recorded with how it died; this process
-    (the worker) goes on. A run that raises is recorded with its exception.
+    The solve runs in a forked child process (where ``os.fork`` exists). The default
+    solver gets ``time_limit_s`` as its own budget (a run that uses it up ends ``stalled``,
+    holding the states computed so far); a run still going at :func:`hard_limit` (a
+    planner stuck in native code, or a ``solver`` that ignores the limit) is killed and
+    recorded as ``error`` ("timed out"), and one that crashes (a signal, ``os._exit``) is
+    recorded with how it died; this process (the worker) goes on. A run that raises is
+    recorded with its exception.
     """
-    solver = solver or _default_solver
     folder = Path(out) / "runs" / run.key
     if run.rejected:
         return _save_failed(run, folder, run.rejected, 0.0)
     if not hasattr(os, "fork"):
-        return _solve_and_save(run, folder, solver)
+        return _solve_and_save(run, folder, solver, time_limit_s)
     t0 = time.perf_counter()
     rfd, wfd = os.pipe()
     with warnings.catch_warnings():  # Python >= 3.12 warns about fork in a threaded process
@@ -554,7 +572,7 @@ def execute(run: Run, out: str | Path, time_limit_s: float | None = DEFAULT_TIME
             # decides, and kills this child if it stops; a run is not an error for it
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
-            summary = _solve_and_save(run, folder, solver)
+            summary = _solve_and_save(run, folder, solver, time_limit_s)
             payload = json.dumps(summary, default=repr).encode()
             view = memoryview(payload)
             while view:
@@ -565,7 +583,7 @@ def execute(run: Run, out: str | Path, time_limit_s: float | None = DEFAULT_TIME
             os._exit(code)
     os.close(wfd)
     chunks: list[bytes] = []
-    deadline = None if time_limit_s is None else t0 + time_limit_s
+    deadline = None if time_limit_s is None else t0 + hard_limit(time_limit_s)
     timed_out = False
     stop = True  # kill the child unless it finished (timed out, or this process stops)
     try:
@@ -587,8 +605,9 @@ def execute(run: Run, out: str | Path, time_limit_s: float | None = DEFAULT_TIME
         _, status = os.waitpid(pid, 0)
     wall = time.perf_counter() - t0
     if timed_out:
-        return _save_failed(run, folder, f"timed out after {time_limit_s:g} s (the sweep's "
-                            "per-run time limit)", wall)
+        return _save_failed(run, folder, f"timed out: killed still running "
+                            f"{hard_limit(time_limit_s):g} s after its start (the sweep's "
+                            f"per-run time limit is {time_limit_s:g} s)", wall)
     if chunks and status == 0:
         return json.loads(b"".join(chunks))
     return _save_failed(run, folder, f"the run's process {_signal_name(status)}", wall)
