@@ -91,7 +91,7 @@ DEFAULTS: dict[str, Any] = {
     "tol": 1e-3,          # relative merit decrease that ends the iterations
     "trust": 0.5,         # initial trust region, in knot steps S s (at most trust_max)
     "trust_max": 0.5,     # largest trust region, in knot steps S s
-    "max_wall_s": 40.0,   # wall-time budget of the sweeps, s (0: none; module docstring)
+    "max_wall_s": 30.0,   # wall-time budget of a leg, s, warm start included (0: none)
     "solver": "clarabel",  # conic backend of the QPs (nonnegative and second-order cones)
 }
 
@@ -355,6 +355,7 @@ def crowd_warm(p: PositionsProblem, sigma: np.ndarray) -> tuple[np.ndarray | Non
 
 def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
                ) -> tuple[np.ndarray, Outcome, str, dict[str, Any]]:
+    t_leg = time.perf_counter()
     targets = consensus_targets(p)
     stats: dict[str, Any] = {}
     why = unreachable(targets, p.radii, p.obstacles)
@@ -401,6 +402,8 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
                    w_length=o["w_length"])
     stats.update(stride=S, knots=M, horizon=M * S, n_variables=qp.nv, warm=source)
     pieces = obstacle_pieces(p.obstacles)
+    if o["max_wall_s"]:   # the budget covers the warm start too
+        o = dict(o, max_wall_s=max(1e-3, o["max_wall_s"] - (time.perf_counter() - t_leg)))
     knots = scp(qp, knots, sigma, rho, pieces, o, stats, progress)
     if stats["deficit"] > FEASIBLE_TOL and warm is not None:
         # the SCP never got its knots clear; the crowd's own trajectory is a plan
