@@ -376,8 +376,8 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
             f"{int(np.argmax(dist / step))} ({straight} steps at its step bound)"), stats
     rho = p.safety_radii
     sigma = pair_sigma(p.starts, targets, p.radii, rho)
-    warm, source = None, "bend"
-    if o["warm"] == "crowd":
+    warm, source = None, "bend" if paths is None else "sampling paths"
+    if o["warm"] == "crowd" and paths is None:   # [sampling]: the front end's paths first
         tw = time.perf_counter()
         warm, source = crowd_warm(p, sigma)
         stats["warm_s"] = time.perf_counter() - tw
