@@ -20,6 +20,10 @@ from . import Measures
 
 #: Intervals processed at once in the pairwise clearance (bounds memory for big teams).
 _CHUNK = 256
+#: Pair-intervals processed at once: the chunk of intervals shrinks for big teams so that
+#: its arrays stay near 100 MB (1000 vehicles: 499 500 pairs; 256 intervals of them were
+#: a 1.9 GiB array, and the (K-1, P) result 4 GB over 1000 steps)
+_CHUNK_PAIRS = 2_000_000
 
 
 def pair_clearances(x: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -39,16 +43,26 @@ def pair_clearances(x: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.nd
     """
     K, n, _ = x.shape
     iu, ju = np.triu_indices(n, 1)
+    out = np.empty((max(K - 1, 1), iu.size))
+    for s, e, c in _pair_clearance_chunks(x, radii, iu, ju):
+        out[s:e] = c
+    return out, np.stack([iu, ju], 1)
+
+
+def _pair_clearance_chunks(x: np.ndarray, radii: np.ndarray, iu: np.ndarray, ju: np.ndarray):
+    """(first interval, end interval, clearance (e - s, P)) over chunks of intervals of
+    at most :data:`_CHUNK_PAIRS` pair-intervals (one chunk of the single sample at K = 1)."""
+    K = x.shape[0]
+    rsum = radii[iu] + radii[ju]
     if K == 1:
-        d = np.linalg.norm(x[0, iu] - x[0, ju], axis=-1)[None, :]
-        return d - (radii[iu] + radii[ju]), np.stack([iu, ju], 1)
-    out = np.empty((K - 1, iu.size))
-    for s in range(0, K - 1, _CHUNK):
-        e = min(K - 1, s + _CHUNK)
+        yield 0, 1, np.linalg.norm(x[0, iu] - x[0, ju], axis=-1)[None, :] - rsum
+        return
+    step = max(1, min(_CHUNK, _CHUNK_PAIRS // max(iu.size, 1)))
+    for s in range(0, K - 1, step):
+        e = min(K - 1, s + step)
         d0 = x[s:e, iu] - x[s:e, ju]
         d1 = x[s + 1:e + 1, iu] - x[s + 1:e + 1, ju]
-        out[s:e] = min_norm_on_segments(d0, d1)
-    return out - (radii[iu] + radii[ju]), np.stack([iu, ju], 1)
+        yield s, e, min_norm_on_segments(d0, d1) - rsum
 
 
 def obstacle_clearances(x: np.ndarray, radii: np.ndarray, obstacles: tuple[Obstacle, ...]
@@ -76,13 +90,13 @@ def clearance_fields(x: np.ndarray, radii: np.ndarray, safety_radii: np.ndarray,
     vehicle's safety radius alone.
     """
     mins, minsafe, collisions = [np.inf], [np.inf], 0
-    if x.shape[1] > 1:
-        c, pairs = pair_clearances(x, radii)
-        i, j = pairs.T
-        cs = c + (radii[i] + radii[j]) - (safety_radii[i] + safety_radii[j])
-        mins.append(float(c.min()))
-        minsafe.append(float(cs.min()))
-        collisions += int((c < 0).sum())
+    if x.shape[1] > 1:  # reduced chunk by chunk: no (K-1, P) array for big teams
+        i, j = np.triu_indices(x.shape[1], 1)
+        shift = (radii[i] + radii[j]) - (safety_radii[i] + safety_radii[j])
+        for _s, _e, c in _pair_clearance_chunks(x, radii, i, j):
+            mins.append(float(c.min()))
+            minsafe.append(float((c + shift).min()))
+            collisions += int((c < 0).sum())
     if obstacles:
         c = obstacle_clearances(x, radii, obstacles)
         mins.append(float(c.min()))
