@@ -97,9 +97,15 @@ def room_reference(p) -> float:
     return sum(shortest_through_walls(a.start, a.goal, walls, a.radius) for a in p.agents)
 
 
+#: CPU seconds of the last :func:`run` (process time: less sensitive to the machine's load
+#: than the wall time)
+LAST_CPU = [0.0]
+
+
 def run(p, method: str) -> tuple[dict, dict, float]:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     r = trajopt.solve(p, method)
+    LAST_CPU[0] = time.process_time() - c0
     return r.summary, r.stats, time.perf_counter() - t0
 
 
@@ -123,7 +129,7 @@ def room_rows(quick: bool) -> tuple[list, list]:
             rows.append([name, m, s["status"], s["collisions"], round(s["min_clearance"], 4),
                          round(s["path_length_total"], 3), round(ref, 3),
                          round(s["path_length_total"] / ref, 4), round(fe, 3),
-                         round(wall, 3)])
+                         round(wall, 3), round(LAST_CPU[0], 3)])
             print(*rows[-1], flush=True)
         res = []
         for seed in SEEDS:
@@ -131,9 +137,10 @@ def room_rows(quick: bool) -> tuple[list, list]:
             fe = st.get("front_end_plan_s", 0.0) + st.get("front_end_simplify_s", 0.0)
             res.append((s["status"] == "reached" and s["collisions"] == 0,
                         s["path_length_total"] / ref, st.get("front_end_path_length", 0) / ref,
-                        fe, wall, s["collisions"],
+                        fe, wall, s["collisions"], LAST_CPU[0],
                         "" if s["status"] == "reached" else f"{seed}: {s['status']}, "
                         f"{s['message'][:90]}"))
+        res = [r[:6] + (r[7], r[6]) for r in res]  # (..., why, cpu)
         ok = [r for r in res if r[0]]
         seeds.append([name, f"{len(ok)}/{len(res)}", sum(r[5] for r in res),
                       round(statistics.median(r[1] for r in res), 4),
@@ -142,6 +149,8 @@ def room_rows(quick: bool) -> tuple[list, list]:
                       round(statistics.median(r[3] for r in res), 3),
                       round(statistics.median(r[4] for r in res), 3),
                       round(max(r[4] for r in res), 3),
+                      round(statistics.median(r[7] for r in res), 3),
+                      round(max(r[7] for r in res), 3),
                       "; ".join(r[6] for r in res if r[6]) or "-"])
         print(*seeds[-1], flush=True)
     return rows, seeds
@@ -203,7 +212,9 @@ def main() -> None:
 (closed-form segment-box and segment-polytope distances, `trajopt.obstacles`). Timings
 were taken on a 2-core machine shared with several other jobs (1-minute load average
 {load0:.1f} at the start of the script and {load1:.1f} at its end, against 2 cores): they
-are pessimistic, by an unknown factor; the front end's time includes OMPL's planning and
+are pessimistic, by an unknown factor, and the CPU (process) time of the whole plan is
+given beside them as the better guide to a quiet machine; the front end's time includes
+OMPL's planning and
 our simplification, not the one-off import of OMPL (0.2 s); for scp and nlp it is inside
 the whole plan (their warm starts run the front end) and the column shows 0.
 
@@ -218,7 +229,8 @@ of knots and the walls' hyperplane guards did not finish within 30 minutes at th
 
 """ + markdown_table(
         ["problem", "method", "status", "collisions", "min clearance (m)", "path (m)",
-         "shortest (m)", "path / shortest", "front end (s)", "whole plan (s)"], rooms) + """
+         "shortest (m)", "path / shortest", "front end (s)", "whole plan (s)",
+         "whole plan CPU (s)"], rooms) + """
 
 relax over the front-end seeds 100-109 (not the tuned seed 0): reached without collision,
 median and worst flown path over the shortest, the front end's own path over it, median
@@ -227,7 +239,8 @@ front-end and whole-plan wall times:
 """ + markdown_table(
         ["problem", "reached", "collisions", "path/shortest median", "worst",
          "front-end path/shortest", "front end (s)", "whole plan median (s)",
-         "whole plan max (s)", "not reached (seed: why)"], seeds) + """
+         "whole plan max (s)", "CPU median (s)", "CPU max (s)", "not reached (seed: why)"],
+        seeds) + """
 
 **Scenes**: warehouse aisles (8 robots, four shelf blocks as boxes, two turned pallets as
 oriented boxes, front end), the dense 2D clutter (14 obstacles: convex polygons, polytopes
