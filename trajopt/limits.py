@@ -9,9 +9,10 @@ raised through an environment variable, read when a file is loaded::
     TRAJOPT_MAX_AGENTS       vehicles / spacecraft / aircraft per team  (per family)
     TRAJOPT_MAX_MEMORY_GB    estimated size of a planner's arrays, GB   (default 4)
 
-The defaults are sizes the planners are tested at with room to spare; past them a run
-would take hours or more memory than a workstation has, and an estimate refuses it
-instead of a ``MemoryError`` half-way (or a machine that swaps).
+The defaults are sizes whose checks take seconds and whose arrays fit a workstation's
+memory; past them a run would take hours or more memory than the machine has, and the
+limit or an estimate refuses it up front instead of a ``MemoryError`` half-way (or a
+machine that swaps).
 """
 
 from __future__ import annotations
