@@ -201,6 +201,8 @@ def test_trajopt_view_web_serves_a_viewer_whose_canvas_appears(browser, tmp_path
     rec = tmp_path / "run.rrd"
     assert cli.main(["solve", "head_on_2", "--record", str(rec), "--json"]) == 0
     port, grpc = _free_port(), _free_port()
+    while grpc == port:
+        grpc = _free_port()
     p = subprocess.Popen([sys.executable, "-m", "trajopt.cli", "view", str(rec), "--web",
                           "--port", str(port), "--grpc-port", str(grpc)],
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
