@@ -33,8 +33,22 @@ from . import check_range, register
 
 
 def validate(p: TrackingProblem, options: dict[str, Any]) -> None:
-    """Reject a seed the simulation cannot take (-1: the file's ``sim.seed``)."""
+    """Reject a seed the simulation cannot take (-1: the file's ``sim.seed``), and what the
+    positions planner of a ``source = "planner"`` file cannot run with (its options in
+    ``[plan.options.<method>]``, checked by that method's own ``validate``)."""
+    from ..errors import ProblemError
+    from . import get, resolve_options
+
     check_range("pid", options, "seed", lo=-1, hi=2**63 - 1, example=-1)
+    if p.plan_source == "planner" and p.planner is not None:
+        try:
+            resolve_options(p.planner, get("positions", planner_method(p)), None)
+        except ProblemError as e:
+            field = e.field or ""
+            if field.startswith("method."):
+                field = "plan.options." + field.removeprefix("method.")
+            raise ProblemError(e.message, file=p.source, field=field or "plan",
+                               fix=e.fix) from None
 
 
 def waypoint_plan(p: TrackingProblem) -> np.ndarray:
