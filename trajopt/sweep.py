@@ -861,9 +861,12 @@ def _run_on_dask(todo: list[Run], out: Path, limit: float | None, solver: Solver
             import cloudpickle
 
             packed = cloudpickle.dumps(solver)
+        # the task's key names the run and the sweep folder: two sweeps on one scheduler
+        # with the same run (into two folders) are two tasks
+        where = hashlib.sha256(str(Path(out).resolve()).encode()).hexdigest()[:8]
         for run in todo:
             fut = client.submit(_execute_packed, run, str(out), limit, packed,
-                                key=f"trajopt-run-{run.key}", pure=False)
+                                key=f"trajopt-run-{run.key}-{where}", pure=False)
             by_key[fut.key] = run
             futures.append(fut)
         for fut in as_completed(futures):
