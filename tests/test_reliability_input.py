@@ -125,6 +125,8 @@ ESCAPES = [
     ("head_on_2", "method.nlp.max_iter", 10**12, "nlp", "method.nlp.max_iter"),
     ("head_on_2", "method.relax.look_ahead", 10**9, "relax", "method.relax.look_ahead"),
     ("head_on_2", "consensus.max_steps", 10**12, None, "consensus.max_steps"),
+    ("track_half_pitch_gusts", "plan.options.relax.look_ahead", 10**6, None,
+     "plan.options.relax.look_ahead"),
 ]
 
 
