@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import deadline
 from ..errors import SolverNotFound
 from ..families.tracking import TrackingProblem
 from ..progress import Progress
@@ -117,6 +118,7 @@ def run(p: TrackingProblem, options: dict[str, Any], progress: Progress) -> Resu
     else:
         stats.update(plan_method="waypoints", plan_status="given")
         x_plan = waypoint_plan(p)
+    deadline.check()  # the plan may have used up the time limit: no retiming past it
     t1 = time.perf_counter()
     traj = retime(x_plan, p.v_max, p.a_max, corner_angle=p.corner_angle, margin=p.margin,
                   simplify=p.simplify)
