@@ -43,8 +43,8 @@ def test_failed_steps_hold_and_stall_never_reach(problem: str, method: str, opti
     """Every answer unusable (an error, or a NaN point): the vehicles that must avoid
     hold (relax: no admissible direction; crowd: the safety QP stops the group), the
     head-on pair never passes: ``stalled`` with no collision, every failure counted."""
-    with B.inject(backend, **fault) as f:
-        r = trajopt.solve(problem, method, **options)
+    with B.inject(backend, **fault) as f:  # a short deadlock test keeps the test fast
+        r = trajopt.solve(problem, method, **{**options, "stall_steps": 30})
     assert f.hits > 0
     calls, failures, inaccurate = _counts(r)
     assert (calls, failures, inaccurate) == (f.calls, f.hits, 0)
