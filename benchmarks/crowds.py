@@ -107,6 +107,8 @@ def _child(conn, label: str, n: int, method: str) -> None:
         conn.send(("solved", r.solve_wall_s))
         s = dict(evaluate(r))
         s["stats_steps"] = int(r.stats.get("steps", len(r.t) - 1))
+        plan = r.stats.get("plan")  # scp: its own plan, or its warm start's (and why)
+        s["plan"] = "" if plan is None else str(plan).split(":")[0]
         conn.send(("summary", s))
     except ProblemError as e:  # the method refuses the case (bad option, limits)
         conn.send(("rejected", str(e)))
@@ -150,7 +152,7 @@ def row(label: str, n: int, method: str, s: dict[str, Any]) -> list[Any]:
     ms = 1000 * wall / steps if wall is not None and steps else None
     return [label.replace("_", " "), n, method, s["status"], s.get("collisions"),
             s.get("min_clearance"), s.get("path_ratio"), s.get("makespan_s"), wall, ms,
-            steps]
+            steps, s.get("plan", "")]
 
 
 def straight_time(label: str, n: int) -> float:
@@ -250,7 +252,7 @@ def main() -> None:
                          if "collisions" in s else f" {s.get('message', '')}")
                       + f" [{s.get('elapsed_s', 0):.1f} s]", flush=True)
     head = ["case", "N", "method", "status", "collisions", "min clearance (m)",
-            "path ratio", "makespan (s)", "wall (s)", "ms/step", "steps"]
+            "path ratio", "makespan (s)", "wall (s)", "ms/step", "steps", "plan"]
     md = markdown_table(head, rows)
     total = time.perf_counter() - t0
     load = f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
@@ -276,7 +278,9 @@ trajopt.metrics on the continuous segments with the physical radii r* (collision
 pair-intervals with negative clearance; path ratio = total path / sum of start-goal
 distances; makespan = time after which every vehicle stays within its goal tolerance
 0.0045 m). Wall = the planner's own `solve_wall_s`; ms/step = wall / steps (samples of the
-trajectory on the dt grid). Runs are sequential, each in a child process limited to
+trajectory on the dt grid). Plan: for `scp`, whether the plan is the SCP's own or its
+warm start's (the crowd plan, when no iterate was clear of r* + E within the budget).
+Runs are sequential, each in a child process limited to
 {limit:g} s of solve (`timeout`: killed; the method is then skipped on the larger N of that
 case kind). Whole benchmark: {total:.0f} s; 1-minute load average {load} (on {os.cpu_count()}
 cores: above that, other work shared the machine and wall times are pessimistic).

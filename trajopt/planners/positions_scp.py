@@ -16,8 +16,8 @@ feasible iterate collision-free on the continuous segments are in
    l1 merit (objective + ``mu`` times the separation deficit) decreases, and the trust region
    grows or shrinks with the ratio of actual to predicted decrease;
 3. the run stops when the iterate is feasible and the merit stops improving, or when
-   ``max_wall_s`` has passed with a feasible iterate in hand (twice it without: then the
-   warm start's own trajectory is the plan, or the run is ``stalled``); the knots
+   ``max_wall_s`` has passed (with no feasible iterate, the warm start's own trajectory
+   is the plan, or the run is ``stalled``); the knots
    are split onto the dt grid (every agent at the same fractions, more sub-steps where a
    knot segment is longer than the stride allows) and trimmed after arrival;
 4. a final check of the continuous segments against the physical radii: a trajectory that
@@ -228,10 +228,10 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
     best = knots if dfc <= FEASIBLE_TOL else None   # the last feasible iterate
 
     def over_budget() -> bool:
-        """Past ``max_wall_s`` with a feasible iterate in hand, or past twice it."""
-        el = time.perf_counter() - t0
-        lim = o["max_wall_s"]
-        return bool(lim) and el > lim and (best is not None or el > 2 * lim)
+        """Past ``max_wall_s`` (then the last feasible iterate, or the warm start's plan, is
+        returned: a budget that keeps going without one ran 3D crowds of 300 past any
+        limit)."""
+        return bool(o["max_wall_s"]) and time.perf_counter() - t0 > o["max_wall_s"]
 
     progress.start(o["max_iter"], "scp")
     for sweeps in range(1, o["max_iter"] + 1):  # noqa: B007 (reported after the loop)
