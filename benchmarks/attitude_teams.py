@@ -20,6 +20,7 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -123,7 +124,8 @@ def main(argv: list[str] | None = None) -> None:
         "100: the reporting seeds were never looked at while tuning); "
         f"`python benchmarks/attitude_teams.py --configs {args.configs}"
         + (f" --nlp-configs {args.nlp_configs}" if args.nlp_configs else "")
-        + f"` ({args.jobs} processes, {total:.0f} s in all). Wall times were measured on "
+        + f"` ({args.jobs} processes, {total:.0f} s in all; load average "
+        f"{os.getloadavg()[0]:.1f} at the end). Wall times were measured on "
         "a machine shared with other work: pessimistic. \"cone entered\" counts runs whose "
         "judged margin on the slerp motion is below -1e-4 deg; \"fallback / braking "
         "steps / rescues\" are relax's steps planned by a lower rung of the fallback chain "
