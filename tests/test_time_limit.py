@@ -68,10 +68,26 @@ def test_time_limit_ends_stalled_with_the_partial_result_saved_whole(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
-def test_partial_states_are_the_planners_own() -> None:
-    """The states a timed-out per-step run returns are those of the full run, cut."""
+def test_partial_states_are_the_planners_own(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The states a timed-out per-step run returns are those of the full run, cut.
+
+    The limit runs out after a fixed number of stop tests, not after wall time, so the
+    cut falls inside the run however fast the machine is (at 0.3 s of wall time a quiet
+    machine finished the whole run)."""
+    from trajopt import deadline
+
     full = trajopt.solve("sphere_formation_t2", "relax")
-    part = trajopt.solve("sphere_formation_t2", "relax", time_limit=0.3)
+    tests = {"n": 0}
+
+    def expired(self: deadline.Deadline) -> bool:
+        if self.limit_s is None:
+            return False
+        tests["n"] += 1
+        return tests["n"] > 20
+
+    monkeypatch.setattr(deadline.Deadline, "expired", expired)
+    part = trajopt.solve("sphere_formation_t2", "relax", time_limit=1e6)
+    assert part.summary["status"] == "stalled"
     K = len(part.t)
     assert 1 < K < len(full.t)
     np.testing.assert_allclose(part.x, full.x[:K], atol=1e-12)
