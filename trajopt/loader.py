@@ -254,6 +254,26 @@ def load(path: str | Path) -> Problem:
 
     p = resolve(path)
     try:
+        data = read_toml(p)
+    except FileNotFoundError:
+        from .bundled import bundled_problems
+
+        close = difflib.get_close_matches(p.stem, list(bundled_problems()), n=3)
+        fix = ("did you mean " + " or ".join(f"'{c}'" for c in close) + "? "
+               if close else "") + "check the path, or run 'trajopt list' for bundled problems"
+        raise ProblemError("no such file or bundled problem", file=p, fix=fix) from None
+    return parse_data(data, p, default_name=p.stem)
+
+
+def read_toml(p: Path, *, syntax_doc: str = "docs/problem-format.md") -> dict[str, Any]:
+    """The TOML document in file ``p``, read within trajopt's input limits (file size,
+    nesting; docs/problem-format.md, 'Input limits'); a UTF-8 byte-order mark is no error.
+
+    Raises FileNotFoundError when there is no such file (the caller says what it expected
+    there) and :class:`ProblemError` naming ``p`` for any other reason it cannot be read;
+    ``syntax_doc`` is the page a TOML syntax error points to.
+    """
+    try:
         size = p.stat().st_size if p.is_file() else 0
         if size > limits.max_file_bytes():
             raise ProblemError(
@@ -262,14 +282,9 @@ def load(path: str | Path) -> Problem:
                 "raise the limit with the environment variable "
                 f"TRAJOPT_MAX_FILE_MB={int(size / 1e6) + 1} (docs/problem-format.md, "
                 "'Input limits')")
-        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark is no error
+        text = p.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
-        from .bundled import bundled_problems
-
-        close = difflib.get_close_matches(p.stem, list(bundled_problems()), n=3)
-        fix = ("did you mean " + " or ".join(f"'{c}'" for c in close) + "? "
-               if close else "") + "check the path, or run 'trajopt list' for bundled problems"
-        raise ProblemError("no such file or bundled problem", file=p, fix=fix) from None
+        raise
     except UnicodeDecodeError as e:
         raise ProblemError(f"is not UTF-8 text (byte {e.start}: {e.reason})", file=p,
                            fix="save the file as UTF-8 (TOML files are UTF-8)") from None
@@ -277,15 +292,14 @@ def load(path: str | Path) -> Problem:
         raise ProblemError(f"cannot be read ({e.strerror or e})", file=p,
                            fix="check that it is a readable file") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ProblemError(f"is not valid TOML: {e}", file=p,
-                           fix="see docs/problem-format.md for the syntax") from None
+                           fix=f"see {syntax_doc} for the syntax") from None
     except RecursionError:  # tomllib recurses once per level of [ or {
         raise ProblemError(f"nests arrays or tables more than {limits.MAX_DEPTH} levels deep "
                            "(too deep to read)", file=p,
-                           fix="problem files need a few levels; flatten the nesting") from None
-    return parse_data(data, p, default_name=p.stem)
+                           fix="these files need a few levels; flatten the nesting") from None
 
 
 def parse_graph(reader: Reader, names: Sequence[str], *, key: str = "graph",

@@ -31,7 +31,6 @@ import select
 import signal
 import sys
 import time
-import tomllib
 import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -211,6 +210,7 @@ def run_key(document: dict[str, Any], method: str, options: dict[str, Any],
 def _problem_entries(r: dict[str, Any], file: Path) -> list[tuple[str, str, dict, str]]:
     """(label, source, document, validation file) of every problem of the sweep."""
     from .bundled import resolve
+    from .loader import read_toml
 
     out = []
     probs = r.get("problems", [])
@@ -224,13 +224,11 @@ def _problem_entries(r: dict[str, Any], file: Path) -> list[tuple[str, str, dict
         path = file.parent / p if not p.is_absolute() and (file.parent / p).exists() else (
             resolve(name))
         try:
-            doc = tomllib.loads(path.read_text(encoding="utf-8"))
+            doc = read_toml(path)
         except FileNotFoundError:
             raise _err(file, f"problems[{i}]", f"'{name}' is no problem file (relative to "
                        "the sweep file) and no bundled problem",
                        fix="check the path, or run 'trajopt list'") from None
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
-            raise _err(file, f"problems[{i}]", f"'{name}' cannot be read: {e}") from None
         out.append((p.stem, str(path), doc, str(path)))
     gens = r.get("generate", [])
     if isinstance(gens, dict):
@@ -296,22 +294,16 @@ def load_sweep(path: str | Path) -> Sweep:
     apply to them) are kept once.
     """
     from . import planners
-    from .loader import parse_data
+    from .loader import parse_data, read_toml
 
     file = resolve_sweep(path)
     try:
-        text = file.read_text(encoding="utf-8")
+        data = read_toml(file, syntax_doc="docs/sweeps.md")
     except FileNotFoundError:
         raise _err(file, None, "no such sweep file or bundled sweep",
                    fix="check the path; bundled sweeps: " + ", ".join(
                        sorted(p.stem for p in sweeps_dir().glob("*.toml")))) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise _err(file, None, f"cannot be read ({e})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise _err(file, None, f"is not valid TOML: {e}",
-                   fix="see docs/sweeps.md for the syntax") from None
+    text = file.read_text(encoding="utf-8-sig")  # kept with the sweep's results
     for k in data:
         if k not in SWEEP_KEYS:
             import difflib
