@@ -108,6 +108,26 @@ def test_a_bad_sweep_file_is_a_problem_error_naming_the_file_and_field(tmp_path,
     assert cli.main(["sweep", str(f), "--serial", "--out", str(tmp_path / "o")]) == 2
 
 
+@pytest.mark.parametrize("text, words", [
+    ("a = " + "[" * 500 + "]" * 500, "levels deep"),
+    ("a = ", "not valid TOML"),
+    (b"a = '\xff'", "not UTF-8"),
+])
+def test_a_bad_problem_file_of_a_sweep_gets_the_loaders_input_limits(tmp_path, text, words):
+    """The sweep reads its problem files through the loader's reader: deep nesting, bad
+    TOML and bad bytes are input errors naming the problem file, never a traceback."""
+    prob = tmp_path / "p.toml"
+    if isinstance(text, bytes):
+        prob.write_bytes(text)
+    else:
+        prob.write_text(text)
+    f = _write(tmp_path, 'problems = ["p.toml"]\nmethods = ["relax"]', "s.toml")
+    with pytest.raises(ProblemError) as e:
+        load_sweep(f)
+    assert e.value.file == str(prob) and words in str(e.value)
+    assert cli.main(["sweep", str(f), "--serial", "--out", str(tmp_path / "o")]) == 2
+
+
 def test_a_method_that_declines_the_problem_is_a_rejected_run(tmp_path):
     f = _write(tmp_path, 'methods = ["nlp"]\n[[generate]]\nfamily = "positions"\n'
                'name = "big"\nkind = "antipodal"\nn = 60\n', "big.toml")
