@@ -43,11 +43,31 @@ CASES = [
 SLACK_S = 10.0
 
 
+def _expire_also_after(monkeypatch: pytest.MonkeyPatch, tests: int) -> None:
+    """Make a solve's time limit run out at its wall-clock time or after ``tests`` stop
+    tests, whichever comes first, so a run that a fast machine would finish inside the
+    limit is still cut (the wall-clock path is what a slow or loaded machine takes)."""
+    from trajopt import deadline
+
+    wall = deadline.Deadline.expired
+    seen = {"n": 0}
+
+    def expired(self: deadline.Deadline) -> bool:
+        if self.limit_s is None and self._parent is None:
+            return False
+        seen["n"] += 1
+        return seen["n"] > tests or wall(self)
+
+    monkeypatch.setattr(deadline.Deadline, "expired", expired)
+
+
 @pytest.mark.parametrize("problem,method,limit", CASES)
 def test_time_limit_ends_stalled_with_the_partial_result_saved_whole(
-        tmp_path: Path, problem: str, method: str, limit: float) -> None:
+        tmp_path: Path, problem: str, method: str, limit: float,
+        monkeypatch: pytest.MonkeyPatch) -> None:
     from trajopt.tracking_cli import tracking_problem
 
+    _expire_also_after(monkeypatch, 20)
     t0 = time.perf_counter()
     r = trajopt.solve(tracking_problem(problem) if method == "pid" else problem, method,
                       time_limit=limit)
@@ -74,18 +94,8 @@ def test_partial_states_are_the_planners_own(monkeypatch: pytest.MonkeyPatch) ->
     The limit runs out after a fixed number of stop tests, not after wall time, so the
     cut falls inside the run however fast the machine is (at 0.3 s of wall time a quiet
     machine finished the whole run)."""
-    from trajopt import deadline
-
     full = trajopt.solve("sphere_formation_t2", "relax")
-    tests = {"n": 0}
-
-    def expired(self: deadline.Deadline) -> bool:
-        if self.limit_s is None:
-            return False
-        tests["n"] += 1
-        return tests["n"] > 20
-
-    monkeypatch.setattr(deadline.Deadline, "expired", expired)
+    _expire_also_after(monkeypatch, 20)
     part = trajopt.solve("sphere_formation_t2", "relax", time_limit=1e6)
     assert part.summary["status"] == "stalled"
     K = len(part.t)
