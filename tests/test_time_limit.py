@@ -123,10 +123,12 @@ def _with_file_limit(tmp_path: Path, name: str, value: str) -> Path:
     return path
 
 
-def test_file_option_limits_the_solve(tmp_path: Path) -> None:
+def test_file_option_limits_the_solve(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     path = _with_file_limit(tmp_path, "att_4_5_1_rendezvous", "0.3")
     assert trajopt.load(path).time_limit == 0.3
-    r = trajopt.solve(path, "relax")
+    with monkeypatch.context() as m:
+        _expire_also_after(m, 20)
+        r = trajopt.solve(path, "relax")
     assert r.summary["status"] == "stalled"
     assert r.summary["message"].startswith("time limit of 0.3 s")
     # the argument overrides the file
@@ -142,8 +144,9 @@ def test_bad_file_option_is_a_problem_error(tmp_path: Path, value: str,
     assert "time_limit_s" in err and "Traceback" not in err
 
 
-def test_cli_time_limit_exit_1_and_saved(tmp_path: Path,
-                                         capsys: pytest.CaptureFixture) -> None:
+def test_cli_time_limit_exit_1_and_saved(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    _expire_also_after(monkeypatch, 20)
     out = tmp_path / "res"
     code = main(["solve", "att_4_5_1_rendezvous", "--method", "relax", "--time-limit", "0.3",
                  "--out", str(out), "--json"])
@@ -154,8 +157,9 @@ def test_cli_time_limit_exit_1_and_saved(tmp_path: Path,
     assert saved == s and arrays["q"].shape[0] == s["steps"] + 1
 
 
-def test_cli_compare_time_limit_applies_to_each_method(tmp_path: Path,
-                                                       capsys: pytest.CaptureFixture) -> None:
+def test_cli_compare_time_limit_applies_to_each_method(
+        tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch) -> None:
+    _expire_also_after(monkeypatch, 20)  # the nlp takes 0.5 s here on a quiet machine
     code = main(["compare", "att_4_5_1_rendezvous", "--time-limit", "0.3", "--json",
                  "--out", str(tmp_path / "cmp")])
     assert code == 1
@@ -165,7 +169,9 @@ def test_cli_compare_time_limit_applies_to_each_method(tmp_path: Path,
     assert sorted(p.name for p in (tmp_path / "cmp").iterdir()) == ["nlp", "relax"]
 
 
-def test_cli_track_time_limit(capsys: pytest.CaptureFixture) -> None:
+def test_cli_track_time_limit(capsys: pytest.CaptureFixture,
+                              monkeypatch: pytest.MonkeyPatch) -> None:
+    _expire_also_after(monkeypatch, 20)
     assert main(["track", "soccer_play_off", "--time-limit", "0.2", "--json"]) == 1
     s = json.loads(capsys.readouterr().out)
     assert s["status"] == "stalled" and "time limit" in s["message"]
