@@ -110,9 +110,12 @@ def main() -> None:
             "but `solve_wall_s` equal (floats to 1e-9 relative) to the serial pass's.\n\n"
             + markdown_table(["execution", "runs", "wall s", "runs / minute",
                               "same table as serial"], rows)
-            + f"\n\nThe machine was shared with other work: load average {load1:.1f} at the "
-            f"start and {load2:.1f} at the end on its 2 cores, so these timings are "
-            "pessimistic, and the cluster's two workers compete with that load.")
+            + (f"\n\nThe machine was shared with other work: load average {load1:.1f} at the "
+               f"start and {load2:.1f} at the end on its 2 cores, so these timings are "
+               "pessimistic, and the cluster's two workers compete with that load."
+               if max(load1, load2) > 2.0 else
+               f"\n\nLoad average {load1:.1f} at the start and {load2:.1f} at the end on "
+               "its 2 cores (a quiet machine: the passes themselves are the load)."))
         write_section("sweeps", "Sweeps on Dask: serial against 2 workers (issue 13)", body)
         print(body)
     finally:
