@@ -22,6 +22,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from .result import write_whole
+
 #: The plotted metrics: (file stem, title, y label, value of one group of rows or None).
 Metric = tuple[str, str, str, Callable[[list[dict[str, Any]]], float | None]]
 
@@ -235,8 +237,5 @@ def write_report(sweep_dir: str | Path) -> Path:
                          f'<td><a href="{href}">runs/{html.escape(r["key"])}/</a></td></tr>')
         parts.append("</table>")
     parts.append("</body></html>")
-    page = d / "report.html"
-    tmp = d / ".report.html.tmp"
-    tmp.write_text("\n".join(parts) + "\n", encoding="utf-8")
-    tmp.replace(page)
-    return page
+    text = "\n".join(parts) + "\n"
+    return write_whole(d / "report.html", lambda p: p.write_text(text, encoding="utf-8"))

@@ -14,6 +14,7 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
@@ -169,6 +170,21 @@ class Result:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         return out
+
+
+def write_whole(path: str | Path, write: Callable[[Path], None]) -> Path:
+    """Write one file whole or not at all: ``write`` fills a temporary beside ``path``
+    (``.<name>.tmp-<pid>``), which then replaces ``path`` in one step; on any failure the
+    temporary is removed and the error raised. Returns ``path``."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
 
 
 def _pid_alive(pid: int) -> bool:

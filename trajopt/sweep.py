@@ -39,7 +39,7 @@ from typing import Any
 
 from .errors import ProblemError, SolverNotFound
 from .progress import Progress
-from .result import Result
+from .result import Result, write_whole
 
 #: Keys a sweep file may have.
 SWEEP_KEYS = ("name", "description", "problems", "generate", "methods", "grid", "cases",
@@ -668,12 +668,8 @@ def write_table(rows: Sequence[dict[str, Any]], out: str | Path) -> Path:
     cols = list(dict.fromkeys(k for r in rows for k in r))
     table = pa.table({c: _column([r.get(c) for r in rows]) for c in cols}) if cols else (
         pa.table({c: pa.array([], pa.string()) for c in COORDINATES}))
-    for name, write in (("results.parquet", lambda p: pq.write_table(table, p)),
-                        ("results.csv", lambda p: pacsv.write_csv(table, p))):
-        tmp = out / f".{name}.tmp-{os.getpid()}"
-        write(tmp)
-        os.replace(tmp, out / name)
-    return out / "results.parquet"
+    write_whole(out / "results.csv", lambda p: pacsv.write_csv(table, p))
+    return write_whole(out / "results.parquet", lambda p: pq.write_table(table, p))
 
 
 def read_table(out: str | Path) -> list[dict[str, Any]]:
@@ -710,9 +706,7 @@ def same_table(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]], *,
 def _write_meta(sweep: Sweep, out: Path) -> None:
     meta = {"name": sweep.name, "description": sweep.description, "file": str(sweep.file),
             "axes": sweep.axes, "runs": len(sweep.runs), **sweep.meta}
-    tmp = out / f".sweep.json.tmp-{os.getpid()}"
-    tmp.write_text(json.dumps(meta, indent=2) + "\n")
-    os.replace(tmp, out / "sweep.json")
+    write_whole(out / "sweep.json", lambda p: p.write_text(json.dumps(meta, indent=2) + "\n"))
     (out / "sweep.toml").write_text(sweep.text)
 
 

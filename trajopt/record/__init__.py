@@ -27,7 +27,7 @@ import rerun as rr
 
 from ..errors import TrajoptError
 from ..problem import Problem
-from ..result import Result
+from ..result import Result, write_whole
 from .layout import blueprint
 from .scene import TIMELINE, entity
 
@@ -159,19 +159,16 @@ def write_recording(results: Sequence[Result], path: str | Path) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    rec = new_recording()
-    try:
+
+    def write(tmp: Path) -> None:
+        rec = new_recording()
         rec.save(tmp, default_blueprint=blueprint(results, _roots(results)))
         rec.send_recording_name(results[0].problem.name)
         log_results(rec, results)
         rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         rec.disconnect()  # finalises the file (footer, manifest)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+
+    return write_whole(path, write)
 
 
 def stream_url(url: str | None = None) -> str:
