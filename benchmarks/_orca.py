@@ -11,7 +11,7 @@ Each vehicle's preferred velocity points at its goal at the problem's speed
 (``max_step / dt``), shortened to land exactly on the goal in the last step; ORCA picks the
 nearest velocity outside its velocity obstacles. The simulation runs on the problem's time
 step until every vehicle is within the goal tolerance (converged) or the step budget ends
-(stalled). The trajectory becomes a :class:`trajopt.result.Result`, so
+(stalled). The trajectory becomes a :class:`trajopt.models.result.Result`, so
 :func:`trajopt.metrics.evaluate` judges it with exactly the columns (clearance on the
 continuous segments with the physical radii, path ratio, makespan) of every other method.
 RVO2 works in single precision: positions are stored as float64 copies of its float32s.
@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from trajopt.families.positions import PositionsProblem
-from trajopt.result import Outcome, Result
+from trajopt.models.result import Outcome, Result
 
 #: ORCA's max speed relative to the problem's: RVO2 computes in single precision, whose
 #: rounding otherwise exceeds the step bound by up to 3e-5 relative (seen at 1 m/s).

@@ -1,7 +1,7 @@
 """Benchmark: airspaces of 30, 100 and 200 aircraft (issue 16), both sphere methods.
 
 Random airspaces from the ``[generate] kind = "airspace"`` generator
-(trajopt/families/_sphere_airspace.py): starts and goals uniform in a spherical cap of
+(trajopt/families/sphere/airspace.py): starts and goals uniform in a spherical cap of
 25° (30 aircraft), 46.55° (100) and 67.95° (200) -- the same density --, each set at least
 4° apart, separation β = 3°, max_step 0.5°, one virtual leader per aircraft (protocol
 ``reconfigure``). Reporting seeds 0, 1, 2 (the deadlock rules were tuned on seeds
@@ -34,12 +34,12 @@ sys.path.insert(0, str(HERE))
 from _report import markdown_table, write_section  # noqa: E402
 
 import trajopt  # noqa: E402
-from trajopt.families._sphere_airspace import (  # noqa: E402
+from trajopt.families.sphere.airspace import (  # noqa: E402
     cap_radius_for_density,
     enclosed_goal_document,
 )
-from trajopt.loader import parse_data  # noqa: E402
-from trajopt.sphere_geometry import angle  # noqa: E402
+from trajopt.io.loader import parse_data  # noqa: E402
+from trajopt.maths.sphere_geometry import angle  # noqa: E402
 
 SIZES = (30, 100, 200)
 SEEDS = (0, 1, 2)

@@ -39,7 +39,7 @@ STATUSES = ("reached", "stalled", "infeasible", "error", "collided")
 def one(job: tuple[int, float, int, str]) -> dict:
     """Solve one generated team with one method; the numbers the table needs."""
     import trajopt
-    from trajopt.loader import parse_data
+    from trajopt.io.loader import parse_data
 
     n, keep, seed, method = job
     p = parse_data({"family": "attitudes", "name": f"ring_{n}_{keep:g}_{seed}",

@@ -23,7 +23,7 @@ sys.path.insert(0, str(HERE))
 from _report import machine, markdown_table, write_section  # noqa: E402
 
 import trajopt  # noqa: E402
-from trajopt.loader import load  # noqa: E402
+from trajopt.io.loader import load  # noqa: E402
 
 PROBLEM = HERE.parent / "problems" / "att_4_5_4_dynamic_avoidance.toml"
 

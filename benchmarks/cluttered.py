@@ -44,8 +44,8 @@ sys.path.insert(0, str(HERE))
 from _report import markdown_table, write_section  # noqa: E402
 
 import trajopt  # noqa: E402
-from trajopt.loader import load  # noqa: E402
-from trajopt.problem import BoxObstacle  # noqa: E402
+from trajopt.io.loader import load  # noqa: E402
+from trajopt.models.problem import BoxObstacle  # noqa: E402
 
 SEEDS = range(100, 110)
 ROOM_WALLS = {  # the walls of problems/room_windows_*.toml: (lo, hi, windows)
@@ -209,7 +209,7 @@ def main() -> None:
     sealed = sealed_rows()
     load1 = os.getloadavg()[0]
     body = f"""Issue 12. Everything here is judged by the metrics against the exact geometry
-(closed-form segment-box and segment-polytope distances, `trajopt.obstacles`). Timings
+(closed-form segment-box and segment-polytope distances, `trajopt.maths.obstacles`). Timings
 were taken on a 2-core machine shared with several other jobs (1-minute load average
 {load0:.1f} at the start of the script and {load1:.1f} at its end, against 2 cores): they
 are pessimistic, by an unknown factor, and the CPU (process) time of the whole plan is

@@ -17,8 +17,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import markdown_table, write_section  # noqa: E402
 
 import trajopt  # noqa: E402
-from trajopt.bundled import bundled_problems, describe  # noqa: E402
 from trajopt.cli import comparison_rows  # noqa: E402
+from trajopt.io.bundled import bundled_problems, describe  # noqa: E402
 
 HEADERS = ["problem", "method", "status", "wall s", "steps", "min clear (m)", "collisions",
            "max viol", "path len (m)", "goal err (m)", "path gap %", "NLP objective",

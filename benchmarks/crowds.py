@@ -38,11 +38,11 @@ import _orca  # noqa: E402
 from _report import markdown_table, write_section  # noqa: E402
 
 import trajopt  # noqa: E402
-from trajopt.errors import ProblemError  # noqa: E402
-from trajopt.loader import parse_data  # noqa: E402
+from trajopt.core.errors import ProblemError  # noqa: E402
+from trajopt.core.progress import Progress  # noqa: E402
+from trajopt.io.loader import parse_data  # noqa: E402
 from trajopt.metrics import evaluate  # noqa: E402
 from trajopt.planners import get, resolve_options  # noqa: E402
-from trajopt.progress import Progress  # noqa: E402
 
 #: The standard crowd parameters of issue 15 (every case).
 STANDARD = {"radius": 0.09, "safety": 0.01, "spacing_radii": 3, "speed": 1.0,

@@ -60,7 +60,7 @@ def time_limits(limit: float) -> str:
     from test_time_limit import CASES
 
     import trajopt
-    from trajopt.tracking_cli import tracking_problem
+    from trajopt.cli.tracking import tracking_problem
 
     rows = ["| problem | method | limit s | status | steps kept | solve_wall_s | overshoot s |",
             "|---|---|---|---|---|---|---|"]

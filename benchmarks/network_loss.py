@@ -1,7 +1,7 @@
 """Benchmark: message loss against success, clearance and time to reach (issue 11).
 
 Every directed link of the communication graph drops its message with probability
-``loss`` at each step (:mod:`trajopt.network`; the receiver keeps the last value it got).
+``loss`` at each step (:mod:`trajopt.models.network`; the receiver keeps the last value it got).
 For each loss rate the three bundled soccer reconfigurations are flown with the relax
 method (centralised, default options) on reporting seeds that no test or tuning used
 (1000 + i; the tests use seeds 2-11), and judged by the usual judge (continuous clearance on
@@ -27,7 +27,8 @@ sys.path.insert(0, str(HERE))
 
 from _report import markdown_table, write_section  # noqa: E402
 
-from trajopt import api, loader  # noqa: E402
+from trajopt import api  # noqa: E402
+from trajopt.io import loader  # noqa: E402
 
 ROOT = HERE.parent
 SOCCER = ["soccer_play_off", "soccer_free_kick_defence", "soccer_corner_kick_defence"]

@@ -21,9 +21,9 @@ from _report import markdown_table, write_section  # noqa: E402
 import trajopt  # noqa: E402
 from trajopt import record  # noqa: E402
 from trajopt.metrics import evaluate  # noqa: E402
+from trajopt.models.result import Outcome, Result  # noqa: E402
 from trajopt.record.live import LiveRecorder  # noqa: E402
 from trajopt.record.read import read_recording  # noqa: E402
-from trajopt.result import Outcome, Result  # noqa: E402
 
 #: Synthetic big team: vehicles, samples.
 BIG_N, BIG_K = 100, 3000

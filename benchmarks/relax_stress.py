@@ -1,7 +1,8 @@
 """Stress harness: ``relax`` on generated reconfigurations, counted reached / stalled /
 collided.
 
-Sets (see :mod:`trajopt.scenarios`): random 2D and 3D teams of 10, 25 and 50 vehicles over
+Sets (see :mod:`trajopt.families.positions.generate`): random 2D and 3D
+teams of 10, 25 and 50 vehicles over
 20 seeds each (and 25 in decentralized mode), antipodal swaps on a circle / sphere, and a
 dense 2D set of 50 at twice the density (beyond the target: it shows the limits). Prints
 one line per run and a table per set, and writes the ``relax_stress`` section of
@@ -61,7 +62,7 @@ def cases(seeds: int) -> list[tuple[str, str, int, int, int, str]]:
 def run_case(case: tuple[str, str, int, int, int, str]) -> dict:
     """Solve one case; the summary fields the tables need."""
     import trajopt
-    from trajopt.scenarios import antipodal_swap, random_reconfiguration
+    from trajopt.families.positions.generate import antipodal_swap, random_reconfiguration
 
     name, kind, dim, n, seed, mode = case
     if kind == "antipodal":
@@ -118,7 +119,8 @@ def main() -> None:
         body = (
             "`relax` (default options; centralized unless the set says decentralized) on "
             "generated reconfigurations "
-            "(`trajopt.scenarios`): leaderless protocol on the complete graph, bias 0.5/n, "
+            "(`trajopt.families.positions.generate`): leaderless protocol on the complete "
+            "graph, bias 0.5/n, "
             "r* = 0.1 m, E = 0.1 m, dt = 0.1 s, 3000 steps. Random sets: starts and goals "
             "uniform in a square/cube of side 1.2 n^(1/d) m, 0.6 m apart, seeds "
             f"0..{a.seeds - 1}. Antipodal: every vehicle crosses the centre of a circle / "

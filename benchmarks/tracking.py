@@ -17,8 +17,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import markdown_table, write_section  # noqa: E402
 
 import trajopt  # noqa: E402
-from trajopt.retime import check_limits, retime  # noqa: E402
-from trajopt.tracking import PID, Disturbances, simulate  # noqa: E402
+from trajopt.tracking.retime import check_limits, retime  # noqa: E402
+from trajopt.tracking.tracker import PID, Disturbances, simulate  # noqa: E402
 
 FILES = ("track_a61_waypoints", "track_a62_two_drone", "track_half_pitch_gusts")
 TEAM_SIZES = (1, 10, 50, 100)

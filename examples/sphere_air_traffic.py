@@ -7,7 +7,7 @@ Run:  python examples/sphere_air_traffic.py
 from __future__ import annotations
 
 import trajopt
-from trajopt.sphere_geometry import EARTH_RADIUS_M
+from trajopt.maths.sphere_geometry import EARTH_RADIUS_M
 
 
 def main() -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from hypothesis import settings
 
-from trajopt.bundled import bundled_problems
+from trajopt.io.bundled import bundled_problems
 
 # CI runs the property tests with a fixed derandomised search, so that a green main stays
 # green; local runs explore new examples every time (set CI=1 to reproduce CI's search).
@@ -36,7 +36,7 @@ def write_problem(tmp_path: Path) -> Callable[[str, str], Path]:
 
 def bundled(family: str | None = None) -> list[str]:
     """Names of bundled problems (of one family)."""
-    from trajopt.bundled import describe
+    from trajopt.io.bundled import describe
 
     return [n for n, p in bundled_problems().items() if family is None or describe(p)[0] == family]
 

@@ -105,7 +105,7 @@ def _get(doc: Any, path: tuple) -> Any:
 
 def _method_options() -> dict[str, dict[str, dict[str, Any]]]:
     """Every family's methods and their option defaults, from the registry."""
-    from trajopt.loader import families
+    from trajopt.io.loader import families
     from trajopt.planners import methods
 
     return {f: {m.name: dict(m.defaults) for m in methods(f)} for f in families()}

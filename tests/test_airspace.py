@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 import trajopt
-from trajopt.errors import ProblemError
-from trajopt.families._sphere_airspace import cap_radius_for_density, enclosed_goal_document
+from trajopt.core.errors import ProblemError
 from trajopt.families.sphere import SphereProblem
-from trajopt.loader import parse_data
-from trajopt.sphere_geometry import angle, latlon_to_unit
+from trajopt.families.sphere.airspace import cap_radius_for_density, enclosed_goal_document
+from trajopt.io.loader import parse_data
+from trajopt.maths.sphere_geometry import angle, latlon_to_unit
 
 
 def airspace(n=30, seed=0, **kw):
@@ -178,7 +178,7 @@ def test_scp_horizon_is_feasible_on_the_arcs_and_shortens_the_seed():
 
 def test_scp_resampling_keeps_the_motion():
     from trajopt.formulations.sphere_scp import resample
-    from trajopt.sphere_geometry import slerp
+    from trajopt.maths.sphere_geometry import slerp
 
     rng = np.random.default_rng(0)
     X = rng.normal(size=(4, 3, 3))

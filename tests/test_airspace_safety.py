@@ -1,4 +1,4 @@
-"""The tangent-plane safety layer of the sphere family (trajopt/sphere_safety.py): its
+"""The tangent-plane safety layer of the sphere family (trajopt/safety/sphere.py): its
 lemmas, its 2-variable QP against a general solver, and property tests that a filtered
 step keeps every separation on the great-circle arcs, judged by a dense-sampling checker
 that shares no code with the layer or the metrics."""
@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize
 
-from trajopt import sphere_safety as ss
+from trajopt.safety import sphere as ss
 
 
 # -- an independent checker: dense great-circle samples, plain numpy -------------------------

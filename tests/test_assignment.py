@@ -1,4 +1,4 @@
-"""Goal assignment (trajopt.assignment): optimal against brute force, groups, tours per
+"""Goal assignment (trajopt.frontends.assignment): optimal against brute force, groups, tours per
 leg, the file's [assignment] table and its errors, the summary fields."""
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import trajopt
-from trajopt.assignment import assign
-from trajopt.errors import ProblemError
-from trajopt.loader import parse_data
+from trajopt.core.errors import ProblemError
+from trajopt.frontends.assignment import assign
+from trajopt.io.loader import parse_data
 
 
 def load_text(text: str):

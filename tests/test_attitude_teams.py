@@ -11,12 +11,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import trajopt
-from trajopt import quaternion as qt
-from trajopt.errors import ProblemError
-from trajopt.families._attitude_teams import random_attitudes, ring_positions, team_cones
+from trajopt.core.errors import ProblemError
+from trajopt.families.attitudes.teams import random_attitudes, ring_positions, team_cones
 from trajopt.formulations import attitude_cones as planner
 from trajopt.formulations import attitude_plumes as pl
-from trajopt.loader import parse_data
+from trajopt.io.loader import parse_data
+from trajopt.maths import quaternion as qt
 from trajopt.metrics import attitude_cones as judge
 from trajopt.planners import attitudes_relax as relax
 
@@ -257,7 +257,7 @@ def test_braking_torque_respects_the_bound_and_slows(w, torque):
     J, w = np.array([1.2, 1.0, 0.8]), np.array(w)
     tau = relax._brake(J, w, 0.2, torque)
     assert np.abs(tau).max() <= torque + 1e-12
-    from trajopt import dynamics as dyn
+    from trajopt.models import dynamics as dyn
     assert np.linalg.norm(dyn.step_rate(J, w, tau, 0.2)) <= np.linalg.norm(w) + 1e-12
 
 

@@ -13,16 +13,16 @@ from hypothesis.extra.numpy import arrays
 from oracles import thesis
 
 import trajopt
-from trajopt import dynamics as dyn
-from trajopt import qcac
-from trajopt import quaternion as qt
-from trajopt.errors import ProblemError
+from trajopt.core.errors import ProblemError
 from trajopt.formulations import attitude_cones as cones
 from trajopt.formulations import attitude_consensus as ac
 from trajopt.formulations import attitude_qcac as aq
-from trajopt.loader import load, parse_data
+from trajopt.io.loader import load, parse_data
+from trajopt.maths import qcac
+from trajopt.maths import quaternion as qt
 from trajopt.metrics import evaluate
-from trajopt.result import Outcome, Result
+from trajopt.models import dynamics as dyn
+from trajopt.models.result import Outcome, Result
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"

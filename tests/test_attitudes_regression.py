@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import trajopt
-from trajopt.loader import load
+from trajopt.io.loader import load
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = Path(__file__).with_name("attitudes_relax_reference.npz")

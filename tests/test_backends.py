@@ -16,7 +16,7 @@ from trajopt.backends import (
     solve_conic,
     svec,
 )
-from trajopt.errors import SolverNotFound
+from trajopt.core.errors import SolverNotFound
 
 PSD_SOLVERS = [b.name for b in backends("conic", ["psd"])]
 #: Solvers that return an infeasibility certificate (CasADi's SuperSCS interface reports

@@ -13,7 +13,7 @@ import pytest
 import trajopt
 from trajopt import planners
 from trajopt.cli import EXIT_SIGPIPE, main, parse_sets
-from trajopt.errors import ProblemError
+from trajopt.core.errors import ProblemError
 
 HEAD_ON = """
 family = "positions"
@@ -84,7 +84,7 @@ def test_check_rejects_an_unknown_default_method(write_problem, capsys):
 
 
 def test_every_bundled_problem_passes_check(capsys):
-    from trajopt.bundled import bundled_problems
+    from trajopt.io.bundled import bundled_problems
 
     for name in bundled_problems():
         assert main(["check", name]) == 0, capsys.readouterr().err

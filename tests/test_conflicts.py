@@ -1,4 +1,4 @@
-"""Conflict detection, classification and responses (trajopt.conflicts) on constructed
+"""Conflict detection, classification and responses (trajopt.maths.conflicts) on constructed
 configurations."""
 
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trajopt import conflicts as cf
-from trajopt import qcac
+from trajopt.maths import conflicts as cf
+from trajopt.maths import qcac
 
 
 def unit(a):

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trajopt import consensus as cs
-from trajopt import graph as g
+from trajopt.maths import consensus as cs
+from trajopt.maths import graph as g
 
 STEP = 0.2  # per-step bound (m)
 DT = 0.05

@@ -14,9 +14,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import trajopt
-from trajopt.errors import ProblemError
-from trajopt.loader import parse_data
-from trajopt.scenarios import circle_points, fibonacci_points, team_document
+from trajopt.core.errors import ProblemError
+from trajopt.families.positions.generate import circle_points, fibonacci_points, team_document
+from trajopt.io.loader import parse_data
 
 R_STAR = 0.09  # the crowd vehicles: r* = 0.09 m, max_step r*/2, dt 0.045 s
 

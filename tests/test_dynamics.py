@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from trajopt import dynamics as dyn
-from trajopt import quaternion as qt
+from trajopt.maths import quaternion as qt
+from trajopt.models import dynamics as dyn
 
 vec3 = arrays(float, 3, elements=st.floats(-2.0, 2.0, allow_nan=False))
 inertia = arrays(float, 3, elements=st.floats(0.1, 5.0, allow_nan=False))

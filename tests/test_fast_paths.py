@@ -26,14 +26,14 @@ from hypothesis.extra.numpy import arrays
 
 import trajopt
 from trajopt import backends
-from trajopt import quaternion as qt
 from trajopt.backends import Backend, csc_from_dense, smat, svec, upper_triangle
-from trajopt.errors import SolverNotFound
+from trajopt.core.errors import SolverNotFound
 from trajopt.families.attitudes import ConeSpec
 from trajopt.formulations import attitude_cones as cones
 from trajopt.formulations import attitude_consensus as ac
 from trajopt.formulations import attitude_qcac as aq
-from trajopt.loader import load
+from trajopt.io.loader import load
+from trajopt.maths import quaternion as qt
 from trajopt.metrics.attitudes import min_cone_margin
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems"

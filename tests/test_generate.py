@@ -13,11 +13,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import trajopt
-from trajopt.errors import ProblemError
-from trajopt.loader import parse_data
+from trajopt.core.errors import ProblemError
+from trajopt.io.loader import parse_data
 from trajopt.metrics.positions import makespan, path_ratio
-from trajopt.problem import Agent
-from trajopt.result import Outcome, Result
+from trajopt.models.problem import Agent
+from trajopt.models.result import Outcome, Result
 
 
 def gen(**params):
@@ -271,7 +271,7 @@ def test_cli_solves_a_generated_file(write_problem, capsys):
 
 def _result(t, x, targets, tol=0.01):
     from trajopt.families.positions import PositionsProblem
-    from trajopt.problem import GraphSpec, frozen_array
+    from trajopt.models.problem import GraphSpec, frozen_array
 
     n, d = x.shape[1:]
     agents = tuple(Agent(name=f"a{i}", start=frozen_array(x[0, i]),

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trajopt import graph as g
+from trajopt.maths import graph as g
 
 # Figure 2.3 (a): the digraph whose matrices the thesis prints in section 2.1.2
 FIG23_A = np.array([

@@ -20,7 +20,7 @@ import pytest
 
 CHILD = textwrap.dedent("""
     import sys
-    from trajopt import progress
+    from trajopt.core import progress
     from trajopt.cli import main
 
     hook = sys.argv[1]
@@ -94,7 +94,7 @@ def test_sigint_ends_solve_with_130_and_saves_nothing(tmp_path: Path, problem: s
 BIG_PROGRAM = textwrap.dedent("""
     import sys, time
     import numpy as np, scipy.sparse as sp
-    from trajopt import deadline
+    from trajopt.core import deadline
     from trajopt.backends import ConicProgram, solve_conic
 
     n = 2500

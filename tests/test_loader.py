@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 import trajopt
 from trajopt.cli import main
-from trajopt.errors import ProblemError
+from trajopt.core.errors import ProblemError
 
 GOOD = """
 family = "positions"
@@ -161,7 +161,7 @@ def _paths(d, prefix=()):
 def test_random_bad_files_give_problem_error(data):
     import tomllib
 
-    from trajopt.loader import parse_data
+    from trajopt.io.loader import parse_data
 
     doc = tomllib.loads(textwrap.dedent(GOOD))
     doc["obstacles"] = [{"type": "sphere", "center": [5000, 5000], "radius": 10}]

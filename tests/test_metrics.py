@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from trajopt.geometry import min_norm_on_segments, segments_obstacle_distance
 from trajopt.metrics.positions import clearance_fields, pair_clearances, step_violation
-from trajopt.problem import BoxObstacle, PolygonObstacle, SphereObstacle
+from trajopt.models.geometry import min_norm_on_segments, segments_obstacle_distance
+from trajopt.models.problem import BoxObstacle, PolygonObstacle, SphereObstacle
 
 coords = st.floats(-10, 10, allow_nan=False)
 

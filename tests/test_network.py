@@ -1,4 +1,4 @@
-"""Networks (issue 11, deliverable 4; trajopt.network): switching graphs, range-based
+"""Networks (issue 11, deliverable 4; trajopt.models.network): switching graphs, range-based
 neighbourhoods and lossy links for the consensus protocols of every family.
 
 The theory the property test checks (thesis 1.3, citing Moreau 2005 and Ren and Beard
@@ -19,9 +19,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trajopt import api, loader
-from trajopt.errors import ProblemError
-from trajopt.network import Network, NetworkSpec, Phase, agreement
+from trajopt import api
+from trajopt.core.errors import ProblemError
+from trajopt.io import loader
+from trajopt.models.network import Network, NetworkSpec, Phase, agreement
 
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
 
@@ -343,8 +344,8 @@ def test_sphere_and_attitude_teams_split_without_a_spanning_tree(write_problem):
 
 
 def test_a_lossy_network_refuses_a_team_beyond_its_limit():
-    from trajopt.network import MAX_LOSSY_AGENTS, parse_network
-    from trajopt.reader import Reader
+    from trajopt.io.reader import Reader
+    from trajopt.models.network import MAX_LOSSY_AGENTS, parse_network
 
     n = MAX_LOSSY_AGENTS + 1
     r = Reader({"network": {"loss": 0.1}}, "big.toml")

@@ -1,4 +1,4 @@
-"""Exact obstacle geometry (trajopt.obstacles): convex polytopes, oriented boxes, walls with
+"""Exact obstacle geometry (trajopt.maths.obstacles): convex polytopes, oriented boxes, walls with
 windows, and the judge's use of them -- against independent checks.
 
 The independent checks: a point's distance to a polytope by a generic constrained solver
@@ -16,11 +16,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize
 
-from trajopt import obstacles as O
-from trajopt.errors import ProblemError
-from trajopt.geometry import nearest_point, point_obstacle_distance, segments_obstacle_distance
-from trajopt.loader import parse_data
-from trajopt.problem import BoxObstacle
+from trajopt.core.errors import ProblemError
+from trajopt.io.loader import parse_data
+from trajopt.maths import obstacles as O
+from trajopt.models.geometry import (
+    nearest_point,
+    point_obstacle_distance,
+    segments_obstacle_distance,
+)
+from trajopt.models.problem import BoxObstacle
 
 
 def load_text(text: str):
@@ -215,7 +219,7 @@ def test_judge_counts_a_corner_cut_of_an_oriented_box():
     planes, is a collision."""
     from trajopt.metrics import evaluate
     from trajopt.metrics.positions import obstacle_clearances
-    from trajopt.result import Outcome, Result
+    from trajopt.models.result import Outcome, Result
 
     p = load_text(BASE.replace("0.1", "0.05") + """
 [[obstacles]]

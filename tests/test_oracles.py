@@ -11,8 +11,8 @@ import pytest
 from oracles import THESIS, thesis
 
 import trajopt
-from trajopt import quaternion as qt
-from trajopt.sphere_geometry import normalize
+from trajopt.maths import quaternion as qt
+from trajopt.maths.sphere_geometry import normalize
 
 ROOT = Path(__file__).resolve().parents[1]
 #: what reads outside the repository: the reference folder beside it, or an absolute

@@ -21,9 +21,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import trajopt
-from trajopt.bundled import bundled_problems, describe
 from trajopt.cli import main
-from trajopt.errors import ProblemError
+from trajopt.core.errors import ProblemError
 from trajopt.formulations.positions_nlp import (
     HorizonNLP,
     Scales,
@@ -35,12 +34,13 @@ from trajopt.formulations.positions_nlp import (
     separations,
     subsample,
 )
-from trajopt.geometry import min_norm_on_segments
+from trajopt.io.bundled import bundled_problems, describe
 from trajopt.metrics.positions import leg_visits, pair_clearances
+from trajopt.models.geometry import min_norm_on_segments
+from trajopt.models.problem import BoxObstacle, PolygonObstacle, SphereObstacle
 from trajopt.planners import positions_nlp as nlp_method
 from trajopt.planners.positions_consensus import consensus_targets
 from trajopt.planners.positions_nlp import MAX_AGENTS
-from trajopt.problem import BoxObstacle, PolygonObstacle, SphereObstacle
 
 HAS_RELAX = "relax" in trajopt.methods("positions")
 #: the bundled positions problems the NLP takes (the 100-vehicle crowds are scp's: see
@@ -311,7 +311,7 @@ def test_warm_started_from_relax_never_worse_in_its_objective(name):
 
 def test_horizon_too_short_is_reported_infeasible():
     r = trajopt.solve("head_on_2", "nlp", horizon=20, warm_start="straight")
-    assert r.outcome == trajopt.result.Outcome.INFEASIBLE
+    assert r.outcome == trajopt.models.result.Outcome.INFEASIBLE
     assert r.summary["status"] == "infeasible" and "Infeasible" in r.message
 
 

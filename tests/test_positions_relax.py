@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import trajopt
-from trajopt.bundled import bundled_problems
-from trajopt.errors import ProblemError
-from trajopt.loader import load, parse_data
+from trajopt.core.errors import ProblemError
+from trajopt.io.bundled import bundled_problems
+from trajopt.io.loader import load, parse_data
 from trajopt.metrics.positions import clearance_fields
 
 POSITIONS = [name for name, path in bundled_problems().items()

@@ -3,7 +3,7 @@ collision guard of the horizon methods.
 
 Every trajectory is judged here by an independent checker: the closest approach of two
 points moving linearly during an interval, in closed form, for every pair and interval
-(nothing from trajopt.metrics, trajopt.geometry or the formulation)."""
+(nothing from trajopt.metrics, trajopt.models.geometry or the formulation)."""
 
 from __future__ import annotations
 
@@ -13,14 +13,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import trajopt
-from trajopt.errors import ProblemError
+from trajopt.core.errors import ProblemError
 from trajopt.families.positions import PositionsProblem
+from trajopt.families.positions.generate import antipodal_swap, random_reconfiguration
 from trajopt.formulations.positions_scp import closest_on_segments, pair_cuts, retime
-from trajopt.loader import parse_data
+from trajopt.io.loader import parse_data
+from trajopt.models.result import Outcome
 from trajopt.planners._positions_nlp_guess import guard
 from trajopt.planners.positions_scp import guess, right_of
-from trajopt.result import Outcome
-from trajopt.scenarios import antipodal_swap, random_reconfiguration
 
 
 def closest_approach(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> float:

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 import trajopt
-from trajopt.errors import ProblemError
+from trajopt.core.errors import ProblemError
 from trajopt.families.positions import require_no_legs
-from trajopt.loader import parse_data
+from trajopt.io.loader import parse_data
 from trajopt.metrics.positions import leg_visits
 
 # Two vehicles on a square tour: A -> B -> C -> D(goal); they swap sides on the second leg
@@ -157,7 +157,7 @@ def test_a_run_that_skips_a_leg_is_not_reached():
     """The metrics judge the tour itself: arriving at the final goals without visiting the
     waypoints in order is 'stalled', whatever the planner says."""
     from trajopt.metrics import evaluate
-    from trajopt.result import Outcome, Result
+    from trajopt.models.result import Outcome, Result
 
     p = parse(TOUR.split('[[agents]]\nname = "b"')[0])  # vehicle "a" alone
     s = np.linspace(0.0, 1.0, 200)[:, None, None]

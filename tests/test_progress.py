@@ -7,7 +7,7 @@ import numpy as np
 
 import trajopt
 from trajopt.backends import ipopt
-from trajopt.progress import DISTANCE_TICKS, Progress, active, distance_to_go
+from trajopt.core.progress import DISTANCE_TICKS, Progress, active, distance_to_go
 
 
 def test_distance_to_go_in_metres_and_radians():
@@ -68,7 +68,7 @@ def test_ipopt_reports_every_iteration_to_the_running_solve():
 
 
 def test_a_shown_bar_ends_with_one_plain_line(capsys, monkeypatch):
-    monkeypatch.setattr("trajopt.progress.SHOW_AFTER_S", 0.0)
+    monkeypatch.setattr("trajopt.core.progress.SHOW_AFTER_S", 0.0)
     pr = Progress(enabled=True, desc="demo")
     pr.start(10, target=np.ones((1, 2)))
     for k in range(3):

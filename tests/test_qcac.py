@@ -1,4 +1,4 @@
-"""Q-CAC constraint forms (trajopt.qcac) and the per-step program (formulations.qcac_step)."""
+"""Q-CAC constraint forms (trajopt.maths.qcac) and the per-step program (formulations.qcac_step)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trajopt import qcac
 from trajopt.backends import backends, solve_conic
-from trajopt.formulations.qcac_step import choose_direction, decode, tangent_program
+from trajopt.formulations.positions_qcac import choose_direction, decode, tangent_program
+from trajopt.maths import qcac
 
 CONIC = [pytest.param(s, marks=pytest.mark.skipif(
     s not in {b.name for b in backends("conic", ["soc"])}, reason=f"{s} not installed"))
@@ -197,7 +197,7 @@ def test_best_direction_3d_matches_dense_search_and_beats_the_conic_step():
     feasible, at least as near to v as any of 100k feasible sphere points (to the grid's
     resolution), None only when none is feasible, and never worse than the thesis's
     tangent-plane program (whose normalised answer is feasible, so it is a lower bound)."""
-    from trajopt.formulations.qcac_step import best_direction_3d
+    from trajopt.formulations.positions_qcac import best_direction_3d
 
     rng = np.random.default_rng(5)
     dirs = _fibonacci_sphere(100_000)
@@ -238,7 +238,7 @@ def test_choose_direction_takes_the_3d_closed_form():
 def test_single_rotations_are_the_one_cone_closed_forms():
     """The vectorised single-cone answers equal smallest_rotation cone by cone, with the
     perpendicular fallback for a cone (anti)parallel to v, in 2D and 3D."""
-    from trajopt.formulations.qcac_step import single_rotations
+    from trajopt.formulations.positions_qcac import single_rotations
 
     rng = np.random.default_rng(9)
     for d in (2, 3):

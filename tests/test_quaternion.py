@@ -9,8 +9,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
-from trajopt import quaternion as qt
-from trajopt import quaternion_casadi as qc
+from trajopt.maths import quaternion as qt
+from trajopt.maths import quaternion_casadi as qc
 
 finite = st.floats(-1.0, 1.0, allow_nan=False)
 raw4 = arrays(float, 4, elements=finite).filter(lambda v: np.linalg.norm(v) > 0.1)

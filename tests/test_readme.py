@@ -29,7 +29,7 @@ def test_ci_runs_the_readme_test_command_verbatim():
 
 
 def test_readme_main_command_names_a_bundled_problem():
-    from trajopt.bundled import bundled_problems
+    from trajopt.io.bundled import bundled_problems
 
     name = _readme_commands()[0].split("trajopt solve", 1)[1].split()[0]
     assert name in bundled_problems()

@@ -21,11 +21,11 @@ import pytest
 import trajopt
 from trajopt import record
 from trajopt.cli import main
+from trajopt.core.progress import Progress, StepState
 from trajopt.metrics import evaluate
-from trajopt.progress import Progress, StepState
+from trajopt.models.result import Outcome, Result
 from trajopt.record.live import LiveRecorder, check_listening
 from trajopt.record.read import read_recording
-from trajopt.result import Outcome, Result
 
 #: Rerun stores positions as float32: relative tolerance of a read-back coordinate.
 F32 = 2e-6
@@ -503,7 +503,7 @@ def test_unwritable_path_and_empty_results(tmp_path, positions_2d):
 
 
 def test_an_unknown_family_gets_its_trajectory_logged(tmp_path):
-    from trajopt.problem import Problem
+    from trajopt.models.problem import Problem
 
     p = Problem(name="odd", family="unknown")
     t = np.arange(4) * 0.5

@@ -1,5 +1,6 @@
-"""``relax`` on generated teams (trajopt.scenarios): the random reconfigurations that used to
-stall, the mechanisms that fixed them, a property test that random teams never collide,
+"""``relax`` on generated teams (trajopt.families.positions.generate): the random
+reconfigurations that used to stall, the mechanisms that fixed them, a property test
+that random teams never collide,
 and the honest stall of a goal enclosed by parked vehicles."""
 
 from __future__ import annotations
@@ -10,11 +11,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import trajopt
-from trajopt import conflicts as cf
-from trajopt.loader import parse_data
+from trajopt.families.positions.generate import antipodal_swap, random_reconfiguration
+from trajopt.io.loader import parse_data
+from trajopt.maths import conflicts as cf
 from trajopt.metrics.positions import clearance_fields
 from trajopt.planners import positions_relax as pr
-from trajopt.scenarios import antipodal_swap, random_reconfiguration
 
 
 def check_safe(r):

@@ -20,8 +20,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trajopt import graph as g
 from trajopt.cli import main
+from trajopt.maths import graph as g
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from fuzz_problems import dumps  # noqa: E402

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from trajopt import cli
-from trajopt.report import METRICS, series, variables, write_report
+from trajopt.sweep.report import METRICS, series, variables, write_report
 
 SWEEP = """
 name = "report_test"

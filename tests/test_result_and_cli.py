@@ -9,7 +9,7 @@ import pytest
 
 import trajopt
 from trajopt.cli import main
-from trajopt.result import load_result_arrays
+from trajopt.models.result import load_result_arrays
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +63,7 @@ def test_save_round_trip_and_atomic_replace(rendezvous, tmp_path, monkeypatch):
     assert arrays["x"].shape == rendezvous.x.shape and arrays["t"].shape == rendezvous.t.shape
     assert np.allclose(arrays["radii"], 0)
     # a failing write leaves the previous result intact and no temporary folder behind
-    import trajopt.result as res
+    import trajopt.models.result as res
 
     def boom(*a, **k):
         raise OSError("disk full")

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import trajopt
-from trajopt.retime import (
+from trajopt.tracking.retime import (
     LIMIT_TOL,
     check_limits,
     limit_ratios,

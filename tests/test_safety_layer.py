@@ -1,8 +1,9 @@
-"""The safety layer (trajopt.safety): on adversarial dense teams -- touching starts, random
+"""The safety layer (trajopt.safety.positions): on adversarial dense teams -- touching
+starts, random
 and colliding desired steps, obstacles -- every returned step keeps every pair and every
 vehicle-obstacle pair at least the radii sum apart on the whole segment, and within the
 step bound. The checker is written here, independent of trajopt.metrics and
-trajopt.geometry: the exact closed-form closest approach of two linearly moving points,
+trajopt.models.geometry: the exact closed-form closest approach of two linearly moving points,
 and shapely / an exact 1-D convex minimisation for obstacles."""
 
 from __future__ import annotations
@@ -13,8 +14,8 @@ import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from trajopt.problem import BoxObstacle, PolygonObstacle, SphereObstacle
-from trajopt.safety import SafetyFilter, safe_replay, step_polytope
+from trajopt.models.problem import BoxObstacle, PolygonObstacle, SphereObstacle
+from trajopt.safety.positions import SafetyFilter, safe_replay, step_polytope
 
 
 # -- the independent checker --------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""The sampling front end (trajopt.sampling, OMPL RRT-Connect): exact-clearance paths,
+"""The sampling front end (trajopt.frontends.sampling, OMPL RRT-Connect): exact-clearance paths,
 moving sub-goals, the walls-with-windows problems under the positions methods, a sealed
 goal, and the error without OMPL."""
 
@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 import trajopt
-from trajopt import sampling
-from trajopt.errors import ProblemError
-from trajopt.geometry import point_obstacle_distance
-from trajopt.loader import load
+from trajopt.core.errors import ProblemError
+from trajopt.frontends import sampling
+from trajopt.io.loader import load
+from trajopt.models.geometry import point_obstacle_distance
 
 pytest.importorskip("ompl")  # the 'plan' extra (in 'test': CI has it)
 

@@ -4,7 +4,7 @@ fallback) must never cost safety.
 
 Every trajectory is judged by an independent checker: the closest approach of two points
 moving linearly during an interval, in closed form, vectorised over every pair and
-interval (nothing from trajopt.metrics, trajopt.geometry or the formulation)."""
+interval (nothing from trajopt.metrics, trajopt.models.geometry or the formulation)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import trajopt
-from trajopt.loader import parse_data
+from trajopt.io.loader import parse_data
 from trajopt.planners.positions_scp import MARGIN, pair_sigma
 
 

@@ -16,7 +16,7 @@ import trajopt
 from trajopt import backends as B
 from trajopt.backends import ConicProgram, ConicSolution, SolveStatus
 from trajopt.metrics import evaluate
-from trajopt.result import Outcome, Result
+from trajopt.models.result import Outcome, Result
 
 S = SolveStatus
 

@@ -12,16 +12,13 @@ from oracles import thesis
 from scipy.spatial.transform import Rotation
 
 import trajopt
-from trajopt import qcac
 from trajopt.backends import solve_conic
-from trajopt.bundled import bundled_problems, describe
-from trajopt.errors import ProblemError, SolverNotFound
+from trajopt.core.errors import ProblemError, SolverNotFound
 from trajopt.families.sphere import SphereProblem
 from trajopt.formulations import sphere_step as fs
-from trajopt.metrics import evaluate
-from trajopt.planners import sphere_relax as sr
-from trajopt.result import Outcome, Result
-from trajopt.sphere_geometry import (
+from trajopt.io.bundled import bundled_problems, describe
+from trajopt.maths import qcac
+from trajopt.maths.sphere_geometry import (
     EARTH_RADIUS_M,
     angle,
     latlon_to_unit,
@@ -29,6 +26,9 @@ from trajopt.sphere_geometry import (
     pairwise_angles,
     slerp,
 )
+from trajopt.metrics import evaluate
+from trajopt.models.result import Outcome, Result
+from trajopt.planners import sphere_relax as sr
 
 SPHERE = [n for n, f in bundled_problems().items() if describe(f)[0] == "sphere"]
 #: the 10-vehicle formations take ~1 min under Ipopt; the 4-vehicle one covers them fast

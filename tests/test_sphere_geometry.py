@@ -7,7 +7,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from trajopt.sphere_geometry import (
+from trajopt.maths.sphere_geometry import (
     EARTH_RADIUS_M,
     angle,
     arc_min_angle_to,

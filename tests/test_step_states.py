@@ -1,5 +1,5 @@
 """Planners that build their trajectory step by step report every sample as they go
-(the ``on_step`` contract of trajopt.progress, used by ``--stream``), and what they report
+(the ``on_step`` contract of trajopt.core.progress, used by ``--stream``), and what they report
 is exactly what the final result holds."""
 
 from __future__ import annotations

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from trajopt import cli
-from trajopt.errors import ProblemError
-from trajopt.result import load_result_arrays
+from trajopt.core.errors import ProblemError
+from trajopt.models.result import load_result_arrays
 from trajopt.sweep import (
     execute,
     load_sweep,

@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 
 import trajopt
-from trajopt.bundled import resolve
 from trajopt.cli import main
-from trajopt.result import load_result_arrays, remove_stale_temporaries
+from trajopt.io.bundled import resolve
+from trajopt.models.result import load_result_arrays, remove_stale_temporaries
 
 #: (problem, method, limit s): every method of every family, on a problem it needs much
 #: longer than the limit for (seconds to tens of seconds each on a quiet machine).
@@ -47,7 +47,7 @@ def _expire_also_after(monkeypatch: pytest.MonkeyPatch, tests: int) -> None:
     """Make a solve's time limit run out at its wall-clock time or after ``tests`` stop
     tests, whichever comes first, so a run that a fast machine would finish inside the
     limit is still cut (the wall-clock path is what a slow or loaded machine takes)."""
-    from trajopt import deadline
+    from trajopt.core import deadline
 
     wall = deadline.Deadline.expired
     seen = {"n": 0}
@@ -65,7 +65,7 @@ def _expire_also_after(monkeypatch: pytest.MonkeyPatch, tests: int) -> None:
 def test_time_limit_ends_stalled_with_the_partial_result_saved_whole(
         tmp_path: Path, problem: str, method: str, limit: float,
         monkeypatch: pytest.MonkeyPatch) -> None:
-    from trajopt.tracking_cli import tracking_problem
+    from trajopt.cli.tracking import tracking_problem
 
     _expire_also_after(monkeypatch, 20)
     t0 = time.perf_counter()
@@ -216,7 +216,7 @@ def test_sigkill_during_save_leaves_a_folder_the_next_save_removes(tmp_path: Pat
         import sys, time
         import numpy as np
         import trajopt
-        import trajopt.result as R
+        import trajopt.models.result as R
         real = np.savez_compressed
         def slow(path, **arrays):
             real(path, **arrays)

@@ -12,11 +12,11 @@ import scipy.signal as sig
 
 import trajopt
 from trajopt.cli import main
-from trajopt.errors import ProblemError
+from trajopt.core.errors import ProblemError
 from trajopt.families.tracking import TrackingProblem, from_positions
 from trajopt.metrics import evaluate
-from trajopt.result import Outcome, Result
-from trajopt.tracking import (
+from trajopt.models.result import Outcome, Result
+from trajopt.tracking.tracker import (
     DEFAULT_GAINS,
     GAIN_SETS,
     PID,
@@ -159,7 +159,7 @@ def test_downwash_pushes_drones_apart_with_the_stated_magnitude():
 
 
 def test_feedforward_tracks_a_retimed_path_closely():
-    from trajopt.retime import retime
+    from trajopt.tracking.retime import retime
 
     traj = retime(np.array([[0.0, 0.0], [2.0, 1.0], [2.5, -1.0]]), 1.0, 0.5)
     t = np.arange(int(traj.duration * 30) + 60) / 30

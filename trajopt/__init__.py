@@ -12,13 +12,13 @@ Quick start::
 Conventions: SI units inside the code (m, rad, s); quaternions scalar-last [x, y, z, w].
 """
 
-from .api import compare, methods, solve
-from .bundled import bundled_problems
-from .errors import ProblemError, SolverError, SolverNotFound, TrajoptError
-from .loader import load
-from .metrics import evaluate
-from .problem import Problem
-from .result import Result, Status
+from trajopt.api import compare, methods, solve
+from trajopt.core.errors import ProblemError, SolverError, SolverNotFound, TrajoptError
+from trajopt.io.bundled import bundled_problems
+from trajopt.io.loader import load
+from trajopt.metrics import evaluate
+from trajopt.models.problem import Problem
+from trajopt.models.result import Result, Status
 
 __version__ = "0.1.0"
 

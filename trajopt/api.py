@@ -8,14 +8,15 @@ from typing import Any
 
 import numpy as np
 
-from . import deadline, planners
-from .errors import ProblemError, SolverError, TrajoptError
-from .families import initial_states
-from .loader import load
-from .metrics import evaluate
-from .problem import Problem
-from .progress import Progress, StepHook
-from .result import Outcome, Result
+from trajopt import planners
+from trajopt.core import deadline
+from trajopt.core.errors import ProblemError, SolverError, TrajoptError
+from trajopt.core.progress import Progress, StepHook
+from trajopt.families import initial_states
+from trajopt.io.loader import load
+from trajopt.metrics import evaluate
+from trajopt.models.problem import Problem
+from trajopt.models.result import Outcome, Result
 
 
 def solve(problem: Problem | str | Path, method: str | None = None, *,
@@ -32,7 +33,7 @@ def solve(problem: Problem | str | Path, method: str | None = None, *,
     progress
         True draws a progress bar on stderr for solves longer than a second.
     on_step
-        Called with a :class:`~trajopt.progress.StepState` for every state the planner
+        Called with a :class:`~trajopt.core.progress.StepState` for every state the planner
         reports while it runs (e.g. ``trajopt.record.live_hook(problem)`` streams them to
         a Rerun viewer); planners that do not report never call it.
     time_limit
@@ -54,7 +55,7 @@ def solve(problem: Problem | str | Path, method: str | None = None, *,
     ------
     KeyboardInterrupt
         After a Ctrl-C, also one that arrives inside Ipopt or a long conic solve (see
-        :mod:`trajopt.deadline`); nothing partial is returned.
+        :mod:`trajopt.core.deadline`); nothing partial is returned.
     """
     if not isinstance(problem, Problem):
         problem = load(problem)
@@ -126,7 +127,7 @@ def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
     """Solve ``problem`` with every method of its family (or ``methods_``); one result each.
 
     ``on_step`` receives the states of every method in turn (see :func:`solve`); each
-    :class:`~trajopt.progress.StepState` names its method. ``options`` maps a method's name
+    :class:`~trajopt.core.progress.StepState` names its method. ``options`` maps a method's name
     to option overrides for it (as the keyword arguments of :func:`solve`). ``time_limit``
     (seconds; default the file's) bounds each method's solve, not the whole comparison.
 

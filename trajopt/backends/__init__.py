@@ -11,9 +11,9 @@ and counted: a point holding NaN or inf becomes an ``error``; an ``inaccurate`` 
 (Clarabel ``AlmostSolved``/``InsufficientProgress``, Ipopt ``Solved_To_Acceptable_Level``/
 ``Search_Direction_Becomes_Too_Small``, OSQP/SCS "inaccurate") is used only if it
 satisfies the program's constraints to :data:`INACCURATE_TOL` (else it is an ``error``);
-the outcome is counted in the running solve (:func:`trajopt.deadline.record`, the summary's
+the outcome is counted in the running solve (:func:`trajopt.core.deadline.record`, the summary's
 ``solver_calls``/``solver_failures``/``solver_inaccurate``); and the solve stops there after a
-Ctrl-C or when its time limit stopped the solver (:func:`trajopt.deadline.check`). Faults
+Ctrl-C or when its time limit stopped the solver (:func:`trajopt.core.deadline.check`). Faults
 can be injected per backend with :func:`inject` (tests: every planner's handling of a
 failed, inaccurate or NaN answer).
 
@@ -41,8 +41,8 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from .. import deadline
-from ..errors import SolverNotFound
+from trajopt.core import deadline
+from trajopt.core.errors import SolverNotFound
 
 
 class SolveStatus(StrEnum):
@@ -393,7 +393,7 @@ def finish(name: str, sol: Any, *, violation: Callable[[np.ndarray], float] | No
     ``sol``, changed in place: injected fault applied, a non-finite point made an
     ``error``, an inaccurate point that violates the constraints made an ``error``; then
     counted. Raises :class:`KeyboardInterrupt` after a Ctrl-C and
-    :class:`~trajopt.deadline.TimeLimitReached` when the time limit stopped the solver
+    :class:`~trajopt.core.deadline.TimeLimitReached` when the time limit stopped the solver
     (an answer that is ``ok`` is returned even at the limit)."""
     conic = isinstance(sol, ConicSolution)
     fault = _FAULTS.get(name)
@@ -437,7 +437,7 @@ def finish_conic(name: str, program: ConicProgram, sol: ConicSolution) -> ConicS
 
 def time_capped(seconds: float | None) -> float | None:
     """``seconds`` (a solver's own time limit, None: none) capped at the time left to the
-    running solve (:func:`trajopt.deadline.remaining`); None when neither limits it."""
+    running solve (:func:`trajopt.core.deadline.remaining`); None when neither limits it."""
     left = deadline.remaining()
     if not np.isfinite(left):
         return seconds

@@ -8,8 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import deadline
-from . import (
+from trajopt.backends import (
     Backend,
     ConicProgram,
     ConicSolution,
@@ -19,6 +18,7 @@ from . import (
     time_capped,
     upper_triangle,
 )
+from trajopt.core import deadline
 
 _STATUS = {
     "Solved": SolveStatus.OPTIMAL,

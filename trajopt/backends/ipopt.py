@@ -1,12 +1,12 @@
 """Ipopt through CasADi's ``nlpsol`` (interior-point NLP solver).
 
 Stopping: the iteration callback of every solver built here returns "stop" to Ipopt as
-soon as the running solve must end (:func:`trajopt.deadline.should_stop`: a Ctrl-C or the
+soon as the running solve must end (:func:`trajopt.core.deadline.should_stop`: a Ctrl-C or the
 time limit), and :func:`solve` then raises (``KeyboardInterrupt`` or
-:class:`~trajopt.deadline.TimeLimitReached`) instead of returning the stopped point, so a
+:class:`~trajopt.core.deadline.TimeLimitReached`) instead of returning the stopped point, so a
 planner never retries it (with another barrier strategy, say) as if it had failed. A
-Ctrl-C during the call only sets the interrupt flag of :mod:`trajopt.deadline`
-(:func:`trajopt.deadline.native`; an exception raised inside the callback would be swallowed
+Ctrl-C during the call only sets the interrupt flag of :mod:`trajopt.core.deadline`
+(:func:`trajopt.core.deadline.native`; an exception raised inside the callback would be swallowed
 by CasADi), and :func:`solve` raises once Ipopt has returned.
 
 Statuses: ``Solved_To_Acceptable_Level`` and ``Search_Direction_Becomes_Too_Small`` are
@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from .. import deadline
-from . import Backend, SolveStatus, finish, register
+from trajopt.backends import Backend, SolveStatus, finish, register
+from trajopt.core import deadline
 
 _STATUS = {
     "Solve_Succeeded": SolveStatus.OPTIMAL,
@@ -78,8 +78,8 @@ def _available() -> bool:
 
 def _iteration_callback(nlp: dict[str, Any]) -> Any:
     """A CasADi callback that Ipopt calls after every iteration; it reports the iteration
-    to the :func:`trajopt.progress.active` progress of the running solve (if any) and
-    returns 1 (stop) when the solve must end (:func:`trajopt.deadline.should_stop`)."""
+    to the :func:`trajopt.core.progress.active` progress of the running solve (if any) and
+    returns 1 (stop) when the solve must end (:func:`trajopt.core.deadline.should_stop`)."""
     import casadi as ca
 
     sizes = {"x": nlp["x"].numel(), "g": nlp["g"].numel() if "g" in nlp else 0,
@@ -114,7 +114,7 @@ def _iteration_callback(nlp: dict[str, Any]) -> Any:
             return ca.Sparsity.dense(sizes[key], 1)
 
         def eval(self, arg: list[Any]) -> list[Any]:
-            from ..progress import active
+            from trajopt.core.progress import active
 
             if deadline.should_stop():
                 self.stopped = True

@@ -19,8 +19,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from .. import deadline
-from . import (
+from trajopt.backends import (
     Backend,
     ConicProgram,
     ConicSolution,
@@ -31,6 +30,7 @@ from . import (
     time_capped,
     upper_triangle,
 )
+from trajopt.core import deadline
 
 _STATUS = {
     "solved": SolveStatus.OPTIMAL,
@@ -65,7 +65,7 @@ class QPSession:
     (``q``, ``l``, ``u``, ``A``'s entries) and warm-starts from ``x0`` (or the last
     solution). ``P`` and ``A`` are CSC matrices in canonical form. With
     ``keep_unconverged`` the last iterate of a solve that ran out of iterations is returned
-    too (for callers that repair the point themselves, such as :mod:`trajopt.safety`).
+    too (for callers that repair the point themselves, such as :mod:`trajopt.safety.positions`).
     """
 
     def __init__(self, settings: dict[str, Any] | None = None,

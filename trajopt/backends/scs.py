@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from . import (
+from trajopt.backends import (
     Backend,
     ConicProgram,
     ConicSolution,

@@ -29,7 +29,14 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from . import Backend, ConicProgram, ConicSolution, SolveStatus, finish_conic, register
+from trajopt.backends import (
+    Backend,
+    ConicProgram,
+    ConicSolution,
+    SolveStatus,
+    finish_conic,
+    register,
+)
 
 #: Cached CasADi Functions (one per problem structure).
 _CACHE_SIZE = 64

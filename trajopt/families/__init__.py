@@ -1,6 +1,6 @@
 """Problem families. Each module ``trajopt.families.<family>`` defines the family's
-:class:`~trajopt.problem.Problem` subclass and ``parse(reader, common) -> Problem``,
-which :func:`trajopt.loader.load` calls for files with ``family = "<family>"``."""
+:class:`~trajopt.models.problem.Problem` subclass and ``parse(reader, common) -> Problem``,
+which :func:`trajopt.io.loader.load` calls for files with ``family = "<family>"``."""
 
 from __future__ import annotations
 

@@ -9,7 +9,7 @@ thruster) means no constraint at that instant: the thesis's "set v_obs = -v_cam"
 ``camera`` constraints use the other spacecraft's camera direction itself (same frame,
 4.5.2) and ``inertial`` ones a fixed vector.
 
-Angles in radians, positions in metres, quaternions scalar-last (:mod:`trajopt.quaternion`).
+Angles in radians, positions in metres, quaternions scalar-last (:mod:`trajopt.maths.quaternion`).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ import weakref
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..families.attitudes import AttitudesProblem, ConeSpec
+from trajopt.families.attitudes import AttitudesProblem, ConeSpec
+from trajopt.maths import quaternion as qt
 
 
 def ray_sphere_entry(origin: np.ndarray, direction: np.ndarray, centre: np.ndarray,

@@ -35,8 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .. import quaternion as qt
-from ..backends import (
+from trajopt.backends import (
     Backend,
     ConicProgram,
     csc_from_dense,
@@ -45,8 +44,9 @@ from ..backends import (
     svec,
     svec_indices,
 )
-from ..errors import SolverError
-from ..families.attitudes import AttitudesProblem
+from trajopt.core.errors import SolverError
+from trajopt.families.attitudes import AttitudesProblem
+from trajopt.maths import quaternion as qt
 
 _NSV = 10  #: svec length of a symmetric 4 x 4 matrix
 _BASIS = np.array([smat(np.eye(_NSV)[k]) for k in range(_NSV)])  # (10, 4, 4)

@@ -57,11 +57,11 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .. import dynamics as dyn
-from .. import quaternion as qt
-from .. import quaternion_casadi as qc
-from ..families.attitudes import AttitudesProblem, ConeSpec
-from .attitude_cones import obstacle_vector
+from trajopt.families.attitudes import AttitudesProblem, ConeSpec
+from trajopt.formulations.attitude_cones import obstacle_vector
+from trajopt.maths import quaternion as qt
+from trajopt.maths import quaternion_casadi as qc
+from trajopt.models import dynamics as dyn
 
 
 @dataclass

@@ -31,8 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..families.attitudes import AttitudesProblem, ConeSpec
+from trajopt.families.attitudes import AttitudesProblem, ConeSpec
+from trajopt.maths import quaternion as qt
 
 #: Points sampled along a plume's stopping path.
 _PATH_SAMPLES = 8

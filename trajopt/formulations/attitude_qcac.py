@@ -15,7 +15,7 @@ thesis's ``q(k+2) ⊖ q_N`` objective with ``q_N`` taken on ``q(k+1)``'s side; `
 The cone constraint is posed as the SOC ``‖S q‖ <= √mu`` (default) or as the LMI
 (4.4.14) with a PSD cone of order 5; both describe the same set (tested). ``q(k+2)`` is
 the unnormalised Euler step of a unit ``q(k+1)``, so ``|q(k+2)| >= 1`` and the convex
-constraint implies ``q̂ᵀ Ã q̂ <= 0`` for the normalised ``q̂`` (see :mod:`trajopt.qcac`):
+constraint implies ``q̂ᵀ Ã q̂ <= 0`` for the normalised ``q̂`` (see :mod:`trajopt.maths.qcac`):
 every sample of the flown trajectory meets the cone it was planned against.
 
 The rate weight ``a`` is set from a time constant ``T`` (s): without limits the program
@@ -29,10 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .. import dynamics as dyn
-from .. import qcac
-from .. import quaternion as qt
-from ..backends import (
+from trajopt.backends import (
     Backend,
     ConicProgram,
     ConicSolution,
@@ -41,6 +38,9 @@ from ..backends import (
     svec,
     svec_operator,
 )
+from trajopt.maths import qcac
+from trajopt.maths import quaternion as qt
+from trajopt.models import dynamics as dyn
 
 #: Regularisation of the torques in the objective (keeps the minimiser unique).
 TORQUE_WEIGHT = 1e-6

@@ -78,8 +78,14 @@ from typing import Any
 
 import numpy as np
 
-from ..geometry import point_obstacle_distance
-from ..problem import BoxObstacle, ConvexObstacle, Obstacle, PolygonObstacle, SphereObstacle
+from trajopt.models.geometry import point_obstacle_distance
+from trajopt.models.problem import (
+    BoxObstacle,
+    ConvexObstacle,
+    Obstacle,
+    PolygonObstacle,
+    SphereObstacle,
+)
 
 #: Smoothing length delta of the path-length and time terms, as a fraction of the step
 #: bound (smaller values make Ipopt slow on teams that wait at their targets).

@@ -42,8 +42,14 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from ..backends import ConicProgram
-from ..problem import BoxObstacle, ConvexObstacle, Obstacle, PolygonObstacle, SphereObstacle
+from trajopt.backends import ConicProgram
+from trajopt.models.problem import (
+    BoxObstacle,
+    ConvexObstacle,
+    Obstacle,
+    PolygonObstacle,
+    SphereObstacle,
+)
 
 #: Step cones use S s_i (1 - STEP_MARGIN), so that a solver's tolerance stays within the
 #: metrics' relative tolerance on the step bound.
@@ -235,8 +241,8 @@ def obstacle_cuts(knots: np.ndarray, rho: np.ndarray, pieces: list[tuple[Obstacl
                 continue
             if isinstance(ob, BoxObstacle):
                 p, q = _segment_box_nearest(a[sel], b[sel], ob.lo, ob.hi)
-            elif isinstance(ob, ConvexObstacle):  # exact (trajopt.obstacles)
-                from ..obstacles import segment_nearest
+            elif isinstance(ob, ConvexObstacle):  # exact (trajopt.maths.obstacles)
+                from trajopt.maths.obstacles import segment_nearest
 
                 _, p, q = segment_nearest(a[sel], b[sel], ob)
             else:
@@ -256,7 +262,7 @@ def obstacle_cuts(knots: np.ndarray, rho: np.ndarray, pieces: list[tuple[Obstacl
 def obstacle_pieces(obstacles: tuple[Obstacle, ...]) -> list[tuple[Obstacle, object]]:
     """(obstacle, convex piece vertices or None) for every obstacle: spheres whole, boxes
     as their corners, polygons split into convex pieces."""
-    from .positions_nlp import convex_pieces
+    from trajopt.formulations.positions_nlp import convex_pieces
 
     out: list[tuple[Obstacle, object]] = []
     for ob in obstacles:

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..families.sphere import SphereProblem
-from ..sphere_geometry import angle, normalize, slerp
+from trajopt.families.sphere import SphereProblem
+from trajopt.maths.sphere_geometry import angle, normalize, slerp
 
 #: Extra knots beyond the shortest feasible horizon, and its stretch factor.
 _KNOT_SLACK, _KNOT_STRETCH = 10, 1.3

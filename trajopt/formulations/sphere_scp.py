@@ -19,7 +19,7 @@ with ``s = sin(β/2)``, ``c_ρ = sqrt(1 + 2ρ²)`` (>= |X̄ + E v|, so the const
 for the normalised knot), and ``n_k`` the bisector of the two vehicles' knots at the
 start of the interval (the relax filter's plane, which its seed meets; a pair whose knots
 are not in its caps (with the c_ρ factor) keeps them fixed for the iteration). By the lemmas of
-:mod:`trajopt.sphere_safety` (caps are convex on arcs, caps
+:mod:`trajopt.safety.sphere` (caps are convex on arcs, caps
 a plane apart by β/2 each are β apart) a solution with σ = 0 keeps the pair β apart on
 the **whole arcs** of the interval, whatever the two speeds; the steps' chord bound
 R = 2 sin(Δ/2) bounds every knot step by Δ (normalising is non-expansive outside the
@@ -28,7 +28,7 @@ in the interval and are left out.
 
 The planner (:mod:`trajopt.planners.sphere_nlp`, ``solver = "scp"``) accepts an iterate
 only when an exact check (steps, and the certified pair bound of
-:func:`trajopt.sphere_geometry.pair_arc_min_angles` on the arcs) passes and the length
+:func:`trajopt.maths.sphere_geometry.pair_arc_min_angles` on the arcs) passes and the length
 decreased, so every accepted iterate is feasible on the arcs.
 """
 
@@ -40,8 +40,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from ..sphere_geometry import angle, pair_arc_min_angles
-from ..sphere_safety import PAIR_PAD, tangent_basis
+from trajopt.maths.sphere_geometry import angle, pair_arc_min_angles
+from trajopt.safety.sphere import PAIR_PAD, tangent_basis
 
 #: Accepted shortfall of the certified pair bound below β, rad (the planner plans with
 #: β + PAIR_PAD and checks β, so none is needed).
@@ -266,7 +266,7 @@ def apply(X: np.ndarray, z: np.ndarray, e1: np.ndarray, e2: np.ndarray, varidx: 
 def resample(X: np.ndarray, stride: int) -> np.ndarray:
     """Knots (N+1, n, 3) to samples (N stride + 1, n, 3): each knot interval cut into
     ``stride`` equal pieces of its great-circle arc (the same motion, sampled finer)."""
-    from ..sphere_geometry import slerp
+    from trajopt.maths.sphere_geometry import slerp
 
     s = np.arange(stride) / stride
     pieces = slerp(X[:-1, None], X[1:, None], s[None, :, None])   # (N, stride, n, 3)

@@ -22,7 +22,7 @@ Why these constraints are exact enough:
 
 - the μ-shifted form (3.4.8) is, for unit vectors, exactly x^iᵀx^j <= cos β; it is the
   Schur-complement LMI (3.4.9) ``[[2(μ + cos β), vᵀ], [v, M]] ⪰ 0``, M = (μI + G)^-1,
-  posed here (through :mod:`trajopt.qcac`) as the equivalent second-order cone
+  posed here (through :mod:`trajopt.maths.qcac`) as the equivalent second-order cone
   ``|R v| <= sqrt(2(μ + cos β))``, RᵀR = μI + G, in rotated form (the tests check it
   against ``qcac.lmi_holds``);
 - after the tangent step |x + u| >= 1, and both the linear cone constraint and the
@@ -43,8 +43,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .. import qcac
-from ..backends import ConicProgram, smat, svec
+from trajopt.backends import ConicProgram, smat, svec
+from trajopt.maths import qcac
 
 #: Variables of Λ^i in svec form.
 NSV = 6

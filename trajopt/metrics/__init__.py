@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ..result import Outcome, Result, Status
+from trajopt.models.result import Outcome, Result, Status
 
 COMMON_FIELDS = (
     "problem", "family", "method", "status", "outcome", "message", "n_agents", "steps",

@@ -5,7 +5,7 @@ judge must not trust that code, so this module computes the same quantities from
 definitions with different formulas and libraries:
 
 * attitudes act on body vectors through ``scipy.spatial.transform.Rotation.from_quat``
-  (scalar-last, body -> inertial), not through :mod:`trajopt.quaternion`;
+  (scalar-last, body -> inertial), not through :mod:`trajopt.maths.quaternion`;
 * a plume ray ``x_j + s d`` (s >= 0, ``d`` the thruster's inertial direction) meets the
   sphere of radius ``r`` around ``x_i`` by closest approach: with ``s_c = (x_i − x_j)·d``
   and miss distance ``b² = |x_i − x_j|² − s_c²`` it misses when ``b > r``; otherwise the

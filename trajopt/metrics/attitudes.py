@@ -31,10 +31,10 @@ from typing import Any
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..result import Result
-from . import Measures
-from . import attitude_cones as judge
+from trajopt.maths import quaternion as qt
+from trajopt.metrics import Measures
+from trajopt.metrics import attitude_cones as judge
+from trajopt.models.result import Result
 
 #: Points per interval at which the cone margins are evaluated (1 = samples only).
 SUBSAMPLES = 4

@@ -3,7 +3,7 @@ result holds ``x`` (K, n, d) in metres with radii).
 
 Clearances are measured on the continuous straight segments between samples: for two
 vehicles moving linearly during an interval the closest approach is found in closed form
-(:func:`trajopt.geometry.min_norm_on_segments`); for a static obstacle the distance from
+(:func:`trajopt.models.geometry.min_norm_on_segments`); for a static obstacle the distance from
 the segment to the obstacle.
 """
 
@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from ..geometry import min_norm_on_segments, path_length, segments_obstacle_distance
-from ..problem import Obstacle
-from ..result import Result
-from . import Measures
+from trajopt.metrics import Measures
+from trajopt.models.geometry import min_norm_on_segments, path_length, segments_obstacle_distance
+from trajopt.models.problem import Obstacle
+from trajopt.models.result import Result
 
 #: Intervals processed at once in the pairwise clearance (bounds memory for big teams).
 _CHUNK = 256
@@ -208,7 +208,7 @@ def measure(result: Result) -> Measures:
         fields["makespan_s"] = makespan(np.asarray(result.t, float), x,
                                         np.asarray(result.targets, float), tol)
     a = getattr(p, "assignment", None)
-    if a is not None:  # trajopt.assignment
+    if a is not None:  # trajopt.frontends.assignment
         fields["assignment"] = a.describe([ag.name for ag in p.agents])
         fields["assignment_cost"] = a.cost
         fields["assignment_cost_file"] = a.cost_file

@@ -6,9 +6,9 @@ great-circle arc at constant angular speed; every angle constraint is checked on
 continuous arcs:
 
 - keep-out cones: the smallest angle between an arc and the cone axis, in closed form
-  (:func:`trajopt.sphere_geometry.arc_min_angle_to`);
+  (:func:`trajopt.maths.sphere_geometry.arc_min_angle_to`);
 - pairwise minimum angles β^ij: a certified lower bound on the smallest angle between two
-  simultaneously moving vehicles (:func:`trajopt.sphere_geometry.pair_arc_min_angles`),
+  simultaneously moving vehicles (:func:`trajopt.maths.sphere_geometry.pair_arc_min_angles`),
   refined wherever it could decide the minimum or a violation.
 
 Fields (angles in radians unless the name says ``_deg``):
@@ -38,15 +38,15 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..result import Result
-from ..sphere_geometry import (
+from trajopt.maths.sphere_geometry import (
     PAIR_DOT_TOL,
     angle,
     arc_length,
     arc_min_angle_to,
     pair_arc_min_angles,
 )
-from . import Measures
+from trajopt.metrics import Measures
+from trajopt.models.result import Result
 
 #: A margin below -VIOLATION_TOL (rad) counts as a violation (solver accuracy ~1e-8).
 VIOLATION_TOL = 1e-6

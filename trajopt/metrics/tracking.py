@@ -14,7 +14,7 @@ obstacle has collided, whatever the plan said. Tracking fields:
     The retimed reference's length in seconds and its worst |v_a|/v_max_a, |a_a|/a_max_a
     on the output samples (toppra's grid, midpoints and the tracker's samples).
 ``loop_spectral_radius``, ``closed_loop_stable``
-    Of the sampled PID loop of one axis (:func:`trajopt.tracking.spectral_radius`).
+    Of the sampled PID loop of one axis (:func:`trajopt.tracking.tracker.spectral_radius`).
 ``command_saturation_fraction``, ``dropouts``
     Share of command components at their limit; number of lost measurements.
 ``arena_margin_min``
@@ -30,11 +30,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import path_length
-from ..result import Result
-from ..retime import LIMIT_TOL, limit_ratios
-from . import Measures
-from .positions import clearance_fields
+from trajopt.metrics import Measures
+from trajopt.metrics.positions import clearance_fields
+from trajopt.models.geometry import path_length
+from trajopt.models.result import Result
+from trajopt.tracking.retime import LIMIT_TOL, limit_ratios
 
 
 def tracking_errors(x: np.ndarray, x_ref: np.ndarray) -> tuple[float, float]:

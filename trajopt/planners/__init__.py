@@ -7,7 +7,8 @@ may set are exactly the keys of ``defaults`` (file ``[method.<name>]`` table, th
 arguments of :func:`trajopt.solve`).
 
 A planner module may also define ``validate(problem, options) -> None``, which raises
-:class:`~trajopt.errors.ProblemError` (or :class:`~trajopt.errors.SolverNotFound`) for option
+:class:`~trajopt.core.errors.ProblemError` (or
+:class:`~trajopt.core.errors.SolverNotFound`) for option
 values the method cannot run with (an unknown mode, an out-of-range angle, a solver that is
 not installed). :func:`resolve_options` calls it, so ``trajopt check`` rejects exactly what
 ``trajopt solve`` would, before any work.
@@ -23,10 +24,10 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
-from ..errors import ProblemError, SolverNotFound
-from ..problem import Problem
-from ..progress import Progress
-from ..result import Result
+from trajopt.core.errors import ProblemError, SolverNotFound
+from trajopt.core.progress import Progress
+from trajopt.models.problem import Problem
+from trajopt.models.result import Result
 
 Run = Callable[[Problem, dict[str, Any], Progress], Result]
 
@@ -72,7 +73,7 @@ def check_solver(method: str, options: Mapping[str, Any], *, key: str = "solver"
     """For a planner's ``validate``: the backend named by ``options[key]`` exists, is
     installed and accepts ``cones``; otherwise :class:`SolverNotFound` naming the field
     ``method.<method>.<key>`` and the solvers that would do."""
-    from ..backends import get_backend
+    from trajopt.backends import get_backend
 
     try:
         get_backend(str(options[key]), kind=kind, cones=cones)
@@ -135,10 +136,10 @@ def get(family: str, name: str | None) -> Method:
 
 
 def _check_number(v: Any, default: Any, *, file: Any, field: str) -> None:
-    """Every number option: finite and within :data:`~trajopt.limits.MAX_MAGNITUDE` (an
-    integer within :data:`~trajopt.limits.MAX_INT`); a planner's ``validate`` then checks
+    """Every number option: finite and within :data:`~trajopt.core.limits.MAX_MAGNITUDE` (an
+    integer within :data:`~trajopt.core.limits.MAX_INT`); a planner's ``validate`` then checks
     its range."""
-    from ..limits import MAX_INT, MAX_MAGNITUDE
+    from trajopt.core.limits import MAX_INT, MAX_MAGNITUDE
 
     if isinstance(v, bool) or not isinstance(v, int | float):
         return

@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import conflicts as cf
-from .. import qcac
-from ..geometry import nearest_point
+from trajopt.maths import conflicts as cf
+from trajopt.maths import qcac
+from trajopt.models.geometry import nearest_point
 
 #: Boundary following ends when the nearest safety region is further than this many
 #: step bounds (contact lost).

@@ -10,12 +10,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from .. import consensus as cs
-from ..errors import TrajoptError
-from ..families.positions import PositionsProblem
-from ..problem import frozen_array
-from ..result import Outcome
-from . import methods
+from trajopt.core.errors import TrajoptError
+from trajopt.families.positions import PositionsProblem
+from trajopt.maths import consensus as cs
+from trajopt.models.problem import frozen_array
+from trajopt.models.result import Outcome
+from trajopt.planners import methods
 
 #: Straight-line guesses move at this fraction of the step bound.
 GUESS_SPEED = 0.95
@@ -62,7 +62,7 @@ def warm_trajectory(p: PositionsProblem, kind: str) -> tuple[list[np.ndarray] | 
                                                               float, bool]:
     """The initial trajectory: (per-leg pieces (K_m, n, d) or None for straight lines, what
     it came from, its wall time in seconds, whether that run reached its targets)."""
-    from ..api import solve
+    from trajopt.api import solve
 
     names = [m.name for m in methods("positions")]
     if kind == "relax" and "relax" not in names:
@@ -118,18 +118,18 @@ def guard(p: PositionsProblem, x: np.ndarray, outcome: Outcome, message: str,
           stats: dict) -> tuple[np.ndarray, Outcome, str]:
     """The final safety check of a horizon method's trajectory ``x`` (K, n, d): a
     trajectory with an interval closer than the physical radii (on the continuous
-    segments) is replayed through the safety layer (:func:`trajopt.safety.safe_replay`)
+    segments) is replayed through the safety layer (:func:`trajopt.safety.positions.safe_replay`)
     and returned only if the replay is collision-free (``converged`` when it still ends at
     the plan's end, ``stalled`` otherwise); else it is an ``error``. Never a colliding
     trajectory as a plan. Records ``stats["collisions_planned"]`` and ``stats["repaired"]``."""
-    from ..formulations.positions_scp import segment_collisions
+    from trajopt.formulations.positions_scp import segment_collisions
 
     bad, gap = segment_collisions(x, p.radii, p.obstacles)
     stats["collisions_planned"] = bad
     stats["repaired"] = False
     if not bad or outcome in (Outcome.INFEASIBLE, Outcome.ERROR):
         return x, outcome, message
-    from ..safety import safe_replay
+    from trajopt.safety.positions import safe_replay
 
     why = f"the plan had {bad} colliding intervals (clearance {gap:.3g} m)"
     y = safe_replay(x, p.radii, p.step_limits, p.obstacles)

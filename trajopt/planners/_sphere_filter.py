@@ -2,7 +2,7 @@
 
 Each step every vehicle takes the projected consensus step towards its virtual leader
 (thesis 5.4, u_nom = -dt P_i y^i saturated at tan δ) through the tangent-plane safety
-layer of :mod:`trajopt.sphere_safety` (one exact 2-variable QP per vehicle, vectorised),
+layer of :mod:`trajopt.safety.sphere` (one exact 2-variable QP per vehicle, vectorised),
 which keeps every pairwise angle >= β^ij and every cone on the great-circle arcs between
 samples by construction. Deadlocks are resolved by two rules:
 
@@ -38,13 +38,13 @@ from typing import Any
 
 import numpy as np
 
-from ..families.sphere import SphereProblem
-from ..formulations.sphere_step import nominal_step
-from ..network import Network
-from ..progress import Progress
-from ..result import Outcome
-from ..sphere_geometry import angle
-from ..sphere_safety import (
+from trajopt.core.progress import Progress
+from trajopt.families.sphere import SphereProblem
+from trajopt.formulations.sphere_step import nominal_step
+from trajopt.maths.sphere_geometry import angle
+from trajopt.models.network import Network
+from trajopt.models.result import Outcome
+from trajopt.safety.sphere import (
     PAIR_PAD,
     TangentProgram,
     build_constraints,
@@ -77,7 +77,7 @@ def directions_reconfigure(p: SphereProblem, x: np.ndarray, leaders: np.ndarray 
                            net: Network | None = None) -> np.ndarray:
     """y = gain ((L ⊗ I3) x + x - x_v) for protocol reconfigure, (n, 3); ``leaders`` the
     virtual leaders x_v (default the goals); ``net`` the network of the run, if any
-    (:mod:`trajopt.network`: its current graph and held values replace L x)."""
+    (:mod:`trajopt.models.network`: its current graph and held values replace L x)."""
     L = p.graph.laplacian if net is None else net
     return p.gain * (L @ x + (x - (p.goals if leaders is None else leaders)))
 

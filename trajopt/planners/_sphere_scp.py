@@ -25,13 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from ..families.sphere import SphereProblem
-from ..formulations import sphere_scp as fsc
-from ..progress import Progress
-from ..result import Outcome
-from ..sphere_geometry import angle
-from ..sphere_safety import PAIR_PAD
-from ._sphere_filter import filter_run
+from trajopt.core.progress import Progress
+from trajopt.families.sphere import SphereProblem
+from trajopt.formulations import sphere_scp as fsc
+from trajopt.maths.sphere_geometry import angle
+from trajopt.models.result import Outcome
+from trajopt.planners._sphere_filter import filter_run
+from trajopt.safety.sphere import PAIR_PAD
 
 #: OSQP settings of each iteration.
 OSQP_SETTINGS = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 400, "verbose": False}

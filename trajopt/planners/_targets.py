@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..errors import ProblemError
-from ..families.positions import PositionsProblem
+from trajopt.core.errors import ProblemError
+from trajopt.families.positions import PositionsProblem
 
 
 def unreached(x: np.ndarray, target: np.ndarray, tol: float, steps: int) -> str:

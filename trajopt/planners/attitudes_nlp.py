@@ -26,14 +26,14 @@ from typing import Any
 
 import numpy as np
 
-from .. import quaternion as qt
-from ..backends import ipopt
-from ..families.attitudes import AttitudesProblem
-from ..formulations import attitude_nlp as fn
-from ..metrics import attitude_cones as judge
-from ..progress import Progress
-from ..result import Outcome, Result
-from . import check_range, register
+from trajopt.backends import ipopt
+from trajopt.core.progress import Progress
+from trajopt.families.attitudes import AttitudesProblem
+from trajopt.formulations import attitude_nlp as fn
+from trajopt.maths import quaternion as qt
+from trajopt.metrics import attitude_cones as judge
+from trajopt.models.result import Outcome, Result
+from trajopt.planners import check_range, register
 
 DEFAULTS: dict[str, Any] = {
     "knots": 40,  #: N, number of intervals
@@ -55,7 +55,7 @@ _ENTRY_TOL = 1e-6
 def _relax_guess(p: AttitudesProblem, lay: fn.Layout, h: float) -> np.ndarray | None:
     """The relax method's trajectory on the knot grid (held at its last sample), or None
     when relax produced no usable motion. Rates from the relax run, torques zero."""
-    from . import attitudes_relax
+    from trajopt.planners import attitudes_relax
 
     r = attitudes_relax.run(p, dict(attitudes_relax.DEFAULTS), Progress())
     if len(r.t) < 2:
@@ -108,7 +108,7 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
           description="direct NLP over a horizon (Ipopt): exact unit norm, dynamics, cones")
 def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Whole-team NLP with exact constraints, solved by Ipopt through CasADi."""
-    from ..errors import ProblemError
+    from trajopt.core.errors import ProblemError
 
     if options["guess"] not in GUESSES:
         raise ProblemError(f"guess '{options['guess']}' is unknown",
@@ -166,8 +166,8 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
 def validate(p: AttitudesProblem, options: dict[str, Any]) -> None:
     """Reject what the NLP cannot run with, before any work (``trajopt check`` and every
     solve): an unknown guess, out-of-range options, a program too large to build."""
-    from ..errors import ProblemError
-    from ..limits import check_memory, grid_bytes
+    from trajopt.core.errors import ProblemError
+    from trajopt.core.limits import check_memory, grid_bytes
 
     if options["guess"] not in GUESSES:
         raise ProblemError(f"guess '{options['guess']}' is unknown",

@@ -6,7 +6,7 @@ Each step ``k`` (sections 4.4.1-4.4.4, "first way" with look-ahead β):
    attitude_consensus`) is propagated up to step ``k + β`` by the SDP-synthesised
    ``P = Λ (L ⊗ I4)`` (real PSD cones; Clarabel by default). For protocol
    ``independent`` the reference is each spacecraft's goal. With a ``[network]`` table
-   (:mod:`trajopt.network`) reference step m uses the graph of step m and the reference
+   (:mod:`trajopt.models.network`) reference step m uses the graph of step m and the reference
    values each spacecraft last received (range: between the spacecraft's positions).
 2. Spacecraft ``i`` takes as guidance ``q_N = q_off^i ⊗ p^i(k+s)`` for the largest
    ``s <= β`` whose attitude is safe against the obstacle vectors predicted for ``k + 2``
@@ -35,18 +35,18 @@ from typing import Any
 
 import numpy as np
 
-from .. import dynamics as dyn
-from .. import network as nw
-from .. import quaternion as qt
-from ..backends import get_backend
-from ..families.attitudes import AttitudesProblem
-from ..formulations import attitude_cones as cones_mod
-from ..formulations import attitude_consensus as ac
-from ..formulations import attitude_plumes as pl
-from ..formulations import attitude_qcac as qcac_prog
-from ..progress import Progress
-from ..result import Outcome, Result
-from . import check_range, check_solver, register
+from trajopt.backends import get_backend
+from trajopt.core.progress import Progress
+from trajopt.families.attitudes import AttitudesProblem
+from trajopt.formulations import attitude_cones as cones_mod
+from trajopt.formulations import attitude_consensus as ac
+from trajopt.formulations import attitude_plumes as pl
+from trajopt.formulations import attitude_qcac as qcac_prog
+from trajopt.maths import quaternion as qt
+from trajopt.models import dynamics as dyn
+from trajopt.models import network as nw
+from trajopt.models.result import Outcome, Result
+from trajopt.planners import check_range, check_solver, register
 
 DEFAULTS: dict[str, Any] = {
     "look_ahead": 2,  #: β of 4.4.4, steps
@@ -67,13 +67,13 @@ DEFAULTS: dict[str, Any] = {
 }
 
 MODES = ("normalize", "norm_constraint")
-#: This method models the problem's [network] (trajopt.network.supports).
+#: This method models the problem's [network] (trajopt.models.network.supports).
 NETWORK = True
 CONE_FORMS = ("soc", "lmi")
 
 
 def _check(options: dict[str, Any]) -> None:
-    from ..errors import ProblemError
+    from trajopt.core.errors import ProblemError
 
     if options["mode"] not in MODES:
         raise ProblemError(f"mode '{options['mode']}' is unknown", field="method.relax.mode",
@@ -318,7 +318,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     share = options["plume_sharing"] == "on" or (options["plume_sharing"] == "auto"
                                                  and p.protocol != "independent")
     progress.start(p.max_steps, f"{p.name} relax", target=targets)
-    progress.report(0, 0.0, q=qs[0])  # live states for --stream (trajopt.progress)
+    progress.report(0, 0.0, q=qs[0])  # live states for --stream (trajopt.core.progress)
     for k in range(p.max_steps):
         # others' attitudes two steps ahead, assuming their rates hold
         q_pred = np.array([dyn.step_attitude(q_next[j], w[j], dt) for j in range(n)])

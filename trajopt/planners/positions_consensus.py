@@ -7,10 +7,10 @@ avoided. A tour (waypoints) is flown leg by leg, as by ``relax``: when every age
 ``goal_tolerance`` of its leg goal the next leg begins, with the protocol's step index
 restarted; ``max_steps`` is the budget of the whole tour.
 
-With a ``[network]`` table (:mod:`trajopt.network`) every step uses the graph of that step
+With a ``[network]`` table (:mod:`trajopt.models.network`) every step uses the graph of that step
 and the values each agent last received; a rendezvous or formation then has no consensus
 value known in advance, and the run has converged when the team agrees
-(:func:`trajopt.network.agreement`) within ``goal_tolerance``.
+(:func:`trajopt.models.network.agreement`) within ``goal_tolerance``.
 """
 
 from __future__ import annotations
@@ -20,18 +20,18 @@ from typing import Any
 
 import numpy as np
 
-from .. import consensus as cs
-from .. import network as nw
-from ..families.positions import PositionsProblem
-from ..progress import Progress
-from ..result import Outcome, Result
-from . import register
+from trajopt.core.progress import Progress
+from trajopt.families.positions import PositionsProblem
+from trajopt.maths import consensus as cs
+from trajopt.models import network as nw
+from trajopt.models.result import Outcome, Result
+from trajopt.planners import register
 
 #: Protocols whose consensus value must survive saturation (see consensus.saturate_team).
 TEAM_SATURATED = ("rendezvous", "formation")
 #: Protocols without a set-point: under a network, the team only has to agree.
 AGREEMENT = TEAM_SATURATED
-#: This method models the problem's [network] (trajopt.network.supports).
+#: This method models the problem's [network] (trajopt.models.network.supports).
 NETWORK = True
 
 

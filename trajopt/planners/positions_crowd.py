@@ -12,7 +12,7 @@ Every step:
    ``g x z`` for the goal direction ``g`` (about the x axis for a vertical ``g``);
 3. a vehicle that has not come closer to its target for ``stuck_steps`` steps turns by
    ``unstick_deg`` instead until it makes progress again (the deadlock breaker);
-4. the safety layer (:class:`trajopt.safety.SafetyFilter`, physical radii, in the mode of
+4. the safety layer (:class:`trajopt.safety.positions.SafetyFilter`, physical radii, in the mode of
    the option ``mode``) gives the nearest steps that keep every pair and obstacle apart on
    the whole segment -- the guarantee does not depend on the safety width E, which this
    method does not use. In centralized mode a sidestep costs ``1 + lateral_weight`` times
@@ -31,14 +31,14 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..errors import ProblemError
-from ..families.positions import PositionsProblem
-from ..progress import Progress
-from ..result import Outcome, Result
-from ..safety import SafetyFilter
-from . import check_range, register
-from ._targets import check_goals, unreached
-from .positions_consensus import consensus_targets
+from trajopt.core.errors import ProblemError
+from trajopt.core.progress import Progress
+from trajopt.families.positions import PositionsProblem
+from trajopt.models.result import Outcome, Result
+from trajopt.planners import check_range, register
+from trajopt.planners._targets import check_goals, unreached
+from trajopt.planners.positions_consensus import consensus_targets
+from trajopt.safety.positions import SafetyFilter
 
 DEFAULTS: dict[str, Any] = {
     "mode": "centralized",
@@ -153,7 +153,7 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     """Goal-directed crowd planner (module docstring)."""
     validate(p, options)
     t0 = time.perf_counter()
-    from .positions_relax import _front_end, _no_path
+    from trajopt.planners.positions_relax import _front_end, _no_path
 
     sub, front = _front_end(p)  # [sampling]: the targets become moving sub-goals
     if front is not None and not front.ok:

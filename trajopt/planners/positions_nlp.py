@@ -33,12 +33,12 @@ from typing import Any
 
 import numpy as np
 
-from .. import consensus as cs
-from ..backends import SolveStatus
-from ..backends import ipopt as ipopt_backend
-from ..errors import ProblemError
-from ..families.positions import PositionsProblem
-from ..formulations.positions_nlp import (
+from trajopt.backends import SolveStatus
+from trajopt.backends import ipopt as ipopt_backend
+from trajopt.core.errors import ProblemError
+from trajopt.core.progress import Progress
+from trajopt.families.positions import PositionsProblem
+from trajopt.formulations.positions_nlp import (
     HorizonNLP,
     Scales,
     Weights,
@@ -49,11 +49,11 @@ from ..formulations.positions_nlp import (
     subsample,
     unreachable,
 )
-from ..progress import Progress
-from ..result import Outcome, Result
-from ..sampling import front_guess, path_guess
-from . import check_range, register
-from ._positions_nlp_guess import (
+from trajopt.frontends.sampling import front_guess, path_guess
+from trajopt.maths import consensus as cs
+from trajopt.models.result import Outcome, Result
+from trajopt.planners import check_range, register
+from trajopt.planners._positions_nlp_guess import (
     GUESS_SPEED,
     bump,
     finish_legs,
@@ -64,7 +64,7 @@ from ._positions_nlp_guess import (
     straight_guess,
     warm_trajectory,
 )
-from .positions_consensus import consensus_targets
+from trajopt.planners.positions_consensus import consensus_targets
 
 #: Automatic horizon: N = ceil(HORIZON_SLACK * straight-line steps) + HORIZON_EXTRA.
 HORIZON_SLACK = 1.25
@@ -305,7 +305,7 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
     N = o["horizon"] or auto_horizon(p, targets)
     if not o["horizon"] and warm is not None and warm_ok:
         N = max(N, warm.shape[0] - 1)
-    try:  # [sampling]: the front end's paths (trajopt.sampling)
+    try:  # [sampling]: the front end's paths (trajopt.frontends.sampling)
         paths, along = front_guess(p, GUESS_SPEED * limits)
     except ProblemError as e:  # a vehicle without a path
         return p.starts[None], Outcome.INFEASIBLE, e.message, {}
@@ -421,7 +421,7 @@ def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
         -(-options["horizon"] // options["stride"]) if options["receding"] == "off"
         and options["horizon"] and options["stride"] else 0)  # 0: within SIZE_BUDGET
     if knots:
-        from ..limits import check_memory, grid_bytes
+        from trajopt.core.limits import check_memory, grid_bytes
 
         rows = p.n * (p.n - 1) // 2 + p.n * len(p.obstacles) + p.n
         check_memory(grid_bytes(knots, rows, 250),  # about 2 kB per separation and knot

@@ -6,11 +6,11 @@ Every step (thesis Algorithm 1 and section 3.4.5):
    gives each vehicle a desired step, bounded so that ``0 < |u| <= r*/2`` (Steps 8-9);
 2. conflicts are detected where ``D^ij <= r_i + r_j + margin`` now or in the look-ahead
    (the protocol propagated ``look_ahead`` steps without avoidance, x_c of Algorithm 1)
-   and classified (simple / head-on / cross-path, :mod:`trajopt.conflicts`); static
+   and classified (simple / head-on / cross-path, :mod:`trajopt.maths.conflicts`); static
    obstacles within a vehicle's safety radius give a cone on the vector to their nearest
    point;
 3. each vehicle whose desired direction violates a cone gets the nearest admissible unit
-   direction (:func:`trajopt.formulations.qcac_step.choose_direction`: closed forms, else the
+   direction (:func:`trajopt.formulations.positions_qcac.choose_direction`: closed forms, else the
    SOC/LMI program through the conic backend) and keeps its step length (Step 7);
 4. the team moves (Step 10).
 
@@ -28,7 +28,7 @@ Tours (``PositionsProblem.legs``) are flown leg by leg: when every vehicle is wi
 ``goal_tolerance`` of its leg goal, the next leg's goals become x_d / x_off and the
 protocol's step index (the k of the log-scaled gain) restarts.
 
-Networks: with a ``[network]`` table (:mod:`trajopt.network`) the protocol (1. above)
+Networks: with a ``[network]`` table (:mod:`trajopt.models.network`) the protocol (1. above)
 uses each step's graph and the values each vehicle last received (the look-ahead too, with
 the same held values); avoidance senses the others directly and is not affected by it. A
 rendezvous or formation then converges when the team agrees within ``goal_tolerance``.
@@ -45,29 +45,29 @@ from typing import Any
 
 import numpy as np
 
-from .. import conflicts as cf
-from .. import consensus as cs
-from .. import network as nw
-from ..errors import ProblemError
-from ..families.positions import PositionsProblem
-from ..formulations.qcac_step import choose_direction
-from ..geometry import nearest_point
-from ..progress import Progress
-from ..result import Outcome, Result
-from ..safety import SafetyFilter
-from . import check_range, check_solver, register
-from ._boundary import _STILL, BoundaryFollowing, _unit_or_none
-from ._targets import check_goals as _check_goals
-from ._targets import fitted_safety_radii as _fitted_safety_radii
-from ._targets import unreached
-from .positions_consensus import (
+from trajopt.core.errors import ProblemError
+from trajopt.core.progress import Progress
+from trajopt.families.positions import PositionsProblem
+from trajopt.formulations.positions_qcac import choose_direction
+from trajopt.maths import conflicts as cf
+from trajopt.maths import consensus as cs
+from trajopt.models import network as nw
+from trajopt.models.geometry import nearest_point
+from trajopt.models.result import Outcome, Result
+from trajopt.planners import check_range, check_solver, register
+from trajopt.planners._boundary import _STILL, BoundaryFollowing, _unit_or_none
+from trajopt.planners._targets import check_goals as _check_goals
+from trajopt.planners._targets import fitted_safety_radii as _fitted_safety_radii
+from trajopt.planners._targets import unreached
+from trajopt.planners.positions_consensus import (
     AGREEMENT,
     TEAM_SATURATED,
     consensus_targets,
     consensus_velocity,
 )
+from trajopt.safety.positions import SafetyFilter
 
-#: This method models the problem's [network] (trajopt.network.supports).
+#: This method models the problem's [network] (trajopt.models.network.supports).
 NETWORK = True
 
 DEFAULTS: dict[str, Any] = {
@@ -146,7 +146,7 @@ class _Planner(BoundaryFollowing):
 
     def steer_to(self, goals: np.ndarray) -> None:
         """Steer to the sub-goals ``goals`` (n, d) of the sampling front end from now on
-        (:class:`trajopt.sampling.SubGoals`): each vehicle follows its sub-goal as the
+        (:class:`trajopt.frontends.sampling.SubGoals`): each vehicle follows its sub-goal as the
         thesis's single vehicle follows its virtual leader (section 3.5.5), by the goal
         term ``eps (x_d - x)`` of (3.4.2) with x_d its sub-goal. The graph's coupling
         term is left out: the vehicles' paths differ, so there is no formation for it to
@@ -154,7 +154,7 @@ class _Planner(BoundaryFollowing):
         following carries on."""
         from dataclasses import replace
 
-        from ..problem import GraphSpec, frozen_array
+        from trajopt.models.problem import GraphSpec, frozen_array
 
         agents = tuple(replace(a, goal=frozen_array(g), offset=None)
                        for a, g in zip(self.p.agents, goals, strict=True))
@@ -205,7 +205,7 @@ class _Planner(BoundaryFollowing):
         return sorted(found | ahead)
 
     def obstacle_cones(self, av: cf.Avoidance, xi: np.ndarray, i: int, reach: float) -> None:
-        clear = getattr(self, "line_clear", None)  # sampling front end: trajopt.sampling
+        clear = getattr(self, "line_clear", None)  # sampling front end: trajopt.frontends.sampling
         if clear is not None and clear[i]:
             reach = 0.0  # its line to its sub-goal keeps r* + E: no look-ahead widening
         for ob in self.p.obstacles:
@@ -368,7 +368,7 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     leg, k0 = 0, 0  # current leg and the step at which it began
     leg_done = np.full(p.n_legs, -1)  # sample index at which each leg was done
     progress.start(p.max_steps, f"{p.name} relax", target=target if p.n_legs == 1 else None)
-    progress.report(0, 0.0, x=xs[0])  # live states for --stream (trajopt.progress)
+    progress.report(0, 0.0, x=xs[0])  # live states for --stream (trajopt.core.progress)
     for k in range(p.max_steps):
         ts = time.perf_counter()
         x = xs[-1]
@@ -440,11 +440,11 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
 
 def _front_end(p: PositionsProblem) -> tuple[Any, Any]:
     """(sub-goals, the front end's paths) when the problem has ``[sampling]``
-    (:mod:`trajopt.sampling`), else (None, None); the sub-goals are None when a vehicle
+    (:mod:`trajopt.frontends.sampling`), else (None, None); the sub-goals are None when a vehicle
     has no path."""
     if getattr(p, "sampling", None) is None:
         return None, None
-    from ..sampling import SubGoals, guide_paths
+    from trajopt.frontends.sampling import SubGoals, guide_paths
 
     front = guide_paths(p)
     if not front.ok:

@@ -33,11 +33,12 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..backends import get_backend
-from ..errors import ProblemError
-from ..families.positions import PositionsProblem
-from ..formulations.positions_nlp import unreachable
-from ..formulations.positions_scp import (
+from trajopt.backends import get_backend
+from trajopt.core.errors import ProblemError
+from trajopt.core.progress import Progress
+from trajopt.families.positions import PositionsProblem
+from trajopt.formulations.positions_nlp import unreachable
+from trajopt.formulations.positions_scp import (
     Cuts,
     HorizonQP,
     obstacle_cuts,
@@ -46,13 +47,12 @@ from ..formulations.positions_scp import (
     reach,
     retime,
 )
-from ..progress import Progress
-from ..result import Outcome, Result
-from ..sampling import front_guess, path_guess
-from . import check_range, check_solver, register
-from ._positions_nlp_guess import finish_legs, from_state, leg_problems
-from .positions_consensus import consensus_targets
-from .positions_nlp import ARRIVAL_FRACTION, arrival_trim
+from trajopt.frontends.sampling import front_guess, path_guess
+from trajopt.models.result import Outcome, Result
+from trajopt.planners import check_range, check_solver, register
+from trajopt.planners._positions_nlp_guess import finish_legs, from_state, leg_problems
+from trajopt.planners.positions_consensus import consensus_targets
+from trajopt.planners.positions_nlp import ARRIVAL_FRACTION, arrival_trim
 
 #: Straight-line guesses move at this fraction of the step bound.
 GUESS_SPEED = 0.9
@@ -333,8 +333,8 @@ def crowd_warm(p: PositionsProblem, sigma: np.ndarray) -> tuple[np.ndarray | Non
     every step cone (within E of the separations, the knot segments cutting corners)."""
     from dataclasses import replace
 
-    from .positions_crowd import DEFAULTS as CROWD
-    from .positions_crowd import run as crowd_run
+    from trajopt.planners.positions_crowd import DEFAULTS as CROWD
+    from trajopt.planners.positions_crowd import run as crowd_run
 
     r = p.radii
     slack = sigma - (r[:, None] + r[None, :])
@@ -368,7 +368,7 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
     if straight == 0:
         return p.starts[None], Outcome.CONVERGED, "", stats
     H = o["horizon"] or int(np.ceil(1.5 * straight)) + 10
-    paths, along = front_guess(p, GUESS_SPEED * step)  # [sampling]: trajopt.sampling
+    paths, along = front_guess(p, GUESS_SPEED * step)  # [sampling]: trajopt.frontends.sampling
     H = max(H, along + 10) if not o["horizon"] else H
     if H < straight:
         return p.starts[None], Outcome.INFEASIBLE, (

@@ -14,16 +14,16 @@ from typing import Any
 
 import numpy as np
 
-from ..backends import SolveStatus, get_backend
-from ..backends import ipopt as ipopt_backend
-from ..families.sphere import SphereProblem
-from ..formulations import sphere_nlp as fn
-from ..progress import Progress
-from ..result import Outcome, Result
-from ..sphere_geometry import normalize
-from . import check_range, register
-from ._sphere_scp import scp_run
-from .sphere_relax import _rotate, make_result
+from trajopt.backends import SolveStatus, get_backend
+from trajopt.backends import ipopt as ipopt_backend
+from trajopt.core.progress import Progress
+from trajopt.families.sphere import SphereProblem
+from trajopt.formulations import sphere_nlp as fn
+from trajopt.maths.sphere_geometry import normalize
+from trajopt.models.result import Outcome, Result
+from trajopt.planners import check_range, register
+from trajopt.planners._sphere_scp import scp_run
+from trajopt.planners.sphere_relax import _rotate, make_result
 
 _OUTCOME = {SolveStatus.OPTIMAL: Outcome.CONVERGED, SolveStatus.INACCURATE: Outcome.CONVERGED,
             SolveStatus.INFEASIBLE: Outcome.INFEASIBLE}
@@ -89,7 +89,7 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
 
 def validate(p: SphereProblem, options: dict[str, Any]) -> None:
     """Reject option values the sphere NLP cannot run with (``trajopt check``, every solve)."""
-    from ..errors import ProblemError
+    from trajopt.core.errors import ProblemError
 
     for key, low in (("knots", 0), ("max_iter", 1)):
         if options[key] < low:
@@ -112,7 +112,7 @@ def validate(p: SphereProblem, options: dict[str, Any]) -> None:
         check_range("nlp", options, key, hi=hi, example=example,
                     why="a bound on the size of the program")
     if chosen_solver(p, options) == "ipopt":
-        from ..limits import check_memory, grid_bytes
+        from trajopt.core.limits import check_memory, grid_bytes
 
         knots = int(options["knots"]) or fn.horizon(p)
         edges = int(np.count_nonzero(p.graph.adjacency))

@@ -21,7 +21,7 @@ The protocols:
   invariance) bounding every vehicle's angle step. The team therefore meets at
   normalize(w·x(0)) by construction (SPEC item 9) instead of drifting ~20° as in 5.6.1.
 
-With a ``[network]`` table (:mod:`trajopt.network`) the Laplacian terms use each step's
+With a ``[network]`` table (:mod:`trajopt.models.network`) the Laplacian terms use each step's
 graph (range: the great-circle angle) and the values each vehicle last received; the
 lifted rendezvous then has no invariant mean and converges when the team agrees
 (every vehicle within ``goal_tolerance`` of their normalised mean).
@@ -34,24 +34,24 @@ from typing import Any
 
 import numpy as np
 
-from .. import network as nw
-from .. import quaternion as quat
-from ..backends import SolveStatus, get_backend, solve_conic
-from ..errors import ProblemError
-from ..families.sphere import SphereProblem
-from ..formulations import sphere_step as fs
-from ..progress import Progress
-from ..result import Outcome, Result
-from ..sphere_geometry import (
+from trajopt.backends import SolveStatus, get_backend, solve_conic
+from trajopt.core.errors import ProblemError
+from trajopt.core.progress import Progress
+from trajopt.families.sphere import SphereProblem
+from trajopt.formulations import sphere_step as fs
+from trajopt.maths import quaternion as quat
+from trajopt.maths.sphere_geometry import (
     angle,
     normalize,
     pairwise_angles,
     unit_to_latlon,
 )
-from . import check_range, check_solver, register
-from ._sphere_filter import filter_run
+from trajopt.models import network as nw
+from trajopt.models.result import Outcome, Result
+from trajopt.planners import check_range, check_solver, register
+from trajopt.planners._sphere_filter import filter_run
 
-#: This method models the problem's [network] (trajopt.network.supports).
+#: This method models the problem's [network] (trajopt.models.network.supports).
 NETWORK = True
 
 #: A formation is settled when no pairwise angle changes by more than this in a step, rad.
@@ -202,7 +202,7 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
     Options: ``solver`` (a conic backend with PSD cones), ``mu`` (the shift of (3.4.8),
     > 1), ``rho`` (weight pulling Λ^i towards the nominal P_i), ``skew`` (see
     :class:`~trajopt.formulations.sphere_step.StepData`); ``mode`` (``auto``, ``sdp``,
-    ``filter``: the per-vehicle tangent-plane QPs of :mod:`trajopt.sphere_safety`,
+    ``filter``: the per-vehicle tangent-plane QPs of :mod:`trajopt.safety.sphere`,
     reconfigure only), ``turn_deg`` (its right-hand rule), ``patience`` (steps without
     progress after which the filter reports ``stalled``).
     """
@@ -221,7 +221,7 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
     stats: dict[str, Any] = {"solver": solver, "sdp_solves": 0, "sdp_time_s": 0.0,
                              "hold_steps": 0, "shortened_steps": 0, "max_pairs_in_play": 0}
     outcome, message = Outcome.STALLED, ""
-    progress.report(0, 0.0, x=p.starts)  # live states for --stream (trajopt.progress)
+    progress.report(0, 0.0, x=p.starts)  # live states for --stream (trajopt.core.progress)
     targets = p.target
     if p.protocol == "rendezvous" and p.leader == "none":
         xs, ok = _lifted_rendezvous(p, progress, net)
@@ -314,7 +314,7 @@ def validate(p: SphereProblem, options: dict[str, Any]) -> None:
     """Reject what relax cannot run with, before any work (``trajopt check`` and every
     solve): a solver without PSD cones, mu <= 1 (mu I + G must be positive definite,
     (3.4.8)), a negative weight rho."""
-    from ..errors import ProblemError
+    from trajopt.core.errors import ProblemError
 
     check_solver("relax", options, cones=["zero", "soc", "psd"])
     if not options["mu"] > 1.0:
@@ -327,7 +327,7 @@ def validate(p: SphereProblem, options: dict[str, Any]) -> None:
     check_range("relax", options, "patience", hi=10**7, example=400)
     if chosen_mode(p, options) == "sdp" and not (p.protocol == "rendezvous"
                                                  and p.leader == "none"):
-        from ..limits import check_memory, grid_bytes
+        from trajopt.core.limits import check_memory, grid_bytes
 
         pairs = int((np.triu(np.asarray(p.separation), 1) > 0).sum())  # at most in play
         rows = 11 * p.n + 8 * pairs + p.n * len(p.obstacles)

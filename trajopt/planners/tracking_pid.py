@@ -3,11 +3,11 @@
 1. Plan: the file's waypoints (straight segments start -> w1 -> w2 ...), or the positions
    planner through the public API ``trajopt.solve(positions_problem, method)`` with the
    first installed method of the file's list (``["relax", "consensus"]`` by default).
-2. Retime the team's plan jointly under the per-axis limits (:func:`trajopt.retime.retime`,
+2. Retime the team's plan jointly under the per-axis limits (:func:`trajopt.tracking.retime.retime`,
    after thinning it to ``simplify`` metres) and check the limits on the output samples.
 3. Fly: sample the retimed reference every ``dt`` up to its end plus ``settle_time`` (the
    reference holds its end point) and simulate the PID on the double integrator with the
-   file's noise, drop-outs and gusts (:func:`trajopt.tracking.simulate`).
+   file's noise, drop-outs and gusts (:func:`trajopt.tracking.tracker.simulate`).
 
 The Result's ``x`` is the *flown* trajectory (K, n, d); ``arrays`` hold the reference on
 the same times (``x_ref``, ``v_ref``, ``a_ref``), the flown velocity ``v``, measurements
@@ -23,22 +23,22 @@ from typing import Any
 
 import numpy as np
 
-from .. import deadline
-from ..errors import SolverNotFound
-from ..families.tracking import TrackingProblem
-from ..progress import Progress
-from ..result import Outcome, Result
-from ..retime import check_limits, retime
-from ..tracking import simulate, spectral_radius
-from . import check_range, register
+from trajopt.core import deadline
+from trajopt.core.errors import SolverNotFound
+from trajopt.core.progress import Progress
+from trajopt.families.tracking import TrackingProblem
+from trajopt.models.result import Outcome, Result
+from trajopt.planners import check_range, register
+from trajopt.tracking.retime import check_limits, retime
+from trajopt.tracking.tracker import simulate, spectral_radius
 
 
 def validate(p: TrackingProblem, options: dict[str, Any]) -> None:
     """Reject a seed the simulation cannot take (-1: the file's ``sim.seed``), and what the
     positions planner of a ``source = "planner"`` file cannot run with (its options in
     ``[plan.options.<method>]``, checked by that method's own ``validate``)."""
-    from ..errors import ProblemError
-    from . import get, resolve_options
+    from trajopt.core.errors import ProblemError
+    from trajopt.planners import get, resolve_options
 
     check_range("pid", options, "seed", lo=-1, hi=2**63 - 1, example=-1)
     if p.plan_source == "planner" and p.planner is not None:
@@ -57,7 +57,7 @@ def waypoint_plan(p: TrackingProblem) -> np.ndarray:
 
     Drones with fewer waypoints wait at their last point while the others continue; a
     drone's k-th waypoint is its k+1-th plan sample (every segment is retimed from rest to
-    rest when the joint path turns, see :mod:`trajopt.retime`).
+    rest when the joint path turns, see :mod:`trajopt.tracking.retime`).
     """
     m = max((len(w) for w in p.waypoints), default=0)
     plan = np.empty((m + 1, p.n, p.dim))
@@ -69,7 +69,7 @@ def waypoint_plan(p: TrackingProblem) -> np.ndarray:
 
 def planner_method(p: TrackingProblem) -> str:
     """The first of ``p.plan_methods`` that the positions family has installed."""
-    from .. import api
+    from trajopt import api
 
     installed = api.methods("positions")
     for m in p.plan_methods:
@@ -103,7 +103,7 @@ def run(p: TrackingProblem, options: dict[str, Any], progress: Progress) -> Resu
     targets = None
     plan_outcome = Outcome.CONVERGED
     if p.plan_source == "planner":
-        from .. import api
+        from trajopt import api
 
         method = planner_method(p)
         plan_res = api.solve(p.planner, method)

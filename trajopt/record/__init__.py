@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from ..errors import TrajoptError
-from ..problem import Problem
-from ..result import Result, write_whole
-from .layout import blueprint
-from .scene import TIMELINE, entity
+from trajopt.core.errors import TrajoptError
+from trajopt.models.problem import Problem
+from trajopt.models.result import Result, write_whole
+from trajopt.record.layout import blueprint
+from trajopt.record.scene import TIMELINE, entity
 
 #: Application id of every trajopt recording (the viewer groups recordings by it).
 APP_ID = "trajopt"
@@ -67,7 +67,7 @@ def new_recording(recording_id: str | None = None) -> rr.RecordingStream:
 
 
 def _family_loggers() -> dict[str, FamilyLogger]:
-    from . import attitudes, positions, sphere, tracking
+    from trajopt.record import attitudes, positions, sphere, tracking
 
     return {
         "positions": positions.log_positions_result,
@@ -78,7 +78,7 @@ def _family_loggers() -> dict[str, FamilyLogger]:
 
 
 def _family_scenes() -> dict[str, Callable[[rr.RecordingStream, str, Problem], None]]:
-    from . import attitudes, positions, sphere, tracking
+    from trajopt.record import attitudes, positions, sphere, tracking
 
     return {
         "positions": positions.log_scene,
@@ -91,7 +91,7 @@ def _family_scenes() -> dict[str, Callable[[rr.RecordingStream, str, Problem], N
 def log_scene(rec: rr.RecordingStream, root: str, problem: Problem) -> None:
     """The static scene of ``problem`` under ``/<root>`` before any result exists (what a
     live stream shows first): obstacles, goals, the vehicles' looks, the sphere ..."""
-    from . import positions
+    from trajopt.record import positions
 
     rec.log(entity(root), rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     _family_scenes().get(problem.family, positions.log_scene)(rec, root, problem)
@@ -100,7 +100,7 @@ def log_scene(rec: rr.RecordingStream, root: str, problem: Problem) -> None:
 def log_generic(rec: rr.RecordingStream, result: Result, root: str) -> None:
     """A result of a family without its own recorder: positions ``x`` as vehicles with
     trails, or attitudes ``q`` as moving frames."""
-    from . import attitudes, positions
+    from trajopt.record import attitudes, positions
 
     if result.x is not None:
         positions.log_positions_result(rec, result, root)
@@ -185,7 +185,7 @@ def connect(url: str | None = None, recording_id: str | None = None) -> rr.Recor
     RecordingError
         When nothing listens there (Rerun itself would block for seconds per message).
     """
-    from .live import check_listening
+    from trajopt.record.live import check_listening
 
     url = stream_url(url)
     check_listening(url, CONNECT_TIMEOUT_S)
@@ -215,7 +215,7 @@ def live_hook(problem: Problem, url: str | None = None,
     A later :func:`record_results` with ``stream=True`` for the same problem sends the
     final results into this same recording, so the viewer shows one recording.
     """
-    from .live import LiveRecorder
+    from trajopt.record.live import LiveRecorder
 
     rec = rec if rec is not None else connect(url)
     _SESSIONS[problem] = rec

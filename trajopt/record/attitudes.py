@@ -28,10 +28,10 @@ from __future__ import annotations
 import numpy as np
 import rerun as rr
 
-from ..quaternion import angle_between, rotate
-from ..result import Result
-from .positions import agent_names
-from .scene import (
+from trajopt.maths.quaternion import angle_between, rotate
+from trajopt.models.result import Result
+from trajopt.record.positions import agent_names
+from trajopt.record.scene import (
     GHOST_ALPHA,
     entity,
     log_scalar_series,
@@ -128,7 +128,7 @@ def cone_fan(origin: np.ndarray, axis: np.ndarray, half_angle: float, length: fl
     """A cone drawn as ``lines`` segments from ``origin`` (3,) at ``half_angle`` (rad)
     about the unit ``axis`` (3,), each ``length`` long, plus the closed rim; a list of
     strips (2, 3) and one (lines+1, 3)."""
-    from .sphere import cone_circle
+    from trajopt.record.sphere import cone_circle
 
     rim = origin + length * cone_circle(axis, half_angle, lines)
     return [np.stack([origin, p]) for p in rim[:-1]] + [rim]
@@ -144,7 +144,7 @@ def log_cones(rec: rr.RecordingStream, root: str, problem: object, t: np.ndarray
     vector; :func:`trajopt.formulations.attitude_cones.obstacle_vector`): the camera
     must stay outside it. Drawn at spacecraft i's position, world frame.
     """
-    from ..formulations.attitude_cones import obstacle_vector
+    from trajopt.formulations.attitude_cones import obstacle_vector
 
     cones = tuple(getattr(problem, "cones", ()) or ())
     K = len(t)

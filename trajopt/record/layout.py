@@ -13,8 +13,8 @@ from collections.abc import Sequence
 import numpy as np
 import rerun.blueprint as rrb
 
-from ..result import Result
-from .scene import TIMELINE, entity, pad3
+from trajopt.models.result import Result
+from trajopt.record.scene import TIMELINE, entity, pad3
 
 #: Series drawn together in the "safety" plot (entity names under ``<method>/metrics``).
 SAFETY_SERIES = ("min_clearance", "min_cone_margin")

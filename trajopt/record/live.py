@@ -1,6 +1,6 @@
 """Live streaming: the states a planner reports while it runs, sent to a viewer at once.
 
-Planners report states through :meth:`trajopt.progress.Progress.report` (the contract is in
+Planners report states through :meth:`trajopt.core.progress.Progress.report` (the contract is in
 docs/architecture.md, "Step states"); :func:`trajopt.solve` hands them to an ``on_step``
 hook. :class:`LiveRecorder` is such a hook: it logs each state to the same entity paths the
 final recording uses (``<method>/vehicles/<i>``, ``<method>/spacecraft/<i>`` ...) at the
@@ -16,10 +16,10 @@ from urllib.parse import urlsplit
 import numpy as np
 import rerun as rr
 
-from ..families import initial_states
-from ..problem import Problem
-from ..progress import StepState
-from .scene import TRAIL_VERTICES, entity, pad3, set_time, trail_strip
+from trajopt.core.progress import StepState
+from trajopt.families import initial_states
+from trajopt.models.problem import Problem
+from trajopt.record.scene import TRAIL_VERTICES, entity, pad3, set_time, trail_strip
 
 #: A live trail is re-sent every this many reported states (a strip costs O(length)).
 LIVE_TRAIL_EVERY = 10
@@ -28,7 +28,7 @@ LIVE_TRAIL_EVERY = 10
 def check_listening(url: str, timeout: float) -> None:
     """Raise :class:`~trajopt.record.RecordingError` unless something accepts TCP
     connections at the host and port of the gRPC ``url``."""
-    from . import RecordingError
+    from trajopt.record import RecordingError
 
     parts = urlsplit(url)
     host = parts.hostname or "127.0.0.1"
@@ -68,7 +68,7 @@ class LiveRecorder:
         self.count = 0  #: states logged so far
 
     def _begin(self, root: str) -> None:
-        from . import log_scene
+        from trajopt.record import log_scene
 
         self._history[root] = []
         log_scene(self.rec, root, self.problem)
@@ -81,13 +81,13 @@ class LiveRecorder:
         if "x" in state.values:
             self._positions(root, np.asarray(state.values["x"], float))
         elif "q" in state.values:
-            from .attitudes import log_frames_at
+            from trajopt.record.attitudes import log_frames_at
 
             log_frames_at(self.rec, root, self.problem, np.asarray(state.values["q"], float))
         self.count += 1
 
     def _positions(self, root: str, x: np.ndarray) -> None:
-        from .positions import log_vehicles_at
+        from trajopt.record.positions import log_vehicles_at
 
         _, _, radii, safety = initial_states(self.problem)
         x3 = pad3(x)

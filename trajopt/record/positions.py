@@ -26,10 +26,10 @@ from collections.abc import Sequence
 import numpy as np
 import rerun as rr
 
-from ..metrics.positions import obstacle_clearances, pair_clearances
-from ..problem import BoxObstacle, ConvexObstacle, PolygonObstacle, SphereObstacle
-from ..result import Result
-from .scene import (
+from trajopt.metrics.positions import obstacle_clearances, pair_clearances
+from trajopt.models.problem import BoxObstacle, ConvexObstacle, PolygonObstacle, SphereObstacle
+from trajopt.models.result import Result
+from trajopt.record.scene import (
     GHOST_ALPHA,
     GOAL_ALPHA,
     LINE_FRACTION,
@@ -206,7 +206,7 @@ def clearance_series(x: np.ndarray, radii: np.ndarray, obstacles: Sequence[objec
     -------
     dict with ``min_pair_clearance`` (vehicle pairs, radii subtracted),
     ``min_obstacle_clearance`` (vehicle-obstacle, the vehicle's radius subtracted; only the
-    obstacle kinds of :mod:`trajopt.problem`) and ``min_clearance`` (the smaller).
+    obstacle kinds of :mod:`trajopt.models.problem`) and ``min_clearance`` (the smaller).
     """
     K, n, _ = x.shape
     out = {"min_pair_clearance": np.full(K, np.nan), "min_obstacle_clearance": np.full(K, np.nan)}
@@ -286,7 +286,7 @@ def log_positions_scene(rec: rr.RecordingStream, root: str, problem: object, *, 
 def log_scene(rec: rr.RecordingStream, root: str, problem: object) -> None:
     """The static scene of a problem before any result exists (live streaming): starts,
     goals, radii and obstacles as the problem gives them."""
-    from ..families import initial_states
+    from trajopt.families import initial_states
 
     x0, kind, radii, safety = initial_states(problem)
     if kind != "x":
@@ -318,7 +318,7 @@ def log_positions_result(rec: rr.RecordingStream, result: Result, root: str) -> 
     log_paths(rec, root, x3, colors, width)
     log_clearance(rec, root, t, x, radii, obstacles)
     log_controls(rec, root, t, x, result.arrays.get("u"), agent_names(p, n), colors)
-    from .tracking import log_reference, reference_of
+    from trajopt.record.tracking import log_reference, reference_of
 
     ref = reference_of(result)
     if ref is not None:

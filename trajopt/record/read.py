@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .scene import TIMELINE
+from trajopt.record.scene import TIMELINE
 
 #: Entity paths Rerun adds itself (recording properties).
 _INTERNAL_PREFIX = "/__"

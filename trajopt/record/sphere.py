@@ -21,8 +21,8 @@ from collections.abc import Sequence
 import numpy as np
 import rerun as rr
 
-from ..result import Result
-from .positions import (
+from trajopt.models.result import Result
+from trajopt.record.positions import (
     agent_names,
     log_goals,
     log_paths,
@@ -30,7 +30,7 @@ from .positions import (
     log_vehicle_styles,
     log_vehicles,
 )
-from .scene import (
+from trajopt.record.scene import (
     GHOST_ALPHA,
     OBSTACLE_COLOR,
     entity,
@@ -100,7 +100,7 @@ def margin_series(x: np.ndarray, problem: object) -> dict[str, np.ndarray]:
     """Angular margins over time (K,) radians, by the sphere family's own metrics
     (continuous great-circle arcs): entry 0 at the first sample, entry k the interval
     k-1 -> k; so ``min(min_clearance)`` is the summary's ``min_clearance``."""
-    from ..metrics import sphere as ms
+    from trajopt.metrics import sphere as ms
 
     K, n, _ = x.shape
     out = {"min_pair_margin": np.full(K, np.nan), "min_obstacle_margin": np.full(K, np.nan)}

@@ -17,15 +17,15 @@ from __future__ import annotations
 import numpy as np
 import rerun as rr
 
-from ..result import Result
-from .positions import (
+from trajopt.models.result import Result
+from trajopt.record.positions import (
     agent_names,
     line_width,
     log_paths,
     log_positions_result,
 )
-from .positions import log_scene as log_positions_scene
-from .scene import (
+from trajopt.record.positions import log_scene as log_positions_scene
+from trajopt.record.scene import (
     GHOST_ALPHA,
     POINT_UI_RADIUS,
     entity,

@@ -1,0 +1,352 @@
+"""The ``trajopt`` command. Thin: every subcommand is a call of the public API.
+
+Exit codes: 0 when every solved status is ``reached`` (for ``compare``: every method that
+plans avoidance; a baseline such as ``consensus`` may collide) or a check passes, 1 for any
+other solve outcome, 2 for bad input (an invalid problem file, an unknown method, a bad
+``--set``), 3 for an internal error, 141 when stdout's reader closed the pipe.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+import tomllib
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from trajopt import api
+from trajopt.core.errors import ProblemError, SolverNotFound, TrajoptError
+from trajopt.io.bundled import bundled_problems, describe
+from trajopt.io.loader import load
+from trajopt.models.result import Result
+from trajopt.planners import Method, resolve_options
+from trajopt.planners import get as get_method
+from trajopt.planners import methods as family_methods
+
+EXIT_OK, EXIT_OUTCOME, EXIT_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
+#: exit code after the reader of stdout closed the pipe (128 + SIGPIPE, as a shell reports)
+EXIT_SIGPIPE = 141
+
+
+def _fmt(v: Any, spec: str = ".4g") -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return format(v, spec)
+    return str(v)
+
+
+#: Units shown beside summary values in the text output (fields whose name does not say).
+FIELD_UNITS = {
+    "solve_wall_s": "s", "min_clearance": "m", "min_safety_clearance": "m",
+    "goal_error_max": "m", "path_length_total": "m", "tracking_rmse": "m",
+    "tracking_max_error": "m",
+}
+
+
+def summary_lines(s: dict[str, Any]) -> list[str]:
+    """The summary as aligned ``key  value [unit]`` lines (empty values left out)."""
+    width = max(len(k) for k in s)
+    return [f"{k:<{width}}  {_fmt(v)}" + (f" {FIELD_UNITS[k]}" if k in FIELD_UNITS else "")
+            for k, v in s.items() if v not in (None, "")]
+
+
+#: Columns of the comparison table: (header, summary key).
+COMPARE_COLUMNS = (
+    ("method", "method"), ("status", "status"), ("wall s", "solve_wall_s"),
+    ("steps", "steps"), ("min clear", "min_clearance"), ("collisions", "collisions"),
+    ("max viol", "max_violation"), ("path len", "path_length_total"),
+    ("goal err", "goal_error_max"), ("path gap %", "path_gap_pct"),
+)
+
+
+def comparison_rows(summaries: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Summaries with ``path_gap_pct``: path length relative to the first method's, in %."""
+    ref = summaries[0].get("path_length_total") if summaries else None
+    rows = []
+    for s in summaries:
+        r = dict(s)
+        pl = s.get("path_length_total")
+        r["path_gap_pct"] = (100.0 * (pl - ref) / ref) if (ref and pl is not None) else None
+        rows.append(r)
+    return rows
+
+
+def comparison_table(summaries: Sequence[dict[str, Any]]) -> str:
+    """A plain-text table of several summaries (one row per method)."""
+    rows = comparison_rows(summaries)
+    extra = []
+    for s in rows:  # family-specific numeric fields common to every row
+        for k, v in s.items():
+            if k not in {c[1] for c in COMPARE_COLUMNS} and k not in extra and isinstance(
+                    v, float) and all(isinstance(r.get(k), float) for r in rows) and k not in (
+                    "min_safety_clearance",):
+                extra.append(k)
+    cols = list(COMPARE_COLUMNS) + [(k, k) for k in extra]
+    cells = [[h for h, _ in cols]] + [
+        [_fmt(r.get(k)) + (" (baseline)" if k == "method" and r.get("baseline") else "")
+         for _, k in cols] for r in rows]
+    w = [max(len(row[i]) for row in cells) for i in range(len(cols))]
+    lines = ["  ".join(c.ljust(w[i]) for i, c in enumerate(row)) for row in cells]
+    lines.insert(1, "  ".join("-" * x for x in w))
+    return "\n".join(lines)
+
+
+def _record(results: list[Result], path: str | None, stream: bool) -> None:
+    if not path and not stream:
+        return
+    from trajopt import record
+
+    record.record_results(results, path=path, stream=stream)
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    probs = bundled_problems()
+    if not probs:
+        print("no bundled problems found", file=sys.stderr)
+        return EXIT_INPUT
+    width = max(len(n) for n in probs)
+    for name, path in probs.items():
+        family, title = describe(path)
+        print(f"{name:<{width}}  {family:<10} {title}")
+    return EXIT_OK
+
+
+def parse_sets(items: Sequence[str] | None) -> dict[str, dict[str, Any]]:
+    """``--set METHOD.KEY=VALUE`` arguments as ``{method: {key: value}}``; VALUE is read as
+    a TOML value (``100``, ``1.5``, ``true``, ``"soc"``), and a bare word as a string."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in items or []:
+        name, eq, text = item.partition("=")
+        method, dot, key = name.strip().partition(".")
+        if not eq or not dot or not method or not key:
+            raise ProblemError(f"--set '{item}' is not METHOD.KEY=VALUE",
+                               field="--set", fix="e.g. --set relax.phi_deg=100")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        out.setdefault(method, {})[key] = value
+    return out
+
+
+def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str],
+               declined: dict[str, str] | None = None) -> dict[str, dict]:
+    """The ``--set`` overrides, each for a method that runs (else exit 2 naming it), and
+    validated like the file's ``[method.<name>]`` tables before any work.
+
+    With ``declined`` (``check`` of every method), a method other than the file's default
+    that turns the problem down as a whole (an error on the field ``method.<name>``, e.g.
+    a team too large for the NLP, not on one of its options) is noted there instead of
+    failing the check: ``solve`` with the default method would run."""
+    sets = parse_sets(getattr(args, "set", None))
+    for method in sets:
+        if method not in names:
+            raise ProblemError(f"--set names method '{method}', which does not run here",
+                               file=p.source, field="--set",
+                               fix="methods: " + ", ".join(names))
+    for m in family_methods(p.family):
+        if m.name not in names:
+            continue
+        try:
+            resolve_options(p, m, sets.get(m.name))
+        except ProblemError as e:
+            key = (e.field or "").removeprefix(f"method.{m.name}.")
+            if key in sets.get(m.name, {}):  # the bad value came from the command line
+                raise ProblemError(e.message, file=p.source, field=f"--set {m.name}.{key}",
+                                   fix=e.fix) from None
+            default = get_method(p.family, p.method or None).name
+            if declined is not None and e.field == f"method.{m.name}" and m.name != default:
+                declined[m.name] = f"{e.message} (fix: {e.fix})" if e.fix else e.message
+                continue
+            raise
+    return sets
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    p = load(args.file)
+    get_method(p.family, p.method or None)  # the file's default method must exist
+    declined: dict[str, str] = {}
+    _overrides(p, args, [m.name for m in family_methods(p.family)], declined)
+    print(f"{p.source}: ok ({p.family}, {getattr(p, 'n', '?')} agents; methods: "
+          + ", ".join(m.name for m in family_methods(p.family) if m.name not in declined)
+          + ")")
+    for name, why in declined.items():
+        print(f"  method {name} does not take this problem: {why}")
+    return EXIT_OK
+
+
+def _live(args: argparse.Namespace, problem: Any) -> Any:
+    """With ``--stream``: the hook that streams the planner's states while it runs."""
+    if not getattr(args, "stream", False):
+        return None
+    from trajopt import record
+
+    return record.live_hook(problem)
+
+
+def time_limit_arg(text: str) -> float:
+    """``--time-limit SECONDS``: a positive, finite number of seconds."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"'{text}' is not a positive number of seconds")
+    return v
+
+
+def add_time_limit(s: argparse.ArgumentParser, what: str = "the solve") -> None:
+    """Add ``--time-limit SECONDS`` to a subcommand's parser."""
+    s.add_argument("--time-limit", type=time_limit_arg, metavar="SECONDS",
+                   help=f"wall-clock budget of {what}, seconds (default: the file's [method] "
+                   "time_limit_s, else none); a run that runs out ends 'stalled' with the "
+                   "states computed so far")
+
+
+def _solve_one(args: argparse.Namespace) -> Result:
+    p = load(args.file)
+    m = get_method(p.family, args.method or p.method or None)  # unknown -> exit 2 first
+    sets = _overrides(p, args, [m.name])
+    return api.solve(p, m.name, progress=sys.stderr.isatty() and not args.json,
+                     on_step=_live(args, p), time_limit=getattr(args, "time_limit", None),
+                     **sets.get(m.name, {}))
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    return finish_run(_solve_one(args), args)
+
+
+def finish_run(r: Result, args: argparse.Namespace) -> int:
+    """Save (``--out``), record (``--record``/``--stream``) and print one run's summary
+    (text, or JSON with ``--json``); returns the exit code for its status."""
+    if args.out:
+        r.save(args.out)
+    _record([r], args.record, args.stream)
+    if args.json:
+        print(json.dumps(r.summary))
+    else:
+        print("\n".join(summary_lines(r.summary)))
+        if args.out:
+            print(f"saved to {args.out}/")
+        if args.record:
+            print(f"recording: {args.record} (open it with: trajopt view {args.record})")
+    return EXIT_OK if r.summary["status"] == "reached" else EXIT_OUTCOME
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    p = load(args.file)
+    names = [n.strip() for n in args.methods.split(",")] if args.methods else None
+    ms: list[Method] = ([get_method(p.family, n) for n in names] if names
+                        else family_methods(p.family))
+    sets = _overrides(p, args, [m.name for m in ms])
+    results = api.compare(p, [m.name for m in ms],
+                          progress=sys.stderr.isatty() and not args.json,
+                          on_step=_live(args, p), options=sets,
+                          time_limit=getattr(args, "time_limit", None))
+    if args.out:
+        for r in results:
+            r.save(Path(args.out) / r.method)
+    _record(results, args.record, args.stream)
+    rows = comparison_rows([r.summary for r in results])
+    for row, m in zip(rows, ms, strict=True):
+        row["baseline"] = not m.avoids
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        print(f"{p.name} ({p.family})")
+        print(comparison_table(rows))
+        if any(row["baseline"] for row in rows):
+            print("(baseline): plans no avoidance; its collisions do not fail the comparison")
+    # the comparison passes when every method that plans avoidance reached; the baselines
+    # are there to be compared against, and collide by design
+    judged = [row for row in rows if not row["baseline"]] or rows
+    return EXIT_OK if all(row["status"] == "reached" for row in judged) else EXIT_OUTCOME
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (subcommands register their handler as ``func``)."""
+    ap = argparse.ArgumentParser(prog="trajopt", description=__doc__.split("\n")[0])
+    ap.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+    sub = ap.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("list", help="list the bundled problems")
+    s.set_defaults(func=cmd_list)
+    s = sub.add_parser("check", help="validate a problem file")
+    s.add_argument("file", help="problem file, or a bundled problem's name")
+    s.set_defaults(func=cmd_check)
+    for name, func, hlp in (("solve", cmd_solve, "solve a problem with one method"),
+                            ("compare", cmd_compare, "solve with every method, one table")):
+        s = sub.add_parser(name, help=hlp)
+        s.add_argument("file", help="problem file, or a bundled problem's name")
+        if name == "solve":
+            s.add_argument("--method", help="method name (default: the file's, else the "
+                           "family's first)")
+        else:
+            s.add_argument("--methods", help="comma-separated methods (default: all)")
+        s.add_argument("--out", help="folder to save results in (summary.json, "
+                       "trajectory.npz%s)" % ("" if name == "solve" else ", one per method"))
+        s.add_argument("--json", action="store_true", help="print JSON on stdout only")
+        s.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
+        s.add_argument("--stream", action="store_true",
+                       help="stream the recording to a running Rerun viewer")
+        add_time_limit(s, "the solve" if name == "solve" else "each method's solve")
+        s.set_defaults(func=func)
+    _extend_parser(sub)
+    for s in sub.choices.values():  # options every subcommand takes after its name too
+        s.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show tracebacks of internal errors")
+        if s.prog.split()[-1] in ("check", "solve", "compare"):
+            s.add_argument("--set", action="append", metavar="METHOD.KEY=VALUE",
+                           help="override a method option, validated like the file's "
+                           "[method.METHOD] table (repeatable), e.g. --set relax.phi_deg=100")
+    return ap
+
+
+def _extend_parser(sub: argparse._SubParsersAction) -> None:
+    """Subcommands contributed by optional modules (``track``, ``view``, ``sweep``,
+    ``report``)."""
+    for modname in ("trajopt.cli.tracking", "trajopt.cli.record", "trajopt.cli.sweep"):
+        try:
+            mod = __import__(modname, fromlist=["add_subcommand"])
+        except ModuleNotFoundError as e:
+            if e.name != modname:
+                raise
+            continue
+        mod.add_subcommand(sub)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``trajopt`` console script; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ProblemError, SolverNotFound) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    except TrajoptError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_OUTCOME
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        from trajopt.core.deadline import exit_if_abandoned
+
+        exit_if_abandoned(130)  # a solver still working in a thread: leave at once
+        return 130
+    except BrokenPipeError:
+        # the reader went away (``trajopt list | head -1``): stop quietly, as Unix tools
+        # do, and keep the interpreter's final flush from failing on the closed pipe
+        with contextlib.suppress(OSError, ValueError):  # stdout may have no descriptor
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_SIGPIPE
+    except Exception as e:  # an internal error: short message, traceback on --debug
+        if args.debug:
+            traceback.print_exc()
+        print(f"internal error: {type(e).__name__}: {e} (rerun with --debug and report it)",
+              file=sys.stderr)
+        return EXIT_INTERNAL
+

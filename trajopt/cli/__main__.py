@@ -1,0 +1,7 @@
+"""``python -m trajopt.cli``: the ``trajopt`` command."""
+
+import sys
+
+from trajopt.cli import main
+
+sys.exit(main())

@@ -1,0 +1,79 @@
+"""``trajopt sweep SWEEP.toml`` and ``trajopt report SWEEP_DIR`` (docs/sweeps.md).
+
+``sweep`` exits with 0 when every run of the sweep is recorded (whatever their statuses:
+they are the sweep's data; the counts are printed), 2 for a bad sweep file, 130 when
+interrupted (the runs finished so far are kept, and a rerun skips them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import webbrowser
+from pathlib import Path
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Run a sweep file into its folder and print the counts by status."""
+    from trajopt.sweep import load_sweep, run_sweep, status_counts
+
+    sweep = load_sweep(args.file)
+    out = Path(args.out or f"sweep_{sweep.name}")
+    where = ("serially" if args.serial else f"on {args.scheduler or sweep.scheduler}"
+             if (args.scheduler or sweep.scheduler) else "on a local Dask cluster")
+    print(f"sweep {sweep.name}: {len(sweep.runs)} runs {where}, into {out}/",
+          file=sys.stderr)
+    done = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers,
+                     serial=args.serial, time_limit_s=args.time_limit,
+                     retry_errors=args.retry_errors, progress=sys.stderr.isatty())
+    counts = ", ".join(f"{n} {s}" for s, n in sorted(status_counts(done.rows).items()))
+    print(f"{len(done.rows)} runs ({done.executed} run now, {done.skipped} already done): "
+          f"{counts}")
+    print(f"table: {done.table} (and results.csv)")
+    if args.report or args.open:
+        from trajopt.sweep.report import write_report
+
+        page = write_report(out)
+        print(f"report: {page}")
+        if args.open:
+            webbrowser.open(page.resolve().as_uri())
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """Write the report page of a sweep folder."""
+    from trajopt.sweep.report import write_report
+
+    page = write_report(Path(args.dir))
+    print(f"report: {page}")
+    if args.open:
+        webbrowser.open(page.resolve().as_uri())
+    return 0
+
+
+def add_subcommand(sub: argparse._SubParsersAction) -> None:
+    """Register ``trajopt sweep`` and ``trajopt report`` (called by :mod:`trajopt.cli`)."""
+    s = sub.add_parser("sweep", help="run a sweep: problems x methods x options x seeds, "
+                       "on Dask")
+    s.add_argument("file", help="sweep file (TOML), or a bundled sweep's name (crowds, ...)")
+    s.add_argument("--out", help="sweep folder (default: sweep_NAME); rerunning into it "
+                   "skips the runs already done")
+    s.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="an existing Dask scheduler (default: the file's, else a local "
+                   "cluster)")
+    s.add_argument("--workers", type=int, help="workers of the local cluster (default: "
+                   "the number of cores)")
+    s.add_argument("--serial", action="store_true", help="run here, one run after another, "
+                   "without Dask")
+    s.add_argument("--time-limit", type=float, metavar="S",
+                   help="per-run time limit in seconds (default: the file's time_limit_s)")
+    s.add_argument("--retry-errors", action="store_true",
+                   help="rerun the runs recorded as error")
+    s.add_argument("--report", action="store_true", help="write the report page after")
+    s.add_argument("--open", action="store_true", help="write the report and open it in a "
+                   "browser")
+    s.set_defaults(func=cmd_sweep)
+    s = sub.add_parser("report", help="write the HTML report of a sweep folder")
+    s.add_argument("dir", help="the sweep folder (trajopt sweep --out)")
+    s.add_argument("--open", action="store_true", help="open it in a browser")
+    s.set_defaults(func=cmd_report)

@@ -1,0 +1,55 @@
+"""The ``trajopt track FILE`` subcommand: plan, retime with toppra and fly the PID tracker.
+
+``FILE`` is a tracking problem (``family = "tracking"``), or a positions problem, whose plan
+is then flown with the default limits and gains and no disturbances
+(:func:`trajopt.families.tracking.from_positions`). Exit codes as for ``trajopt solve``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from trajopt import api
+from trajopt.cli import _live, add_time_limit, finish_run
+from trajopt.core.errors import ProblemError
+from trajopt.families.tracking import from_positions
+from trajopt.io.loader import load
+from trajopt.models.problem import Problem
+
+
+def tracking_problem(path: str) -> Problem:
+    """The tracking problem of ``path``: a tracking file as is, a positions file wrapped."""
+    p = load(path)
+    if p.family == "positions":
+        return from_positions(p)
+    if p.family != "tracking":
+        raise ProblemError(f"is a '{p.family}' problem; 'trajopt track' flies tracking or "
+                           "positions problems", file=p.source, field="family",
+                           fix="use 'trajopt solve' for this family")
+    return p
+
+
+def cmd_track(args: argparse.Namespace) -> int:
+    """Run ``trajopt track``."""
+    p = tracking_problem(args.file)
+    r = api.solve(p, "pid", progress=sys.stderr.isatty() and not args.json,
+                  on_step=_live(args, p), time_limit=args.time_limit,
+                  **({"seed": args.seed} if args.seed is not None else {}))
+    return finish_run(r, args)
+
+
+def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``track`` to the ``trajopt`` command's subparsers."""
+    s = subparsers.add_parser("track", help="plan, retime (toppra) and fly a PID tracker",
+                              description=__doc__.split("\n")[0])
+    s.add_argument("file", help="tracking or positions problem file, or a bundled name")
+    s.add_argument("--out", help="folder to save the result in (summary.json, "
+                   "trajectory.npz with x_ref, u, ...)")
+    s.add_argument("--json", action="store_true", help="print JSON on stdout only")
+    s.add_argument("--seed", type=int, help="override the file's [sim] seed")
+    s.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
+    s.add_argument("--stream", action="store_true",
+                   help="stream the recording to a running Rerun viewer")
+    add_time_limit(s, "planning and flying")
+    s.set_defaults(func=cmd_track)

@@ -1,0 +1,309 @@
+"""The ``tracking`` family: drones that fly a planned path with a PID (thesis appendix A).
+
+Flow: plan (explicit waypoints, or the positions family's planner) -> retime with toppra
+(:mod:`trajopt.tracking.retime`) -> fly with the PID on the double integrator
+(:mod:`trajopt.tracking.tracker`) -> judge the *flown* trajectories
+(:mod:`trajopt.metrics.tracking`).
+
+File layout (see docs/problem-format.md, "tracking")::
+
+    family = "tracking"
+    [team] / [[agents]] / [[obstacles]]   # as in a positions file
+    [plan]        # source = "waypoints" | "planner"; waypoints = { name = [[x, y], ...] };
+                  # method = ["relax", "consensus"] (first installed positions method)
+    [graph] / [consensus]                 # the positions planner's, when source = "planner"
+    [retime]      # v_max, a_max (scalars or per axis), corner_angle, margin, simplify
+    [pid]         # gains = "a42" | "thesis_flight"; kp, ki, kd (scalars or per axis),
+                  # command_limit, anti_windup,
+                  # derivative_filter, feedforward
+    [sim]         # dt, settle_time, drag, goal_tolerance, seed
+    [noise]       # std, dropout
+    [gusts]       # std, tau, proximity_accel, proximity_range
+    [arena]       # lo, hi: the space the drones must stay in (optional)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from trajopt.families import positions as pos
+from trajopt.io.reader import Reader
+from trajopt.models.geometry import point_obstacle_distance
+from trajopt.models.problem import (
+    Agent,
+    Obstacle,
+    Problem,
+    RadiiMixin,
+    frozen_array,
+    frozen_mapping,
+)
+from trajopt.tracking.retime import (
+    DEFAULT_A_MAX,
+    DEFAULT_CORNER_ANGLE,
+    DEFAULT_MARGIN,
+    DEFAULT_V_MAX,
+)
+from trajopt.tracking.tracker import DEFAULT_GAINS, GAIN_SETS, PID, Disturbances
+
+FAMILY = "tracking"
+#: Default sample period, seconds: the AR.Drone's 30 Hz command/navdata channels (A.5.2.1).
+DEFAULT_DT = 1.0 / 30.0
+#: Default time the reference holds its end point after the retimed path, seconds.
+DEFAULT_SETTLE = 10.0
+#: Default arrival tolerance of the flown end point, metres.
+DEFAULT_GOAL_TOL = 0.05
+#: Default Ramer-Douglas-Peucker tolerance of the plan before retiming, metres.
+DEFAULT_SIMPLIFY = 0.01
+#: Positions methods tried in order when a planner block names none.
+DEFAULT_PLAN_METHODS = ("relax", "consensus")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class TrackingProblem(RadiiMixin, Problem):
+    """Drones flying a planned path with a PID tracker (appendix A).
+
+    Attributes
+    ----------
+    dim
+        2 or 3.
+    agents
+        The drones (start, radius r*, safety E; goals only for a planner block).
+    obstacles
+        Static obstacles (a drone to avoid that does not move is one).
+    plan_source
+        ``"waypoints"`` or ``"planner"``.
+    waypoints
+        Per agent, the points to visit after the start, shape (m_i, dim) metres (m_i may
+        be 0: the drone hovers at its start). Empty for a planner block.
+    planner
+        The positions problem the planner solves (``plan_source == "planner"``).
+    plan_methods
+        Positions methods to try, in order; the first installed one is used.
+    v_max, a_max
+        Per-axis retiming limits, shape (dim,), m/s and m/s^2.
+    corner_angle, margin, simplify
+        Retiming options (radians; fraction; metres), see :func:`trajopt.tracking.retime.retime`.
+    pid
+        Gains, command limit and controller options (:class:`trajopt.tracking.tracker.PID`).
+    disturbances
+        Noise, drop-outs, gusts and seed (:class:`trajopt.tracking.tracker.Disturbances`).
+    dt, settle_time
+        Sample period and hold time after the reference ends, seconds.
+    drag
+        Linear drag of the point mass, 1/s (0: the pure double integrator A.2.1).
+    goal_tolerance
+        Distance of the flown end point from its target for arrival, metres.
+    arena_lo, arena_hi
+        Corners of the space the drone centres must stay in (dim,), or None.
+    """
+
+    dim: int
+    agents: tuple[Agent, ...]
+    obstacles: tuple[Obstacle, ...] = ()
+    plan_source: str = "waypoints"
+    waypoints: tuple[np.ndarray, ...] = ()
+    planner: pos.PositionsProblem | None = None
+    plan_methods: tuple[str, ...] = DEFAULT_PLAN_METHODS
+    v_max: np.ndarray = field(default_factory=lambda: frozen_array([DEFAULT_V_MAX] * 2))
+    a_max: np.ndarray = field(default_factory=lambda: frozen_array([DEFAULT_A_MAX] * 2))
+    corner_angle: float = DEFAULT_CORNER_ANGLE
+    margin: float = DEFAULT_MARGIN
+    simplify: float = DEFAULT_SIMPLIFY
+    pid: PID = field(default_factory=PID)
+    disturbances: Disturbances = field(default_factory=Disturbances)
+    dt: float = DEFAULT_DT
+    settle_time: float = DEFAULT_SETTLE
+    drag: float = 0.0
+    goal_tolerance: float = DEFAULT_GOAL_TOL
+    arena_lo: np.ndarray | None = None
+    arena_hi: np.ndarray | None = None
+
+
+
+
+
+
+def from_positions(p: pos.PositionsProblem, **fields: Any) -> TrackingProblem:
+    """A tracking problem that flies the plan of positions problem ``p`` with the default
+    limits, gains and no disturbances (``fields`` override any attribute)."""
+    d = p.dim
+    base: dict[str, Any] = dict(
+        name=p.name, family=FAMILY, title=p.title, description=p.description,
+        source=p.source, dim=d, agents=p.agents, obstacles=p.obstacles,
+        plan_source="planner", planner=p,
+        plan_methods=(p.method,) if p.method else DEFAULT_PLAN_METHODS,
+        v_max=frozen_array([DEFAULT_V_MAX] * d), a_max=frozen_array([DEFAULT_A_MAX] * d))
+    base.update(fields)
+    return TrackingProblem(**base)
+
+
+def _per_axis(r: Reader, key: str, default: float, d: int, factor: float, *,
+              positive: bool) -> np.ndarray:
+    """A scalar or per-axis list (file units times ``factor`` = SI), shape (d,); a missing
+    key gives ``default`` (already SI)."""
+    if not r.has(key):
+        r.raw(key, None)
+        return frozen_array(np.full(d, float(default)))
+    v = r.raw(key)
+    if isinstance(v, list):
+        arr = np.array(r.vector(key, d))
+    else:
+        arr = np.full(d, r.float(key))
+    if (arr <= 0).any() if positive else (arr < 0).any():
+        raise r.error(key, "must be positive" if positive else "must not be negative",
+                      fix=f"e.g. {key} = {default:g}")
+    return frozen_array(arr * factor)
+
+
+def _rate(r: Reader, key: str, default: float, d: int, power: int) -> np.ndarray:
+    """A positive limit in length / time^power (scalar or per axis), SI, shape (d,)."""
+    factor = r._unit_factor("length") / r._unit_factor("time") ** power
+    return _per_axis(r, key, default, d, factor, positive=True)
+
+
+def _gain(r: Reader, key: str, default: float, d: int, power: int) -> np.ndarray:
+    """A nonnegative PID gain in 1/time^power (scalar or per axis), SI, shape (d,)."""
+    return _per_axis(r, key, default, d, r._unit_factor("time") ** -power, positive=False)
+
+
+def _parse_waypoints(r: Reader, agents: tuple[Agent, ...], dim: int) -> tuple[np.ndarray, ...]:
+    w = r.table("waypoints")
+    names = [a.name for a in agents]
+    for k in w.keys():
+        if k not in names:
+            raise w.error(k, f"names no agent (agents: {', '.join(names)})",
+                          fix="use an agent's name as the key")
+    out = []
+    for a in agents:
+        pts = w.matrix(a.name, dim, unit="length") if w.has(a.name) else np.zeros((0, dim))
+        out.append(frozen_array(pts))
+    w.finish()
+    return tuple(out)
+
+
+def _check_points(r: Reader, problem: TrackingProblem) -> None:
+    """Waypoints outside obstacles; starts and waypoints inside the arena."""
+    for i, (a, pts) in enumerate(zip(problem.agents, problem.waypoints, strict=True)):
+        for j, p in enumerate(pts):
+            for ob in problem.obstacles:
+                if point_obstacle_distance(p, ob) < a.radius:
+                    raise r.error(f"plan.waypoints.{a.name}[{j}]",
+                                  f"lies inside obstacle '{ob.name}'",
+                                  fix="move the waypoint out of the obstacle")
+        if problem.arena_lo is not None:
+            for j, p in enumerate([a.start, *pts]):
+                if (p < problem.arena_lo).any() or (p > problem.arena_hi).any():
+                    where = f"agents[{i}].start" if j == 0 else \
+                        f"plan.waypoints.{a.name}[{j - 1}]"
+                    raise r.error(where, "lies outside the arena",
+                                  fix="move it inside [arena] lo..hi, or enlarge the arena")
+
+
+def parse(r: Reader, common: dict[str, Any]) -> TrackingProblem:
+    """Parse a ``family = "tracking"`` file (see the module docstring)."""
+    plan = r.table("plan")
+    source = plan.str("source", "planner" if r.has("graph") else "waypoints",
+                      choices=["waypoints", "planner"])
+    planner = None
+    methods: tuple[str, ...] = DEFAULT_PLAN_METHODS
+    if source == "planner":
+        raw = plan.raw("method", list(DEFAULT_PLAN_METHODS))
+        if isinstance(raw, str):
+            raw = [raw]
+        if not isinstance(raw, list) or not raw or not all(isinstance(m, str) for m in raw):
+            raise plan.error("method", "must be a method name or a list of them",
+                             fix='e.g. method = ["relax", "consensus"]')
+        methods = tuple(raw)
+        opts = plan.table("options")
+        sub = {k: dict(opts.raw(k)) for k in opts.keys() if isinstance(opts.raw(k), dict)}
+        if len(sub) != len(opts.keys()):
+            raise opts.error(None, "must hold one table per positions method",
+                             fix="write [plan.options.<method>] tables")
+        pcommon = dict(common, family="positions", method="", options=frozen_mapping(sub))
+        planner = pos.parse(r, pcommon)
+        agents, dim, obstacles = planner.agents, planner.dim, planner.obstacles
+        waypoints: tuple[np.ndarray, ...] = tuple(np.zeros((0, dim)) for _ in agents)
+        if plan.has("waypoints"):
+            raise plan.error("waypoints", "cannot be used with source = \"planner\"",
+                             fix='remove it, or set source = "waypoints"')
+    else:
+        agents, dim = pos.parse_agents(r)
+        obstacles = pos.parse_obstacles(r, dim)
+        pos.check_free_space(r, agents, obstacles)
+        for key in ("graph", "consensus"):
+            if r.has(key):
+                raise r.error(key, 'is only used with [plan] source = "planner"',
+                              fix='set source = "planner", or remove it')
+        waypoints = _parse_waypoints(plan, agents, dim)
+    plan.finish()
+
+    rt = r.table("retime")
+    retime_fields = dict(
+        v_max=_rate(rt, "v_max", DEFAULT_V_MAX, dim, 1),
+        a_max=_rate(rt, "a_max", DEFAULT_A_MAX, dim, 2),
+        corner_angle=rt.float("corner_angle", DEFAULT_CORNER_ANGLE, unit="angle",
+                              positive=True),
+        margin=rt.float("margin", DEFAULT_MARGIN, min=0.0, max=0.5),
+        simplify=rt.float("simplify", DEFAULT_SIMPLIFY, unit="length", min=0.0),
+    )
+    rt.finish()
+
+    pr = r.table("pid")
+    gains = pr.str("gains", DEFAULT_GAINS, choices=tuple(GAIN_SETS))
+    kp, ki, kd = GAIN_SETS[gains]
+    pid = PID(kp=_gain(pr, "kp", kp, dim, 2), ki=_gain(pr, "ki", ki, dim, 3),
+              kd=_gain(pr, "kd", kd, dim, 1),
+              command_limit=_rate(pr, "command_limit", 1.0, dim, 2),
+              anti_windup=pr.bool("anti_windup", True),
+              derivative_filter=pr.float("derivative_filter", 0.0, unit="time", min=0.0),
+              feedforward=pr.bool("feedforward", True))
+    pr.finish()
+
+    s = r.table("sim")
+    time_f = s._unit_factor("time")
+    sim = dict(dt=s.float("dt", DEFAULT_DT, unit="time", positive=True),
+               settle_time=s.float("settle_time", DEFAULT_SETTLE, unit="time", min=0.0),
+               drag=s.float("drag", 0.0, min=0.0) / time_f,
+               goal_tolerance=s.float("goal_tolerance", DEFAULT_GOAL_TOL, unit="length",
+                                      positive=True))
+    seed = s.int("seed", 0, min=0)
+    s.finish()
+
+    nz = r.table("noise")
+    noise_std = nz.float("std", 0.0, unit="length", min=0.0)
+    dropout = nz.float("dropout", 0.0, min=0.0, max=0.95)
+    nz.finish()
+    g = r.table("gusts")
+    acc = s._unit_factor("length") / time_f ** 2
+    dist = Disturbances(noise_std=noise_std, dropout=dropout,
+                        gust_std=g.float("std", 0.0, min=0.0) * acc,
+                        gust_tau=g.float("tau", 1.0, unit="time", positive=True),
+                        proximity_accel=g.float("proximity_accel", 0.0, min=0.0) * acc,
+                        proximity_range=g.float("proximity_range", 0.0, unit="length",
+                                                min=0.0),
+                        seed=seed)
+    g.finish()
+
+    arena_lo = arena_hi = None
+    if r.has("arena"):
+        ar = r.table("arena")
+        arena_lo, arena_hi = ar.vector("lo", dim, unit="length"), ar.vector("hi", dim,
+                                                                             unit="length")
+        if not (arena_hi > arena_lo).all():
+            raise ar.error("hi", "must be greater than 'lo' in every coordinate")
+        ar.finish()
+
+    problem = TrackingProblem(
+        **common, dim=dim, agents=agents, obstacles=obstacles, plan_source=source,
+        waypoints=waypoints, planner=planner, plan_methods=methods, pid=pid,
+        disturbances=dist, arena_lo=arena_lo, arena_hi=arena_hi, **retime_fields, **sim)
+    _check_points(r, problem)
+    if source == "planner" and arena_lo is not None and planner.goals is not None:
+        for i, gpt in enumerate(planner.goals):
+            if (gpt < arena_lo).any() or (gpt > arena_hi).any():
+                raise r.error(f"agents[{i}].goal", "lies outside the arena",
+                              fix="move it inside [arena] lo..hi")
+    return problem

@@ -1,0 +1,1 @@
+"""Optimisation programs built from a problem, solved through ``trajopt.backends``."""

@@ -1,0 +1,1 @@
+"""Steps that run before a planner: goal assignment and the OMPL sampling front end."""

@@ -1,0 +1,233 @@
+"""Solver-agnostic problem descriptions: frozen, validated data in SI units.
+
+A ``Problem`` is what a problem file says, after unit conversion and validation; it holds
+no solver objects and imports neither CasADi nor a solver. Every family subclasses
+:class:`Problem` with its own fields (positions here; attitudes, sphere and tracking in
+their own modules) and registers a parser with :mod:`trajopt.io.loader`.
+
+Conventions: lengths in metres, angles in radians, times in seconds, quaternions
+scalar-last ``[x, y, z, w]``; arrays are read-only NumPy arrays.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from trajopt.maths import graph as _graph
+
+
+def frozen_array(values: Any, dtype: type = float) -> np.ndarray:
+    """A read-only copy of ``values`` as a NumPy array."""
+    a = np.array(values, dtype=dtype, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+def frozen_mapping(m: Mapping[str, Any] | None = None) -> Mapping[str, Any]:
+    """A read-only view of a (copied) mapping; nested dicts are frozen too."""
+    if m is None:
+        return MappingProxyType({})
+    return MappingProxyType(
+        {k: frozen_mapping(v) if isinstance(v, Mapping) else v for k, v in m.items()}
+    )
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class GraphSpec:
+    """A communication graph over the ``n`` agents of a problem.
+
+    ``adjacency[i, j] = w > 0`` means agent ``i`` uses agent ``j``'s state
+    (see :mod:`trajopt.maths.graph`). ``topology`` is the name it was built from, or ``None``
+    for an edge list.
+    """
+
+    adjacency: np.ndarray
+    topology: str | None = None
+    directed: bool = True
+
+    @property
+    def n(self) -> int:
+        """Number of agents."""
+        return int(self.adjacency.shape[0])
+
+    @property
+    def laplacian(self) -> np.ndarray:
+        """``L = D - A``, shape (n, n)."""
+        return _graph.laplacian(self.adjacency)
+
+    @property
+    def lambda2(self) -> float:
+        """Second smallest real part of the Laplacian's eigenvalues."""
+        return _graph.algebraic_connectivity(self.adjacency)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class SphereObstacle:
+    """A static circle (2D) or ball (3D): centre (d,) in metres, radius in metres."""
+
+    name: str
+    center: np.ndarray
+    radius: float
+
+    @property
+    def bounding_radius(self) -> float:
+        """Radius of the smallest centred ball holding the obstacle, metres."""
+        return self.radius
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class PolygonObstacle:
+    """A static simple polygon in 2D: vertices (m, 2) in metres, in order."""
+
+    name: str
+    vertices: np.ndarray
+
+    @property
+    def center(self) -> np.ndarray:
+        """Centroid of the vertices, metres, shape (2,)."""
+        return self.vertices.mean(axis=0)
+
+    @property
+    def bounding_radius(self) -> float:
+        """Largest distance from :attr:`center` to a vertex (thesis figure 3.5), metres."""
+        return float(np.linalg.norm(self.vertices - self.center, axis=1).max())
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class BoxObstacle:
+    """A static axis-aligned box (2D rectangle or 3D cuboid): corners ``lo``, ``hi`` (d,)."""
+
+    name: str
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @property
+    def center(self) -> np.ndarray:
+        """Centre of the box, metres."""
+        return (self.lo + self.hi) / 2
+
+    @property
+    def bounding_radius(self) -> float:
+        """Half the diagonal, metres."""
+        return float(np.linalg.norm(self.hi - self.lo) / 2)
+
+
+from trajopt.maths.obstacles import ConvexObstacle  # noqa: E402  (oriented boxes, convex polytopes)
+
+Obstacle = SphereObstacle | PolygonObstacle | BoxObstacle | ConvexObstacle
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Problem:
+    """Fields every family shares.
+
+    Attributes
+    ----------
+    name
+        Identifier (the file's stem unless the file sets ``name``).
+    family
+        ``"positions"``, ``"attitudes"``, ``"sphere"`` or ``"tracking"``.
+    title, description
+        Human text.
+    source
+        The file it was loaded from, if any.
+    method
+        Default method name for :func:`trajopt.solve`.
+    time_limit
+        The file's ``[method] time_limit``: wall-clock budget of a solve, seconds, or
+        None (no limit); ``--time-limit`` and ``trajopt.solve(time_limit=...)`` override it.
+    options
+        Per-method parameter tables, ``options["relax"]["look_ahead"]`` etc., as the
+        file's ``[method.<name>]`` tables give them (validated by the method).
+    network
+        The file's ``[network]`` table (:class:`trajopt.models.network.NetworkSpec`: switching
+        graphs, range, message loss), or None: every link of the graph works at every step.
+    """
+
+    name: str
+    family: str
+    title: str = ""
+    description: str = ""
+    source: Path | None = None
+    method: str = ""
+    time_limit: float | None = None
+    options: Mapping[str, Mapping[str, Any]] = field(default_factory=frozen_mapping)
+    network: Any = None
+
+    def method_options(self, method: str) -> Mapping[str, Any]:
+        """The parameter table for ``method`` (empty when the file gives none)."""
+        return self.options.get(method, MappingProxyType({}))
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Agent:
+    """One vehicle of a positions (or tracking) problem.
+
+    ``radius`` is the physical radius r* and ``safety`` the safety width E, both metres;
+    ``safety_radius = radius + safety`` is the thesis's r = r* + E. ``goal`` (d,) is the
+    desired final position x_d; ``offset`` (d,) the formation offset x_off. ``max_step``
+    bounds the displacement per step (default r*/2, thesis section 3.4.4).
+    """
+
+    name: str
+    start: np.ndarray
+    goal: np.ndarray | None = None
+    offset: np.ndarray | None = None
+    radius: float = 0.0
+    safety: float = 0.0
+    max_step: float | None = None
+
+    @property
+    def safety_radius(self) -> float:
+        """r* + E, metres."""
+        return self.radius + self.safety
+
+    @property
+    def step_limit(self) -> float:
+        """Largest displacement per step, metres (r*/2 unless the file says otherwise)."""
+        return self.max_step if self.max_step is not None else self.radius / 2
+
+
+class TeamMixin:
+    """Shared views of a problem whose ``agents`` tuple holds items with ``start`` and
+    ``goal`` arrays (positions, sphere, tracking)."""
+
+    agents: tuple
+
+    @property
+    def n(self) -> int:
+        """Number of agents."""
+        return len(self.agents)
+
+    @property
+    def starts(self) -> np.ndarray:
+        """Initial states x(0), shape (n, d)."""
+        return np.array([a.start for a in self.agents])
+
+    @property
+    def goals(self) -> np.ndarray | None:
+        """Goals x_d, shape (n, d), or None when some agent has none."""
+        if any(getattr(a, "goal", None) is None for a in self.agents):
+            return None
+        return np.array([a.goal for a in self.agents])
+
+
+class RadiiMixin(TeamMixin):
+    """Radii views of a team of :class:`Agent` (physical r* and safety r* + E)."""
+
+    @property
+    def radii(self) -> np.ndarray:
+        """Physical radii r*, shape (n,), metres."""
+        return np.array([a.radius for a in self.agents])
+
+    @property
+    def safety_radii(self) -> np.ndarray:
+        """Safety radii r* + E, shape (n,), metres."""
+        return np.array([a.safety_radius for a in self.agents])
+

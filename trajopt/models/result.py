@@ -1,0 +1,234 @@
+"""Results: sampled trajectories, solver statistics and the judged summary.
+
+Saved layout (``Result.save(out)``; written whole or not at all)::
+
+    out/summary.json      the summary (one JSON object, see docs/results.md)
+    out/trajectory.npz    t (K,) s; x (K, n, d) m  or  q (K, n, 4) scalar-last;
+                          radii (n,) m; safety_radii (n,) m; targets (n, d|4);
+                          plus method-specific arrays (u, w, tau, ...)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trajopt.models.problem import Problem
+
+
+class Status(StrEnum):
+    """The verdict of a run (``summary["status"]``)."""
+
+    REACHED = "reached"  #: every agent at its target, no collision, no violation
+    STALLED = "stalled"  #: no collision, but some agent did not arrive within the budget
+    INFEASIBLE = "infeasible"  #: the solver proved (or reported) the problem infeasible
+    COLLIDED = "collided"  #: a collision or a hard-constraint violation occurred
+    ERROR = "error"  #: the solver failed (numerical trouble, exception, time-out)
+
+
+class Outcome(StrEnum):
+    """What the planner itself reports, before the metrics judge the trajectory."""
+
+    CONVERGED = "converged"
+    STALLED = "stalled"
+    INFEASIBLE = "infeasible"
+    ERROR = "error"
+
+
+@dataclass
+class Result:
+    """One run of one method on one problem.
+
+    Attributes
+    ----------
+    problem, method
+        What was solved and how.
+    outcome
+        The planner's own report (:class:`Outcome`).
+    t
+        Sample times, shape (K,), seconds.
+    x
+        Positions, shape (K, n, d), metres (positions, sphere, tracking families).
+    q
+        Attitudes, shape (K, n, 4), unit quaternions scalar-last (attitudes family).
+    targets
+        What the run is judged against: shape (n, d) positions or (n, 4) quaternions.
+    radii, safety_radii
+        Physical radii r* and safety radii r* + E used by the metrics, shape (n,), m.
+    solve_wall_s
+        Wall time of the solve, seconds.
+    stats
+        Solver statistics (``steps``, ``iterations``, ``avoidance_attempts``, solver
+        names, objective values ...): JSON-serialisable scalars.
+    arrays
+        Further named arrays saved in the npz (controls ``u``, rates ``w`` ...).
+    message
+        Human note from the planner (why it stalled, the solver's status text).
+    summary
+        The judged summary, filled by :func:`trajopt.metrics.evaluate`.
+    """
+
+    problem: Problem
+    method: str
+    outcome: Outcome
+    t: np.ndarray
+    x: np.ndarray | None = None
+    q: np.ndarray | None = None
+    targets: np.ndarray | None = None
+    radii: np.ndarray | None = None
+    safety_radii: np.ndarray | None = None
+    solve_wall_s: float = 0.0
+    stats: dict[str, Any] = field(default_factory=dict)
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    message: str = ""
+    summary: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def status(self) -> Status:
+        """The verdict (after :func:`trajopt.metrics.evaluate`)."""
+        return Status(self.summary["status"]) if "status" in self.summary else Status.ERROR
+
+    @property
+    def states(self) -> np.ndarray:
+        """``x`` or ``q``, whichever the family uses."""
+        s = self.x if self.x is not None else self.q
+        if s is None:
+            raise ValueError("this result holds no trajectory")
+        return s
+
+    def __call__(self, t: float | np.ndarray) -> np.ndarray:
+        """Sample the trajectory at time(s) ``t`` (seconds), clamped to the run.
+
+        Positions are linearly interpolated (the straight segments the metrics check);
+        quaternions by normalised linear interpolation on the shorter arc; the unit
+        vectors of the sphere family likewise (a point of the great-circle arc).
+        """
+        tt = np.clip(np.atleast_1d(np.asarray(t, float)), self.t[0], self.t[-1])
+        k = np.clip(np.searchsorted(self.t, tt, side="right") - 1, 0, len(self.t) - 2)
+        if len(self.t) < 2:
+            out = np.repeat(self.states[:1], len(tt), axis=0)
+        else:
+            s = ((tt - self.t[k]) / np.maximum(self.t[k + 1] - self.t[k], 1e-300))[:, None, None]
+            a, b = self.states[k], self.states[k + 1]
+            if self.q is not None:
+                b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
+            out = (1 - s) * a + s * b
+            if self.q is not None or self.problem.family == "sphere":
+                out = out / np.linalg.norm(out, axis=-1, keepdims=True)
+        return out[0] if np.ndim(t) == 0 else out
+
+    def trajectory_arrays(self) -> dict[str, np.ndarray]:
+        """Everything that goes into ``trajectory.npz``."""
+        out: dict[str, np.ndarray] = {"t": np.asarray(self.t, float)}
+        for name in ("x", "q", "targets", "radii", "safety_radii"):
+            v = getattr(self, name)
+            if v is not None:
+                out[name] = np.asarray(v)
+        for k, v in self.arrays.items():
+            if k in out:
+                raise ValueError(f"extra array '{k}' would overwrite a standard one")
+            out[k] = np.asarray(v)
+        return out
+
+    def save(self, out: str | Path) -> Path:
+        """Write ``summary.json`` and ``trajectory.npz`` into the folder ``out``.
+
+        The files are written into a temporary sibling folder first and moved into place
+        only when both are complete, so ``out`` holds a whole result or its previous
+        content, never half of one. Temporary siblings left by a save that was killed
+        (SIGKILL: no chance to clean up) are removed first (:func:`remove_stale_temporaries`).
+        """
+        if not self.summary:
+            raise ValueError("evaluate the result (trajopt.metrics.evaluate) before saving")
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(out)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-{os.getpid()}-", dir=out.parent))
+        umask = os.umask(0)
+        os.umask(umask)
+        tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; a result folder is not
+        try:
+            np.savez_compressed(tmp / "trajectory.npz", **self.trajectory_arrays())
+            (tmp / "summary.json").write_text(json.dumps(self.summary, indent=2) + "\n")
+            old = None
+            if out.exists():
+                old = out.parent / f".{out.name}.old-{os.getpid()}"
+                os.replace(out, old)
+            os.replace(tmp, out)
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return out
+
+
+def write_whole(path: str | Path, write: Callable[[Path], None]) -> Path:
+    """Write one file whole or not at all: ``write`` fills a temporary beside ``path``
+    (``.<name>.tmp-<pid>``), which then replaces ``path`` in one step; on any failure the
+    temporary is removed and the error raised. Returns ``path``."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists (on this machine)."""
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    except OSError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(out: str | Path) -> list[Path]:
+    """Remove the temporary siblings of the result folder ``out`` that a killed save left
+    behind: ``.<name>.tmp-<pid>-*`` (being written) and ``.<name>.old-<pid>`` (the previous
+    result being replaced) whose process ``pid`` no longer runs. A folder of a save still
+    running (its process alive) is left alone. Returns what was removed."""
+    out = Path(out)
+    removed = []
+    if not out.parent.is_dir():
+        return removed
+    prefix = f".{out.name}."
+    for p in out.parent.iterdir():
+        rest = p.name[len(prefix):] if p.name.startswith(prefix) else None
+        if rest is None or not p.is_dir():
+            continue
+        kind, _, tail = rest.partition("-")
+        pid_text = tail.split("-")[0] if kind in ("tmp", "old") else ""
+        if not pid_text.isdigit() or _pid_alive(int(pid_text)):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p)
+    return removed
+
+
+def load_result_arrays(folder: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Read a saved result back: (summary dict, arrays dict)."""
+    folder = Path(folder)
+    summary = json.loads((folder / "summary.json").read_text())
+    with np.load(folder / "trajectory.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    return summary, arrays

@@ -1,0 +1,446 @@
+"""A safety layer for vehicles that move on straight segments: given the desired steps
+of a team, the nearest steps that keep every pair of vehicles, and every vehicle and
+static obstacle, at least the sum of their physical radii apart on the whole segment.
+
+Separating half-spaces (docs/positions.md, "The safety layer", has the proof). For a
+pair at distance ``d = |x_i - x_j|`` with unit ``n = (x_i - x_j) / d`` the constraint::
+
+    n . (x_i - x_j + u_i - u_j) >= R~,   R~ = min(r_i + r_j + margin, d)
+
+is linear in the steps; along the segment the left side is affine in the fraction
+``s`` in [0, 1] and at least ``R~`` at both ends, hence everywhere, and
+``|x_i - x_j + s (u_i - u_j)| >= n . (...)``. So the distance never drops below
+``R~ >= r_i + r_j`` (given that it starts there). ``u = 0`` satisfies every constraint.
+A convex obstacle piece (circle or ball, box, an edge of a polygon) with nearest point
+``q`` to ``x_i`` gives ``n . (x_i + u_i - q) >= min(r_i + margin, |x_i - q|)`` with
+``n = (x_i - q) / |x_i - q|``: the piece lies in the half-space ``n . (y - q) <= 0``.
+
+Only pairs that can meet this step (``d <= r_i + r_j + s_i + s_j``, found with a k-d
+tree) and pieces within ``r_i + s_i`` get a constraint: the others cannot close the gap
+with ``|u_i| <= s_i``. The step bound is kept with a polytope inscribed in the ball of
+radius ``s_i`` (2D: a regular polygon; 3D: an icosahedron), turned so that one vertex
+points along the desired step (a full desired step stays feasible).
+
+Modes. ``centralized``: one sparse QP ``min sum |u_i - u_des,i|^2`` over all vehicles
+in a constraint (OSQP, kept across steps, warm-started). ``decentralized``: each vehicle
+takes half of every pair constraint (``n . u_i >= (R~ - d) / 2`` and
+``-n . u_j >= (R~ - d) / 2``, which add up to the pair's), so it needs only the
+neighbours' current positions; the per-vehicle QPs are independent (solved together).
+
+OSQP is approximate; the answer is made exact afterwards: steps longer than ``s_i`` are
+shortened onto the ball; then every group of vehicles coupled by constraints (centralized:
+a connected component; decentralized: one vehicle) whose constraints are not all met is
+scaled back along its segment to the largest feasible fraction (the constraints are
+affine in that fraction and hold at 0); last, every candidate pair and piece is checked
+on the new positions exactly as the judge measures it, and a group that still fails
+(rounding) does not move.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from trajopt.backends import SolveStatus
+from trajopt.backends.osqp import QPSession
+from trajopt.models.geometry import min_norm_on_segments
+from trajopt.models.problem import Obstacle
+from trajopt.safety.local import Pieces, clip, project, step_polytope
+
+#: Extra clearance the QP asks for, in step bounds, beyond ``margin`` (covers OSQP's
+#: tolerance so that the exact repair seldom has anything to do).
+QP_BUFFER = 2e-3
+
+#: Vehicles whose desired step is at least this fraction of the bound get their step
+#: polytope in the QP's first round (the others only if their answer leaves the ball),
+#: by dimension: in 3D the 20-facet polytopes double the QP, and few answers leave it.
+BOX_FROM = {2: 0.5, 3: 1.5}
+
+#: OSQP settings of the layer's QP (its answer is repaired exactly afterwards, so a
+#: moderate accuracy with a clearance buffer 20 times the tolerance is enough).
+QP_SETTINGS = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 200, "rho": 1.0}
+
+
+class SafetyFilter:
+    """The safety layer (module docstring) for a team of ``n`` vehicles in 2D or 3D.
+
+    Parameters
+    ----------
+    radii
+        Physical radii r*, shape (n,), metres. A vehicle of radius 0 has no extent and is
+        not constrained against obstacles; a pair with zero radii sum is not constrained.
+    max_step
+        Step bounds, shape (n,), metres per step; every returned step has
+        ``|u_i| <= max_step_i``.
+    obstacles
+        Static obstacles (:mod:`trajopt.models.problem`).
+    margin
+        Clearance kept beyond the radii sum, metres (a pair already closer than that may
+        not approach).
+    mode
+        ``"centralized"`` or ``"decentralized"`` (module docstring).
+    """
+
+    def __init__(self, radii: np.ndarray, max_step: np.ndarray,
+                 obstacles: Sequence[Obstacle] = (), margin: float = 1e-9,
+                 mode: str = "centralized", lateral_weight: float = 0.0) -> None:
+        if mode not in ("centralized", "decentralized"):
+            raise ValueError(f"mode '{mode}': centralized or decentralized")
+        self.r = np.asarray(radii, float).copy()
+        self.s = np.asarray(max_step, float).copy()
+        if self.r.shape != self.s.shape or self.r.ndim != 1 or (self.s <= 0).any():
+            raise ValueError("radii and max_step must be (n,) arrays, max_step > 0")
+        self.pieces = Pieces(obstacles)
+        self.margin = float(margin)
+        self.mode = mode
+        self.lateral = float(lateral_weight)
+        self.scale = float(self.s.max())
+        self.buffer = QP_BUFFER * self.scale
+        self.session = QPSession(QP_SETTINGS, keep_unconverged=True)
+        self._last = np.zeros((len(self.r), 0))  # last QP answer of each vehicle, metres
+        self._warm_ok = np.zeros(len(self.r), bool)
+        self.stats = {"qp_solves": 0, "qp_failed": 0, "scaled_groups": 0,
+                      "stopped_groups": 0, "pairs": 0}
+
+    # -- constraints --------------------------------------------------------------------
+    def pairs(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Candidate pairs (P, 2) that can meet this step, their unit normals (P, d)
+        (from j to i) and distances (P,)."""
+        rmax = 2 * float(self.r.max(initial=0.0)) + 2 * float(self.s.max(initial=0.0))
+        if len(x) < 2 or rmax <= 0:
+            return np.zeros((0, 2), int), np.zeros((0, x.shape[1])), np.zeros(0)
+        ij = cKDTree(x).query_pairs(rmax * (1 + 1e-9) + self.margin + self.buffer,
+                                    output_type="ndarray")
+        if not len(ij):
+            return np.zeros((0, 2), int), np.zeros((0, x.shape[1])), np.zeros(0)
+        i, j = ij[:, 0], ij[:, 1]
+        R = self.r[i] + self.r[j]
+        diff = x[i] - x[j]
+        d = np.linalg.norm(diff, axis=1)
+        keep = (R > 0) & (d <= R + self.s[i] + self.s[j] + self.margin + 2 * self.buffer)
+        ij, d, diff = ij[keep], d[keep], diff[keep]
+        return ij, diff / np.where(d > 0, d, 1.0)[:, None], d
+
+    def obstacle_rows(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Vehicle index (Q,), unit normals away from the piece (Q, d) and distances (Q,)
+        of the vehicle-piece pairs within reach this step."""
+        d = x.shape[1]
+        if not self.pieces.count:
+            return np.zeros(0, int), np.zeros((0, d)), np.zeros(0)
+        q, dist = self.pieces.nearest(x)
+        reach = (self.r + self.s + self.margin + 2 * self.buffer)[:, None]
+        veh, piece = np.nonzero((dist <= reach) & (self.r[:, None] > 0) & (dist > 0))
+        nrm = (x[veh] - q[veh, piece]) / dist[veh, piece][:, None]
+        return veh, nrm, dist[veh, piece]
+
+    # -- the filter ---------------------------------------------------------------------
+    def filter(self, x: np.ndarray, u_des: np.ndarray) -> np.ndarray:
+        """Safe steps (n, d), metres, nearest to ``u_des`` (n, d) from positions ``x``
+        (n, d): every pair and obstacle keeps its distance at least its radii sum (or, if
+        already closer than radii sum + margin, does not approach) on the whole segment,
+        and ``|u_i| <= max_step_i``. A desired step that meets every constraint is
+        returned as it is (clipped to the bound); only the groups of vehicles with a
+        violated constraint go through the QP."""
+        x = np.asarray(x, float)
+        u = clip(np.asarray(u_des, float), self.s)
+        rows = self._rows(x)
+        if rows is None:
+            return u
+        self.stats["pairs"] += rows.pairs
+        bad = rows.slope(u) < rows.b
+        if not bad.any():
+            return u
+        active_groups = np.zeros(len(x), bool)
+        active_groups[rows.group[bad]] = True
+        active = np.flatnonzero(active_groups[rows.vehicle_group])
+        if self.mode == "decentralized":
+            sol = self._solve_local(u, active, rows)
+        else:
+            sol = self._solve_qp(u, active, rows, active_groups[rows.group])
+        u[active] = 0.0 if sol is None else sol
+        return self._repair(x, u, rows)
+
+    def _rows(self, x: np.ndarray) -> _Rows | None:
+        """The constraints of this step (None when there are none)."""
+        n, dim = x.shape
+        ij, pn, pd = self.pairs(x)
+        veh, on, od = self.obstacle_rows(x)
+        if not len(ij) and not len(veh):
+            return None
+        R = self.r[ij[:, 0]] + self.r[ij[:, 1]]
+        # exact rows: R~ - d <= 0; the QP asks for R + margin + buffer - d (which opens a
+        # gap closer than that by up to the buffer; if that is infeasible, R~ - d again)
+        pb, pbb = self._rhs(R, pd, 0.0), R + self.margin + self.buffer - pd
+        ob = self._rhs(self.r[veh], od, 0.0)
+        obb = self.r[veh] + self.margin + self.buffer - od
+        none = np.full(len(veh), -1)
+        zero = np.zeros_like(on)
+        if self.mode == "centralized":
+            group = connected_components(sp.coo_matrix(
+                (np.ones(len(ij)), (ij[:, 0], ij[:, 1])), shape=(n, n)), directed=False)[1]
+            va, vb = np.r_[ij[:, 0], veh], np.r_[ij[:, 1], none]
+            ca, cb = np.vstack([pn, on]), np.vstack([-pn, zero])
+            b, bb = np.r_[pb, ob], np.r_[pbb, obb]
+        else:  # each vehicle's share of every pair: half the pair's room
+            group = np.arange(n)
+            va, vb = np.r_[ij[:, 0], ij[:, 1], veh], np.full(2 * len(ij) + len(veh), -1)
+            ca, cb = np.vstack([pn, -pn, on]), np.zeros((2 * len(ij) + len(veh), dim))
+            b, bb = np.r_[pb / 2, pb / 2, ob], np.r_[pbb / 2, pbb / 2, obb]
+        return _Rows(va, vb, ca, cb, b, bb, group, ij)
+
+    def _rhs(self, R: np.ndarray, d: np.ndarray, extra: float) -> np.ndarray:
+        """``R~ - d`` (<= 0) of each constraint, with ``extra`` clearance asked for."""
+        return np.minimum(R + self.margin + extra, d) - d
+
+    def _solve_qp(self, u0: np.ndarray, active: np.ndarray, rows: _Rows, use: np.ndarray
+                  ) -> np.ndarray | None:
+        """min sum |u_i - u0_i|^2 over the ``active`` vehicles, subject to the rows
+        ``use`` (mask) and step polytopes; None when OSQP gives no point.
+
+        The step polytopes are generated as needed: first none, then for the vehicles
+        whose answer leaves the ball (at most three rounds; the repair clips the rest)."""
+        n, dim = u0.shape
+        na, S = len(active), self.scale
+        if self._last.shape != u0.shape:
+            self._last = np.zeros_like(u0)
+        col = np.full(n + 1, -1)
+        col[active] = np.arange(na)
+        va, vb, ca, cb = rows.va[use], rows.vb[use], rows.ca[use], rows.cb[use]
+        nr = len(va)
+        ua = u0[active]
+        nrm = np.linalg.norm(ua, axis=1)
+        C, h = step_polytope(ua / np.where(nrm > 0, nrm, 1.0)[:, None])
+        boxed = nrm >= BOX_FROM[dim] * self.s[active]
+        warm = np.where(self._warm_ok[active, None], self._last[active], ua)
+        Pm, q = self._objective(ua)
+        res = None
+        for _ in range(3):
+            A = _constraint_matrix(col[va], col[vb], ca, cb, C[boxed], np.flatnonzero(boxed),
+                                   na, dim)
+            nb = int(boxed.sum())
+            m = C.shape[1]
+            hi = np.r_[np.full(nr, np.inf), np.repeat(h * self.s[active][boxed] / S, m)]
+            for bounds in (rows.bb[use], np.minimum(rows.bb[use], rows.b[use])):
+                lo = np.r_[bounds / S, np.full(nb * m, -np.inf)]
+                res = self.session.solve(Pm, q, A, lo, hi,
+                                         x0=(warm / S).ravel())
+                self.stats["qp_solves"] += 1
+                if res.status != SolveStatus.INFEASIBLE:
+                    break
+            if res.x is None:
+                break
+            z = res.x.reshape(na, dim) * S
+            out = (np.linalg.norm(z, axis=1) > self.s[active] * (1 + 1e-9)) & ~boxed
+            if not out.any():
+                break
+            boxed |= out
+            warm = z
+        self._warm_ok[:] = False
+        if res is None or res.x is None:
+            self.stats["qp_failed"] += 1
+            return None
+        z = res.x.reshape(na, dim) * S
+        self._last[active] = z
+        self._warm_ok[active] = True
+        return z
+
+    def _objective(self, ua: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
+        """P and q of ``sum (u - ua)^T W (u - ua)`` in step-bound units: ``W = I``, or with
+        a lateral weight w, ``I + w (I - g g^T)`` for the unit desired direction g (a
+        sidestep costs 1 + w times a slow-down of the same size)."""
+        na, dim = ua.shape
+        if not self.lateral:
+            return sp.identity(na * dim, format="csc"), -(ua / self.scale).ravel()
+        nrm = np.linalg.norm(ua, axis=1)
+        g = ua / np.where(nrm > 0, nrm, 1.0)[:, None]
+        W = (1 + self.lateral) * np.eye(dim)[None] - self.lateral * g[:, :, None] * g[:, None]
+        # its upper triangle in CSC, block by block: column j of block b holds rows b d..b d+j
+        iu, ju = np.triu_indices(dim)
+        order = np.lexsort((iu, ju))  # column-major
+        iu, ju = iu[order], ju[order]
+        rows = (np.arange(na)[:, None] * dim + iu).ravel()
+        indptr = np.r_[0, np.cumsum(np.tile(np.bincount(ju, minlength=dim), na))]
+        P = sp.csc_matrix((W[:, iu, ju].ravel(), rows, indptr), shape=(na * dim, na * dim))
+        q = -np.einsum("nij,nj->ni", W, ua / self.scale).ravel()
+        return P, q
+
+    def _solve_local(self, u0: np.ndarray, active: np.ndarray, rows: _Rows) -> np.ndarray:
+        """Decentralized: each active vehicle's own program (its shares of the pairs, its
+        obstacles, the ball |u| <= s), solved exactly by :func:`trajopt.safety.local.project`
+        -- first asking for the buffer, then (where that is infeasible) without it."""
+        n, dim = u0.shape
+        col = np.full(n, -1)
+        col[active] = np.arange(len(active))
+        use = np.flatnonzero(col[rows.va] >= 0)
+        use = use[np.argsort(rows.va[use], kind="stable")]
+        owner = col[rows.va[use]]
+        start = np.searchsorted(owner, np.arange(len(active)))
+        slot = np.arange(len(use)) - start[owner]
+        m = int(slot.max(initial=-1)) + 1
+        s = self.s[active]
+        A = np.zeros((len(active), m, dim))
+        A[..., 0] = 1.0
+        valid = np.zeros((len(active), m), bool)
+        A[owner, slot] = rows.ca[use]
+        valid[owner, slot] = True
+        p = u0[active]
+        out = np.zeros_like(p)
+        todo = np.ones(len(active), bool)
+        for bounds in (rows.bb[use], np.minimum(rows.bb[use], rows.b[use])):
+            b = np.repeat(-1e3 * s[:, None], m, axis=1)
+            b[owner, slot] = bounds
+            idx = np.flatnonzero(todo)
+            sol, ok = project(p[idx], A[idx], b[idx], valid[idx], s[idx])
+            out[idx[ok]] = sol[ok]
+            todo[idx[ok]] = False
+            self.stats["qp_solves"] += len(idx)
+            if not todo.any():
+                break
+        return out
+
+    # -- exactness ----------------------------------------------------------------------
+    def _repair(self, x: np.ndarray, u: np.ndarray, rows: _Rows) -> np.ndarray:
+        """Make ``u`` exactly safe: onto the ball, then each group with a violated row
+        scaled to the largest feasible fraction of its steps, then the judge's check."""
+        u[np.linalg.norm(u, axis=1) <= 1e-12 * self.s] = 0.0  # the QP's round-off
+        u = clip(u, self.s)
+        slope = rows.slope(u)
+        bad = slope < rows.b
+        if bad.any():
+            # row k at fraction a: a * slope_k >= b_k, b_k <= 0: holds for a <= b/slope
+            frac = np.ones(len(x))
+            alpha = np.clip(rows.b[bad] / slope[bad] * (1 - 1e-9), 0.0, 1.0)
+            np.minimum.at(frac, rows.group[bad], alpha)
+            self.stats["scaled_groups"] += int((frac < 1).sum())
+            u *= frac[rows.vehicle_group][:, None]
+        return self._verify(x, u, rows)
+
+    def _verify(self, x: np.ndarray, u: np.ndarray, rows: _Rows) -> np.ndarray:
+        """Check the new positions as the judge does; a failing group holds still."""
+        ij = rows.ij
+        R = self.r[ij[:, 0]] + self.r[ij[:, 1]]
+        d0 = x[ij[:, 0]] - x[ij[:, 1]]
+        need = np.minimum(R, np.linalg.norm(d0, axis=1))
+        d_obs0 = self.pieces.nearest(x)[1] if self.pieces.count else None
+        for _ in range(len(x) + 1):
+            xn = x + u
+            fail_p = min_norm_on_segments(d0, xn[ij[:, 0]] - xn[ij[:, 1]]) < need
+            fail = np.zeros(len(x), bool)
+            fail[ij[fail_p].ravel()] = True
+            if d_obs0 is not None:
+                # the distance to a convex piece is convex along the segment; the half-space
+                # (kept above) holds between the ends: check the ends
+                d1 = self.pieces.nearest(xn)[1]
+                fail |= ((d1 < np.minimum(self.r[:, None], d_obs0)) &
+                         (self.r[:, None] > 0)).any(axis=1)
+            if not fail.any():
+                return u
+            stop = np.isin(rows.vehicle_group, rows.vehicle_group[fail])
+            if not (u[stop] != 0).any():
+                return u
+            u[stop] = 0.0
+            self.stats["stopped_groups"] += int(len(np.unique(rows.vehicle_group[fail])))
+        return u
+
+
+def _constraint_matrix(ca_col: np.ndarray, cb_col: np.ndarray, ca: np.ndarray,
+                       cb: np.ndarray, C: np.ndarray, boxed: np.ndarray, na: int, dim: int
+                       ) -> sp.csc_matrix:
+    """The QP's A (CSC): row k has ``ca[k]`` at vehicle ``ca_col[k]``'s columns and, when
+    ``cb_col[k] >= 0``, ``cb[k]`` at ``cb_col[k]``'s; then the step-polytope rows ``C``
+    (nb, m, dim) of the vehicles ``boxed`` (nb,). Built as CSR arrays (each row's columns
+    in order) and converted once: far cheaper than scipy's COO path for a program rebuilt
+    every step."""
+    two = cb_col >= 0
+    swap = two & (cb_col < ca_col)
+    c1 = np.where(swap, cb_col, ca_col)
+    c2 = np.where(swap, ca_col, cb_col)
+    v1 = np.where(swap[:, None], cb, ca)
+    v2 = np.where(swap[:, None], ca, cb)
+    k = np.arange(dim)
+    nr = len(ca_col)
+    m = C.shape[1]
+    nb = len(boxed)
+    counts = np.r_[np.where(two, 2 * dim, dim), np.full(nb * m, dim)]
+    indptr = np.zeros(len(counts) + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    cols_pair = np.concatenate([c1[:, None] * dim + k, c2[:, None] * dim + k], axis=1)
+    vals_pair = np.concatenate([v1, v2], axis=1)
+    keep = np.concatenate([np.ones((nr, dim), bool), np.repeat(two[:, None], dim, 1)], 1)
+    cols_box = np.repeat(boxed, m)[:, None] * dim + k
+    indices = np.r_[cols_pair[keep], cols_box.ravel()]
+    data = np.r_[vals_pair[keep], C.reshape(-1)]
+    A = sp.csr_matrix((data, indices, indptr), shape=(nr + nb * m, na * dim))
+    return A.tocsc()
+
+
+class _Rows:
+    """The linear constraints of one step: row k is
+    ``ca_k . u[va_k] + cb_k . u[vb_k] >= b_k`` (``vb_k = -1``: no second vehicle); ``bb``
+    the QP's bounds (with the buffer); ``group`` of each row and ``vehicle_group`` of each
+    vehicle (centralized: connected components of the pairs; decentralized: the vehicle
+    itself); ``ij`` the candidate pairs."""
+
+    def __init__(self, va, vb, ca, cb, b, bb, vehicle_group, ij) -> None:
+        self.va, self.vb, self.ca, self.cb, self.b, self.bb = va, vb, ca, cb, b, bb
+        self.vehicle_group = vehicle_group
+        self.group = vehicle_group[va]
+        self.pairs, self.ij = len(ij), ij
+
+    def slope(self, u: np.ndarray) -> np.ndarray:
+        """Left sides of the rows at steps ``u`` (n, d)."""
+        ub = np.vstack([u, np.zeros((1, u.shape[1]))])[self.vb]  # row -1: zeros
+        return np.einsum("kd,kd->k", self.ca, u[self.va]) + np.einsum("kd,kd->k", self.cb, ub)
+
+
+def safe_replay(x: np.ndarray, radii: np.ndarray, max_step: np.ndarray,
+                obstacles: Sequence[Obstacle] = (), margin: float = 1e-9,
+                max_steps: int | None = None, tol: float | None = None,
+                mode: str = "centralized") -> np.ndarray:
+    """Replay a reference trajectory through the safety layer.
+
+    Parameters
+    ----------
+    x
+        Reference samples (K, n, d), metres; ``x[0]`` must be collision-free.
+    radii, max_step, obstacles, margin
+        As for :class:`SafetyFilter`.
+    max_steps
+        Step budget (default ``4 K``): the replay steps toward reference sample ``k`` while
+        it lags, then toward ``k + 1``, and stops when every vehicle is at the last one.
+    tol
+        Distance at which a vehicle has reached a reference sample, metres (default
+        ``1e-3 max(max_step)``: the QP's answers are accurate to about 1e-4 of a step).
+    mode
+        The filter's mode (``centralized`` or ``decentralized``).
+
+    Returns
+    -------
+    (K', n, d): the replayed samples, ``[0]`` = ``x[0]``; collision-free on every segment
+    by construction; the desired step of each vehicle is toward the next reference sample
+    it has not reached.
+    """
+    x = np.asarray(x, float)
+    K = x.shape[0]
+    f = SafetyFilter(radii, max_step, obstacles, margin, mode=mode)
+    out = [x[0].copy()]
+    cur = x[0].copy()
+    tol = 1e-3 * f.scale if tol is None else tol
+    target = np.minimum(np.arange(1, K + 1), K - 1)
+    idx = np.minimum(1, K - 1) * np.ones(len(cur), int)
+    budget = max_steps if max_steps is not None else 4 * K
+    for _ in range(budget):
+        goal = x[idx, np.arange(len(cur))]
+        u_des = goal - cur
+        u = f.filter(cur, u_des)
+        cur = cur + u
+        out.append(cur.copy())
+        reached = np.linalg.norm(x[idx, np.arange(len(cur))] - cur, axis=1) <= tol
+        idx = np.where(reached, target[idx], idx)
+        if (idx == K - 1).all() and np.linalg.norm(cur - x[-1], axis=1).max() <= tol:
+            break
+    return np.array(out)
