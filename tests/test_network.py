@@ -345,7 +345,8 @@ def test_sphere_and_attitude_teams_split_without_a_spanning_tree(write_problem):
 
 def test_a_lossy_network_refuses_a_team_beyond_its_limit():
     from trajopt.io.reader import Reader
-    from trajopt.models.network import MAX_LOSSY_AGENTS, parse_network
+    from trajopt.io.tables import parse_network
+    from trajopt.models.network import MAX_LOSSY_AGENTS
 
     n = MAX_LOSSY_AGENTS + 1
     r = Reader({"network": {"loss": 0.1}}, "big.toml")

@@ -34,7 +34,6 @@ before, bit for bit.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -112,89 +111,6 @@ class NetworkSpec:
         if not self.schedule:
             return None
         return np.logical_or.reduce([ph.mask for ph in self.schedule])
-
-
-def parse_network(r: Any, names: Sequence[str], adjacency: np.ndarray, dt: float, *,
-                  range_unit: str = "length", metric: str = "euclidean"
-                  ) -> NetworkSpec | None:
-    """The ``[network]`` table of reader ``r`` (the whole file), or None when absent.
-
-    ``adjacency`` is the file's ``[graph]`` (every scheduled graph must be part of it),
-    ``dt`` the step in seconds (for a phase's ``duration``), ``range_unit`` the unit kind of
-    ``range`` (``"length"`` or ``"angle"``) and ``metric`` how it is measured.
-    Every mistake is a :class:`~trajopt.core.errors.ProblemError` naming the field and the fix.
-    """
-    from trajopt.io.loader import parse_graph
-
-    if not r.has("network"):
-        return None
-    net = r.table("network")
-    loss = net.float("loss", 0.0)
-    if loss < 0.0:
-        raise net.error("loss", f"is {loss:g}, a probability cannot be negative",
-                        fix="use 0 <= loss < 1 (e.g. loss = 0.1 for 10 %)")
-    if loss >= 1.0:
-        raise net.error("loss", f"is {loss:g}: with every message lost nobody ever hears "
-                        "anybody", fix="use 0 <= loss < 1 (e.g. loss = 0.1 for 10 %)")
-    if loss > 0 and len(names) > MAX_LOSSY_AGENTS:
-        raise net.error("loss", f"is given for {len(names)} agents: a lossy network holds "
-                        f"n x n values, at most {MAX_LOSSY_AGENTS} agents are supported",
-                        fix="use loss = 0 (range and schedule have no such limit) or a "
-                        "smaller team; MAX_LOSSY_AGENTS in trajopt/models/network.py sets "
-                        "the limit")
-    seed = net.int("seed", 0, min=0, max=2 ** 53)
-    rng = net.float("range", None, unit=range_unit)
-    if rng is not None and rng <= 0:
-        raise net.error("range", "must be positive (agents farther apart than it do not hear "
-                        "each other)", fix="give the communication range, e.g. range = "
-                        + ("30 (in the file's angle unit)" if range_unit == "angle"
-                                              else "1000 (in the file's length unit)"))
-    repeat = net.bool("repeat", True)
-    phases = []
-    if net.has("schedule"):
-        entries = net.tables("schedule")
-        if not entries:
-            raise net.error("schedule", "is empty", fix="give at least one "
-                            "[[network.schedule]] entry with steps and a graph, or remove "
-                            "'schedule'")
-        for e in entries:
-            phases.append(_phase(e, names, adjacency, dt, parse_graph))
-    net.finish()
-    return NetworkSpec(loss=loss, seed=seed, range=rng, metric=metric,
-                       schedule=tuple(phases), repeat=repeat)
-
-
-def _phase(e: Any, names: Sequence[str], adjacency: np.ndarray, dt: float,
-           parse_graph: Any) -> Phase:
-    """One ``[[network.schedule]]`` entry: ``steps`` or ``duration``, and ``graph``."""
-    if e.has("steps") == e.has("duration"):
-        raise e.error(None, "needs exactly one of 'steps' and 'duration'",
-                      fix="e.g. steps = 20 (or duration = 2.0, in the file's time unit)")
-    if e.has("steps"):
-        steps = e.int("steps", min=1, max=10 ** 9)
-    else:
-        duration = e.float("duration", unit="time", positive=True)
-        steps = round(duration / dt)
-        if steps > 10 ** 9:
-            raise e.error("duration", f"is {duration:g} s, more than 10^9 steps of dt",
-                          fix="use a shorter duration (the schedule repeats by itself)")
-        if steps < 1 or not math.isclose(steps * dt, duration, rel_tol=1e-6, abs_tol=1e-12):
-            raise e.error("duration", f"is {duration:g} s, not a whole number of steps of "
-                          f"dt = {dt:g} s", fix="use a multiple of consensus.dt, or steps")
-    if not e.has("graph"):
-        raise e.error("graph", "is required but missing",
-                      fix='add graph = { topology = "cycle" } or graph = { edges = [[1, 0]] }')
-    spec = parse_graph(e, list(names), key="graph", need_spanning_tree=False)
-    mask = np.asarray(spec.adjacency) != 0
-    extra = np.argwhere(mask & (np.asarray(adjacency) == 0))
-    if extra.size:
-        i, j = (int(v) for v in extra[0])
-        raise e.error("graph", f"has the edge [{i}, {j}] ('{names[i]}' uses '{names[j]}'), "
-                      "which [graph] does not have: [graph] lists the links that may exist",
-                      fix=f"add [{i}, {j}] to [graph] (e.g. topology = \"complete\"), or "
-                      "remove it here")
-    e.finish()
-    return Phase(mask=mask, steps=int(steps))
 
 
 def _distances(where: np.ndarray, metric: str) -> np.ndarray:

@@ -210,7 +210,7 @@ def run_key(document: dict[str, Any], method: str, options: dict[str, Any],
 def _problem_entries(r: dict[str, Any], file: Path) -> list[tuple[str, str, dict, str]]:
     """(label, source, document, validation file) of every problem of the sweep."""
     from trajopt.io.bundled import resolve
-    from trajopt.io.loader import read_toml
+    from trajopt.io.tables import read_toml
 
     out = []
     probs = r.get("problems", [])
@@ -294,7 +294,8 @@ def load_sweep(path: str | Path) -> Sweep:
     apply to them) are kept once.
     """
     from trajopt import planners
-    from trajopt.io.loader import parse_data, read_toml
+    from trajopt.io.loader import parse_data
+    from trajopt.io.tables import read_toml
 
     file = resolve_sweep(path)
     try:

@@ -32,10 +32,9 @@ from typing import Any
 import numpy as np
 
 from trajopt.families.attitudes.checks import check_cones
-from trajopt.io.loader import parse_graph
 from trajopt.io.reader import Reader
+from trajopt.io.tables import parse_graph, parse_network
 from trajopt.maths import quaternion as qt
-from trajopt.models.network import parse_network
 from trajopt.models.problem import GraphSpec, Problem, frozen_array
 
 FAMILY = "attitudes"

@@ -89,7 +89,7 @@ def ring_team(r: Reader) -> dict[str, Any]:
     (angle, default 0.25 deg), ``average`` (default ``sign_aware``), ``admissible``
     (default true), ``clearance`` (angle, default 5 deg).
     """
-    from trajopt.io.loader import to_file_units
+    from trajopt.io.tables import to_file_units
 
     n = r.int("n", min=2)
     ring = r.float("ring_radius", n / 2.0, unit="length", positive=True)

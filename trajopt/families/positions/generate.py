@@ -30,8 +30,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from trajopt.core.units import UNIT_KINDS
-from trajopt.io.loader import parse_data, to_file_units
+from trajopt.io.loader import parse_data
 from trajopt.io.reader import Reader
+from trajopt.io.tables import to_file_units
 
 if TYPE_CHECKING:
     from trajopt.families.positions import PositionsProblem

@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 
 from trajopt.core.units import LENGTH_UNITS
-from trajopt.io.loader import parse_graph
 from trajopt.io.reader import Reader
+from trajopt.io.tables import parse_graph, parse_network
 from trajopt.maths import graph as _graph
 from trajopt.maths.sphere_geometry import (
     EARTH_RADIUS_M,
@@ -45,7 +45,6 @@ from trajopt.maths.sphere_geometry import (
     pairwise_angles,
     separation_angle,
 )
-from trajopt.models.network import parse_network
 from trajopt.models.problem import GraphSpec, Problem, TeamMixin, frozen_array
 
 FAMILY = "sphere"

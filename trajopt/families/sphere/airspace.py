@@ -31,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from trajopt.io.loader import to_file_units
 from trajopt.io.reader import Reader
+from trajopt.io.tables import to_file_units
 from trajopt.maths.sphere_geometry import EARTH_RADIUS_M, latlon_to_unit, unit_to_latlon
 
 #: Consecutive rejected darts after which the generator gives up.

@@ -1,0 +1,219 @@
+"""The tables every problem file may have, read the same way by every family: ``units``,
+``[graph]`` and ``[network]``; and the bounded TOML read of a whole file.
+
+Every mistake raises :class:`~trajopt.core.errors.ProblemError` naming the file, the field
+and the fix. The loader (:mod:`trajopt.io.loader`) and the family parsers use these.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trajopt.core import limits
+from trajopt.core.errors import ProblemError
+from trajopt.core.units import DEFAULT_UNITS, UNIT_KINDS
+from trajopt.io.reader import Reader
+from trajopt.models.network import MAX_LOSSY_AGENTS, NetworkSpec, Phase
+from trajopt.models.problem import GraphSpec, frozen_array
+
+
+def parse_units(reader: Reader) -> dict[str, str]:
+    """The file's ``units`` table, e.g. ``units = { length = "mm", angle = "deg" }``."""
+    u = reader.table("units")
+    units = dict(DEFAULT_UNITS)
+    for kind, table in UNIT_KINDS.items():
+        units[kind] = u.str(kind, DEFAULT_UNITS[kind], choices=list(table))
+    u.finish()
+    return units
+
+
+def to_file_units(reader: Reader, value: Any, kind: str) -> Any:
+    """An SI ``value`` (a number or a nested list/array of numbers) expressed in the
+    file's unit of ``kind`` (``"length"``, ``"angle"``, ``"time"``), as plain Python
+    floats: what a generator writes so its output reads like the rest of the file."""
+    factor = UNIT_KINDS[kind][reader.units[kind]]
+    return (np.asarray(value, dtype=float) / factor).tolist()
+
+
+def read_toml(p: Path, *, syntax_doc: str = "docs/problem-format.md") -> dict[str, Any]:
+    """The TOML document in file ``p``, read within trajopt's input limits (file size,
+    nesting; docs/problem-format.md, 'Input limits'); a UTF-8 byte-order mark is no error.
+
+    Raises FileNotFoundError when there is no such file (the caller says what it expected
+    there) and :class:`ProblemError` naming ``p`` for any other reason it cannot be read;
+    ``syntax_doc`` is the page a TOML syntax error points to.
+    """
+    try:
+        size = p.stat().st_size if p.is_file() else 0
+        if size > limits.max_file_bytes():
+            raise ProblemError(
+                f"is {size / 1e6:.1f} MB, more than the {limits.max_file_bytes() / 1e6:g} MB "
+                "trajopt reads", file=p, fix="use a [generate] table for large teams, or "
+                "raise the limit with the environment variable "
+                f"TRAJOPT_MAX_FILE_MB={int(size / 1e6) + 1} (docs/problem-format.md, "
+                "'Input limits')")
+        text = p.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise
+    except UnicodeDecodeError as e:
+        raise ProblemError(f"is not UTF-8 text (byte {e.start}: {e.reason})", file=p,
+                           fix="save the file as UTF-8 (TOML files are UTF-8)") from None
+    except OSError as e:
+        raise ProblemError(f"cannot be read ({e.strerror or e})", file=p,
+                           fix="check that it is a readable file") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ProblemError(f"is not valid TOML: {e}", file=p,
+                           fix=f"see {syntax_doc} for the syntax") from None
+    except RecursionError:  # tomllib recurses once per level of [ or {
+        raise ProblemError(f"nests arrays or tables more than {limits.MAX_DEPTH} levels deep "
+                           "(too deep to read)", file=p,
+                           fix="these files need a few levels; flatten the nesting") from None
+
+
+def parse_graph(reader: Reader, names: Sequence[str], *, key: str = "graph",
+                need_spanning_tree: bool = True, default_topology: str | None = None
+                ) -> GraphSpec:
+    """The ``[graph]`` table: a named ``topology`` or an ``edges`` list.
+
+    ``edges = [[i, j], ...]`` means agent i uses agent j's state; entries are 0-based
+    indices or agent names. ``directed = false`` adds each edge both ways; ``weights``
+    gives positive edge weights. With ``need_spanning_tree`` (consensus needs one), a
+    graph without a rooted spanning tree is an error.
+    """
+    from trajopt.maths import graph as g
+
+    n = len(names)
+    r = reader.table(key)
+    has_topo, has_edges = r.has("topology"), r.has("edges")
+    if has_topo and has_edges:
+        raise r.error("edges", "cannot be given together with 'topology'",
+                      fix="keep one of them")
+    if not has_topo and not has_edges and default_topology is None:
+        raise r.error(None, "needs a 'topology' or an 'edges' list",
+                      fix='add topology = "complete" (or leader_follower, cycle, ...)')
+    directed = True
+    if has_edges:
+        directed = r.bool("directed", True)
+        raw = r.raw("edges")
+        if not isinstance(raw, list) or not all(isinstance(e, list) and len(e) == 2 for e in raw):
+            raise r.error("edges", "must be a list of [i, j] pairs",
+                          fix='write edges = [[1, 0], [2, 1]] (agent i uses agent j)')
+        index = {nm: k for k, nm in enumerate(names)}
+        edges = []
+        for e_no, e in enumerate(raw):
+            pair = []
+            for v in e:
+                if isinstance(v, str) and v in index:
+                    pair.append(index[v])
+                elif isinstance(v, int) and not isinstance(v, bool) and 0 <= v < n:
+                    pair.append(v)
+                else:
+                    raise r.error(f"edges[{e_no}]", f"names agent {v!r}, which does not exist",
+                                  fix=f"use an index 0..{n - 1} or one of the agent names")
+            if pair[0] == pair[1]:
+                raise r.error(f"edges[{e_no}]", "is a self-loop", fix="remove it")
+            edges.append(pair)
+        weights = r.vector("weights", len(edges), None) if r.has("weights") else None
+        if weights is not None and (weights <= 0).any():
+            raise r.error("weights", "must all be positive")
+        A = g.adjacency_from_edges(n, edges, directed=directed, weights=weights)
+        topo = None
+    else:
+        topo = r.str("topology", default_topology, choices=g.TOPOLOGIES)
+        A = g.topology(topo, n)
+        directed = not g.is_symmetric(A)
+    r.finish()
+    if need_spanning_tree and n > 1 and topo != "virtual_leaders" and not g.has_spanning_tree(A):
+        raise r.error(None, "has no rooted spanning tree, so consensus cannot be reached "
+                      "(some agents never hear, even indirectly, from a common agent)",
+                      fix="add edges so that one agent's state reaches every other agent")
+    return GraphSpec(adjacency=frozen_array(A), topology=topo, directed=directed)
+
+
+def parse_network(r: Any, names: Sequence[str], adjacency: np.ndarray, dt: float, *,
+                  range_unit: str = "length", metric: str = "euclidean"
+                  ) -> NetworkSpec | None:
+    """The ``[network]`` table of reader ``r`` (the whole file), or None when absent.
+
+    ``adjacency`` is the file's ``[graph]`` (every scheduled graph must be part of it),
+    ``dt`` the step in seconds (for a phase's ``duration``), ``range_unit`` the unit kind of
+    ``range`` (``"length"`` or ``"angle"``) and ``metric`` how it is measured.
+    Every mistake is a :class:`~trajopt.core.errors.ProblemError` naming the field and the fix.
+    """
+    if not r.has("network"):
+        return None
+    net = r.table("network")
+    loss = net.float("loss", 0.0)
+    if loss < 0.0:
+        raise net.error("loss", f"is {loss:g}, a probability cannot be negative",
+                        fix="use 0 <= loss < 1 (e.g. loss = 0.1 for 10 %)")
+    if loss >= 1.0:
+        raise net.error("loss", f"is {loss:g}: with every message lost nobody ever hears "
+                        "anybody", fix="use 0 <= loss < 1 (e.g. loss = 0.1 for 10 %)")
+    if loss > 0 and len(names) > MAX_LOSSY_AGENTS:
+        raise net.error("loss", f"is given for {len(names)} agents: a lossy network holds "
+                        f"n x n values, at most {MAX_LOSSY_AGENTS} agents are supported",
+                        fix="use loss = 0 (range and schedule have no such limit) or a "
+                        "smaller team; MAX_LOSSY_AGENTS in trajopt/models/network.py sets "
+                        "the limit")
+    seed = net.int("seed", 0, min=0, max=2 ** 53)
+    rng = net.float("range", None, unit=range_unit)
+    if rng is not None and rng <= 0:
+        raise net.error("range", "must be positive (agents farther apart than it do not hear "
+                        "each other)", fix="give the communication range, e.g. range = "
+                        + ("30 (in the file's angle unit)" if range_unit == "angle"
+                                              else "1000 (in the file's length unit)"))
+    repeat = net.bool("repeat", True)
+    phases = []
+    if net.has("schedule"):
+        entries = net.tables("schedule")
+        if not entries:
+            raise net.error("schedule", "is empty", fix="give at least one "
+                            "[[network.schedule]] entry with steps and a graph, or remove "
+                            "'schedule'")
+        for e in entries:
+            phases.append(_phase(e, names, adjacency, dt, parse_graph))
+    net.finish()
+    return NetworkSpec(loss=loss, seed=seed, range=rng, metric=metric,
+                       schedule=tuple(phases), repeat=repeat)
+
+
+def _phase(e: Any, names: Sequence[str], adjacency: np.ndarray, dt: float,
+           parse_graph: Any) -> Phase:
+    """One ``[[network.schedule]]`` entry: ``steps`` or ``duration``, and ``graph``."""
+    if e.has("steps") == e.has("duration"):
+        raise e.error(None, "needs exactly one of 'steps' and 'duration'",
+                      fix="e.g. steps = 20 (or duration = 2.0, in the file's time unit)")
+    if e.has("steps"):
+        steps = e.int("steps", min=1, max=10 ** 9)
+    else:
+        duration = e.float("duration", unit="time", positive=True)
+        steps = round(duration / dt)
+        if steps > 10 ** 9:
+            raise e.error("duration", f"is {duration:g} s, more than 10^9 steps of dt",
+                          fix="use a shorter duration (the schedule repeats by itself)")
+        if steps < 1 or not math.isclose(steps * dt, duration, rel_tol=1e-6, abs_tol=1e-12):
+            raise e.error("duration", f"is {duration:g} s, not a whole number of steps of "
+                          f"dt = {dt:g} s", fix="use a multiple of consensus.dt, or steps")
+    if not e.has("graph"):
+        raise e.error("graph", "is required but missing",
+                      fix='add graph = { topology = "cycle" } or graph = { edges = [[1, 0]] }')
+    spec = parse_graph(e, list(names), key="graph", need_spanning_tree=False)
+    mask = np.asarray(spec.adjacency) != 0
+    extra = np.argwhere(mask & (np.asarray(adjacency) == 0))
+    if extra.size:
+        i, j = (int(v) for v in extra[0])
+        raise e.error("graph", f"has the edge [{i}, {j}] ('{names[i]}' uses '{names[j]}'), "
+                      "which [graph] does not have: [graph] lists the links that may exist",
+                      fix=f"add [{i}, {j}] to [graph] (e.g. topology = \"complete\"), or "
+                      "remove it here")
+    e.finish()
+    return Phase(mask=mask, steps=int(steps))
