@@ -62,7 +62,7 @@ def cases(seeds: int) -> list[tuple[str, str, int, int, int, str]]:
 def run_case(case: tuple[str, str, int, int, int, str]) -> dict:
     """Solve one case; the summary fields the tables need."""
     import trajopt
-    from trajopt.families.positions.generate import antipodal_swap, random_reconfiguration
+    from trajopt.scenarios import antipodal_swap, random_reconfiguration
 
     name, kind, dim, n, seed, mode = case
     if kind == "antipodal":

@@ -1,7 +1,7 @@
 """Benchmark: ``relax`` on random teams of 10 to 200 vehicles, 2D and 3D.
 
 Random reconfigurations from
-:func:`trajopt.families.positions.generate.random_reconfiguration` (leaderless
+:func:`trajopt.scenarios.random_reconfiguration` (leaderless
 protocol on the complete graph, bias 0.5/n, r* = 0.1 m, E = 0.1 m, dt = 0.1 s, 3000 steps;
 starts and goals uniform in a square/cube of side 1.2 n^(1/d) m, 0.6 m apart). For each
 size: success over seeds, steps, planner wall time (``solve_wall_s``: the run without the
@@ -28,7 +28,7 @@ sys.path.insert(0, str(HERE))
 from _report import markdown_table, write_section  # noqa: E402
 
 import trajopt  # noqa: E402
-from trajopt.families.positions.generate import random_reconfiguration  # noqa: E402
+from trajopt.scenarios import random_reconfiguration  # noqa: E402
 
 #: Seeds per team size (fewer for the big teams, which take longer).
 SEEDS = {10: 10, 25: 10, 50: 10, 100: 5, 200: 3}
@@ -83,7 +83,7 @@ def main() -> None:
         return
     body = (
         "`relax` (default options) on random reconfigurations "
-        "(`trajopt.families.positions.generate.random_reconfiguration`: leaderless "
+        "(`trajopt.scenarios.random_reconfiguration`: leaderless "
         "protocol on the complete "
         "graph, bias 0.5/n, r* = 0.1 m, E = 0.1 m, dt = 0.1 s, 3000-step budget; starts and "
         "goals uniform in a square/cube of side 1.2 n^(1/d) m, at least 0.6 m apart), seeds "

@@ -15,12 +15,12 @@ from hypothesis import strategies as st
 import trajopt
 from trajopt.core.errors import ProblemError
 from trajopt.families.positions import PositionsProblem
-from trajopt.families.positions.generate import antipodal_swap, random_reconfiguration
 from trajopt.formulations.positions_scp import closest_on_segments, pair_cuts, retime
 from trajopt.io.loader import parse_data
 from trajopt.models.result import Outcome
 from trajopt.planners._positions_nlp_guess import guard
 from trajopt.planners.positions_scp import guess, right_of
+from trajopt.scenarios import antipodal_swap, random_reconfiguration
 
 
 def closest_approach(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> float:

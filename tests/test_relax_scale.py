@@ -11,11 +11,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import trajopt
-from trajopt.families.positions.generate import antipodal_swap, random_reconfiguration
 from trajopt.io.loader import parse_data
 from trajopt.maths import conflicts as cf
 from trajopt.metrics.positions import clearance_fields
 from trajopt.planners import positions_relax as pr
+from trajopt.scenarios import antipodal_swap, random_reconfiguration
 
 
 def check_safe(r):

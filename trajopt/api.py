@@ -59,6 +59,7 @@ def solve(problem: Problem | str | Path, method: str | None = None, *,
     """
     if not isinstance(problem, Problem):
         problem = load(problem)
+    planners.check_default(problem)
     m = planners.get(problem.family, method or problem.method or None)
     opts = planners.resolve_options(problem, m, options)
     prog = progress if isinstance(progress, Progress) else Progress(enabled=bool(progress))
@@ -138,6 +139,7 @@ def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
     """
     if not isinstance(problem, Problem):
         problem = load(problem)
+    planners.check_default(problem)
     names = methods_ or methods(problem.family)
     out = []
     for name in names:

@@ -24,7 +24,7 @@ from trajopt.core.errors import ProblemError, SolverNotFound, TrajoptError
 from trajopt.io.bundled import bundled_problems, describe
 from trajopt.io.loader import load
 from trajopt.models.result import Result
-from trajopt.planners import Method, resolve_options
+from trajopt.planners import Method, check_default, resolve_options
 from trajopt.planners import get as get_method
 from trajopt.planners import methods as family_methods
 
@@ -170,7 +170,7 @@ def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str],
 
 def cmd_check(args: argparse.Namespace) -> int:
     p = load(args.file)
-    get_method(p.family, p.method or None)  # the file's default method must exist
+    check_default(p)  # the file's default method must exist
     declined: dict[str, str] = {}
     _overrides(p, args, [m.name for m in family_methods(p.family)], declined)
     print(f"{p.source}: ok ({p.family}, {getattr(p, 'n', '?')} agents; methods: "
@@ -211,6 +211,7 @@ def add_time_limit(s: argparse.ArgumentParser, what: str = "the solve") -> None:
 
 def _solve_one(args: argparse.Namespace) -> Result:
     p = load(args.file)
+    check_default(p)
     m = get_method(p.family, args.method or p.method or None)  # unknown -> exit 2 first
     sets = _overrides(p, args, [m.name])
     return api.solve(p, m.name, progress=sys.stderr.isatty() and not args.json,

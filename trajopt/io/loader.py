@@ -199,23 +199,8 @@ def parse_data(data: dict[str, Any], file: str | Path | None = None,
     }
     problem = parser(top, common)
     top.finish()
-    _check_default_method(method, family, default_method)
     _check_grid(problem)
     return problem
-
-
-def _check_default_method(method: Reader, family: str, name: str) -> None:
-    """``[method] default`` must name an installed method of the family."""
-    if not name:
-        return
-    from trajopt.planners import methods
-
-    known = [m.name for m in methods(family)]
-    if known and name not in known:
-        close = difflib.get_close_matches(name, known, n=1)
-        raise method.error("default", f"'{name}' is not a method of family '{family}'",
-                           fix=(f"did you mean '{close[0]}'? " if close else "")
-                           + "one of: " + ", ".join(known))
 
 
 def load(path: str | Path) -> Problem:

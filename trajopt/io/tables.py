@@ -8,6 +8,7 @@ and the fix. The loader (:mod:`trajopt.io.loader`) and the family parsers use th
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -17,7 +18,7 @@ import numpy as np
 
 from trajopt.core import limits
 from trajopt.core.errors import ProblemError
-from trajopt.core.units import DEFAULT_UNITS, UNIT_KINDS
+from trajopt.core.units import DEFAULT_UNITS, LENGTH_UNITS, UNIT_KINDS
 from trajopt.io.reader import Reader
 from trajopt.models.network import MAX_LOSSY_AGENTS, NetworkSpec, Phase
 from trajopt.models.problem import GraphSpec, frozen_array
@@ -217,3 +218,29 @@ def _phase(e: Any, names: Sequence[str], adjacency: np.ndarray, dt: float,
                       "remove it here")
     e.finish()
     return Phase(mask=mask, steps=int(steps))
+
+
+_LENGTH_RE = re.compile(r"^\s*([-+]?[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*([a-zA-Z]+)\s*$")
+
+
+def read_length(r: Reader, key: str, default: Any = None, *, min: float | None = None
+                ) -> float | None:
+    """A length in metres: a number in the file's length unit, or a string with a unit
+    (``"5 nmi"``, ``"35000 ft"``; units: m, mm, cm, km, nmi, ft)."""
+    v = r.raw(key, default)
+    if v is default:
+        return default
+    if isinstance(v, str):
+        m = _LENGTH_RE.match(v)
+        if not m or m.group(2) not in LENGTH_UNITS:
+            raise r.error(key, f"'{v}' is not a length with a unit",
+                          fix='write e.g. "5 nmi" or "35000 ft" (units: '
+                          + ", ".join(LENGTH_UNITS) + "), or a plain number")
+        out = float(m.group(1)) * LENGTH_UNITS[m.group(2)]
+        value_in_file = float(m.group(1))
+    else:
+        out = r.float(key, unit="length")
+        value_in_file = out / LENGTH_UNITS[r.units["length"]]
+    if min is not None and out < min:
+        raise r.error(key, f"is {value_in_file:g}, must be at least {min:g} m")
+    return out

@@ -374,69 +374,6 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return out
 
 
-# -- the file's [[obstacles]] of the kinds above -----------------------------------------
-#: Obstacle types this module reads (``parse``).
-KINDS = ("oriented_box", "polyhedron", "wall")
-
-
-def parse(o: object, kind: str, name: str, dim: int) -> list[object]:
-    """One ``[[obstacles]]`` entry of a kind in :data:`KINDS` (``o`` a
-    :class:`trajopt.io.reader.Reader`) -> obstacles; see docs/problem-format.md.
-
-    - ``oriented_box``: ``center``, ``size`` (full side lengths), and ``angle_deg`` (2D,
-      counter-clockwise) or ``quaternion`` (3D, scalar-last ``[x, y, z, w]``, body to world).
-    - ``polyhedron``: ``vertices`` (their convex hull) or ``normals`` and ``offsets``
-      (``normals @ y <= offsets``); 2D or 3D.
-    - ``wall``: the slab ``lo``-``hi`` and ``windows = [{lo = [...], hi = [...]}, ...]``;
-      expands to axis-aligned boxes named ``<name>[k]`` (:func:`wall_boxes`).
-    """
-    from trajopt.models.problem import BoxObstacle
-
-    if kind == "oriented_box":
-        center = o.vector("center", dim, unit="length")
-        size = o.vector("size", dim, unit="length")
-        if not (size > 0).all():
-            raise o.error("size", "must be positive in every coordinate")
-        if dim == 2:
-            R = rotation_2d(np.deg2rad(o.float("angle_deg", 0.0)))
-        else:
-            from trajopt.maths.quaternion import rotation_matrix
-
-            R = rotation_matrix(o.quaternion("quaternion", np.array([0.0, 0, 0, 1])))
-        return [oriented_box(name, center, size / 2, R)]
-    if kind == "polyhedron":
-        if o.has("vertices") == (o.has("normals") or o.has("offsets")):
-            raise o.error("vertices", "give either 'vertices' or 'normals' and 'offsets'",
-                          fix="vertices = [[x, y, z], ...] (their convex hull is used)")
-        try:
-            if o.has("vertices"):
-                return [from_vertices(name, o.matrix("vertices", dim, unit="length",
-                                                     min_rows=dim + 1))]
-            A = o.matrix("normals", dim, min_rows=dim + 1)
-            c = o.vector("offsets", A.shape[0], unit="length")
-            return [from_halfspaces(name, A, c)]
-        except ValueError as e:
-            raise o.error("vertices" if o.has("vertices") else "normals", str(e),
-                          fix="give a bounded, full-dimensional convex set") from None
-    if kind == "wall":
-        lo, hi = o.vector("lo", dim, unit="length"), o.vector("hi", dim, unit="length")
-        if not (hi > lo).all():
-            raise o.error("hi", "must be greater than 'lo' in every coordinate")
-        wins = []
-        plane = np.arange(dim) != int(np.argmin(hi - lo))  # the normal's entry is ignored
-        for w in o.tables("windows"):
-            wlo, whi = w.vector("lo", dim, unit="length"), w.vector("hi", dim, unit="length")
-            if not (whi > wlo)[plane].all():
-                raise w.error("hi", "must be greater than 'lo' in the wall's plane (the "
-                              "coordinate along the wall's normal, its thinnest axis, is "
-                              "ignored)")
-            w.finish()
-            wins.append((wlo, whi))
-        return [BoxObstacle(name=f"{name}[{k}]", lo=_frozen(a), hi=_frozen(b))
-                for k, (a, b) in enumerate(wall_boxes(lo, hi, wins))]
-    raise ValueError(f"unknown kind {kind}")
-
-
 def segment_box_distance(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray
                          ) -> np.ndarray:
     """Exact distance from segments ``a``-``b`` to axis-aligned boxes ``lo``-``hi``

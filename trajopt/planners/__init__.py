@@ -16,6 +16,7 @@ not installed). :func:`resolve_options` calls it, so ``trajopt check`` rejects e
 
 from __future__ import annotations
 
+import difflib
 import importlib
 import pkgutil
 import sys
@@ -133,6 +134,25 @@ def get(family: str, name: str | None) -> Method:
             return m
     raise SolverNotFound(f"family '{family}' has no method '{name}'; available: "
                          + ", ".join(m.name for m in ms))
+
+
+def check_default(problem: Problem) -> None:
+    """The problem file's ``[method] default`` names an installed method of its family:
+    else a :class:`ProblemError` naming the file and the field ``method.default``.
+
+    :func:`trajopt.api.solve`, :func:`~trajopt.api.compare`, ``trajopt check`` and the
+    sweep call it after loading (the loader reads the name; the planners know the methods).
+    """
+    name = getattr(problem, "method", None)
+    if not name:
+        return
+    known = [m.name for m in methods(problem.family)]
+    if known and name not in known:
+        close = difflib.get_close_matches(name, known, n=1)
+        raise ProblemError(f"'{name}' is not a method of family '{problem.family}'",
+                           file=problem.source, field="method.default",
+                           fix=(f"did you mean '{close[0]}'? " if close else "")
+                           + "one of: " + ", ".join(known))
 
 
 def _check_number(v: Any, default: Any, *, file: Any, field: str) -> None:

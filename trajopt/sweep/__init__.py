@@ -402,6 +402,7 @@ def load_sweep(path: str | Path) -> Sweep:
                     problems[ckey] = parse_data(copy.deepcopy(doc), Path(vfile),
                                                 default_name=label)
                 p = problems[ckey]
+                planners.check_default(p)
                 m = planners.get(p.family, mname)
             except (ProblemError, SolverNotFound) as e:
                 msg = e.message if isinstance(e, ProblemError) else str(e)

@@ -25,11 +25,11 @@ import numpy as np
 
 from trajopt.core.errors import ProblemError
 from trajopt.families.positions import generate as _scenarios
+from trajopt.families.positions import obstacles as _convex
 from trajopt.frontends import assignment as _assignment
 from trajopt.frontends import sampling as _sampling
 from trajopt.io.reader import Reader
 from trajopt.io.tables import parse_graph, parse_network
-from trajopt.maths import obstacles as _convex
 from trajopt.models.geometry import point_obstacle_distance
 from trajopt.models.problem import (
     Agent,

@@ -1,41 +1,25 @@
-"""Generated positions problems for stress tests and scale benchmarks.
+"""The ``[generate]`` kinds of the positions family (:data:`GENERATORS`: ``antipodal`` and
+``random_swap``, see docs/problem-format.md) and the team geometry they share with the
+problems built in code (:mod:`trajopt.scenarios`): :func:`circle_points`,
+:func:`fibonacci_points`, :func:`antipodal_radius`, :func:`sample_points` and the tables of
+:func:`team_document`.
 
-Two kinds of team reconfiguration, built as ordinary :class:`PositionsProblem` objects (the
-same validation as a problem file, through :func:`trajopt.io.loader.parse_data`):
-
-- :func:`random_reconfiguration`: starts and goals sampled uniformly, with a minimum
-  spacing, in a square (2D) or cube (3D) whose side grows with the team so that the density
-  stays the same (side ``density * n^(1/d)``, metres);
-- :func:`antipodal_swap`: vehicles evenly on a circle (2D) or a sphere (3D, Fibonacci
-  points), each flying to the diametrically opposite point -- every path passes through
-  the centre, the classic hard case for reactive avoidance.
-
-Both use the leaderless protocol (3.4.2) on the complete graph with bias ``0.5 / n`` (so the
-Laplacian term does not grow with the team), r* = 0.1 m and E = 0.1 m by default.
-
-The same geometry (:func:`circle_points`, :func:`fibonacci_points`,
-:func:`antipodal_radius`, :func:`sample_points`) and tables (:func:`team_document`) build
-the ``[generate]`` kinds of the positions family (:data:`GENERATORS`: ``antipodal`` and
-``random_swap``, see docs/problem-format.md), which differ from the two functions above
-only where the crowd benchmark asks: closest starts exactly ``spacing`` apart, speed and
-step bound given, and a goal-seeking gain.
+A generator returns the TOML-like data of a team (what a file would say), which the loader
+then validates like any file. The crowd kinds differ from :mod:`trajopt.scenarios`' two
+functions only where the crowd benchmark asks: closest starts exactly ``spacing`` apart,
+speed and step bound given, and a goal-seeking gain.
 """
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from trajopt.core.units import UNIT_KINDS
-from trajopt.io.loader import parse_data
 from trajopt.io.reader import Reader
 from trajopt.io.tables import to_file_units
-
-if TYPE_CHECKING:
-    from trajopt.families.positions import PositionsProblem
 
 
 def sample_points(rng: np.random.Generator, n: int, dim: int, half: float, spacing: float,
@@ -113,73 +97,6 @@ def team_document(starts: np.ndarray, goals: np.ndarray, *, radius: float, safet
         "graph": {"topology": "complete"},
         "consensus": consensus,
     }
-
-
-def _problem(name: str, starts: np.ndarray, goals: np.ndarray, *, radius: float,
-             safety: float, dt: float, max_steps: int, bias: float | None) -> PositionsProblem:
-    n = len(starts)
-    doc: dict[str, Any] = {"family": "positions", "name": name, **team_document(
-        starts, goals, radius=radius, safety=safety, dt=dt, max_steps=max_steps,
-        bias=0.5 / n if bias is None else bias)}
-    return parse_data(doc, Path(f"{name}.toml"))
-
-
-def random_reconfiguration(n: int, dim: int = 2, seed: int = 0, *, spacing: float = 0.6,
-                           density: float = 1.2, radius: float = 0.1, safety: float = 0.1,
-                           dt: float = 0.1, max_steps: int = 3000, bias: float | None = None
-                           ) -> PositionsProblem:
-    """Random starts and goals of ``n`` vehicles in 2D or 3D.
-
-    Parameters
-    ----------
-    n, dim
-        Team size and dimension (2 or 3).
-    seed
-        Seed of ``numpy.random.default_rng``; starts are drawn first, then goals.
-    spacing
-        Minimum distance between two starts and between two goals, metres (must exceed
-        the avoidance distance ``2 (radius + safety)``).
-    density
-        The box has side ``density * n^(1/dim)`` metres (2D: ``1.2 sqrt(n)``).
-    radius, safety
-        r* and E of every vehicle, metres.
-    dt, max_steps, bias
-        Consensus step (s), step budget and Laplacian bias (1/s; default ``0.5 / n``).
-    """
-    rng = np.random.default_rng(seed)
-    half = 0.5 * density * n ** (1.0 / dim)
-    starts = sample_points(rng, n, dim, half, spacing)
-    goals = sample_points(rng, n, dim, half, spacing)
-    return _problem(f"random_{dim}d_{n}_s{seed}", starts, goals, radius=radius,
-                    safety=safety, dt=dt, max_steps=max_steps, bias=bias)
-
-
-def antipodal_swap(n: int, dim: int = 2, *, spacing: float = 0.6, radius: float = 0.1,
-                   safety: float = 0.1, dt: float = 0.1, max_steps: int = 3000,
-                   bias: float | None = None, jitter: float = 0.0, seed: int = 0
-                   ) -> PositionsProblem:
-    """``n`` vehicles on a circle (2D) or sphere (3D) flying to the antipodal points.
-
-    The circle's radius is the smallest that keeps neighbouring starts ``spacing`` apart
-    (at least 1 m); the sphere's is ``spacing sqrt(n / 3)`` (at least 1 m), which keeps
-    the Fibonacci points about 1.8 ``spacing`` apart. ``jitter`` (2D only, a fraction in
-    [0, 1)) moves each vehicle along the circle by up to that fraction of half the angular
-    gap (uniform, seeded), which breaks the exact symmetry; the circle grows to keep the
-    spacing.
-    """
-    if not 0.0 <= jitter < 1.0 or (jitter and dim != 2):
-        raise ValueError("jitter is a fraction in [0, 1), for 2D teams only")
-    rng = np.random.default_rng(seed)
-    if dim == 2:
-        gap = 2 * np.pi / n
-        unit = circle_points(n, gap * np.arange(n) + rng.uniform(-jitter, jitter, n) * gap / 2)
-        ring = max(1.0, spacing / (2 * np.sin(np.pi / n * (1 - jitter))) * 1.05)
-    else:
-        unit = fibonacci_points(n)
-        ring = max(1.0, spacing * np.sqrt(n / 3.0))
-    starts = ring * unit
-    return _problem(f"antipodal_{dim}d_{n}", starts, -starts, radius=radius, safety=safety,
-                    dt=dt, max_steps=max_steps, bias=bias)
 
 
 # -- [generate] generators of the positions family (docs/problem-format.md) ---------------

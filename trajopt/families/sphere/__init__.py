@@ -27,15 +27,14 @@ IUGG mean radius, 6371.0088 km); a horizontal separation d becomes the central a
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from trajopt.core.units import LENGTH_UNITS
+from trajopt.families.sphere.airspace import GENERATORS  # noqa: F401  (the [generate] kinds)
 from trajopt.io.reader import Reader
-from trajopt.io.tables import parse_graph, parse_network
+from trajopt.io.tables import parse_graph, parse_network, read_length
 from trajopt.maths import graph as _graph
 from trajopt.maths.sphere_geometry import (
     EARTH_RADIUS_M,
@@ -191,32 +190,6 @@ class SphereProblem(TeamMixin, Problem):
     def radii(self) -> None:
         """See :attr:`safety_radii`."""
         return None
-
-
-_LENGTH_RE = re.compile(r"^\s*([-+]?[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*([a-zA-Z]+)\s*$")
-
-
-def read_length(r: Reader, key: str, default: Any = None, *, min: float | None = None
-                ) -> float | None:
-    """A length in metres: a number in the file's length unit, or a string with a unit
-    (``"5 nmi"``, ``"35000 ft"``; units: m, mm, cm, km, nmi, ft)."""
-    v = r.raw(key, default)
-    if v is default:
-        return default
-    if isinstance(v, str):
-        m = _LENGTH_RE.match(v)
-        if not m or m.group(2) not in LENGTH_UNITS:
-            raise r.error(key, f"'{v}' is not a length with a unit",
-                          fix='write e.g. "5 nmi" or "35000 ft" (units: '
-                          + ", ".join(LENGTH_UNITS) + "), or a plain number")
-        out = float(m.group(1)) * LENGTH_UNITS[m.group(2)]
-        value_in_file = float(m.group(1))
-    else:
-        out = r.float(key, unit="length")
-        value_in_file = out / LENGTH_UNITS[r.units["length"]]
-    if min is not None and out < min:
-        raise r.error(key, f"is {value_in_file:g}, must be at least {min:g} m")
-    return out
 
 
 def _direction(r: Reader, key: str, earth: bool, required: bool = True) -> np.ndarray | None:
@@ -416,4 +389,3 @@ def parse(r: Reader, common: dict[str, Any]) -> SphereProblem:
     return problem
 
 
-from trajopt.families.sphere.airspace import GENERATORS  # noqa: E402,F401  (the [generate] kinds)

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from trajopt.io.reader import Reader
-from trajopt.io.tables import to_file_units
+from trajopt.io.tables import read_length, to_file_units
 from trajopt.maths.sphere_geometry import EARTH_RADIUS_M, latlon_to_unit, unit_to_latlon
 
 #: Consecutive rejected darts after which the generator gives up.
@@ -86,7 +86,6 @@ def generate_airspace(r: Reader) -> dict[str, Any]:
     if r.has("separation") and r.has("separation_distance"):
         raise r.error("separation_distance", "cannot be given with 'separation'",
                       fix="keep one of them")
-    from trajopt.families.sphere import read_length  # the family module imports this one at its end
 
     if r.has("separation_distance"):
         dist = read_length(r, "separation_distance", min=0.0)
