@@ -2,21 +2,16 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from trajopt import planners
-from trajopt.core import deadline
-from trajopt.core.errors import ProblemError, SolverError, TrajoptError
+from trajopt.core.errors import ProblemError, TrajoptError
 from trajopt.core.progress import Progress, StepHook
-from trajopt.families import initial_states
 from trajopt.io.loader import load
 from trajopt.metrics import evaluate
 from trajopt.models.problem import Problem
-from trajopt.models.result import Outcome, Result
+from trajopt.models.result import Result
 
 
 def solve(problem: Problem | str | Path, method: str | None = None, *,
@@ -60,60 +55,13 @@ def solve(problem: Problem | str | Path, method: str | None = None, *,
     if not isinstance(problem, Problem):
         problem = load(problem)
     planners.check_default(problem)
-    m = planners.get(problem.family, method or problem.method or None)
-    opts = planners.resolve_options(problem, m, options)
     prog = progress if isinstance(progress, Progress) else Progress(enabled=bool(progress))
     if on_step is not None:
         prog.on_step = on_step
-    prog.method = m.name
-    limit = time_limit if time_limit is not None else getattr(problem, "time_limit", None)
-    budget = deadline.Deadline(limit)
-    t0 = time.perf_counter()
-    try:
-        with budget.activate(), prog.activate():
-            result = m.run(problem, opts, prog)
-    except ProblemError as e:
-        raise e.located(problem.source) from None
-    except deadline.TimeLimitReached as e:
-        result = _partial(problem, m.name, prog, str(e), time.perf_counter() - t0)
-    except SolverError as e:
-        result = _failed(problem, m.name, str(e), time.perf_counter() - t0)
-    finally:
-        prog.close()
-    result.stats.update(budget.counts.summary())
+    result = planners.run(problem, method, options=options, progress=prog,
+                          time_limit=time_limit)
     evaluate(result)
     return result
-
-
-def _partial(problem: Problem, method: str, prog: Progress, message: str, wall: float
-             ) -> Result:
-    """The result of a solve stopped by its time limit: the states the planner reported
-    so far (``progress.report``; the initial state when it reported none), outcome
-    ``stalled``, the targets it gave its progress bar."""
-    got = prog.samples()
-    x0, kind, radii, safety = initial_states(problem)
-    if got is None or got[1] != kind:
-        t, states = np.zeros(1), np.asarray(x0, float)[None]
-    else:
-        t, _, states = got
-    K = states.shape[0]
-    target = prog.target if prog.target is not None and prog.target.shape == states.shape[1:] \
-        else None
-    return Result(problem=problem, method=method, outcome=Outcome.STALLED, t=t,
-                  targets=target, radii=radii, safety_radii=safety, solve_wall_s=wall,
-                  message=f"{message} after {K - 1} steps; the result holds the states "
-                  "computed until then", stats={"steps": K - 1, "time_limited": True},
-                  **{kind: states})
-
-
-def _failed(problem: Problem, method: str, message: str, wall: float) -> Result:
-    """A result holding only the initial state, for a solve that failed."""
-
-    x0, kind, radii, safety = initial_states(problem)
-    arrays = {kind: x0[None]}
-    return Result(problem=problem, method=method, outcome=Outcome.ERROR, t=np.zeros(1),
-                  radii=radii, safety_radii=safety, solve_wall_s=wall, message=message,
-                  **arrays)
 
 
 def methods(family: str) -> list[str]:
@@ -149,11 +97,11 @@ def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
         except ProblemError as e:
             if not (e.field or "").startswith(f"method.{name}"):
                 raise  # the problem itself is bad: no method can run it
-            r = _failed(problem, name, f"rejected: {e.message} (fix: {e.fix})", 0.0)
+            r = planners.failed(problem, name, f"rejected: {e.message} (fix: {e.fix})", 0.0)
             evaluate(r)
             out.append(r)
         except TrajoptError as e:
-            r = _failed(problem, name, str(e), 0.0)
+            r = planners.failed(problem, name, str(e), 0.0)
             evaluate(r)
             out.append(r)
     score_in_objectives(problem, out)

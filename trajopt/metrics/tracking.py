@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from trajopt.metrics import Measures
+from trajopt.metrics import Measures, evaluate
 from trajopt.metrics.positions import clearance_fields
 from trajopt.models.geometry import path_length
 from trajopt.models.result import Result
@@ -62,7 +62,9 @@ def measure(result: Result) -> Measures:
         f["goal_error_max"] = float(np.linalg.norm(x[-1] - result.targets, axis=1).max())
     f["path_length_total"] = float(path_length(x).sum())
     s, arr = result.stats, result.arrays
-    f.update(plan_method=s.get("plan_method"), plan_status=s.get("plan_status"),
+    plan = result.parts.get("plan")  # the planner's own run, judged as its family judges it
+    f.update(plan_method=s.get("plan_method"),
+             plan_status=evaluate(plan)["status"] if plan is not None else s.get("plan_status"),
              retime_duration=s.get("retime_duration"),
              loop_spectral_radius=s.get("loop_spectral_radius"))
     checks: list[str] = []

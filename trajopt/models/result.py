@@ -75,6 +75,9 @@ class Result:
         Human note from the planner (why it stalled, the solver's status text).
     summary
         The judged summary, filled by :func:`trajopt.metrics.evaluate`.
+    parts
+        The results this one was composed from, by role (a tracking run's ``"plan"``): the
+        judge judges them too (a tracking summary's ``plan_status``). Not saved.
     """
 
     problem: Problem
@@ -91,6 +94,7 @@ class Result:
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     message: str = ""
     summary: dict[str, Any] = field(default_factory=dict)
+    parts: dict[str, Result] = field(default_factory=dict)
 
     @property
     def status(self) -> Status:

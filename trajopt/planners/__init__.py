@@ -20,15 +20,20 @@ import difflib
 import importlib
 import pkgutil
 import sys
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
-from trajopt.core.errors import ProblemError, SolverNotFound
+import numpy as np
+
+from trajopt.core import deadline
+from trajopt.core.errors import ProblemError, SolverError, SolverNotFound
 from trajopt.core.progress import Progress
+from trajopt.families import initial_states
 from trajopt.models.problem import Problem
-from trajopt.models.result import Result
+from trajopt.models.result import Outcome, Result
 
 Run = Callable[[Problem, dict[str, Any], Progress], Result]
 
@@ -224,3 +229,66 @@ def resolve_options(problem: Problem, method: Method, overrides: Mapping[str, An
         except SolverNotFound as e:
             raise SolverNotFound(f"{problem.source or '<problem>'}: {e}") from None
     return opts
+
+
+def run(problem: Problem, method: str | None = None, *, options: Mapping[str, Any] | None = None,
+        progress: Progress | None = None, time_limit: float | None = None) -> Result:
+    """Run ``method`` (the file's default, else the family's) on ``problem``: its options
+    resolved and validated, inside its time budget, unjudged (``result.summary`` empty).
+
+    This is how a planner composes another (a warm start, the tracker's plan) and what
+    :func:`trajopt.api.solve` judges. ``time_limit`` (seconds; default the file's
+    ``[method] time_limit``) returns a ``stalled`` result with the states reported so far
+    when it runs out; inside another run the enclosing budget applies too. A
+    :class:`SolverError` gives an ``error`` result holding the initial state; a
+    :class:`ProblemError` is raised naming the problem's file.
+    """
+    m = get(problem.family, method or problem.method or None)
+    opts = resolve_options(problem, m, options)
+    prog = progress if progress is not None else Progress(enabled=False)
+    prog.method = m.name
+    limit = time_limit if time_limit is not None else getattr(problem, "time_limit", None)
+    budget = deadline.Deadline(limit)
+    t0 = time.perf_counter()
+    try:
+        with budget.activate(), prog.activate():
+            result = m.run(problem, opts, prog)
+    except ProblemError as e:
+        raise e.located(problem.source) from None
+    except deadline.TimeLimitReached as e:
+        result = partial(problem, m.name, prog, str(e), time.perf_counter() - t0)
+    except SolverError as e:
+        result = failed(problem, m.name, str(e), time.perf_counter() - t0)
+    finally:
+        prog.close()
+    result.stats.update(budget.counts.summary())
+    return result
+
+
+def partial(problem: Problem, method: str, prog: Progress, message: str, wall: float
+            ) -> Result:
+    """The result of a run stopped by its time limit: the states the planner reported
+    so far (``progress.report``; the initial state when it reported none), outcome
+    ``stalled``, the targets it gave its progress bar."""
+    got = prog.samples()
+    x0, kind, radii, safety = initial_states(problem)
+    if got is None or got[1] != kind:
+        t, states = np.zeros(1), np.asarray(x0, float)[None]
+    else:
+        t, _, states = got
+    K = states.shape[0]
+    target = prog.target if prog.target is not None and prog.target.shape == states.shape[1:] \
+        else None
+    return Result(problem=problem, method=method, outcome=Outcome.STALLED, t=t,
+                  targets=target, radii=radii, safety_radii=safety, solve_wall_s=wall,
+                  message=f"{message} after {K - 1} steps; the result holds the states "
+                  "computed until then", stats={"steps": K - 1, "time_limited": True},
+                  **{kind: states})
+
+
+def failed(problem: Problem, method: str, message: str, wall: float) -> Result:
+    """A result holding only the initial state, for a run that failed."""
+    x0, kind, radii, safety = initial_states(problem)
+    return Result(problem=problem, method=method, outcome=Outcome.ERROR, t=np.zeros(1),
+                  radii=radii, safety_radii=safety, solve_wall_s=wall, message=message,
+                  **{kind: x0[None]})

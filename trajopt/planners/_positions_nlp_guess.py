@@ -15,7 +15,7 @@ from trajopt.families.positions import PositionsProblem
 from trajopt.maths import consensus as cs
 from trajopt.models.problem import frozen_array
 from trajopt.models.result import Outcome
-from trajopt.planners import methods
+from trajopt.planners import methods, run
 
 #: Straight-line guesses move at this fraction of the step bound.
 GUESS_SPEED = 0.95
@@ -62,8 +62,6 @@ def warm_trajectory(p: PositionsProblem, kind: str) -> tuple[list[np.ndarray] | 
                                                               float, bool]:
     """The initial trajectory: (per-leg pieces (K_m, n, d) or None for straight lines, what
     it came from, its wall time in seconds, whether that run reached its targets)."""
-    from trajopt.api import solve
-
     names = [m.name for m in methods("positions")]
     if kind == "relax" and "relax" not in names:
         kind = "consensus"
@@ -73,7 +71,7 @@ def warm_trajectory(p: PositionsProblem, kind: str) -> tuple[list[np.ndarray] | 
     r = cache.get(kind)
     if r is None:
         try:
-            r = solve(p, kind)
+            r = run(p, kind)
         except TrajoptError as e:  # e.g. relax refuses goals inside its detection distance
             return None, f"straight ({kind} failed: {e})", 0.0, False
         if not r.stats.get("time_limited"):  # a run cut by a time limit is not reused
@@ -83,7 +81,11 @@ def warm_trajectory(p: PositionsProblem, kind: str) -> tuple[list[np.ndarray] | 
     pieces = split_legs(np.asarray(r.x), r.arrays.get("leg_done"), p.n_legs)
     if len(pieces) != p.n_legs:
         pieces += [pieces[-1][-1:]] * (p.n_legs - len(pieces))
-    return pieces, kind, r.solve_wall_s, r.summary.get("status") == "reached"
+    from trajopt.formulations.positions_scp import segment_collisions
+
+    reached = r.outcome == Outcome.CONVERGED and not segment_collisions(
+        np.asarray(r.x, float), p.radii, p.obstacles)[0]
+    return pieces, kind, r.solve_wall_s, reached
 
 
 def leg_problems(p: PositionsProblem) -> list[PositionsProblem]:

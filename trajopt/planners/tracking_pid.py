@@ -28,7 +28,8 @@ from trajopt.core.errors import SolverNotFound
 from trajopt.core.progress import Progress
 from trajopt.families.tracking import TrackingProblem
 from trajopt.models.result import Outcome, Result
-from trajopt.planners import check_range, register
+from trajopt.planners import check_range, methods, register
+from trajopt.planners import run as run_method
 from trajopt.tracking.retime import check_limits, retime
 from trajopt.tracking.tracker import simulate, spectral_radius
 
@@ -69,9 +70,7 @@ def waypoint_plan(p: TrackingProblem) -> np.ndarray:
 
 def planner_method(p: TrackingProblem) -> str:
     """The first of ``p.plan_methods`` that the positions family has installed."""
-    from trajopt import api
-
-    installed = api.methods("positions")
+    installed = [m.name for m in methods("positions")]
     for m in p.plan_methods:
         if m in installed:
             return m
@@ -88,10 +87,10 @@ def loop_stability(p: TrackingProblem) -> float:
 
 
 def _failed(p: TrackingProblem, outcome: Outcome, message: str, wall: float,
-            stats: dict[str, Any]) -> Result:
+            stats: dict[str, Any], parts: dict[str, Result]) -> Result:
     return Result(problem=p, method="pid", outcome=outcome, t=np.zeros(1),
                   x=p.starts[None], radii=p.radii, safety_radii=p.safety_radii,
-                  solve_wall_s=wall, stats=stats, message=message)
+                  solve_wall_s=wall, stats=stats, message=message, parts=parts)
 
 
 @register("tracking", "pid", defaults={"seed": -1}, priority=50,
@@ -102,16 +101,15 @@ def run(p: TrackingProblem, options: dict[str, Any], progress: Progress) -> Resu
     stats: dict[str, Any] = {"plan_source": p.plan_source}
     targets = None
     plan_outcome = Outcome.CONVERGED
+    parts: dict[str, Result] = {}
     if p.plan_source == "planner":
-        from trajopt import api
-
         method = planner_method(p)
-        plan_res = api.solve(p.planner, method)
-        stats.update(plan_method=method, plan_status=plan_res.summary["status"],
-                     plan_wall_s=plan_res.solve_wall_s)
+        plan_res = run_method(p.planner, method)
+        parts["plan"] = plan_res  # judged with the run (its summary's plan_status)
+        stats.update(plan_method=method, plan_wall_s=plan_res.solve_wall_s)
         if plan_res.outcome in (Outcome.INFEASIBLE, Outcome.ERROR):
             return _failed(p, plan_res.outcome, f"planner '{method}' failed: "
-                           f"{plan_res.message}", time.perf_counter() - t0, stats)
+                           f"{plan_res.message}", time.perf_counter() - t0, stats, parts)
         plan_outcome = plan_res.outcome
         x_plan = np.asarray(plan_res.x, float)
         targets = plan_res.targets
@@ -152,7 +150,7 @@ def run(p: TrackingProblem, options: dict[str, Any], progress: Progress) -> Resu
         problem=p, method="pid", outcome=plan_outcome, t=t, x=flight.x,
         targets=traj.end if targets is None else np.asarray(targets, float),
         radii=p.radii, safety_radii=p.safety_radii, solve_wall_s=time.perf_counter() - t0,
-        stats=stats, message=msg,
+        stats=stats, message=msg, parts=parts,
         arrays={"x_ref": x_ref, "v_ref": v_ref, "a_ref": a_ref, "v": flight.v, "y": flight.y,
                 "dropped": flight.dropped, "u": flight.u, "saturated": flight.saturated,
                 "gust": flight.gust, "x_plan": x_plan, "t_plan": traj.sample_times},

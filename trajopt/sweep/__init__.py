@@ -487,10 +487,10 @@ def _problem(run: Run) -> Any:
 def _save_failed(run: Run, folder: Path, message: str, wall: float) -> dict[str, Any]:
     """Record a run that produced no result (rejected, raised, timed out, crashed): a
     result folder holding the initial state, status ``error`` and ``message``."""
-    from trajopt.api import _failed
+    from trajopt import planners
     from trajopt.metrics import evaluate
 
-    r = _failed(_problem(run), run.method, message, wall)
+    r = planners.failed(_problem(run), run.method, message, wall)
     evaluate(r)
     r.save(folder)
     return r.summary
