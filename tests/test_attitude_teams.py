@@ -16,8 +16,8 @@ from trajopt.families.attitudes.teams import random_attitudes, ring_positions, t
 from trajopt.formulations import attitude_cones as planner
 from trajopt.formulations import attitude_plumes as pl
 from trajopt.io.loader import parse_data
+from trajopt.maths import keep_out as judge
 from trajopt.maths import quaternion as qt
-from trajopt.metrics import attitude_cones as judge
 from trajopt.planners import attitudes_relax as relax
 
 
@@ -65,6 +65,29 @@ def test_judge_and_planner_cones_agree_on_random_configurations(seed, n):
     assert a.shape == b.shape
     np.testing.assert_array_equal(np.isinf(a), np.isinf(b))
     np.testing.assert_allclose(a[np.isfinite(a)], b[np.isfinite(b)], atol=1e-9)
+
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 5))
+def test_the_planners_motion_check_agrees_with_the_judges(seed, n):
+    """The NLP certifies its plan between knots with the planners' own slerp check
+    (formulations.attitude_cones.min_margin_on_motion), never the judge's: on random
+    motions both find the same smallest margin (to the sub-step's resolution) and, where
+    the smallest is clear of the others, the same cone."""
+    rng = np.random.default_rng(seed)
+    p = general(rng, n)
+    q = np.stack([random_attitudes(rng, n) for _ in range(4)])
+    got, where = planner.min_margin_on_motion(p, q)
+    ref, ref_where = judge.min_margin_on_motion(judge.cones_of(p), q)
+    if not np.isfinite(ref):
+        assert not np.isfinite(got)
+        return
+    # both sample the motion at most 0.2 deg apart: a margin changes by at most that much
+    assert got == pytest.approx(ref, abs=np.radians(0.2) + 1e-9)
+    if where != ref_where:  # a near tie: the planner's cone is as close on the judge's motion
+        per_cone = judge.margins(judge.cones_of(p), judge.slerp_frames(q)).min(axis=0)
+        assert per_cone[where] == pytest.approx(ref, abs=np.radians(0.2) + 1e-9)
 
 
 def test_judge_plume_closed_forms():

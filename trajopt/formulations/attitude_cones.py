@@ -235,3 +235,47 @@ def geometry(p: AttitudesProblem) -> ConeGeometry:
     if g is None:
         g = _GEOMETRY[p] = ConeGeometry(p)
     return g
+
+
+#: Largest rotation of any attitude between two points of the motion that
+#: :func:`min_margin_on_motion` evaluates, rad.
+MOTION_STEP = float(np.radians(0.2))
+
+
+def min_margin_on_motion(p: AttitudesProblem, q: np.ndarray, max_step: float = MOTION_STEP
+                         ) -> tuple[float, int]:
+    """The planners' own check of a trajectory between its samples: the smallest cone
+    margin (rad, :func:`cone_margins`) over the shortest-arc slerp motion through the
+    samples ``q`` (K, n, 4), and the index into ``p.cones`` where it occurs (-1 when no
+    cone is ever active). Each interval is cut into equal slerp sub-steps so that no
+    attitude turns more than ``max_step`` rad between evaluated points.
+
+    Independent of the judge's (:mod:`trajopt.maths.keep_out`) on purpose: the two are
+    compared in the tests, and a planner never certifies its plan with the judge's code.
+    """
+    if not p.cones:
+        return np.inf, -1
+    g = geometry(p)
+    q = np.asarray(q, float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    best, where = np.inf, -1
+    for k in range(max(len(q) - 1, 0) or 1):
+        a = q[k]
+        b = q[k + 1] if len(q) > 1 else q[k]
+        dot = np.sum(a * b, axis=-1)
+        b = np.where(dot[:, None] < 0, -b, b)  # the shorter arc
+        half = np.arccos(np.clip(np.abs(dot), 0.0, 1.0))  # half of each rotation angle
+        m = max(1, int(np.ceil(2 * half.max() / max_step)))
+        s = np.linspace(0.0, 1.0, m + 1)[:, None, None]
+        h = half[None, :, None]
+        tiny = h < 1e-9
+        sin_h = np.where(tiny, 1.0, np.sin(h))
+        frames = (np.where(tiny, 1 - s, np.sin((1 - s) * h) / sin_h) * a
+                  + np.where(tiny, s, np.sin(s * h) / sin_h) * b)
+        frames /= np.linalg.norm(frames, axis=-1, keepdims=True)
+        mg = g.margins(frames)  # (m + 1, cones)
+        c = int(np.argmin(mg.min(axis=0)))
+        v = float(mg[:, c].min())
+        if v < best:
+            best, where = v, c
+    return best, where

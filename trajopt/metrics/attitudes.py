@@ -8,7 +8,7 @@ Family fields of the summary (besides the common ones, see :mod:`trajopt.metrics
     constraint was ever active). Measured on the continuous motion: every interval is
     cut into slerp sub-steps of at most 0.2 deg of rotation (at least :data:`SUBSAMPLES`),
     obstacle vectors recomputed from the interpolated attitudes with the judge's own
-    geometry (:mod:`trajopt.metrics.attitude_cones`, independent of the planners').
+    geometry (:mod:`trajopt.maths.keep_out`, independent of the planners').
 ``min_cone_margin_where``
     Which constraint it was: ``"camera 0 of S2 vs plume 0 of S1"`` (None without cones).
 ``consensus_error_deg``
@@ -31,9 +31,9 @@ from typing import Any
 
 import numpy as np
 
+from trajopt.maths import keep_out as judge
 from trajopt.maths import quaternion as qt
 from trajopt.metrics import Measures
-from trajopt.metrics import attitude_cones as judge
 from trajopt.models.result import Result
 
 #: Points per interval at which the cone margins are evaluated (1 = samples only).

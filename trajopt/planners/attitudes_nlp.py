@@ -13,10 +13,11 @@ between knots the dense check below covers).
 
 The guess is the slerp from every start to its target, or the relax method's run (option
 ``guess``; ``auto`` tries slerp, then relax when the first solve fails or its plan enters a
-cone). Every solution is judged with the metrics' own cone geometry on the slerp motion
-between knots; a plan that enters a cone between knots gets that cone at every knot and a
-wider margin, and is solved again; one that still enters a cone is returned as ``error``,
-never as converged.
+cone). Every solution is checked with the planners' own cone geometry on the slerp motion
+between knots (:func:`trajopt.formulations.attitude_cones.min_margin_on_motion`; the judge
+checks it again with its own); a plan that enters a cone between knots gets that cone at
+every knot and a wider margin, and is solved again; one that still enters a cone is
+returned as ``error``, never as converged.
 """
 
 from __future__ import annotations
@@ -30,8 +31,8 @@ from trajopt.backends import ipopt
 from trajopt.core.progress import Progress
 from trajopt.families.attitudes import AttitudesProblem
 from trajopt.formulations import attitude_nlp as fn
+from trajopt.formulations.attitude_cones import min_margin_on_motion
 from trajopt.maths import quaternion as qt
-from trajopt.metrics import attitude_cones as judge
 from trajopt.models.result import Outcome, Result
 from trajopt.planners import check_range, register
 
@@ -81,7 +82,6 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
     pairs = fn.active_pairs(p, lay, x, options["inflate"])
     opts = {"ipopt.max_iter": int(options["max_iter"]), "ipopt.tol": options["tol"]}
     rounds, iters, sol, judged, where = 0, 0, None, np.inf, -1
-    cones = judge.cones_of(p)
     for rounds in range(1, int(options["outer_iterations"]) + 1):  # noqa: B007
         nlp, lbg, ubg = fn.build(p, lay, h, pairs, margin, fn.Weights(),
                                  bool(options["knot_margin"]))
@@ -93,7 +93,7 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
             break
         x = sol.x
         q, _, _ = fn.decode(lay, x)
-        judged, where = judge.min_margin_on_motion(cones, q) if len(cones) else (np.inf, -1)
+        judged, where = min_margin_on_motion(p, q)  # the planner's own continuous check
         new = fn.active_pairs(p, lay, x, options["inflate"]) - pairs
         if judged < _ENTRY_TOL:  # between knots: constrain the neighbours, widen the margin
             new |= {(where, k) for k in range(1, lay.N + 1)}

@@ -6,7 +6,7 @@ the start (every ``q0`` and position is in the file). For goals only the fixed i
 ``[[keep_out]]`` directions are known at load time: where the other spacecraft's plumes
 and cameras point when a spacecraft arrives depends on the run (in 4.5.4 the thesis lets
 SC1's plume hold SC2 off its goal on purpose), so those are left to the planners.
-The cones are measured with the judge's geometry (:mod:`trajopt.metrics.attitude_cones`).
+The cones are measured with the judge's geometry (:mod:`trajopt.maths.keep_out`).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def check_cones(r: Reader, p) -> None:
     goal, against inertial keep-outs) lies inside a keep-out cone."""
     if not p.cones:
         return
-    from trajopt.metrics.attitude_cones import cones_of, margins
+    from trajopt.maths.keep_out import cones_of, margins
 
     cones = cones_of(p)
     m = margins(cones, p.q0[None])[0]

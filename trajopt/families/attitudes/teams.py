@@ -45,8 +45,8 @@ def random_attitudes(rng: np.random.Generator, n: int) -> np.ndarray:
 
 def team_cones(positions: np.ndarray, sphere_radius: float, keep_out: float):
     """The plume constraints of a ring team (camera +x against every other rear
-    thruster −x) as the judge's :class:`~trajopt.metrics.attitude_cones.Cones`."""
-    from trajopt.metrics.attitude_cones import Cones
+    thruster −x) as the judge's :class:`~trajopt.maths.keep_out.Cones`."""
+    from trajopt.maths.keep_out import Cones
 
     n = len(positions)
     pairs = [(i, j) for i in range(n) for j in range(n) if j != i]
@@ -63,7 +63,7 @@ def draw_team(n: int, positions: np.ndarray, sphere_radius: float, keep_out: flo
               seed: int, admissible: bool, clearance: float) -> tuple[np.ndarray, int]:
     """Start attitudes (n, 4) for ``seed`` and the number of draws it took (see the
     module docstring). Raises ValueError when no admissible draw is found."""
-    from trajopt.metrics.attitude_cones import margins
+    from trajopt.maths.keep_out import margins
 
     rng = np.random.default_rng(seed)
     cones = team_cones(positions, sphere_radius, keep_out)

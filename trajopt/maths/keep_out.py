@@ -1,4 +1,6 @@
-"""The judge's own keep-out geometry for attitude trajectories (independent of the planners).
+"""The reference keep-out geometry of attitude trajectories: the judge's
+(:mod:`trajopt.metrics.attitudes`) and the loader's start checks
+(:mod:`trajopt.families.attitudes.checks`), independent of the planners'.
 
 The planners find obstacle vectors with :mod:`trajopt.formulations.attitude_cones`; the
 judge must not trust that code, so this module computes the same quantities from the
