@@ -3,14 +3,17 @@ below, module-level and lazy ones alike, and no modules import each other in a c
 
 The layers, lowest first (docs/architecture.md draws them)::
 
-    core < maths < models < io < backends, tracking, frontends < families < safety
-         < formulations < planners | metrics < record < api, sweep < cli < trajopt
+    core < maths < models < io < backends, tracking, frontends < families < io.loader
+         < safety < formulations < planners | metrics < record < api, scenarios < sweep
+         < cli < trajopt, __main__
 
-A module may import its own package and anything in a lower layer. ``planners`` and
-``metrics`` share a layer but never import each other: the judge is independent of the
-planners. Plug-ins (families, planners, metrics, solver backends) are found by their
-registries with :func:`importlib.import_module`, which is not an import of this check:
-the registry names only its own package.
+A module may import its own package and anything in a lower layer. ``io.loader`` is the
+one module ranked apart from its package: it dispatches a file to its family, so it sits
+above the families, which read their tables with the rest of ``io`` below them.
+``planners`` and ``metrics`` share a layer but never import each other: the judge is
+independent of the planners. Plug-ins (families, planners, metrics, solver backends) are
+found by their registries with :func:`importlib.import_module`, which is not an import of
+this check: a registry names only its own package.
 """
 
 from __future__ import annotations
@@ -29,13 +32,15 @@ LAYERS: list[set[str]] = [
     {"io"},
     {"backends", "tracking", "frontends"},
     {"families"},
+    {"io.loader"},
     {"safety"},
     {"formulations"},
     {"planners", "metrics"},
     {"record"},
-    {"api", "sweep"},
-    {"cli", "__main__"},
-    {""},  # trajopt/__init__.py: the public names
+    {"api", "scenarios"},
+    {"sweep"},
+    {"cli"},
+    {"", "__main__"},  # trajopt/__init__.py (the public names) and python -m trajopt
 ]
 RANK = {pkg: i for i, layer in enumerate(LAYERS) for pkg in layer}
 
@@ -50,8 +55,15 @@ def _modules() -> dict[str, Path]:
     return out
 
 
+#: Modules ranked apart from their package (see the module docstring).
+APART = {"trajopt.io.loader": "io.loader"}
+
+
 def _top(module: str) -> str:
-    """The first-level package of ``trajopt.<pkg>...`` ('' for trajopt itself)."""
+    """The layer name of a module: its first-level package under ``trajopt`` ('' for
+    trajopt itself), or its entry in :data:`APART`."""
+    if module in APART:
+        return APART[module]
     parts = module.split(".")
     return parts[1] if len(parts) > 1 else ""
 
@@ -90,26 +102,21 @@ def test_every_package_has_a_layer():
     assert not missing, f"packages without a layer in LAYERS: {missing}"
 
 
-def test_imports_point_down():
+def _upward(graph: dict[str, set[tuple[str, int, bool]]]) -> list[str]:
+    """Every import of ``graph`` that points to the same or a higher layer of another
+    package."""
     bad = []
-    for mod, targets in sorted(GRAPH.items()):
+    for mod, targets in sorted(graph.items()):
         src = _top(mod)
         for target, line, _ in sorted(targets):
             dst = _top(target)
-            if dst == src:
-                continue
-            if RANK[dst] >= RANK[src]:
-                bad.append(f"{MODULES[mod].relative_to(ROOT.parent)}:{line}: "
-                           f"{mod} ({src}) imports {target} ({dst})")
-    assert not bad, "imports that point up or sideways:\n" + "\n".join(bad)
+            if dst != src and RANK[dst] >= RANK[src]:
+                bad.append(f"{mod}:{line} ({src}) imports {target} ({dst})")
+    return bad
 
 
-def test_no_import_cycles():
-    """Module-level and lazy imports together form no cycle (a lazy import that closes a
-    cycle only hides it)."""
-    edges = {m: {t for t, _, _ in ts if t in MODULES} for m, ts in GRAPH.items()}
-    # a package's __init__ importing its own submodules and the submodule importing the
-    # package's names would be a cycle too: nothing is exempt
+def _cycles(edges: dict[str, set[str]]) -> list[str]:
+    """The import cycles found by a depth-first search over ``edges``."""
     state: dict[str, int] = {}
     stack: list[str] = []
     cycles = []
@@ -117,7 +124,7 @@ def test_no_import_cycles():
     def visit(m: str) -> None:
         state[m] = 1
         stack.append(m)
-        for t in sorted(edges[m]):
+        for t in sorted(edges.get(m, ())):
             if state.get(t) == 1:
                 cycles.append(" -> ".join(stack[stack.index(t):] + [t]))
             elif t not in state:
@@ -128,6 +135,18 @@ def test_no_import_cycles():
     for m in sorted(edges):
         if m not in state:
             visit(m)
+    return cycles
+
+
+def test_imports_point_down():
+    bad = _upward(GRAPH)
+    assert not bad, "imports that point up or sideways:\n" + "\n".join(bad)
+
+
+def test_no_import_cycles():
+    """Module-level and lazy imports together form no cycle (a lazy import that closes a
+    cycle only hides it); a package's ``__init__`` is a module like any other."""
+    cycles = _cycles({m: {t for t, _, _ in ts if t in MODULES} for m, ts in GRAPH.items()})
     assert not cycles, "import cycles:\n" + "\n".join(cycles)
 
 
@@ -139,9 +158,24 @@ def test_the_judge_and_the_planners_are_independent(a, b):
     assert not bad, "\n".join(bad)
 
 
-def test_the_check_sees_a_violation(tmp_path):
-    """The checker itself: an upward import in a synthetic module is found."""
-    tree = ast.parse("from trajopt.api import solve\n")
-    node = tree.body[0]
-    assert isinstance(node, ast.ImportFrom) and _top(node.module) == "api"
-    assert RANK["api"] > RANK["core"]
+def test_planners_never_use_the_judges_keep_out_geometry():
+    """The reference keep-out geometry (maths.keep_out) serves the judge and the loader's
+    checks; a planner or formulation that used it would certify plans with the judge's
+    code."""
+    bad = [f"{m} imports {t}" for m, ts in GRAPH.items()
+           if _top(m) in ("planners", "formulations", "safety")
+           for t, _, _ in ts if t == "trajopt.maths.keep_out"]
+    assert not bad, "\n".join(bad)
+
+
+def test_the_checks_find_what_they_look_for():
+    """The checkers themselves, on synthetic graphs: an upward import, a sideways one
+    between planners and metrics, a lazy cycle, and a clean graph."""
+    up = {"trajopt.core.x": {("trajopt.api", 3, False)}}
+    assert _upward(up) == ["trajopt.core.x:3 (core) imports trajopt.api (api)"]
+    side = {"trajopt.planners.a": {("trajopt.metrics.b", 1, True)}}
+    assert len(_upward(side)) == 1
+    down = {"trajopt.api": {("trajopt.core.errors", 1, True), ("trajopt.api", 2, True)}}
+    assert _upward(down) == []
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a -> b -> c -> a"]
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": set()}) == []

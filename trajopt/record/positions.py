@@ -318,8 +318,3 @@ def log_positions_result(rec: rr.RecordingStream, result: Result, root: str) -> 
     log_paths(rec, root, x3, colors, width)
     log_clearance(rec, root, t, x, radii, obstacles)
     log_controls(rec, root, t, x, result.arrays.get("u"), agent_names(p, n), colors)
-    from trajopt.record.tracking import log_reference, reference_of
-
-    ref = reference_of(result)
-    if ref is not None:
-        log_reference(rec, root, t, x, ref, agent_names(p, n))

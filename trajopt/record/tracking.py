@@ -101,8 +101,13 @@ def log_arena(rec: rr.RecordingStream, root: str, problem: object) -> None:
 
 def log_tracking_result(rec: rr.RecordingStream, result: Result, root: str) -> None:
     """A tracked flight: everything :func:`.positions.log_positions_result` logs for the
-    flown path (with the reference), the plan, the measurements and the arena."""
+    flown path, the reference, the plan, the measurements and the arena."""
     log_positions_result(rec, result, root)
+    ref = reference_of(result)
+    if ref is not None:
+        x = np.asarray(result.x, float)
+        log_reference(rec, root, np.asarray(result.t, float), x, ref,
+                      agent_names(result.problem, x.shape[1]))
     log_flight_extras(rec, root, np.asarray(result.t, float), result)
     log_arena(rec, root, result.problem)
 
