@@ -181,7 +181,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _live(args: argparse.Namespace, problem: Any) -> Any:
+def live_hook_of(args: argparse.Namespace, problem: Any) -> Any:
     """With ``--stream``: the hook that streams the planner's states while it runs."""
     if not getattr(args, "stream", False):
         return None
@@ -215,7 +215,7 @@ def _solve_one(args: argparse.Namespace) -> Result:
     m = get_method(p.family, args.method or p.method or None)  # unknown -> exit 2 first
     sets = _overrides(p, args, [m.name])
     return api.solve(p, m.name, progress=sys.stderr.isatty() and not args.json,
-                     on_step=_live(args, p), time_limit=getattr(args, "time_limit", None),
+                     on_step=live_hook_of(args, p), time_limit=getattr(args, "time_limit", None),
                      **sets.get(m.name, {}))
 
 
@@ -248,7 +248,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     sets = _overrides(p, args, [m.name for m in ms])
     results = api.compare(p, [m.name for m in ms],
                           progress=sys.stderr.isatty() and not args.json,
-                          on_step=_live(args, p), options=sets,
+                          on_step=live_hook_of(args, p), options=sets,
                           time_limit=getattr(args, "time_limit", None))
     if args.out:
         for r in results:

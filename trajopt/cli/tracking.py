@@ -11,7 +11,7 @@ import argparse
 import sys
 
 from trajopt import api
-from trajopt.cli import _live, add_time_limit, finish_run
+from trajopt.cli import add_time_limit, finish_run, live_hook_of
 from trajopt.core.errors import ProblemError
 from trajopt.families.tracking import from_positions
 from trajopt.io.loader import load
@@ -34,7 +34,7 @@ def cmd_track(args: argparse.Namespace) -> int:
     """Run ``trajopt track``."""
     p = tracking_problem(args.file)
     r = api.solve(p, "pid", progress=sys.stderr.isatty() and not args.json,
-                  on_step=_live(args, p), time_limit=args.time_limit,
+                  on_step=live_hook_of(args, p), time_limit=args.time_limit,
                   **({"seed": args.seed} if args.seed is not None else {}))
     return finish_run(r, args)
 

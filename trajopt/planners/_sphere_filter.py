@@ -41,7 +41,8 @@ import numpy as np
 from trajopt.core.progress import Progress
 from trajopt.families.sphere import SphereProblem
 from trajopt.formulations.sphere_step import nominal_step
-from trajopt.maths.sphere_geometry import angle
+from trajopt.maths import quaternion as quat
+from trajopt.maths.sphere_geometry import angle, normalize
 from trajopt.models.network import Network
 from trajopt.models.result import Outcome
 from trajopt.safety.sphere import (
@@ -228,3 +229,15 @@ def filter_run(p: SphereProblem, options: dict[str, Any], progress: Progress,
     progress.close()
     stats["step_ms_mean"] = 1e3 * stats["filter_time_s"] / max(len(xs) - 1, 1)
     return outcome, xs, stats, message
+
+
+def rotation_phase(p: SphereProblem, x: np.ndarray) -> list[np.ndarray]:
+    """The rigid rotation phase (5.6.1): x(k+1) = (I_n ⊗ R) x(k)."""
+    rot = p.rotation
+    axis = rot.axis if rot.axis is not None else normalize(p.starts.mean(axis=0))
+    R = quat.rotation_matrix(quat.from_axis_angle(axis, rot.angle)).T
+    out = []
+    for _ in range(rot.steps):
+        x = normalize(x @ R.T)
+        out.append(x)
+    return out

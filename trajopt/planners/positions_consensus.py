@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from trajopt.core.progress import Progress
-from trajopt.families.positions import PositionsProblem
+from trajopt.families.positions import PositionsProblem, consensus_targets
 from trajopt.maths import consensus as cs
 from trajopt.models import network as nw
 from trajopt.models.result import Outcome, Result
@@ -62,12 +62,6 @@ def consensus_velocity(p: PositionsProblem, net: nw.Network | None = None) -> cs
                                                   eps, lam2) / p.dt
         return lambda x, k: cs.leaderless(L, x, x_off, x_d, eps, b)
     raise ValueError(f"unknown protocol {p.protocol}")
-
-
-def consensus_targets(p: PositionsProblem) -> np.ndarray:
-    """Where the protocol must bring the team, shape (n, d), metres."""
-    return cs.equilibrium(p.protocol, p.graph.adjacency, p.starts, p.offsets, p.goals, p.gain,
-                          p.bias)
 
 
 @register("positions", "consensus", defaults={}, priority=50, avoids=False,

@@ -33,11 +33,10 @@ from scipy.spatial import cKDTree
 
 from trajopt.core.errors import ProblemError
 from trajopt.core.progress import Progress
-from trajopt.families.positions import PositionsProblem
+from trajopt.families.positions import PositionsProblem, consensus_targets
 from trajopt.models.result import Outcome, Result
 from trajopt.planners import check_range, register
 from trajopt.planners._targets import check_goals, unreached
-from trajopt.planners.positions_consensus import consensus_targets
 from trajopt.safety.positions import SafetyFilter
 
 DEFAULTS: dict[str, Any] = {

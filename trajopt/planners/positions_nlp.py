@@ -37,7 +37,7 @@ from trajopt.backends import SolveStatus
 from trajopt.backends import ipopt as ipopt_backend
 from trajopt.core.errors import ProblemError
 from trajopt.core.progress import Progress
-from trajopt.families.positions import PositionsProblem
+from trajopt.families.positions import PositionsProblem, consensus_targets
 from trajopt.formulations.positions_nlp import (
     HorizonNLP,
     Scales,
@@ -64,7 +64,6 @@ from trajopt.planners._positions_nlp_guess import (
     straight_guess,
     warm_trajectory,
 )
-from trajopt.planners.positions_consensus import consensus_targets
 
 #: Automatic horizon: N = ceil(HORIZON_SLACK * straight-line steps) + HORIZON_EXTRA.
 HORIZON_SLACK = 1.25

@@ -47,7 +47,7 @@ import numpy as np
 
 from trajopt.core.errors import ProblemError
 from trajopt.core.progress import Progress
-from trajopt.families.positions import PositionsProblem
+from trajopt.families.positions import PositionsProblem, consensus_targets
 from trajopt.formulations.positions_qcac import choose_direction
 from trajopt.maths import conflicts as cf
 from trajopt.maths import consensus as cs
@@ -62,7 +62,6 @@ from trajopt.planners._targets import unreached
 from trajopt.planners.positions_consensus import (
     AGREEMENT,
     TEAM_SATURATED,
-    consensus_targets,
     consensus_velocity,
 )
 from trajopt.safety.positions import SafetyFilter

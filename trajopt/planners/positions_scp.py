@@ -36,7 +36,7 @@ from scipy.spatial import cKDTree
 from trajopt.backends import get_backend
 from trajopt.core.errors import ProblemError
 from trajopt.core.progress import Progress
-from trajopt.families.positions import PositionsProblem
+from trajopt.families.positions import PositionsProblem, consensus_targets
 from trajopt.formulations.positions_nlp import unreachable
 from trajopt.formulations.positions_scp import (
     Cuts,
@@ -51,7 +51,6 @@ from trajopt.frontends.sampling import front_guess, path_guess
 from trajopt.models.result import Outcome, Result
 from trajopt.planners import check_range, check_solver, register
 from trajopt.planners._positions_nlp_guess import finish_legs, from_state, leg_problems
-from trajopt.planners.positions_consensus import consensus_targets
 from trajopt.planners.positions_nlp import ARRIVAL_FRACTION, arrival_trim
 
 #: Straight-line guesses move at this fraction of the step bound.

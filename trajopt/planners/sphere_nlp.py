@@ -22,8 +22,9 @@ from trajopt.formulations import sphere_nlp as fn
 from trajopt.maths.sphere_geometry import normalize
 from trajopt.models.result import Outcome, Result
 from trajopt.planners import check_range, register
+from trajopt.planners._sphere_filter import rotation_phase
 from trajopt.planners._sphere_scp import scp_run
-from trajopt.planners.sphere_relax import _rotate, make_result
+from trajopt.planners.sphere_relax import make_result
 
 _OUTCOME = {SolveStatus.OPTIMAL: Outcome.CONVERGED, SolveStatus.INACCURATE: Outcome.CONVERGED,
             SolveStatus.INFEASIBLE: Outcome.INFEASIBLE}
@@ -79,7 +80,7 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
     X = normalize(X)
     outcome = _OUTCOME.get(sol.status, Outcome.ERROR)
     if outcome == Outcome.CONVERGED and p.rotation is not None:
-        X = np.concatenate([X, np.array(_rotate(p, X[-1]))])
+        X = np.concatenate([X, np.array(rotation_phase(p, X[-1]))])
     stats = {"solver": "ipopt", "iterations": sol.iterations, "knots": prob.knots,
              "ipopt_status": sol.raw_status, "objective": sol.objective,
              "norm_deviation_before_normalising": norm_dev, "steps": X.shape[0] - 1}

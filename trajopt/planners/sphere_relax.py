@@ -39,7 +39,6 @@ from trajopt.core.errors import ProblemError
 from trajopt.core.progress import Progress
 from trajopt.families.sphere import SphereProblem
 from trajopt.formulations import sphere_step as fs
-from trajopt.maths import quaternion as quat
 from trajopt.maths.sphere_geometry import (
     angle,
     normalize,
@@ -49,7 +48,7 @@ from trajopt.maths.sphere_geometry import (
 from trajopt.models import network as nw
 from trajopt.models.result import Outcome, Result
 from trajopt.planners import check_range, check_solver, register
-from trajopt.planners._sphere_filter import filter_run
+from trajopt.planners._sphere_filter import filter_run, rotation_phase
 
 #: This method models the problem's [network] (trajopt.models.network.supports).
 NETWORK = True
@@ -130,18 +129,6 @@ def _lifted_rendezvous(p: SphereProblem, progress: Progress, net: nw.Network | N
         if angle(xs[-1], target).max() <= p.goal_tolerance:
             return xs, True
     return xs, False
-
-
-def _rotate(p: SphereProblem, x: np.ndarray) -> list[np.ndarray]:
-    """The rigid rotation phase (5.6.1): x(k+1) = (I_n ⊗ R) x(k)."""
-    rot = p.rotation
-    axis = rot.axis if rot.axis is not None else normalize(p.starts.mean(axis=0))
-    R = quat.rotation_matrix(quat.from_axis_angle(axis, rot.angle)).T
-    out = []
-    for _ in range(rot.steps):
-        x = normalize(x @ R.T)
-        out.append(x)
-    return out
 
 
 def safe_fraction(p: SphereProblem, x: np.ndarray, x_next: np.ndarray,
@@ -280,7 +267,7 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
         if outcome == Outcome.STALLED and not message:
             message = f"not settled after {p.max_steps} steps"
         if outcome == Outcome.CONVERGED and p.rotation is not None:
-            xs.extend(_rotate(p, xs[-1]))
+            xs.extend(rotation_phase(p, xs[-1]))
     if outcome == Outcome.STALLED and not message:
         message = f"not within {p.goal_tolerance:g} rad of the target after {p.max_steps} steps"
     if net is not None:

@@ -30,6 +30,7 @@ from trajopt.frontends import assignment as _assignment
 from trajopt.frontends import sampling as _sampling
 from trajopt.io.reader import Reader
 from trajopt.io.tables import parse_graph, parse_network
+from trajopt.maths import consensus as _consensus
 from trajopt.models.geometry import point_obstacle_distance
 from trajopt.models.problem import (
     Agent,
@@ -381,3 +382,10 @@ def parse(r: Reader, common: dict[str, Any]) -> PositionsProblem:
                           fix="omit 'offset' (the goals are used), or make goal - offset the "
                           "same vector for every agent")
     return problem
+
+
+def consensus_targets(p: PositionsProblem) -> np.ndarray:
+    """Where the team's consensus protocol brings it, shape (n, d), metres: the goals, or
+    where a goal-less protocol settles (:func:`trajopt.maths.consensus.equilibrium`)."""
+    return _consensus.equilibrium(p.protocol, p.graph.adjacency, p.starts, p.offsets, p.goals,
+                                  p.gain, p.bias)
