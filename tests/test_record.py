@@ -373,7 +373,7 @@ def test_live_states_are_the_result(tmp_path):
     p = trajopt.load("formation_wedge_lf")
     rec = record.new_recording()
     rec.save(tmp_path / "live.rrd")
-    hook = LiveRecorder(p, rec)
+    hook = LiveRecorder(p, rec, record.log_scene)
     states: list[StepState] = []
 
     def both(s: StepState) -> None:
@@ -523,7 +523,7 @@ def test_live_attitudes_log_frames(tmp_path, write_problem):
     p = trajopt.load(write_problem(ATTITUDES))
     rec = record.new_recording()
     rec.save(tmp_path / "att_live.rrd")
-    hook = LiveRecorder(p, rec)
+    hook = LiveRecorder(p, rec, record.log_scene)
     prog = Progress(on_step=hook, method="live_att")
     for k in range(3):
         prog.report(k, 0.2 * k, q=p.q0)

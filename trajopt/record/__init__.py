@@ -25,11 +25,10 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from trajopt.core.errors import TrajoptError
 from trajopt.models.problem import Problem
 from trajopt.models.result import Result, write_whole
 from trajopt.record.layout import blueprint
-from trajopt.record.scene import TIMELINE, entity
+from trajopt.record.scene import TIMELINE, RecordingError, entity
 
 #: Application id of every trajopt recording (the viewer groups recordings by it).
 APP_ID = "trajopt"
@@ -48,10 +47,6 @@ __all__ = [
     "APP_ID", "TIMELINE", "RecordingError", "blueprint", "live_hook", "log_result",
     "new_recording", "record_results", "stream_url",
 ]
-
-
-class RecordingError(TrajoptError):
-    """A recording could not be written or streamed (no viewer, unwritable path)."""
 
 
 def new_recording(recording_id: str | None = None) -> rr.RecordingStream:
@@ -219,7 +214,7 @@ def live_hook(problem: Problem, url: str | None = None,
 
     rec = rec if rec is not None else connect(url)
     _SESSIONS[problem] = rec
-    return LiveRecorder(problem, rec)
+    return LiveRecorder(problem, rec, log_scene)
 
 
 def record_results(results: list[Result], path: str | None = None, stream: bool = False, *,

@@ -11,6 +11,7 @@ afterwards, completes what was watched live.
 from __future__ import annotations
 
 import socket
+from collections.abc import Callable
 from urllib.parse import urlsplit
 
 import numpy as np
@@ -19,7 +20,14 @@ import rerun as rr
 from trajopt.core.progress import StepState
 from trajopt.families import initial_states
 from trajopt.models.problem import Problem
-from trajopt.record.scene import TRAIL_VERTICES, entity, pad3, set_time, trail_strip
+from trajopt.record.scene import (
+    TRAIL_VERTICES,
+    RecordingError,
+    entity,
+    pad3,
+    set_time,
+    trail_strip,
+)
 
 #: A live trail is re-sent every this many reported states (a strip costs O(length)).
 LIVE_TRAIL_EVERY = 10
@@ -28,8 +36,6 @@ LIVE_TRAIL_EVERY = 10
 def check_listening(url: str, timeout: float) -> None:
     """Raise :class:`~trajopt.record.RecordingError` unless something accepts TCP
     connections at the host and port of the gRPC ``url``."""
-    from trajopt.record import RecordingError
-
     parts = urlsplit(url)
     host = parts.hostname or "127.0.0.1"
     try:
@@ -56,22 +62,25 @@ class LiveRecorder:
         sphere, spacecraft) is logged under a method's root before that method's first state.
     rec
         The recording to log into (a gRPC stream for ``--stream``; any sink works).
+    log_scene
+        ``log_scene(rec, root, problem)``: logs the problem's static scene
+        (:func:`trajopt.record.log_scene`, which dispatches to the family's recorder).
 
     Understood state values: ``x`` (n, d) metres, or ``q`` (n, 4) scalar-last; other
     values are ignored here (the final recording has them).
     """
 
-    def __init__(self, problem: Problem, rec: rr.RecordingStream) -> None:
+    def __init__(self, problem: Problem, rec: rr.RecordingStream,
+                 log_scene: Callable[[rr.RecordingStream, str, Problem], None]) -> None:
         self.problem = problem
         self.rec = rec
+        self.log_scene = log_scene
         self._history: dict[str, list[np.ndarray]] = {}
         self.count = 0  #: states logged so far
 
     def _begin(self, root: str) -> None:
-        from trajopt.record import log_scene
-
         self._history[root] = []
-        log_scene(self.rec, root, self.problem)
+        self.log_scene(self.rec, root, self.problem)
 
     def __call__(self, state: StepState) -> None:
         root = state.method or "live"

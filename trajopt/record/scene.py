@@ -19,6 +19,12 @@ from collections.abc import Iterable
 import numpy as np
 import rerun as rr
 
+from trajopt.core.errors import TrajoptError
+
+
+class RecordingError(TrajoptError):
+    """A recording could not be written or streamed (no viewer, unwritable path)."""
+
 #: Name of the simulation timeline (a duration, seconds).
 TIMELINE = "sim_time"
 #: Most instants at which a growing trail is re-logged (trail strips cost O(frames x length)).
