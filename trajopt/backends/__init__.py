@@ -1,10 +1,17 @@
 """Solver backends: thin adapters behind one interface, in a registry keyed by name.
 
-Conic backends solve a :class:`ConicProgram` (the standard form below) and declare which
-cones they accept; NLP backends (``kind = "nlp"``) wrap CasADi's ``nlpsol``. Every
-solver status maps into :class:`SolveStatus`. Each adapter lives in its own module of this
-package (``trajopt/backends/<name>.py``) and registers itself; modules are imported on
-first use, so adding a backend needs no edit here.
+One interface for every kind (:class:`Backend`): ``solve(program, options) -> Solution``.
+Conic backends (``kind = "conic"``) solve a :class:`ConicProgram` (the standard form
+below) and declare which cones they accept; NLP backends (``kind = "nlp"``) solve an
+:class:`NLPProgram` through CasADi's ``nlpsol`` (the generic adapter
+:mod:`trajopt.backends.nlpsol`: one registration per plugin, ``ipopt`` and ``sqpmethod``
+here), and also ``build`` a solver once for programs re-solved from new starts and
+parameters. Every answer is one :class:`Solution`, every solver status maps into
+:class:`SolveStatus`, and a planner turns a status into its outcome with
+:func:`trajopt.planners.outcome_of`. Each adapter lives in its own module of this package
+(``trajopt/backends/<name>.py``) and registers itself; modules are imported on first use,
+so adding a backend needs no edit here. Planners get every solver from the registry
+(:func:`get_backend`), never by importing an adapter module.
 
 Every adapter ends each solve with :func:`finish`, the one place where answers are vetted
 and counted: a point holding NaN or inf becomes an ``error``; an ``inaccurate`` point
@@ -153,8 +160,29 @@ def upper_triangle(P: sp.csc_matrix) -> sp.csc_matrix:
 
 
 @dataclass
-class ConicSolution:
-    """What a conic backend returns: status, primal point x (n,), objective, info."""
+class Solution:
+    """What every backend returns, conic and NLP alike.
+
+    Attributes
+    ----------
+    status
+        The solver's status in the common vocabulary.
+    x
+        Primal point (n,). A conic answer that is not ``ok`` carries None; an NLP answer
+        always carries a point (the last iterate, or the start when it was not finite).
+    objective
+        Objective value at ``x`` (None when there is no usable point).
+    iterations, solve_time_s
+        The solver's iterations and its solve time (s; wall clock for NLPs).
+    raw_status
+        The solver's own status string.
+    info
+        The solver's raw statistics (scalars only for NLPs).
+    solver
+        Name of the backend that answered (set by :func:`finish`).
+    g, lam_g
+        NLPs: constraint values g(x) and their multipliers (None for conic answers).
+    """
 
     status: SolveStatus
     x: np.ndarray | None
@@ -163,24 +191,66 @@ class ConicSolution:
     solve_time_s: float | None = None
     raw_status: str = ""
     info: dict[str, Any] = field(default_factory=dict)
+    solver: str = ""
+    g: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        """``info`` under the name the Ipopt answers used before (``NLPSolution.stats``)."""
+        return self.info
+
+
+#: The former names of :class:`Solution` (one type now).
+ConicSolution = Solution
+NLPSolution = Solution
+
+
+@dataclass
+class NLPProgram:
+    """A nonlinear program for an NLP backend: ``nlp = {"x", "f", "g", "p"}`` CasADi
+    expressions (``g`` and ``p`` optional) and the numbers of one solve: the start ``x0``,
+    the bounds ``lbx <= x <= ubx`` and ``lbg <= g(x) <= ubg`` (scalars broadcast) and the
+    parameter values ``p`` (None when ``nlp`` has no ``"p"``)."""
+
+    nlp: dict[str, Any]
+    x0: Any
+    lbx: Any = -np.inf
+    ubx: Any = np.inf
+    lbg: Any = -np.inf
+    ubg: Any = np.inf
+    p: Any = None
+
+    def bounds(self) -> dict[str, Any]:
+        """The keyword arguments of one solve (``x0``, bounds, ``p``)."""
+        return {"x0": self.x0, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg,
+                "ubg": self.ubg, "p": self.p}
 
 
 @dataclass(frozen=True)
 class Backend:
-    """A registered solver adapter.
+    """A registered solver adapter; every kind has the one call
+    ``solve(program, options) -> Solution``.
 
-    ``kind`` is ``"conic"`` (``solve(program, options) -> ConicSolution``) or ``"nlp"``
-    (``solve`` builds a CasADi nlpsol; see :mod:`trajopt.backends.ipopt`). ``cones``
-    lists the cone kinds a conic backend accepts. ``available()`` says whether the
-    solver is installed here.
+    ``kind`` is ``"conic"`` (``program`` is a :class:`ConicProgram`) or ``"nlp"``
+    (``program`` is an :class:`NLPProgram`). ``cones`` lists the cone kinds a conic
+    backend accepts. ``available()`` says whether the solver is installed here.
+    ``build(nlp, options)`` (NLP backends) returns a solver built once for the
+    expressions ``nlp``, whose ``solve(x0=..., lbx=..., ubx=..., lbg=..., ubg=..., p=...)
+    -> Solution`` is then called as often as needed (building costs about a solve on the
+    big programs); ``solve(NLPProgram(nlp, ...), options)`` is ``build`` then one solve.
+    Options of NLP backends: see :mod:`trajopt.backends.nlpsol` (the solver-neutral
+    ``max_iter``, ``tol``, ``max_wall_s``, plus keys prefixed by a backend's name, which
+    only that backend reads).
     """
 
     name: str
     kind: str
     cones: frozenset[str]
     available: Callable[[], bool]
-    solve: Callable[..., Any]
+    solve: Callable[[Any, dict[str, Any]], Solution]
     description: str = ""
+    build: Callable[[dict[str, Any], dict[str, Any]], Any] | None = None
 
 
 _REGISTRY: dict[str, Backend] = {}
@@ -246,10 +316,17 @@ def get_backend(name: str, *, kind: str | None = None, cones: Sequence[str] = ()
 
 
 def solve_conic(program: ConicProgram, solver: str, options: dict[str, Any] | None = None
-                ) -> ConicSolution:
+                ) -> Solution:
     """Solve ``program`` with the conic backend ``solver``."""
     b = get_backend(solver, kind="conic", cones=sorted(program.cone_kinds))
     return b.solve(program, options or {})
+
+
+def solve_nlp(program: NLPProgram, solver: str = "ipopt",
+              options: dict[str, Any] | None = None) -> Solution:
+    """Solve ``program`` once with the NLP backend ``solver`` (options: see
+    :mod:`trajopt.backends.nlpsol`)."""
+    return get_backend(solver, kind="nlp").solve(program, options or {})
 
 
 # -- svec / smat for PSD cones ----------------------------------------------------------
@@ -385,8 +462,7 @@ def finish(name: str, sol: Any, *, violation: Callable[[np.ndarray], float] | No
            start: np.ndarray | None = None) -> Any:
     """The last step of every solve of backend ``name`` (see the module docstring).
 
-    ``sol`` is a :class:`ConicSolution` or an Ipopt ``NLPSolution`` (fields ``status``,
-    ``x``, ``raw_status``); ``violation(x)`` measures how far a point is from feasible
+    ``sol`` is the backend's :class:`Solution`; ``violation(x)`` measures how far a point is from feasible
     (relative, see :data:`INACCURATE_TOL`), for vetting ``inaccurate`` answers; ``start``
     (NLPs, whose answer always carries a point) replaces a non-finite point, so that a
     planner that keeps the point of a failed solve keeps a finite one. Returns
@@ -394,8 +470,10 @@ def finish(name: str, sol: Any, *, violation: Callable[[np.ndarray], float] | No
     ``error``, an inaccurate point that violates the constraints made an ``error``; then
     counted. Raises :class:`KeyboardInterrupt` after a Ctrl-C and
     :class:`~trajopt.core.deadline.TimeLimitReached` when the time limit stopped the solver
-    (an answer that is ``ok`` is returned even at the limit)."""
-    conic = isinstance(sol, ConicSolution)
+    (an answer that is ``ok`` is returned even at the limit). A conic answer (no
+    ``start``) that is not ``ok`` loses its point."""
+    conic = start is None
+    sol.solver = sol.solver or name
     fault = _FAULTS.get(name)
     if fault is not None and fault.applies():
         if fault.nan and sol.x is not None:
@@ -430,7 +508,7 @@ def finish(name: str, sol: Any, *, violation: Callable[[np.ndarray], float] | No
     return sol
 
 
-def finish_conic(name: str, program: ConicProgram, sol: ConicSolution) -> ConicSolution:
+def finish_conic(name: str, program: ConicProgram, sol: Solution) -> Solution:
     """:func:`finish` for a conic answer to ``program``."""
     return finish(name, sol, violation=lambda x: _violation(program, x))
 
