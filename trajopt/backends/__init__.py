@@ -462,16 +462,16 @@ def finish(name: str, sol: Any, *, violation: Callable[[np.ndarray], float] | No
            start: np.ndarray | None = None) -> Any:
     """The last step of every solve of backend ``name`` (see the module docstring).
 
-    ``sol`` is the backend's :class:`Solution`; ``violation(x)`` measures how far a point is from feasible
-    (relative, see :data:`INACCURATE_TOL`), for vetting ``inaccurate`` answers; ``start``
-    (NLPs, whose answer always carries a point) replaces a non-finite point, so that a
-    planner that keeps the point of a failed solve keeps a finite one. Returns
-    ``sol``, changed in place: injected fault applied, a non-finite point made an
-    ``error``, an inaccurate point that violates the constraints made an ``error``; then
-    counted. Raises :class:`KeyboardInterrupt` after a Ctrl-C and
-    :class:`~trajopt.core.deadline.TimeLimitReached` when the time limit stopped the solver
-    (an answer that is ``ok`` is returned even at the limit). A conic answer (no
-    ``start``) that is not ``ok`` loses its point."""
+    ``sol`` is the backend's :class:`Solution`; ``violation(x)`` measures how far a
+    point is from feasible (relative, see :data:`INACCURATE_TOL`), for vetting
+    ``inaccurate`` answers; ``start`` (NLPs, whose answer always carries a point)
+    replaces a non-finite point, so that a planner that keeps the point of a failed
+    solve keeps a finite one. Returns ``sol``, changed in place: injected fault applied,
+    a non-finite point made an ``error``, an inaccurate point that violates the
+    constraints made an ``error``; then counted. Raises :class:`KeyboardInterrupt` after
+    a Ctrl-C and :class:`~trajopt.core.deadline.TimeLimitReached` when the time limit
+    stopped the solver (an answer that is ``ok`` is returned even at the limit). A conic
+    answer (no ``start``) that is not ``ok`` loses its point."""
     conic = start is None
     sol.solver = sol.solver or name
     fault = _FAULTS.get(name)

@@ -320,7 +320,7 @@ class HorizonNLP:
     Attributes
     ----------
     nlp
-        ``{"x", "p", "f", "g"}`` SX expressions for :func:`trajopt.backends.ipopt.build`.
+        ``{"x", "p", "f", "g"}`` SX expressions for an NLP backend's ``build``.
     lbx, ubx, lbg, ubg
         Bounds, shape (nx,) and (ng,).
     n_knot_vars

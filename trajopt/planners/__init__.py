@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from trajopt.backends import SolveStatus
 from trajopt.core import deadline
 from trajopt.core.errors import ProblemError, SolverError, SolverNotFound
 from trajopt.core.progress import Progress
@@ -85,6 +86,28 @@ def check_solver(method: str, options: Mapping[str, Any], *, key: str = "solver"
         get_backend(str(options[key]), kind=kind, cones=cones)
     except SolverNotFound as e:
         raise SolverNotFound(f"field 'method.{method}.{key}': {e}") from None
+
+
+def outcome_of(status: SolveStatus) -> Outcome:
+    """The planner outcome of a solver status, the one mapping every planner uses:
+    ``optimal`` and ``inaccurate`` (a vetted point: :func:`trajopt.backends.finish`) are
+    ``converged``, ``infeasible`` is ``infeasible``, every other status (``max_iter``,
+    ``unbounded``, ``error``) is ``error``. A planner may still judge a converged answer
+    (a plan that enters a cone between knots is an ``error``) or retry a failed one; a
+    per-step planner treats ``error`` as a failed step (holding still) before it ends the
+    run."""
+    if status.ok:
+        return Outcome.CONVERGED
+    return Outcome.INFEASIBLE if status == SolveStatus.INFEASIBLE else Outcome.ERROR
+
+
+def nlp_backend(method: str, options: Mapping[str, Any], key: str = "solver") -> Any:
+    """The NLP backend named by ``options[key]`` (a :class:`trajopt.backends.Backend` of
+    kind ``nlp``), checked as :func:`check_solver` does."""
+    from trajopt.backends import get_backend
+
+    check_solver(method, options, key=key, kind="nlp")
+    return get_backend(str(options[key]), kind="nlp")
 
 
 def check_range(method: str, options: Mapping[str, Any], key: str, *,

@@ -27,14 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from trajopt.backends import ipopt
+from trajopt.backends import NLPProgram
 from trajopt.core.progress import Progress
 from trajopt.families.attitudes import AttitudesProblem
 from trajopt.formulations import attitude_nlp as fn
 from trajopt.formulations.attitude_cones import min_margin_on_motion
 from trajopt.maths import quaternion as qt
 from trajopt.models.result import Outcome, Result
-from trajopt.planners import check_range, register
+from trajopt.planners import check_range, check_solver, nlp_backend, outcome_of, register
 
 DEFAULTS: dict[str, Any] = {
     "knots": 40,  #: N, number of intervals
@@ -46,6 +46,7 @@ DEFAULTS: dict[str, Any] = {
     "max_iter": 1000,  #: Ipopt iterations per round
     "tol": 1e-8,  #: Ipopt tolerance
     "guess": "auto",  #: "slerp", "relax" (the relax run resampled), "auto": slerp, then relax
+    "solver": "ipopt",  #: NLP backend (trajopt.backends, kind "nlp")
 }
 
 GUESSES = ("auto", "slerp", "relax")
@@ -80,13 +81,13 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
     judged margin (rad), where)."""
     lbx, ubx = fn.bounds(p, lay)
     pairs = fn.active_pairs(p, lay, x, options["inflate"])
-    opts = {"ipopt.max_iter": int(options["max_iter"]), "ipopt.tol": options["tol"]}
+    backend = nlp_backend("nlp", options)
+    opts = {"max_iter": int(options["max_iter"]), "tol": options["tol"]}
     rounds, iters, sol, judged, where = 0, 0, None, np.inf, -1
     for rounds in range(1, int(options["outer_iterations"]) + 1):  # noqa: B007
         nlp, lbg, ubg = fn.build(p, lay, h, pairs, margin, fn.Weights(),
                                  bool(options["knot_margin"]))
-        solver = ipopt.build(nlp, opts)
-        sol = ipopt.solve(solver, x0=x, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        sol = backend.solve(NLPProgram(nlp, x0=x, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg), opts)
         iters += sol.iterations
         progress.update()
         if not sol.status.ok:
@@ -133,28 +134,27 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     progress.close()
     q, w, tau = fn.decode(lay, x)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    status = sol.status if sol is not None else None
-    if status is not None and status.ok and judged >= -_ENTRY_TOL:
-        outcome, message = Outcome.CONVERGED, ""
-    elif status is not None and status.ok:  # solved, but the motion enters a cone
+    label = "Ipopt" if options["solver"] == "ipopt" else str(options["solver"])
+    outcome = outcome_of(sol.status) if sol is not None else Outcome.ERROR
+    message = ""
+    if outcome == Outcome.CONVERGED and judged < -_ENTRY_TOL:  # the motion enters a cone
         spec = p.cones[where]
         outcome = Outcome.ERROR
-        message = (f"Ipopt converged but the plan enters the {spec.kind} cone of camera "
+        message = (f"{label} converged but the plan enters the {spec.kind} cone of camera "
                    f"{spec.camera} of '{p.spacecraft[spec.i].name}' by "
                    f"{np.degrees(-judged):.3g} deg between knots")
-    elif status is not None and str(status) == "infeasible":
-        outcome = Outcome.INFEASIBLE
-        message = (f"Ipopt: {sol.raw_status} (local infeasibility from the {used} guess: "
+    elif outcome == Outcome.INFEASIBLE:
+        message = (f"{label}: {sol.raw_status} (local infeasibility from the {used} guess: "
                    "evidence, not a proof, that no admissible plan exists)")
-    else:
-        outcome = Outcome.ERROR
-        message = f"Ipopt: {sol.raw_status if sol else 'not run'}"
+    elif outcome == Outcome.ERROR:
+        message = f"{label}: {sol.raw_status if sol else 'not run'}"
     n_g = int(len(fn.build(p, lay, h, pairs, margin, fn.Weights(),
                            bool(options["knot_margin"]))[1]))
     return Result(
         problem=p, method="nlp", outcome=outcome, t=np.arange(N + 1) * h, q=q,
         targets=p.targets(), solve_wall_s=time.perf_counter() - t0,
-        stats={"steps": N, "iterations": iters, "rounds": rounds, "solver": "ipopt",
+        stats={"steps": N, "iterations": iters, "rounds": rounds,
+               "solver": str(options["solver"]),
                "variables": lay.size, "constraints": n_g, "cone_constraints": len(pairs),
                "objective": float(sol.objective) if sol is not None else None,
                "ipopt_status": sol.raw_status if sol is not None else "", "guess": used,
@@ -178,6 +178,7 @@ def validate(p: AttitudesProblem, options: dict[str, Any]) -> None:
                                  ("max_iter", 1, 100000, 1000)):
         check_range("nlp", options, key, lo=lo, hi=hi, example=example)
     check_range("nlp", options, "tol", lo=0.0, hi=1.0, lo_open=True, example=1e-8)
+    check_solver("nlp", options, kind="nlp")
     if not options["horizon"] and not p.max_steps * p.dt / 2 > 0:
         raise ProblemError("the default horizon (max_steps * dt / 2) is 0",
                            field="method.nlp.horizon", fix="horizon = 60.0")

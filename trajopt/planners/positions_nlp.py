@@ -34,7 +34,6 @@ from typing import Any
 import numpy as np
 
 from trajopt.backends import SolveStatus
-from trajopt.backends import ipopt as ipopt_backend
 from trajopt.core.errors import ProblemError
 from trajopt.core.progress import Progress
 from trajopt.families.positions import PositionsProblem, consensus_targets
@@ -52,7 +51,7 @@ from trajopt.formulations.positions_nlp import (
 from trajopt.frontends.sampling import front_guess, path_guess
 from trajopt.maths import consensus as cs
 from trajopt.models.result import Outcome, Result
-from trajopt.planners import check_range, register
+from trajopt.planners import check_range, check_solver, nlp_backend, outcome_of, register
 from trajopt.planners._positions_nlp_guess import (
     GUESS_SPEED,
     bump,
@@ -96,6 +95,7 @@ DEFAULTS: dict[str, Any] = {
     "tol": 1e-8,               # Ipopt tolerance
     "max_wall_s": 0.0,         # Ipopt wall-time limit per program (0: none)
     "mu_strategy": "monotone",  # Ipopt barrier update tried first; the other is the fallback
+    "solver": "ipopt",         # NLP backend (trajopt.backends, kind "nlp")
 }
 CHOICES = {"receding": ("auto", "on", "off"), "terminal": ("equality", "cost"),
            "warm_start": ("relax", "consensus", "straight"),
@@ -160,25 +160,30 @@ FEASIBLE_TOL = 1e-7
 
 
 class _Solver:
-    """Ipopt for one program, with the other barrier strategy as a fallback: the
-    monotone update is fast on most problems, the adaptive one rescues the rest."""
+    """The NLP backend (option ``solver``) for one program; on Ipopt with the other
+    barrier strategy as a fallback: the monotone update is fast on most problems, the
+    adaptive one rescues the rest (another backend ignores the ``ipopt.`` options and is
+    tried once)."""
 
     def __init__(self, nlp: HorizonNLP, o: dict[str, Any]) -> None:
-        base: dict[str, Any] = {"ipopt.max_iter": o["max_iter"], "ipopt.tol": o["tol"],
+        self.backend = nlp_backend("nlp", o)
+        base: dict[str, Any] = {"max_iter": o["max_iter"], "tol": o["tol"],
                                 "ipopt.constr_viol_tol": 1e-9,
                                 "ipopt.acceptable_constr_viol_tol": 1e-9}
         if o["max_wall_s"] > 0:
-            base["ipopt.max_wall_time"] = o["max_wall_s"]
+            base["max_wall_s"] = o["max_wall_s"]
         self.order = [o["mu_strategy"]] + [m for m in CHOICES["mu_strategy"]
                                            if m != o["mu_strategy"]]
+        if self.backend.name != "ipopt":
+            self.order = self.order[:1]
         self.base, self.nlp, self.solvers = base, nlp, {}
 
     def _solver(self, mu: str) -> Any:
         """The solver with barrier update ``mu``, built on first use (a build costs about
         as much as a solve on the big programs)."""
         if mu not in self.solvers:
-            self.solvers[mu] = ipopt_backend.build(self.nlp.nlp,
-                                                   {**self.base, "ipopt.mu_strategy": mu})
+            self.solvers[mu] = self.backend.build(self.nlp.nlp,
+                                                  {**self.base, "ipopt.mu_strategy": mu})
         return self.solvers[mu]
 
     def __call__(self, guess: np.ndarray, x0: np.ndarray) -> tuple[Any, int]:
@@ -187,8 +192,8 @@ class _Solver:
         n = self.nlp
         iters = 0
         for mu in self.order:
-            sol = ipopt_backend.solve(self._solver(mu), x0=n.pack(guess), lbx=n.lbx,
-                                      ubx=n.ubx, lbg=n.lbg, ubg=n.ubg, p=x0.ravel())
+            sol = self._solver(mu).solve(x0=n.pack(guess), lbx=n.lbx, ubx=n.ubx,
+                                         lbg=n.lbg, ubg=n.ubg, p=x0.ravel())
             iters += sol.iterations
             if sol.status.ok or sol.status == SolveStatus.INFEASIBLE:
                 break
@@ -199,12 +204,6 @@ class _Solver:
         n = self.nlp
         viol = np.maximum(n.lbg - sol.g, sol.g - n.ubg)
         return bool(viol.max(initial=0.0) <= FEASIBLE_TOL)
-
-
-def _outcome(status: SolveStatus) -> Outcome:
-    if status.ok:
-        return Outcome.CONVERGED
-    return Outcome.INFEASIBLE if status == SolveStatus.INFEASIBLE else Outcome.ERROR
 
 
 def arrival_trim(knots: np.ndarray, targets: np.ndarray, tol: float) -> np.ndarray:
@@ -223,7 +222,7 @@ def _full(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np.nda
     sol, iters = _Solver(nlp, o)(guess, p.starts)
     stats.update(iterations=iters, ipopt_status=sol.raw_status, ipopt_s=sol.solve_time_s,
                  nlp_objective=sol.objective, windows=1)
-    return nlp.decode(sol.x, p.starts), _outcome(sol.status), sol.raw_status
+    return nlp.decode(sol.x, p.starts), outcome_of(sol.status), sol.raw_status
 
 
 def _receding(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np.ndarray,
@@ -248,7 +247,7 @@ def _receding(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np
             # a feasible plan that Ipopt could not prove optimal is still a safe plan to
             # execute (the metrics verify it); anything else ends the run
             if sol.status == SolveStatus.INFEASIBLE or not solve.feasible(sol):
-                outcome, message = _outcome(sol.status), f"window {w + 1}: {sol.raw_status}"
+                outcome, message = outcome_of(sol.status), f"window {w + 1}: {sol.raw_status}"
                 break
             suboptimal += 1
         plan = nlp.decode(sol.x, x)
@@ -365,7 +364,7 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     warm, source, warm_s, warm_ok = warm_trajectory(p, o["warm_start"])
     legs = leg_problems(p)
     x, pieces, leg_done = p.starts, [], np.full(len(legs), -1)
-    stats: dict[str, Any] = {"solver": "ipopt", "warm_start": source, "warm_start_s": warm_s,
+    stats: dict[str, Any] = {"solver": o["solver"], "warm_start": source, "warm_start_s": warm_s,
                              "legs": len(legs)}
     outcome, msg = Outcome.CONVERGED, ""
     for m, leg in enumerate(legs):
@@ -405,6 +404,7 @@ def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
     """Reject what the NLP cannot run with (``trajopt check`` and every solve): bad option
     values, and teams larger than :data:`MAX_AGENTS`."""
     _check(p, options)
+    check_solver("nlp", options, kind="nlp")
     for key, hi in (("horizon", 20000), ("stride", 1000), ("window", 1000),
                     ("max_iter", 100000)):
         check_range("nlp", options, key, hi=hi, example=DEFAULTS[key],

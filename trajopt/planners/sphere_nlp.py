@@ -14,30 +14,32 @@ from typing import Any
 
 import numpy as np
 
-from trajopt.backends import SolveStatus, get_backend
-from trajopt.backends import ipopt as ipopt_backend
+from trajopt.backends import NLPProgram, backends
 from trajopt.core.progress import Progress
 from trajopt.families.sphere import SphereProblem
 from trajopt.formulations import sphere_nlp as fn
 from trajopt.maths.sphere_geometry import normalize
 from trajopt.models.result import Outcome, Result
-from trajopt.planners import check_range, register
+from trajopt.planners import check_range, nlp_backend, outcome_of, register
 from trajopt.planners._sphere_filter import rotation_phase
 from trajopt.planners._sphere_scp import scp_run
 from trajopt.planners.sphere_relax import make_result
 
-_OUTCOME = {SolveStatus.OPTIMAL: Outcome.CONVERGED, SolveStatus.INACCURATE: Outcome.CONVERGED,
-            SolveStatus.INFEASIBLE: Outcome.INFEASIBLE}
-
-
 #: ``solver = "auto"`` uses Ipopt up to this many vehicles, the SCP beyond (reconfigure).
 AUTO_IPOPT_MAX_N = 12
-SOLVERS = ("auto", "ipopt", "scp")
+#: The values of ``solver`` besides the NLP backends (``ipopt``, ...: trajopt.backends).
+MODES = ("auto", "scp")
+
+
+def solvers() -> tuple[str, ...]:
+    """Every value ``solver`` takes: ``auto``, ``scp`` and the installed NLP backends."""
+    return MODES + tuple(b.name for b in backends("nlp"))
 
 
 def chosen_solver(p: SphereProblem, options: dict[str, Any]) -> str:
-    """``ipopt`` or ``scp``: ``auto`` is the SCP for reconfigurations of more than
-    :data:`AUTO_IPOPT_MAX_N` vehicles without keep-out cones (airspaces), Ipopt otherwise."""
+    """``scp`` or the NLP backend to use (``ipopt``, ...): ``auto`` is the SCP for
+    reconfigurations of more than :data:`AUTO_IPOPT_MAX_N` vehicles without keep-out cones
+    (airspaces), Ipopt otherwise."""
     s = str(options["solver"])
     if s == "auto":
         return ("scp" if p.protocol == "reconfigure" and p.n > AUTO_IPOPT_MAX_N
@@ -56,9 +58,9 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
 
     Options: ``knots`` (horizon N; 0 chooses it from the longest route and the step
     bound), ``max_iter`` (Ipopt iterations), ``formation_weight`` (w_f); ``solver``
-    (``auto``, ``ipopt``, ``scp``), ``stride`` (SCP knots every stride steps),
-    ``scp_iterations`` (most SCP iterations), ``time_budget`` (s after which the SCP
-    returns its best feasible iterate).
+    (``auto``, ``scp``, or an NLP backend: ``ipopt``, ``sqpmethod``), ``stride`` (SCP
+    knots every stride steps), ``scp_iterations`` (most SCP iterations), ``time_budget``
+    (s after which the SCP returns its best feasible iterate).
     """
     t0 = time.perf_counter()
     if chosen_solver(p, options) == "scp":
@@ -67,24 +69,25 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
                 "time_budget": options["time_budget"]}, progress)
         stats["steps"] = X.shape[0] - 1
         return make_result(p, "nlp", outcome, X, time.perf_counter() - t0, stats, message)
-    get_backend("ipopt", kind="nlp")
+    backend = nlp_backend("nlp", {"solver": chosen_solver(p, options)})
     prob = fn.build(p, knots=int(options["knots"]),
                     formation_weight=float(options["formation_weight"]))
     progress.start(None, f"{p.name} nlp")
-    solver = ipopt_backend.build(prob.nlp, {"ipopt.max_iter": int(options["max_iter"])})
-    sol = ipopt_backend.solve(solver, x0=prob.x0, lbx=prob.lbx, ubx=prob.ubx, lbg=prob.lbg,
-                              ubg=prob.ubg)
+    sol = backend.solve(NLPProgram(prob.nlp, x0=prob.x0, lbx=prob.lbx, ubx=prob.ubx,
+                                   lbg=prob.lbg, ubg=prob.ubg),
+                        {"max_iter": int(options["max_iter"])})
     progress.close()
     X = prob.decode(sol.x)
     norm_dev = float(np.abs(np.linalg.norm(X, axis=-1) - 1.0).max())
     X = normalize(X)
-    outcome = _OUTCOME.get(sol.status, Outcome.ERROR)
+    outcome = outcome_of(sol.status)
     if outcome == Outcome.CONVERGED and p.rotation is not None:
         X = np.concatenate([X, np.array(rotation_phase(p, X[-1]))])
-    stats = {"solver": "ipopt", "iterations": sol.iterations, "knots": prob.knots,
+    stats = {"solver": backend.name, "iterations": sol.iterations, "knots": prob.knots,
              "ipopt_status": sol.raw_status, "objective": sol.objective,
              "norm_deviation_before_normalising": norm_dev, "steps": X.shape[0] - 1}
-    message = "" if outcome == Outcome.CONVERGED else f"Ipopt: {sol.raw_status}"
+    label = "Ipopt" if backend.name == "ipopt" else backend.name
+    message = "" if outcome == Outcome.CONVERGED else f"{label}: {sol.raw_status}"
     return make_result(p, "nlp", outcome, X, time.perf_counter() - t0, stats, message)
 
 
@@ -99,9 +102,10 @@ def validate(p: SphereProblem, options: dict[str, Any]) -> None:
     if not options["formation_weight"] >= 0.0:
         raise ProblemError("a weight must be >= 0", field="method.nlp.formation_weight",
                            fix="formation_weight = 10.0")
-    if options["solver"] not in SOLVERS:
-        raise ProblemError(f"solver '{options['solver']}' is not one of {', '.join(SOLVERS)}",
-                           field="method.nlp.solver", fix='solver = "auto"')
+    if options["solver"] not in solvers():
+        raise ProblemError(f"solver '{options['solver']}' is not one of "
+                           f"{', '.join(solvers())} (auto, scp, or an installed NLP "
+                           "backend)", field="method.nlp.solver", fix='solver = "auto"')
     if options["solver"] == "scp" and (p.protocol != "reconfigure" or p.obstacles):
         raise ProblemError("solver 'scp' plans reconfigurations without keep-out cones",
                            field="method.nlp.solver", fix='solver = "ipopt"')
@@ -112,7 +116,7 @@ def validate(p: SphereProblem, options: dict[str, Any]) -> None:
                              ("stride", 100, 2), ("scp_iterations", 10000, 30)):
         check_range("nlp", options, key, hi=hi, example=example,
                     why="a bound on the size of the program")
-    if chosen_solver(p, options) == "ipopt":
+    if chosen_solver(p, options) != "scp":
         from trajopt.core.limits import check_memory, grid_bytes
 
         knots = int(options["knots"]) or fn.horizon(p)

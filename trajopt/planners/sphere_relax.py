@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from trajopt.backends import SolveStatus, get_backend, solve_conic
+from trajopt.backends import get_backend, solve_conic
 from trajopt.core.errors import ProblemError
 from trajopt.core.progress import Progress
 from trajopt.families.sphere import SphereProblem
@@ -47,7 +47,7 @@ from trajopt.maths.sphere_geometry import (
 )
 from trajopt.models import network as nw
 from trajopt.models.result import Outcome, Result
-from trajopt.planners import check_range, check_solver, register
+from trajopt.planners import check_range, check_solver, outcome_of, register
 from trajopt.planners._sphere_filter import filter_run, rotation_phase
 
 #: This method models the problem's [network] (trajopt.models.network.supports).
@@ -232,15 +232,16 @@ def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result
             sol = solve_conic(prog, solver)
             stats["sdp_solves"] += 1
             stats["sdp_time_s"] += float(sol.solve_time_s or 0.0)
-            if not sol.status.ok and sol.status != SolveStatus.INFEASIBLE:
+            if outcome_of(sol.status) == Outcome.ERROR:  # retried once, looser
                 sol = solve_conic(prog, solver, RETRY_OPTIONS.get(solver, {}))
                 stats["sdp_retries"] = stats.get("sdp_retries", 0) + 1
                 stats["sdp_time_s"] += float(sol.solve_time_s or 0.0)
-            if sol.status == SolveStatus.INFEASIBLE:
+            verdict = outcome_of(sol.status)
+            if verdict == Outcome.INFEASIBLE:
                 outcome = Outcome.INFEASIBLE
                 message = f"step {len(xs) - 1}: the SDP is infeasible ({sol.raw_status})"
                 break
-            if not sol.status.ok:
+            if verdict == Outcome.ERROR:  # a failed step: hold still, end after a few
                 failures += 1
                 stats["hold_steps"] += 1
                 if failures >= MAX_FAILURES:
