@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 import trajopt
 from trajopt.cli import main
 from trajopt.core.errors import ProblemError
+from trajopt.families.positions import consensus_targets
 from trajopt.formulations.positions_nlp import (
     HorizonNLP,
     Scales,
@@ -39,7 +40,6 @@ from trajopt.metrics.positions import leg_visits, pair_clearances
 from trajopt.models.geometry import min_norm_on_segments
 from trajopt.models.problem import BoxObstacle, PolygonObstacle, SphereObstacle
 from trajopt.planners import positions_nlp as nlp_method
-from trajopt.planners.positions_consensus import consensus_targets
 from trajopt.planners.positions_nlp import MAX_AGENTS
 
 HAS_RELAX = "relax" in trajopt.methods("positions")
