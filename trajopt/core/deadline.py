@@ -246,8 +246,8 @@ def exit_if_abandoned(code: int) -> None:
     a worker thread (:func:`run_interruptible`). The interpreter's normal exit would
     either wait for it or, finalising under it, abort the process (the native solver
     cannot be unwound); the CLI calls this after a Ctrl-C. Standard streams are flushed
-    first; returns when no worker is left."""
-    if not any(th.is_alive() for th in _ABANDONED):
+    first; returns when no solve was abandoned."""
+    if not _ABANDONED:  # (a worker interrupted while starting is not yet "alive")
         return
     import os
     import sys
@@ -284,8 +284,9 @@ def run_interruptible(fn: Callable[[], T], size: int) -> T:
             if _INTERRUPTED.is_set():
                 raise KeyboardInterrupt
     except BaseException:
-        if th.is_alive():
-            _ABANDONED.append(th)
+        # also when the interrupt came inside th.start(), before the thread counted as
+        # alive: it may still be starting the native solver
+        _ABANDONED.append(th)
         raise
     if "error" in box:
         raise box["error"]
