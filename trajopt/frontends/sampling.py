@@ -46,9 +46,14 @@ from typing import Any
 import numpy as np
 
 from trajopt.core.errors import ProblemError
+from trajopt.frontends.corridor import taut
 from trajopt.models.geometry import point_obstacle_distance, segments_obstacle_distance
 
 PLANNERS = ("rrt_connect",)
+#: Vertex spacing of the taut pass (:func:`trajopt.frontends.corridor.taut`), metres: fine enough
+#: for the polyline to bend around a window's rounded edge (measured on the fig. 3.28
+#: room: 0.5 m leaves the paths 0.5 % longer, 0.1 m gains 0.1 % for 3 times the time).
+TAUT_SPACING = 0.25
 #: Rope-pulling sweeps of the simplification (each sweep moves every interior point).
 ROPE_SWEEPS = 6
 #: Fractions of the way to the neighbours' midpoint a rope point tries, in order.
@@ -379,7 +384,7 @@ def guide_paths(p: Any) -> GuidePaths:
                                          spec.seed + i)
         if path is not None and spec.rope:
             ts = time.perf_counter()
-            path = rope(path, chk)
+            path, _ = taut(shortcut(path, chk), p.obstacles, chk, TAUT_SPACING)
             t_simp += time.perf_counter() - ts
         plan_s += t_plan
         simp_s += t_simp
