@@ -14,12 +14,24 @@ Writes the ``cluttered`` section of docs/BENCHMARKS.md:
    avoidance attempts, total path, assignment cost;
 4. the sealed room: outcome, message and time.
 
-The shortest path through the windows, per vehicle: the polyline start -> a point on each
-face of each wall -> goal with every face point inside its window shrunk by the vehicle's
-physical radius r* (minimum of a convex function over boxes, L-BFGS-B). Inside a window's
-tunnel that is the exact free space of a ball of radius r*; the rounded edges of the grown
-walls outside the faces make the true shortest path at most slightly shorter. The front
-end keeps r* + E + margin, so its paths cannot reach this bound exactly.
+The shortest path through the windows, per vehicle, for a ball of the vehicle's physical
+radius r* (what the metrics call a collision), is bracketed by two numbers:
+
+- **lower bound** ("shortest", the ratios' denominator): the shortest polyline start ->
+  a point on each face of each wall -> goal with every face point inside its window
+  shrunk by r* (a convex function minimised over boxes, L-BFGS-B, every choice of
+  windows). Any collision-free path crosses each face plane, in order, at a point at
+  least r* from the window's edges, i.e. inside the shrunk window, and the polyline
+  through those crossings is no longer than the path: so no collision-free path is
+  shorter. The polyline itself grazes the window edges (it ignores the rounded edges of
+  the walls grown by r*), so it is not quite flyable;
+- **upper bound** ("flyable"): a path that is collision-free for radius r*, checked
+  exactly on its continuous segments: the front end's path pulled taut at clearance r*
+  (trajopt.corridor, vertices 0.1 m apart, 60 rounds).
+
+The true shortest lies between them (they differ by about 0.4 %). The planners keep
+more than r* on purpose -- the safety radius r* + E, and the front end r* + E + margin
+-- so even a perfect planner's path is longer than the lower bound.
 
 Run from the repository root: ``python benchmarks/cluttered.py`` (``--quick`` skips nlp,
 which takes minutes here).
@@ -92,9 +104,24 @@ def shortest_through_walls(start: np.ndarray, goal: np.ndarray, walls: list, rho
 
 
 def room_reference(p) -> float:
-    """Sum over the vehicles of the shortest path through the room's windows, metres."""
+    """Sum over the vehicles of the lower bound of the shortest path through the room's
+    windows (module docstring), metres."""
     walls = list(ROOM_WALLS.values())
     return sum(shortest_through_walls(a.start, a.goal, walls, a.radius) for a in p.agents)
+
+
+def room_flyable(p) -> float:
+    """Sum over the vehicles of the length of a path collision-free for radius r*
+    (exactly checked; the upper bound of the module docstring), metres."""
+    from trajopt import corridor, sampling
+
+    total = 0.0
+    for a, q in zip(p.agents, sampling.guide_paths(p).paths, strict=True):
+        chk = sampling.Clearance(p.obstacles, a.radius)
+        y, _ = corridor.taut(q, p.obstacles, chk, 0.1, rounds=60, rtol=1e-9)
+        assert chk.segments_ok(y[:-1], y[1:]).all()
+        total += float(np.linalg.norm(np.diff(y, axis=0), axis=1).sum())
+    return total
 
 
 #: CPU seconds of the last :func:`run` (process time: less sensitive to the machine's load
@@ -121,13 +148,13 @@ def room_rows(quick: bool) -> tuple[list, list]:
 
     for name in ("room_windows_1", "room_windows_4"):
         p = load(name)
-        ref = room_reference(p)
-        methods = ["relax", "crowd", "scp"] + ([] if quick or p.n > 1 else ["nlp"])
+        ref, fly = room_reference(p), room_flyable(fresh(p))
+        methods = ["relax", "crowd", "scp"] + ([] if quick else ["nlp"])
         for m in methods:
             s, st, wall = run(fresh(p), m)
             fe = st.get("front_end_plan_s", 0.0) + st.get("front_end_simplify_s", 0.0)
             rows.append([name, m, s["status"], s["collisions"], round(s["min_clearance"], 4),
-                         round(s["path_length_total"], 3), round(ref, 3),
+                         round(s["path_length_total"], 3), round(ref, 3), round(fly, 3),
                          round(s["path_length_total"] / ref, 4), round(fe, 3),
                          round(wall, 3), round(LAST_CPU[0], 3)])
             print(*rows[-1], flush=True)
@@ -219,17 +246,20 @@ our simplification, not the one-off import of OMPL (0.2 s); for scp and nlp it i
 the whole plan (their warm starts run the front end) and the column shows 0.
 
 **Fig. 3.28 room** (`room_windows_1`, `room_windows_4`: 10 m cube, two 0.2 m walls with a
-1 m window each, r* = 0.09 m, E = 0.05 m, front-end seed 0, `time_s` = 3 s per vehicle:
-at 1 s, 2 of the 10 seeds of the 4-vehicle room ran out of time under this load and ended
-`infeasible`). "shortest" is the sum over
-the vehicles of the shortest path through the windows for a ball of radius r* (the
-convex program in the script's docstring); "front end" is RRT-Connect + simplification.
-nlp runs on the 1-vehicle room only: its full-horizon program over 4 vehicles, hundreds
-of knots and the walls' hyperplane guards did not finish within 30 minutes at this load.
+1 m window each, r* = 0.09 m, E = 0.05 m, front-end seed 0, `time_s` = 3 s per vehicle).
+"shortest" is the sum over the vehicles of a lower bound of the shortest collision-free
+path through the windows for a ball of radius r*, "flyable" the length of paths that are
+collision-free for r* (an upper bound); both are in the script's docstring, and
+"path / shortest" divides by the lower bound, so it overstates the excess a little.
+"front end" is RRT-Connect + OMPL's simplification + our taut pass (exact convex programs
+over separating planes, `trajopt.corridor`), at clearance r* + E + margin = 0.15 m.
+nlp guards each obstacle piece only on the knot segments that pass near it and adds the
+guards a solution needs (docs/nlp.md); its warm start is relax's run, whose time is
+inside nlp's whole plan.
 
 """ + markdown_table(
         ["problem", "method", "status", "collisions", "min clearance (m)", "path (m)",
-         "shortest (m)", "path / shortest", "front end (s)", "whole plan (s)",
+         "shortest (m)", "flyable (m)", "path / shortest", "front end (s)", "whole plan (s)",
          "whole plan CPU (s)"], rooms) + """
 
 relax over the front-end seeds 100-109 (not the tuned seed 0): reached without collision,

@@ -198,6 +198,12 @@ class HyperplaneGuard:
     i: int
     vertices: np.ndarray
     rho: float
+    #: the knot segments k (0..N-1) it guards; None: every one
+    knots: tuple[int, ...] | None = None
+
+    def segments(self, N: int) -> np.ndarray:
+        """Indices of the knot segments it guards in a program of N segments."""
+        return np.arange(N) if self.knots is None else np.asarray(self.knots, int)
 
 
 def convex_pieces(ob: Obstacle) -> list[np.ndarray]:
@@ -350,7 +356,9 @@ class HorizonNLP:
         X = ca.SX.sym("x", n * d, N)
         P = ca.SX.sym("x0", n * d)
         Z = ca.horzcat(P, X)
-        H = ca.SX.sym("h", d + 1, N * len(self.guards))
+        segs = [gd.segments(N) for gd in self.guards]
+        H = ca.SX.sym("h", d + 1, sum(len(s) for s in segs))
+        first = np.concatenate([[0], np.cumsum([len(s) for s in segs])]).astype(int)
         rows = [slice(i * d, (i + 1) * d) for i in range(n)]
         g, lo, hi = [], [], []
 
@@ -381,14 +389,19 @@ class HorizonNLP:
             other = Z[rows[s.j], 1:] if s.j is not None else s.center
             add(ca.sum1((Z[rows[s.i], 1:] - other) ** 2) / s.kappa**2, 1.0, np.inf)
         for q, gd in enumerate(self.guards):
-            h = H[:, q * N:(q + 1) * N]
+            if not len(segs[q]):
+                continue
+            h = H[:, int(first[q]):int(first[q + 1])]
             a, b = h[:d, :], h[d, :]
+            ks = [int(k) for k in segs[q]]
             zi = Z[rows[gd.i], :]
+            z0 = zi[:, ks] if gd.knots is not None else zi[:, :-1]
+            z1 = zi[:, [k + 1 for k in ks]] if gd.knots is not None else zi[:, 1:]
             add(ca.sum1(a**2), -np.inf, 1.0)
             add(ca.mtimes(ca.DM(gd.vertices), a) - ca.repmat(b, gd.vertices.shape[0], 1),
                 -np.inf, 0.0)
-            add(ca.sum1(a * zi[:, :-1]) - b, gd.rho, np.inf)
-            add(ca.sum1(a * zi[:, 1:]) - b, gd.rho, np.inf)
+            add(ca.sum1(a * z0) - b, gd.rho, np.inf)
+            add(ca.sum1(a * z1) - b, gd.rho, np.inf)
         self.n_knot_vars = n * d * N
         self.nlp = {"x": ca.vertcat(ca.vec(X), ca.vec(H)), "p": P, "f": f,
                     "g": ca.vertcat(*g)}
@@ -407,7 +420,8 @@ class HorizonNLP:
         xs = knots[1:].reshape(N, -1).T.ravel(order="F")
         hs = []
         for gd in self.guards:
-            mid = 0.5 * (knots[:-1, gd.i] + knots[1:, gd.i])  # (N, d)
+            ks = gd.segments(N)
+            mid = 0.5 * (knots[ks, gd.i] + knots[ks + 1, gd.i])  # (m, d)
             a = mid - gd.vertices.mean(axis=0)
             a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
             b = (a @ gd.vertices.T).max(axis=1)

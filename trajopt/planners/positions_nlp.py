@@ -39,6 +39,7 @@ from trajopt.core.progress import Progress
 from trajopt.families.positions import PositionsProblem, consensus_targets
 from trajopt.formulations.positions_nlp import (
     HorizonNLP,
+    HyperplaneGuard,
     Scales,
     Weights,
     guaranteed_margin,
@@ -79,6 +80,17 @@ MAX_INFLATION = 0.75
 ARRIVAL_FRACTION = 0.5
 #: A receding-horizon run stalls after this many windows without progress.
 STALL_WINDOWS = 5
+#: ``[sampling]`` problems (the front end's paths give the guess, trajopt.sampling): the
+#: automatic stride grows until the full program has at most this many knot segments
+#: (within the stride the separations admit), and an obstacle piece is guarded only on the
+#: knot segments that pass near it (:func:`near_guards`); more guards are added, and the
+#: program solved again, where a solution comes too close to an unguarded piece.
+SAMPLED_KNOTS = 60
+#: ... a piece is guarded on knot segment k when the guess's segment k passes within
+#: rho + NEAR_GUARD + S s of it, metres
+NEAR_GUARD = 0.5
+#: ... at most this many extra solves with the guards the last solution needed
+GUARD_ROUNDS = 4
 
 DEFAULTS: dict[str, Any] = {
     "horizon": 0,              # N steps of the full program (0: from distances and bounds)
@@ -152,6 +164,62 @@ def auto_stride(p: PositionsProblem, targets: np.ndarray, steps: int) -> int:
         if margin is not None and margin > 0:
             return S
     return 1
+
+
+def sampled_stride(p: PositionsProblem, targets: np.ndarray, steps: int) -> int:
+    """The automatic stride of a ``[sampling]`` problem: the smallest S that gives at most
+    :data:`SAMPLED_KNOTS` knot segments over ``steps`` steps, lowered until the
+    separations' guaranteed margin stays positive and their inflation within
+    MAX_INFLATION (never below :func:`auto_stride`). The obstacle guards are exact for any
+    stride (the formulation's docstring)."""
+    base = auto_stride(p, targets, steps)
+    args = (p.starts, targets, p.radii, p.safety_radii, p.step_limits, p.obstacles)
+    seps, _ = separations(*args)
+    want = max(base, int(np.ceil(steps / SAMPLED_KNOTS)))
+    if seps:
+        want = min(want, max(base, min(int(np.floor(2 * MAX_INFLATION * x.sigma / x.ell))
+                                       for x in seps)))
+    for S in range(want, base, -1):
+        margin = guaranteed_margin(separations(*args, stride=S)[0])
+        if margin is None or margin > 0:
+            return S
+    return base
+
+
+def _piece(vertices: np.ndarray, cache: dict) -> Any:
+    """The convex piece with ``vertices`` as a polytope (trajopt.obstacles), cached."""
+    from ..obstacles import from_vertices
+
+    key = id(vertices)
+    if key not in cache:
+        cache[key] = (vertices, from_vertices("piece", vertices))
+    return cache[key][1]
+
+
+def near_guards(guards: list[HyperplaneGuard], knots: np.ndarray, reach: np.ndarray,
+                cache: dict, need: dict[int, set[int]] | None = None,
+                slack: float = 0.0) -> dict[int, set[int]]:
+    """For each guard (index into ``guards``, all of whose ``knots`` are None) the knot
+    segments of ``knots`` (N+1, n, d) that pass within ``guard.rho + reach[i] - slack`` of
+    its piece (exact segment-polytope distance), added to ``need``."""
+    from ..obstacles import segment_nearest
+
+    need = {} if need is None else need
+    for g, gd in enumerate(guards):
+        dist = segment_nearest(knots[:-1, gd.i], knots[1:, gd.i],
+                               _piece(gd.vertices, cache))[0]
+        ks = np.flatnonzero(dist < gd.rho + reach[gd.i] - slack)
+        if ks.size:
+            need.setdefault(g, set()).update(int(k) for k in ks)
+    return need
+
+
+def restricted(guards: list[HyperplaneGuard], need: dict[int, set[int]]
+               ) -> list[HyperplaneGuard]:
+    """The guards on the knot segments ``need`` names (a guard with none is left out)."""
+    from dataclasses import replace
+
+    return [replace(guards[g], knots=tuple(sorted(ks))) for g, ks in sorted(need.items())]
 
 
 #: Largest constraint violation of a feasible point (the step bound and separations are
@@ -310,7 +378,8 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
     if paths is not None and warm is None:
         N = max(N, along + HORIZON_EXTRA) if not o["horizon"] else N
         warm = path_guess(paths, GUESS_SPEED * limits, N)
-    S = o["stride"] or auto_stride(p, targets, N)
+    sampled = paths is not None
+    S = o["stride"] or (sampled_stride if sampled else auto_stride)(p, targets, N)
     M = int(np.ceil(N / S))  # knot segments of the full program
     seps, guards = separations(p.starts, targets, radii, safety, limits, p.obstacles,
                                stride=S)
@@ -326,20 +395,52 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
     guess = bump(guess, S * limits)
     if not receding and o["terminal"] == "equality":
         guess[-1] = targets
-    tb = time.perf_counter()
-    nlp = HorizonNLP(N=H, targets=targets, scales=Scales.of(p.starts, targets, limits),
-                     weights=weights_of(o), seps=seps, guards=guards,
-                     terminal="cost" if receding else o["terminal"], stride=S)
-    rows, cols, nnz = nlp.jacobian_sparsity()
-    stats: dict[str, Any] = dict(
-        mode="receding" if receding else "full", horizon=H * S, knots=H, stride=S,
-        build_s=time.perf_counter() - tb, n_variables=cols, n_constraints=rows,
-        jacobian_nnz=nnz, guaranteed_margin=guaranteed_margin(seps))
+    # [sampling], full horizon: guards only where the guess passes near a piece
+    local = sampled and not receding and bool(guards)
+    cache: dict = {}
+    reach = NEAR_GUARD + S * limits
+    need = near_guards(guards, guess, reach, cache) if local else {}
+
+    def build() -> tuple[HorizonNLP, dict[str, Any]]:
+        tb = time.perf_counter()
+        nlp = HorizonNLP(N=H, targets=targets, scales=Scales.of(p.starts, targets, limits),
+                         weights=weights_of(o), seps=seps,
+                         guards=restricted(guards, need) if local else guards,
+                         terminal="cost" if receding else o["terminal"], stride=S)
+        rows, cols, nnz = nlp.jacobian_sparsity()
+        return nlp, dict(
+            mode="receding" if receding else "full", horizon=H * S, knots=H, stride=S,
+            build_s=time.perf_counter() - tb, n_variables=cols, n_constraints=rows,
+            jacobian_nnz=nnz, guaranteed_margin=guaranteed_margin(seps))
+
+    nlp, stats = build()
     if receding:
         knots, outcome, msg = _receding(p, o, nlp, guess, targets, stats, progress)
     else:
         progress.start(1, f"{p.name} nlp")
         knots, outcome, msg = _full(p, o, nlp, guess, stats)
+        spent = {k: stats[k] for k in ("build_s", "ipopt_s", "iterations")}
+        rounds = 0
+        while local and outcome == Outcome.CONVERGED and rounds < GUARD_ROUNDS:
+            # the pieces the solution came within rho of, on segments left unguarded
+            # (exact distances): guard them too, and around them, and solve again
+            before = {g: set(ks) for g, ks in need.items()}
+            near_guards(guards, knots, reach, cache, need=need, slack=float(reach.max()))
+            for g, ks in list(need.items()):
+                if ks != before.get(g, set()):
+                    need[g] = ks | {k + j for k in ks - before.get(g, set())
+                                    for j in (-2, -1, 1, 2) if 0 <= k + j < H}
+            if need == before:
+                break
+            rounds += 1
+            nlp, st = build()
+            knots, outcome, msg = _full(p, o, nlp, knots, st)
+            for k in spent:
+                spent[k] += st[k]
+            stats = {**st, **{k: v for k, v in stats.items() if k not in st}}
+        if local:
+            stats.update(spent, guard_rounds=rounds, guards=sum(map(len, need.values())),
+                         guards_all=len(guards) * H)
         progress.update()
     knots = resample(knots, S)
     if receding and outcome != Outcome.CONVERGED:  # whole knots may overshoot the budget
