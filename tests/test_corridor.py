@@ -38,8 +38,8 @@ def _scene(rng: np.random.Generator) -> tuple:
     return (SphereObstacle(name="s", center=c[0], radius=float(rng.uniform(0.4, 1.0))),
             BoxObstacle(name="b", lo=c[1] - 0.6, hi=c[1] + np.array([0.4, 0.9])),
             oriented_box("o", c[2], np.array([0.8, 0.3]), rotation_2d(rng.uniform(0, 3))),
-            PolygonObstacle(name="L", vertices=c[3] + np.array([[0, 0], [1.2, 0], [1.2, 0.3], [0.3, 0.3],
-                                                  [0.3, 1.2], [0, 1.2]])))
+            PolygonObstacle(name="L", vertices=c[3] + np.array(
+                [[0, 0], [1.2, 0], [1.2, 0.3], [0.3, 0.3], [0.3, 1.2], [0, 1.2]])))
 
 
 def _valid_polyline(rng: np.random.Generator, chk: sampling.Clearance, k: int

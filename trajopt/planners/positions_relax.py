@@ -69,6 +69,14 @@ from trajopt.safety.positions import SafetyFilter
 #: This method models the problem's [network] (trajopt.models.network.supports).
 NETWORK = True
 
+#: Queueing behind the front end's paths (option ``queue``, :meth:`_Planner.queue`): two
+#: vehicles whose desired directions are within QUEUE_DEG and that are closer than their
+#: safety radii plus QUEUE_STEPS steps each queue; a leader whose last step was shorter
+#: than QUEUE_MOVING of its desired step is held itself, and nobody queues behind it
+#: (tuned on the fig. 3.28 room and the warehouse, front-end seeds 0 and 100-109).
+QUEUE_DEG = 60.0
+QUEUE_STEPS = 2.0
+QUEUE_MOVING = 0.1
 DEFAULTS: dict[str, Any] = {
     "solver": "superscs",
     "form": "soc",
@@ -85,6 +93,7 @@ DEFAULTS: dict[str, Any] = {
     "stall_steps": 200,
     "trap_deg": 90.0,
     "safety_layer": True,
+    "queue": True,             # [sampling]: queue behind a vehicle ahead on the same heading
 }
 def _check_options(o: dict[str, Any]) -> None:
     def bad(key: str, msg: str, fix: str) -> ProblemError:
@@ -203,6 +212,46 @@ class _Planner(BoundaryFollowing):
                      if not cf.slow_pair(speeds[i], speeds[j])}
         return sorted(found | ahead)
 
+    def queue(self, x: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """The desired steps (n, d) after queueing, while the vehicles follow the front
+        end's sub-goals (centralized mode, option ``queue``).
+
+        The sub-goal paths of vehicles that share a window or an aisle converge onto one
+        line, and Q-CAC, which keeps a step's length and turns it, sends the vehicles that
+        meet there sideways: long detours (6-7 % over the shortest path in the 4-vehicle
+        room). Here, of two vehicles heading the same way (desired directions within
+        QUEUE_DEG) closer than r_i + r_j + QUEUE_STEPS (s_i + s_j), the one behind along
+        their mean heading scales its step by (D - r_i - r_j) / (QUEUE_STEPS (s_i + s_j))
+        (down to 0 at the conflict distance): it waits instead of swerving. Not behind a
+        leader that is held itself (its last step shorter than QUEUE_MOVING of its desired
+        one): a queue behind a blocked vehicle could never move. Avoidance is unchanged --
+        Q-CAC and the safety layer still decide every step -- so this shortens paths and
+        cannot make a collision."""
+        out = steps.copy()
+        s = np.linalg.norm(steps, axis=1)
+        u = steps / np.maximum(s, 1e-300)[:, None]
+        reach = QUEUE_STEPS * self.limits
+        n = self.p.n
+        for i in range(n):
+            for j in range(i + 1, n):
+                if s[i] <= 0 or s[j] <= 0 or u[i] @ u[j] < np.cos(np.deg2rad(QUEUE_DEG)):
+                    continue
+                keep = self.r[i] + self.r[j] + reach[i] + reach[j]
+                dvec = x[j] - x[i]
+                D = float(np.linalg.norm(dvec))
+                if D >= keep:
+                    continue
+                mean = u[i] + u[j]
+                back = i if dvec @ mean > 0 else j
+                front = j if back == i else i
+                if np.linalg.norm(self.last[front]) < QUEUE_MOVING * s[front]:
+                    continue  # a leader that is itself held: no queue behind it
+                # the follower's closing speed along the line to the leader is cut so
+                # that the gap does not shrink below where it is
+                f = max(0.0, (D - self.r[i] - self.r[j]) / (reach[i] + reach[j]))
+                out[back] = out[back] * min(1.0, f)
+        return out
+
     def obstacle_cones(self, av: cf.Avoidance, xi: np.ndarray, i: int, reach: float) -> None:
         clear = getattr(self, "line_clear", None)  # sampling front end: trajopt.frontends.sampling
         if clear is not None and clear[i]:
@@ -282,8 +331,14 @@ class _Planner(BoundaryFollowing):
         self.x = x
         self.last = np.zeros_like(x) if x_prev is None else x - x_prev
         steps = _desired_steps(self.p, self.velocity, x, k, self.limits)
+        if self.o.get("queue", True) and getattr(self, "line_clear", None) is not None \
+                and self.p.n > 1:
+            steps = self.queue(x, steps)
+            future = [x + m * steps for m in range(1, self.o["look_ahead"] + 1)]
+        else:
+            future = self.predicted(x, k)
         speeds = np.linalg.norm(steps, axis=1)
-        pairs = self.pairs(x, self.predicted(x, k), speeds=speeds)
+        pairs = self.pairs(x, future, speeds=speeds)
         v = _units(steps, self.limits)
         avs = self.resolve(x, v, pairs, speeds)
         out = steps.copy()
