@@ -183,26 +183,6 @@ def pair_cuts(knots: np.ndarray, sigma: np.ndarray, extra: float, margin: float,
     return Cuts(k, i, j, nrm, rhs, np.einsum("md,md->m", nrm, c), want)
 
 
-def _segment_box_nearest(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                         iters: int = 60) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest points (segment point, box point) for segments a-b (m, d) and a box
-    (golden section on the convex distance along the segment)."""
-    g = (np.sqrt(5) - 1) / 2
-    lo_t, hi_t = np.zeros(len(a)), np.ones(len(a))
-
-    def f(t: np.ndarray) -> np.ndarray:
-        p = a + t[:, None] * (b - a)
-        return np.linalg.norm(p - np.clip(p, lo, hi), axis=1)
-
-    for _ in range(iters):
-        t1, t2 = hi_t - g * (hi_t - lo_t), lo_t + g * (hi_t - lo_t)
-        left = f(t1) <= f(t2)
-        hi_t, lo_t = np.where(left, t2, hi_t), np.where(left, lo_t, t1)
-    t = 0.5 * (lo_t + hi_t)
-    p = a + t[:, None] * (b - a)
-    return p, np.clip(p, lo, hi)
-
-
 def _segment_polygon_nearest(a: np.ndarray, b: np.ndarray, piece: np.ndarray
                              ) -> tuple[np.ndarray, np.ndarray]:
     """Nearest points (segment point, polygon point) for 2D segments and a convex piece."""
@@ -239,12 +219,11 @@ def obstacle_cuts(knots: np.ndarray, rho: np.ndarray, pieces: list[tuple[Obstacl
             sel = np.linalg.norm(gap, axis=1) < rho[ii] + extra
             if not sel.any():
                 continue
-            if isinstance(ob, BoxObstacle):
-                p, q = _segment_box_nearest(a[sel], b[sel], ob.lo, ob.hi)
-            elif isinstance(ob, ConvexObstacle):  # exact (trajopt.maths.obstacles)
-                from trajopt.maths.obstacles import segment_nearest
+            if isinstance(ob, BoxObstacle | ConvexObstacle):  # exact (trajopt.maths.obstacles)
+                from trajopt.maths.obstacles import box_polytope, segment_nearest
 
-                _, p, q = segment_nearest(a[sel], b[sel], ob)
+                poly = box_polytope(ob) if isinstance(ob, BoxObstacle) else ob
+                _, p, q = segment_nearest(a[sel], b[sel], poly)
             else:
                 p, q = _segment_polygon_nearest(a[sel], b[sel], piece)
             centre = piece.mean(axis=0)

@@ -252,13 +252,37 @@ class _Planner(BoundaryFollowing):
                 out[back] = out[back] * min(1.0, f)
         return out
 
+    def _far_boxes(self, xi: np.ndarray, thr: float) -> np.ndarray:
+        """Per obstacle: whether it is an axis-aligned box farther than ``thr`` (plus a
+        1e-9 m slack) from ``xi`` -- one vectorised test instead of a call per box; the
+        others are measured by :func:`nearest_point` as before."""
+        if not hasattr(self, "_boxes"):
+            from trajopt.models.problem import BoxObstacle
+
+            obs = self.p.obstacles
+            idx = np.array([k for k, ob in enumerate(obs) if isinstance(ob, BoxObstacle)],
+                           int)
+            d = self.p.dim
+            self._boxes = (idx, np.array([obs[k].lo for k in idx], float).reshape(-1, d),
+                           np.array([obs[k].hi for k in idx], float).reshape(-1, d))
+        idx, lo, hi = self._boxes
+        far = np.zeros(len(self.p.obstacles), bool)
+        if idx.size:
+            g = np.maximum(0.0, np.maximum(lo - xi, xi - hi))
+            far[idx] = np.einsum("md,md->m", g, g) > (thr + 1e-9) ** 2
+        return far
+
     def obstacle_cones(self, av: cf.Avoidance, xi: np.ndarray, i: int, reach: float) -> None:
         clear = getattr(self, "line_clear", None)  # sampling front end: trajopt.frontends.sampling
         if clear is not None and clear[i]:
             reach = 0.0  # its line to its sub-goal keeps r* + E: no look-ahead widening
-        for ob in self.p.obstacles:
+        thr = self.r[i] + self.o["margin"] + reach
+        far = self._far_boxes(xi, thr)
+        for ob, skip in zip(self.p.obstacles, far, strict=True):
+            if skip:
+                continue
             q, dist = nearest_point(xi, ob)
-            if dist <= self.r[i] + self.o["margin"] + reach and dist > 0:
+            if dist <= thr and dist > 0:
                 av.add((q - xi) / dist, self.phi, "obstacle")
                 self.stats["obstacle_cones"] += 1
 
