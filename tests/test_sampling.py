@@ -116,3 +116,45 @@ def test_sampling_table_is_validated(write_problem):
     with pytest.raises(ProblemError) as e:
         load(write_problem(bad))
     assert "sampling.time_s" in str(e.value)
+
+
+def _dense_trajectory_clearance(x: np.ndarray, obstacles: tuple) -> float:
+    """Independent check of a trajectory (K, n, d): the least obstacle distance at 20
+    samples per step segment of every vehicle."""
+    s = np.linspace(0.0, 1.0, 20)[:, None, None, None]
+    pts = (x[:-1][None] + s * (x[1:] - x[:-1])[None]).reshape(-1, x.shape[-1])
+    return min(float(np.min([point_obstacle_distance(p, ob) for p in pts[::3]]))
+               for ob in obstacles)
+
+
+def test_nlp_guards_only_the_knots_near_the_walls_and_keeps_clear():
+    r = trajopt.solve("room_windows_1", "nlp")
+    s, st = r.summary, r.stats
+    assert s["status"] == "reached", s["message"]
+    assert s["collisions"] == 0
+    # about 60 knot segments, guards on a fraction of the (piece, knot) pairs
+    assert st["stride"] > 1 and st["knots"] <= 70
+    assert 0 < st["guards"] < st["guards_all"] / 2
+    assert _dense_trajectory_clearance(np.asarray(r.x), r.problem.obstacles) >= \
+        r.problem.radii[0] - 1e-6
+
+
+def test_nlp_adds_the_guards_a_solution_needs(monkeypatch):
+    # no guard at first (as if the guess passed near nothing): the first solution cuts
+    # through the walls, and the rounds must add guards until it does not
+    from trajopt.planners import positions_nlp
+
+    real, calls = positions_nlp.near_guards, []
+
+    def none_at_first(*args, **kw):
+        calls.append(1)
+        return {} if len(calls) == 1 else real(*args, **kw)
+
+    monkeypatch.setattr(positions_nlp, "near_guards", none_at_first)
+    r = trajopt.solve(load("room_windows_1"), "nlp")
+    s, st = r.summary, r.stats
+    assert s["status"] == "reached", s["message"]
+    assert s["collisions"] == 0 and not st["repaired"]
+    assert st["guard_rounds"] >= 1 and st["guards"] > 0
+    assert _dense_trajectory_clearance(np.asarray(r.x), r.problem.obstacles) >= \
+        r.problem.radii[0] - 1e-6

@@ -89,7 +89,9 @@ SAMPLED_KNOTS = 60
 #: ... a piece is guarded on knot segment k when the guess's segment k passes within
 #: rho + NEAR_GUARD + S s of it, metres
 NEAR_GUARD = 0.5
-#: ... at most this many extra solves with the guards the last solution needed
+#: ... at most this many extra solves with the guards the last solution needed: those
+#: the near rule gives at the solution, and a piece that a segment came within rho of
+#: on every knot segment of that vehicle
 GUARD_ROUNDS = 4
 
 DEFAULTS: dict[str, Any] = {
@@ -424,17 +426,19 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
         while local and outcome == Outcome.CONVERGED and rounds < GUARD_ROUNDS:
             # the pieces the solution came within rho of, on segments left unguarded
             # (exact distances): guard them too, and around them, and solve again
-            before = {g: set(ks) for g, ks in need.items()}
-            near_guards(guards, knots, reach, cache, need=need, slack=float(reach.max()))
-            for g, ks in list(need.items()):
-                if ks != before.get(g, set()):
-                    need[g] = ks | {k + j for k in ks - before.get(g, set())
-                                    for j in (-2, -1, 1, 2) if 0 <= k + j < H}
-            if need == before:
+            bad = near_guards(guards, knots, reach, cache, slack=float(reach.max()))
+            new = {g: ks - need.get(g, set()) for g, ks in bad.items()}
+            if not any(new.values()):
                 break
+            # the near rule at the solution, and a violated piece on every segment of
+            # that vehicle (a partly guarded piece is cut elsewhere by the next solution)
+            near_guards(guards, knots, reach, cache, need=need)
+            for g, ks in new.items():
+                if ks:
+                    need[g] = set(range(H))
             rounds += 1
-            nlp, st = build()
-            knots, outcome, msg = _full(p, o, nlp, knots, st)
+            nlp, st = build()  # from the guess again: the last solution cut through pieces
+            knots, outcome, msg = _full(p, o, nlp, guess, st)
             for k in spent:
                 spent[k] += st[k]
             stats = {**st, **{k: v for k, v in stats.items() if k not in st}}
