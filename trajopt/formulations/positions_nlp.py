@@ -412,14 +412,19 @@ class HorizonNLP:
             self.lbx[last] = self.ubx[last] = tg.ravel()
         self.lbg, self.ubg = np.concatenate(lo), np.concatenate(hi)
 
-    def pack(self, knots: np.ndarray) -> np.ndarray:
+    def pack(self, knots: np.ndarray, planes: list[np.ndarray] | None = None
+             ) -> np.ndarray:
         """An initial point from a guess of the knots (N+1, n, d) (row 0 is x_0): the
         positions and, for each guard, the unit normal from the piece's centroid to the
-        segment's midpoint with the tightest offset b."""
+        segment's midpoint with the tightest offset b -- or, when given, ``planes[q]``
+        (one row (a, b) per guarded segment of guard q)."""
         N = self.N
         xs = knots[1:].reshape(N, -1).T.ravel(order="F")
         hs = []
-        for gd in self.guards:
+        for q, gd in enumerate(self.guards):
+            if planes is not None:
+                hs.append(np.asarray(planes[q], float).ravel())
+                continue
             ks = gd.segments(N)
             mid = 0.5 * (knots[ks, gd.i] + knots[ks + 1, gd.i])  # (m, d)
             a = mid - gd.vertices.mean(axis=0)

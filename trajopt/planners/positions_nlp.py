@@ -216,6 +216,30 @@ def near_guards(guards: list[HyperplaneGuard], knots: np.ndarray, reach: np.ndar
     return need
 
 
+def supporting_planes(guards: list[HyperplaneGuard], knots: np.ndarray, cache: dict
+                      ) -> list[np.ndarray]:
+    """For each (restricted) guard, one row (a, b) per guarded knot segment of ``knots``:
+    the plane through the piece's point nearest the segment, normal to the nearest pair
+    (exact; it supports the piece, and the segment lies beyond it by their distance) --
+    a start that meets the guard wherever the guess keeps its clearance."""
+    from ..obstacles import segment_nearest
+
+    out = []
+    for gd in guards:
+        ks = gd.segments(knots.shape[0] - 1)
+        a, b = knots[ks, gd.i], knots[ks + 1, gd.i]
+        dist, p, q = segment_nearest(a, b, _piece(gd.vertices, cache))
+        nrm = p - q
+        ok = dist > 1e-12
+        centre = gd.vertices.mean(axis=0)
+        fallback = 0.5 * (a + b) - centre
+        nrm = np.where(ok[:, None], nrm, fallback)
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+        off = np.where(ok, np.einsum("md,md->m", nrm, q), (nrm @ gd.vertices.T).max(axis=1))
+        out.append(np.hstack([nrm, off[:, None]]))
+    return out
+
+
 def restricted(guards: list[HyperplaneGuard], need: dict[int, set[int]]
                ) -> list[HyperplaneGuard]:
     """The guards on the knot segments ``need`` names (a guard with none is left out)."""
@@ -256,13 +280,16 @@ class _Solver:
                                                   {**self.base, "ipopt.mu_strategy": mu})
         return self.solvers[mu]
 
-    def __call__(self, guess: np.ndarray, x0: np.ndarray) -> tuple[Any, int]:
-        """Solve from the knots ``guess`` with initial state ``x0`` (n, d): (the first
-        usable solution, else the last attempt; iterations over all attempts)."""
+    def __call__(self, guess: np.ndarray, x0: np.ndarray, planes: list | None = None
+                 ) -> tuple[Any, int]:
+        """Solve from the knots ``guess`` with initial state ``x0`` (n, d) (and the guards'
+        initial ``planes``, :meth:`HorizonNLP.pack`): (the first usable solution, else the
+        last attempt; iterations over all attempts)."""
         n = self.nlp
         iters = 0
+        start = n.pack(guess, planes)
         for mu in self.order:
-            sol = self._solver(mu).solve(x0=n.pack(guess), lbx=n.lbx, ubx=n.ubx,
+            sol = self._solver(mu).solve(x0=start, lbx=n.lbx, ubx=n.ubx,
                                          lbg=n.lbg, ubg=n.ubg, p=x0.ravel())
             iters += sol.iterations
             if sol.status.ok or sol.status == SolveStatus.INFEASIBLE:
@@ -287,9 +314,10 @@ def arrival_trim(knots: np.ndarray, targets: np.ndarray, tol: float) -> np.ndarr
 
 
 def _full(p: PositionsProblem, o: dict[str, Any], nlp: HorizonNLP, guess: np.ndarray,
-          stats: dict[str, Any]) -> tuple[np.ndarray, Outcome, str]:
+          stats: dict[str, Any], planes: list | None = None
+          ) -> tuple[np.ndarray, Outcome, str]:
     """One program over the whole horizon: (knots (N+1, n, d), outcome, message)."""
-    sol, iters = _Solver(nlp, o)(guess, p.starts)
+    sol, iters = _Solver(nlp, o)(guess, p.starts, planes)
     stats.update(iterations=iters, ipopt_status=sol.raw_status, ipopt_s=sol.solve_time_s,
                  nlp_objective=sol.objective, windows=1)
     return nlp.decode(sol.x, p.starts), outcome_of(sol.status), sol.raw_status
@@ -420,7 +448,8 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
         knots, outcome, msg = _receding(p, o, nlp, guess, targets, stats, progress)
     else:
         progress.start(1, f"{p.name} nlp")
-        knots, outcome, msg = _full(p, o, nlp, guess, stats)
+        planes = supporting_planes(nlp.guards, guess, cache) if local else None
+        knots, outcome, msg = _full(p, o, nlp, guess, stats, planes)
         spent = {k: stats[k] for k in ("build_s", "ipopt_s", "iterations")}
         rounds = 0
         while local and outcome == Outcome.CONVERGED and rounds < GUARD_ROUNDS:
@@ -438,7 +467,8 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
                     need[g] = set(range(H))
             rounds += 1
             nlp, st = build()  # from the guess again: the last solution cut through pieces
-            knots, outcome, msg = _full(p, o, nlp, guess, st)
+            knots, outcome, msg = _full(p, o, nlp, guess, st,
+                                        supporting_planes(nlp.guards, guess, cache))
             for k in spent:
                 spent[k] += st[k]
             stats = {**st, **{k: v for k, v in stats.items() if k not in st}}
