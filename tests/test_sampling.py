@@ -43,6 +43,9 @@ def test_room_paths_keep_their_clearance_and_join_start_to_goal():
         length = np.linalg.norm(np.diff(q, axis=0), axis=1).sum()
         assert np.linalg.norm(a.goal - a.start) < length < 1.3 * 14.8
     assert sampling.guide_paths(p) is g  # computed once per problem
+    # the four start and end side by side: later ones reuse an earlier path (checked
+    # above like the others)
+    assert g.reused >= 1
 
 
 def test_scalar_and_vector_clearance_agree():
@@ -158,3 +161,21 @@ def test_nlp_adds_the_guards_a_solution_needs(monkeypatch):
     assert st["guard_rounds"] >= 1 and st["guards"] > 0
     assert _dense_trajectory_clearance(np.asarray(r.x), r.problem.obstacles) >= \
         r.problem.radii[0] - 1e-6
+
+
+def test_subgoal_out_of_sight_for_long_goes_back_along_the_path():
+    p = load("room_windows_1")
+    g = sampling.guide_paths(p)
+    q = g.paths[0]
+    sub = sampling.SubGoals(g.paths, p.safety_radii, p.obstacles)
+    chk = sampling.Clearance(p.obstacles, p.safety_radii[0])
+    between = int(np.flatnonzero((q[:, 0] > 3.5) & (q[:, 0] < 6.5))[0])  # between walls
+    sub.idx[0] = between
+    x = np.array([[1.0, 2.0, 2.0]])  # in the first room, far below the first window
+    assert not chk.segments_ok(x, q[between][None])[0]
+    for _ in range(sampling.BACKTRACK_STEPS - 1):
+        goals, _ = sub.update(x)
+        assert sub.idx[0] == between and not sub.clear[0]  # a short block: it waits
+    goals, changed = sub.update(x)
+    assert changed[0] and sub.clear[0] and sub.idx[0] < between and sub.backtracked == 1
+    assert chk.segments_ok(x, goals)[0]

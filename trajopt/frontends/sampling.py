@@ -54,6 +54,16 @@ PLANNERS = ("rrt_connect",)
 #: for the polyline to bend around a window's rounded edge (measured on the fig. 3.28
 #: room: 0.5 m leaves the paths 0.5 % longer, 0.1 m gains 0.1 % for 3 times the time).
 TAUT_SPACING = 0.25
+#: Whether OMPL's PathSimplifier.simplifyMax runs before the taut pass.
+OMPL_SIMPLIFY = True
+RRT_RANGE = 0.0
+#: A vehicle first tries the paths already planned for the others (:func:`reuse`) whose
+#: ends lie within REUSE_NEAR times its start-goal distance of its own ends.
+REUSE = True
+REUSE_NEAR = 0.25
+#: A vehicle whose line to its sub-goal has been blocked this many updates in a row goes
+#: back to the latest earlier point of its path that it sees (:class:`SubGoals`).
+BACKTRACK_STEPS = 20
 #: Rope-pulling sweeps of the simplification (each sweep moves every interior point).
 ROPE_SWEEPS = 6
 #: Fractions of the way to the neighbours' midpoint a rope point tries, in order.
@@ -329,6 +339,8 @@ class GuidePaths:
     simplify_s: float
     rho: np.ndarray
     message: str = ""
+    #: vehicles whose path came from a neighbour's (:func:`reuse`), not from RRT-Connect
+    reused: int = 0
 
     @property
     def ok(self) -> bool:
@@ -344,7 +356,7 @@ class GuidePaths:
     def stats(self) -> dict[str, Any]:
         """Run statistics for a result's ``stats``."""
         return {"front_end_plan_s": self.plan_s, "front_end_simplify_s": self.simplify_s,
-                "front_end_path_length": self.length,
+                "front_end_path_length": self.length, "front_end_reused": self.reused,
                 "front_end_waypoints": [0 if q is None else len(q) for q in self.paths]}
 
 
@@ -377,11 +389,18 @@ def guide_paths(p: Any) -> GuidePaths:
     paths: list[np.ndarray | None] = []
     plan_s = simp_s = 0.0
     missing = []
+    reused = 0
     for i, a in enumerate(p.agents):
         chk = Clearance(p.obstacles, rho[i])
-        path, t_plan, t_simp = _plan_one(ob_, og, ou, np.asarray(a.start, float),
-                                         np.asarray(a.goal, float), lo, hi, chk, spec,
-                                         spec.seed + i)
+        start, goal = np.asarray(a.start, float), np.asarray(a.goal, float)
+        t0 = time.perf_counter()
+        path = reuse(start, goal, paths, chk) if REUSE else None
+        if path is not None:
+            reused += 1
+            t_plan, t_simp = time.perf_counter() - t0, 0.0
+        else:
+            path, t_plan, t_simp = _plan_one(ob_, og, ou, start, goal, lo, hi, chk, spec,
+                                             spec.seed + i)
         if path is not None and spec.rope:
             ts = time.perf_counter()
             path, _ = taut(shortcut(path, chk), p.obstacles, chk, TAUT_SPACING)
@@ -396,9 +415,48 @@ def guide_paths(p: Any) -> GuidePaths:
         msg = (f"the sampling front end found no path within {spec.time_s:g} s for "
                f"{', '.join(missing)} (RRT-Connect against the static obstacles, clearance "
                "r* + E + margin): the goal may be sealed off")
-    out = GuidePaths(paths=paths, plan_s=plan_s, simplify_s=simp_s, rho=rho, message=msg)
+    out = GuidePaths(paths=paths, plan_s=plan_s, simplify_s=simp_s, rho=rho, message=msg,
+                     reused=reused)
     _CACHE[p] = out
     return out
+
+
+def reuse(start: np.ndarray, goal: np.ndarray, found: list[np.ndarray | None],
+          chk: Clearance, near: float = REUSE_NEAR) -> np.ndarray | None:
+    """A path from ``start`` to ``goal`` through an already planned neighbour's path (the
+    shortest candidate), or None: a path in ``found`` (either way round) whose ends lie
+    within ``near`` times |goal - start| of ``start`` and ``goal`` gives start -> the
+    last of its interior points that ``start`` sees -> ... -> the first later one that
+    sees ``goal`` -> goal, kept only when every segment keeps ``chk.rho`` (exact check).
+    Vehicles that start and end side by side (the room's four) then need one RRT-Connect
+    run between them; the taut pass pulls each one's path tight from there."""
+    reach = near * float(np.linalg.norm(goal - start))
+    best, best_len = None, np.inf
+    for q in found:
+        if q is None or len(q) < 3:
+            continue
+        for path in (q, q[::-1]):
+            if np.linalg.norm(path[0] - start) > reach or \
+                    np.linalg.norm(path[-1] - goal) > reach:
+                continue
+            inner = path[1:-1]
+            sees_s = chk.segments_ok(np.repeat(start[None], len(inner), axis=0), inner)
+            sees_g = chk.segments_ok(inner, np.repeat(goal[None], len(inner), axis=0))
+            if not sees_s.any() or not sees_g.any():
+                continue
+            last_g = int(np.flatnonzero(sees_g)[-1])
+            firsts = np.flatnonzero(sees_s[:last_g + 1])
+            if not firsts.size:
+                continue
+            a = int(firsts[-1])
+            b = a + int(np.flatnonzero(sees_g[a:])[0])
+            cand = np.vstack([start[None], inner[a:b + 1], goal[None]])
+            if not chk.segments_ok(cand[:-1], cand[1:]).all():
+                continue
+            length = float(np.linalg.norm(np.diff(cand, axis=0), axis=1).sum())
+            if length < best_len:
+                best, best_len = cand, length
+    return best
 
 
 def _plan_one(ob: Any, og: Any, ou: Any, start: np.ndarray, goal: np.ndarray,
@@ -444,6 +502,8 @@ def _plan_one(ob: Any, og: Any, ou: Any, start: np.ndarray, goal: np.ndarray,
         s0[k], s1[k] = float(start[k]), float(goal[k])
     ss.setStartAndGoalStates(s0, s1)
     planner = og.RRTConnect(si)
+    if RRT_RANGE:
+        planner.setRange(float(RRT_RANGE))
     ss.setPlanner(planner)
     t0 = time.perf_counter()
     ss.solve(float(spec.time_s))
@@ -453,7 +513,8 @@ def _plan_one(ob: Any, og: Any, ou: Any, start: np.ndarray, goal: np.ndarray,
     if ss.haveExactSolutionPath():
         path = ss.getSolutionPath()
         t1 = time.perf_counter()
-        og.PathSimplifier(si).simplifyMax(path)
+        if OMPL_SIMPLIFY:
+            og.PathSimplifier(si).simplifyMax(path)
         t_simp = time.perf_counter() - t1
         path_out = np.array([vec(path.getState(k)) for k in range(path.getStateCount())])
         path_out[0], path_out[-1] = start, goal
@@ -546,6 +607,9 @@ class SubGoals:
         self.idx = np.array([min(1, len(q) - 1) for q in self.paths])
         self.chk = [ScalarClearance(Clearance(obstacles, r)) for r in np.asarray(radii, float)]
         self.advanced = 0
+        #: sub-goals moved back to an earlier path point (the line was blocked too long)
+        self.backtracked = 0
+        self.blocked = np.zeros(len(self.paths), int)  # steps each line has been blocked
         #: per vehicle: whether the straight line from its last position to its sub-goal
         #: keeps its clearance from every obstacle (set by :meth:`update`)
         self.clear = np.zeros(len(self.paths), bool)
@@ -563,6 +627,17 @@ class SubGoals:
                 changed[i] = True
                 self.advanced += 1
             self.clear[i] = changed[i] or self.chk[i].segment_ok(xi, tuple(q[self.idx[i]]))
+            self.blocked[i] = 0 if self.clear[i] else self.blocked[i] + 1
+            if self.blocked[i] >= BACKTRACK_STEPS:
+                # pushed off its path (by the others) to where its sub-goal is out of
+                # sight, for a while: back to the latest earlier path point in sight
+                for j in range(int(self.idx[i]) - 1, -1, -1):
+                    if self.chk[i].segment_ok(xi, tuple(q[j])):
+                        self.idx[i] = j
+                        changed[i] = self.clear[i] = True
+                        self.blocked[i] = 0
+                        self.backtracked += 1
+                        break
         return np.array([q[k] for q, k in zip(self.paths, self.idx, strict=True)]), changed
 
 

@@ -198,7 +198,8 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
         message = unreached(X[-1], targets[leg], p.goal_tolerance, steps)
     stats = dict(pl.stats)
     if front is not None:
-        stats.update(front.stats(), subgoals_advanced=sub.advanced)
+        stats.update(front.stats(), subgoals_advanced=sub.advanced,
+                     subgoals_backtracked=sub.backtracked)
     g = pl.guard.stats
     stats.update(steps=steps, mode=options["mode"], legs=p.n_legs,
                  legs_done=int((leg_done >= 0).sum()), safety_qp_solves=g["qp_solves"],

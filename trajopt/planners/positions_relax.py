@@ -504,7 +504,8 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
                      safety_stopped=guard.stats["stopped_groups"],
                      safety_width_fitted=int((fitted < p.safety_radii).sum()))
     if front is not None:
-        stats.update(front.stats(), subgoals_advanced=sub.advanced)
+        stats.update(front.stats(), subgoals_advanced=sub.advanced,
+                     subgoals_backtracked=sub.backtracked)
     stats.update(steps=steps, solver=options["solver"], mode=options["mode"],
                  legs=p.n_legs, legs_done=int((leg_done >= 0).sum()),
                  step_ms_mean=float(np.mean(step_ms)) if step_ms else 0.0,
