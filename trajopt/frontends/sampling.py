@@ -610,9 +610,28 @@ class SubGoals:
         #: sub-goals moved back to an earlier path point (the line was blocked too long)
         self.backtracked = 0
         self.blocked = np.zeros(len(self.paths), int)  # steps each line has been blocked
+        #: per vehicle: where it was when its line to its (unchanged) sub-goal was last
+        #: found clear, else None
+        self._line: list[np.ndarray | None] = [None] * len(self.paths)
         #: per vehicle: whether the straight line from its last position to its sub-goal
         #: keeps its clearance from every obstacle (set by :meth:`update`)
         self.clear = np.zeros(len(self.paths), bool)
+
+    def _on_clear_line(self, i: int, xi: np.ndarray) -> bool:
+        """Whether ``xi`` lies on the segment from where vehicle ``i`` last had a clear
+        line to its sub-goal to that sub-goal: its line now is a piece of that one, so
+        it is clear too (no new check; a vehicle that steers straight at its sub-goal
+        stays on it)."""
+        a = self._line[i]
+        if a is None:
+            return False
+        g = self.paths[i][self.idx[i]]
+        e, v = g - a, xi - a
+        ee = float(e @ e)
+        if ee == 0.0:
+            return bool(v @ v == 0.0)
+        t = float(v @ e) / ee
+        return 0.0 <= t <= 1.0 and float(np.sum((v - t * e) ** 2)) <= 1e-24 * max(ee, 1.0)
 
     def update(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Sub-goals (n, d) for positions ``x`` (n, d), and which vehicles' sub-goal moved
@@ -626,7 +645,9 @@ class SubGoals:
                 self.idx[i] += 1
                 changed[i] = True
                 self.advanced += 1
-            self.clear[i] = changed[i] or self.chk[i].segment_ok(xi, tuple(q[self.idx[i]]))
+            self.clear[i] = changed[i] or self._on_clear_line(i, x[i]) or \
+                self.chk[i].segment_ok(xi, tuple(q[self.idx[i]]))
+            self._line[i] = np.array(x[i], float) if self.clear[i] else None
             self.blocked[i] = 0 if self.clear[i] else self.blocked[i] + 1
             if self.blocked[i] >= BACKTRACK_STEPS:
                 # pushed off its path (by the others) to where its sub-goal is out of
