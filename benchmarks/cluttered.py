@@ -6,8 +6,9 @@ Writes the ``cluttered`` section of docs/BENCHMARKS.md:
    vehicles with the sampling front end under every positions method: status, collisions
    and smallest clearance against the exact geometry, total path over the shortest path
    through the windows (an independent convex program, below), wall times (front end and
-   whole plan). relax is repeated over front-end seeds 100..109 (the files' seed 0 is the
-   one the defaults were tuned on);
+   whole plan). relax is repeated over front-end seeds 200..209: the files' seed 0 and
+   seeds 100..109 are the ones the defaults (the taut pass, relax's queueing) were tuned
+   on, so these are held out;
 2. the warehouse aisles (8 robots, shelves as boxes, turned pallets) and the dense 2D
    polygon clutter under relax and crowd;
 3. the three soccer reconfigurations with and without goal assignment (relax): steps,
@@ -59,7 +60,7 @@ import trajopt  # noqa: E402
 from trajopt.io.loader import load  # noqa: E402
 from trajopt.models.problem import BoxObstacle  # noqa: E402
 
-SEEDS = range(100, 110)
+SEEDS = range(200, 210)
 ROOM_WALLS = {  # the walls of problems/room_windows_*.toml: (lo, hi, windows)
     "wall1": ([3.2, 0, 0], [3.4, 10, 10], [([3.2, 7, 7], [3.4, 8, 8])]),
     "wall2": ([6.6, 0, 0], [6.8, 10, 10], [([6.6, 2, 2], [6.8, 3, 3])]),
@@ -253,8 +254,12 @@ collision-free for r* (an upper bound); both are in the script's docstring, and
 "path / shortest" divides by the lower bound, so it overstates the excess a little.
 "front end" is RRT-Connect + OMPL's simplification + our taut pass (exact convex programs
 over separating planes, `trajopt.corridor`), at clearance r* + E + margin = 0.15 m.
+A vehicle whose start and goal lie beside an earlier vehicle's reuses that path when it
+checks out (the room's four need one or two RRT-Connect runs). relax queues behind a
+vehicle ahead on the same heading while it follows the sub-goals (docs/positions.md).
 nlp guards each obstacle piece only on the knot segments that pass near it and adds the
-guards a solution needs (docs/nlp.md); its warm start is relax's run, whose time is
+guards a solution needs (docs/nlp.md); the room files set its objective to the path
+length alone (`w_length = 1`, `w_time = 0`); its warm start is relax's run, whose time is
 inside nlp's whole plan.
 
 """ + markdown_table(
@@ -262,7 +267,8 @@ inside nlp's whole plan.
          "shortest (m)", "flyable (m)", "path / shortest", "front end (s)", "whole plan (s)",
          "whole plan CPU (s)"], rooms) + """
 
-relax over the front-end seeds 100-109 (not the tuned seed 0): reached without collision,
+relax over the front-end seeds 200-209 (held out: the defaults were tuned on seeds 0 and
+100-109): reached without collision,
 median and worst flown path over the shortest, the front end's own path over it, median
 front-end and whole-plan wall times:
 

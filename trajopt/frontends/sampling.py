@@ -11,11 +11,13 @@ on its own (the other vehicles are the planners' business):
    ``rho = r* + E + margin`` (the safety radius plus ``margin``); a motion is valid when
    the exact distance of the straight segment is (OMPL's motion validator is replaced by
    the closed-form segment check: nothing between samples is missed).
-2. **Simplification**: OMPL's ``PathSimplifier.simplifyMax``, then a rope-pulling pass of
-   our own -- the path is cut into short pieces and every interior point moves towards
-   the midpoint of its neighbours while both its segments stay valid (:func:`rope`),
-   which pulls the path taut around the window edges --
-   and a greedy shortcut (from each kept point, the farthest later point in view).
+2. **Simplification**: OMPL's ``PathSimplifier.simplifyMax``, a greedy shortcut (from
+   each kept point, the farthest later point in view), then the taut pass
+   (:func:`trajopt.corridor.taut`: convex programs over separating planes that shorten
+   the path while every segment provably keeps rho, each round checked exactly) and a
+   last shortcut. A vehicle whose start and goal lie beside those of a vehicle already
+   planned first tries that vehicle's path (:func:`reuse`, checked exactly) and runs
+   RRT-Connect only when it does not fit.
 
 The result is a polyline from the start to the goal whose every segment keeps ``rho``
 from every obstacle, exactly.
@@ -26,7 +28,9 @@ that next point keeps the vehicle's safety radius from the obstacles (so the veh
 no corner into an obstacle, and skips points it already sees past). While that line to
 its sub-goal is clear (:attr:`SubGoals.clear`), relax gives it obstacle cones only for the
 obstacles already within its safety radius (no look-ahead widening): its desired step runs
-along a segment known to keep that radius. The relax and crowd
+along a segment known to keep that radius. A vehicle pushed off its path (by the others)
+whose sub-goal stays out of sight for :data:`BACKTRACK_STEPS` updates goes back to the
+latest earlier path point it sees. The relax and crowd
 planners replace their targets by these sub-goals at every step; the horizon methods
 (nlp, scp) start from the paths (:func:`path_guess`).
 
@@ -56,7 +60,6 @@ PLANNERS = ("rrt_connect",)
 TAUT_SPACING = 0.25
 #: Whether OMPL's PathSimplifier.simplifyMax runs before the taut pass.
 OMPL_SIMPLIFY = True
-RRT_RANGE = 0.0
 #: A vehicle first tries the paths already planned for the others (:func:`reuse`) whose
 #: ends lie within REUSE_NEAR times its start-goal distance of its own ends.
 REUSE = True
@@ -64,10 +67,6 @@ REUSE_NEAR = 0.25
 #: A vehicle whose line to its sub-goal has been blocked this many updates in a row goes
 #: back to the latest earlier point of its path that it sees (:class:`SubGoals`).
 BACKTRACK_STEPS = 20
-#: Rope-pulling sweeps of the simplification (each sweep moves every interior point).
-ROPE_SWEEPS = 6
-#: Fractions of the way to the neighbours' midpoint a rope point tries, in order.
-_FRACS = (1.0, 0.25, 0.0625)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -502,8 +501,6 @@ def _plan_one(ob: Any, og: Any, ou: Any, start: np.ndarray, goal: np.ndarray,
         s0[k], s1[k] = float(start[k]), float(goal[k])
     ss.setStartAndGoalStates(s0, s1)
     planner = og.RRTConnect(si)
-    if RRT_RANGE:
-        planner.setRange(float(RRT_RANGE))
     ss.setPlanner(planner)
     t0 = time.perf_counter()
     ss.solve(float(spec.time_s))
@@ -524,60 +521,6 @@ def _plan_one(ob: Any, og: Any, ou: Any, start: np.ndarray, goal: np.ndarray,
     if path_out is not None and not chk.segments_ok(path_out[:-1], path_out[1:]).all():
         path_out = None  # cannot happen: every motion was checked exactly
     return path_out, t_plan, t_simp
-
-
-def rope(path: np.ndarray, chk: Clearance, sweeps: int = ROPE_SWEEPS) -> np.ndarray:
-    """Pull ``path`` (k, d) taut while every segment stays valid (module docstring, item
-    2), then drop the points a straight valid segment can skip (greedy shortcut).
-
-    Coarse to fine: in each round every segment is cut into pieces of at most ``h``
-    (L/8, L/16, ... down to about 2 rho), every interior point in turn (Gauss-Seidel) moves
-    to the midpoint of its neighbours, or half or a quarter of the way there, whichever
-    first keeps both its segments valid, for a few sweeps; then the greedy shortcut drops
-    the points no longer needed, so the next round refines only near the bends."""
-    fast = ScalarClearance(chk)
-    x = np.asarray(path, float)
-    L = float(np.linalg.norm(np.diff(x, axis=0), axis=1).sum())
-    h = L / 8.0
-    while True:
-        x = _rope_round(x, fast, h, sweeps, L)
-        x = shortcut(x, chk)
-        if h <= 2.0 * chk.rho:
-            return x
-        h = max(h / 2.0, 1.999 * chk.rho)
-
-
-def _rope_round(path: np.ndarray, fast: ScalarClearance, h: float, sweeps: int,
-                L: float) -> np.ndarray:
-    pts = [path[0]]
-    for a, b in zip(path[:-1], path[1:], strict=True):
-        m = max(1, int(np.ceil(np.linalg.norm(b - a) / h)))
-        pts.extend(a + (b - a) * (np.arange(1, m + 1)[:, None] / m))
-    x = [tuple(float(v) for v in q) for q in pts]
-    d = len(x[0])
-    for _ in range(sweeps):
-        moved = 0.0
-        for k in range(1, len(x) - 1):
-            prev, cur, nxt = x[k - 1], x[k], x[k + 1]
-            step = tuple(0.5 * (prev[j] + nxt[j]) - cur[j] for j in range(d))
-            # the whole move, else its part along one axis (a point held by one face
-            # still slides along it)
-            dirs = [step] + [tuple(step[j] if j == i else 0.0 for j in range(d))
-                             for i in range(d)]
-            for v in dirs:
-                done = False
-                for frac in _FRACS:
-                    cand = tuple(cur[j] + frac * v[j] for j in range(d))
-                    if fast.segment_ok(prev, cand) and fast.segment_ok(cand, nxt):
-                        moved += frac * sum(vj * vj for vj in v) ** 0.5
-                        x[k] = cur = cand
-                        done = True
-                        break
-                if done and v is step:
-                    break
-        if moved < 1e-4 * L:
-            break
-    return np.array(x)
 
 
 def shortcut(path: np.ndarray, chk: Clearance) -> np.ndarray:
