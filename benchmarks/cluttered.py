@@ -28,7 +28,7 @@ radius r* (what the metrics call a collision), is bracketed by two numbers:
   the walls grown by r*), so it is not quite flyable;
 - **upper bound** ("flyable"): a path that is collision-free for radius r*, checked
   exactly on its continuous segments: the front end's path pulled taut at clearance r*
-  (trajopt.corridor, vertices 0.1 m apart, 60 rounds).
+  (trajopt.frontends.corridor, vertices 0.1 m apart, 60 rounds).
 
 The true shortest lies between them (they differ by about 0.4 %). The planners keep
 more than r* on purpose -- the safety radius r* + E, and the front end r* + E + margin
@@ -114,7 +114,7 @@ def room_reference(p) -> float:
 def room_flyable(p) -> float:
     """Sum over the vehicles of the length of a path collision-free for radius r*
     (exactly checked; the upper bound of the module docstring), metres."""
-    from trajopt import corridor, sampling
+    from trajopt.frontends import corridor, sampling
 
     total = 0.0
     for a, q in zip(p.agents, sampling.guide_paths(p).paths, strict=True):
@@ -253,7 +253,7 @@ path through the windows for a ball of radius r*, "flyable" the length of paths 
 collision-free for r* (an upper bound); both are in the script's docstring, and
 "path / shortest" divides by the lower bound, so it overstates the excess a little.
 "front end" is RRT-Connect + OMPL's simplification + our taut pass (exact convex programs
-over separating planes, `trajopt.corridor`), at clearance r* + E + margin = 0.15 m.
+over separating planes, `trajopt.frontends.corridor`), at clearance r* + E + margin = 0.15 m.
 A vehicle whose start and goal lie beside an earlier vehicle's reuses that path when it
 checks out (the room's four need one or two RRT-Connect runs). relax queues behind a
 vehicle ahead on the same heading while it follows the sub-goals (docs/positions.md).

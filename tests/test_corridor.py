@@ -1,4 +1,4 @@
-"""The taut pass of the sampling front end (trajopt.corridor): it never returns an invalid
+"""The taut pass of the sampling front end (trajopt.frontends.corridor): it never returns an invalid
 or a longer path (exact check and an independent dense check, on random scenes of every
 convex obstacle kind), and on the fig. 3.28 room it comes within a fraction of a percent
 of the lower bound of the shortest path (an independent convex program over the windows'
@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trajopt import corridor, sampling
-from trajopt.geometry import point_obstacle_distance
-from trajopt.obstacles import oriented_box, rotation_2d
-from trajopt.problem import BoxObstacle, PolygonObstacle, SphereObstacle
+from trajopt.frontends import corridor, sampling
+from trajopt.maths.obstacles import oriented_box, rotation_2d
+from trajopt.models.geometry import point_obstacle_distance
+from trajopt.models.problem import BoxObstacle, PolygonObstacle, SphereObstacle
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
@@ -98,7 +98,7 @@ def test_room_paths_come_close_to_the_lower_bound():
     pytest.importorskip("ompl")
     from cluttered import ROOM_WALLS, shortest_through_walls
 
-    from trajopt.loader import load
+    from trajopt.io.loader import load
 
     p = load("room_windows_4")
     g = sampling.guide_paths(p)

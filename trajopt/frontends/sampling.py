@@ -13,7 +13,7 @@ on its own (the other vehicles are the planners' business):
    the closed-form segment check: nothing between samples is missed).
 2. **Simplification**: OMPL's ``PathSimplifier.simplifyMax``, a greedy shortcut (from
    each kept point, the farthest later point in view), then the taut pass
-   (:func:`trajopt.corridor.taut`: convex programs over separating planes that shorten
+   (:func:`trajopt.frontends.corridor.taut`: convex programs over separating planes that shorten
    the path while every segment provably keeps rho, each round checked exactly) and a
    last shortcut. A vehicle whose start and goal lie beside those of a vehicle already
    planned first tries that vehicle's path (:func:`reuse`, checked exactly) and runs

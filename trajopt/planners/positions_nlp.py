@@ -80,7 +80,7 @@ MAX_INFLATION = 0.75
 ARRIVAL_FRACTION = 0.5
 #: A receding-horizon run stalls after this many windows without progress.
 STALL_WINDOWS = 5
-#: ``[sampling]`` problems (the front end's paths give the guess, trajopt.sampling): the
+#: ``[sampling]`` problems (the front end's paths give the guess, trajopt.frontends.sampling): the
 #: automatic stride grows until the full program has at most this many knot segments
 #: (within the stride the separations admit), and an obstacle piece is guarded only on the
 #: knot segments that pass near it (:func:`near_guards`); more guards are added, and the
@@ -189,8 +189,8 @@ def sampled_stride(p: PositionsProblem, targets: np.ndarray, steps: int) -> int:
 
 
 def _piece(vertices: np.ndarray, cache: dict) -> Any:
-    """The convex piece with ``vertices`` as a polytope (trajopt.obstacles), cached."""
-    from ..obstacles import from_vertices
+    """The convex piece with ``vertices`` as a polytope (trajopt.maths.obstacles), cached."""
+    from trajopt.maths.obstacles import from_vertices
 
     key = id(vertices)
     if key not in cache:
@@ -204,7 +204,7 @@ def near_guards(guards: list[HyperplaneGuard], knots: np.ndarray, reach: np.ndar
     """For each guard (index into ``guards``, all of whose ``knots`` are None) the knot
     segments of ``knots`` (N+1, n, d) that pass within ``guard.rho + reach[i] - slack`` of
     its piece (exact segment-polytope distance), added to ``need``."""
-    from ..obstacles import segment_nearest
+    from trajopt.maths.obstacles import segment_nearest
 
     need = {} if need is None else need
     for g, gd in enumerate(guards):
@@ -222,7 +222,7 @@ def supporting_planes(guards: list[HyperplaneGuard], knots: np.ndarray, cache: d
     the plane through the piece's point nearest the segment, normal to the nearest pair
     (exact; it supports the piece, and the segment lies beyond it by their distance) --
     a start that meets the guard wherever the guess keeps its clearance."""
-    from ..obstacles import segment_nearest
+    from trajopt.maths.obstacles import segment_nearest
 
     out = []
     for gd in guards:
