@@ -259,7 +259,7 @@ checks out (the room's four need one or two RRT-Connect runs). relax queues behi
 vehicle ahead on the same heading while it follows the sub-goals (docs/positions.md).
 nlp guards each obstacle piece only on the knot segments that pass near it and adds the
 guards a solution needs (docs/nlp.md); the room files set its objective to the path
-length alone (`w_length = 1`, `w_time = 0`); its warm start is relax's run, whose time is
+length (`w_length = 1`, `w_time = 0.001`); its warm start is relax's run, whose time is
 inside nlp's whole plan.
 
 """ + markdown_table(
