@@ -179,3 +179,38 @@ def test_subgoal_out_of_sight_for_long_goes_back_along_the_path():
     goals, changed = sub.update(x)
     assert changed[0] and sub.clear[0] and sub.idx[0] < between and sub.backtracked == 1
     assert chk.segments_ok(x, goals)[0]
+
+
+def test_relax_queue_slows_only_the_follower_of_a_moving_leader():
+    from trajopt.planners.positions_relax import DEFAULTS, QUEUE_STEPS, _Planner
+
+    p = load("room_windows_4")
+    pl = _Planner(p, {**DEFAULTS, "fitted_radii": None})
+    s, r = p.step_limits, pl.r
+    gap = r[0] + r[1] + 0.5 * QUEUE_STEPS * (s[0] + s[1])  # inside the queue distance
+    x = p.starts.copy()
+    x[1] = x[0] + np.array([gap, 0.0, 0.0])  # vehicle 1 ahead of 0 along +x
+    x[2:] = x[0] + np.array([[0.0, 3.0, 0.0], [0.0, -3.0, 0.0]])  # far away
+    steps = np.zeros_like(x)
+    steps[:, 0] = s  # everyone at full speed along +x
+    pl.last = steps.copy()  # the leader moved last step
+    out = pl.queue(x, steps)
+    np.testing.assert_allclose(out[1:], steps[1:])  # the leader and the far ones: as before
+    np.testing.assert_allclose(out[0], 0.5 * steps[0])  # half the queue gap left: half step
+    # a leader that is held itself: nobody queues behind it
+    pl.last[1] = 0.0
+    np.testing.assert_allclose(pl.queue(x, steps), steps)
+    # headings 90 degrees apart: no queue either
+    turned = steps.copy()
+    turned[1] = [0.0, s[1], 0.0]
+    pl.last = turned.copy()
+    np.testing.assert_allclose(pl.queue(x, turned), turned)
+
+
+def test_relax_queue_shortens_the_room_paths():
+    p = load("room_windows_4")
+    on = trajopt.solve(p, "relax")
+    off = trajopt.solve(p, "relax", queue=False)
+    for r in (on, off):
+        assert r.summary["status"] == "reached" and r.summary["collisions"] == 0
+    assert on.summary["path_length_total"] < 0.97 * off.summary["path_length_total"]
