@@ -29,8 +29,9 @@ Every returned polyline is one that the exact check accepted, so the pass can on
 a valid path and never make it invalid. The optimum of the rounds is the shortest polyline
 with the given vertices count in the homotopy class of the input (within the trust
 rounds); the vertices are spread ``h`` apart first so that the polyline can bend around
-the rounded edges of the grown obstacles, and the greedy shortcut afterwards drops the
-vertices a straight valid segment skips.
+the rounded edges of the grown obstacles (the front end's greedy shortcut,
+:func:`trajopt.frontends.sampling.shortcut`, drops afterwards the vertices a straight
+valid segment skips).
 """
 
 from __future__ import annotations
@@ -51,8 +52,8 @@ def convex_parts(obstacles: tuple) -> list[tuple[str, Any]]:
     """The obstacles as convex parts: ("sphere", SphereObstacle) or ("poly",
     ConvexObstacle) -- boxes as polytopes, a 2D polygon as the convex pieces of its
     triangulation (their union is the polygon)."""
-    from trajopt.formulations.positions_nlp import convex_pieces
     from trajopt.maths.obstacles import ConvexObstacle, box_polytope, from_vertices
+    from trajopt.models.geometry import convex_pieces
     from trajopt.models.problem import BoxObstacle, PolygonObstacle, SphereObstacle
 
     out: list[tuple[str, Any]] = []
@@ -189,12 +190,10 @@ def taut(path: np.ndarray, obstacles: tuple, chk: Any, h: float, rounds: int = 1
     :class:`trajopt.frontends.sampling.Clearance` for the clearance ``chk.rho``; ``h`` the spacing
     of the vertices (metres), ``trust`` the first trust box T (metres), ``rtol`` the
     relative length gain below which the rounds stop."""
-    from trajopt.frontends.sampling import shortcut
-
     parts = convex_parts(obstacles)
     x = subdivide(np.asarray(path, float), h)
     if len(x) < 3 or not parts:
-        return shortcut(x, chk), 0
+        return x, 0
     L = _length(x)
     T, done = float(trust), 0
     for _ in range(rounds):
@@ -212,4 +211,4 @@ def taut(path: np.ndarray, obstacles: tuple, chk: Any, h: float, rounds: int = 1
         x, L = y, Ly
         if gain < rtol * L:
             break
-    return shortcut(x, chk), done
+    return x, done

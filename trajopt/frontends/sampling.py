@@ -402,7 +402,7 @@ def guide_paths(p: Any) -> GuidePaths:
                                              spec.seed + i)
         if path is not None and spec.rope:
             ts = time.perf_counter()
-            path, _ = taut(shortcut(path, chk), p.obstacles, chk, TAUT_SPACING)
+            path = shortcut(taut(shortcut(path, chk), p.obstacles, chk, TAUT_SPACING)[0], chk)
             t_simp += time.perf_counter() - ts
         plan_s += t_plan
         simp_s += t_simp

@@ -23,6 +23,29 @@ from trajopt.models.problem import (
 )
 
 
+def convex_pieces(ob: Obstacle) -> list[np.ndarray]:
+    """Vertex arrays (m, d) of convex pieces whose union is the polygon or box ``ob``.
+
+    A convex polygon is one piece; a non-convex one is split into the triangles of its
+    constrained Delaunay triangulation; a box is the piece of its 2^d corners.
+    """
+    if isinstance(ob, ConvexObstacle):
+        return [np.asarray(ob.vertices, float)]
+    if isinstance(ob, BoxObstacle):
+        d = ob.lo.size
+        corners = np.array(np.meshgrid(*[[0, 1]] * d, indexing="ij")).reshape(d, -1).T
+        return [np.where(corners == 1, ob.hi, ob.lo)]
+    if isinstance(ob, PolygonObstacle):
+        import shapely
+
+        poly = shapely.Polygon(ob.vertices)
+        if poly.convex_hull.area - poly.area <= 1e-12 * max(poly.area, 1e-300):
+            return [np.asarray(ob.vertices, float)]
+        tris = shapely.constrained_delaunay_triangles(poly)
+        return [np.asarray(t.exterior.coords)[:-1] for t in tris.geoms]
+    raise TypeError(f"{ob!r} is not a polygon or a box")
+
+
 def min_norm_on_segments(d0: np.ndarray, d1: np.ndarray) -> np.ndarray:
     """Minimum of ``|d0 + s (d1 - d0)|`` over ``s`` in [0, 1], for stacked vectors.
 
