@@ -12,22 +12,14 @@ import sys
 
 from trajopt import api
 from trajopt.cli import add_time_limit, finish_run, live_hook_of
-from trajopt.core.errors import ProblemError
-from trajopt.families.tracking import from_positions
+from trajopt.families.tracking import as_tracking
 from trajopt.io.loader import load
 from trajopt.models.problem import Problem
 
 
 def tracking_problem(path: str) -> Problem:
     """The tracking problem of ``path``: a tracking file as is, a positions file wrapped."""
-    p = load(path)
-    if p.family == "positions":
-        return from_positions(p)
-    if p.family != "tracking":
-        raise ProblemError(f"is a '{p.family}' problem; 'trajopt track' flies tracking or "
-                           "positions problems", file=p.source, field="family",
-                           fix="use 'trajopt solve' for this family")
-    return p
+    return as_tracking(load(path))
 
 
 def cmd_track(args: argparse.Namespace) -> int:

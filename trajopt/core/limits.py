@@ -26,13 +26,9 @@ from trajopt.core.errors import ProblemError
 MAX_FILE_MB = 8.0
 #: default for ``TRAJOPT_MAX_MEMORY_GB``: the largest estimated planner array set
 MAX_MEMORY_GB = 4.0
-#: default team size per family (``TRAJOPT_MAX_AGENTS`` overrides every family)
-MAX_AGENTS = {"positions": 2000, "sphere": 1000, "attitudes": 100, "tracking": 500}
-#: a team size for a family not listed in :data:`MAX_AGENTS`
+#: team size of a file whose family is unknown; each family sets its own default
+#: (:attr:`trajopt.families.Family.max_agents`); ``TRAJOPT_MAX_AGENTS`` overrides every family
 MAX_AGENTS_OTHER = 500
-#: numbers per agent and step of a family's trajectory (else the problem's ``dim``):
-#: attitudes q, w and torques; tracking positions and velocities
-STATE_FLOATS = {"attitudes": 10, "sphere": 3, "tracking": 6}
 #: nesting depth of arrays and tables in a problem file (the deepest bundled file has 4)
 MAX_DEPTH = 32
 #: largest magnitude of a number in SI units (metres, radians, seconds, ...); beyond it
@@ -71,14 +67,17 @@ def max_memory_bytes() -> float:
     return _env("TRAJOPT_MAX_MEMORY_GB", MAX_MEMORY_GB) * 1e9
 
 
-def max_agents(family: str) -> int:
-    """Largest team of ``family`` (``TRAJOPT_MAX_AGENTS``, else :data:`MAX_AGENTS`)."""
-    return int(_env("TRAJOPT_MAX_AGENTS", MAX_AGENTS.get(family, MAX_AGENTS_OTHER)))
+def max_agents(default: int = MAX_AGENTS_OTHER) -> int:
+    """Largest team (``TRAJOPT_MAX_AGENTS``, else ``default``: the family's own limit,
+    :attr:`trajopt.families.Family.max_agents`)."""
+    return int(_env("TRAJOPT_MAX_AGENTS", default))
 
 
-def check_team(n: int, family: str, *, file: object = None, field: str | None = None) -> None:
-    """Refuse a team of ``n`` beyond :func:`max_agents` (``field`` names where n came from)."""
-    limit = max_agents(family)
+def check_team(n: int, family: str, default: int = MAX_AGENTS_OTHER, *, file: object = None,
+               field: str | None = None) -> None:
+    """Refuse a team of ``n`` beyond :func:`max_agents` of ``default`` (the limit of
+    ``family``, named in the message; ``field`` names where n came from)."""
+    limit = max_agents(default)
     if n > limit:
         raise ProblemError(
             f"a team of {n} is more than trajopt takes for family '{family}' (at most "

@@ -1,17 +1,150 @@
-"""Problem families. Each module ``trajopt.families.<family>`` defines the family's
-:class:`~trajopt.models.problem.Problem` subclass and ``parse(reader, common) -> Problem``,
-which :func:`trajopt.io.loader.load` calls for files with ``family = "<family>"``."""
+"""Problem families and their one registry.
+
+Each package ``trajopt.families.<name>`` defines the family's
+:class:`~trajopt.models.problem.Problem` subclass and one :class:`Family` instance,
+``FAMILY``, that says everything the rest of trajopt asks of a family: how to parse its
+file, its ``[generate]`` kinds and team limit, what its state is (and how it runs between
+samples), and the initial state of a problem. The loader, the result, the API and the
+recorder ask :func:`get` / :func:`of`, never a family's name.
+
+The judge and the recorder sit above the families (they must not import planners, and
+families must not import them): they keep their own per-family implementations, looked
+up by the same name, in :func:`trajopt.metrics.measure_for` and
+:func:`trajopt.record.recorder_for` (docs/architecture.md, "How to add a family").
+"""
 
 from __future__ import annotations
 
+import functools
+import importlib
+import pkgutil
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
+
 import numpy as np
 
+from trajopt.models.problem import Problem
+from trajopt.models.state import StateKind
 
-def initial_states(problem) -> tuple[np.ndarray, str, np.ndarray | None, np.ndarray | None]:
-    """(initial states, "x" or "q", radii, safety radii) of any problem, for results of
-    failed solves. Families expose ``starts`` (positions) or ``q0`` (attitudes)."""
-    if hasattr(problem, "q0"):
-        return np.asarray(problem.q0), "q", None, None
-    radii = getattr(problem, "radii", None)
-    safety = getattr(problem, "safety_radii", None)
-    return np.asarray(problem.starts), "x", radii, safety
+if TYPE_CHECKING:
+    from trajopt.io.reader import Reader
+
+#: A ``[generate]`` kind: reader over the table -> TOML-like data in the file's units.
+Generator = Callable[["Reader"], dict[str, Any]]
+
+#: Team size of a family that does not set :attr:`Family.max_agents`.
+DEFAULT_MAX_AGENTS = 500
+
+
+class InitialState(NamedTuple):
+    """The state a problem starts in (what a failed or time-limited solve returns)."""
+
+    states: np.ndarray  #: (n, c): ``x`` (n, d) metres / unit vectors, or ``q`` (n, 4)
+    key: str  #: ``"x"`` or ``"q"``: the :class:`~trajopt.models.result.Result` field
+    radii: np.ndarray | None  #: physical radii r* (n,), metres, or None
+    safety_radii: np.ndarray | None  #: safety radii r* + E (n,), metres, or None
+
+
+class Family(ABC):
+    """What a problem family provides. Subclass it once per family and put one instance,
+    ``FAMILY``, in the family's package (:func:`get` finds it there), or :func:`register`
+    an instance from anywhere.
+
+    Class attributes
+    ----------------
+    name
+        The file's ``family = "<name>"``; also the key of the family's planners,
+        judge (:mod:`trajopt.metrics`) and recorder (:mod:`trajopt.record`).
+    problem_type
+        The family's :class:`~trajopt.models.problem.Problem` subclass; its class
+        attribute ``state`` is the family's :attr:`state`.
+    generators
+        ``[generate]`` kinds (docs/problem-format.md, "Generated problems").
+    max_agents
+        Largest team a file may hold (``TRAJOPT_MAX_AGENTS`` overrides every family).
+    """
+
+    name: ClassVar[str]
+    problem_type: ClassVar[type[Problem]] = Problem
+    generators: ClassVar[Mapping[str, Generator]] = MappingProxyType({})
+    max_agents: ClassVar[int] = DEFAULT_MAX_AGENTS
+
+    @property
+    def state(self) -> StateKind:
+        """The kind of per-agent state (``key`` "x" or "q", how it interpolates)."""
+        return self.problem_type.state
+
+    @abstractmethod
+    def parse(self, reader: Reader, common: dict[str, Any]) -> Problem:
+        """Build the family's problem from a file: ``reader`` over the whole document,
+        ``common`` the header fields (``name, family, title, description, source,
+        method, time_limit, options``) to pass to the problem class."""
+
+    @abstractmethod
+    def initial_state(self, problem: Problem) -> InitialState:
+        """The states at t = 0, with the radii the metrics use (None where the family has
+        none)."""
+
+    def state_floats(self, problem: Problem) -> int:
+        """Numbers per agent and step of a trajectory (the loader's memory estimate):
+        the state and whatever planners keep beside it. Default: the problem's ``dim``."""
+        return int(getattr(problem, "dim", 3))
+
+    def __repr__(self) -> str:
+        return f"<family {self.name!r}>"
+
+
+_REGISTERED: dict[str, Family] = {}
+
+
+def register(family: Family) -> Family:
+    """Make ``family`` known under ``family.name`` (replacing a family of that name);
+    returns it. The bundled families need no call: :func:`get` finds their ``FAMILY``."""
+    if not isinstance(family, Family):
+        raise TypeError(f"{family!r} is not a trajopt.families.Family")
+    _REGISTERED[family.name] = family
+    return family
+
+
+def unregister(name: str) -> None:
+    """Forget a family added with :func:`register` (tests)."""
+    _REGISTERED.pop(name, None)
+
+
+@functools.cache
+def _bundled() -> tuple[str, ...]:
+    """Names of the family packages beside this module."""
+    return tuple(m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_"))
+
+
+def names() -> list[str]:
+    """Names of the problem families this installation knows, sorted."""
+    return sorted(set(_bundled()) | set(_REGISTERED))
+
+
+def find(name: str) -> Family | None:
+    """The family called ``name``, or None when there is none."""
+    if name in _REGISTERED:
+        return _REGISTERED[name]
+    if not isinstance(name, str) or name not in _bundled():
+        return None
+    module = importlib.import_module(f"{__name__}.{name}")
+    family = module.FAMILY
+    if not isinstance(family, Family) or family.name != name:
+        raise TypeError(f"{module.__name__}.FAMILY must be a Family named {name!r}")
+    return family
+
+
+def get(name: str) -> Family:
+    """The family called ``name``; KeyError (naming the known ones) when there is none."""
+    family = find(name)
+    if family is None:
+        raise KeyError(f"no problem family {name!r}; known: {', '.join(names())}")
+    return family
+
+
+def of(problem: Problem) -> Family:
+    """The family of ``problem`` (``problem.family``)."""
+    return get(problem.family)

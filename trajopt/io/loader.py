@@ -1,22 +1,23 @@
 """Reading problem files (TOML) into validated :class:`~trajopt.models.problem.Problem` objects.
 
 One loader serves every family: :func:`load` reads the common header (``family``,
-``name``, ``title``, ``units``, ``[method]``) and hands a :class:`Reader` to the parser of
-the family module ``trajopt.families.<family>``. Every mistake raises
-:class:`~trajopt.core.errors.ProblemError` naming the file, the field and the fix.
+``name``, ``title``, ``units``, ``[method]``) and hands a :class:`Reader` to the family's
+:meth:`~trajopt.families.Family.parse` (the registry :func:`trajopt.families.get`).
+Every mistake raises :class:`~trajopt.core.errors.ProblemError` naming the file, the field
+and the fix.
 """
 
 from __future__ import annotations
 
 import difflib
-import importlib
-import pkgutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from trajopt import families as registry
 from trajopt.core import limits
 from trajopt.core.errors import ProblemError
+from trajopt.families import Family
 from trajopt.io.reader import Reader
 from trajopt.io.tables import parse_units, read_toml
 from trajopt.models.problem import Problem, frozen_mapping
@@ -26,15 +27,13 @@ FamilyParser = Callable[[Reader, dict[str, Any]], Problem]
 
 
 def families() -> list[str]:
-    """Names of the problem families this installation knows."""
-    from trajopt import families as _fam
-
-    return sorted(m.name for m in pkgutil.iter_modules(_fam.__path__) if not m.name.startswith("_"))
+    """Names of the problem families this installation knows
+    (:func:`trajopt.families.names`)."""
+    return registry.names()
 
 
 def _family_parser(name: str, reader: Reader) -> FamilyParser:
-    module = importlib.import_module(f"trajopt.families.{_family_name(name, reader)}")
-    return module.parse
+    return _family(name, reader).parse
 
 
 #: Top-level keys a generator may not produce (the file's own header).
@@ -76,7 +75,8 @@ def apply_generate(data: dict[str, Any], file: str | Path | None,
                    units: dict[str, str] | None = None) -> dict[str, Any]:
     """Expand a ``[generate]`` table (docs/problem-format.md, "Generated problems").
 
-    ``trajopt.families.<family>.GENERATORS[kind](reader)`` turns the table (through a
+    The family's ``generators[kind](reader)`` (:attr:`trajopt.families.Family.generators`)
+    turns the table (through a
     :class:`Reader` named ``generate``, in the file's units) into TOML-like data, written
     in the file's units (see :func:`to_file_units`), which is merged into the document:
     tables key by key with the file's explicit keys winning, any other key set by both is
@@ -88,9 +88,7 @@ def apply_generate(data: dict[str, Any], file: str | Path | None,
     top = Reader(data, file, units=units)
     family = top.str("family")
     gen = top.table("generate", required=True)
-    module = importlib.import_module(f"trajopt.families.{_family_name(family, top)}")
-    generators: dict[str, Callable[[Reader], dict[str, Any]]] = getattr(module, "GENERATORS",
-                                                                        {})
+    generators = _family(family, top).generators
     if not generators:
         raise gen.error(None, f"family '{family}' has no generators",
                         fix="remove [generate] and write the data out, or use a family that "
@@ -114,18 +112,21 @@ def apply_generate(data: dict[str, Any], file: str | Path | None,
     return merged
 
 
-def _family_name(name: str, reader: Reader) -> str:
-    known = families()
-    if name not in known:
+def _family(name: str, reader: Reader) -> Family:
+    """The family ``name`` of the file ``reader`` reads, or a ProblemError listing the
+    known ones."""
+    family = registry.find(name)
+    if family is None:
         raise reader.error("family", f"'{name}' is not a known family",
-                           fix="one of: " + ", ".join(known))
-    return name
+                           fix="one of: " + ", ".join(families()))
+    return family
 
 
 def _check_sizes(data: dict[str, Any], file: str | Path | None) -> None:
     """Refuse, before any parsing work, nesting deeper than :data:`limits.MAX_DEPTH` and a
     team (any top-level array of tables, or a generator's ``n``) beyond the family's
-    :func:`limits.max_agents` (docs/problem-format.md, "Input limits")."""
+    :attr:`~trajopt.families.Family.max_agents` (``TRAJOPT_MAX_AGENTS`` overrides it;
+    docs/problem-format.md, "Input limits")."""
     depth = limits.nesting_depth(data)
     if depth > limits.MAX_DEPTH:
         deepest = next((k for k, v in data.items()
@@ -135,14 +136,16 @@ def _check_sizes(data: dict[str, Any], file: str | Path | None) -> None:
                            fix="problem files need a few levels; flatten or remove the field")
     family = data.get("family")
     family = family if isinstance(family, str) else ""
+    known = registry.find(family)
+    default = known.max_agents if known is not None else limits.MAX_AGENTS_OTHER
     for key, v in data.items():
         if isinstance(v, list) and v and all(isinstance(e, dict) for e in v):
-            limits.check_team(len(v), family, file=file, field=key)
+            limits.check_team(len(v), family, default, file=file, field=key)
     gen = data.get("generate")
     if isinstance(gen, dict):
         n = gen.get("n")
         if isinstance(n, int) and not isinstance(n, bool):
-            limits.check_team(n, family, file=file, field="generate.n")
+            limits.check_team(n, family, default, file=file, field="generate.n")
 
 
 def _check_grid(problem: Problem) -> None:
@@ -151,7 +154,7 @@ def _check_grid(problem: Problem) -> None:
     n, steps = getattr(problem, "n", None), getattr(problem, "max_steps", None)
     if not isinstance(n, int) or not isinstance(steps, int):
         return
-    floats = limits.STATE_FLOATS.get(problem.family, getattr(problem, "dim", 3))
+    floats = registry.get(problem.family).state_floats(problem)
     limits.check_memory(limits.grid_bytes(n, steps + 1, floats),
                         f"the trajectory of {n} agents over max_steps = {steps} steps",
                         file=problem.source, field="consensus.max_steps",

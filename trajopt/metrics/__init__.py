@@ -1,8 +1,10 @@
 """The one place that judges a trajectory.
 
 :func:`evaluate` fills ``result.summary`` with the common fields (below) and the
-family's own, computed by ``trajopt.metrics.<family>.measure(result)``, and decides the
-status. Every method of a family is judged by the same code.
+family's own, computed by the family's judge (:func:`measure_for`: the module
+``trajopt.metrics.<family>``'s ``measure(result) -> Measures``, or one given to
+:func:`register`), and decides the status. Every method of a family is judged by the same
+code, which imports no planner.
 
 Common summary fields (``None`` where a family has no such notion):
 
@@ -21,11 +23,13 @@ from __future__ import annotations
 
 import importlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from trajopt.core.errors import TrajoptError
 from trajopt.models.result import Outcome, Result, Status
 
 COMMON_FIELDS = (
@@ -46,6 +50,44 @@ class Measures:
     violation_tolerance: float = 1e-6
     extra_status_checks: list[str] = field(default_factory=list)  #: reasons for 'collided'
     unmet: list[str] = field(default_factory=list)  #: reasons a run is not 'reached'
+
+
+#: A family's judge: the measures of one result.
+Measure = Callable[[Result], Measures]
+
+_MEASURES: dict[str, Measure] = {}
+
+
+def register(family: str, measure: Measure) -> Measure:
+    """Judge the results of ``family`` with ``measure`` (for a family outside trajopt;
+    a bundled family's judge is its module ``trajopt.metrics.<family>``). Returns it."""
+    _MEASURES[family] = measure
+    return measure
+
+
+def unregister(family: str) -> None:
+    """Forget a judge given to :func:`register` (tests)."""
+    _MEASURES.pop(family, None)
+
+
+def measure_for(family: str) -> Measure:
+    """The judge of ``family``: one given to :func:`register`, else ``measure`` of the
+    module ``trajopt.metrics.<family>``. Raises :class:`TrajoptError` when it has none."""
+    if family in _MEASURES:
+        return _MEASURES[family]
+    module_name = f"{__name__}.{family}"
+    try:
+        module = importlib.import_module(module_name) if family.isidentifier() else None
+    except ModuleNotFoundError as e:
+        if e.name != module_name:
+            raise
+        module = None
+    measure = getattr(module, "measure", None)
+    if not callable(measure):
+        raise TrajoptError(f"family '{family}' has no judge: add {module_name} with "
+                           "measure(result) -> Measures, or call "
+                           f"trajopt.metrics.register('{family}', measure)")
+    return measure
 
 
 def _clean(v: Any) -> Any:
@@ -80,10 +122,10 @@ def nan_fields(result: Result, fields: dict[str, Any]) -> list[str]:
 def evaluate(result: Result) -> dict[str, Any]:
     """Judge ``result`` and store the summary in ``result.summary`` (also returned)."""
     p = result.problem
-    module = importlib.import_module(f"trajopt.metrics.{p.family}")
+    measure = measure_for(p.family)
     broken = nan_fields(result, {})
     try:
-        m: Measures = module.measure(result)
+        m: Measures = measure(result)
     except (ValueError, FloatingPointError, ArithmeticError):
         if not broken:  # a trajectory without NaN that the measures cannot take is a bug
             raise

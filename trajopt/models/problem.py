@@ -15,11 +15,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from trajopt.maths import graph as _graph
+from trajopt.models.state import POSITIONS, StateKind
 
 
 def frozen_array(values: Any, dtype: type = float) -> np.ndarray:
@@ -148,7 +149,13 @@ class Problem:
     network
         The file's ``[network]`` table (:class:`trajopt.models.network.NetworkSpec`: switching
         graphs, range, message loss), or None: every link of the graph works at every step.
+    state
+        Class attribute: the kind of state the family's trajectories hold
+        (:mod:`trajopt.models.state`; positions ``x`` in metres unless a subclass says
+        otherwise). :class:`~trajopt.models.result.Result` samples and interpolates by it.
     """
+
+    state: ClassVar[StateKind] = POSITIONS
 
     name: str
     family: str

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from trajopt.models.problem import Problem
+from trajopt.models.state import POSITIONS, QUATERNIONS, StateKind
 
 
 class Status(StrEnum):
@@ -102,9 +103,19 @@ class Result:
         return Status(self.summary["status"]) if "status" in self.summary else Status.ERROR
 
     @property
+    def state_kind(self) -> StateKind:
+        """The kind of state this result holds (:mod:`trajopt.models.state`): the
+        problem's ``state`` when its field (``x`` or ``q``) is set, else whichever of
+        ``x`` (positions) and ``q`` (quaternions) is."""
+        kind = getattr(self.problem, "state", POSITIONS)
+        if getattr(self, kind.key) is not None:
+            return kind
+        return QUATERNIONS if self.x is None and self.q is not None else POSITIONS
+
+    @property
     def states(self) -> np.ndarray:
-        """``x`` or ``q``, whichever the family uses."""
-        s = self.x if self.x is not None else self.q
+        """``x`` or ``q``, whichever the family uses (:attr:`state_kind`)."""
+        s = getattr(self, self.state_kind.key)
         if s is None:
             raise ValueError("this result holds no trajectory")
         return s
@@ -112,9 +123,10 @@ class Result:
     def __call__(self, t: float | np.ndarray) -> np.ndarray:
         """Sample the trajectory at time(s) ``t`` (seconds), clamped to the run.
 
-        Positions are linearly interpolated (the straight segments the metrics check);
-        quaternions by normalised linear interpolation on the shorter arc; the unit
-        vectors of the sphere family likewise (a point of the great-circle arc).
+        Between samples the state follows :meth:`StateKind.interpolate` of
+        :attr:`state_kind`: positions the straight segments the metrics check;
+        quaternions normalised linear interpolation on the shorter arc; the unit vectors
+        of the sphere family likewise (a point of the great-circle arc).
         """
         tt = np.clip(np.atleast_1d(np.asarray(t, float)), self.t[0], self.t[-1])
         k = np.clip(np.searchsorted(self.t, tt, side="right") - 1, 0, len(self.t) - 2)
@@ -122,12 +134,7 @@ class Result:
             out = np.repeat(self.states[:1], len(tt), axis=0)
         else:
             s = ((tt - self.t[k]) / np.maximum(self.t[k + 1] - self.t[k], 1e-300))[:, None, None]
-            a, b = self.states[k], self.states[k + 1]
-            if self.q is not None:
-                b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
-            out = (1 - s) * a + s * b
-            if self.q is not None or self.problem.family == "sphere":
-                out = out / np.linalg.norm(out, axis=-1, keepdims=True)
+            out = self.state_kind.interpolate(self.states[k], self.states[k + 1], s)
         return out[0] if np.ndim(t) == 0 else out
 
     def trajectory_arrays(self) -> dict[str, np.ndarray]:

@@ -28,11 +28,11 @@ from typing import Any
 
 import numpy as np
 
+from trajopt import families
 from trajopt.backends import SolveStatus
 from trajopt.core import deadline
 from trajopt.core.errors import ProblemError, SolverError, SolverNotFound
 from trajopt.core.progress import Progress
-from trajopt.families import initial_states
 from trajopt.models.problem import Problem
 from trajopt.models.result import Outcome, Result
 
@@ -294,7 +294,7 @@ def partial(problem: Problem, method: str, prog: Progress, message: str, wall: f
     so far (``progress.report``; the initial state when it reported none), outcome
     ``stalled``, the targets it gave its progress bar."""
     got = prog.samples()
-    x0, kind, radii, safety = initial_states(problem)
+    x0, kind, radii, safety = families.of(problem).initial_state(problem)
     if got is None or got[1] != kind:
         t, states = np.zeros(1), np.asarray(x0, float)[None]
     else:
@@ -311,7 +311,7 @@ def partial(problem: Problem, method: str, prog: Progress, message: str, wall: f
 
 def failed(problem: Problem, method: str, message: str, wall: float) -> Result:
     """A result holding only the initial state, for a run that failed."""
-    x0, kind, radii, safety = initial_states(problem)
+    x0, kind, radii, safety = families.of(problem).initial_state(problem)
     return Result(problem=problem, method=method, outcome=Outcome.ERROR, t=np.zeros(1),
                   radii=radii, safety_radii=safety, solve_wall_s=wall, message=message,
                   **{kind: x0[None]})

@@ -4,7 +4,9 @@ The library never touches Rerun's global recording: every recording is an explic
 :class:`rerun.RecordingStream` made by :func:`new_recording`. One entity tree per method
 (``/<method>/...``), one simulation timeline (``sim_time``, seconds), static things logged
 static; the family modules (:mod:`.positions`, :mod:`.attitudes`, :mod:`.sphere`,
-:mod:`.tracking`) have one ``log_...`` function per kind of thing. See docs/recordings.md.
+:mod:`.tracking`) have one ``log_...`` function per kind of thing, and each a
+``log_result`` and a ``log_scene`` that :func:`recorder_for` finds by the family's name.
+See docs/recordings.md.
 
 Python use::
 
@@ -16,10 +18,12 @@ Python use::
 
 from __future__ import annotations
 
+import importlib
 import os
 import uuid
 import weakref
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -41,11 +45,14 @@ CONNECT_TIMEOUT_S = 2.0
 #: Seconds a final flush may take (a file, or a stream to a live viewer).
 FLUSH_TIMEOUT_S = 30.0
 
+#: Logs one result of a family under a root: (rec, result, root).
 FamilyLogger = Callable[[rr.RecordingStream, Result, str], None]
+#: Logs the static scene of a problem under a root: (rec, root, problem).
+SceneLogger = Callable[[rr.RecordingStream, str, Problem], None]
 
 __all__ = [
-    "APP_ID", "TIMELINE", "RecordingError", "blueprint", "live_hook", "log_result",
-    "new_recording", "record_results", "stream_url",
+    "APP_ID", "TIMELINE", "FamilyRecorder", "RecordingError", "blueprint", "live_hook",
+    "log_result", "new_recording", "record_results", "recorder_for", "register", "stream_url",
 ]
 
 
@@ -61,26 +68,52 @@ def new_recording(recording_id: str | None = None) -> rr.RecordingStream:
     return rec
 
 
-def _family_loggers() -> dict[str, FamilyLogger]:
-    from trajopt.record import attitudes, positions, sphere, tracking
+@dataclass(frozen=True)
+class FamilyRecorder:
+    """How a family is recorded: its results and its static scene (before any result)."""
 
-    return {
-        "positions": positions.log_positions_result,
-        "attitudes": attitudes.log_attitudes_result,
-        "sphere": sphere.log_sphere_result,
-        "tracking": tracking.log_tracking_result,
-    }
+    log_result: FamilyLogger
+    log_scene: SceneLogger
 
 
-def _family_scenes() -> dict[str, Callable[[rr.RecordingStream, str, Problem], None]]:
-    from trajopt.record import attitudes, positions, sphere, tracking
+_RECORDERS: dict[str, FamilyRecorder] = {}
 
-    return {
-        "positions": positions.log_scene,
-        "attitudes": attitudes.log_scene,
-        "sphere": sphere.log_scene,
-        "tracking": tracking.log_scene,
-    }
+
+def register(family: str, log_result: FamilyLogger, log_scene: SceneLogger | None = None
+             ) -> FamilyRecorder:
+    """Record the results of ``family`` with ``log_result`` (and its scene with
+    ``log_scene``; default: the positions scene), for a family outside trajopt; a bundled
+    family's recorder is its module ``trajopt.record.<family>``."""
+    if log_scene is None:
+        from trajopt.record import positions
+
+        log_scene = positions.log_scene
+    recorder = _RECORDERS[family] = FamilyRecorder(log_result, log_scene)
+    return recorder
+
+
+def unregister(family: str) -> None:
+    """Forget a recorder given to :func:`register` (tests)."""
+    _RECORDERS.pop(family, None)
+
+
+def recorder_for(family: str) -> FamilyRecorder | None:
+    """The recorder of ``family``: one given to :func:`register`, else the module
+    ``trajopt.record.<family>``'s ``log_result`` and ``log_scene``; None when there is
+    none (:func:`log_result` then logs the trajectory generically)."""
+    if family in _RECORDERS:
+        return _RECORDERS[family]
+    module_name = f"{__name__}.{family}"
+    try:
+        module = importlib.import_module(module_name) if family.isidentifier() else None
+    except ModuleNotFoundError as e:
+        if e.name != module_name:
+            raise
+        return None
+    log, scene = getattr(module, "log_result", None), getattr(module, "log_scene", None)
+    if not (callable(log) and callable(scene)):
+        return None
+    return FamilyRecorder(log, scene)
 
 
 def log_scene(rec: rr.RecordingStream, root: str, problem: Problem) -> None:
@@ -89,7 +122,8 @@ def log_scene(rec: rr.RecordingStream, root: str, problem: Problem) -> None:
     from trajopt.record import positions
 
     rec.log(entity(root), rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    _family_scenes().get(problem.family, positions.log_scene)(rec, root, problem)
+    recorder = recorder_for(problem.family)
+    (recorder.log_scene if recorder else positions.log_scene)(rec, root, problem)
 
 
 def log_generic(rec: rr.RecordingStream, result: Result, root: str) -> None:
@@ -115,16 +149,17 @@ def summary_markdown(result: Result) -> str:
 def log_result(rec: rr.RecordingStream, result: Result, root: str | None = None) -> None:
     """Log one result under ``/<root>`` (default: the method's name) into ``rec``.
 
-    Dispatches on ``result.problem.family`` to the family's recorder; a family without one
-    gets :func:`log_generic`. The summary goes to ``<root>/summary`` (static Markdown).
+    Dispatches on ``result.problem.family`` to the family's recorder (:func:`recorder_for`);
+    a family without one gets :func:`log_generic`. The summary goes to ``<root>/summary``
+    (static Markdown).
     """
     root = root or result.method
     rec.log(entity(root, "summary"), rr.TextDocument(summary_markdown(result),
                                                      media_type=rr.MediaType.MARKDOWN),
             static=True)
     rec.log(entity(root), rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    logger = _family_loggers().get(result.problem.family, log_generic)
-    logger(rec, result, root)
+    recorder = recorder_for(result.problem.family)
+    (recorder.log_result if recorder else log_generic)(rec, result, root)
 
 
 def _roots(results: Sequence[Result]) -> list[str]:

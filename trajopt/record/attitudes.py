@@ -266,3 +266,7 @@ def log_attitudes_result(rec: rr.RecordingStream, result: Result, root: str) -> 
                               err[:, i], f"{root} attitude error {names[i]}", colors[i])
     log_rate_series(rec, root, t, result, names, colors)
     log_cones(rec, root, p, t, q, pos)
+
+
+#: What :func:`trajopt.record.recorder_for` calls for a ``attitudes`` result.
+log_result = log_attitudes_result

@@ -17,8 +17,8 @@ from urllib.parse import urlsplit
 import numpy as np
 import rerun as rr
 
+from trajopt import families
 from trajopt.core.progress import StepState
-from trajopt.families import initial_states
 from trajopt.models.problem import Problem
 from trajopt.record.scene import (
     TRAIL_VERTICES,
@@ -98,7 +98,7 @@ class LiveRecorder:
     def _positions(self, root: str, x: np.ndarray) -> None:
         from trajopt.record.positions import log_vehicles_at
 
-        _, _, radii, safety = initial_states(self.problem)
+        _, _, radii, safety = families.of(self.problem).initial_state(self.problem)
         x3 = pad3(x)
         log_vehicles_at(self.rec, root, x3, radii, safety)
         hist = self._history[root]

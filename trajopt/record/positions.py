@@ -26,6 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 import rerun as rr
 
+from trajopt import families
 from trajopt.metrics.positions import obstacle_clearances, pair_clearances
 from trajopt.models.problem import BoxObstacle, ConvexObstacle, PolygonObstacle, SphereObstacle
 from trajopt.models.result import Result
@@ -286,9 +287,10 @@ def log_positions_scene(rec: rr.RecordingStream, root: str, problem: object, *, 
 def log_scene(rec: rr.RecordingStream, root: str, problem: object) -> None:
     """The static scene of a problem before any result exists (live streaming): starts,
     goals, radii and obstacles as the problem gives them."""
-    from trajopt.families import initial_states
-
-    x0, kind, radii, safety = initial_states(problem)
+    family = families.find(getattr(problem, "family", ""))
+    if family is None:
+        return
+    x0, kind, radii, safety = family.initial_state(problem)
     if kind != "x":
         return
     goals = getattr(problem, "goals", None)
@@ -318,3 +320,7 @@ def log_positions_result(rec: rr.RecordingStream, result: Result, root: str) -> 
     log_paths(rec, root, x3, colors, width)
     log_clearance(rec, root, t, x, radii, obstacles)
     log_controls(rec, root, t, x, result.arrays.get("u"), agent_names(p, n), colors)
+
+
+#: What :func:`trajopt.record.recorder_for` calls for a ``positions`` result.
+log_result = log_positions_result

@@ -170,3 +170,7 @@ def log_sphere_result(rec: rr.RecordingStream, result: Result, root: str) -> Non
     for i in range(n):
         log_scalar_series(rec, entity(root, "metrics", "control_norm", i), tt, speeds[:, i],
                           f"{root} angular speed {names[i]}", colors[i])
+
+
+#: What :func:`trajopt.record.recorder_for` calls for a ``sphere`` result.
+log_result = log_sphere_result

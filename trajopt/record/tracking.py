@@ -119,3 +119,7 @@ def log_scene(rec: rr.RecordingStream, root: str, problem: object) -> None:
 
 
 __all__ = ["agent_names", "log_reference", "log_scene", "log_tracking_result", "reference_of"]
+
+
+#: What :func:`trajopt.record.recorder_for` calls for a ``tracking`` result.
+log_result = log_tracking_result

@@ -27,17 +27,17 @@ inertial direction.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from trajopt.families import Family, InitialState
 from trajopt.families.attitudes.checks import check_cones
 from trajopt.io.reader import Reader
 from trajopt.io.tables import parse_graph, parse_network
 from trajopt.maths import quaternion as qt
 from trajopt.models.problem import GraphSpec, Problem, frozen_array
-
-FAMILY = "attitudes"
+from trajopt.models.state import QUATERNIONS, StateKind
 
 #: Consensus protocols in the offset-removed attitudes ``p = q ⊖ q_off`` (4.3.6).
 PROTOCOLS = {
@@ -134,6 +134,8 @@ class AttitudesProblem(Problem):
     cones
         Every keep-out constraint (:class:`ConeSpec`), derived from the spacecraft.
     """
+
+    state: ClassVar[StateKind] = QUATERNIONS
 
     spacecraft: tuple[Spacecraft, ...]
     graph: GraphSpec
@@ -388,3 +390,27 @@ def _check_protocol(r: Reader, p: AttitudesProblem) -> None:
 
 
 from trajopt.families.attitudes.teams import GENERATORS  # noqa: E402,F401  ([generate] kinds)
+
+
+class AttitudesFamily(Family):
+    """The ``attitudes`` family: states ``q`` (n, 4), unit quaternions scalar-last."""
+
+    name = "attitudes"
+    problem_type = AttitudesProblem
+    generators = GENERATORS
+    max_agents = 100
+
+    def parse(self, reader: Reader, common: dict[str, Any]) -> AttitudesProblem:
+        """See :func:`parse`."""
+        return parse(reader, common)
+
+    def initial_state(self, problem: AttitudesProblem) -> InitialState:
+        """The initial attitudes ``q0``; spacecraft have no radii (keep-out is by cones)."""
+        return InitialState(np.asarray(problem.q0), self.state.key, None, None)
+
+    def state_floats(self, problem: AttitudesProblem) -> int:
+        """q, w and torques."""
+        return 10
+
+
+FAMILY = AttitudesFamily()

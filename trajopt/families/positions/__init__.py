@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from trajopt.core.errors import ProblemError
+from trajopt.families import Family, InitialState
 from trajopt.families.positions import generate as _scenarios
 from trajopt.families.positions import obstacles as _convex
 from trajopt.frontends import assignment as _assignment
@@ -43,8 +44,6 @@ from trajopt.models.problem import (
     SphereObstacle,
     frozen_array,
 )
-
-FAMILY = "positions"
 
 #: ``[generate]`` kinds (docs/problem-format.md): Reader over the table -> TOML-like data.
 GENERATORS: dict[str, Callable[[Reader], dict[str, Any]]] = dict(_scenarios.GENERATORS)
@@ -389,3 +388,24 @@ def consensus_targets(p: PositionsProblem) -> np.ndarray:
     where a goal-less protocol settles (:func:`trajopt.maths.consensus.equilibrium`)."""
     return _consensus.equilibrium(p.protocol, p.graph.adjacency, p.starts, p.offsets, p.goals,
                                   p.gain, p.bias)
+
+
+class PositionsFamily(Family):
+    """The ``positions`` family: states ``x`` (n, dim) metres, straight between samples."""
+
+    name = "positions"
+    problem_type = PositionsProblem
+    generators = GENERATORS
+    max_agents = 2000
+
+    def parse(self, reader: Reader, common: dict[str, Any]) -> PositionsProblem:
+        """See :func:`parse`."""
+        return parse(reader, common)
+
+    def initial_state(self, problem: PositionsProblem) -> InitialState:
+        """The starts, with the vehicles' radii r* and safety radii r* + E."""
+        return InitialState(np.asarray(problem.starts), self.state.key, problem.radii,
+                            problem.safety_radii)
+
+
+FAMILY = PositionsFamily()

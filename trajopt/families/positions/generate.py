@@ -118,8 +118,9 @@ def _team_params(r: Reader) -> dict[str, Any]:
     """The parameters both generators share: n, dim, radius, safety, spacing, speed /
     max_step / dt, seed (SI)."""
     from trajopt.core.limits import max_agents
+    from trajopt.families.positions import FAMILY
 
-    n = r.int("n", min=2, max=max_agents("positions"))
+    n = r.int("n", min=2, max=max_agents(FAMILY.max_agents))
     dim = r.int("dim", 2, min=2, max=3)
     radius = r.float("radius", 0.09, unit="length", positive=True)
     safety = r.float("safety", 0.1 * radius, unit="length", min=0.0)

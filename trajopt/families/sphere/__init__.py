@@ -28,10 +28,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from trajopt.families import Family, InitialState
 from trajopt.families.sphere.airspace import GENERATORS  # noqa: F401  (the [generate] kinds)
 from trajopt.io.reader import Reader
 from trajopt.io.tables import parse_graph, parse_network, read_length
@@ -45,8 +46,7 @@ from trajopt.maths.sphere_geometry import (
     separation_angle,
 )
 from trajopt.models.problem import GraphSpec, Problem, TeamMixin, frozen_array
-
-FAMILY = "sphere"
+from trajopt.models.state import UNIT_VECTORS, StateKind
 
 #: Protocols of chapter 5 and what each must reach.
 PROTOCOLS = {
@@ -151,6 +151,8 @@ class SphereProblem(TeamMixin, Problem):
     max_steps: int = 3000
     goal_tolerance: float = 1e-4
     rotation: RotationSpec | None = None
+
+    state: ClassVar[StateKind] = UNIT_VECTORS
 
     @property
     def scales(self) -> np.ndarray:
@@ -389,3 +391,26 @@ def parse(r: Reader, common: dict[str, Any]) -> SphereProblem:
     return problem
 
 
+class SphereFamily(Family):
+    """The ``sphere`` family: states ``x`` (n, 3) unit vectors (:attr:`SphereProblem.scales`
+    turns them into metres), on the great-circle arc between samples."""
+
+    name = "sphere"
+    problem_type = SphereProblem
+    generators = GENERATORS
+    max_agents = 1000
+
+    def parse(self, reader: Reader, common: dict[str, Any]) -> SphereProblem:
+        """See :func:`parse`."""
+        return parse(reader, common)
+
+    def initial_state(self, problem: SphereProblem) -> InitialState:
+        """The starts (unit vectors); vehicles are points, separated by angle."""
+        return InitialState(np.asarray(problem.starts), self.state.key, None, None)
+
+    def state_floats(self, problem: SphereProblem) -> int:
+        """A unit vector in 3D."""
+        return 3
+
+
+FAMILY = SphereFamily()

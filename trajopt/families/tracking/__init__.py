@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from trajopt.core.errors import ProblemError
+from trajopt.families import Family, InitialState
 from trajopt.families import positions as pos
 from trajopt.io.reader import Reader
 from trajopt.models.geometry import point_obstacle_distance
@@ -48,7 +50,6 @@ from trajopt.tracking.retime import (
 )
 from trajopt.tracking.tracker import DEFAULT_GAINS, GAIN_SETS, PID, Disturbances
 
-FAMILY = "tracking"
 #: Default sample period, seconds: the AR.Drone's 30 Hz command/navdata channels (A.5.2.1).
 DEFAULT_DT = 1.0 / 30.0
 #: Default time the reference holds its end point after the retimed path, seconds.
@@ -131,13 +132,25 @@ def from_positions(p: pos.PositionsProblem, **fields: Any) -> TrackingProblem:
     limits, gains and no disturbances (``fields`` override any attribute)."""
     d = p.dim
     base: dict[str, Any] = dict(
-        name=p.name, family=FAMILY, title=p.title, description=p.description,
+        name=p.name, family=TrackingFamily.name, title=p.title, description=p.description,
         source=p.source, dim=d, agents=p.agents, obstacles=p.obstacles,
         plan_source="planner", planner=p,
         plan_methods=(p.method,) if p.method else DEFAULT_PLAN_METHODS,
         v_max=frozen_array([DEFAULT_V_MAX] * d), a_max=frozen_array([DEFAULT_A_MAX] * d))
     base.update(fields)
     return TrackingProblem(**base)
+
+
+def as_tracking(p: Problem) -> TrackingProblem:
+    """``p`` as a tracking problem: a tracking problem as is, a positions problem's plan
+    flown with the defaults (:func:`from_positions`); a ProblemError for any other family."""
+    if isinstance(p, pos.PositionsProblem):
+        return from_positions(p)
+    if not isinstance(p, TrackingProblem):
+        raise ProblemError(f"is a '{p.family}' problem; 'trajopt track' flies tracking or "
+                           "positions problems", file=p.source, field="family",
+                           fix="use 'trajopt solve' for this family")
+    return p
 
 
 def _per_axis(r: Reader, key: str, default: float, d: int, factor: float, *,
@@ -307,3 +320,27 @@ def parse(r: Reader, common: dict[str, Any]) -> TrackingProblem:
                 raise r.error(f"agents[{i}].goal", "lies outside the arena",
                               fix="move it inside [arena] lo..hi")
     return problem
+
+
+class TrackingFamily(Family):
+    """The ``tracking`` family: flown positions ``x`` (n, dim) metres."""
+
+    name = "tracking"
+    problem_type = TrackingProblem
+    max_agents = 500
+
+    def parse(self, reader: Reader, common: dict[str, Any]) -> TrackingProblem:
+        """See :func:`parse`."""
+        return parse(reader, common)
+
+    def initial_state(self, problem: TrackingProblem) -> InitialState:
+        """The drones' starts, with their radii r* and safety radii r* + E."""
+        return InitialState(np.asarray(problem.starts), self.state.key, problem.radii,
+                            problem.safety_radii)
+
+    def state_floats(self, problem: TrackingProblem) -> int:
+        """Positions and velocities."""
+        return 6
+
+
+FAMILY = TrackingFamily()
