@@ -88,7 +88,10 @@ class UnitVectorKind(StateKind):
 @dataclass(frozen=True)
 class QuaternionKind(UnitVectorKind):
     """Unit quaternions, scalar-last ``[x, y, z, w]``; ``q`` and ``-q`` are one attitude,
-    so interpolation takes the shorter arc (``b`` flipped when ``a . b < 0``) by nlerp."""
+    so interpolation takes the shorter arc (``b`` flipped when ``a . b < 0``) by nlerp.
+    At ``s = 1`` it therefore returns ``b`` or ``-b``: the same attitude, not always the
+    same four numbers (``Result(t)`` at the last sample of a trajectory whose last two
+    samples lie in opposite hemispheres)."""
 
     def interpolate(self, a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
         """nlerp on the shorter arc between unit quaternions ``a`` and ``b``."""
