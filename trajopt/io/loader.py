@@ -76,12 +76,12 @@ def apply_generate(data: dict[str, Any], file: str | Path | None,
     """Expand a ``[generate]`` table (docs/problem-format.md, "Generated problems").
 
     The family's ``generators[kind](reader)`` (:attr:`trajopt.families.Family.generators`)
-    turns the table (through a
-    :class:`Reader` named ``generate``, in the file's units) into TOML-like data, written
-    in the file's units (see :func:`to_file_units`), which is merged into the document:
-    tables key by key with the file's explicit keys winning, any other key set by both is
-    a :class:`ProblemError`. The generator parameters are appended to ``description``.
-    Returns the document without ``generate``; a document without it is returned as is.
+    turns the table (through a :class:`Reader` named ``generate``, in the file's units)
+    into TOML-like data, written in the file's units (see :func:`to_file_units`), which is
+    merged into the document: tables key by key with the file's explicit keys winning, any
+    other key set by both is a :class:`ProblemError`. The generator parameters are appended
+    to ``description``. Returns the document without ``generate``; a document without it is
+    returned as is.
     """
     if "generate" not in data:
         return data

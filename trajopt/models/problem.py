@@ -133,7 +133,8 @@ class Problem:
     name
         Identifier (the file's stem unless the file sets ``name``).
     family
-        ``"positions"``, ``"attitudes"``, ``"sphere"`` or ``"tracking"``.
+        The family's name (``"positions"``, ``"attitudes"``, ``"sphere"``, ``"tracking"``
+        or any registered one: :func:`trajopt.families.names`).
     title, description
         Human text.
     source
