@@ -396,7 +396,7 @@ class PositionsFamily(Family):
     name = "positions"
     problem_type = PositionsProblem
     generators = GENERATORS
-    max_agents = 2000
+    max_agents = _scenarios.MAX_GENERATED  # 2000: a written and a generated team alike
 
     def parse(self, reader: Reader, common: dict[str, Any]) -> PositionsProblem:
         """See :func:`parse`."""

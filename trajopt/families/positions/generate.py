@@ -101,8 +101,9 @@ def team_document(starts: np.ndarray, goals: np.ndarray, *, radius: float, safet
 
 # -- [generate] generators of the positions family (docs/problem-format.md) ---------------
 
-#: Largest team a generator builds by default (the complete graph is dense: n^2 entries);
-#: ``TRAJOPT_MAX_AGENTS`` raises it (:func:`trajopt.core.limits.max_agents`).
+#: Largest team a generator builds by default (the complete graph is dense: n^2 entries),
+#: also the family's limit for a file's team (``PositionsFamily.max_agents``);
+#: ``TRAJOPT_MAX_AGENTS`` raises both (:func:`trajopt.core.limits.max_agents`).
 MAX_GENERATED = 2000
 
 
@@ -118,9 +119,8 @@ def _team_params(r: Reader) -> dict[str, Any]:
     """The parameters both generators share: n, dim, radius, safety, spacing, speed /
     max_step / dt, seed (SI)."""
     from trajopt.core.limits import max_agents
-    from trajopt.families.positions import FAMILY
 
-    n = r.int("n", min=2, max=max_agents(FAMILY.max_agents))
+    n = r.int("n", min=2, max=max_agents(MAX_GENERATED))
     dim = r.int("dim", 2, min=2, max=3)
     radius = r.float("radius", 0.09, unit="length", positive=True)
     safety = r.float("safety", 0.1 * radius, unit="length", min=0.0)
