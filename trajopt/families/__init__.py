@@ -4,8 +4,9 @@ Each package ``trajopt.families.<name>`` defines the family's
 :class:`~trajopt.models.problem.Problem` subclass and one :class:`Family` instance,
 ``FAMILY``, that says everything the rest of trajopt asks of a family: how to parse its
 file, its ``[generate]`` kinds and team limit, what its state is (and how it runs between
-samples), and the initial state of a problem. The loader, the result, the API and the
-recorder ask :func:`get` / :func:`of`, never a family's name.
+samples), and the initial state of a problem. The loader, the result, the results of
+failed and time-limited solves (:func:`trajopt.planners.failed`) and the recorder ask
+:func:`get` / :func:`of`, never a family's name.
 
 The judge and the recorder sit above the families (they must not import planners, and
 families must not import them): they keep their own per-family implementations, looked
