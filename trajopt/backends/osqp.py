@@ -57,6 +57,35 @@ def status_of(raw: str) -> SolveStatus:
     return _STATUS.get(str(raw).lower(), SolveStatus.ERROR)
 
 
+def setup(solver: Any, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, l: np.ndarray,
+          u: np.ndarray, settings: dict[str, Any]) -> None:
+    """``solver.setup(P, q, A, l, u, **settings)`` for an ``osqp.OSQP`` ``solver`` and
+    canonical CSC matrices (``P`` upper triangular), with one factorisation instead of
+    two: osqp 1.0-1.1's ``setup`` factorises the KKT matrix with ``settings["rho"]`` and
+    then, when ``rho`` is among the settings, calls ``update_rho`` with the same value,
+    which factorises it again (a sixth of the crowd method's time per step). Falls back
+    to ``solver.setup`` when the binding does not have the parts this uses."""
+    ext = getattr(solver, "ext", None)
+    needed = ("CSC", "OSQPSolver", "OSQPSettings", "osqp_set_default_settings")
+    if "rho" not in settings or ext is None or not all(hasattr(ext, k) for k in needed) \
+            or not hasattr(solver, "_dtype") or not hasattr(solver, "update_settings"):
+        solver.setup(P, q, A, l, u, **settings)
+        return
+    dtype = solver._dtype
+    big = float(solver.constant("OSQP_INFTY"))
+    m, n = A.shape
+    solver.m, solver.n = m, n
+    if isinstance(getattr(solver, "_derivative_cache", None), dict):  # update() keeps it
+        solver._derivative_cache.update({"P": P, "q": q, "A": A, "l": l, "u": u})
+    solver.settings = ext.OSQPSettings()
+    ext.osqp_set_default_settings(solver.settings)
+    solver.update_settings(**settings)  # no solver yet: rho is a setting, not an update
+    solver._solver = solver.raises_error(
+        ext.OSQPSolver, ext.CSC(P.astype(dtype)), np.asarray(q, dtype), ext.CSC(A.astype(dtype)),
+        np.maximum(l, -big).astype(dtype), np.minimum(u, big).astype(dtype), m, n,
+        solver.settings)
+
+
 class QPSession:
     """One OSQP solver kept across the steps of a run.
 
@@ -75,12 +104,18 @@ class QPSession:
         self._solver: Any = None
         self._key: tuple | None = None
         self.program: ConicProgram | None = None  #: set by :func:`solve` for vetting
-        self.setups = 0
-        self.updates = 0
+        self.setups = 0  #: solver set-ups (factorisations of a new sparsity pattern)
+        self.updates = 0  #: solves that only updated the values of the last set-up
+        self.iterations = 0  #: OSQP iterations over every solve
+        self.last_y: np.ndarray | None = None
 
     def solve(self, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, l: np.ndarray,
-              u: np.ndarray, x0: np.ndarray | None = None) -> ConicSolution:
-        """Solve and return the status and point (None unless the status is ok)."""
+              u: np.ndarray, x0: np.ndarray | None = None, y0: np.ndarray | None = None
+              ) -> ConicSolution:
+        """Solve and return the status and point (None unless the status is ok), warm
+        started from ``x0`` and the multipliers ``y0`` of the rows of ``A`` (OSQP's sign:
+        negative on an active lower bound) when given; :attr:`last_y` holds the answer's
+        multipliers (None when it has no point)."""
         import osqp
 
         P = upper_triangle(P)
@@ -92,11 +127,12 @@ class QPSession:
         def setup_and_solve() -> Any:  # a setup factorises: in the worker thread too
             if fresh:
                 self._solver = osqp.OSQP(algebra="builtin")  # no failed imports of others
-                self._solver.setup(P, q, A, l, u, **self.settings)
+                setup(self._solver, P, q, A, l, u, self.settings)
             else:
                 self._solver.update(q=q, l=l, u=u, Px=P.data, Ax=A.data)
-            if x0 is not None:
-                self._solver.warm_start(x=np.asarray(x0, float))
+            if x0 is not None or y0 is not None:
+                self._solver.warm_start(x=None if x0 is None else np.asarray(x0, float),
+                                        y=None if y0 is None else np.asarray(y0, float))
             if cap is not None:
                 self._solver.update_settings(time_limit=cap)
             return self._solver.solve(raise_error=False)
@@ -113,6 +149,8 @@ class QPSession:
         x = np.array(res.x) if status.ok or (
             self.keep_unconverged and status == SolveStatus.MAX_ITER
             and np.isfinite(res.x).all()) else None
+        self.last_y = None if x is None else np.array(res.y)
+        self.iterations += int(res.info.iter)
         sol = ConicSolution(status=status, x=x, objective=res.info.obj_val if status.ok
                             else None, iterations=int(res.info.iter),
                             solve_time_s=float(res.info.run_time),

@@ -94,14 +94,17 @@ class _Crowd:
         self.best = np.full(p.n, np.inf)
         self.stuck = np.zeros(p.n, int)
         self.stats = {"turned": 0, "unstuck": 0}
+        #: closing on a vehicle ahead counts within this distance, metres
+        self._ahead = 2 * float(self.r.max()) + o["look_ahead"] * 2 * float(self.s.max())
 
     def set_targets(self, target: np.ndarray) -> None:
         self.target = target
         self.best[:] = np.inf
         self.stuck[:] = 0
 
-    def desired(self, x: np.ndarray) -> np.ndarray:
-        """Desired steps (n, d), metres (items 1-3 of the module docstring)."""
+    def desired(self, x: np.ndarray, near: np.ndarray | None = None) -> np.ndarray:
+        """Desired steps (n, d), metres (items 1-3 of the module docstring); ``near`` as
+        for :meth:`_closing_ahead` (default: searched here)."""
         gap = self.target - x
         dist = np.linalg.norm(gap, axis=1)
         here = dist <= 1e-12
@@ -112,7 +115,7 @@ class _Crowd:
         self.best = np.where(better, dist, self.best)
         self.stuck = np.where(better | here, 0, self.stuck + 1)
         angle = np.zeros(len(x))
-        ahead = self._closing_ahead(x, g, length)
+        ahead = self._closing_ahead(x, g, length, self.near(x) if near is None else near)
         angle[ahead] = np.deg2rad(self.o["turn_deg"])
         stuck = self.stuck >= self.o["stuck_steps"]
         angle[stuck] = np.deg2rad(self.o["unstick_deg"])
@@ -122,27 +125,40 @@ class _Crowd:
         v = np.cos(angle)[:, None] * g + np.sin(angle)[:, None] * _right(g)
         return length[:, None] * v
 
-    def _closing_ahead(self, x: np.ndarray, g: np.ndarray, length: np.ndarray) -> np.ndarray:
-        """Vehicles with another within ``look_ahead`` steps ahead that they close on."""
+    def _closing_ahead(self, x: np.ndarray, g: np.ndarray, length: np.ndarray,
+                       near: np.ndarray) -> np.ndarray:
+        """Vehicles with another within ``look_ahead`` steps ahead that they close on;
+        ``near`` (P, 2): the pairs (i < j) closer than :meth:`_reach` (or more)."""
         n = len(x)
         out = np.zeros(n, bool)
-        reach = 2 * self.r.max() + self.o["look_ahead"] * 2 * self.s.max()
-        if n < 2 or reach <= 0:
+        reach = self._ahead
+        if n < 2 or reach <= 0 or not len(near):
             return out
-        ij = cKDTree(x).query_pairs(reach, output_type="ndarray")
-        if not len(ij):
-            return out
-        ij = np.vstack([ij, ij[:, ::-1]])
-        i, j = ij[:, 0], ij[:, 1]
+        i, j = near[:, 0], near[:, 1]
         rel = x[j] - x[i]
-        vel = g[i] * length[i, None] - g[j] * length[j, None]  # i's closing velocity
-        front = np.einsum("kd,kd->k", rel, g[i]) > 0
-        closing = np.einsum("kd,kd->k", rel, vel) > 0
-        out[i[front & closing & (length[i] > 0)]] = True
+        close = np.einsum("kd,kd->k", rel, rel) <= reach * reach
+        i, j, rel = i[close], j[close], rel[close]
+        v = g * length[:, None]
+        # closing is symmetric: rel . (v_i - v_j) > 0 for i towards j and j towards i
+        closing = np.einsum("kd,kd->k", rel, v[i] - v[j]) > 0
+        moving = length > 0
+        front_i = np.einsum("kd,kd->k", rel, g[i]) > 0
+        front_j = np.einsum("kd,kd->k", rel, g[j]) < 0
+        out[i[front_i & closing & moving[i]]] = True
+        out[j[front_j & closing & moving[j]]] = True
         return out
 
+    def near(self, x: np.ndarray) -> np.ndarray:
+        """The pairs (P, 2), i < j, closer than the look-ahead reach or the safety
+        layer's: one k-d tree search a step serves both."""
+        if len(x) < 2:
+            return np.zeros((0, 2), int)
+        return cKDTree(x).query_pairs(max(self._ahead, self.guard.reach()),
+                                      output_type="ndarray")
+
     def step(self, x: np.ndarray) -> np.ndarray:
-        return x + self.guard.filter(x, self.desired(x))
+        near = self.near(x)
+        return x + self.guard.filter(x, self.desired(x, near), near)
 
 
 @register("positions", "crowd", defaults=DEFAULTS, priority=30,
@@ -150,14 +166,14 @@ class _Crowd:
           "half-space safety layer (OSQP): collision-free for any E, for dense crowds")
 def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Goal-directed crowd planner (module docstring)."""
-    validate(p, options)
     t0 = time.perf_counter()
+    targets = [consensus_targets(p.leg(m)) for m in range(p.n_legs)]
+    validate(p, options, targets)
     from trajopt.planners.positions_relax import _front_end, _no_path
 
     sub, front = _front_end(p)  # [sampling]: the targets become moving sub-goals
     if front is not None and not front.ok:
         return _no_path(p, "crowd", front, t0)
-    targets = [consensus_targets(p.leg(m)) for m in range(p.n_legs)]
     pl = _Crowd(p, options)
     leg = 0
     pl.set_targets(targets[0])
@@ -203,6 +219,8 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     g = pl.guard.stats
     stats.update(steps=steps, mode=options["mode"], legs=p.n_legs,
                  legs_done=int((leg_done >= 0).sum()), safety_qp_solves=g["qp_solves"],
+                 safety_qp_setups=pl.guard.session.setups,
+                 safety_qp_iterations=pl.guard.session.iterations,
                  safety_scaled=g["scaled_groups"], safety_stopped=g["stopped_groups"],
                  step_ms_mean=float(np.mean(step_ms)) if step_ms else 0.0,
                  step_ms_max=float(np.max(step_ms)) if step_ms else 0.0)
@@ -213,9 +231,11 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
                   message=message)
 
 
-def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
+def validate(p: PositionsProblem, options: dict[str, Any],
+             targets: list[np.ndarray] | None = None) -> None:
     """Reject what ``crowd`` cannot run with: bad options, targets closer than the
-    physical radii sum (they cannot both be occupied)."""
+    physical radii sum (they cannot both be occupied). ``targets``: each leg's, when the
+    caller has them already (the protocol's equilibrium is a linear solve)."""
     _check_options(options)
     for key, lo, hi, example in (("look_ahead", 0.0, 100.0, 4.0), ("stuck_steps", 1, 10**7, 20),
                                  ("stall_steps", 1, 10**7, 400),
@@ -223,5 +243,5 @@ def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
         check_range("crowd", options, key, lo=lo, hi=hi, example=example)
     check_range("crowd", options, "speed_spread", lo=0.0, hi=1.0, hi_open=True, example=0.0)
     for m in range(p.n_legs):
-        check_goals(p, consensus_targets(p.leg(m)), 0.0,
+        check_goals(p, consensus_targets(p.leg(m)) if targets is None else targets[m], 0.0,
                      "goal" if m == p.n_legs - 1 else f"waypoints[{m}]", True)

@@ -83,6 +83,8 @@ DEFAULTS: dict[str, Any] = {
     "w_length": 1.0,      # path-length weight (sum of knot segment lengths / step bound)
     "mu": 1e4,            # initial l1 penalty on separation deficits (per metre)
     "warm": "crowd",      # initial guess: "crowd" (that method at the safety radii) or "bend"
+    "warm_lateral": 0.0,  # the crowd warm start's lateral_weight (crowd's default: 2)
+    "compress": 1.0,      # crowd warm start: horizon = compress x its arrival (retimed)
     "bend": 0.1,          # guess: sideways bend, fraction of the distance
     "stagger": 0.3,       # guess: delays up to this fraction of the straight-line time
     "max_iter": 60,       # SCP sweeps per program
@@ -102,8 +104,8 @@ def _check(p: PositionsProblem, o: dict[str, Any]) -> None:
             raise ProblemError(f"must be >= {low}", file=p.source, field=f"method.scp.{k}",
                                fix=f"{k} = {max(low, DEFAULTS[k])}")
     for k in ("w_effort", "w_time", "w_length", "mu", "bend", "stagger", "tol", "trust",
-              "trust_max"):
-        pos = k in ("mu", "trust", "trust_max")
+              "trust_max", "warm_lateral", "compress"):
+        pos = k in ("mu", "trust", "trust_max", "compress")
         if o[k] < 0 or (pos and o[k] == 0):
             raise ProblemError("must be positive" if pos
                                else "must be >= 0", file=p.source, field=f"method.scp.{k}",
@@ -125,6 +127,9 @@ def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
                     ("bend", 10.0), ("stagger", 10.0)):
         check_range("scp", options, key, hi=hi, example=DEFAULTS[key],
                     why="a bound on the work of a run")
+    check_range("scp", options, "compress", lo=0.0, lo_open=True, hi=1.0, example=1.0,
+                why="the horizon is at most the crowd warm start's arrival")
+    check_range("scp", options, "warm_lateral", hi=1e6, example=0.0)
     check_range("scp", options, "max_wall_s", lo=0.0, example=0.0)
     check_solver("scp", options, cones=["nonneg", "soc"])
 
@@ -322,7 +327,8 @@ def pair_sigma(starts: np.ndarray, targets: np.ndarray, radii: np.ndarray,
     return sigma
 
 
-def crowd_warm(p: PositionsProblem, sigma: np.ndarray) -> tuple[np.ndarray | None, str]:
+def crowd_warm(p: PositionsProblem, sigma: np.ndarray, lateral_weight: float = 0.0
+               ) -> tuple[np.ndarray | None, str]:
     """The ``crowd`` method's trajectory (K+1, n, d) of ``p`` flown with radii r* + e
     (e = WARM_INFLATE E, or less where ``sigma`` was reduced for close starts or targets:
     the largest uniform e with 2 (r* + e) within every sigma) and step bounds
@@ -344,12 +350,27 @@ def crowd_warm(p: PositionsProblem, sigma: np.ndarray) -> tuple[np.ndarray | Non
                 max_step=a.step_limit * (1 - WARM_STEP_MARGIN))
         for a, ei in zip(p.agents, e, strict=True)))
     try:
-        res = crowd_run(q, dict(CROWD), Progress(enabled=False))
+        res = crowd_run(q, dict(CROWD, lateral_weight=lateral_weight), Progress(enabled=False))
     except ProblemError as err:
         return None, str(err)
     if res.outcome != Outcome.CONVERGED:
         return None, f"crowd {res.outcome.value}"
     return np.asarray(res.x, float), "crowd"
+
+
+def retime_uniform(x: np.ndarray, steps: int) -> np.ndarray:
+    """The trajectory ``x`` (K+1, n, d) run uniformly faster or slower: ``steps`` + 1
+    samples at the fractions k / ``steps`` of its duration, by linear interpolation on its
+    segments (every agent at the same time: the configurations it passes through are
+    ``x``'s, only their timing changes; compressed, a segment may exceed the step bound,
+    which the SCP's cones restore)."""
+    K = x.shape[0] - 1
+    if steps == K or K == 0:
+        return np.array(x, float, copy=True)
+    t = np.arange(steps + 1) * (K / steps)
+    k = np.minimum(np.floor(t).astype(int), K - 1)
+    w = (t - k)[:, None, None]
+    return (1 - w) * x[k] + w * x[k + 1]
 
 
 def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
@@ -375,21 +396,30 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
             f"{int(np.argmax(dist / step))} ({straight} steps at its step bound)"), stats
     rho = p.safety_radii
     sigma = pair_sigma(p.starts, targets, p.radii, rho)
+    shorter = False   # the horizon comes from the crowd warm start: retime it
     warm, source = None, "bend" if paths is None else "sampling paths"
     if o["warm"] == "crowd" and paths is None:   # [sampling]: the front end's paths first
         tw = time.perf_counter()
-        warm, source = crowd_warm(p, sigma)
+        warm, source = crowd_warm(p, sigma, o["warm_lateral"])
         stats["warm_s"] = time.perf_counter() - tw
         if warm is not None and o["horizon"] and warm.shape[0] - 1 > H:
             warm, source = None, f"crowd took {warm.shape[0] - 1} steps > horizon {H}"
         if warm is not None and not o["horizon"]:
             H = warm.shape[0] - 1      # the crowd's arrival: no longer than it needs
+            shorter = True
         if warm is None:
             source = f"bend ({source})"
     cap = max(1, int(STRIDE_DIAMETERS * 2 * float(p.radii.max()) / float(step.max())))
+    if shorter:   # time compression: a shorter horizon than the crowd's arrival
+        H = max(straight, int(np.floor(o["compress"] * H)))
     S = o["stride"] or min(cap, max(1, int(round(H / o["knots"]))))
     M = max(2, int(np.ceil(H / S)))
-    if warm is not None:
+    if shorter and M * S > H and (M - 1) * S >= straight and M > 2:
+        M -= 1    # the knots end by the horizon, not up to S - 1 steps after it
+    if warm is not None and shorter:
+        traj = retime_uniform(warm, M * S)
+        stats["compress"] = (warm.shape[0] - 1) / (M * S)
+    elif warm is not None:
         traj = np.concatenate([warm, np.repeat(warm[-1:], M * S + 1 - warm.shape[0], 0)])
     else:
         traj = guess(p.starts, targets, step, M * S, o["bend"], o["stagger"]) \

@@ -167,6 +167,8 @@ def _icosahedron() -> tuple[np.ndarray, float]:
 
 
 _ICO_N, _ICO_H = _icosahedron()
+#: Facet normals of the 3D step polytope before it is turned (its vertex on +z).
+ICO_NORMALS = _ICO_N
 
 
 def step_polytope(directions: np.ndarray) -> tuple[np.ndarray, float]:

@@ -49,7 +49,14 @@ from trajopt.backends import SolveStatus
 from trajopt.backends.osqp import QPSession
 from trajopt.models.geometry import min_norm_on_segments
 from trajopt.models.problem import Obstacle
-from trajopt.safety.local import Pieces, clip, project, step_polytope
+from trajopt.safety.local import (
+    ICO_NORMALS,
+    POLYGON_SIDES,
+    Pieces,
+    clip,
+    project,
+    step_polytope,
+)
 
 #: Extra clearance the QP asks for, in step bounds, beyond ``margin`` (covers OSQP's
 #: tolerance so that the exact repair seldom has anything to do).
@@ -58,11 +65,24 @@ QP_BUFFER = 2e-3
 #: Vehicles whose desired step is at least this fraction of the bound get their step
 #: polytope in the QP's first round (the others only if their answer leaves the ball),
 #: by dimension: in 3D the 20-facet polytopes double the QP, and few answers leave it.
-BOX_FROM = {2: 0.5, 3: 1.5}
+BOX_FROM = {2: 0.5, 3: 0.5}
+
+#: A vehicle with its cap in the QP whose answer leaves the ball by less than this
+#: (relative; OSQP's tolerance) is clipped by the repair, not given its whole polytope.
+CAP_SLACK = 1e-3
+
+#: The step polytope's facets at the vertex along the desired step (its cap), by
+#: dimension: the QP's first round bounds the step with these only (an answer near the
+#: desired step is held by them; one that leaves the ball gets the whole polytope).
+CAP_FACETS = {2: np.array([0, POLYGON_SIDES - 1]),
+              3: np.argsort(-ICO_NORMALS[:, 2], kind="stable")[:5]}
 
 #: OSQP settings of the layer's QP (its answer is repaired exactly afterwards, so a
-#: moderate accuracy with a clearance buffer 20 times the tolerance is enough).
-QP_SETTINGS = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 200, "rho": 1.0}
+#: moderate accuracy with a clearance buffer 7 times the tolerance is enough).
+#: The convergence check every 5 iterations (OSQP's default 25) ends most solves 10 to 20
+#: iterations earlier.
+QP_SETTINGS = {"eps_abs": 3e-4, "eps_rel": 3e-4, "max_iter": 200, "rho": 1.0,
+               "check_termination": 5}
 
 
 class SafetyFilter:
@@ -103,18 +123,29 @@ class SafetyFilter:
         self.session = QPSession(QP_SETTINGS, keep_unconverged=True)
         self._last = np.zeros((len(self.r), 0))  # last QP answer of each vehicle, metres
         self._warm_ok = np.zeros(len(self.r), bool)
+        self._y_keys = np.zeros(0, np.int64)  # pair keys i (n + 1) + j of the last QP's rows
+        self._y_vals = np.zeros(0)  # and their multipliers
         self.stats = {"qp_solves": 0, "qp_failed": 0, "scaled_groups": 0,
                       "stopped_groups": 0, "pairs": 0}
+        self.warm_duals = True  # warm-start the QP's pair multipliers from the last step
 
     # -- constraints --------------------------------------------------------------------
-    def pairs(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Candidate pairs (P, 2) that can meet this step, their unit normals (P, d)
-        (from j to i) and distances (P,)."""
+    def reach(self) -> float:
+        """The distance (metres) within which :meth:`pairs` looks for candidate pairs: a
+        superset of them is any list of the pairs closer than this (``filter``'s
+        ``near``)."""
         rmax = 2 * float(self.r.max(initial=0.0)) + 2 * float(self.s.max(initial=0.0))
-        if len(x) < 2 or rmax <= 0:
+        return rmax * (1 + 1e-9) + self.margin + self.buffer if rmax > 0 else 0.0
+
+    def pairs(self, x: np.ndarray, near: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Candidate pairs (P, 2) that can meet this step, their unit normals (P, d)
+        (from j to i) and distances (P,). ``near`` (Q, 2): the pairs (i < j) closer than
+        :meth:`reach` or more, from the caller's own neighbour search (else a k-d tree)."""
+        rq = self.reach()
+        if len(x) < 2 or rq <= 0:
             return np.zeros((0, 2), int), np.zeros((0, x.shape[1])), np.zeros(0)
-        ij = cKDTree(x).query_pairs(rmax * (1 + 1e-9) + self.margin + self.buffer,
-                                    output_type="ndarray")
+        ij = cKDTree(x).query_pairs(rq, output_type="ndarray") if near is None else near
         if not len(ij):
             return np.zeros((0, 2), int), np.zeros((0, x.shape[1])), np.zeros(0)
         i, j = ij[:, 0], ij[:, 1]
@@ -138,16 +169,19 @@ class SafetyFilter:
         return veh, nrm, dist[veh, piece]
 
     # -- the filter ---------------------------------------------------------------------
-    def filter(self, x: np.ndarray, u_des: np.ndarray) -> np.ndarray:
+    def filter(self, x: np.ndarray, u_des: np.ndarray, near: np.ndarray | None = None
+               ) -> np.ndarray:
         """Safe steps (n, d), metres, nearest to ``u_des`` (n, d) from positions ``x``
         (n, d): every pair and obstacle keeps its distance at least its radii sum (or, if
         already closer than radii sum + margin, does not approach) on the whole segment,
         and ``|u_i| <= max_step_i``. A desired step that meets every constraint is
         returned as it is (clipped to the bound); only the groups of vehicles with a
-        violated constraint go through the QP."""
+        violated constraint go through the QP. ``near``: every pair (i, j), i < j,
+        closer than :meth:`reach` (and any others), when the caller has searched them
+        already (one k-d tree a step)."""
         x = np.asarray(x, float)
         u = clip(np.asarray(u_des, float), self.s)
-        rows = self._rows(x)
+        rows = self._rows(x, near)
         if rows is None:
             return u
         self.stats["pairs"] += rows.pairs
@@ -164,10 +198,10 @@ class SafetyFilter:
         u[active] = 0.0 if sol is None else sol
         return self._repair(x, u, rows)
 
-    def _rows(self, x: np.ndarray) -> _Rows | None:
+    def _rows(self, x: np.ndarray, near: np.ndarray | None = None) -> _Rows | None:
         """The constraints of this step (None when there are none)."""
         n, dim = x.shape
-        ij, pn, pd = self.pairs(x)
+        ij, pn, pd = self.pairs(x, near)
         veh, on, od = self.obstacle_rows(x)
         if not len(ij) and not len(veh):
             return None
@@ -201,8 +235,11 @@ class SafetyFilter:
         """min sum |u_i - u0_i|^2 over the ``active`` vehicles, subject to the rows
         ``use`` (mask) and step polytopes; None when OSQP gives no point.
 
-        The step polytopes are generated as needed: first none, then for the vehicles
-        whose answer leaves the ball (at most three rounds; the repair clips the rest)."""
+        The step polytopes are generated as needed: first only the facets at the vertex
+        along the desired step (its cap: 2 of the 8 sides in 2D, 5 of the 20 facets in 3D)
+        of the vehicles that want at least :data:`BOX_FROM` of a step, then the whole
+        polytope of the vehicles whose answer leaves the ball (at most three rounds; the
+        repair clips the rest)."""
         n, dim = u0.shape
         na, S = len(active), self.scale
         if self._last.shape != u0.shape:
@@ -214,27 +251,39 @@ class SafetyFilter:
         ua = u0[active]
         nrm = np.linalg.norm(ua, axis=1)
         C, h = step_polytope(ua / np.where(nrm > 0, nrm, 1.0)[:, None])
-        boxed = nrm >= BOX_FROM[dim] * self.s[active]
+        cap = CAP_FACETS[dim]
+        capped = np.flatnonzero(nrm >= BOX_FROM[dim] * self.s[active])
+        boxed = np.zeros(na, bool)
+        slack = np.full(na, 1e-9)
+        slack[capped] = CAP_SLACK
         warm = np.where(self._warm_ok[active, None], self._last[active], ua)
         Pm, q = self._objective(ua)
+        sa = self.s[active] / S
+        # the pair rows' multipliers of the last QP, by pair, warm-start this one's
+        key = np.where(vb >= 0, va * (n + 1) + vb, -1)
+        y_pair = self._y_of(key) if self.warm_duals else np.zeros(nr)
         res = None
         for _ in range(3):
-            A = _constraint_matrix(col[va], col[vb], ca, cb, C[boxed], np.flatnonzero(boxed),
-                                   na, dim)
-            nb = int(boxed.sum())
-            m = C.shape[1]
-            hi = np.r_[np.full(nr, np.inf), np.repeat(h * self.s[active][boxed] / S, m)]
+            part = capped[~boxed[capped]]
+            full = np.flatnonzero(boxed)
+            pc = np.concatenate([C[part][:, cap].reshape(-1, dim),
+                                 C[full].reshape(-1, dim)])
+            owner = np.r_[np.repeat(part, len(cap)), np.repeat(full, C.shape[1])]
+            A = _constraint_matrix(col[va], col[vb], ca, cb, pc, owner, na, dim)
+            hi = np.r_[np.full(nr, np.inf), h * sa[owner]]
             for bounds in (rows.bb[use], np.minimum(rows.bb[use], rows.b[use])):
-                lo = np.r_[bounds / S, np.full(nb * m, -np.inf)]
-                res = self.session.solve(Pm, q, A, lo, hi,
-                                         x0=(warm / S).ravel())
+                lo = np.r_[bounds / S, np.full(len(owner), -np.inf)]
+                res = self.session.solve(Pm, q, A, lo, hi, x0=(warm / S).ravel(),
+                                         y0=np.r_[y_pair, np.zeros(len(owner))])
                 self.stats["qp_solves"] += 1
                 if res.status != SolveStatus.INFEASIBLE:
                     break
             if res.x is None:
                 break
+            y_pair = self.session.last_y[:nr]
             z = res.x.reshape(na, dim) * S
-            out = (np.linalg.norm(z, axis=1) > self.s[active] * (1 + 1e-9)) & ~boxed
+            # a capped answer within OSQP's tolerance of the ball is the repair's to clip
+            out = (np.linalg.norm(z, axis=1) > self.s[active] * (1 + slack)) & ~boxed
             if not out.any():
                 break
             boxed |= out
@@ -246,7 +295,19 @@ class SafetyFilter:
         z = res.x.reshape(na, dim) * S
         self._last[active] = z
         self._warm_ok[active] = True
+        order = np.argsort(key)
+        self._y_keys, self._y_vals = key[order], self.session.last_y[:nr][order]
         return z
+
+    def _y_of(self, key: np.ndarray) -> np.ndarray:
+        """The last QP's multipliers of the pair rows ``key`` (0 where it had none)."""
+        out = np.zeros(len(key))
+        if not len(self._y_keys):
+            return out
+        at = np.minimum(np.searchsorted(self._y_keys, key), len(self._y_keys) - 1)
+        hit = (self._y_keys[at] == key) & (key >= 0)
+        out[hit] = self._y_vals[at[hit]]
+        return out
 
     def _objective(self, ua: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
         """P and q of ``sum (u - ua)^T W (u - ua)`` in step-bound units: ``W = I``, or with
@@ -348,13 +409,13 @@ class SafetyFilter:
 
 
 def _constraint_matrix(ca_col: np.ndarray, cb_col: np.ndarray, ca: np.ndarray,
-                       cb: np.ndarray, C: np.ndarray, boxed: np.ndarray, na: int, dim: int
+                       cb: np.ndarray, C: np.ndarray, owner: np.ndarray, na: int, dim: int
                        ) -> sp.csc_matrix:
     """The QP's A (CSC): row k has ``ca[k]`` at vehicle ``ca_col[k]``'s columns and, when
     ``cb_col[k] >= 0``, ``cb[k]`` at ``cb_col[k]``'s; then the step-polytope rows ``C``
-    (nb, m, dim) of the vehicles ``boxed`` (nb,). Built as CSR arrays (each row's columns
-    in order) and converted once: far cheaper than scipy's COO path for a program rebuilt
-    every step."""
+    (nc, dim), row k on vehicle ``owner[k]``'s columns. Built as CSR arrays (each row's
+    columns in order) and converted once: far cheaper than scipy's COO path for a program
+    rebuilt every step."""
     two = cb_col >= 0
     swap = two & (cb_col < ca_col)
     c1 = np.where(swap, cb_col, ca_col)
@@ -363,18 +424,16 @@ def _constraint_matrix(ca_col: np.ndarray, cb_col: np.ndarray, ca: np.ndarray,
     v2 = np.where(swap[:, None], ca, cb)
     k = np.arange(dim)
     nr = len(ca_col)
-    m = C.shape[1]
-    nb = len(boxed)
-    counts = np.r_[np.where(two, 2 * dim, dim), np.full(nb * m, dim)]
+    counts = np.r_[np.where(two, 2 * dim, dim), np.full(len(owner), dim)]
     indptr = np.zeros(len(counts) + 1, dtype=np.int64)
     np.cumsum(counts, out=indptr[1:])
     cols_pair = np.concatenate([c1[:, None] * dim + k, c2[:, None] * dim + k], axis=1)
     vals_pair = np.concatenate([v1, v2], axis=1)
     keep = np.concatenate([np.ones((nr, dim), bool), np.repeat(two[:, None], dim, 1)], 1)
-    cols_box = np.repeat(boxed, m)[:, None] * dim + k
+    cols_box = owner[:, None] * dim + k
     indices = np.r_[cols_pair[keep], cols_box.ravel()]
     data = np.r_[vals_pair[keep], C.reshape(-1)]
-    A = sp.csr_matrix((data, indices, indptr), shape=(nr + nb * m, na * dim))
+    A = sp.csr_matrix((data, indices, indptr), shape=(nr + len(owner), na * dim))
     return A.tocsc()
 
 
