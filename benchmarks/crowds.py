@@ -118,6 +118,26 @@ def _child(conn, label: str, n: int, method: str) -> None:
         conn.close()
 
 
+#: Solver libraries the methods import on their first solve; the parent imports them once
+#: before the runs fork, so that a run's wall is its solve, not a one-time import (osqp's
+#: alone takes 0.08 s, a third of ORCA's whole 3D crowd of 100). ORCA's bindings too.
+PRELOAD = ("osqp", "clarabel", "casadi", "rvo2", "rvo23d")
+
+
+def preload() -> list[str]:
+    """Import :data:`PRELOAD` (those installed); the names imported."""
+    import importlib
+
+    done = []
+    for name in PRELOAD:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            continue
+        done.append(name)
+    return done
+
+
 def run_one(label: str, n: int, method: str, limit: float) -> dict[str, Any]:
     """One run with a time limit on the solve (the metrics get 10 limits more)."""
     ctx = mp.get_context("fork")
@@ -226,6 +246,7 @@ def main() -> None:
                                 for k, v in case_table(label, n).items())
                 (a.write_cases / f"crowd_{label}_{n}.toml").write_text(
                     f'family = "positions"\n\n[generate]\n{gen}\n')
+    preloaded = preload()
     t0 = time.perf_counter()
     load0 = os.getloadavg()[0]
     results: dict[tuple[str, int, str], dict[str, Any]] = {}
@@ -280,7 +301,8 @@ distances; makespan = time after which every vehicle stays within its goal toler
 0.0045 m). Wall = the planner's own `solve_wall_s`; ms/step = wall / steps (samples of the
 trajectory on the dt grid). Plan: for `scp`, whether the plan is the SCP's own or its
 warm start's (the crowd plan, when no iterate was clear of r* + E within the budget).
-Runs are sequential, each in a child process limited to
+Runs are sequential, each in a child process (forked after the parent imported the
+solver libraries {", ".join(preloaded)}, so no run's wall includes an import) limited to
 {limit:g} s of solve (`timeout`: killed; the method is then skipped on the larger N of that
 case kind). Whole benchmark: {total:.0f} s; 1-minute load average {load} (on {os.cpu_count()}
 cores: above that, other work shared the machine and wall times are pessimistic).

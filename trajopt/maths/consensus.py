@@ -106,6 +106,10 @@ def equilibrium(protocol: str, A: np.ndarray, x0: np.ndarray, x_off: np.ndarray 
     if protocol == "leader_follower":
         return np.array(x_off, float)
     if protocol == "leaderless":
+        if eps > 0 and x_off is not None and x_d is not None and np.array_equal(x_off, x_d):
+            # (b L + eps I) x_d is the right side: x_d exactly, without a dense solve (an
+            # n x n LAPACK solve whose BLAS threads cost up to 0.2 s on a loaded machine)
+            return np.array(x_d, float)
         L = _graph.laplacian(A)
         return np.linalg.solve(bias * L + eps * np.eye(n), bias * (L @ x_off) + eps * x_d)
     raise ValueError(f"unknown protocol '{protocol}'")

@@ -16,8 +16,10 @@ Every step:
    the option ``mode``) gives the nearest steps that keep every pair and obstacle apart on
    the whole segment -- the guarantee does not depend on the safety width E, which this
    method does not use. In centralized mode a sidestep costs ``1 + lateral_weight`` times
-   a slow-down of the same size in the layer's QP (crowded vehicles wait rather than
-   swerve: shorter paths, a little more time); ``speed_spread`` spreads the cruise
+   a slow-down of the same size in the layer's QP in 2D (crowded vehicles wait rather
+   than swerve: shorter paths, a little more time) and ``1 + lateral_weight_3d`` in 3D
+   (default 0: with a third dimension to swerve into, waiting made the antipodal 3D crowd
+   of 100 take 40 % longer for a path ratio 0.04 lower); ``speed_spread`` spreads the cruise
    speeds over the team.
 
 Tours (``PositionsProblem.legs``) are flown leg by leg, as by ``relax``.
@@ -47,6 +49,7 @@ DEFAULTS: dict[str, Any] = {
     "unstick_deg": 60.0,
     "stall_steps": 400,
     "lateral_weight": 2.0,
+    "lateral_weight_3d": 0.0,
     "speed_spread": 0.0,
 }
 
@@ -86,8 +89,9 @@ class _Crowd:
         self.p, self.o = p, o
         self.s = p.step_limits
         self.r = p.radii
+        lateral = o["lateral_weight_3d" if p.starts.shape[1] == 3 else "lateral_weight"]
         self.guard = SafetyFilter(self.r, self.s, p.obstacles, mode=o["mode"],
-                                  lateral_weight=o["lateral_weight"])
+                                  lateral_weight=lateral)
         # cruise speeds spread over [1 - speed_spread, 1] (golden-ratio sequence), so that
         # vehicles bound for one point do not all arrive there together
         self.speed = 1.0 - o["speed_spread"] * ((np.arange(p.n) * 0.6180339887498949) % 1.0)
@@ -239,7 +243,8 @@ def validate(p: PositionsProblem, options: dict[str, Any],
     _check_options(options)
     for key, lo, hi, example in (("look_ahead", 0.0, 100.0, 4.0), ("stuck_steps", 1, 10**7, 20),
                                  ("stall_steps", 1, 10**7, 400),
-                                 ("lateral_weight", 0.0, 1e6, 2.0)):
+                                 ("lateral_weight", 0.0, 1e6, 2.0),
+                                 ("lateral_weight_3d", 0.0, 1e6, 0.0)):
         check_range("crowd", options, key, lo=lo, hi=hi, example=example)
     check_range("crowd", options, "speed_spread", lo=0.0, hi=1.0, hi_open=True, example=0.0)
     for m in range(p.n_legs):

@@ -83,7 +83,7 @@ DEFAULTS: dict[str, Any] = {
     "w_length": 1.0,      # path-length weight (sum of knot segment lengths / step bound)
     "mu": 1e4,            # initial l1 penalty on separation deficits (per metre)
     "warm": "crowd",      # initial guess: "crowd" (that method at the safety radii) or "bend"
-    "warm_lateral": 0.0,  # the crowd warm start's lateral_weight (crowd's default: 2)
+    "warm_lateral": 0.0,  # the crowd warm start's lateral weight (2D and 3D)
     "compress": 1.0,      # crowd warm start: horizon = compress x its arrival (retimed)
     "bend": 0.1,          # guess: sideways bend, fraction of the distance
     "stagger": 0.3,       # guess: delays up to this fraction of the straight-line time
@@ -350,7 +350,8 @@ def crowd_warm(p: PositionsProblem, sigma: np.ndarray, lateral_weight: float = 0
                 max_step=a.step_limit * (1 - WARM_STEP_MARGIN))
         for a, ei in zip(p.agents, e, strict=True)))
     try:
-        res = crowd_run(q, dict(CROWD, lateral_weight=lateral_weight), Progress(enabled=False))
+        res = crowd_run(q, dict(CROWD, lateral_weight=lateral_weight,
+                                lateral_weight_3d=lateral_weight), Progress(enabled=False))
     except ProblemError as err:
         return None, str(err)
     if res.outcome != Outcome.CONVERGED:

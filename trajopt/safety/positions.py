@@ -123,11 +123,8 @@ class SafetyFilter:
         self.session = QPSession(QP_SETTINGS, keep_unconverged=True)
         self._last = np.zeros((len(self.r), 0))  # last QP answer of each vehicle, metres
         self._warm_ok = np.zeros(len(self.r), bool)
-        self._y_keys = np.zeros(0, np.int64)  # pair keys i (n + 1) + j of the last QP's rows
-        self._y_vals = np.zeros(0)  # and their multipliers
         self.stats = {"qp_solves": 0, "qp_failed": 0, "scaled_groups": 0,
                       "stopped_groups": 0, "pairs": 0}
-        self.warm_duals = True  # warm-start the QP's pair multipliers from the last step
 
     # -- constraints --------------------------------------------------------------------
     def reach(self) -> float:
@@ -153,6 +150,8 @@ class SafetyFilter:
         diff = x[i] - x[j]
         d = np.linalg.norm(diff, axis=1)
         keep = (R > 0) & (d <= R + self.s[i] + self.s[j] + self.margin + 2 * self.buffer)
+        if near is not None:
+            keep &= d <= rq   # exactly the pairs a search of its own would give
         ij, d, diff = ij[keep], d[keep], diff[keep]
         return ij, diff / np.where(d > 0, d, 1.0)[:, None], d
 
@@ -259,9 +258,6 @@ class SafetyFilter:
         warm = np.where(self._warm_ok[active, None], self._last[active], ua)
         Pm, q = self._objective(ua)
         sa = self.s[active] / S
-        # the pair rows' multipliers of the last QP, by pair, warm-start this one's
-        key = np.where(vb >= 0, va * (n + 1) + vb, -1)
-        y_pair = self._y_of(key) if self.warm_duals else np.zeros(nr)
         res = None
         for _ in range(3):
             part = capped[~boxed[capped]]
@@ -273,14 +269,12 @@ class SafetyFilter:
             hi = np.r_[np.full(nr, np.inf), h * sa[owner]]
             for bounds in (rows.bb[use], np.minimum(rows.bb[use], rows.b[use])):
                 lo = np.r_[bounds / S, np.full(len(owner), -np.inf)]
-                res = self.session.solve(Pm, q, A, lo, hi, x0=(warm / S).ravel(),
-                                         y0=np.r_[y_pair, np.zeros(len(owner))])
+                res = self.session.solve(Pm, q, A, lo, hi, x0=(warm / S).ravel())
                 self.stats["qp_solves"] += 1
                 if res.status != SolveStatus.INFEASIBLE:
                     break
             if res.x is None:
                 break
-            y_pair = self.session.last_y[:nr]
             z = res.x.reshape(na, dim) * S
             # a capped answer within OSQP's tolerance of the ball is the repair's to clip
             out = (np.linalg.norm(z, axis=1) > self.s[active] * (1 + slack)) & ~boxed
@@ -295,19 +289,7 @@ class SafetyFilter:
         z = res.x.reshape(na, dim) * S
         self._last[active] = z
         self._warm_ok[active] = True
-        order = np.argsort(key)
-        self._y_keys, self._y_vals = key[order], self.session.last_y[:nr][order]
         return z
-
-    def _y_of(self, key: np.ndarray) -> np.ndarray:
-        """The last QP's multipliers of the pair rows ``key`` (0 where it had none)."""
-        out = np.zeros(len(key))
-        if not len(self._y_keys):
-            return out
-        at = np.minimum(np.searchsorted(self._y_keys, key), len(self._y_keys) - 1)
-        hit = (self._y_keys[at] == key) & (key >= 0)
-        out[hit] = self._y_vals[at[hit]]
-        return out
 
     def _objective(self, ua: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
         """P and q of ``sum (u - ua)^T W (u - ua)`` in step-bound units: ``W = I``, or with
