@@ -136,3 +136,21 @@ def test_saturate_keeps_direction_and_bound():
     assert np.allclose(s[0], [0.6, 0.8]) and np.allclose(s[1], [0.1, 0]) and (s[2] == 0).all()
     t = cs.saturate_team(u, 1.0)
     assert np.allclose(t, u / 5)
+
+
+@pytest.mark.parametrize("topology", ["complete", "cycle", "leader_follower"])
+def test_leaderless_equilibrium_with_offsets_at_the_goals_is_the_goals(topology):
+    """x_off = x_d (the default offsets, every generated crowd): the equilibrium is x_d
+    exactly, without the dense solve, and agrees with it (the oracle: the linear system
+    solved by LAPACK)."""
+    rng = np.random.default_rng(7)
+    n = 9
+    A = g.topology(topology, n)
+    L = g.laplacian(A)
+    goals = rng.normal(size=(n, 3))
+    eq = cs.equilibrium("leaderless", A, rng.normal(size=(n, 3)), goals.copy(), goals, 0.3,
+                        bias=0.5)
+    np.testing.assert_array_equal(eq, goals)
+    assert eq is not goals
+    dense = np.linalg.solve(0.5 * L + 0.3 * np.eye(n), 0.5 * (L @ goals) + 0.3 * goals)
+    np.testing.assert_allclose(eq, dense, atol=1e-12)

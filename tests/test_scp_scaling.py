@@ -77,13 +77,15 @@ def test_random_dense_swap_at_minimum_spacing() -> None:
 @pytest.mark.parametrize("dim", [2, 3])
 def test_standard_crowd_meets_the_issue_bounds(dim: int) -> None:
     """Issue 15's crowd (3 r* spacing, E = 0.01 m) at N = 24: the SCP's own plan, path
-    ratio 1.10 in 2D and 1.20 in 3D (the N = 100 goals are 1.05 and 1.20: the detour round
-    the centre is a larger share of a small circle's diameter), makespan within 4
-    straight-line times (the small shell crowds the centre more than at N = 100, where
+    ratio 1.10 in 2D and 1.25 in 3D (the N = 100 goals are 1.05 and 1.20: the detour round
+    the centre is a larger share of a small circle's diameter; in 3D the horizon is the
+    retimed arrival of a crowd that swerves rather than waits, 38 steps instead of 72,
+    makespan 1.71 s instead of 2.88 s, for a ratio 1.23 instead of 1.18), makespan within
+    4 straight-line times (the small shell crowds the centre more than at N = 100, where
     benchmarks/crowds.py measures the 2x of the goal)."""
     p = generated("antipodal", 24, dim, 3, 0.01)
     r = trajopt.solve(p, "scp")
-    _check_plan(p, r, 1.10 if dim == 2 else 1.20, 4.0)
+    _check_plan(p, r, 1.10 if dim == 2 else 1.25, 4.0)
     assert r.stats["plan"] == "scp"
 
 
@@ -119,3 +121,54 @@ def test_pair_sigma_fits_the_fixed_knots() -> None:
         off = ~np.eye(n, dtype=bool)
         ok = (sigma + MARGIN <= gap) | (sigma == phys)
         assert ok[off].all()
+
+
+def test_retime_warp_keeps_the_order_of_configurations_within_the_bounds() -> None:
+    """The warped warm start: the same start and end, every step within the bounds, every
+    sample on the original trajectory at one common time for the whole team, and a
+    trajectory whose fastest agent is always at its bound is left as it is."""
+    from trajopt.planners.positions_scp import retime_warp
+
+    rng = np.random.default_rng(5)
+    step = rng.uniform(0.5, 1.0, 6)
+    d = rng.normal(size=(40, 6, 3))
+    d *= (step / np.linalg.norm(d, axis=-1))[..., None]      # every agent at its bound
+    slow = rng.uniform(0.1, 1.0, (40, 1, 1))                  # the whole team slowed
+    x = np.concatenate([np.zeros((1, 6, 3)), np.cumsum(d * slow, axis=0)])
+    y = retime_warp(x, step)
+    assert y.shape[0] - 1 == int(np.ceil(slow.sum() - 1e-9)) < 40
+    np.testing.assert_array_equal(y[0], x[0])
+    np.testing.assert_array_equal(y[-1], x[-1])
+    assert (np.linalg.norm(np.diff(y, axis=0), axis=-1) <= step * (1 + 1e-12)).all()
+    # each sample is x at one warped time for all agents: the same fraction of one segment
+    for k in range(y.shape[0]):
+        seg = x[1:] - x[:-1]
+        frac = np.einsum("knd,knd->kn", y[k] - x[:-1], seg) / np.einsum("knd,knd->kn", seg, seg)
+        on = np.linalg.norm(x[:-1] + frac[..., None] * seg - y[k], axis=-1).max(axis=1)
+        j = int(np.argmin(on + (np.ptp(frac, axis=1) > 1e-9)))
+        assert on[j] < 1e-9 and -1e-9 <= frac[j, 0] <= 1 + 1e-9
+    np.testing.assert_allclose(retime_warp(x[:2], step), x[:2])
+    full = np.concatenate([np.zeros((1, 6, 3)), np.cumsum(d, axis=0)])
+    np.testing.assert_allclose(retime_warp(full, step), full, atol=1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_horizon_is_the_retimed_warm_starts_arrival(dim: int) -> None:
+    """The horizon is the crowd warm start's arrival after the team-wide time warp (never
+    longer than the crowd took), and the plan is collision-free within it."""
+    p = generated("antipodal", 16, dim, 3, 0.01)
+    r = trajopt.solve(p, "scp")
+    st = r.stats
+    assert st["warm"] == "crowd"
+    S = st["stride"]
+    assert st["horizon"] < st["warm_steps"] + S
+    _check_plan(p, r, 1.5, 4.0)
+    assert r.x.shape[0] - 1 <= max(st["horizon"], st["warm_steps"])
+
+
+def test_bad_warm_lateral_names_the_field() -> None:
+    from trajopt.errors import ProblemError
+
+    p = generated("antipodal", 4, 2, 3, 0.01)
+    with pytest.raises(ProblemError, match="method.scp.warm_lateral"):
+        trajopt.solve(p, "scp", warm_lateral=-1.0)

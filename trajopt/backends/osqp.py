@@ -81,7 +81,8 @@ def setup(solver: Any, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, l: np.
     ext.osqp_set_default_settings(solver.settings)
     solver.update_settings(**settings)  # no solver yet: rho is a setting, not an update
     solver._solver = solver.raises_error(
-        ext.OSQPSolver, ext.CSC(P.astype(dtype)), np.asarray(q, dtype), ext.CSC(A.astype(dtype)),
+        ext.OSQPSolver, ext.CSC(P if P.dtype == dtype else P.astype(dtype)), np.asarray(q, dtype),
+        ext.CSC(A if A.dtype == dtype else A.astype(dtype)),
         np.maximum(l, -big).astype(dtype), np.minimum(u, big).astype(dtype), m, n,
         solver.settings)
 

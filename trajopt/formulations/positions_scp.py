@@ -413,11 +413,14 @@ class HorizonQP:
         return ConicProgram(P=P, q=q, A=A, b=np.concatenate(B), cones=cones), ns
 
 
-def retime(knots: np.ndarray, stride: int, step: np.ndarray) -> np.ndarray:
+def retime(knots: np.ndarray, stride: int, step: np.ndarray, shortest: bool = False
+           ) -> np.ndarray:
     """Knots (M+1, n, d) on the dt grid: knot segment k split into max(stride, the fewest
-    sub-steps that keep every agent within its step bound ``step`` (n,)) equal parts.
-    Every agent is split at the same fractions, so the relative segments are unchanged
-    (the separation guarantee carries over) and every sub-step is within its bound."""
+    sub-steps that keep every agent within its step bound ``step`` (n,)) equal parts, or
+    (``shortest``) into just the fewest (at least one): the segment is then flown as fast
+    as its fastest agent may. Every agent is split at the same fractions, so the relative
+    segments are unchanged (the separation guarantee carries over) and every sub-step is
+    within its bound."""
     knots = np.asarray(knots, float)
     if knots.shape[0] < 2:
         return knots
@@ -425,7 +428,8 @@ def retime(knots: np.ndarray, stride: int, step: np.ndarray) -> np.ndarray:
     for k in range(knots.shape[0] - 1):
         a, b = knots[k], knots[k + 1]
         ratio = (np.linalg.norm(b - a, axis=1) / step).max()
-        m = max(stride, int(np.ceil(ratio / (1 + 5e-7))))
+        fewest = int(np.ceil(ratio / (1 + 5e-7)))
+        m = max(1, fewest) if shortest else max(stride, fewest)
         tau = (np.arange(m) / m)[:, None, None]
         out.append((1 - tau) * a[None] + tau * b[None])
     out.append(knots[-1:])

@@ -84,7 +84,6 @@ DEFAULTS: dict[str, Any] = {
     "mu": 1e4,            # initial l1 penalty on separation deficits (per metre)
     "warm": "crowd",      # initial guess: "crowd" (that method at the safety radii) or "bend"
     "warm_lateral": 0.0,  # the crowd warm start's lateral weight (2D and 3D)
-    "compress": 1.0,      # crowd warm start: horizon = compress x its arrival (retimed)
     "bend": 0.1,          # guess: sideways bend, fraction of the distance
     "stagger": 0.3,       # guess: delays up to this fraction of the straight-line time
     "max_iter": 60,       # SCP sweeps per program
@@ -92,7 +91,7 @@ DEFAULTS: dict[str, Any] = {
     "tol": 1e-3,          # relative merit decrease that ends the iterations
     "trust": 0.5,         # initial trust region, in knot steps S s (at most trust_max)
     "trust_max": 0.5,     # largest trust region, in knot steps S s
-    "max_wall_s": 30.0,   # wall-time budget of a leg, s, warm start included (0: none)
+    "max_wall_s": 40.0,   # wall-time budget of a leg, s, warm start included (0: none)
     "solver": "clarabel",  # conic backend of the QPs (nonnegative and second-order cones)
 }
 
@@ -104,8 +103,8 @@ def _check(p: PositionsProblem, o: dict[str, Any]) -> None:
             raise ProblemError(f"must be >= {low}", file=p.source, field=f"method.scp.{k}",
                                fix=f"{k} = {max(low, DEFAULTS[k])}")
     for k in ("w_effort", "w_time", "w_length", "mu", "bend", "stagger", "tol", "trust",
-              "trust_max", "warm_lateral", "compress"):
-        pos = k in ("mu", "trust", "trust_max", "compress")
+              "trust_max", "warm_lateral"):
+        pos = k in ("mu", "trust", "trust_max")
         if o[k] < 0 or (pos and o[k] == 0):
             raise ProblemError("must be positive" if pos
                                else "must be >= 0", file=p.source, field=f"method.scp.{k}",
@@ -127,8 +126,6 @@ def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
                     ("bend", 10.0), ("stagger", 10.0)):
         check_range("scp", options, key, hi=hi, example=DEFAULTS[key],
                     why="a bound on the work of a run")
-    check_range("scp", options, "compress", lo=0.0, lo_open=True, hi=1.0, example=1.0,
-                why="the horizon is at most the crowd warm start's arrival")
     check_range("scp", options, "warm_lateral", hi=1e6, example=0.0)
     check_range("scp", options, "max_wall_s", lo=0.0, example=0.0)
     check_solver("scp", options, cones=["nonneg", "soc"])
@@ -359,19 +356,28 @@ def crowd_warm(p: PositionsProblem, sigma: np.ndarray, lateral_weight: float = 0
     return np.asarray(res.x, float), "crowd"
 
 
-def retime_uniform(x: np.ndarray, steps: int) -> np.ndarray:
-    """The trajectory ``x`` (K+1, n, d) run uniformly faster or slower: ``steps`` + 1
-    samples at the fractions k / ``steps`` of its duration, by linear interpolation on its
-    segments (every agent at the same time: the configurations it passes through are
-    ``x``'s, only their timing changes; compressed, a segment may exceed the step bound,
-    which the SCP's cones restore)."""
+def retime_warp(x: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """The trajectory ``x`` (K+1, n, d) flown as fast as the step bounds ``step`` (n,)
+    allow without changing its configurations' order: one time warp for the whole team,
+    each step k of ``x`` taking c_k = max_i |x_{k+1}^i - x_k^i| / step_i of a dt (the
+    fastest agent at its bound; a step where nobody moves takes none). Sampled every dt
+    (linear interpolation on ``x``'s segments, the last sample at ``x``'s end), each new
+    step covers at most c = 1 of ``x``'s time and so at most ``step_i`` of agent i's path:
+    within the bound. Returns (ceil(sum c) + 1, n, d)."""
+    x = np.asarray(x, float)
     K = x.shape[0] - 1
-    if steps == K or K == 0:
-        return np.array(x, float, copy=True)
-    t = np.arange(steps + 1) * (K / steps)
-    k = np.minimum(np.floor(t).astype(int), K - 1)
-    w = (t - k)[:, None, None]
-    return (1 - w) * x[k] + w * x[k + 1]
+    if K == 0:
+        return x.copy()
+    c = (np.linalg.norm(np.diff(x, axis=0), axis=-1) / step).max(axis=1)   # (K,)
+    T = np.concatenate([[0.0], np.cumsum(c)])                             # warped times
+    H = max(1, int(np.ceil(T[-1] - 1e-9)))
+    t = np.minimum(np.arange(H + 1, dtype=float), T[-1])
+    k = np.clip(np.searchsorted(T, t, side="right") - 1, 0, K - 1)
+    w = np.where(c[k] > 0, (t - T[k]) / np.where(c[k] > 0, c[k], 1.0), 0.0)
+    w = np.clip(w, 0.0, 1.0)[:, None, None]
+    out = (1 - w) * x[k] + w * x[k + 1]
+    out[-1] = x[-1]
+    return out
 
 
 def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
@@ -397,8 +403,8 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
             f"{int(np.argmax(dist / step))} ({straight} steps at its step bound)"), stats
     rho = p.safety_radii
     sigma = pair_sigma(p.starts, targets, p.radii, rho)
-    shorter = False   # the horizon comes from the crowd warm start: retime it
     warm, source = None, "bend" if paths is None else "sampling paths"
+    flown = None   # the crowd's own trajectory (safe at the physical radii): the fallback
     if o["warm"] == "crowd" and paths is None:   # [sampling]: the front end's paths first
         tw = time.perf_counter()
         warm, source = crowd_warm(p, sigma, o["warm_lateral"])
@@ -406,21 +412,18 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
         if warm is not None and o["horizon"] and warm.shape[0] - 1 > H:
             warm, source = None, f"crowd took {warm.shape[0] - 1} steps > horizon {H}"
         if warm is not None and not o["horizon"]:
-            H = warm.shape[0] - 1      # the crowd's arrival: no longer than it needs
-            shorter = True
+            # the crowd's arrival, retimed: the whole team faster wherever even its
+            # fastest vehicle was below its bound (3D crowd of 100: 79 -> 75 steps)
+            stats["warm_steps"] = warm.shape[0] - 1
+            flown, warm = warm, retime_warp(warm, step * (1 - WARM_STEP_MARGIN))
+            H = warm.shape[0] - 1      # no longer than it needs
         if warm is None:
             source = f"bend ({source})"
     cap = max(1, int(STRIDE_DIAMETERS * 2 * float(p.radii.max()) / float(step.max())))
-    if shorter:   # time compression: a shorter horizon than the crowd's arrival
-        H = max(straight, int(np.floor(o["compress"] * H)))
     S = o["stride"] or min(cap, max(1, int(round(H / o["knots"]))))
     M = max(2, int(np.ceil(H / S)))
-    if shorter and M * S > H and (M - 1) * S >= straight and M > 2:
-        M -= 1    # the knots end by the horizon, not up to S - 1 steps after it
-    if warm is not None and shorter:
-        traj = retime_uniform(warm, M * S)
-        stats["compress"] = (warm.shape[0] - 1) / (M * S)
-    elif warm is not None:
+    pieces = obstacle_pieces(p.obstacles)
+    if warm is not None:
         traj = np.concatenate([warm, np.repeat(warm[-1:], M * S + 1 - warm.shape[0], 0)])
     else:
         traj = guess(p.starts, targets, step, M * S, o["bend"], o["stagger"]) \
@@ -431,7 +434,6 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
                    L=np.maximum(dist, step), w_effort=o["w_effort"], w_time=o["w_time"],
                    w_length=o["w_length"])
     stats.update(stride=S, knots=M, horizon=M * S, n_variables=qp.nv, warm=source)
-    pieces = obstacle_pieces(p.obstacles)
     if o["max_wall_s"]:   # the budget covers the warm start too
         o = dict(o, max_wall_s=max(1e-3, o["max_wall_s"] - (time.perf_counter() - t_leg)))
     knots = scp(qp, knots, sigma, rho, pieces, o, stats, progress)
@@ -439,9 +441,14 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
         # the SCP never got its knots clear; the crowd's own trajectory is a plan
         stats["plan"] = ("warm start (crowd): the SCP ended inside the safety radii "
                          f"(deficit {stats['deficit']:.3g} m)")
-        fine = arrival_trim(warm, targets, ARRIVAL_FRACTION * p.goal_tolerance)
+        fine = arrival_trim(warm if flown is None else flown, targets,
+                            ARRIVAL_FRACTION * p.goal_tolerance)
         return fine, Outcome.CONVERGED, "", stats
-    fine = retime(knots, S, step)
+    # every knot segment in as few dt steps as the fastest agent on it allows: the same
+    # knot segments (the separations hold), sooner (the SCP's plan moves slower than the
+    # bound where the effort term spread its speeds)
+    fine = retime(knots, S, step, shortest=True)
+    stats["steps_at_stride"] = M * S
     if stats["deficit"] > FEASIBLE_TOL:
         return fine, Outcome.STALLED, (
             f"SCP ended inside the safety radii (deficit {stats['deficit']:.3g} m over "

@@ -213,8 +213,7 @@ class SafetyFilter:
         none = np.full(len(veh), -1)
         zero = np.zeros_like(on)
         if self.mode == "centralized":
-            group = connected_components(sp.coo_matrix(
-                (np.ones(len(ij)), (ij[:, 0], ij[:, 1])), shape=(n, n)), directed=False)[1]
+            group = _components(ij, n)
             va, vb = np.r_[ij[:, 0], veh], np.r_[ij[:, 1], none]
             ca, cb = np.vstack([pn, on]), np.vstack([-pn, zero])
             b, bb = np.r_[pb, ob], np.r_[pbb, obb]
@@ -297,7 +296,9 @@ class SafetyFilter:
         sidestep costs 1 + w times a slow-down of the same size)."""
         na, dim = ua.shape
         if not self.lateral:
-            return sp.identity(na * dim, format="csc"), -(ua / self.scale).ravel()
+            k = np.arange(na * dim + 1)
+            return (sp.csc_matrix((np.ones(na * dim), k[:-1], k), shape=(na * dim, na * dim)),
+                    -(ua / self.scale).ravel())
         nrm = np.linalg.norm(ua, axis=1)
         g = ua / np.where(nrm > 0, nrm, 1.0)[:, None]
         W = (1 + self.lateral) * np.eye(dim)[None] - self.lateral * g[:, :, None] * g[:, None]
@@ -388,6 +389,16 @@ class SafetyFilter:
             u[stop] = 0.0
             self.stats["stopped_groups"] += int(len(np.unique(rows.vehicle_group[fail])))
         return u
+
+
+def _components(ij: np.ndarray, n: int) -> np.ndarray:
+    """Connected component of each of ``n`` vehicles (n,) in the graph of the pairs ``ij``
+    (P, 2) (scipy's ``connected_components`` on a CSR matrix built directly)."""
+    order = np.argsort(ij[:, 0], kind="stable")
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(np.bincount(ij[:, 0], minlength=n), out=indptr[1:])
+    g = sp.csr_matrix((np.ones(len(ij)), ij[order, 1].astype(np.int32), indptr), shape=(n, n))
+    return connected_components(g, directed=False)[1]
 
 
 def _constraint_matrix(ca_col: np.ndarray, cb_col: np.ndarray, ca: np.ndarray,
