@@ -25,8 +25,8 @@ from scipy.sparse.csgraph import connected_components
 
 import trajopt
 from trajopt.backends.osqp import QPSession
-from trajopt.loader import parse_data
-from trajopt.safety import SafetyFilter, _components
+from trajopt.io.loader import parse_data
+from trajopt.safety.positions import SafetyFilter, _components
 
 SETTINGS = {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000,
             "rho": 1.0, "polishing": False}

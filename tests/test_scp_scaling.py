@@ -167,7 +167,7 @@ def test_the_horizon_is_the_retimed_warm_starts_arrival(dim: int) -> None:
 
 
 def test_bad_warm_lateral_names_the_field() -> None:
-    from trajopt.errors import ProblemError
+    from trajopt.core.errors import ProblemError
 
     p = generated("antipodal", 4, 2, 3, 0.01)
     with pytest.raises(ProblemError, match="method.scp.warm_lateral"):
