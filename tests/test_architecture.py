@@ -179,3 +179,22 @@ def test_the_checks_find_what_they_look_for():
     assert _upward(down) == []
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a -> b -> c -> a"]
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": set()}) == []
+
+
+def test_no_module_imports_another_modules_private_names():
+    """A name that starts with ``_`` stays in its module, except in a private module
+    (``_x.py``) shared inside its own package, whose names its package may use; helpers
+    two modules need live where both can import them by a public name."""
+    bad = []
+    for name, path in MODULES.items():
+        tree = ast.parse(path.read_text(), str(path))
+        for node in ast.walk(tree):
+            if not (isinstance(node, ast.ImportFrom) and (node.module or "").startswith("trajopt")):
+                continue
+            private_module = node.module.rsplit(".", 1)[-1].startswith("_")
+            same_package = node.module.rsplit(".", 1)[0] == name.rsplit(".", 1)[0]
+            for a in node.names:
+                if a.name.startswith("_") and not (private_module and same_package):
+                    bad.append(f"{path.relative_to(ROOT.parent)}:{node.lineno}: "
+                               f"{a.name} from {node.module}")
+    assert not bad, "private names imported across modules:\n" + "\n".join(bad)

@@ -4,11 +4,15 @@ message of a run that ended short of its targets."""
 
 from __future__ import annotations
 
+import time
+from typing import Any
+
 import numpy as np
 from scipy.spatial import cKDTree
 
 from trajopt.core.errors import ProblemError
 from trajopt.families.positions import PositionsProblem
+from trajopt.models.result import Outcome, Result
 
 
 def unreached(x: np.ndarray, target: np.ndarray, tol: float, steps: int) -> str:
@@ -75,3 +79,27 @@ def fitted_safety_radii(p: PositionsProblem, targets: list[np.ndarray], margin: 
             for k in (i, j):
                 r[k] = min(r[k], p.radii[k] + cap)
     return r
+
+
+def front_end(p: PositionsProblem) -> tuple[Any, Any]:
+    """(sub-goals, the front end's paths) when the problem has ``[sampling]``
+    (:mod:`trajopt.frontends.sampling`), else (None, None); the sub-goals are None when a
+    vehicle has no path."""
+    if getattr(p, "sampling", None) is None:
+        return None, None
+    from trajopt.frontends.sampling import SubGoals, guide_paths
+
+    front = guide_paths(p)
+    if not front.ok:
+        return None, front
+    return SubGoals(front.paths, p.safety_radii, p.obstacles), front
+
+
+def no_path(p: PositionsProblem, method: str, front: Any, t0: float) -> Result:
+    """The result of a run whose front end found no path for some vehicle: infeasible,
+    with the front end's message, the team at its starts."""
+    X = p.starts[None].astype(float)
+    return Result(problem=p, method=method, outcome=Outcome.INFEASIBLE, t=np.zeros(1), x=X,
+                  targets=p.goals, radii=p.radii, safety_radii=p.safety_radii,
+                  solve_wall_s=time.perf_counter() - t0, stats={"steps": 0, **front.stats()},
+                  message=front.message)

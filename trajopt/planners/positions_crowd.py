@@ -173,11 +173,11 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     t0 = time.perf_counter()
     targets = [consensus_targets(p.leg(m)) for m in range(p.n_legs)]
     validate(p, options, targets)
-    from trajopt.planners.positions_relax import _front_end, _no_path
+    from trajopt.planners._targets import front_end, no_path
 
-    sub, front = _front_end(p)  # [sampling]: the targets become moving sub-goals
+    sub, front = front_end(p)  # [sampling]: the targets become moving sub-goals
     if front is not None and not front.ok:
-        return _no_path(p, "crowd", front, t0)
+        return no_path(p, "crowd", front, t0)
     pl = _Crowd(p, options)
     leg = 0
     pl.set_targets(targets[0])

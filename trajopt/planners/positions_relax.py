@@ -58,7 +58,7 @@ from trajopt.planners import check_range, check_solver, register
 from trajopt.planners._boundary import _STILL, BoundaryFollowing, _unit_or_none
 from trajopt.planners._targets import check_goals as _check_goals
 from trajopt.planners._targets import fitted_safety_radii as _fitted_safety_radii
-from trajopt.planners._targets import unreached
+from trajopt.planners._targets import front_end, no_path, unreached
 from trajopt.planners.positions_consensus import (
     AGREEMENT,
     TEAM_SATURATED,
@@ -426,9 +426,9 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     """Consensus with Q-CAC avoidance (thesis chapter 3, Algorithm 1). ``options`` are
     resolved, so :func:`validate` has checked them and the goals."""
     t0 = time.perf_counter()
-    sub, front = _front_end(p)
+    sub, front = front_end(p)
     if front is not None and not front.ok:
-        return _no_path(p, "relax", front, t0)
+        return no_path(p, "relax", front, t0)
     targets = [consensus_targets(p.leg(m)) for m in range(p.n_legs)]
     layer = options["safety_layer"]
     target = targets[-1]
@@ -515,30 +515,6 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
                   solve_wall_s=time.perf_counter() - t0, stats=stats,
                   arrays={"step_ms": np.array(step_ms), "leg_done": leg_done},
                   message=message)
-
-
-def _front_end(p: PositionsProblem) -> tuple[Any, Any]:
-    """(sub-goals, the front end's paths) when the problem has ``[sampling]``
-    (:mod:`trajopt.frontends.sampling`), else (None, None); the sub-goals are None when a vehicle
-    has no path."""
-    if getattr(p, "sampling", None) is None:
-        return None, None
-    from trajopt.frontends.sampling import SubGoals, guide_paths
-
-    front = guide_paths(p)
-    if not front.ok:
-        return None, front
-    return SubGoals(front.paths, p.safety_radii, p.obstacles), front
-
-
-def _no_path(p: PositionsProblem, method: str, front: Any, t0: float) -> Result:
-    """The result of a run whose front end found no path for some vehicle: infeasible,
-    with the front end's message, the team at its starts."""
-    X = p.starts[None].astype(float)
-    return Result(problem=p, method=method, outcome=Outcome.INFEASIBLE, t=np.zeros(1), x=X,
-                  targets=p.goals, radii=p.radii, safety_radii=p.safety_radii,
-                  solve_wall_s=time.perf_counter() - t0, stats={"steps": 0, **front.stats()},
-                  message=front.message)
 
 
 def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
