@@ -172,7 +172,13 @@ class ConeGeometry:
         (..., m, 3) and whether each constraint is active (..., m) (an ``attitude``
         constraint has no vector and counts as inactive here; see :meth:`margins`)."""
         q = np.asarray(q, float)
-        y = qt.rotate(q[..., self.turned_by, :], self.source)
+        return self.obstacles_rows(q[..., self.turned_by, :], inflate)
+
+    def obstacles_rows(self, q_src: np.ndarray, inflate: float = 1.0
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`obstacles` given, per cone, the attitude of the spacecraft that turns
+        its source vector (``q_src`` (..., m, 4), row ``k`` = ``q[turned_by[k]]``)."""
+        y = qt.rotate(q_src, self.source)
         if self._any_inertial:
             y[..., self.inertial, :] = self.source[self.inertial]
         active = np.broadcast_to(~self.attitude, y.shape[:-1]).copy()
@@ -193,15 +199,33 @@ class ConeGeometry:
     def margins(self, q: np.ndarray) -> np.ndarray:
         """:func:`cone_margins` for attitudes ``q`` (..., n, 4): shape (..., m), rad."""
         q = np.asarray(q, float)
-        y, active = self.obstacles(q)
-        cam = qt.rotate(q[..., self.i, :], self.camera)
+        return self.margins_rows(q[..., self.i, :], q[..., self.turned_by, :])
+
+    def margins_rows(self, q_own: np.ndarray, q_src: np.ndarray) -> np.ndarray:
+        """:meth:`margins` given, per cone ``k``, the attitude of its camera's owner
+        (``q_own[..., k, :]`` = ``q[i[k]]``) and of the spacecraft that turns its source
+        (``q_src[..., k, :]`` = ``q[turned_by[k]]``), shapes (..., m, 4): so every
+        spacecraft's cones can be judged against a different team in one evaluation
+        (relax judges each spacecraft's candidates with the others held)."""
+        y, active = self.obstacles_rows(q_src)
+        cam = qt.rotate(q_own, self.camera)
         dots = np.clip(_dot(cam, y), -1.0, 1.0)
         out = np.where(active, np.arccos(dots) - self.angle, np.inf)
         if self._any_attitude:
             a = self.attitude
-            out[..., a] = qt.angle_between(q[..., self.i[a], :], q[..., self.j[a], :]) \
+            out[..., a] = qt.angle_between(q_own[..., a, :], q_src[..., a, :]) \
                 - self.angle[a]
         return out
+
+    def owner_trial_margins(self, q_own: np.ndarray, q_team: np.ndarray) -> np.ndarray:
+        """Margins (..., m) of every cone when its camera's owner ``i`` takes its own
+        trial attitude ``q_own[..., i, :]`` and every other spacecraft holds ``q_team``
+        (both (..., n, 4)): row ``k`` is what :meth:`margins` gives for ``q_team`` with
+        row ``i[k]`` replaced by ``q_own[..., i[k], :]``."""
+        own = q_own[..., self.i, :]
+        src = np.where((self.turned_by != self.i)[:, None],
+                       q_team[..., self.turned_by, :], own)
+        return self.margins_rows(own, src)
 
     def active(self, q: np.ndarray, inflate: float = 1.0
                ) -> list[list[tuple[ConeSpec, np.ndarray]]]:

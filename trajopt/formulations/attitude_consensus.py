@@ -207,6 +207,49 @@ def step(p: np.ndarray, law: ConsensusLaw, dt: float, rate_limit: float, mode: s
     return nxt, lam
 
 
+#: Largest fraction of the way from p^i to its neighbours' average that one closed-form
+#: step goes (dt gain s_i (L_ii + k_i) <= LAZY): the lazy Jacobi step is stable on every
+#: graph (the eigenvalues of I - LAZY D^-1 L lie in [0, 1]); the SDP's Λ ⪯ I is not
+#: (dt gain n > 2 on the complete graph of n > 10 spacecraft at dt = 0.2 s).
+LAZY = 0.5
+
+
+def closed_form_step(p: np.ndarray, law: ConsensusLaw, dt: float, rate_limit: float,
+                     degrees: np.ndarray | None = None) -> np.ndarray:
+    """One consensus step without an SDP (``consensus = "closed_form"``): p(k+1) (n, 4).
+
+    Per agent, ``Λ^i = I − (1 − s_i) ŷ ŷᵀ`` (``ŷ = y^i/|y^i|``), so ``Λ^i y^i = s_i y^i``:
+    without the mean constraint this is the SDP's exact minimiser (any ``Λ`` with
+    ``|Λ y| <= |y| s`` has ``‖Λ − I‖_F >= |(I − Λ) ŷ| >= 1 − s``, attained here, and
+    ``0 ⪯ Λ ⪯ I``). ``s_i = min(1, ρ / (2 |y^i|), LAZY / (dt gain d_i))``: the turn-rate
+    bound, and no step beyond :data:`LAZY` of the way to the neighbours' average
+    (``d_i = L_ii + k_i``, ``degrees`` if given), which keeps the reference from
+    oscillating on dense graphs. The step is renormalised (mode ``"normalize"``). For an
+    average protocol (``law.mean`` set) the team is then turned by the one rotation
+    ``r`` with ``r ⊗ mean(p⁺) ∥ m``: left multiplication by a unit quaternion is an
+    orthogonal linear map, so it keeps every norm and every pairwise angle and maps the
+    normalised mean onto ``m`` exactly; the SDP's linear constraint keeps it to first
+    order. The consensus value is therefore the same ``m`` (cross-checked against the SDP
+    in tests/test_attitude_teams.py). O(n) work, no solver.
+    """
+    y = law.drive(p)
+    if degrees is None:
+        degrees = np.diag(np.asarray(law.laplacian)) + law.setpoint_gains
+    ny = np.linalg.norm(y, axis=1)
+    with np.errstate(divide="ignore"):
+        s = np.minimum.reduce([np.ones(len(p)),
+                               np.where(ny > 0, rate_limit / 2 / np.where(ny > 0, ny, 1), 1),
+                               LAZY / (dt * law.gain * np.maximum(degrees, 1e-12))])
+    nxt = qt.normalize(p - dt * s[:, None] * y)
+    if law.mean is not None:
+        mu = nxt.mean(axis=0)
+        if np.linalg.norm(mu) > 1e-9:
+            mu = mu / np.linalg.norm(mu)
+            r = qt.multiply(law.mean, qt.conjugate(mu))
+            nxt = qt.normalize(qt.multiply(np.broadcast_to(r, nxt.shape), nxt))
+    return nxt
+
+
 def consensus_error(p: np.ndarray) -> float:
     """Largest rotation angle between any two rows of ``p`` (n, 4), rad."""
     n = len(p)

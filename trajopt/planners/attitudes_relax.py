@@ -64,7 +64,13 @@ DEFAULTS: dict[str, Any] = {
     "plume_zone": 1.5,  #: plume cones ramp in from a miss distance of this many radii
     "plume_sharing": "auto",  #: "on": plume owners keep plumes off cameras too; "auto":
     # on unless the protocol is "independent" (4.5.4: no cooperation), "off"
+    "consensus": "auto",  #: "sdp" (4.4.1), "closed_form" (no solver), "auto": the SDP
+    # unless its step could overshoot (dt gain max(L_ii + k_i) > 1) or n > 8 (cost)
 }
+
+CONSENSUS = ("auto", "sdp", "closed_form")
+#: "auto" uses the SDP for at most this many spacecraft (its cost grows with n).
+_SDP_MAX_N = 8
 
 MODES = ("normalize", "norm_constraint")
 #: This method models the problem's [network] (trajopt.models.network.supports).
@@ -86,6 +92,29 @@ def _check(options: dict[str, Any]) -> None:
                            field="method.relax.plume_sharing", fix="one of: auto, on, off")
     if options["look_ahead"] < 1:
         raise ProblemError("look_ahead must be at least 1", field="method.relax.look_ahead")
+    if options["consensus"] not in CONSENSUS:
+        raise ProblemError(f"consensus '{options['consensus']}' is unknown",
+                           field="method.relax.consensus", fix="one of: " + ", ".join(CONSENSUS))
+    if options["consensus"] == "closed_form" and options["mode"] != "normalize":
+        raise ProblemError("consensus = 'closed_form' renormalises every step",
+                           field="method.relax.consensus",
+                           fix="use mode = 'normalize', or consensus = 'sdp' for the norm "
+                               "constraint (4.4.2)")
+
+
+def consensus_law(p: AttitudesProblem, options: dict[str, Any]) -> str:
+    """The consensus law ``"sdp"`` or ``"closed_form"`` that option ``consensus`` picks
+    for ``p``: ``auto`` keeps the thesis's SDP where it is cheap and its Euler step
+    cannot overshoot (at most :data:`_SDP_MAX_N` spacecraft and ``dt gain (L_ii + k_i)
+    <= 1``: with ``Λ = I`` a step then moves no further than the neighbours' average),
+    and always for mode ``norm_constraint``."""
+    if options["consensus"] != "auto":
+        return str(options["consensus"])
+    if options["mode"] != "normalize" or p.protocol == "independent":
+        return "sdp"
+    law, _ = ac.law_for(p)
+    reach = p.dt * p.gain * float(np.max(np.diag(law.laplacian) + law.setpoint_gains))
+    return "sdp" if p.n <= _SDP_MAX_N and reach <= 1.0 + 1e-12 else "closed_form"
 
 
 class Reference:
@@ -93,6 +122,8 @@ class Reference:
 
     def __init__(self, p: AttitudesProblem, options: dict[str, Any]) -> None:
         self.law, p0 = ac.law_for(p)
+        self.kind = consensus_law(p, options)
+        self.degrees = np.diag(self.law.laplacian) + self.law.setpoint_gains
         self.fixed = p.protocol == "independent"
         self.steps = [self.law.setpoints.copy() if self.fixed else p0]
         self.dt = p.dt
@@ -112,9 +143,13 @@ class Reference:
                 continue
             if self.net is not None:
                 self.net.step(len(self.steps) - 1, self.steps[-1], where=self.where)
-            nxt, _ = ac.step(self.steps[-1], self.law, self.dt, self.rate, self.mode,
-                             self.solver)
-            self.sdp_solves += 1
+            if self.kind == "closed_form":
+                nxt = ac.closed_form_step(self.steps[-1], self.law, self.dt, self.rate,
+                                          self.degrees)
+            else:
+                nxt, _ = ac.step(self.steps[-1], self.law, self.dt, self.rate, self.mode,
+                                 self.solver)
+                self.sdp_solves += 1
             self.steps.append(nxt)
         return self.steps[k]
 
@@ -144,6 +179,43 @@ def _guidance(i: int, ref: Reference, k: int, beta: int, q_pred: np.ndarray,
         if safe:
             return cand
     return last[i]
+
+
+def _guidance_team(ref: Reference, k: int, beta: int, q_pred: np.ndarray, margin: float,
+                   last: np.ndarray, offsets: np.ndarray, geo: cones_mod.ConeGeometry
+                   ) -> np.ndarray:
+    """:func:`_guidance` of every spacecraft at once (n, 4), the same values: each
+    spacecraft's look-ahead candidates are judged on its own cones with the others
+    held at ``q_pred`` and at ``last`` (:meth:`ConeGeometry.owner_trial_margins`)."""
+    n = len(q_pred)
+    cands = np.stack([qt.normalize(qt.multiply(offsets, ref.at(k + s)))
+                      for s in range(beta, 0, -1)])  # (S, n, 4)
+    if not len(geo.i):
+        return cands[0]
+    ctx = np.stack([q_pred, last])  # (2, n, 4)
+    marg = geo.owner_trial_margins(cands[:, None], ctx[None])  # (S, 2, m)
+    bad = (~(marg >= margin)).any(axis=1).astype(float)  # (S, m)
+    member = np.zeros((len(geo.i), n))
+    member[np.arange(len(geo.i)), geo.i] = 1.0
+    ok = (bad @ member) == 0  # (S, n): every cone of i safe
+    first = np.argmax(ok, axis=0)  # the furthest safe look-ahead
+    out = cands[first, np.arange(n)]
+    none = ~ok.any(axis=0)
+    out[none] = last[none]
+    return out
+
+
+def _safe_team(geo: cones_mod.ConeGeometry, q_pred: np.ndarray, q_try: np.ndarray
+               ) -> np.ndarray:
+    """:func:`_safe` of every spacecraft ``i`` at ``q_try[i]`` (the others at
+    ``q_pred``), (n,) bool."""
+    n = len(q_pred)
+    if not len(geo.i):
+        return np.ones(n, bool)
+    bad = (~(geo.owner_trial_margins(q_try, q_pred) >= 0)).astype(float)
+    member = np.zeros((len(geo.i), n))
+    member[np.arange(len(geo.i)), geo.i] = 1.0
+    return (bad @ member) == 0
 
 
 #: The fallback chain of a spacecraft's program, tried in order until one is feasible:
@@ -300,8 +372,6 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                                          options["cone_form"], options["mu_margin"])
                 for i in range(n)]
     geo = cones_mod.geometry(p)
-    mine = [np.flatnonzero(geo.i == i) for i in range(n)]
-    own_geo = [geo.subset(m_i) for m_i in mine]  # each spacecraft's cones alone
     cameras = [s.cameras for s in p.spacecraft]
     decel = torque_limits / J.max(axis=1)  # rad/s^2 any body axis can brake at
     q = qt.normalize(p.q0)
@@ -324,7 +394,6 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         q_pred = np.array([dyn.step_attitude(q_next[j], w[j], dt) for j in range(n)])
         tau_k = np.zeros((n, 3))
         w_new = np.empty((n, 3))
-        guide = np.empty((n, 4))
         stop = options["braking"] * np.linalg.norm(w, axis=1) ** 2 / (2 * decel)
         w_hi = np.minimum(np.linalg.norm(w, axis=1) + decel * dt, np.sqrt(3) * rate_limits)
         stop_hi = options["braking"] * w_hi ** 2 / (2 * decel)
@@ -332,9 +401,9 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         field.update(q_pred, zone)
         q_brake = np.array([dyn.step_attitude(q_next[i], dyn.step_rate(
             J[i], w[i], _brake(J[i], w[i], dt, torque_limits[i]), dt), dt) for i in range(n)])
+        guide = _guidance_team(ref, k, beta, q_pred, margin, refs[-1], offsets, geo)
+        brake_safe = _safe_team(geo, q_pred, q_brake)
         for i in range(n):
-            guide[i] = _guidance(i, ref, k, beta, q_pred, margin, refs[-1], offsets[i],
-                                 mine[i], own_geo[i])
             fixed = [(c, y) for c, y in plumes_of[i] if c.kind != "plume"]
             cam = field.camera_cones(i) if zone > 0 else \
                 [(c, y, 1.0) for c, y in plumes_of[i] if c.kind == "plume"]
@@ -342,8 +411,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
             tau, used, n_active = _plan(i, builders[i], q_next[i], w[i], guide[i], fixed, cam,
                                         pairs, margin, stop, share, field,
                                         cameras[i], backend, counters, q_brake[i],
-                                        brake_safe=_safe(own_geo[i], q_pred, i, q_brake[i],
-                                                         mine[i]),
+                                        brake_safe=bool(brake_safe[i]),
                                         reach=(float(w_hi[i]), float(stop_hi[i])))
             max_cones = max(max_cones, n_active)
             attempts[used] += 1
@@ -408,7 +476,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     return Result(
         problem=p, method="relax", outcome=outcome, t=np.arange(K) * dt, q=np.array(qs),
         targets=targets, solve_wall_s=time.perf_counter() - t0,
-        stats={"steps": K - 1, "sdp_solves": ref.sdp_solves,
+        stats={"steps": K - 1, "sdp_solves": ref.sdp_solves, "consensus": ref.kind,
                "qcac_solves": counters["solves"],
                "solver": options["solver"], "mode": options["mode"],
                "cone_form": options["cone_form"], "solver_time_s": counters["solver_time"],
