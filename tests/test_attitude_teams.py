@@ -342,8 +342,15 @@ def _sweep_onto_the_rim():
 def test_a_cone_that_appears_on_the_camera_is_what_the_owner_prevents():
     p = _sweep_onto_the_rim()
     # the thesis's switch-on cones, camera side only: the cone appears around the camera
-    old = trajopt.solve(p, "relax", plume_zone=0.0, plume_sharing="off")
+    old = trajopt.solve(p, "relax", plume_zone=0.0, plume_sharing="off", backup=False)
     assert old.summary["status"] in ("infeasible", "collided")
+    # ... unless the backup check holds the team: braking from every committed state
+    # stays clear, so even the switch-on cones are never entered
+    held = trajopt.solve(p, "relax", plume_zone=0.0, plume_sharing="off")
+    assert held.summary["status"] in ("reached", "stalled"), held.summary["message"]
+    assert held.summary["min_cone_margin_deg"] is None or \
+        held.summary["min_cone_margin_deg"] >= 0.0
+    assert held.stats["commit_rescues"] > 0
     # ramped cones and the owner's duty: nobody enters a cone
     new = trajopt.solve(p, "relax", plume_sharing="on")
     assert new.summary["status"] in ("reached", "stalled"), new.summary["message"]

@@ -64,6 +64,7 @@ DEFAULTS: dict[str, Any] = {
     "plume_zone": 1.5,  #: plume cones ramp in from a miss distance of this many radii
     "plume_sharing": "auto",  #: "on": plume owners keep plumes off cameras too; "auto":
     # on unless the protocol is "independent" (4.5.4: no cooperation), "off"
+    "backup": True,  #: commit a step only if braking the whole team from it stays clear
     "consensus": "auto",  #: "sdp" (4.4.1), "closed_form" (no solver), "auto": the SDP
     # unless its step could overshoot (dt gain max(L_ii + k_i) > 1) or n > 8 (cost)
 }
@@ -271,6 +272,67 @@ def _brake(J: np.ndarray, w: np.ndarray, dt: float, max_torque: float) -> np.nda
     return np.clip(tau, -max_torque, max_torque)
 
 
+#: Longest braking continuation the backup check follows, steps (a team at the rate
+#: limits stops in about 2.5 s = 13 steps of 0.2 s).
+_BACKUP_STEPS = 60
+
+
+def _backup_margins(geo: cones_mod.ConeGeometry, q: np.ndarray, w: np.ndarray,
+                    J: np.ndarray, dt: float, max_torque: np.ndarray,
+                    start: np.ndarray | None = None) -> np.ndarray:
+    """Smallest margin (rad) per cone, shape (m,), along the team's *backup*: from
+    attitudes ``q`` (n, 4) and rates ``w`` (n, 3), every spacecraft brakes at full torque
+    (:func:`_brake`, per spacecraft) until all are at rest, the motion checked on points
+    at most :data:`_COMMIT_STEP` apart and at rest. With ``start`` (n, 4) the segment
+    from ``start`` to ``q`` (the motion a step commits to) is checked as well.
+
+    Why (docs/attitudes.md, "Why relax does not give up"): if the backup of the state a
+    step commits to is clear, the next step can always fall back to braking the whole
+    team, which flies exactly that backup's first segment and leaves a state whose backup
+    is the rest of it, clear again. So a team that starts at rest outside every cone
+    never enters one, whatever the programs plan: relax commits a step only when its
+    backup is clear, and brakes spacecraft (all of them at worst) until it is.
+
+    Only cones that can come within reach are evaluated (the others get ``+inf``): a
+    camera or inertial cone whose margin at the start exceeds the rotation both its
+    spacecraft can still make, or a plume whose ray stays further off the sphere than
+    the plume can still turn (the cone cannot switch on), cannot be entered."""
+    J = np.asarray(J, float)
+    tmax = np.asarray(max_torque, float)[:, None]
+    path = [q] if start is None else [start, q]
+    for _ in range(_BACKUP_STEPS):
+        if not np.any(w):
+            break
+        tau = np.clip(qt.cross(w, J * w) - J * w / dt, -tmax, tmax)
+        w = w + dt * (tau - qt.cross(w, J * w)) / J
+        w = np.where(np.abs(w) < 1e-12, 0.0, w)
+        q = qt.normalize(q + 0.5 * dt * qt.multiply(q, np.c_[w, np.zeros(len(w))]))
+        path.append(q)
+    path = np.array(path)  # (T, n, 4)
+    turn = np.sum(qt.angle_between(path[1:], path[:-1]), axis=0) if len(path) > 1 \
+        else np.zeros(len(q))  # (n,) rotation each spacecraft can still make
+    m = len(geo.i)
+    first = geo.margins(path[0])
+    reach = turn[geo.i] + np.where(geo.j >= 0, turn[np.maximum(geo.j, 0)], 0.0) + 1e-9
+    need = np.isfinite(first) & (first < reach)
+    if geo._any_plume:  # a plume cone can switch on: judge the ray, not the margin
+        pl = geo._plume_idx
+        d = qt.rotate(path[0][geo.j[pl]], geo.source[pl])
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        rel = geo.centre[pl] - geo.origin[pl]
+        dist = np.linalg.norm(rel, axis=1)
+        off = np.arccos(np.clip(np.einsum("kc,kc->k", d, rel) / dist, -1.0, 1.0))
+        half = np.arcsin(np.clip(geo.radius[pl] / dist, 0.0, 1.0))
+        need[pl] = (dist <= geo.radius[pl]) | (off - turn[geo.j[pl]] <= half + 1e-9)
+    worst = np.where(np.isfinite(first), first, np.inf)
+    rows = np.flatnonzero(need)
+    if rows.size and len(path) > 1:
+        sub = geo.subset(rows)
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            worst[rows] = np.minimum(worst[rows], sub.margins(_motion(a, b)).min(axis=0))
+    return worst if m else np.zeros(0)
+
+
 def _capped(required: float, brake_q: np.ndarray, body: np.ndarray, y: np.ndarray,
             slack: float) -> float:
     """``required``, lowered to the angle the braking attitude ``brake_q`` keeps between
@@ -421,18 +483,28 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         for i in range(n):
             w_new[i] = dyn.step_rate(J[i], w[i], tau_k[i], dt)
         q_after = np.array([dyn.step_attitude(q_next[i], w_new[i], dt) for i in range(n)])
-        inside = geo.margins(_motion(q_next, q_after)) if p.cones else np.zeros(1)
-        for _ in range(_RESCUES):  # the motion to k+2 enters a cone: its spacecraft brake
-            bad = np.flatnonzero(inside.min(axis=0) < -_ENTRY_TOL)
-            if not bad.size:
+        braked = np.zeros(n, bool)
+        for _ in range(n + 1 if options["backup"] else _RESCUES):
+            # the motion to k+2, and (backup) the whole team braking from there to rest:
+            # where either enters a cone, the spacecraft of that cone brake now instead
+            if options["backup"] and p.cones:
+                worst = _backup_margins(geo, q_after, w_new, J, dt, torque_limits, q_next)
+            else:
+                inside = geo.margins(_motion(q_next, q_after)) if p.cones \
+                    else np.zeros((1, 1))
+                worst = inside.min(axis=0)
+            bad = np.flatnonzero(worst < (0.0 if options["backup"] else -_ENTRY_TOL))
+            if not bad.size or braked.all():
                 break
             who = {int(x) for x in geo.i[bad]} | {int(x) for x in geo.j[bad] if x >= 0}
+            who = {i for i in who if not braked[i]} or set(np.flatnonzero(~braked).tolist())
             for i in who:
+                braked[i] = True
                 tau_k[i] = _brake(J[i], w[i], dt, torque_limits[i])
                 w_new[i] = dyn.step_rate(J[i], w[i], tau_k[i], dt)
                 q_after[i] = dyn.step_attitude(q_next[i], w_new[i], dt)
             counters["rescues"] += 1
-            inside = geo.margins(_motion(q_next, q_after))
+        inside = geo.margins(_motion(q_next, q_after)) if p.cones else np.zeros(1)
         q, w, q_next = q_next, w_new, q_after
         if inside.min() < -_ENTRY_TOL:
             c = p.cones[int(np.argmin(inside.min(axis=0)))]
