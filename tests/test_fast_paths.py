@@ -1,8 +1,8 @@
 """The fast twins added for issue #5 equal the plain forms they replace, bit for bit where
 the relax method's answers depend on it.
 
-* ``attitude_qcac.ProgramBuilder.build`` == ``attitude_qcac.program`` (same A entries,
-  pattern and order, b, q, P, cones);
+* ``attitude_qcac.ProgramBuilder.build`` (the one Q-CAC program) == the program stacked
+  block by block from its docstring (same A entries, pattern and order, b, q, P, cones);
 * ``attitude_consensus.sdp_program`` == the SDP stacked block by block as sparse matrices
   (the construction it replaced, written out here from its docstring);
 * ``backends.csc_from_dense`` == ``scipy.sparse.csc_matrix``; ``backends.upper_triangle``
@@ -26,15 +26,17 @@ from hypothesis.extra.numpy import arrays
 
 import trajopt
 from trajopt import backends
-from trajopt.backends import Backend, csc_from_dense, smat, svec, upper_triangle
+from trajopt.backends import Backend, csc_from_dense, smat, svec, svec_operator, upper_triangle
 from trajopt.core.errors import SolverNotFound
 from trajopt.families.attitudes import ConeSpec
 from trajopt.formulations import attitude_cones as cones
 from trajopt.formulations import attitude_consensus as ac
 from trajopt.formulations import attitude_qcac as aq
 from trajopt.io.loader import load
+from trajopt.maths import qcac as qcac_math
 from trajopt.maths import quaternion as qt
 from trajopt.metrics.attitudes import min_cone_margin
+from trajopt.models import dynamics as dyn
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 J = np.array([1.2, 1.0, 0.8])
@@ -61,10 +63,62 @@ def unit(rng, d):
 
 
 # -- the per-step programs ---------------------------------------------------------------
+def _written_out(J: np.ndarray, q_next: np.ndarray, w: np.ndarray, q_goal: np.ndarray,
+                 cones: list, dt: float, max_rate: float, max_torque: float,
+                 weight: float, cone_form: str = "soc", mu_margin: float = 0.1,
+                 separations: list[tuple[np.ndarray, float]] = ()):
+    """The Q-CAC program stacked block by block from attitude_qcac's docstring (the
+    construction ProgramBuilder replaced; the oracle of the test below)."""
+    F, y = dyn.dynamics_constraint(J, q_next, w, dt)
+    q_goal = -q_goal if q_goal @ q_next < 0 else q_goal
+    A_rows: list[np.ndarray] = [F]
+    b_rows: list[np.ndarray] = [y]
+    cone_list: list[tuple[str, int]] = [("zero", 7)]
+    box = np.zeros((12, aq.N_VARS))
+    box[0:3, 3:6] = np.eye(3)
+    box[3:6, 3:6] = -np.eye(3)
+    box[6:9, 0:3] = np.eye(3)
+    box[9:12, 0:3] = -np.eye(3)
+    A_rows.append(box)
+    b_rows.append(np.r_[np.full(6, max_rate), np.full(6, max_torque)])
+    cone_list.append(("nonneg", 12))
+    for c in cones:
+        At = qcac_math.attitude_cone_matrix(c.camera, c.obstacle, c.angle)
+        mu = qcac_math.attitude_cone_shift(c.angle, mu_margin)
+        if cone_form == "soc":
+            a, b = qcac_math.attitude_cone_soc_rows(At, mu)
+            rows = np.zeros((5, aq.N_VARS))
+            rows[:, 6:10] = a
+            A_rows.append(rows)
+            b_rows.append(b)
+            cone_list.append(("soc", 5))
+        else:
+            F0, Fs = qcac_math.attitude_cone_lmi_terms(At, mu)
+            # F0 + Σ q_k F_k ⪰ 0  ->  -Σ q_k svec(F_k) + s = svec(F0), s ∈ PSD(5)
+            op = svec_operator([(Fk, 6 + k) for k, Fk in enumerate(Fs)], aq.N_VARS, 5)
+            A_rows.append(-op)
+            b_rows.append(svec(F0))
+            cone_list.append(("psd", 5))
+    if separations:
+        rows = np.zeros((2 * len(separations), aq.N_VARS))
+        b = np.empty(2 * len(separations))
+        for k, (q_o, angle) in enumerate(separations):
+            rows[2 * k, 6:10], rows[2 * k + 1, 6:10] = q_o, -np.asarray(q_o)
+            b[2 * k:2 * k + 2] = np.cos(angle / 2)
+        A_rows.append(rows)
+        b_rows.append(b)
+        cone_list.append(("nonneg", len(b)))
+    P = np.diag(np.r_[np.full(3, 2 * aq.TORQUE_WEIGHT), np.full(3, 2 * weight), np.full(4, 2.0)])
+    q = np.r_[np.zeros(6), -2 * q_goal]
+    return backends.ConicProgram(P=sp.csc_matrix(P), q=q, A=sp.csc_matrix(np.vstack(A_rows)),
+                        b=np.concatenate(b_rows), cones=cone_list)
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.sampled_from(["soc", "lmi"]), st.integers(0, 3), st.integers(0, 2),
        st.booleans(), st.booleans(), st.integers(0, 2**31 - 1))
-def test_program_builder_equals_program(form, n_cones, n_seps, at_identity, at_rest, seed):
+def test_program_builder_equals_the_written_out_program(form, n_cones, n_seps, at_identity,
+                                                        at_rest, seed):
     rng = np.random.default_rng(seed)
     dt, rate, torque, weight, mu_margin = rng.uniform(0.05, 1.0, 5)
     q1 = qt.IDENTITY.copy() if at_identity else unit(rng, 4)  # identity: zeros in Π(q)
@@ -75,8 +129,8 @@ def test_program_builder_equals_program(form, n_cones, n_seps, at_identity, at_r
     builder = aq.ProgramBuilder(J, dt, rate, torque, weight, form, mu_margin)
     for _ in range(2):  # the builder is reused step after step
         same_program(builder.build(q1, w, goal, cs, seps),
-                     aq.program(J, q1, w, goal, cs, dt, rate, torque, weight, form,
-                                mu_margin, seps))
+                     _written_out(J, q1, w, goal, cs, dt, rate, torque, weight, form,
+                                  mu_margin, seps))
         goal = -goal  # the sign flip towards q(k+1) as well
 
 

@@ -66,62 +66,21 @@ def program(J: np.ndarray, q_next: np.ndarray, w: np.ndarray, q_goal: np.ndarray
             cones: list[Cone], dt: float, max_rate: float, max_torque: float,
             weight: float, cone_form: str = "soc", mu_margin: float = 0.1,
             separations: list[tuple[np.ndarray, float]] = ()) -> ConicProgram:
-    """The program of the module docstring in standard conic form (variables ``z``)."""
-    F, y = dyn.dynamics_constraint(J, q_next, w, dt)
-    q_goal = -q_goal if q_goal @ q_next < 0 else q_goal
-    A_rows: list[np.ndarray] = [F]
-    b_rows: list[np.ndarray] = [y]
-    cone_list: list[tuple[str, int]] = [("zero", 7)]
-    box = np.zeros((12, N_VARS))
-    box[0:3, 3:6] = np.eye(3)
-    box[3:6, 3:6] = -np.eye(3)
-    box[6:9, 0:3] = np.eye(3)
-    box[9:12, 0:3] = -np.eye(3)
-    A_rows.append(box)
-    b_rows.append(np.r_[np.full(6, max_rate), np.full(6, max_torque)])
-    cone_list.append(("nonneg", 12))
-    for c in cones:
-        At = qcac.attitude_cone_matrix(c.camera, c.obstacle, c.angle)
-        mu = qcac.attitude_cone_shift(c.angle, mu_margin)
-        if cone_form == "soc":
-            a, b = qcac.attitude_cone_soc_rows(At, mu)
-            rows = np.zeros((5, N_VARS))
-            rows[:, 6:10] = a
-            A_rows.append(rows)
-            b_rows.append(b)
-            cone_list.append(("soc", 5))
-        else:
-            F0, Fs = qcac.attitude_cone_lmi_terms(At, mu)
-            # F0 + Σ q_k F_k ⪰ 0  ->  -Σ q_k svec(F_k) + s = svec(F0), s ∈ PSD(5)
-            op = svec_operator([(Fk, 6 + k) for k, Fk in enumerate(Fs)], N_VARS, 5)
-            A_rows.append(-op)
-            b_rows.append(svec(F0))
-            cone_list.append(("psd", 5))
-    if separations:
-        rows = np.zeros((2 * len(separations), N_VARS))
-        b = np.empty(2 * len(separations))
-        for k, (q_o, angle) in enumerate(separations):
-            rows[2 * k, 6:10], rows[2 * k + 1, 6:10] = q_o, -np.asarray(q_o)
-            b[2 * k:2 * k + 2] = np.cos(angle / 2)
-        A_rows.append(rows)
-        b_rows.append(b)
-        cone_list.append(("nonneg", len(b)))
-    P = np.diag(np.r_[np.full(3, 2 * TORQUE_WEIGHT), np.full(3, 2 * weight), np.full(4, 2.0)])
-    q = np.r_[np.zeros(6), -2 * q_goal]
-    return ConicProgram(P=sp.csc_matrix(P), q=q, A=sp.csc_matrix(np.vstack(A_rows)),
-                        b=np.concatenate(b_rows), cones=cone_list)
+    """The program of the module docstring in standard conic form (variables ``z``): the
+    one :class:`ProgramBuilder` program (a relax run builds its constant parts once and
+    reuses them; this builds them for a single program)."""
+    return ProgramBuilder(J, dt, max_rate, max_torque, weight, cone_form,
+                          mu_margin).build(q_next, w, q_goal, cones, separations)
 
 
 class ProgramBuilder:
-    """:func:`program` for one spacecraft over a whole run, fast: the parts that do not
-    change between steps (the bounds, ``P``, the constant blocks of ``F(k)`` and of the LMI
-    operator) are built once; each :meth:`build` only writes the numbers of the step into
-    a dense array and converts it once (~8x faster than :func:`program`).
-
-    ``build(...)`` returns exactly what ``program(J, ..., separations)`` returns for the
-    same arguments: the same ``A`` (entries, sparsity pattern and order), ``b``, ``q``,
-    ``P`` and cones, bit for bit (tested). The programs share one ``P`` matrix: do not
-    modify it in place.
+    """The Q-CAC program of one spacecraft over a whole run (the only construction of
+    it; :func:`program` is a one-off builder): the parts that do not change between
+    steps (the bounds, ``P``, the constant blocks of ``F(k)`` and of the LMI operator)
+    are built once; each :meth:`build` only writes the numbers of the step into a dense
+    array and converts it once. tests/test_fast_paths.py checks it bit for bit against
+    the program written out block by block from the module docstring. The programs
+    share one ``P`` matrix: do not modify it in place.
 
     Parameters are those of :func:`program` that stay fixed during a run: ``J`` (3,)
     kg m², ``dt`` s, ``max_rate`` rad/s, ``max_torque`` N m, the rate ``weight``,
