@@ -4,7 +4,11 @@ Teams come from the ``ring_team`` generator (``[generate] kind = "ring_team"``, 
 docs/attitudes.md): n spacecraft on a ring, random seeded start attitudes, rendezvous on
 the complete graph, every camera kept ``keep_out`` from every other rear plume, the
 inertia and limits of att_4_5_5 (6 deg/s, 0.1 N m). Reporting seeds start at
-:data:`SEED0` (1000), disjoint from the tuning seeds (0-99) and the tests' seeds (< 100).
+:data:`SEED0` (2000), disjoint from the tuning seeds (0-149), the tests' seeds (< 100)
+and the seeds 1000-1049 of the previous report (whose failures were looked at).
+
+``--nlp-failures`` also runs the NLP on every team relax did not reach (it "confirms
+the rest feasible or not"); every run reports wall and CPU time (the machine is shared).
 
 For each (n, keep-out) and method: how many runs reached / stalled / infeasible / error
 / collided (a cone entered), the wall time (median and max), steps, fallback steps of
@@ -14,12 +18,14 @@ Writes the "attitude-teams" section of docs/BENCHMARKS.md.
 Run from the repository root::
 
     python benchmarks/attitude_teams.py [--seeds 50] [--nlp-seeds 50] [--jobs 2]
-        [--configs 6:45,10:30,20:30]
+        [--configs 6:45,10:30,20:30] [--nlp-configs ...] [--nlp-failures]
+        [--nlp-time-limit 600]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import sys
@@ -32,22 +38,24 @@ sys.path.insert(0, str(HERE))
 
 from _report import markdown_table, write_section  # noqa: E402
 
-SEED0 = 1000  #: first reporting seed (tuning used 0-99)
+SEED0 = 2000  #: first reporting seed (tuning used 0-149; 1000-1049 were reported before)
 STATUSES = ("reached", "stalled", "infeasible", "error", "collided")
 
 
-def one(job: tuple[int, float, int, str]) -> dict:
-    """Solve one generated team with one method; the numbers the table needs."""
+def one(job: tuple) -> dict:
+    """Solve one generated team with one method; the numbers the table needs. ``job`` is
+    (n, keep-out deg, seed, method[, time limit s])."""
     import trajopt
     from trajopt.io.loader import parse_data
 
-    n, keep, seed, method = job
+    n, keep, seed, method = job[:4]
+    limit = job[4] if len(job) > 4 else None
     p = parse_data({"family": "attitudes", "name": f"ring_{n}_{keep:g}_{seed}",
                     "generate": {"kind": "ring_team", "n": n, "keep_out": keep,
                                  "seed": seed}})
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
-        r = trajopt.solve(p, method)
+        r = trajopt.solve(p, method, time_limit=limit)
         s = r.summary
         out = {"status": s["status"], "steps": s["steps"],
                "margin": s["min_cone_margin_deg"], "message": s["message"],
@@ -58,7 +66,8 @@ def one(job: tuple[int, float, int, str]) -> dict:
     except Exception as e:  # a crash is reported, not hidden
         out = {"status": "error", "steps": 0, "margin": None, "message": repr(e),
                "braking": 0, "fallback": 0, "rescues": 0}
-    out.update(n=n, keep=keep, seed=seed, method=method, wall=time.perf_counter() - t0)
+    out.update(n=n, keep=keep, seed=seed, method=method, wall=time.perf_counter() - t0,
+               cpu=time.process_time() - c0)
     return out
 
 
@@ -71,6 +80,7 @@ def table(rows: list[dict]) -> str:
     for (n, keep, method), rs in sorted(groups.items()):
         count = {s: sum(r["status"] == s for r in rs) for s in STATUSES}
         walls = [r["wall"] for r in rs]
+        cpus = [r.get("cpu", float("nan")) for r in rs]
         margins = [r["margin"] for r in rs if r["margin"] is not None]
         entered = sum(1 for m in margins if m < -1e-4)
         body.append([f"{n}", f"{keep:g}", method, f"{len(rs)}",
@@ -78,13 +88,15 @@ def table(rows: list[dict]) -> str:
                      f"{count['stalled']}", f"{count['infeasible']}", f"{count['error']}",
                      f"{count['collided']}", f"{entered}",
                      f"{statistics.median(walls):.2f} / {max(walls):.2f}",
+                     f"{statistics.median(cpus):.2f} / {max(cpus):.2f}",
                      f"{statistics.median([r['steps'] for r in rs]):.0f}",
                      f"{min(margins):.2f}" if margins else "-",
                      f"{sum(r['fallback'] for r in rs)} / {sum(r['braking'] for r in rs)}"
                      f" / {sum(r['rescues'] for r in rs)}"])
     return markdown_table(
         ["n", "keep-out (deg)", "method", "teams", "reached", "stalled", "infeasible",
-         "error", "collided", "cone entered", "wall s (median / max)", "steps (median)",
+         "error", "collided", "cone entered", "wall s (median / max)",
+         "CPU s (median / max)", "steps (median)",
          "min cone margin (deg)", "fallback / braking steps / rescues"], body)
 
 
@@ -96,6 +108,13 @@ def main(argv: list[str] | None = None) -> None:
                     help="n:keep_out_deg[:seeds],...")
     ap.add_argument("--nlp-configs", default=None, help="default: the same as --configs")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--cache", default=None,
+                    help="JSON-lines file: every finished run is appended; runs already "
+                         "in it are not run again (resume a long benchmark)")
+    ap.add_argument("--nlp-failures", action="store_true",
+                    help="also run the nlp on every team relax did not reach")
+    ap.add_argument("--nlp-time-limit", type=float, default=600.0,
+                    help="wall seconds per nlp run (then it is stalled)")
     args = ap.parse_args(argv)
     def parse(text: str, default: int) -> list[tuple[int, float, int]]:
         out = []
@@ -108,11 +127,45 @@ def main(argv: list[str] | None = None) -> None:
     configs = parse(args.configs, args.seeds)
     nlp_configs = parse(args.nlp_configs or args.configs, args.nlp_seeds)
     jobs = [(n, k, SEED0 + s, "relax") for n, k, m in configs for s in range(m)]
-    jobs += [(n, k, SEED0 + s, "nlp") for n, k, m in nlp_configs for s in range(m)]
-    t0 = time.perf_counter()
+    jobs += [(n, k, SEED0 + s, "nlp", args.nlp_time_limit)
+             for n, k, m in nlp_configs for s in range(m)]
+    t0, load0 = time.perf_counter(), os.getloadavg()[0]
+    cached: dict[tuple, dict] = {}
+    if args.cache and Path(args.cache).exists():
+        for line in Path(args.cache).read_text().splitlines():
+            r = json.loads(line)
+            cached[(r["n"], r["keep"], r["seed"], r["method"])] = r
+
+    def run_all(todo: list[tuple]) -> list[dict]:
+        fresh = [j for j in todo if tuple(j[:4]) not in cached]
+        for r in pool.map(one, fresh):
+            cached[(r["n"], r["keep"], r["seed"], r["method"])] = r
+            if args.cache:
+                with open(args.cache, "a") as f:
+                    f.write(json.dumps(r) + "\n")
+        return [cached[tuple(j[:4])] for j in todo]
+
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        rows = list(pool.map(one, jobs))
+        rows = run_all(jobs)
+        if args.nlp_failures:
+            done = {(r["n"], r["keep"], r["seed"]) for r in rows if r["method"] == "nlp"}
+            more = [(r["n"], r["keep"], r["seed"], "nlp", args.nlp_time_limit) for r in rows
+                    if r["method"] == "relax" and r["status"] != "reached"
+                    and (r["n"], r["keep"], r["seed"]) not in done]
+            rows += run_all(more)
     total = time.perf_counter() - t0
+    cross = ""
+    if args.nlp_failures:
+        nlp = {(r["n"], r["keep"], r["seed"]): r for r in rows if r["method"] == "nlp"}
+        lines_x = [f"- n={r['n']}, {r['keep']:g} deg, seed {r['seed']}: relax {r['status']}, "
+                   f"nlp {nlp[key]['status']}"
+                   + (f" (margin {nlp[key]['margin']:.2f} deg)"
+                      if nlp[key]["margin"] is not None else "")
+                   for r in rows if r["method"] == "relax" and r["status"] != "reached"
+                   for key in [(r["n"], r["keep"], r["seed"])] if key in nlp]
+        cross = ("\n\nThe nlp on every team relax did not reach (a `reached` nlp with a "
+                 "non-negative judged margin shows the team feasible):\n\n"
+                 + ("\n".join(lines_x) if lines_x else "- (relax reached every team)"))
     failures = [r for r in rows if r["status"] != "reached"]
     lines = "\n".join(f"- n={r['n']}, {r['keep']:g} deg, seed {r['seed']}, {r['method']}: "
                       f"{r['status']} -- {r['message'][:160]}" for r in failures[:40])
@@ -120,19 +173,24 @@ def main(argv: list[str] | None = None) -> None:
         "Generated ring teams (`[generate] kind = \"ring_team\"`, admissible starts and "
         "rendezvous attitude, 5 deg clearance), rendezvous on the complete graph, camera "
         "+x vs every other rear plume, 6 deg/s and 0.1 N m. Reporting seeds "
-        f"{SEED0}.. (the planners were tuned on seeds 0-99 and the tests use seeds below "
-        "100: the reporting seeds were never looked at while tuning); "
+        f"{SEED0}.. (the planners were tuned on seeds 0-149, the tests use seeds below "
+        "100, and seeds 1000-1049 were reported, and their failures studied, before: the "
+        "reporting seeds were never looked at while tuning); "
         f"`python benchmarks/attitude_teams.py --configs {args.configs}"
         + (f" --nlp-configs {args.nlp_configs}" if args.nlp_configs else "")
-        + f"` ({args.jobs} processes, {total:.0f} s in all; load average "
-        f"{os.getloadavg()[0]:.1f} at the end). Wall times were measured on "
-        "a machine shared with other work: pessimistic. \"cone entered\" counts runs whose "
+        + (" --nlp-failures" if args.nlp_failures else "")
+        + f"` ({args.jobs} processes, {total:.0f} s in all; 1-minute load average "
+        f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end, on "
+        f"{os.cpu_count()} cores). Wall times were measured on a machine shared with other "
+        "work: pessimistic; the CPU time is the run's own process time (an nlp run is "
+        f"stopped after {args.nlp_time_limit:g} s of wall and is then `stalled`). "
+        "\"cone entered\" counts runs whose "
         "judged margin on the slerp motion is below -1e-4 deg; \"fallback / braking "
         "steps / rescues\" are relax's steps planned by a lower rung of the fallback chain "
         "/ by braking / steps whose committed motion would have entered a cone and whose "
         "spacecraft braked instead (summed over the teams). The nlp carries the knot "
         "margin (docs/attitudes.md).\n\n" + table(rows)
-        + ("\n\nRuns that did not reach:\n\n" + lines if lines else ""))
+        + ("\n\nRuns that did not reach:\n\n" + lines if lines else "") + cross)
     write_section("attitude-teams", "Attitudes: random ring teams (issue 17)", body)
     print(body)
 
