@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 import trajopt
 from trajopt import quaternion as qt
 from trajopt.errors import ProblemError
-from trajopt.formulations import attitude_consensus as ac
 from trajopt.formulations import attitude_cones as planner
+from trajopt.formulations import attitude_consensus as ac
 from trajopt.loader import parse_data
 from trajopt.planners import attitudes_relax as relax
 
@@ -153,3 +153,60 @@ def test_relax_plans_a_team_of_20_without_an_sdp_and_enters_no_cone():
     assert s["min_cone_margin_deg"] is not None and s["min_cone_margin_deg"] >= 0.0
     assert r.stats["consensus"] == "closed_form" and r.stats["sdp_solves"] == 0
     assert r.stats["steps"] < 400  # the SDP's chattering reference used all 600 steps
+
+
+# -- the backup check: braking the whole team from a committed state ---------------------
+def _backup_brute(geo, q, w, J, dt, tmax, start):
+    """Every cone on every point of the backup, no culling (the oracle)."""
+    from trajopt import dynamics as dyn
+    path = [start, q]
+    for _ in range(relax._BACKUP_STEPS):
+        if not np.any(np.abs(w) > 1e-12):
+            break
+        tau = np.array([relax._brake(J[i], w[i], dt, tmax[i]) for i in range(len(w))])
+        w = np.array([dyn.step_rate(J[i], w[i], tau[i], dt) for i in range(len(w))])
+        q = np.array([dyn.step_attitude(q[i], w[i], dt) for i in range(len(w))])
+        path.append(q)
+    worst = geo.margins(path[0])
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        worst = np.minimum(worst, geo.margins(relax._motion(a, b)).min(axis=0))
+    return worst
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from([3, 6]), st.floats(0.0, 0.2))
+def test_backup_margins_cull_only_cones_that_cannot_be_entered(seed, n, rate):
+    rng = np.random.default_rng(seed)
+    p = ring(n, keep=45.0, seed=seed % 40)
+    geo = planner.geometry(p)
+    J, tmax = p.inertias, p.torque_limits
+    start = qt.normalize(p.q0 + 0.2 * rng.normal(size=(n, 4)))
+    w = rate * rng.uniform(-1, 1, size=(n, 3))
+    q = np.array([qt.normalize(start[i] + 0.5 * p.dt * qt.pi_matrix(start[i]) @ w[i])
+                  for i in range(n)])
+    got = relax._backup_margins(geo, q, w, J, p.dt, tmax, start)
+    brute = _backup_brute(geo, q, w, J, p.dt, tmax, start)
+    culled = np.isinf(got) & np.isfinite(brute)
+    assert (brute[culled] > 0).all()  # a culled cone is never entered
+    both = ~culled
+    np.testing.assert_allclose(got[both], brute[both], atol=1e-9)
+
+
+def test_braking_from_a_verified_state_flies_the_rest_of_its_backup():
+    """The invariance step of the argument: after the whole team brakes once, the new
+    backup is the tail of the old one, so its margins are no smaller."""
+    from trajopt import dynamics as dyn
+    rng = np.random.default_rng(11)
+    p = ring(6, keep=45.0, seed=7)
+    geo = planner.geometry(p)
+    J, tmax, dt = p.inertias, p.torque_limits, p.dt
+    q0 = p.q0
+    w = 0.15 * rng.uniform(-1, 1, size=(p.n, 3))
+    q1 = np.array([dyn.step_attitude(q0[i], w[i], dt) for i in range(p.n)])
+    before = relax._backup_margins(geo, q1, w, J, dt, tmax, q0)
+    w2 = np.array([dyn.step_rate(J[i], w[i], relax._brake(J[i], w[i], dt, tmax[i]), dt)
+                   for i in range(p.n)])
+    q2 = np.array([dyn.step_attitude(q1[i], w2[i], dt) for i in range(p.n)])
+    after = relax._backup_margins(geo, q2, w2, J, dt, tmax, q1)
+    fin = np.isfinite(after)
+    assert (after[fin] >= before[fin] - 1e-9).all()
