@@ -78,15 +78,17 @@ def _relax_guess(p: AttitudesProblem, lay: fn.Layout, h: float) -> np.ndarray | 
 def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin: float,
            options: dict[str, Any], progress: Progress):
     """Active-set rounds from the guess ``x``; returns (x, sol, pairs, rounds, iterations,
-    judged margin (rad), where)."""
+    judged margin (rad), where, margin, constraints of the final program)."""
     lbx, ubx = fn.bounds(p, lay)
     pairs = fn.active_pairs(p, lay, x, options["inflate"])
     backend = nlp_backend("nlp", options)
     opts = {"max_iter": int(options["max_iter"]), "tol": options["tol"]}
     rounds, iters, sol, judged, where = 0, 0, None, np.inf, -1
+    built: tuple = (None, None, 0)
     for rounds in range(1, int(options["outer_iterations"]) + 1):  # noqa: B007
         nlp, lbg, ubg = fn.build(p, lay, h, pairs, margin, fn.Weights(),
                                  bool(options["knot_margin"]))
+        built = (frozenset(pairs), margin, len(lbg))
         sol = backend.solve(NLPProgram(nlp, x0=x, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg), opts)
         iters += sol.iterations
         progress.update()
@@ -102,7 +104,10 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
         if not new and judged >= _ENTRY_TOL:
             break
         pairs |= new
-    return x, sol, pairs, rounds, iters, judged, where, margin
+    if built[:2] != (frozenset(pairs), margin):  # grown after the last solve: count it
+        built = (None, None, len(fn.build(p, lay, h, pairs, margin, fn.Weights(),
+                                          bool(options["knot_margin"]))[1]))
+    return x, sol, pairs, rounds, iters, judged, where, margin, built[2]
 
 
 @register("attitudes", "nlp", defaults=DEFAULTS, priority=20,
@@ -127,7 +132,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         x0 = fn.initial_guess(p, lay, h) if used == "slerp" else _relax_guess(p, lay, h)
         if x0 is None:
             continue
-        x, sol, pairs, rounds, iters, judged, where, margin = _solve(
+        x, sol, pairs, rounds, iters, judged, where, margin, n_g = _solve(
             p, lay, h, x0, margin0, options, progress)
         if sol is not None and sol.status.ok and judged >= -_ENTRY_TOL:
             break
@@ -148,8 +153,6 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                    "evidence, not a proof, that no admissible plan exists)")
     elif outcome == Outcome.ERROR:
         message = f"{label}: {sol.raw_status if sol else 'not run'}"
-    n_g = int(len(fn.build(p, lay, h, pairs, margin, fn.Weights(),
-                           bool(options["knot_margin"]))[1]))
     return Result(
         problem=p, method="nlp", outcome=outcome, t=np.arange(N + 1) * h, q=q,
         targets=p.targets(), solve_wall_s=time.perf_counter() - t0,
