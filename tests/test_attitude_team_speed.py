@@ -109,6 +109,43 @@ class _Ref:
         return self.steps[k]
 
 
+def _guidance(i: int, ref, k: int, beta: int, q_pred: np.ndarray,
+              margin: float, last: np.ndarray, offset: np.ndarray, mine: np.ndarray,
+              geo) -> np.ndarray:
+    """The per-spacecraft guidance loop relax ran before its team-vectorised form (the
+    oracle of the test below): ``q_N`` for spacecraft ``i``, the furthest safe
+    look-ahead reference attitude, or ``last[i]`` when none is safe.
+
+    Safe means: no cone of ``i`` (indices ``mine`` into ``p.cones``) violated (with
+    ``margin``), the other spacecraft taken both at their predicted attitudes ``q_pred``
+    and at their last guidance ``last`` (so that two spacecraft are never guided into
+    each other's cones). ``offset`` is ``q_off^i``; ``geo`` is the geometry of ``i``'s
+    cones only (``ConeGeometry.subset(mine)``). All look-ahead candidates are judged in
+    one vectorised evaluation; the furthest safe one wins.
+    """
+    steps = range(beta, 0, -1)
+    cands = [qt.normalize(qt.multiply(offset, ref.at(k + s)[i])) for s in steps] \
+        if len(mine) else [qt.normalize(qt.multiply(offset, ref.at(k + beta)[i]))]
+    if not len(mine):
+        return cands[0]
+    trials = np.repeat(np.stack([q_pred, last])[None], len(cands), axis=0)  # (S, 2, n, 4)
+    trials[:, :, i] = np.asarray(cands)[:, None]
+    ok = (geo.margins(trials) >= margin).all(axis=(1, 2))
+    for cand, safe in zip(cands, ok, strict=True):
+        if safe:
+            return cand
+    return last[i]
+
+
+def _safe(geo, q_pred: np.ndarray, i: int, q_i: np.ndarray, mine: np.ndarray) -> bool:
+    """(Oracle, as above.) Whether spacecraft ``i`` at ``q_i`` (the others at
+    ``q_pred``) clears its cones (``geo``: the geometry of ``i``'s cones ``mine``)."""
+    trial = q_pred.copy()
+    trial[i] = q_i
+    return not len(mine) or bool(geo.margins(trial).min() >= 0)
+
+
+
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 10_000), st.sampled_from([3, 6, 10]), st.integers(1, 3))
 def test_team_guidance_and_brake_checks_equal_the_per_spacecraft_ones(seed, n, beta):
@@ -127,9 +164,9 @@ def test_team_guidance_and_brake_checks_equal_the_per_spacecraft_ones(seed, n, b
     for i in range(n):
         mine = np.flatnonzero(geo.i == i)
         sub = geo.subset(mine)
-        one = relax._guidance(i, ref, 1, beta, q_pred, margin, last, offsets[i], mine, sub)
+        one = _guidance(i, ref, 1, beta, q_pred, margin, last, offsets[i], mine, sub)
         np.testing.assert_array_equal(team[i], one)
-        assert safe[i] == relax._safe(sub, q_pred, i, q_try[i], mine)
+        assert safe[i] == _safe(sub, q_pred, i, q_try[i], mine)
 
 
 def test_owner_trial_margins_replace_only_the_owner():

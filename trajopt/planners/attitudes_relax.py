@@ -155,39 +155,18 @@ class Reference:
         return self.steps[k]
 
 
-def _guidance(i: int, ref: Reference, k: int, beta: int, q_pred: np.ndarray,
-              margin: float, last: np.ndarray, offset: np.ndarray, mine: np.ndarray,
-              geo: cones_mod.ConeGeometry) -> np.ndarray:
-    """``q_N`` for spacecraft ``i``: the furthest safe look-ahead reference attitude
-    (``q_safe`` of 4.4.4), or the last safe guidance ``last[i]`` when none is safe.
-
-    Safe means: no cone of ``i`` (indices ``mine`` into ``p.cones``) violated (with
-    ``margin``), the other spacecraft taken both at their predicted attitudes ``q_pred``
-    and at their last guidance ``last`` (so that two spacecraft are never guided into
-    each other's cones). ``offset`` is ``q_off^i``; ``geo`` is the geometry of ``i``'s
-    cones only (``ConeGeometry.subset(mine)``). All look-ahead candidates are judged in
-    one vectorised evaluation; the furthest safe one wins.
-    """
-    steps = range(beta, 0, -1)
-    cands = [qt.normalize(qt.multiply(offset, ref.at(k + s)[i])) for s in steps] \
-        if len(mine) else [qt.normalize(qt.multiply(offset, ref.at(k + beta)[i]))]
-    if not len(mine):
-        return cands[0]
-    trials = np.repeat(np.stack([q_pred, last])[None], len(cands), axis=0)  # (S, 2, n, 4)
-    trials[:, :, i] = np.asarray(cands)[:, None]
-    ok = (geo.margins(trials) >= margin).all(axis=(1, 2))
-    for cand, safe in zip(cands, ok, strict=True):
-        if safe:
-            return cand
-    return last[i]
-
-
 def _guidance_team(ref: Reference, k: int, beta: int, q_pred: np.ndarray, margin: float,
                    last: np.ndarray, offsets: np.ndarray, geo: cones_mod.ConeGeometry
                    ) -> np.ndarray:
-    """:func:`_guidance` of every spacecraft at once (n, 4), the same values: each
-    spacecraft's look-ahead candidates are judged on its own cones with the others
-    held at ``q_pred`` and at ``last`` (:meth:`ConeGeometry.owner_trial_margins`)."""
+    """``q_N`` of every spacecraft (n, 4): its furthest safe look-ahead reference
+    attitude (``q_safe`` of 4.4.4), or its last safe guidance ``last[i]`` when none is.
+
+    Safe means: no cone of ``i`` violated (with ``margin``), the other spacecraft taken
+    both at their predicted attitudes ``q_pred`` and at their last guidance ``last`` (so
+    that two spacecraft are never guided into each other's cones); ``offsets`` are the
+    ``q_off^i``. All candidates of all spacecraft are judged in one evaluation
+    (:meth:`ConeGeometry.owner_trial_margins`); tests/test_attitude_team_speed.py checks
+    it against the per-spacecraft loop it replaced."""
     n = len(q_pred)
     cands = np.stack([qt.normalize(qt.multiply(offsets, ref.at(k + s)))
                       for s in range(beta, 0, -1)])  # (S, n, 4)
@@ -208,8 +187,8 @@ def _guidance_team(ref: Reference, k: int, beta: int, q_pred: np.ndarray, margin
 
 def _safe_team(geo: cones_mod.ConeGeometry, q_pred: np.ndarray, q_try: np.ndarray
                ) -> np.ndarray:
-    """:func:`_safe` of every spacecraft ``i`` at ``q_try[i]`` (the others at
-    ``q_pred``), (n,) bool."""
+    """Whether every spacecraft ``i`` at ``q_try[i]`` (the others at ``q_pred``) clears
+    all its cones, (n,) bool."""
     n = len(q_pred)
     if not len(geo.i):
         return np.ones(n, bool)
@@ -241,14 +220,6 @@ _ENTRY_TOL = 1e-7
 _COMMIT_STEP = float(np.radians(0.1))
 #: Rounds of braking the spacecraft of a cone the committed motion would enter.
 _RESCUES = 2
-
-
-def _safe(geo, q_pred: np.ndarray, i: int, q_i: np.ndarray, mine: np.ndarray) -> bool:
-    """Whether spacecraft ``i`` at ``q_i`` (the others at ``q_pred``) clears its cones
-    (``geo``: the geometry of ``i``'s cones ``mine`` only)."""
-    trial = q_pred.copy()
-    trial[i] = q_i
-    return not len(mine) or bool(geo.margins(trial).min() >= 0)
 
 
 def _motion(a: np.ndarray, b: np.ndarray, parts: int | None = None) -> np.ndarray:
