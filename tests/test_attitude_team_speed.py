@@ -11,11 +11,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import trajopt
-from trajopt import quaternion as qt
-from trajopt.errors import ProblemError
+from trajopt.core.errors import ProblemError
 from trajopt.formulations import attitude_cones as planner
 from trajopt.formulations import attitude_consensus as ac
-from trajopt.loader import parse_data
+from trajopt.io.loader import parse_data
+from trajopt.maths import quaternion as qt
 from trajopt.planners import attitudes_relax as relax
 
 
@@ -86,7 +86,7 @@ def test_closed_form_does_not_chatter_where_the_sdp_step_overshoots():
 
 
 def test_auto_picks_the_sdp_for_small_sparse_teams_and_the_closed_form_else():
-    from trajopt import bundled, loader
+    from trajopt.io import bundled, loader
     p45 = loader.load(bundled.resolve("att_4_5_5_consensus_plumes"))
     assert relax.consensus_law(p45, options()) == "sdp"
     assert relax.consensus_law(ring(6), options()) == "sdp"  # dt gain 5 = 1: no overshoot
@@ -195,7 +195,7 @@ def test_relax_plans_a_team_of_20_without_an_sdp_and_enters_no_cone():
 # -- the backup check: braking the whole team from a committed state ---------------------
 def _backup_brute(geo, q, w, J, dt, tmax, start):
     """Every cone on every point of the backup, no culling (the oracle)."""
-    from trajopt import dynamics as dyn
+    from trajopt.models import dynamics as dyn
     path = [start, q]
     for _ in range(relax._BACKUP_STEPS):
         if not np.any(np.abs(w) > 1e-12):
@@ -232,7 +232,7 @@ def test_backup_margins_cull_only_cones_that_cannot_be_entered(seed, n, rate):
 def test_braking_from_a_verified_state_flies_the_rest_of_its_backup():
     """The invariance step of the argument: after the whole team brakes once, the new
     backup is the tail of the old one, so its margins are no smaller."""
-    from trajopt import dynamics as dyn
+    from trajopt.models import dynamics as dyn
     rng = np.random.default_rng(11)
     p = ring(6, keep=45.0, seed=7)
     geo = planner.geometry(p)
