@@ -21,7 +21,6 @@ not all visited in order).
 
 from __future__ import annotations
 
-import importlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -30,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from trajopt.core.errors import TrajoptError
+from trajopt.core.plugins import optional_module
 from trajopt.models.result import Outcome, Result, Status
 
 COMMON_FIELDS = (
@@ -76,13 +76,7 @@ def measure_for(family: str) -> Measure:
     if family in _MEASURES:
         return _MEASURES[family]
     module_name = f"{__name__}.{family}"
-    try:
-        module = importlib.import_module(module_name) if family.isidentifier() else None
-    except ModuleNotFoundError as e:
-        if e.name != module_name:
-            raise
-        module = None
-    measure = getattr(module, "measure", None)
+    measure = getattr(optional_module(__name__, family), "measure", None)
     if not callable(measure):
         raise TrajoptError(f"family '{family}' has no judge: add {module_name} with "
                            "measure(result) -> Measures, or call "

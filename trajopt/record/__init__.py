@@ -18,7 +18,6 @@ Python use::
 
 from __future__ import annotations
 
-import importlib
 import os
 import uuid
 import weakref
@@ -29,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from trajopt.core.plugins import optional_module
 from trajopt.models.problem import Problem
 from trajopt.models.result import Result, write_whole
 from trajopt.record.layout import blueprint
@@ -103,12 +103,8 @@ def recorder_for(family: str) -> FamilyRecorder | None:
     none (:func:`log_result` then logs the trajectory generically)."""
     if family in _RECORDERS:
         return _RECORDERS[family]
-    module_name = f"{__name__}.{family}"
-    try:
-        module = importlib.import_module(module_name) if family.isidentifier() else None
-    except ModuleNotFoundError as e:
-        if e.name != module_name:
-            raise
+    module = optional_module(__name__, family)
+    if module is None:
         return None
     log, scene = getattr(module, "log_result", None), getattr(module, "log_scene", None)
     if not (callable(log) and callable(scene)):
