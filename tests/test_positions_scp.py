@@ -107,7 +107,10 @@ def test_per_interval_half_space_lemma(v: list[float], sigma: float, az: float, 
         assert d >= sigma - 1e-12
     c, dist = closest_on_segments(r0[None], r1[None])
     assert dist[0] == pytest.approx(d, abs=1e-12)
-    if dist[0] > 1e-9:
+    # the normal's direction is only as exact as c's round-off (~1e-16 m) over the
+    # distance: below a micrometre it is numerically undefined (hypothesis found
+    # r0 = (0, 0, 1), r1 = (0, 4.6e-9, 0), a 2e-8 error in n_c . r0)
+    if dist[0] > 1e-6:
         n_c = c[0] / dist[0]
         assert n_c @ r0 >= dist[0] - 1e-9 and n_c @ r1 >= dist[0] - 1e-9
 
