@@ -24,6 +24,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 import trajopt
+from trajopt.backends import osqp as osqp_backend
 from trajopt.backends.osqp import QPSession
 from trajopt.io.loader import parse_data
 from trajopt.safety.positions import SafetyFilter, _components
@@ -61,7 +62,9 @@ def test_setup_factorises_once_and_matches_osqp(monkeypatch: pytest.MonkeyPatch)
     def no_setup(*args, **kwargs):
         raise AssertionError("osqp.OSQP.setup (which factorises twice) was called")
 
-    monkeypatch.setattr(osqp.OSQP, "setup", no_setup)
+    if osqp_backend.can_set_up_once(osqp.OSQP()):
+        monkeypatch.setattr(osqp.OSQP, "setup", no_setup)
+    # else (osqp 1.0.0, the lowest bound): setup falls back to osqp's own; same answers
     session = QPSession(SETTINGS)
     got = session.solve(P, q, A, lo, hi)
     assert got.status.ok

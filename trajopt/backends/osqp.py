@@ -57,6 +57,15 @@ def status_of(raw: str) -> SolveStatus:
     return _STATUS.get(str(raw).lower(), SolveStatus.ERROR)
 
 
+def can_set_up_once(solver: Any) -> bool:
+    """Whether this osqp binding has the parts :func:`setup` uses to factorise once (osqp
+    1.0.0 lacks ``raises_error``; :func:`setup` then calls osqp's own ``setup``)."""
+    ext = getattr(solver, "ext", None)
+    needed = ("CSC", "OSQPSolver", "OSQPSettings", "osqp_set_default_settings")
+    return ext is not None and all(hasattr(ext, k) for k in needed) and all(
+        hasattr(solver, k) for k in ("_dtype", "update_settings", "raises_error", "constant"))
+
+
 def setup(solver: Any, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, l: np.ndarray,
           u: np.ndarray, settings: dict[str, Any]) -> None:
     """``solver.setup(P, q, A, l, u, **settings)`` for an ``osqp.OSQP`` ``solver`` and
@@ -65,12 +74,10 @@ def setup(solver: Any, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, l: np.
     then, when ``rho`` is among the settings, calls ``update_rho`` with the same value,
     which factorises it again (a sixth of the crowd method's time per step). Falls back
     to ``solver.setup`` when the binding does not have the parts this uses."""
-    ext = getattr(solver, "ext", None)
-    needed = ("CSC", "OSQPSolver", "OSQPSettings", "osqp_set_default_settings")
-    if "rho" not in settings or ext is None or not all(hasattr(ext, k) for k in needed) \
-            or not hasattr(solver, "_dtype") or not hasattr(solver, "update_settings"):
+    if "rho" not in settings or not can_set_up_once(solver):
         solver.setup(P, q, A, l, u, **settings)
         return
+    ext = solver.ext
     dtype = solver._dtype
     big = float(solver.constant("OSQP_INFTY"))
     m, n = A.shape
