@@ -105,10 +105,10 @@ def _get(doc: Any, path: tuple) -> Any:
 
 def _method_options() -> dict[str, dict[str, dict[str, Any]]]:
     """Every family's methods and their option defaults, from the registry."""
-    from trajopt.io.loader import families
+    from trajopt.families import names
     from trajopt.planners import methods
 
-    return {f: {m.name: dict(m.defaults) for m in methods(f)} for f in families()}
+    return {f: {m.name: dict(m.defaults) for m in methods(f)} for f in names()}
 
 
 def _option_value(rng: random.Random, default: Any) -> Any:

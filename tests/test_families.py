@@ -234,7 +234,7 @@ def toy(tmp_path):
 
 
 def test_a_registered_family_flows_through_load_solve_metrics_and_record(toy, tmp_path):
-    assert TOY in families.names() and TOY in trajopt.io.loader.families()
+    assert TOY in families.names()
     p = trajopt.load(toy)
     assert isinstance(p, ToyProblem) and p.family == TOY and families.of(p).name == TOY
     assert trajopt.methods(TOY) == ["straight", "broken"]

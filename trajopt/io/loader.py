@@ -10,7 +10,6 @@ and the fix.
 from __future__ import annotations
 
 import difflib
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -21,20 +20,6 @@ from trajopt.families import Family
 from trajopt.io.reader import Reader
 from trajopt.io.tables import parse_units, read_toml
 from trajopt.models.problem import Problem, frozen_mapping
-
-#: A family parser: (reader of the whole file, common fields) -> Problem.
-FamilyParser = Callable[[Reader, dict[str, Any]], Problem]
-
-
-def families() -> list[str]:
-    """Names of the problem families this installation knows
-    (:func:`trajopt.families.names`)."""
-    return registry.names()
-
-
-def _family_parser(name: str, reader: Reader) -> FamilyParser:
-    return _family(name, reader).parse
-
 
 #: Top-level keys a generator may not produce (the file's own header).
 _HEADER_KEYS = ("family", "name", "title", "units", "generate", "method")
@@ -118,7 +103,7 @@ def _family(name: str, reader: Reader) -> Family:
     family = registry.find(name)
     if family is None:
         raise reader.error("family", f"'{name}' is not a known family",
-                           fix="one of: " + ", ".join(families()))
+                           fix="one of: " + ", ".join(registry.names()))
     return family
 
 
@@ -176,7 +161,7 @@ def parse_data(data: dict[str, Any], file: str | Path | None = None,
         parse_units(top)
     top.units = units
     family = top.str("family")
-    parser = _family_parser(family, top)
+    parser = _family(family, top).parse
     method = top.table("method")
     default_method = method.str("default", "")
     # wall-clock budget of a solve, seconds whatever the file's time unit (trajopt.core.deadline)
