@@ -76,12 +76,10 @@ def test_unknown_or_unsuitable_solver_lists_alternatives():
 def test_ipopt_status_mapping():
     import casadi as ca
 
-    from trajopt.backends import ipopt
-
+    ipopt = get_backend("ipopt", kind="nlp")
     x = ca.SX.sym("x")
-    s = ipopt.build({"x": x, "f": x**2, "g": x})
-    ok = ipopt.solve(s, x0=np.array([3.0]), lbg=1.0, ubg=2.0)
+    ok = ipopt.build({"x": x, "f": x**2, "g": x}).solve(x0=np.array([3.0]), lbg=1.0, ubg=2.0)
     assert ok.status == SolveStatus.OPTIMAL and ok.x[0] == pytest.approx(1.0)
-    bad = ipopt.solve(ipopt.build({"x": x, "f": x**2, "g": ca.vertcat(x, -x)}),
-                      x0=np.array([0.0]), lbg=np.array([1.0, 1.0]), ubg=np.array([2.0, 2.0]))
+    bad = ipopt.build({"x": x, "f": x**2, "g": ca.vertcat(x, -x)}).solve(
+        x0=np.array([0.0]), lbg=np.array([1.0, 1.0]), ubg=np.array([2.0, 2.0]))
     assert bad.status == SolveStatus.INFEASIBLE

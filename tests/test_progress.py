@@ -6,7 +6,7 @@ import casadi as ca
 import numpy as np
 
 import trajopt
-from trajopt.backends import ipopt
+from trajopt.backends import get_backend
 from trajopt.core.progress import DISTANCE_TICKS, Progress, active, distance_to_go
 
 
@@ -41,8 +41,8 @@ def test_a_target_of_another_shape_falls_back_to_counting_steps():
 
 def test_ipopt_reports_every_iteration_to_the_running_solve():
     x = ca.SX.sym("x", 2)
-    solver = ipopt.build({"x": x, "f": (1 - x[0]) ** 2 + 100 * (x[1] - x[0] ** 2) ** 2,
-                          "g": x[0] + x[1]})
+    solver = get_backend("ipopt", kind="nlp").build(
+        {"x": x, "f": (1 - x[0]) ** 2 + 100 * (x[1] - x[0] ** 2) ** 2, "g": x[0] + x[1]})
     seen = []
 
     class Recorder(Progress):
@@ -54,7 +54,7 @@ def test_ipopt_reports_every_iteration_to_the_running_solve():
     assert active() is None
     with pr.activate():
         assert active() is pr
-        sol = ipopt.solve(solver, x0=np.zeros(2), lbg=-10.0, ubg=1.5)
+        sol = solver.solve(x0=np.zeros(2), lbg=-10.0, ubg=1.5)
     assert active() is None
     assert sol.status.name == "OPTIMAL"
     # one report per iteration (Ipopt also calls back at iteration 0), numbered in order
@@ -63,7 +63,7 @@ def test_ipopt_reports_every_iteration_to_the_running_solve():
     assert seen[-1][1] == sol.objective and seen[-1][2] <= 1e-8
     # a second solve counts from 1 again; without an active progress nothing is reported
     seen.clear()
-    ipopt.solve(solver, x0=np.zeros(2), lbg=-10.0, ubg=1.5)
+    solver.solve(x0=np.zeros(2), lbg=-10.0, ubg=1.5)
     assert seen == []
 
 

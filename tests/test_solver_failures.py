@@ -160,18 +160,17 @@ def test_ipopt_acceptable_point_that_violates_bounds_is_an_error() -> None:
     violation exceeds the tolerance, so it is a failure, not an inaccurate success."""
     import casadi as ca
 
-    from trajopt.backends import ipopt
-
+    ipopt = B.get_backend("ipopt", kind="nlp")
     x = ca.MX.sym("x", 2)
     solver = ipopt.build({"x": x, "f": ca.sumsqr(x), "g": ca.exp(x[0]) * x[1]},
                          {"ipopt.max_iter": 1})
     with B.inject("ipopt", S.INACCURATE, raw_status="Solved_To_Acceptable_Level"):
-        sol = ipopt.solve(solver, x0=np.full(2, 0.1), lbg=5.0, ubg=5.0)
+        sol = solver.solve(x0=np.full(2, 0.1), lbg=5.0, ubg=5.0)
     assert abs(np.exp(sol.x[0]) * sol.x[1] - 5.0) > 1e-3  # one iteration is not enough
     assert sol.status == S.ERROR and "violates" in sol.raw_status
     solver = ipopt.build({"x": x, "f": ca.sumsqr(x), "g": x[0] + x[1]})
     with B.inject("ipopt", S.INACCURATE, raw_status="Search_Direction_Becomes_Too_Small"):
-        sol = ipopt.solve(solver, x0=np.zeros(2), lbg=5.0, ubg=5.0)
+        sol = solver.solve(x0=np.zeros(2), lbg=5.0, ubg=5.0)
     assert sol.status == S.INACCURATE and np.allclose(sol.x, 2.5)
 
 

@@ -12,22 +12,18 @@ Statuses: ``Solved_To_Acceptable_Level`` and ``Search_Direction_Becomes_Too_Smal
 ``x`` to :data:`trajopt.backends.INACCURATE_TOL` (else ``error``; see
 :func:`trajopt.backends.finish`).
 
-Planners do not import this module: they ask the registry
-(``get_backend("ipopt", kind="nlp")``). :func:`build` and :func:`solve` remain for
-direct use (tests, scripts).
+Nothing imports this module for solving: planners, tests and scripts ask the registry
+(``get_backend("ipopt", kind="nlp")``, then ``.build(nlp, options).solve(x0=...)``).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
+from trajopt.backends import SolveStatus
+from trajopt.backends.nlpsol import Plugin, register_plugin
 
-from trajopt.backends import NLPSolution, SolveStatus
-from trajopt.backends.nlpsol import Plugin, Solver, register_plugin
-from trajopt.backends.nlpsol import build as _build
-
-__all__ = ["DEFAULT_OPTIONS", "IPOPT", "NLPSolution", "Solver", "build", "solve"]
+__all__ = ["DEFAULT_OPTIONS", "IPOPT"]
 
 _STATUS = {
     "Solve_Succeeded": SolveStatus.OPTIMAL,
@@ -61,19 +57,6 @@ IPOPT = Plugin(name="ipopt", plugin="ipopt", defaults=DEFAULT_OPTIONS, status=_S
                neutral={"max_iter": ("ipopt.max_iter",), "tol": ("ipopt.tol",),
                         "max_wall_s": ("ipopt.max_wall_time",)},
                nested=True, description="Ipopt interior-point NLP solver via CasADi")
-
-
-def build(nlp: dict[str, Any], options: dict[str, Any] | None = None) -> Solver:
-    """An Ipopt solver for ``nlp = {"x": ..., "f": ..., "g": ..., "p": ...}`` with
-    :data:`DEFAULT_OPTIONS` updated by ``options`` (keys like ``"ipopt.max_iter"``, or the
-    solver-neutral ``max_iter``)."""
-    return _build(IPOPT, nlp, options)
-
-
-def solve(solver: Solver, *, x0: np.ndarray, lbx: Any = -np.inf, ubx: Any = np.inf,
-          lbg: Any = -np.inf, ubg: Any = np.inf, p: Any = None) -> NLPSolution:
-    """``solver.solve(...)``: one solve of a solver made by :func:`build`."""
-    return solver.solve(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=p)
 
 
 register_plugin(IPOPT)
