@@ -283,9 +283,7 @@ def min_margin_on_motion(p: AttitudesProblem, q: np.ndarray, max_step: float = M
     q = np.asarray(q, float)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     best, where = np.inf, -1
-    for k in range(max(len(q) - 1, 0) or 1):
-        a = q[k]
-        b = q[k + 1] if len(q) > 1 else q[k]
+    for a, b in zip(q[:-1], q[1:], strict=True) if len(q) > 1 else [(q[0], q[0])]:
         dot = np.sum(a * b, axis=-1)
         b = np.where(dot[:, None] < 0, -b, b)  # the shorter arc
         half = np.arccos(np.clip(np.abs(dot), 0.0, 1.0))  # half of each rotation angle
