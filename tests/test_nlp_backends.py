@@ -80,7 +80,6 @@ def test_one_solution_type_for_conic_and_nlp_answers() -> None:
     nlp = solve_nlp(_rosenbrock(), "ipopt")
     assert type(conic) is type(nlp) is Solution
     assert (conic.solver, nlp.solver) == ("clarabel", "ipopt")
-    assert B.ConicSolution is B.NLPSolution is Solution
 
 
 def test_nlp_failures_map_through_the_plugins_status_tables() -> None:

@@ -14,7 +14,7 @@ import scipy.sparse as sp
 
 import trajopt
 from trajopt import backends as B
-from trajopt.backends import ConicProgram, ConicSolution, SolveStatus
+from trajopt.backends import ConicProgram, Solution, SolveStatus
 from trajopt.metrics import evaluate
 from trajopt.models.result import Outcome, Result
 
@@ -147,10 +147,10 @@ def _lp() -> ConicProgram:
 @pytest.mark.parametrize("raw", ["AlmostSolved", "InsufficientProgress"])
 def test_inaccurate_point_that_violates_constraints_is_an_error(raw: str) -> None:
     prog = _lp()
-    bad = B.finish_conic("clarabel", prog, ConicSolution(S.INACCURATE, np.array([0.5, 1.0]),
+    bad = B.finish_conic("clarabel", prog, Solution(S.INACCURATE, np.array([0.5, 1.0]),
                                                          raw_status=raw))
     assert bad.status == S.ERROR and bad.x is None and "violates" in bad.raw_status
-    good = B.finish_conic("clarabel", prog, ConicSolution(S.INACCURATE, np.array([1.0, 1.0]),
+    good = B.finish_conic("clarabel", prog, Solution(S.INACCURATE, np.array([1.0, 1.0]),
                                                           raw_status=raw))
     assert good.status == S.INACCURATE and good.x is not None
 

@@ -195,16 +195,6 @@ class Solution:
     g: np.ndarray | None = None
     lam_g: np.ndarray | None = None
 
-    @property
-    def stats(self) -> dict[str, Any]:
-        """``info`` under the name the Ipopt answers used before (``NLPSolution.stats``)."""
-        return self.info
-
-
-#: The former names of :class:`Solution` (one type now).
-ConicSolution = Solution
-NLPSolution = Solution
-
 
 @dataclass
 class NLPProgram:

@@ -11,7 +11,7 @@ import numpy as np
 from trajopt.backends import (
     Backend,
     ConicProgram,
-    ConicSolution,
+    Solution,
     SolveStatus,
     finish_conic,
     register,
@@ -47,7 +47,7 @@ def _cone_types() -> dict[str, Any]:
             "soc": clarabel.SecondOrderConeT, "psd": clarabel.PSDTriangleConeT}
 
 
-def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
+def solve(program: ConicProgram, options: dict[str, Any]) -> Solution:
     """Solve with Clarabel; ``options`` are ``DefaultSettings`` attributes.
 
     Every call builds a fresh ``DefaultSolver``. Clarabel 0.11's data-update API
@@ -76,7 +76,7 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
     raw = str(sol.status).split(".")[-1]
     status = _STATUS.get(raw, SolveStatus.ERROR)
     x = np.array(sol.x) if status.ok else None
-    return finish_conic("clarabel", program, ConicSolution(
+    return finish_conic("clarabel", program, Solution(
         status=status, x=x, objective=float(sol.obj_val) if status.ok else None,
         iterations=int(sol.iterations), solve_time_s=float(sol.solve_time), raw_status=raw))
 

@@ -22,7 +22,7 @@ import scipy.sparse as sp
 from trajopt.backends import (
     Backend,
     ConicProgram,
-    ConicSolution,
+    Solution,
     SolveStatus,
     finish,
     finish_conic,
@@ -119,7 +119,7 @@ class QPSession:
 
     def solve(self, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, l: np.ndarray,
               u: np.ndarray, x0: np.ndarray | None = None, y0: np.ndarray | None = None
-              ) -> ConicSolution:
+              ) -> Solution:
         """Solve and return the status and point (None unless the status is ok), warm
         started from ``x0`` and the multipliers ``y0`` of the rows of ``A`` (OSQP's sign:
         negative on an active lower bound) when given; :attr:`last_y` holds the answer's
@@ -159,7 +159,7 @@ class QPSession:
             and np.isfinite(res.x).all()) else None
         self.last_y = None if x is None else np.array(res.y)
         self.iterations += int(res.info.iter)
-        sol = ConicSolution(status=status, x=x, objective=res.info.obj_val if status.ok
+        sol = Solution(status=status, x=x, objective=res.info.obj_val if status.ok
                             else None, iterations=int(res.info.iter),
                             solve_time_s=float(res.info.run_time),
                             raw_status=str(res.info.status))
@@ -175,7 +175,7 @@ class QPSession:
         return finish("osqp", sol, violation=violation)
 
 
-def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
+def solve(program: ConicProgram, options: dict[str, Any]) -> Solution:
     """Solve a ``zero``/``nonneg`` cone program with OSQP (``options``: OSQP settings)."""
     lo, hi = [], []
     for kind, size in program.cones:

@@ -11,7 +11,7 @@ import scipy.sparse as sp
 from trajopt.backends import (
     Backend,
     ConicProgram,
-    ConicSolution,
+    Solution,
     SolveStatus,
     finish_conic,
     register,
@@ -46,7 +46,7 @@ def _scs_psd_permutation(n: int) -> np.ndarray:
     return np.array(perm)
 
 
-def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
+def solve(program: ConicProgram, options: dict[str, Any]) -> Solution:
     """Solve with SCS; ``options`` are SCS settings (eps_abs, max_iters, ...)."""
     import scs
 
@@ -86,7 +86,7 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
     raw = sol["info"]["status"]
     status = _STATUS.get(raw, SolveStatus.MAX_ITER if "iter" in raw else SolveStatus.ERROR)
     ok = status.ok
-    return finish_conic("scs", program, ConicSolution(
+    return finish_conic("scs", program, Solution(
         status=status, x=np.array(sol["x"]) if ok else None,
         objective=float(sol["info"]["pobj"]) if ok else None,
         iterations=int(sol["info"]["iter"]),

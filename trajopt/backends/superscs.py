@@ -32,7 +32,7 @@ import scipy.sparse as sp
 from trajopt.backends import (
     Backend,
     ConicProgram,
-    ConicSolution,
+    Solution,
     SolveStatus,
     finish_conic,
     register,
@@ -150,7 +150,7 @@ def epigraph(program: ConicProgram) -> ConicProgram:
                         cones=[*program.cones, ("soc", r + 2)])
 
 
-def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
+def solve(program: ConicProgram, options: dict[str, Any]) -> Solution:
     """Solve ``program`` with SuperSCS via ``casadi.conic``; ``options`` are SuperSCS
     settings (``eps``, ``max_iters``, ``do_super_scs``, ...)."""
     import casadi as ca
@@ -208,7 +208,7 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> ConicSolution:
         status = _STATUS[raw]
     x = np.array(sol["x"]).ravel()[:n_user]
     ok = status.ok and np.isfinite(x).all()
-    return finish_conic("superscs", original, ConicSolution(
+    return finish_conic("superscs", original, Solution(
         status=status if ok or not status.ok else SolveStatus.ERROR, x=x if ok else None,
         objective=float(sol["cost"]) if ok else None, iterations=int(st.get("iter_count", -1)),
         raw_status=raw, solve_time_s=float(st.get("t_wall_total", 0.0)) or None))

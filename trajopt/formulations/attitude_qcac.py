@@ -32,7 +32,7 @@ import scipy.sparse as sp
 from trajopt.backends import (
     Backend,
     ConicProgram,
-    ConicSolution,
+    Solution,
     csc_from_dense,
     solve_conic,
     svec,
@@ -153,7 +153,7 @@ class ProgramBuilder:
 
 
 def solve(prog: ConicProgram, solver: str | Backend = "clarabel"
-          ) -> tuple[ConicSolution, dict]:
+          ) -> tuple[Solution, dict]:
     """Solve with a backend name or an already resolved :class:`Backend` (faster in a
     loop); returns the solution and ``{"tau", "w", "q"}`` (None entries on failure)."""
     sol = solve_conic(prog, solver) if isinstance(solver, str) else solver.solve(prog, {})
