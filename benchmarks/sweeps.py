@@ -2,10 +2,11 @@
 scheduler started separately (``dask scheduler`` + ``dask worker --nworkers 2``): runs per
 minute, and whether the three give the same table (issue 13).
 
-The sweep is ``sweeps/crowds.toml`` cut to its teams of at most ``--max-n`` vehicles (the
-full sweep, N up to 300 with every method, takes hours serially on 2 cores). Each pass
-starts from an empty sweep folder; the local cluster's start-up is inside its wall time
-(what ``trajopt sweep`` costs a user), the separate scheduler's is not (it runs already).
+The sweep is ``sweeps/crowds.toml``, whole (``--max-n 300``: about half an hour serially on
+2 cores) or cut to its teams of at most ``--max-n`` vehicles. Each pass starts from an empty
+sweep folder, or resumes in ``--keep DIR/<pass>``; the local cluster's start-up is inside its
+wall time (what ``trajopt sweep`` costs a user), the separate scheduler's is not (it runs
+already).
 
 Writes the ``sweeps`` section of docs/BENCHMARKS.md.
 Run from the repository root: ``python benchmarks/sweeps.py [--max-n 11]``.
@@ -60,27 +61,37 @@ def _scheduler(log: Path) -> tuple[str, list[subprocess.Popen]]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--max-n", type=int, default=11, help="largest team of the sweep kept")
+    ap.add_argument("--max-n", type=int, default=11,
+                    help="largest team of the sweep kept (300: all)")
     ap.add_argument("--sweep", default="crowds", help="bundled sweep or sweep file")
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="write the three passes' sweep folders here and keep them (a pass "
+                         "interrupted and restarted resumes: its wall time then covers only "
+                         "the runs of the last start); default: a temporary folder")
     args = ap.parse_args()
     full = load_sweep(args.sweep)
     runs = [r for r in full.runs if (r.overrides.get("generate.n") or 0) <= args.max_n]
     sweep = dataclasses.replace(full, runs=runs)
     load1 = os.getloadavg()[0]
-    tmp = Path(tempfile.mkdtemp(prefix="trajopt-bench-sweeps-"))
+    tmp = args.keep or Path(tempfile.mkdtemp(prefix="trajopt-bench-sweeps-"))
+    tmp.mkdir(parents=True, exist_ok=True)
     passes = {}
+    executed = {}
     try:
         t0 = time.perf_counter()
-        run_sweep(sweep, tmp / "serial", serial=True)
+        done = run_sweep(sweep, tmp / "serial", serial=True)
         passes["serial (this process)"] = (time.perf_counter() - t0, tmp / "serial")
+        executed["serial (this process)"] = done.executed
         t0 = time.perf_counter()
-        run_sweep(sweep, tmp / "local", workers=2)
+        done = run_sweep(sweep, tmp / "local", workers=2)
         passes["LocalCluster, 2 workers"] = (time.perf_counter() - t0, tmp / "local")
+        executed["LocalCluster, 2 workers"] = done.executed
         addr, procs = _scheduler(tmp / "dask.log")
         try:
             t0 = time.perf_counter()
-            run_sweep(sweep, tmp / "external", scheduler=addr)
+            done = run_sweep(sweep, tmp / "external", scheduler=addr)
             passes["dask scheduler + 2 workers"] = (time.perf_counter() - t0, tmp / "external")
+            executed["dask scheduler + 2 workers"] = done.executed
         finally:
             for p in procs:
                 p.terminate()
@@ -95,21 +106,38 @@ def main() -> None:
         for name, (wall, folder) in passes.items():
             table = read_table(folder)
             diffs = same_table(ref, table)
-            rows.append([name, len(table), f"{wall:.1f}", f"{60 * len(table) / wall:.1f}",
+            ran = executed[name]
+            rows.append([name, len(table), ran, f"{wall:.1f}",
+                         f"{60 * ran / wall:.2f}" if ran else "-",
                          "yes" if not diffs else f"no ({len(diffs)} differences)"])
             if diffs:
                 print(name, diffs[:5], file=sys.stderr)
         counts = ", ".join(f"{n} {s}" for s, n in sorted(status_counts(ref).items()))
+        cut = (f"cut to its teams of N <= {args.max_n} ({len(runs)} of its {len(full.runs)} runs"
+               if len(runs) < len(full.runs) else f"whole ({len(runs)} runs")
+        resumed = [name for name, n in executed.items() if n < len(runs)]
+        fresh = ("Each pass started from an empty sweep folder" if not resumed else
+                 "Passes resumed into kept folders (`--keep`): " + ", ".join(resumed)
+                 + "; their wall time covers only the runs executed by the last start")
+        by_method: dict[str, dict[str, int]] = {}
+        for r in ref:
+            by_method.setdefault(r["method"], {}).setdefault(r["status"], 0)
+            by_method[r["method"]][r["status"]] += 1
+        statuses = sorted({s for m in by_method.values() for s in m})
+        method_rows = [[m, *(by_method[m].get(s, 0) for s in statuses)]
+                       for m in sorted(by_method)]
         body = (
             f"`python benchmarks/sweeps.py --max-n {args.max_n}`: `sweeps/{args.sweep}.toml` "
-            f"cut to its teams of N <= {args.max_n} ({len(runs)} of its {len(full.runs)} "
-            f"runs: antipodal and random swaps, 2D and 3D, every positions method, 2 seeds; "
-            f"statuses {counts}). Each pass starts from an empty sweep folder; the local "
-            "cluster's start-up (two worker processes importing trajopt) is inside its wall "
-            "time, the separately started scheduler's is not. \"Same table\": every column "
-            "but `solve_wall_s` equal (floats to 1e-9 relative) to the serial pass's.\n\n"
-            + markdown_table(["execution", "runs", "wall s", "runs / minute",
-                              "same table as serial"], rows)
+            f"{cut}: antipodal and random swaps, 2D and 3D, every positions method, 2 seeds; "
+            f"statuses {counts}). {fresh}; the local cluster's start-up (two worker "
+            "processes importing trajopt) is inside its wall time, the separately started "
+            "scheduler's is not. \"Same table\": every column but `solve_wall_s` equal "
+            "(floats to 1e-9 relative) to the serial pass's.\n\n"
+            + markdown_table(["execution", "runs in the table", "runs executed by the timed "
+                              "start", "wall s", "runs / minute", "same table as serial"],
+                             rows)
+            + "\n\nStatuses per method (serial pass):\n\n"
+            + markdown_table(["method", *statuses], method_rows)
             + (f"\n\nThe machine was shared with other work: load average {load1:.1f} at the "
                f"start and {load2:.1f} at the end on its 2 cores, so these timings are "
                "pessimistic, and the cluster's two workers compete with that load."
@@ -119,7 +147,8 @@ def main() -> None:
         write_section("sweeps", "Sweeps on Dask: serial against 2 workers (issue 13)", body)
         print(body)
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if args.keep is None:
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":
