@@ -76,17 +76,15 @@ def test_random_dense_swap_at_minimum_spacing() -> None:
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_standard_crowd_meets_the_issue_bounds(dim: int) -> None:
-    """Issue 15's crowd (3 r* spacing, E = 0.01 m) at N = 24: the SCP's own plan, path
-    ratio 1.10 in 2D and 1.25 in 3D (the N = 100 goals are 1.05 and 1.20: the detour round
-    the centre is a larger share of a small circle's diameter; in 3D the horizon is the
-    retimed arrival of a crowd that swerves rather than waits, 38 steps instead of 72,
-    makespan 1.71 s instead of 2.88 s, for a ratio 1.23 instead of 1.18), makespan within
-    4 straight-line times (the small shell crowds the centre more than at N = 100, where
-    benchmarks/crowds.py measures the 2x of the goal)."""
+    """Issue 15's crowd (3 r* spacing, E = 0.01 m) at N = 24: the SCP's own plan (clear of
+    r* + E, or of the physical radii r*), path ratio 1.10 in 2D and 1.20 in 3D (the N = 100
+    goals are 1.05 and 1.20: the detour round the centre is a larger share of a small
+    circle's diameter), makespan within 4 straight-line times (the small shell crowds the
+    centre more than at N = 100, where benchmarks/crowds.py measures the 2x of the goal)."""
     p = generated("antipodal", 24, dim, 3, 0.01)
     r = trajopt.solve(p, "scp")
-    _check_plan(p, r, 1.10 if dim == 2 else 1.25, 4.0)
-    assert r.stats["plan"] == "scp"
+    _check_plan(p, r, 1.10 if dim == 2 else 1.20, 4.0)
+    assert r.stats["plan"].split(":")[0] in ("scp", "scp at r*")
 
 
 def test_one_sweep_still_returns_a_safe_plan() -> None:
@@ -160,10 +158,12 @@ def test_the_horizon_is_the_retimed_warm_starts_arrival(dim: int) -> None:
     r = trajopt.solve(p, "scp")
     st = r.stats
     assert st["warm"] == "crowd"
-    S = st["stride"]
-    assert st["horizon"] < st["warm_steps"] + S
+    assert st["horizon"] <= st["warm_steps"]     # not rounded up to whole knot segments
     _check_plan(p, r, 1.5, 4.0)
     assert r.x.shape[0] - 1 <= max(st["horizon"], st["warm_steps"])
+    if st["plan"] != "scp" and not st["plan"].startswith("scp at r*"):
+        return
+    assert r.x.shape[0] - 1 <= st["horizon"]
 
 
 def test_bad_warm_lateral_names_the_field() -> None:
@@ -172,3 +172,88 @@ def test_bad_warm_lateral_names_the_field() -> None:
     p = generated("antipodal", 4, 2, 3, 0.01)
     with pytest.raises(ProblemError, match="method.scp.warm_lateral"):
         trajopt.solve(p, "scp", warm_lateral=-1.0)
+
+
+def test_dense_3d_crowd_is_clear_on_every_segment() -> None:
+    """A dense 3D crowd (the antipodal shell of 48 at 3 r*, E = 0.01 m, every vehicle
+    through the centre at once): whatever the SCP returns -- its own plan, clear of r* + E
+    or only of r*, or the warm start's -- clears the physical radii on every straight
+    segment of the whole trajectory (the independent checker above, over all pairs),
+    within the step bounds, and arrives."""
+    p = generated("antipodal", 48, 3, 3, 0.01)
+    r = trajopt.solve(p, "scp")
+    _check_plan(p, r, 1.35, 4.0)
+    assert r.stats["collisions_planned"] == 0 and not r.stats["repaired"]
+    gap = worst_clearance(r.x, p.radii)
+    assert gap >= 0.0
+    if r.stats["clear"] == "safety":   # planned at r* + E: that clearance too
+        assert worst_clearance(r.x, p.safety_radii) >= -1e-9
+
+
+def test_a_plan_clear_only_of_the_physical_radii_is_flagged_and_clear() -> None:
+    """When the sweeps stop with every segment clear of r* but not of r* + E (here: a
+    large E = 0.03 m, sweeps cut short), the plan is the SCP's best such iterate, flagged
+    as such, and the independent checker finds it clear of the physical radii on every
+    segment; it is never a trajectory that enters them."""
+    p = generated("antipodal", 24, 3, 3, 0.03)
+    r = trajopt.solve(p, "scp", max_iter=4)
+    _check_plan(p, r, 1.5, 4.0)
+    st = r.stats
+    assert st["clear"] in ("safety", "physical", "")
+    if st["clear"] == "physical":
+        assert st["plan"].startswith("scp at r*") and st["deficit"] > 0
+        assert worst_clearance(r.x, p.radii) >= 0.0
+    elif st["clear"] == "":
+        assert st["plan"].startswith("warm start")
+
+
+def test_clearance_matches_an_independent_check() -> None:
+    """planners.positions_scp.clearance (the acceptance test of an iterate clear of the
+    physical radii) against the brute-force closest approach of every pair and interval:
+    equal where some pair comes within the reach, and inf exactly where none does."""
+    from trajopt.planners.positions_scp import CLEARANCE_REACH, clearance
+
+    rng = np.random.default_rng(11)
+    for trial in range(40):
+        n, d = int(rng.integers(2, 9)), int(rng.choice([2, 3]))
+        x = np.cumsum(rng.normal(scale=0.3, size=(6, n, d)), axis=0)
+        radii = rng.uniform(0.05, 0.4, n)
+        got = clearance(x, radii, [])
+        want = worst_clearance(x, radii)
+        if want < CLEARANCE_REACH:
+            assert got == pytest.approx(want, abs=1e-12), trial
+        else:
+            assert got == np.inf, trial
+
+
+def test_knot_segments_of_other_lengths_weigh_and_bound_as_their_steps() -> None:
+    """HorizonQP with per-segment strides (the shorter last segment that ends the horizon
+    on the warm start's arrival): the objective is the sum over segments of effort
+    |dx|^2 / (S_k s), time (S_{k-1} + S_k) / 2 |x - x*|^2 / L and length |dx| / s, a
+    uniform ``strides`` is the plain stride, and each segment's step cone is S_k s."""
+    from trajopt.formulations.positions_scp import Cuts, HorizonQP
+
+    rng = np.random.default_rng(2)
+    n, d, M = 4, 3, 5
+    kw = dict(M=M, starts=rng.normal(size=(n, d)), targets=rng.normal(size=(n, d)),
+              stride=3, step=rng.uniform(0.5, 1.0, n), L=rng.uniform(1.0, 2.0, n),
+              w_effort=0.7, w_time=0.3, w_length=1.0)
+    plain, same = HorizonQP(**kw), HorizonQP(**kw, strides=np.full(M, 3))
+    assert abs(plain.P - same.P).max() == 0 and np.array_equal(plain.q, same.q)
+    seg = np.array([3, 3, 3, 3, 1])
+    qp = HorizonQP(**kw, strides=seg)
+    x = rng.normal(size=(M + 1, n, d))
+    x[0], x[-1] = kw["starts"], kw["targets"]
+    dx = np.diff(x, axis=0)
+    s, L = kw["step"], kw["L"]
+    want = (0.7 * (dx ** 2).sum(-1) / (seg[:, None] * s)).sum() \
+        + (0.3 * (0.5 * (seg[:-1] + seg[1:]))[:, None]
+           * ((x[1:-1] - kw["targets"]) ** 2).sum(-1) / L).sum() \
+        + (np.linalg.norm(dx, axis=-1) / s).sum()
+    assert qp.objective(x) == pytest.approx(want, rel=1e-12)
+    prog, _ = qp.assemble(x, Cuts.empty(d), 1.0, 1e4)
+    nn = prog.cones[0][1]   # the length bounds l <= S_k s (1 - STEP_MARGIN) end the rows
+    bounds = prog.b[nn - M * n:nn].reshape(M, n)
+    np.testing.assert_allclose(bounds, seg[:, None] * s[None] * (1 - 1e-7))
+    with pytest.raises(ValueError):
+        HorizonQP(**kw, strides=np.array([3, 3, 0, 3, 3]))

@@ -258,7 +258,10 @@ def obstacle_pieces(obstacles: tuple[Obstacle, ...]) -> list[tuple[Obstacle, obj
 class HorizonQP:
     """The constant part of every iteration's QP: the objective over the free knots
     x_1..x_{M-1} (variables z = vec(x_1..x_{M-1}), row-major (k, i, c)), with the fixed
-    ends ``starts`` and ``targets`` (n, d)."""
+    ends ``starts`` and ``targets`` (n, d). Knot segment k spans ``strides[k]`` steps of
+    dt (default: every one ``stride``; a shorter last segment lets the horizon end on
+    any step): its step cone is strides[k] s_i, its effort weight w_effort / (strides[k]
+    s_i), and knot k's time weight w_time (strides[k-1] + strides[k]) / 2 / L_i."""
 
     M: int
     starts: np.ndarray
@@ -269,27 +272,34 @@ class HorizonQP:
     w_effort: float
     w_time: float
     w_length: float = 0.0   # path length sum_{k,i} |x_{k+1}^i - x_k^i| / s_i (SOC epigraph)
+    strides: np.ndarray | None = None   # steps of each knot segment (M,); None: stride
 
     def __post_init__(self) -> None:
         n, d = self.starts.shape
         self.n, self.d = n, d
         self.nv = (self.M - 1) * n * d
-        a = np.repeat(self.w_effort / (self.stride * self.step), d)       # per (i, c)
-        bt = np.repeat(self.w_time * self.stride / self.L, d)
+        seg = np.full(self.M, float(self.stride)) if self.strides is None else \
+            np.asarray(self.strides, float)
+        if seg.shape != (self.M,) or (seg <= 0).any():
+            raise ValueError(f"strides must be {self.M} positive step counts, not {seg}")
+        self.seg = seg
+        inv = np.repeat(1.0 / self.step, d)                               # per (i, c)
+        a = self.w_effort * inv[None] / seg[:, None]                      # (M, n d)
+        bt = self.w_time * np.repeat(1.0 / self.L, d)[None] * (
+            0.5 * (seg[:-1] + seg[1:]))[:, None]                          # (M-1, n d)
         nd = n * d
-        m = self.M - 1
-        diag = np.tile(2 * a + bt, m)
-        q = np.tile(-2 * bt * self.targets.ravel(), m)
-        q[:nd] += -2 * a * self.starts.ravel()
-        q[-nd:] += -2 * a * self.targets.ravel()
-        off = np.tile(-a, max(m - 1, 0))
+        diag = (a[:-1] + a[1:] + bt).ravel()
+        q = (-2 * bt * self.targets.ravel()[None]).ravel()
+        q[:nd] += -2 * a[0] * self.starts.ravel()
+        q[-nd:] += -2 * a[-1] * self.targets.ravel()
+        off = (-a[1:-1]).ravel()
         rows = np.concatenate([np.arange(self.nv), np.arange(self.nv - nd)])
         cols = np.concatenate([np.arange(self.nv), np.arange(nd, self.nv)])
         vals = 2 * np.concatenate([diag, off])  # the conic form's P = 2 H, upper triangle
         self.P = sp.csc_matrix((vals, (rows, cols)), shape=(self.nv, self.nv))
         self.q = q
-        self.const = float(a @ (self.starts.ravel() ** 2 + self.targets.ravel() ** 2)
-                           + m * bt @ self.targets.ravel() ** 2)
+        self.const = float(a[0] @ self.starts.ravel() ** 2 + a[-1] @ self.targets.ravel() ** 2
+                           + (bt @ self.targets.ravel() ** 2).sum())
 
     def pack(self, knots: np.ndarray) -> np.ndarray:
         return np.asarray(knots[1:-1], float).ravel()
@@ -369,7 +379,7 @@ class HorizonQP:
         B.append(np.zeros(ns))
         row += ns
         kk, ii = np.divmod(np.arange(M * n), n)
-        bound = self.stride * self.step[ii] * (1 - STEP_MARGIN)
+        bound = self.seg[kk] * self.step[ii] * (1 - STEP_MARGIN)
         ell = nv + ns + np.arange(kk.size) if self.w_length else None
         if ell is not None:   # l <= S s_i (1 - STEP_MARGIN)
             put(row + np.arange(kk.size), ell, np.ones(kk.size))

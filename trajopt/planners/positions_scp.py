@@ -59,6 +59,12 @@ GUESS_SPEED = 0.9
 MARGIN = 2e-4
 #: Largest deficit (metres) below the wanted separation still counted as feasible.
 FEASIBLE_TOL = 1e-6
+#: Smallest clearance (metres) beyond the *physical* radii of an iterate that the sweeps
+#: keep as a plan while none is clear of the safety radii r* + E (the metrics count a
+#: collision below 0; this keeps float noise of the dt-grid split away from it).
+CLEAR_TOL = 1e-6
+#: :func:`clearance` looks at the pairs and obstacles this close (metres) beyond the radii.
+CLEARANCE_REACH = 1e-3
 #: Initial guesses (option ``warm``).
 WARM_KINDS = ("crowd", "bend")
 #: The crowd warm start flies step bounds this much (relative) below the true ones, so
@@ -89,6 +95,8 @@ DEFAULTS: dict[str, Any] = {
     "max_iter": 60,       # SCP sweeps per program
     "block": 34,          # agents per QP (a sweep solves one QP per block)
     "tol": 1e-3,          # relative merit decrease that ends the iterations
+    "tol_clear": 0.1,     # ... or deficit decrease (to r* + E), once clear of r*
+    "clear_first": True,  # aim at the physical radii until an iterate clears them
     "trust": 0.5,         # initial trust region, in knot steps S s (at most trust_max)
     "trust_max": 0.5,     # largest trust region, in knot steps S s
     "max_wall_s": 40.0,   # wall-time budget of a leg, s, warm start included (0: none)
@@ -103,7 +111,7 @@ def _check(p: PositionsProblem, o: dict[str, Any]) -> None:
             raise ProblemError(f"must be >= {low}", file=p.source, field=f"method.scp.{k}",
                                fix=f"{k} = {max(low, DEFAULTS[k])}")
     for k in ("w_effort", "w_time", "w_length", "mu", "bend", "stagger", "tol", "trust",
-              "trust_max", "warm_lateral"):
+              "trust_max", "warm_lateral", "tol_clear"):
         pos = k in ("mu", "trust", "trust_max")
         if o[k] < 0 or (pos and o[k] == 0):
             raise ProblemError("must be positive" if pos
@@ -122,7 +130,8 @@ def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
     solve): out-of-range options, a solver without nonnegative and second-order cones."""
     _check(p, options)
     for key, hi in (("horizon", 100000), ("stride", 10000), ("knots", 1000),
-                    ("max_iter", 10000), ("block", 2000), ("tol", 1.0), ("trust", 1000.0),
+                    ("max_iter", 10000), ("block", 2000), ("tol", 1.0), ("tol_clear", 1.0),
+                    ("trust", 1000.0),
                     ("bend", 10.0), ("stagger", 10.0)):
         check_range("scp", options, key, hi=hi, example=DEFAULTS[key],
                     why="a bound on the work of a run")
@@ -183,14 +192,27 @@ def _deficit(c: Cuts) -> float:
     return float(np.maximum(0.0, c.want - c.dist).sum())
 
 
+def clearance(knots: np.ndarray, radii: np.ndarray, pieces: list) -> float:
+    """The smallest clearance (metres) of the knot segments of ``knots`` (M+1, n, d) beyond
+    the radii ``radii`` (n,): pairs (closest approach of the relative segment, in closed
+    form) and obstacle pieces. The dt grid
+    splits every knot segment of every agent at the same fractions, so the plan's segments
+    have the same relative segments and the same clearance."""
+    c = _cuts(knots, radii[:, None] + radii[None, :], radii, pieces, CLEARANCE_REACH)
+    return float((c.dist - c.want).min()) if c.k.size else float("inf")
+
+
 def _penalty(qp: HorizonQP, knots: np.ndarray, c: Cuts) -> float:
     """The infeasibility the merit charges: the separation deficits (the step bounds are
     exact cones, met by every iterate)."""
     return _deficit(c)
 
 
-#: Options of the QP backends.
-BACKEND_OPTIONS: dict[str, dict[str, Any]] = {"clarabel": {}}
+#: Options of the QP backends. Clarabel's QDLDL factorisation, not its default ``"auto"``:
+#: Clarabel 0.11 picks its multithreaded supernodal solver (faer) for the block QPs of a
+#: crowd, which took 3.4 to 4.5 s (4 to 5 s of CPU) per QP of the 3D crowd of 100 on the
+#: 2-core machine against QDLDL's 0.7 to 1.0 s, the same 21 to 25 iterations and answers.
+BACKEND_OPTIONS: dict[str, dict[str, Any]] = {"clarabel": {"direct_solve_method": "qdldl"}}
 
 
 def blocks_of(n: int, size: int, sweep: int) -> list[np.ndarray]:
@@ -204,8 +226,15 @@ def blocks_of(n: int, size: int, sweep: int) -> list[np.ndarray]:
 
 
 def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pieces: list,
-        o: dict[str, Any], stats: dict[str, Any], progress: Progress) -> np.ndarray:
-    """The SCP iterations from ``knots`` (M+1, n, d): the last accepted iterate.
+        o: dict[str, Any], stats: dict[str, Any], progress: Progress,
+        radii: np.ndarray | None = None, sigma_first: np.ndarray | None = None
+        ) -> np.ndarray:
+    """The SCP iterations from ``knots`` (M+1, n, d): the last iterate clear of the
+    separations ``sigma``, else (``radii`` given) the best (least objective) one clear of
+    the physical radii ``radii`` (n,) by CLEAR_TOL, else the last accepted iterate.
+    ``stats["clear"]`` says which: ``"safety"``, ``"physical"`` or ``""``. With
+    ``sigma_first`` (and ``radii``, the obstacles' clearance meanwhile) the sweeps first
+    aim at those separations, until an iterate meets them, then at ``sigma``.
 
     One sweep solves one QP per block of agents (all of them when the team fits in one
     block), the others held at their current knots; a block's step is accepted when its
@@ -221,12 +250,22 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
     sweeps = solves = acc = qp_iters = 0
     qp_s, history = 0.0, []
 
+    first = sigma_first is not None and radii is not None
+    sig, rh = (sigma_first, radii) if first else (sigma, rho)
+
     def merit_of(kn: np.ndarray) -> tuple[float, float]:
-        c = _cuts(kn, sigma, rho, pieces, 0.0)
+        c = _cuts(kn, sig, rh, pieces, 0.0)
         return qp.objective(kn), _deficit(c)
 
     J, dfc = merit_of(knots)
-    best = knots if dfc <= FEASIBLE_TOL else None   # the last feasible iterate
+    if first and dfc <= FEASIBLE_TOL:
+        first, sig, rh = False, sigma, rho
+        J, dfc = merit_of(knots)
+    best = knots if dfc <= FEASIBLE_TOL and not first else None   # last feasible iterate
+    # the best iterate clear of the physical radii (the plan while none is feasible)
+    phys, phys_J = None, J    # and better than the first iterate (the warm start)
+    was_clear = False         # the previous sweep's iterate was clear of the physical radii
+    stop = "max_iter"
 
     def over_budget() -> bool:
         """Past ``max_wall_s`` (then the last feasible iterate, or the warm start's plan, is
@@ -236,7 +275,7 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
 
     progress.start(o["max_iter"], "scp")
     for sweeps in range(1, o["max_iter"] + 1):  # noqa: B007 (reported after the loop)
-        before, accepted_before = J + mu * dfc, acc
+        before, accepted_before, dfc_before = J + mu * dfc, acc, dfc
         for block in blocks_of(n, o["block"], sweeps):
             if over_budget():
                 break
@@ -245,11 +284,12 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
                 sub[key] = qp if block.size == n else HorizonQP(
                     M=qp.M, starts=qp.starts[block], targets=qp.targets[block],
                     stride=qp.stride, step=qp.step[block], L=qp.L[block],
-                    w_effort=qp.w_effort, w_time=qp.w_time, w_length=qp.w_length)
+                    w_effort=qp.w_effort, w_time=qp.w_time, w_length=qp.w_length,
+                    strides=qp.seg)
                 trust[key] = min(o["trust"] * knot_step, tr_max)
             bq, tr = sub[key], trust[key]
             extra = reach(tr, d)
-            cuts = _cuts(knots, sigma, rho, pieces, extra, block)
+            cuts = _cuts(knots, sig, rh, pieces, extra, block)
             local = knots[:, block]
             m0 = bq.objective(local) + mu * _deficit(cuts)
             program, ns = bq.assemble(local, cuts, tr, mu)
@@ -266,7 +306,7 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
             model = bq.objective(new[:, block]) + mu * float(
                 np.maximum(sol.x[bq.nv:bq.nv + ns], 0).sum())
             m1 = bq.objective(new[:, block]) + mu * _deficit(
-                _cuts(new, sigma, rho, pieces, extra, block))
+                _cuts(new, sig, rh, pieces, extra, block))
             pred, actual = m0 - model, m0 - m1
             if actual >= 0.1 * pred and actual >= -1e-12 * abs(m0):
                 acc += 1
@@ -278,28 +318,60 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
         progress.update()
         J, dfc = merit_of(knots)
         after = J + mu * dfc
-        history.append((round(after, 6), round(dfc, 6), round(time.perf_counter() - t0, 3)))
-        feasible = dfc <= FEASIBLE_TOL
+        gap = clearance(knots, radii, pieces) if radii is not None else -np.inf
+        history.append((round(after, 6), round(dfc, 6), round(time.perf_counter() - t0, 3),
+                        round(min(gap, 1.0), 6)))
+        if first and dfc <= FEASIBLE_TOL:   # the first separations met: now the others
+            first, sig, rh = False, sigma, rho
+            J, dfc = merit_of(knots)
+            if gap >= CLEAR_TOL and J < phys_J:
+                phys, phys_J = knots, J
+            was_clear = gap >= CLEAR_TOL
+            if over_budget():
+                stop = "max_wall_s"
+                break
+            continue
+        feasible = dfc <= FEASIBLE_TOL and not first
         if feasible:
             best = knots
+        elif gap >= CLEAR_TOL and J < phys_J:
+            phys, phys_J = knots, J
+        if not feasible and gap >= CLEAR_TOL and was_clear and o["tol_clear"] and (
+                dfc > (1 - o["tol_clear"]) * dfc_before):
+            # clear of the physical radii, and the deficit to the safety radii no longer
+            # shrinks by tol_clear a sweep (3D crowd of 100 from a crowd warm start
+            # straight at r* + E: 0.0081, 0.0080, 0.0079 m over its sweeps 8 to 10)
+            stop = "tol_clear"
+            break
+        was_clear = gap >= CLEAR_TOL
         small = before - after <= o["tol"] * abs(after)
         if (small and feasible) or acc == accepted_before and max(
                 trust.values()) <= 1e-3 * knot_step:
+            stop = "tol" if small and feasible else "trust"
             break
         if small and acc > accepted_before:
             mu *= 10
         if max(trust.values()) <= 1e-6 * knot_step:
+            stop = "trust"
             break
         if over_budget():
+            stop = "max_wall_s"
             break
+    if first:   # still short of the first separations: judged by the others
+        sig, rh = sigma, rho
+        J, dfc = merit_of(knots)
+    clear = "safety" if dfc <= FEASIBLE_TOL else ""
     if dfc > FEASIBLE_TOL and best is not None:   # an accepted step re-entered the radii
-        knots, (J, dfc) = best, merit_of(best)
+        knots, (J, dfc), clear = best, merit_of(best), "safety"
+    elif dfc > FEASIBLE_TOL and phys is not None:
+        knots, (J, dfc), clear = phys, merit_of(phys), "physical"
     stats.update(iterations=stats.get("iterations", 0) + sweeps,
                  qp_solves=stats.get("qp_solves", 0) + solves,
                  accepted=stats.get("accepted", 0) + acc,
                  qp_iterations=stats.get("qp_iterations", 0) + qp_iters,
                  qp_s=stats.get("qp_s", 0.0) + qp_s, mu=mu, deficit=dfc, objective=J,
-                 blocks=len(blocks_of(n, o["block"], 1)), history=history)
+                 blocks=len(blocks_of(n, o["block"], 1)), history=history, clear=clear,
+                 stop=stop)
     return knots
 
 
@@ -422,22 +494,32 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
     cap = max(1, int(STRIDE_DIAMETERS * 2 * float(p.radii.max()) / float(step.max())))
     S = o["stride"] or min(cap, max(1, int(round(H / o["knots"]))))
     M = max(2, int(np.ceil(H / S)))
+    seg = np.full(M, S)
+    if flown is not None and H > (M - 1) * S:
+        # the horizon is the retimed warm start's arrival exactly: a shorter last knot
+        # segment, not a wait rounded up to a whole one (3D crowd of 100: 76 steps at
+        # stride 3, not 78, which made the makespan 3.50 s against the goal's 3.49 s)
+        seg[-1] = H - (M - 1) * S
+    at = np.concatenate([[0], np.cumsum(seg)])        # the knots' steps
     pieces = obstacle_pieces(p.obstacles)
     if warm is not None:
-        traj = np.concatenate([warm, np.repeat(warm[-1:], M * S + 1 - warm.shape[0], 0)])
+        traj = np.concatenate([warm, np.repeat(warm[-1:], max(0, at[-1] + 1 - warm.shape[0]),
+                                               0)])
     else:
         traj = guess(p.starts, targets, step, M * S, o["bend"], o["stagger"]) \
             if paths is None else path_guess(paths, GUESS_SPEED * step, M * S)
-    knots = traj[::S].copy()
+    knots = traj[at].copy()
     knots[-1] = targets
     qp = HorizonQP(M=M, starts=p.starts, targets=targets, stride=S, step=step,
                    L=np.maximum(dist, step), w_effort=o["w_effort"], w_time=o["w_time"],
-                   w_length=o["w_length"])
-    stats.update(stride=S, knots=M, horizon=M * S, n_variables=qp.nv, warm=source)
+                   w_length=o["w_length"], strides=seg)
+    stats.update(stride=S, knots=M, horizon=int(at[-1]), n_variables=qp.nv, warm=source)
     if o["max_wall_s"]:   # the budget covers the warm start too
         o = dict(o, max_wall_s=max(1e-3, o["max_wall_s"] - (time.perf_counter() - t_leg)))
-    knots = scp(qp, knots, sigma, rho, pieces, o, stats, progress)
-    if stats["deficit"] > FEASIBLE_TOL and warm is not None:
+    first = pair_sigma(p.starts, targets, p.radii, p.radii)   # the physical radii sums
+    knots = scp(qp, knots, sigma, rho, pieces, o, stats, progress, radii=p.radii,
+                sigma_first=first if o["clear_first"] else None)
+    if not stats["clear"] and warm is not None:
         # the SCP never got its knots clear; the crowd's own trajectory is a plan
         stats["plan"] = ("warm start (crowd): the SCP ended inside the safety radii "
                          f"(deficit {stats['deficit']:.3g} m)")
@@ -448,12 +530,16 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
     # knot segments (the separations hold), sooner (the SCP's plan moves slower than the
     # bound where the effort term spread its speeds)
     fine = retime(knots, S, step, shortest=True)
-    stats["steps_at_stride"] = M * S
-    if stats["deficit"] > FEASIBLE_TOL:
+    stats["steps_at_stride"] = int(at[-1])
+    if not stats["clear"]:
         return fine, Outcome.STALLED, (
             f"SCP ended inside the safety radii (deficit {stats['deficit']:.3g} m over "
-            f"the pairs, no physical collision) after {stats['iterations']} iterations"), stats
-    stats["plan"] = "scp"
+            f"the pairs) after {stats['iterations']} iterations"), stats
+    if stats["clear"] == "physical":
+        stats["safety_gap"] = clearance(knots, rho, pieces)
+    stats["plan"] = "scp" if stats["clear"] == "safety" else (
+        "scp at r*: clear of the physical radii r*, not of the safety radii r* + E (the "
+        f"closest pair {-stats['safety_gap']:.3g} m inside them)")
     fine = arrival_trim(fine, targets, ARRIVAL_FRACTION * p.goal_tolerance)
     return fine, Outcome.CONVERGED, "", stats
 
