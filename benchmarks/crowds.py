@@ -93,8 +93,11 @@ def avoiding_methods() -> list[str]:
 
 
 def _child(conn, label: str, n: int, method: str) -> None:
-    """Solve one case in a child: send ('solved', wall) then ('summary', fields)."""
+    """Solve one case in a child: send ('solved', wall) then ('summary', fields); the
+    summary's ``cpu_s`` is the child's CPU time over the solve (every thread: the solvers'
+    worker threads too), which a shared machine inflates less than the wall."""
     try:
+        c0 = time.process_time()
         if method == "orca":
             cfg = _orca.OrcaConfig()
             jitter = {"jitter": cfg.start_jitter} if KINDS[label]["kind"] == "antipodal" else {}
@@ -104,8 +107,10 @@ def _child(conn, label: str, n: int, method: str) -> None:
             p = case_problem(label, n)
             m = get("positions", method)
             r = m.run(p, resolve_options(p, m, None), Progress(enabled=False))
+        cpu = time.process_time() - c0
         conn.send(("solved", r.solve_wall_s))
         s = dict(evaluate(r))
+        s["cpu_s"] = cpu
         s["stats_steps"] = int(r.stats.get("steps", len(r.t) - 1))
         plan = r.stats.get("plan")  # scp: its own plan, or its warm start's (and why)
         s["plan"] = "" if plan is None else str(plan).split(":")[0]
@@ -171,8 +176,8 @@ def row(label: str, n: int, method: str, s: dict[str, Any]) -> list[Any]:
     wall = s.get("solve_wall_s")
     ms = 1000 * wall / steps if wall is not None and steps else None
     return [label.replace("_", " "), n, method, s["status"], s.get("collisions"),
-            s.get("min_clearance"), s.get("path_ratio"), s.get("makespan_s"), wall, ms,
-            steps, s.get("plan", "")]
+            s.get("min_clearance"), s.get("path_ratio"), s.get("makespan_s"), wall,
+            s.get("cpu_s"), ms, steps, s.get("plan", "")]
 
 
 def straight_time(label: str, n: int) -> float:
@@ -269,17 +274,18 @@ def main() -> None:
                 r = rows[-1]
                 print(f"{label} N={n} {m}: {s['status']}"
                       + (f" coll={r[4]} ratio={r[6] and round(r[6], 3)} makespan="
-                         f"{r[7] and round(r[7], 2)} wall={r[8] and round(r[8], 2)} s"
+                         f"{r[7] and round(r[7], 2)} wall={r[8] and round(r[8], 2)} s "
+                         f"cpu={r[9] and round(r[9], 2)} s plan={r[12] or '-'}"
                          if "collisions" in s else f" {s.get('message', '')}")
                       + f" [{s.get('elapsed_s', 0):.1f} s]", flush=True)
     head = ["case", "N", "method", "status", "collisions", "min clearance (m)",
-            "path ratio", "makespan (s)", "wall (s)", "ms/step", "steps", "plan"]
+            "path ratio", "makespan (s)", "wall (s)", "CPU (s)", "ms/step", "steps", "plan"]
     md = markdown_table(head, rows)
     total = time.perf_counter() - t0
     load = f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
     print(md)
     print(goals(results))
-    print(f"benchmark wall {total:.0f} s")
+    print(f"benchmark wall {total:.0f} s; 1-minute load average {load}")
     if a.no_write:
         return
     opts = []
@@ -298,9 +304,12 @@ DIR/crowd_antipodal_3d_32.toml --method relax`). Every method with its default o
 trajopt.metrics on the continuous segments with the physical radii r* (collisions =
 pair-intervals with negative clearance; path ratio = total path / sum of start-goal
 distances; makespan = time after which every vehicle stays within its goal tolerance
-0.0045 m). Wall = the planner's own `solve_wall_s`; ms/step = wall / steps (samples of the
-trajectory on the dt grid). Plan: for `scp`, whether the plan is the SCP's own or its
-warm start's (the crowd plan, when no iterate was clear of r* + E within the budget).
+0.0045 m). Wall = the planner's own `solve_wall_s`; CPU = the run's process CPU time
+over the solve (all its threads; on a shared machine less inflated than the wall);
+ms/step = wall / steps (samples of the trajectory on the dt grid). Plan: for `scp`,
+whether the plan is the SCP's own (`scp`: clear of r* + E; `scp at r*`: clear of the
+physical radii r* only) or its warm start's (the crowd plan, when no iterate was clear of
+r* within the budget).
 Runs are sequential, each in a child process (forked after the parent imported the
 solver libraries {", ".join(preloaded)}, so no run's wall includes an import) limited to
 {limit:g} s of solve (`timeout`: killed; the method is then skipped on the larger N of that

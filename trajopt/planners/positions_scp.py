@@ -97,6 +97,7 @@ DEFAULTS: dict[str, Any] = {
     "tol": 1e-3,          # relative merit decrease that ends the iterations
     "tol_clear": 0.1,     # ... or deficit decrease (to r* + E), once clear of r*
     "clear_first": True,  # aim at the physical radii until an iterate clears them
+    "conflict_blocks": True,  # blocks that keep the pairs short of separation together
     "trust": 0.5,         # initial trust region, in knot steps S s (at most trust_max)
     "trust_max": 0.5,     # largest trust region, in knot steps S s
     "max_wall_s": 40.0,   # wall-time budget of a leg, s, warm start included (0: none)
@@ -225,6 +226,51 @@ def blocks_of(n: int, size: int, sweep: int) -> list[np.ndarray]:
     return [np.arange(lo, hi) for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
 
 
+def conflict_blocks(n: int, size: int, pairs: np.ndarray, rest: bool = True
+                    ) -> list[np.ndarray]:
+    """Blocks of at most ``size`` agents in which the two agents of each pair of ``pairs``
+    (m, 2) (the pairs still short of their separation) share a block where the size
+    allows: the conflict graph's connected components (largest first, split in index
+    order when larger than ``size``) packed first-fit into blocks, then (``rest``) the
+    remaining agents in index order, filling those blocks first. A pair in two fixed
+    blocks gets only one-sided cuts, each
+    agent's QP holding the other still; agents far apart in index (the antipodal shells)
+    never shared a block of consecutive indices."""
+    parent = np.arange(n)
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for a, b in pairs:
+        ra, rb = root(int(a)), root(int(b))
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+    roots = np.array([root(a) for a in range(n)])
+    involved = np.zeros(n, bool)
+    involved[pairs.ravel()] = True
+    comps = [np.flatnonzero(roots == r) for r in np.unique(roots[involved])]
+    comps.sort(key=lambda c: (-c.size, int(c[0])))
+    blocks: list[list[int]] = []
+    for c in comps:
+        for lo in range(0, c.size, size):
+            part = c[lo:lo + size].tolist()
+            home = next((b for b in blocks if len(b) + len(part) <= size), None)
+            if home is None:
+                blocks.append(part)
+            else:
+                home.extend(part)
+    others = np.flatnonzero(~involved).tolist() if rest else []
+    for b in blocks:
+        take = size - len(b)
+        b.extend(others[:take])
+        others = others[take:]
+    blocks.extend(others[lo:lo + size] for lo in range(0, len(others), size))
+    return [np.array(sorted(b)) for b in blocks if b]
+
+
 def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pieces: list,
         o: dict[str, Any], stats: dict[str, Any], progress: Progress,
         radii: np.ndarray | None = None, sigma_first: np.ndarray | None = None
@@ -276,10 +322,19 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
     progress.start(o["max_iter"], "scp")
     for sweeps in range(1, o["max_iter"] + 1):  # noqa: B007 (reported after the loop)
         before, accepted_before, dfc_before = J + mu * dfc, acc, dfc
-        for block in blocks_of(n, o["block"], sweeps):
+        order = blocks_of(n, o["block"], sweeps)
+        if n > o["block"] and dfc > FEASIBLE_TOL and o["conflict_blocks"]:
+            c = _cuts(knots, sig, rh, pieces, 0.0)
+            short = (c.j >= 0) & (c.dist < c.want)
+            if short.any():
+                # aiming at the physical radii, only the agents short of them (and
+                # their partners) move: the others' QPs would only shorten paths
+                order = conflict_blocks(n, o["block"], np.unique(
+                    np.stack([c.i[short], c.j[short]], axis=1), axis=0), rest=not first)
+        for block in order:
             if over_budget():
                 break
-            key = (int(block[0]), int(block[-1]))
+            key = tuple(int(a) for a in block)
             if key not in sub:
                 sub[key] = qp if block.size == n else HorizonQP(
                     M=qp.M, starts=qp.starts[block], targets=qp.targets[block],
