@@ -312,6 +312,11 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
     phys, phys_J = None, J    # and better than the first iterate (the warm start)
     was_clear = False         # the previous sweep's iterate was clear of the physical radii
     stop = "max_iter"
+    # once the deficit shrank by less than half over a sweep, every later sweep groups the
+    # pairs short of their separation into blocks (the consecutive blocks first: in 2D
+    # crowds they clear r* + E in 3 sweeps, where the grouped ones stalled; alternating
+    # the two took the 3D crowd of 100 twice the sweeps)
+    stalling = False
 
     def over_budget() -> bool:
         """Past ``max_wall_s`` (then the last feasible iterate, or the warm start's plan, is
@@ -323,14 +328,14 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
     for sweeps in range(1, o["max_iter"] + 1):  # noqa: B007 (reported after the loop)
         before, accepted_before, dfc_before = J + mu * dfc, acc, dfc
         order = blocks_of(n, o["block"], sweeps)
-        if n > o["block"] and dfc > FEASIBLE_TOL and o["conflict_blocks"]:
+        grouped = False
+        if n > o["block"] and stalling and o["conflict_blocks"]:
             c = _cuts(knots, sig, rh, pieces, 0.0)
             short = (c.j >= 0) & (c.dist < c.want)
             if short.any():
-                # aiming at the physical radii, only the agents short of them (and
-                # their partners) move: the others' QPs would only shorten paths
                 order = conflict_blocks(n, o["block"], np.unique(
-                    np.stack([c.i[short], c.j[short]], axis=1), axis=0), rest=not first)
+                    np.stack([c.i[short], c.j[short]], axis=1), axis=0))
+                grouped = True
         for block in order:
             if over_budget():
                 break
@@ -392,13 +397,15 @@ def scp(qp: HorizonQP, knots: np.ndarray, sigma: np.ndarray, rho: np.ndarray, pi
         elif gap >= CLEAR_TOL and J < phys_J:
             phys, phys_J = knots, J
         if not feasible and gap >= CLEAR_TOL and was_clear and o["tol_clear"] and (
-                dfc > (1 - o["tol_clear"]) * dfc_before):
+                dfc > (1 - o["tol_clear"]) * dfc_before) and (
+                    grouped or not o["conflict_blocks"] or n <= o["block"]):
             # clear of the physical radii, and the deficit to the safety radii no longer
             # shrinks by tol_clear a sweep (3D crowd of 100 from a crowd warm start
             # straight at r* + E: 0.0081, 0.0080, 0.0079 m over its sweeps 8 to 10)
             stop = "tol_clear"
             break
         was_clear = gap >= CLEAR_TOL
+        stalling = stalling or dfc > FEASIBLE_TOL and dfc > 0.5 * dfc_before
         small = before - after <= o["tol"] * abs(after)
         if (small and feasible) or acc == accepted_before and max(
                 trust.values()) <= 1e-3 * knot_step:
