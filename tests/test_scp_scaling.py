@@ -268,3 +268,35 @@ def test_bad_tol_clear_names_the_field() -> None:
     for bad in (-0.1, 2.0):
         with pytest.raises(ProblemError, match="method.scp.tol_clear"):
             trajopt.solve(p, "scp", tol_clear=bad)
+
+
+def test_conflict_blocks_partition_the_team_and_keep_conflicts_together() -> None:
+    """Every agent in exactly one block of at most ``size``; the two agents of a pair
+    short of separation share a block whenever their conflict component fits in one."""
+    from trajopt.planners.positions_scp import conflict_blocks
+
+    rng = np.random.default_rng(4)
+    for trial in range(60):
+        n, size = int(rng.integers(2, 60)), int(rng.integers(1, 12))
+        m = int(rng.integers(1, 2 * n))
+        pairs = rng.integers(0, n, (m, 2))
+        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+        if not len(pairs):
+            continue
+        blocks = conflict_blocks(n, size, pairs)
+        every = np.concatenate(blocks)
+        assert np.array_equal(np.sort(every), np.arange(n)), trial
+        assert all(0 < b.size <= size for b in blocks), trial
+        home = np.empty(n, int)
+        for k, b in enumerate(blocks):
+            home[b] = k
+        # components of the conflict graph (brute force)
+        comp = np.arange(n)
+        for _ in range(n):
+            for a, b in pairs:
+                lo = min(comp[a], comp[b])
+                comp[comp == comp[a]] = lo
+                comp[comp == comp[b]] = lo
+        for a, b in pairs:
+            if (comp == comp[a]).sum() <= size:
+                assert home[a] == home[b], (trial, a, b)

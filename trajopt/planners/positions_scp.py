@@ -15,9 +15,13 @@ feasible iterate collision-free on the continuous segments are in
    (Clarabel; docs/scp.md says why not OSQP); the step is accepted when the
    l1 merit (objective + ``mu`` times the separation deficit) decreases, and the trust region
    grows or shrinks with the ratio of actual to predicted decrease;
-3. the run stops when the iterate is feasible and the merit stops improving, or when
-   ``max_wall_s`` has passed (with no feasible iterate, the warm start's own trajectory
-   is the plan, or the run is ``stalled``); the knots
+3. the sweeps aim at the physical radii until an iterate clears them, then at the safety
+   radii r* + E, grouping the pairs short of separation into blocks once the deficit
+   stalls; the run stops when the iterate is feasible and the merit stops improving,
+   when it is clear of r* and its deficit to r* + E stalls, or when ``max_wall_s`` has
+   passed. The plan is the last iterate clear of r* + E, else the best one clear of r*
+   (flagged in ``stats["plan"]``), else the warm start's own trajectory, or the run is
+   ``stalled``; the knots
    are split onto the dt grid (every agent at the same fractions, more sub-steps where a
    knot segment is longer than the stride allows) and trimmed after arrival;
 4. a final check of the continuous segments against the physical radii: a trajectory that
