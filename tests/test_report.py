@@ -89,6 +89,24 @@ def test_the_plotted_numbers_are_the_table_s(sweep_dir):
     assert lines["relax"] == [(2, expect[2]), (3, expect[3])]
 
 
+def test_a_rejected_run_is_neither_a_success_nor_a_failure():
+    """The NLP declines teams over 40 vehicles: those runs must not plot as a 0 success
+    rate (nor count in the wall time), while a run that ran and failed does count."""
+    rows = [
+        {"method": "nlp", "generate.n": 11, "status": "reached", "message": "",
+         "solve_wall_s": 2.0},
+        {"method": "nlp", "generate.n": 11, "status": "error", "message": "Ipopt: fail",
+         "solve_wall_s": 4.0},
+        {"method": "nlp", "generate.n": 100, "status": "error",
+         "message": "rejected: 100 vehicles are more than the NLP takes (40)",
+         "solve_wall_s": 0.0},
+    ]
+    success = next(m for m in METRICS if m[0] == "success_rate")
+    wall = next(m for m in METRICS if m[0] == "wall_time")
+    assert series(rows, "generate.n", success) == ([11, 100], {"nlp": [(11, 0.5)]})
+    assert series(rows, "generate.n", wall) == ([11, 100], {"nlp": [(11, 3.0)]})
+
+
 def test_a_folder_without_a_table_is_an_input_error(tmp_path, capsys):
     assert cli.main(["report", str(tmp_path)]) == 2
     assert "results.parquet" in capsys.readouterr().err

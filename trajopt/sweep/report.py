@@ -2,8 +2,10 @@
 
 The page (``SWEEP_DIR/report.html``, no script, no server needed) shows, per method:
 
-- success rate (share of runs ``reached``), path ratio and makespan (means over the runs
-  that reached) and wall time (mean over the runs that ran), each against every swept
+- success rate (share of runs ``reached`` among the runs that ran: a run its method
+  declined, message ``rejected: ...``, is neither a success nor a failure and is left out),
+  path ratio and makespan (means over the runs that reached) and wall time (mean over the
+  runs that ran), each against every swept
   variable (a swept field with more than one value, and the problem when there are
   several), averaged over the other coordinates; every plot is also a PNG file in
   ``SWEEP_DIR/plots/``;
@@ -28,20 +30,28 @@ from trajopt.models.result import write_whole
 Metric = tuple[str, str, str, Callable[[list[dict[str, Any]]], float | None]]
 
 
+def _rejected(row: dict[str, Any]) -> bool:
+    """A run its method turned down without solving (trajopt.sweep records it as ``error``
+    with message ``rejected: ...``)."""
+    return str(row.get("message") or "").startswith("rejected")
+
+
 def _mean(rows: list[dict[str, Any]], col: str, *, reached: bool) -> float | None:
     vals = [r[col] for r in rows if isinstance(r.get(col), int | float)
             and not isinstance(r.get(col), bool) and math.isfinite(r[col])
-            and (not reached or r.get("status") == "reached")
-            and not str(r.get("message") or "").startswith("rejected")]
+            and (not reached or r.get("status") == "reached") and not _rejected(r)]
     return sum(vals) / len(vals) if vals else None
 
 
 def _success(rows: list[dict[str, Any]]) -> float | None:
-    return sum(r.get("status") == "reached" for r in rows) / len(rows) if rows else None
+    """Share of the runs that ran which reached (None when every run was rejected)."""
+    ran = [r for r in rows if not _rejected(r)]
+    return sum(r.get("status") == "reached" for r in ran) / len(ran) if ran else None
 
 
 METRICS: tuple[Metric, ...] = (
-    ("success_rate", "Success rate", "share of runs reached", _success),
+    ("success_rate", "Success rate", "share of runs reached (rejected runs left out)",
+     _success),
     ("path_ratio", "Path ratio", "path length / straight line (reached runs)",
      lambda rows: _mean(rows, "path_ratio", reached=True)),
     ("makespan", "Makespan", "makespan, s (reached runs)",
