@@ -171,26 +171,30 @@ _ICO_N, _ICO_H = _icosahedron()
 ICO_NORMALS = _ICO_N
 
 
-def step_polytope(directions: np.ndarray) -> tuple[np.ndarray, float]:
+def step_polytope(directions: np.ndarray, facets: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, float]:
     """Facet normals of the step polytope of each vehicle, one vertex along its row of
     ``directions`` (n, d) (unit, or zero for any orientation).
 
     Returns (normals (n, m, d), h): vehicle ``i``'s polytope is ``c . u <= h s_i`` for its
-    m normals ``c``; its vertices lie on the sphere of radius ``s_i``.
+    m normals ``c``; its vertices lie on the sphere of radius ``s_i``. ``facets``: only
+    these facets (indices into the m), the same numbers as ``[:, facets]`` of the whole.
     """
     n, d = directions.shape
     if d == 2:
         m = POLYGON_SIDES
+        k = np.arange(m) if facets is None else np.asarray(facets)
         base = np.arctan2(directions[:, 1], directions[:, 0])
-        ang = base[:, None] + (2 * np.arange(m) + 1) * np.pi / m
+        ang = base[:, None] + (2 * k + 1) * np.pi / m
         return np.stack([np.cos(ang), np.sin(ang)], axis=-1), float(np.cos(np.pi / m))
+    normals = _ICO_N if facets is None else _ICO_N[np.asarray(facets)]
     e = directions.copy()
     e[np.linalg.norm(e, axis=1) < 0.5] = [0.0, 0.0, 1.0]
     w = np.array([0.0, 0.0, 1.0])[None, :] - e  # reflection taking +z to e
     ww = np.einsum("ij,ij->i", w, w)
     flip = ww > 1e-24
-    c = np.broadcast_to(_ICO_N, (n, *_ICO_N.shape)).copy()
-    cw = np.einsum("kj,ij->ik", _ICO_N, w)
+    c = np.broadcast_to(normals, (n, *normals.shape)).copy()
+    cw = np.einsum("kj,ij->ik", normals, w)
     c[flip] -= 2 * cw[flip, :, None] * w[flip, None, :] / ww[flip, None, None]
     return c, _ICO_H
 

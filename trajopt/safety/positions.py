@@ -39,10 +39,10 @@ on the new positions exactly as the judge measures it, and a group that still fa
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import cache
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from trajopt.backends import SolveStatus
@@ -123,6 +123,8 @@ class SafetyFilter:
         self.session = QPSession(QP_SETTINGS, keep_unconverged=True)
         self._last = np.zeros((len(self.r), 0))  # last QP answer of each vehicle, metres
         self._warm_ok = np.zeros(len(self.r), bool)
+        self._eye: sp.csc_matrix | None = None  # the QP's P when W = I, kept per size
+        self._tri_pattern: tuple | None = None  # P's pattern with a lateral weight
         self.stats = {"qp_solves": 0, "qp_failed": 0, "scaled_groups": 0,
                       "stopped_groups": 0, "pairs": 0}
 
@@ -208,20 +210,26 @@ class SafetyFilter:
         # exact rows: R~ - d <= 0; the QP asks for R + margin + buffer - d (which opens a
         # gap closer than that by up to the buffer; if that is infeasible, R~ - d again)
         pb, pbb = self._rhs(R, pd, 0.0), R + self.margin + self.buffer - pd
+        if self.mode == "centralized":
+            group = _components(ij, n)
+            if not len(veh):  # pairs only (no padding rows to concatenate)
+                return _Rows(ij[:, 0], ij[:, 1], pn, -pn, pb, pbb, group, ij)
+        else:
+            group = np.arange(n)
         ob = self._rhs(self.r[veh], od, 0.0)
         obb = self.r[veh] + self.margin + self.buffer - od
         none = np.full(len(veh), -1)
         zero = np.zeros_like(on)
+        cat = np.concatenate
         if self.mode == "centralized":
-            group = _components(ij, n)
-            va, vb = np.r_[ij[:, 0], veh], np.r_[ij[:, 1], none]
-            ca, cb = np.vstack([pn, on]), np.vstack([-pn, zero])
-            b, bb = np.r_[pb, ob], np.r_[pbb, obb]
+            va, vb = cat([ij[:, 0], veh]), cat([ij[:, 1], none])
+            ca, cb = cat([pn, on]), cat([-pn, zero])
+            b, bb = cat([pb, ob]), cat([pbb, obb])
         else:  # each vehicle's share of every pair: half the pair's room
-            group = np.arange(n)
-            va, vb = np.r_[ij[:, 0], ij[:, 1], veh], np.full(2 * len(ij) + len(veh), -1)
-            ca, cb = np.vstack([pn, -pn, on]), np.zeros((2 * len(ij) + len(veh), dim))
-            b, bb = np.r_[pb / 2, pb / 2, ob], np.r_[pbb / 2, pbb / 2, obb]
+            va = cat([ij[:, 0], ij[:, 1], veh])
+            vb = np.full(2 * len(ij) + len(veh), -1)
+            ca, cb = cat([pn, -pn, on]), np.zeros((2 * len(ij) + len(veh), dim))
+            b, bb = cat([pb / 2, pb / 2, ob]), cat([pbb / 2, pbb / 2, obb])
         return _Rows(va, vb, ca, cb, b, bb, group, ij)
 
     def _rhs(self, R: np.ndarray, d: np.ndarray, extra: float) -> np.ndarray:
@@ -248,26 +256,33 @@ class SafetyFilter:
         nr = len(va)
         ua = u0[active]
         nrm = np.linalg.norm(ua, axis=1)
-        C, h = step_polytope(ua / np.where(nrm > 0, nrm, 1.0)[:, None])
+        e = ua / np.where(nrm > 0, nrm, 1.0)[:, None]
         cap = CAP_FACETS[dim]
         capped = np.flatnonzero(nrm >= BOX_FROM[dim] * self.s[active])
+        C_cap, h = step_polytope(e[capped], cap)  # only the cap's facets (round one)
         boxed = np.zeros(na, bool)
         slack = np.full(na, 1e-9)
         slack[capped] = CAP_SLACK
         warm = np.where(self._warm_ok[active, None], self._last[active], ua)
         Pm, q = self._objective(ua)
         sa = self.s[active] / S
+        build = _ConstraintMatrix(col[va], col[vb], ca, cb, na, dim)
+        lo_pairs = (rows.bb[use] / S, np.minimum(rows.bb[use], rows.b[use]) / S)
         res = None
         for _ in range(3):
-            part = capped[~boxed[capped]]
+            part = ~boxed[capped]
             full = np.flatnonzero(boxed)
-            pc = np.concatenate([C[part][:, cap].reshape(-1, dim),
-                                 C[full].reshape(-1, dim)])
-            owner = np.r_[np.repeat(part, len(cap)), np.repeat(full, C.shape[1])]
-            A = _constraint_matrix(col[va], col[vb], ca, cb, pc, owner, na, dim)
-            hi = np.r_[np.full(nr, np.inf), h * sa[owner]]
-            for bounds in (rows.bb[use], np.minimum(rows.bb[use], rows.b[use])):
-                lo = np.r_[bounds / S, np.full(len(owner), -np.inf)]
+            pc = C_cap[part].reshape(-1, dim)
+            owner = np.repeat(capped[part], len(cap))
+            if len(full):
+                C_full = step_polytope(e[full])[0]
+                pc = np.concatenate([pc, C_full.reshape(-1, dim)])
+                owner = np.concatenate([owner, np.repeat(full, C_full.shape[1])])
+            A = build.matrix(pc, owner)
+            hi = np.concatenate([np.full(nr, np.inf), h * sa[owner]])
+            no_lo = np.full(len(owner), -np.inf)
+            for lo_p in lo_pairs:
+                lo = np.concatenate([lo_p, no_lo])
                 res = self.session.solve(Pm, q, A, lo, hi, x0=(warm / S).ravel())
                 self.stats["qp_solves"] += 1
                 if res.status != SolveStatus.INFEASIBLE:
@@ -293,21 +308,27 @@ class SafetyFilter:
     def _objective(self, ua: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
         """P and q of ``sum (u - ua)^T W (u - ua)`` in step-bound units: ``W = I``, or with
         a lateral weight w, ``I + w (I - g g^T)`` for the unit desired direction g (a
-        sidestep costs 1 + w times a slow-down of the same size)."""
+        sidestep costs 1 + w times a slow-down of the same size). The sparsity pattern
+        depends on the size only: it is built once per size and kept (``W = I``: the
+        whole matrix)."""
         na, dim = ua.shape
         if not self.lateral:
-            k = np.arange(na * dim + 1)
-            return (sp.csc_matrix((np.ones(na * dim), k[:-1], k), shape=(na * dim, na * dim)),
-                    -(ua / self.scale).ravel())
+            if self._eye is None or self._eye.shape[0] != na * dim:
+                k = np.arange(na * dim + 1, dtype=np.int32)
+                self._eye = sp.csc_matrix((np.ones(na * dim), k[:-1], k),
+                                          shape=(na * dim, na * dim))
+            return self._eye, -(ua / self.scale).ravel()
         nrm = np.linalg.norm(ua, axis=1)
         g = ua / np.where(nrm > 0, nrm, 1.0)[:, None]
         W = (1 + self.lateral) * np.eye(dim)[None] - self.lateral * g[:, :, None] * g[:, None]
         # its upper triangle in CSC, block by block: column j of block b holds rows b d..b d+j
-        iu, ju = np.triu_indices(dim)
-        order = np.lexsort((iu, ju))  # column-major
-        iu, ju = iu[order], ju[order]
-        rows = (np.arange(na)[:, None] * dim + iu).ravel()
-        indptr = np.r_[0, np.cumsum(np.tile(np.bincount(ju, minlength=dim), na))]
+        iu, ju = _upper_pattern(dim)
+        if self._tri_pattern is None or self._tri_pattern[0] != na:
+            rows = (np.arange(na)[:, None] * dim + iu).ravel().astype(np.int32)
+            indptr = np.zeros(na * dim + 1, dtype=np.int32)
+            np.cumsum(np.tile(np.bincount(ju, minlength=dim), na), out=indptr[1:])
+            self._tri_pattern = (na, rows, indptr)
+        _, rows, indptr = self._tri_pattern
         P = sp.csc_matrix((W[:, iu, ju].ravel(), rows, indptr), shape=(na * dim, na * dim))
         q = -np.einsum("nij,nj->ni", W, ua / self.scale).ravel()
         return P, q
@@ -393,41 +414,76 @@ class SafetyFilter:
 
 def _components(ij: np.ndarray, n: int) -> np.ndarray:
     """Connected component of each of ``n`` vehicles (n,) in the graph of the pairs ``ij``
-    (P, 2) (scipy's ``connected_components`` on a CSR matrix built directly)."""
-    order = np.argsort(ij[:, 0], kind="stable")
-    indptr = np.zeros(n + 1, dtype=np.int32)
-    np.cumsum(np.bincount(ij[:, 0], minlength=n), out=indptr[1:])
-    g = sp.csr_matrix((np.ones(len(ij)), ij[order, 1].astype(np.int32), indptr), shape=(n, n))
-    return connected_components(g, directed=False)[1]
+    (P, 2): the label of a component is its smallest vehicle index.
+
+    Union by pointer jumping (NumPy, vectorised): every round hooks the root of each
+    pair's larger root onto the smaller one, then shortcuts every vehicle to its root; a
+    component with r roots has at most r / 2 after a round (each root hooks or is hooked
+    onto), so O(log n) rounds of O(P) work, without building a sparse graph."""
+    p = np.arange(n)
+    if not len(ij):
+        return p
+    i, j = ij[:, 0], ij[:, 1]
+    while True:
+        pi, pj = p[i], p[j]
+        differ = pi != pj
+        if not differ.any():
+            return p
+        pi, pj = pi[differ], pj[differ]
+        np.minimum.at(p, np.maximum(pi, pj), np.minimum(pi, pj))
+        while True:  # shortcut to the roots (labels only decrease: this ends)
+            pp = p[p]
+            if np.array_equal(pp, p):
+                break
+            p = pp
 
 
-def _constraint_matrix(ca_col: np.ndarray, cb_col: np.ndarray, ca: np.ndarray,
-                       cb: np.ndarray, C: np.ndarray, owner: np.ndarray, na: int, dim: int
-                       ) -> sp.csc_matrix:
-    """The QP's A (CSC): row k has ``ca[k]`` at vehicle ``ca_col[k]``'s columns and, when
-    ``cb_col[k] >= 0``, ``cb[k]`` at ``cb_col[k]``'s; then the step-polytope rows ``C``
-    (nc, dim), row k on vehicle ``owner[k]``'s columns. Built as CSR arrays (each row's
-    columns in order) and converted once: far cheaper than scipy's COO path for a program
-    rebuilt every step."""
-    two = cb_col >= 0
-    swap = two & (cb_col < ca_col)
-    c1 = np.where(swap, cb_col, ca_col)
-    c2 = np.where(swap, ca_col, cb_col)
-    v1 = np.where(swap[:, None], cb, ca)
-    v2 = np.where(swap[:, None], ca, cb)
-    k = np.arange(dim)
-    nr = len(ca_col)
-    counts = np.r_[np.where(two, 2 * dim, dim), np.full(len(owner), dim)]
-    indptr = np.zeros(len(counts) + 1, dtype=np.int64)
-    np.cumsum(counts, out=indptr[1:])
-    cols_pair = np.concatenate([c1[:, None] * dim + k, c2[:, None] * dim + k], axis=1)
-    vals_pair = np.concatenate([v1, v2], axis=1)
-    keep = np.concatenate([np.ones((nr, dim), bool), np.repeat(two[:, None], dim, 1)], 1)
-    cols_box = owner[:, None] * dim + k
-    indices = np.r_[cols_pair[keep], cols_box.ravel()]
-    data = np.r_[vals_pair[keep], C.reshape(-1)]
-    A = sp.csr_matrix((data, indices, indptr), shape=(nr + len(owner), na * dim))
-    return A.tocsc()
+@cache
+def _upper_pattern(dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of a dim x dim block's upper triangle, column by column."""
+    iu, ju = np.triu_indices(dim)
+    order = np.lexsort((iu, ju))  # column-major
+    return iu[order], ju[order]
+
+
+class _ConstraintMatrix:
+    """The QP's A (CSC), built straight in CSC (no COO or CSR detour; the pair rows'
+    part is sorted once per QP and reused by every round): row k < P has ``ca[k]`` at
+    vehicle ``ca_col[k]``'s columns and, when ``cb_col[k] >= 0``, ``cb[k]`` at
+    ``cb_col[k]``'s; then the step-polytope rows (:meth:`matrix`)."""
+
+    def __init__(self, ca_col: np.ndarray, cb_col: np.ndarray, ca: np.ndarray,
+                 cb: np.ndarray, na: int, dim: int) -> None:
+        two = np.flatnonzero(cb_col >= 0)
+        self.nr, self.na, self.dim = len(ca_col), na, dim
+        self.veh = np.concatenate([ca_col, cb_col[two]])
+        self.row = np.concatenate([np.arange(len(ca_col)), two])
+        self.coef = np.concatenate([ca, cb[two]])
+
+    def matrix(self, C: np.ndarray, owner: np.ndarray) -> sp.csc_matrix:
+        """A with the step-polytope rows ``C`` (nc, dim) appended, row k on vehicle
+        ``owner[k]``'s columns: every column lists its rows in increasing order, as
+        scipy's own conversion gives them (explicit zeros kept)."""
+        na, dim, nr = self.na, self.dim, self.nr
+        veh = np.concatenate([self.veh, owner])
+        row = np.concatenate([self.row, nr + np.arange(len(owner))])
+        coef = np.concatenate([self.coef, C]) if len(C) else self.coef
+        nrows = nr + len(owner)
+        order = np.argsort(veh * nrows + row)  # by vehicle, then row (unique keys)
+        veh, row, coef = veh[order], row[order], coef[order]
+        cnt = np.bincount(veh, minlength=na)  # entries of each of the vehicle's columns
+        indptr = np.zeros(na * dim + 1, dtype=np.int32)
+        np.cumsum(np.repeat(cnt, dim), out=indptr[1:])
+        first = np.zeros(na, dtype=np.int64)  # first entry of each vehicle, sorted
+        np.cumsum(cnt[:-1], out=first[1:])
+        within = np.arange(len(veh)) - first[veh]
+        pos = (indptr[veh * dim][:, None] + np.arange(dim)[None, :] * cnt[veh][:, None]
+               + within[:, None])
+        indices = np.empty(indptr[-1], dtype=np.int32)
+        data = np.empty(indptr[-1])
+        indices[pos] = row[:, None]
+        data[pos] = coef
+        return sp.csc_matrix((data, indices, indptr), shape=(nrows, na * dim))
 
 
 class _Rows:
@@ -442,10 +498,14 @@ class _Rows:
         self.vehicle_group = vehicle_group
         self.group = vehicle_group[va]
         self.pairs, self.ij = len(ij), ij
+        self._one = bool((vb < 0).any())  # rows with one vehicle (obstacles, shares)
 
     def slope(self, u: np.ndarray) -> np.ndarray:
         """Left sides of the rows at steps ``u`` (n, d)."""
-        ub = np.vstack([u, np.zeros((1, u.shape[1]))])[self.vb]  # row -1: zeros
+        if self._one:
+            ub = np.vstack([u, np.zeros((1, u.shape[1]))])[self.vb]  # row -1: zeros
+        else:
+            ub = u[self.vb]
         return np.einsum("kd,kd->k", self.ca, u[self.va]) + np.einsum("kd,kd->k", self.cb, ub)
 
 
