@@ -199,9 +199,10 @@ def step_polytope(directions: np.ndarray, facets: np.ndarray | None = None
     return c, _ICO_H
 
 
-def clip(u: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Rows of ``u`` (n, d) longer than ``s`` (n,) shortened radially to just within it."""
-    nu = np.linalg.norm(u, axis=1)
+def clip(u: np.ndarray, s: np.ndarray, nu: np.ndarray | None = None) -> np.ndarray:
+    """Rows of ``u`` (n, d) longer than ``s`` (n,) shortened radially to just within it;
+    ``nu``: the rows' lengths, when the caller has them (``norm(u, axis=1)``)."""
+    nu = np.linalg.norm(u, axis=1) if nu is None else nu
     f = np.where(nu > s, s / np.where(nu > 0, nu, 1.0) * (1 - 1e-12), 1.0)
     return u * f[:, None]
 

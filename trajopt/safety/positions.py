@@ -127,35 +127,46 @@ class SafetyFilter:
         self._tri_pattern: tuple | None = None  # P's pattern with a lateral weight
         self.stats = {"qp_solves": 0, "qp_failed": 0, "scaled_groups": 0,
                       "stopped_groups": 0, "pairs": 0}
+        rmax = 2 * float(self.r.max(initial=0.0)) + 2 * float(self.s.max(initial=0.0))
+        self._reach = rmax * (1 + 1e-9) + self.margin + self.buffer if rmax > 0 else 0.0
+        #: the pair test's constant part: margin and twice the buffer, metres
+        self._pair_slack = self.margin + 2 * self.buffer
 
     # -- constraints --------------------------------------------------------------------
     def reach(self) -> float:
         """The distance (metres) within which :meth:`pairs` looks for candidate pairs: a
         superset of them is any list of the pairs closer than this (``filter``'s
         ``near``)."""
-        rmax = 2 * float(self.r.max(initial=0.0)) + 2 * float(self.s.max(initial=0.0))
-        return rmax * (1 + 1e-9) + self.margin + self.buffer if rmax > 0 else 0.0
+        return self._reach
 
     def pairs(self, x: np.ndarray, near: np.ndarray | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Candidate pairs (P, 2) that can meet this step, their unit normals (P, d)
         (from j to i) and distances (P,). ``near`` (Q, 2): the pairs (i < j) closer than
         :meth:`reach` or more, from the caller's own neighbour search (else a k-d tree)."""
-        rq = self.reach()
+        ij, diff, d, _ = self._pairs(x, near)
+        return ij, diff / np.where(d > 0, d, 1.0)[:, None], d
+
+    def _pairs(self, x: np.ndarray, near: np.ndarray | None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`pairs` with the differences ``x_i - x_j`` (P, d) in place of the unit
+        normals, and the radii sums (P,)."""
+        rq = self._reach
         if len(x) < 2 or rq <= 0:
-            return np.zeros((0, 2), int), np.zeros((0, x.shape[1])), np.zeros(0)
+            return np.zeros((0, 2), int), np.zeros((0, x.shape[1])), np.zeros(0), np.zeros(0)
         ij = cKDTree(x).query_pairs(rq, output_type="ndarray") if near is None else near
         if not len(ij):
-            return np.zeros((0, 2), int), np.zeros((0, x.shape[1])), np.zeros(0)
+            return np.zeros((0, 2), int), np.zeros((0, x.shape[1])), np.zeros(0), np.zeros(0)
         i, j = ij[:, 0], ij[:, 1]
         R = self.r[i] + self.r[j]
         diff = x[i] - x[j]
         d = np.linalg.norm(diff, axis=1)
-        keep = (R > 0) & (d <= R + self.s[i] + self.s[j] + self.margin + 2 * self.buffer)
+        keep = (R > 0) & (d <= R + self.s[i] + self.s[j] + self._pair_slack)
         if near is not None:
             keep &= d <= rq   # exactly the pairs a search of its own would give
-        ij, d, diff = ij[keep], d[keep], diff[keep]
-        return ij, diff / np.where(d > 0, d, 1.0)[:, None], d
+        if keep.all():
+            return ij, diff, d, R
+        return ij[keep], diff[keep], d[keep], R[keep]
 
     def obstacle_rows(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Vehicle index (Q,), unit normals away from the piece (Q, d) and distances (Q,)
@@ -202,18 +213,19 @@ class SafetyFilter:
     def _rows(self, x: np.ndarray, near: np.ndarray | None = None) -> _Rows | None:
         """The constraints of this step (None when there are none)."""
         n, dim = x.shape
-        ij, pn, pd = self.pairs(x, near)
+        ij, diff, pd, R = self._pairs(x, near)
+        pn = diff / np.where(pd > 0, pd, 1.0)[:, None]
         veh, on, od = self.obstacle_rows(x)
         if not len(ij) and not len(veh):
             return None
-        R = self.r[ij[:, 0]] + self.r[ij[:, 1]]
         # exact rows: R~ - d <= 0; the QP asks for R + margin + buffer - d (which opens a
         # gap closer than that by up to the buffer; if that is infeasible, R~ - d again)
         pb, pbb = self._rhs(R, pd, 0.0), R + self.margin + self.buffer - pd
+        seg = (R, pd, diff)  # for the judge's check of the new positions
         if self.mode == "centralized":
             group = _components(ij, n)
             if not len(veh):  # pairs only (no padding rows to concatenate)
-                return _Rows(ij[:, 0], ij[:, 1], pn, -pn, pb, pbb, group, ij)
+                return _Rows(ij[:, 0], ij[:, 1], pn, -pn, pb, pbb, group, ij, seg)
         else:
             group = np.arange(n)
         ob = self._rhs(self.r[veh], od, 0.0)
@@ -230,7 +242,7 @@ class SafetyFilter:
             vb = np.full(2 * len(ij) + len(veh), -1)
             ca, cb = cat([pn, -pn, on]), np.zeros((2 * len(ij) + len(veh), dim))
             b, bb = cat([pb / 2, pb / 2, ob]), cat([pbb / 2, pbb / 2, obb])
-        return _Rows(va, vb, ca, cb, b, bb, group, ij)
+        return _Rows(va, vb, ca, cb, b, bb, group, ij, seg)
 
     def _rhs(self, R: np.ndarray, d: np.ndarray, extra: float) -> np.ndarray:
         """``R~ - d`` (<= 0) of each constraint, with ``extra`` clearance asked for."""
@@ -371,8 +383,11 @@ class SafetyFilter:
     def _repair(self, x: np.ndarray, u: np.ndarray, rows: _Rows) -> np.ndarray:
         """Make ``u`` exactly safe: onto the ball, then each group with a violated row
         scaled to the largest feasible fraction of its steps, then the judge's check."""
-        u[np.linalg.norm(u, axis=1) <= 1e-12 * self.s] = 0.0  # the QP's round-off
-        u = clip(u, self.s)
+        nu = np.linalg.norm(u, axis=1)
+        tiny = nu <= 1e-12 * self.s  # the QP's round-off
+        u[tiny] = 0.0
+        nu[tiny] = 0.0
+        u = clip(u, self.s, nu)
         slope = rows.slope(u)
         bad = slope < rows.b
         if bad.any():
@@ -387,13 +402,15 @@ class SafetyFilter:
     def _verify(self, x: np.ndarray, u: np.ndarray, rows: _Rows) -> np.ndarray:
         """Check the new positions as the judge does; a failing group holds still."""
         ij = rows.ij
-        R = self.r[ij[:, 0]] + self.r[ij[:, 1]]
-        d0 = x[ij[:, 0]] - x[ij[:, 1]]
-        need = np.minimum(R, np.linalg.norm(d0, axis=1))
+        i, j = ij[:, 0], ij[:, 1]
+        d0 = rows.diff  # x_i - x_j
+        need = np.minimum(rows.R, rows.d)
         d_obs0 = self.pieces.nearest(x)[1] if self.pieces.count else None
         for _ in range(len(x) + 1):
             xn = x + u
-            fail_p = min_norm_on_segments(d0, xn[ij[:, 0]] - xn[ij[:, 1]]) < need
+            fail_p = min_norm_on_segments(d0, xn[i] - xn[j]) < need
+            if d_obs0 is None and not fail_p.any():
+                return u
             fail = np.zeros(len(x), bool)
             fail[ij[fail_p].ravel()] = True
             if d_obs0 is not None:
@@ -493,11 +510,13 @@ class _Rows:
     vehicle (centralized: connected components of the pairs; decentralized: the vehicle
     itself); ``ij`` the candidate pairs."""
 
-    def __init__(self, va, vb, ca, cb, b, bb, vehicle_group, ij) -> None:
+    def __init__(self, va, vb, ca, cb, b, bb, vehicle_group, ij, seg) -> None:
         self.va, self.vb, self.ca, self.cb, self.b, self.bb = va, vb, ca, cb, b, bb
         self.vehicle_group = vehicle_group
         self.group = vehicle_group[va]
         self.pairs, self.ij = len(ij), ij
+        #: radii sums, distances and differences x_i - x_j of the pairs ``ij``
+        self.R, self.d, self.diff = seg
         self._one = bool((vb < 0).any())  # rows with one vehicle (obstacles, shares)
 
     def slope(self, u: np.ndarray) -> np.ndarray:
