@@ -100,29 +100,39 @@ class _Crowd:
         self.stats = {"turned": 0, "unstuck": 0}
         #: closing on a vehicle ahead counts within this distance, metres
         self._ahead = 2 * float(self.r.max()) + o["look_ahead"] * 2 * float(self.s.max())
+        self._cruise = self.s * self.speed  # full step of each vehicle, metres
+        self._progress = 0.1 * self.s  # closer by this counts as progress, metres
+        self._turn = np.deg2rad(o["turn_deg"])
+        self._unstick = np.deg2rad(o["unstick_deg"])
+        #: the k-d tree's radius, and the layer's (a little more: its own test is exact)
+        self._search = max(self._ahead, self.guard.reach())
+        self._guard_sq = (self.guard.reach() * (1 + 1e-9)) ** 2
 
     def set_targets(self, target: np.ndarray) -> None:
         self.target = target
         self.best[:] = np.inf
         self.stuck[:] = 0
 
-    def desired(self, x: np.ndarray, near: np.ndarray | None = None) -> np.ndarray:
-        """Desired steps (n, d), metres (items 1-3 of the module docstring); ``near`` as
-        for :meth:`_closing_ahead` (default: searched here)."""
+    def desired(self, x: np.ndarray, near: np.ndarray | None = None,
+                sq: np.ndarray | None = None) -> np.ndarray:
+        """Desired steps (n, d), metres (items 1-3 of the module docstring); ``near`` and
+        ``sq`` as for :meth:`_closing_ahead` (default: searched here)."""
         gap = self.target - x
         dist = np.linalg.norm(gap, axis=1)
         here = dist <= 1e-12
         g = gap / np.where(here, 1.0, dist)[:, None]
-        length = np.minimum(dist, self.s * self.speed)
+        length = np.minimum(dist, self._cruise)
         # progress counters for the deadlock breaker
-        better = dist < self.best - 0.1 * self.s
+        better = dist < self.best - self._progress
         self.best = np.where(better, dist, self.best)
         self.stuck = np.where(better | here, 0, self.stuck + 1)
         angle = np.zeros(len(x))
-        ahead = self._closing_ahead(x, g, length, self.near(x) if near is None else near)
-        angle[ahead] = np.deg2rad(self.o["turn_deg"])
+        if near is None:
+            near, sq = self.near(x), None
+        ahead = self._closing_ahead(x, g, length, near, sq)
+        angle[ahead] = self._turn
         stuck = self.stuck >= self.o["stuck_steps"]
-        angle[stuck] = np.deg2rad(self.o["unstick_deg"])
+        angle[stuck] = self._unstick
         self.stats["turned"] += int(ahead.sum())
         self.stats["unstuck"] += int(stuck.sum())
         angle[dist <= length] = 0.0  # the last step lands on the target
@@ -130,9 +140,10 @@ class _Crowd:
         return length[:, None] * v
 
     def _closing_ahead(self, x: np.ndarray, g: np.ndarray, length: np.ndarray,
-                       near: np.ndarray) -> np.ndarray:
+                       near: np.ndarray, sq: np.ndarray | None = None) -> np.ndarray:
         """Vehicles with another within ``look_ahead`` steps ahead that they close on;
-        ``near`` (P, 2): the pairs (i < j) closer than :meth:`_reach` (or more)."""
+        ``near`` (P, 2): the pairs (i < j) closer than :meth:`_reach` (or more); ``sq``:
+        their squared distances (P,), when the caller has them."""
         n = len(x)
         out = np.zeros(n, bool)
         reach = self._ahead
@@ -140,7 +151,7 @@ class _Crowd:
             return out
         i, j = near[:, 0], near[:, 1]
         rel = x[j] - x[i]
-        close = np.einsum("kd,kd->k", rel, rel) <= reach * reach
+        close = (np.einsum("kd,kd->k", rel, rel) if sq is None else sq) <= reach * reach
         i, j, rel = i[close], j[close], rel[close]
         v = g * length[:, None]
         # closing is symmetric: rel . (v_i - v_j) > 0 for i towards j and j towards i
@@ -157,12 +168,15 @@ class _Crowd:
         layer's: one k-d tree search a step serves both."""
         if len(x) < 2:
             return np.zeros((0, 2), int)
-        return cKDTree(x).query_pairs(max(self._ahead, self.guard.reach()),
-                                      output_type="ndarray")
+        return cKDTree(x).query_pairs(self._search, output_type="ndarray")
 
     def step(self, x: np.ndarray) -> np.ndarray:
         near = self.near(x)
-        return x + self.guard.filter(x, self.desired(x, near), near)
+        rel = x[near[:, 1]] - x[near[:, 0]]
+        sq = np.einsum("kd,kd->k", rel, rel)
+        u_des = self.desired(x, near, sq)
+        # the layer gets the pairs within its reach (and a hair more: its test is exact)
+        return x + self.guard.filter(x, u_des, near[sq <= self._guard_sq])
 
 
 @register("positions", "crowd", defaults=DEFAULTS, priority=30,
