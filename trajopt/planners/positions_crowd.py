@@ -74,11 +74,11 @@ def _right(g: np.ndarray) -> np.ndarray:
     a (nearly) vertical g."""
     if g.shape[1] == 2:
         return np.stack([g[:, 1], -g[:, 0]], axis=1)
-    axis = np.zeros_like(g)
-    vertical = np.linalg.norm(g[:, :2], axis=1) < 1e-3
-    axis[~vertical, 2] = 1.0
-    axis[vertical, 0] = 1.0
-    r = np.cross(g, axis)
+    # g x z = (g_y, -g_x, 0); g x x = (0, g_z, -g_y), written out (np.cross's own cost)
+    vertical = (np.linalg.norm(g[:, :2], axis=1) < 1e-3)[:, None]
+    zero = np.zeros(len(g))
+    r = np.where(vertical, np.stack([zero, g[:, 2], -g[:, 1]], axis=1),
+                 np.stack([g[:, 1], -g[:, 0], zero], axis=1))
     return r / np.maximum(np.linalg.norm(r, axis=1, keepdims=True), 1e-300)
 
 
@@ -114,9 +114,9 @@ class _Crowd:
         self.stuck[:] = 0
 
     def desired(self, x: np.ndarray, near: np.ndarray | None = None,
-                sq: np.ndarray | None = None) -> np.ndarray:
-        """Desired steps (n, d), metres (items 1-3 of the module docstring); ``near`` and
-        ``sq`` as for :meth:`_closing_ahead` (default: searched here)."""
+                rel: np.ndarray | None = None, sq: np.ndarray | None = None) -> np.ndarray:
+        """Desired steps (n, d), metres (items 1-3 of the module docstring); ``near``,
+        ``rel`` and ``sq`` as for :meth:`_closing_ahead` (default: searched here)."""
         gap = self.target - x
         dist = np.linalg.norm(gap, axis=1)
         here = dist <= 1e-12
@@ -128,8 +128,8 @@ class _Crowd:
         self.stuck = np.where(better | here, 0, self.stuck + 1)
         angle = np.zeros(len(x))
         if near is None:
-            near, sq = self.near(x), None
-        ahead = self._closing_ahead(x, g, length, near, sq)
+            near, rel, sq = self.near(x), None, None
+        ahead = self._closing_ahead(x, g, length, near, rel, sq)
         angle[ahead] = self._turn
         stuck = self.stuck >= self.o["stuck_steps"]
         angle[stuck] = self._unstick
@@ -140,27 +140,32 @@ class _Crowd:
         return length[:, None] * v
 
     def _closing_ahead(self, x: np.ndarray, g: np.ndarray, length: np.ndarray,
-                       near: np.ndarray, sq: np.ndarray | None = None) -> np.ndarray:
+                       near: np.ndarray, rel: np.ndarray | None = None,
+                       sq: np.ndarray | None = None) -> np.ndarray:
         """Vehicles with another within ``look_ahead`` steps ahead that they close on;
-        ``near`` (P, 2): the pairs (i < j) closer than :meth:`_reach` (or more); ``sq``:
-        their squared distances (P,), when the caller has them."""
+        ``near`` (P, 2): the pairs (i < j) closer than :meth:`_reach` (or more); ``rel``
+        (P, d) and ``sq`` (P,): their ``x_j - x_i`` and its squared length, when the caller
+        has them."""
         n = len(x)
         out = np.zeros(n, bool)
         reach = self._ahead
         if n < 2 or reach <= 0 or not len(near):
             return out
         i, j = near[:, 0], near[:, 1]
-        rel = x[j] - x[i]
-        close = (np.einsum("kd,kd->k", rel, rel) if sq is None else sq) <= reach * reach
-        i, j, rel = i[close], j[close], rel[close]
-        v = g * length[:, None]
+        if rel is None or sq is None:
+            rel = x[j] - x[i]
+            sq = np.einsum("kd,kd->k", rel, rel)
+        close = sq <= reach * reach
+        if not close.all():
+            i, j, rel = i[close], j[close], rel[close]
+        # along each one's direction: a = rel . g_i (j ahead of i when > 0), b = rel . g_j
+        a = np.einsum("kd,kd->k", rel, g[i])
+        b = np.einsum("kd,kd->k", rel, g[j])
         # closing is symmetric: rel . (v_i - v_j) > 0 for i towards j and j towards i
-        closing = np.einsum("kd,kd->k", rel, v[i] - v[j]) > 0
+        closing = length[i] * a - length[j] * b > 0
         moving = length > 0
-        front_i = np.einsum("kd,kd->k", rel, g[i]) > 0
-        front_j = np.einsum("kd,kd->k", rel, g[j]) < 0
-        out[i[front_i & closing & moving[i]]] = True
-        out[j[front_j & closing & moving[j]]] = True
+        out[i[(a > 0) & closing & moving[i]]] = True
+        out[j[(b < 0) & closing & moving[j]]] = True
         return out
 
     def near(self, x: np.ndarray) -> np.ndarray:
@@ -174,7 +179,7 @@ class _Crowd:
         near = self.near(x)
         rel = x[near[:, 1]] - x[near[:, 0]]
         sq = np.einsum("kd,kd->k", rel, rel)
-        u_des = self.desired(x, near, sq)
+        u_des = self.desired(x, near, rel, sq)
         # the layer gets the pairs within its reach (and a hair more: its test is exact)
         return x + self.guard.filter(x, u_des, near[sq <= self._guard_sq])
 
