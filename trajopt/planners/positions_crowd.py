@@ -54,6 +54,18 @@ DEFAULTS: dict[str, Any] = {
 }
 
 
+#: The safety layer's OSQP settings in 3D, over its defaults
+#: (:data:`trajopt.safety.positions.QP_SETTINGS`). With ``lateral_weight_3d`` = 0 the QP's
+#: objective is the identity and its rows unit normals, in step-bound units: Ruiz
+#: equilibration has nothing to even out (without it the antipodal 3D crowd of 100 took
+#: as many iterations, and each set-up a fifth less work), and a tolerance of 1e-3 stays
+#: within the clearance the QP asks for beyond the exact rows (2e-3 of a step): a quarter
+#: fewer iterations for the same plan (79 steps, path ratio 1.24), the rare answer short
+#: of the exact rows being scaled back by the layer's repair as always. In 2D (lateral
+#: weight 2) the scaling pays for itself: without it, 28 % more iterations.
+QP_SETTINGS_3D = {"scaling": 0, "eps_abs": 1e-3, "eps_rel": 1e-3}
+
+
 def _check_options(o: dict[str, Any]) -> None:
     def bad(key: str, msg: str, fix: str) -> ProblemError:
         return ProblemError(msg, field=f"method.crowd.{key}", fix=fix)
@@ -91,7 +103,9 @@ class _Crowd:
         self.r = p.radii
         lateral = o["lateral_weight_3d" if p.starts.shape[1] == 3 else "lateral_weight"]
         self.guard = SafetyFilter(self.r, self.s, p.obstacles, mode=o["mode"],
-                                  lateral_weight=lateral)
+                                  lateral_weight=lateral,
+                                  qp_settings=QP_SETTINGS_3D if p.starts.shape[1] == 3
+                                  else None)
         # cruise speeds spread over [1 - speed_spread, 1] (golden-ratio sequence), so that
         # vehicles bound for one point do not all arrive there together
         self.speed = 1.0 - o["speed_spread"] * ((np.arange(p.n) * 0.6180339887498949) % 1.0)

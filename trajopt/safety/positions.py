@@ -103,11 +103,19 @@ class SafetyFilter:
         not approach).
     mode
         ``"centralized"`` or ``"decentralized"`` (module docstring).
+    lateral_weight
+        Centralized: a sidestep costs ``1 + lateral_weight`` times a slow-down of the same
+        size in the QP's objective (0: the nearest steps).
+    qp_settings
+        OSQP settings that replace those of :data:`QP_SETTINGS` (the answer is made exact
+        afterwards whatever they are: they change the steps' quality and cost, never their
+        safety).
     """
 
     def __init__(self, radii: np.ndarray, max_step: np.ndarray,
                  obstacles: Sequence[Obstacle] = (), margin: float = 1e-9,
-                 mode: str = "centralized", lateral_weight: float = 0.0) -> None:
+                 mode: str = "centralized", lateral_weight: float = 0.0,
+                 qp_settings: dict | None = None) -> None:
         if mode not in ("centralized", "decentralized"):
             raise ValueError(f"mode '{mode}': centralized or decentralized")
         self.r = np.asarray(radii, float).copy()
@@ -120,7 +128,8 @@ class SafetyFilter:
         self.lateral = float(lateral_weight)
         self.scale = float(self.s.max())
         self.buffer = QP_BUFFER * self.scale
-        self.session = QPSession(QP_SETTINGS, keep_unconverged=True)
+        self.session = QPSession({**QP_SETTINGS, **(qp_settings or {})},
+                                 keep_unconverged=True)
         self._last = np.zeros((len(self.r), 0))  # last QP answer of each vehicle, metres
         self._warm_ok = np.zeros(len(self.r), bool)
         self._eye: sp.csc_matrix | None = None  # the QP's P when W = I, kept per size
