@@ -127,10 +127,13 @@ class _Crowd:
         self.best[:] = np.inf
         self.stuck[:] = 0
 
-    def desired(self, x: np.ndarray, near: np.ndarray | None = None,
-                rel: np.ndarray | None = None, sq: np.ndarray | None = None) -> np.ndarray:
-        """Desired steps (n, d), metres (items 1-3 of the module docstring); ``near``,
-        ``rel`` and ``sq`` as for :meth:`_closing_ahead` (default: searched here)."""
+    def desired(self, x: np.ndarray, near: np.ndarray | None = None) -> np.ndarray:
+        """Desired steps (n, d), metres (items 1-3 of the module docstring); ``near`` as
+        for :meth:`_closing_ahead` (default: searched here)."""
+        return self._desired(x, self.near(x) if near is None else near)[0]
+
+    def _desired(self, x: np.ndarray, near: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`desired`, and the squared distances (P,) of the pairs ``near``."""
         gap = self.target - x
         dist = np.linalg.norm(gap, axis=1)
         here = dist <= 1e-12
@@ -141,9 +144,7 @@ class _Crowd:
         self.best = np.where(better, dist, self.best)
         self.stuck = np.where(better | here, 0, self.stuck + 1)
         angle = np.zeros(len(x))
-        if near is None:
-            near, rel, sq = self.near(x), None, None
-        ahead = self._closing_ahead(x, g, length, near, rel, sq)
+        ahead, sq = self._closing_ahead(x, g, length, near)
         angle[ahead] = self._turn
         stuck = self.stuck >= self.o["stuck_steps"]
         angle[stuck] = self._unstick
@@ -151,36 +152,35 @@ class _Crowd:
         self.stats["unstuck"] += int(stuck.sum())
         angle[dist <= length] = 0.0  # the last step lands on the target
         v = np.cos(angle)[:, None] * g + np.sin(angle)[:, None] * _right(g)
-        return length[:, None] * v
+        return length[:, None] * v, sq
 
     def _closing_ahead(self, x: np.ndarray, g: np.ndarray, length: np.ndarray,
-                       near: np.ndarray, rel: np.ndarray | None = None,
-                       sq: np.ndarray | None = None) -> np.ndarray:
-        """Vehicles with another within ``look_ahead`` steps ahead that they close on;
-        ``near`` (P, 2): the pairs (i < j) closer than :meth:`_reach` (or more); ``rel``
-        (P, d) and ``sq`` (P,): their ``x_j - x_i`` and its squared length, when the caller
-        has them."""
-        n = len(x)
+                       near: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Vehicles with another within ``look_ahead`` steps ahead that they close on
+        (n,), and the squared distances of the pairs ``near`` (P, 2), the pairs (i < j)
+        closer than :meth:`_reach` (or more)."""
+        n, d = x.shape
         out = np.zeros(n, bool)
+        if n < 2 or not len(near):
+            return out, np.zeros(len(near))
+        i, j = near.T
+        # one gather a side: position, direction and step length of each vehicle
+        Y = np.concatenate([x, g, length[:, None]], axis=1)
+        Yi, Yj = Y[i], Y[j]
+        rel = Yj[:, :d] - Yi[:, :d]  # x_j - x_i
+        sq = np.einsum("kd,kd->k", rel, rel)
         reach = self._ahead
-        if n < 2 or reach <= 0 or not len(near):
-            return out
-        i, j = near[:, 0], near[:, 1]
-        if rel is None or sq is None:
-            rel = x[j] - x[i]
-            sq = np.einsum("kd,kd->k", rel, rel)
-        close = sq <= reach * reach
-        if not close.all():
-            i, j, rel = i[close], j[close], rel[close]
+        if reach <= 0:
+            return out, sq
         # along each one's direction: a = rel . g_i (j ahead of i when > 0), b = rel . g_j
-        a = np.einsum("kd,kd->k", rel, g[i])
-        b = np.einsum("kd,kd->k", rel, g[j])
+        a = np.einsum("kd,kd->k", rel, Yi[:, d:2 * d])
+        b = np.einsum("kd,kd->k", rel, Yj[:, d:2 * d])
+        li, lj = Yi[:, 2 * d], Yj[:, 2 * d]
         # closing is symmetric: rel . (v_i - v_j) > 0 for i towards j and j towards i
-        closing = length[i] * a - length[j] * b > 0
-        moving = length > 0
-        out[i[(a > 0) & closing & moving[i]]] = True
-        out[j[(b < 0) & closing & moving[j]]] = True
-        return out
+        ok = (li * a - lj * b > 0) & (sq <= reach * reach)
+        out[i[ok & (a > 0) & (li > 0)]] = True
+        out[j[ok & (b < 0) & (lj > 0)]] = True
+        return out, sq
 
     def near(self, x: np.ndarray) -> np.ndarray:
         """The pairs (P, 2), i < j, closer than the look-ahead reach or the safety
@@ -191,9 +191,7 @@ class _Crowd:
 
     def step(self, x: np.ndarray) -> np.ndarray:
         near = self.near(x)
-        rel = x[near[:, 1]] - x[near[:, 0]]
-        sq = np.einsum("kd,kd->k", rel, rel)
-        u_des = self.desired(x, near, rel, sq)
+        u_des, sq = self._desired(x, near)
         # the layer gets the pairs within its reach (and a hair more: its test is exact)
         return x + self.guard.filter(x, u_des, near[sq <= self._guard_sq])
 
