@@ -295,11 +295,14 @@ class SafetyFilter:
             full = np.flatnonzero(boxed)
             pc = C_cap[part].reshape(-1, dim)
             owner = np.repeat(capped[part], len(cap))
+            rank = np.tile(np.arange(len(cap)), len(owner) // len(cap))
             if len(full):
                 C_full = step_polytope(e[full])[0]
+                m = C_full.shape[1]
                 pc = np.concatenate([pc, C_full.reshape(-1, dim)])
-                owner = np.concatenate([owner, np.repeat(full, C_full.shape[1])])
-            A = build.matrix(pc, owner)
+                owner = np.concatenate([owner, np.repeat(full, m)])
+                rank = np.concatenate([rank, np.tile(np.arange(m), len(full))])
+            A = build.matrix(pc, owner, rank)
             hi = np.concatenate([np.full(nr, np.inf), h * sa[owner]])
             no_lo = np.full(len(owner), -np.inf)
             for lo_p in lo_pairs:
@@ -473,43 +476,46 @@ def _upper_pattern(dim: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _ConstraintMatrix:
-    """The QP's A (CSC), built straight in CSC (no COO or CSR detour; the pair rows'
-    part is sorted once per QP and reused by every round): row k < P has ``ca[k]`` at
-    vehicle ``ca_col[k]``'s columns and, when ``cb_col[k] >= 0``, ``cb[k]`` at
-    ``cb_col[k]``'s; then the step-polytope rows (:meth:`matrix`)."""
+    """The QP's A (CSC), built straight in CSC (no COO or CSR detour): row k < P has
+    ``ca[k]`` at vehicle ``ca_col[k]``'s columns and, when ``cb_col[k] >= 0``, ``cb[k]`` at
+    ``cb_col[k]``'s; then the step-polytope rows (:meth:`matrix`). The pair rows' entries
+    are sorted by vehicle once, for every round of the QP."""
 
     def __init__(self, ca_col: np.ndarray, cb_col: np.ndarray, ca: np.ndarray,
                  cb: np.ndarray, na: int, dim: int) -> None:
         two = np.flatnonzero(cb_col >= 0)
         self.nr, self.na, self.dim = len(ca_col), na, dim
-        self.veh = np.concatenate([ca_col, cb_col[two]])
-        self.row = np.concatenate([np.arange(len(ca_col)), two])
-        self.coef = np.concatenate([ca, cb[two]])
+        veh = np.concatenate([ca_col, cb_col[two]])
+        row = np.concatenate([np.arange(len(ca_col)), two])
+        order = np.argsort(veh * max(len(ca_col), 1) + row)  # by vehicle, then row
+        self.veh, self.row = veh[order], row[order]
+        self.coef = np.concatenate([ca, cb[two]])[order]
+        self.cnt = np.bincount(self.veh, minlength=na)  # pair entries of each vehicle
+        first = np.zeros(na, dtype=np.int64)
+        np.cumsum(self.cnt[:-1], out=first[1:])
+        self.within = np.arange(len(self.veh)) - first[self.veh]  # rank in its vehicle
 
-    def matrix(self, C: np.ndarray, owner: np.ndarray) -> sp.csc_matrix:
+    def matrix(self, C: np.ndarray, owner: np.ndarray, rank: np.ndarray) -> sp.csc_matrix:
         """A with the step-polytope rows ``C`` (nc, dim) appended, row k on vehicle
-        ``owner[k]``'s columns: every column lists its rows in increasing order, as
-        scipy's own conversion gives them (explicit zeros kept)."""
+        ``owner[k]``'s columns, each vehicle's rows consecutive (``rank``: the place of row
+        k among its vehicle's); every column lists its rows in increasing order, as scipy's
+        own conversion gives them (explicit zeros kept)."""
         na, dim, nr = self.na, self.dim, self.nr
-        veh = np.concatenate([self.veh, owner])
-        row = np.concatenate([self.row, nr + np.arange(len(owner))])
-        coef = np.concatenate([self.coef, C]) if len(C) else self.coef
-        nrows = nr + len(owner)
-        order = np.argsort(veh * nrows + row)  # by vehicle, then row (unique keys)
-        veh, row, coef = veh[order], row[order], coef[order]
-        cnt = np.bincount(veh, minlength=na)  # entries of each of the vehicle's columns
+        cnt_poly = np.bincount(owner, minlength=na)
+        cnt = self.cnt + cnt_poly  # entries in each of the vehicle's dim columns
         indptr = np.zeros(na * dim + 1, dtype=np.int32)
         np.cumsum(np.repeat(cnt, dim), out=indptr[1:])
-        first = np.zeros(na, dtype=np.int64)  # first entry of each vehicle, sorted
-        np.cumsum(cnt[:-1], out=first[1:])
-        within = np.arange(len(veh)) - first[veh]
-        pos = (indptr[veh * dim][:, None] + np.arange(dim)[None, :] * cnt[veh][:, None]
-               + within[:, None])
+        start = indptr[:-1:dim]  # the vehicle's first column
+        k = np.arange(dim)[None, :]
+        pos_p = (start[self.veh] + self.within)[:, None] + k * cnt[self.veh][:, None]
+        pos_c = (start[owner] + self.cnt[owner] + rank)[:, None] + k * cnt[owner][:, None]
         indices = np.empty(indptr[-1], dtype=np.int32)
         data = np.empty(indptr[-1])
-        indices[pos] = row[:, None]
-        data[pos] = coef
-        return sp.csc_matrix((data, indices, indptr), shape=(nrows, na * dim))
+        indices[pos_p] = self.row[:, None]
+        data[pos_p] = self.coef
+        indices[pos_c] = (nr + np.arange(len(owner)))[:, None]
+        data[pos_c] = C
+        return sp.csc_matrix((data, indices, indptr), shape=(nr + len(owner), na * dim))
 
 
 class _Rows:
