@@ -163,19 +163,17 @@ class _Crowd:
         out = np.zeros(n, bool)
         if n < 2 or not len(near):
             return out, np.zeros(len(near))
-        i, j = near.T
-        # one gather a side: position, direction and step length of each vehicle
-        Y = np.concatenate([x, g, length[:, None]], axis=1)
-        Yi, Yj = Y[i], Y[j]
-        rel = Yj[:, :d] - Yi[:, :d]  # x_j - x_i
+        i, j = np.ascontiguousarray(near.T)
+        # row gathers with take (several times faster than fancy indexing, same values)
+        rel = x.take(j, axis=0) - x.take(i, axis=0)  # x_j - x_i
         sq = np.einsum("kd,kd->k", rel, rel)
         reach = self._ahead
         if reach <= 0:
             return out, sq
         # along each one's direction: a = rel . g_i (j ahead of i when > 0), b = rel . g_j
-        a = np.einsum("kd,kd->k", rel, Yi[:, d:2 * d])
-        b = np.einsum("kd,kd->k", rel, Yj[:, d:2 * d])
-        li, lj = Yi[:, 2 * d], Yj[:, 2 * d]
+        a = np.einsum("kd,kd->k", rel, g.take(i, axis=0))
+        b = np.einsum("kd,kd->k", rel, g.take(j, axis=0))
+        li, lj = length[i], length[j]
         # closing is symmetric: rel . (v_i - v_j) > 0 for i towards j and j towards i
         ok = (li * a - lj * b > 0) & (sq <= reach * reach)
         out[i[ok & (a > 0) & (li > 0)]] = True
@@ -193,7 +191,7 @@ class _Crowd:
         near = self.near(x)
         u_des, sq = self._desired(x, near)
         # the layer gets the pairs within its reach (and a hair more: its test is exact)
-        return x + self.guard.filter(x, u_des, near[sq <= self._guard_sq])
+        return x + self.guard.filter(x, u_des, np.compress(sq <= self._guard_sq, near, axis=0))
 
 
 @register("positions", "crowd", defaults=DEFAULTS, priority=30,

@@ -166,16 +166,19 @@ class SafetyFilter:
         ij = cKDTree(x).query_pairs(rq, output_type="ndarray") if near is None else near
         if not len(ij):
             return np.zeros((0, 2), int), np.zeros((0, x.shape[1])), np.zeros(0), np.zeros(0)
+        # (take and compress: NumPy's row gathers and masks of 2-D arrays, several times
+        # faster than fancy indexing, same values)
         i, j = ij[:, 0], ij[:, 1]
         R = self.r[i] + self.r[j]
-        diff = x[i] - x[j]
+        diff = x.take(i, axis=0) - x.take(j, axis=0)
         d = np.linalg.norm(diff, axis=1)
         keep = (R > 0) & (d <= R + self.s[i] + self.s[j] + self._pair_slack)
         if near is not None:
             keep &= d <= rq   # exactly the pairs a search of its own would give
         if keep.all():
             return ij, diff, d, R
-        return ij[keep], diff[keep], d[keep], R[keep]
+        return (np.compress(keep, ij, axis=0), np.compress(keep, diff, axis=0), d[keep],
+                R[keep])
 
     def obstacle_rows(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Vehicle index (Q,), unit normals away from the piece (Q, d) and distances (Q,)
@@ -273,18 +276,19 @@ class SafetyFilter:
             self._last = np.zeros_like(u0)
         col = np.full(n + 1, -1)
         col[active] = np.arange(na)
-        va, vb, ca, cb = rows.va[use], rows.vb[use], rows.ca[use], rows.cb[use]
+        va, vb = rows.va[use], rows.vb[use]
+        ca, cb = np.compress(use, rows.ca, axis=0), np.compress(use, rows.cb, axis=0)
         nr = len(va)
-        ua = u0[active]
+        ua = u0.take(active, axis=0)
         nrm = np.linalg.norm(ua, axis=1)
         e = ua / np.where(nrm > 0, nrm, 1.0)[:, None]
         cap = CAP_FACETS[dim]
         capped = np.flatnonzero(nrm >= BOX_FROM[dim] * self.s[active])
-        C_cap, h = step_polytope(e[capped], cap)  # only the cap's facets (round one)
+        C_cap, h = step_polytope(e.take(capped, axis=0), cap)  # the cap's facets only
         boxed = np.zeros(na, bool)
         slack = np.full(na, 1e-9)
         slack[capped] = CAP_SLACK
-        warm = np.where(self._warm_ok[active, None], self._last[active], ua)
+        warm = np.where(self._warm_ok[active, None], self._last.take(active, axis=0), ua)
         Pm, q = self._objective(ua)
         sa = self.s[active] / S
         build = _ConstraintMatrix(col[va], col[vb], ca, cb, na, dim)
@@ -293,11 +297,11 @@ class SafetyFilter:
         for _ in range(3):
             part = ~boxed[capped]
             full = np.flatnonzero(boxed)
-            pc = C_cap[part].reshape(-1, dim)
+            pc = np.compress(part, C_cap, axis=0).reshape(-1, dim)
             owner = np.repeat(capped[part], len(cap))
             rank = np.tile(np.arange(len(cap)), len(owner) // len(cap))
             if len(full):
-                C_full = step_polytope(e[full])[0]
+                C_full = step_polytope(e.take(full, axis=0))[0]
                 m = C_full.shape[1]
                 pc = np.concatenate([pc, C_full.reshape(-1, dim)])
                 owner = np.concatenate([owner, np.repeat(full, m)])
@@ -420,7 +424,7 @@ class SafetyFilter:
         d_obs0 = self.pieces.nearest(x)[1] if self.pieces.count else None
         for _ in range(len(x) + 1):
             xn = x + u
-            fail_p = min_norm_on_segments(d0, xn[i] - xn[j]) < need
+            fail_p = min_norm_on_segments(d0, xn.take(i, axis=0) - xn.take(j, axis=0)) < need
             if d_obs0 is None and not fail_p.any():
                 return u
             fail = np.zeros(len(x), bool)
@@ -489,7 +493,7 @@ class _ConstraintMatrix:
         row = np.concatenate([np.arange(len(ca_col)), two])
         order = np.argsort(veh * max(len(ca_col), 1) + row)  # by vehicle, then row
         self.veh, self.row = veh[order], row[order]
-        self.coef = np.concatenate([ca, cb[two]])[order]
+        self.coef = np.concatenate([ca, cb.take(two, axis=0)]).take(order, axis=0)
         self.cnt = np.bincount(self.veh, minlength=na)  # pair entries of each vehicle
         first = np.zeros(na, dtype=np.int64)
         np.cumsum(self.cnt[:-1], out=first[1:])
@@ -537,10 +541,11 @@ class _Rows:
     def slope(self, u: np.ndarray) -> np.ndarray:
         """Left sides of the rows at steps ``u`` (n, d)."""
         if self._one:
-            ub = np.vstack([u, np.zeros((1, u.shape[1]))])[self.vb]  # row -1: zeros
+            ub = np.vstack([u, np.zeros((1, u.shape[1]))]).take(self.vb, axis=0)  # -1: 0
         else:
-            ub = u[self.vb]
-        return np.einsum("kd,kd->k", self.ca, u[self.va]) + np.einsum("kd,kd->k", self.cb, ub)
+            ub = u.take(self.vb, axis=0)
+        return (np.einsum("kd,kd->k", self.ca, u.take(self.va, axis=0))
+                + np.einsum("kd,kd->k", self.cb, ub))
 
 
 def safe_replay(x: np.ndarray, radii: np.ndarray, max_step: np.ndarray,
