@@ -193,8 +193,10 @@ def step_polytope(directions: np.ndarray, facets: np.ndarray | None = None
     w = np.array([0.0, 0.0, 1.0])[None, :] - e  # reflection taking +z to e
     ww = np.einsum("ij,ij->i", w, w)
     flip = ww > 1e-24
-    c = np.broadcast_to(normals, (n, *normals.shape)).copy()
     cw = np.einsum("kj,ij->ik", normals, w)
+    if flip.all():  # (every direction but +z itself; the same numbers as below)
+        return normals[None] - 2 * cw[:, :, None] * w[:, None, :] / ww[:, None, None], _ICO_H
+    c = np.broadcast_to(normals, (n, *normals.shape)).copy()
     c[flip] -= 2 * cw[flip, :, None] * w[flip, None, :] / ww[flip, None, None]
     return c, _ICO_H
 
