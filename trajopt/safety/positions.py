@@ -289,7 +289,7 @@ class SafetyFilter:
         slack = np.full(na, 1e-9)
         slack[capped] = CAP_SLACK
         warm = np.where(self._warm_ok[active, None], self._last.take(active, axis=0), ua)
-        Pm, q = self._objective(ua)
+        Pm, q = self._objective(ua, e)
         sa = self.s[active] / S
         build = _ConstraintMatrix(col[va], col[vb], ca, cb, na, dim)
         lo_pairs = (rows.bb[use] / S, np.minimum(rows.bb[use], rows.b[use]) / S)
@@ -333,12 +333,14 @@ class SafetyFilter:
         self._warm_ok[active] = True
         return z
 
-    def _objective(self, ua: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
+    def _objective(self, ua: np.ndarray, g: np.ndarray | None = None
+                   ) -> tuple[sp.csc_matrix, np.ndarray]:
         """P and q of ``sum (u - ua)^T W (u - ua)`` in step-bound units: ``W = I``, or with
         a lateral weight w, ``I + w (I - g g^T)`` for the unit desired direction g (a
         sidestep costs 1 + w times a slow-down of the same size). The sparsity pattern
         depends on the size only: it is built once per size and kept (``W = I``: the
-        whole matrix)."""
+        whole matrix). ``g``: the unit desired directions (zero rows for zero steps), when
+        the caller has them."""
         na, dim = ua.shape
         if not self.lateral:
             if self._eye is None or self._eye.shape[0] != na * dim:
@@ -346,9 +348,9 @@ class SafetyFilter:
                 self._eye = sp.csc_matrix((np.ones(na * dim), k[:-1], k),
                                           shape=(na * dim, na * dim))
             return self._eye, -(ua / self.scale).ravel()
-        nrm = np.linalg.norm(ua, axis=1)
-        g = ua / np.where(nrm > 0, nrm, 1.0)[:, None]
-        W = (1 + self.lateral) * np.eye(dim)[None] - self.lateral * g[:, :, None] * g[:, None]
+        if g is None:
+            nrm = np.linalg.norm(ua, axis=1)
+            g = ua / np.where(nrm > 0, nrm, 1.0)[:, None]
         # its upper triangle in CSC, block by block: column j of block b holds rows b d..b d+j
         iu, ju = _upper_pattern(dim)
         if self._tri_pattern is None or self._tri_pattern[0] != na:
@@ -357,9 +359,20 @@ class SafetyFilter:
             np.cumsum(np.tile(np.bincount(ju, minlength=dim), na), out=indptr[1:])
             self._tri_pattern = (na, rows, indptr)
         _, rows, indptr = self._tri_pattern
-        P = sp.csc_matrix((W[:, iu, ju].ravel(), rows, indptr), shape=(na * dim, na * dim))
-        q = -np.einsum("nij,nj->ni", W, ua / self.scale).ravel()
-        return P, q
+        w, ub = self.lateral, ua / self.scale
+        if dim == 2:  # the 2 x 2 blocks written out (the same numbers as the general case)
+            g0, g1 = g[:, 0], g[:, 1]
+            wg0, wg1 = w * g0, w * g1
+            w00, w11 = (1 + w) - wg0 * g0, (1 + w) - wg1 * g1
+            w01, w10 = 0.0 - wg0 * g1, 0.0 - wg1 * g0
+            data = np.stack([w00, w01, w11], axis=1).ravel()
+            q = -np.stack([w00 * ub[:, 0] + w01 * ub[:, 1],
+                           w10 * ub[:, 0] + w11 * ub[:, 1]], axis=1).ravel()
+        else:
+            W = (1 + w) * np.eye(dim)[None] - w * g[:, :, None] * g[:, None]
+            data = W[:, iu, ju].ravel()
+            q = -np.einsum("nij,nj->ni", W, ub).ravel()
+        return sp.csc_matrix((data, rows, indptr), shape=(na * dim, na * dim)), q
 
     def _solve_local(self, u0: np.ndarray, active: np.ndarray, rows: _Rows) -> np.ndarray:
         """Decentralized: each active vehicle's own program (its shares of the pairs, its
