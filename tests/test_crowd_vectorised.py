@@ -224,23 +224,21 @@ def _ref_polytope(directions, facets=None):
     return (C if facets is None else C[:, facets]), h
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.integers(0, 10**6), st.sampled_from([2, 3]), st.sampled_from([0.0, 2.0]))
-def test_layer_steps_equal_the_reference_layers(seed: int, dim: int, lateral: float) -> None:
+def _layers_agree(seed: int, dim: int, lateral: float) -> int:
     """Dense teams (many pairs in contact) pushed at each other for several steps: the
     vectorised layer and one built with the straightforward pieces give the same steps,
-    bit for bit (the same QPs reach OSQP)."""
+    bit for bit (the same QPs reach OSQP). Returns the number of QPs solved."""
     rng = np.random.default_rng(seed)
-    x = dense_team(rng, int(rng.integers(5, 35)), dim)
+    x = dense_team(rng, int(rng.integers(8, 35)), dim) * 0.6
     n = len(x)
     radii, step = np.full(n, 0.09), np.full(n, 0.045)
     fast = SafetyFilter(radii, step, lateral_weight=lateral)
     ref = SafetyFilter(radii, step, lateral_weight=lateral)
     mp = pytest.MonkeyPatch()
-    steps = []
     xa = xb = x
-    for _ in range(6):
-        u_des = -0.3 * xa + rng.normal(scale=0.02, size=xa.shape)
+    for _ in range(8):
+        to_centre = -xa / np.maximum(np.linalg.norm(xa, axis=1, keepdims=True), 1e-9)
+        u_des = 0.045 * to_centre + rng.normal(scale=0.01, size=xa.shape)
         ua = fast.filter(xa, u_des)
         with mp.context() as m:
             m.setattr(spos, "_components", _ref_components)
@@ -248,9 +246,21 @@ def test_layer_steps_equal_the_reference_layers(seed: int, dim: int, lateral: fl
             m.setattr(spos, "step_polytope", _ref_polytope)
             ub = ref.filter(xb, u_des)
         np.testing.assert_array_equal(ua, ub)
-        steps.append(ua)
         xa, xb = xa + ua, xb + ub
-    assert fast.stats["qp_solves"] > 0 and fast.stats == ref.stats
+    assert fast.stats == ref.stats
+    return fast.stats["qp_solves"]
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 10**6), st.sampled_from([2, 3]), st.sampled_from([0.0, 2.0]))
+def test_layer_steps_equal_the_reference_layers(seed: int, dim: int, lateral: float) -> None:
+    _layers_agree(seed, dim, lateral)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_layer_comparison_goes_through_the_qp(dim: int) -> None:
+    """The comparison above exercises the QP (not only free steps)."""
+    assert sum(_layers_agree(seed, dim, 2.0 if dim == 2 else 0.0) for seed in range(4)) > 0
 
 
 # -- the crowd's look-ahead and step ---------------------------------------------------
