@@ -59,6 +59,16 @@ def _scheduler(log: Path) -> tuple[str, list[subprocess.Popen]]:
     return addr, procs
 
 
+def _commit() -> str:
+    """The repository's commit (short hash), or "unknown" outside a git checkout."""
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True, cwd=Path(__file__).parent
+                              ).stdout.strip() or "unknown"
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--max-n", type=int, default=11,
@@ -113,6 +123,8 @@ def main() -> None:
             if diffs:
                 print(name, diffs[:5], file=sys.stderr)
         counts = ", ".join(f"{n} {s}" for s, n in sorted(status_counts(ref).items()))
+        seeds = len({r.seed for r in runs if r.seed is not None})
+        rejected = sum(str(r.get("message") or "").startswith("rejected") for r in ref)
         cut = (f"cut to its teams of N <= {args.max_n} ({len(runs)} of its {len(full.runs)} runs"
                if len(runs) < len(full.runs) else f"whole ({len(runs)} runs")
         resumed = [name for name, n in executed.items() if n < len(runs)]
@@ -128,8 +140,11 @@ def main() -> None:
                        for m in sorted(by_method)]
         body = (
             f"`python benchmarks/sweeps.py --max-n {args.max_n}`: `sweeps/{args.sweep}.toml` "
-            f"{cut}: antipodal and random swaps, 2D and 3D, every positions method, 2 seeds; "
-            f"statuses {counts}). {fresh}; the local cluster's start-up (two worker "
+            f"{cut}: antipodal and random swaps, 2D and 3D, every positions method, "
+            f"{seeds} seed{'s' if seeds != 1 else ''}, run at commit "
+            f"{_commit()}; statuses {counts}; {rejected} of the errors are runs a method "
+            f"declined without solving, `rejected: ...`). {fresh}; the local cluster's "
+            "start-up (two worker "
             "processes importing trajopt) is inside its wall time, the separately started "
             "scheduler's is not. \"Same table\": every column but `solve_wall_s` equal "
             "(floats to 1e-9 relative) to the serial pass's.\n\n"
@@ -144,7 +159,10 @@ def main() -> None:
                if max(load1, load2) > 2.0 else
                f"\n\nLoad average {load1:.1f} at the start and {load2:.1f} at the end on "
                "its 2 cores (a quiet machine: the passes themselves are the load)."))
-        write_section("sweeps", "Sweeps on Dask: serial against 2 workers (issue 13)", body)
+        whole = len(runs) == len(full.runs)
+        write_section("sweeps" if whole else f"sweeps_max_n_{args.max_n}",
+                      "Sweeps on Dask: serial against 2 workers (issue 13)"
+                      + ("" if whole else f", N <= {args.max_n}"), body)
         print(body)
     finally:
         if args.keep is None:
