@@ -113,6 +113,10 @@ def main(argv: list[str] | None = None) -> None:
                          "in it are not run again (resume a long benchmark)")
     ap.add_argument("--nlp-failures", action="store_true",
                     help="also run the nlp on every team relax did not reach")
+    ap.add_argument("--seed0", type=int, default=SEED0,
+                    help="first seed (tuning: below 150; the report uses the default)")
+    ap.add_argument("--no-write", action="store_true",
+                    help="print the table only (tuning runs must not write the report)")
     ap.add_argument("--nlp-time-limit", type=float, default=600.0,
                     help="wall seconds per nlp run (then it is stalled)")
     args = ap.parse_args(argv)
@@ -126,8 +130,9 @@ def main(argv: list[str] | None = None) -> None:
 
     configs = parse(args.configs, args.seeds)
     nlp_configs = parse(args.nlp_configs or args.configs, args.nlp_seeds)
-    jobs = [(n, k, SEED0 + s, "relax") for n, k, m in configs for s in range(m)]
-    jobs += [(n, k, SEED0 + s, "nlp", args.nlp_time_limit)
+    seed0 = args.seed0
+    jobs = [(n, k, seed0 + s, "relax") for n, k, m in configs for s in range(m)]
+    jobs += [(n, k, seed0 + s, "nlp", args.nlp_time_limit)
              for n, k, m in nlp_configs for s in range(m)]
     t0, load0 = time.perf_counter(), os.getloadavg()[0]
     cached: dict[tuple, dict] = {}
@@ -191,7 +196,10 @@ def main(argv: list[str] | None = None) -> None:
         "spacecraft braked instead (summed over the teams). The nlp carries the knot "
         "margin (docs/attitudes.md).\n\n" + table(rows)
         + ("\n\nRuns that did not reach:\n\n" + lines if lines else "") + cross)
-    write_section("attitude-teams", "Attitudes: random ring teams (issue 17)", body)
+    if seed0 != SEED0 and not args.no_write:
+        raise SystemExit(f"--seed0 {seed0} is not the reporting seed {SEED0}: add --no-write")
+    if not args.no_write:
+        write_section("attitude-teams", "Attitudes: random ring teams (issue 17)", body)
     print(body)
 
 

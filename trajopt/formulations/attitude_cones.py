@@ -266,6 +266,32 @@ def geometry(p: AttitudesProblem) -> ConeGeometry:
 MOTION_STEP = float(np.radians(0.2))
 
 
+def segment_margins(p: AttitudesProblem, q: np.ndarray, max_step: float = MOTION_STEP
+                    ) -> np.ndarray:
+    """The smallest margin (rad, :func:`cone_margins`; inf where a cone is never active)
+    of every cone on every interval of the shortest-arc slerp motion through the samples
+    ``q`` (K, n, 4), both ends included: shape (K - 1, len(p.cones)). The sub-steps are
+    those of :func:`min_margin_on_motion`, whose answer is this array's minimum."""
+    g = geometry(p)
+    q = np.asarray(q, float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    out = np.full((max(len(q) - 1, 0), len(p.cones)), np.inf)
+    for k, (a, b) in enumerate(zip(q[:-1], q[1:], strict=True)):
+        dot = np.sum(a * b, axis=-1)
+        b = np.where(dot[:, None] < 0, -b, b)  # the shorter arc
+        half = np.arccos(np.clip(np.abs(dot), 0.0, 1.0))  # half of each rotation angle
+        m = max(1, int(np.ceil(2 * half.max() / max_step)))
+        s = np.linspace(0.0, 1.0, m + 1)[:, None, None]
+        h = half[None, :, None]
+        tiny = h < 1e-9
+        sin_h = np.where(tiny, 1.0, np.sin(h))
+        frames = (np.where(tiny, 1 - s, np.sin((1 - s) * h) / sin_h) * a
+                  + np.where(tiny, s, np.sin(s * h) / sin_h) * b)
+        frames /= np.linalg.norm(frames, axis=-1, keepdims=True)
+        out[k] = g.margins(frames).min(axis=0)
+    return out
+
+
 def min_margin_on_motion(p: AttitudesProblem, q: np.ndarray, max_step: float = MOTION_STEP
                          ) -> tuple[float, int]:
     """The planners' own check of a trajectory between its samples: the smallest cone
@@ -279,25 +305,9 @@ def min_margin_on_motion(p: AttitudesProblem, q: np.ndarray, max_step: float = M
     """
     if not p.cones:
         return np.inf, -1
-    g = geometry(p)
     q = np.asarray(q, float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    best, where = np.inf, -1
-    for a, b in zip(q[:-1], q[1:], strict=True) if len(q) > 1 else [(q[0], q[0])]:
-        dot = np.sum(a * b, axis=-1)
-        b = np.where(dot[:, None] < 0, -b, b)  # the shorter arc
-        half = np.arccos(np.clip(np.abs(dot), 0.0, 1.0))  # half of each rotation angle
-        m = max(1, int(np.ceil(2 * half.max() / max_step)))
-        s = np.linspace(0.0, 1.0, m + 1)[:, None, None]
-        h = half[None, :, None]
-        tiny = h < 1e-9
-        sin_h = np.where(tiny, 1.0, np.sin(h))
-        frames = (np.where(tiny, 1 - s, np.sin((1 - s) * h) / sin_h) * a
-                  + np.where(tiny, s, np.sin(s * h) / sin_h) * b)
-        frames /= np.linalg.norm(frames, axis=-1, keepdims=True)
-        mg = g.margins(frames)  # (m + 1, cones)
-        c = int(np.argmin(mg.min(axis=0)))
-        v = float(mg[:, c].min())
-        if v < best:
-            best, where = v, c
-    return best, where
+    seg = segment_margins(p, q if len(q) > 1 else np.stack([q[0], q[0]]), max_step)
+    per_cone = seg.min(axis=0)
+    where = int(np.argmin(per_cone))
+    best = float(per_cone[where])
+    return (best, where) if np.isfinite(best) else (np.inf, -1)

@@ -17,8 +17,12 @@ Knots ``k = 0..N`` with step ``h = horizon / N``; unknowns per spacecraft ``i``:
 to the sign of ``q``). The obstacle vector of a plume is the smooth entry point of the
 thruster ray into the other spacecraft's sphere, ``y = (m + s d) / r`` with
 ``s = −m·d − sqrt((m·d)² − |m|² + r²)``, ``m`` the offset of the thruster's spacecraft and
-``d = rotate(q_k^j, thruster)``, so it moves with the other spacecraft's attitude. Whether
-a ray meets a sphere is not smooth, so plume constraints are imposed on an active set of
+``d = rotate(q_k^j, thruster)``, so it moves with the other spacecraft's attitude. Where the ray misses the sphere there is no cone (the judge's and relax's geometry); the
+smooth entry point extends to the ray's closest point, whose "cone" a feasible plan may
+well cross (issue 17: relax's cone-free runs violated it by up to 0.15 in cosine, so the
+warm start was infeasible and Ipopt stayed in restoration), so the constraint is relaxed
+by ``MISS_GAIN`` times the miss, continuous at grazing and slack a little further out.
+Whether a ray meets a sphere is not smooth, so plume constraints are imposed on an active set of
 (cone, knot) pairs: those whose ray meets a slightly inflated sphere on the current
 iterate; after each solve the set grows by the pairs the solution activates, and the
 program is solved again from the previous solution (at most ``outer_iterations`` times).
@@ -110,6 +114,32 @@ def initial_guess(p: AttitudesProblem, lay: Layout, h: float) -> np.ndarray:
     return x
 
 
+def guess_from_attitudes(p: AttitudesProblem, lay: Layout, h: float, q: np.ndarray
+                         ) -> np.ndarray:
+    """A start for the program from knot attitudes ``q`` (N+1, n, 4), scalar-last (e.g.
+    another planner's run resampled): the start ``q0``/``w0`` at knot 0, each rate the one
+    the kinematics needs to turn ``q_k`` into ``q_{k+1}`` (``vec(d) = h/2 w scal(d)``,
+    ``d = q_k* ⊗ q_{k+1}``), each torque the one Euler's equations need for the next rate,
+    both clipped to their boxes; the last rate is zero. Every dynamics equation then holds
+    up to the clipping, so Ipopt starts near the feasible set instead of restoring it."""
+    x = np.zeros(lay.size)
+    for i in range(p.n):
+        qs = qt.align_signs(np.asarray(q[:, i], float), p.q0[i])
+        qs[0] = p.q0[i]
+        W = np.zeros((lay.N + 1, 3))
+        W[0] = p.w0[i]
+        for k in range(1, lay.N):
+            d = qt.difference(qs[k + 1], qs[k])
+            d = -d if d[3] < 0 else d
+            W[k] = np.clip(2 * d[:3] / (h * max(d[3], 1e-3)), -p.rate_limits[i],
+                           p.rate_limits[i])
+        J = np.asarray(p.inertias[i], float)
+        T = np.clip(J * (W[1:] - W[:-1]) / h + np.cross(W[:-1], J * W[:-1]),
+                    -p.torque_limits[i], p.torque_limits[i])
+        x[lay.q[i]], x[lay.w[i]], x[lay.tau[i]] = qs, W, T
+    return x
+
+
 #: rad/s (times h/2): smooths |w × v| at rest (a sharper corner stalls Ipopt; it only
 #: adds to the margin).
 _SMOOTH = 1e-3
@@ -127,6 +157,13 @@ def _cos_keep(angle: float, mu: ca.SX | float) -> ca.SX | float:
         np.cos(min(angle + mu, np.pi))
 
 
+#: Slack per unit of a plume ray's miss (``(dist² − r²)/r²``, ``dist`` the ray's distance
+#: from the sphere's centre; plus ``(b/r)²`` for a sphere behind the thruster): 3 makes
+#: the constraint hold everywhere once the ray misses a sphere 1.3 times larger (the
+#: default ``inflate``), whatever the camera does.
+MISS_GAIN = 3.0
+
+
 def _plume_expr(p: AttitudesProblem, cone: ConeSpec, qj: ca.SX, qi: ca.SX, angle: float,
                 mu: ca.SX | float = 0.0) -> ca.SX:
     """``rotate(q_i, c) · y(q_j) − cos(angle + mu)`` with the smooth ray-sphere entry ``y``
@@ -134,12 +171,14 @@ def _plume_expr(p: AttitudesProblem, cone: ConeSpec, qj: ca.SX, qi: ca.SX, angle
     own, src = p.spacecraft[cone.i], p.spacecraft[cone.j]
     m = ca.DM(src.position - own.position)
     d = qc.rotate(qj, src.thrusters[cone.source].direction)
+    r2 = own.sphere_radius**2
     b = ca.dot(m, d)
-    disc = ca.fmax(b * b - float(m.T @ m) + own.sphere_radius**2, 1e-9)
-    s = -b - ca.sqrt(disc)
+    raw = b * b - float(m.T @ m) + r2
+    s = -b - ca.sqrt(ca.fmax(raw, 1e-9))
     y = (m + s * d) / own.sphere_radius
     cam = qc.rotate(qi, own.cameras[cone.camera])
-    return ca.dot(cam, y) / ca.norm_2(y) - _cos_keep(angle, mu)
+    miss = (ca.fmax(-raw, 0.0) + ca.fmax(b, 0.0) ** 2) / r2  # 0 while the ray meets it
+    return ca.dot(cam, y) / ca.norm_2(y) - _cos_keep(angle, mu) - MISS_GAIN * miss
 
 
 def cone_expr(p: AttitudesProblem, cone: ConeSpec, Q: list[list[ca.SX]], k: int,
@@ -194,11 +233,23 @@ def active_pairs(p: AttitudesProblem, lay: Layout, x: np.ndarray, inflate: float
     return out
 
 
+#: Fractions of a segment where :func:`build` imposes a cone inside it (``subs``).
+SUB_POINTS = (0.25, 0.5, 0.75)
+
+
 def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]],
-          margin: float, weights: Weights, knot_margin: bool = True
+          margin: float, weights: Weights, knot_margin: bool = True,
+          subs: set[tuple[int, int]] | frozenset = frozenset()
           ) -> tuple[dict, np.ndarray, np.ndarray]:
     """The CasADi NLP ``{"x", "f", "g"}`` and the bounds (lbg, ubg) of ``g``; with
-    ``knot_margin`` every cone pair carries the knot margins of its two segments."""
+    ``knot_margin`` every cone pair carries the knot margins of its two segments.
+
+    ``subs`` holds (cone, segment k) pairs imposed also inside segment k, at the points
+    :data:`SUB_POINTS` of the slerp motion: ``((1 − s) q_k + s q_{k+1}) / |...|`` lies on
+    the slerp arc from ``q_k`` to ``q_{k+1}`` (a normalised chord point is on the great
+    circle), each with the knot margin of an eighth of the segment. For a plume, whose
+    source's motion no knot margin covers, this is what keeps a plan out of a cone its
+    knots straddle."""
     X = ca.SX.sym("x", lay.size)
     Q = [[X[lay.q[i, k].tolist()] for k in range(lay.N + 1)] for i in range(p.n)]
     W = [[X[lay.w[i, k].tolist()] for k in range(lay.N + 1)] for i in range(p.n)]
@@ -229,6 +280,19 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
             wj = W[cone.j][seg] if cone.j >= 0 else W[cone.i][seg]
             g.append(cone_expr(p, cone, Q, k, margin,
                                (factor * h * W[cone.i][seg], factor * h * wj)))
+            lbg.append(-np.inf)
+            ubg.append(0.0)
+    for c, k in sorted(subs):
+        cone = p.cones[c]
+        own = [cone.i] + ([cone.j] if cone.j >= 0 else [])
+        for frac in SUB_POINTS:
+            Qs = {}
+            for i in own:
+                mid = (1 - frac) * Q[i][k] + frac * Q[i][k + 1]
+                Qs[i] = {0: mid / ca.norm_2(mid)}
+            wj = W[cone.j][k] if cone.j >= 0 else W[cone.i][k]
+            sweep = (h / 8 * W[cone.i][k], h / 8 * wj) if knot_margin else None
+            g.append(cone_expr(p, cone, Qs, 0, margin, sweep))
             lbg.append(-np.inf)
             ubg.append(0.0)
     return {"x": X, "f": f, "g": ca.vertcat(*g)}, np.array(lbg), np.array(ubg)

@@ -31,7 +31,7 @@ from trajopt.backends import NLPProgram
 from trajopt.core.progress import Progress
 from trajopt.families.attitudes import AttitudesProblem
 from trajopt.formulations import attitude_nlp as fn
-from trajopt.formulations.attitude_cones import min_margin_on_motion
+from trajopt.formulations.attitude_cones import segment_margins
 from trajopt.maths import quaternion as qt
 from trajopt.models.result import Outcome, Result
 from trajopt.planners import check_range, check_solver, nlp_backend, outcome_of, register
@@ -45,50 +45,60 @@ DEFAULTS: dict[str, Any] = {
     "outer_iterations": 4,  #: active-set rounds at most
     "max_iter": 1000,  #: Ipopt iterations per round
     "tol": 1e-8,  #: Ipopt tolerance
+    "mu_strategy": "adaptive",  #: Ipopt's barrier update ("monotone" stalls on teams)
     "guess": "auto",  #: "slerp", "relax" (the relax run resampled), "auto": slerp, then relax
     "solver": "ipopt",  #: NLP backend (trajopt.backends, kind "nlp")
 }
 
 GUESSES = ("auto", "slerp", "relax")
+MU_STRATEGIES = ("adaptive", "monotone")
 #: A judged margin below this (rad) on the slerp motion means the plan enters a cone.
 _ENTRY_TOL = 1e-6
 
 
 def _relax_guess(p: AttitudesProblem, lay: fn.Layout, h: float) -> np.ndarray | None:
     """The relax method's trajectory on the knot grid (held at its last sample), or None
-    when relax produced no usable motion. Rates from the relax run, torques zero."""
+    when relax produced no usable motion; rates and torques those the program's own
+    dynamics need between the knots (:func:`fn.guess_from_attitudes`)."""
     from trajopt.planners import attitudes_relax
 
     r = attitudes_relax.run(p, dict(attitudes_relax.DEFAULTS), Progress())
     if len(r.t) < 2:
         return None
-    t = np.arange(lay.N + 1) * h
-    q = r(t)  # (N+1, n, 4)
-    k = np.clip(np.round(t / p.dt).astype(int), 0, len(r.t) - 1)
-    w = np.asarray(r.arrays["w"])[k]
-    x = np.zeros(lay.size)
-    for i in range(p.n):
-        x[lay.q[i]] = qt.align_signs(q[:, i], p.q0[i])
-        x[lay.w[i]] = np.clip(w[:, i], -p.rate_limits[i], p.rate_limits[i])
-        x[lay.w[i, 0]] = p.w0[i]
-    x[lay.q[:, 0]] = p.q0
-    return x
+    return fn.guess_from_attitudes(p, lay, h, r(np.arange(lay.N + 1) * h))
+
+
+def _near(pairs: set[tuple[int, int]], N: int, reach: int = 1) -> set[tuple[int, int]]:
+    """``pairs`` with each (cone, knot) joined by the same cone at the ``reach`` knots on
+    either side (a plume's ray moves with its source: a cone about to be met is imposed
+    before it is)."""
+    return {(c, j) for c, k in pairs for j in range(max(1, k - reach), min(N, k + reach) + 1)}
 
 
 def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin: float,
            options: dict[str, Any], progress: Progress):
     """Active-set rounds from the guess ``x``; returns (x, sol, pairs, rounds, iterations,
-    judged margin (rad), where, margin, constraints of the final program)."""
+    judged margin (rad), where, margin, constraints of the final program).
+
+    After every solve the planner's own check (:func:`segment_margins`) looks at each
+    cone on each segment of the slerp motion. A cone entered on a segment whose two knots
+    it does not constrain yet is added there (and around); only a cone entered *between*
+    two knots that both carry it widens the margin, by 0.5 deg a round: widening every
+    cone by the depth of a violation of a cone that was simply not imposed over-constrains
+    the program (the cause of most iteration-limit failures on random teams, issue 17)."""
     lbx, ubx = fn.bounds(p, lay)
-    pairs = fn.active_pairs(p, lay, x, options["inflate"])
+    pairs = _near(fn.active_pairs(p, lay, x, options["inflate"]), lay.N)
     backend = nlp_backend("nlp", options)
-    opts = {"max_iter": int(options["max_iter"]), "tol": options["tol"]}
+    opts = {"max_iter": int(options["max_iter"]), "tol": options["tol"],
+            "ipopt.mu_strategy": options["mu_strategy"]} if options["solver"] == "ipopt" \
+        else {"max_iter": int(options["max_iter"]), "tol": options["tol"]}
     rounds, iters, sol, judged, where = 0, 0, None, np.inf, -1
-    built: tuple = (None, None, 0)
+    subs: set[tuple[int, int]] = set()
+    built: tuple = (None, None, None, 0)
     for rounds in range(1, int(options["outer_iterations"]) + 1):  # noqa: B007
         nlp, lbg, ubg = fn.build(p, lay, h, pairs, margin, fn.Weights(),
-                                 bool(options["knot_margin"]))
-        built = (frozenset(pairs), margin, len(lbg))
+                                 bool(options["knot_margin"]), subs)
+        built = (frozenset(pairs), frozenset(subs), margin, len(lbg))
         sol = backend.solve(NLPProgram(nlp, x0=x, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg), opts)
         iters += sol.iterations
         progress.update()
@@ -96,18 +106,30 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
             break
         x = sol.x
         q, _, _ = fn.decode(lay, x)
-        judged, where = min_margin_on_motion(p, q)  # the planner's own continuous check
-        new = fn.active_pairs(p, lay, x, options["inflate"]) - pairs
-        if judged < _ENTRY_TOL:  # between knots: constrain the neighbours, widen the margin
-            new |= {(where, k) for k in range(1, lay.N + 1)}
-            margin += max(-judged, 0.0) + np.radians(0.5)
-        if not new and judged >= _ENTRY_TOL:
+        seg = segment_margins(p, q)  # the planner's own continuous check, (N, cones)
+        per_cone = seg.min(axis=0)
+        where = int(np.argmin(per_cone)) if len(per_cone) else -1
+        judged = float(per_cone[where]) if len(per_cone) else np.inf
+        new = _near(fn.active_pairs(p, lay, x, options["inflate"]), lay.N) - pairs
+        widen, new_subs = False, set()
+        for k, c in zip(*np.nonzero(seg < _ENTRY_TOL), strict=True):
+            ends = {(int(c), j) for j in (k, k + 1) if j >= 1}
+            if ends <= pairs:  # imposed at both knots, entered between them
+                if (int(c), int(k)) in subs:
+                    widen = True
+                new_subs.add((int(c), int(k)))
+            new |= _near(ends, lay.N, 2) - pairs
+        new_subs -= subs
+        if widen:
+            margin += np.radians(0.5)
+        if not new and not widen and not new_subs:
             break
         pairs |= new
-    if built[:2] != (frozenset(pairs), margin):  # grown after the last solve: count it
-        built = (None, None, len(fn.build(p, lay, h, pairs, margin, fn.Weights(),
-                                          bool(options["knot_margin"]))[1]))
-    return x, sol, pairs, rounds, iters, judged, where, margin, built[2]
+        subs |= new_subs
+    if built[:3] != (frozenset(pairs), frozenset(subs), margin):  # grown after the solve
+        built = (None, None, None, len(fn.build(p, lay, h, pairs, margin, fn.Weights(),
+                                                bool(options["knot_margin"]), subs)[1]))
+    return x, sol, pairs, rounds, iters, judged, where, margin, built[3]
 
 
 @register("attitudes", "nlp", defaults=DEFAULTS, priority=20,
@@ -181,6 +203,10 @@ def validate(p: AttitudesProblem, options: dict[str, Any]) -> None:
                                  ("max_iter", 1, 100000, 1000)):
         check_range("nlp", options, key, lo=lo, hi=hi, example=example)
     check_range("nlp", options, "tol", lo=0.0, hi=1.0, lo_open=True, example=1e-8)
+    if options["mu_strategy"] not in MU_STRATEGIES:
+        raise ProblemError(f"mu_strategy '{options['mu_strategy']}' is unknown",
+                           field="method.nlp.mu_strategy",
+                           fix="one of: " + ", ".join(MU_STRATEGIES))
     check_solver("nlp", options, kind="nlp")
     if not options["horizon"] and not p.max_steps * p.dt / 2 > 0:
         raise ProblemError("the default horizon (max_steps * dt / 2) is 0",
