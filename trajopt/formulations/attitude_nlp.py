@@ -233,21 +233,18 @@ def active_pairs(p: AttitudesProblem, lay: Layout, x: np.ndarray, inflate: float
     return out
 
 
-#: Fractions of a segment where :func:`build` imposes a cone inside it (``subs``).
-SUB_POINTS = (0.25, 0.5, 0.75)
-
-
 def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]],
           margin: float, weights: Weights, knot_margin: bool = True,
-          subs: set[tuple[int, int]] | frozenset = frozenset()
+          subs: dict[tuple[int, int], int] | None = None
           ) -> tuple[dict, np.ndarray, np.ndarray]:
     """The CasADi NLP ``{"x", "f", "g"}`` and the bounds (lbg, ubg) of ``g``; with
     ``knot_margin`` every cone pair carries the knot margins of its two segments.
 
-    ``subs`` holds (cone, segment k) pairs imposed also inside segment k, at the points
-    :data:`SUB_POINTS` of the slerp motion: ``((1 − s) q_k + s q_{k+1}) / |...|`` lies on
-    the slerp arc from ``q_k`` to ``q_{k+1}`` (a normalised chord point is on the great
-    circle), each with the knot margin of an eighth of the segment. For a plume, whose
+    ``subs`` maps (cone, segment k) to a number of parts ``P``: the cone is imposed also
+    inside segment k, at the points ``s = 1/P .. (P−1)/P`` of the slerp motion:
+    ``((1 − s) q_k + s q_{k+1}) / |...|`` lies on the slerp arc from ``q_k`` to
+    ``q_{k+1}`` (a normalised chord point is on the great circle), each with the knot
+    margin of ``1/(2P)`` of the segment. For a plume, whose
     source's motion no knot margin covers, this is what keeps a plan out of a cone its
     knots straddle."""
     X = ca.SX.sym("x", lay.size)
@@ -282,16 +279,17 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
                                (factor * h * W[cone.i][seg], factor * h * wj)))
             lbg.append(-np.inf)
             ubg.append(0.0)
-    for c, k in sorted(subs):
+    for (c, k), parts in sorted((subs or {}).items()):
         cone = p.cones[c]
         own = [cone.i] + ([cone.j] if cone.j >= 0 else [])
-        for frac in SUB_POINTS:
+        for frac in np.arange(1, parts) / parts:
             Qs = {}
             for i in own:
                 mid = (1 - frac) * Q[i][k] + frac * Q[i][k + 1]
                 Qs[i] = {0: mid / ca.norm_2(mid)}
             wj = W[cone.j][k] if cone.j >= 0 else W[cone.i][k]
-            sweep = (h / 8 * W[cone.i][k], h / 8 * wj) if knot_margin else None
+            part = h / (2 * parts)
+            sweep = (part * W[cone.i][k], part * wj) if knot_margin else None
             g.append(cone_expr(p, cone, Qs, 0, margin, sweep))
             lbg.append(-np.inf)
             ubg.append(0.0)

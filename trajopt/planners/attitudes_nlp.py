@@ -42,7 +42,7 @@ DEFAULTS: dict[str, Any] = {
     "margin_deg": 1.0,  #: added to every keep-out angle (deg), on top of the knot margin
     "knot_margin": True,  #: every cone carries the sweep of its segments (safe between knots)
     "inflate": 1.3,  #: plume rays meeting a sphere this much larger are constrained
-    "outer_iterations": 4,  #: active-set rounds at most
+    "outer_iterations": 8,  #: active-set rounds at most
     "max_iter": 1000,  #: Ipopt iterations per round
     "tol": 1e-8,  #: Ipopt tolerance
     "mu_strategy": "adaptive",  #: Ipopt's barrier update ("monotone" stalls on teams)
@@ -54,6 +54,8 @@ GUESSES = ("auto", "slerp", "relax")
 MU_STRATEGIES = ("adaptive", "monotone")
 #: A judged margin below this (rad) on the slerp motion means the plan enters a cone.
 _ENTRY_TOL = 1e-6
+#: Most parts a segment is cut into (cone imposed inside it) before margins widen.
+_MAX_PARTS = 16
 
 
 def _relax_guess(p: AttitudesProblem, lay: fn.Layout, h: float) -> np.ndarray | None:
@@ -93,12 +95,12 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
             "ipopt.mu_strategy": options["mu_strategy"]} if options["solver"] == "ipopt" \
         else {"max_iter": int(options["max_iter"]), "tol": options["tol"]}
     rounds, iters, sol, judged, where = 0, 0, None, np.inf, -1
-    subs: set[tuple[int, int]] = set()
+    subs: dict[tuple[int, int], int] = {}
     built: tuple = (None, None, None, 0)
     for rounds in range(1, int(options["outer_iterations"]) + 1):  # noqa: B007
         nlp, lbg, ubg = fn.build(p, lay, h, pairs, margin, fn.Weights(),
                                  bool(options["knot_margin"]), subs)
-        built = (frozenset(pairs), frozenset(subs), margin, len(lbg))
+        built = (frozenset(pairs), frozenset(subs.items()), margin, len(lbg))
         sol = backend.solve(NLPProgram(nlp, x0=x, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg), opts)
         iters += sol.iterations
         progress.update()
@@ -111,22 +113,23 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
         where = int(np.argmin(per_cone)) if len(per_cone) else -1
         judged = float(per_cone[where]) if len(per_cone) else np.inf
         new = _near(fn.active_pairs(p, lay, x, options["inflate"]), lay.N) - pairs
-        widen, new_subs = False, set()
+        widen, grown = False, False
         for k, c in zip(*np.nonzero(seg < _ENTRY_TOL), strict=True):
             ends = {(int(c), j) for j in (k, k + 1) if j >= 1}
             if ends <= pairs:  # imposed at both knots, entered between them
-                if (int(c), int(k)) in subs:
+                key = (int(c), int(k))
+                if subs.get(key, 1) >= _MAX_PARTS:
                     widen = True
-                new_subs.add((int(c), int(k)))
+                else:
+                    subs[key] = 2 * subs.get(key, 2)
+                    grown = True
             new |= _near(ends, lay.N, 2) - pairs
-        new_subs -= subs
         if widen:
             margin += np.radians(0.5)
-        if not new and not widen and not new_subs:
+        if not new and not widen and not grown:
             break
         pairs |= new
-        subs |= new_subs
-    if built[:3] != (frozenset(pairs), frozenset(subs), margin):  # grown after the solve
+    if built[:3] != (frozenset(pairs), frozenset(subs.items()), margin):  # grown after the solve
         built = (None, None, None, len(fn.build(p, lay, h, pairs, margin, fn.Weights(),
                                                 bool(options["knot_margin"]), subs)[1]))
     return x, sol, pairs, rounds, iters, judged, where, margin, built[3]
@@ -150,15 +153,30 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     progress.start(2 * int(options["outer_iterations"]), f"{p.name} nlp")
     tries = {"auto": ["slerp", "relax"], "slerp": ["slerp"], "relax": ["relax"]}[
         options["guess"]]
+    targets = p.targets()
+    best, best_score, total_iters = None, -1, 0
     for used in tries:
         x0 = fn.initial_guess(p, lay, h) if used == "slerp" else _relax_guess(p, lay, h)
         if x0 is None:
             continue
-        x, sol, pairs, rounds, iters, judged, where, margin, n_g = _solve(
-            p, lay, h, x0, margin0, options, progress)
-        if sol is not None and sol.status.ok and judged >= -_ENTRY_TOL:
+        out = _solve(p, lay, h, x0, margin0, options, progress)
+        total_iters += out[4]
+        sol, judged = out[1], out[5]
+        safe = sol is not None and sol.status.ok and judged >= -_ENTRY_TOL
+        q_end = fn.decode(lay, out[0])[0][-1]
+        q_end = q_end / np.linalg.norm(q_end, axis=-1, keepdims=True)
+        arrives = bool(np.all(qt.angle_between(q_end, targets) <= p.goal_tolerance))
+        # a safe plan that arrives ends the search; one that stops short (a local
+        # minimum behind a cone) is kept only until another guess does better
+        score = 2 * safe + arrives if safe else int(sol is not None and sol.status.ok)
+        if score > best_score:
+            best, best_score, best_used = out, score, used
+        if safe and arrives:
             break
     progress.close()
+    used = best_used
+    x, sol, pairs, rounds, iters, judged, where, margin, n_g = best
+    iters = total_iters
     q, w, tau = fn.decode(lay, x)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     label = "Ipopt" if options["solver"] == "ipopt" else str(options["solver"])
