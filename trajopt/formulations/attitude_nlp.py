@@ -235,16 +235,15 @@ def active_pairs(p: AttitudesProblem, lay: Layout, x: np.ndarray, inflate: float
 
 def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]],
           margin: float, weights: Weights, knot_margin: bool = True,
-          subs: dict[tuple[int, int], int] | None = None
+          subs: dict[tuple[int, int], tuple[float, ...]] | None = None
           ) -> tuple[dict, np.ndarray, np.ndarray]:
     """The CasADi NLP ``{"x", "f", "g"}`` and the bounds (lbg, ubg) of ``g``; with
     ``knot_margin`` every cone pair carries the knot margins of its two segments.
 
-    ``subs`` maps (cone, segment k) to a number of parts ``P``: the cone is imposed also
-    inside segment k, at the points ``s = 1/P .. (P−1)/P`` of the slerp motion:
-    ``((1 − s) q_k + s q_{k+1}) / |...|`` lies on the slerp arc from ``q_k`` to
-    ``q_{k+1}`` (a normalised chord point is on the great circle), each with the knot
-    margin of ``1/(2P)`` of the segment. For a plume, whose
+    ``subs`` maps (cone, segment k) to fractions ``s`` in (0, 1): the cone is imposed also
+    inside segment k, at the points ``((1 − s) q_k + s q_{k+1}) / |...|``, which lie on
+    the slerp arc from ``q_k`` to ``q_{k+1}`` (a normalised chord point is on the great
+    circle), each with the knot margin of ``1/(2(P+1))`` of the segment (``P`` fractions). For a plume, whose
     source's motion no knot margin covers, this is what keeps a plan out of a cone its
     knots straddle."""
     X = ca.SX.sym("x", lay.size)
@@ -279,10 +278,11 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
                                (factor * h * W[cone.i][seg], factor * h * wj)))
             lbg.append(-np.inf)
             ubg.append(0.0)
-    for (c, k), parts in sorted((subs or {}).items()):
+    for (c, k), fracs in sorted((subs or {}).items()):
         cone = p.cones[c]
         own = [cone.i] + ([cone.j] if cone.j >= 0 else [])
-        for frac in np.arange(1, parts) / parts:
+        parts = len(fracs) + 1
+        for frac in fracs:
             Qs = {}
             for i in own:
                 mid = (1 - frac) * Q[i][k] + frac * Q[i][k + 1]

@@ -31,6 +31,7 @@ from trajopt.backends import NLPProgram
 from trajopt.core.progress import Progress
 from trajopt.families.attitudes import AttitudesProblem
 from trajopt.formulations import attitude_nlp as fn
+from trajopt.formulations import attitude_cones as cones_mod
 from trajopt.formulations.attitude_cones import segment_margins
 from trajopt.maths import quaternion as qt
 from trajopt.models.result import Outcome, Result
@@ -54,8 +55,22 @@ GUESSES = ("auto", "slerp", "relax")
 MU_STRATEGIES = ("adaptive", "monotone")
 #: A judged margin below this (rad) on the slerp motion means the plan enters a cone.
 _ENTRY_TOL = 1e-6
-#: Most parts a segment is cut into (cone imposed inside it) before margins widen.
-_MAX_PARTS = 16
+#: Most points inside a segment where one cone is imposed before margins widen.
+_MAX_POINTS = 12
+
+
+def _deepest(p: AttitudesProblem, q: np.ndarray, k: int, c: int, points: int = 257
+             ) -> float:
+    """The fraction ``s`` of segment ``k`` of the knots ``q`` (N+1, n, 4) where cone ``c``
+    is entered most deeply (the chord point ``(1−s) q_k + s q_{k+1}``, normalised, on the
+    slerp arc): where a plume ray first grazes a sphere its entry point moves fast, so the
+    quarters of a segment can all miss the few percent of it inside the cone."""
+    a, b = q[k], q[k + 1]
+    b = np.where(np.sum(a * b, axis=-1)[:, None] < 0, -b, b)
+    s = np.linspace(0.0, 1.0, points)[1:-1]
+    frames = (1 - s)[:, None, None] * a + s[:, None, None] * b
+    frames /= np.linalg.norm(frames, axis=-1, keepdims=True)
+    return float(s[int(np.argmin(cones_mod.geometry(p).margins(frames)[:, c]))])
 
 
 def _relax_guess(p: AttitudesProblem, lay: fn.Layout, h: float) -> np.ndarray | None:
@@ -95,7 +110,7 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
             "ipopt.mu_strategy": options["mu_strategy"]} if options["solver"] == "ipopt" \
         else {"max_iter": int(options["max_iter"]), "tol": options["tol"]}
     rounds, iters, sol, judged, where = 0, 0, None, np.inf, -1
-    subs: dict[tuple[int, int], int] = {}
+    subs: dict[tuple[int, int], tuple[float, ...]] = {}
     built: tuple = (None, None, None, 0)
     for rounds in range(1, int(options["outer_iterations"]) + 1):  # noqa: B007
         nlp, lbg, ubg = fn.build(p, lay, h, pairs, margin, fn.Weights(),
@@ -118,10 +133,12 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
             ends = {(int(c), j) for j in (k, k + 1) if j >= 1}
             if ends <= pairs:  # imposed at both knots, entered between them
                 key = (int(c), int(k))
-                if subs.get(key, 1) >= _MAX_PARTS:
+                have = subs.get(key, ())
+                if len(have) >= _MAX_POINTS:
                     widen = True
-                else:
-                    subs[key] = 2 * subs.get(key, 2)
+                else:  # the quarters, then where the cone is entered most deeply
+                    more = (0.25, 0.5, 0.75) if not have else (_deepest(p, q, k, c),)
+                    subs[key] = tuple(sorted(set(have) | set(more)))
                     grown = True
             new |= _near(ends, lay.N, 2) - pairs
         if widen:
