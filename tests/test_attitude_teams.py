@@ -18,6 +18,7 @@ from trajopt.formulations import attitude_plumes as pl
 from trajopt.io.loader import parse_data
 from trajopt.maths import keep_out as judge
 from trajopt.maths import quaternion as qt
+from trajopt.planners import attitudes_nlp
 from trajopt.planners import attitudes_relax as relax
 
 
@@ -434,3 +435,101 @@ def test_relax_checks_the_committed_motion_finer_than_the_judge():
     assert geo.margins(relax._motion(a, b, parts=4)).min() > 0  # the old check: clear
     assert geo.margins(relax._motion(a, b)).min() < 0
     assert judge.min_margin_on_motion(judge.cones_of(p), np.stack([a, b]))[0] < 0
+
+
+# --- issue 17 item 3: the NLP reaches random teams -------------------------------------
+
+def _plume_g(p, cone, q):
+    """The NLP's plume constraint (no margin) at team attitudes ``q`` (n, 4)."""
+    import casadi as ca
+
+    from trajopt.formulations import attitude_nlp as fn
+    X = ca.SX.sym("x", 4 * p.n)
+    Q = [[X[4 * i:4 * i + 4]] for i in range(p.n)]
+    return float(ca.Function("g", [X], [fn.cone_expr(p, cone, Q, 0, 0.0)])(q.ravel()))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000))
+def test_nlp_plume_constraint_is_the_cone_where_the_ray_meets_and_slack_far_off(seed):
+    """Where the thruster ray meets the sphere the NLP's plume constraint is the judge's
+    cone exactly (cos of the angle to the entry point minus cos of the keep-out); where
+    it misses a sphere ``inflate`` (1.5) times larger it holds whatever the camera does
+    (a ray that misses is no cone: relax's cone-free plans must be feasible for it)."""
+    from trajopt.formulations import attitude_nlp as fn
+    rng = np.random.default_rng(seed)
+    p = ring(4, 45, 0)
+    inflate = attitudes_nlp.DEFAULTS["inflate"]
+    cone = p.cones[int(rng.integers(len(p.cones)))]
+    hits = misses = 0
+    for q in random_attitudes(rng, 200).reshape(50, 4, 4):
+        g = _plume_g(p, cone, q)
+        y = planner.obstacle_vector(p, cone, q)
+        if y is not None:
+            cam = qt.rotate(q[cone.i], p.spacecraft[cone.i].cameras[cone.camera])
+            assert g == pytest.approx(cam @ y - np.cos(cone.angle), abs=1e-6)
+            hits += 1
+        elif planner.obstacle_vector(p, cone, q, inflate) is None:
+            assert g <= 1e-12
+            misses += 1
+    assert fn.MISS_GAIN * ((inflate**2 - 1) - fn.MISS_BAND) ** 2 >= 2.0  # slack beyond
+    assert hits + misses > 0
+
+
+def test_guess_from_attitudes_meets_the_dynamics():
+    """Rates and torques of the warm start are those the program's kinematics and Euler
+    equations need: on a slow smooth motion (no clipping) every equality holds."""
+    import casadi as ca
+
+    from trajopt.formulations import attitude_nlp as fn
+    p = ring(3, 30, 1)
+    lay = fn.Layout(n=p.n, N=20)
+    h = 1.5
+    axis = qt.normalize(np.array([0.3, -0.5, 0.8]))
+    u = np.r_[0.0, np.linspace(0, 1, lay.N)]  # knot 1 = knot 0: the start is at rest
+    s = u**2 * (3 - 2 * u)
+    q = np.stack([[qt.multiply(p.q0[i], qt.from_axis_angle(axis, 0.3 * si))
+                   for i in range(p.n)] for si in s])
+    x = fn.guess_from_attitudes(p, lay, h, q)
+    nlp, lbg, ubg = fn.build(p, lay, h, set(), 0.0, fn.Weights())
+    g = np.array(ca.Function("g", [nlp["x"]], [nlp["g"]])(x)).ravel()
+    rows = lay.n * lay.N * 7
+    assert len(g) == rows and np.abs(g).max() < 1e-9
+    lbx, ubx = fn.bounds(p, lay)
+    assert np.all(x >= lbx - 1e-12) and np.all(x <= ubx + 1e-12)
+
+
+def test_segment_margins_are_the_motion_check_per_segment():
+    rng = np.random.default_rng(7)
+    p = ring(5, 30, 2)
+    q = np.stack([random_attitudes(rng, p.n) for _ in range(4)])
+    seg = planner.segment_margins(p, q)
+    assert seg.shape == (3, len(p.cones))
+    best, where = planner.min_margin_on_motion(p, q)
+    assert seg.min() == best and seg[:, where].min() == best
+    for k in range(3):
+        assert seg[k].min() == planner.min_margin_on_motion(p, q[k:k + 2])[0]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_nlp_reaches_random_teams_of_six_outside_every_cone(seed):
+    """Tuning seeds where the NLP used to end at Ipopt's iteration limit (issue 17):
+    reached, and the judge's continuous margin is not negative."""
+    r = trajopt.solve(ring(6, 45, seed), "nlp")
+    s = r.summary
+    assert s["status"] == "reached", s["message"]
+    assert s["min_cone_margin_deg"] is None or s["min_cone_margin_deg"] >= 0.0
+    assert r.stats["guess"] in ("slerp", "relax")
+
+
+def test_nlp_without_rounds_returns_a_plan_through_a_cone_as_error():
+    """One round and no cone imposed: Ipopt converges through a plume cone of a random
+    team; the planner's own check refuses it."""
+    from trajopt.formulations import attitude_nlp as fn
+    p = ring(6, 45, 0)
+    import unittest.mock as mock
+    with mock.patch.object(fn, "active_pairs", lambda *a, **k: set()):
+        r = trajopt.solve(p, "nlp", outer_iterations=1, guess="slerp")
+    assert r.summary["status"] == "error", r.summary
+    assert "enters the plume cone" in r.summary["message"]
+    assert r.summary["min_cone_margin_deg"] < 0.0

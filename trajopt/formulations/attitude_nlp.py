@@ -17,14 +17,18 @@ Knots ``k = 0..N`` with step ``h = horizon / N``; unknowns per spacecraft ``i``:
 to the sign of ``q``). The obstacle vector of a plume is the smooth entry point of the
 thruster ray into the other spacecraft's sphere, ``y = (m + s d) / r`` with
 ``s = −m·d − sqrt((m·d)² − |m|² + r²)``, ``m`` the offset of the thruster's spacecraft and
-``d = rotate(q_k^j, thruster)``, so it moves with the other spacecraft's attitude. Where the ray misses the sphere there is no cone (the judge's and relax's geometry); the
+``d = rotate(q_k^j, thruster)``, so it moves with the other spacecraft's attitude.
+
+Where the ray misses the sphere there is no cone (the judge's and relax's geometry). The
 smooth entry point extends to the ray's closest point, whose "cone" a feasible plan may
 well cross (issue 17: relax's cone-free runs violated it by up to 0.15 in cosine, so the
 warm start was infeasible and Ipopt stayed in restoration), so the constraint is relaxed
-by ``MISS_GAIN`` times the miss, continuous at grazing and slack a little further out.
-Whether a ray meets a sphere is not smooth, so plume constraints are imposed on an active set of
-(cone, knot) pairs: those whose ray meets a slightly inflated sphere on the current
-iterate; after each solve the set grows by the pairs the solution activates, and the
+by ``MISS_GAIN`` times the squared miss beyond a grazing band ``MISS_BAND``: continuous
+and once differentiable, exact while the ray meets the sphere, conservative in the band
+(a ray first grazing a sphere makes its entry point appear at the tangent point and run
+fast, which knots on either side cannot otherwise see), slack further out. Plume
+constraints are imposed on an active set of (cone, knot) pairs: those whose ray meets a
+slightly inflated sphere on the current iterate; after each solve the set grows by the pairs the solution activates, and the
 program is solved again from the previous solution (at most ``outer_iterations`` times).
 
 **Safety between knots** (issue 11). Between knots every attitude moves on the slerp from
@@ -157,15 +161,21 @@ def _cos_keep(angle: float, mu: ca.SX | float) -> ca.SX | float:
         np.cos(min(angle + mu, np.pi))
 
 
-#: Slack per unit of a plume ray's miss (``(dist² − r²)/r²``, ``dist`` the ray's distance
-#: from the sphere's centre; plus ``(b/r)²`` for a sphere behind the thruster): 3 makes
-#: the constraint hold everywhere once the ray misses a sphere 1.3 times larger (the
-#: default ``inflate``), whatever the camera does.
-MISS_GAIN = 3.0
+#: A plume ray that misses the sphere by less than this (``(dist² − r²)/r²``, ``dist``
+#: the ray's distance from the sphere's centre: up to 1.2 r) still keeps the camera off
+#: its closest point, as if it grazed: where a ray first grazes the sphere its entry point
+#: (the tangent point) appears at once and then runs fast, so a cone entered there
+#: between two knots is kept out by the knots on either side instead.
+MISS_BAND = 0.44
+#: Slack per squared unit of miss beyond the band (plus ``(b/r)²`` for a sphere behind
+#: the thruster; squared, so the constraint stays once differentiable for Ipopt): 3.1
+#: makes it hold whatever the camera does once the ray misses a sphere 1.5 times larger
+#: (the planner's default ``inflate``).
+MISS_GAIN = 3.1
 
 
 def _plume_expr(p: AttitudesProblem, cone: ConeSpec, qj: ca.SX, qi: ca.SX, angle: float,
-                mu: ca.SX | float = 0.0) -> ca.SX:
+                mu: ca.SX | float = 0.0, band: float = MISS_BAND) -> ca.SX:
     """``rotate(q_i, c) · y(q_j) − cos(angle + mu)`` with the smooth ray-sphere entry ``y``
     (``mu`` the knot margin, rad)."""
     own, src = p.spacecraft[cone.i], p.spacecraft[cone.j]
@@ -177,12 +187,13 @@ def _plume_expr(p: AttitudesProblem, cone: ConeSpec, qj: ca.SX, qi: ca.SX, angle
     s = -b - ca.sqrt(ca.fmax(raw, 1e-9))
     y = (m + s * d) / own.sphere_radius
     cam = qc.rotate(qi, own.cameras[cone.camera])
-    miss = (ca.fmax(-raw, 0.0) + ca.fmax(b, 0.0) ** 2) / r2  # 0 while the ray meets it
+    miss = ca.fmax(-raw / r2 - band, 0.0) ** 2 + ca.fmax(b, 0.0) ** 2 / r2  # C1
     return ca.dot(cam, y) / ca.norm_2(y) - _cos_keep(angle, mu) - MISS_GAIN * miss
 
 
 def cone_expr(p: AttitudesProblem, cone: ConeSpec, Q: list[list[ca.SX]], k: int,
-              margin: float, sweep: tuple[ca.SX, ca.SX] | None = None) -> ca.SX:
+              margin: float, sweep: tuple[ca.SX, ca.SX] | None = None,
+              band: float = MISS_BAND) -> ca.SX:
     """The constraint ``g <= 0`` of ``cone`` at knot ``k`` (``Q[i][k]`` symbolic attitudes).
 
     ``sweep`` = (``f h · w^i``, ``f h · w^j``) of the segment the knot margin covers
@@ -208,7 +219,24 @@ def cone_expr(p: AttitudesProblem, cone: ConeSpec, Q: list[list[ca.SX]], k: int,
         other = qc.rotate(Q[cone.j][k], other_body)
         mu = mu_i if sweep is None else mu_i + _sweep(hj, other_body)
         return ca.dot(cam, other) - _cos_keep(angle, mu)
-    return _plume_expr(p, cone, Q[cone.j][k], qi, angle, mu_i)
+    return _plume_expr(p, cone, Q[cone.j][k], qi, angle, mu_i, band)
+
+
+def unbanded_cones(p: AttitudesProblem, margin: float) -> frozenset[int]:
+    """Plume cones whose grazing band (:data:`MISS_BAND`) the start or the targets
+    violate: the band is not a cone, so a team may rest in it; those cones are imposed
+    without it (else the program is infeasible at knot 1, which the start fixes)."""
+    X = ca.SX.sym("x", 4 * p.n)
+    Q = [[X[4 * i:4 * i + 4]] for i in range(p.n)]
+    ends = [np.asarray(p.q0, float).ravel(), np.asarray(p.targets(), float).ravel()]
+    out = set()
+    for c, cone in enumerate(p.cones):
+        if cone.kind != "plume":
+            continue
+        f = ca.Function("g", [X], [cone_expr(p, cone, Q, 0, margin)])
+        if any(float(f(x)) > 0.0 for x in ends):
+            out.add(c)
+    return frozenset(out)
 
 
 def knot_sweeps(k: int, N: int) -> list[tuple[int, float]]:
@@ -235,7 +263,8 @@ def active_pairs(p: AttitudesProblem, lay: Layout, x: np.ndarray, inflate: float
 
 def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]],
           margin: float, weights: Weights, knot_margin: bool = True,
-          subs: dict[tuple[int, int], tuple[float, ...]] | None = None
+          subs: dict[tuple[int, int], tuple[float, ...]] | None = None,
+          unbanded: frozenset[int] = frozenset()
           ) -> tuple[dict, np.ndarray, np.ndarray]:
     """The CasADi NLP ``{"x", "f", "g"}`` and the bounds (lbg, ubg) of ``g``; with
     ``knot_margin`` every cone pair carries the knot margins of its two segments.
@@ -243,9 +272,10 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
     ``subs`` maps (cone, segment k) to fractions ``s`` in (0, 1): the cone is imposed also
     inside segment k, at the points ``((1 − s) q_k + s q_{k+1}) / |...|``, which lie on
     the slerp arc from ``q_k`` to ``q_{k+1}`` (a normalised chord point is on the great
-    circle), each with the knot margin of ``1/(2(P+1))`` of the segment (``P`` fractions). For a plume, whose
-    source's motion no knot margin covers, this is what keeps a plan out of a cone its
-    knots straddle."""
+    circle), each with the knot margin of ``1/(2(P+1))`` of the segment (``P``
+    fractions). For a plume, whose source's motion no knot margin covers, this is what
+    keeps a plan out of a cone its knots straddle. Cones in ``unbanded`` are imposed without the grazing band
+    (:func:`unbanded_cones`)."""
     X = ca.SX.sym("x", lay.size)
     Q = [[X[lay.q[i, k].tolist()] for k in range(lay.N + 1)] for i in range(p.n)]
     W = [[X[lay.w[i, k].tolist()] for k in range(lay.N + 1)] for i in range(p.n)]
@@ -268,14 +298,16 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
     for c, k in sorted(pairs):
         cone = p.cones[c]
         if not knot_margin:
-            g.append(cone_expr(p, cone, Q, k, margin))
+            g.append(cone_expr(p, cone, Q, k, margin,
+                               band=0.0 if c in unbanded else MISS_BAND))
             lbg.append(-np.inf)
             ubg.append(0.0)
             continue
         for seg, factor in knot_sweeps(k, lay.N):
             wj = W[cone.j][seg] if cone.j >= 0 else W[cone.i][seg]
             g.append(cone_expr(p, cone, Q, k, margin,
-                               (factor * h * W[cone.i][seg], factor * h * wj)))
+                               (factor * h * W[cone.i][seg], factor * h * wj),
+                               0.0 if c in unbanded else MISS_BAND))
             lbg.append(-np.inf)
             ubg.append(0.0)
     for (c, k), fracs in sorted((subs or {}).items()):
@@ -290,7 +322,8 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
             wj = W[cone.j][k] if cone.j >= 0 else W[cone.i][k]
             part = h / (2 * parts)
             sweep = (part * W[cone.i][k], part * wj) if knot_margin else None
-            g.append(cone_expr(p, cone, Qs, 0, margin, sweep))
+            g.append(cone_expr(p, cone, Qs, 0, margin, sweep,
+                               0.0 if c in unbanded else MISS_BAND))
             lbg.append(-np.inf)
             ubg.append(0.0)
     return {"x": X, "f": f, "g": ca.vertcat(*g)}, np.array(lbg), np.array(ubg)

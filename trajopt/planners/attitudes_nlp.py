@@ -30,8 +30,8 @@ import numpy as np
 from trajopt.backends import NLPProgram
 from trajopt.core.progress import Progress
 from trajopt.families.attitudes import AttitudesProblem
-from trajopt.formulations import attitude_nlp as fn
 from trajopt.formulations import attitude_cones as cones_mod
+from trajopt.formulations import attitude_nlp as fn
 from trajopt.formulations.attitude_cones import segment_margins
 from trajopt.maths import quaternion as qt
 from trajopt.models.result import Outcome, Result
@@ -42,9 +42,9 @@ DEFAULTS: dict[str, Any] = {
     "horizon": 0.0,  #: s; 0 = half the file's step budget (max_steps * dt / 2)
     "margin_deg": 1.0,  #: added to every keep-out angle (deg), on top of the knot margin
     "knot_margin": True,  #: every cone carries the sweep of its segments (safe between knots)
-    "inflate": 1.3,  #: plume rays meeting a sphere this much larger are constrained
+    "inflate": 1.5,  #: plume rays meeting a sphere this much larger are constrained
     "outer_iterations": 8,  #: active-set rounds at most
-    "max_iter": 1000,  #: Ipopt iterations per round
+    "max_iter": 600,  #: Ipopt iterations per round (a converging round needs < 400)
     "tol": 1e-8,  #: Ipopt tolerance
     "mu_strategy": "adaptive",  #: Ipopt's barrier update ("monotone" stalls on teams)
     "guess": "auto",  #: "slerp", "relax" (the relax run resampled), "auto": slerp, then relax
@@ -111,10 +111,11 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
         else {"max_iter": int(options["max_iter"]), "tol": options["tol"]}
     rounds, iters, sol, judged, where = 0, 0, None, np.inf, -1
     subs: dict[tuple[int, int], tuple[float, ...]] = {}
+    unbanded = fn.unbanded_cones(p, margin)
     built: tuple = (None, None, None, 0)
     for rounds in range(1, int(options["outer_iterations"]) + 1):  # noqa: B007
         nlp, lbg, ubg = fn.build(p, lay, h, pairs, margin, fn.Weights(),
-                                 bool(options["knot_margin"]), subs)
+                                 bool(options["knot_margin"]), subs, unbanded)
         built = (frozenset(pairs), frozenset(subs.items()), margin, len(lbg))
         sol = backend.solve(NLPProgram(nlp, x0=x, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg), opts)
         iters += sol.iterations
@@ -148,7 +149,7 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
         pairs |= new
     if built[:3] != (frozenset(pairs), frozenset(subs.items()), margin):  # grown after the solve
         built = (None, None, None, len(fn.build(p, lay, h, pairs, margin, fn.Weights(),
-                                                bool(options["knot_margin"]), subs)[1]))
+                                                bool(options["knot_margin"]), subs, unbanded)[1]))
     return x, sol, pairs, rounds, iters, judged, where, margin, built[3]
 
 
