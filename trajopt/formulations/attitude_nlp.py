@@ -28,7 +28,8 @@ and once differentiable, exact while the ray meets the sphere, conservative in t
 (a ray first grazing a sphere makes its entry point appear at the tangent point and run
 fast, which knots on either side cannot otherwise see), slack further out. Plume
 constraints are imposed on an active set of (cone, knot) pairs: those whose ray meets a
-slightly inflated sphere on the current iterate; after each solve the set grows by the pairs the solution activates, and the
+slightly inflated sphere on the current iterate; after each solve the set grows by the
+pairs the solution activates, and the
 program is solved again from the previous solution (at most ``outer_iterations`` times).
 
 **Safety between knots** (issue 11). Between knots every attitude moves on the slerp from
@@ -274,7 +275,8 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
     the slerp arc from ``q_k`` to ``q_{k+1}`` (a normalised chord point is on the great
     circle), each with the knot margin of ``1/(2(P+1))`` of the segment (``P``
     fractions). For a plume, whose source's motion no knot margin covers, this is what
-    keeps a plan out of a cone its knots straddle. Cones in ``unbanded`` are imposed without the grazing band
+    keeps a plan out of a cone its knots straddle. Cones in ``unbanded`` are imposed
+    without the grazing band
     (:func:`unbanded_cones`)."""
     X = ca.SX.sym("x", lay.size)
     Q = [[X[lay.q[i, k].tolist()] for k in range(lay.N + 1)] for i in range(p.n)]
