@@ -12,12 +12,21 @@ the sweep between knots for every camera (and every source but a plume, whose mo
 between knots the dense check below covers).
 
 The guess is the slerp from every start to its target, or the relax method's run (option
-``guess``; ``auto`` tries slerp, then relax when the first solve fails or its plan enters a
-cone). Every solution is checked with the planners' own cone geometry on the slerp motion
-between knots (:func:`trajopt.formulations.attitude_cones.min_margin_on_motion`; the judge
-checks it again with its own); a plan that enters a cone between knots gets that cone at
-every knot and a wider margin, and is solved again; one that still enters a cone is
-returned as ``error``, never as converged.
+``guess``; ``auto`` tries slerp, then relax when the first solve fails, enters a cone or
+stops short of the targets), resampled to the knots with the rates and torques the
+program's own dynamics need (:func:`~trajopt.formulations.attitude_nlp.guess_from_attitudes`).
+Ipopt runs with the adaptive barrier update (``mu_strategy``): with the monotone one a
+random team of 6 spent its 1000 iterations in the restoration phase (issue 17).
+
+Every solution is checked with the planners' own cone geometry on the slerp motion, per
+segment and cone (:func:`trajopt.formulations.attitude_cones.segment_margins`; the judge
+checks it again with its own). A cone entered on a segment whose knots it does not
+constrain yet is added there and at two knots around; a cone entered *between* two knots
+that carry it is imposed inside the segment (at its quarters, then at the point entered
+most deeply: a plume ray that first grazes a sphere makes its entry point appear at the
+tangent point and run fast); only after 12 such points does the margin widen (0.5 deg a
+round). A plan that still enters a cone is returned as ``error``, never as converged.
+"""
 """
 
 from __future__ import annotations
