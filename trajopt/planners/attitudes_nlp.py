@@ -14,7 +14,8 @@ between knots the dense check below covers).
 The guess is the slerp from every start to its target, or the relax method's run (option
 ``guess``; ``auto`` tries slerp, then relax when the first solve fails, enters a cone or
 stops short of the targets), resampled to the knots with the rates and torques the
-program's own dynamics need (:func:`~trajopt.formulations.attitude_nlp.guess_from_attitudes`).
+program's own dynamics need
+(:func:`~trajopt.formulations.attitude_nlp.guess_from_attitudes`).
 Ipopt runs with the adaptive barrier update (``mu_strategy``): with the monotone one a
 random team of 6 spent its 1000 iterations in the restoration phase (issue 17).
 
@@ -26,7 +27,6 @@ that carry it is imposed inside the segment (at its quarters, then at the point 
 most deeply: a plume ray that first grazes a sphere makes its entry point appear at the
 tangent point and run fast); only after 12 such points does the margin widen (0.5 deg a
 round). A plan that still enters a cone is returned as ``error``, never as converged.
-"""
 """
 
 from __future__ import annotations
