@@ -117,6 +117,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="first seed (tuning: below 150; the report uses the default)")
     ap.add_argument("--no-write", action="store_true",
                     help="print the table only (tuning runs must not write the report)")
+    ap.add_argument("--note", default="",
+                    help="a paragraph added under the table (e.g. how a cached run was made)")
     ap.add_argument("--nlp-time-limit", type=float, default=600.0,
                     help="wall seconds per nlp run (then it is stalled)")
     args = ap.parse_args(argv)
@@ -195,6 +197,7 @@ def main(argv: list[str] | None = None) -> None:
         "/ by braking / steps whose committed motion would have entered a cone and whose "
         "spacecraft braked instead (summed over the teams). The nlp carries the knot "
         "margin (docs/attitudes.md).\n\n" + table(rows)
+        + (f"\n\n{args.note}" if args.note else "")
         + ("\n\nRuns that did not reach:\n\n" + lines if lines else "") + cross)
     if seed0 != SEED0 and not args.no_write:
         raise SystemExit(f"--seed0 {seed0} is not the reporting seed {SEED0}: add --no-write")
