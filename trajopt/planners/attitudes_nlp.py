@@ -115,9 +115,9 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
     lbx, ubx = fn.bounds(p, lay)
     pairs = _near(fn.active_pairs(p, lay, x, options["inflate"]), lay.N)
     backend = nlp_backend("nlp", options)
+    # "ipopt."-prefixed: every other backend skips it (trajopt.backends.nlpsol)
     opts = {"max_iter": int(options["max_iter"]), "tol": options["tol"],
-            "ipopt.mu_strategy": options["mu_strategy"]} if options["solver"] == "ipopt" \
-        else {"max_iter": int(options["max_iter"]), "tol": options["tol"]}
+            "ipopt.mu_strategy": options["mu_strategy"]}
     rounds, iters, sol, judged, where = 0, 0, None, np.inf, -1
     subs: dict[tuple[int, int], tuple[float, ...]] = {}
     unbanded = fn.unbanded_cones(p, margin)
