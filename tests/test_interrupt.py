@@ -18,7 +18,13 @@ from pathlib import Path
 
 import pytest
 
-CHILD = textwrap.dedent("""
+#: Python leaves SIGINT ignored in a process started with it ignored, as every job a
+#: non-interactive shell puts in the background is (``cmd &``, nohup): a test run from such
+#: a job would see its Ctrl-C ignored. The children take Python's own handler, as in a
+#: terminal's foreground.
+FOREGROUND = "import signal; signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+
+CHILD = FOREGROUND + textwrap.dedent("""
     import sys
     from trajopt.core import progress
     from trajopt.cli import main
@@ -94,7 +100,7 @@ def test_sigint_ends_solve_with_130_and_saves_nothing(tmp_path: Path, problem: s
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
 
 
-BIG_PROGRAM = textwrap.dedent("""
+BIG_PROGRAM = FOREGROUND + textwrap.dedent("""
     import sys, time
     import numpy as np, scipy.sparse as sp
     from trajopt.core import deadline

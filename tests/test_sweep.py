@@ -230,7 +230,10 @@ def _killer(problem, method):
 
 #: An interrupted sweep: the client in its own process, stopped with Ctrl-C (SIGINT).
 SCRIPT = """
-import sys, time
+import signal, sys, time
+# Python's own Ctrl-C handler even when this test runs in a background job (which starts
+# its children with SIGINT ignored): the sweep below is interrupted with SIGINT
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from trajopt import api
 from trajopt.sweep import load_sweep, run_sweep
 
