@@ -186,7 +186,11 @@ def main(argv: list[str] | None = None) -> None:
         f"`python benchmarks/attitude_teams.py --configs {args.configs}"
         + (f" --nlp-configs {args.nlp_configs}" if args.nlp_configs else "")
         + (" --nlp-failures" if args.nlp_failures else "")
-        + f"` ({args.jobs} processes, {total:.0f} s in all; 1-minute load average "
+        + f" --nlp-time-limit {args.nlp_time_limit:g} --jobs {args.jobs}"
+        + (" --cache FILE" if args.cache else "")
+        + f"` ({args.jobs} process{'es' if args.jobs != 1 else ''}, {total:.0f} s in all"
+        + ("" if not args.cache else " for the runs not already in the cache")
+        + "; 1-minute load average "
         f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end, on "
         f"{os.cpu_count()} cores). Wall times were measured on a machine shared with other "
         "work: pessimistic; the CPU time is the run's own process time (an nlp run is "
