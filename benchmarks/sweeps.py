@@ -28,7 +28,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import markdown_table, write_section  # noqa: E402
 
-from trajopt.sweep import load_sweep, read_table, run_sweep, same_table, status_counts
+from trajopt.sweep import is_rejected, load_sweep, read_table, run_sweep, same_table, status_counts
 
 
 def _free_port() -> int:
@@ -85,23 +85,22 @@ def main() -> None:
     load1 = os.getloadavg()[0]
     tmp = args.keep or Path(tempfile.mkdtemp(prefix="trajopt-bench-sweeps-"))
     tmp.mkdir(parents=True, exist_ok=True)
-    passes = {}
-    executed = {}
+    passes = {}   # name: (wall s, sweep folder, runs executed by this start)
     try:
         t0 = time.perf_counter()
         done = run_sweep(sweep, tmp / "serial", serial=True)
-        passes["serial (this process)"] = (time.perf_counter() - t0, tmp / "serial")
-        executed["serial (this process)"] = done.executed
+        passes["serial (this process)"] = (time.perf_counter() - t0, tmp / "serial",
+                                           done.executed)
         t0 = time.perf_counter()
         done = run_sweep(sweep, tmp / "local", workers=2)
-        passes["LocalCluster, 2 workers"] = (time.perf_counter() - t0, tmp / "local")
-        executed["LocalCluster, 2 workers"] = done.executed
+        passes["LocalCluster, 2 workers"] = (time.perf_counter() - t0, tmp / "local",
+                                             done.executed)
         addr, procs = _scheduler(tmp / "dask.log")
         try:
             t0 = time.perf_counter()
             done = run_sweep(sweep, tmp / "external", scheduler=addr)
-            passes["dask scheduler + 2 workers"] = (time.perf_counter() - t0, tmp / "external")
-            executed["dask scheduler + 2 workers"] = done.executed
+            passes["dask scheduler + 2 workers"] = (time.perf_counter() - t0,
+                                                    tmp / "external", done.executed)
         finally:
             for p in procs:
                 p.terminate()
@@ -113,10 +112,9 @@ def main() -> None:
         load2 = os.getloadavg()[0]
         ref = read_table(tmp / "serial")
         rows = []
-        for name, (wall, folder) in passes.items():
+        for name, (wall, folder, ran) in passes.items():
             table = read_table(folder)
             diffs = same_table(ref, table)
-            ran = executed[name]
             rows.append([name, len(table), ran, f"{wall:.1f}",
                          f"{60 * ran / wall:.2f}" if ran else "-",
                          "yes" if not diffs else f"no ({len(diffs)} differences)"])
@@ -124,17 +122,15 @@ def main() -> None:
                 print(name, diffs[:5], file=sys.stderr)
         counts = ", ".join(f"{n} {s}" for s, n in sorted(status_counts(ref).items()))
         seeds = len({r.seed for r in runs if r.seed is not None})
-        rejected = sum(str(r.get("message") or "").startswith("rejected") for r in ref)
+        rejected = sum(is_rejected(r) for r in ref)
         cut = (f"cut to its teams of N <= {args.max_n} ({len(runs)} of its {len(full.runs)} runs"
                if len(runs) < len(full.runs) else f"whole ({len(runs)} runs")
-        resumed = [name for name, n in executed.items() if n < len(runs)]
+        resumed = [name for name, (_, _, ran) in passes.items() if ran < len(runs)]
         fresh = ("Each pass started from an empty sweep folder" if not resumed else
                  "Passes resumed into kept folders (`--keep`): " + ", ".join(resumed)
                  + "; their wall time covers only the runs executed by the last start")
-        by_method: dict[str, dict[str, int]] = {}
-        for r in ref:
-            by_method.setdefault(r["method"], {}).setdefault(r["status"], 0)
-            by_method[r["method"]][r["status"]] += 1
+        by_method = {m: status_counts(r for r in ref if r["method"] == m)
+                     for m in {r["method"] for r in ref}}
         statuses = sorted({s for m in by_method.values() for s in m})
         method_rows = [[m, *(by_method[m].get(s, 0) for s in statuses)]
                        for m in sorted(by_method)]

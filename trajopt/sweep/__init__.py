@@ -415,7 +415,7 @@ def load_sweep(path: str | Path) -> Sweep:
                 if e.field != f"method.{mname}":
                     raise _err(file, e.field, f"{where}, method {mname}: {e.message}",
                                e.fix) from None
-                rejected = f"rejected: {e.message}" + (f" (fix: {e.fix})" if e.fix else "")
+                rejected = f"{REJECTED}{e.message}" + (f" (fix: {e.fix})" if e.fix else "")
                 opts = {}
             except SolverNotFound as e:
                 raise _err(file, "methods", f"{where}, method {mname}: {e}") from None
@@ -874,6 +874,16 @@ def _run_on_dask(todo: list[Run], out: Path, limit: float | None, solver: Solver
     finally:
         for obj in own:
             obj.close()
+
+
+#: The message prefix of a run its method declined without solving (recorded as ``error``).
+REJECTED = "rejected: "
+
+
+def is_rejected(row: dict[str, Any]) -> bool:
+    """Whether a table row is a run its method declined without solving (message
+    ``rejected: ...``): neither a success nor a failure of the method."""
+    return str(row.get("message") or "").startswith(REJECTED)
 
 
 def status_counts(rows: Iterable[dict[str, Any]]) -> dict[str, int]:

@@ -25,27 +25,22 @@ from pathlib import Path
 from typing import Any
 
 from trajopt.models.result import write_whole
+from trajopt.sweep import is_rejected
 
 #: The plotted metrics: (file stem, title, y label, value of one group of rows or None).
 Metric = tuple[str, str, str, Callable[[list[dict[str, Any]]], float | None]]
 
 
-def _rejected(row: dict[str, Any]) -> bool:
-    """A run its method turned down without solving (trajopt.sweep records it as ``error``
-    with message ``rejected: ...``)."""
-    return str(row.get("message") or "").startswith("rejected")
-
-
 def _mean(rows: list[dict[str, Any]], col: str, *, reached: bool) -> float | None:
     vals = [r[col] for r in rows if isinstance(r.get(col), int | float)
             and not isinstance(r.get(col), bool) and math.isfinite(r[col])
-            and (not reached or r.get("status") == "reached") and not _rejected(r)]
+            and (not reached or r.get("status") == "reached") and not is_rejected(r)]
     return sum(vals) / len(vals) if vals else None
 
 
 def _success(rows: list[dict[str, Any]]) -> float | None:
     """Share of the runs that ran which reached (None when every run was rejected)."""
-    ran = [r for r in rows if not _rejected(r)]
+    ran = [r for r in rows if not is_rejected(r)]
     return sum(r.get("status") == "reached" for r in ran) / len(ran) if ran else None
 
 
