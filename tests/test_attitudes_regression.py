@@ -31,6 +31,12 @@ CASES = {
     "separation": ("att_4_5_2_avoid_same_frame", 60, {}),
     "norm_constraint": ("att_4_5_1_rendezvous", 30, {"mode": "norm_constraint"}),
 }
+#: Absolute tolerance per case. The LMI case goes through the PSD cone of an iterative
+#: conic solver, whose answers are not bit-identical across CPUs: on an AMD EPYC they
+#: differ from the reference (recorded on an Intel Xeon) by up to 2e-7 in q and 1.9e-6 in
+#: the torques after 100 steps, with the same packages (the lock file). A changed method
+#: moves them by orders of magnitude more; every other case stays within 1e-9.
+ATOL = {"plumes_lmi": 1e-5}
 ARRAYS = ("q", "w", "tau", "guidance")
 COUNTS = ("steps", "qcac_solves", "sdp_solves", "max_active_cones")
 SUMMARY = ("min_cone_margin_deg", "path_length_total", "goal_error_max", "max_rate",
@@ -65,9 +71,11 @@ def test_relax_run_equals_the_recorded_reference(name, reference):
     for k in ARRAYS:
         ref = reference[f"{name}/{k}"]
         assert got[f"{name}/{k}"].shape == ref.shape, k
-        np.testing.assert_allclose(got[f"{name}/{k}"], ref, rtol=0, atol=1e-9, err_msg=k)
+        np.testing.assert_allclose(got[f"{name}/{k}"], ref, rtol=0,
+                                   atol=ATOL.get(name, 1e-9), err_msg=k)
     np.testing.assert_allclose(got[f"{name}/summary"], reference[f"{name}/summary"],
-                               rtol=0, atol=1e-9, equal_nan=True, err_msg=f"{SUMMARY}")
+                               rtol=0, atol=ATOL.get(name, 1e-9), equal_nan=True,
+                               err_msg=f"{SUMMARY}")
 
 
 def test_the_reference_moves_so_the_comparison_can_fail(reference):
