@@ -452,10 +452,11 @@ def _plume_g(p, cone, q):
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 10_000))
 def test_nlp_plume_constraint_is_the_cone_where_the_ray_meets_and_slack_far_off(seed):
-    """Where the thruster ray meets the sphere the NLP's plume constraint is the judge's
-    cone exactly (cos of the angle to the entry point minus cos of the keep-out); where
-    it misses a sphere ``inflate`` (1.5) times larger it holds whatever the camera does
-    (a ray that misses is no cone: relax's cone-free plans must be feasible for it)."""
+    """Where the thruster ray meets the sphere (outside the thin grazing rim, where the
+    entry root is made C1) the NLP's plume constraint is the judge's cone exactly (cos of
+    the angle to the entry point minus cos of the keep-out); where it misses a sphere
+    ``inflate`` (1.5) times larger it holds whatever the camera does (a ray that misses is
+    no cone: relax's cone-free plans must be feasible for it)."""
     from trajopt.formulations import attitude_nlp as fn
     rng = np.random.default_rng(seed)
     p = ring(4, 45, 0)
@@ -465,7 +466,8 @@ def test_nlp_plume_constraint_is_the_cone_where_the_ray_meets_and_slack_far_off(
     for q in random_attitudes(rng, 200).reshape(50, 4, 4):
         g = _plume_g(p, cone, q)
         y = planner.obstacle_vector(p, cone, q)
-        if y is not None:
+        core = planner.obstacle_vector(p, cone, q, np.sqrt(1 - fn.GRAZE))
+        if y is not None and core is not None:  # meets inside the rim: exact
             cam = qt.rotate(q[cone.i], p.spacecraft[cone.i].cameras[cone.camera])
             assert g == pytest.approx(cam @ y - np.cos(cone.angle), abs=1e-6)
             hits += 1
@@ -474,6 +476,31 @@ def test_nlp_plume_constraint_is_the_cone_where_the_ray_meets_and_slack_far_off(
             misses += 1
     assert fn.MISS_GAIN * ((inflate**2 - 1) - fn.MISS_BAND) ** 2 >= 2.0  # slack beyond
     assert hits + misses > 0
+
+
+def test_nlp_entry_root_is_exact_off_grazing_and_once_differentiable_across_it():
+    """The ray's half-chord ``sqrt(raw)`` in the NLP: exact for ``raw >= GRAZE r²``, 0 at
+    and below ``-GRAZE r²``, continuous with a continuous, bounded slope in between (the
+    exact root's slope is unbounded at grazing and its clipped form has a kink at 0: the
+    cause of Ipopt's iteration-limit failures on random teams, issue 17)."""
+    import casadi as ca
+
+    from trajopt.formulations import attitude_nlp as fn
+    r2 = 2.3**2
+    dl = fn.GRAZE * r2
+    x = ca.SX.sym("raw")
+    e = fn._entry_root(x, r2)
+    f = ca.Function("f", [x], [e, ca.gradient(e, x)])
+    raw = np.linspace(-3 * dl, 3 * dl, 6001)
+    val, slope = (np.array(v).ravel() for v in f(raw[None, :]))
+    hi, lo = raw > dl * (1 + 1e-9), raw <= -dl
+    np.testing.assert_allclose(val[hi], np.sqrt(raw[hi]), rtol=1e-12)
+    np.testing.assert_allclose(slope[hi], 0.5 / np.sqrt(raw[hi]), rtol=1e-9)
+    assert np.all(val[lo] == 0) and np.all(slope[lo] == 0)
+    step = raw[1] - raw[0]
+    assert np.abs(np.diff(val)).max() <= slope.max() * step * (1 + 1e-9)  # continuous
+    assert np.abs(np.diff(slope)).max() < 0.01 * slope.max()  # no jump in the slope
+    assert slope.max() <= 1.0 / np.sqrt(dl) and np.all(slope >= 0)  # bounded, monotone
 
 
 def test_guess_from_attitudes_meets_the_dynamics():
@@ -511,10 +538,45 @@ def test_segment_margins_are_the_motion_check_per_segment():
         assert seg[k].min() == planner.min_margin_on_motion(p, q[k:k + 2])[0]
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+def test_nlp_admits_a_start_inside_its_conservative_cone_and_fades_the_allowance():
+    """Tuning seed 17 (6 at 45 deg): the start lies in the fading slack of a plume whose
+    ray misses the sphere (no cone for the judge), so the program's cone was violated at
+    knot 1, where ``q_1 = q_0`` from rest: infeasible from every guess. With the start's
+    allowance the team at rest at its start meets every knot-1 bound, and the allowance is
+    gone after ``START_KNOTS`` knots."""
+    import casadi as ca
+
+    from trajopt.formulations import attitude_nlp as fn
+    p = ring(6, 45, 17)
+    assert judge.min_margin_on_motion(judge.cones_of(p), np.stack([p.q0, p.q0]))[0] > 0
+    lay = fn.Layout(n=p.n, N=10)
+    h, margin = 1.5, np.radians(1.0)
+    unbanded = fn.unbanded_cones(p, margin)
+    allow = fn.start_allowance(p, h, margin, unbanded)
+    assert allow and all(v > 0 for v in allow.values())
+    pairs = {(c, k) for c in allow for k in range(1, lay.N + 1)}
+    x = np.zeros(lay.size)  # at rest at the start: the dynamics hold
+    for i in range(p.n):
+        x[lay.q[i]] = p.q0[i]
+    for allowed, ok in ((allow, True), ({}, False)):
+        nlp, lbg, ubg = fn.build(p, lay, h, pairs, margin, fn.Weights(), True, {},
+                                 unbanded, allowed)
+        g = np.array(ca.Function("g", [nlp["x"]], [nlp["g"]])(x)).ravel()
+        dyn = lay.n * lay.N * 7
+        assert np.abs(g[:dyn]).max() < 1e-12
+        rows = [(c, k) for c, k in sorted(pairs) for _ in fn.knot_sweeps(k, lay.N)]
+        knot1 = np.array([k == 1 for _, k in rows])
+        assert bool(np.all(g[dyn:][knot1] <= ubg[dyn:][knot1])) == ok
+        late = np.array([k > fn.START_KNOTS for _, k in rows])
+        assert np.all(ubg[dyn:][late] == 0.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 17])
 def test_nlp_reaches_random_teams_of_six_outside_every_cone(seed):
-    """Tuning seeds where the NLP used to end at Ipopt's iteration limit (issue 17):
-    reached, and the judge's continuous margin is not negative."""
+    """Tuning seeds where the NLP used to end at Ipopt's iteration limit (0, 1; and from
+    the relax guess, before the C1 entry root) or infeasible at knot 1 (17, before the
+    start's allowance) (issue 17): reached, and the judge's continuous margin is not
+    negative."""
     r = trajopt.solve(ring(6, 45, seed), "nlp")
     s = r.summary
     assert s["status"] == "reached", s["message"]

@@ -175,6 +175,29 @@ MISS_BAND = 0.44
 MISS_GAIN = 3.1
 
 
+#: Half-width of the grazing zone, as a fraction of ``r²`` of the discriminant ``raw =
+#: (m·d)² − |m|² + r²`` of the ray-sphere intersection: ``sqrt(raw)`` is exact for ``raw
+#: >= GRAZE r²`` (every ray passing within ``sqrt(1 − GRAZE) r`` = 0.975 r of the centre)
+#: and a C1 cubic below (:func:`_entry_root`).
+GRAZE = 0.05
+
+
+def _entry_root(raw: ca.SX, r2: float) -> ca.SX:
+    """``sqrt(raw)``, the half-chord of the ray in the sphere (``raw`` the discriminant,
+    ``r2`` = r²), made once differentiable across grazing: exact for ``raw >= δ``
+    (``δ = GRAZE r²``), ``sqrt(δ) (2u² − u³)`` with ``u = (raw/δ + 1)/2`` for ``|raw| < δ``
+    (the cubic Hermite matching value and slope at ``raw = δ`` and flat at ``raw = −δ``),
+    0 below (the ray's closest point, the grazing band's constraint). The exact root's
+    slope ``1/(2 sqrt(raw))`` is unbounded at grazing and the clipped one has a kink at
+    ``raw = 0``: from relax's cone-free warm start Ipopt then drove its barrier to 1e-11
+    with inf_du 1e7 and spent every iteration in line search and restoration (issue 17:
+    600 iterations without converging, where the C1 root converges in about 300)."""
+    dl = GRAZE * r2
+    u = (raw / dl + 1) / 2
+    return ca.if_else(raw >= dl, ca.sqrt(ca.fabs(raw)),
+                      ca.if_else(raw > -dl, np.sqrt(dl) * (2 * u**2 - u**3), 0.0))
+
+
 def _plume_expr(p: AttitudesProblem, cone: ConeSpec, qj: ca.SX, qi: ca.SX, angle: float,
                 mu: ca.SX | float = 0.0, band: float = MISS_BAND) -> ca.SX:
     """``rotate(q_i, c) · y(q_j) − cos(angle + mu)`` with the smooth ray-sphere entry ``y``
@@ -185,7 +208,7 @@ def _plume_expr(p: AttitudesProblem, cone: ConeSpec, qj: ca.SX, qi: ca.SX, angle
     r2 = own.sphere_radius**2
     b = ca.dot(m, d)
     raw = b * b - float(m.T @ m) + r2
-    s = -b - ca.sqrt(ca.fmax(raw, 1e-9))
+    s = -b - _entry_root(raw, r2)
     y = (m + s * d) / own.sphere_radius
     cam = qc.rotate(qi, own.cameras[cone.camera])
     miss = ca.fmax(-raw / r2 - band, 0.0) ** 2 + ca.fmax(b, 0.0) ** 2 / r2  # C1
@@ -240,6 +263,45 @@ def unbanded_cones(p: AttitudesProblem, margin: float) -> frozenset[int]:
     return frozenset(out)
 
 
+#: Knots over which a cone's allowance at the start (:func:`start_allowance`) fades to 0.
+START_KNOTS = 4
+
+
+def start_allowance(p: AttitudesProblem, h: float, margin: float,
+                    unbanded: frozenset[int] = frozenset(), knot_margin: bool = True
+                    ) -> dict[int, float]:
+    """Cone index -> how far the *start* violates the program's form of that cone
+    (``g(q0) > 0``, at knot 1's margin with the start's rates), for every cone it violates.
+
+    The program's cones are conservative beyond the judge's (the margin, the knot margin,
+    a plume's grazing band and its fading slack where the ray misses the sphere), so an
+    admissible start may lie inside one of them; from rest ``q_1 = q_0`` (the kinematics),
+    and the program was then infeasible at knot 1 (issue 17: Ipopt shrank ``|q_1|`` below 1
+    to meet the cone and reported local infeasibility from every guess). Such a cone's
+    bound at knot ``k`` is raised to ``allowance · max(0, 1 − (k − 1)/START_KNOTS)``: the
+    start is admitted and must leave the conservative zone within :data:`START_KNOTS`
+    knots; the exact cone is still the judge's and the planner's dense check's."""
+    X, R = ca.SX.sym("x", 4 * p.n), ca.SX.sym("w", 3 * p.n)
+    Q = [[X[4 * i:4 * i + 4]] for i in range(p.n)]
+    rows = []
+    for c, cone in enumerate(p.cones):
+        j = cone.j if cone.j >= 0 else cone.i
+        sweep = (h * R[3 * cone.i:3 * cone.i + 3], h * R[3 * j:3 * j + 3]) \
+            if knot_margin else None
+        rows.append(cone_expr(p, cone, Q, 0, margin, sweep,
+                              0.0 if c in unbanded else MISS_BAND))
+    if not rows:
+        return {}
+    g = np.array(ca.Function("g", [X, R], [ca.vertcat(*rows)])(
+        np.asarray(p.q0, float).ravel(), np.asarray(p.w0, float).ravel())).ravel()
+    return {c: float(v) + 1e-9 for c, v in enumerate(g) if v > 0}
+
+
+def _fade(allowance: float, t: float) -> float:
+    """The bound of a cone with start ``allowance`` at knot position ``t`` (knot 1 = 1)."""
+    return allowance * min(1.0, max(0.0, 1.0 - (t - 1.0) / START_KNOTS))
+
+
 def knot_sweeps(k: int, N: int) -> list[tuple[int, float]]:
     """(segment, factor) whose sweep the knot margin of knot ``k`` (1..N) covers: the
     segment before (the whole sweep for segment 0, half otherwise) and the one after."""
@@ -265,7 +327,8 @@ def active_pairs(p: AttitudesProblem, lay: Layout, x: np.ndarray, inflate: float
 def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]],
           margin: float, weights: Weights, knot_margin: bool = True,
           subs: dict[tuple[int, int], tuple[float, ...]] | None = None,
-          unbanded: frozenset[int] = frozenset()
+          unbanded: frozenset[int] = frozenset(),
+          allowance: dict[int, float] | None = None
           ) -> tuple[dict, np.ndarray, np.ndarray]:
     """The CasADi NLP ``{"x", "f", "g"}`` and the bounds (lbg, ubg) of ``g``; with
     ``knot_margin`` every cone pair carries the knot margins of its two segments.
@@ -276,8 +339,9 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
     circle), each with the knot margin of ``1/(2(P+1))`` of the segment (``P``
     fractions). For a plume, whose source's motion no knot margin covers, this is what
     keeps a plan out of a cone its knots straddle. Cones in ``unbanded`` are imposed
-    without the grazing band
-    (:func:`unbanded_cones`)."""
+    without the grazing band (:func:`unbanded_cones`); a cone in ``allowance`` has its
+    bound raised near the start (:func:`start_allowance`)."""
+    allowance = allowance or {}
     X = ca.SX.sym("x", lay.size)
     Q = [[X[lay.q[i, k].tolist()] for k in range(lay.N + 1)] for i in range(p.n)]
     W = [[X[lay.w[i, k].tolist()] for k in range(lay.N + 1)] for i in range(p.n)]
@@ -299,11 +363,12 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
         f += weights.terminal * ((1 - ca.dot(Q[i][lay.N], t) ** 2) + ca.sumsqr(W[i][lay.N]))
     for c, k in sorted(pairs):
         cone = p.cones[c]
+        ub = _fade(allowance.get(c, 0.0), k)
         if not knot_margin:
             g.append(cone_expr(p, cone, Q, k, margin,
                                band=0.0 if c in unbanded else MISS_BAND))
             lbg.append(-np.inf)
-            ubg.append(0.0)
+            ubg.append(ub)
             continue
         for seg, factor in knot_sweeps(k, lay.N):
             wj = W[cone.j][seg] if cone.j >= 0 else W[cone.i][seg]
@@ -311,7 +376,7 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
                                (factor * h * W[cone.i][seg], factor * h * wj),
                                0.0 if c in unbanded else MISS_BAND))
             lbg.append(-np.inf)
-            ubg.append(0.0)
+            ubg.append(ub)
     for (c, k), fracs in sorted((subs or {}).items()):
         cone = p.cones[c]
         own = [cone.i] + ([cone.j] if cone.j >= 0 else [])
@@ -327,7 +392,7 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
             g.append(cone_expr(p, cone, Qs, 0, margin, sweep,
                                0.0 if c in unbanded else MISS_BAND))
             lbg.append(-np.inf)
-            ubg.append(0.0)
+            ubg.append(_fade(allowance.get(c, 0.0), k + frac))
     return {"x": X, "f": f, "g": ca.vertcat(*g)}, np.array(lbg), np.array(ubg)
 
 

@@ -123,8 +123,9 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
     unbanded = fn.unbanded_cones(p, margin)
     built: tuple = (None, None, None, 0)
     for rounds in range(1, int(options["outer_iterations"]) + 1):  # noqa: B007
+        allowance = fn.start_allowance(p, h, margin, unbanded, bool(options["knot_margin"]))
         nlp, lbg, ubg = fn.build(p, lay, h, pairs, margin, fn.Weights(),
-                                 bool(options["knot_margin"]), subs, unbanded)
+                                 bool(options["knot_margin"]), subs, unbanded, allowance)
         built = (frozenset(pairs), frozenset(subs.items()), margin, len(lbg))
         sol = backend.solve(NLPProgram(nlp, x0=x, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg), opts)
         iters += sol.iterations
@@ -158,7 +159,10 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
         pairs |= new
     if built[:3] != (frozenset(pairs), frozenset(subs.items()), margin):  # grown after the solve
         built = (None, None, None, len(fn.build(p, lay, h, pairs, margin, fn.Weights(),
-                                                bool(options["knot_margin"]), subs, unbanded)[1]))
+                                                bool(options["knot_margin"]), subs, unbanded,
+                                                fn.start_allowance(p, h, margin, unbanded,
+                                                                   bool(options["knot_margin"]))
+                                                )[1]))
     return x, sol, pairs, rounds, iters, judged, where, margin, built[3]
 
 
