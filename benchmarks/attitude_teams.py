@@ -4,8 +4,9 @@ Teams come from the ``ring_team`` generator (``[generate] kind = "ring_team"``, 
 docs/attitudes.md): n spacecraft on a ring, random seeded start attitudes, rendezvous on
 the complete graph, every camera kept ``keep_out`` from every other rear plume, the
 inertia and limits of att_4_5_5 (6 deg/s, 0.1 N m). Reporting seeds start at
-:data:`SEED0` (2000), disjoint from the tuning seeds (0-149), the tests' seeds (< 100)
-and the seeds 1000-1049 of the previous report (whose failures were looked at).
+:data:`SEED0` (3000), disjoint from the tuning seeds (0-149), the tests' seeds (< 100)
+and the seeds of the earlier reports, 1000-1049 and 2000-2049 (whose failures were
+looked at: seed 2000's NLP failure led to the C1 entry root).
 
 ``--nlp-failures`` also runs the NLP on every team relax did not reach (it "confirms
 the rest feasible or not"); every run reports wall and CPU time (the machine is shared).
@@ -38,7 +39,7 @@ sys.path.insert(0, str(HERE))
 
 from _report import markdown_table, write_section  # noqa: E402
 
-SEED0 = 2000  #: first reporting seed (tuning used 0-149; 1000-1049 were reported before)
+SEED0 = 3000  #: first reporting seed (tuning: 0-149; reported, then studied: 1000.., 2000..)
 STATUSES = ("reached", "stalled", "infeasible", "error", "collided")
 
 
@@ -181,7 +182,8 @@ def main(argv: list[str] | None = None) -> None:
         "rendezvous attitude, 5 deg clearance), rendezvous on the complete graph, camera "
         "+x vs every other rear plume, 6 deg/s and 0.1 N m. Reporting seeds "
         f"{SEED0}.. (the planners were tuned on seeds 0-149, the tests use seeds below "
-        "100, and seeds 1000-1049 were reported, and their failures studied, before: the "
+        "100, and seeds 1000-1049 and 2000-2049 were reported, and their failures studied, "
+        "before: the "
         "reporting seeds were never looked at while tuning); "
         f"`python benchmarks/attitude_teams.py --configs {args.configs}"
         + (f" --nlp-configs {args.nlp_configs}" if args.nlp_configs else "")

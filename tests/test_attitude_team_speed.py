@@ -1,7 +1,7 @@
 """Issue 17, teams of 20: the closed-form consensus step against the SDP, the
 team-vectorised guidance and braking checks against the per-spacecraft functions, and a
 whole 20-spacecraft run judged on its continuous motion. Seeds below 100 (the benchmark
-reports seeds from 2000)."""
+reports seeds from 3000)."""
 
 from __future__ import annotations
 
