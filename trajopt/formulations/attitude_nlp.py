@@ -324,6 +324,94 @@ def active_pairs(p: AttitudesProblem, lay: Layout, x: np.ndarray, inflate: float
     return out
 
 
+class Program:
+    """The program of one horizon, built for a growing active set: the variables, the
+    objective and the dynamics once, and every cone row once per (cone, knot, segment,
+    margin, band), kept across the active-set rounds (only the rows a round adds are
+    built; the program is the same expression :func:`build` makes)."""
+
+    def __init__(self, p: AttitudesProblem, lay: Layout, h: float, weights: Weights,
+                 knot_margin: bool = True) -> None:
+        self.p, self.lay, self.h, self.knot_margin = p, lay, h, knot_margin
+        X = self.X = ca.SX.sym("x", lay.size)
+        Q = self.Q = [[X[lay.q[i, k].tolist()] for k in range(lay.N + 1)]
+                      for i in range(p.n)]
+        W = self.W = [[X[lay.w[i, k].tolist()] for k in range(lay.N + 1)]
+                      for i in range(p.n)]
+        T = [[X[lay.tau[i, k].tolist()] for k in range(lay.N)] for i in range(p.n)]
+        targets = p.targets()
+        f = 0
+        g = []
+        for i in range(p.n):
+            J = p.inertias[i]
+            t = ca.DM(targets[i])
+            for k in range(lay.N):
+                f += weights.attitude * (1 - ca.dot(Q[i][k + 1], t) ** 2) * h
+                f += (weights.rate * ca.sumsqr(W[i][k]) * h
+                      + weights.torque * ca.sumsqr(T[i][k]) * h)
+                g += [ca.sumsqr(Q[i][k + 1]) - 1,
+                      qc.kinematics_residual(Q[i][k], Q[i][k + 1], W[i][k], h),
+                      W[i][k + 1] - dyn.step_rate_ca(J, W[i][k], T[i][k], h)]
+            f += weights.terminal * ((1 - ca.dot(Q[i][lay.N], t) ** 2)
+                                     + ca.sumsqr(W[i][lay.N]))
+        self.f, self.dynamics = f, g
+        self._rows: dict[tuple, ca.SX] = {}
+
+    def _row(self, key: tuple, make) -> ca.SX:
+        if key not in self._rows:
+            self._rows[key] = make()
+        return self._rows[key]
+
+    def build(self, pairs: set[tuple[int, int]], margin: float,
+              subs: dict[tuple[int, int], tuple[float, ...]] | None = None,
+              unbanded: frozenset[int] = frozenset(),
+              allowance: dict[int, float] | None = None
+              ) -> tuple[dict, np.ndarray, np.ndarray]:
+        """The NLP and its bounds for this active set (:func:`build`)."""
+        p, lay, h, Q, W = self.p, self.lay, self.h, self.Q, self.W
+        allowance = allowance or {}
+        g = list(self.dynamics)
+        lbg = [0.0] * (7 * p.n * lay.N)
+        ubg = [0.0] * (7 * p.n * lay.N)
+        for c, k in sorted(pairs):
+            cone = p.cones[c]
+            ub = _fade(allowance.get(c, 0.0), k)
+            band = 0.0 if c in unbanded else MISS_BAND
+            if not self.knot_margin:
+                g.append(self._row((c, k, margin, band), lambda cone=cone, k=k, band=band:
+                                   cone_expr(p, cone, Q, k, margin, band=band)))
+                lbg.append(-np.inf)
+                ubg.append(ub)
+                continue
+            for seg, factor in knot_sweeps(k, lay.N):
+                def make(cone=cone, k=k, seg=seg, factor=factor, band=band):
+                    wj = W[cone.j][seg] if cone.j >= 0 else W[cone.i][seg]
+                    return cone_expr(p, cone, Q, k, margin,
+                                     (factor * h * W[cone.i][seg], factor * h * wj), band)
+                g.append(self._row((c, k, seg, factor, margin, band), make))
+                lbg.append(-np.inf)
+                ubg.append(ub)
+        for (c, k), fracs in sorted((subs or {}).items()):
+            cone = p.cones[c]
+            parts = len(fracs) + 1
+            band = 0.0 if c in unbanded else MISS_BAND
+            for frac in fracs:
+                def make(cone=cone, k=k, frac=frac, parts=parts, band=band):
+                    own = [cone.i] + ([cone.j] if cone.j >= 0 else [])
+                    Qs = {}
+                    for i in own:
+                        mid = (1 - frac) * Q[i][k] + frac * Q[i][k + 1]
+                        Qs[i] = {0: mid / ca.norm_2(mid)}
+                    wj = W[cone.j][k] if cone.j >= 0 else W[cone.i][k]
+                    part = h / (2 * parts)
+                    sweep = (part * W[cone.i][k], part * wj) if self.knot_margin else None
+                    return cone_expr(p, cone, Qs, 0, margin, sweep, band)
+                g.append(self._row(("sub", c, k, frac, parts, margin, band), make))
+                lbg.append(-np.inf)
+                ubg.append(_fade(allowance.get(c, 0.0), k + frac))
+        return {"x": self.X, "f": self.f, "g": ca.vertcat(*g)}, np.array(lbg), np.array(ubg)
+
+
 def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]],
           margin: float, weights: Weights, knot_margin: bool = True,
           subs: dict[tuple[int, int], tuple[float, ...]] | None = None,
@@ -331,7 +419,8 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
           allowance: dict[int, float] | None = None
           ) -> tuple[dict, np.ndarray, np.ndarray]:
     """The CasADi NLP ``{"x", "f", "g"}`` and the bounds (lbg, ubg) of ``g``; with
-    ``knot_margin`` every cone pair carries the knot margins of its two segments.
+    ``knot_margin`` every cone pair carries the knot margins of its two segments
+    (:class:`Program` builds the same, keeping its rows across calls).
 
     ``subs`` maps (cone, segment k) to fractions ``s`` in (0, 1): the cone is imposed also
     inside segment k, at the points ``((1 − s) q_k + s q_{k+1}) / |...|``, which lie on
@@ -341,59 +430,8 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
     keeps a plan out of a cone its knots straddle. Cones in ``unbanded`` are imposed
     without the grazing band (:func:`unbanded_cones`); a cone in ``allowance`` has its
     bound raised near the start (:func:`start_allowance`)."""
-    allowance = allowance or {}
-    X = ca.SX.sym("x", lay.size)
-    Q = [[X[lay.q[i, k].tolist()] for k in range(lay.N + 1)] for i in range(p.n)]
-    W = [[X[lay.w[i, k].tolist()] for k in range(lay.N + 1)] for i in range(p.n)]
-    T = [[X[lay.tau[i, k].tolist()] for k in range(lay.N)] for i in range(p.n)]
-    targets = p.targets()
-    f = 0
-    g, lbg, ubg = [], [], []
-    for i in range(p.n):
-        J = p.inertias[i]
-        t = ca.DM(targets[i])
-        for k in range(lay.N):
-            f += weights.attitude * (1 - ca.dot(Q[i][k + 1], t) ** 2) * h
-            f += weights.rate * ca.sumsqr(W[i][k]) * h + weights.torque * ca.sumsqr(T[i][k]) * h
-            g += [ca.sumsqr(Q[i][k + 1]) - 1, qc.kinematics_residual(Q[i][k], Q[i][k + 1],
-                                                                    W[i][k], h),
-                  W[i][k + 1] - dyn.step_rate_ca(J, W[i][k], T[i][k], h)]
-            lbg += [0.0] * 7
-            ubg += [0.0] * 7
-        f += weights.terminal * ((1 - ca.dot(Q[i][lay.N], t) ** 2) + ca.sumsqr(W[i][lay.N]))
-    for c, k in sorted(pairs):
-        cone = p.cones[c]
-        ub = _fade(allowance.get(c, 0.0), k)
-        if not knot_margin:
-            g.append(cone_expr(p, cone, Q, k, margin,
-                               band=0.0 if c in unbanded else MISS_BAND))
-            lbg.append(-np.inf)
-            ubg.append(ub)
-            continue
-        for seg, factor in knot_sweeps(k, lay.N):
-            wj = W[cone.j][seg] if cone.j >= 0 else W[cone.i][seg]
-            g.append(cone_expr(p, cone, Q, k, margin,
-                               (factor * h * W[cone.i][seg], factor * h * wj),
-                               0.0 if c in unbanded else MISS_BAND))
-            lbg.append(-np.inf)
-            ubg.append(ub)
-    for (c, k), fracs in sorted((subs or {}).items()):
-        cone = p.cones[c]
-        own = [cone.i] + ([cone.j] if cone.j >= 0 else [])
-        parts = len(fracs) + 1
-        for frac in fracs:
-            Qs = {}
-            for i in own:
-                mid = (1 - frac) * Q[i][k] + frac * Q[i][k + 1]
-                Qs[i] = {0: mid / ca.norm_2(mid)}
-            wj = W[cone.j][k] if cone.j >= 0 else W[cone.i][k]
-            part = h / (2 * parts)
-            sweep = (part * W[cone.i][k], part * wj) if knot_margin else None
-            g.append(cone_expr(p, cone, Qs, 0, margin, sweep,
-                               0.0 if c in unbanded else MISS_BAND))
-            lbg.append(-np.inf)
-            ubg.append(_fade(allowance.get(c, 0.0), k + frac))
-    return {"x": X, "f": f, "g": ca.vertcat(*g)}, np.array(lbg), np.array(ubg)
+    return Program(p, lay, h, weights, knot_margin).build(pairs, margin, subs, unbanded,
+                                                          allowance)
 
 
 def bounds(p: AttitudesProblem, lay: Layout) -> tuple[np.ndarray, np.ndarray]:

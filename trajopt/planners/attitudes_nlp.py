@@ -121,11 +121,17 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
     rounds, iters, sol, judged, where = 0, 0, None, np.inf, -1
     subs: dict[tuple[int, int], tuple[float, ...]] = {}
     unbanded = fn.unbanded_cones(p, margin)
+    allowances: dict[float, dict[int, float]] = {}  # per margin: every cone at the start
+
+    def allowance(m: float) -> dict[int, float]:
+        if m not in allowances:
+            allowances[m] = fn.start_allowance(p, h, m, unbanded, bool(options["knot_margin"]))
+        return allowances[m]
+
+    program = fn.Program(p, lay, h, fn.Weights(), bool(options["knot_margin"]))
     built: tuple = (None, None, None, 0)
     for rounds in range(1, int(options["outer_iterations"]) + 1):  # noqa: B007
-        allowance = fn.start_allowance(p, h, margin, unbanded, bool(options["knot_margin"]))
-        nlp, lbg, ubg = fn.build(p, lay, h, pairs, margin, fn.Weights(),
-                                 bool(options["knot_margin"]), subs, unbanded, allowance)
+        nlp, lbg, ubg = program.build(pairs, margin, subs, unbanded, allowance(margin))
         built = (frozenset(pairs), frozenset(subs.items()), margin, len(lbg))
         sol = backend.solve(NLPProgram(nlp, x0=x, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg), opts)
         iters += sol.iterations
@@ -158,11 +164,8 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
             break
         pairs |= new
     if built[:3] != (frozenset(pairs), frozenset(subs.items()), margin):  # grown after the solve
-        built = (None, None, None, len(fn.build(p, lay, h, pairs, margin, fn.Weights(),
-                                                bool(options["knot_margin"]), subs, unbanded,
-                                                fn.start_allowance(p, h, margin, unbanded,
-                                                                   bool(options["knot_margin"]))
-                                                )[1]))
+        built = (None, None, None,
+                 len(program.build(pairs, margin, subs, unbanded, allowance(margin))[1]))
     return x, sol, pairs, rounds, iters, judged, where, margin, built[3]
 
 
