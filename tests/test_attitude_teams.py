@@ -595,3 +595,76 @@ def test_nlp_without_rounds_returns_a_plan_through_a_cone_as_error():
     assert r.summary["status"] == "error", r.summary
     assert "enters the plume cone" in r.summary["message"]
     assert r.summary["min_cone_margin_deg"] < 0.0
+
+
+@pytest.mark.parametrize("key,value", [("mu_globalization", "filter"),
+                                       ("mu_strategy", "probing"), ("guess", "straight")])
+def test_nlp_unknown_choice_options_name_the_field_and_the_choices(key, value):
+    with pytest.raises(ProblemError) as e:
+        trajopt.solve(ring(3, 30, 1), "nlp", **{key: value})
+    assert f"method.nlp.{key}" in str(e.value) and "one of:" in str(e.value)
+
+
+def test_nlp_hands_its_barrier_globalization_to_ipopt_only():
+    """The option reaches Ipopt as ``adaptive_mu_globalization`` (prefixed, so another
+    NLP backend skips it)."""
+    import unittest.mock as mock
+
+    from trajopt.planners import attitudes_nlp as an
+    seen = []
+    real = an.nlp_backend
+
+    class Spy:
+        def __init__(self, backend):
+            self.backend = backend
+
+        def solve(self, program, opts):
+            seen.append(dict(opts))
+            return self.backend.solve(program, opts)
+
+    with mock.patch.object(an, "nlp_backend", lambda *a, **k: Spy(real(*a, **k))):
+        trajopt.solve(ring(3, 30, 1), "nlp", mu_globalization="never-monotone-mode",
+                      outer_iterations=1, max_iter=5)
+    assert seen and all(o["ipopt.adaptive_mu_globalization"] == "never-monotone-mode"
+                        for o in seen)
+
+
+def test_relax_check_sees_a_plume_cone_entered_just_after_it_switches_on():
+    """A recorded step of relax before the fix (tuning team of 20 at 30 deg, seed 62,
+    steps 82 -> 83; tests/data/grazing_entry_ring20_s62.npz): a plume ray first grazes
+    the camera owner's sphere between two check points 0.1 deg apart, and its entry
+    point swings onto the camera. The plain point check sees it clear; the check with
+    the switch located and refined sees the cone entered, as the judge's dense check
+    does (about -0.53 deg)."""
+    from pathlib import Path
+
+    with np.load(Path(__file__).with_name("data") / "grazing_entry_ring20_s62.npz") as f:
+        a, b = f["a"], f["b"]
+    p = ring(20, 30, 62)
+    geo = planner.geometry(p)
+    plain = geo.margins(np.concatenate([a[None], relax._motion(a, b)])).min()
+    refined = relax._motion_margins(geo, a, b)
+    judged = judge.min_margin_on_motion(judge.cones_of(p), np.stack([a, b]))[0]
+    assert plain > 0 and judged < -np.radians(0.4)
+    assert refined.min() < -np.radians(0.4)
+    assert int(np.argmin(refined)) == int(np.argmin(geo.margins(
+        np.concatenate([a[None], relax._motion(a, b, parts=4000)])).min(axis=0)))
+
+
+def test_relax_refined_check_equals_the_point_check_where_nothing_switches():
+    """Where no cone switches on or off along a motion, the refined check is the point
+    check, bit for bit; where one does, it is never less strict."""
+    rng = np.random.default_rng(5)
+    p = ring(6, 45, 3)
+    geo = planner.geometry(p)
+    switched = 0
+    for _ in range(60):
+        a = random_attitudes(rng, p.n)
+        b = qt.normalize(a + 0.05 * rng.normal(size=a.shape))
+        m = geo.margins(np.concatenate([a[None], relax._motion(a, b)]))
+        got = relax._motion_margins(geo, a, b)
+        flips = (np.isfinite(m[1:]) != np.isfinite(m[:-1])).any(axis=0)
+        np.testing.assert_array_equal(got[~flips], m.min(axis=0)[~flips])
+        assert np.all(got <= m.min(axis=0))
+        switched += int(flips.any())
+    assert switched > 0

@@ -17,7 +17,9 @@ stops short of the targets), resampled to the knots with the rates and torques t
 program's own dynamics need
 (:func:`~trajopt.formulations.attitude_nlp.guess_from_attitudes`).
 Ipopt runs with the adaptive barrier update (``mu_strategy``): with the monotone one a
-random team of 6 spent its 1000 iterations in the restoration phase (issue 17).
+random team of 6 spent its 1000 iterations in the restoration phase (issue 17); and with
+the KKT-error globalization of it (``mu_globalization``): with Ipopt's default filter the
+barrier fell to 1e-11 within 10 iterations and oscillated for 600 on teams of 10.
 
 Every solution is checked with the planners' own cone geometry on the slerp motion, per
 segment and cone (:func:`trajopt.formulations.attitude_cones.segment_margins`; the judge
@@ -56,12 +58,15 @@ DEFAULTS: dict[str, Any] = {
     "max_iter": 600,  #: Ipopt iterations per round (a converging round needs < 400)
     "tol": 1e-8,  #: Ipopt tolerance
     "mu_strategy": "adaptive",  #: Ipopt's barrier update ("monotone" stalls on teams)
+    "mu_globalization": "kkt-error",  #: Ipopt's adaptive_mu_globalization (its default,
+    # "obj-constr-filter", let the barrier fall to 1e-11 and oscillate on teams of 10)
     "guess": "auto",  #: "slerp", "relax" (the relax run resampled), "auto": slerp, then relax
     "solver": "ipopt",  #: NLP backend (trajopt.backends, kind "nlp")
 }
 
 GUESSES = ("auto", "slerp", "relax")
 MU_STRATEGIES = ("adaptive", "monotone")
+MU_GLOBALIZATIONS = ("kkt-error", "obj-constr-filter", "never-monotone-mode")
 #: A judged margin below this (rad) on the slerp motion means the plan enters a cone.
 _ENTRY_TOL = 1e-6
 #: Most points inside a segment where one cone is imposed before margins widen.
@@ -117,7 +122,8 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
     backend = nlp_backend("nlp", options)
     # "ipopt."-prefixed: every other backend skips it (trajopt.backends.nlpsol)
     opts = {"max_iter": int(options["max_iter"]), "tol": options["tol"],
-            "ipopt.mu_strategy": options["mu_strategy"]}
+            "ipopt.mu_strategy": options["mu_strategy"],
+            "ipopt.adaptive_mu_globalization": options["mu_globalization"]}
     rounds, iters, sol, judged, where = 0, 0, None, np.inf, -1
     subs: dict[tuple[int, int], tuple[float, ...]] = {}
     unbanded = fn.unbanded_cones(p, margin)
@@ -259,6 +265,10 @@ def validate(p: AttitudesProblem, options: dict[str, Any]) -> None:
         raise ProblemError(f"mu_strategy '{options['mu_strategy']}' is unknown",
                            field="method.nlp.mu_strategy",
                            fix="one of: " + ", ".join(MU_STRATEGIES))
+    if options["mu_globalization"] not in MU_GLOBALIZATIONS:
+        raise ProblemError(f"mu_globalization '{options['mu_globalization']}' is unknown",
+                           field="method.nlp.mu_globalization",
+                           fix="one of: " + ", ".join(MU_GLOBALIZATIONS))
     check_solver("nlp", options, kind="nlp")
     if not options["horizon"] and not p.max_steps * p.dt / 2 > 0:
         raise ProblemError("the default horizon (max_steps * dt / 2) is 0",

@@ -235,6 +235,58 @@ def _motion(a: np.ndarray, b: np.ndarray, parts: int | None = None) -> np.ndarra
     return qt.normalize((1 - s) * a[None] + s * b[None])
 
 
+#: Bisections that locate where a plume cone switches on or off between two check points,
+#: and the points then taken on either side of it (quadratically spaced: the entry point
+#: of a ray that has just met the sphere moves like the square root of the distance).
+_SWITCH_BISECTIONS, _SWITCH_POINTS = 30, 32
+
+
+def _motion_margins(geo: cones_mod.ConeGeometry, a: np.ndarray, b: np.ndarray
+                    ) -> np.ndarray:
+    """Smallest margin (rad) per cone, shape (m,), over the motion from team attitudes
+    ``a`` to ``b`` (n, 4): the check points of :func:`_motion` (the start included), and,
+    wherever a cone switches on or off between two of them (a plume ray starting or
+    ending to meet a sphere), points gathered at the switch.
+
+    Why: where a ray first grazes a sphere its entry point appears at the tangent point and
+    then swings without bound in speed, so a cone can be entered just after it switches on
+    and left before the next check point, however dense the points are in rotation (issue
+    17: a team of 20, tuning seed 62, entered a plume cone by 0.53 deg between two points
+    0.1 deg apart, the later at a margin of 0.003 deg). The switch is located by
+    bisection on the cone's activity, and the cone is judged at points ``s* ± Δ u²``
+    (``u`` in (0, 1]) about it, ``Δ`` the interval, where the entry point's swing is
+    resolved evenly."""
+    pts = np.concatenate([a[None], _motion(a, b)])
+    m = geo.margins(pts)
+    worst = m.min(axis=0)
+    fin = np.isfinite(m)
+    flips = np.argwhere(fin[1:] != fin[:-1])  # (interval, cone)
+    if not len(flips):
+        return worst
+    b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
+    parts = len(pts) - 1
+    u = (np.arange(1, _SWITCH_POINTS + 1) / _SWITCH_POINTS) ** 2
+
+    def frames(s: np.ndarray) -> np.ndarray:
+        s = np.clip(s, 0.0, 1.0)[:, None, None]
+        return qt.normalize((1 - s) * a[None] + s * b[None])
+
+    for j, c in flips:
+        sub = geo.subset(np.array([c]))
+        lo, hi = j / parts, (j + 1) / parts  # the chord parameters of points j and j + 1
+        on_lo = bool(fin[j, c])
+        for _ in range(_SWITCH_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            if bool(np.isfinite(sub.margins(frames(np.array([mid])))[0, 0])) == on_lo:
+                lo = mid
+            else:
+                hi = mid
+        step = 1.0 / parts
+        s = np.concatenate([hi + step * u, lo - step * u, [lo, hi]])
+        worst[c] = min(worst[c], float(sub.margins(frames(s))[:, 0].min()))
+    return worst
+
+
 def _brake(J: np.ndarray, w: np.ndarray, dt: float, max_torque: float) -> np.ndarray:
     """The torque (3,) N m that brings ``w(k+1)`` nearest to zero within the per-axis
     bound (Euler's equations (4.3.3) solved for ``w(k+1) = 0`` and clipped)."""
@@ -300,7 +352,7 @@ def _backup_margins(geo: cones_mod.ConeGeometry, q: np.ndarray, w: np.ndarray,
     if rows.size and len(path) > 1:
         sub = geo.subset(rows)
         for a, b in zip(path[:-1], path[1:], strict=True):
-            worst[rows] = np.minimum(worst[rows], sub.margins(_motion(a, b)).min(axis=0))
+            worst[rows] = np.minimum(worst[rows], _motion_margins(sub, a, b))
     return worst if m else np.zeros(0)
 
 
@@ -461,9 +513,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
             if options["backup"] and p.cones:
                 worst = _backup_margins(geo, q_after, w_new, J, dt, torque_limits, q_next)
             else:
-                inside = geo.margins(_motion(q_next, q_after)) if p.cones \
-                    else np.zeros((1, 1))
-                worst = inside.min(axis=0)
+                worst = _motion_margins(geo, q_next, q_after) if p.cones else np.zeros(1)
             bad = np.flatnonzero(worst < (0.0 if options["backup"] else -_ENTRY_TOL))
             if not bad.size or braked.all():
                 break
@@ -475,10 +525,10 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                 w_new[i] = dyn.step_rate(J[i], w[i], tau_k[i], dt)
                 q_after[i] = dyn.step_attitude(q_next[i], w_new[i], dt)
             counters["rescues"] += 1
-        inside = geo.margins(_motion(q_next, q_after)) if p.cones else np.zeros(1)
+        inside = _motion_margins(geo, q_next, q_after) if p.cones else np.zeros(1)
         q, w, q_next = q_next, w_new, q_after
         if inside.min() < -_ENTRY_TOL:
-            c = p.cones[int(np.argmin(inside.min(axis=0)))]
+            c = p.cones[int(np.argmin(inside))]
             outcome = Outcome.INFEASIBLE
             message = (f"step {k}: no admissible manoeuvre found: camera {c.camera} of "
                        f"'{p.spacecraft[c.i].name}' enters the {c.kind} cone of "
