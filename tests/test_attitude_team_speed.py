@@ -251,3 +251,50 @@ def test_braking_from_a_verified_state_flies_the_rest_of_its_backup():
     after = relax._backup_margins(geo, q2, w2, J, dt, tmax, q1)
     fin = np.isfinite(after)
     assert (after[fin] >= before[fin] - 1e-9).all()
+
+
+def test_a_deadlocked_team_of_20_reaches_with_detours_and_stalls_without():
+    """Tuning seed 42: one spacecraft's plume holds another's camera 37 deg short of its
+    target and the team comes to rest; a detour (its attitude turned about the line of
+    sight, which keeps the plume's miss distance) frees it. No cone is entered."""
+    p = ring(20, keep=30.0, seed=42)
+    off = trajopt.solve(p, "relax", detour_deg=0.0)
+    assert off.summary["status"] == "stalled" and off.stats["detours"] == 0
+    on = trajopt.solve(p, "relax")
+    s = on.summary
+    assert s["status"] == "reached", s["message"]
+    assert on.stats["detours"] >= 1
+    assert s["min_cone_margin_deg"] is not None and s["min_cone_margin_deg"] >= 0.0
+
+
+def test_a_camera_detour_keeps_the_cameras_angle_to_the_cone():
+    """A detour of a camera held by a cone turns the attitude by the detour angle about
+    the obstacle vector: the camera's angle to it is unchanged, and of the two senses the
+    one nearer the target is taken on a first try."""
+    rng = np.random.default_rng(3)
+    p = ring(6, keep=45.0, seed=2)
+    geo = planner.geometry(p)
+    angle = np.radians(30.0)
+    found = 0
+    for _ in range(200):
+        q = qt.normalize(rng.normal(size=(p.n, 4)))
+        tries = np.zeros(p.n, int)
+        got = relax._detours(p, geo, q, p.targets(), angle, tries)
+        for i, g in got.items():
+            assert tries[i] == 1
+            assert qt.angle_between(g, q[i]) == pytest.approx(angle, abs=1e-9)
+            for spec in p.cones:
+                y = planner.obstacle_vector(p, spec, q, relax._DETOUR_INFLATE)
+                if spec.i != i or y is None:
+                    continue
+                both = [qt.normalize(qt.multiply(qt.from_axis_angle(y, sg * angle), q[i]))
+                        for sg in (1.0, -1.0)]
+                near = min(both, key=lambda t: float(qt.angle_between(t, p.targets()[i])))
+                if min(qt.angle_between(g, t) for t in both) < 1e-9:  # this cone's detour
+                    body = p.spacecraft[i].cameras[spec.camera]
+                    assert qt.rotate(g, body) @ y == pytest.approx(
+                        qt.rotate(q[i], body) @ y, abs=1e-9)
+                    assert qt.angle_between(g, near) < 1e-9
+                    found += 1
+                    break
+    assert found > 0

@@ -67,7 +67,65 @@ DEFAULTS: dict[str, Any] = {
     "backup": True,  #: commit a step only if braking the whole team from it stays clear
     "consensus": "auto",  #: "sdp" (4.4.1), "closed_form" (no solver), "auto": the SDP
     # unless its step could overshoot (dt gain max(L_ii + k_i) > 1) or n > 8 (cost)
+    "detour_deg": 30.0,  #: deg: a team at rest short of its targets guides each blocked
+    # camera this far around its nearest cone (0 = off; docs/attitudes.md, "Detours")
+    "detour_after": 10,  #: steps at rest before a detour
+    "detour_steps": 40,  #: steps a detour's guidance is held
 }
+
+#: A camera within this margin (rad) of a cone is blocked by it (a detour candidate).
+_BLOCKED = float(np.radians(5.0))
+#: Plume rays are met with a sphere this many times larger when looking for what holds a
+#: spacecraft: a cone about to switch on holds it as much as one that is on.
+_DETOUR_INFLATE = 1.5
+
+
+def _detours(p: AttitudesProblem, geo: cones_mod.ConeGeometry, q: np.ndarray,
+             targets: np.ndarray, angle: float, tries: np.ndarray,
+             held_by: np.ndarray | None = None) -> dict[int, np.ndarray]:
+    """Detour guidance (spacecraft -> attitude (4,)) for a team at rest at ``q`` (n, 4)
+    short of ``targets``: every spacecraft away from its target that is held by a cone
+    within :data:`_BLOCKED` of its margin (plume rays met with a sphere
+    :data:`_DETOUR_INFLATE` times larger) is guided to its attitude turned by ``angle``
+    (rad) about an axis that slides it around that cone instead of pressing on it: the
+    cone's obstacle vector when it holds the spacecraft's camera (the camera keeps its
+    angle to it), the line of sight to the camera's owner when it holds the spacecraft's
+    plume (the ray keeps its miss distance). The sense is the one that brings the attitude
+    nearer its target, the other one on every second try (``tries[i]``, counted here).
+    A spacecraft no cone is that near to is held by the cone whose backup check last
+    braked it (``held_by[i]``, -1 for none), if any.
+    Safety does not rest on it: the programs and the backup check judge every step."""
+    err = qt.angle_between(q, targets)
+    out: dict[int, np.ndarray] = {}
+    for i in np.flatnonzero(err > p.goal_tolerance):
+        best, cone, axis = _BLOCKED, None, None
+        for c in np.flatnonzero(((geo.i == i) | ((geo.j == i) & geo.plume)) & ~geo.attitude):
+            spec = p.cones[int(c)]
+            y = cones_mod.obstacle_vector(p, spec, q, _DETOUR_INFLATE)  # about to switch on
+            if y is None:
+                continue
+            cam = qt.rotate(q[spec.i], p.spacecraft[spec.i].cameras[spec.camera])
+            margin = float(np.arccos(np.clip(cam @ y, -1.0, 1.0))) - spec.angle
+            if margin < best:
+                best, cone, axis = margin, spec, y
+        if cone is None and held_by is not None and held_by[i] >= 0:
+            cone = p.cones[int(held_by[i])]
+            axis = cones_mod.obstacle_vector(p, cone, q, _DETOUR_INFLATE)
+            if cone.kind == "attitude" or (axis is None and cone.i == i):
+                continue
+        if cone is None:
+            continue
+        if cone.i != i:  # i's plume holds another camera
+            axis = p.spacecraft[cone.i].position - p.spacecraft[i].position
+        if axis is None or not np.linalg.norm(axis) > 0:
+            continue
+        turns = [qt.normalize(qt.multiply(qt.from_axis_angle(axis, sign * angle), q[i]))
+                 for sign in (1.0, -1.0)]
+        gap = [float(qt.angle_between(t, targets[i])) for t in turns]
+        pick = int(np.argmin(gap)) ^ int(tries[i] % 2)
+        tries[i] += 1
+        out[int(i)] = turns[pick]
+    return out
 
 CONSENSUS = ("auto", "sdp", "closed_form")
 #: "auto" uses the SDP for at most this many spacecraft (its cost grows with n).
@@ -466,7 +524,11 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
     outcome, message = Outcome.STALLED, ""
     still, max_cones = 0, 0
     counters = {"solves": 0, "solver_time": 0.0, "solver_wall": 0.0, "refinements": 0,
-                "rescues": 0}
+                "rescues": 0, "detours": 0}
+    detour_angle = np.radians(options["detour_deg"])
+    detours: dict[int, tuple[np.ndarray, int]] = {}
+    tries = np.zeros(n, int)
+    held_by = np.full(n, -1)  # the cone whose backup check last braked each spacecraft
     attempts = [0] * (len(FALLBACKS) + 1)  # steps planned by each rung; last = braking
     zone = float(options["plume_zone"])
     field = pl.PlumeField(p)
@@ -487,6 +549,15 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         q_brake = np.array([dyn.step_attitude(q_next[i], dyn.step_rate(
             J[i], w[i], _brake(J[i], w[i], dt, torque_limits[i]), dt), dt) for i in range(n)])
         guide = _guidance_team(ref, k, beta, q_pred, margin, refs[-1], offsets, geo)
+        if detour_angle > 0 and p.cones:
+            if still >= options["detour_after"] and not detours:
+                detours = {i: (g, k + int(options["detour_steps"])) for i, g in
+                           _detours(p, geo, q, targets, detour_angle, tries,
+                                    held_by).items()}
+                counters["detours"] += len(detours)
+            detours = {i: d for i, d in detours.items() if k < d[1]}
+            for i, (g, _) in detours.items():
+                guide[i] = g
         brake_safe = _safe_team(geo, q_pred, q_brake)
         for i in range(n):
             fixed = [(c, y) for c, y in plumes_of[i] if c.kind != "plume"]
@@ -519,6 +590,10 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                 break
             who = {int(x) for x in geo.i[bad]} | {int(x) for x in geo.j[bad] if x >= 0}
             who = {i for i in who if not braked[i]} or set(np.flatnonzero(~braked).tolist())
+            for c in bad:  # what held each braked spacecraft (a detour's cone)
+                for i in (int(geo.i[c]), int(geo.j[c])):
+                    if i >= 0:
+                        held_by[i] = int(c)
             for i in who:
                 braked[i] = True
                 tau_k[i] = _brake(J[i], w[i], dt, torque_limits[i])
@@ -577,7 +652,7 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
                "fallback_steps": dict(zip([*FALLBACKS, "brake"], attempts, strict=True)),
                "braking_steps": attempts[-1],
                "owner_refinements": counters["refinements"],
-               "commit_rescues": counters["rescues"],
+               "commit_rescues": counters["rescues"], "detours": counters["detours"],
                "program_variables": qcac_prog.N_VARS,
                "program_constraints_max": qcac_prog.size(max_cones)[1],
                "max_active_cones": max_cones,
@@ -593,7 +668,8 @@ def validate(p: AttitudesProblem, options: dict[str, Any]) -> None:
     _check(options)
     for key, lo, hi, example in (("look_ahead", 1, 50, 2), ("margin_deg", 0.0, 89.0, 1.0),
                                  ("stall_steps", 1, 10**7, 40), ("anticipation", 1.0, 100.0, 1.0),
-                                 ("braking", 0.0, 100.0, 1.5)):
+                                 ("braking", 0.0, 100.0, 1.5), ("detour_deg", 0.0, 180.0, 30.0),
+                                 ("detour_after", 1, 10**7, 10), ("detour_steps", 1, 10**7, 40)):
         check_range("relax", options, key, lo=lo, hi=hi, example=example)
     if options["plume_zone"] != 0:  # 0 = the thesis's switch-on cones (documented)
         check_range("relax", options, "plume_zone", lo=1.0, hi=100.0, example=1.5,
