@@ -120,6 +120,11 @@ def main(argv: list[str] | None = None) -> None:
                     help="print the table only (tuning runs must not write the report)")
     ap.add_argument("--note", default="",
                     help="a paragraph added under the table (e.g. how a cached run was made)")
+    ap.add_argument("--section", default="attitude-teams",
+                    help="the BENCHMARKS.md section to write (e.g. a separate quiet-machine "
+                         "timing run)")
+    ap.add_argument("--title", default="Attitudes: random ring teams (issue 17)",
+                    help="its heading")
     ap.add_argument("--nlp-time-limit", type=float, default=600.0,
                     help="wall seconds per nlp run (then it is stalled)")
     args = ap.parse_args(argv)
@@ -194,8 +199,9 @@ def main(argv: list[str] | None = None) -> None:
         + ("" if not args.cache else " for the runs not already in the cache")
         + "; 1-minute load average "
         f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end, on "
-        f"{os.cpu_count()} cores). Wall times were measured on a machine shared with other "
-        "work: pessimistic; the CPU time is the run's own process time (an nlp run is "
+        f"{os.cpu_count()} cores). Wall times grow with the machine's load (the load "
+        "averages just given; more processes than cores share them); the CPU time is the "
+        "run's own process time (an nlp run is "
         f"stopped after {args.nlp_time_limit:g} s of wall and is then `stalled`). "
         "\"cone entered\" counts runs whose "
         "judged margin on the slerp motion is below -1e-4 deg; \"fallback / braking "
@@ -208,7 +214,7 @@ def main(argv: list[str] | None = None) -> None:
     if seed0 != SEED0 and not args.no_write:
         raise SystemExit(f"--seed0 {seed0} is not the reporting seed {SEED0}: add --no-write")
     if not args.no_write:
-        write_section("attitude-teams", "Attitudes: random ring teams (issue 17)", body)
+        write_section(args.section, args.title, body)
     print(body)
 
 
