@@ -298,3 +298,15 @@ def test_a_camera_detour_keeps_the_cameras_angle_to_the_cone():
                     found += 1
                     break
     assert found > 0
+
+
+def test_a_plume_owner_at_rest_in_the_courtesy_zone_can_move_again():
+    """Tuning seed 25 (6 at 45 deg): spacecraft 2 starts at rest with its plume's ray
+    inside the ramped zone of another camera. Its refined owner bounds were not capped at
+    what braking keeps, so every program of its chain was infeasible and it braked for
+    the whole run (stalled 128 deg short). Capped for an owner at rest, it reaches."""
+    r = trajopt.solve(ring(6, keep=45.0, seed=25), "relax")
+    s = r.summary
+    assert s["status"] == "reached", s["message"]
+    assert r.stats["fallback_steps"]["brake"] < 50  # was 252: every step
+    assert s["min_cone_margin_deg"] is not None and s["min_cone_margin_deg"] >= 0.0

@@ -268,6 +268,8 @@ FALLBACKS = {
 #: The plume owner keeps its plumes this much further off the cameras than the cameras
 #: keep off the plumes (rad): the owner's bounds are linearised, the cameras' cones exact.
 _OWNER_MARGIN = float(np.radians(1.0))
+#: Rate (rad/s) below which every body axis counts as at rest in a refined owner bound.
+_AT_REST = 1e-3
 #: Steps over which the net motion of a team at its targets counts as rest.
 _REST_WINDOW = 10
 #: Extra solves of a program whose plan puts its plume on a camera (re-linearised there).
@@ -480,8 +482,12 @@ def _plan(i, builder, q_next, w, guide, fixed, cam, pairs, margin, stop, share, 
             for c, v, cphi in field.thruster_bounds(i, np.full(len(stop), 1.0) * keep,
                                                     stop[i] if braking else 0.0, q2):
                 t = field.problem.spacecraft[i].thrusters[c.source].direction
-                active.append(qcac_prog.Cone(camera=t, obstacle=v, angle=float(
-                    np.arccos(np.clip(cphi, -0.999, 1.0)))))
+                ang = float(np.arccos(np.clip(cphi, -0.999, 1.0)))
+                if q_brake is not None and not np.any(np.abs(w) > _AT_REST):
+                    # an owner at rest inside the courtesy zone may stay (else it can
+                    # never move again); a moving owner keeps the refined bound
+                    ang = max(0.0, _capped(ang, q_brake, t, v, slack))
+                active.append(qcac_prog.Cone(camera=t, obstacle=v, angle=ang))
         n_max = max(n_max, len(active) + len(pairs))
         if z["tau"] is not None:
             return z["tau"], rung, n_max
