@@ -196,18 +196,21 @@ class ConeGeometry:
             active[..., pl] = (disc >= 0) & (s >= 0)
         return y, active
 
-    def margins(self, q: np.ndarray) -> np.ndarray:
-        """:func:`cone_margins` for attitudes ``q`` (..., n, 4): shape (..., m), rad."""
+    def margins(self, q: np.ndarray, inflate: float = 1.0) -> np.ndarray:
+        """:func:`cone_margins` for attitudes ``q`` (..., n, 4): shape (..., m), rad; with
+        ``inflate`` > 1 plume rays meet spheres that many times larger (a cone about to
+        switch on)."""
         q = np.asarray(q, float)
-        return self.margins_rows(q[..., self.i, :], q[..., self.turned_by, :])
+        return self.margins_rows(q[..., self.i, :], q[..., self.turned_by, :], inflate)
 
-    def margins_rows(self, q_own: np.ndarray, q_src: np.ndarray) -> np.ndarray:
+    def margins_rows(self, q_own: np.ndarray, q_src: np.ndarray, inflate: float = 1.0
+                     ) -> np.ndarray:
         """:meth:`margins` given, per cone ``k``, the attitude of its camera's owner
         (``q_own[..., k, :]`` = ``q[i[k]]``) and of the spacecraft that turns its source
         (``q_src[..., k, :]`` = ``q[turned_by[k]]``), shapes (..., m, 4): so every
         spacecraft's cones can be judged against a different team in one evaluation
         (relax judges each spacecraft's candidates with the others held)."""
-        y, active = self.obstacles_rows(q_src)
+        y, active = self.obstacles_rows(q_src, inflate)
         cam = qt.rotate(q_own, self.camera)
         dots = np.clip(_dot(cam, y), -1.0, 1.0)
         out = np.where(active, np.arccos(dots) - self.angle, np.inf)

@@ -67,8 +67,8 @@ DEFAULTS: dict[str, Any] = {
     "backup": True,  #: commit a step only if braking the whole team from it stays clear
     "consensus": "auto",  #: "sdp" (4.4.1), "closed_form" (no solver), "auto": the SDP
     # unless its step could overshoot (dt gain max(L_ii + k_i) > 1) or n > 8 (cost)
-    "detour_deg": 30.0,  #: deg: a team at rest short of its targets guides each blocked
-    # camera this far around its nearest cone (0 = off; docs/attitudes.md, "Detours")
+    "detour_deg": 30.0,  #: deg: a team at rest short of its targets turns each spacecraft
+    # a cone holds this far around it (0 = off; docs/attitudes.md, "Detours")
     "detour_after": 10,  #: steps at rest before a detour
     "detour_steps": 40,  #: steps a detour's guidance is held
 }
@@ -96,24 +96,19 @@ def _detours(p: AttitudesProblem, geo: cones_mod.ConeGeometry, q: np.ndarray,
     braked it (``held_by[i]``, -1 for none), if any.
     Safety does not rest on it: the programs and the backup check judge every step."""
     err = qt.angle_between(q, targets)
+    m = geo.margins(q, _DETOUR_INFLATE)  # a cone about to switch on holds as one that is on
     out: dict[int, np.ndarray] = {}
     for i in np.flatnonzero(err > p.goal_tolerance):
-        best, cone, axis = _BLOCKED, None, None
-        for c in np.flatnonzero(((geo.i == i) | ((geo.j == i) & geo.plume)) & ~geo.attitude):
-            spec = p.cones[int(c)]
-            y = cones_mod.obstacle_vector(p, spec, q, _DETOUR_INFLATE)  # about to switch on
-            if y is None:
-                continue
-            cam = qt.rotate(q[spec.i], p.spacecraft[spec.i].cameras[spec.camera])
-            margin = float(np.arccos(np.clip(cam @ y, -1.0, 1.0))) - spec.angle
-            if margin < best:
-                best, cone, axis = margin, spec, y
-        if cone is None and held_by is not None and held_by[i] >= 0:
-            cone = p.cones[int(held_by[i])]
-            axis = cones_mod.obstacle_vector(p, cone, q, _DETOUR_INFLATE)
-            if cone.kind == "attitude" or (axis is None and cone.i == i):
-                continue
-        if cone is None:
+        held = ((geo.i == i) | ((geo.j == i) & geo.plume)) & ~geo.attitude & (m < _BLOCKED)
+        if held.any():
+            c = int(np.argmin(np.where(held, m, np.inf)))
+        elif held_by is not None and held_by[i] >= 0 and not geo.attitude[held_by[i]]:
+            c = int(held_by[i])
+        else:
+            continue
+        cone = p.cones[c]
+        axis = cones_mod.obstacle_vector(p, cone, q, _DETOUR_INFLATE)
+        if axis is None and cone.i == i:
             continue
         if cone.i != i:  # i's plume holds another camera
             axis = p.spacecraft[cone.i].position - p.spacecraft[i].position
@@ -287,11 +282,18 @@ def _motion(a: np.ndarray, b: np.ndarray, parts: int | None = None) -> np.ndarra
     ``parts`` points (the end included, the start not): (parts, n, 4). By default the
     points are at most :data:`_COMMIT_STEP` of rotation apart (finer than the judge's
     0.2 deg), so a cone the judge would see entered between samples is seen here."""
-    b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
     if parts is None:
         turn = float(np.max(qt.angle_between(a, b))) if len(a) else 0.0
         parts = max(4, int(np.ceil(turn / _COMMIT_STEP)))
-    s = (np.arange(1, parts + 1) / parts)[:, None, None]
+    return _chord(a, b, np.arange(1, parts + 1) / parts)
+
+
+def _chord(a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The team attitudes at chord parameters ``s`` (P,) in [0, 1] of the motion from
+    ``a`` to ``b`` (n, 4) along every shortest arc (normalised chord points, on the slerp
+    arc): (P, n, 4)."""
+    b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
+    s = np.asarray(s, float)[:, None, None]
     return qt.normalize((1 - s) * a[None] + s * b[None])
 
 
@@ -323,13 +325,11 @@ def _motion_margins(geo: cones_mod.ConeGeometry, a: np.ndarray, b: np.ndarray
     flips = np.argwhere(fin[1:] != fin[:-1])  # (interval, cone)
     if not len(flips):
         return worst
-    b = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -b, b)
     parts = len(pts) - 1
     u = (np.arange(1, _SWITCH_POINTS + 1) / _SWITCH_POINTS) ** 2
 
     def frames(s: np.ndarray) -> np.ndarray:
-        s = np.clip(s, 0.0, 1.0)[:, None, None]
-        return qt.normalize((1 - s) * a[None] + s * b[None])
+        return _chord(a, b, np.clip(s, 0.0, 1.0))
 
     for j, c in flips:
         sub = geo.subset(np.array([c]))
