@@ -246,21 +246,35 @@ def cone_expr(p: AttitudesProblem, cone: ConeSpec, Q: list[list[ca.SX]], k: int,
     return _plume_expr(p, cone, Q[cone.j][k], qi, angle, mu_i, band)
 
 
+def _at_team_states(p: AttitudesProblem, rows, states: list[tuple[np.ndarray, np.ndarray]]
+                    ) -> tuple[list[int], np.ndarray]:
+    """Cone constraint values at given team states, in one CasADi evaluation per state:
+    ``rows(Q, R)`` gives (cone index, expression) pairs from symbolic attitudes ``Q[i][0]``
+    and rates ``R[i]``; ``states`` are (attitudes (n, 4), rates (n, 3)). Returns the cone
+    indices and the values, shape (len(states), len(indices))."""
+    X, W = ca.SX.sym("x", 4 * p.n), ca.SX.sym("w", 3 * p.n)
+    Q = [[X[4 * i:4 * i + 4]] for i in range(p.n)]
+    R = [W[3 * i:3 * i + 3] for i in range(p.n)]
+    pairs = rows(Q, R)
+    if not pairs:
+        return [], np.zeros((len(states), 0))
+    f = ca.Function("g", [X, W], [ca.vertcat(*[e for _, e in pairs])])
+    values = np.array([np.array(f(np.asarray(q, float).ravel(),
+                                  np.asarray(w, float).ravel())).ravel()
+                       for q, w in states])
+    return [c for c, _ in pairs], values
+
+
 def unbanded_cones(p: AttitudesProblem, margin: float) -> frozenset[int]:
     """Plume cones whose grazing band (:data:`MISS_BAND`) the start or the targets
     violate: the band is not a cone, so a team may rest in it; those cones are imposed
     without it (else the program is infeasible at knot 1, which the start fixes)."""
-    X = ca.SX.sym("x", 4 * p.n)
-    Q = [[X[4 * i:4 * i + 4]] for i in range(p.n)]
-    ends = [np.asarray(p.q0, float).ravel(), np.asarray(p.targets(), float).ravel()]
-    out = set()
-    for c, cone in enumerate(p.cones):
-        if cone.kind != "plume":
-            continue
-        f = ca.Function("g", [X], [cone_expr(p, cone, Q, 0, margin)])
-        if any(float(f(x)) > 0.0 for x in ends):
-            out.add(c)
-    return frozenset(out)
+    rest = np.zeros((p.n, 3))
+    cones, g = _at_team_states(
+        p, lambda Q, R: [(c, cone_expr(p, cone, Q, 0, margin))
+                         for c, cone in enumerate(p.cones) if cone.kind == "plume"],
+        [(p.q0, rest), (p.targets(), rest)])
+    return frozenset(c for c, v in zip(cones, (g > 0.0).any(axis=0), strict=True) if v)
 
 
 #: Knots over which a cone's allowance at the start (:func:`start_allowance`) fades to 0.
@@ -281,20 +295,15 @@ def start_allowance(p: AttitudesProblem, h: float, margin: float,
     bound at knot ``k`` is raised to ``allowance · max(0, 1 − (k − 1)/START_KNOTS)``: the
     start is admitted and must leave the conservative zone within :data:`START_KNOTS`
     knots; the exact cone is still the judge's and the planner's dense check's."""
-    X, R = ca.SX.sym("x", 4 * p.n), ca.SX.sym("w", 3 * p.n)
-    Q = [[X[4 * i:4 * i + 4]] for i in range(p.n)]
-    rows = []
-    for c, cone in enumerate(p.cones):
-        j = cone.j if cone.j >= 0 else cone.i
-        sweep = (h * R[3 * cone.i:3 * cone.i + 3], h * R[3 * j:3 * j + 3]) \
-            if knot_margin else None
-        rows.append(cone_expr(p, cone, Q, 0, margin, sweep,
+    def rows(Q, R):
+        return [(c, cone_expr(p, cone, Q, 0, margin,
+                              (h * R[cone.i], h * R[cone.j if cone.j >= 0 else cone.i])
+                              if knot_margin else None,
                               0.0 if c in unbanded else MISS_BAND))
-    if not rows:
-        return {}
-    g = np.array(ca.Function("g", [X, R], [ca.vertcat(*rows)])(
-        np.asarray(p.q0, float).ravel(), np.asarray(p.w0, float).ravel())).ravel()
-    return {c: float(v) + 1e-9 for c, v in enumerate(g) if v > 0}
+                for c, cone in enumerate(p.cones)]
+
+    cones, g = _at_team_states(p, rows, [(p.q0, p.w0)])
+    return {c: float(v) + 1e-9 for c, v in zip(cones, g[0], strict=True) if v > 0}
 
 
 def _fade(allowance: float, t: float) -> float:
