@@ -173,12 +173,25 @@ class Problem:
         return self.options.get(method, MappingProxyType({}))
 
 
+#: ``safety_meaning`` values: E is a margin every method keeps (default), or the thesis's
+#: conflict-detection width (its guarantee is physical contact only).
+MARGIN = "margin"
+DETECTION = "detection"
+SAFETY_MEANINGS = (MARGIN, DETECTION)
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Agent:
     """One vehicle of a positions (or tracking) problem.
 
     ``radius`` is the physical radius r* and ``safety`` the safety width E, both metres;
-    ``safety_radius = radius + safety`` is the thesis's r = r* + E. ``goal`` (d,) is the
+    ``safety_radius = radius + safety`` is the thesis's r = r* + E. ``safety_meaning`` says
+    what E promises (the file's ``[team] safety_meaning``): ``"margin"`` (the default) — E
+    is a kept margin, every avoiding method keeps the vehicle r* + E from every other
+    vehicle's safety radius and from every obstacle, and the verdict checks it; or
+    ``"detection"`` — E is the thesis's conflict-detection width (section 3.4.3, its
+    guarantee is physical: no collision, safety regions may overlap), so the kept radius
+    is r*. :attr:`kept_radius` is the one every method keeps. ``goal`` (d,) is the
     desired final position x_d; ``offset`` (d,) the formation offset x_off. ``max_step``
     bounds the displacement per step (default r*/2, thesis section 3.4.4).
     """
@@ -190,11 +203,18 @@ class Agent:
     radius: float = 0.0
     safety: float = 0.0
     max_step: float | None = None
+    safety_meaning: str = MARGIN
 
     @property
     def safety_radius(self) -> float:
         """r* + E, metres."""
         return self.radius + self.safety
+
+    @property
+    def kept_radius(self) -> float:
+        """The radius every avoiding method keeps and the verdict checks, metres: r* + E
+        when E is a kept margin, r* when it is the thesis's detection width."""
+        return self.safety_radius if self.safety_meaning == MARGIN else self.radius
 
     @property
     def step_limit(self) -> float:
@@ -239,3 +259,9 @@ class RadiiMixin(TeamMixin):
         """Safety radii r* + E, shape (n,), metres."""
         return np.array([a.safety_radius for a in self.agents])
 
+
+    @property
+    def kept_radii(self) -> np.ndarray:
+        """The radii every avoiding method keeps and the verdict checks, shape (n,),
+        metres (:attr:`Agent.kept_radius`: r* + E, or r* where E is a detection width)."""
+        return np.array([a.kept_radius for a in self.agents])

@@ -4,7 +4,8 @@ File layout (see docs/problem-format.md)::
 
     family = "positions"
     units = { length = "mm" }
-    [team]            # defaults for every agent: radius (r*), safety (E), max_step
+    [team]            # defaults for every agent: radius (r*), safety (E), max_step;
+                      # safety_meaning = "margin" (E kept, default) | "detection" (thesis)
     [[agents]]        # name, start, waypoints, goal, offset, radius, safety, max_step
     [graph]           # topology = "..." or edges = [[i, j], ...]
     [consensus]       # protocol, log_scaled, gain, eta, beta, dt, max_steps, goal_tolerance
@@ -34,6 +35,8 @@ from trajopt.io.tables import parse_graph, parse_network
 from trajopt.maths import consensus as _consensus
 from trajopt.models.geometry import point_obstacle_distance
 from trajopt.models.problem import (
+    MARGIN,
+    SAFETY_MEANINGS,
     Agent,
     BoxObstacle,
     GraphSpec,
@@ -164,6 +167,7 @@ def parse_agents(r: Reader, dims: tuple[int, ...] = (2, 3),
     d_radius = team.float("radius", 0.0, unit="length", min=0.0)
     d_safety = team.float("safety", 0.0, unit="length", min=0.0)
     d_step = team.float("max_step", None, unit="length", positive=True)
+    meaning = team.str("safety_meaning", MARGIN, choices=list(SAFETY_MEANINGS))
     team.finish()
     tables = r.tables("agents", required=True, min_count=1)
     dim = None
@@ -188,7 +192,7 @@ def parse_agents(r: Reader, dims: tuple[int, ...] = (2, 3),
                           fix="give the agent a radius, or set max_step")
         a.finish()
         agents.append(Agent(name=name, start=start, goal=goal, offset=offset, radius=radius,
-                            safety=safety, max_step=step))
+                            safety=safety, max_step=step, safety_meaning=meaning))
     return tuple(agents), int(dim)
 
 
