@@ -33,3 +33,44 @@ def test_readme_main_command_names_a_bundled_problem():
 
     name = _readme_commands()[0].split("trajopt solve", 1)[1].split()[0]
     assert name in bundled_problems()
+
+
+def _headline():
+    """benchmarks/headline.py, loaded by path (benchmarks/ is not a package)."""
+    import importlib.util
+    import sys
+
+    if "trajopt_bench_headline" in sys.modules:
+        return sys.modules["trajopt_bench_headline"]
+    spec = importlib.util.spec_from_file_location("trajopt_bench_headline",
+                                                  ROOT / "benchmarks" / "headline.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_readme_figures_are_the_benchmarks():
+    """Issue 24: every figure of the README's headline table is computed from
+    docs/BENCHMARKS.md; a benchmark rerun without `python benchmarks/headline.py` fails."""
+    h = _headline()
+    assert h.current() == h.render(), (
+        "README.md's headline table differs from docs/BENCHMARKS.md: run "
+        "`python benchmarks/headline.py`")
+
+
+def test_headline_reads_the_benchmark_tables():
+    """The generator reads the cells, not a cached copy: a changed figure in a benchmark
+    section changes the README block, and a missing section is an error."""
+    import pytest
+
+    h = _headline()
+    text = h.BENCHMARKS.read_text()
+    row = next(r for r in h.tables(h.section(text, "soccer"))[0] if r["mode"] == "centralized")
+    old = f"| {row['collisions']} | {row['min clearance (mm)']} |"
+    assert old in text
+    changed = text.replace(old, f"| 7 | {row['min clearance (mm)']} |", 1)
+    assert "7 collisions" in h.render(changed) and "7 collisions" not in h.render(text)
+    start = text.index("<!-- BEGIN soccer -->")
+    with pytest.raises(KeyError, match="soccer"):
+        h.render(text[:start] + text[text.index("<!-- END soccer -->") + 20:])

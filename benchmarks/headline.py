@@ -1,0 +1,318 @@
+"""The README's headline table, computed from docs/BENCHMARKS.md (issue 24: one source).
+
+Every figure of the README's "Measured" table is read from a table that a benchmark script
+wrote into docs/BENCHMARKS.md; nothing in the block is typed by hand but the wording and
+the thesis's own published numbers. ``python benchmarks/headline.py`` rewrites the block
+between ``<!-- BEGIN headline -->`` and ``<!-- END headline -->`` in README.md;
+tests/test_readme.py fails when the README and docs/BENCHMARKS.md disagree (rerun this
+script after a benchmark).
+
+Each row names the section (``<!-- BEGIN name -->``) it reads; a row whose section or
+columns are missing raises, so a renamed column is a failing test, not a stale figure.
+"""
+
+from __future__ import annotations
+
+import re
+import statistics
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BENCHMARKS = ROOT / "docs" / "BENCHMARKS.md"
+README = ROOT / "README.md"
+BEGIN, END = "<!-- BEGIN headline -->", "<!-- END headline -->"
+
+Row = dict[str, str]
+
+
+def section(text: str, name: str) -> str:
+    """The body of section ``name`` of a BENCHMARKS.md text; raises KeyError if absent."""
+    m = re.search(rf"<!-- BEGIN {re.escape(name)} -->(.*?)<!-- END {re.escape(name)} -->",
+                  text, re.S)
+    if not m:
+        raise KeyError(f"docs/BENCHMARKS.md has no section '{name}': run its benchmark")
+    return m.group(1)
+
+
+def anchor(body: str) -> str:
+    """The GitHub anchor of a section's ``## title`` line."""
+    m = re.search(r"^## (.+)$", body, re.M)
+    if not m:
+        raise KeyError("section without a '## ' title")
+    slug = re.sub(r"[^\w\- ]", "", m.group(1).strip().lower())
+    return slug.replace(" ", "-")
+
+
+def tables(body: str) -> list[list[Row]]:
+    """The Markdown tables of a section, each a list of rows keyed by the header cells."""
+    out: list[list[Row]] = []
+    block: list[str] = []
+    for line in body.splitlines() + [""]:
+        if line.startswith("|"):
+            block.append(line)
+            continue
+        if len(block) >= 2:
+            cells = [[c.strip() for c in r.strip().strip("|").split("|")] for r in block]
+            head = cells[0]
+            out.append([dict(zip(head, r, strict=False)) for r in cells[2:]])
+        block = []
+    return out
+
+
+def table_with(body: str, *columns: str) -> list[Row]:
+    """The first table of ``body`` that has every one of ``columns``."""
+    for t in tables(body):
+        if t and all(c in t[0] for c in columns):
+            return t
+    raise KeyError(f"no table with columns {columns}")
+
+
+def pick(rows: list[Row], **match: str) -> list[Row]:
+    """The rows whose cells equal ``match`` (column name: value; ``_`` stands for a space
+    in a column name); raises when none does."""
+    keys = {k.replace("_", " "): v for k, v in match.items()}
+    got = [r for r in rows if all(r.get(k) == v for k, v in keys.items())]
+    if not got:
+        raise KeyError(f"no row with {keys}")
+    return got
+
+
+def num(cell: str) -> float:
+    """The first number in a cell ("2.56 (worst 13.6)" -> 2.56, "50 (100 %)" -> 50)."""
+    m = re.search(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?", cell)
+    if not m:
+        raise ValueError(f"no number in cell {cell!r}")
+    return float(m.group(0))
+
+
+def g(v: float, digits: int = 3) -> str:
+    """A figure with ``digits`` significant digits, no exponent for everyday sizes."""
+    return f"{v:.{digits}g}"
+
+
+def span(values: list[float], digits: int = 2, unit: str = "") -> str:
+    """"a–b unit" over values (one value when they agree to the digits shown)."""
+    lo, hi = g(min(values), digits), g(max(values), digits)
+    return (lo if lo == hi else f"{lo}–{hi}") + unit
+
+
+@dataclass(frozen=True)
+class Headline:
+    """One row of the README table: what, trajopt's figures (from ``sections``), thesis."""
+
+    what: str
+    sections: tuple[str, ...]
+    figures: Callable[..., str]
+    thesis: Callable[..., str] | str = "–"
+
+
+def _soccer(s: str) -> str:
+    rows = pick(tables(s)[0], mode="centralized")
+    walls = [num(r["wall (s)"]) for r in rows]
+    step = statistics.mean(num(r["step mean (ms)"]) for r in rows)
+    col = sum(int(num(r["collisions"])) for r in rows)
+    return f"{span(walls, unit=' s')}, {g(step, 2)} ms/step, {col} collisions"
+
+
+def _soccer_thesis(s: str) -> str:
+    rows = pick(tables(s)[0], mode="centralized")
+    return span([num(r["thesis wall (s)"]) for r in rows], unit=" s")
+
+
+def _soccer_nlp(s: str) -> str:
+    rows = [r for r in table_with(s, "path gap %", "method")
+            if r["problem"].startswith("soccer_") and r["method"] == "nlp"]
+    if not rows:
+        raise KeyError("no soccer nlp rows in the compare section")
+    walls = [num(r["wall s"]) for r in rows]
+    gaps = [-num(r["path gap %"]) for r in rows]
+    reached = sum(r["status"] == "reached" for r in rows)
+    return (f"{span(walls, 2, ' s')}, {span(gaps, 2, ' %')} shorter paths than relax, "
+            f"{reached} of {len(rows)} reached")
+
+
+def _scale(s: str) -> str:
+    t = table_with(s, "wall s (median)", "reached %")
+    rows = [pick(t, dim="2D", n=n, mode="centralized")[0] for n in ("100", "200")]
+    walls = " / ".join(g(num(r["wall s (median)"]), 2) + " s" for r in rows)
+    ok = all(num(r["reached %"]) == 100 for r in rows)
+    col = sum(int(num(r["collided"])) for r in rows)
+    return f"{walls}, {'all reached' if ok else 'not all reached'}, {col} collided"
+
+
+def _table41(s: str) -> str:
+    t = table_with(s, "approach", "t", "notes")
+    r = pick(t, approach="trajopt relax (CURR, Clarabel)")[0]
+    return f"{r['t']} ({r['notes'].split(';')[0]})"
+
+
+def _table41_thesis(s: str) -> str:
+    t = table_with(s, "approach", "t")
+    return pick(t, approach="CURR (thesis, Matlab/Sedumi, Core 2 Duo)")[0]["t"]
+
+
+def _sphere(s: str) -> str:
+    t = table_with(s, "relax wall s (median)")
+    r = pick(t, problem="sphere_formation_t2")[0]
+    return f"{g(num(r['relax wall s (median)']), 2)} s, {r['relax status']}"
+
+
+def _crowd_rows(s: str, method: str) -> tuple[list[Row], list[Row]]:
+    t = table_with(s, "case", "N", "method", "path ratio", "makespan (s)")
+    ours = [pick(t, case=c, N="100", method=method)[0] for c in ("antipodal 2d", "antipodal 3d")]
+    orca = [pick(t, case=c, N="100", method="orca")[0] for c in ("antipodal 2d", "antipodal 3d")]
+    return ours, orca
+
+
+def _both(rows: list[Row], col: str, digits: int = 4, unit: str = "") -> str:
+    return " / ".join(g(num(r[col]), digits) for r in rows) + unit
+
+
+def _crowd(s: str) -> str:
+    ours, orca = _crowd_rows(s, "crowd")
+    col = sum(int(num(r["collisions"])) for r in ours)
+    return (f"path ratio {_both(ours, 'path ratio')} (ORCA {_both(orca, 'path ratio')}), "
+            f"makespan {_both(ours, 'makespan (s)', 3, ' s')} "
+            f"(ORCA {_both(orca, 'makespan (s)', 3, ' s')}), "
+            f"wall {_both(ours, 'wall (s)', 2, ' s')} (ORCA {_both(orca, 'wall (s)', 2, ' s')}), "
+            f"{col} collisions, statuses {' / '.join(r['status'] for r in ours)}")
+
+
+def _scp(s: str) -> str:
+    ours, _ = _crowd_rows(s, "scp")
+    col = sum(int(num(r["collisions"])) for r in ours)
+    return (f"path ratio {_both(ours, 'path ratio')}, makespan "
+            f"{_both(ours, 'makespan (s)', 3, ' s')}, wall {_both(ours, 'wall (s)', 3, ' s')}, "
+            f"{col} collisions, statuses {' / '.join(r['status'] for r in ours)}")
+
+
+def _airspace(s: str) -> str:
+    t = table_with(s, "airspace", "method", "ms/step", "violations")
+    parts, viol, reached, total = [], 0, 0, 0
+    for n in ("100", "200"):
+        rows = [r for r in t if r["airspace"].startswith(f"{n} (seed") and r["method"] == "relax"]
+        if not rows:
+            raise KeyError(f"no relax rows for {n} aircraft")
+        parts.append(g(statistics.mean(num(r["ms/step"]) for r in rows), 2))
+        viol += sum(int(num(r["violations"])) for r in rows)
+        reached += sum(r["status"] == "reached" for r in rows)
+        total += len(rows)
+    return (f"{reached} of {total} reached, {' / '.join(parts)} ms per step, {viol} "
+            "separation violations on the arcs")
+
+
+def _teams(s: str) -> str:
+    t = table_with(s, "keep-out (deg)", "method", "reached", "cone entered")
+    rows = [pick(t, n=n, **{"keep-out_(deg)": k}, method="relax")[0]
+            for n, k in (("6", "45"), ("10", "30"))]
+    got = " / ".join(f"{int(num(r['reached']))} of {r['teams']}" for r in rows)
+    cones = sum(int(num(r["cone entered"])) for r in rows)
+    return f"{got} reached, {cones} entered a cone"
+
+
+def _loss(s: str) -> str:
+    t = table_with(s, "loss", "reached", "min clearance (mm)")
+    ok = sum(int(r["reached"].split("/")[0]) for r in t)
+    runs = sum(int(r["reached"].split("/")[1]) for r in t)
+    col = sum(int(num(r["collisions"])) for r in t)
+    clear = min(num(r["min clearance (mm)"]) for r in t)
+    return f"{ok} of {runs} reached, {col} collisions, clearance ≥ {g(clear, 4)} mm"
+
+
+def _room(s: str) -> str:
+    held = table_with(s, "path/shortest median", "reached")
+    one, four = (pick(held, problem=p)[0] for p in ("room_windows_1", "room_windows_4"))
+    others = [r for r in table_with(s, "path / shortest", "method")
+              if r["problem"].startswith("room_windows") and r["method"] != "relax"]
+    ratios = [num(r["path / shortest"]) for r in others if r["status"] == "reached"]
+    col = int(num(one["collisions"])) + int(num(four["collisions"]))
+    return (f"{one['reached']} and {four['reached']} reached, {col} collisions, path "
+            f"{one['path/shortest median']} / {four['path/shortest median']} × a lower bound "
+            "of the shortest path through the windows (not `path_ratio`, which divides by "
+            "the straight line through the walls); whole plan "
+            f"{one['CPU median (s)']} / {four['CPU median (s)']} s CPU median; "
+            f"{', '.join(sorted({r['method'] for r in others}))} reach it too "
+            f"({span(ratios, 3)})")
+
+
+def _assigned(s: str) -> str:
+    t = table_with(s, "avoidance attempts", "assignment cost")
+    plain = [r for r in t if not r["problem"].endswith("_assigned")]
+    assigned = [r for r in t if r["problem"].endswith("_assigned")]
+    p0 = span([num(r["path (m)"]) for r in plain], 2, " m")
+    p1 = span([num(r["path (m)"]) for r in assigned], 2, " m")
+    a0 = span([num(r["avoidance attempts"]) for r in plain], 3)
+    a1 = span([num(r["avoidance attempts"]) for r in assigned], 3)
+    return f"total path {p0} → {p1}, avoidance attempts {a0} → {a1}"
+
+
+ROWS: tuple[Headline, ...] = (
+    Headline("11 soccer robots across the pitch, Q-CAC relaxation (centralized)",
+             ("soccer",), _soccer, _soccer_thesis),
+    Headline("the same problems as one Ipopt NLP (warm-started from relax)",
+             ("compare",), _soccer_nlp),
+    Headline("random teams of 100 / 200 vehicles (2D, relax; median over seeds)",
+             ("scale",), _scale),
+    Headline("spacecraft plume avoidance, Table 4.1 (exp. 4.5.4)", ("attitudes-table41",),
+             _table41, _table41_thesis),
+    Headline("ten vehicles on a sphere with all 45 pairwise cones (5.6.2)",
+             ("sphere-formation",), _sphere),
+    Headline("100-vehicle antipodal swap at 3 r* spacing, `crowd` (2D / 3D; ORCA beside it "
+             "in the same run)", ("crowds",), _crowd),
+    Headline("the same swaps, `scp` (horizon SCP warm-started from crowd)", ("crowds",), _scp),
+    Headline("airspaces of 100 / 200 aircraft on the sphere, `relax` (filter)",
+             ("airspace",), _airspace),
+    Headline("random teams of 6 / 10 spacecraft, 45° / 30° plume keep-out, `relax`",
+             ("attitude-teams",), _teams),
+    Headline("the soccer problems over lossy links (0–90 % of messages lost, 20 seeds "
+             "each), `relax`", ("network_loss",), _loss),
+    Headline("fig. 3.28's room (two walls with 1 m windows), 1 / 4 vehicles, OMPL front end "
+             "+ taut pass + `relax` (held-out seeds 200–209)", ("cluttered",), _room,
+             "its planner could not cross it"),
+    Headline("the soccer problems with interchangeable field players (goal assignment), "
+             "`relax`", ("cluttered",), _assigned),
+)
+
+
+def render(text: str | None = None) -> str:
+    """The README block (markers included) from a BENCHMARKS.md text (default: the file)."""
+    text = BENCHMARKS.read_text() if text is None else text
+    lines = [BEGIN, "<!-- generated by benchmarks/headline.py from docs/BENCHMARKS.md: "
+             "edit the benchmarks, not this table -->",
+             "| what | trajopt | thesis (Matlab, 2012) | source |", "|---|---|---|---|"]
+    for h in ROWS:
+        bodies = [section(text, name) for name in h.sections]
+        thesis = h.thesis if isinstance(h.thesis, str) else h.thesis(*bodies)
+        src = ", ".join(f"[{n}](docs/BENCHMARKS.md#{anchor(b)})"
+                        for n, b in zip(h.sections, bodies, strict=True))
+        lines.append(f"| {h.what} | {h.figures(*bodies)} | {thesis} | {src} |")
+    lines.append(END)
+    return "\n".join(lines)
+
+
+def current(readme: str | None = None) -> str:
+    """The block as it stands in README.md."""
+    readme = README.read_text() if readme is None else readme
+    i, j = readme.find(BEGIN), readme.find(END)
+    if i < 0 or j < 0:
+        raise KeyError(f"README.md has no {BEGIN} ... {END} block")
+    return readme[i:j + len(END)]
+
+
+def main() -> int:
+    readme = README.read_text()
+    block = render()
+    new = readme.replace(current(readme), block)
+    if new != readme:
+        README.write_text(new)
+        print("README.md: headline table rewritten from docs/BENCHMARKS.md")
+    else:
+        print("README.md: headline table already matches docs/BENCHMARKS.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
