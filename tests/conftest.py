@@ -12,11 +12,22 @@ from hypothesis import settings
 
 from trajopt.io.bundled import bundled_problems
 
-# CI runs the property tests with a fixed derandomised search, so that a green main stays
-# green; local runs explore new examples every time (set CI=1 to reproduce CI's search).
-settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
-if os.environ.get("CI"):
-    settings.load_profile("ci")
+# Hypothesis profiles (issue 24: a test that can fail by chance is a defect, so every
+# property test must pass for any seed; the profiles only choose which seeds are tried):
+# - "ci" (CI=true): a fixed derandomised search and no example database, so a run never
+#   depends on what an earlier run left in .hypothesis/;
+# - "random" (TRAJOPT_HYPOTHESIS=random, CI's second leg): fresh examples, no database;
+#   pytest prints the seed it used (`--hypothesis-seed=N` replays it);
+# - local runs otherwise explore new examples every time, with the example database.
+# TRAJOPT_HYPOTHESIS_STRESS=K multiplies every property test's example count by K (a
+# search for tests that can fail by chance; not for CI).
+settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True,
+                          database=None)
+settings.register_profile("random", deadline=None, print_blob=True, database=None)
+_PROFILE = os.environ.get("TRAJOPT_HYPOTHESIS") or ("ci" if os.environ.get("CI") else "")
+if _PROFILE:
+    settings.load_profile(_PROFILE)
+_STRESS = int(os.environ.get("TRAJOPT_HYPOTHESIS_STRESS", "0") or 0)
 
 ROOT = Path(__file__).resolve().parent.parent
 PROBLEMS = ROOT / "problems"
@@ -44,6 +55,14 @@ def bundled(family: str | None = None) -> list[str]:
 def pytest_collection_modifyitems(config, items):
     """Tests marked ``slow`` run only with TRAJOPT_SLOW=1 (skipped visibly otherwise);
     each must have a fast test covering the same code in the default run."""
+    if _STRESS > 1:
+        for item in items:
+            fn = getattr(item, "obj", None)
+            inner = getattr(getattr(fn, "hypothesis", None), "inner_test", None)
+            own = getattr(fn, "_hypothesis_internal_use_settings", None)
+            if inner is not None and own is not None:
+                fn._hypothesis_internal_use_settings = settings(
+                    own, max_examples=own.max_examples * _STRESS, database=None)
     if os.environ.get("TRAJOPT_SLOW"):
         return
     skip = pytest.mark.skip(reason="slow: set TRAJOPT_SLOW=1 to run")

@@ -65,14 +65,33 @@ def _run(spec: NetworkSpec, x0: np.ndarray, steps: int) -> tuple[np.ndarray, Net
     return x, net
 
 
+#: step cap of the convergence test (see its docstring)
+MAX_STEPS = 40_000
+
+
 @settings(max_examples=25, deadline=None)
 @given(schedules())
 def test_switching_lossy_consensus_when_the_union_has_a_spanning_tree(case):
+    """Consensus is reached, whatever the draw: the theorem gives geometric convergence but
+    no rate that a fixed step count could be derived from (the contraction per period can be
+    as weak as (1/2)^(n B) for the self-weight 1/2 over n phases of B steps, further slowed
+    by lost messages), so the test runs until the spread is down by 1e-6 and bounds only
+    the count, generously: 800 steps sufficed for all but rare draws (a 2-edge tree split
+    over 4 phases at 50 % loss took ~920); MAX_STEPS is 50 times that and was never
+    approached in 20 000 draws. A run that does not converge at all hits it."""
     spec, x0 = case
-    x, net = _run(spec, x0, 800)
     spread0 = np.linalg.norm(x0 - x0.mean(0), axis=1).max()
-    _, spread = agreement(x)
-    assert spread <= 1e-6 * spread0
+    n = len(x0)
+    net = Network(spec, np.ones((n, n)) - np.eye(n), x0)
+    dt = 1.0 / (2 * (n - 1))
+    x, k, spread = x0.copy(), 0, spread0
+    while spread > 1e-6 * spread0 and k < MAX_STEPS:
+        net.step(k, x)
+        x = x - dt * (net @ x)
+        k += 1
+        if k % 100 == 0:
+            spread = agreement(x)[1]
+    assert spread <= 1e-6 * spread0, f"no consensus after {k} steps (spread {spread:.3g})"
     # convex combinations only: the agreed value lies in the box hull of the starts
     assert (x >= x0.min(axis=0) - 1e-12).all() and (x <= x0.max(axis=0) + 1e-12).all()
     assert net.diagnosis() == ""
