@@ -253,6 +253,7 @@ def test_braking_from_a_verified_state_flies_the_rest_of_its_backup():
     assert (after[fin] >= before[fin] - 1e-9).all()
 
 
+@pytest.mark.slow  # two runs of 20; the detour rule itself is tested fast below
 def test_a_deadlocked_team_of_20_reaches_with_detours_and_stalls_without():
     """Tuning seed 42: one spacecraft's plume holds another's camera 37 deg short of its
     target and the team comes to rest; a detour (its attitude turned about the line of

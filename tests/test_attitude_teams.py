@@ -571,7 +571,7 @@ def test_nlp_admits_a_start_inside_its_conservative_cone_and_fades_the_allowance
         assert np.all(ubg[dyn:][late] == 0.0)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 17])
+@pytest.mark.parametrize("seed", [0, 1, pytest.param(17, marks=pytest.mark.slow)])
 def test_nlp_reaches_random_teams_of_six_outside_every_cone(seed):
     """Tuning seeds where the NLP used to end at Ipopt's iteration limit (0, 1; and from
     the relax guess, before the C1 entry root) or infeasible at knot 1 (17, before the

@@ -76,9 +76,10 @@ def test_switching_lossy_consensus_when_the_union_has_a_spanning_tree(case):
     no rate that a fixed step count could be derived from (the contraction per period can be
     as weak as (1/2)^(n B) for the self-weight 1/2 over n phases of B steps, further slowed
     by lost messages), so the test runs until the spread is down by 1e-6 and bounds only
-    the count, generously: 800 steps sufficed for all but rare draws (a 2-edge tree split
-    over 4 phases at 50 % loss took ~920); MAX_STEPS is 50 times that and was never
-    approached in 20 000 draws. A run that does not converge at all hits it."""
+    the count, generously: the old fixed 800 steps failed on a draw that needed ~920; the
+    slowest of 20 000 draws of this strategy (n = 4, 2 phases, no loss) needed 3 200 steps,
+    the slowest of 3 000 others 3 130, and MAX_STEPS is over 12 times that. A run that does
+    not converge at all hits it."""
     spec, x0 = case
     spread0 = np.linalg.norm(x0 - x0.mean(0), axis=1).max()
     n = len(x0)

@@ -48,7 +48,8 @@ HAS_RELAX = "relax" in trajopt.methods("positions")
 POSITIONS = [n for n, p in bundled_problems().items() if describe(p)[0] == "positions"
              and trajopt.load(n).n <= MAX_AGENTS]
 #: Fast problems solved in full with the default options.
-FULL = ["head_on_2", "cross_path_2d_3", "cross_path_2d_4", "cross_path_3d_2",
+FULL = ["head_on_2", "cross_path_2d_3", "cross_path_2d_4",
+        pytest.param("cross_path_3d_2", marks=pytest.mark.slow),  # 3D: cross_path_3d_* fast
         "formation_wedge_lf", "rendezvous_10"]
 #: Tolerances: objective agreement (relative), metric clearance slack (m).
 TOL = {"objective": 1e-9, "clearance": 1e-7}
@@ -391,6 +392,7 @@ def _visits(r) -> list[int]:
     return leg_visits(r.x, r.problem.legs, r.problem.goal_tolerance)
 
 
+@pytest.mark.slow  # ~30 s quiet; the legs are covered fast by the short receding runs
 def test_uav_tour_reaches_every_leg_in_order_collision_free():
     """The bundled 12-UAV tour with the default options: a full-horizon program per leg
     with knots several steps apart, resampled onto the dt grid (the step bound r*/2 holds

@@ -305,6 +305,7 @@ def cluster(tmp_path):
         log.close()
 
 
+@pytest.mark.slow  # ~25 s quiet; the 2-worker CLI test covers the cluster path fast
 def test_cluster_same_table_as_serial_worker_killed_and_resume(tmp_path, cluster):
     import cloudpickle
 
