@@ -472,7 +472,7 @@ def test_compare_cli_table_and_json(capsys):
     # because the avoiding method reached (issue 10; it used to exit 1 on every problem)
     assert main(["compare", "head_on_2", "--methods", "nlp,consensus"]) == 0
     out = capsys.readouterr().out
-    assert "nlp_objective" in out and "path gap %" in out
+    assert "nlp_objective" in out and "path gap (%)" in out
     rows = {line.split()[0]: line.split() for line in out.splitlines()[3:] if line.strip()}
     assert rows["nlp"][1] == "reached"
     assert rows["consensus"][1:3] == ["(baseline)", "collided"]

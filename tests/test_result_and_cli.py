@@ -137,7 +137,7 @@ def test_compare_api_and_table(capsys):
     assert [r.method for r in results] == trajopt.methods("positions")
     assert main(["compare", "formation_wedge_lf", "--methods", "consensus"]) == 0
     out = capsys.readouterr().out
-    assert "method" in out and "consensus" in out and "path gap %" in out
+    assert "method" in out and "consensus" in out and "path gap (%)" in out
     assert main(["compare", "formation_wedge_lf", "--methods", "consensus", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert isinstance(rows, list) and rows[0]["path_gap_pct"] == 0

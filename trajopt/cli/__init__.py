@@ -21,8 +21,9 @@ from typing import Any
 
 from trajopt import api
 from trajopt.core.errors import ProblemError, SolverNotFound, TrajoptError
-from trajopt.io.bundled import bundled_problems, describe
+from trajopt.io.bundled import bundled_problems, describe, expected
 from trajopt.io.loader import load
+from trajopt.metrics import NO_UNIT, units_for
 from trajopt.models.result import Result
 from trajopt.planners import Method, check_default, resolve_options
 from trajopt.planners import get as get_method
@@ -41,27 +42,28 @@ def _fmt(v: Any, spec: str = ".4g") -> str:
     return str(v)
 
 
-#: Units shown beside summary values in the text output (fields whose name does not say).
-FIELD_UNITS = {
-    "solve_wall_s": "s", "min_clearance": "m", "min_safety_clearance": "m",
-    "goal_error_max": "m", "path_length_total": "m", "tracking_rmse": "m",
-    "tracking_max_error": "m",
-}
+#: Units of the fields ``compare`` adds to the summaries (:func:`comparison_rows`).
+COMPARE_UNITS = {"path_gap_pct": "%", "baseline": NO_UNIT}
 
 
-def summary_lines(s: dict[str, Any]) -> list[str]:
-    """The summary as aligned ``key  value [unit]`` lines (empty values left out)."""
+def summary_lines(s: dict[str, Any], units: dict[str, str] | None = None) -> list[str]:
+    """The summary as aligned ``key  value [unit]`` lines (empty values left out).
+
+    ``units``: ``{field: unit}``, by default the family's
+    (:func:`trajopt.metrics.units_for` of ``s["family"]``)."""
+    units = units_for(str(s.get("family", ""))) if units is None else units
     width = max(len(k) for k in s)
-    return [f"{k:<{width}}  {_fmt(v)}" + (f" {FIELD_UNITS[k]}" if k in FIELD_UNITS else "")
+    return [f"{k:<{width}}  {_fmt(v)}" + (f" {units[k]}" if units.get(k) else "")
             for k, v in s.items() if v not in (None, "")]
 
 
-#: Columns of the comparison table: (header, summary key).
+#: Columns of the comparison table: (header, summary key); the header gets the field's
+#: unit of the family, e.g. ``min clear (m)`` or ``min clear (rad)``.
 COMPARE_COLUMNS = (
-    ("method", "method"), ("status", "status"), ("wall s", "solve_wall_s"),
+    ("method", "method"), ("status", "status"), ("wall", "solve_wall_s"),
     ("steps", "steps"), ("min clear", "min_clearance"), ("collisions", "collisions"),
     ("max viol", "max_violation"), ("path len", "path_length_total"),
-    ("goal err", "goal_error_max"), ("path gap %", "path_gap_pct"),
+    ("goal err", "goal_error_max"), ("path gap", "path_gap_pct"),
 )
 
 
@@ -77,9 +79,15 @@ def comparison_rows(summaries: Sequence[dict[str, Any]]) -> list[dict[str, Any]]
     return rows
 
 
-def comparison_table(summaries: Sequence[dict[str, Any]]) -> str:
-    """A plain-text table of several summaries (one row per method)."""
+def comparison_table(summaries: Sequence[dict[str, Any]],
+                     units: dict[str, str] | None = None) -> str:
+    """A plain-text table of several summaries (one row per method); each numeric
+    column's header names its unit (``units``, by default the family's:
+    :func:`trajopt.metrics.units_for` of the first summary's ``family``)."""
     rows = comparison_rows(summaries)
+    if units is None:
+        units = units_for(str(rows[0].get("family", ""))) if rows else {}
+    units = {**units, **COMPARE_UNITS}
     extra = []
     for s in rows:  # family-specific numeric fields common to every row
         for k, v in s.items():
@@ -87,7 +95,11 @@ def comparison_table(summaries: Sequence[dict[str, Any]]) -> str:
                     v, float) and all(isinstance(r.get(k), float) for r in rows) and k not in (
                     "min_safety_clearance",):
                 extra.append(k)
-    cols = list(COMPARE_COLUMNS) + [(k, k) for k in extra]
+    def header(h: str, k: str) -> str:  # a field named for its unit (makespan_s) keeps its name
+        u = units.get(k)
+        return f"{h} ({u})" if u and not (h == k and k.endswith(f"_{u}")) else h
+
+    cols = [(header(h, k), k) for h, k in list(COMPARE_COLUMNS) + [(k, k) for k in extra]]
     cells = [[h for h, _ in cols]] + [
         [_fmt(r.get(k)) + (" (baseline)" if k == "method" and r.get("baseline") else "")
          for _, k in cols] for r in rows]
@@ -105,15 +117,31 @@ def _record(results: list[Result], path: str | None, stream: bool) -> None:
     record.record_results(results, path=path, stream=stream)
 
 
+#: Width of the family and expected-status columns of ``trajopt list``, characters.
+LIST_FAMILY_WIDTH, LIST_STATUS_WIDTH = 10, 10
+
+
 def cmd_list(args: argparse.Namespace) -> int:
+    """Print each bundled problem: name, family, the status its default method's run is
+    expected to get (its ``[expect]`` table; ``-`` when it declares none), title, and for a
+    run not expected to reach its goals a second line saying why."""
     probs = bundled_problems()
     if not probs:
         print("no bundled problems found", file=sys.stderr)
         return EXIT_INPUT
     width = max(len(n) for n in probs)
+    indent = " " * (width + 2 + LIST_FAMILY_WIDTH + 1 + LIST_STATUS_WIDTH + 1)
     for name, path in probs.items():
         family, title = describe(path)
-        print(f"{name:<{width}}  {family:<10} {title}")
+        try:
+            e = expected(path)
+            status, why = (e.status, e.why) if e is not None else ("-", "")
+        except ProblemError as err:
+            status, why = "?", f"invalid [expect]: {err}"
+        print(f"{name:<{width}}  {family:<{LIST_FAMILY_WIDTH}} {status:<{LIST_STATUS_WIDTH}} "
+              f"{title}")
+        if status != "reached" and why:
+            print(f"{indent}why: {why}")
     return EXIT_OK
 
 
@@ -232,7 +260,7 @@ def finish_run(r: Result, args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(r.summary))
     else:
-        print("\n".join(summary_lines(r.summary)))
+        print("\n".join(summary_lines(r.summary, units_for(r.problem.family, r.problem))))
         if args.out:
             print(f"saved to {args.out}/")
         if args.record:
@@ -261,7 +289,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         print(json.dumps(rows))
     else:
         print(f"{p.name} ({p.family})")
-        print(comparison_table(rows))
+        print(comparison_table(rows, units_for(p.family, p)))
         if any(row["baseline"] for row in rows):
             print("(baseline): plans no avoidance; its collisions do not fail the comparison")
     # the comparison passes when every method that plans avoidance reached; the baselines

@@ -6,6 +6,10 @@ import os
 import tomllib
 from pathlib import Path
 
+from trajopt.io.reader import Reader
+from trajopt.io.tables import parse_expect
+from trajopt.models.problem import Expectation
+
 #: The ``trajopt`` package folder (this module sits in ``trajopt/io``).
 _HERE = Path(__file__).resolve().parents[1]
 
@@ -47,3 +51,17 @@ def describe(path: Path) -> tuple[str, str]:
     except (OSError, tomllib.TOMLDecodeError):
         return ("?", "(unreadable)")
     return (str(data.get("family", "?")), str(data.get("title", "")))
+
+
+def expected(path: Path) -> Expectation | None:
+    """The ``[expect]`` table of a problem file, validated as the loader does, without
+    loading the problem (for listings); None when the file declares none.
+
+    Raises
+    ------
+    ProblemError
+        For an unreadable file or an invalid ``[expect]`` table.
+    """
+    from trajopt.io.tables import read_toml
+
+    return parse_expect(Reader(read_toml(path), path))

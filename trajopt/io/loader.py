@@ -1,8 +1,9 @@
 """Reading problem files (TOML) into validated :class:`~trajopt.models.problem.Problem` objects.
 
 One loader serves every family: :func:`load` reads the common header (``family``,
-``name``, ``title``, ``units``, ``[method]``) and hands a :class:`Reader` to the family's
-:meth:`~trajopt.families.Family.parse` (the registry :func:`trajopt.families.get`).
+``name``, ``title``, ``units``, ``[method]``, ``[expect]``) and hands a :class:`Reader` to
+the family's :meth:`~trajopt.families.Family.parse` (the registry
+:func:`trajopt.families.get`).
 Every mistake raises :class:`~trajopt.core.errors.ProblemError` naming the file, the field
 and the fix.
 """
@@ -18,11 +19,11 @@ from trajopt.core import limits
 from trajopt.core.errors import ProblemError
 from trajopt.families import Family
 from trajopt.io.reader import Reader
-from trajopt.io.tables import parse_units, read_toml
+from trajopt.io.tables import parse_expect, parse_units, read_toml
 from trajopt.models.problem import Problem, frozen_mapping
 
 #: Top-level keys a generator may not produce (the file's own header).
-_HEADER_KEYS = ("family", "name", "title", "units", "generate", "method")
+_HEADER_KEYS = ("family", "name", "title", "units", "generate", "method", "expect")
 
 
 def _describe_generate(table: dict[str, Any]) -> str:
@@ -183,6 +184,7 @@ def parse_data(data: dict[str, Any], file: str | Path | None = None,
         "source": Path(file) if file is not None else None,
         "method": default_method,
         "time_limit": time_limit,
+        "expect": parse_expect(top),
         "options": frozen_mapping(options),
     }
     problem = parser(top, common)

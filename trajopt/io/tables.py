@@ -21,7 +21,27 @@ from trajopt.core.errors import ProblemError
 from trajopt.core.units import DEFAULT_UNITS, LENGTH_UNITS, UNIT_KINDS
 from trajopt.io.reader import Reader
 from trajopt.models.network import MAX_LOSSY_AGENTS, NetworkSpec, Phase
-from trajopt.models.problem import GraphSpec, frozen_array
+from trajopt.models.problem import Expectation, GraphSpec, frozen_array
+from trajopt.models.result import Status
+
+
+def parse_expect(reader: Reader) -> Expectation | None:
+    """The ``[expect]`` table of a problem file (docs/problem-format.md, "Expected
+    outcome"): ``status`` (default ``reached``) and ``why`` (required unless ``reached``);
+    None when the file has no such table."""
+    if not reader.has("expect"):
+        reader.raw("expect", None)  # mark it read
+        return None
+    e = reader.table("expect")
+    status = e.str("status", str(Status.REACHED), choices=[str(s) for s in Status])
+    why = e.str("why", "").strip()
+    if status != Status.REACHED and not why:
+        raise e.error("why", f"is required with status = \"{status}\": a run that is not "
+                      "expected to reach its goals must say what holds it back",
+                      fix='add why = "..." (e.g. what the thesis reports, or which '
+                      'constraint stops the team)')
+    e.finish()
+    return Expectation(status=status, why=why)
 
 
 def parse_units(reader: Reader) -> dict[str, str]:

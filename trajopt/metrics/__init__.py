@@ -84,6 +84,45 @@ def measure_for(family: str) -> Measure:
     return measure
 
 
+#: A field without a unit (names, verdicts, counts, flags, ratios): printed bare.
+NO_UNIT = ""
+
+#: Units of the common summary fields that mean the same in every family. The geometric
+#: common fields (:data:`FAMILY_UNIT_FIELDS`) are metres in one family and radians in
+#: another, so each family's judge declares them in its ``UNITS`` table, beside its own
+#: fields (see :func:`units_for`).
+COMMON_UNITS: dict[str, str] = {
+    "problem": NO_UNIT, "family": NO_UNIT, "method": NO_UNIT, "status": NO_UNIT,
+    "outcome": NO_UNIT, "message": NO_UNIT, "n_agents": NO_UNIT, "steps": NO_UNIT,
+    "solve_wall_s": "s", "collisions": NO_UNIT, "solver_calls": NO_UNIT,
+    "solver_failures": NO_UNIT, "solver_inaccurate": NO_UNIT,
+    "nlp_objective": NO_UNIT,  # added by trajopt.compare: the NLP's objective, a weighted sum
+}
+#: Common fields whose unit is the family's: every family's ``UNITS`` declares those it fills.
+FAMILY_UNIT_FIELDS = ("min_clearance", "min_safety_clearance", "max_violation",
+                      "goal_error_max", "path_length_total")
+
+
+def units_for(family: str, problem: Any = None) -> dict[str, str]:
+    """The unit of every summary field of ``family``: ``{field: unit}``, :data:`NO_UNIT`
+    for fields without one.
+
+    The common fields' (:data:`COMMON_UNITS`) and the ``UNITS`` table of the module
+    ``trajopt.metrics.<family>``; where a unit depends on the problem (a positions
+    assignment costed in m²), that module's ``units(problem)`` gives the overrides. A
+    family without a table (one given to :func:`register`) gets the common units only.
+    This one table is what the CLI prints beside values, ``compare`` puts in its column
+    headers, recordings show and docs/results.md lists.
+    """
+    mod = optional_module(__name__, family)
+    out = dict(COMMON_UNITS)
+    out.update(getattr(mod, "UNITS", {}))
+    per_problem = getattr(mod, "units", None)
+    if problem is not None and callable(per_problem):
+        out.update(per_problem(problem))
+    return out
+
+
 def _clean(v: Any) -> Any:
     """JSON-friendly scalars (NaN/inf become None)."""
     if isinstance(v, np.generic):
@@ -111,6 +150,31 @@ def nan_fields(result: Result, fields: dict[str, Any]) -> list[str]:
                    if isinstance(v, np.ndarray) and v.ndim and v.shape[0] == K})
     bad = [k for k, v in arrays.items() if v is not None and _has_nan(np.asarray(v))]
     return bad + [k for k, v in fields.items() if _has_nan(v)]
+
+
+def why_not_reached(status: Status, outcome: Outcome, f: dict[str, Any], m: Measures,
+                    units: dict[str, str]) -> str:
+    """The reason for a verdict other than ``reached`` when neither the planner nor the
+    family's checks gave one: the collisions, the violation above its tolerance, or the
+    goal error above the goal tolerance (in the family's units)."""
+
+    def val(key: str, v: float) -> str:
+        return f"{v:.4g} {units.get(key, NO_UNIT)}".rstrip()
+
+    if status == Status.COLLIDED:
+        if (f.get("collisions") or 0) > 0:
+            clear = f.get("min_clearance")
+            return (f"{f['collisions']} collisions" + (
+                f" (smallest clearance {val('min_clearance', clear)})" if clear is not None
+                else ""))
+        return (f"a hard constraint is violated by {val('max_violation', f['max_violation'])}"
+                f" (tolerance {val('max_violation', m.violation_tolerance)})")
+    goal = f.get("goal_error_max")
+    if status == Status.STALLED and goal is not None and goal > m.goal_tolerance:
+        said = "the planner converged, but " if outcome == Outcome.CONVERGED else ""
+        return (f"{said}the largest goal error {val('goal_error_max', goal)} is above the "
+                f"goal tolerance {val('goal_error_max', m.goal_tolerance)}")
+    return f"the planner reported '{outcome}'"
 
 
 def evaluate(result: Result) -> dict[str, Any]:
@@ -152,6 +216,8 @@ def evaluate(result: Result) -> dict[str, Any]:
     f["status"] = str(status)
     if (m.extra_status_checks or m.unmet) and not f["message"]:
         f["message"] = "; ".join(m.extra_status_checks + m.unmet)
+    if status != Status.REACHED and not f["message"]:  # a verdict short of 'reached' says why
+        f["message"] = why_not_reached(status, result.outcome, f, m, units_for(p.family, p))
     if f.get("solver_failures") or f.get("solver_inaccurate"):
         note = (f"{f.get('solver_failures') or 0} of {f.get('solver_calls')} solver calls "
                 f"failed, {f.get('solver_inaccurate') or 0} inaccurate")

@@ -33,9 +33,17 @@ import numpy as np
 
 from trajopt.maths import keep_out as judge
 from trajopt.maths import quaternion as qt
-from trajopt.metrics import Measures
+from trajopt.metrics import NO_UNIT, Measures
 from trajopt.models.result import Result
 
+#: Unit of every summary field the family fills (with :data:`trajopt.metrics.COMMON_UNITS`;
+#: the clearances stay None here).
+UNITS: dict[str, str] = {
+    "goal_error_max": "rad", "path_length_total": "rad", "max_violation": "rad",
+    "min_cone_margin_deg": "deg", "min_cone_margin_where": NO_UNIT,
+    "consensus_error_deg": "deg", "unit_norm_error": NO_UNIT, "max_rate": "rad/s",
+    "max_torque": "N m",
+}
 #: Points per interval at which the cone margins are evaluated (1 = samples only).
 SUBSAMPLES = 4
 #: Relative slack on the rate and torque bounds (solver tolerance).

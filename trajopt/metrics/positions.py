@@ -13,10 +13,31 @@ from typing import Any
 
 import numpy as np
 
-from trajopt.metrics import Measures
+from trajopt.metrics import NO_UNIT, Measures
 from trajopt.models.geometry import min_norm_on_segments, path_length, segments_obstacle_distance
 from trajopt.models.problem import Obstacle
 from trajopt.models.result import Result
+
+#: Unit of every summary field of the family (with :data:`trajopt.metrics.COMMON_UNITS`);
+#: an assignment costed in squared distances is m² (:func:`units`).
+UNITS: dict[str, str] = {
+    "min_clearance": "m", "min_safety_clearance": "m", "max_violation": "m",
+    "goal_error_max": "m", "path_length_total": "m", "path_ratio": NO_UNIT,
+    "makespan_s": "s", "legs_visited": NO_UNIT, "assignment": NO_UNIT,
+    "assignment_cost": "m", "assignment_cost_file": "m",
+}
+#: The unit of an assignment cost that sums squared distances.
+SQUARED_COST_UNIT = "m²"
+
+
+def units(problem: Any) -> dict[str, str]:
+    """The units that depend on ``problem``: its assignment's cost in m² when it sums
+    squared distances (``[assignment] cost = "squared"``)."""
+    a = getattr(problem, "assignment", None)
+    if a is not None and a.cost_kind == "squared":
+        return {"assignment_cost": SQUARED_COST_UNIT, "assignment_cost_file": SQUARED_COST_UNIT}
+    return {}
+
 
 #: Intervals processed at once in the pairwise clearance (bounds memory for big teams).
 _CHUNK = 256

@@ -21,7 +21,9 @@ the radius of the sphere the problem is posed on: for aircraft the great-circle 
 at the mean Earth radius (6371.0088 km), otherwise the problem's ``[sphere] radius``;
 ``norm_error_max`` = max | |x| - 1 |; ``goal_error_max``: largest angle between a final
 position and its target (None for a formation); ``path_length_total``: summed arc length on
-the unit sphere (rad); ``path_length_km`` the same on the real sphere(s).
+the unit sphere (rad); ``path_length_km`` the same on the real sphere(s). The two km fields
+are given only for a sphere of physical size (:func:`has_real_radius`): on the thesis's
+unit sphere of 1 km radius they would repeat the radian figures. Units: :data:`UNITS`.
 
 A formation has no prescribed place, so its goal is judged by :func:`formation_residual`
 (field ``formation_residual``): at the formed state (before a [rotation] phase) every
@@ -45,9 +47,22 @@ from trajopt.maths.sphere_geometry import (
     arc_min_angle_to,
     pair_arc_min_angles,
 )
-from trajopt.metrics import Measures
+from trajopt.metrics import NO_UNIT, Measures
 from trajopt.models.result import Result
 
+#: Unit of every summary field of the family (with :data:`trajopt.metrics.COMMON_UNITS`):
+#: angles on the unit sphere are radians; the km fields scale them by the real sphere.
+UNITS: dict[str, str] = {
+    "min_clearance": "rad", "max_violation": "rad", "goal_error_max": "rad",
+    "path_length_total": "rad", "min_pair_margin": "rad", "min_obstacle_margin": "rad",
+    "min_pair_angle_deg": "deg", "min_separation_km": "km", "path_length_km": "km",
+    "norm_error_max": NO_UNIT, "formation_residual": NO_UNIT,
+}
+#: The thesis's "unit sphere of 1 km radius" (the default ``[sphere] radius``), metres: on
+#: it a length in km is the angle in radians, so the km fields are left out (None).
+UNIT_RADIUS_M = 1000.0
+#: Metres in a kilometre.
+M_PER_KM = 1000.0
 #: A margin below -VIOLATION_TOL (rad) counts as a violation (solver accuracy ~1e-8).
 VIOLATION_TOL = 1e-6
 #: A formation is formed when no vehicle's unbalanced consensus pull exceeds this share of
@@ -198,6 +213,13 @@ def formation_residual(p: Any, x: np.ndarray) -> float:
     return worst / max(g0, 1e-12)
 
 
+def has_real_radius(p: Any) -> bool:
+    """Whether ``p`` is posed on a sphere of physical size (aircraft on the Earth, or a
+    ``[sphere] radius`` other than the unit sphere's 1 km), whose km fields say more than
+    the radian ones."""
+    return bool(p.earth) or float(p.radius) != UNIT_RADIUS_M
+
+
 def measure(result: Result) -> Measures:
     """Summary fields for a sphere result (see the module docstring)."""
     p = result.problem
@@ -212,8 +234,8 @@ def measure(result: Result) -> Measures:
     if x.shape[1] > 1:
         th, marg, _ = pair_margins(xu, sep)
         fields["min_pair_angle_deg"] = float(np.degrees(th.min()))
-        radius = float(p.radius)
-        fields["min_separation_km"] = float(th.min() * radius / 1000.0)
+        fields["min_separation_km"] = (float(th.min() * float(p.radius) / M_PER_KM)
+                                       if has_real_radius(p) else None)
         if constrained.any():
             mc = marg[:, constrained]
             fields["min_pair_margin"] = float(mc.min())
@@ -232,7 +254,8 @@ def measure(result: Result) -> Measures:
         fields["goal_error_max"] = float(angle(xu[-1], result.targets).max())
     lengths = arc_length(xu)
     fields["path_length_total"] = float(lengths.sum())
-    fields["path_length_km"] = float((lengths * p.scales).sum() / 1000.0)
+    fields["path_length_km"] = (float((lengths * p.scales).sum() / M_PER_KM)
+                                if has_real_radius(p) else None)
     unmet = []
     if p.protocol == "formation" and x.shape[1] > 1:
         rot = getattr(p, "rotation", None)

@@ -30,11 +30,24 @@ from __future__ import annotations
 
 import numpy as np
 
-from trajopt.metrics import Measures, evaluate
+from trajopt.metrics import FAMILY_UNIT_FIELDS, NO_UNIT, Measures, evaluate
+from trajopt.metrics.positions import UNITS as POSITIONS_UNITS
 from trajopt.metrics.positions import clearance_fields
 from trajopt.models.geometry import path_length
 from trajopt.models.result import Result
 from trajopt.tracking.retime import LIMIT_TOL, limit_ratios
+
+#: Unit of every summary field of the family: the positions family's (the same judge of
+#: the flown positions) and the tracking fields (see the module docstring).
+UNITS: dict[str, str] = {
+    **{k: POSITIONS_UNITS[k] for k in FAMILY_UNIT_FIELDS},
+    "tracking_rmse": "m", "tracking_max_error": "m", "reference_min_clearance": "m",
+    "retime_duration": "s", "retime_max_velocity_ratio": NO_UNIT,
+    "retime_max_accel_ratio": NO_UNIT, "retime_limits_ok": NO_UNIT,
+    "loop_spectral_radius": NO_UNIT, "closed_loop_stable": NO_UNIT,
+    "command_saturation_fraction": NO_UNIT, "dropouts": NO_UNIT, "arena_margin_min": "m",
+    "plan_method": NO_UNIT, "plan_status": NO_UNIT,
+}
 
 
 def tracking_errors(x: np.ndarray, x_ref: np.ndarray) -> tuple[float, float]:

@@ -124,6 +124,24 @@ from trajopt.maths.obstacles import ConvexObstacle  # noqa: E402  (oriented boxe
 Obstacle = SphereObstacle | PolygonObstacle | BoxObstacle | ConvexObstacle
 
 
+@dataclass(frozen=True)
+class Expectation:
+    """What a problem file declares its default method's run ends as (``[expect]``).
+
+    Attributes
+    ----------
+    status
+        The verdict a run is expected to get: ``reached``, ``stalled``, ``infeasible``,
+        ``collided`` or ``error`` (:class:`trajopt.models.result.Status`).
+    why
+        Why, in words: required for every status but ``reached`` (a problem that ends
+        short of its goals by design says what holds it back, as the thesis's results do).
+    """
+
+    status: str
+    why: str = ""
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Problem:
     """Fields every family shares.
@@ -144,6 +162,9 @@ class Problem:
     time_limit
         The file's ``[method] time_limit``: wall-clock budget of a solve, seconds, or
         None (no limit); ``--time-limit`` and ``trajopt.solve(time_limit=...)`` override it.
+    expect
+        The file's ``[expect]`` table (:class:`Expectation`): the verdict its default
+        method's run is expected to get, and why; None when the file declares none.
     options
         Per-method parameter tables, ``options["relax"]["look_ahead"]`` etc., as the
         file's ``[method.<name>]`` tables give them (validated by the method).
@@ -165,6 +186,7 @@ class Problem:
     source: Path | None = None
     method: str = ""
     time_limit: float | None = None
+    expect: Expectation | None = None
     options: Mapping[str, Mapping[str, Any]] = field(default_factory=frozen_mapping)
     network: Any = None
 

@@ -29,6 +29,7 @@ import numpy as np
 import rerun as rr
 
 from trajopt.core.plugins import optional_module
+from trajopt.metrics import units_for
 from trajopt.models.problem import Problem
 from trajopt.models.result import Result, write_whole
 from trajopt.record.layout import blueprint
@@ -135,10 +136,13 @@ def log_generic(rec: rr.RecordingStream, result: Result, root: str) -> None:
 
 def summary_markdown(result: Result) -> str:
     """The judged summary (and the planner's message) as a Markdown table."""
-    lines = [f"# {result.problem.name}: {result.method}", "", "| field | value |", "|---|---|"]
+    units = units_for(result.problem.family, result.problem)
+    lines = [f"# {result.problem.name}: {result.method}", "", "| field | value | unit |",
+             "|---|---|---|"]
     for k, v in result.summary.items():
         if v not in (None, ""):
-            lines.append(f"| {k} | {v:.6g} |" if isinstance(v, float) else f"| {k} | {v} |")
+            value = f"{v:.6g}" if isinstance(v, float) else f"{v}"
+            lines.append(f"| {k} | {value} | {units.get(k, '')} |")
     return "\n".join(lines) + "\n"
 
 

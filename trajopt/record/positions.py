@@ -229,7 +229,7 @@ def log_clearance(rec: rr.RecordingStream, root: str, t: np.ndarray, x: np.ndarr
     """The series of :func:`clearance_series` under ``metrics/`` (metres)."""
     r = np.zeros(x.shape[1]) if radii is None else np.asarray(radii, float)
     for name, v in clearance_series(x, r, obstacles).items():
-        log_scalar_series(rec, entity(root, "metrics", name), t, v, f"{root} {name}")
+        log_scalar_series(rec, entity(root, "metrics", name), t, v, f"{root} {name} (m)")
 
 
 def control_norms(t: np.ndarray, x: np.ndarray, u: np.ndarray | None
@@ -256,7 +256,7 @@ def log_controls(rec: rr.RecordingStream, root: str, t: np.ndarray, x: np.ndarra
     tt, norms = control_norms(t, x, u)
     for i in range(norms.shape[1]):
         log_scalar_series(rec, entity(root, "metrics", "control_norm", i), tt, norms[:, i],
-                          f"{root} |u| {names[i]}", colors[i])
+                          f"{root} |u| {names[i]} (m/s)", colors[i])
 
 
 def line_width(points3: np.ndarray, obstacles: Sequence[object] = ()) -> float:

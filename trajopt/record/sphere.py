@@ -165,11 +165,12 @@ def log_sphere_result(rec: rr.RecordingStream, result: Result, root: str) -> Non
     log_paths(rec, root, x, colors, SPHERE_LINE, alpha=GHOST_ALPHA)
     if hasattr(p, "separation") or getattr(p, "obstacles", None):
         for name, v in margin_series(x, p).items():
-            log_scalar_series(rec, entity(root, "metrics", name), t, v, f"{root} {name}")
+            log_scalar_series(rec, entity(root, "metrics", name), t, v,
+                              f"{root} {name} (rad)")
     tt, speeds = angular_speeds(t, x)
     for i in range(n):
         log_scalar_series(rec, entity(root, "metrics", "control_norm", i), tt, speeds[:, i],
-                          f"{root} angular speed {names[i]}", colors[i])
+                          f"{root} angular speed {names[i]} (rad/s)", colors[i])
 
 
 #: What :func:`trajopt.record.recorder_for` calls for a ``sphere`` result.

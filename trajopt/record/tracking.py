@@ -64,7 +64,7 @@ def log_reference(rec: rr.RecordingStream, root: str, t: np.ndarray, x: np.ndarr
                                              colors=[with_alpha(colors[i], 160)]), static=True)
         err = np.linalg.norm(x[:, i] - x_ref[:, i], axis=-1)
         log_scalar_series(rec, entity(root, "metrics", "tracking_error", i), t, err,
-                          f"{root} tracking error {names[i]}", colors[i])
+                          f"{root} tracking error {names[i]} (m)", colors[i])
 
 
 def log_flight_extras(rec: rr.RecordingStream, root: str, t: np.ndarray, result: Result
