@@ -242,7 +242,7 @@ def _solve_one(args: argparse.Namespace) -> Result:
     check_default(p)
     m = get_method(p.family, args.method or p.method or None)  # unknown -> exit 2 first
     sets = _overrides(p, args, [m.name])
-    return api.solve(p, m.name, progress=sys.stderr.isatty() and not args.json,
+    return api.solve(p, m.name, progress=True,
                      on_step=live_hook_of(args, p), time_limit=getattr(args, "time_limit", None),
                      **sets.get(m.name, {}))
 
@@ -275,7 +275,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
                         else family_methods(p.family))
     sets = _overrides(p, args, [m.name for m in ms])
     results = api.compare(p, [m.name for m in ms],
-                          progress=sys.stderr.isatty() and not args.json,
+                          progress=True,
                           on_step=live_hook_of(args, p), options=sets,
                           time_limit=getattr(args, "time_limit", None))
     if args.out:

@@ -25,7 +25,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
           file=sys.stderr)
     done = run_sweep(sweep, out, scheduler=args.scheduler, workers=args.workers,
                      serial=args.serial, time_limit_s=args.time_limit,
-                     retry_errors=args.retry_errors, progress=sys.stderr.isatty())
+                     retry_errors=args.retry_errors, progress=True)
     counts = ", ".join(f"{n} {s}" for s, n in sorted(status_counts(done.rows).items()))
     print(f"{len(done.rows)} runs ({done.executed} run now, {done.skipped} already done): "
           f"{counts}")

@@ -8,7 +8,6 @@ is then flown with the default limits and gains and no disturbances
 from __future__ import annotations
 
 import argparse
-import sys
 
 from trajopt import api
 from trajopt.cli import add_time_limit, finish_run, live_hook_of
@@ -25,7 +24,7 @@ def tracking_problem(path: str) -> Problem:
 def cmd_track(args: argparse.Namespace) -> int:
     """Run ``trajopt track``."""
     p = tracking_problem(args.file)
-    r = api.solve(p, "pid", progress=sys.stderr.isatty() and not args.json,
+    r = api.solve(p, "pid", progress=True,
                   on_step=live_hook_of(args, p), time_limit=args.time_limit,
                   **({"seed": args.seed} if args.seed is not None else {}))
     return finish_run(r, args)

@@ -1,5 +1,6 @@
-"""Progress reporting for long solves: a tqdm bar on a terminal, silence elsewhere; and the
-optional per-step state hook (``on_step``) that live recordings listen to.
+"""Progress reporting for long solves: a tqdm bar on a terminal, and one plain line every
+few seconds on stderr when it is not one (a pipe, a log file, CI); and the optional
+per-step state hook (``on_step``) that live recordings listen to.
 
 What the bar counts is what is known about the solve, not a step budget it will rarely use:
 
@@ -10,7 +11,12 @@ What the bar counts is what is known about the solve, not a step budget it will 
 - an Ipopt solve shows its iterations, objective and infeasibility as they happen (the
   Ipopt backend's iteration callback calls :func:`active` 's :meth:`Progress.iteration`).
 
-When a bar was shown, :meth:`Progress.close` ends it with one plain line on stderr.
+Off a terminal, an enabled progress writes a line every :func:`line_interval` seconds
+(:data:`LINE_INTERVAL_S`, or ``$TRAJOPT_PROGRESS_S``) from a heartbeat thread, so a phase
+that reports nothing for a while (one long Ipopt iteration, a Dask task) still shows the
+time going on. When a bar or a line was shown, the run ends with one plain line on stderr
+saying what it did; inside :func:`trajopt.planners.run` that line waits for the result and
+counts the result's steps (an NLP's knots, not its one program).
 
 :meth:`Progress.update` is also where a solve stops: it calls :func:`trajopt.core.deadline.check`
 (time limit, Ctrl-C), so every planner, which updates once per step, window or round, stops
@@ -22,7 +28,9 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
@@ -37,6 +45,29 @@ from trajopt.core import deadline
 SHOW_AFTER_S = 1.0
 #: Resolution of the distance-covered bar (its total), so the bar moves smoothly.
 DISTANCE_TICKS = 1000
+#: Seconds between two progress lines when stderr is not a terminal (the first comes after
+#: as long; a shorter run prints none).
+LINE_INTERVAL_S = 5.0
+#: Environment variable that sets the interval between progress lines, seconds.
+INTERVAL_ENV = "TRAJOPT_PROGRESS_S"
+
+
+def line_interval() -> float:
+    """Seconds between two progress lines off a terminal: ``$TRAJOPT_PROGRESS_S`` when it
+    is a positive number, else :data:`LINE_INTERVAL_S`."""
+    try:
+        v = float(os.environ.get(INTERVAL_ENV, ""))
+    except ValueError:
+        return LINE_INTERVAL_S
+    return v if 0 < v < float("inf") else LINE_INTERVAL_S
+
+
+def on_terminal() -> bool:
+    """Whether stderr is a terminal (where a progress bar can redraw itself)."""
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):  # replaced or closed stderr
+        return False
 
 _ACTIVE: contextvars.ContextVar[Progress | None] = contextvars.ContextVar(
     "trajopt_progress", default=None)
@@ -87,23 +118,30 @@ StepHook = Callable[[StepState], None]
 
 
 class Progress:
-    """A step counter that draws a terminal progress bar for solves longer than a second.
+    """A step counter that shows long solves: a terminal progress bar for solves longer
+    than a second, or, when stderr is not a terminal, a plain line every few seconds.
 
     Planners call :meth:`start` with the expected number of steps, :meth:`update` per step
     and :meth:`close` at the end. With ``enabled=False`` (the library default) nothing is
-    drawn; the CLI enables it when stderr is a terminal.
+    shown; the CLI enables it for every solve. ``lines`` picks the display: None (default)
+    a bar on a terminal and lines elsewhere, True lines, False a bar.
 
     Planners that can also call :meth:`report` with the state they have just computed;
     an ``on_step`` hook (e.g. :class:`trajopt.record.live.LiveRecorder`) receives it.
     """
 
     def __init__(self, enabled: bool = False, desc: str = "", on_step: StepHook | None = None,
-                 method: str = "") -> None:
+                 method: str = "", *, lines: bool | None = None) -> None:
         self.enabled = enabled
         self.desc = desc
         self.on_step = on_step
         self.method = method
+        self.lines = lines
         self._bar: Any = None
+        self._shown = False
+        self._heartbeat: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._begin = time.perf_counter()
         self._t0 = time.perf_counter()
         self._total: int | None = None
         self._budget: int | None = None
@@ -137,6 +175,8 @@ class Progress:
             self._total = DISTANCE_TICKS
         if desc:
             self.desc = desc
+        if self.enabled and self._lines_mode():
+            self._start_heartbeat()
 
     def update(self, n: int = 1, **postfix: Any) -> None:
         """Advance by ``n`` steps; ``postfix`` values are shown beside the bar. With a
@@ -159,6 +199,9 @@ class Progress:
         self._post.update(postfix)
         if not self.enabled:
             return
+        if self._lines_mode():
+            self._start_heartbeat()
+            return
         if self._bar is None and time.perf_counter() - self._t0 >= SHOW_AFTER_S:
             from tqdm import tqdm
 
@@ -167,8 +210,44 @@ class Progress:
             self._bar.update(self._n)
         elif self._bar is not None:
             self._bar.update(n)
-        if self._bar is not None and self._post:
-            self._bar.set_postfix(self._post, refresh=False)
+        if self._bar is not None:
+            self._shown = True
+            if self._post:
+                self._bar.set_postfix(self._post, refresh=False)
+
+    def _lines_mode(self) -> bool:
+        if self.lines is None:
+            self.lines = not on_terminal()
+        return self.lines
+
+    def _start_heartbeat(self) -> None:
+        """Start the thread that writes a line every :func:`line_interval` seconds."""
+        if self._heartbeat is not None:
+            return
+        self._stop.clear()
+        self._heartbeat = threading.Thread(target=self._beat, args=(line_interval(),),
+                                           name="trajopt-progress", daemon=True)
+        self._heartbeat.start()
+
+    def _beat(self, interval: float) -> None:
+        while not self._stop.wait(interval):
+            print(self.line(), file=sys.stderr, flush=True)
+            self._shown = True
+
+    def line(self) -> str:
+        """One line saying where the solve is: its name, the time so far, the share of
+        the distance covered (or steps done of the total), and the values shown beside
+        the bar (step, distance to go, solver iteration, objective ...)."""
+        parts = [f"{self.desc or 'solve'}: {time.perf_counter() - self._begin:.0f} s"]
+        if self._target is not None:
+            parts.append(f"{100.0 * self._covered / DISTANCE_TICKS:.0f} % of the way")
+        elif self._total:
+            parts.append(f"{self._n}/{self._total}")
+        elif self._n:
+            parts.append(f"{self._n} done")
+        post = dict(self._post)  # a copy: the solve goes on updating it meanwhile
+        parts += [f"{k} {v}" for k, v in post.items()]
+        return ", ".join(parts)
 
     @property
     def wants_states(self) -> bool:
@@ -238,24 +317,49 @@ class Progress:
 
     @contextlib.contextmanager
     def activate(self) -> Iterator[Progress]:
-        """Make this the :func:`active` progress while the block runs."""
+        """Make this the :func:`active` progress while the block runs (and, enabled off a
+        terminal, start its lines: the run may build its program before it starts)."""
+        if self.enabled and self._lines_mode():
+            self._start_heartbeat()
         token = _ACTIVE.set(self)
         try:
             yield self
         finally:
             _ACTIVE.reset(token)
 
-    def close(self) -> None:
-        """Remove the bar; if one was shown, say in one line what the solve did."""
+    def close(self, steps: int | None = None) -> None:
+        """Remove the bar (or stop the lines); if one was shown, say in one line what the
+        solve did.
+
+        Inside :meth:`activate` (a planner closing its progress inside
+        :func:`trajopt.planners.run`) only the bar goes: the line waits for the run's end,
+        where ``planners.run`` closes again with ``steps``, the result's step count (an
+        NLP's knots rather than its one program), so the line and the summary agree.
+        """
         if self._bar is not None:
             self._bar.close()
             self._bar = None
-            parts = [f"{self.desc or 'solve'}: finished in "
-                     f"{time.perf_counter() - self._t0:.1f} s"]
-            if self._steps or (self._target is None and self._n):
-                parts.append(f"{self._steps or self._n} steps")
-            if self._last_to_go is not None:
-                parts.append(f"largest distance to go {self._last_to_go:.3g}")
-            if self._iterations:
-                parts.append(f"{self._iterations} solver iterations")
-            print(", ".join(parts), file=sys.stderr)
+        if _ACTIVE.get() is self:
+            return
+        if self._heartbeat is not None:
+            self._stop.set()
+            self._heartbeat.join()
+            self._heartbeat = None
+        if self._shown:
+            self._shown = False
+            print(self.final_line(steps), file=sys.stderr, flush=True)
+
+    def final_line(self, steps: int | None = None) -> str:
+        """The line that ends a shown progress: time taken, steps (``steps``, else those
+        counted), the distance left, the solver iterations."""
+        parts = [f"{self.desc or 'solve'}: finished in "
+                 f"{time.perf_counter() - self._begin:.1f} s"]
+        count = steps if steps is not None else (
+            self._steps or (self._n if self._target is None else 0))
+        if count:
+            parts.append(f"{count} steps")
+        if self._last_to_go is not None:
+            parts.append(f"largest distance to go {self._last_to_go:.3g}")
+        if self._iterations:
+            parts.append(f"{self._iterations} solver iterations")
+        return ", ".join(parts)

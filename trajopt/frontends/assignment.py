@@ -128,6 +128,11 @@ def apply(r: Any, agents: tuple, waypoints: list[np.ndarray]
                 raise r.error(f"agents[{i}].offset", "cannot be combined with goal "
                               "assignment (the offset belongs to the vehicle, not the goal)",
                               fix="remove the offset, or the agent from the groups")
+    no_goal = [i for i, a in enumerate(agents) if a.goal is None]
+    if no_goal:  # the costs are summed over the whole team's goals, grouped or not
+        raise r.error(f"agents[{no_goal[0]}]", "has no 'goal', which [assignment] needs for "
+                      "every agent (its cost sums the whole team's trips)",
+                      fix="give it a goal = [...], or remove [assignment]")
     n = len(agents)
     legs = [np.array([w[k] for w in waypoints]) for k in range(len(waypoints[0]))] \
         if waypoints and len(waypoints[0]) else []

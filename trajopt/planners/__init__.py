@@ -270,9 +270,11 @@ def run(problem: Problem, method: str | None = None, *, options: Mapping[str, An
     opts = resolve_options(problem, m, options)
     prog = progress if progress is not None else Progress(enabled=False)
     prog.method = m.name
+    prog.desc = prog.desc or f"{problem.name} {m.name}"  # until the planner names its phase
     limit = time_limit if time_limit is not None else getattr(problem, "time_limit", None)
     budget = deadline.Deadline(limit)
     t0 = time.perf_counter()
+    result: Result | None = None
     try:
         with budget.activate(), prog.activate():
             result = m.run(problem, opts, prog)
@@ -282,8 +284,8 @@ def run(problem: Problem, method: str | None = None, *, options: Mapping[str, An
         result = partial(problem, m.name, prog, str(e), time.perf_counter() - t0)
     except SolverError as e:
         result = failed(problem, m.name, str(e), time.perf_counter() - t0)
-    finally:
-        prog.close()
+    finally:  # the progress's last line counts the result's steps, as its summary does
+        prog.close(steps=None if result is None else result.stats.get("steps"))
     result.stats.update(budget.counts.summary())
     return result
 

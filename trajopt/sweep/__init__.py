@@ -803,15 +803,11 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
 
 
 class _RunsProgress(Progress):
-    """The progress bar of trajopt.core.progress, counting runs; its last line says how many
-    ran and how long they took."""
+    """The progress of trajopt.core.progress (a bar on a terminal, a line every few seconds
+    elsewhere), counting runs; its last line says how many ran and how long they took."""
 
-    def close(self) -> None:
-        if self._bar is not None:
-            self._bar.close()
-            self._bar = None
-            print(f"{self.desc}: {self._n} runs in {time.perf_counter() - self._t0:.1f} s",
-                  file=sys.stderr)
+    def final_line(self, steps: int | None = None) -> str:
+        return f"{self.desc}: {self._n} runs in {time.perf_counter() - self._t0:.1f} s"
 
 
 def _run_on_dask(todo: list[Run], out: Path, limit: float | None, solver: Solver | None,
