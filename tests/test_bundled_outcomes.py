@@ -11,6 +11,7 @@ import re
 from pathlib import Path
 
 import pytest
+from test_cli_contract import HEAD_ON  # two vehicles swap places: solved in milliseconds
 
 import trajopt
 from trajopt.cli import comparison_table, main, summary_lines
@@ -30,25 +31,6 @@ FAMILIES = ("positions", "tracking", "sphere", "attitudes")
 SLOW = {"track_a61_waypoints", "track_a62_two_drone", "sphere_formation_t4",
         "att_ring_team_6", "att_4_5_6_formation_plumes", "sphere_rendezvous_leader",
         "warehouse_aisles_8"}
-
-HEAD_ON = """
-family = "positions"
-[team]
-radius = 0.1
-safety = 0.1
-[[agents]]
-start = [0.0, 0.0]
-goal = [3.0, 0.0]
-[[agents]]
-start = [3.0, 0.0]
-goal = [0.0, 0.0]
-[graph]
-topology = "complete"
-[consensus]
-protocol = "leaderless"
-dt = 0.1
-max_steps = 400
-"""
 
 
 def _params() -> list:

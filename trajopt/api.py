@@ -26,7 +26,8 @@ def solve(problem: Problem | str | Path, method: str | None = None, *,
     method
         A method of the problem's family (see :func:`methods`).
     progress
-        True draws a progress bar on stderr for solves longer than a second.
+        True shows the solve's progress on stderr: a bar on a terminal (for solves longer
+        than a second), else a line every few seconds (:mod:`trajopt.core.progress`).
     on_step
         Called with a :class:`~trajopt.core.progress.StepState` for every state the planner
         reports while it runs (e.g. ``trajopt.record.live_hook(problem)`` streams them to

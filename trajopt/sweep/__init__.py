@@ -763,7 +763,8 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
     time_limit_s
         Per-run limit, seconds (default: the file's ``time_limit_s``).
     progress
-        Draw a progress bar over runs on stderr (:class:`trajopt.core.progress.Progress`).
+        Show the progress over runs on stderr (:class:`trajopt.core.progress.Progress`: a bar
+        on a terminal, a line every few seconds elsewhere).
     solver
         ``solver(problem, method) -> Result`` instead of :func:`trajopt.solve` (tests).
     client
