@@ -16,7 +16,11 @@ Status rules: the planner's ``infeasible``/``error`` stand; otherwise any collis
 ``max_violation`` above the family's tolerance, is ``collided``; otherwise a converged run
 whose ``goal_error_max`` is within the goal tolerance is ``reached``; anything else is
 ``stalled`` (as is a run the family finds short of its task, e.g. a tour whose legs were
-not all visited in order).
+not all visited in order). A verdict other than ``reached`` always has a message: the
+planner's, the family's reasons, else :func:`why_not_reached`.
+
+Units: every field's unit, per family, is :func:`units_for` (:data:`COMMON_UNITS` and the
+``UNITS`` table of the family's judge).
 """
 
 from __future__ import annotations
