@@ -11,13 +11,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import trajopt
+from trajopt.tracking.fit import thin_path
 from trajopt.tracking.retime import (
     LIMIT_TOL,
     check_limits,
     limit_ratios,
     retime,
     retime_result,
-    simplify_path,
 )
 
 DT = 1 / 30
@@ -156,17 +156,25 @@ def test_bad_input_is_rejected(bad):
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.floats(0.001, 0.2))
+@given(st.integers(0, 2**32 - 1), st.lists(st.floats(0.0, 0.2), min_size=2, max_size=2))
 def test_simplification_keeps_every_sample_within_tolerance(seed, eps):
+    """Per vehicle (two vehicles of 2 axes), every dropped sample lies within that
+    vehicle's tolerance of the kept chord at the joint projection, and the reported
+    deviation is the largest such offset."""
     rng = np.random.default_rng(seed)
     P = np.cumsum(rng.normal(size=(60, 4)) * 0.05, axis=0)  # a jittery joint path
-    kept = simplify_path(P, eps)
+    tol = np.array(eps)
+    kept, dev = thin_path(P, 2, 2, tol)
     assert kept[0] == 0 and kept[-1] == len(P) - 1 and np.all(np.diff(kept) > 0)
+    worst = np.zeros(2)
     for i, j in zip(kept[:-1], kept[1:], strict=True):
         c = P[j] - P[i]
         for k in range(i + 1, j):
             lam = np.clip((P[k] - P[i]) @ c / (c @ c), 0, 1)
-            assert np.linalg.norm(P[k] - P[i] - lam * c) <= eps + 1e-12
+            off = np.linalg.norm((P[k] - P[i] - lam * c).reshape(2, 2), axis=1)
+            assert np.all(off <= tol + 1e-12)
+            worst = np.maximum(worst, off)
+    np.testing.assert_allclose(dev, worst, atol=1e-12)
 
 
 def test_simplification_removes_jitter_of_a_per_step_plan():

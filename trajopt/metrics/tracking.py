@@ -10,6 +10,20 @@ obstacle has collided, whatever the plan said. Tracking fields:
     reference on the same times).
 ``reference_min_clearance``
     The same clearance measured on the reference, metres (is the plan itself safe?).
+``reference_min_safety_clearance``
+    The reference's clearance against the kept radii (r* + E where E is a kept margin,
+    :attr:`~trajopt.models.problem.Agent.kept_radius`), metres: at least the plan's own
+    minus the two drones' deviations.
+``retime_path_deviation``
+    The largest certified distance of a drone's reference from its plan, metres (within
+    its deviation budget, ``[retime] deviation_share`` of its E).
+``tracking_budget``
+    The budget left for tracking: min over drones of E - the reference's deviation,
+    metres. A plan that keeps r* + E, flown with every drone's tracking error below its
+    share of this budget (and its reference's chord sag between samples), cannot collide.
+``tracking_budget_margin``
+    min over drones of (E - reference deviation - flown max tracking error), metres:
+    negative when a drone's tracking error used more than the budget left to it.
 ``retime_duration``, ``retime_max_velocity_ratio``, ``retime_max_accel_ratio``, ``retime_limits_ok``
     The retimed reference's length in seconds and its worst |v_a|/v_max_a, |a_a|/a_max_a
     on the output samples (toppra's grid, midpoints and the tracker's samples).
@@ -33,6 +47,7 @@ import numpy as np
 from trajopt.metrics import Measures, evaluate
 from trajopt.metrics.positions import clearance_fields
 from trajopt.models.geometry import path_length
+from trajopt.models.problem import Problem
 from trajopt.models.result import Result
 from trajopt.tracking.retime import LIMIT_TOL, limit_ratios
 
@@ -47,6 +62,17 @@ def arena_margin(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
     """Smallest distance of any centre in ``x`` (..., d) to the box [lo, hi]'s boundary,
     positive inside, negative outside (by the worst coordinate), metres."""
     return float(np.minimum(x - lo, hi - x).min())
+
+
+def _budget_fields(p: Problem, x: np.ndarray, x_ref: np.ndarray, deviation: np.ndarray
+                   ) -> dict[str, float]:
+    """``retime_path_deviation``, ``tracking_budget``, ``tracking_budget_margin`` of a
+    flight ``x`` (K, n, d) of the reference ``x_ref`` with per-drone deviations (n,)."""
+    budget = np.array([a.safety for a in p.agents]) - deviation
+    error = np.linalg.norm(x - x_ref, axis=-1).max(axis=0)
+    return {"retime_path_deviation": float(deviation.max(initial=0.0)),
+            "tracking_budget": float(budget.min()),
+            "tracking_budget_margin": float((budget - error).min())}
 
 
 def measure(result: Result) -> Measures:
@@ -70,8 +96,13 @@ def measure(result: Result) -> Measures:
     checks: list[str] = []
     if "x_ref" in arr:
         f["tracking_rmse"], f["tracking_max_error"] = tracking_errors(x, arr["x_ref"])
-        f["reference_min_clearance"] = clearance_fields(
-            np.asarray(arr["x_ref"]), radii, safety, obstacles)["min_clearance"]
+        ref = clearance_fields(np.asarray(arr["x_ref"]), radii, np.asarray(p.kept_radii),
+                               obstacles)
+        f["reference_min_clearance"] = ref["min_clearance"]
+        f["reference_min_safety_clearance"] = ref["min_safety_clearance"]
+        if "ref_deviation" in arr:
+            f.update(_budget_fields(p, x, np.asarray(arr["x_ref"]),
+                                    np.asarray(arr["ref_deviation"], float)))
         rv, ra = limit_ratios(arr["v_ref"], arr["a_ref"], p.v_max, p.a_max)
         rv = max(rv, s.get("retime_max_velocity_ratio", 0.0))
         ra = max(ra, s.get("retime_max_accel_ratio", 0.0))

@@ -4,7 +4,9 @@
    planner through the public API ``trajopt.solve(positions_problem, method)`` with the
    first installed method of the file's list (``["relax", "consensus"]`` by default).
 2. Retime the team's plan jointly under the per-axis limits (:func:`trajopt.tracking.retime.retime`,
-   after thinning it to ``simplify`` metres) and check the limits on the output samples.
+   after thinning it to ``simplify`` metres), holding each drone's reference within its
+   deviation budget (``deviation_share`` of its E) of the plan, and check the limits on
+   the output samples.
 3. Fly: sample the retimed reference every ``dt`` up to its end plus ``settle_time`` (the
    reference holds its end point) and simulate the PID on the double integrator with the
    file's noise, drop-outs and gusts (:func:`trajopt.tracking.tracker.simulate`).
@@ -12,7 +14,9 @@
 The Result's ``x`` is the *flown* trajectory (K, n, d); ``arrays`` hold the reference on
 the same times (``x_ref``, ``v_ref``, ``a_ref``), the flown velocity ``v``, measurements
 ``y``, drop-outs ``dropped``, commands ``u`` and ``saturated``, disturbances ``gust``, and the
-plan (``x_plan`` (P, n, d) with ``t_plan`` (P,), the retimed time of each plan sample).
+plan (``x_plan`` (P, n, d) with ``t_plan`` (P,), the retimed time of each plan sample), and
+``ref_deviation`` (n,), the certified bound on each drone's reference's distance from the plan,
+metres.
 """
 
 from __future__ import annotations
@@ -119,7 +123,7 @@ def run(p: TrackingProblem, options: dict[str, Any], progress: Progress) -> Resu
     deadline.check()  # the plan may have used up the time limit: no retiming past it
     t1 = time.perf_counter()
     traj = retime(x_plan, p.v_max, p.a_max, corner_angle=p.corner_angle, margin=p.margin,
-                  simplify=p.simplify)
+                  simplify=p.simplify, max_deviation=p.deviation_budgets)
     check = check_limits(traj, p.dt)
     stats.update(retime_duration=traj.duration, retime_pieces=traj.pieces,
                  retime_max_velocity_ratio=check.max_velocity_ratio,
@@ -153,5 +157,6 @@ def run(p: TrackingProblem, options: dict[str, Any], progress: Progress) -> Resu
         stats=stats, message=msg, parts=parts,
         arrays={"x_ref": x_ref, "v_ref": v_ref, "a_ref": a_ref, "v": flight.v, "y": flight.y,
                 "dropped": flight.dropped, "u": flight.u, "saturated": flight.saturated,
-                "gust": flight.gust, "x_plan": x_plan, "t_plan": traj.sample_times},
+                "gust": flight.gust, "x_plan": x_plan, "t_plan": traj.sample_times,
+                "ref_deviation": traj.vehicle_deviation},
     )

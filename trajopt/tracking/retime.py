@@ -14,9 +14,14 @@ by toppra's reachability analysis (TOPP-RA, Pham & Pham 2018). Conventions:
   vehicle (or axis) sets the pace.
 - The path parameter is the cumulative chord length of the joint samples (metres).
   Consecutive samples closer than :data:`MIN_STEP` are merged. With ``simplify = eps > 0``
-  the samples are first thinned by Ramer-Douglas-Peucker in joint space: every dropped
-  sample lies within eps (joint norm, hence within eps for each vehicle) of the kept
-  polyline, which removes the step-to-step jitter of per-step planners.
+  the samples are first thinned by Ramer-Douglas-Peucker on the joint path: every dropped
+  sample lies within eps of the kept chord for each vehicle, which removes the
+  step-to-step jitter of per-step planners.
+- With a deviation budget (``max_deviation``, per vehicle) the thinning and the splines'
+  knots are chosen against it and the result certifies, per vehicle, how far the retimed
+  path strays from the plan (:attr:`TimedPath.vehicle_deviation`, see
+  :mod:`trajopt.tracking.fit`): a plan that keeps its vehicles r* + E apart gives a
+  reference that keeps them r* + E - deviation apart.
 - The path is split at *corners* (joint direction turning by more than ``corner_angle``)
   into rest-to-rest pieces: toppra needs a twice-differentiable path, and a cubic spline
   through a sharp corner would overshoot. Each piece is a cubic spline through its samples
@@ -38,6 +43,13 @@ from typing import Any
 import numpy as np
 
 from trajopt.core.errors import SolverError
+from trajopt.tracking.fit import (
+    DEVIATION_TOL,
+    Fit,
+    fit_piece,
+    thin_path,
+    worst_sample,
+)
 
 #: Default per-axis speed limit, m/s: the thesis's AR.Drone command limit "0.1 (1 m/s)"
 #: (appendix A.7).
@@ -59,6 +71,9 @@ MIN_STEP = 1e-7
 MIN_GRID = 100
 #: Relative tolerance of :func:`check_limits` on top of the limits themselves.
 LIMIT_TOL = 1e-6
+#: Share of a deviation budget the thinning may use (the splines get the rest, less what
+#: the thinning actually used).
+THIN_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -103,18 +118,24 @@ class TimedPath:
     sample_times
         Time at which each input sample is reached, shape (K,), seconds (nondecreasing;
         merged duplicates share a time).
+    vehicle_deviation
+        Per vehicle, a certified bound on how far its retimed path strays from the plan,
+        shape (n,), metres: every reference configuration has one configuration of the
+        plan's continuous path within ``vehicle_deviation[i]`` of it for every vehicle i at
+        once (thinning plus the spline's bound, see :mod:`trajopt.tracking.fit`; 0 for a
+        vehicle at rest and for straight pieces).
     path_deviation
-        Largest distance of a vehicle's retimed path from its input polyline, metres: the
-        larger of the simplification error (dropped samples to the kept chords) and the
-        spline's distance from the kept polyline, measured densely (0 for straight
-        pieces).
+        The largest of ``vehicle_deviation``, metres.
+    deviation_budget
+        The budget the deviation was held to, shape (n,), metres, or None.
     pieces
         Number of rest-to-rest pieces.
     """
 
     def __init__(self, shape: tuple[int, int], pieces: list[Any], offsets: np.ndarray,
                  rest: np.ndarray, v_max: np.ndarray, a_max: np.ndarray,
-                 sample_times: np.ndarray, path_deviation: float) -> None:
+                 sample_times: np.ndarray, vehicle_deviation: np.ndarray,
+                 deviation_budget: np.ndarray | None = None) -> None:
         self.shape = shape
         self._pieces = pieces
         self._offsets = offsets  # start time of each piece, (P,)
@@ -122,7 +143,9 @@ class TimedPath:
         self.v_max = v_max
         self.a_max = a_max
         self.sample_times = sample_times
-        self.path_deviation = float(path_deviation)
+        self.vehicle_deviation = np.asarray(vehicle_deviation, float)
+        self.path_deviation = float(self.vehicle_deviation.max(initial=0.0))
+        self.deviation_budget = deviation_budget
         self.duration = float(offsets[-1] + pieces[-1].duration) if pieces else 0.0
 
     @property
@@ -193,111 +216,6 @@ def _split_corners(P: np.ndarray, corner_angle: float) -> list[tuple[int, int]]:
     return list(zip(bounds[:-1], bounds[1:], strict=True))
 
 
-def simplify_path(P: np.ndarray, eps: float) -> np.ndarray:
-    """Indices of the samples of ``P`` (m, D) that Ramer-Douglas-Peucker keeps at
-    tolerance ``eps`` (joint Euclidean distance to the kept chord, metres); first and last
-    are always kept."""
-    keep = np.zeros(len(P), bool)
-    keep[[0, -1]] = True
-    stack = [(0, len(P) - 1)]
-    while stack:
-        i, j = stack.pop()
-        if j <= i + 1:
-            continue
-        a, c = P[i], P[j] - P[i]
-        cc = float(c @ c)
-        q = P[i + 1:j] - a
-        lam = np.clip(q @ c / cc, 0.0, 1.0) if cc > 0 else np.zeros(j - i - 1)
-        dist = np.linalg.norm(q - lam[:, None] * c, axis=1)
-        k = int(np.argmax(dist))
-        if dist[k] > eps:
-            keep[i + 1 + k] = True
-            stack += [(i, i + 1 + k), (i + 1 + k, j)]
-    return np.nonzero(keep)[0]
-
-
-def _chord_deviation(P: np.ndarray, kept: np.ndarray, n: int, d: int) -> float:
-    """Largest per-vehicle distance of the dropped samples of ``P`` (m, n*d) to the chord
-    of the kept samples around them (at the joint projection), metres."""
-    worst = 0.0
-    for i, j in zip(kept[:-1], kept[1:], strict=True):
-        if j > i + 1:
-            c = P[j] - P[i]
-            q = P[i + 1:j] - P[i]
-            cc = float(c @ c)
-            lam = np.clip(q @ c / cc, 0.0, 1.0) if cc > 0 else np.zeros(len(q))
-            off = (q - lam[:, None] * c).reshape(-1, n, d)
-            worst = max(worst, float(np.linalg.norm(off, axis=-1).max()))
-    return worst
-
-
-#: Dense evaluation points per knot interval when a piece's spline is measured against its
-#: polyline (the reported ``path_deviation``).
-CHECK_POINTS = 8
-#: Longest knot interval where a piece's spline strayed from its polyline, metres (joint
-#: chord): such intervals get evenly spaced points of their chord as extra knots (see
-#: :func:`_fit_piece`).
-MAX_KNOT_GAP = 0.2
-#: How far a spline may stray from its polyline before its knots there are refined, metres
-#: (per vehicle).
-FIT_TOL = 0.02
-#: Refinement rounds of :func:`_fit_piece`.
-MAX_REFINE = 3
-
-
-def _polyline_offsets(geo: Any, pts: np.ndarray, ss: np.ndarray, n: int, d: int
-                      ) -> np.ndarray:
-    """Per interval of ``pts``, the largest per-vehicle distance of the spline ``geo`` from
-    the polyline segment at the same arc length, at :data:`CHECK_POINTS` points, metres."""
-    lam = (np.arange(1, CHECK_POINTS + 1) - 0.5) / CHECK_POINTS
-    s = ss[:-1, None] + lam[None, :] * np.diff(ss)[:, None]  # (m-1, C)
-    line = pts[:-1, None, :] + lam[None, :, None] * np.diff(pts, axis=0)[:, None, :]
-    off = (geo(s.ravel()).reshape(line.shape) - line).reshape(*s.shape, n, d)
-    return np.linalg.norm(off, axis=-1).max(axis=(1, 2))
-
-
-def _fit_piece(pts: np.ndarray, n: int, d: int) -> tuple[Any, np.ndarray, np.ndarray, float]:
-    """A cubic spline through ``pts`` (m, n*d) that keeps close to their polyline.
-
-    A spline through sparse knots (long straight runs kept by the simplification) can swing
-    off the polyline where it turns, proportionally to the length of the runs: 0.26 m
-    into an obstacle of ``polygons_2d`` that the plan passed 0.16 m away from. Wherever the
-    spline strays more than :data:`FIT_TOL` from an interval (measured densely, per
-    vehicle), that interval and its neighbours get evenly spaced points of their chords
-    as extra knots, at most :data:`MAX_KNOT_GAP` apart (on the polyline, so within the
-    simplification tolerance of the plan); evenly, so that no knot interval is short,
-    which would concentrate the curvature, and with it the acceleration, between toppra's
-    grid points. Intervals where the spline keeps close are left as they are. Returns the
-    spline, its knots ``ss``, which of them are the samples ``pts`` (indices into ``ss``),
-    and the largest distance of the spline from the polyline of ``pts`` (metres).
-    """
-    import toppra
-
-    knots, original = pts, np.arange(len(pts))
-    for _ in range(MAX_REFINE + 1):
-        ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(knots, axis=0),
-                                                             axis=1))])
-        geo = toppra.SplineInterpolator(ss, knots, bc_type="natural" if len(knots) < 4
-                                        else "not-a-knot")
-        off = _polyline_offsets(geo, knots, ss, n, d) if len(knots) > 2 else np.zeros(1)
-        bad = off > FIT_TOL
-        if not bad.any():
-            break
-        bad = bad | np.r_[bad[1:], False] | np.r_[False, bad[:-1]]
-        seg = np.linalg.norm(np.diff(knots, axis=0), axis=1)
-        parts = np.where(bad, np.maximum(1, np.ceil(seg / MAX_KNOT_GAP - 1e-9)), 1)
-        parts = parts.astype(int)
-        if np.all(parts[bad] == 1):
-            break  # already as dense as the knots may be
-        dense = [knots[:1]]
-        for k, m in enumerate(parts):
-            lam = np.arange(1, m + 1)[:, None] / m
-            dense.append(knots[k] + lam * (knots[k + 1] - knots[k]))
-        start = np.concatenate([[0], np.cumsum(parts)])
-        knots, original = np.concatenate(dense), start[original]
-    return geo, ss, original, float(off.max())
-
-
 #: Fewest toppra grid intervals per knot interval of a spline: the spline's curvature
 #: changes within a knot interval, and toppra enforces the limits on its grid only.
 GRID_PER_KNOT = 4
@@ -352,10 +270,55 @@ def _grid(ss: np.ndarray, grid_step: float | None) -> np.ndarray:
     return np.concatenate(pts)
 
 
+def _budget(max_deviation: float | np.ndarray | None, n: int) -> np.ndarray | None:
+    """Per-vehicle deviation budget, shape (n,), metres, or None."""
+    if max_deviation is None:
+        return None
+    b = np.asarray(max_deviation, float)
+    if b.ndim > 1 or (b.ndim == 1 and b.size != n) or not np.all(np.isfinite(b)) \
+            or (b < 0).any():
+        raise ValueError(f"max_deviation must be a nonnegative finite scalar or one per "
+                         f"vehicle, shape ({n},), metres; got {max_deviation!r}")
+    return np.broadcast_to(b, (n,)).copy()
+
+
+def _merge(P: np.ndarray, n: int, d: int) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """Samples of ``P`` (K, n*d) kept after merging near-duplicates (closer than
+    :data:`MIN_STEP`), the kept index each sample belongs to (K,), and per vehicle the
+    largest distance of a merged sample from its kept one (n,), metres."""
+    keep = [0]
+    owner = np.zeros(len(P), int)
+    for k in range(1, len(P)):
+        if np.linalg.norm(P[k] - P[keep[-1]]) > MIN_STEP:
+            keep.append(k)
+        owner[k] = len(keep) - 1
+    off = np.linalg.norm((P - P[np.asarray(keep)[owner]]).reshape(-1, n, d), axis=-1)
+    return keep, owner, off.max(axis=0)
+
+
+def _fit_pieces(Q: np.ndarray, i0: int, i1: int, n: int, d: int,
+                tol: np.ndarray | None) -> list[tuple[int, int, Fit]]:
+    """Splines of the samples ``Q[i0..i1]`` within ``tol`` (n,) of their polyline: one
+    piece if it fits (:func:`~trajopt.tracking.fit.fit_piece`), else split at its worst
+    interior sample into two rest-to-rest pieces, recursively (two samples make a straight
+    piece, which fits any tolerance). In path order."""
+    out, stack = [], [(i0, i1)]
+    while stack:
+        a, b = stack.pop()
+        fit = fit_piece(Q[a:b + 1], n, d, tol)
+        if fit.ok or b - a < 2:
+            out.append((a, b, fit))
+            continue
+        k = a + worst_sample(fit, n, d, tol)
+        stack += [(k, b), (a, k)]
+    return out
+
+
 def retime(path: np.ndarray, v_max: float | np.ndarray = DEFAULT_V_MAX,
            a_max: float | np.ndarray = DEFAULT_A_MAX, *,
            corner_angle: float = DEFAULT_CORNER_ANGLE, margin: float = DEFAULT_MARGIN,
-           grid_step: float | None = None, simplify: float = 0.0) -> TimedPath:
+           grid_step: float | None = None, simplify: float = 0.0,
+           max_deviation: float | np.ndarray | None = None) -> TimedPath:
     """Time-optimal timing of a sampled path under per-axis velocity/acceleration limits.
 
     Parameters
@@ -373,8 +336,16 @@ def retime(path: np.ndarray, v_max: float | np.ndarray = DEFAULT_V_MAX,
     grid_step
         Largest toppra grid interval along the path, metres (default: 1/100 of a piece).
     simplify
-        Ramer-Douglas-Peucker tolerance, metres (0: keep every sample). Dropped samples
-        are reached at the time of the closest kept sample before them.
+        Thinning tolerance per vehicle, metres (0: keep every sample): a sample is dropped
+        when every vehicle lies within it of the kept chord (Ramer-Douglas-Peucker, see
+        :func:`~trajopt.tracking.fit.thin_path`). Dropped samples are reached at the time
+        of the closest kept sample before them.
+    max_deviation
+        The deviation budget: how far each vehicle's retimed path may stray from the
+        plan's polyline, a scalar or shape (n,), metres (None: no budget, best effort).
+        The thinning tolerance is capped at :data:`THIN_SHARE` of it and the splines get
+        knots, or rest-to-rest splits, until the certified deviation
+        (:attr:`TimedPath.vehicle_deviation`) is within it.
 
     Returns
     -------
@@ -385,7 +356,8 @@ def retime(path: np.ndarray, v_max: float | np.ndarray = DEFAULT_V_MAX,
     Raises
     ------
     SolverError
-        If toppra finds no parameterisation (a numerically degenerate path).
+        If toppra finds no parameterisation (a numerically degenerate path), or the
+        deviation budget cannot be met.
     """
     import toppra
     import toppra.algorithm as algo
@@ -399,50 +371,60 @@ def retime(path: np.ndarray, v_max: float | np.ndarray = DEFAULT_V_MAX,
                          f"got shape {np.shape(path)}")
     if not 0 <= margin < 1:
         raise ValueError(f"margin must be in [0, 1), got {margin}")
+    if not (math.isfinite(simplify) and simplify >= 0):
+        raise ValueError(f"simplify must be a nonnegative length, metres, got {simplify}")
     K, n, d = x.shape
     vlim = _axis_limits(v_max, d, "v_max")
     alim = _axis_limits(a_max, d, "a_max")
+    budget = _budget(max_deviation, n)
     P = x.reshape(K, n * d)
-    keep = [0]  # merge near-duplicate samples
-    owner = np.zeros(K, int)
-    for k in range(1, K):
-        if np.linalg.norm(P[k] - P[keep[-1]]) > MIN_STEP:
-            keep.append(k)
-        owner[k] = len(keep) - 1
-    deviation = 0.0
+    keep, owner, deviation = _merge(P, n, d)
     if simplify > 0 and len(keep) > 2:
-        sub = simplify_path(P[keep], simplify)
-        deviation = _chord_deviation(P[keep], sub, n, d)
+        tol = np.full(n, simplify)
+        if budget is not None:
+            tol = np.minimum(tol, THIN_SHARE * budget)
+        sub, thin = thin_path(P[keep], n, d, tol)
+        deviation = deviation + thin
         owner = np.searchsorted(sub, owner, side="right") - 1
         keep = [keep[i] for i in sub]
     Q = P[keep]
     rest = Q[-1].copy()
     if Q.shape[0] < 2:
-        return TimedPath((n, d), [], np.zeros(0), rest, vlim, alim, np.zeros(K), 0.0)
+        return TimedPath((n, d), [], np.zeros(0), rest, vlim, alim, np.zeros(K), deviation,
+                         budget)
     toppra.setup_logging("WARNING")
     vl = np.tile(vlim * (1 - margin), n)
     al = np.tile(alim * (1 - margin), n)
     cons = [constraint.JointVelocityConstraint(np.stack([-vl, vl], 1)),
             constraint.JointAccelerationConstraint(np.stack([-al, al], 1))]
+    spline_tol = None if budget is None else np.maximum(budget - deviation, 0.0)
     pieces, offsets, knot_t = [], [], np.zeros(Q.shape[0])
+    spline = np.zeros(n)
     t0 = 0.0
-    for i0, i1 in _split_corners(Q, corner_angle):
-        geo, ss, original, off = _fit_piece(Q[i0:i1 + 1], n, d)
-        grid = _grid(ss, grid_step)
-        inst = algo.TOPPRA(cons, geo, gridpoints=grid, parametrizer="ParametrizeConstAccel")
-        traj = inst.compute_trajectory(0.0, 0.0)
-        if traj is None or not np.isfinite(traj.duration):
-            raise SolverError(f"toppra found no time parameterisation of path piece "
-                              f"{len(pieces)} (samples {i0}..{i1})")
-        traj = _within_limits(traj, vlim, alim, n, d)
-        pieces.append(traj)
-        offsets.append(t0)
-        at_knot = np.searchsorted(grid, ss)
-        knot_t[i0:i1 + 1] = t0 + np.asarray(traj._ts)[at_knot[original]]
-        deviation = max(deviation, off)
-        t0 += traj.duration
+    for c0, c1 in _split_corners(Q, corner_angle):
+        for i0, i1, fit in _fit_pieces(Q, c0, c1, n, d, spline_tol):
+            grid = _grid(fit.ss, grid_step)
+            inst = algo.TOPPRA(cons, fit.geo, gridpoints=grid,
+                               parametrizer="ParametrizeConstAccel")
+            traj = inst.compute_trajectory(0.0, 0.0)
+            if traj is None or not np.isfinite(traj.duration):
+                raise SolverError(f"toppra found no time parameterisation of path piece "
+                                  f"{len(pieces)} (samples {i0}..{i1})")
+            traj = _within_limits(traj, vlim, alim, n, d)
+            pieces.append(traj)
+            offsets.append(t0)
+            at_knot = np.searchsorted(grid, fit.ss)
+            knot_t[i0:i1 + 1] = t0 + np.asarray(traj._ts)[at_knot[fit.original]]
+            spline = np.maximum(spline, fit.offsets)
+            t0 += traj.duration
+    deviation = deviation + spline
+    if budget is not None and (deviation > budget + DEVIATION_TOL).any():
+        i = int(np.argmax(deviation - budget))
+        raise SolverError(f"the retimed path of vehicle {i} strays {deviation[i]:.3g} m from "
+                          f"the plan, more than its deviation budget of {budget[i]:.3g} m; "
+                          "fix: a larger [retime] deviation_share (or safety width E)")
     return TimedPath((n, d), pieces, np.array(offsets), rest, vlim, alim, knot_t[owner],
-                     deviation)
+                     deviation, budget)
 
 
 def retime_result(result: Any, v_max: float | np.ndarray = DEFAULT_V_MAX,

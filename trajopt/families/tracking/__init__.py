@@ -12,7 +12,8 @@ File layout (see docs/problem-format.md, "tracking")::
     [plan]        # source = "waypoints" | "planner"; waypoints = { name = [[x, y], ...] };
                   # method = ["relax", "consensus"] (first installed positions method)
     [graph] / [consensus]                 # the positions planner's, when source = "planner"
-    [retime]      # v_max, a_max (scalars or per axis), corner_angle, margin, simplify
+    [retime]      # v_max, a_max (scalars or per axis), corner_angle, margin, simplify,
+                  # deviation_share (of E, default 1/4)
     [pid]         # gains = "a42" | "thesis_flight"; kp, ki, kd (scalars or per axis),
                   # command_limit, anti_windup,
                   # derivative_filter, feedforward
@@ -58,6 +59,10 @@ DEFAULT_SETTLE = 10.0
 DEFAULT_GOAL_TOL = 0.05
 #: Default Ramer-Douglas-Peucker tolerance of the plan before retiming, metres.
 DEFAULT_SIMPLIFY = 0.01
+#: Default deviation budget of the retimed reference, as a share of each drone's safety
+#: width E: the reference strays at most E/4 from the plan, which leaves 3E/4 of the
+#: margin the plan keeps for tracking error (docs/tracking.md, "the deviation budget").
+DEFAULT_DEVIATION_SHARE = 0.25
 #: Positions methods tried in order when a planner block names none.
 DEFAULT_PLAN_METHODS = ("relax", "consensus")
 
@@ -87,6 +92,9 @@ class TrackingProblem(RadiiMixin, Problem):
         Per-axis retiming limits, shape (dim,), m/s and m/s^2.
     corner_angle, margin, simplify
         Retiming options (radians; fraction; metres), see :func:`trajopt.tracking.retime.retime`.
+    deviation_share
+        How far the retimed reference may stray from the plan, as a share of each drone's
+        safety width E (0 < share < 1; :attr:`deviation_budgets`).
     pid
         Gains, command limit and controller options (:class:`trajopt.tracking.tracker.PID`).
     disturbances
@@ -113,6 +121,7 @@ class TrackingProblem(RadiiMixin, Problem):
     corner_angle: float = DEFAULT_CORNER_ANGLE
     margin: float = DEFAULT_MARGIN
     simplify: float = DEFAULT_SIMPLIFY
+    deviation_share: float = DEFAULT_DEVIATION_SHARE
     pid: PID = field(default_factory=PID)
     disturbances: Disturbances = field(default_factory=Disturbances)
     dt: float = DEFAULT_DT
@@ -122,9 +131,11 @@ class TrackingProblem(RadiiMixin, Problem):
     arena_lo: np.ndarray | None = None
     arena_hi: np.ndarray | None = None
 
-
-
-
+    @property
+    def deviation_budgets(self) -> np.ndarray:
+        """Per drone, how far its retimed reference may stray from the plan: the share
+        ``deviation_share`` of its safety width E, shape (n,), metres."""
+        return self.deviation_share * np.array([a.safety for a in self.agents])
 
 
 def from_positions(p: pos.PositionsProblem, **fields: Any) -> TrackingProblem:
@@ -261,7 +272,13 @@ def parse(r: Reader, common: dict[str, Any]) -> TrackingProblem:
                               positive=True),
         margin=rt.float("margin", DEFAULT_MARGIN, min=0.0, max=0.5),
         simplify=rt.float("simplify", DEFAULT_SIMPLIFY, unit="length", min=0.0),
+        deviation_share=rt.float("deviation_share", DEFAULT_DEVIATION_SHARE, positive=True),
     )
+    if retime_fields["deviation_share"] >= 1:
+        raise rt.error("deviation_share", f"is {retime_fields['deviation_share']:g}, must be "
+                       "below 1: it is the share of the safety width E the retimed reference "
+                       "may use, and the rest is left for tracking error",
+                       fix=f"e.g. deviation_share = {DEFAULT_DEVIATION_SHARE:g}")
     rt.finish()
 
     pr = r.table("pid")
