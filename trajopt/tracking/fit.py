@@ -217,15 +217,16 @@ def fit_piece(pts: np.ndarray, n: int, d: int, tol: np.ndarray | None = None) ->
     held = tol is not None
     limit = np.full(n, FIT_TOL) if tol is None else np.minimum(FIT_TOL, tol)
     knots, original = pts, np.arange(len(pts))
-    for _ in range((MAX_BUDGET_REFINE if held else MAX_REFINE) + 1):
+    rounds = MAX_BUDGET_REFINE if held else MAX_REFINE
+    for r in range(rounds + 1):
         ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(knots, axis=0),
                                                              axis=1))])
         geo = toppra.SplineInterpolator(ss, knots, bc_type="natural" if len(knots) < 4
                                         else "not-a-knot")
         off = spline_offsets(geo, knots, ss, n, d) if len(knots) > 2 else np.zeros((1, n))
         bad = (off > limit[None, :] + DEVIATION_TOL).any(axis=1)
-        if not bad.any():
-            break
+        if not bad.any() or r == rounds:
+            break  # the spline, its knots and their parameters stay consistent
         bad = bad | np.r_[bad[1:], False] | np.r_[False, bad[:-1]]
         seg = np.linalg.norm(np.diff(knots, axis=0), axis=1)
         parts = np.maximum(1, np.ceil(seg / MAX_KNOT_GAP - 1e-9))

@@ -1,0 +1,205 @@
+"""The deviation budget of the retimed reference (issue 25, deliverable 4).
+
+The retimer certifies, per vehicle, how far its reference strays from the plan. These
+tests measure the reference independently (dense samples against the plan's polyline and
+the plan's continuous pair distances, closed forms written here) and check the
+certificate, the budget, and the bound it is built from.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import trajopt
+from trajopt.tracking.fit import DEVIATION_TOL, spline_offsets
+from trajopt.tracking.retime import check_limits, retime
+
+#: Dense evaluation points per knot interval when a spline is measured here.
+DENSE = 2001
+#: Dense sample times per second of a retimed reference, on top of toppra's grid times.
+SAMPLES_PER_S = 200
+#: How much the spline bound may over-estimate the densely measured distance: 1.22 is the
+#: worst seen over 20 000 random intervals; 1.5 flags a bound that has gone loose.
+BOUND_LOOSENESS = 1.5
+#: Relative round-off of evaluating a spline and a chord (times the coordinates' size).
+FP_REL = 1e-12
+#: Round-off allowed in the measured distances, metres.
+ROUND = 1e-9
+
+
+def point_polyline_distance(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Distance of each point p (M, d) to the polyline poly (K, d) as a set, metres."""
+    if len(poly) == 1:
+        return np.linalg.norm(p - poly[0], axis=1)
+    a, b = poly[:-1], poly[1:]
+    ab = b - a
+    ab2 = np.maximum((ab * ab).sum(axis=1), 1e-300)
+    lam = np.clip(((p[:, None, :] - a[None]) * ab[None]).sum(axis=2) / ab2, 0.0, 1.0)
+    near = a[None] + lam[..., None] * ab[None]
+    return np.linalg.norm(p[:, None, :] - near, axis=2).min(axis=1)
+
+
+def continuous_pair_min(x: np.ndarray) -> np.ndarray:
+    """Smallest distance of every pair over the linearly interpolated samples x (K, n, d),
+    both vehicles moving at once (closed form per interval), shape (n, n), metres."""
+    K, n, _ = x.shape
+    out = np.full((n, n), np.inf)
+    for i in range(n):
+        for j in range(i + 1, n):
+            r = x[:, i] - x[:, j]
+            r0, dr = r[:-1], np.diff(r, axis=0)
+            dd = np.maximum((dr * dr).sum(axis=1), 1e-300)
+            mu = np.clip(-(r0 * dr).sum(axis=1) / dd, 0.0, 1.0)
+            m = np.linalg.norm(r0 + mu[:, None] * dr, axis=1).min() if K > 1 \
+                else np.linalg.norm(r[0])
+            out[i, j] = out[j, i] = m
+    return out
+
+
+def reference_samples(traj) -> np.ndarray:
+    """The reference at toppra's grid times, their midpoints and a dense uniform grid,
+    shape (M, n, d)."""
+    t = np.union1d(traj.grid_times(),
+                   np.linspace(0, traj.duration, int(traj.duration * SAMPLES_PER_S) + 2))
+    return traj(t)
+
+
+def jittery_team_plan(seed: int, n: int, K: int, jitter: float) -> np.ndarray:
+    """A per-step-like team plan: smooth random curves plus step-to-step jitter,
+    shape (K, n, 2), metres."""
+    rng = np.random.default_rng(seed)
+    turn = np.cumsum(rng.normal(scale=0.25, size=(K, n)), axis=0)
+    step = np.stack([np.cos(turn), np.sin(turn)], axis=-1) * rng.uniform(0.05, 0.3, (1, n, 1))
+    x = np.cumsum(step, axis=0) + rng.uniform(-2, 2, (1, n, 2))
+    return x + rng.normal(scale=jitter, size=x.shape)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 12), st.sampled_from([1e-3, 0.1, 1.0, 5.0]))
+def test_spline_bound_is_an_upper_bound_and_close(seed, m, spread):
+    import toppra
+
+    rng = np.random.default_rng(seed)
+    n, d = 2, 3
+    knots = np.cumsum(rng.normal(scale=spread, size=(m, n * d)), axis=0)
+    ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(knots, axis=0), axis=1))])
+    geo = toppra.SplineInterpolator(ss, knots, bc_type="natural" if m < 4 else "not-a-knot")
+    bound = spline_offsets(geo, knots, ss, n, d)
+    fp = FP_REL * (1.0 + np.abs(knots).max())  # round-off of evaluating spline and chord
+    lam = np.linspace(0.0, 1.0, DENSE)
+    for k in range(m - 1):
+        s = ss[k] + lam * (ss[k + 1] - ss[k])
+        line = knots[k] + lam[:, None] * (knots[k + 1] - knots[k])
+        off = np.linalg.norm((geo(s) - line).reshape(-1, n, d), axis=-1).max(axis=0)
+        assert np.all(off <= bound[k] + fp)
+        assert np.all(bound[k] <= BOUND_LOOSENESS * off + fp)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 3), st.integers(3, 40),
+       st.sampled_from([0.0, 0.002, 0.01]),
+       st.lists(st.sampled_from([0.0, 0.001, 0.0075, 0.025]), min_size=3, max_size=3))
+def test_the_reference_keeps_within_its_certified_deviation(seed, n, K, jitter, budgets):
+    """Measured independently on dense samples: each vehicle's reference stays within its
+    certified deviation of its plan polyline, the certificate is within the budget, every
+    pair keeps the plan's smallest distance less the two deviations, and the limits
+    hold."""
+    x = jittery_team_plan(seed, n, K, jitter)
+    budget = np.array(budgets[:n])
+    traj = retime(x, 1.0, 0.5, simplify=0.01, max_deviation=budget)
+    dev = traj.vehicle_deviation
+    assert dev.shape == (n,) and np.all(dev <= budget + DEVIATION_TOL)
+    assert traj.path_deviation == pytest.approx(dev.max())
+    ref = reference_samples(traj)
+    for i in range(n):
+        far = point_polyline_distance(ref[:, i], x[:, i]).max()
+        assert far <= dev[i] + ROUND, (i, far, dev[i])
+    plan_min = continuous_pair_min(x)
+    for i in range(n):
+        for j in range(i + 1, n):
+            got = np.linalg.norm(ref[:, i] - ref[:, j], axis=1).min()
+            assert got >= plan_min[i, j] - dev[i] - dev[j] - ROUND
+    assert check_limits(traj, 1 / 30).ok
+    np.testing.assert_allclose(traj.end, x[-1], atol=0)
+
+
+def arc_plan(chord: float, radius: float, samples: int) -> np.ndarray:
+    """One vehicle on a polyline inscribed in a circle: chords of ``chord`` metres, each
+    turning by less than the corner angle, so that one spline flies the whole arc."""
+    step = 2 * np.arcsin(chord / (2 * radius))
+    a = np.arange(samples) * step
+    return np.stack([radius * np.sin(a), radius * (1 - np.cos(a))], axis=1)
+
+
+#: E of the issue's held-out crowds, metres, and the default budget E/4.
+CROWD_E = 0.03
+CROWD_BUDGET = CROWD_E / 4
+
+
+def test_without_a_budget_the_spline_strays_past_e_over_4_and_the_budget_holds_it():
+    """A plan of 0.6 m chords on a 4 m circle (8.6 deg turns, no corner): a spline through
+    its samples follows the circle, 1.1 cm off the chords (the sagitta c^2 / 8R), which a
+    zero-margin plan with E = 3 cm cannot afford (E/4 = 7.5 mm). Held to the budget the
+    knots bend it back."""
+    x = arc_plan(0.6, 4.0, 12)
+    sagitta = 0.6 ** 2 / (8 * 4.0)
+    free = retime(x, 1.0, 0.5, simplify=0.01)
+    far_free = point_polyline_distance(reference_samples(free)[:, 0], x).max()
+    assert far_free > 1.3 * CROWD_BUDGET and far_free == pytest.approx(sagitta, rel=0.2)
+    held = retime(x, 1.0, 0.5, simplify=0.01, max_deviation=CROWD_BUDGET)
+    far = point_polyline_distance(reference_samples(held)[:, 0], x).max()
+    assert far <= held.path_deviation + ROUND and held.path_deviation <= CROWD_BUDGET
+    assert held.pieces == 1 and check_limits(held, 1 / 30).ok
+
+
+def test_a_zero_budget_flies_the_polyline_itself():
+    """Budget 0: nothing may be dropped or rounded, so every turn becomes a stop and the
+    reference lies on the plan's polyline."""
+    x = arc_plan(0.3, 1.0, 6)
+    traj = retime(x, 1.0, 0.5, simplify=0.01, max_deviation=0.0)
+    assert traj.path_deviation <= DEVIATION_TOL and traj.pieces == len(x) - 1
+    assert point_polyline_distance(reference_samples(traj)[:, 0], x).max() <= ROUND
+    np.testing.assert_allclose(traj(traj.sample_times), x[:, None, :], atol=1e-9)
+
+
+def test_a_vehicle_at_rest_costs_nothing():
+    """A hovering vehicle with no budget does not hold back a moving one with a budget:
+    its coordinates are constant, so it is always on its chord."""
+    x = np.zeros((10, 2, 2))
+    x[:, 0] = arc_plan(0.3, 2.0, 10)
+    x[:, 1] = [5.0, 5.0]
+    traj = retime(x, 1.0, 0.5, simplify=0.01, max_deviation=[0.01, 0.0])
+    assert traj.pieces == 1 and traj.vehicle_deviation[1] <= DEVIATION_TOL
+
+
+@pytest.mark.parametrize("bad", [-0.01, np.nan, [0.01, 0.02, 0.03], [[0.01]]])
+def test_a_bad_budget_is_rejected(bad):
+    with pytest.raises(ValueError, match="max_deviation"):
+        retime(np.zeros((3, 2, 2)) + np.arange(3)[:, None, None], max_deviation=bad)
+
+
+def test_the_summary_reports_the_budget_left_for_tracking():
+    """A61 flies straight waypoint legs: the reference is the plan (deviation 0), so the
+    whole E = 0.1 m is left for tracking, and the flight used its max tracking error."""
+    r = trajopt.solve("track_a61_waypoints")
+    s = r.summary
+    assert s["retime_path_deviation"] == pytest.approx(0.0, abs=1e-12)
+    assert s["tracking_budget"] == pytest.approx(0.1, abs=1e-12)
+    assert s["tracking_budget_margin"] == pytest.approx(0.1 - s["tracking_max_error"],
+                                                        abs=1e-12)
+    np.testing.assert_allclose(r.arrays["ref_deviation"], 0.0, atol=1e-12)
+
+
+def test_a62_reference_keeps_the_kept_radii_less_its_deviation():
+    """The relax plan of A.6.2 keeps r* + E from drone 3; its reference keeps at least
+    that less the follower's certified deviation, within the default budget E/4."""
+    r = trajopt.solve("track_a62_two_drone")
+    s, plan = r.summary, r.parts["plan"].summary
+    E = r.problem.agents[0].safety
+    assert s["retime_path_deviation"] <= E / 4 + DEVIATION_TOL
+    assert s["tracking_budget"] >= 3 * E / 4 - DEVIATION_TOL
+    assert s["reference_min_safety_clearance"] >= \
+        plan["min_safety_clearance"] - s["retime_path_deviation"] - ROUND
