@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 import trajopt
@@ -203,3 +203,180 @@ def test_a62_reference_keeps_the_kept_radii_less_its_deviation():
     assert s["tracking_budget"] >= 3 * E / 4 - DEVIATION_TOL
     assert s["reference_min_safety_clearance"] >= \
         plan["min_safety_clearance"] - s["retime_path_deviation"] - ROUND
+
+
+# -- the flown guarantee -------------------------------------------------------------------
+#
+# A plan that keeps r* + E, retimed within the budget and flown with every drone's tracking
+# error below the budget left to it, is flown without a collision. The plans are built
+# here, their radii fitted so that the closest pair keeps r* + E with zero margin, and the
+# flights are judged by the closed form above (continuous_pair_min on the flown samples),
+# not by trajopt's metrics.
+
+#: Physical radius below which a generated team is too tight to mean anything, metres.
+MIN_RADIUS = 0.02
+#: Range of the drones' safety widths E, metres.
+E_RANGE = (0.04, 0.12)
+#: Smallest spacing of a rigid formation's members, metres.
+FORMATION_SPACING = 0.45
+#: Radius of the disc a rigid formation is drawn in, metres.
+FORMATION_DISC = 0.8
+#: Strongest gust std the property test draws, m/s^2 (about 10 cm of tracking error: the
+#: premise fails for many such draws, and the distance inequality is checked anyway).
+GUST_MAX = 0.1
+#: Hold after the reference ends, seconds (the drones settle on their goals).
+SETTLE = 2.0
+
+
+def rigid_plan(rng: np.random.Generator, n: int, K: int) -> np.ndarray:
+    """A formation carried along a random polyline while it turns: every pair keeps its
+    distance at the samples (the linear interpolation between them cuts corners a little),
+    so the closest pair is at its smallest distance the whole time. Shape (K, n, 2)."""
+    pts: list[np.ndarray] = []
+    while len(pts) < n:  # rejection sampling: at most a few dozen draws for n <= 4
+        p = rng.uniform(-FORMATION_DISC, FORMATION_DISC, 2)
+        if np.linalg.norm(p) <= FORMATION_DISC and all(
+                np.linalg.norm(p - q) >= FORMATION_SPACING for q in pts):
+            pts.append(p)
+    form = np.array(pts)
+    via = rng.uniform(-1.5, 1.5, (3, 2))
+    s = np.concatenate([[0.0], np.cumsum(rng.uniform(0.2, 1.0, K - 1))])
+    s /= s[-1]
+    legs = np.minimum((s * 2).astype(int), 1)
+    lam = s * 2 - legs
+    centre = via[legs] + lam[:, None] * (via[legs + 1] - via[legs])
+    theta = rng.uniform(-np.pi, np.pi) * s
+    c, si = np.cos(theta), np.sin(theta)
+    rot = np.stack([np.stack([c, -si], -1), np.stack([si, c], -1)], -2)  # (K, 2, 2)
+    return centre[:, None, :] + np.einsum("kab,nb->kna", rot, form)
+
+
+def swap_plan(rng: np.random.Generator, n: int, K: int) -> np.ndarray:
+    """Two drones swap ends of a 2 m line, one detouring above and one below it, the second
+    lagging the first, with per-step jitter; the others hover 1.5 m away. (K, n, 2)."""
+    h = rng.uniform(0.25, 0.5)
+    lag = rng.uniform(0.0, 0.3)
+    s = np.linspace(0.0, 1.0, K)
+    u = np.clip((s - lag * np.r_[0.0, 1.0][:, None]) / (1 - lag), 0.0, 1.0)  # (2, K)
+    x = np.zeros((K, n, 2))
+    x[:, 0, 0], x[:, 1, 0] = -1 + 2 * u[0], 1 - 2 * u[1]
+    x[:, 0, 1], x[:, 1, 1] = h * np.sin(np.pi * u[0]), -h * np.sin(np.pi * u[1])
+    x[:, :2] += rng.normal(scale=rng.uniform(0.0, 0.003), size=(K, 2, 2)) * \
+        ((u.T > 0) & (u.T < 1))[:, :, None]  # jitter while moving, none at the ends
+    for i in range(2, n):
+        x[:, i] = [-1.5 + 1.5 * (i - 2), 1.5]
+    return x
+
+
+def fitted_team(rng: np.random.Generator, plan: np.ndarray) -> tuple[float, np.ndarray]:
+    """Random safety widths E (n,) and the largest common r* with which ``plan`` keeps
+    every pair r*_i + E_i + r*_j + E_j apart: zero margin for the closest pair."""
+    n = plan.shape[1]
+    E = rng.uniform(*E_RANGE, n)
+    D = continuous_pair_min(plan)
+    i, j = np.triu_indices(n, 1)
+    r = float(np.min((D[i, j] - E[i] - E[j]) / 2))
+    assert r > MIN_RADIUS, "the generators keep their pairs apart"
+    return r, E
+
+
+def fly(plan: np.ndarray, r: float, E: np.ndarray, dist):
+    """Fly ``plan`` with trajopt's tracking pipeline (retime within E/4, default PID)."""
+    from trajopt.families.tracking import TrackingProblem
+    from trajopt.models.problem import Agent, frozen_array
+
+    n = plan.shape[1]
+    agents = tuple(Agent(name=f"d{i}", start=frozen_array(plan[0, i]), radius=r,
+                         safety=float(E[i])) for i in range(n))
+    p = TrackingProblem(name="flown_guarantee", family="tracking", dim=2, agents=agents,
+                        plan_source="waypoints",
+                        waypoints=tuple(frozen_array(plan[1:, i]) for i in range(n)),
+                        disturbances=dist, settle_time=SETTLE)
+    return trajopt.solve(p)
+
+
+def flown_check(plan: np.ndarray, r: float, E: np.ndarray, res) -> bool:
+    """Judge one flight; returns whether the premise held (every drone's tracking error,
+    plus its reference's chord sag between samples, below E - its reference deviation).
+
+    Always: every flown pair keeps the plan's smallest distance less both drones'
+    deviation, sag and tracking error. With the premise: no pair closer than 2 r*."""
+    from trajopt.tracking.retime import LIMIT_TOL
+
+    p = res.problem
+    x, x_ref = res.x, res.arrays["x_ref"]
+    dev = res.arrays["ref_deviation"]
+    assert res.summary["retime_limits_ok"]
+    assert np.all(dev <= p.deviation_budgets + DEVIATION_TOL)
+    error = np.linalg.norm(x - x_ref, axis=-1).max(axis=0)  # (n,) at the flown samples
+    dt = float(res.t[1] - res.t[0])
+    sag = np.sqrt(p.dim) * float(p.a_max.max()) * (1 + LIMIT_TOL) * dt ** 2 / 8
+    used = dev + error + sag
+    D_plan, D_flown = continuous_pair_min(plan), continuous_pair_min(x)
+    n = plan.shape[1]
+    for i in range(n):
+        for j in range(i + 1, n):
+            assert D_flown[i, j] >= D_plan[i, j] - used[i] - used[j] - ROUND
+    premise = bool(np.all(used < E))
+    if premise:
+        i, j = np.triu_indices(n, 1)
+        assert np.all(D_flown[i, j] > 2 * r), "collided although the premise held"
+        assert res.summary["collisions"] == 0
+    return premise
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(["rigid", "swap"]),
+       n=st.integers(2, 4), K=st.integers(15, 50),
+       noise=st.floats(0.0, 0.005), dropout=st.floats(0.0, 0.05),
+       gust=st.floats(0.0, GUST_MAX))
+def test_a_plan_keeping_r_plus_e_flown_within_the_budget_never_collides(
+        seed, kind, n, K, noise, dropout, gust):
+    from trajopt.tracking.tracker import Disturbances
+
+    rng = np.random.default_rng(seed)
+    plan = (rigid_plan if kind == "rigid" else swap_plan)(rng, n, K)
+    r, E = fitted_team(rng, plan)
+    dist = Disturbances(noise_std=noise, dropout=dropout, gust_std=gust, seed=seed)
+    event(f"premise held: {flown_check(plan, r, E, fly(plan, r, E, dist))}")
+
+
+#: Seeded draws of the premise-rate check, how many must meet the premise, and their
+#: gusts, m/s^2: with the default PID (Kp 0.9/s^2) a steady gust a moves a drone about
+#: a / Kp, so 0.01 m/s^2 costs ~1 cm of a 3-9 cm budget (the bundled half-pitch file's
+#: 0.15 m/s^2 costs 20-40 cm, far beyond any E here).
+RATE_DRAWS = 12
+RATE_MIN = 10
+RATE_GUST = 0.01
+
+
+def test_the_premise_holds_for_most_flights_so_the_guarantee_is_not_vacuous():
+    """The same check on fixed draws with the camera disturbances of the bundled files
+    (3 mm noise, 2 % lost frames) and light gusts: the premise holds for nearly all of
+    them, so the guarantee above is exercised, not skipped."""
+    from trajopt.tracking.tracker import Disturbances
+
+    held = 0
+    for seed in range(RATE_DRAWS):
+        rng = np.random.default_rng(seed)
+        plan = (rigid_plan if seed % 2 else swap_plan)(rng, 2 + seed % 3, 30)
+        r, E = fitted_team(rng, plan)
+        dist = Disturbances(noise_std=0.003, dropout=0.02, gust_std=RATE_GUST, seed=seed)
+        held += flown_check(plan, r, E, fly(plan, r, E, dist))
+    assert held >= RATE_MIN, f"premise held in {held} of {RATE_DRAWS} flights"
+
+
+def test_the_closed_form_pair_distance_knows_its_answers():
+    """Head-on at 1 m/step, offset 0.3 m: closest 0.3 m between samples; a pair moving
+    together keeps its distance; a crossing passes at the closed-form distance."""
+    x = np.zeros((2, 2, 2))
+    x[:, 0] = [[-1.0, 0.0], [1.0, 0.0]]
+    x[:, 1] = [[1.0, 0.3], [-1.0, 0.3]]
+    assert continuous_pair_min(x)[0, 1] == pytest.approx(0.3)
+    y = x.copy()
+    y[:, 1] = x[:, 0] + [0.0, 0.5]
+    assert continuous_pair_min(y)[0, 1] == pytest.approx(0.5)
+    z = np.zeros((2, 2, 2))
+    z[:, 0] = [[0.0, 0.0], [2.0, 0.0]]
+    z[:, 1] = [[1.0, -1.0], [1.0, 1.0]]  # relative motion (-1, 1) -> (1, -1) via (0, 0)
+    assert continuous_pair_min(z)[0, 1] == pytest.approx(0.0, abs=1e-12)
