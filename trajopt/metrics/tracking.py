@@ -10,20 +10,6 @@ obstacle has collided, whatever the plan said. Tracking fields:
     reference on the same times).
 ``reference_min_clearance``
     The same clearance measured on the reference, metres (is the plan itself safe?).
-``reference_min_safety_clearance``
-    The reference's clearance against the kept radii (r* + E where E is a kept margin,
-    :attr:`~trajopt.models.problem.Agent.kept_radius`), metres: at least the plan's own
-    minus the two drones' deviations.
-``retime_path_deviation``
-    The largest certified distance of a drone's reference from its plan, metres (within
-    its deviation budget, ``[retime] deviation_share`` of its E).
-``tracking_budget``
-    The budget left for tracking: min over drones of E - the reference's deviation,
-    metres. A plan that keeps r* + E, flown with every drone's tracking error below its
-    share of this budget (and its reference's chord sag between samples), cannot collide.
-``tracking_budget_margin``
-    min over drones of (E - reference deviation - flown max tracking error), metres:
-    negative when a drone's tracking error used more than the budget left to it.
 ``retime_duration``, ``retime_max_velocity_ratio``, ``retime_max_accel_ratio``, ``retime_limits_ok``
     The retimed reference's length in seconds and its worst |v_a|/v_max_a, |a_a|/a_max_a
     on the output samples (toppra's grid, midpoints and the tracker's samples).
@@ -31,6 +17,20 @@ obstacle has collided, whatever the plan said. Tracking fields:
     Of the sampled PID loop of one axis (:func:`trajopt.tracking.tracker.spectral_radius`).
 ``command_saturation_fraction``, ``dropouts``
     Share of command components at their limit; number of lost measurements.
+``reference_min_safety_clearance``
+    The reference's clearance against the kept radii (r* + E where E is a kept margin,
+    :attr:`~trajopt.models.problem.Agent.kept_radius`), metres: at least the plan's own
+    less the two drones' deviations.
+``retime_path_deviation``
+    The largest certified distance of a drone's reference from its plan, metres (within
+    its deviation budget, ``[retime] deviation_share`` of its E).
+``tracking_budget``
+    The budget left for tracking: min over drones of E - the reference's deviation,
+    metres. A plan that keeps r* + E, flown with every drone's tracking error below its
+    own E - deviation (less its reference's chord sag between samples), cannot collide.
+``tracking_budget_margin``
+    min over drones of (E - reference deviation - flown max tracking error), metres:
+    negative when a drone's tracking error used more than the budget left to it.
 ``arena_margin_min``
     Smallest distance of a drone centre inside the arena, metres (negative: it left).
 ``plan_method``, ``plan_status``
@@ -96,13 +96,10 @@ def measure(result: Result) -> Measures:
     checks: list[str] = []
     if "x_ref" in arr:
         f["tracking_rmse"], f["tracking_max_error"] = tracking_errors(x, arr["x_ref"])
-        ref = clearance_fields(np.asarray(arr["x_ref"]), radii, np.asarray(p.kept_radii),
-                               obstacles)
+        kept = np.asarray(p.kept_radii, float)
+        ref = clearance_fields(np.asarray(arr["x_ref"]), radii, kept, obstacles)
         f["reference_min_clearance"] = ref["min_clearance"]
         f["reference_min_safety_clearance"] = ref["min_safety_clearance"]
-        if "ref_deviation" in arr:
-            f.update(_budget_fields(p, x, np.asarray(arr["x_ref"]),
-                                    np.asarray(arr["ref_deviation"], float)))
         rv, ra = limit_ratios(arr["v_ref"], arr["a_ref"], p.v_max, p.a_max)
         rv = max(rv, s.get("retime_max_velocity_ratio", 0.0))
         ra = max(ra, s.get("retime_max_accel_ratio", 0.0))
@@ -114,6 +111,9 @@ def measure(result: Result) -> Measures:
         f["command_saturation_fraction"] = float(np.mean(arr["saturated"])) \
             if np.size(arr["saturated"]) else 0.0
         f["dropouts"] = int(np.sum(arr["dropped"]))
+        if "ref_deviation" in arr:
+            f.update(_budget_fields(p, x, np.asarray(arr["x_ref"]),
+                                    np.asarray(arr["ref_deviation"], float)))
     if f["loop_spectral_radius"] is not None:
         f["closed_loop_stable"] = bool(f["loop_spectral_radius"] < 1.0)
     if getattr(p, "arena_lo", None) is not None:
