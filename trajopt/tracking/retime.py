@@ -221,8 +221,12 @@ def _split_corners(P: np.ndarray, corner_angle: float) -> list[tuple[int, int]]:
 GRID_PER_KNOT = 4
 
 
-#: Points checked between two of toppra's grid points before a piece is accepted.
-SLOW_CHECK_POINTS = 3
+#: Points checked between two of toppra's grid points before a piece is accepted. Knots
+#: refined against a deviation budget are short where the path turns, and the acceleration
+#: between grid points peaks more sharply there: with 3 points room_windows_1's reference
+#: (budget 1.25 cm) peaked 0.08 % above its limit unseen; 7 points see it, and the error of
+#: the sampled peak falls with the square of the spacing.
+SLOW_CHECK_POINTS = 7
 #: Extra fraction by which a piece that broke a limit is slowed beyond the measured ratio
 #: (the limits are measured on samples; the tracker samples at other times).
 SLOW_MARGIN = 1e-3
