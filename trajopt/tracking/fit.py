@@ -211,6 +211,8 @@ def fit_piece(pts: np.ndarray, n: int, d: int, tol: np.ndarray | None = None) ->
     -------
     Fit
         The spline, its knots, and each vehicle's bound on its distance from the polyline.
+        A vehicle with zero tolerance that strays ends the refinement at once (``ok``
+        False): only straight pieces keep it on its polyline.
     """
     import toppra
 
@@ -224,9 +226,10 @@ def fit_piece(pts: np.ndarray, n: int, d: int, tol: np.ndarray | None = None) ->
         geo = toppra.SplineInterpolator(ss, knots, bc_type="natural" if len(knots) < 4
                                         else "not-a-knot")
         off = spline_offsets(geo, knots, ss, n, d) if len(knots) > 2 else np.zeros((1, n))
-        bad = (off > limit[None, :] + DEVIATION_TOL).any(axis=1)
-        if not bad.any() or r == rounds:
-            break  # the spline, its knots and their parameters stay consistent
+        stray = off > limit[None, :] + DEVIATION_TOL
+        bad = stray.any(axis=1)
+        if not bad.any() or r == rounds or stray[:, limit <= DEVIATION_TOL].any():
+            break  # (no knots bring a curve onto its chord: zero tolerance means straight)
         bad = bad | np.r_[bad[1:], False] | np.r_[False, bad[:-1]]
         seg = np.linalg.norm(np.diff(knots, axis=0), axis=1)
         parts = np.maximum(1, np.ceil(seg / MAX_KNOT_GAP - 1e-9))

@@ -305,16 +305,19 @@ def _fit_pieces(Q: np.ndarray, i0: int, i1: int, n: int, d: int,
     """Splines of the samples ``Q[i0..i1]`` within ``tol`` (n,) of their polyline: one
     piece if it fits (:func:`~trajopt.tracking.fit.fit_piece`), else split at its worst
     interior sample into two rest-to-rest pieces, recursively (two samples make a straight
-    piece, which fits any tolerance). In path order."""
+    piece, which fits any tolerance); a piece that strays for a vehicle of zero tolerance
+    becomes straight pieces at once. In path order."""
     out, stack = [], [(i0, i1)]
     while stack:
         a, b = stack.pop()
         fit = fit_piece(Q[a:b + 1], n, d, tol)
         if fit.ok or b - a < 2:
             out.append((a, b, fit))
-            continue
-        k = a + worst_sample(fit, n, d, tol)
-        stack += [(k, b), (a, k)]
+        elif (fit.offsets[tol <= DEVIATION_TOL] > DEVIATION_TOL).any():
+            stack += [(k, k + 1) for k in range(b - 1, a - 1, -1)]
+        else:
+            k = a + worst_sample(fit, n, d, tol)
+            stack += [(k, b), (a, k)]
     return out
 
 
