@@ -45,9 +45,7 @@ def _fmt(v: Any, spec: str = ".4g") -> str:
 FIELD_UNITS = {
     "solve_wall_s": "s", "min_clearance": "m", "min_safety_clearance": "m",
     "goal_error_max": "m", "path_length_total": "m", "tracking_rmse": "m",
-    "tracking_max_error": "m", "reference_min_clearance": "m",
-    "reference_min_safety_clearance": "m", "retime_path_deviation": "m",
-    "tracking_budget": "m", "tracking_budget_margin": "m",
+    "tracking_max_error": "m",
 }
 
 
