@@ -59,12 +59,12 @@ DEFAULT_SETTLE = 10.0
 DEFAULT_GOAL_TOL = 0.05
 #: Default Ramer-Douglas-Peucker tolerance of the plan before retiming, metres.
 DEFAULT_SIMPLIFY = 0.01
+#: Positions methods tried in order when a planner block names none.
+DEFAULT_PLAN_METHODS = ("relax", "consensus")
 #: Default deviation budget of the retimed reference, as a share of each drone's safety
 #: width E: the reference strays at most E/4 from the plan, which leaves 3E/4 of the
 #: margin the plan keeps for tracking error (docs/tracking.md, "the deviation budget").
 DEFAULT_DEVIATION_SHARE = 0.25
-#: Positions methods tried in order when a planner block names none.
-DEFAULT_PLAN_METHODS = ("relax", "consensus")
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
