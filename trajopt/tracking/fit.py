@@ -45,6 +45,9 @@ MAX_BUDGET_REFINE = 10
 #: resolution the bound over-estimates the true largest distance by 7 % typically and
 #: 22 % at worst (random splines, tests/test_retime_budget.py).
 BOUND_SUBINTERVALS = 16
+#: Most knots a piece may get by refinement (memory: the knots and the bound hold a few
+#: arrays of knots x n*d floats); a piece that needs more is split by the caller instead.
+MAX_KNOTS = 20000
 #: Absolute slack on a deviation tolerance, metres: round-off of the spline evaluation
 #: (a straight piece's bound is ~1e-17 m, not 0).
 DEVIATION_TOL = 1e-9
@@ -149,9 +152,13 @@ def spline_offsets(geo: Any, knots: np.ndarray, ss: np.ndarray, n: int, d: int
     U = (h * fa).reshape(-1, n, d)
     W = (-h * (fa + fb)).reshape(-1, n, d)
     t = np.linspace(0.0, 1.0, BOUND_SUBINTERVALS + 1)
-    norms = np.linalg.norm(U[None] + t[:, None, None, None] * W[None], axis=-1)  # (M+1, m-1, n)
-    q = np.maximum(norms[:-1], norms[1:])
-    return (_subinterval_envelope()[:, None, None] * q).max(axis=0)
+    bound = np.zeros(U.shape[:2])
+    left = np.linalg.norm(U, axis=-1)  # |U + t W| at the part's left end, (m-1, n)
+    for envelope, t1 in zip(_subinterval_envelope(), t[1:], strict=True):
+        right = np.linalg.norm(U + t1 * W, axis=-1)
+        bound = np.maximum(bound, envelope * np.maximum(left, right))
+        left = right
+    return bound
 
 
 @dataclass(frozen=True)
@@ -236,7 +243,7 @@ def fit_piece(pts: np.ndarray, n: int, d: int, tol: np.ndarray | None = None) ->
         if held:
             parts = np.maximum(parts, 2)
         parts = np.where(bad, parts, 1).astype(int)
-        if np.all(parts[bad] == 1):
+        if np.all(parts[bad] == 1) or parts.sum() + 1 > MAX_KNOTS:
             break  # already as dense as the knots may be
         dense = [knots[:1]]
         for k, m in enumerate(parts):
