@@ -380,3 +380,38 @@ def test_the_closed_form_pair_distance_knows_its_answers():
     z[:, 0] = [[0.0, 0.0], [2.0, 0.0]]
     z[:, 1] = [[1.0, -1.0], [1.0, 1.0]]  # relative motion (-1, 1) -> (1, -1) via (0, 0)
     assert continuous_pair_min(z)[0, 1] == pytest.approx(0.0, abs=1e-12)
+
+
+DETECTION_FILE = """
+family = "tracking"
+[team]
+radius = 0.2
+safety = 0.1
+safety_meaning = "{meaning}"
+[[agents]]
+name = "a"
+start = [0, 0]
+[[agents]]
+name = "b"
+start = [0, 1]
+[plan]
+source = "waypoints"
+waypoints = {{ a = [[2, 0]], b = [[2, 1]] }}
+[sim]
+settle_time = 1.0
+"""
+
+
+@pytest.mark.parametrize("meaning", ["margin", "detection"])
+def test_the_budget_counts_e_only_where_the_plan_promises_it(write_problem, meaning):
+    """Two drones fly straight parallel legs 1 m apart (reference = plan, deviation 0):
+    with E a kept margin, the reference keeps 1 - 2 (r* + E) = 0.4 m of its kept radii and
+    E = 0.1 m is left for tracking; with E the thesis's detection width the kept radius is
+    r* (0.6 m kept) and nothing is promised beyond it."""
+    r = trajopt.solve(write_problem(DETECTION_FILE.format(meaning=meaning), meaning))
+    s = r.summary
+    assert s["retime_path_deviation"] == pytest.approx(0.0, abs=1e-12)
+    kept, width = (0.3, 0.1) if meaning == "margin" else (0.2, 0.0)
+    assert s["reference_min_safety_clearance"] == pytest.approx(1.0 - 2 * kept, abs=1e-9)
+    assert s["reference_min_clearance"] == pytest.approx(0.6, abs=1e-9)
+    assert s["tracking_budget"] == pytest.approx(width, abs=1e-12)

@@ -28,6 +28,8 @@ obstacle has collided, whatever the plan said. Tracking fields:
     The budget left for tracking: min over drones of E - the reference's deviation,
     metres. A plan that keeps r* + E, flown with every drone's tracking error below its
     own E - deviation (less its reference's chord sag between samples), cannot collide.
+    Where a file's E is the thesis's detection width its plans promise r* only, so the
+    width counted is 0 (the budget is minus the deviation).
 ``tracking_budget_margin``
     min over drones of (E - reference deviation - flown max tracking error), metres:
     negative when a drone's tracking error used more than the budget left to it.
@@ -68,7 +70,8 @@ def _budget_fields(p: Problem, x: np.ndarray, x_ref: np.ndarray, deviation: np.n
                    ) -> dict[str, float]:
     """``retime_path_deviation``, ``tracking_budget``, ``tracking_budget_margin`` of a
     flight ``x`` (K, n, d) of the reference ``x_ref`` with per-drone deviations (n,)."""
-    budget = np.array([a.safety for a in p.agents]) - deviation
+    promised = np.asarray(p.kept_radii, float) - np.asarray(p.radii, float)  # E, or 0
+    budget = promised - deviation
     error = np.linalg.norm(x - x_ref, axis=-1).max(axis=0)
     return {"retime_path_deviation": float(deviation.max(initial=0.0)),
             "tracking_budget": float(budget.min()),
