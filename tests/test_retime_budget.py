@@ -26,6 +26,8 @@ SAMPLES_PER_S = 200
 BOUND_LOOSENESS = 1.5
 #: Relative round-off of evaluating a spline and a chord (times the coordinates' size).
 FP_REL = 1e-12
+#: Guards a division by a zero-length segment (its projection is then 0 anyway).
+TINY = np.finfo(float).tiny
 #: Round-off allowed in the measured distances, metres.
 ROUND = 1e-9
 
@@ -36,7 +38,7 @@ def point_polyline_distance(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
         return np.linalg.norm(p - poly[0], axis=1)
     a, b = poly[:-1], poly[1:]
     ab = b - a
-    ab2 = np.maximum((ab * ab).sum(axis=1), 1e-300)
+    ab2 = np.maximum((ab * ab).sum(axis=1), TINY)
     lam = np.clip(((p[:, None, :] - a[None]) * ab[None]).sum(axis=2) / ab2, 0.0, 1.0)
     near = a[None] + lam[..., None] * ab[None]
     return np.linalg.norm(p[:, None, :] - near, axis=2).min(axis=1)
@@ -51,7 +53,7 @@ def continuous_pair_min(x: np.ndarray) -> np.ndarray:
         for j in range(i + 1, n):
             r = x[:, i] - x[:, j]
             r0, dr = r[:-1], np.diff(r, axis=0)
-            dd = np.maximum((dr * dr).sum(axis=1), 1e-300)
+            dd = np.maximum((dr * dr).sum(axis=1), TINY)
             mu = np.clip(-(r0 * dr).sum(axis=1) / dd, 0.0, 1.0)
             m = np.linalg.norm(r0 + mu[:, None] * dr, axis=1).min() if K > 1 \
                 else np.linalg.norm(r[0])
