@@ -8,8 +8,11 @@ obstacle has collided, whatever the plan said. Tracking fields:
 ``tracking_rmse``, ``tracking_max_error``
     RMS and maximum over samples and drones of |x - x_ref|, metres (x_ref: the retimed
     reference on the same times).
-``reference_min_clearance``
-    The same clearance measured on the reference, metres (is the plan itself safe?).
+``reference_min_clearance``, ``reference_min_safety_clearance``
+    The same clearances measured on the reference, metres (is the plan itself safe?):
+    against the physical radii r* and against the kept radii (r* + E where E is a margin,
+    r* where it is a detection width), as ``min_clearance`` / ``min_safety_clearance``
+    are on the flown trajectory.
 ``retime_duration``, ``retime_max_velocity_ratio``, ``retime_max_accel_ratio``, ``retime_limits_ok``
     The retimed reference's length in seconds and its worst |v_a|/v_max_a, |a_a|/a_max_a
     on the output samples (toppra's grid, midpoints and the tracker's samples).
@@ -17,13 +20,10 @@ obstacle has collided, whatever the plan said. Tracking fields:
     Of the sampled PID loop of one axis (:func:`trajopt.tracking.tracker.spectral_radius`).
 ``command_saturation_fraction``, ``dropouts``
     Share of command components at their limit; number of lost measurements.
-``reference_min_safety_clearance``
-    The reference's clearance against the kept radii (r* + E where E is a kept margin,
-    :attr:`~trajopt.models.problem.Agent.kept_radius`), metres: at least the plan's own
-    less the two drones' deviations.
 ``retime_path_deviation``
     The largest certified distance of a drone's reference from its plan, metres (within
-    its deviation budget, ``[retime] deviation_share`` of its E).
+    its deviation budget, ``[retime] deviation_share`` of its E): the reference keeps the
+    plan's clearance less the two drones' deviations.
 ``tracking_budget``
     The budget left for tracking: min over drones of E - the reference's deviation,
     metres. A plan that keeps r* + E, flown with every drone's tracking error below its
