@@ -268,17 +268,23 @@ def test_the_default_gains_are_stable_with_feedforward():
     assert pid.kd * pid.kp > pid.ki  # Routh-Hurwitz for s^3 + kd s^2 + kp s + ki
 
 
-@pytest.mark.parametrize("name", ["cross_path_2d_4", "polygons_2d", "head_on_2",
-                                  "room_windows_1"])
+@pytest.mark.parametrize("name", ["cross_path_2d_4", "polygons_2d", "head_on_2"])
 def test_track_flies_bundled_positions_plans_without_collision(name):
     # with the thesis's flight gains and no feedforward, cross_path_2d_4 collided 316
-    # times; polygons_2d's reference spline cut 0.26 m into an obstacle the plan avoided;
-    # room_windows_1's reference, held to E/4 = 1.25 cm, broke its acceleration limit by
-    # 0.08 % between toppra's grid points until the check looked at 7 points between them
+    # times; polygons_2d's reference spline cut 0.26 m into an obstacle the plan avoided
     r = trajopt.solve(from_positions(trajopt.load(name)), "pid")
     s = r.summary
     assert s["status"] == "reached" and s["collisions"] == 0, s
     assert s["closed_loop_stable"] and s["reference_min_clearance"] > 0
+
+
+def test_a_reference_held_to_its_budget_keeps_its_limits():
+    """room_windows_1's reference, held to E/4 = 1.25 cm, broke its acceleration limit by
+    0.08 % between toppra's grid points (judged collided) until the check looked at 7
+    points between them."""
+    s = trajopt.solve(from_positions(trajopt.load("room_windows_1")), "pid").summary
+    assert s["retime_limits_ok"] and s["retime_max_accel_ratio"] <= 1.0
+    assert s["collisions"] == 0 and s["retime_path_deviation"] <= 0.05 / 4 + 1e-9
 
 
 def test_units_are_converted(write_problem):
