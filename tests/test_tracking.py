@@ -278,6 +278,15 @@ def test_track_flies_bundled_positions_plans_without_collision(name):
     assert s["closed_loop_stable"] and s["reference_min_clearance"] > 0
 
 
+def test_a_reference_held_to_its_budget_keeps_its_limits():
+    """room_windows_1's reference, held to E/4 = 1.25 cm, broke its acceleration limit by
+    0.08 % between toppra's grid points (judged collided) until the check looked at 7
+    points between them."""
+    s = trajopt.solve(from_positions(trajopt.load("room_windows_1")), "pid").summary
+    assert s["retime_limits_ok"] and s["retime_max_accel_ratio"] <= 1.0
+    assert s["collisions"] == 0 and s["retime_path_deviation"] <= 0.05 / 4 + 1e-9
+
+
 def test_units_are_converted(write_problem):
     text = """
         family = "tracking"
@@ -333,6 +342,10 @@ start = [0, 0]
     ('[arena]\nlo = [1, 1]\nhi = [0, 2]', "arena.hi"),
     ("[retime]\nv_max = -1", "retime.v_max"),
     ("[retime]\na_max = [1, 2, 3]", "retime.a_max"),
+    ("[retime]\ndeviation_share = 0", "retime.deviation_share"),
+    ("[retime]\ndeviation_share = 1", "retime.deviation_share"),
+    ("[retime]\ndeviation_share = -0.1", "retime.deviation_share"),
+    ('[retime]\ndeviation_share = "quarter"', "retime.deviation_share"),
     ("[pid]\nkd = -0.1", "pid.kd"),
     ("[noise]\ndropout = 1.0", "noise.dropout"),
     ("[sim]\nseed = -3", "sim.seed"),

@@ -8,8 +8,11 @@ obstacle has collided, whatever the plan said. Tracking fields:
 ``tracking_rmse``, ``tracking_max_error``
     RMS and maximum over samples and drones of |x - x_ref|, metres (x_ref: the retimed
     reference on the same times).
-``reference_min_clearance``
-    The same clearance measured on the reference, metres (is the plan itself safe?).
+``reference_min_clearance``, ``reference_min_safety_clearance``
+    The same clearances measured on the reference, metres (is the plan itself safe?):
+    against the physical radii r* and against the kept radii (r* + E where E is a margin,
+    r* where it is a detection width), as ``min_clearance`` / ``min_safety_clearance``
+    are on the flown trajectory.
 ``retime_duration``, ``retime_max_velocity_ratio``, ``retime_max_accel_ratio``, ``retime_limits_ok``
     The retimed reference's length in seconds and its worst |v_a|/v_max_a, |a_a|/a_max_a
     on the output samples (toppra's grid, midpoints and the tracker's samples).
@@ -17,6 +20,19 @@ obstacle has collided, whatever the plan said. Tracking fields:
     Of the sampled PID loop of one axis (:func:`trajopt.tracking.tracker.spectral_radius`).
 ``command_saturation_fraction``, ``dropouts``
     Share of command components at their limit; number of lost measurements.
+``retime_path_deviation``
+    The largest certified distance of a drone's reference from its plan, metres (within
+    its deviation budget, ``[retime] deviation_share`` of its E): the reference keeps the
+    plan's clearance less the two drones' deviations.
+``tracking_budget``
+    The budget left for tracking: min over drones of E - the reference's deviation,
+    metres. A plan that keeps r* + E, flown with every drone's tracking error below its
+    own E - deviation (less its reference's chord sag between samples), cannot collide.
+    Where a file's E is the thesis's detection width its plans promise r* only, so the
+    width counted is 0 (the budget is minus the deviation).
+``tracking_budget_margin``
+    min over drones of (E - reference deviation - flown max tracking error), metres:
+    negative when a drone's tracking error used more than the budget left to it.
 ``arena_margin_min``
     Smallest distance of a drone centre inside the arena, metres (negative: it left).
 ``plan_method``, ``plan_status``
@@ -34,6 +50,7 @@ from trajopt.metrics import FAMILY_UNIT_FIELDS, NO_UNIT, Measures, evaluate
 from trajopt.metrics.positions import UNITS as POSITIONS_UNITS
 from trajopt.metrics.positions import clearance_fields
 from trajopt.models.geometry import path_length
+from trajopt.models.problem import Problem
 from trajopt.models.result import Result
 from trajopt.tracking.retime import LIMIT_TOL, limit_ratios
 
@@ -62,6 +79,18 @@ def arena_margin(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
     return float(np.minimum(x - lo, hi - x).min())
 
 
+def _budget_fields(p: Problem, x: np.ndarray, x_ref: np.ndarray, deviation: np.ndarray
+                   ) -> dict[str, float]:
+    """``retime_path_deviation``, ``tracking_budget``, ``tracking_budget_margin`` of a
+    flight ``x`` (K, n, d) of the reference ``x_ref`` with per-drone deviations (n,)."""
+    promised = np.asarray(p.kept_radii, float) - np.asarray(p.radii, float)  # E, or 0
+    budget = promised - deviation
+    error = np.linalg.norm(x - x_ref, axis=-1).max(axis=0)
+    return {"retime_path_deviation": float(deviation.max(initial=0.0)),
+            "tracking_budget": float(budget.min()),
+            "tracking_budget_margin": float((budget - error).min())}
+
+
 def measure(result: Result) -> Measures:
     """Summary fields of a tracking result (see the module docstring)."""
     p = result.problem
@@ -83,8 +112,10 @@ def measure(result: Result) -> Measures:
     checks: list[str] = []
     if "x_ref" in arr:
         f["tracking_rmse"], f["tracking_max_error"] = tracking_errors(x, arr["x_ref"])
-        f["reference_min_clearance"] = clearance_fields(
-            np.asarray(arr["x_ref"]), radii, safety, obstacles)["min_clearance"]
+        kept = np.asarray(p.kept_radii, float)
+        ref = clearance_fields(np.asarray(arr["x_ref"]), radii, kept, obstacles)
+        f["reference_min_clearance"] = ref["min_clearance"]
+        f["reference_min_safety_clearance"] = ref["min_safety_clearance"]
         rv, ra = limit_ratios(arr["v_ref"], arr["a_ref"], p.v_max, p.a_max)
         rv = max(rv, s.get("retime_max_velocity_ratio", 0.0))
         ra = max(ra, s.get("retime_max_accel_ratio", 0.0))
@@ -96,6 +127,9 @@ def measure(result: Result) -> Measures:
         f["command_saturation_fraction"] = float(np.mean(arr["saturated"])) \
             if np.size(arr["saturated"]) else 0.0
         f["dropouts"] = int(np.sum(arr["dropped"]))
+        if "ref_deviation" in arr:
+            f.update(_budget_fields(p, x, np.asarray(arr["x_ref"]),
+                                    np.asarray(arr["ref_deviation"], float)))
     if f["loop_spectral_radius"] is not None:
         f["closed_loop_stable"] = bool(f["loop_spectral_radius"] < 1.0)
     if getattr(p, "arena_lo", None) is not None:
