@@ -64,6 +64,8 @@ UNITS: dict[str, str] = {
     "loop_spectral_radius": NO_UNIT, "closed_loop_stable": NO_UNIT,
     "command_saturation_fraction": NO_UNIT, "dropouts": NO_UNIT, "arena_margin_min": "m",
     "plan_method": NO_UNIT, "plan_status": NO_UNIT,
+    "reference_min_safety_clearance": "m", "retime_path_deviation": "m",
+    "tracking_budget": "m", "tracking_budget_margin": "m",
 }
 
 
