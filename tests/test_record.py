@@ -475,7 +475,7 @@ def test_stream_without_a_viewer_fails_before_solving(monkeypatch, capsys):
 
 
 def test_cli_record_and_view(tmp_path, monkeypatch, capsys):
-    out = tmp_path / "sub" / "c.rrd"
+    out = tmp_path / "c.rrd"
     assert main(["compare", "formation_wedge_lf", "--methods", "consensus", "--record",
                  str(out)]) == 0
     assert out.is_file() and not list(out.parent.glob(".*tmp"))

@@ -23,7 +23,7 @@ import pytest
 import trajopt
 from trajopt.cli import main
 from trajopt.io.bundled import resolve
-from trajopt.models.result import load_result_arrays, remove_stale_temporaries
+from trajopt.models.result import load_result_arrays, recover_folder
 
 #: (problem, method, limit s): every method of every family, on a problem it needs much
 #: longer than the limit for (seconds to tens of seconds each on a quiet machine).
@@ -207,7 +207,7 @@ def test_save_removes_stale_temporaries_and_keeps_live_ones(tmp_path: Path) -> N
     r.save(tmp_path / "out")
     names = sorted(p.name for p in tmp_path.iterdir())
     assert names == sorted(["out", live.name, other.name])
-    assert remove_stale_temporaries(tmp_path / "out") == []
+    assert recover_folder(tmp_path / "out") == []
 
 
 def test_sigkill_during_save_leaves_a_folder_the_next_save_removes(tmp_path: Path) -> None:

@@ -21,9 +21,10 @@ from typing import Any
 
 from trajopt import api
 from trajopt.core.errors import ProblemError, SolverNotFound, TrajoptError
+from trajopt.core.outputs import check_output_file, check_output_folder
 from trajopt.io.bundled import bundled_problems, describe
 from trajopt.io.loader import load
-from trajopt.models.result import Result
+from trajopt.models.result import Result, not_a_result
 from trajopt.planners import Method, check_default, resolve_options
 from trajopt.planners import get as get_method
 from trajopt.planners import methods as family_methods
@@ -209,11 +210,62 @@ def add_time_limit(s: argparse.ArgumentParser, what: str = "the solve") -> None:
                    "states computed so far")
 
 
+def not_a_comparison(folder: Path) -> str | None:
+    """Why the existing folder ``folder`` may not take ``compare --out``'s one result
+    folder per method (None when it may: empty, or holding only result folders)."""
+    for entry in sorted(os.scandir(folder), key=lambda e: e.name):
+        if not entry.is_dir(follow_symlinks=False):
+            return f"holds {entry.name}, which is not a trajopt result folder"
+        why = not_a_result(entry.path)
+        if why:
+            return f"holds {entry.name}/, which {why}"
+    return None
+
+
+def check_outputs(args: argparse.Namespace, *, per_method: bool = False) -> None:
+    """Check every output path of a run (``--out``, ``--record``) before any work: a
+    :class:`ProblemError` naming the path, the option and the fix (exit 2) for one that
+    could not be written, or whose writing would replace what is not a previous output
+    (:mod:`trajopt.core.outputs`). ``per_method``: ``--out`` takes one result folder per
+    method (``compare``)."""
+    out, rec = getattr(args, "out", None), getattr(args, "record", None)
+    created: list[Path] = []
+    if out:
+        created = check_output_folder(out, "--out",
+                                      not_a_comparison if per_method else not_a_result)
+    if rec:
+        from trajopt.record.read import not_a_recording
+
+        check_output_file(rec, "--record", reason_not_ours=not_a_recording, created=created)
+        if out and Path(os.path.abspath(rec)).is_relative_to(os.path.abspath(out)):
+            raise ProblemError("is inside the --out folder, which holds results only",
+                               file=rec, field="--record",
+                               fix=f"write it beside, e.g. --record {Path(out)}.rrd")
+
+
+def output_lines(args: argparse.Namespace) -> list[str]:
+    """Where a run's outputs went: the ``saved to`` and ``recording:`` lines."""
+    lines = []
+    if getattr(args, "out", None):
+        lines.append(f"saved to {args.out}/")
+    if getattr(args, "record", None):
+        lines.append(f"recording: {args.record} (open it with: trajopt view {args.record})")
+    return lines
+
+
+def print_outputs(args: argparse.Namespace) -> None:
+    """Print :func:`output_lines`: on stdout, or on stderr with ``--json`` (whose stdout
+    is the JSON alone)."""
+    for line in output_lines(args):
+        print(line, file=sys.stderr if getattr(args, "json", False) else sys.stdout)
+
+
 def _solve_one(args: argparse.Namespace) -> Result:
     p = load(args.file)
     check_default(p)
     m = get_method(p.family, args.method or p.method or None)  # unknown -> exit 2 first
     sets = _overrides(p, args, [m.name])
+    check_outputs(args)
     return api.solve(p, m.name, progress=sys.stderr.isatty() and not args.json,
                      on_step=live_hook_of(args, p), time_limit=getattr(args, "time_limit", None),
                      **sets.get(m.name, {}))
@@ -233,19 +285,37 @@ def finish_run(r: Result, args: argparse.Namespace) -> int:
         print(json.dumps(r.summary))
     else:
         print("\n".join(summary_lines(r.summary)))
-        if args.out:
-            print(f"saved to {args.out}/")
-        if args.record:
-            print(f"recording: {args.record} (open it with: trajopt view {args.record})")
+    print_outputs(args)
     return EXIT_OK if r.summary["status"] == "reached" else EXIT_OUTCOME
+
+
+def compare_methods(p: Any, text: str | None) -> list[Method]:
+    """The methods of ``compare --methods`` (comma-separated names; None: every method of
+    the family); an empty or repeated name is a :class:`ProblemError`."""
+    if text is None:
+        return family_methods(p.family)
+    names = [n.strip() for n in text.split(",")]
+    known = ", ".join(m.name for m in family_methods(p.family))
+    if not any(names):
+        raise ProblemError("names no method", file=p.source, field="--methods",
+                           fix=f"name one or more of: {known} (or leave --methods out for "
+                           "all)")
+    if "" in names:
+        raise ProblemError(f"'{text}' has an empty name", file=p.source, field="--methods",
+                           fix="separate the names by single commas, e.g. --methods "
+                           "relax,nlp")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ProblemError(f"names {', '.join(twice)} more than once", file=p.source,
+                           field="--methods", fix="name each method once")
+    return [get_method(p.family, n) for n in names]
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
     p = load(args.file)
-    names = [n.strip() for n in args.methods.split(",")] if args.methods else None
-    ms: list[Method] = ([get_method(p.family, n) for n in names] if names
-                        else family_methods(p.family))
+    ms = compare_methods(p, args.methods)
     sets = _overrides(p, args, [m.name for m in ms])
+    check_outputs(args, per_method=True)
     results = api.compare(p, [m.name for m in ms],
                           progress=sys.stderr.isatty() and not args.json,
                           on_step=live_hook_of(args, p), options=sets,
@@ -264,6 +334,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         print(comparison_table(rows))
         if any(row["baseline"] for row in rows):
             print("(baseline): plans no avoidance; its collisions do not fail the comparison")
+    print_outputs(args)
     # the comparison passes when every method that plans avoidance reached; the baselines
     # are there to be compared against, and collide by design
     judged = [row for row in rows if not row["baseline"]] or rows

@@ -11,7 +11,7 @@ import argparse
 import sys
 
 from trajopt import api
-from trajopt.cli import add_time_limit, finish_run, live_hook_of
+from trajopt.cli import add_time_limit, check_outputs, finish_run, live_hook_of
 from trajopt.families.tracking import as_tracking
 from trajopt.io.loader import load
 from trajopt.models.problem import Problem
@@ -25,6 +25,7 @@ def tracking_problem(path: str) -> Problem:
 def cmd_track(args: argparse.Namespace) -> int:
     """Run ``trajopt track``."""
     p = tracking_problem(args.file)
+    check_outputs(args)
     r = api.solve(p, "pid", progress=sys.stderr.isatty() and not args.json,
                   on_step=live_hook_of(args, p), time_limit=args.time_limit,
                   **({"seed": args.seed} if args.seed is not None else {}))

@@ -1,6 +1,7 @@
 """Results: sampled trajectories, solver statistics and the judged summary.
 
-Saved layout (``Result.save(out)``; written whole or not at all)::
+Saved layout (``Result.save(out)``; written whole or not at all, replacing only a
+previous result)::
 
     out/summary.json      the summary (one JSON object, see docs/results.md)
     out/trajectory.npz    t (K,) s; x (K, n, d) m  or  q (K, n, 4) scalar-last;
@@ -10,9 +11,11 @@ Saved layout (``Result.save(out)``; written whole or not at all)::
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
+import sys
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -22,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from trajopt.core.errors import ProblemError
 from trajopt.models.problem import Problem
 from trajopt.models.state import POSITIONS, QUATERNIONS, StateKind
 
@@ -153,16 +157,21 @@ class Result:
     def save(self, out: str | Path) -> Path:
         """Write ``summary.json`` and ``trajectory.npz`` into the folder ``out``.
 
-        The files are written into a temporary sibling folder first and moved into place
-        only when both are complete, so ``out`` holds a whole result or its previous
-        content, never half of one. Temporary siblings left by a save that was killed
-        (SIGKILL: no chance to clean up) are removed first (:func:`remove_stale_temporaries`).
+        ``out`` may be new (its missing parents are made), empty, or hold a previous
+        result (:func:`not_a_result` is None for it), which is replaced; anything else (a
+        file, a folder holding other files) is a :class:`ProblemError` and is left
+        untouched. The files are written into a temporary sibling folder first, and only
+        when both are complete does it take ``out``'s place (:func:`replace_folder`): at
+        every instant a whole result exists, the previous one or the new one. What a save
+        killed half-way (SIGKILL: no chance to clean up) left beside ``out`` is set right
+        first (:func:`recover_folder`).
         """
         if not self.summary:
             raise ValueError("evaluate the result (trajopt.metrics.evaluate) before saving")
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        remove_stale_temporaries(out)
+        recover_folder(out)
+        check_replaceable(out)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-{os.getpid()}-", dir=out.parent))
         umask = os.umask(0)
         os.umask(umask)
@@ -170,17 +179,109 @@ class Result:
         try:
             np.savez_compressed(tmp / "trajectory.npz", **self.trajectory_arrays())
             (tmp / "summary.json").write_text(json.dumps(self.summary, indent=2) + "\n")
-            old = None
-            if out.exists():
-                old = out.parent / f".{out.name}.old-{os.getpid()}"
-                os.replace(out, old)
-            os.replace(tmp, out)
-            if old is not None:
-                shutil.rmtree(old, ignore_errors=True)
+            _fault("written")
+            replace_folder(tmp, out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         return out
+
+
+#: The files of a saved result folder.
+RESULT_FILES = ("summary.json", "trajectory.npz")
+
+
+def not_a_result(folder: str | Path) -> str | None:
+    """Why the existing folder ``folder`` may not be replaced by a result (None when it
+    may: it is empty, or holds only a result's files)."""
+    names = sorted(os.listdir(folder))
+    others = [n for n in names if n not in RESULT_FILES]
+    if not others:
+        return None
+    shown = ", ".join(others[:3]) + (f" and {len(others) - 3} more" if len(others) > 3 else "")
+    return f"holds files that are not a trajopt result ({shown})"
+
+
+def check_replaceable(out: str | Path, field: str = "out") -> None:
+    """Raise :class:`ProblemError` unless a result may be saved to ``out``: a new path, an
+    empty folder or a previous result (never a file, never a folder of other files)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ProblemError("is a file, not a result folder (it is left untouched)", file=out,
+                           field=field, fix="name a new folder")
+    if out.is_dir():
+        why = not_a_result(out)
+        if why:
+            raise ProblemError(why, file=out, field=field, fix="name a new or an empty "
+                               "folder, or move those files away (trajopt never deletes them)")
+
+
+#: Test seam: ``_fault_hook(point)`` is called at each step of a save (``"written"``,
+#: ``"exchanged"``, ``"backed_up"``, ``"replaced"``), so a test can kill the process there.
+_fault_hook: Callable[[str], None] | None = None
+#: Whether :func:`replace_folder` may swap folders in one step (Linux ``renameat2``).
+_EXCHANGE = True
+_RENAME_EXCHANGE = 2  # renameat2 flag (linux/fs.h)
+_AT_FDCWD = -100
+
+
+def _fault(point: str) -> None:
+    if _fault_hook is not None:
+        _fault_hook(point)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap the folders ``a`` and ``b`` in one step (``renameat2(RENAME_EXCHANGE)``);
+    False where the system cannot (not Linux, old kernel or libc, a filesystem without
+    it), and nothing moved."""
+    if not _EXCHANGE or not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    if fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP):
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def replace_folder(new: Path, out: Path) -> None:
+    """Put the complete folder ``new`` in ``out``'s place, keeping a whole folder at every
+    instant.
+
+    Where the system swaps two folders in one step (Linux), ``new`` and ``out`` are
+    swapped and the previous content (now at ``new``) removed: ``out`` is never missing.
+    Elsewhere the previous ``out`` is renamed to ``.<name>.old-<pid>`` first, then ``new``
+    to ``out``; a process killed between the two renames leaves the previous result whole
+    in the backup, which :func:`recover_folder` (the next save, or a reader) puts back.
+    """
+    for _ in range(3):  # another process may create `out` between the test and the move
+        if not out.exists():
+            try:
+                os.rename(new, out)
+                return
+            except OSError as e:
+                if e.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+                    raise
+                continue
+        if _exchange(new, out):
+            _fault("exchanged")
+            shutil.rmtree(new, ignore_errors=True)
+            return
+        old = out.parent / f".{out.name}.old-{os.getpid()}"
+        os.replace(out, old)
+        _fault("backed_up")
+        os.replace(new, out)
+        _fault("replaced")
+        shutil.rmtree(old, ignore_errors=True)
+        return
+    raise FileExistsError(errno.EEXIST, "kept being created by another process", str(out))
 
 
 def write_whole(path: str | Path, write: Callable[[Path], None]) -> Path:
@@ -213,16 +314,19 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def remove_stale_temporaries(out: str | Path) -> list[Path]:
-    """Remove the temporary siblings of the result folder ``out`` that a killed save left
-    behind: ``.<name>.tmp-<pid>-*`` (being written) and ``.<name>.old-<pid>`` (the previous
-    result being replaced) whose process ``pid`` no longer runs. A folder of a save still
-    running (its process alive) is left alone. Returns what was removed."""
+def recover_folder(out: str | Path) -> list[Path]:
+    """Set right what saves to ``out`` that were killed (SIGKILL) left beside it, once
+    their process is gone (a save still running is left alone): a ``.<name>.old-<pid>``
+    backup is put back in ``out``'s place when ``out`` is missing (the save was killed
+    between its two renames, :func:`replace_folder`), else removed; temporaries
+    ``.<name>.tmp-<pid>-*`` (being written, or the previous result after a swap) are
+    removed. Returns the paths removed or restored."""
     out = Path(out)
-    removed = []
+    done: list[Path] = []
     if not out.parent.is_dir():
-        return removed
+        return done
     prefix = f".{out.name}."
+    stale: list[tuple[str, Path]] = []
     for p in out.parent.iterdir():
         rest = p.name[len(prefix):] if p.name.startswith(prefix) else None
         if rest is None or not p.is_dir():
@@ -231,14 +335,20 @@ def remove_stale_temporaries(out: str | Path) -> list[Path]:
         pid_text = tail.split("-")[0] if kind in ("tmp", "old") else ""
         if not pid_text.isdigit() or _pid_alive(int(pid_text)):
             continue
-        shutil.rmtree(p, ignore_errors=True)
-        removed.append(p)
-    return removed
+        stale.append((kind, p))
+    for kind, p in sorted(stale, key=lambda e: e[0] != "old"):  # backups first
+        if kind == "old" and not out.exists():
+            os.replace(p, out)
+        else:
+            shutil.rmtree(p, ignore_errors=True)
+        done.append(p)
+    return done
 
 
 def load_result_arrays(folder: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Read a saved result back: (summary dict, arrays dict)."""
     folder = Path(folder)
+    recover_folder(folder)
     summary = json.loads((folder / "summary.json").read_text())
     with np.load(folder / "trajectory.npz") as z:
         arrays = {k: z[k] for k in z.files}

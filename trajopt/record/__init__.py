@@ -181,10 +181,10 @@ def write_recording(results: Sequence[Result], path: str | Path) -> Path:
     """Write ``results`` into the ``.rrd`` file ``path`` (whole, or not at all).
 
     The file is written beside the target and moved into place once Rerun has finalised
-    it, so a failed recording never leaves half a file under the requested name.
+    it, so a failed recording never leaves half a file under the requested name. Its
+    folder must exist (no folder is made for it).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
 
     def write(tmp: Path) -> None:
         rec = new_recording()

@@ -15,6 +15,23 @@ from trajopt.record.scene import TIMELINE
 
 #: Entity paths Rerun adds itself (recording properties).
 _INTERNAL_PREFIX = "/__"
+#: The first bytes of every Rerun recording file (``RRF`` and a format version digit).
+RRD_MAGIC = b"RRF"
+
+
+def not_a_recording(path: str | Path) -> str | None:
+    """Why the existing file ``path`` is not a Rerun recording (None when its first bytes
+    are Rerun's file magic); read without Rerun, so it is cheap and never raises for a
+    readable file."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(RRD_MAGIC))
+    except OSError as e:
+        return f"cannot be read ({e.strerror or e})"
+    if head != RRD_MAGIC:
+        return ("is empty, not a Rerun recording" if not head else
+                "is not a Rerun recording (its first bytes are not Rerun's 'RRF')")
+    return None
 
 
 @dataclass
