@@ -15,7 +15,7 @@ import os
 import sys
 import tomllib
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -200,6 +200,23 @@ def time_limit_arg(text: str) -> float:
     if not (v > 0 and v < float("inf")):
         raise argparse.ArgumentTypeError(f"'{text}' is not a positive number of seconds")
     return v
+
+
+def int_arg(lo: int, hi: int | None = None, what: str = "number") -> Callable[[str], int]:
+    """An argparse ``type``: an integer in ``lo..hi`` (``hi`` None: no upper bound),
+    else the one line ``'TEXT' is not a WHAT (LO..HI)`` and exit 2."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = None
+        if v is None or v < lo or (hi is not None and v > hi):
+            span = f"{lo}..{hi}" if hi is not None else f"at least {lo}"
+            raise argparse.ArgumentTypeError(f"'{text}' is not a {what} ({span})")
+        return v
+
+    return parse
 
 
 def add_time_limit(s: argparse.ArgumentParser, what: str = "the solve") -> None:

@@ -12,13 +12,33 @@ import sys
 import webbrowser
 from pathlib import Path
 
+from trajopt.cli import int_arg, time_limit_arg
+
+
+def open_page(page: Path) -> bool:
+    """Open the page ``page`` in a browser; where none opens (no browser here, no
+    display), say where it is instead. True when a browser took it."""
+    uri = page.resolve().as_uri()
+    try:
+        opened = webbrowser.open(uri)
+    except webbrowser.Error:
+        opened = False
+    if opened:
+        print(f"opened {uri} in a browser", file=sys.stderr)
+    else:
+        print(f"no browser opens here: open {uri} in one (the file {page.resolve()}; "
+              f"from another machine, copy the folder {page.parent} or serve it with "
+              f"`python -m http.server -d {page.parent}`)", file=sys.stderr)
+    return opened
+
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """Run a sweep file into its folder and print the counts by status."""
-    from trajopt.sweep import load_sweep, run_sweep, status_counts
+    from trajopt.sweep import check_sweep_folder, load_sweep, run_sweep, status_counts
 
     sweep = load_sweep(args.file)
     out = Path(args.out or f"sweep_{sweep.name}")
+    check_sweep_folder(sweep, out, "--out")
     where = ("serially" if args.serial else f"on {args.scheduler or sweep.scheduler}"
              if (args.scheduler or sweep.scheduler) else "on a local Dask cluster")
     print(f"sweep {sweep.name}: {len(sweep.runs)} runs {where}, into {out}/",
@@ -36,7 +56,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         page = write_report(out)
         print(f"report: {page}")
         if args.open:
-            webbrowser.open(page.resolve().as_uri())
+            open_page(page)
     return 0
 
 
@@ -47,7 +67,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     page = write_report(Path(args.dir))
     print(f"report: {page}")
     if args.open:
-        webbrowser.open(page.resolve().as_uri())
+        open_page(page)
     return 0
 
 
@@ -61,11 +81,11 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                    help="an existing Dask scheduler (default: the file's, else a local "
                    "cluster)")
-    s.add_argument("--workers", type=int, help="workers of the local cluster (default: "
-                   "the number of cores)")
+    s.add_argument("--workers", type=int_arg(1, what="number of workers"),
+                   help="workers of the local cluster (default: the number of cores)")
     s.add_argument("--serial", action="store_true", help="run here, one run after another, "
                    "without Dask")
-    s.add_argument("--time-limit", type=float, metavar="S",
+    s.add_argument("--time-limit", type=time_limit_arg, metavar="SECONDS",
                    help="per-run time limit in seconds (default: the file's time_limit_s)")
     s.add_argument("--retry-errors", action="store_true",
                    help="rerun the runs recorded as error")

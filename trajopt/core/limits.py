@@ -126,3 +126,15 @@ def nesting_depth(value: object) -> int:
                 stack.extend((e, d) for e in v if isinstance(e, list | dict))
     return deepest
 
+
+
+#: default for ``TRAJOPT_MAX_SWEEP_RUNS``: the runs one sweep file may expand to. Each run
+#: is validated like ``trajopt check`` when the file is loaded (milliseconds each) and held
+#: in memory with its problem document, so ten thousand load in about a minute; a grid of
+#: three 1000-value axes (10^9 runs) is refused by its count before it is expanded.
+MAX_SWEEP_RUNS = 10_000
+
+
+def max_sweep_runs() -> int:
+    """Largest number of runs a sweep file may expand to (``TRAJOPT_MAX_SWEEP_RUNS``)."""
+    return int(_env("TRAJOPT_MAX_SWEEP_RUNS", MAX_SWEEP_RUNS))

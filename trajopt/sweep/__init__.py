@@ -26,6 +26,7 @@ import copy
 import hashlib
 import itertools
 import json
+import math
 import os
 import select
 import signal
@@ -339,14 +340,16 @@ def load_sweep(path: str | Path) -> Sweep:
         raise _err(file, "seed_field", "must be a dotted field name",
                    fix='e.g. seed_field = "generate.seed"')
     limit = data.get("time_limit_s", DEFAULT_TIME_LIMIT_S)
-    if not isinstance(limit, int | float) or isinstance(limit, bool) or limit <= 0:
-        raise _err(file, "time_limit_s", "must be a positive number of seconds",
-                   fix="e.g. time_limit_s = 300")
+    if (not isinstance(limit, int | float) or isinstance(limit, bool)
+            or not (0 < limit < math.inf)):
+        raise _err(file, "time_limit_s", f"must be a positive, finite number of seconds, "
+                   f"not {limit!r}", fix="e.g. time_limit_s = 300")
     scheduler = data.get("scheduler")
     if scheduler is not None and not isinstance(scheduler, str):
         raise _err(file, "scheduler", "must be an address", fix='e.g. "tcp://127.0.0.1:8786"')
     workers = data.get("workers")
-    if workers is not None and (not isinstance(workers, int) or workers < 1):
+    if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool)
+                                or workers < 1):
         raise _err(file, "workers", "must be a positive integer", fix="e.g. workers = 2")
     axes = list(dict.fromkeys([k for c in cases for k in c] + list(grid)))
     if seed_field in axes:
@@ -358,14 +361,11 @@ def load_sweep(path: str | Path) -> Sweep:
     problems: dict[str, Any] = {}
     used_methods: set[str] = set()
     families: set[str] = set()
-    points = [dict(zip(grid, vals, strict=True)) for vals in itertools.product(*grid.values())]
-    for label, source, base, vfile in entries:
+    per_entry: list[list[str]] = []
+    for _, _, base, _ in entries:
         family = str(base.get("family", ""))
         families.add(family)
-        try:
-            family_methods = [m.name for m in planners.methods(family)]
-        except Exception:  # an unknown family: parse_data below names it
-            family_methods = []
+        family_methods = [m.name for m in _safe_methods(family)]  # unknown: parse_data names it
         default = (base.get("method") or {}).get("default") if isinstance(
             base.get("method"), dict) else None
         if methods is None:
@@ -375,6 +375,12 @@ def load_sweep(path: str | Path) -> Sweep:
         else:
             names = [m for m in methods if m in family_methods]
             used_methods.update(names)
+        per_entry.append(names)
+    check_size(file, per_entry, len(cases), [len(v) for v in grid.values()], len(seeds), reps)
+    _check_method_fields(file, axes, per_entry, families)
+    applied: set[str] = set()
+    points = [dict(zip(grid, vals, strict=True)) for vals in itertools.product(*grid.values())]
+    for (label, source, base, vfile), names in zip(entries, per_entry, strict=True):
         for case, point, mname, seed, rep in itertools.product(
                 cases, points, names, seeds, range(reps)):
             over = {**case, **point}
@@ -388,6 +394,7 @@ def load_sweep(path: str | Path) -> Sweep:
                 except KeyError as e:
                     raise _err(file, k, f"cannot be set in {source}: {e.args[0]}") from None
                 coords[k] = v
+                applied.add(k)
             seed_parent = seed_field.rsplit(".", 1)[0] if "." in seed_field else ""
             applied_seed: int | None = None
             if not seed_parent or _has_path(doc, seed_parent):
@@ -431,9 +438,53 @@ def load_sweep(path: str | Path) -> Sweep:
             known = sorted({m.name for f in families for m in _safe_methods(f)})
             raise _err(file, "methods", "no problem of the sweep has the method(s) "
                        + ", ".join(unknown), fix="methods of its families: " + ", ".join(known))
+    unused = [k for k in axes if k not in applied]
+    if unused and runs:
+        raise _err(file, unused[0], "applies to no run of the sweep (a generate.* field "
+                   "with no [[generate]] entry of a kind that reads it, a method.M.* field "
+                   "of a method that does not run)",
+                   fix="remove it, or add the problems or methods it is meant for")
     desc = data.get("description", "")
     return Sweep(name=str(name), file=file, runs=runs, axes=axes, description=str(desc),
                  time_limit_s=float(limit), scheduler=scheduler, workers=workers, text=text)
+
+
+def check_size(file: Path, methods_per_problem: Sequence[Sequence[str]], cases: int,
+               grid: Sequence[int], seeds: int, repetitions: int) -> int:
+    """The number of runs a sweep expands to at most (every problem x its methods x cases
+    x grid points x seeds x repetitions, before duplicates are dropped), refused beyond
+    :func:`trajopt.core.limits.max_sweep_runs` before anything is expanded. Returns it."""
+    from trajopt.core import limits
+
+    points = math.prod(grid)
+    total = sum(len(m) for m in methods_per_problem) * cases * points * seeds * repetitions
+    limit = limits.max_sweep_runs()
+    if total > limit:
+        raise _err(file, "grid" if points > 1 else "seeds",
+                   f"expands to up to {total:,} runs ({len(methods_per_problem)} problem(s) x "
+                   f"their methods x {cases} case(s) x {points:,} grid point(s) x {seeds} "
+                   f"seed(s) x {repetitions} repetition(s)), more than a sweep takes "
+                   f"({limit:,})", fix="sweep fewer values, or split it into several sweeps; "
+                   "the environment variable TRAJOPT_MAX_SWEEP_RUNS raises the limit")
+    return total
+
+
+def _check_method_fields(file: Path, axes: Sequence[str],
+                         methods_per_problem: Sequence[Sequence[str]],
+                         families: set[str]) -> None:
+    """A swept ``method.M.KEY`` must name a method M that runs in the sweep."""
+    running = {m for names in methods_per_problem for m in names}
+    known = sorted({m.name for f in families for m in _safe_methods(f)})
+    for k in axes:
+        parts = k.split(".")
+        if parts[0] != "method" or len(parts) < 3 or parts[1] in running:
+            continue
+        if parts[1] in known:
+            raise _err(file, k, f"sets an option of method '{parts[1]}', which does not run "
+                       "in this sweep", fix="add it to methods = [...], or remove the field "
+                       "(runs: " + ", ".join(sorted(running)) + ")")
+        raise _err(file, k, f"names method '{parts[1]}', which no problem of the sweep has",
+                   fix="methods of its families: " + ", ".join(known))
 
 
 def _safe_methods(family: str) -> list[Any]:
@@ -623,15 +674,28 @@ def done_runs(sweep: Sweep, out: str | Path, *, retry_errors: bool = False
     ``retry_errors``, runs recorded as ``error`` count as not done."""
     done = {}
     for run in sweep.runs:
-        f = Path(out) / "runs" / run.key / "summary.json"
-        try:
-            s = json.loads(f.read_text())
-        except (OSError, ValueError):
-            continue
-        if retry_errors and s.get("status") == "error":
+        s = complete_run(Path(out) / "runs" / run.key)
+        if s is None or (retry_errors and s.get("status") == "error"):
             continue
         done[run.key] = s
     return done
+
+
+def complete_run(folder: Path) -> dict[str, Any] | None:
+    """The summary of the run folder ``folder`` when it holds a whole result (a
+    ``summary.json`` object with a status, and a ``trajectory.npz`` that is a whole zip
+    file), else None: the run is not done, and a resumed sweep runs it again."""
+    import zipfile
+
+    try:
+        s = json.loads((folder / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(s, dict) or not isinstance(s.get("status"), str):
+        return None
+    if not zipfile.is_zipfile(folder / "trajectory.npz"):
+        return None
+    return s
 
 
 def row(run: Run, summary: dict[str, Any]) -> dict[str, Any]:
@@ -705,11 +769,56 @@ def same_table(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]], *,
     return diffs
 
 
+def text_hash(text: str) -> str:
+    """SHA-256 (hex) of a sweep file's text: with its path, what owns a sweep folder."""
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def not_this_sweep(sweep: Sweep) -> Callable[[Path], str | None]:
+    """Why an existing folder may not take ``sweep``'s runs (None when it may: empty, or
+    the folder of the same sweep file, by its path or its text, ``sweep.json``'s
+    ``file`` and ``sha256``): one sweep's folder is never taken over by another's."""
+
+    def reason(folder: Path) -> str | None:
+        names = sorted(os.listdir(folder))
+        if not names:
+            return None
+        meta_file = folder / "sweep.json"
+        if not meta_file.is_file():
+            shown = ", ".join(names[:3]) + (" ..." if len(names) > 3 else "")
+            return f"holds files that are not a trajopt sweep (no sweep.json; {shown})"
+        try:
+            meta = json.loads(meta_file.read_text())
+        except (OSError, ValueError):
+            meta = None
+        if not isinstance(meta, dict):
+            return "holds a sweep.json that is not a trajopt sweep's"
+        if meta.get("sha256") == text_hash(sweep.text):
+            return None
+        owner = meta.get("file")
+        if isinstance(owner, str) and Path(owner).resolve() == sweep.file.resolve():
+            return None
+        return (f"holds the sweep '{meta.get('name')}' of {owner}, not one of {sweep.file} "
+                "(sweep.json)")
+
+    return reason
+
+
+def check_sweep_folder(sweep: Sweep, out: str | Path, flag: str = "out") -> None:
+    """Check, before any run, that ``out`` can take ``sweep``'s folder
+    (:func:`trajopt.core.outputs.check_output_folder` with :func:`not_this_sweep`):
+    a :class:`ProblemError` naming the folder, ``flag`` and the fix otherwise."""
+    from trajopt.core.outputs import check_output_folder
+
+    check_output_folder(out, flag, not_this_sweep(sweep), example=f"sweep_{sweep.name}")
+
+
 def _write_meta(sweep: Sweep, out: Path) -> None:
-    meta = {"name": sweep.name, "description": sweep.description, "file": str(sweep.file),
+    meta = {"name": sweep.name, "description": sweep.description,
+            "file": str(sweep.file.resolve()), "sha256": text_hash(sweep.text),
             "axes": sweep.axes, "runs": len(sweep.runs), **sweep.meta}
     write_whole(out / "sweep.json", lambda p: p.write_text(json.dumps(meta, indent=2) + "\n"))
-    (out / "sweep.toml").write_text(sweep.text)
+    write_whole(out / "sweep.toml", lambda p: p.write_text(sweep.text))
 
 
 @dataclass
@@ -751,8 +860,11 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
     Parameters
     ----------
     out
-        The sweep folder (see the module docstring). Runs whose result folder exists there
-        are skipped (with ``retry_errors``, except those recorded as ``error``).
+        The sweep folder (see the module docstring): new, empty, or this sweep's own
+        (:func:`check_sweep_folder`; another sweep's folder, or one holding other files, is
+        a :class:`ProblemError` before any run). Runs whose result folder holds a whole
+        result there are skipped (with ``retry_errors``, except those recorded as
+        ``error``); an incomplete one (:func:`complete_run`) runs again.
     scheduler
         Address of an existing Dask scheduler (``tcp://HOST:PORT``); default: the sweep
         file's ``scheduler``, else a ``distributed.LocalCluster`` of ``workers`` processes
@@ -770,8 +882,10 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
         A ``distributed.Client`` to use as is.
     """
     out = Path(out)
-    (out / "runs").mkdir(parents=True, exist_ok=True)
-    _write_meta(sweep, out)
+    check_sweep_folder(sweep, out)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_meta(sweep, out)  # first: the folder is this sweep's from now on
+    (out / "runs").mkdir(exist_ok=True)
     limit = sweep.time_limit_s if time_limit_s is None else time_limit_s
     done = done_runs(sweep, out, retry_errors=retry_errors)
     todo = [r for r in sweep.runs if r.key not in done]
