@@ -412,6 +412,8 @@ def _extend_parser(sub: argparse._SubParsersAction) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``trajopt`` console script; returns the exit code."""
     args = build_parser().parse_args(argv)
+    if not sys.stderr.isatty():  # piped or logged: no terminal colour codes from Rerun
+        os.environ.setdefault("NO_COLOR", "1")
     try:
         return args.func(args)
     except (ProblemError, SolverNotFound) as e:

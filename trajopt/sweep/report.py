@@ -24,6 +24,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from trajopt.core.outputs import write_problem
 from trajopt.models.result import write_whole
 from trajopt.sweep import is_rejected
 
@@ -159,25 +160,65 @@ def _cell(v: Any) -> str:
     return html.escape(str(v))
 
 
+#: The columns every row of a sweep table has (:data:`trajopt.sweep.COORDINATES`, status).
+REQUIRED_COLUMNS = ("run", "key", "method", "status")
+
+
+def _read_rows(d: Path) -> list[dict[str, Any]]:
+    """The rows of ``d/results.parquet``; a file that is not a whole Parquet table of a
+    sweep (cut short, overwritten, another table) is a :class:`ProblemError`."""
+    import pyarrow as pa
+
+    from trajopt.core.errors import ProblemError
+    from trajopt.sweep import read_table
+
+    table = d / "results.parquet"
+    fix = ("run the sweep into the folder again (`trajopt sweep SWEEP.toml --out "
+           f"{d}`): it rewrites the table from the run folders, solving only the runs not done")
+    try:
+        rows = read_table(d)
+    except (pa.ArrowException, OSError) as e:
+        raise ProblemError(f"is not a readable Parquet table ({type(e).__name__}: "
+                           f"{str(e).splitlines()[0] if str(e) else 'no detail'})",
+                           file=table, fix=fix) from None
+    missing = [c for c in REQUIRED_COLUMNS if rows and c not in rows[0]]
+    if missing:
+        raise ProblemError(f"is not a trajopt sweep table (no column {', '.join(missing)})",
+                           file=table, fix=fix)
+    bad = [r for r in rows if not (isinstance(r.get("key"), str)
+                                   and isinstance(r.get("method"), str))]
+    if bad:
+        raise ProblemError(f"has {len(bad)} row(s) without a run key or method", file=table,
+                           fix=fix)
+    return rows
+
+
 def write_report(sweep_dir: str | Path) -> Path:
     """Write ``sweep_dir/report.html`` and its PNG plots (``sweep_dir/plots/``) from the
     sweep's table; returns the page's path. A folder without a table is a
     :class:`~trajopt.core.errors.ProblemError`."""
     from trajopt.core.errors import ProblemError
-    from trajopt.sweep import read_table
 
     d = Path(sweep_dir)
     if not (d / "results.parquet").is_file():
         raise ProblemError("holds no sweep table (results.parquet)", file=d,
                            fix="run `trajopt sweep SWEEP.toml --out DIR` first, then "
                            "`trajopt report DIR`")
-    rows = read_table(d)
+    rows = _read_rows(d)
+    why = write_problem(d)
+    if why:
+        raise ProblemError(f"cannot take the report: no file can be written there ({why})",
+                           file=d, fix="copy the folder somewhere you can write, and report "
+                           "that copy")
     try:
         meta = json.loads((d / "sweep.json").read_text())
     except (OSError, ValueError):
         meta = {}
-    axes = meta.get("axes") or [c for c in (rows[0] if rows else {})
-                                if "." in c]
+    if not isinstance(meta, dict):
+        meta = {}
+    axes = meta.get("axes")
+    if not (isinstance(axes, list) and all(isinstance(a, str) for a in axes)):
+        axes = [c for c in (rows[0] if rows else {}) if "." in c]
     name = meta.get("name") or d.name
     plots = d / "plots"
     plots.mkdir(exist_ok=True)
