@@ -112,6 +112,40 @@ def test_a_folder_without_a_table_is_an_input_error(tmp_path, capsys):
     assert "results.parquet" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("damage, words", [
+    ("cut", "not a readable Parquet table"),
+    ("empty", "not a readable Parquet table"),
+    ("foreign", "not a trajopt sweep table (no column run, key, method, status)"),
+])
+def test_a_damaged_table_is_an_input_error_naming_it(sweep_dir, tmp_path, capsys, damage,
+                                                     words):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    d = tmp_path / "copy"
+    shutil.copytree(sweep_dir, d)
+    table = d / "results.parquet"
+    if damage == "cut":
+        table.write_bytes(table.read_bytes()[: table.stat().st_size // 2])
+    elif damage == "empty":
+        table.write_bytes(b"")
+    else:
+        pq.write_table(pa.table({"a": [1, 2]}), table)
+    assert cli.main(["report", str(d)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {table}: ") and words in err and "fix:" in err, err
+    assert err.count("\n") == 1
+
+
+def test_a_damaged_sweep_json_does_not_stop_the_report(sweep_dir, tmp_path, capsys):
+    d = tmp_path / "copy"
+    shutil.copytree(sweep_dir, d)
+    for text in ("[1, 2]", '{"axes": 3}', "not json"):
+        (d / "sweep.json").write_text(text)
+        assert cli.main(["report", str(d)]) == 0, capsys.readouterr().err
+        assert "Failures (2 of 4 runs did not reach)" in (d / "report.html").read_text()
+
+
 # -- headless Chromium -----------------------------------------------------------------------
 
 def _chromium_or_skip() -> None:
@@ -226,9 +260,12 @@ def test_trajopt_view_web_serves_a_viewer_whose_canvas_appears(browser, tmp_path
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                          start_new_session=True)  # the rerun child in the same group
     try:
-        first = p.stderr.readline()
-        url = re.search(r"open (http://127\.0\.0\.1:\S+)", first)
-        assert url, first
+        lines = []
+        url = None
+        while url is None:  # Rerun's own log lines come first
+            lines.append(p.stderr.readline())
+            assert lines[-1], lines
+            url = re.search(r"open (http://127\.0\.0\.1:\S+)", lines[-1])
         t0 = time.time()
         while not (_listening(port) and _listening(grpc)) and time.time() - t0 < 60:
             assert p.poll() is None, p.stderr.read()

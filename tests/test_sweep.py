@@ -390,3 +390,145 @@ def test_a_run_that_uses_up_its_time_limit_stops_at_it_with_its_states(tmp_path)
     assert row["status"] == "stalled" and "time limit" in row["message"], row["message"]
     _, arrays = load_result_arrays(tmp_path / "o" / "runs" / row["key"])
     assert arrays["x"].shape[1] == 100
+
+
+# -- the sweep folder: owned by its sweep, resumed only from whole runs (issue 28) ----------
+
+ONE = 'problems = ["head_on_2"]\nmethods = ["relax"]\n'
+
+
+def test_one_sweeps_folder_is_never_taken_over_by_another(tmp_path, capsys):
+    a = _write(tmp_path, ONE, "a.toml")
+    b = _write(tmp_path, ONE.replace("head_on_2", "cross_path_2d_2"), "b.toml")
+    out = tmp_path / "o"
+    assert cli.main(["sweep", str(a), "--serial", "--out", str(out)]) == 0
+    table = (out / "results.parquet").read_bytes()
+    capsys.readouterr()
+    assert cli.main(["sweep", str(b), "--serial", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{out}: field '--out'" in err and "holds the sweep 'a'" in err and "fix:" in err
+    assert (out / "results.parquet").read_bytes() == table  # untouched
+    with pytest.raises(ProblemError, match="holds the sweep 'a'"):
+        run_sweep(load_sweep(b), out, serial=True)  # the API refuses it too
+    # the same file edited (a seed more) still owns its folder; so does a copy of its text
+    a.write_text(ONE + "seeds = [0, 1]\n")
+    assert cli.main(["sweep", str(a), "--serial", "--out", str(out)]) == 0
+    copy = _write(tmp_path, a.read_text(), "copy.toml")
+    assert run_sweep(load_sweep(copy), out, serial=True).skipped == 1
+
+
+def test_a_folder_of_other_files_is_not_a_sweep_folder(tmp_path, capsys):
+    f = _write(tmp_path, ONE, "a.toml")
+    d = tmp_path / "d"
+    d.mkdir()
+    (d / "notes.txt").write_text("keep")
+    assert cli.main(["sweep", str(f), "--serial", "--out", str(d)]) == 2
+    assert "notes.txt" in capsys.readouterr().err
+    assert sorted(p.name for p in d.iterdir()) == ["notes.txt"]
+    assert cli.main(["sweep", str(f), "--serial", "--out", str(d / "notes.txt")]) == 2
+    assert cli.main(["sweep", str(f), "--serial", "--out", str(d / "notes.txt" / "x")]) == 2
+
+
+@pytest.mark.parametrize("damage", ["summary_list", "summary_no_status", "npz_missing",
+                                    "npz_cut", "summary_missing"])
+def test_resume_runs_again_a_run_folder_that_holds_no_whole_result(tmp_path, damage):
+    f = _write(tmp_path, ONE.replace('"head_on_2"', '"head_on_2", "cross_path_2d_2"'),
+               "two.toml")
+    sw = load_sweep(f)
+    out = tmp_path / "o"
+    first = run_sweep(sw, out, serial=True)
+    assert first.executed == 2
+    folder = out / "runs" / sw.runs[0].key
+    npz = folder / "trajectory.npz"
+    if damage == "summary_list":
+        (folder / "summary.json").write_text("[]")
+    elif damage == "summary_no_status":
+        (folder / "summary.json").write_text('{"method": "relax"}')
+    elif damage == "npz_missing":
+        npz.unlink()
+    elif damage == "npz_cut":
+        npz.write_bytes(npz.read_bytes()[: npz.stat().st_size // 2])
+    else:
+        (folder / "summary.json").unlink()
+    again = run_sweep(sw, out, serial=True)
+    assert (again.executed, again.skipped) == (1, 1)
+    assert same_table(first.rows, again.rows) == []
+    summary, arrays = load_result_arrays(folder)
+    assert summary["status"] == "reached" and arrays["x"].shape[1:] == (2, 2)
+
+
+def test_a_grid_too_large_is_refused_by_its_count_before_it_is_expanded(tmp_path, capsys,
+                                                                        monkeypatch):
+    values = "[" + ", ".join(f"{0.001 * i:.3f}" for i in range(1000)) + "]"
+    text = ('[[generate]]\nfamily = "positions"\nkind = "antipodal"\nn = 2\n[grid]\n'
+            + "".join(f'"{k}" = {values}\n' for k in ("generate.jitter", "team.safety",
+                                                       "team.radius")))
+    f = _write(tmp_path, text, "big.toml")
+    with pytest.raises(ProblemError) as e:  # 10^9 runs: expanding them would need ~TBs
+        load_sweep(f)
+    assert e.value.field == "grid" and "1,000,000,000 runs" in str(e.value)
+    assert "TRAJOPT_MAX_SWEEP_RUNS" in str(e.value)
+    assert cli.main(["sweep", str(f), "--serial", "--out", str(tmp_path / "o")]) == 2
+    assert not (tmp_path / "o").exists()
+    # the limit is the stated one: a sweep of exactly the limit loads, one more does not
+    monkeypatch.setenv("TRAJOPT_MAX_SWEEP_RUNS", "4")
+    four = _write(tmp_path, ONE + "repetitions = 4\n", "four.toml")
+    assert len(load_sweep(four).runs) == 4
+    with pytest.raises(ProblemError, match="up to 5 runs"):
+        load_sweep(_write(tmp_path, ONE + "repetitions = 5\n", "five.toml"))
+
+
+@pytest.mark.parametrize("text, field, words", [
+    ("time_limit_s = nan", "time_limit_s", "finite"),
+    ("time_limit_s = inf", "time_limit_s", "finite"),
+    ("time_limit_s = -3", "time_limit_s", "positive"),
+    ("workers = 0", "workers", "positive"),
+    ("workers = true", "workers", "positive"),
+    ('[grid]\n"method.warp.phi_deg" = [90.0]', "method.warp.phi_deg", "no problem of the"),
+    ('[grid]\n"method.nlp.tol" = [1e-6]', "method.nlp.tol", "does not run in this sweep"),
+    ('[[cases]]\n"method.nlp.tol" = 1e-6', "method.nlp.tol", "does not run in this sweep"),
+    ('[grid]\n"generate.n" = [3, 4]', "generate.n", "applies to no run"),
+])
+def test_sweep_values_that_would_be_ignored_or_run_away_are_input_errors(tmp_path, text,
+                                                                         field, words):
+    f = _write(tmp_path, ONE + text + "\n", "bad.toml")
+    with pytest.raises(ProblemError) as e:
+        load_sweep(f)
+    assert e.value.field == field and words in str(e.value), str(e.value)
+    assert e.value.file == str(f)
+
+
+@pytest.mark.parametrize("flags", [["--workers", "0"], ["--workers", "-1"],
+                                   ["--time-limit", "-3"], ["--time-limit", "nan"],
+                                   ["--time-limit", "inf"], ["--time-limit", "0"]])
+def test_sweep_command_line_values_out_of_range_are_exit_2(tmp_path, capsys, flags):
+    f = _write(tmp_path, ONE, "a.toml")
+    with pytest.raises(SystemExit) as e:
+        cli.main(["sweep", str(f), "--serial", "--out", str(tmp_path / "o"), *flags])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {flags[0]}: '{flags[1]}' is not a" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_open_says_where_the_page_is_when_no_browser_opens(tmp_path, capsys, monkeypatch):
+    import webbrowser
+
+    f = _write(tmp_path, ONE, "a.toml")
+    out = tmp_path / "o"
+    assert cli.main(["sweep", str(f), "--serial", "--out", str(out)]) == 0
+    page = (out / "report.html").resolve()
+    for answer in (False, webbrowser.Error("could not locate runnable browser")):
+        def no_browser(url, answer=answer):
+            if isinstance(answer, Exception):
+                raise answer
+            return answer
+
+        monkeypatch.setattr(webbrowser, "open", no_browser)
+        capsys.readouterr()
+        assert cli.main(["report", str(out), "--open"]) == 0
+        err = capsys.readouterr().err
+        assert "no browser opens here" in err and page.as_uri() in err, err
+    monkeypatch.setattr(webbrowser, "open", lambda url: True)
+    assert cli.main(["sweep", str(f), "--serial", "--out", str(out), "--open"]) == 0
+    assert f"opened {page.as_uri()}" in capsys.readouterr().err
