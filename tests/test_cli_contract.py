@@ -148,3 +148,61 @@ def test_debug_is_accepted_after_the_subcommand(write_problem, capsys):
     assert main(["check", str(f), "--debug"]) == 0
     assert main(["--debug", "check", str(f)]) == 0
     assert main(["list", "--debug"]) == 0
+
+
+# -- every subcommand: a bad input is exit 2 in one line, before any work (issue 28.5) ------
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Any solve is a test failure: a bad input must be refused before the work."""
+
+    def solved(*a, **k):
+        raise AssertionError("the work started on a bad input")
+
+    monkeypatch.setattr("trajopt.api.solve", solved)
+    monkeypatch.setattr("trajopt.api.compare", solved)
+    monkeypatch.setattr("trajopt.sweep.run_sweep", solved)
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["compare", "head_on_2", "--methods", ""], "field '--methods': names no method"),
+    (["compare", "head_on_2", "--methods", " , "], "field '--methods': names no method"),
+    (["compare", "head_on_2", "--methods", "relax,,nlp"], "has an empty name"),
+    (["compare", "head_on_2", "--methods", "relax,relax"], "names relax more than once"),
+    (["compare", "head_on_2", "--methods", "relax,warp"], "no method 'warp'"),
+    (["solve", "head_on_2", "--method", ""], "field '--method': names no method"),
+    (["solve", "head_on_2", "--set", "=3"], "head_on_2.toml: field '--set'"),
+    (["sweep", "head_on_2", "--serial", "--scheduler", "tcp://127.0.0.1:1"],
+     "field '--scheduler': --scheduler is for a Dask sweep"),
+    (["sweep", "head_on_2", "--serial", "--workers", "2"], "field '--workers'"),
+    (["report", "__FILE__"], "is a file, not a sweep folder"),
+])
+def test_a_bad_input_to_any_subcommand_is_exit_2_in_one_line(tmp_path, capsys, no_work,
+                                                            argv, words):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    argv = [str(afile) if a == "__FILE__" else a for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: ") and words in err, err
+    assert "Traceback" not in err and "internal error" not in err
+
+
+@pytest.mark.parametrize("argv", [
+    ["solve", "head_on_2", "--time-limit", "-3"], ["solve", "head_on_2", "--time-limit", "nan"],
+    ["compare", "head_on_2", "--time-limit", "inf"], ["track", "head_on_2", "--time-limit", "0"],
+    ["sweep", "head_on_2", "--workers", "0"], ["sweep", "head_on_2", "--time-limit", "-1"],
+    ["view", "x.rrd", "--web", "--port", "99999"],
+])
+def test_a_value_out_of_range_is_refused_by_the_parser_with_exit_2(capsys, no_work, argv):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"trajopt {argv[0]}: error: argument {argv[-2]}: "), err
+
+
+def test_a_track_seed_out_of_range_names_the_file_and_the_option(capsys):
+    assert main(["track", "head_on_2", "--seed", "1" * 30]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: head_on_2: field '--seed': ") and err.count("\n") == 1

@@ -145,7 +145,10 @@ def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str],
     that turns the problem down as a whole (an error on the field ``method.<name>``, e.g.
     a team too large for the NLP, not on one of its options) is noted there instead of
     failing the check: ``solve`` with the default method would run."""
-    sets = parse_sets(getattr(args, "set", None))
+    try:
+        sets = parse_sets(getattr(args, "set", None))
+    except ProblemError as e:
+        raise e.located(p.source) from None
     for method in sets:
         if method not in names:
             raise ProblemError(f"--set names method '{method}', which does not run here",
@@ -280,6 +283,11 @@ def print_outputs(args: argparse.Namespace) -> None:
 def _solve_one(args: argparse.Namespace) -> Result:
     p = load(args.file)
     check_default(p)
+    if args.method is not None and not args.method.strip():
+        raise ProblemError("names no method", file=p.source, field="--method",
+                           fix="name one of: " + ", ".join(
+                               m.name for m in family_methods(p.family))
+                           + " (or leave --method out for the default)")
     m = get_method(p.family, args.method or p.method or None)  # unknown -> exit 2 first
     sets = _overrides(p, args, [m.name])
     check_outputs(args)

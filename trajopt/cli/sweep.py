@@ -13,6 +13,7 @@ import webbrowser
 from pathlib import Path
 
 from trajopt.cli import int_arg, time_limit_arg
+from trajopt.core.errors import ProblemError
 
 
 def open_page(page: Path) -> bool:
@@ -36,6 +37,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     """Run a sweep file into its folder and print the counts by status."""
     from trajopt.sweep import check_sweep_folder, load_sweep, run_sweep, status_counts
 
+    if args.serial and (args.scheduler or args.workers):
+        flag = "--scheduler" if args.scheduler else "--workers"
+        raise ProblemError(f"{flag} is for a Dask sweep, and --serial runs here without "
+                           "Dask", file=args.file, field=flag,
+                           fix=f"leave out --serial or {flag}")
     sweep = load_sweep(args.file)
     out = Path(args.out or f"sweep_{sweep.name}")
     check_sweep_folder(sweep, out, "--out")

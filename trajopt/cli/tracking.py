@@ -12,6 +12,7 @@ import sys
 
 from trajopt import api
 from trajopt.cli import add_time_limit, check_outputs, finish_run, live_hook_of
+from trajopt.core.errors import ProblemError
 from trajopt.families.tracking import as_tracking
 from trajopt.io.loader import load
 from trajopt.models.problem import Problem
@@ -26,9 +27,14 @@ def cmd_track(args: argparse.Namespace) -> int:
     """Run ``trajopt track``."""
     p = tracking_problem(args.file)
     check_outputs(args)
-    r = api.solve(p, "pid", progress=sys.stderr.isatty() and not args.json,
-                  on_step=live_hook_of(args, p), time_limit=args.time_limit,
-                  **({"seed": args.seed} if args.seed is not None else {}))
+    try:
+        r = api.solve(p, "pid", progress=sys.stderr.isatty() and not args.json,
+                      on_step=live_hook_of(args, p), time_limit=args.time_limit,
+                      **({"seed": args.seed} if args.seed is not None else {}))
+    except ProblemError as e:  # e.g. --seed out of range: name the file given
+        if e.field == "method.pid.seed":
+            e = ProblemError(e.message, file=args.file, field="--seed", fix=e.fix)
+        raise e.located(p.source or args.file) from None
     return finish_run(r, args)
 
 

@@ -200,6 +200,9 @@ def write_report(sweep_dir: str | Path) -> Path:
     from trajopt.core.errors import ProblemError
 
     d = Path(sweep_dir)
+    if d.is_file():
+        raise ProblemError("is a file, not a sweep folder", file=d,
+                           fix="name the folder given to `trajopt sweep --out`")
     if not (d / "results.parquet").is_file():
         raise ProblemError("holds no sweep table (results.parquet)", file=d,
                            fix="run `trajopt sweep SWEEP.toml --out DIR` first, then "
