@@ -51,9 +51,9 @@ def _read_only_folder(tmp_path: Path) -> Path:
 
 
 def res_probe_fails(folder: Path) -> bool:
-    from trajopt.core.outputs import write_problem
+    from trajopt.core.outputs import cannot_write
 
-    return write_problem(folder) is not None
+    return cannot_write(folder) is not None
 
 
 def test_out_into_a_folder_of_the_users_files_is_exit_2_and_deletes_nothing(

@@ -36,7 +36,7 @@ PROBE_PREFIX = ".trajopt-probe-"
 ReasonNotOurs = Callable[[Path], str | None]
 
 
-def write_problem(folder: Path) -> str | None:
+def cannot_write(folder: Path) -> str | None:
     """Why new entries cannot be made in the existing folder ``folder`` (None when they
     can): a probe folder is created there and removed."""
     try:
@@ -130,7 +130,7 @@ def check_output_folder(path: str | Path, flag: str, reason_not_ours: ReasonNotO
     else:
         targets = [_nearest_existing(p)]
     for t in dict.fromkeys(targets):
-        why = write_problem(t)
+        why = cannot_write(t)
         if why:
             raise _error(p, flag, f"cannot be written: no new entry can be made in {t} "
                          f"({why})", f"name a folder you can write, e.g. {flag} "
@@ -172,7 +172,7 @@ def check_output_file(path: str | Path, flag: str, *,
             return  # an output folder of the same command: made before the file is written
         raise _error(p, flag, f"is in the folder {p.parent}, which does not exist (trajopt "
                      "makes no folder for it)", f"mkdir -p {p.parent}")
-    why = write_problem(folder)
+    why = cannot_write(folder)
     if why:
         raise _error(p, flag, f"cannot be written: no new file can be made in {p.parent} "
                      f"({why})", f"name a file in a folder you can write, e.g. {flag} "

@@ -24,7 +24,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from trajopt.core.outputs import write_problem
+from trajopt.core.outputs import cannot_write
 from trajopt.models.result import write_whole
 from trajopt.sweep import is_rejected
 
@@ -208,7 +208,7 @@ def write_report(sweep_dir: str | Path) -> Path:
                            fix="run `trajopt sweep SWEEP.toml --out DIR` first, then "
                            "`trajopt report DIR`")
     rows = _read_rows(d)
-    why = write_problem(d)
+    why = cannot_write(d)
     if why:
         raise ProblemError(f"cannot take the report: no file can be written there ({why})",
                            file=d, fix="copy the folder somewhere you can write, and report "
