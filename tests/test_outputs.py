@@ -71,7 +71,7 @@ def test_out_into_a_folder_of_the_users_files_is_exit_2_and_deletes_nothing(
 
 
 @pytest.mark.parametrize("case", ["file", "below_file", "dot", "cwd", "cwd_parent",
-                                  "read_only"])
+                                  "read_only", "link", "broken_link"])
 def test_an_unusable_out_is_exit_2_before_the_solve(tmp_path, monkeypatch, capsys, no_solve,
                                                     case):
     afile = tmp_path / "afile"
@@ -79,9 +79,13 @@ def test_an_unusable_out_is_exit_2_before_the_solve(tmp_path, monkeypatch, capsy
     work = tmp_path / "work"
     work.mkdir()
     monkeypatch.chdir(work)
+    target = tmp_path / "target"
+    target.mkdir()
+    (tmp_path / "link").symlink_to(target)
+    (tmp_path / "broken").symlink_to(tmp_path / "nowhere")
     out = {"file": str(afile), "below_file": str(afile / "x"), "dot": ".",
-           "cwd": str(work), "cwd_parent": str(tmp_path),
-           "read_only": None}[case]
+           "cwd": str(work), "cwd_parent": str(tmp_path), "link": str(tmp_path / "link"),
+           "broken_link": str(tmp_path / "broken"), "read_only": None}[case]
     if out is None:
         out = str(_read_only_folder(tmp_path) / "x")
     assert main(["solve", "head_on_2", "--out", out]) == 2
@@ -89,6 +93,7 @@ def test_an_unusable_out_is_exit_2_before_the_solve(tmp_path, monkeypatch, capsy
     assert err.startswith(f"error: {out}: field '--out'") and "fix:" in err, err
     assert err.count("\n") == 1
     assert afile.read_text() == "mine" and list(work.iterdir()) == []
+    assert list(target.iterdir()) == [] and (tmp_path / "link").is_symlink()
 
 
 @pytest.mark.parametrize("case, words", [

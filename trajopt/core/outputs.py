@@ -78,7 +78,7 @@ def _error(path: Path, flag: str, message: str, fix: str) -> ProblemError:
 
 
 def check_output_folder(path: str | Path, flag: str, reason_not_ours: ReasonNotOurs,
-                        *, example: str = "results") -> list[Path]:
+                        *, example: str = "results", replaced: bool = True) -> list[Path]:
     """Check that the folder ``path`` can be written as an output (see the module
     docstring), before any work.
 
@@ -93,6 +93,9 @@ def check_output_folder(path: str | Path, flag: str, reason_not_ours: ReasonNotO
         (e.g. it is empty, or holds a previous result of this kind).
     example
         A folder name for the fix's example.
+    replaced
+        Whether the folder is replaced whole (a result: a symbolic link would be replaced,
+        not its target, so it is refused) or written into (a sweep folder).
 
     Returns
     -------
@@ -114,6 +117,10 @@ def check_output_folder(path: str | Path, flag: str, reason_not_ours: ReasonNotO
                      f"name a new folder, e.g. {flag} {example}")
     if p.is_symlink() and not p.exists():
         raise _error(p, flag, "is a broken symbolic link", "name a new folder, or fix the link")
+    if p.is_symlink() and replaced:
+        raise _error(p, flag, f"is a symbolic link (to {os.readlink(p)}); a result replaces "
+                     "its folder whole, which would replace the link, not its target",
+                     f"name the folder itself, e.g. {flag} {p.resolve()}")
     if p.exists() and not p.is_dir():
         raise _error(p, flag, "is a file, not a folder (it is left untouched)",
                      f"name a folder, e.g. {flag} {example}")

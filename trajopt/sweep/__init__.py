@@ -810,7 +810,8 @@ def check_sweep_folder(sweep: Sweep, out: str | Path, flag: str = "out") -> None
     a :class:`ProblemError` naming the folder, ``flag`` and the fix otherwise."""
     from trajopt.core.outputs import check_output_folder
 
-    check_output_folder(out, flag, not_this_sweep(sweep), example=f"sweep_{sweep.name}")
+    check_output_folder(out, flag, not_this_sweep(sweep), example=f"sweep_{sweep.name}",
+                        replaced=False)
 
 
 def _write_meta(sweep: Sweep, out: Path) -> None:
