@@ -232,7 +232,8 @@ def serve_web(path: Path, args: argparse.Namespace) -> int:
     forwarder = threading.Thread(target=_forward, args=(child.stdout, busy, colour),
                                  daemon=True)
     forwarder.start()
-    previous = signal.signal(signal.SIGTERM, _terminated)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminated) if main_thread else None
     try:
         t0 = time.monotonic()
         while not (_answers(web) and _answers(grpc)):
@@ -262,7 +263,8 @@ def serve_web(path: Path, args: argparse.Namespace) -> int:
                                "ports)")
         return 0 if code == 0 else 1
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
         _stop(child)
 
 
