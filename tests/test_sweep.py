@@ -482,6 +482,8 @@ def test_a_grid_too_large_is_refused_by_its_count_before_it_is_expanded(tmp_path
     ("time_limit_s = nan", "time_limit_s", "finite"),
     ("time_limit_s = inf", "time_limit_s", "finite"),
     ("time_limit_s = -3", "time_limit_s", "positive"),
+    ("time_limit_s = 1e308", "time_limit_s", "at most"),
+    ("methods = []", "methods", "names no method"),
     ("workers = 0", "workers", "positive"),
     ("workers = true", "workers", "positive"),
     ('[grid]\n"method.warp.phi_deg" = [90.0]', "method.warp.phi_deg", "no problem of the"),
@@ -491,7 +493,8 @@ def test_a_grid_too_large_is_refused_by_its_count_before_it_is_expanded(tmp_path
 ])
 def test_sweep_values_that_would_be_ignored_or_run_away_are_input_errors(tmp_path, text,
                                                                          field, words):
-    f = _write(tmp_path, ONE + text + "\n", "bad.toml")
+    base = ONE if not text.startswith("methods") else 'problems = ["head_on_2"]\n'
+    f = _write(tmp_path, base + text + "\n", "bad.toml")
     with pytest.raises(ProblemError) as e:
         load_sweep(f)
     assert e.value.field == field and words in str(e.value), str(e.value)
@@ -509,6 +512,13 @@ def test_sweep_command_line_values_out_of_range_are_exit_2(tmp_path, capsys, fla
     err = capsys.readouterr().err
     assert f"argument {flags[0]}: '{flags[1]}' is not a" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_time_limit_past_the_platforms_clock_is_waited_for_in_slices(tmp_path):
+    """``select`` takes no timeout past ``time_t``: a limit of 1e308 s must still run."""
+    sw = load_sweep(_write(tmp_path, ONE, "a.toml"))
+    assert run_sweep(sw, tmp_path / "o", serial=True, time_limit_s=1e308).rows[0][
+        "status"] == "reached"
 
 
 def test_open_says_where_the_page_is_when_no_browser_opens(tmp_path, capsys, monkeypatch):

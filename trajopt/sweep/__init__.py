@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from trajopt.core import limits
 from trajopt.core.errors import ProblemError, SolverNotFound
 from trajopt.core.progress import Progress
 from trajopt.models.result import Result, write_whole
@@ -58,6 +59,9 @@ CONNECT_TIMEOUT_S = 10
 KILL_GRACE_S = 10.0
 #: Default per-run time limit, seconds.
 DEFAULT_TIME_LIMIT_S = 600.0
+#: Longest single wait for a run's process, seconds (a longer time limit is waited for in
+#: slices: ``select`` cannot take a timeout past the platform's ``time_t``).
+SELECT_SLICE_S = 3600.0
 
 
 def sweeps_dir() -> Path:
@@ -267,6 +271,9 @@ def _method_names(value: Any, file: Path) -> list[str] | str | None:
     if not isinstance(value, list) or not all(isinstance(m, str) for m in value):
         raise _err(file, "methods", "must be a list of method names, or \"all\"",
                    fix='e.g. methods = ["relax", "crowd"] or methods = "all"')
+    if not value:
+        raise _err(file, "methods", "names no method", fix='name one or more, e.g. methods = '
+                   '["relax"], leave it out for each problem\'s default, or methods = "all"')
     return value
 
 
@@ -341,9 +348,9 @@ def load_sweep(path: str | Path) -> Sweep:
                    fix='e.g. seed_field = "generate.seed"')
     limit = data.get("time_limit_s", DEFAULT_TIME_LIMIT_S)
     if (not isinstance(limit, int | float) or isinstance(limit, bool)
-            or not (0 < limit < math.inf)):
-        raise _err(file, "time_limit_s", f"must be a positive, finite number of seconds, "
-                   f"not {limit!r}", fix="e.g. time_limit_s = 300")
+            or not (0 < limit <= limits.MAX_MAGNITUDE)):
+        raise _err(file, "time_limit_s", f"must be a positive, finite number of seconds (at "
+                   f"most {limits.MAX_MAGNITUDE:g}), not {limit!r}", fix="e.g. time_limit_s = 300")
     scheduler = data.get("scheduler")
     if scheduler is not None and not isinstance(scheduler, str):
         raise _err(file, "scheduler", "must be an address", fix='e.g. "tcp://127.0.0.1:8786"')
@@ -454,8 +461,6 @@ def check_size(file: Path, methods_per_problem: Sequence[Sequence[str]], cases: 
     """The number of runs a sweep expands to at most (every problem x its methods x cases
     x grid points x seeds x repetitions, before duplicates are dropped), refused beyond
     :func:`trajopt.core.limits.max_sweep_runs` before anything is expanded. Returns it."""
-    from trajopt.core import limits
-
     points = math.prod(grid)
     total = sum(len(m) for m in methods_per_problem) * cases * points * seeds * repetitions
     limit = limits.max_sweep_runs()
@@ -518,8 +523,8 @@ def _default_solver(problem: Any, method: str, time_limit_s: float | None = None
     from trajopt import api
 
     own = getattr(problem, "time_limit", None)
-    limits = [v for v in (time_limit_s, own) if v is not None]
-    return api.solve(problem, method, time_limit=min(limits) if limits else None)
+    budgets = [v for v in (time_limit_s, own) if v is not None]
+    return api.solve(problem, method, time_limit=min(budgets) if budgets else None)
 
 
 def hard_limit(time_limit_s: float) -> float:
@@ -634,10 +639,13 @@ def execute(run: Run, out: str | Path, time_limit_s: float | None = DEFAULT_TIME
     try:
         while True:
             wait = None if deadline is None else max(0.0, deadline - time.perf_counter())
-            ready, _, _ = select.select([rfd], [], [], wait)
+            ready, _, _ = select.select([rfd], [], [], None if wait is None
+                                        else min(wait, SELECT_SLICE_S))
             if not ready:
-                timed_out = True
-                break
+                if wait is not None and wait <= SELECT_SLICE_S:
+                    timed_out = True
+                    break
+                continue
             chunk = os.read(rfd, 1 << 16)
             if not chunk:
                 stop = False
