@@ -248,6 +248,8 @@ def _exchange(a: Path, b: Path) -> bool:
     err = ctypes.get_errno()
     if err in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP):
         return False
+    if err == errno.ENOENT:
+        raise FileNotFoundError(err, os.strerror(err), str(b))
     raise OSError(err, os.strerror(err), str(b))
 
 
@@ -270,7 +272,11 @@ def replace_folder(new: Path, out: Path) -> None:
                 if e.errno not in (errno.ENOTEMPTY, errno.EEXIST):
                     raise
                 continue
-        if _exchange(new, out):
+        try:
+            swapped = _exchange(new, out)
+        except FileNotFoundError:  # `out` removed by another process since the test
+            continue
+        if swapped:
             _fault("exchanged")
             shutil.rmtree(new, ignore_errors=True)
             return
