@@ -257,3 +257,37 @@ def test_the_api_saves_the_cli_s_results_the_same_way(tmp_path):
     r = trajopt.solve("head_on_2", "relax")
     r.save(tmp_path / "a" / "b")  # the API, like --out, makes the folder asked for
     assert load_result_arrays(tmp_path / "a" / "b")[0] == r.summary
+
+
+WRITER = textwrap.dedent("""
+    import sys
+    import numpy as np
+    import trajopt.models.result as res
+    from trajopt.models.result import Outcome, Result
+
+    scheme, out, me, times = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+    res._EXCHANGE = scheme == "exchange"
+    for i in range(times):
+        Result(problem=None, method="m", outcome=Outcome.CONVERGED, t=np.arange(3.0),
+               x=np.full((3, 2, 2), 2.0), summary={"status": "reached", "which": "new",
+                                                   "writer": me, "i": i}).save(out)
+""")
+
+
+@pytest.mark.parametrize("scheme", ["exchange", "rename"])
+def test_concurrent_saves_to_one_folder_leave_one_whole_result(tmp_path, scheme):
+    if scheme == "exchange" and not sys.platform.startswith("linux"):
+        pytest.skip("the one-step swap is Linux's renameat2")
+    out = tmp_path / "out"
+    _result("old").save(out)
+    script = tmp_path / "writer.py"
+    script.write_text(WRITER)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    procs = [subprocess.Popen([sys.executable, str(script), scheme, str(out), str(k), "10"],
+                              env=env, stderr=subprocess.PIPE, text=True) for k in range(3)]
+    errors = [p.communicate(timeout=120)[1] for p in procs]
+    if scheme == "exchange":  # the swap never leaves `out` missing: every save succeeds
+        assert [p.returncode for p in procs] == [0, 0, 0], errors
+    assert _whole(out) == "new"
+    recover_folder(out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "writer.py"]
