@@ -149,6 +149,7 @@ def test_a_previous_result_is_replaced_and_compare_keeps_its_layout(tmp_path, ca
     assert sorted(p.name for p in cmp.iterdir()) == ["consensus", "relax"]
     # a single result folder is not a comparison folder, nor a comparison one result
     assert main(["compare", "head_on_2", "--methods", "relax", "--out", str(out)]) == 2
+    assert "holds one result (summary.json), not compare's" in capsys.readouterr().err
     assert main(["solve", "head_on_2", "--out", str(cmp)]) == 2
 
 

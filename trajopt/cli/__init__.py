@@ -24,7 +24,7 @@ from trajopt.core.errors import ProblemError, SolverNotFound, TrajoptError
 from trajopt.core.outputs import check_output_file, check_output_folder
 from trajopt.io.bundled import bundled_problems, describe
 from trajopt.io.loader import load
-from trajopt.models.result import Result, not_a_result
+from trajopt.models.result import RESULT_FILES, Result, not_a_result
 from trajopt.planners import Method, check_default, resolve_options
 from trajopt.planners import get as get_method
 from trajopt.planners import methods as family_methods
@@ -235,6 +235,9 @@ def not_a_comparison(folder: Path) -> str | None:
     folder per method (None when it may: empty, or holding only result folders)."""
     for entry in sorted(os.scandir(folder), key=lambda e: e.name):
         if not entry.is_dir(follow_symlinks=False):
+            if entry.name in RESULT_FILES:
+                return (f"holds one result ({entry.name}), not compare's folder per "
+                        "method")
             return f"holds {entry.name}, which is not a trajopt result folder"
         why = not_a_result(entry.path)
         if why:
