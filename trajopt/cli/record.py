@@ -181,11 +181,16 @@ def print_entities(path: Path) -> None:
 def _forward(stream: IO[str], busy: threading.Event, colour: bool) -> None:
     """Copy the viewer's log lines to stderr (without colour codes unless stderr is a
     terminal), noting a port in use."""
-    for line in stream:
+    shown = True
+    for line in stream:  # read to the end, so the viewer never blocks on a full pipe
         if PORT_IN_USE in line:
             busy.set()
-        sys.stderr.write(line if colour else _ANSI.sub("", line))
-        sys.stderr.flush()
+        if shown:
+            try:
+                sys.stderr.write(line if colour else _ANSI.sub("", line))
+                sys.stderr.flush()
+            except (OSError, ValueError):  # stderr closed (a reader gone): drop the rest
+                shown = False
 
 
 def _stop(child: subprocess.Popen) -> None:
