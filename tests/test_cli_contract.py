@@ -199,7 +199,9 @@ def test_a_value_out_of_range_is_refused_by_the_parser_with_exit_2(capsys, no_wo
         main(argv)
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1].startswith(f"trajopt {argv[0]}: error: argument {argv[-2]}: "), err
+    assert len(err) == 1, err  # one line, no usage block
+    assert err[0].startswith(f"trajopt {argv[0]}: error: argument {argv[-2]}: "), err
+    assert err[0].endswith(f"(see: trajopt {argv[0]} --help)")
 
 
 def test_a_track_seed_out_of_range_names_the_file_and_the_option(capsys):

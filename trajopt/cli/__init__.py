@@ -17,7 +17,7 @@ import tomllib
 import traceback
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from trajopt import api
 from trajopt.core.errors import ProblemError, SolverNotFound, TrajoptError
@@ -369,9 +369,17 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return EXIT_OK if all(row["status"] == "reached" for row in judged) else EXIT_OUTCOME
 
 
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (``trajopt solve: error: ... (see:
+    trajopt solve --help)``) and exit 2, as every other bad input of the command."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see: {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (subcommands register their handler as ``func``)."""
-    ap = argparse.ArgumentParser(prog="trajopt", description=__doc__.split("\n")[0])
+    ap = Parser(prog="trajopt", description=__doc__.split("\n")[0])
     ap.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     sub = ap.add_subparsers(dest="command", required=True)
     s = sub.add_parser("list", help="list the bundled problems")
