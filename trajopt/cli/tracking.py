@@ -11,7 +11,8 @@ import argparse
 import sys
 
 from trajopt import api
-from trajopt.cli import add_time_limit, check_outputs, finish_run, live_hook_of
+from trajopt.cli import add_time_limit, finish_run, live_hook_of
+from trajopt.cli.outputs import check_outputs
 from trajopt.core.errors import ProblemError
 from trajopt.families.tracking import as_tracking
 from trajopt.io.loader import load

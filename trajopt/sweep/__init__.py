@@ -42,6 +42,7 @@ from trajopt.core import limits
 from trajopt.core.errors import ProblemError, SolverNotFound
 from trajopt.core.progress import Progress
 from trajopt.models.result import Result, write_whole
+from trajopt.sweep.folder import check_folder, complete_run, text_hash
 
 #: Keys a sweep file may have.
 SWEEP_KEYS = ("name", "description", "problems", "generate", "methods", "grid", "cases",
@@ -689,23 +690,6 @@ def done_runs(sweep: Sweep, out: str | Path, *, retry_errors: bool = False
     return done
 
 
-def complete_run(folder: Path) -> dict[str, Any] | None:
-    """The summary of the run folder ``folder`` when it holds a whole result (a
-    ``summary.json`` object with a status, and a ``trajectory.npz`` that is a whole zip
-    file), else None: the run is not done, and a resumed sweep runs it again."""
-    import zipfile
-
-    try:
-        s = json.loads((folder / "summary.json").read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(s, dict) or not isinstance(s.get("status"), str):
-        return None
-    if not zipfile.is_zipfile(folder / "trajectory.npz"):
-        return None
-    return s
-
-
 def row(run: Run, summary: dict[str, Any]) -> dict[str, Any]:
     """One row of the table: the run's coordinates then its summary (without the summary's
     ``problem`` and ``method``, which the coordinates hold)."""
@@ -777,49 +761,11 @@ def same_table(a: Sequence[dict[str, Any]], b: Sequence[dict[str, Any]], *,
     return diffs
 
 
-def text_hash(text: str) -> str:
-    """SHA-256 (hex) of a sweep file's text: with its path, what owns a sweep folder."""
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def not_this_sweep(sweep: Sweep) -> Callable[[Path], str | None]:
-    """Why an existing folder may not take ``sweep``'s runs (None when it may: empty, or
-    the folder of the same sweep file, by its path or its text, ``sweep.json``'s
-    ``file`` and ``sha256``): one sweep's folder is never taken over by another's."""
-
-    def reason(folder: Path) -> str | None:
-        names = sorted(os.listdir(folder))
-        if not names:
-            return None
-        meta_file = folder / "sweep.json"
-        if not meta_file.is_file():
-            shown = ", ".join(names[:3]) + (" ..." if len(names) > 3 else "")
-            return f"holds files that are not a trajopt sweep (no sweep.json; {shown})"
-        try:
-            meta = json.loads(meta_file.read_text())
-        except (OSError, ValueError):
-            meta = None
-        if not isinstance(meta, dict):
-            return "holds a sweep.json that is not a trajopt sweep's"
-        if meta.get("sha256") == text_hash(sweep.text):
-            return None
-        owner = meta.get("file")
-        if isinstance(owner, str) and Path(owner).resolve() == sweep.file.resolve():
-            return None
-        return (f"holds the sweep '{meta.get('name')}' of {owner}, not one of {sweep.file} "
-                "(sweep.json)")
-
-    return reason
-
-
 def check_sweep_folder(sweep: Sweep, out: str | Path, flag: str = "out") -> None:
-    """Check, before any run, that ``out`` can take ``sweep``'s folder
-    (:func:`trajopt.core.outputs.check_output_folder` with :func:`not_this_sweep`):
-    a :class:`ProblemError` naming the folder, ``flag`` and the fix otherwise."""
-    from trajopt.core.outputs import check_output_folder
-
-    check_output_folder(out, flag, not_this_sweep(sweep), example=f"sweep_{sweep.name}",
-                        replaced=False)
+    """Check, before any run, that ``out`` can take ``sweep``'s folder: new, empty, or
+    this sweep file's own (:func:`trajopt.sweep.folder.check_folder`); a
+    :class:`ProblemError` naming the folder, ``flag`` and the fix otherwise."""
+    check_folder(out, flag, file=sweep.file, text=sweep.text, name=sweep.name)
 
 
 def _write_meta(sweep: Sweep, out: Path) -> None:
