@@ -15,11 +15,12 @@ import os
 import sys
 import tomllib
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from trajopt import api
+from trajopt.cli.outputs import check_outputs, print_outputs
 from trajopt.core.errors import ProblemError, SolverNotFound, TrajoptError
 from trajopt.io.bundled import bundled_problems, describe, expected
 from trajopt.io.loader import load
@@ -172,7 +173,10 @@ def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str],
     that turns the problem down as a whole (an error on the field ``method.<name>``, e.g.
     a team too large for the NLP, not on one of its options) is noted there instead of
     failing the check: ``solve`` with the default method would run."""
-    sets = parse_sets(getattr(args, "set", None))
+    try:
+        sets = parse_sets(getattr(args, "set", None))
+    except ProblemError as e:
+        raise e.located(p.source) from None
     for method in sets:
         if method not in names:
             raise ProblemError(f"--set names method '{method}', which does not run here",
@@ -229,6 +233,23 @@ def time_limit_arg(text: str) -> float:
     return v
 
 
+def int_arg(lo: int, hi: int | None = None, what: str = "number") -> Callable[[str], int]:
+    """An argparse ``type``: an integer in ``lo..hi`` (``hi`` None: no upper bound),
+    else the one line ``'TEXT' is not a WHAT (LO..HI)`` and exit 2."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = None
+        if v is None or v < lo or (hi is not None and v > hi):
+            span = f"{lo}..{hi}" if hi is not None else f"at least {lo}"
+            raise argparse.ArgumentTypeError(f"'{text}' is not a {what} ({span})")
+        return v
+
+    return parse
+
+
 def add_time_limit(s: argparse.ArgumentParser, what: str = "the solve") -> None:
     """Add ``--time-limit SECONDS`` to a subcommand's parser."""
     s.add_argument("--time-limit", type=time_limit_arg, metavar="SECONDS",
@@ -240,8 +261,14 @@ def add_time_limit(s: argparse.ArgumentParser, what: str = "the solve") -> None:
 def _solve_one(args: argparse.Namespace) -> Result:
     p = load(args.file)
     check_default(p)
+    if args.method is not None and not args.method.strip():
+        raise ProblemError("names no method", file=p.source, field="--method",
+                           fix="name one of: " + ", ".join(
+                               m.name for m in family_methods(p.family))
+                           + " (or leave --method out for the default)")
     m = get_method(p.family, args.method or p.method or None)  # unknown -> exit 2 first
     sets = _overrides(p, args, [m.name])
+    check_outputs(args)
     return api.solve(p, m.name, progress=True,
                      on_step=live_hook_of(args, p), time_limit=getattr(args, "time_limit", None),
                      **sets.get(m.name, {}))
@@ -261,19 +288,37 @@ def finish_run(r: Result, args: argparse.Namespace) -> int:
         print(json.dumps(r.summary))
     else:
         print("\n".join(summary_lines(r.summary, units_for(r.problem.family, r.problem))))
-        if args.out:
-            print(f"saved to {args.out}/")
-        if args.record:
-            print(f"recording: {args.record} (open it with: trajopt view {args.record})")
+    print_outputs(args)
     return EXIT_OK if r.summary["status"] == "reached" else EXIT_OUTCOME
+
+
+def compare_methods(p: Any, text: str | None) -> list[Method]:
+    """The methods of ``compare --methods`` (comma-separated names; None: every method of
+    the family); an empty or repeated name is a :class:`ProblemError`."""
+    if text is None:
+        return family_methods(p.family)
+    names = [n.strip() for n in text.split(",")]
+    known = ", ".join(m.name for m in family_methods(p.family))
+    if not any(names):
+        raise ProblemError("names no method", file=p.source, field="--methods",
+                           fix=f"name one or more of: {known} (or leave --methods out for "
+                           "all)")
+    if "" in names:
+        raise ProblemError(f"'{text}' has an empty name", file=p.source, field="--methods",
+                           fix="separate the names by single commas, e.g. --methods "
+                           "relax,nlp")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ProblemError(f"names {', '.join(twice)} more than once", file=p.source,
+                           field="--methods", fix="name each method once")
+    return [get_method(p.family, n) for n in names]
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
     p = load(args.file)
-    names = [n.strip() for n in args.methods.split(",")] if args.methods else None
-    ms: list[Method] = ([get_method(p.family, n) for n in names] if names
-                        else family_methods(p.family))
+    ms = compare_methods(p, args.methods)
     sets = _overrides(p, args, [m.name for m in ms])
+    check_outputs(args, per_method=True)
     results = api.compare(p, [m.name for m in ms],
                           progress=True,
                           on_step=live_hook_of(args, p), options=sets,
@@ -292,15 +337,24 @@ def cmd_compare(args: argparse.Namespace) -> int:
         print(comparison_table(rows, units_for(p.family, p)))
         if any(row["baseline"] for row in rows):
             print("(baseline): plans no avoidance; its collisions do not fail the comparison")
+    print_outputs(args)
     # the comparison passes when every method that plans avoidance reached; the baselines
     # are there to be compared against, and collide by design
     judged = [row for row in rows if not row["baseline"]] or rows
     return EXIT_OK if all(row["status"] == "reached" for row in judged) else EXIT_OUTCOME
 
 
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (``trajopt solve: error: ... (see:
+    trajopt solve --help)``) and exit 2, as every other bad input of the command."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see: {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (subcommands register their handler as ``func``)."""
-    ap = argparse.ArgumentParser(prog="trajopt", description=__doc__.split("\n")[0])
+    ap = Parser(prog="trajopt", description=__doc__.split("\n")[0])
     ap.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
     sub = ap.add_subparsers(dest="command", required=True)
     s = sub.add_parser("list", help="list the bundled problems")
@@ -352,6 +406,8 @@ def _extend_parser(sub: argparse._SubParsersAction) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``trajopt`` console script; returns the exit code."""
     args = build_parser().parse_args(argv)
+    if not sys.stderr.isatty():  # piped or logged: no terminal colour codes from Rerun
+        os.environ.setdefault("NO_COLOR", "1")
     try:
         return args.func(args)
     except (ProblemError, SolverNotFound) as e:

@@ -11,6 +11,8 @@ import argparse
 
 from trajopt import api
 from trajopt.cli import add_time_limit, finish_run, live_hook_of
+from trajopt.cli.outputs import check_outputs
+from trajopt.core.errors import ProblemError
 from trajopt.families.tracking import as_tracking
 from trajopt.io.loader import load
 from trajopt.models.problem import Problem
@@ -24,9 +26,15 @@ def tracking_problem(path: str) -> Problem:
 def cmd_track(args: argparse.Namespace) -> int:
     """Run ``trajopt track``."""
     p = tracking_problem(args.file)
-    r = api.solve(p, "pid", progress=True,
-                  on_step=live_hook_of(args, p), time_limit=args.time_limit,
-                  **({"seed": args.seed} if args.seed is not None else {}))
+    check_outputs(args)
+    try:
+        r = api.solve(p, "pid", progress=True,
+                      on_step=live_hook_of(args, p), time_limit=args.time_limit,
+                      **({"seed": args.seed} if args.seed is not None else {}))
+    except ProblemError as e:  # e.g. --seed out of range: name the file given
+        if e.field == "method.pid.seed":
+            e = ProblemError(e.message, file=args.file, field="--seed", fix=e.fix)
+        raise e.located(p.source or args.file) from None
     return finish_run(r, args)
 
 
