@@ -120,6 +120,23 @@ def run(p: TrackingProblem, options: dict[str, Any], progress: Progress) -> Resu
     else:
         stats.update(plan_method="waypoints", plan_status="given")
         x_plan = waypoint_plan(p)
+    return fly(p, x_plan, targets=targets, seed=options["seed"], progress=progress,
+               stats=stats, parts=parts, outcome=plan_outcome, t0=t0)
+
+
+def fly(p: TrackingProblem, x_plan: np.ndarray, *, targets: np.ndarray | None = None,
+        seed: int = -1, progress: Progress | None = None, stats: dict[str, Any] | None = None,
+        parts: dict[str, Result] | None = None, outcome: Outcome = Outcome.CONVERGED,
+        t0: float | None = None) -> Result:
+    """Retime the plan ``x_plan`` (K, n, d), metres, with toppra within the problem's
+    deviation budgets and fly it with the PID tracker on the double integrator (the second
+    half of :func:`run`, for a plan made elsewhere: a benchmark flies ORCA's or a method's
+    plan under several noise seeds without planning again). ``seed`` >= 0 replaces the
+    file's disturbance seed; ``targets`` (n, d) defaults to the reference's end. Returns
+    the flight as an unjudged :class:`Result` of method ``pid``."""
+    t0 = time.perf_counter() if t0 is None else t0
+    stats = {"plan_source": p.plan_source} if stats is None else stats
+    progress = Progress(enabled=False) if progress is None else progress
     deadline.check()  # the plan may have used up the time limit: no retiming past it
     t1 = time.perf_counter()
     traj = retime(x_plan, p.v_max, p.a_max, corner_angle=p.corner_angle, margin=p.margin,
@@ -134,10 +151,10 @@ def run(p: TrackingProblem, options: dict[str, Any], progress: Progress) -> Resu
     t = np.arange(K) * p.dt
     x_ref, v_ref, a_ref = traj(t, 0), traj(t, 1), traj(t, 2)
     dist = p.disturbances
-    if options["seed"] >= 0:
+    if seed >= 0:
         from dataclasses import replace
 
-        dist = replace(dist, seed=options["seed"])
+        dist = replace(dist, seed=seed)
     progress.start(1, f"{p.name} pid")
     t2 = time.perf_counter()
     flight = simulate(x_ref, p.dt, p.pid, disturbances=dist, v_ref=v_ref, a_ref=a_ref,
@@ -151,10 +168,10 @@ def run(p: TrackingProblem, options: dict[str, Any], progress: Progress) -> Resu
         msg = (f"the PID loop is unstable on this model (sampled spectral radius {rho:.6f} "
                ">= 1; Routh-Hurwitz for (A.4.3) needs (Kd + drag) Kp > Ki)")
     return Result(
-        problem=p, method="pid", outcome=plan_outcome, t=t, x=flight.x,
+        problem=p, method="pid", outcome=outcome, t=t, x=flight.x,
         targets=traj.end if targets is None else np.asarray(targets, float),
         radii=p.radii, safety_radii=p.safety_radii, solve_wall_s=time.perf_counter() - t0,
-        stats=stats, message=msg, parts=parts,
+        stats=stats, message=msg, parts=parts or {},
         arrays={"x_ref": x_ref, "v_ref": v_ref, "a_ref": a_ref, "v": flight.v, "y": flight.y,
                 "dropped": flight.dropped, "u": flight.u, "saturated": flight.saturated,
                 "gust": flight.gust, "x_plan": x_plan, "t_plan": traj.sample_times,
