@@ -84,7 +84,7 @@ def warm_trajectory(p: PositionsProblem, kind: str) -> tuple[list[np.ndarray] | 
     from trajopt.formulations.positions_scp import segment_collisions
 
     reached = r.outcome == Outcome.CONVERGED and not segment_collisions(
-        np.asarray(r.x, float), p.radii, p.obstacles)[0]
+        np.asarray(r.x, float), p.kept_radii, p.obstacles)[0]
     return pieces, kind, r.solve_wall_s, reached
 
 
@@ -119,23 +119,27 @@ def split_legs(x: np.ndarray, leg_done: np.ndarray | None, n_legs: int) -> list[
 def guard(p: PositionsProblem, x: np.ndarray, outcome: Outcome, message: str,
           stats: dict) -> tuple[np.ndarray, Outcome, str]:
     """The final safety check of a horizon method's trajectory ``x`` (K, n, d): a
-    trajectory with an interval closer than the physical radii (on the continuous
+    trajectory with an interval closer than the kept radii (``p.kept_radii``: r* + E where
+    E is a margin, r* where it is the thesis's detection width; on the continuous
     segments) is replayed through the safety layer (:func:`trajopt.safety.positions.safe_replay`)
     and returned only if the replay is collision-free (``converged`` when it still ends at
     the plan's end, ``stalled`` otherwise); else it is an ``error``. Never a colliding
-    trajectory as a plan. Records ``stats["collisions_planned"]`` and ``stats["repaired"]``."""
+    trajectory (or one inside the kept radii) as a plan. Records
+    ``stats["collisions_planned"]`` (intervals inside the kept radii) and
+    ``stats["repaired"]``."""
     from trajopt.formulations.positions_scp import segment_collisions
 
-    bad, gap = segment_collisions(x, p.radii, p.obstacles)
+    kept = p.kept_radii
+    bad, gap = segment_collisions(x, kept, p.obstacles)
     stats["collisions_planned"] = bad
     stats["repaired"] = False
     if not bad or outcome in (Outcome.INFEASIBLE, Outcome.ERROR):
         return x, outcome, message
     from trajopt.safety.positions import safe_replay
 
-    why = f"the plan had {bad} colliding intervals (clearance {gap:.3g} m)"
-    y = safe_replay(x, p.radii, p.step_limits, p.obstacles)
-    if segment_collisions(y, p.radii, p.obstacles)[0]:
+    why = f"the plan had {bad} colliding intervals at the kept radii (clearance {gap:.3g} m)"
+    y = safe_replay(x, kept, p.step_limits, p.obstacles)
+    if segment_collisions(y, kept, p.obstacles)[0]:
         return x, Outcome.ERROR, why + "; the safe replay did not remove them"
     stats["repaired"] = True
     arrived = float(np.linalg.norm(y[-1] - x[-1], axis=1).max()) <= 0.5 * p.goal_tolerance

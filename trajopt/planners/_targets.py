@@ -12,6 +12,7 @@ from scipy.spatial import cKDTree
 
 from trajopt.core.errors import ProblemError
 from trajopt.families.positions import PositionsProblem
+from trajopt.models.problem import MARGIN
 from trajopt.models.result import Outcome, Result
 
 
@@ -44,16 +45,24 @@ def check_goals(p: PositionsProblem, target: np.ndarray, margin: float, what: st
 
     Without the safety layer, Q-CAC keeps apart every pair within the detection distance
     r_i + r_j + margin (r = r* + E), so goals that close are rejected. With it, only goals
-    closer than the physical radii sum r*_i + r*_j cannot both be occupied; the safety
-    widths of the vehicles whose goals are closer than the detection distance are reduced
-    instead (:func:`fitted_safety_radii`)."""
+    closer than the kept radii sum (``p.kept_radii``: r* + E where E is a margin, r* where
+    it is the thesis's detection width) cannot both be occupied by a run that keeps them;
+    the Q-CAC widths of the vehicles whose goals are closer than the detection distance
+    are reduced instead (:func:`fitted_safety_radii`), never below the kept radii."""
     if safety_layer:
-        for i, j, d in _close_pairs(target, p.radii, strict=True)[:1]:
+        kept = p.kept_radii
+        for i, j, d in _close_pairs(target, kept, strict=True)[:1]:
+            margin_kept = p.agents[i].safety_meaning == MARGIN
+            fix = (f"move the {what.split('[')[0]}s at least r_i + r_j = "
+                   f"{kept[i] + kept[j]:.4g} m apart"
+                   + (", lower safety (E), or set [team] safety_meaning = \"detection\""
+                      if margin_kept else ""))
             raise ProblemError(
                 f"targets of '{p.agents[i].name}' and '{p.agents[j].name}' are {d:.4g} m "
-                f"apart, closer than their radii sum {p.radii[i] + p.radii[j]:.4g} m, so they "
-                "cannot both be occupied", file=p.source, field=f"agents[{j}].{what}",
-                fix=f"move the {what.split('[')[0]}s at least r*_i + r*_j apart")
+                f"apart, closer than their kept radii sum {kept[i] + kept[j]:.4g} m "
+                f"({'r* + E' if margin_kept else 'r*'}), so they cannot both be occupied "
+                "by a run that keeps them", file=p.source, field=f"agents[{j}].{what}",
+                fix=fix)
         return
     for i, j, d in _close_pairs(target, p.safety_radii + margin / 2, strict=False)[:1]:
         thr = p.safety_radii[i] + p.safety_radii[j] + margin
@@ -68,16 +77,20 @@ def check_goals(p: PositionsProblem, target: np.ndarray, margin: float, what: st
 
 def fitted_safety_radii(p: PositionsProblem, targets: list[np.ndarray], margin: float
                          ) -> np.ndarray:
-    """Safety radii r* + E' (n,) for Q-CAC with the safety layer: E' = E, except that a
-    vehicle whose target is within the detection distance of another's gets at most 0.49
-    of the pair's free gap (distance - r*_i - r*_j - margin), so that no two targets are in
-    conflict and both can be reached (the safety layer keeps the physical radii apart)."""
+    """Detection radii r' (n,) for Q-CAC with the safety layer: r' = r* + E, except that a
+    vehicle whose target is within the detection distance of another's gets at most its
+    kept radius plus 0.49 of the pair's free gap (distance - kept_i - kept_j - margin), so
+    that no two targets are in conflict and both can be reached. The safety layer keeps the
+    kept radii (``p.kept_radii``) apart whatever r' is: fitting widens nothing the run
+    promises; with E a margin (kept = r* + E) and targets at least the kept radii sum apart
+    it only trims Q-CAC's detection of pairs that end exactly at that distance."""
     r = p.safety_radii.copy()
+    kept = p.kept_radii
     for tg in targets:
         for i, j, d in _close_pairs(tg, r + margin / 2, strict=False):
-            cap = max(0.0, 0.49 * (d - p.radii[i] - p.radii[j] - margin))
+            cap = max(0.0, 0.49 * (d - kept[i] - kept[j] - margin))
             for k in (i, j):
-                r[k] = min(r[k], p.radii[k] + cap)
+                r[k] = min(r[k], kept[k] + cap)
     return r
 
 

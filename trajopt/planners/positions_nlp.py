@@ -20,8 +20,10 @@ The initial point comes from the ``relax`` method's trajectory (``warm_start =
 "relax"``, falling back to ``consensus`` while that method is not installed), from the
 ``consensus`` method's, or from straight lines at 95 % of the step bound. Ipopt's
 infeasible / failed statuses are the run's outcome (``infeasible`` / ``error``), never a
-success. The final trajectory is checked on its continuous segments against the physical
-radii (:func:`~trajopt.planners._positions_nlp_guess.guard`): one that collides (the knot
+success. The separations guarantee the kept radii (``p.kept_radii``: r* + E where E is a
+margin, r* where it is the thesis's detection width) on the segments, and the final
+trajectory is checked on its continuous segments against them
+(:func:`~trajopt.planners._positions_nlp_guess.guard`): one that enters them (the knot
 radii guard the segments only up to Ipopt's tolerance, and a suboptimal receding window
 is executed) is replayed through the safety layer, or reported as an ``error``.
 """
@@ -67,6 +69,13 @@ from trajopt.planners._positions_nlp_guess import (
 
 #: Automatic horizon: N = ceil(HORIZON_SLACK * straight-line steps) + HORIZON_EXTRA.
 HORIZON_SLACK = 1.25
+#: Planning margin (metres) added to the wanted radius r* + E of a vehicle whose E is a
+#: kept margin: the knot separations then hold r* + E on the segments with Ipopt's
+#: constraint tolerance to spare (the final guard replays a plan inside the kept radii).
+KEEP_MARGIN = 1e-6
+#: A stride whose guaranteed segment clearance is this close (metres) below the kept radii
+#: sum still counts as keeping it (sqrt(kappa^2 - l^2/4) rounds; it is exact otherwise).
+GUARANTEE_TOL = 1e-9
 HORIZON_EXTRA = 10
 #: Size budget of one program: knot separations (pairs and spheres times knots). The
 #: automatic stride keeps the full program within it; ``receding = "auto"`` switches to the
@@ -148,13 +157,25 @@ def auto_horizon(p: PositionsProblem, targets: np.ndarray) -> int:
     return int(np.ceil(HORIZON_SLACK * steps.max())) + HORIZON_EXTRA
 
 
+def _separation_args(p: PositionsProblem, targets: np.ndarray) -> tuple:
+    """The arguments of :func:`separations` for ``p``: starts, targets, the kept radii
+    (``p.kept_radii``: the floor every separation guarantees, r* + E where E is a margin,
+    r* where it is the thesis's detection width), the wanted radii r* + E (plus
+    :data:`KEEP_MARGIN` where they are the kept ones, so that Ipopt's tolerance stays
+    outside them), the step bounds and the obstacles."""
+    kept = p.kept_radii
+    wanted = p.safety_radii + np.where((kept > p.radii) & (kept >= p.safety_radii),
+                                       KEEP_MARGIN, 0.0)
+    return p.starts, targets, kept, wanted, p.step_limits, p.obstacles
+
+
 def auto_stride(p: PositionsProblem, targets: np.ndarray, steps: int) -> int:
     """Steps per knot segment for a program over ``steps`` steps: the smallest stride S
     with ceil(steps / S) knots times the knot separations within :data:`SIZE_BUDGET`, but
     no longer than the largest S that keeps the half segment bound S l/2 within
     MAX_INFLATION sigma for every separation and the guaranteed margin positive (1 when no
     longer stride does)."""
-    args = (p.starts, targets, p.radii, p.safety_radii, p.step_limits, p.obstacles)
+    args = _separation_args(p, targets)
     seps, _ = separations(*args)
     if not seps:
         return 1
@@ -163,7 +184,7 @@ def auto_stride(p: PositionsProblem, targets: np.ndarray, steps: int) -> int:
     longest = min(int(np.floor(2 * MAX_INFLATION * x.sigma / x.ell)) for x in seps)
     for S in range(min(need, longest), 1, -1):
         margin = guaranteed_margin(separations(*args, stride=S)[0])
-        if margin is not None and margin > 0:
+        if margin is not None and margin >= -GUARANTEE_TOL:
             return S
     return 1
 
@@ -175,7 +196,7 @@ def sampled_stride(p: PositionsProblem, targets: np.ndarray, steps: int) -> int:
     MAX_INFLATION (never below :func:`auto_stride`). The obstacle guards are exact for any
     stride (the formulation's docstring)."""
     base = auto_stride(p, targets, steps)
-    args = (p.starts, targets, p.radii, p.safety_radii, p.step_limits, p.obstacles)
+    args = _separation_args(p, targets)
     seps, _ = separations(*args)
     want = max(base, int(np.ceil(steps / SAMPLED_KNOTS)))
     if seps:
@@ -183,7 +204,7 @@ def sampled_stride(p: PositionsProblem, targets: np.ndarray, steps: int) -> int:
                                        for x in seps)))
     for S in range(want, base, -1):
         margin = guaranteed_margin(separations(*args, stride=S)[0])
-        if margin is None or margin > 0:
+        if margin is None or margin >= -GUARANTEE_TOL:
             return S
     return base
 
@@ -393,7 +414,7 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
     """One single-goal problem (a plain problem, or one leg of a tour from its start):
     (knots (K, n, d), outcome, message, stats)."""
     targets = consensus_targets(p)
-    radii, safety, limits = p.radii, p.safety_radii, p.step_limits
+    radii, safety, limits = _separation_args(p, targets)[2:5]
     why = unreachable(targets, radii, p.obstacles)
     if why and (o["terminal"] == "equality" or o["receding"] == "on"):
         return p.starts[None], Outcome.INFEASIBLE, ("no collision-free trajectory ends at "

@@ -436,7 +436,8 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     net = nw.make(p.network, p.graph.adjacency, p.starts)
     agree = net is not None and p.protocol in AGREEMENT
     pl = _Planner(p, {**options, "fitted_radii": fitted}, net)
-    guard = SafetyFilter(p.radii, p.step_limits, p.obstacles, mode=options["mode"]) \
+    # the layer keeps the kept radii (r* + E for a margin, r* for a detection width)
+    guard = SafetyFilter(p.kept_radii, p.step_limits, p.obstacles, mode=options["mode"]) \
         if layer else None
     xs = [p.starts.astype(float)]
     step_ms: list[float] = []

@@ -16,16 +16,17 @@ feasible iterate collision-free on the continuous segments are in
    l1 merit (objective + ``mu`` times the separation deficit) decreases, and the trust region
    grows or shrinks with the ratio of actual to predicted decrease;
 3. the sweeps aim at the physical radii until an iterate clears them, then at the safety
-   radii r* + E, grouping the pairs short of separation into blocks once the deficit
-   stalls; the run stops when the iterate is feasible and the merit stops improving,
-   when it is clear of r* and its deficit to r* + E stalls, or when ``max_wall_s`` has
-   passed. The plan is the last iterate clear of r* + E, else the best one clear of r*
-   (flagged in ``stats["plan"]``), else the warm start's own trajectory, or the run is
-   ``stalled``; the knots
-   are split onto the dt grid (every agent at the same fractions, more sub-steps where a
-   knot segment is longer than the stride allows) and trimmed after arrival;
-4. a final check of the continuous segments against the physical radii: a trajectory that
-   still collides is replayed through the safety layer or reported as an ``error``
+   radii r* + E (never below the kept radii ``p.kept_radii``: r* + E where E is a margin,
+   r* where it is the thesis's detection width), grouping the pairs short of separation
+   into blocks once the deficit stalls; the run stops when the iterate is feasible and
+   the merit stops improving, when it is clear of the kept radii and its deficit to
+   r* + E stalls, or when ``max_wall_s`` has passed. The plan is the last iterate clear
+   of r* + E, else the best one clear of the kept radii (flagged in ``stats["plan"]``),
+   else the warm start's own trajectory, or the run is ``stalled``; the knots are split
+   onto the dt grid (every agent at the same fractions, more sub-steps where a knot
+   segment is longer than the stride allows) and trimmed after arrival;
+4. a final check of the continuous segments against the kept radii: a trajectory that
+   still enters them is replayed through the safety layer or reported as an ``error``
    (:func:`~trajopt.planners._positions_nlp_guess.guard`), never returned as a plan.
 """
 
@@ -52,6 +53,7 @@ from trajopt.formulations.positions_scp import (
     retime,
 )
 from trajopt.frontends.sampling import front_guess, path_guess
+from trajopt.models.problem import DETECTION
 from trajopt.models.result import Outcome, Result
 from trajopt.planners import check_range, check_solver, register
 from trajopt.planners._positions_nlp_guess import finish_legs, from_state, leg_problems
@@ -523,7 +525,8 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
     t_leg = time.perf_counter()
     targets = consensus_targets(p)
     stats: dict[str, Any] = {}
-    why = unreachable(targets, p.radii, p.obstacles)
+    kept = p.kept_radii   # the radii the plan keeps: r* + E (a margin) or r* (detection)
+    why = unreachable(targets, kept, p.obstacles)
     if why:
         return p.starts[None], Outcome.INFEASIBLE, ("no collision-free trajectory ends at "
                                                     "the targets: " + "; ".join(why)), stats
@@ -540,7 +543,7 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
             f"horizon {H} steps is shorter than the straight-line time of agent "
             f"{int(np.argmax(dist / step))} ({straight} steps at its step bound)"), stats
     rho = p.safety_radii
-    sigma = pair_sigma(p.starts, targets, p.radii, rho)
+    sigma = pair_sigma(p.starts, targets, kept, rho)
     warm, source = None, "bend" if paths is None else "sampling paths"
     flown = None   # the crowd's own trajectory (safe at the physical radii): the fallback
     if o["warm"] == "crowd" and paths is None:   # [sampling]: the front end's paths first
@@ -583,7 +586,7 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
     if o["max_wall_s"]:   # the budget covers the warm start too
         o = dict(o, max_wall_s=max(1e-3, o["max_wall_s"] - (time.perf_counter() - t_leg)))
     first = pair_sigma(p.starts, targets, p.radii, p.radii)   # the physical radii sums
-    knots = scp(qp, knots, sigma, rho, pieces, o, stats, progress, radii=p.radii,
+    knots = scp(qp, knots, sigma, rho, pieces, o, stats, progress, radii=kept,
                 sigma_first=first if o["clear_first"] else None)
     if not stats["clear"] and warm is not None:
         # the SCP never got its knots clear; the crowd's own trajectory is a plan
@@ -604,8 +607,11 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
     if stats["clear"] == "physical":
         stats["safety_gap"] = clearance(knots, rho, pieces)
     stats["plan"] = "scp" if stats["clear"] == "safety" else (
-        "scp at r*: clear of the physical radii r*, not of the safety radii r* + E (the "
-        f"closest pair {-stats['safety_gap']:.3g} m inside them)")
+        "scp at r*: clear of the kept radii (r*, E a detection width), not of the safety "
+        f"radii r* + E (the closest pair {-stats['safety_gap']:.3g} m inside them)"
+        if p.agents[0].safety_meaning == DETECTION else
+        "scp at r* + E: clear of the kept radii r* + E, within the planning margin of them "
+        f"(the closest pair {-stats['safety_gap']:.3g} m inside r* + E + margin)")
     fine = arrival_trim(fine, targets, ARRIVAL_FRACTION * p.goal_tolerance)
     return fine, Outcome.CONVERGED, "", stats
 

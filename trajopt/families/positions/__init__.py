@@ -232,7 +232,11 @@ def parse_obstacles(r: Reader, dim: int) -> tuple[Obstacle, ...]:
 def check_free_space(r: Reader, agents: tuple[Agent, ...], obstacles: tuple[Obstacle, ...],
                      waypoints: list[np.ndarray] | None = None) -> None:
     """Starts, goals and every leg of waypoints (``waypoints[i]`` (k, dim) of agent i,
-    the same k for all) must not lie in an obstacle or overlap another agent."""
+    the same k for all) must keep every agent's kept radius (:attr:`Agent.kept_radius`:
+    r* + E where E is a margin, r* where it is the thesis's detection width) clear of the
+    obstacles and of the other agents' kept radii: a run that keeps them cannot start or
+    end closer, so the file is rejected here (``trajopt check``), never silently judged at
+    a smaller radius."""
     sets = [(what, [getattr(a, what) for a in agents]) for what in ("start", "goal")]
     for k in range(len(waypoints[0]) if waypoints else 0):
         sets.append((f"waypoints[{k}]", [w[k] for w in waypoints]))
@@ -248,6 +252,14 @@ def check_free_space(r: Reader, agents: tuple[Agent, ...], obstacles: tuple[Obst
                                   f"lies inside obstacle '{ob.name}' (clearance "
                                   f"{d - a.radius:.4g} m)",
                                   fix=f"move the {noun} out of the obstacle")
+                if d < a.kept_radius:
+                    raise r.error(f"agents[{i}].{what}",
+                                  f"is {d:.4g} m from obstacle '{ob.name}', inside the safety "
+                                  f"radius r* + E = {a.kept_radius:.4g} m that every method "
+                                  "keeps (E is a kept margin)",
+                                  fix=f"move the {noun} at least r* + E from the obstacle, "
+                                  "lower safety (E), or set [team] safety_meaning = "
+                                  '"detection" (E only widens conflict detection)')
         overlap = _first_overlap([p for _, _, p in pts], [a.radius for _, a, _ in pts])
         if overlap is not None:
             (_i, a, p), (j, b, q) = pts[overlap[0]], pts[overlap[1]]
@@ -256,6 +268,17 @@ def check_free_space(r: Reader, agents: tuple[Agent, ...], obstacles: tuple[Obst
                           f"overlaps agent '{a.name}' (centres {d:.4g} m apart, radii "
                           f"sum {a.radius + b.radius:.4g} m)",
                           fix=f"move the {noun}s apart")
+        overlap = _first_overlap([p for _, _, p in pts], [a.kept_radius for _, a, _ in pts])
+        if overlap is not None:
+            (_i, a, p), (j, b, q) = pts[overlap[0]], pts[overlap[1]]
+            d = float(np.linalg.norm(p - q))
+            raise r.error(f"agents[{j}].{what}",
+                          f"is {d:.4g} m from agent '{a.name}', closer than their safety "
+                          f"radii sum r_i + r_j = {a.kept_radius + b.kept_radius:.4g} m "
+                          "(r = r* + E) that every method keeps (E is a kept margin)",
+                          fix=f"move the {noun}s at least r_i + r_j apart, lower safety "
+                          '(E), or set [team] safety_meaning = "detection" (E only widens '
+                          "conflict detection)")
 
 
 def _first_overlap(points: list[np.ndarray], radii: list[float]) -> tuple[int, int] | None:
