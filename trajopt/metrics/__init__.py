@@ -13,10 +13,13 @@ min_clearance, collisions, min_safety_clearance, max_violation, goal_error_max,
 path_length_total``
 
 Status rules: the planner's ``infeasible``/``error`` stand; otherwise any collision, or a
-``max_violation`` above the family's tolerance, is ``collided``; otherwise a converged run
-whose ``goal_error_max`` is within the goal tolerance is ``reached``; anything else is
-``stalled`` (as is a run the family finds short of its task, e.g. a tour whose legs were
-not all visited in order).
+``max_violation`` above the family's tolerance, is ``collided``; otherwise a run that
+entered a kept safety radius (the family's ``Measures.unsafe``: positions and tracking,
+``min_safety_clearance`` below ``-trajopt.metrics.positions.SAFETY_TOL`` against the kept
+radii r* + E, or r* where E is the thesis's detection width) is ``unsafe``, its message
+naming the worst pair and time; otherwise a converged run whose ``goal_error_max`` is
+within the goal tolerance is ``reached``; anything else is ``stalled`` (as is a run the
+family finds short of its task, e.g. a tour whose legs were not all visited in order).
 """
 
 from __future__ import annotations
@@ -50,6 +53,8 @@ class Measures:
     violation_tolerance: float = 1e-6
     extra_status_checks: list[str] = field(default_factory=list)  #: reasons for 'collided'
     unmet: list[str] = field(default_factory=list)  #: reasons a run is not 'reached'
+    #: reasons for 'unsafe': the run keeps the physical radii but enters a kept safety radius
+    unsafe: list[str] = field(default_factory=list)
 
 
 #: A family's judge: the measures of one result.
@@ -144,13 +149,18 @@ def evaluate(result: Result) -> dict[str, Any]:
     elif (f.get("collisions") or 0) > 0 or (f.get("max_violation") or 0) > m.violation_tolerance \
             or m.extra_status_checks:
         status = Status.COLLIDED
+    elif m.unsafe:
+        status = Status.UNSAFE
     elif result.outcome == Outcome.CONVERGED and not m.unmet and (
             f.get("goal_error_max") is None or f["goal_error_max"] <= m.goal_tolerance):
         status = Status.REACHED
     else:
         status = Status.STALLED
     f["status"] = str(status)
-    if (m.extra_status_checks or m.unmet) and not f["message"]:
+    if status == Status.UNSAFE:  # the worst pair and time lead the message
+        note = "; ".join(m.unsafe)
+        f["message"] = f"{note}; {f['message']}" if f["message"] else note
+    elif (m.extra_status_checks or m.unmet) and not f["message"]:
         f["message"] = "; ".join(m.extra_status_checks + m.unmet)
     if f.get("solver_failures") or f.get("solver_inaccurate"):
         note = (f"{f.get('solver_failures') or 0} of {f.get('solver_calls')} solver calls "

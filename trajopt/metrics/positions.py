@@ -81,18 +81,22 @@ def obstacle_clearances(x: np.ndarray, radii: np.ndarray, obstacles: tuple[Obsta
     return out
 
 
-def clearance_fields(x: np.ndarray, radii: np.ndarray, safety_radii: np.ndarray,
+def clearance_fields(x: np.ndarray, radii: np.ndarray, kept_radii: np.ndarray,
                      obstacles: tuple[Obstacle, ...]) -> dict[str, Any]:
     """``min_clearance``, ``collisions``, ``min_safety_clearance`` of a trajectory.
 
+    ``min_clearance`` is measured against the physical radii ``radii`` (n,),
+    ``min_safety_clearance`` against the kept radii ``kept_radii`` (n,)
+    (:attr:`trajopt.models.problem.Agent.kept_radius`: r* + E where E is a margin, r*
+    where it is the thesis's detection width), both metres on the continuous segments.
     ``collisions`` counts (pair or vehicle-obstacle) x interval combinations with negative
     clearance. Obstacles have no safety width: the safety clearance to an obstacle uses the
-    vehicle's safety radius alone.
+    vehicle's kept radius alone.
     """
     mins, minsafe, collisions = [np.inf], [np.inf], 0
     if x.shape[1] > 1:  # reduced chunk by chunk: no (K-1, P) array for big teams
         i, j = np.triu_indices(x.shape[1], 1)
-        shift = (radii[i] + radii[j]) - (safety_radii[i] + safety_radii[j])
+        shift = (radii[i] + radii[j]) - (kept_radii[i] + kept_radii[j])
         for _s, _e, c in _pair_clearance_chunks(x, radii, i, j):
             mins.append(float(c.min()))
             minsafe.append(float((c + shift).min()))
@@ -100,13 +104,77 @@ def clearance_fields(x: np.ndarray, radii: np.ndarray, safety_radii: np.ndarray,
     if obstacles:
         c = obstacle_clearances(x, radii, obstacles)
         mins.append(float(c.min()))
-        minsafe.append(float((c + radii[None, :, None] - safety_radii[None, :, None]).min()))
+        minsafe.append(float((c + radii[None, :, None] - kept_radii[None, :, None]).min()))
         collisions += int((c < 0).sum())
     return {
         "min_clearance": min(mins),
         "collisions": collisions,
         "min_safety_clearance": min(minsafe),
     }
+
+
+#: Numerical tolerance of the kept radii, metres: a run whose continuous segments come
+#: closer than the sum of the kept radii (or a kept radius to an obstacle) by more than
+#: this is ``unsafe``. 1 micrometre: the safety layer's exact repair keeps them to rounding
+#: (1e-12 m), the horizon methods' final guard replays anything inside them, and no team's
+#: tolerance to be flown (a tracking error) is anywhere near it.
+SAFETY_TOL = 1e-6
+
+
+def kept_radii_of(result: Result) -> np.ndarray:
+    """The radii ``result`` is judged to keep, shape (n,), metres: the problem's
+    ``kept_radii`` (r* + E where E is a margin, r* where it is a detection width), else
+    (a problem without them) the result's safety radii."""
+    kept = getattr(result.problem, "kept_radii", None)
+    safety = np.asarray(result.safety_radii if result.safety_radii is not None
+                        else result.radii, float)
+    if kept is None or np.shape(kept) != safety.shape:
+        return safety
+    return np.asarray(kept, float)
+
+
+def worst_safety_entry(t: np.ndarray, x: np.ndarray, kept_radii: np.ndarray,
+                       obstacles: tuple[Obstacle, ...], names: list[str]) -> str:
+    """Where a trajectory comes deepest into the kept radii: the pair (or vehicle and
+    obstacle), how deep (metres) and the interval's start time (seconds), as one sentence.
+    ``t`` (K,) s, ``x`` (K, n, d) and ``kept_radii`` (n,) metres."""
+    worst, where = np.inf, ""
+    K = x.shape[0]
+
+    def at(k: int) -> float:
+        return float(t[min(k, K - 1)])
+
+    if x.shape[1] > 1:
+        i, j = np.triu_indices(x.shape[1], 1)
+        for s, _e, c in _pair_clearance_chunks(x, kept_radii, i, j):
+            k, m = np.unravel_index(int(np.argmin(c)), c.shape)
+            if c[k, m] < worst:
+                worst = float(c[k, m])
+                where = (f"'{names[i[m]]}' and '{names[j[m]]}' at t = {at(s + k):.4g} s")
+    if obstacles:
+        c = obstacle_clearances(x, kept_radii, obstacles)
+        k, a, b = np.unravel_index(int(np.argmin(c)), c.shape)
+        if c[k, a, b] < worst:
+            worst = float(c[k, a, b])
+            where = f"'{names[a]}' and obstacle '{obstacles[b].name}' at t = {at(k):.4g} s"
+    return (f"entered the kept safety radii by {-worst:.4g} m (tolerance {SAFETY_TOL:g} m): "
+            f"{where}")
+
+
+def safety_check(result: Result, x: np.ndarray, fields: dict[str, Any],
+                 obstacles: tuple[Obstacle, ...]) -> list[str]:
+    """The reason ``result`` (trajectory ``x`` (K, n, d) metres) is ``unsafe``: it has no
+    collision (``fields["collisions"]``) but its ``min_safety_clearance`` is below
+    ``-SAFETY_TOL``; empty when it keeps the kept radii (or collides: that verdict
+    stands)."""
+    ms = fields.get("min_safety_clearance")
+    if ms is None or not np.isfinite(ms) or ms >= -SAFETY_TOL or fields.get("collisions"):
+        return []
+    names = [getattr(a, "name", str(k)) for k, a in
+             enumerate(getattr(result.problem, "agents", ()))]
+    names += [str(k) for k in range(len(names), x.shape[1])]
+    return [worst_safety_entry(np.asarray(result.t, float), x, kept_radii_of(result),
+                               obstacles, names)]
 
 
 def step_violation(x: np.ndarray, limits: np.ndarray) -> float:
@@ -189,8 +257,8 @@ def measure(result: Result) -> Measures:
     p = result.problem
     x = result.x
     radii = np.asarray(result.radii, float)
-    safety = np.asarray(result.safety_radii, float)
-    fields = clearance_fields(x, radii, safety, tuple(getattr(p, "obstacles", ())))
+    obstacles = tuple(getattr(p, "obstacles", ()))
+    fields = clearance_fields(x, radii, kept_radii_of(result), obstacles)
     limits = p.step_limits if hasattr(p, "step_limits") else None
     viol = 0.0
     if limits is not None and result.stats.get("step_bounded", True):
@@ -217,4 +285,5 @@ def measure(result: Result) -> Measures:
         fields["legs_visited"] = sum(v >= 0 for v in visits)
         if visits[-1] < 0 or min(visits) < 0:
             unmet.append(f"visited {fields['legs_visited']} of {len(legs)} tour legs in order")
-    return Measures(fields=fields, goal_tolerance=tol, unmet=unmet)
+    return Measures(fields=fields, goal_tolerance=tol, unmet=unmet,
+                    unsafe=safety_check(result, x, fields, obstacles))

@@ -8,8 +8,11 @@ obstacle has collided, whatever the plan said. Tracking fields:
 ``tracking_rmse``, ``tracking_max_error``
     RMS and maximum over samples and drones of |x - x_ref|, metres (x_ref: the retimed
     reference on the same times).
-``reference_min_clearance``
-    The same clearance measured on the reference, metres (is the plan itself safe?).
+``reference_min_clearance``, ``reference_min_safety_clearance``
+    The same clearances measured on the reference, metres (is the plan itself safe?):
+    against the physical radii r* and against the kept radii (r* + E where E is a margin,
+    r* where it is a detection width), as ``min_clearance`` / ``min_safety_clearance``
+    are on the flown trajectory.
 ``retime_duration``, ``retime_max_velocity_ratio``, ``retime_max_accel_ratio``, ``retime_limits_ok``
     The retimed reference's length in seconds and its worst |v_a|/v_max_a, |a_a|/a_max_a
     on the output samples (toppra's grid, midpoints and the tracker's samples).
@@ -23,7 +26,8 @@ obstacle has collided, whatever the plan said. Tracking fields:
     Where the plan came from and its own verdict.
 
 A retimed reference that breaks its limits, or a drone that leaves the arena, makes the
-run ``collided`` (a hard-constraint violation).
+run ``collided`` (a hard-constraint violation); a flight that keeps r* but enters a kept
+safety radius is ``unsafe`` (the worst pair and time in the message), as a plan is.
 """
 
 from __future__ import annotations
@@ -31,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from trajopt.metrics import Measures, evaluate
-from trajopt.metrics.positions import clearance_fields
+from trajopt.metrics.positions import clearance_fields, kept_radii_of, safety_check
 from trajopt.models.geometry import path_length
 from trajopt.models.result import Result
 from trajopt.tracking.retime import LIMIT_TOL, limit_ratios
@@ -54,9 +58,9 @@ def measure(result: Result) -> Measures:
     p = result.problem
     x = np.asarray(result.x, float)
     radii = np.asarray(result.radii, float)
-    safety = np.asarray(result.safety_radii, float)
+    kept = kept_radii_of(result)
     obstacles = tuple(p.obstacles)
-    f = clearance_fields(x, radii, safety, obstacles)
+    f = clearance_fields(x, radii, kept, obstacles)
     f["max_violation"] = max(0.0, -f["min_clearance"])
     if result.targets is not None:
         f["goal_error_max"] = float(np.linalg.norm(x[-1] - result.targets, axis=1).max())
@@ -70,8 +74,9 @@ def measure(result: Result) -> Measures:
     checks: list[str] = []
     if "x_ref" in arr:
         f["tracking_rmse"], f["tracking_max_error"] = tracking_errors(x, arr["x_ref"])
-        f["reference_min_clearance"] = clearance_fields(
-            np.asarray(arr["x_ref"]), radii, safety, obstacles)["min_clearance"]
+        ref = clearance_fields(np.asarray(arr["x_ref"]), radii, kept, obstacles)
+        f["reference_min_clearance"] = ref["min_clearance"]
+        f["reference_min_safety_clearance"] = ref["min_safety_clearance"]
         rv, ra = limit_ratios(arr["v_ref"], arr["a_ref"], p.v_max, p.a_max)
         rv = max(rv, s.get("retime_max_velocity_ratio", 0.0))
         ra = max(ra, s.get("retime_max_accel_ratio", 0.0))
@@ -92,4 +97,4 @@ def measure(result: Result) -> Measures:
                 ((x < p.arena_lo) | (x > p.arena_hi)).any(axis=(0, 2)))[0]})
             checks.append("left the arena: " + ", ".join(out))
     return Measures(fields=f, goal_tolerance=float(p.goal_tolerance),
-                    extra_status_checks=checks)
+                    extra_status_checks=checks, unsafe=safety_check(result, x, f, obstacles))

@@ -29,10 +29,12 @@ from trajopt.models.state import POSITIONS, QUATERNIONS, StateKind
 class Status(StrEnum):
     """The verdict of a run (``summary["status"]``)."""
 
-    REACHED = "reached"  #: every agent at its target, no collision, no violation
+    REACHED = "reached"  #: every agent at its target, no collision, no violation, kept radii kept
     STALLED = "stalled"  #: no collision, but some agent did not arrive within the budget
     INFEASIBLE = "infeasible"  #: the solver proved (or reported) the problem infeasible
     COLLIDED = "collided"  #: a collision or a hard-constraint violation occurred
+    #: no collision, but the run entered a kept safety radius (r* + E where E is a margin)
+    UNSAFE = "unsafe"
     ERROR = "error"  #: the solver failed (numerical trouble, exception, time-out)
 
 
