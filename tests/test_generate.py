@@ -69,10 +69,21 @@ def test_antipodal_shell_closest_starts_exactly_spacing_apart(n):
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_spacing_just_above_touching_is_accepted(dim):
-    """The edge of what the generator accepts: neighbours 2.001 r* apart (gaps of 90 um)."""
-    p = parse_data(gen(kind="antipodal", n=20, dim=dim, spacing_radii=2.001), "t.toml")
+    """The edge of what the generator accepts: neighbours 2.001 r* apart (gaps of 90 um)
+    when E = 0; with E > 0 (a kept margin) the edge is 2 (r* + E), and just below it the
+    generator names the field and the fix."""
+    p = parse_data(gen(kind="antipodal", n=20, dim=dim, spacing_radii=2.001, safety=0.0),
+                   "t.toml")
     assert min_pair_distance(p.starts) == pytest.approx(2.001 * 0.09, rel=1e-9)
     assert min_pair_distance(p.starts) > 0.18
+    edge = 2 * (0.09 + 0.03) / 0.09
+    p = parse_data(gen(kind="antipodal", n=20, dim=dim, spacing_radii=edge * (1 + 1e-6),
+                       safety=0.03), "t.toml")
+    assert min_pair_distance(p.starts) >= 2 * p.kept_radii.max()
+    with pytest.raises(ProblemError, match="spacing_radii") as e:
+        parse_data(gen(kind="antipodal", n=20, dim=dim, spacing_radii=edge * (1 - 1e-3),
+                       safety=0.03), "t.toml")
+    assert "safety" in e.value.fix
 
 
 def test_standard_crowd_case_defaults():

@@ -140,7 +140,7 @@ def test_thesis_experiments_declare_a_detection_width_and_the_rest_a_margin() ->
 # -- check rejects what cannot be kept ----------------------------------------------------
 def _file(tmp_path: Path, body: str) -> Path:
     f = tmp_path / "close.toml"
-    f.write_text('family = "positions"\n' + body)
+    f.write_text('family = "positions"\n' + body + '\n[graph]\ntopology = "complete"\n')
     return f
 
 
@@ -214,7 +214,8 @@ def _synthetic(gap: float, meaning: str = MARGIN) -> Result:
     f = {"family": "positions", "team": {"radius": 0.1, "safety": 0.1,
                                          "safety_meaning": meaning},
          "agents": [{"name": "a", "start": [-2.0, 0.0], "goal": [2.0, 0.0]},
-                    {"name": "b", "start": [2.0, 1.0], "goal": [-2.0, 1.0]}]}
+                    {"name": "b", "start": [2.0, 1.0], "goal": [-2.0, 1.0]}],
+         "graph": {"topology": "complete"}}
     p = parse_data(f, Path("synthetic.toml"))
     y = (0.2 + gap) / 2
     x = np.array([[[-2.0, 0.0], [2.0, 1.0]],
@@ -266,23 +267,43 @@ def test_a_detection_width_is_judged_at_r_star() -> None:
     assert r.summary["min_safety_clearance"] == pytest.approx(0.1)
 
 
-def test_cli_solve_exits_1_on_unsafe(tmp_path: Path) -> None:
-    """``trajopt solve`` of a margin file with the safety layer off (Q-CAC alone keeps
-    only the thesis's guarantee) on a head-on swap exits 1 when the verdict is unsafe, 0
-    when reached: never 0 for an unsafe run."""
+LANES = """
+[team]
+radius = 0.1
+safety = 0.1
+[[agents]]
+name = "a"
+start = [0.0, 0.0]
+goal = [3.0, 0.0]
+[[agents]]
+name = "b"
+start = [3.0, 0.3]
+goal = [0.0, 0.3]
+"""
+
+
+def test_cli_solve_exits_1_on_unsafe_and_compare_names_it(tmp_path: Path) -> None:
+    """Two vehicles on straight lanes 0.3 m apart (r* = E = 0.1 m): the ``consensus``
+    baseline (no avoidance) flies the lanes, clear of r* (0.2 m), inside r* + E (0.4 m):
+    ``solve`` says unsafe with the pair and exits 1; ``relax`` keeps r* + E and reaches."""
     import json
     import subprocess
     import sys
 
-    f = _file(tmp_path, TWO.format(meaning="", goal_a=3.0, start_b=3.0).replace(
-        "goal = [5.0, 0.0]", "goal = [0.0, 0.0]"))
-    out = subprocess.run([sys.executable, "-m", "trajopt", "solve", str(f), "--method",
-                          "relax", "--set", "relax.safety_layer=false", "--json"],
-                         capture_output=True, text=True, timeout=300)
-    summary = json.loads(out.stdout)
-    status = summary["status"] if "status" in summary else summary[0]["status"]
-    assert out.returncode == (0 if status == "reached" else 1)
-    assert status in ("reached", "unsafe", "stalled")
+    f = _file(tmp_path, LANES)
+
+    def solve(method: str) -> tuple[int, dict]:
+        out = subprocess.run([sys.executable, "-m", "trajopt", "solve", str(f), "--method",
+                              method, "--json"], capture_output=True, text=True, timeout=300)
+        return out.returncode, json.loads(out.stdout)
+
+    code, s = solve("consensus")
+    assert (code, s["status"]) == (1, "unsafe")
+    assert s["collisions"] == 0 and s["min_safety_clearance"] == pytest.approx(-0.1)
+    assert "'a' and 'b'" in s["message"]
+    code, s = solve("relax")
+    assert (code, s["status"]) == (0, "reached")
+    assert s["min_safety_clearance"] >= -SAFETY_TOL
 
 
 # -- every method keeps the kept radii -------------------------------------------------------

@@ -137,6 +137,13 @@ def _team_params(r: Reader) -> dict[str, Any]:
                       f"more than 2 radius = {2 * radius:.4g} m: they would overlap",
                       fix="use spacing > 2 radius (spacing_radii > 2); the standard crowd "
                       "case is spacing_radii = 3")
+    if spacing < 2 * (radius + safety):
+        # a generated crowd keeps E as a margin: its starts must clear the kept radii
+        raise r.error(key, f"gives {spacing:.4g} m between neighbouring vehicles, less than "
+                      f"2 (radius + safety) = {2 * (radius + safety):.4g} m: their safety "
+                      "radii r* + E, which every method keeps, would overlap at the start",
+                      fix="use spacing >= 2 (radius + safety) (spacing_radii >= "
+                      f"{2 * (radius + safety) / radius:.4g}), or a smaller safety")
     given = [k for k in ("speed", "max_step", "dt") if r.has(k)]
     if len(given) == 3:
         raise r.error("dt", "speed, max_step and dt are all given, but max_step = speed dt "
