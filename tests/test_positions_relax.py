@@ -224,9 +224,11 @@ def test_goals_inside_the_avoidance_distance_are_a_problem_error():
 start = [0.0, 2.0]
 goal = [3.0, 0.3]
 """)
-    p = parse_data(data, Path("close.toml"), default_name="close")
-    with pytest.raises(ProblemError, match="avoidance distance"):
-        trajopt.solve(p, "relax", safety_layer=False)  # Q-CAC alone could not reach both
+    # goals closer than their safety radii (E a kept margin): the loader rejects them (no
+    # method could keep r* + E there), as Q-CAC alone would (it could not reach both)
+    with pytest.raises(ProblemError, match="safety radii sum|avoidance distance"):
+        trajopt.solve(parse_data(data, Path("close.toml"), default_name="close"), "relax",
+                      safety_layer=False)
 
 
 @pytest.mark.parametrize("bad", [dict(mode="swarm"), dict(phi_deg=60.0), dict(mu=1.0),

@@ -131,9 +131,11 @@ def test_bad_waypoints_are_problem_errors(edit, field, match):
 
 
 def test_waypoints_within_the_avoidance_distance_are_rejected_by_relax():
-    p = parse(TOUR.replace("[3.0, 2.05], [0.0, 2.05]", "[0.3, 2.0], [0.0, 2.05]"))
-    with pytest.raises(ProblemError, match="avoidance distance") as e:
-        trajopt.solve(p, "relax", safety_layer=False)  # Q-CAC alone could not reach both
+    # inside the safety radii (a kept margin): rejected at load, as Q-CAC alone would
+    with pytest.raises(ProblemError, match="safety radii sum|avoidance distance") as e:
+        trajopt.solve(parse(TOUR.replace("[3.0, 2.05], [0.0, 2.05]",
+                                         "[0.3, 2.0], [0.0, 2.05]")), "relax",
+                      safety_layer=False)
     assert e.value.field == "agents[1].waypoints[0]"
 
 

@@ -198,7 +198,13 @@ def test_a_plan_clear_only_of_the_physical_radii_is_flagged_and_clear() -> None:
     is the SCP's best such iterate, flagged as such with how far inside r* + E it comes,
     and the independent checker finds it clear of the physical radii on every segment
     (and inside the safety radii, as flagged); it is never a trajectory that enters r*."""
-    p = generated("antipodal", 24, 3, 3, 0.03)
+    from dataclasses import replace
+
+    from trajopt.models.problem import DETECTION
+
+    g = generated("antipodal", 24, 3, 3, 0.03)
+    # E as the thesis's detection width: the kept radius is r*, so such a plan is one
+    p = replace(g, agents=tuple(replace(a, safety_meaning=DETECTION) for a in g.agents))
     r = trajopt.solve(p, "scp", max_iter=2)
     _check_plan(p, r, 1.5, 4.0)
     st = r.stats
@@ -207,6 +213,18 @@ def test_a_plan_clear_only_of_the_physical_radii_is_flagged_and_clear() -> None:
     assert worst_clearance(r.x, p.radii) >= 0.0
     inside = worst_clearance(r.x, p.safety_radii)
     assert inside < 0 and inside == pytest.approx(st["safety_gap"], abs=1e-9)
+
+
+def test_a_margin_crowd_stopped_early_keeps_r_star_plus_e() -> None:
+    """The same crowd with E a kept margin (the generator's default) and the same two
+    sweeps: whatever the SCP returns -- its plan, or the guard's replay of it through the
+    safety layer -- keeps r* + E on every segment (the independent checker), never a plan
+    only clear of r*."""
+    p = generated("antipodal", 24, 3, 3, 0.03)
+    r = trajopt.solve(p, "scp", max_iter=2)
+    assert worst_clearance(r.x, p.safety_radii) >= -1e-6
+    assert not str(r.stats.get("plan", "")).startswith("scp at r*:")
+    assert r.summary["status"] in ("reached", "stalled")
 
 
 def test_clearance_matches_an_independent_check() -> None:
