@@ -88,14 +88,18 @@ def test_relax_touching_starts_and_zero_safety_width(seed, dim, mode):
 
 
 def test_goals_inside_the_detection_distance_are_planned_with_the_layer():
-    """Goals 0.3 m apart with r = r* + E = 0.2 m: Q-CAC alone could never let both
-    arrive (rejected without the layer); with it, the safety widths of the two are
-    fitted and both arrive."""
+    """Goals 0.3 m apart with r = r* + E = 0.2 m, E the thesis's detection width (kept
+    radius r*): Q-CAC alone could never let both arrive (rejected without the layer);
+    with it, the detection widths of the two are fitted and both arrive. With E a kept
+    margin the same goals are rejected at load (no method could keep r* + E there)."""
     starts = np.array([[0.0, 0.0], [0.0, 1.0]])
     goals = np.array([[2.0, 0.35], [2.0, 0.65]])
     doc = {"family": "positions", "name": "close",
            **team_document(starts, goals, radius=0.1, safety=0.1, dt=0.1, max_steps=800,
                            bias=0.25)}
+    with pytest.raises(ProblemError, match="safety radii sum"):
+        parse_data(doc, Path("close.toml"))
+    doc["team"] = {**doc["team"], "safety_meaning": "detection"}
     p = parse_data(doc, Path("close.toml"))
     with pytest.raises(ProblemError, match="avoidance distance"):
         trajopt.solve(p, "relax", safety_layer=False)

@@ -55,23 +55,25 @@ def _check_plan(p, r, ratio_max: float, makespan_max: float) -> None:
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_antipodal_at_the_densest_spacing_the_loader_allows(dim: int) -> None:
-    """Starts 2.05 r* apart (the loader needs > 2 r*) with E = 0.01 m: the starts are
-    closer than the safety radii sum, so the pairs' separations are reduced to the fixed
-    gaps, never below r*_i + r*_j. Safety is what is tested here: path and time are
-    long at this density (3D: 12 vehicles of radius 0.09 m on a shell of radius 0.18 m)."""
-    p = generated("antipodal", 12, dim, 2.05, 0.01)
+    """Starts 2 (r* + E) apart with E = 0.01 m, the densest the loader accepts for a kept
+    margin (the safety radii touch at the start): the pairs' separations are reduced to
+    the fixed gaps less the planning margin, never below the kept radii sum. Safety is
+    what is tested here: path and time are long at this density."""
+    p = generated("antipodal", 12, dim, 2 * 0.10 / 0.09 * (1 + 1e-9), 0.01)
     rho = p.safety_radii
-    assert np.linalg.norm(p.starts[0] - p.starts[1]) < rho[0] + rho[1] or dim == 3
+    assert np.linalg.norm(p.starts[0] - p.starts[1]) < (rho[0] + rho[1]) * 1.01 or dim == 3
     r = trajopt.solve(p, "scp", max_wall_s=3.0)   # what is returned at the budget
     _check_plan(p, r, 3.0, 20.0)
+    assert worst_clearance(r.x, rho) >= -1e-6
     assert r.stats["warm"] == "crowd"
     assert r.stats["collisions_planned"] == 0
 
 
 def test_random_dense_swap_at_minimum_spacing() -> None:
-    p = generated("random_swap", 12, 2, 2.05, 0.005, seed=3)
+    p = generated("random_swap", 12, 2, 2 * 0.095 / 0.09 * (1 + 1e-9), 0.005, seed=3)
     r = trajopt.solve(p, "scp")
     _check_plan(p, r, 3.0, 8.0)
+    assert worst_clearance(r.x, p.safety_radii) >= -1e-6
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -91,10 +93,12 @@ def test_standard_crowd_meets_the_issue_bounds(dim: int) -> None:
 
 def test_one_sweep_still_returns_a_safe_plan() -> None:
     """Cut the SCP short (one sweep): whatever it returns -- its own feasible iterate or
-    the warm start's trajectory -- clears the physical radii on every segment."""
+    the crowd's trajectory at the kept radii -- keeps r* + E (E a kept margin) on every
+    segment."""
     p = generated("antipodal", 24, 2, 3, 0.01)
     r = trajopt.solve(p, "scp", max_iter=1)
     _check_plan(p, r, 1.5, 3.0)
+    assert worst_clearance(r.x, p.safety_radii) >= -1e-6
 
 
 def test_bend_guess_still_available() -> None:

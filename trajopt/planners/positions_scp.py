@@ -51,6 +51,7 @@ from trajopt.formulations.positions_scp import (
     pair_cuts,
     reach,
     retime,
+    segment_collisions,
 )
 from trajopt.frontends.sampling import front_guess, path_guess
 from trajopt.models.problem import DETECTION
@@ -464,8 +465,8 @@ def pair_sigma(starts: np.ndarray, targets: np.ndarray, radii: np.ndarray,
     return sigma
 
 
-def crowd_warm(p: PositionsProblem, sigma: np.ndarray, lateral_weight: float = 0.0
-               ) -> tuple[np.ndarray | None, str]:
+def crowd_warm(p: PositionsProblem, sigma: np.ndarray, lateral_weight: float = 0.0,
+               inflate: float = WARM_INFLATE) -> tuple[np.ndarray | None, str]:
     """The ``crowd`` method's trajectory (K+1, n, d) of ``p`` flown with radii r* + e
     (e = WARM_INFLATE E, or less where ``sigma`` was reduced for close starts or targets:
     the largest uniform e with 2 (r* + e) within every sigma) and step bounds
@@ -481,7 +482,7 @@ def crowd_warm(p: PositionsProblem, sigma: np.ndarray, lateral_weight: float = 0
     r = p.radii
     slack = sigma - (r[:, None] + r[None, :])
     np.fill_diagonal(slack, np.inf)
-    e = WARM_INFLATE * np.minimum(p.safety_radii - r, max(0.0, 0.5 * float(slack.min())))
+    e = inflate * np.minimum(p.safety_radii - r, max(0.0, 0.5 * float(slack.min())))
     q = replace(p, agents=tuple(
         replace(a, radius=a.radius + ei, safety=0.0,
                 max_step=a.step_limit * (1 - WARM_STEP_MARGIN))
@@ -589,11 +590,21 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
     knots = scp(qp, knots, sigma, rho, pieces, o, stats, progress, radii=kept,
                 sigma_first=first if o["clear_first"] else None)
     if not stats["clear"] and warm is not None:
-        # the SCP never got its knots clear; the crowd's own trajectory is a plan
+        # the SCP never got its knots clear; the crowd's own trajectory is a plan -- when it
+        # keeps the kept radii (the warm start flies r*: where E is a kept margin, the
+        # crowd is flown again at r* + E for the fallback)
+        plan = warm if flown is None else flown
+        if segment_collisions(plan, kept, p.obstacles)[0]:
+            tw = time.perf_counter()
+            plan, why = crowd_warm(p, sigma, o["warm_lateral"], inflate=1.0)
+            stats["warm_kept_s"] = time.perf_counter() - tw
+            if plan is None:
+                return retime(knots, S, step, shortest=True), Outcome.STALLED, (
+                    f"SCP ended inside the kept radii (deficit {stats['deficit']:.3g} m) "
+                    f"and the crowd at the kept radii gave no plan ({why})"), stats
         stats["plan"] = ("warm start (crowd): the SCP ended inside the safety radii "
                          f"(deficit {stats['deficit']:.3g} m)")
-        fine = arrival_trim(warm if flown is None else flown, targets,
-                            ARRIVAL_FRACTION * p.goal_tolerance)
+        fine = arrival_trim(plan, targets, ARRIVAL_FRACTION * p.goal_tolerance)
         return fine, Outcome.CONVERGED, "", stats
     # every knot segment in as few dt steps as the fastest agent on it allows: the same
     # knot segments (the separations hold), sooner (the SCP's plan moves slower than the
