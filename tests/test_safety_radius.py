@@ -51,37 +51,79 @@ def pair_gap(x: np.ndarray, radii: np.ndarray) -> float:
     return float((d - (radii[i] + radii[j])[None]).min())
 
 
-def obstacle_gap(p, x: np.ndarray, radii: np.ndarray, samples: int = 64) -> float:
-    """A lower bound (metres) of min over vehicles, segments and obstacles of (distance -
-    radius): the distance to a convex obstacle is 1-Lipschitz, so along a segment of
-    length L sampled at ``samples`` evenly spaced points it is at least the sampled minimum
-    less L / (2 (samples - 1)). Distances of the sampled points by the obstacle's exact
-    convex description (sphere centre/radius, box lo/hi, polygon edges via shapely)."""
-    obs = tuple(getattr(p, "obstacles", ()))
-    if not obs:
-        return float("inf")
-    from shapely.geometry import Point, Polygon
+def _distance_fns(ob, dim: int) -> list:
+    """Distance functions from points (..., d) to the convex parts of obstacle ``ob``
+    (their minimum is the distance to ``ob``), by its exact description (sphere
+    centre/radius, box lo/hi, polygon via shapely: a non-convex one as the triangles of
+    shapely's constrained Delaunay triangulation), vectorised; a 3D convex polytope gets
+    its largest signed facet distance, a lower bound (conservative here)."""
+    import shapely
 
+    kind = type(ob).__name__
+    if kind == "PolygonObstacle":
+        poly = shapely.Polygon(np.asarray(ob.vertices))
+        parts = [poly] if poly.convex_hull.area - poly.area <= 1e-12 * poly.area else list(
+            shapely.constrained_delaunay_triangles(poly).geoms)
+        return [lambda q, g=g: shapely.distance(shapely.points(q.reshape(-1, 2)),
+                                                g).reshape(q.shape[:-1]) for g in parts]
+    return [_distance_fn(ob, dim)]
+
+
+def _distance_fn(ob, dim: int):
+    """The distance from points (..., d) to the convex obstacle ``ob`` (see above)."""
+    import shapely
+
+    kind = type(ob).__name__
+    if kind == "SphereObstacle":
+        return lambda q: np.maximum(np.linalg.norm(q - np.asarray(ob.center), axis=-1)
+                                    - ob.radius, 0.0)
+    if kind == "BoxObstacle":
+        lo, hi = np.asarray(ob.lo), np.asarray(ob.hi)
+        return lambda q: np.linalg.norm(np.maximum(0.0, np.maximum(lo - q, q - hi)), axis=-1)
+    if kind == "ConvexObstacle" and dim == 2:
+        poly = shapely.Polygon(np.asarray(ob.vertices)).convex_hull  # vertices in any order
+        return lambda q: shapely.distance(shapely.points(q.reshape(-1, 2)),
+                                          poly).reshape(q.shape[:-1])
+    if kind == "ConvexObstacle":
+        A, c = np.asarray(ob.normals), np.asarray(ob.offsets)
+        return lambda q: np.maximum((q @ A.T - c).max(axis=-1), 0.0)
+    raise AssertionError(f"no independent distance for {kind}: add one")
+
+
+#: Coarse samples per segment, the reach (metres) within which a segment is refined, and
+#: the refining iterations (ternary search: the bracket shrinks to (2/3)^ITER of it).
+COARSE, REFINE_REACH, ITER = 16, 0.05, 90
+
+
+def obstacle_gap(p, x: np.ndarray, radii: np.ndarray) -> float:
+    """min over vehicles, segments and obstacles of (distance - radius), metres. The
+    distance from a point moving along a segment to a convex set is a convex function of
+    the fraction s, so it is sampled coarsely (a lower bound within L / (2 (COARSE - 1)),
+    the distance being 1-Lipschitz) and minimised by ternary search wherever the coarse
+    bound comes within REFINE_REACH of the radius."""
+    obs = tuple(getattr(p, "obstacles", ()))
+    if not obs or x.shape[0] < 2:
+        return float("inf")
     x = np.asarray(x, float)
-    s = np.linspace(0.0, 1.0, samples)[:, None, None, None]
-    pts = (1 - s) * x[None, :-1] + s * x[None, 1:]              # (S, K-1, n, d)
-    slack = np.linalg.norm(np.diff(x, axis=0), axis=-1) / (2 * (samples - 1))  # (K-1, n)
+    a, b = x[:-1].reshape(-1, x.shape[-1]), x[1:].reshape(-1, x.shape[-1])
+    rad = np.broadcast_to(radii, x[:-1].shape[:-1]).reshape(-1)
+    slack = np.linalg.norm(b - a, axis=-1) / (2 * (COARSE - 1))
+    s = np.linspace(0.0, 1.0, COARSE)[:, None, None]
     worst = float("inf")
-    for ob in obs:
-        kind = type(ob).__name__
-        if hasattr(ob, "center") and hasattr(ob, "radius") and kind == "SphereObstacle":
-            d = np.linalg.norm(pts - np.asarray(ob.center), axis=-1) - ob.radius
-        elif kind == "BoxObstacle":
-            lo, hi = np.asarray(ob.lo), np.asarray(ob.hi)
-            out = np.maximum(0.0, np.maximum(lo - pts, pts - hi))
-            d = np.linalg.norm(out, axis=-1)
-        elif kind == "PolygonObstacle":
-            poly = Polygon(np.asarray(ob.vertices))
-            flat = pts.reshape(-1, 2)
-            d = np.array([poly.distance(Point(q)) for q in flat]).reshape(pts.shape[:-1])
-        else:
-            pytest.skip(f"no independent distance for {kind} here")
-        gap = d.min(axis=0) - slack - radii[None, :]
+    for dist in [f for ob in obs for f in _distance_fns(ob, x.shape[-1])]:
+        coarse = dist((1 - s) * a[None] + s * b[None]).min(axis=0) - rad
+        gap = coarse - slack
+        near = np.flatnonzero(gap < REFINE_REACH)
+        if near.size:
+            A, B = a[near], b[near]
+            lo, hi = np.zeros(near.size), np.ones(near.size)
+            for _ in range(ITER):
+                m1, m2 = lo + (hi - lo) / 3, hi - (hi - lo) / 3
+                f1 = dist(A + m1[:, None] * (B - A))
+                f2 = dist(A + m2[:, None] * (B - A))
+                lo, hi = np.where(f1 > f2, m1, lo), np.where(f1 > f2, hi, m2)
+            fine = dist(A + ((lo + hi) / 2)[:, None] * (B - A)) - rad[near]
+            gap[near] = np.minimum(coarse[near], fine)
         worst = min(worst, float(gap.min()))
     return worst
 
@@ -309,15 +351,20 @@ def test_cli_solve_exits_1_on_unsafe_and_compare_names_it(tmp_path: Path) -> Non
 # -- every method keeps the kept radii -------------------------------------------------------
 METHODS = ("relax", "scp", "nlp")
 
-#: Bundled positions problems small enough for every method here (the crowds of 100 and
-#: the soccer files are run by benchmarks/ and tests/test_oracles.py).
+#: Bundled positions problems, each with every method that plans it here (the soccer
+#: variants and the 3D crowd are run by tests/test_oracles.py and benchmarks/; nlp declines
+#: teams above 40, scp's default warm start is the crowd).
 BUNDLED = ("head_on_2", "cross_path_2d_3", "cross_path_3d_4", "formation_wedge_lf",
-           "polygons_2d", "polygons_clutter_2d", "room_windows_1", "warehouse_aisles_8",
-           "uav_three_region_tour", "soccer_play_off")
+           "polygons_2d", "polygons_clutter_2d", "room_windows_1", "room_windows_4",
+           "warehouse_aisles_8", "uav_three_region_tour", "soccer_play_off")
+SLOW = {("warehouse_aisles_8", "nlp"), ("uav_three_region_tour", "nlp"),
+        ("room_windows_4", "nlp"), ("polygons_2d", "nlp")}
+RUNS = [pytest.param(name, m, marks=pytest.mark.slow if (name, m) in SLOW else ())
+        for name in BUNDLED for m in METHODS] + [
+    pytest.param("crowd_antipodal_2d_100", "relax", marks=pytest.mark.slow)]
 
 
-@pytest.mark.parametrize("method", METHODS)
-@pytest.mark.parametrize("name", BUNDLED)
+@pytest.mark.parametrize(("name", "method"), RUNS)
 def test_bundled_problems_keep_their_kept_radii(name: str, method: str) -> None:
     p = load(name)
     try:
@@ -357,3 +404,24 @@ def test_dense_random_teams_keep_their_kept_radii(n: int, dim: int, seed: int, k
         gap = kept_gap(p, r.x)
         assert gap >= -SAFETY_TOL, (method, gap)
         assert r.summary["status"] in ("reached", "stalled"), r.summary["message"]
+
+
+def test_the_checker_sees_an_entry_between_samples() -> None:
+    """The checker itself: a vehicle whose samples are far from a box and a ball but
+    whose segment passes a corner 0.05 m off (radius 0.1 m), and two vehicles that cross
+    between samples, are found inside by the expected depth."""
+    from types import SimpleNamespace
+
+    from trajopt.models.problem import BoxObstacle, SphereObstacle
+
+    box = BoxObstacle(name="b", lo=np.array([0.0, 0.0]), hi=np.array([1.0, 1.0]))
+    ball = SphereObstacle(name="s", center=np.array([5.0, 0.0]), radius=0.5)
+    c = 2.0 + 0.05 * np.sqrt(2)  # the line x + y = c passes the corner (1, 1) 0.05 m off
+    x = np.array([[[-1.0, c + 1.0]], [[c + 1.0, -1.0]]])  # one vehicle
+    p = SimpleNamespace(obstacles=(box,))
+    assert obstacle_gap(p, x, np.array([0.1])) == pytest.approx(-0.05, abs=1e-9)
+    y = np.array([[[4.0, 0.6]], [[6.0, 0.6]]])
+    assert obstacle_gap(SimpleNamespace(obstacles=(ball,)), y,
+                        np.array([0.2])) == pytest.approx(-0.1, abs=1e-9)
+    z = np.array([[[-1.0, 0.0], [1.0, 0.1]], [[1.0, 0.0], [-1.0, 0.1]]])
+    assert pair_gap(z, np.array([0.1, 0.1])) == pytest.approx(-0.1, abs=1e-12)
