@@ -88,6 +88,25 @@ class ConvexObstacle:
         """Upper corner of the axis-aligned bounding box, metres."""
         return self.vertices.max(axis=0)
 
+    # -- the obstacle protocol (trajopt.models.problem.Obstacle) ---------------------------
+    def distance(self, p: np.ndarray) -> float:
+        """Distance from point ``p`` (d,) to the polytope (0 inside), metres."""
+        return float(point_nearest(np.asarray(p, float)[None], self)[0][0])
+
+    def segments_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Distance (m,) from each segment ``a[k]``-``b[k]`` (m, d) to it (0 where they
+        meet), metres."""
+        return segment_nearest(np.asarray(a, float), np.asarray(b, float), self)[0]
+
+    def nearest(self, p: np.ndarray) -> tuple[np.ndarray, float]:
+        """Nearest point of the polytope to ``p`` and its distance, metres."""
+        d, q = point_nearest(np.asarray(p, float)[None], self)
+        return q[0], float(d[0])
+
+    def pieces(self) -> list[np.ndarray]:
+        """Vertex arrays of the convex pieces whose union it is: itself."""
+        return [np.asarray(self.vertices, float)]
+
 
 def _frozen(a: np.ndarray, dtype: type = float) -> np.ndarray:
     out = np.array(a, dtype=dtype, copy=True)
@@ -202,6 +221,27 @@ def box_polytope(box: object) -> ConvexObstacle:
 # -- exact distances --------------------------------------------------------------------
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("...i,...i->...", a, b)
+
+
+def min_norm_on_segments(d0: np.ndarray, d1: np.ndarray) -> np.ndarray:
+    """Minimum of ``|d0 + s (d1 - d0)|`` over ``s`` in [0, 1], for stacked vectors.
+
+    Parameters
+    ----------
+    d0, d1
+        Shape (..., d): the relative position of two linearly moving points at the start
+        and the end of an interval (or of a fixed point from a segment's two ends).
+
+    Returns
+    -------
+    ndarray, shape (...): the closest approach during the interval.
+    """
+    e = d1 - d0
+    ee = np.einsum("...i,...i->...", e, e)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(ee > 0, -np.einsum("...i,...i->...", d0, e) / ee, 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    return np.linalg.norm(d0 + s[..., None] * e, axis=-1)
 
 
 def closest_segment_segment(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray

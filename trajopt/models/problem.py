@@ -81,6 +81,30 @@ class SphereObstacle:
         """Radius of the smallest centred ball holding the obstacle, metres."""
         return self.radius
 
+    def distance(self, p: np.ndarray) -> float:
+        """Distance from point ``p`` (d,) to the surface (0 inside), metres."""
+        return max(0.0, float(np.linalg.norm(np.asarray(p, float) - self.center))
+                   - self.radius)
+
+    def segments_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Distance (m,) from each segment ``a[k]``-``b[k]`` (m, d) to it (0 where they
+        meet), metres: the centre's distance to the segment less the radius."""
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        return np.maximum(0.0, _poly.min_norm_on_segments(a - self.center, b - self.center)
+                          - self.radius)
+
+    def nearest(self, p: np.ndarray) -> tuple[np.ndarray, float]:
+        """Nearest point of the ball to ``p`` and its distance, metres."""
+        p = np.asarray(p, float)
+        r = p - self.center
+        n = float(np.linalg.norm(r))
+        q = self.center + (r / n if n > 0 else np.eye(len(p))[0]) * self.radius
+        return q, max(0.0, n - self.radius)
+
+    def pieces(self) -> list[np.ndarray]:
+        """A ball has no vertex pieces (its guards are separations, not half-spaces)."""
+        raise TypeError(f"{self!r} is not a polygon or a box")
+
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class PolygonObstacle:
@@ -98,6 +122,44 @@ class PolygonObstacle:
     def bounding_radius(self) -> float:
         """Largest distance from :attr:`center` to a vertex (thesis figure 3.5), metres."""
         return float(np.linalg.norm(self.vertices - self.center, axis=1).max())
+
+    def distance(self, p: np.ndarray) -> float:
+        """Distance from point ``p`` (2,) to the polygon (0 inside), metres (shapely)."""
+        import shapely
+
+        return float(shapely.distance(shapely.Point(np.asarray(p, float)),
+                                      shapely.Polygon(self.vertices)))
+
+    def segments_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Distance (m,) from each segment ``a[k]``-``b[k]`` (m, 2) to the polygon (0 where
+        they meet), metres (shapely)."""
+        import shapely
+
+        lines = shapely.linestrings(np.stack([np.asarray(a, float), np.asarray(b, float)],
+                                             axis=1))
+        return shapely.distance(lines, shapely.Polygon(self.vertices))
+
+    def nearest(self, p: np.ndarray) -> tuple[np.ndarray, float]:
+        """Nearest point of the polygon's convex hull to ``p`` and its distance, metres
+        (the hull holds the polygon, so avoiding it avoids the polygon)."""
+        import shapely
+        from shapely.ops import nearest_points
+
+        hull = shapely.Polygon(self.vertices).convex_hull
+        pt = shapely.Point(np.asarray(p, float))
+        q = np.array(nearest_points(hull.exterior, pt)[0].coords[0])
+        return q, float(hull.distance(pt))
+
+    def pieces(self) -> list[np.ndarray]:
+        """Convex pieces whose union it is: itself when convex, else the triangles of its
+        constrained Delaunay triangulation."""
+        import shapely
+
+        poly = shapely.Polygon(self.vertices)
+        if poly.convex_hull.area - poly.area <= 1e-12 * max(poly.area, 1e-300):
+            return [np.asarray(self.vertices, float)]
+        tris = shapely.constrained_delaunay_triangles(poly)
+        return [np.asarray(t.exterior.coords)[:-1] for t in tris.geoms]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -118,9 +180,37 @@ class BoxObstacle:
         """Half the diagonal, metres."""
         return float(np.linalg.norm(self.hi - self.lo) / 2)
 
+    def distance(self, p: np.ndarray) -> float:
+        """Distance from point ``p`` (d,) to the box (0 inside), metres."""
+        p = np.asarray(p, float)
+        return float(np.linalg.norm(np.maximum(0.0, np.maximum(self.lo - p, p - self.hi))))
 
+    def segments_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Distance (m,) from each segment ``a[k]``-``b[k]`` (m, d) to the box (0 where they
+        meet), metres, in closed form (:func:`trajopt.maths.obstacles.segment_box_distance`)."""
+        return _poly.segment_box_distance(np.asarray(a, float), np.asarray(b, float),
+                                          self.lo, self.hi)
+
+    def nearest(self, p: np.ndarray) -> tuple[np.ndarray, float]:
+        """Nearest point of the box to ``p`` and its distance, metres."""
+        p = np.asarray(p, float)
+        q = np.clip(p, self.lo, self.hi)
+        return q, float(np.linalg.norm(p - q))
+
+    def pieces(self) -> list[np.ndarray]:
+        """The one convex piece: its 2^d corners."""
+        d = self.lo.size
+        corners = np.array(np.meshgrid(*[[0, 1]] * d, indexing="ij")).reshape(d, -1).T
+        return [np.where(corners == 1, self.hi, self.lo)]
+
+
+from trajopt.maths import obstacles as _poly  # noqa: E402
 from trajopt.maths.obstacles import ConvexObstacle  # noqa: E402  (oriented boxes, convex polytopes)
 
+#: A static obstacle. Every kind answers for itself (no ``isinstance`` chains in the
+#: geometry): ``distance(p) -> float``, ``segments_distance(a, b) -> (m,)``,
+#: ``nearest(p) -> (point, distance)`` and ``pieces() -> [vertices (k, d)]`` (its convex
+#: pieces; a ball has none), all exact, metres (:mod:`trajopt.models.geometry`).
 Obstacle = SphereObstacle | PolygonObstacle | BoxObstacle | ConvexObstacle
 
 
