@@ -309,19 +309,10 @@ def test_a_detection_width_is_judged_at_r_star() -> None:
     assert r.summary["min_safety_clearance"] == pytest.approx(0.1)
 
 
-LANES = """
-[team]
-radius = 0.1
-safety = 0.1
-[[agents]]
-name = "a"
-start = [0.0, 0.0]
-goal = [3.0, 0.0]
-[[agents]]
-name = "b"
-start = [3.0, 0.3]
-goal = [0.0, 0.3]
-"""
+#: Two vehicles on straight lanes 0.3 m apart, passing each other.
+LANES = TWO.format(meaning="", goal_a=3.0, start_b=3.0).replace(
+    "start = [3.0, 0.0]", "start = [3.0, 0.3]").replace("goal = [5.0, 0.0]",
+                                                         "goal = [0.0, 0.3]")
 
 
 def test_cli_solve_exits_1_on_unsafe_and_compare_names_it(tmp_path: Path) -> None:

@@ -260,22 +260,21 @@ def check_free_space(r: Reader, agents: tuple[Agent, ...], obstacles: tuple[Obst
                                   fix=f"move the {noun} at least r* + E from the obstacle, "
                                   "lower safety (E), or set [team] safety_meaning = "
                                   '"detection" (E only widens conflict detection)')
-        overlap = _first_overlap([p for _, _, p in pts], [a.radius for _, a, _ in pts])
-        if overlap is not None:
+        for kept in (False, True):  # the physical radii first, then the kept ones
+            radius = (lambda ag: ag.kept_radius) if kept else (lambda ag: ag.radius)
+            overlap = _first_overlap([p for _, _, p in pts], [radius(a) for _, a, _ in pts])
+            if overlap is None:
+                continue
             (_i, a, p), (j, b, q) = pts[overlap[0]], pts[overlap[1]]
-            d = float(np.linalg.norm(p - q))
-            raise r.error(f"agents[{j}].{what}",
-                          f"overlaps agent '{a.name}' (centres {d:.4g} m apart, radii "
-                          f"sum {a.radius + b.radius:.4g} m)",
-                          fix=f"move the {noun}s apart")
-        overlap = _first_overlap([p for _, _, p in pts], [a.kept_radius for _, a, _ in pts])
-        if overlap is not None:
-            (_i, a, p), (j, b, q) = pts[overlap[0]], pts[overlap[1]]
-            d = float(np.linalg.norm(p - q))
+            d, rsum = float(np.linalg.norm(p - q)), radius(a) + radius(b)
+            if not kept:
+                raise r.error(f"agents[{j}].{what}",
+                              f"overlaps agent '{a.name}' (centres {d:.4g} m apart, radii "
+                              f"sum {rsum:.4g} m)", fix=f"move the {noun}s apart")
             raise r.error(f"agents[{j}].{what}",
                           f"is {d:.4g} m from agent '{a.name}', closer than their safety "
-                          f"radii sum r_i + r_j = {a.kept_radius + b.kept_radius:.4g} m "
-                          "(r = r* + E) that every method keeps (E is a kept margin)",
+                          f"radii sum r_i + r_j = {rsum:.4g} m (r = r* + E) that every "
+                          "method keeps (E is a kept margin)",
                           fix=f"move the {noun}s at least r_i + r_j apart, lower safety "
                           '(E), or set [team] safety_meaning = "detection" (E only widens '
                           "conflict detection)")
