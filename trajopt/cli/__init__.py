@@ -59,7 +59,9 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
 #: Columns of the comparison table: (header, summary key).
 COMPARE_COLUMNS = (
     ("method", "method"), ("status", "status"), ("wall s", "solve_wall_s"),
-    ("steps", "steps"), ("min clear", "min_clearance"), ("collisions", "collisions"),
+    ("steps", "steps"), ("min clear", "min_clearance"),
+    ("min safe", "min_safety_clearance"),  # against the kept radii (r* + E, or r*)
+    ("collisions", "collisions"),
     ("max viol", "max_violation"), ("path len", "path_length_total"),
     ("goal err", "goal_error_max"), ("path gap %", "path_gap_pct"),
 )
