@@ -39,7 +39,8 @@ obstacle has collided, whatever the plan said. Tracking fields:
     Where the plan came from and its own verdict.
 
 A retimed reference that breaks its limits, or a drone that leaves the arena, makes the
-run ``collided`` (a hard-constraint violation).
+run ``collided`` (a hard-constraint violation); a flight that keeps r* but enters a kept
+safety radius is ``unsafe`` (the worst pair and time in the message), as a plan is.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ import numpy as np
 
 from trajopt.metrics import FAMILY_UNIT_FIELDS, NO_UNIT, Measures, evaluate
 from trajopt.metrics.positions import UNITS as POSITIONS_UNITS
-from trajopt.metrics.positions import clearance_fields
+from trajopt.metrics.positions import clearance_fields, kept_radii_of, safety_check
 from trajopt.models.geometry import path_length
 from trajopt.models.problem import Problem
 from trajopt.models.result import Result
@@ -98,9 +99,9 @@ def measure(result: Result) -> Measures:
     p = result.problem
     x = np.asarray(result.x, float)
     radii = np.asarray(result.radii, float)
-    safety = np.asarray(result.safety_radii, float)
+    kept = kept_radii_of(result)
     obstacles = tuple(p.obstacles)
-    f = clearance_fields(x, radii, safety, obstacles)
+    f = clearance_fields(x, radii, kept, obstacles)
     f["max_violation"] = max(0.0, -f["min_clearance"])
     if result.targets is not None:
         f["goal_error_max"] = float(np.linalg.norm(x[-1] - result.targets, axis=1).max())
@@ -114,7 +115,6 @@ def measure(result: Result) -> Measures:
     checks: list[str] = []
     if "x_ref" in arr:
         f["tracking_rmse"], f["tracking_max_error"] = tracking_errors(x, arr["x_ref"])
-        kept = np.asarray(p.kept_radii, float)
         ref = clearance_fields(np.asarray(arr["x_ref"]), radii, kept, obstacles)
         f["reference_min_clearance"] = ref["min_clearance"]
         f["reference_min_safety_clearance"] = ref["min_safety_clearance"]
@@ -141,4 +141,4 @@ def measure(result: Result) -> Measures:
                 ((x < p.arena_lo) | (x > p.arena_hi)).any(axis=(0, 2)))[0]})
             checks.append("left the arena: " + ", ".join(out))
     return Measures(fields=f, goal_tolerance=float(p.goal_tolerance),
-                    extra_status_checks=checks)
+                    extra_status_checks=checks, unsafe=safety_check(result, x, f, obstacles))

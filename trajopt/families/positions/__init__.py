@@ -232,7 +232,11 @@ def parse_obstacles(r: Reader, dim: int) -> tuple[Obstacle, ...]:
 def check_free_space(r: Reader, agents: tuple[Agent, ...], obstacles: tuple[Obstacle, ...],
                      waypoints: list[np.ndarray] | None = None) -> None:
     """Starts, goals and every leg of waypoints (``waypoints[i]`` (k, dim) of agent i,
-    the same k for all) must not lie in an obstacle or overlap another agent."""
+    the same k for all) must keep every agent's kept radius (:attr:`Agent.kept_radius`:
+    r* + E where E is a margin, r* where it is the thesis's detection width) clear of the
+    obstacles and of the other agents' kept radii: a run that keeps them cannot start or
+    end closer, so the file is rejected here (``trajopt check``), never silently judged at
+    a smaller radius."""
     sets = [(what, [getattr(a, what) for a in agents]) for what in ("start", "goal")]
     for k in range(len(waypoints[0]) if waypoints else 0):
         sets.append((f"waypoints[{k}]", [w[k] for w in waypoints]))
@@ -248,14 +252,32 @@ def check_free_space(r: Reader, agents: tuple[Agent, ...], obstacles: tuple[Obst
                                   f"lies inside obstacle '{ob.name}' (clearance "
                                   f"{d - a.radius:.4g} m)",
                                   fix=f"move the {noun} out of the obstacle")
-        overlap = _first_overlap([p for _, _, p in pts], [a.radius for _, a, _ in pts])
-        if overlap is not None:
+                if d < a.kept_radius:
+                    raise r.error(f"agents[{i}].{what}",
+                                  f"is {d:.4g} m from obstacle '{ob.name}', inside the safety "
+                                  f"radius r* + E = {a.kept_radius:.4g} m that every method "
+                                  "keeps (E is a kept margin)",
+                                  fix=f"move the {noun} at least r* + E from the obstacle, "
+                                  "lower safety (E), or set [team] safety_meaning = "
+                                  '"detection" (E only widens conflict detection)')
+        for kept in (False, True):  # the physical radii first, then the kept ones
+            radius = (lambda ag: ag.kept_radius) if kept else (lambda ag: ag.radius)
+            overlap = _first_overlap([p for _, _, p in pts], [radius(a) for _, a, _ in pts])
+            if overlap is None:
+                continue
             (_i, a, p), (j, b, q) = pts[overlap[0]], pts[overlap[1]]
-            d = float(np.linalg.norm(p - q))
+            d, rsum = float(np.linalg.norm(p - q)), radius(a) + radius(b)
+            if not kept:
+                raise r.error(f"agents[{j}].{what}",
+                              f"overlaps agent '{a.name}' (centres {d:.4g} m apart, radii "
+                              f"sum {rsum:.4g} m)", fix=f"move the {noun}s apart")
             raise r.error(f"agents[{j}].{what}",
-                          f"overlaps agent '{a.name}' (centres {d:.4g} m apart, radii "
-                          f"sum {a.radius + b.radius:.4g} m)",
-                          fix=f"move the {noun}s apart")
+                          f"is {d:.4g} m from agent '{a.name}', closer than their safety "
+                          f"radii sum r_i + r_j = {rsum:.4g} m (r = r* + E) that every "
+                          "method keeps (E is a kept margin)",
+                          fix=f"move the {noun}s at least r_i + r_j apart, lower safety "
+                          '(E), or set [team] safety_meaning = "detection" (E only widens '
+                          "conflict detection)")
 
 
 def _first_overlap(points: list[np.ndarray], radii: list[float]) -> tuple[int, int] | None:
