@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import re
+import stat
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -19,6 +20,7 @@ import numpy as np
 from trajopt.core import limits
 from trajopt.core.errors import ProblemError
 from trajopt.core.units import DEFAULT_UNITS, LENGTH_UNITS, UNIT_KINDS
+from trajopt.io import toml_depth
 from trajopt.io.reader import Reader
 from trajopt.models.network import MAX_LOSSY_AGENTS, NetworkSpec, Phase
 from trajopt.models.problem import GraphSpec, frozen_array
@@ -46,20 +48,65 @@ def read_toml(p: Path, *, syntax_doc: str = "docs/problem-format.md") -> dict[st
     """The TOML document in file ``p``, read within trajopt's input limits (file size,
     nesting; docs/problem-format.md, 'Input limits'); a UTF-8 byte-order mark is no error.
 
+    Both limits hold before the parser runs: at most :func:`limits.max_file_bytes` bytes
+    are read (a device or a pipe is refused, not read without end), and the text is
+    pre-scanned (:func:`trajopt.io.toml_depth.nesting_depth`) for tables, dotted keys and
+    brackets nested deeper than :data:`limits.MAX_DEPTH` (a file of dotted keys 100 000
+    deep would make ``tomllib`` grow past 23 GB).
+
     Raises FileNotFoundError when there is no such file (the caller says what it expected
     there) and :class:`ProblemError` naming ``p`` for any other reason it cannot be read;
     ``syntax_doc`` is the page a TOML syntax error points to.
     """
+    text = _read_text(p)
+    deep = toml_depth.nesting_depth(text, limits.MAX_DEPTH)
+    if deep.depth > limits.MAX_DEPTH:
+        raise ProblemError(f"nests tables, dotted keys or arrays more than {limits.MAX_DEPTH} "
+                           f"levels deep (at line {deep.line}), so it is not read",
+                           file=p, field=deep.key,
+                           fix="problem files need a few levels; flatten or remove it")
     try:
-        size = p.stat().st_size if p.is_file() else 0
-        if size > limits.max_file_bytes():
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ProblemError(f"is not valid TOML: {e}", file=p,
+                           fix=f"see {syntax_doc} for the syntax") from None
+    except ValueError as e:  # e.g. an integer of more than 4300 digits (int() refuses it)
+        raise ProblemError(f"holds a value TOML cannot read here: {str(e)[:120]}", file=p,
+                           fix="write numbers with at most 16 significant digits") from None
+    except RecursionError:  # tomllib recurses once per level of [ or { (pre-scanned)
+        raise ProblemError(f"nests arrays or tables more than {limits.MAX_DEPTH} levels deep "
+                           "(too deep to read)", file=p,
+                           fix="these files need a few levels; flatten the nesting") from None
+
+
+def _read_text(p: Path) -> str:
+    """The text of the regular file ``p``, at most :func:`limits.max_file_bytes` bytes
+    (read no further), UTF-8 with an optional byte-order mark."""
+    limit = limits.max_file_bytes()
+    too_big = ProblemError(
+        f"is more than the {limit / 1e6:g} MB trajopt reads", file=p,
+        fix="use a [generate] table for large teams, or raise the limit with the "
+        "environment variable TRAJOPT_MAX_FILE_MB (docs/problem-format.md, 'Input limits')")
+    try:
+        st = p.stat()
+        if stat.S_ISDIR(st.st_mode):
+            raise ProblemError("is a folder, not a file", file=p,
+                               fix="give the path of a .toml file")
+        if not stat.S_ISREG(st.st_mode):
+            raise ProblemError("is not a regular file (a device, pipe or socket)", file=p,
+                               fix="give the path of a .toml file")
+        if st.st_size > limit:
+            gb = st.st_size / 1e6
             raise ProblemError(
-                f"is {size / 1e6:.1f} MB, more than the {limits.max_file_bytes() / 1e6:g} MB "
-                "trajopt reads", file=p, fix="use a [generate] table for large teams, or "
-                "raise the limit with the environment variable "
-                f"TRAJOPT_MAX_FILE_MB={int(size / 1e6) + 1} (docs/problem-format.md, "
-                "'Input limits')")
-        text = p.read_text(encoding="utf-8-sig")
+                f"is {gb:.1f} MB, more than the {limit / 1e6:g} MB trajopt reads", file=p,
+                fix="use a [generate] table for large teams, or raise the limit with the "
+                f"environment variable TRAJOPT_MAX_FILE_MB={int(gb) + 1} "
+                "(docs/problem-format.md, 'Input limits')")
+        with p.open("rb") as f:
+            raw = f.read(limit + 1)  # a file that grew since stat() is cut here
+        if len(raw) > limit:
+            raise too_big
+        return raw.decode("utf-8-sig")
     except FileNotFoundError:
         raise
     except UnicodeDecodeError as e:
@@ -68,15 +115,6 @@ def read_toml(p: Path, *, syntax_doc: str = "docs/problem-format.md") -> dict[st
     except OSError as e:
         raise ProblemError(f"cannot be read ({e.strerror or e})", file=p,
                            fix="check that it is a readable file") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ProblemError(f"is not valid TOML: {e}", file=p,
-                           fix=f"see {syntax_doc} for the syntax") from None
-    except RecursionError:  # tomllib recurses once per level of [ or {
-        raise ProblemError(f"nests arrays or tables more than {limits.MAX_DEPTH} levels deep "
-                           "(too deep to read)", file=p,
-                           fix="these files need a few levels; flatten the nesting") from None
 
 
 def parse_graph(reader: Reader, names: Sequence[str], *, key: str = "graph",
