@@ -127,7 +127,26 @@ ESCAPES = [
     ("head_on_2", "consensus.max_steps", 10**12, None, "consensus.max_steps"),
     ("track_half_pitch_gusts", "plan.options.relax.look_ahead", 10**6, None,
      "plan.options.relax.look_ahead"),
+    # issue 28.3: numbers that overflow only after their unit converts them
+    ("atc_frankfurt_sector", "team.altitude", "1e999 km", None, "team.altitude"),
+    ("atc_frankfurt_sector", "team.altitude", "1e300 nmi", None, "team.altitude"),
+    ("atc_frankfurt_sector", "team.separation_distance", "1e999 ft", None,
+     "team.separation_distance"),
+    ("atc_frankfurt_sector", "agents.0.altitude", "2e9 km", None, "agents[0].altitude"),
 ]
+
+
+@pytest.mark.parametrize("key, value", [("retime.v_max", 1e7), ("retime.a_max", 1e-3),
+                                        ("pid.command_limit", 1e-20)])
+def test_rates_are_checked_after_their_units_convert_them(tmp_path, key, value):
+    """A rate in km / ms^2 is 10^9 m/s^2 per unit: 10^7 of them overflow MAX_MAGNITUDE,
+    and in mm / min^2 a small one falls below MIN_POSITIVE; both are input errors."""
+    units = {"length": "km", "time": "ms"} if value > 1 else {"length": "mm", "time": "min"}
+    doc = _set(_set(_doc("track_a61_waypoints"), "units", units), key, value)
+    path = tmp_path / "rates.toml"
+    path.write_text(dumps(doc))
+    rc, out, err = _run("check", str(path))
+    assert rc == 2 and err.startswith(f"error: {path}: field '{key}'") and "fix:" in err, err
 
 
 @pytest.mark.parametrize("name, key, value, method, field", ESCAPES)
@@ -231,3 +250,32 @@ def test_check_of_a_large_team_takes_little_work(tmp_path):
     rc, out, err = _run("check", str(path))
     assert rc == 0, err
     assert time.process_time() - t < 10.0
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the judge's norms of inf
+@pytest.mark.parametrize("value", [np.inf, -np.inf, np.nan])
+def test_a_non_finite_coordinate_is_never_reached(value):
+    """Issue 28.3: a sphere run whose scaled ``positions`` are ±inf (the altitude 1e999 km
+    the loader now refuses) or whose unit vectors hold one is an error, not ``reached``;
+    the same run with finite values is ``reached``, so the verdict turns on the value."""
+    import trajopt
+    from trajopt.metrics import evaluate
+    from trajopt.models.result import Outcome, Result
+
+    p = trajopt.load("sphere_rendezvous_t2")
+    K = 3
+    x = np.repeat(np.asarray(p.target)[None], K, axis=0)  # every vehicle at its target
+
+    def run(positions: np.ndarray, xs: np.ndarray) -> dict:
+        r = Result(problem=p, method="relax", outcome=Outcome.CONVERGED, t=np.arange(K) * p.dt,
+                   x=xs, targets=p.target, arrays={"positions": positions})
+        return evaluate(r)
+
+    assert run(x * p.scales[None, :, None], x)["status"] == "reached"
+    bad = x * p.scales[None, :, None]
+    bad[-1, 0, 0] = value
+    summary = run(bad, x)
+    assert summary["status"] == "error" and "positions" in summary["message"], summary
+    xs = x.copy()
+    xs[1, 1, 2] = value
+    assert run(x * p.scales[None, :, None], xs)["status"] == "error"

@@ -190,7 +190,16 @@ class Reader:
 
     def _check_finite(self, key: str | int, values: Sequence[int | float],
                       unit: str | None = None) -> None:
-        factor = self._unit_factor(unit)
+        self.check_si(key, values, self._unit_factor(unit))
+
+    def check_si(self, key: str | int, values: Sequence[int | float], factor: float = 1.0
+                 ) -> None:
+        """The one check every number of a file passes, wherever it is converted: each of
+        ``values`` (as the file wrote them) is finite and, times ``factor`` (its unit's
+        size in SI: metres, radians, seconds and their products), finite and at most
+        :data:`~trajopt.core.limits.MAX_MAGNITUDE`; otherwise a :class:`ProblemError`
+        naming ``key``. Parsers that convert a number themselves (a length given as
+        ``"35000 ft"``, a rate in length / time^2) call it with their factor."""
         for v in values:
             if isinstance(v, int) and abs(v) > MAX_INT:  # float(v) may overflow
                 raise self.error(key, f"contains {_short(v)}, too large for a number here",
@@ -199,7 +208,7 @@ class Reader:
             if not math.isfinite(v):
                 raise self.error(key, f"contains {v}, which is not a finite number",
                                  fix="use finite numbers (TOML nan/inf are not allowed here)")
-            if abs(v) * factor > MAX_MAGNITUDE:
+            if not abs(v) * factor <= MAX_MAGNITUDE:  # also an overflow to inf
                 raise self.error(key, f"contains {v:g}, beyond the largest magnitude trajopt "
                                  f"takes ({MAX_MAGNITUDE:g} in SI units: metres, radians, "
                                  "seconds)", fix="use a smaller value, or other units")

@@ -274,8 +274,9 @@ def read_length(r: Reader, key: str, default: Any = None, *, min: float | None =
             raise r.error(key, f"'{v}' is not a length with a unit",
                           fix='write e.g. "5 nmi" or "35000 ft" (units: '
                           + ", ".join(LENGTH_UNITS) + "), or a plain number")
-        out = float(m.group(1)) * LENGTH_UNITS[m.group(2)]
-        value_in_file = float(m.group(1))
+        value_in_file = float(m.group(1))  # "1e999 km" reads as inf: checked below
+        r.check_si(key, [value_in_file], LENGTH_UNITS[m.group(2)])
+        out = value_in_file * LENGTH_UNITS[m.group(2)]
     else:
         out = r.float(key, unit="length")
         value_in_file = out / LENGTH_UNITS[r.units["length"]]

@@ -93,23 +93,28 @@ def _clean(v: Any) -> Any:
     return v
 
 
-def _has_nan(v: Any) -> bool:
-    """Whether ``v`` (a number or an array) holds a NaN."""
+def _has_nan(v: Any, *, infinite: bool = False) -> bool:
+    """Whether ``v`` (a number or an array) holds a NaN, or with ``infinite`` any
+    non-finite value (NaN or ±inf)."""
+    bad = (lambda a: ~np.isfinite(a)) if infinite else np.isnan
     if isinstance(v, float | np.floating):
-        return bool(np.isnan(v))
+        return bool(bad(v))
     if isinstance(v, np.ndarray) and v.dtype.kind in "fc":
-        return bool(np.isnan(v).any())
+        return bool(bad(v).any())
     return False
 
 
 def nan_fields(result: Result, fields: dict[str, Any]) -> list[str]:
     """Names of the trajectory arrays (``t``, ``x``/``q``, ``targets``, the per-sample
-    arrays of ``result.arrays``) and of the measured ``fields`` that hold a NaN."""
+    arrays of ``result.arrays``) that hold a NaN or an infinity (a coordinate at ±inf is
+    no place a vehicle reached), and of the measured ``fields`` that hold a NaN (a field
+    may be +inf by definition: the smallest clearance of a lone vehicle)."""
     K = len(result.t)
     arrays = {"t": result.t, "x": result.x, "q": result.q, "targets": result.targets}
     arrays.update({k: v for k, v in result.arrays.items()
                    if isinstance(v, np.ndarray) and v.ndim and v.shape[0] == K})
-    bad = [k for k, v in arrays.items() if v is not None and _has_nan(np.asarray(v))]
+    bad = [k for k, v in arrays.items()
+           if v is not None and _has_nan(np.asarray(v), infinite=True)]
     return bad + [k for k, v in fields.items() if _has_nan(v)]
 
 

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from trajopt.core.errors import ProblemError
+from trajopt.core.limits import MIN_POSITIVE
 from trajopt.families import Family, InitialState
 from trajopt.families import positions as pos
 from trajopt.io.reader import Reader
@@ -168,6 +169,11 @@ def _per_axis(r: Reader, key: str, default: float, d: int, factor: float, *,
     if (arr <= 0).any() if positive else (arr < 0).any():
         raise r.error(key, "must be positive" if positive else "must not be negative",
                       fix=f"e.g. {key} = {default:g}")
+    r.check_si(key, arr.tolist(), factor)  # km / ms^2 is 1e9 m/s^2 per unit
+    if positive and (arr * factor < MIN_POSITIVE).any():
+        raise r.error(key, f"is {arr.min():g}, below the smallest positive value trajopt "
+                      f"takes ({MIN_POSITIVE:g} in SI units)", fix="use a larger value, or "
+                      "other units")
     return frozen_array(arr * factor)
 
 
