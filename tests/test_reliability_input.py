@@ -232,6 +232,7 @@ def test_sdp_of_a_thousand_vehicles_is_refused_by_its_memory_estimate(tmp_path):
     doc = {"family": "sphere", "units": {"angle": "deg"},
            "generate": {"kind": "airspace", "n": 1000, "cap_radius": 89.0,
                         "separation": 1.0, "min_spacing": 2.0, "seed": 0},
+           "consensus": {"max_steps": 200},  # the judge's pair arrays fit (3.2 GB)
            "method": {"default": "relax", "relax": {"mode": "sdp"}}}
     path = tmp_path / "air.toml"
     path.write_text(dumps(doc))
@@ -279,3 +280,67 @@ def test_a_non_finite_coordinate_is_never_reached(value):
     xs = x.copy()
     xs[1, 1, 2] = value
     assert run(x * p.scales[None, :, None], xs)["status"] == "error"
+
+
+def _sphere_team(n: int, steps: int, seed: int = 1) -> dict:
+    """A formation of ``n`` vehicles at random (well separated) starts on the unit sphere."""
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return {"family": "sphere", "graph": {"topology": "complete"}, "team": {"separation": 0.01},
+            "consensus": {"protocol": "formation", "max_steps": steps, "max_step": 0.01,
+                          "dt": 0.001},
+            "agents": [{"name": f"a{i}", "start": v[i].tolist()} for i in range(n)]}
+
+
+def test_the_sphere_judge_is_inside_its_memory_estimate():
+    """The loader's estimate of the sphere judge's pair arrays covers what the judge
+    really allocates (tracemalloc's peak over a judged random walk of 200 vehicles, on
+    the large-team path of metrics/sphere.py); the estimate is what refuses 1000 vehicles
+    over 3000 steps (48 GB; the kernel killed such a run at 23.7 GB)."""
+    import tracemalloc
+
+    from trajopt.families import get
+    from trajopt.io.loader import parse_data
+    from trajopt.metrics import evaluate
+    from trajopt.models.result import Outcome, Result
+
+    n, K = 200, 150
+    p = parse_data(_sphere_team(n, K - 1), "walk.toml")
+    estimate = sum(e.bytes for e in get("sphere").memory_estimates(p))
+    rng = np.random.default_rng(2)
+    X = np.empty((K, n, 3))
+    X[0] = p.starts
+    for k in range(1, K):
+        y = X[k - 1] + 0.002 * rng.normal(size=(n, 3))
+        X[k] = y / np.linalg.norm(y, axis=1, keepdims=True)
+    r = Result(problem=p, method="relax", outcome=Outcome.STALLED, t=np.arange(K) * p.dt,
+               x=X, targets=None)
+    tracemalloc.start()
+    try:
+        evaluate(r)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak <= estimate, (peak, estimate)
+
+
+def test_a_thousand_sphere_vehicles_over_3000_steps_are_refused_naming_max_steps(tmp_path):
+    path = tmp_path / "big_sphere.toml"
+    path.write_text(dumps(_sphere_team(1000, 3000)))
+    rc, out, err = _run("check", str(path))
+    assert rc == 2 and f"{path}: field 'consensus.max_steps'" in err, err
+    assert "judging 1000 vehicles" in err and "at most 250" in err, err
+    path.write_text(dumps(_sphere_team(1000, 200)))  # the judge fits (its SDP does not)
+    rc, out, err = _run("check", str(path))
+    assert "consensus.max_steps" not in err, err
+
+
+def test_a_flight_of_billions_of_samples_is_refused(tmp_path):
+    """sim.settle_time = 1e8 s at 30 Hz is 3e9 samples (solve raised MemoryError, exit 3)."""
+    path = tmp_path / "settle.toml"
+    path.write_text(dumps(_set(_doc("track_a61_waypoints"), "sim.settle_time", 1e8)))
+    rc, out, err = _run("check", str(path))
+    assert rc == 2 and f"{path}: field 'sim.settle_time'" in err and "GB" in err, err
+    rc, out, err = _run("solve", str(path))
+    assert rc == 2 and "sim.settle_time" in err, err

@@ -48,6 +48,15 @@ class InitialState(NamedTuple):
     safety_radii: np.ndarray | None  #: safety radii r* + E (n,), metres, or None
 
 
+class MemoryEstimate(NamedTuple):
+    """Arrays a solve would hold (:meth:`Family.memory_estimates`)."""
+
+    bytes: float  #: estimated size, bytes (a float: no overflow for absurd sizes)
+    what: str  #: what they are, for the message ("the trajectory of 100 agents ...")
+    field: str  #: the field to change
+    fix: str  #: how to make them smaller
+
+
 class Family(ABC):
     """What a problem family provides. Subclass it once per family and put one instance,
     ``FAMILY``, in the family's package (:func:`get` finds it there), or :func:`register`
@@ -92,6 +101,18 @@ class Family(ABC):
         """Numbers per agent and step of a trajectory (the loader's memory estimate):
         the state and whatever planners keep beside it. Default: the problem's ``dim``."""
         return int(getattr(problem, "dim", 3))
+
+    def memory_estimates(self, problem: Problem) -> list[MemoryEstimate]:
+        """The arrays a solve of ``problem`` holds whatever its method (the loader refuses
+        a problem whose estimate passes :func:`trajopt.core.limits.max_memory_bytes`;
+        each method's ``validate`` estimates its own program). Default: the trajectory,
+        every agent's :meth:`state_floats` at each of ``max_steps + 1`` samples."""
+        n, steps = getattr(problem, "n", None), getattr(problem, "max_steps", None)
+        if not isinstance(n, int) or not isinstance(steps, int):
+            return []
+        return [MemoryEstimate(8.0 * n * (steps + 1.0) * self.state_floats(problem),
+                               f"the trajectory of {n} agents over max_steps = {steps} steps",
+                               "consensus.max_steps", "lower consensus.max_steps")]
 
     def __repr__(self) -> str:
         return f"<family {self.name!r}>"

@@ -134,16 +134,11 @@ def _check_sizes(data: dict[str, Any], file: str | Path | None) -> None:
 
 
 def _check_grid(problem: Problem) -> None:
-    """Refuse a step budget whose trajectory (every agent's state at every step) would not
-    fit in :func:`limits.max_memory_bytes`."""
-    n, steps = getattr(problem, "n", None), getattr(problem, "max_steps", None)
-    if not isinstance(n, int) or not isinstance(steps, int):
-        return
-    floats = registry.get(problem.family).state_floats(problem)
-    limits.check_memory(limits.grid_bytes(n, steps + 1, floats),
-                        f"the trajectory of {n} agents over max_steps = {steps} steps",
-                        file=problem.source, field="consensus.max_steps",
-                        fix="lower consensus.max_steps")
+    """Refuse a problem whose arrays (its family's
+    :meth:`~trajopt.families.Family.memory_estimates`: the trajectory, and what the judge
+    holds beside it) would not fit in :func:`limits.max_memory_bytes`."""
+    for e in registry.get(problem.family).memory_estimates(problem):
+        limits.check_memory(e.bytes, e.what, file=problem.source, field=e.field, fix=e.fix)
 
 
 def parse_data(data: dict[str, Any], file: str | Path | None = None,

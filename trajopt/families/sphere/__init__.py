@@ -32,7 +32,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from trajopt.families import Family, InitialState
+from trajopt.core import limits
+from trajopt.families import Family, InitialState, MemoryEstimate
 from trajopt.families.sphere.airspace import GENERATORS  # noqa: F401  (the [generate] kinds)
 from trajopt.io.reader import Reader
 from trajopt.io.tables import parse_graph, parse_network, read_length
@@ -64,6 +65,10 @@ MAX_CONE_ANGLE = math.radians(89.0)
 DEFAULT_MAX_STEP = math.radians(1.0)
 #: Largest per-step angle bound accepted, rad.
 MAX_STEP = math.radians(10.0)
+#: Float arrays of shape (steps, pairs) the judge holds at once (trajopt.metrics.sphere:
+#: the pair angles, their margins, the constrained pairs' margins and temporaries; a judged
+#: random walk of 300 vehicles peaked at 3.2 of them)
+JUDGE_PAIR_ARRAYS = 4
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -411,6 +416,24 @@ class SphereFamily(Family):
     def state_floats(self, problem: SphereProblem) -> int:
         """A unit vector in 3D."""
         return 3
+
+    def memory_estimates(self, problem: SphereProblem) -> list[MemoryEstimate]:
+        """The trajectory, and the judge's pair angles: :mod:`trajopt.metrics.sphere`
+        holds :data:`JUDGE_PAIR_ARRAYS` float arrays of (max_steps, n(n-1)/2) (1000
+        vehicles over 3000 steps: 48 GB; such a run was killed by the kernel at 23.7 GB)."""
+        out = super().memory_estimates(problem)
+        n, steps = problem.n, problem.max_steps
+        extra = problem.rotation.steps if problem.rotation is not None else 0
+        pairs = n * (n - 1) / 2.0
+        if pairs:
+            per_step = 8.0 * JUDGE_PAIR_ARRAYS * pairs
+            most = int(limits.max_memory_bytes() // per_step) - extra
+            out.append(MemoryEstimate(
+                per_step * (steps + extra), f"judging {n} vehicles ({int(pairs)} pairs) "
+                f"over max_steps = {steps} steps", "consensus.max_steps",
+                (f"lower consensus.max_steps (at most {most} for this team), or use a "
+                 "smaller team") if most >= 1 else "use a smaller team"))
+        return out
 
 
 FAMILY = SphereFamily()

@@ -31,7 +31,7 @@ import numpy as np
 
 from trajopt.core.errors import ProblemError
 from trajopt.core.limits import MIN_POSITIVE
-from trajopt.families import Family, InitialState
+from trajopt.families import Family, InitialState, MemoryEstimate
 from trajopt.families import positions as pos
 from trajopt.io.reader import Reader
 from trajopt.models.geometry import point_obstacle_distance
@@ -59,6 +59,9 @@ DEFAULT_SETTLE = 10.0
 DEFAULT_GOAL_TOL = 0.05
 #: Default Ramer-Douglas-Peucker tolerance of the plan before retiming, metres.
 DEFAULT_SIMPLIFY = 0.01
+#: Float arrays of (samples, n, dim) a flight holds: the reference's position, velocity
+#: and acceleration, the flown position and velocity, the measurements, and the judge's copy
+FLIGHT_ARRAYS = 7
 #: Positions methods tried in order when a planner block names none.
 DEFAULT_PLAN_METHODS = ("relax", "consensus")
 
@@ -347,6 +350,34 @@ class TrackingFamily(Family):
     def state_floats(self, problem: TrackingProblem) -> int:
         """Positions and velocities."""
         return 6
+
+    def memory_estimates(self, problem: TrackingProblem) -> list[MemoryEstimate]:
+        """The planner's arrays (a ``source = "planner"`` block), and the flight's: the
+        tracker samples every ``sim.dt`` until the retimed path ends plus ``settle_time``,
+        at least (longest path / |v_max| + settle_time) / dt samples (the path is no
+        shorter than its polyline, or than start to goal), each holding
+        :data:`FLIGHT_ARRAYS` arrays of (n, dim)."""
+        out: list[MemoryEstimate] = []
+        if problem.planner is not None:
+            out += pos.FAMILY.memory_estimates(problem.planner)
+        starts = np.asarray(problem.starts, float)
+        if problem.plan_source == "waypoints":
+            length = max((float(np.linalg.norm(np.diff(np.vstack([s0[None], w]), axis=0),
+                                               axis=1).sum()) for s0, w in
+                          zip(starts, problem.waypoints, strict=True)), default=0.0)
+        else:
+            goals = getattr(problem.planner, "goals", None)
+            length = 0.0 if goals is None else float(
+                np.linalg.norm(np.asarray(goals, float) - starts, axis=1).max(initial=0.0))
+        speed = float(np.linalg.norm(problem.v_max))
+        samples = (length / speed + problem.settle_time) / problem.dt + 1.0
+        out.append(MemoryEstimate(
+            8.0 * FLIGHT_ARRAYS * samples * problem.n * problem.dim,
+            f"the flight of {problem.n} drones, at least {samples:.3g} samples of "
+            f"sim.dt = {problem.dt:g} s",
+            "sim.settle_time" if problem.settle_time > length / speed else "sim.dt",
+            "raise sim.dt, lower sim.settle_time or raise retime.v_max"))
+        return out
 
 
 FAMILY = TrackingFamily()
