@@ -1,24 +1,28 @@
-"""Issue 11, deliverable 5: malformed and adversarial problem files never escape.
+"""Issues 11 and 28.6: malformed and adversarial problem files never escape.
 
-Several hundred seeded mutations of the bundled problems (tests/fuzz_problems.py: wrong
-types, NaN/inf, huge and tiny numbers, integers too large for a float, deep nesting,
-non-UTF-8 bytes, big files and teams, out-of-range method options) go through
-``trajopt check`` in-process; every one must end in exit 0, 1 or 2 with no traceback and
-no "internal error", and an input error must name the file. A sample of the files that
-pass ``check`` goes through ``trajopt solve --time-limit`` in a subprocess, which must
-also end in 0, 1 or 2.
+Seeded mutations of the bundled problems (tests/fuzz_problems.py: wrong types, NaN/inf,
+huge and tiny numbers, integers too large for a float, numbers written with units that
+overflow once converted, dropped, added, duplicated and retyped keys, wrong tables, huge
+arrays, arrays, inline tables, dotted keys and headers nested thousands deep, non-UTF-8
+bytes, big files and teams, out-of-range method options) go through ``trajopt check``
+in-process (several hundred), and through ``check``, ``solve`` and ``compare`` each in a
+child under an address-space cap and a timeout (``fuzz_problems.CappedRunner``). Every
+run must end in exit 0, 1 or 2 with no traceback: no internal error, no hang, no run out
+of memory under the cap, no file lost, and no result judged ``reached`` whose trajectory
+holds NaN or inf.
 
-The seeds are fixed, so CI runs the same files every time; ``TRAJOPT_FUZZ_SEED=<n>``
-explores others (a failure's label, e.g. ``seed 0 #17: head_on_2: leaf ...``, reruns
-with ``python tests/fuzz_problems.py 17 0``).
+Seeds: under CI (``CI`` set) the same files every run (seed 0); elsewhere a fresh random
+seed, printed, so a failure is replayed with ``TRAJOPT_FUZZ_SEED=<seed>`` (which also
+fixes it anywhere); a failure's label, e.g. ``seed 7 #17: head_on_2: leaf ...``, is
+rewritten to disk with ``python tests/fuzz_problems.py 17 7``. The larger run is behind
+the ``slow`` marker; benchmarks/fuzz.py runs thousands and writes the counts to
+docs/BENCHMARKS.md.
 """
 
 from __future__ import annotations
 
 import contextlib
 import io
-import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -28,13 +32,27 @@ import pytest
 from trajopt.cli import main
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from fuzz_problems import mutants  # noqa: E402
+from fuzz_problems import (  # noqa: E402
+    CappedRunner,
+    _family_of,
+    _method_options,
+    drive,
+    fuzz_seed,
+    mutants,
+)
 
-SEED = int(os.environ.get("TRAJOPT_FUZZ_SEED", "0"))
-#: files through ``check`` per run (the issue asks for at least 500)
+SEED, SEED_FROM = fuzz_seed(default=0)
+print(f"fuzz seed {SEED} ({SEED_FROM}); replay with TRAJOPT_FUZZ_SEED={SEED}")
+#: files through ``check`` in-process per run (issue 11 asks for at least 500)
 N_CHECK = 520
-#: files through ``solve`` per run, and the time limit of each
-N_SOLVE, SOLVE_LIMIT_S = 6, 3.0
+#: capped runs (check, then solve / compare of what check accepts) in the default test
+N_CAPPED = 24
+#: capped runs in the slow test
+N_CAPPED_SLOW = 300
+#: solves of small problems' option mutants (mostly accepted by check) per default run
+N_SOLVE = 5
+#: time limit of each method of the compare, s
+COMPARE_LIMIT_S = 1.0
 #: small problems whose mutants ``solve`` runs (each solves in a few seconds)
 SMALL = ("head_on_2", "cross_path_2d_2", "cross_path_3d_3", "sphere_formation_4",
          "sphere_rendezvous_t2", "att_4_5_1_rendezvous", "att_4_5_2_avoid_same_frame",
@@ -62,6 +80,19 @@ def escape(rc: int, err: str, path: Path) -> str | None:
     return None
 
 
+def _failures(runs: list) -> str:
+    bad = [r for r in runs if r.verdict != "ok"]
+    return (f"{len(bad)} of {len(runs)} runs failed (seed {SEED}, {SEED_FROM}; replay with "
+            f"TRAJOPT_FUZZ_SEED={SEED}):\n" + "\n".join(
+                f"{r.command} {r.verdict}: {r.label}: {r.detail[:300]}" for r in bad[:20]))
+
+
+@pytest.fixture(scope="module")
+def runner(tmp_path_factory):
+    with CappedRunner(tmp_path_factory.mktemp("fuzz-runs")) as r:
+        yield r
+
+
 def test_fuzz_check_never_escapes(tmp_path):
     escapes, codes, slowest = [], {0: 0, 1: 0, 2: 0}, (0.0, "")
     path = tmp_path / "fuzz.toml"
@@ -73,52 +104,53 @@ def test_fuzz_check_never_escapes(tmp_path):
             escapes.append(f"{label}: {why}: {err.strip()[-300:]}")
         codes[rc] = codes.get(rc, 0) + 1
         slowest = max(slowest, (dt, label))
-    assert not escapes, f"{len(escapes)} of {N_CHECK} escaped:\n" + "\n".join(escapes[:20])
+    assert not escapes, (f"{len(escapes)} of {N_CHECK} escaped (replay with "
+                         f"TRAJOPT_FUZZ_SEED={SEED}):\n" + "\n".join(escapes[:20]))
     # the mutants reach every outcome of check: most are refused, some still pass
     assert codes[2] > N_CHECK // 2 and codes[0] > 0, codes
     assert slowest[0] < 20.0, f"check took {slowest[0]:.1f} CPU s on {slowest[1]}"
 
 
-def test_fuzz_check_big_inputs(tmp_path):
-    """The slow kinds the main run leaves out: big files and big teams, a few of each."""
-    path = tmp_path / "big.toml"
-    seen = 0
-    for label, raw in mutants(400, SEED + 1):
-        if len(raw) <= 2 * 10**6 and "big_team" not in label and "generate.n" not in label:
+def test_fuzz_big_and_deep_inputs_under_a_memory_cap(runner):
+    """The kinds that once grew without bound (dotted keys 100 000 deep: tomllib past
+    23 GB), big files and big teams, each ``check``-ed under the cap."""
+    runs = []
+    for label, raw in mutants(3000, SEED + 1):
+        if not (len(raw) > 2 * 10**6 or "big_team" in label or "nesting" in label
+                or "huge_array" in label):
             continue
-        seen += 1
-        path.write_bytes(raw)
-        rc, err, dt = run_check(path)
-        assert escape(rc, err, path) is None, f"{label}: {err[-300:]}"
-        assert dt < 20.0, f"check took {dt:.1f} CPU s on {label}"
-        if seen == 6:
+        runs.append(runner.fuzz("check", label, raw))
+        if len(runs) == 8:
             break
-    assert seen >= 3
+    assert len(runs) >= 4
+    assert all(r.verdict == "ok" for r in runs), _failures(runs)
 
 
-def test_fuzz_solve_sample_ends_in_0_1_or_2(tmp_path):
-    """Mutated method options and step budgets of small problems that pass ``check``: the
-    solve ends in 0, 1 or 2 within its time limit (plus start-up), never a crash or hang."""
-    done, tried = 0, 0
-    for label, raw in mutants(400, SEED + 2, options_only=True):
+def test_fuzz_check_solve_compare_under_caps(runner):
+    """Capped runs of the grammar-aware mutants (check, and solve / compare of what check
+    accepts), and solves of mutated options of small problems (what reaches a planner)."""
+    runs = drive(runner, N_CAPPED, SEED + 2, out_existing_share=0.0, big=False)
+    solved = 0
+    for label, raw in mutants(400, SEED + 3, options_only=True):
         if label.split(": ")[1] not in SMALL:
             continue
-        path = tmp_path / f"solve{tried}.toml"
-        tried += 1
-        path.write_bytes(raw)
-        if run_check(path)[0] != 0:
+        check = runner.fuzz("check", label, raw)
+        runs.append(check)
+        if check.rc != 0:
             continue
-        cmd = [sys.executable, "-m", "trajopt.cli", "solve", "--time-limit",
-               str(SOLVE_LIMIT_S), str(path)]
-        try:
-            cp = subprocess.run(cmd, capture_output=True, text=True, timeout=90,
-                                env={**os.environ, "OMP_NUM_THREADS": "1"})
-        except subprocess.TimeoutExpired:
-            pytest.fail(f"{label}: solve did not end within 90 s (time limit "
-                        f"{SOLVE_LIMIT_S} s)")
-        why = escape(cp.returncode, cp.stderr, path)
-        assert why is None, f"{label}: {why}: {cp.stderr[-500:]}"
-        done += 1
-        if done == N_SOLVE:
+        runs.append(runner.fuzz("solve", label, raw))
+        solved += 1
+        if solved == N_SOLVE:
             break
-    assert done == N_SOLVE, f"only {done} of {tried} sampled files passed check"
+    methods = sorted(_method_options()[_family_of(raw)])
+    if len(methods) >= 2:  # a compare of two methods, cheaply, on the last accepted mutant
+        runs.append(runner.fuzz("compare", label, raw, time_limit_s=COMPARE_LIMIT_S,
+                                methods=",".join(methods[:2])))
+    assert solved == N_SOLVE, f"only {solved} mutants of small problems passed check"
+    assert all(r.verdict == "ok" for r in runs), _failures(runs)
+
+
+@pytest.mark.slow
+def test_fuzz_many_capped_runs(runner):
+    runs = drive(runner, N_CAPPED_SLOW, SEED + 4, out_existing_share=0.0)
+    assert all(r.verdict == "ok" for r in runs), _failures(runs)
