@@ -137,7 +137,8 @@ ESCAPES = [
 
 
 @pytest.mark.parametrize("key, value", [("retime.v_max", 1e7), ("retime.a_max", 1e-3),
-                                        ("pid.command_limit", 1e-20)])
+                                        ("pid.command_limit", 1e-20), ("gusts.std", 1e7),
+                                        ("gusts.proximity_accel", 1e7), ("sim.drag", 1e7)])
 def test_rates_are_checked_after_their_units_convert_them(tmp_path, key, value):
     """A rate in km / ms^2 is 10^9 m/s^2 per unit: 10^7 of them overflow MAX_MAGNITUDE,
     and in mm / min^2 a small one falls below MIN_POSITIVE; both are input errors."""

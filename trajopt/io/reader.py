@@ -163,16 +163,19 @@ class Reader:
               min: float | None = None, max: float | None = None,
               positive: bool = False) -> float:
         """A finite number, converted to SI by ``unit`` kind (``"length"``, ``"angle"``,
-        ``"time"``); ``min``/``max`` are in the file's units."""
+        ``"time"``); ``min``/``max`` are in the file's units. The SI value passes
+        :meth:`check_si`."""
         v = self.raw(key, default)
         if v is default and default is not _MISSING:
             return v
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise self.error(key, f"must be a number, not {_type_name(v)}")
-        v = self._number(key, v, unit)
+        factor = self._unit_factor(unit)
+        self.check_si(key, [v], factor)
+        v = float(v)
         if positive and v <= 0:
             raise self.error(key, f"is {v:g}, must be positive")
-        if positive and v * self._unit_factor(unit) < MIN_POSITIVE:
+        if positive and v * factor < MIN_POSITIVE:
             raise self.error(key, f"is {v:g}, below the smallest positive value trajopt takes "
                              f"({MIN_POSITIVE:g} in SI units: metres, radians, seconds)",
                              fix="use a larger value, or other units")
@@ -180,13 +183,7 @@ class Reader:
             raise self.error(key, f"is {v:g}, must be at least {min:g}")
         if max is not None and v > max:
             raise self.error(key, f"is {v:g}, must be at most {max:g}")
-        return v * self._unit_factor(unit)
-
-    def _number(self, key: str | int, v: int | float, unit: str | None) -> float:
-        """``v`` as a float after the checks every number of a file passes: finite, and at
-        most :data:`~trajopt.core.limits.MAX_MAGNITUDE` in SI units (``unit`` kind)."""
-        self._check_finite(key, [v], unit)
-        return float(v)
+        return v * factor
 
     def _check_finite(self, key: str | int, values: Sequence[int | float],
                       unit: str | None = None) -> None:

@@ -144,6 +144,8 @@ def _team_params(r: Reader) -> dict[str, Any]:
     time_unit = UNIT_KINDS["time"][r.units["time"]]
     speed = r.float("speed", None, unit="length", positive=True)
     speed = None if speed is None else speed / time_unit
+    if speed is not None:
+        r.check_si("speed", [speed])  # length / time: km / ms is 1e6 m/s per unit
     max_step = r.float("max_step", None, unit="length", positive=True)
     dt = r.float("dt", None, unit="time", positive=True)
     if dt is None:
@@ -221,7 +223,9 @@ def generate_random_swap(r: Reader) -> dict[str, Any]:
     key = "density" if r.has("density") else "box"
     if key == "density":
         f = UNIT_KINDS["length"][r.units["length"]]
-        side = (n / (r.float("density", positive=True) / f ** dim)) ** (1.0 / dim)
+        density = r.float("density", positive=True)
+        r.check_si("density", [density], f ** -dim)  # per length^dim: per mm^3 is 1e9 per m^3
+        side = (n / (density / f ** dim)) ** (1.0 / dim)
     else:
         side = r.float("box", 2 * spacing * n ** (1.0 / dim), unit="length", positive=True)
     rng = np.random.default_rng(q["seed"])

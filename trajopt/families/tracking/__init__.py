@@ -292,6 +292,7 @@ def parse(r: Reader, common: dict[str, Any]) -> TrackingProblem:
                goal_tolerance=s.float("goal_tolerance", DEFAULT_GOAL_TOL, unit="length",
                                       positive=True))
     seed = s.int("seed", 0, min=0)
+    s.check_si("drag", [sim["drag"]])  # 1/time: per ms is 1000 per second
     s.finish()
 
     nz = r.table("noise")
@@ -307,6 +308,8 @@ def parse(r: Reader, common: dict[str, Any]) -> TrackingProblem:
                         proximity_range=g.float("proximity_range", 0.0, unit="length",
                                                 min=0.0),
                         seed=seed)
+    for key, value in (("std", dist.gust_std), ("proximity_accel", dist.proximity_accel)):
+        g.check_si(key, [value])  # length / time^2: km / ms^2 is 1e9 m/s^2 per unit
     g.finish()
 
     arena_lo = arena_hi = None
