@@ -345,3 +345,14 @@ def test_a_flight_of_billions_of_samples_is_refused(tmp_path):
     assert rc == 2 and f"{path}: field 'sim.settle_time'" in err and "GB" in err, err
     rc, out, err = _run("solve", str(path))
     assert rc == 2 and "sim.settle_time" in err, err
+
+
+def test_an_assigned_file_with_an_agent_without_goal_is_an_input_error(tmp_path):
+    """The fuzz test's seed 0 #367: the keeper of an [assignment] file (in no group) with
+    its goal removed was a ValueError (exit 3) where the goals are permuted as one array."""
+    doc = _doc("soccer_corner_kick_defence_assigned")
+    del doc["agents"][0]["goal"]
+    path = tmp_path / "assigned.toml"
+    path.write_text(dumps(doc))
+    rc, out, err = _run("check", str(path))
+    assert rc == 2 and err.startswith(f"error: {path}: field 'agents[0]'") and "goal" in err, err
