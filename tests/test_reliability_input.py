@@ -128,6 +128,7 @@ ESCAPES = [
     ("track_half_pitch_gusts", "plan.options.relax.look_ahead", 10**6, None,
      "plan.options.relax.look_ahead"),
     # issue 28.3: numbers that overflow only after their unit converts them
+    ("polygons_clutter_2d", "obstacles.2.size", [1e-300, 1.0], None, "obstacles[2].size"),
     ("atc_frankfurt_sector", "team.altitude", "1e999 km", None, "team.altitude"),
     ("atc_frankfurt_sector", "team.altitude", "1e300 nmi", None, "team.altitude"),
     ("atc_frankfurt_sector", "team.separation_distance", "1e999 ft", None,

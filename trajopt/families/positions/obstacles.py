@@ -34,7 +34,11 @@ def parse(o: object, kind: str, name: str, dim: int) -> list[object]:
             R = _convex.rotation_2d(np.deg2rad(o.float("angle_deg", 0.0)))
         else:
             R = rotation_matrix(o.quaternion("quaternion", np.array([0.0, 0, 0, 1])))
-        return [_convex.oriented_box(name, center, size / 2, R)]
+        try:
+            return [_convex.oriented_box(name, center, size / 2, R)]
+        except ValueError as e:  # sides so thin the box has no volume (size = 1e-300)
+            raise o.error("size", str(e), fix="give the box sides of a visible size "
+                          "(an obstacle thinner than that is no obstacle)") from None
     if kind == "polyhedron":
         if o.has("vertices") == (o.has("normals") or o.has("offsets")):
             raise o.error("vertices", "give either 'vertices' or 'normals' and 'offsets'",
