@@ -544,6 +544,7 @@ class CappedRunner:
 
     def __init__(self, workdir: Path, memory_bytes: int = RUN_MEMORY_BYTES) -> None:
         self.workdir = Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
         self.memory_bytes = memory_bytes
         self.count = 0
         self.env = {"TRAJOPT_MAX_MEMORY_GB": RUN_ESTIMATE_GB, "OMP_NUM_THREADS": "1",

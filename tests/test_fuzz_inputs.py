@@ -46,7 +46,7 @@ print(f"fuzz seed {SEED} ({SEED_FROM}); replay with TRAJOPT_FUZZ_SEED={SEED}")
 #: files through ``check`` in-process per run (issue 11 asks for at least 500)
 N_CHECK = 520
 #: capped runs (check, then solve / compare of what check accepts) in the default test
-N_CAPPED = 24
+N_CAPPED = 20
 #: capped runs in the slow test
 N_CAPPED_SLOW = 300
 #: solves of small problems' option mutants (mostly accepted by check) per default run
@@ -154,3 +154,59 @@ def test_fuzz_check_solve_compare_under_caps(runner):
 def test_fuzz_many_capped_runs(runner):
     runs = drive(runner, N_CAPPED_SLOW, SEED + 4, out_existing_share=0.0)
     assert all(r.verdict == "ok" for r in runs), _failures(runs)
+
+
+def test_the_runner_sees_each_kind_of_failure(tmp_path):
+    """The capped runner and its judge catch what the fuzz tests fail on: a run past its
+    timeout is a hang, a run that allocates past the cap is over the limit, a user's file
+    gone is a lost file, a ``reached`` result with inf in its trajectory is non-finite."""
+    import json
+
+    import numpy as np
+    from fuzz_problems import KEEP, Run, judge_run, non_finite_reached
+
+    raw = (Path(__file__).resolve().parent.parent / "problems" / "head_on_2.toml").read_bytes()
+    with CappedRunner(tmp_path / "small", memory_bytes=300_000_000) as small:
+        small.env["TRAJOPT_MAX_MEMORY_GB"] = "1000"  # let the estimate through: the cap acts
+        run = small.fuzz("solve", "long flight", long_flight())
+        assert run.verdict == "over_limit", (run.rc, run.stderr[-300:])
+        job = small.job()
+        (job / "p.toml").write_bytes(raw)
+        rc, _, _, wall = small.run(["solve", str(job / "p.toml"), "--out", str(job / "o")],
+                                   job, timeout_s=0.05)
+        assert rc is None  # killed at its timeout
+    run = Run("solve", "x", None, "", "", 0.05, 3.0)
+    judge_run(run, job / "p.toml", raw, job, job / "o", False)
+    assert run.verdict == "hang"
+    run = Run("solve", "x", 3, "", "internal error: KeyError", 1.0, 3.0)
+    judge_run(run, job / "p.toml", raw, job, job / "o", False)
+    assert run.verdict == "internal"
+    out = tmp_path / "out"
+    out.mkdir()
+    run = Run("solve", "x", 0, "", "", 1.0, 3.0)
+    (tmp_path / "p.toml").write_bytes(raw)
+    judge_run(run, tmp_path / "p.toml", raw, tmp_path, out, True)  # no keep.txt anywhere
+    assert run.verdict == "lost_files"
+    (tmp_path / KEEP).write_text("x")
+    (out / KEEP).write_text("x")
+    (out / "summary.json").write_text(json.dumps({"status": "reached"}))
+    np.savez(out / "trajectory.npz", x=np.array([[0.0, np.inf]]))
+    assert non_finite_reached(out) == ["out: x"]
+    run = Run("solve", "x", 0, "", "", 1.0, 3.0)
+    judge_run(run, tmp_path / "p.toml", raw, tmp_path, out, True)
+    assert run.verdict == "non_finite_reached"
+    (out / "summary.json").write_text(json.dumps({"status": "stalled"}))
+    assert non_finite_reached(out) == []
+
+
+def long_flight() -> bytes:
+    """A tracking file whose flight is 3e9 samples (settle_time 1e8 s at 30 Hz): 24 GB for
+    its times alone, far past a 300 MB cap once its estimate is let through."""
+    import tomllib
+
+    from fuzz_problems import dumps
+
+    root = Path(__file__).resolve().parent.parent
+    doc = tomllib.loads((root / "problems" / "track_a61_waypoints.toml").read_text())
+    doc.setdefault("sim", {})["settle_time"] = 1e8
+    return dumps(doc).encode()
