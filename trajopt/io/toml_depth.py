@@ -23,18 +23,23 @@ from typing import NamedTuple
 
 #: Characters of a bare key (TOML 1.0).
 _BARE = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-")
-#: Whitespace inside a line.
-_SPACE = frozenset(" \t\r")
 #: Characters of a key shown in :attr:`Depth.key`.
 _KEY_SHOWN = 40
 #: A bare key.
 _BARE_RUN = re.compile(r"[A-Za-z0-9_-]+")
 #: A run of value characters that open, close or separate nothing (numbers, dates, ...).
 _PLAIN = re.compile(r"[^\[\]{}\"'#,\n]+")
-#: The same inside an array, where commas and newlines separate values of one level.
-_IN_ARRAY = re.compile(r"[^\[\]{}\"'#]+")
-#: The tokens the crude bound counts: brackets, newlines, dotted runs of words.
-_CRUDE = re.compile(r"[\[\]{}\n]|[\w\"'-]+(?:[ \t]*\.[ \t]*[\w\"'-]+)*")
+#: The same inside an array, where commas and newlines separate values of one level, with
+#: the one-line strings that hold no escape (not the opening of a multi-line string).
+_IN_ARRAY = re.compile(r"""(?:[^\[\]{}"'#]+|"(?!"")[^"\\\n]*"|'(?!'')[^'\n]*')+""")
+#: Lines ``key = value`` of a bare key and a plain value (no bracket, string or comment):
+#: no level beyond their table's, read at once.
+_SIMPLE_LINES = re.compile(r"(?:[ \t]*[A-Za-z0-9_-]+[ \t]*=[^\[\]{}\"'#\n]*\n)+")
+#: The tokens the crude bound counts: brackets and dotted runs of words.
+_CRUDE = re.compile(r"[\[\]{}]|[\w\"'-]+(?:[ \t]*\.[ \t]*[\w\"'-]+)*")
+#: Whitespace inside a line, and blank space across lines.
+_SPACE_RUN = re.compile(r"[ \t\r]*")
+_BLANK_RUN = re.compile(r"[ \t\r\n]*")
 
 
 class Depth(NamedTuple):
@@ -69,8 +74,7 @@ class _Scan:
         return self.s[j] if j < self.n else ""
 
     def skip_space(self) -> None:
-        while self.i < self.n and self.s[self.i] in _SPACE:
-            self.i += 1
+        self.i = _SPACE_RUN.match(self.s, self.i).end()
 
     def skip_comment(self) -> None:
         k = self.s.find("\n", self.i)
@@ -131,12 +135,16 @@ class _Scan:
     def run(self) -> Depth:
         base = 1  # level of the table the current header opened
         while self.i < self.n:
-            self.skip_space()
+            end = _BLANK_RUN.match(self.s, self.i).end()  # blank lines at once
+            self.line += self.s.count("\n", self.i, end)
+            self.i = end
+            simple = _SIMPLE_LINES.match(self.s, self.i)
+            if simple:
+                self.line += self.s.count("\n", self.i, simple.end())
+                self.i = simple.end()
+                continue
             c = self.peek()
-            if c == "\n":
-                self.i += 1
-                self.line += 1
-            elif c == "#":
+            if c == "#":
                 self.skip_comment()
             elif c == "[":
                 b = self.header()
@@ -212,6 +220,12 @@ class _Scan:
                     return False
                 self.i += 1
                 continue
+            if stack and stack[-1][0] == "[":  # values, commas, simple strings of an array
+                m = _IN_ARRAY.match(self.s, self.i)
+                if m:
+                    self.line += self.s.count("\n", self.i, m.end())
+                    self.i = m.end()
+                    continue
             if c == "\n":
                 self.i += 1
                 self.line += 1
@@ -241,10 +255,6 @@ class _Scan:
                     return False
                 kind, ctx = stack[-1]
                 expect_key = kind == "{"
-            elif stack and stack[-1][0] == "[":  # values and commas of an array
-                m = _IN_ARRAY.match(self.s, self.i)
-                self.line += self.s.count("\n", self.i, m.end())
-                self.i = m.end()
             else:  # a number, boolean or date: no nesting
                 self.i = _PLAIN.match(self.s, self.i).end()
         return not stack
@@ -252,18 +262,18 @@ class _Scan:
     def crude(self, base: int) -> Depth:
         """Where the text is not TOML: a bound from the rest, counting every bracket and
         every run of dot-separated words (strings and comments are not skipped)."""
-        depth = base
+        depth, start, line = base, self.i, self.line
         for m in _CRUDE.finditer(self.s, self.i):
             tok = m.group()
-            if tok == "\n":
-                self.line += 1
-            elif tok in "[{":
-                depth += 1
-                if self.seen(depth):
-                    break
-            elif tok in "]}":
+            if tok in "]}":
                 depth = max(base, depth - 1)
-            elif self.seen(depth + tok.count(".")):
+                continue
+            here = depth + 1 if tok in "[{" else depth + tok.count(".")
+            if here > self.best.depth:  # the line only where a new deepest level opens
+                self.line = line + self.s.count("\n", start, m.start())
+            if tok in "[{":
+                depth += 1
+            if self.seen(here):
                 break
         return self.best
 
