@@ -128,10 +128,6 @@ def apply(r: Any, agents: tuple, waypoints: list[np.ndarray]
                 raise r.error(f"agents[{i}].offset", "cannot be combined with goal "
                               "assignment (the offset belongs to the vehicle, not the goal)",
                               fix="remove the offset, or the agent from the groups")
-    for i, a in enumerate(agents):  # the goals are permuted as one (n, d) array
-        if a.goal is None:
-            raise r.error(f"agents[{i}]", "has no 'goal', which a file with [assignment] "
-                          "needs for every agent", fix="give every agent a goal")
     n = len(agents)
     legs = [np.array([w[k] for w in waypoints]) for k in range(len(waypoints[0]))] \
         if waypoints and len(waypoints[0]) else []
