@@ -15,7 +15,7 @@ Seeds: under CI (``CI`` set) the same files every run (seed 0); elsewhere a fres
 seed, printed, so a failure is replayed with ``TRAJOPT_FUZZ_SEED=<seed>`` (which also
 fixes it anywhere); a failure's label, e.g. ``seed 7 #17: head_on_2: leaf ...``, is
 rewritten to disk with ``python tests/fuzz_problems.py 17 7``. The larger run is behind
-the ``slow`` marker; benchmarks/fuzz.py runs thousands and writes the counts to
+the ``slow`` marker (TRAJOPT_SLOW=1); benchmarks/fuzz.py runs thousands and writes the counts to
 docs/BENCHMARKS.md.
 """
 
