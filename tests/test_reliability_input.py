@@ -127,7 +127,28 @@ ESCAPES = [
     ("head_on_2", "consensus.max_steps", 10**12, None, "consensus.max_steps"),
     ("track_half_pitch_gusts", "plan.options.relax.look_ahead", 10**6, None,
      "plan.options.relax.look_ahead"),
+    # issue 28.3: numbers that overflow only after their unit converts them
+    ("polygons_clutter_2d", "obstacles.2.size", [1e-300, 1.0], None, "obstacles[2].size"),
+    ("atc_frankfurt_sector", "team.altitude", "1e999 km", None, "team.altitude"),
+    ("atc_frankfurt_sector", "team.altitude", "1e300 nmi", None, "team.altitude"),
+    ("atc_frankfurt_sector", "team.separation_distance", "1e999 ft", None,
+     "team.separation_distance"),
+    ("atc_frankfurt_sector", "agents.0.altitude", "2e9 km", None, "agents[0].altitude"),
 ]
+
+
+@pytest.mark.parametrize("key, value", [("retime.v_max", 1e7), ("retime.a_max", 1e-3),
+                                        ("pid.command_limit", 1e-20), ("gusts.std", 1e7),
+                                        ("gusts.proximity_accel", 1e7), ("sim.drag", 1e7)])
+def test_rates_are_checked_after_their_units_convert_them(tmp_path, key, value):
+    """A rate in km / ms^2 is 10^9 m/s^2 per unit: 10^7 of them overflow MAX_MAGNITUDE,
+    and in mm / min^2 a small one falls below MIN_POSITIVE; both are input errors."""
+    units = {"length": "km", "time": "ms"} if value > 1 else {"length": "mm", "time": "min"}
+    doc = _set(_set(_doc("track_a61_waypoints"), "units", units), key, value)
+    path = tmp_path / "rates.toml"
+    path.write_text(dumps(doc))
+    rc, out, err = _run("check", str(path))
+    assert rc == 2 and err.startswith(f"error: {path}: field '{key}'") and "fix:" in err, err
 
 
 @pytest.mark.parametrize("name, key, value, method, field", ESCAPES)
@@ -213,6 +234,7 @@ def test_sdp_of_a_thousand_vehicles_is_refused_by_its_memory_estimate(tmp_path):
     doc = {"family": "sphere", "units": {"angle": "deg"},
            "generate": {"kind": "airspace", "n": 1000, "cap_radius": 89.0,
                         "separation": 1.0, "min_spacing": 2.0, "seed": 0},
+           "consensus": {"max_steps": 200},  # the judge's pair arrays fit (3.2 GB)
            "method": {"default": "relax", "relax": {"mode": "sdp"}}}
     path = tmp_path / "air.toml"
     path.write_text(dumps(doc))
@@ -231,3 +253,107 @@ def test_check_of_a_large_team_takes_little_work(tmp_path):
     rc, out, err = _run("check", str(path))
     assert rc == 0, err
     assert time.process_time() - t < 10.0
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the judge's norms of inf
+@pytest.mark.parametrize("value", [np.inf, -np.inf, np.nan])
+def test_a_non_finite_coordinate_is_never_reached(value):
+    """Issue 28.3: a sphere run whose scaled ``positions`` are ±inf (the altitude 1e999 km
+    the loader now refuses) or whose unit vectors hold one is an error, not ``reached``;
+    the same run with finite values is ``reached``, so the verdict turns on the value."""
+    import trajopt
+    from trajopt.metrics import evaluate
+    from trajopt.models.result import Outcome, Result
+
+    p = trajopt.load("sphere_rendezvous_t2")
+    K = 3
+    x = np.repeat(np.asarray(p.target)[None], K, axis=0)  # every vehicle at its target
+
+    def run(positions: np.ndarray, xs: np.ndarray) -> dict:
+        r = Result(problem=p, method="relax", outcome=Outcome.CONVERGED, t=np.arange(K) * p.dt,
+                   x=xs, targets=p.target, arrays={"positions": positions})
+        return evaluate(r)
+
+    assert run(x * p.scales[None, :, None], x)["status"] == "reached"
+    bad = x * p.scales[None, :, None]
+    bad[-1, 0, 0] = value
+    summary = run(bad, x)
+    assert summary["status"] == "error" and "positions" in summary["message"], summary
+    xs = x.copy()
+    xs[1, 1, 2] = value
+    assert run(x * p.scales[None, :, None], xs)["status"] == "error"
+
+
+def _sphere_team(n: int, steps: int, seed: int = 1) -> dict:
+    """A formation of ``n`` vehicles at random (well separated) starts on the unit sphere."""
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return {"family": "sphere", "graph": {"topology": "complete"}, "team": {"separation": 0.01},
+            "consensus": {"protocol": "formation", "max_steps": steps, "max_step": 0.01,
+                          "dt": 0.001},
+            "agents": [{"name": f"a{i}", "start": v[i].tolist()} for i in range(n)]}
+
+
+def test_the_sphere_judge_is_inside_its_memory_estimate():
+    """The loader's estimate of the sphere judge's pair arrays covers what the judge
+    really allocates (tracemalloc's peak over a judged random walk of 200 vehicles, on
+    the large-team path of metrics/sphere.py); the estimate is what refuses 1000 vehicles
+    over 3000 steps (48 GB; the kernel killed such a run at 23.7 GB)."""
+    import tracemalloc
+
+    from trajopt.families import get
+    from trajopt.io.loader import parse_data
+    from trajopt.metrics import evaluate
+    from trajopt.models.result import Outcome, Result
+
+    n, K = 200, 150
+    p = parse_data(_sphere_team(n, K - 1), "walk.toml")
+    estimate = sum(e.bytes for e in get("sphere").memory_estimates(p))
+    rng = np.random.default_rng(2)
+    X = np.empty((K, n, 3))
+    X[0] = p.starts
+    for k in range(1, K):
+        y = X[k - 1] + 0.002 * rng.normal(size=(n, 3))
+        X[k] = y / np.linalg.norm(y, axis=1, keepdims=True)
+    r = Result(problem=p, method="relax", outcome=Outcome.STALLED, t=np.arange(K) * p.dt,
+               x=X, targets=None)
+    tracemalloc.start()
+    try:
+        evaluate(r)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak <= estimate, (peak, estimate)
+
+
+def test_a_thousand_sphere_vehicles_over_3000_steps_are_refused_naming_max_steps(tmp_path):
+    path = tmp_path / "big_sphere.toml"
+    path.write_text(dumps(_sphere_team(1000, 3000)))
+    rc, out, err = _run("check", str(path))
+    assert rc == 2 and f"{path}: field 'consensus.max_steps'" in err, err
+    assert "judging 1000 vehicles" in err and "at most 250" in err, err
+    path.write_text(dumps(_sphere_team(1000, 200)))  # the judge fits (its SDP does not)
+    rc, out, err = _run("check", str(path))
+    assert "consensus.max_steps" not in err, err
+
+
+def test_a_flight_of_billions_of_samples_is_refused(tmp_path):
+    """sim.settle_time = 1e8 s at 30 Hz is 3e9 samples (solve raised MemoryError, exit 3)."""
+    path = tmp_path / "settle.toml"
+    path.write_text(dumps(_set(_doc("track_a61_waypoints"), "sim.settle_time", 1e8)))
+    rc, out, err = _run("check", str(path))
+    assert rc == 2 and f"{path}: field 'sim.settle_time'" in err and "GB" in err, err
+    rc, out, err = _run("solve", str(path))
+    assert rc == 2 and "sim.settle_time" in err, err
+
+
+def test_an_assigned_file_with_an_agent_without_goal_is_an_input_error(tmp_path):
+    """The fuzz test's seed 0 #367: the keeper of an [assignment] file (in no group) with
+    its goal removed was a ValueError (exit 3) where the goals are permuted as one array."""
+    doc = _doc("soccer_corner_kick_defence_assigned")
+    del doc["agents"][0]["goal"]
+    path = tmp_path / "assigned.toml"
+    path.write_text(dumps(doc))
+    rc, out, err = _run("check", str(path))
+    assert rc == 2 and err.startswith(f"error: {path}: field 'agents[0]'") and "goal" in err, err

@@ -163,16 +163,19 @@ class Reader:
               min: float | None = None, max: float | None = None,
               positive: bool = False) -> float:
         """A finite number, converted to SI by ``unit`` kind (``"length"``, ``"angle"``,
-        ``"time"``); ``min``/``max`` are in the file's units."""
+        ``"time"``); ``min``/``max`` are in the file's units. The SI value passes
+        :meth:`check_si`."""
         v = self.raw(key, default)
         if v is default and default is not _MISSING:
             return v
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise self.error(key, f"must be a number, not {_type_name(v)}")
-        v = self._number(key, v, unit)
+        factor = self._unit_factor(unit)
+        self.check_si(key, [v], factor)
+        v = float(v)
         if positive and v <= 0:
             raise self.error(key, f"is {v:g}, must be positive")
-        if positive and v * self._unit_factor(unit) < MIN_POSITIVE:
+        if positive and v * factor < MIN_POSITIVE:
             raise self.error(key, f"is {v:g}, below the smallest positive value trajopt takes "
                              f"({MIN_POSITIVE:g} in SI units: metres, radians, seconds)",
                              fix="use a larger value, or other units")
@@ -180,17 +183,20 @@ class Reader:
             raise self.error(key, f"is {v:g}, must be at least {min:g}")
         if max is not None and v > max:
             raise self.error(key, f"is {v:g}, must be at most {max:g}")
-        return v * self._unit_factor(unit)
-
-    def _number(self, key: str | int, v: int | float, unit: str | None) -> float:
-        """``v`` as a float after the checks every number of a file passes: finite, and at
-        most :data:`~trajopt.core.limits.MAX_MAGNITUDE` in SI units (``unit`` kind)."""
-        self._check_finite(key, [v], unit)
-        return float(v)
+        return v * factor
 
     def _check_finite(self, key: str | int, values: Sequence[int | float],
                       unit: str | None = None) -> None:
-        factor = self._unit_factor(unit)
+        self.check_si(key, values, self._unit_factor(unit))
+
+    def check_si(self, key: str | int, values: Sequence[int | float], factor: float = 1.0
+                 ) -> None:
+        """The one check every number of a file passes, wherever it is converted: each of
+        ``values`` (as the file wrote them) is finite and, times ``factor`` (its unit's
+        size in SI: metres, radians, seconds and their products), finite and at most
+        :data:`~trajopt.core.limits.MAX_MAGNITUDE`; otherwise a :class:`ProblemError`
+        naming ``key``. Parsers that convert a number themselves (a length given as
+        ``"35000 ft"``, a rate in length / time^2) call it with their factor."""
         for v in values:
             if isinstance(v, int) and abs(v) > MAX_INT:  # float(v) may overflow
                 raise self.error(key, f"contains {_short(v)}, too large for a number here",
@@ -199,7 +205,7 @@ class Reader:
             if not math.isfinite(v):
                 raise self.error(key, f"contains {v}, which is not a finite number",
                                  fix="use finite numbers (TOML nan/inf are not allowed here)")
-            if abs(v) * factor > MAX_MAGNITUDE:
+            if not abs(v) * factor <= MAX_MAGNITUDE:  # also an overflow to inf
                 raise self.error(key, f"contains {v:g}, beyond the largest magnitude trajopt "
                                  f"takes ({MAX_MAGNITUDE:g} in SI units: metres, radians, "
                                  "seconds)", fix="use a smaller value, or other units")

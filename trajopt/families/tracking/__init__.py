@@ -31,7 +31,8 @@ from typing import Any
 import numpy as np
 
 from trajopt.core.errors import ProblemError
-from trajopt.families import Family, InitialState
+from trajopt.core.limits import MIN_POSITIVE
+from trajopt.families import Family, InitialState, MemoryEstimate
 from trajopt.families import positions as pos
 from trajopt.io.reader import Reader
 from trajopt.models.geometry import point_obstacle_distance
@@ -59,6 +60,9 @@ DEFAULT_SETTLE = 10.0
 DEFAULT_GOAL_TOL = 0.05
 #: Default Ramer-Douglas-Peucker tolerance of the plan before retiming, metres.
 DEFAULT_SIMPLIFY = 0.01
+#: Float arrays of (samples, n, dim) a flight holds: the reference's position, velocity
+#: and acceleration, the flown position and velocity, the measurements, and the judge's copy
+FLIGHT_ARRAYS = 7
 #: Positions methods tried in order when a planner block names none.
 DEFAULT_PLAN_METHODS = ("relax", "consensus")
 #: Default deviation budget of the retimed reference, as a share of each drone's safety
@@ -179,6 +183,11 @@ def _per_axis(r: Reader, key: str, default: float, d: int, factor: float, *,
     if (arr <= 0).any() if positive else (arr < 0).any():
         raise r.error(key, "must be positive" if positive else "must not be negative",
                       fix=f"e.g. {key} = {default:g}")
+    r.check_si(key, arr.tolist(), factor)  # km / ms^2 is 1e9 m/s^2 per unit
+    if positive and (arr * factor < MIN_POSITIVE).any():
+        raise r.error(key, f"is {arr.min():g}, below the smallest positive value trajopt "
+                      f"takes ({MIN_POSITIVE:g} in SI units)", fix="use a larger value, or "
+                      "other units")
     return frozen_array(arr * factor)
 
 
@@ -300,6 +309,7 @@ def parse(r: Reader, common: dict[str, Any]) -> TrackingProblem:
                goal_tolerance=s.float("goal_tolerance", DEFAULT_GOAL_TOL, unit="length",
                                       positive=True))
     seed = s.int("seed", 0, min=0)
+    s.check_si("drag", [sim["drag"]])  # 1/time: per ms is 1000 per second
     s.finish()
 
     nz = r.table("noise")
@@ -315,6 +325,8 @@ def parse(r: Reader, common: dict[str, Any]) -> TrackingProblem:
                         proximity_range=g.float("proximity_range", 0.0, unit="length",
                                                 min=0.0),
                         seed=seed)
+    for key, value in (("std", dist.gust_std), ("proximity_accel", dist.proximity_accel)):
+        g.check_si(key, [value])  # length / time^2: km / ms^2 is 1e9 m/s^2 per unit
     g.finish()
 
     arena_lo = arena_hi = None
@@ -358,6 +370,34 @@ class TrackingFamily(Family):
     def state_floats(self, problem: TrackingProblem) -> int:
         """Positions and velocities."""
         return 6
+
+    def memory_estimates(self, problem: TrackingProblem) -> list[MemoryEstimate]:
+        """The planner's arrays (a ``source = "planner"`` block), and the flight's: the
+        tracker samples every ``sim.dt`` until the retimed path ends plus ``settle_time``,
+        at least (longest path / |v_max| + settle_time) / dt samples (the path is no
+        shorter than its polyline, or than start to goal), each holding
+        :data:`FLIGHT_ARRAYS` arrays of (n, dim)."""
+        out: list[MemoryEstimate] = []
+        if problem.planner is not None:
+            out += pos.FAMILY.memory_estimates(problem.planner)
+        starts = np.asarray(problem.starts, float)
+        if problem.plan_source == "waypoints":
+            length = max((float(np.linalg.norm(np.diff(np.vstack([s0[None], w]), axis=0),
+                                               axis=1).sum()) for s0, w in
+                          zip(starts, problem.waypoints, strict=True)), default=0.0)
+        else:
+            goals = getattr(problem.planner, "goals", None)
+            length = 0.0 if goals is None else float(
+                np.linalg.norm(np.asarray(goals, float) - starts, axis=1).max(initial=0.0))
+        speed = float(np.linalg.norm(problem.v_max))
+        samples = (length / speed + problem.settle_time) / problem.dt + 1.0
+        out.append(MemoryEstimate(
+            8.0 * FLIGHT_ARRAYS * samples * problem.n * problem.dim,
+            f"the flight of {problem.n} drones, at least {samples:.3g} samples of "
+            f"sim.dt = {problem.dt:g} s",
+            "sim.settle_time" if problem.settle_time > length / speed else "sim.dt",
+            "raise sim.dt, lower sim.settle_time or raise retime.v_max"))
+        return out
 
 
 FAMILY = TrackingFamily()
