@@ -27,8 +27,9 @@ HOLDING = [
     ("head_on_2", "relax", {"fast_path": False}, "superscs"),
     ("head_on_2", "relax", {"fast_path": False, "solver": "clarabel"}, "clarabel"),
     ("head_on_2", "relax", {"fast_path": False, "solver": "scs", "form": "lmi"}, "scs"),
-    ("head_on_2", "crowd", {}, "osqp"),
 ]
+#: The crowd's safety QP (OSQP): a failed answer takes the decentralized fallback.
+CROWD = ("head_on_2", "crowd", {}, "osqp")
 
 
 def _counts(r: Result) -> tuple[int, int, int]:
@@ -53,7 +54,24 @@ def test_failed_steps_hold_and_stall_never_reach(problem: str, method: str, opti
     assert f"{failures} of {calls} solver calls failed" in r.summary["message"]
 
 
-@pytest.mark.parametrize("problem,method,options,backend", HOLDING)
+@pytest.mark.parametrize("fault", [{"status": S.ERROR}, {"status": None, "nan": True}])
+def test_failed_crowd_qps_take_the_decentralized_fallback(fault: dict) -> None:
+    """Every safety-QP answer of ``crowd`` unusable: each takes the documented fallback
+    (the group's decentralized programs, exact), so the head-on pair still passes, with
+    no collision, every failure counted and the fallback said in the message."""
+    problem, method, options, backend = CROWD
+    with B.inject(backend, **fault) as f:
+        r = trajopt.solve(problem, method, **options)
+    assert f.hits > 0
+    calls, failures, inaccurate = _counts(r)
+    assert (calls, failures, inaccurate) == (f.calls, f.hits, 0)
+    assert r.stats["safety_qp_fallbacks"] == f.hits
+    assert r.summary["status"] == "reached" and r.summary["collisions"] == 0
+    assert f"{failures} of {calls} solver calls failed" in r.summary["message"]
+    assert "took the decentralized fallback" in r.summary["message"]
+
+
+@pytest.mark.parametrize("problem,method,options,backend", HOLDING + [CROWD])
 def test_some_failed_steps_are_counted_and_survived(problem: str, method: str, options: dict,
                                                     backend: str) -> None:
     """Every other answer runs out of iterations: the fallback carries the run through
@@ -65,7 +83,7 @@ def test_some_failed_steps_are_counted_and_survived(problem: str, method: str, o
     assert r.summary["status"] == "reached" and r.summary["collisions"] == 0
 
 
-@pytest.mark.parametrize("problem,method,options,backend", HOLDING)
+@pytest.mark.parametrize("problem,method,options,backend", HOLDING + [CROWD])
 def test_inaccurate_answers_that_hold_are_used_and_counted(problem: str, method: str,
                                                            options: dict, backend: str
                                                            ) -> None:

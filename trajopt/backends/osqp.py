@@ -118,12 +118,14 @@ class QPSession:
         self.last_y: np.ndarray | None = None
 
     def solve(self, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, l: np.ndarray,
-              u: np.ndarray, x0: np.ndarray | None = None, y0: np.ndarray | None = None
-              ) -> Solution:
+              u: np.ndarray, x0: np.ndarray | None = None, y0: np.ndarray | None = None,
+              vet: tuple[np.ndarray, np.ndarray] | None = None) -> Solution:
         """Solve and return the status and point (None unless the status is ok), warm
         started from ``x0`` and the multipliers ``y0`` of the rows of ``A`` (OSQP's sign:
         negative on an active lower bound) when given; :attr:`last_y` holds the answer's
-        multipliers (None when it has no point)."""
+        multipliers (None when it has no point). ``vet``: the bounds ``(l, u)`` an
+        inaccurate answer must meet to be used (default the program's own), for a caller
+        whose program asks for more than it needs (the safety layer's clearance buffer)."""
         import osqp
 
         P = upper_triangle(P)
@@ -166,10 +168,13 @@ class QPSession:
         if self.program is not None:
             return finish_conic("osqp", self.program, sol)
 
+        lv, uv = (l, u) if vet is None else vet
+
         def violation(z: np.ndarray) -> float:
             Az = A @ z
-            v = np.maximum(np.maximum(l - Az, Az - u), 0.0)
-            finite = np.concatenate([np.abs(l[np.isfinite(l)]), np.abs(u[np.isfinite(u)])])
+            v = np.maximum(np.maximum(lv - Az, Az - uv), 0.0)
+            finite = np.concatenate([np.abs(lv[np.isfinite(lv)]),
+                                     np.abs(uv[np.isfinite(uv)])])
             return float(v.max(initial=0.0)) / (1.0 + float(finite.max(initial=0.0)))
 
         return finish("osqp", sol, violation=violation)

@@ -38,7 +38,7 @@ from trajopt.core.progress import Progress
 from trajopt.families.positions import PositionsProblem, consensus_targets
 from trajopt.models.result import Outcome, Result
 from trajopt.planners import check_range, register
-from trajopt.planners._targets import check_goals, unreached
+from trajopt.planners._targets import _close_pairs, check_goals, unreached
 from trajopt.safety.positions import SafetyFilter
 
 DEFAULTS: dict[str, Any] = {
@@ -100,7 +100,7 @@ class _Crowd:
     def __init__(self, p: PositionsProblem, o: dict[str, Any]) -> None:
         self.p, self.o = p, o
         self.s = p.step_limits
-        self.r = p.radii
+        self.r = p.kept_radii  # r* + E (a kept margin) or r* (detection width)
         lateral = o["lateral_weight_3d" if p.starts.shape[1] == 3 else "lateral_weight"]
         self.guard = SafetyFilter(self.r, self.s, p.obstacles, mode=o["mode"],
                                   lateral_weight=lateral,
@@ -250,8 +250,13 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
         stats.update(front.stats(), subgoals_advanced=sub.advanced,
                      subgoals_backtracked=sub.backtracked)
     g = pl.guard.stats
+    outcomes = dict(sorted(pl.guard.outcomes.items()))
+    note = _outcome_note(outcomes, g["qp_fallbacks"])
+    if note:
+        message = f"{message}; {note}" if message else note
     stats.update(steps=steps, mode=options["mode"], legs=p.n_legs,
                  legs_done=int((leg_done >= 0).sum()), safety_qp_solves=g["qp_solves"],
+                 safety_qp_outcomes=outcomes, safety_qp_fallbacks=g["qp_fallbacks"],
                  safety_qp_setups=pl.guard.session.setups,
                  safety_qp_iterations=pl.guard.session.iterations,
                  safety_scaled=g["scaled_groups"], safety_stopped=g["stopped_groups"],
@@ -262,6 +267,25 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
                   solve_wall_s=time.perf_counter() - t0, stats=stats,
                   arrays={"step_ms": np.array(step_ms), "leg_done": leg_done},
                   message=message)
+
+
+def _outcome_note(outcomes: dict[str, int], fallbacks: int) -> str:
+    """The message's account of the safety layer's QPs when any was not plainly solved
+    (empty otherwise): every outcome with its count, and how each was used."""
+    if set(outcomes) <= {"optimal"}:
+        return ""
+    total = sum(outcomes.values())
+    parts = ", ".join(f"{v} {k}" for k, v in outcomes.items())
+    note = f"safety layer QPs: {total} ({parts})"
+    if outcomes.get("infeasible"):
+        note += f"; {outcomes['infeasible']} infeasible with the clearance buffer were " \
+                "solved again without it"
+    if outcomes.get("max_iter"):
+        note += f"; {outcomes['max_iter']} at the iteration limit gave their last iterate, " \
+                "made exact by the repair"
+    if fallbacks:
+        note += f"; {fallbacks} without a usable point took the decentralized fallback"
+    return note
 
 
 def validate(p: PositionsProblem, options: dict[str, Any],
@@ -276,6 +300,16 @@ def validate(p: PositionsProblem, options: dict[str, Any],
                                  ("lateral_weight_3d", 0.0, 1e6, 0.0)):
         check_range("crowd", options, key, lo=lo, hi=hi, example=example)
     check_range("crowd", options, "speed_spread", lo=0.0, hi=1.0, hi_open=True, example=0.0)
+    kept = p.kept_radii
     for m in range(p.n_legs):
-        check_goals(p, consensus_targets(p.leg(m)) if targets is None else targets[m], 0.0,
-                     "goal" if m == p.n_legs - 1 else f"waypoints[{m}]", True)
+        target = consensus_targets(p.leg(m)) if targets is None else targets[m]
+        what = "goal" if m == p.n_legs - 1 else f"waypoints[{m}]"
+        check_goals(p, target, 0.0, what, True)
+        for i, j, d in _close_pairs(target, kept, strict=True)[:1]:
+            raise ProblemError(
+                f"targets of '{p.agents[i].name}' and '{p.agents[j].name}' are {d:.4g} m "
+                f"apart, closer than the sum of their kept radii r* + E = "
+                f"{kept[i] + kept[j]:.4g} m (E is a kept margin), so crowd cannot place both",
+                file=p.source, field=f"agents[{j}].{what}",
+                fix=f"move the {what.split('[')[0]}s at least r*_i + E_i + r*_j + E_j apart, "
+                "lower team.safety, or declare team.safety_meaning = \"detection\"")

@@ -81,7 +81,7 @@ CAP_FACETS = {2: np.array([0, POLYGON_SIDES - 1]),
 #: moderate accuracy with a clearance buffer 7 times the tolerance is enough).
 #: The convergence check every 5 iterations (OSQP's default 25) ends most solves 10 to 20
 #: iterations earlier.
-QP_SETTINGS = {"eps_abs": 3e-4, "eps_rel": 3e-4, "max_iter": 200, "rho": 1.0,
+QP_SETTINGS = {"eps_abs": 3e-4, "eps_rel": 3e-4, "max_iter": 4000, "rho": 1.0,
                "check_termination": 5}
 
 
@@ -134,8 +134,11 @@ class SafetyFilter:
         self._warm_ok = np.zeros(len(self.r), bool)
         self._eye: sp.csc_matrix | None = None  # the QP's P when W = I, kept per size
         self._tri_pattern: tuple | None = None  # P's pattern with a lateral weight
-        self.stats = {"qp_solves": 0, "qp_failed": 0, "scaled_groups": 0,
-                      "stopped_groups": 0, "pairs": 0}
+        self.stats = {"qp_solves": 0, "qp_failed": 0, "qp_fallbacks": 0,
+                      "scaled_groups": 0, "stopped_groups": 0, "pairs": 0}
+        #: every QP's outcome (:class:`~trajopt.backends.SolveStatus` value -> count);
+        #: ``infeasible`` with the buffer is re-solved without it (docs/positions.md)
+        self.outcomes: dict[str, int] = {}
         rmax = 2 * float(self.r.max(initial=0.0)) + 2 * float(self.s.max(initial=0.0))
         self._reach = rmax * (1 + 1e-9) + self.margin + self.buffer if rmax > 0 else 0.0
         #: the pair test's constant part: margin and twice the buffer, metres
@@ -219,7 +222,13 @@ class SafetyFilter:
             sol = self._solve_local(u, active, rows)
         else:
             sol = self._solve_qp(u, active, rows, active_groups[rows.group])
-        u[active] = 0.0 if sol is None else sol
+            if sol is None:
+                # the documented fallback (docs/positions.md): OSQP gave no usable point,
+                # so the group's vehicles take the decentralized programs (half of every
+                # pair's room each, solved exactly), which meet the pair rows together
+                self.stats["qp_fallbacks"] += 1
+                sol = self._solve_local(u, active, rows.shares(), count=False)
+        u[active] = sol
         return self._repair(x, u, rows)
 
     def _rows(self, x: np.ndarray, near: np.ndarray | None = None) -> _Rows | None:
@@ -293,6 +302,7 @@ class SafetyFilter:
         sa = self.s[active] / S
         build = _ConstraintMatrix(col[va], col[vb], ca, cb, na, dim)
         lo_pairs = (rows.bb[use] / S, np.minimum(rows.bb[use], rows.b[use]) / S)
+        lo_exact = rows.b[use] / S  # what the layer needs: the exact rows (no buffer)
         res = None
         for _ in range(3):
             part = ~boxed[capped]
@@ -311,8 +321,14 @@ class SafetyFilter:
             no_lo = np.full(len(owner), -np.inf)
             for lo_p in lo_pairs:
                 lo = np.concatenate([lo_p, no_lo])
-                res = self.session.solve(Pm, q, A, lo, hi, x0=(warm / S).ravel())
+                # an inaccurate answer is usable when it meets the exact rows and leaves
+                # its polytope by no more than the repair clips (CAP_SLACK)
+                vet = (np.concatenate([lo_exact, no_lo]),
+                       np.concatenate([np.full(nr, np.inf), h * sa[owner] * (1 + CAP_SLACK)]))
+                res = self.session.solve(Pm, q, A, lo, hi, x0=(warm / S).ravel(), vet=vet)
                 self.stats["qp_solves"] += 1
+                key = str(res.status)
+                self.outcomes[key] = self.outcomes.get(key, 0) + 1
                 if res.status != SolveStatus.INFEASIBLE:
                     break
             if res.x is None:
@@ -374,10 +390,12 @@ class SafetyFilter:
             q = -np.einsum("nij,nj->ni", W, ub).ravel()
         return sp.csc_matrix((data, rows, indptr), shape=(na * dim, na * dim)), q
 
-    def _solve_local(self, u0: np.ndarray, active: np.ndarray, rows: _Rows) -> np.ndarray:
+    def _solve_local(self, u0: np.ndarray, active: np.ndarray, rows: _Rows,
+                     count: bool = True) -> np.ndarray:
         """Decentralized: each active vehicle's own program (its shares of the pairs, its
         obstacles, the ball |u| <= s), solved exactly by :func:`trajopt.safety.local.project`
-        -- first asking for the buffer, then (where that is infeasible) without it."""
+        -- first asking for the buffer, then (where that is infeasible) without it.
+        ``count``: add the programs to ``qp_solves`` (not for the centralized fallback)."""
         n, dim = u0.shape
         col = np.full(n, -1)
         col[active] = np.arange(len(active))
@@ -403,7 +421,8 @@ class SafetyFilter:
             sol, ok = project(p[idx], A[idx], b[idx], valid[idx], s[idx])
             out[idx[ok]] = sol[ok]
             todo[idx[ok]] = False
-            self.stats["qp_solves"] += len(idx)
+            if count:
+                self.stats["qp_solves"] += len(idx)
             if not todo.any():
                 break
         return out
@@ -550,6 +569,21 @@ class _Rows:
         #: radii sums, distances and differences x_i - x_j of the pairs ``ij``
         self.R, self.d, self.diff = seg
         self._one = bool((vb < 0).any())  # rows with one vehicle (obstacles, shares)
+
+    def shares(self) -> _Rows:
+        """The decentralized programs' rows of these (centralized) rows: each pair row
+        split into one row per vehicle with half of its bound, ``c_a . u_a >= b / 2`` and
+        ``c_b . u_b >= b / 2`` (which add up to the pair row); one-vehicle rows as they
+        are. Grouped by vehicle; ``ij`` and the segments are these rows'."""
+        two = self.vb >= 0
+        half = np.where(two, 0.5, 1.0)
+        cat = np.concatenate
+        va = cat([self.va, self.vb[two]])
+        ca = cat([self.ca, np.compress(two, self.cb, axis=0)])
+        b, bb = cat([self.b * half, self.b[two] / 2]), cat([self.bb * half, self.bb[two] / 2])
+        n = len(self.vehicle_group)
+        return _Rows(va, np.full(len(va), -1), ca, np.zeros_like(ca), b, bb, np.arange(n),
+                     self.ij, (self.R, self.d, self.diff))
 
     def slope(self, u: np.ndarray) -> np.ndarray:
         """Left sides of the rows at steps ``u`` (n, d)."""

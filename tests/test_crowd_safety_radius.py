@@ -1,0 +1,127 @@
+"""``crowd`` at the safety radius (issue 26): it keeps the radius the file declares
+(``kept_radii``: r* + E for a kept margin, r* for the thesis's detection width) on every
+continuous segment, in both modes, on dense random swaps (starts and goals in a box that
+discs of radius 1.5 r* cover to 35 %); every call of its safety layer's QP is accounted
+for, and a call without a usable point takes the documented fallback (the decentralized
+programs) instead of holding the vehicles still. Clearances are checked here with a
+closed form written in this file (not trajopt.metrics, not the layer's own check)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import trajopt
+from trajopt import backends as B
+from trajopt.backends import SolveStatus
+from trajopt.core.errors import ProblemError
+from trajopt.io.loader import parse_data
+
+R_STAR = 0.09  #: the crowd benchmark's vehicle radius r*, metres
+E = 0.03  #: its safety width, metres (a kept margin: r* + E = 0.12 m is kept)
+FILL = 0.35  #: share of the box covered by discs (balls) of radius 1.5 r* around the starts
+ROUND_OFF = 1e-12  #: metres of floating-point round-off allowed on a clearance
+
+
+def dense_swap(n: int, dim: int, seed: int, **team) -> trajopt.Problem:
+    """The issue's random swap: 3 r* spacing, 1 m/s, max_step r*/2, box at 35 % fill."""
+    ball = math.pi * (1.5 * R_STAR) ** 2 if dim == 2 else 4 / 3 * math.pi * (1.5 * R_STAR) ** 3
+    gen = {"kind": "random_swap", "n": n, "dim": dim, "seed": seed, "radius": R_STAR,
+           "safety": E, "spacing_radii": 3, "speed": 1.0, "max_step": R_STAR / 2,
+           "box": (n * ball / FILL) ** (1 / dim)}
+    doc = {"family": "positions", "generate": gen}
+    p = parse_data(doc, Path("dense.toml"))
+    if not team:
+        return p
+    # the same team with [team] keys added (safety_meaning): write it out as a file would
+    from trajopt.families.positions.generate import team_document
+
+    d = team_document(p.starts, p.goals, radius=R_STAR, safety=E, dt=p.dt,
+                      max_steps=p.max_steps, bias=0.1 / n, max_step=R_STAR / 2)
+    d["team"].update(team)
+    return parse_data({"family": "positions", **d}, Path("dense.toml"))
+
+
+def closest_approach(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pairs (i, j) and each pair's smallest distance (P,) over every straight segment of
+    the samples x (K, n, d): the relative position p0 + s e, s in [0, 1], is nearest the
+    origin at s = clip(-p0 . e / e . e)."""
+    K, n, _ = x.shape
+    i, j = np.triu_indices(n, 1)
+    p0 = x[:-1, i] - x[:-1, j]
+    e = (x[1:, i] - x[1:, j]) - p0
+    ee = (e * e).sum(-1)
+    s = np.where(ee > 0, np.clip(-(p0 * e).sum(-1) / np.where(ee > 0, ee, 1.0), 0, 1), 0)
+    return i, j, np.linalg.norm(p0 + s[..., None] * e, axis=-1).min(axis=0)
+
+
+def worst_entry(x: np.ndarray, radii: np.ndarray) -> float:
+    """How far (metres, > 0: entered) the closest pair comes inside its radii sum."""
+    i, j, d = closest_approach(x)
+    return float(((radii[i] + radii[j]) - d).max())
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("mode", ["centralized", "decentralized"])
+def test_dense_swap_keeps_the_safety_radii_and_reaches(dim: int, mode: str) -> None:
+    p = dense_swap(40, dim, seed=11)
+    assert np.allclose(p.kept_radii, R_STAR + E)
+    r = trajopt.solve(p, "crowd", mode=mode)
+    assert worst_entry(r.x, p.kept_radii) <= ROUND_OFF
+    assert r.summary["status"] == "reached", r.summary["message"]
+    steps = np.linalg.norm(np.diff(r.x, axis=0), axis=-1)
+    assert (steps <= p.step_limits * (1 + 1e-9)).all()
+
+
+def test_detection_width_keeps_r_star_only() -> None:
+    """With ``safety_meaning = "detection"`` the kept radius is r*: the swap is planned
+    against r* (no entry) and comes closer than r* + E somewhere (so E was not kept by
+    accident), reaching."""
+    p = dense_swap(40, 2, seed=11, safety_meaning="detection")
+    assert np.allclose(p.kept_radii, R_STAR)
+    r = trajopt.solve(p, "crowd")
+    assert worst_entry(r.x, p.radii) <= ROUND_OFF
+    assert worst_entry(r.x, p.safety_radii) > 0.0
+    assert r.summary["status"] == "reached"
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_qp_outcomes_add_up_to_the_solver_calls(dim: int) -> None:
+    p = dense_swap(40, dim, seed=12)
+    r = trajopt.solve(p, "crowd")
+    out = r.stats["safety_qp_outcomes"]
+    assert sum(out.values()) == r.summary["solver_calls"] == r.stats["safety_qp_solves"]
+    failed = sum(v for k, v in out.items() if k in ("error", "max_iter", "unbounded"))
+    assert failed == r.summary["solver_failures"]
+    assert r.stats["safety_qp_fallbacks"] <= out.get("error", 0) + out.get("unbounded", 0)
+
+
+def test_failed_qps_take_the_fallback_and_the_crowd_still_reaches() -> None:
+    """Every QP answer unusable: each call takes the decentralized fallback (counted, and
+    said in the message), the vehicles keep moving, the swap reaches with no entry."""
+    p = dense_swap(40, 2, seed=13)
+    with B.inject("osqp", SolveStatus.ERROR) as f:
+        r = trajopt.solve(p, "crowd")
+    assert f.hits > 0 and r.summary["solver_failures"] == f.hits
+    assert r.stats["safety_qp_fallbacks"] == f.hits
+    assert worst_entry(r.x, p.kept_radii) <= ROUND_OFF
+    assert r.summary["status"] == "reached"
+    assert f"{f.hits} without a usable point took the decentralized fallback" in \
+        r.summary["message"]
+
+
+def test_goals_inside_the_kept_radii_are_rejected_with_the_field() -> None:
+    p = dense_swap(6, 2, seed=1)
+    goals = p.goals.copy()
+    goals[1] = goals[0] + [2 * R_STAR + E, 0.0]  # apart by more than 2 r*, less than 2 (r* + E)
+    from trajopt.families.positions.generate import team_document
+
+    d = team_document(p.starts, goals, radius=R_STAR, safety=E, dt=p.dt, max_steps=500,
+                      bias=0.1, max_step=R_STAR / 2)
+    q = parse_data({"family": "positions", **d}, Path("close.toml"))
+    with pytest.raises(ProblemError, match="kept radii") as e:
+        trajopt.solve(q, "crowd")
+    assert "agents[1].goal" in str(e.value) and "close.toml" in str(e.value)
