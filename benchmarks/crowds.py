@@ -76,9 +76,43 @@ BASELINE = [
 BASELINE_HEAD = ["case", "relax, E = 0.01 m", "relax, E = 0.044 m", "nlp", "ORCA"]
 
 
+#: Issue 26's cases at the safety radius: E = 0.03 m kept (r* + E = 0.12 m, ORCA's own
+#: radius r* + 0.03 m), random swaps in a box that discs (balls) of radius 1.5 r* around
+#: the starts cover to 35 %, and the antipodal swaps; ``--safety-radius`` runs them.
+SAFETY_E = 0.03
+FILL, FILL_RADII = 0.35, 1.5
+SAFETY_KINDS = {
+    "antipodal_2d": {"kind": "antipodal", "dim": 2},
+    "antipodal_3d": {"kind": "antipodal", "dim": 3},
+    "random35_2d": {"kind": "random_swap", "dim": 2, "fill": FILL},
+    "random35_3d": {"kind": "random_swap", "dim": 3, "fill": FILL},
+}
+#: the cases of the main section (the default of ``--cases``)
+BASE_KINDS = list(KINDS)
+KINDS.update({k: v for k, v in SAFETY_KINDS.items() if k not in KINDS})
+SAFETY_SIZES = (100, 300, 1000)
+#: Reporting seed of the random swaps at the safety radius (seed 0 and the tests' seeds
+#: 0-19 at N = 40 were the tuning seeds; none of them is reported here).
+REPORT_SEED = 100
+
+
+def fill_box(n: int, dim: int, fill: float = FILL, radii: float = FILL_RADII) -> float:
+    """Side (m) of the square (cube) that discs (balls) of radius ``radii`` r* around
+    ``n`` points cover to the share ``fill``: n pi (1.5 r*)^2 = 0.35 side^2 in 2D."""
+    import math
+
+    rho = radii * STANDARD["radius"]
+    ball = math.pi * rho ** 2 if dim == 2 else 4 / 3 * math.pi * rho ** 3
+    return (n * ball / fill) ** (1 / dim)
+
+
 def case_table(label: str, n: int, **extra: Any) -> dict[str, Any]:
-    """The ``[generate]`` table of a case."""
-    return {**KINDS[label], "n": n, **STANDARD, **extra}
+    """The ``[generate]`` table of a case (``fill``: the box of :func:`fill_box`)."""
+    t = {**KINDS[label], "n": n, **STANDARD, **extra}
+    fill = t.pop("fill", None)
+    if fill is not None:
+        t["box"] = fill_box(n, t["dim"], fill)
+    return t
 
 
 def case_problem(label: str, n: int, **extra: Any):
@@ -92,19 +126,20 @@ def avoiding_methods() -> list[str]:
     return [m for m in trajopt.methods("positions") if m not in NOT_AVOIDING]
 
 
-def _child(conn, label: str, n: int, method: str) -> None:
+def _child(conn, label: str, n: int, method: str, extra: dict | None = None) -> None:
     """Solve one case in a child: send ('solved', wall) then ('summary', fields); the
     summary's ``cpu_s`` is the child's CPU time over the solve (every thread: the solvers'
     worker threads too), which a shared machine inflates less than the wall."""
     try:
         c0 = time.process_time()
+        extra = extra or {}
         if method == "orca":
             cfg = _orca.OrcaConfig()
             jitter = {"jitter": cfg.start_jitter} if KINDS[label]["kind"] == "antipodal" else {}
-            p = case_problem(label, n, **jitter)
+            p = case_problem(label, n, **jitter, **extra)
             r = _orca.simulate(p, cfg)
         else:
-            p = case_problem(label, n)
+            p = case_problem(label, n, **extra)
             m = get("positions", method)
             r = m.run(p, resolve_options(p, m, None), Progress(enabled=False))
         cpu = time.process_time() - c0
@@ -114,6 +149,8 @@ def _child(conn, label: str, n: int, method: str) -> None:
         s["stats_steps"] = int(r.stats.get("steps", len(r.t) - 1))
         plan = r.stats.get("plan")  # scp: its own plan, or its warm start's (and why)
         s["plan"] = "" if plan is None else str(plan).split(":")[0]
+        s["qp_outcomes"] = r.stats.get("safety_qp_outcomes")
+        s["qp_fallbacks"] = r.stats.get("safety_qp_fallbacks")
         conn.send(("summary", s))
     except ProblemError as e:  # the method refuses the case (bad option, limits)
         conn.send(("rejected", str(e)))
@@ -143,11 +180,13 @@ def preload() -> list[str]:
     return done
 
 
-def run_one(label: str, n: int, method: str, limit: float) -> dict[str, Any]:
-    """One run with a time limit on the solve (the metrics get 10 limits more)."""
+def run_one(label: str, n: int, method: str, limit: float, extra: dict | None = None
+            ) -> dict[str, Any]:
+    """One run with a time limit on the solve (the metrics get 10 limits more);
+    ``extra``: [generate] keys over the case's (safety, seed)."""
     ctx = mp.get_context("fork")
     parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(child, label, n, method), daemon=True)
+    proc = ctx.Process(target=_child, args=(child, label, n, method, extra), daemon=True)
     t0 = time.perf_counter()
     proc.start()
     child.close()
@@ -225,6 +264,111 @@ def goals(results: dict[tuple[str, int, str], dict[str, Any]]) -> str:
                            "optimal: makespan vs 2x straight line (s)"], rows)
 
 
+def _exponent(ns: list[int], ms: list[float]) -> float | None:
+    """Least-squares slope of log(ms/step) against log N (None with fewer than 2)."""
+    import numpy as np
+
+    pts = [(n, m) for n, m in zip(ns, ms, strict=True) if m]
+    if len(pts) < 2:
+        return None
+    a = np.log(np.array(pts, float))
+    return float(np.polyfit(a[:, 0], a[:, 1], 1)[0])
+
+
+def safety_radius(sizes: list[int], kinds: list[str], limit: float, write: bool) -> None:
+    """Issue 26: ``crowd`` against ORCA at the same radius, r* + E = 0.12 m, in one run.
+    Writes the ``crowds_safety_radius`` section."""
+    extra = {"safety": SAFETY_E}
+    preloaded = preload()
+    t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
+    rows, wins, res = [], [], {}
+    for label in kinds:
+        for n in sizes:
+            for m in ("crowd", "orca"):
+                if m == "orca" and not _orca.available(KINDS[label]["dim"]):
+                    s: dict[str, Any] = {"status": "not installed"}
+                else:
+                    seed = {"seed": REPORT_SEED} if KINDS[label]["kind"] == "random_swap" else {}
+                    s = run_one(label, n, m, limit, {"safety": SAFETY_E, **seed})
+                res[(label, n, m)] = s
+                steps, wall = s.get("stats_steps"), s.get("solve_wall_s")
+                ms = 1000 * wall / steps if wall is not None and steps else None
+                s["ms"] = ms
+                safe = s.get("min_safety_clearance")
+                kept = None if safe is None else ("kept" if safe >= -1e-9 else
+                                                  f"entered by {-safe:.3f} m")
+                out = s.get("qp_outcomes")
+                calls = "" if m == "orca" else (
+                    f"{s.get('solver_calls')} calls: " + ", ".join(
+                        f"{v} {k}" for k, v in (out or {}).items())
+                    + (f"; {s['qp_fallbacks']} fallbacks" if s.get("qp_fallbacks") else ""))
+                rows.append([label.replace("_", " "), n, m, s["status"], kept,
+                             s.get("path_ratio"), s.get("makespan_s"), wall, ms, steps,
+                             calls])
+                print(" | ".join(str(v) for v in rows[-1]), flush=True)
+            c, o = res[(label, n, "crowd")], res[(label, n, "orca")]
+            if c["status"] == "reached" and "path_ratio" in o:
+                won = [k for k, key in (("path ratio", "path_ratio"),
+                                        ("makespan", "makespan_s"), ("wall", "solve_wall_s"))
+                       if c.get(key) is not None and (o.get(key) is None
+                                                      or c[key] <= o[key])]
+                wins.append([label.replace("_", " "), n, ", ".join(won) or "none",
+                             o["status"]])
+            else:
+                wins.append([label.replace("_", " "), n, f"crowd {c['status']}", o["status"]])
+    exps = []
+    for label in kinds:
+        for m in ("crowd", "orca"):
+            ns = [n for n in sizes if res.get((label, n, m), {}).get("ms")]
+            e = _exponent(ns, [res[(label, n, m)]["ms"] for n in ns])
+            exps.append([label.replace("_", " "), m, "-" if e is None else f"{e:.2f}",
+                         ", ".join(str(n) for n in ns)])
+    total = time.perf_counter() - t0
+    load = f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
+    head = ["case", "N", "method", "status", "safety radius r* + E", "path ratio",
+            "makespan (s)", "wall (s)", "ms/step", "steps", "safety-layer QPs (outcomes)"]
+    md = markdown_table(head, rows)
+    mw = markdown_table(["case", "N", "crowd no worse than ORCA in", "ORCA's status"], wins)
+    me = markdown_table(["case", "method", "per-step wall exponent (ms/step ~ N^k)",
+                         "N fitted"], exps)
+    print(md, mw, me, f"benchmark wall {total:.0f} s; load {load}", sep="\n\n")
+    if not write:
+        return
+    gen = ", ".join(f"{k} = {v!r}" for k, v in {**STANDARD, **extra}.items())
+    body = f"""Issue 26: `crowd` (default options, centralized) against ORCA at the same radius,
+r* + E = 0.12 m, in one run. Cases: `[generate]` tables with `{gen}`; the antipodal swaps
+(`kind = "antipodal"`, ORCA with its start jitter {_orca.OrcaConfig().start_jitter:g} m)
+and random swaps (`kind = "random_swap"`, seed {REPORT_SEED}: a reporting seed; seed 0
+and seeds 0-19 of the tests' N = 40 swaps were the tuning seeds) in a square (cube) whose
+side makes discs (balls) of radius {FILL_RADII:g} r* around the starts cover {FILL:.0%}
+of it (`box = (N pi (1.5 r*)^2 / 0.35)^(1/2)`, 3D `(N 4/3 pi (1.5 r*)^3 / 0.35)^(1/3)`).
+E is a kept margin (the default `safety_meaning`): `crowd` keeps r* + E, ORCA its radius
+r* + 0.03 m ({_orca.OrcaConfig().describe(0.045, 1.0)}); the column "safety radius"
+is the judge's `min_safety_clearance` on the continuous segments. Path ratio, makespan
+and wall as in the section above; each run in its own process limited to {limit:g} s
+(solver libraries {", ".join(preloaded)} imported before). Every call of the crowd's
+safety-layer QP is listed by outcome (`optimal`, `inaccurate`: used, it meets the exact
+rows; `infeasible`: with the clearance buffer, solved again without it; `max_iter`: its
+last iterate made exact by the repair; fallbacks: the decentralized programs, when OSQP
+gave no usable point). Whole benchmark {total:.0f} s; 1-minute load average {load} (on
+{os.cpu_count()} cores: other work shared the machine, so wall times are pessimistic for
+both methods alike).
+
+{md}
+
+Per case, which of path ratio, makespan and wall `crowd` wins (no worse than ORCA's):
+
+{mw}
+
+Per-step wall against N (least squares on log ms/step against log N):
+
+{me}
+"""
+    write_section("crowds_safety_radius", "Crowds at the safety radius: crowd against ORCA "
+                  "(issue 26)", body)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="N = 11 and 32 only, limit 20 s")
@@ -235,11 +379,18 @@ def main() -> None:
     ap.add_argument("--limit", type=float, help="seconds per solve (default 60; quick 20)")
     ap.add_argument("--no-write", action="store_true", help="print, do not write the doc")
     ap.add_argument("--write-cases", type=Path, help="also write every case as a TOML file")
+    ap.add_argument("--safety-radius", action="store_true", help="issue 26: crowd and "
+                    "ORCA at r* + E = 0.12 m, random swaps at 35 %% fill and antipodal swaps, "
+                    "N = 100 300 1000 (writes the crowds_safety_radius section)")
     a = ap.parse_args()
+    if a.safety_radius:
+        safety_radius(a.n or list(SAFETY_SIZES), a.cases or list(SAFETY_KINDS),
+                      a.limit or 600.0, not a.no_write)
+        return
     sizes = a.n or (QUICK_SIZES if a.quick else SIZES)
     limit = a.limit or (20.0 if a.quick else 60.0)
     methods = a.methods or avoiding_methods() + ["orca"]
-    kinds = a.cases or list(KINDS)
+    kinds = a.cases or BASE_KINDS
     orca_dims = [d for d in (2, 3) if _orca.available(d)]
     if "orca" in methods and len(orca_dims) < 2:
         print(_orca.INSTALL + " -- running the other methods", file=sys.stderr)
