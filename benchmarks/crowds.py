@@ -299,8 +299,8 @@ def safety_radius(sizes: list[int], kinds: list[str], limit: float, write: bool)
                 kept = None if safe is None else ("kept" if safe >= -1e-9 else
                                                   f"entered by {-safe:.3f} m")
                 out = s.get("qp_outcomes")
-                calls = "" if m == "orca" else (
-                    f"{s.get('solver_calls')} calls: " + ", ".join(
+                calls = "" if m == "orca" or out is None else (
+                    f"{sum(out.values())}: " + ", ".join(
                         f"{v} {k}" for k, v in (out or {}).items())
                     + (f"; {s['qp_fallbacks']} fallbacks" if s.get("qp_fallbacks") else ""))
                 rows.append([label.replace("_", " "), n, m, s["status"], kept,
