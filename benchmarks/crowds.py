@@ -132,7 +132,8 @@ def _child(conn, label: str, n: int, method: str, extra: dict | None = None) -> 
     worker threads too), which a shared machine inflates less than the wall."""
     try:
         c0 = time.process_time()
-        extra = extra or {}
+        extra = dict(extra or {})
+        overrides = extra.pop("options", None)  # the method's options, not [generate] keys
         if method == "orca":
             cfg = _orca.OrcaConfig()
             jitter = {"jitter": cfg.start_jitter} if KINDS[label]["kind"] == "antipodal" else {}
@@ -141,7 +142,7 @@ def _child(conn, label: str, n: int, method: str, extra: dict | None = None) -> 
         else:
             p = case_problem(label, n, **extra)
             m = get("positions", method)
-            r = m.run(p, resolve_options(p, m, None), Progress(enabled=False))
+            r = m.run(p, resolve_options(p, m, overrides), Progress(enabled=False))
         cpu = time.process_time() - c0
         conn.send(("solved", r.solve_wall_s))
         s = dict(evaluate(r))
@@ -369,6 +370,55 @@ Per-step wall against N (least squares on log ms/step against log N):
                   "(issue 26)", body)
 
 
+#: The stall-rate sweep: dense random swaps of this many vehicles at 35 % fill, E = 0.03 m.
+STALL_N = 40
+#: Its reporting seeds (the tests use 11-13, tuning used 0-19).
+STALL_SEEDS = range(100, 120)
+
+
+def stall_rate(limit: float, write: bool) -> None:
+    """Reached / stalled over :data:`STALL_SEEDS` of the dense swap of :data:`STALL_N`,
+    both modes of ``crowd``, 2D and 3D; writes the ``crowds_stall_rate`` section."""
+    import numpy as np
+
+    t0 = time.perf_counter()
+    preload()
+    rows = []
+    for dim in (2, 3):
+        for mode in ("centralized", "decentralized"):
+            tally: dict[str, int] = {}
+            entries, ratios, not_arrived = 0, [], []
+            for seed in STALL_SEEDS:
+                s = run_one(f"random35_{dim}d", STALL_N, "crowd", limit,
+                            {"safety": SAFETY_E, "seed": seed,
+                             "options": {"mode": mode}})
+                tally[s["status"]] = tally.get(s["status"], 0) + 1
+                safe = s.get("min_safety_clearance")
+                entries += int(safe is not None and safe < -1e-9)
+                if s["status"] == "reached":
+                    ratios.append(s["path_ratio"])
+                else:
+                    not_arrived.append(s.get("message", "")[:60])
+            rows.append([f"{dim}D", mode, ", ".join(f"{v} {k}" for k, v in sorted(
+                tally.items())), entries, f"{np.median(ratios):.2f}" if ratios else "-"])
+            print(rows[-1], not_arrived[:3], flush=True)
+    md = markdown_table(["case", "mode", f"runs (seeds {STALL_SEEDS.start}-"
+                         f"{STALL_SEEDS.stop - 1})", "runs entering r* + E",
+                         "median path ratio (reached)"], rows)
+    total = time.perf_counter() - t0
+    print(md, f"benchmark wall {total:.0f} s", sep="\n")
+    if write:
+        write_section("crowds_stall_rate", "Crowds at the safety radius: how often crowd "
+                      "stalls (issue 26)", f"""Dense random swaps of {STALL_N} vehicles at the
+safety radius (the cases of the section above: E = {SAFETY_E:g} m kept, box at
+{FILL:.0%} fill of {FILL_RADII:g} r* discs), reporting seeds {STALL_SEEDS.start} to
+{STALL_SEEDS.stop - 1}, `crowd` with its default options in each mode. `stalled` runs end
+safe where they stopped (never an entry into r* + E). Whole sweep {total:.0f} s.
+
+{md}
+""")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="N = 11 and 32 only, limit 20 s")
@@ -382,7 +432,13 @@ def main() -> None:
     ap.add_argument("--safety-radius", action="store_true", help="issue 26: crowd and "
                     "ORCA at r* + E = 0.12 m, random swaps at 35 %% fill and antipodal swaps, "
                     "N = 100 300 1000 (writes the crowds_safety_radius section)")
+    ap.add_argument("--stall-rate", action="store_true", help="issue 26: reached/stalled "
+                    "of crowd on 20 dense swaps of 40, both modes, 2D and 3D (writes the "
+                    "crowds_stall_rate section)")
     a = ap.parse_args()
+    if a.stall_rate:
+        stall_rate(a.limit or 120.0, not a.no_write)
+        return
     if a.safety_radius:
         safety_radius(a.n or list(SAFETY_SIZES), a.cases or list(SAFETY_KINDS),
                       a.limit or 600.0, not a.no_write)

@@ -51,7 +51,14 @@ DEFAULTS: dict[str, Any] = {
     "lateral_weight": 2.0,
     "lateral_weight_3d": 0.0,
     "speed_spread": 0.0,
+    "yield_steps": 4.0,
 }
+
+#: The smallest weight :meth:`_Crowd.weights` gives (a vehicle at its target): small
+#: enough that a vehicle still travelling pushes it aside, large enough to keep the QP's
+#: objective well conditioned (weights 0.05 to 1, eigenvalues 0.05 to 3 with the 2D
+#: lateral weight).
+MIN_WEIGHT = 0.05
 
 
 #: The safety layer's OSQP settings in 3D, over its defaults
@@ -187,11 +194,22 @@ class _Crowd:
             return np.zeros((0, 2), int)
         return cKDTree(x).query_pairs(self._search, output_type="ndarray")
 
+    def weights(self, x: np.ndarray) -> np.ndarray | None:
+        """The QP's weight of each vehicle (n,) (item 5 of the module docstring): its
+        distance to go in ``yield_steps`` of its cruise step, within [MIN_WEIGHT, 1];
+        None when ``yield_steps`` is 0."""
+        k = self.o["yield_steps"]
+        if not k:
+            return None
+        dist = np.linalg.norm(self.target - x, axis=1)
+        return np.clip(dist / (k * self._cruise), MIN_WEIGHT, 1.0)
+
     def step(self, x: np.ndarray) -> np.ndarray:
         near = self.near(x)
         u_des, sq = self._desired(x, near)
         # the layer gets the pairs within its reach (and a hair more: its test is exact)
-        return x + self.guard.filter(x, u_des, np.compress(sq <= self._guard_sq, near, axis=0))
+        return x + self.guard.filter(x, u_des, np.compress(sq <= self._guard_sq, near, axis=0),
+                                     weights=self.weights(x))
 
 
 @register("positions", "crowd", defaults=DEFAULTS, priority=30,

@@ -133,6 +133,7 @@ class SafetyFilter:
         self._last = np.zeros((len(self.r), 0))  # last QP answer of each vehicle, metres
         self._warm_ok = np.zeros(len(self.r), bool)
         self._eye: sp.csc_matrix | None = None  # the QP's P when W = I, kept per size
+        self._weights: np.ndarray | None = None  # the objective's weights of this call
         self._tri_pattern: tuple | None = None  # P's pattern with a lateral weight
         self.stats = {"qp_solves": 0, "qp_failed": 0, "qp_fallbacks": 0,
                       "scaled_groups": 0, "stopped_groups": 0, "pairs": 0}
@@ -196,8 +197,8 @@ class SafetyFilter:
         return veh, nrm, dist[veh, piece]
 
     # -- the filter ---------------------------------------------------------------------
-    def filter(self, x: np.ndarray, u_des: np.ndarray, near: np.ndarray | None = None
-               ) -> np.ndarray:
+    def filter(self, x: np.ndarray, u_des: np.ndarray, near: np.ndarray | None = None,
+               weights: np.ndarray | None = None) -> np.ndarray:
         """Safe steps (n, d), metres, nearest to ``u_des`` (n, d) from positions ``x``
         (n, d): every pair and obstacle keeps its distance at least its radii sum (or, if
         already closer than radii sum + margin, does not approach) on the whole segment,
@@ -205,7 +206,10 @@ class SafetyFilter:
         returned as it is (clipped to the bound); only the groups of vehicles with a
         violated constraint go through the QP. ``near``: every pair (i, j), i < j,
         closer than :meth:`reach` (and any others), when the caller has searched them
-        already (one k-d tree a step)."""
+        already (one k-d tree a step). ``weights`` (n,), > 0: centralized, vehicle i's
+        term of the QP's objective is weighted by ``weights[i]`` (the QP moves a vehicle
+        of small weight aside rather than one of large weight; default all 1)."""
+        self._weights = None if weights is None else np.asarray(weights, float)
         x = np.asarray(x, float)
         u = clip(np.asarray(u_des, float), self.s)
         rows = self._rows(x, near)
@@ -299,6 +303,10 @@ class SafetyFilter:
         slack[capped] = CAP_SLACK
         warm = np.where(self._warm_ok[active, None], self._last.take(active, axis=0), ua)
         Pm, q = self._objective(ua, e)
+        if self._weights is not None:  # vehicle i's block of P and q times its weight
+            wa = np.repeat(self._weights.take(active), dim)
+            Pm = self._weighted(Pm, wa)
+            q = q * wa
         sa = self.s[active] / S
         build = _ConstraintMatrix(col[va], col[vb], ca, cb, na, dim)
         lo_pairs = (rows.bb[use] / S, np.minimum(rows.bb[use], rows.b[use]) / S)
@@ -348,6 +356,14 @@ class SafetyFilter:
         self._last[active] = z
         self._warm_ok[active] = True
         return z
+
+    @staticmethod
+    def _weighted(P: sp.csc_matrix, w: np.ndarray) -> sp.csc_matrix:
+        """P (block diagonal, CSC, one d x d block per vehicle) with column k scaled by
+        ``w[k]`` (equal within a block, so it is each block times its weight: still
+        symmetric, same pattern)."""
+        cols = np.repeat(np.arange(P.shape[1]), np.diff(P.indptr))
+        return sp.csc_matrix((P.data * w[cols], P.indices, P.indptr), shape=P.shape)
 
     def _objective(self, ua: np.ndarray, g: np.ndarray | None = None
                    ) -> tuple[sp.csc_matrix, np.ndarray]:
