@@ -66,14 +66,30 @@ def worst_entry(x: np.ndarray, radii: np.ndarray) -> float:
 
 @pytest.mark.parametrize("dim", [2, 3])
 @pytest.mark.parametrize("mode", ["centralized", "decentralized"])
-def test_dense_swap_keeps_the_safety_radii_and_reaches(dim: int, mode: str) -> None:
+def test_dense_swap_keeps_the_safety_radii(dim: int, mode: str) -> None:
+    """No pair ever closer than the sum of the kept radii, in either mode; centralized
+    reaches (decentralized stalls at this density: docs/positions.md, "Limits")."""
     p = dense_swap(40, dim, seed=11)
     assert np.allclose(p.kept_radii, R_STAR + E)
     r = trajopt.solve(p, "crowd", mode=mode)
     assert worst_entry(r.x, p.kept_radii) <= ROUND_OFF
-    assert r.summary["status"] == "reached", r.summary["message"]
+    assert r.summary["status"] in (("reached",) if mode == "centralized" else
+                                   ("reached", "stalled")), r.summary["message"]
     steps = np.linalg.norm(np.diff(r.x, axis=0), axis=-1)
     assert (steps <= p.step_limits * (1 + 1e-9)).all()
+
+
+def test_near_goal_vehicles_no_longer_deadlock_a_dense_swap() -> None:
+    """The dense swap of 100 that froze ("no vehicle moved for 400 steps": near-goal
+    vehicles pushing straight at a traveller between them and their targets) reaches
+    now that the QP weighs each vehicle by its distance to go; without the weights it
+    still freezes (so this case tests them)."""
+    p = dense_swap(100, 2, seed=100)
+    r = trajopt.solve(p, "crowd")
+    assert r.summary["status"] == "reached", r.summary["message"]
+    assert worst_entry(r.x, p.kept_radii) <= ROUND_OFF
+    r0 = trajopt.solve(p, "crowd", yield_steps=0.0, lateral_weight=2.0)
+    assert r0.summary["status"] == "stalled" and "deadlock" in r0.summary["message"]
 
 
 def test_detection_width_keeps_r_star_only() -> None:

@@ -12,15 +12,23 @@ Every step:
    ``g x z`` for the goal direction ``g`` (about the x axis for a vertical ``g``);
 3. a vehicle that has not come closer to its target for ``stuck_steps`` steps turns by
    ``unstick_deg`` instead until it makes progress again (the deadlock breaker);
-4. the safety layer (:class:`trajopt.safety.positions.SafetyFilter`, physical radii, in the mode of
-   the option ``mode``) gives the nearest steps that keep every pair and obstacle apart on
-   the whole segment -- the guarantee does not depend on the safety width E, which this
-   method does not use. In centralized mode a sidestep costs ``1 + lateral_weight`` times
-   a slow-down of the same size in the layer's QP in 2D (crowded vehicles wait rather
-   than swerve: shorter paths, a little more time) and ``1 + lateral_weight_3d`` in 3D
-   (default 0: with a third dimension to swerve into, waiting made the antipodal 3D crowd
-   of 100 take 40 % longer for a path ratio 0.04 lower); ``speed_spread`` spreads the cruise
-   speeds over the team.
+4. the safety layer (:class:`trajopt.safety.positions.SafetyFilter`, in the mode of the
+   option ``mode``) gives the nearest steps that keep every pair and obstacle apart on
+   the whole segment at the **kept radii** (``problem.kept_radii``: r* + E where the
+   file's E is a kept margin, the default; r* where it is the thesis's detection width).
+   In centralized mode a sidestep costs ``1 + lateral_weight`` times a slow-down of the
+   same size in the layer's QP in 2D (default 0 since the random swaps at r* + E: waiting
+   made them longer and slower) and ``1 + lateral_weight_3d`` in 3D (default 0);
+   ``speed_spread`` spreads the cruise speeds over the team;
+5. centralized: the QP weighs each vehicle's term by its distance to go in
+   ``yield_steps`` cruise steps (between :data:`MIN_WEIGHT` and 1), so that a vehicle at
+   or near its target is pushed aside by one still travelling rather than pushing back
+   (dense random swaps at r* + E froze with near-goal vehicles pressing straight at a
+   traveller between them and their targets).
+
+Every QP's outcome is counted (``safety_qp_outcomes``) and, when any was not plainly
+solved, said in the run's message with how it was used (``safety_qp_fallbacks``: the
+decentralized programs, when OSQP gave no usable point).
 
 Tours (``PositionsProblem.legs``) are flown leg by leg, as by ``relax``.
 """
@@ -48,7 +56,7 @@ DEFAULTS: dict[str, Any] = {
     "stuck_steps": 20,
     "unstick_deg": 60.0,
     "stall_steps": 400,
-    "lateral_weight": 2.0,
+    "lateral_weight": 0.0,
     "lateral_weight_3d": 0.0,
     "speed_spread": 0.0,
     "yield_steps": 4.0,
@@ -314,7 +322,8 @@ def validate(p: PositionsProblem, options: dict[str, Any],
     _check_options(options)
     for key, lo, hi, example in (("look_ahead", 0.0, 100.0, 4.0), ("stuck_steps", 1, 10**7, 20),
                                  ("stall_steps", 1, 10**7, 400),
-                                 ("lateral_weight", 0.0, 1e6, 2.0),
+                                 ("lateral_weight", 0.0, 1e6, 0.0),
+                                 ("yield_steps", 0.0, 1e6, 4.0),
                                  ("lateral_weight_3d", 0.0, 1e6, 0.0)):
         check_range("crowd", options, key, lo=lo, hi=hi, example=example)
     check_range("crowd", options, "speed_spread", lo=0.0, hi=1.0, hi_open=True, example=0.0)
