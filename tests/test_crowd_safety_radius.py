@@ -26,12 +26,13 @@ FILL = 0.35  #: share of the box covered by discs (balls) of radius 1.5 r* aroun
 ROUND_OFF = 1e-12  #: metres of floating-point round-off allowed on a clearance
 
 
-def dense_swap(n: int, dim: int, seed: int, **team) -> trajopt.Problem:
-    """The issue's random swap: 3 r* spacing, 1 m/s, max_step r*/2, box at 35 % fill."""
+def dense_swap(n: int, dim: int, seed: int, fill: float = FILL, **team) -> trajopt.Problem:
+    """The issue's random swap: 3 r* spacing, 1 m/s, max_step r*/2, box at 35 % fill
+    (or ``fill``)."""
     ball = math.pi * (1.5 * R_STAR) ** 2 if dim == 2 else 4 / 3 * math.pi * (1.5 * R_STAR) ** 3
     gen = {"kind": "random_swap", "n": n, "dim": dim, "seed": seed, "radius": R_STAR,
            "safety": E, "spacing_radii": 3, "speed": 1.0, "max_step": R_STAR / 2,
-           "box": (n * ball / FILL) ** (1 / dim)}
+           "box": (n * ball / fill) ** (1 / dim)}
     doc = {"family": "positions", "generate": gen}
     p = parse_data(doc, Path("dense.toml"))
     if not team:
@@ -115,16 +116,19 @@ def test_qp_outcomes_add_up_to_the_solver_calls(dim: int) -> None:
     assert r.stats["safety_qp_fallbacks"] <= out.get("error", 0) + out.get("unbounded", 0)
 
 
-def test_failed_qps_take_the_fallback_and_the_crowd_still_reaches() -> None:
-    """Every QP answer unusable: each call takes the decentralized fallback (counted, and
-    said in the message), the vehicles keep moving, the swap reaches with no entry."""
+def test_failed_qps_take_the_fallback_and_never_enter() -> None:
+    """Every QP answer unusable on the dense swap: each call takes the decentralized
+    fallback (counted, and said in the message) and no pair enters its kept radii. (The
+    fallback's programs are decentralized mode's, which jams at this density: that the
+    fallback carries a run to its goals is tested on head_on_2 in
+    tests/test_solver_failures.py.)"""
     p = dense_swap(40, 2, seed=13)
     with B.inject("osqp", SolveStatus.ERROR) as f:
-        r = trajopt.solve(p, "crowd")
+        r = trajopt.solve(p, "crowd", stall_steps=40)
     assert f.hits > 0 and r.summary["solver_failures"] == f.hits
     assert r.stats["safety_qp_fallbacks"] == f.hits
     assert worst_entry(r.x, p.kept_radii) <= ROUND_OFF
-    assert r.summary["status"] == "reached"
+    assert r.summary["status"] in ("reached", "stalled")
     assert f"{f.hits} without a usable point took the decentralized fallback" in \
         r.summary["message"]
 

@@ -311,7 +311,7 @@ def test_crowd_step_equals_the_layers_own_search(kind: str, dim: int) -> None:
     xa = xb = p.starts.astype(float)
     for _ in range(40):
         xa = a.step(xa)
-        xb = xb + b.guard.filter(xb, b.desired(xb))
+        xb = xb + b.guard.filter(xb, b.desired(xb), weights=b.weights(xb))
         np.testing.assert_array_equal(xa, xb)
     assert a.guard.stats["qp_solves"] > 0
 
