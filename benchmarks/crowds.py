@@ -276,10 +276,11 @@ def _exponent(ns: list[int], ms: list[float]) -> float | None:
     return float(np.polyfit(a[:, 0], a[:, 1], 1)[0])
 
 
-def safety_radius(sizes: list[int], kinds: list[str], limit: float, write: bool) -> None:
+def safety_radius(sizes: list[int], kinds: list[str], limit: float, write: bool,
+                  section: str = "crowds_safety_radius") -> None:
     """Issue 26: ``crowd`` against ORCA at the same radius, r* + E = 0.12 m, in one run.
-    Writes the ``crowds_safety_radius`` section."""
-    extra = {"safety": SAFETY_E}
+    Writes the section ``section`` after every case (marked partial until the last), so
+    that a run stopped early leaves the cases it finished."""
     preloaded = preload()
     t0 = time.perf_counter()
     load0 = os.getloadavg()[0]
@@ -318,6 +319,19 @@ def safety_radius(sizes: list[int], kinds: list[str], limit: float, write: bool)
                              o["status"]])
             else:
                 wins.append([label.replace("_", " "), n, f"crowd {c['status']}", o["status"]])
+            if write:
+                _write_safety_radius(section, sizes, kinds, limit, res, rows, wins, t0,
+                                     load0, preloaded, final=False)
+    _write_safety_radius(section, sizes, kinds, limit, res, rows, wins, t0, load0, preloaded,
+                         final=True, write=write)
+
+
+def _write_safety_radius(section: str, sizes: list[int], kinds: list[str], limit: float,
+                         res: dict, rows: list, wins: list, t0: float, load0: float,
+                         preloaded: list[str], final: bool, write: bool = True) -> None:
+    """The tables of :func:`safety_radius` so far, printed when ``final``, written when
+    ``write`` (a partial run says how many cases it has)."""
+    extra = {"safety": SAFETY_E}
     exps = []
     for label in kinds:
         for m in ("crowd", "orca"):
@@ -333,28 +347,33 @@ def safety_radius(sizes: list[int], kinds: list[str], limit: float, write: bool)
     mw = markdown_table(["case", "N", "crowd no worse than ORCA in", "ORCA's status"], wins)
     me = markdown_table(["case", "method", "per-step wall exponent (ms/step ~ N^k)",
                          "N fitted"], exps)
-    print(md, mw, me, f"benchmark wall {total:.0f} s; load {load}", sep="\n\n")
+    if final:
+        print(md, mw, me, f"benchmark wall {total:.0f} s; load {load}", sep="\n\n")
     if not write:
         return
+    done = f"{len(wins)} of {len(kinds) * len(sizes)} cases"
+    partial = "" if final else (f"**Partial: {done} done when this was written; the run "
+                                "went on.** ")
     gen = ", ".join(f"{k} = {v!r}" for k, v in {**STANDARD, **extra}.items())
-    body = f"""Issue 26: `crowd` (default options, centralized) against ORCA at the same radius,
-r* + E = 0.12 m, in one run. Cases: `[generate]` tables with `{gen}`; the antipodal swaps
-(`kind = "antipodal"`, ORCA with its start jitter {_orca.OrcaConfig().start_jitter:g} m)
-and random swaps (`kind = "random_swap"`, seed {REPORT_SEED}: a reporting seed; seed 0
-and seeds 0-19 of the tests' N = 40 swaps were the tuning seeds) in a square (cube) whose
-side makes discs (balls) of radius {FILL_RADII:g} r* around the starts cover {FILL:.0%}
-of it (`box = (N pi (1.5 r*)^2 / 0.35)^(1/2)`, 3D `(N 4/3 pi (1.5 r*)^3 / 0.35)^(1/3)`).
-E is a kept margin (the default `safety_meaning`): `crowd` keeps r* + E, ORCA its radius
-r* + 0.03 m ({_orca.OrcaConfig().describe(0.045, 1.0)}); the column "safety radius"
-is the judge's `min_safety_clearance` on the continuous segments. Path ratio, makespan
-and wall as in the section above; each run in its own process limited to {limit:g} s
-(solver libraries {", ".join(preloaded)} imported before). Every call of the crowd's
-safety-layer QP is listed by outcome (`optimal`, `inaccurate`: used, it meets the exact
-rows; `infeasible`: with the clearance buffer, solved again without it; `max_iter`: its
-last iterate made exact by the repair; fallbacks: the decentralized programs, when OSQP
-gave no usable point). Whole benchmark {total:.0f} s; 1-minute load average {load} (on
-{os.cpu_count()} cores: other work shared the machine, so wall times are pessimistic for
-both methods alike).
+    body = f"""{partial}Issue 26: `crowd` (default options, centralized) against ORCA at the same
+radius, r* + E = 0.12 m, in one run. Cases: `[generate]` tables with `{gen}`; the
+antipodal swaps (`kind = "antipodal"`, ORCA with its start jitter
+{_orca.OrcaConfig().start_jitter:g} m) and random swaps (`kind = "random_swap"`, seed
+{REPORT_SEED}: a reporting seed; seed 0 and seeds 0-19 of the tests' N = 40 swaps were
+the tuning seeds) in a square (cube) whose side makes discs (balls) of radius
+{FILL_RADII:g} r* around the starts cover {FILL:.0%} of it (`box = (N pi (1.5 r*)^2 /
+0.35)^(1/2)`, 3D `(N 4/3 pi (1.5 r*)^3 / 0.35)^(1/3)`). E is a kept margin (the default
+`safety_meaning`): `crowd` keeps r* + E, ORCA its radius r* + 0.03 m
+({_orca.OrcaConfig().describe(0.045, 1.0)}); the column "safety radius" is the judge's
+`min_safety_clearance` on the continuous segments. Path ratio, makespan and wall as in
+the section above; each run in its own process limited to {limit:g} s (solver libraries
+{", ".join(preloaded)} imported before). Every call of the crowd's safety-layer QP is
+listed by outcome (`optimal`, `inaccurate`: used, it meets the exact rows; `infeasible`:
+with the clearance buffer, solved again without it; `max_iter`: its last iterate made
+exact by the repair; fallbacks: the decentralized programs, when OSQP gave no usable
+point). Whole benchmark {total:.0f} s; 1-minute load average {load} (on {os.cpu_count()}
+cores: other work shared the machine, so wall times are pessimistic for both methods
+alike).
 
 {md}
 
@@ -366,8 +385,9 @@ Per-step wall against N (least squares on log ms/step against log N):
 
 {me}
 """
-    write_section("crowds_safety_radius", "Crowds at the safety radius: crowd against ORCA "
-                  "(issue 26)", body)
+    dims = sorted({KINDS[k]["dim"] for k in kinds})
+    write_section(section, "Crowds at the safety radius: crowd against ORCA (issue 26, "
+                  + " and ".join(f"{d}D" for d in dims) + ")", body)
 
 
 #: The stall-rate sweep: dense random swaps of this many vehicles at 35 % fill, E = 0.03 m.
@@ -432,6 +452,8 @@ def main() -> None:
     ap.add_argument("--safety-radius", action="store_true", help="issue 26: crowd and "
                     "ORCA at r* + E = 0.12 m, random swaps at 35 %% fill and antipodal swaps, "
                     "N = 100 300 1000 (writes the crowds_safety_radius section)")
+    ap.add_argument("--section", default="crowds_safety_radius", help="with "
+                    "--safety-radius: the BENCHMARKS.md section to write")
     ap.add_argument("--stall-rate", action="store_true", help="issue 26: reached/stalled "
                     "of crowd on 20 dense swaps of 40, both modes, 2D and 3D (writes the "
                     "crowds_stall_rate section)")
@@ -441,7 +463,7 @@ def main() -> None:
         return
     if a.safety_radius:
         safety_radius(a.n or list(SAFETY_SIZES), a.cases or list(SAFETY_KINDS),
-                      a.limit or 600.0, not a.no_write)
+                      a.limit or 600.0, not a.no_write, a.section)
         return
     sizes = a.n or (QUICK_SIZES if a.quick else SIZES)
     limit = a.limit or (20.0 if a.quick else 60.0)
