@@ -12,15 +12,23 @@ Every step:
    ``g x z`` for the goal direction ``g`` (about the x axis for a vertical ``g``);
 3. a vehicle that has not come closer to its target for ``stuck_steps`` steps turns by
    ``unstick_deg`` instead until it makes progress again (the deadlock breaker);
-4. the safety layer (:class:`trajopt.safety.positions.SafetyFilter`, physical radii, in the mode of
-   the option ``mode``) gives the nearest steps that keep every pair and obstacle apart on
-   the whole segment -- the guarantee does not depend on the safety width E, which this
-   method does not use. In centralized mode a sidestep costs ``1 + lateral_weight`` times
-   a slow-down of the same size in the layer's QP in 2D (crowded vehicles wait rather
-   than swerve: shorter paths, a little more time) and ``1 + lateral_weight_3d`` in 3D
-   (default 0: with a third dimension to swerve into, waiting made the antipodal 3D crowd
-   of 100 take 40 % longer for a path ratio 0.04 lower); ``speed_spread`` spreads the cruise
-   speeds over the team.
+4. the safety layer (:class:`trajopt.safety.positions.SafetyFilter`, in the mode of the
+   option ``mode``) gives the nearest steps that keep every pair and obstacle apart on
+   the whole segment at the **kept radii** (``problem.kept_radii``: r* + E where the
+   file's E is a kept margin, the default; r* where it is the thesis's detection width).
+   In centralized mode a sidestep costs ``1 + lateral_weight`` times a slow-down of the
+   same size in the layer's QP in 2D (default 0 since the random swaps at r* + E: waiting
+   made them longer and slower) and ``1 + lateral_weight_3d`` in 3D (default 0);
+   ``speed_spread`` spreads the cruise speeds over the team;
+5. centralized: the QP weighs each vehicle's term by its distance to go in
+   ``yield_steps`` cruise steps (between :data:`MIN_WEIGHT` and 1), so that a vehicle at
+   or near its target is pushed aside by one still travelling rather than pushing back
+   (dense random swaps at r* + E froze with near-goal vehicles pressing straight at a
+   traveller between them and their targets).
+
+Every QP's outcome is counted (``safety_qp_outcomes``) and, when any was not plainly
+solved, said in the run's message with how it was used (``safety_qp_fallbacks``: the
+decentralized programs, when OSQP gave no usable point).
 
 Tours (``PositionsProblem.legs``) are flown leg by leg, as by ``relax``.
 """
@@ -38,7 +46,7 @@ from trajopt.core.progress import Progress
 from trajopt.families.positions import PositionsProblem, consensus_targets
 from trajopt.models.result import Outcome, Result
 from trajopt.planners import check_range, register
-from trajopt.planners._targets import check_goals, unreached
+from trajopt.planners._targets import _close_pairs, check_goals, unreached
 from trajopt.safety.positions import SafetyFilter
 
 DEFAULTS: dict[str, Any] = {
@@ -48,10 +56,17 @@ DEFAULTS: dict[str, Any] = {
     "stuck_steps": 20,
     "unstick_deg": 60.0,
     "stall_steps": 400,
-    "lateral_weight": 2.0,
+    "lateral_weight": 0.0,
     "lateral_weight_3d": 0.0,
     "speed_spread": 0.0,
+    "yield_steps": 4.0,
 }
+
+#: The smallest weight :meth:`_Crowd.weights` gives (a vehicle at its target): small
+#: enough that a vehicle still travelling pushes it aside, large enough to keep the QP's
+#: objective well conditioned (weights 0.05 to 1, eigenvalues 0.05 to 3 with the 2D
+#: lateral weight).
+MIN_WEIGHT = 0.05
 
 
 #: The safety layer's OSQP settings in 3D, over its defaults
@@ -100,7 +115,7 @@ class _Crowd:
     def __init__(self, p: PositionsProblem, o: dict[str, Any]) -> None:
         self.p, self.o = p, o
         self.s = p.step_limits
-        self.r = p.radii
+        self.r = p.kept_radii  # r* + E (a kept margin) or r* (detection width)
         lateral = o["lateral_weight_3d" if p.starts.shape[1] == 3 else "lateral_weight"]
         self.guard = SafetyFilter(self.r, self.s, p.obstacles, mode=o["mode"],
                                   lateral_weight=lateral,
@@ -187,11 +202,22 @@ class _Crowd:
             return np.zeros((0, 2), int)
         return cKDTree(x).query_pairs(self._search, output_type="ndarray")
 
+    def weights(self, x: np.ndarray) -> np.ndarray | None:
+        """The QP's weight of each vehicle (n,) (item 5 of the module docstring): its
+        distance to go in ``yield_steps`` of its cruise step, within [MIN_WEIGHT, 1];
+        None when ``yield_steps`` is 0."""
+        k = self.o["yield_steps"]
+        if not k:
+            return None
+        dist = np.linalg.norm(self.target - x, axis=1)
+        return np.clip(dist / (k * self._cruise), MIN_WEIGHT, 1.0)
+
     def step(self, x: np.ndarray) -> np.ndarray:
         near = self.near(x)
         u_des, sq = self._desired(x, near)
         # the layer gets the pairs within its reach (and a hair more: its test is exact)
-        return x + self.guard.filter(x, u_des, np.compress(sq <= self._guard_sq, near, axis=0))
+        return x + self.guard.filter(x, u_des, np.compress(sq <= self._guard_sq, near, axis=0),
+                                     weights=self.weights(x))
 
 
 @register("positions", "crowd", defaults=DEFAULTS, priority=30,
@@ -250,8 +276,13 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
         stats.update(front.stats(), subgoals_advanced=sub.advanced,
                      subgoals_backtracked=sub.backtracked)
     g = pl.guard.stats
+    outcomes = dict(sorted(pl.guard.outcomes.items()))
+    note = _outcome_note(outcomes, g["qp_fallbacks"])
+    if note:
+        message = f"{message}; {note}" if message else note
     stats.update(steps=steps, mode=options["mode"], legs=p.n_legs,
                  legs_done=int((leg_done >= 0).sum()), safety_qp_solves=g["qp_solves"],
+                 safety_qp_outcomes=outcomes, safety_qp_fallbacks=g["qp_fallbacks"],
                  safety_qp_setups=pl.guard.session.setups,
                  safety_qp_iterations=pl.guard.session.iterations,
                  safety_scaled=g["scaled_groups"], safety_stopped=g["stopped_groups"],
@@ -264,6 +295,25 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
                   message=message)
 
 
+def _outcome_note(outcomes: dict[str, int], fallbacks: int) -> str:
+    """The message's account of the safety layer's QPs when any was not plainly solved
+    (empty otherwise): every outcome with its count, and how each was used."""
+    if set(outcomes) <= {"optimal"}:
+        return ""
+    total = sum(outcomes.values())
+    parts = ", ".join(f"{v} {k}" for k, v in outcomes.items())
+    note = f"safety layer QPs: {total} ({parts})"
+    if outcomes.get("infeasible"):
+        note += f"; {outcomes['infeasible']} infeasible with the clearance buffer were " \
+                "solved again without it"
+    if outcomes.get("max_iter"):
+        note += f"; {outcomes['max_iter']} at the iteration limit gave their last iterate, " \
+                "made exact by the repair"
+    if fallbacks:
+        note += f"; {fallbacks} without a usable point took the decentralized fallback"
+    return note
+
+
 def validate(p: PositionsProblem, options: dict[str, Any],
              targets: list[np.ndarray] | None = None) -> None:
     """Reject what ``crowd`` cannot run with: bad options, targets closer than the
@@ -272,10 +322,21 @@ def validate(p: PositionsProblem, options: dict[str, Any],
     _check_options(options)
     for key, lo, hi, example in (("look_ahead", 0.0, 100.0, 4.0), ("stuck_steps", 1, 10**7, 20),
                                  ("stall_steps", 1, 10**7, 400),
-                                 ("lateral_weight", 0.0, 1e6, 2.0),
+                                 ("lateral_weight", 0.0, 1e6, 0.0),
+                                 ("yield_steps", 0.0, 1e6, 4.0),
                                  ("lateral_weight_3d", 0.0, 1e6, 0.0)):
         check_range("crowd", options, key, lo=lo, hi=hi, example=example)
     check_range("crowd", options, "speed_spread", lo=0.0, hi=1.0, hi_open=True, example=0.0)
+    kept = p.kept_radii
     for m in range(p.n_legs):
-        check_goals(p, consensus_targets(p.leg(m)) if targets is None else targets[m], 0.0,
-                     "goal" if m == p.n_legs - 1 else f"waypoints[{m}]", True)
+        target = consensus_targets(p.leg(m)) if targets is None else targets[m]
+        what = "goal" if m == p.n_legs - 1 else f"waypoints[{m}]"
+        check_goals(p, target, 0.0, what, True)
+        for i, j, d in _close_pairs(target, kept, strict=True)[:1]:
+            raise ProblemError(
+                f"targets of '{p.agents[i].name}' and '{p.agents[j].name}' are {d:.4g} m "
+                f"apart, closer than the sum of their kept radii r* + E = "
+                f"{kept[i] + kept[j]:.4g} m (E is a kept margin), so crowd cannot place both",
+                file=p.source, field=f"agents[{j}].{what}",
+                fix=f"move the {what.split('[')[0]}s at least r*_i + E_i + r*_j + E_j apart, "
+                "lower team.safety, or declare team.safety_meaning = \"detection\"")
