@@ -141,7 +141,7 @@ def test_goals_inside_the_kept_radii_are_rejected_with_the_field() -> None:
 
     d = team_document(p.starts, goals, radius=R_STAR, safety=E, dt=p.dt, max_steps=500,
                       bias=0.1, max_step=R_STAR / 2)
-    q = parse_data({"family": "positions", **d}, Path("close.toml"))
-    with pytest.raises(ProblemError, match="kept radii") as e:
-        trajopt.solve(q, "crowd")
+    with pytest.raises(ProblemError, match=r"r = r\* \+ E") as e:  # the loader: no method runs
+        parse_data({"family": "positions", **d}, Path("close.toml"))
     assert "agents[1].goal" in str(e.value) and "close.toml" in str(e.value)
+    assert "safety_meaning" in str(e.value)  # the fix names the other meaning

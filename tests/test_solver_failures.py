@@ -28,8 +28,20 @@ HOLDING = [
     ("head_on_2", "relax", {"fast_path": False, "solver": "clarabel"}, "clarabel"),
     ("head_on_2", "relax", {"fast_path": False, "solver": "scs", "form": "lmi"}, "scs"),
 ]
+
+
+def _margin(name: str):
+    """Bundled problem ``name`` with E kept as a margin (the thesis's head-on declares it a
+    detection width, where crowd keeps r* and needs only 4 safety QPs; at r* + E it needs
+    8, enough for every-other-call faults to hit three times)."""
+    from dataclasses import replace
+
+    p = trajopt.load(name)
+    return replace(p, agents=tuple(replace(a, safety_meaning="margin") for a in p.agents))
+
+
 #: The crowd's safety QP (OSQP): a failed answer takes the decentralized fallback.
-CROWD = ("head_on_2", "crowd", {}, "osqp")
+CROWD = pytest.param(_margin("head_on_2"), "crowd", {}, "osqp", id="head_on_2_margin-crowd")
 
 
 def _counts(r: Result) -> tuple[int, int, int]:
@@ -59,7 +71,7 @@ def test_failed_crowd_qps_take_the_decentralized_fallback(fault: dict) -> None:
     """Every safety-QP answer of ``crowd`` unusable: each takes the documented fallback
     (the group's decentralized programs, exact), so the head-on pair still passes, with
     no collision, every failure counted and the fallback said in the message."""
-    problem, method, options, backend = CROWD
+    problem, method, options, backend = CROWD.values
     with B.inject(backend, **fault) as f:
         r = trajopt.solve(problem, method, **options)
     assert f.hits > 0
