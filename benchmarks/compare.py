@@ -37,6 +37,9 @@ def _reading(name: str, rows: dict[str, dict], nlp: trajopt.Result) -> str:
     r, n = rows.get("relax"), rows["nlp"]
     if r is None:
         return f"- **{name}**: no relax method here."
+    if r.get("nlp_objective") is None or n.get("nlp_objective") is None:  # one declined
+        return (f"- **{name}**: not compared in the NLP objective (relax {r['status']}, "
+                f"nlp {n['status']}: {n['message']}).")
     jr, jn = r["nlp_objective"], n["nlp_objective"]
     gap = 100.0 * (jn - jr) / jr
     mode = nlp.stats.get("mode", "?")
@@ -85,7 +88,7 @@ def main(names: list[str]) -> None:
                           _mode(nlp) if m == "nlp" else "-"])
         notes.append(_reading(name, rows, nlp))
         print(f"{name}: " + ", ".join(f"{m} {s['status']} {s['solve_wall_s']:.2f}s "
-                                      f"J={s.get('nlp_objective', 0):.4g}"
+                                      f"J={s.get('nlp_objective') or 0:.4g}"
                                       for m, s in rows.items()), flush=True)
     body = (
         "`trajopt compare` with the default options of both methods (one run each). "

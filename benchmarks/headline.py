@@ -171,14 +171,31 @@ def _both(rows: list[Row], col: str, digits: int = 4, unit: str = "") -> str:
     return " / ".join(g(num(r[col]), digits) for r in rows) + unit
 
 
-def _crowd(s: str) -> str:
-    ours, orca = _crowd_rows(s, "crowd")
-    col = sum(int(num(r["collisions"])) for r in ours)
-    return (f"path ratio {_both(ours, 'path ratio')} (ORCA {_both(orca, 'path ratio')}), "
-            f"makespan {_both(ours, 'makespan (s)', 3, ' s')} "
+def _safety_rows(body: str, case: str, n: str) -> tuple[Row, Row]:
+    t = table_with(body, "case", "N", "method", "safety radius r* + E", "path ratio")
+    return (pick(t, case=case, N=n, method="crowd")[0], pick(t, case=case, N=n,
+                                                             method="orca")[0])
+
+
+def _kept(r: Row) -> str:
+    return "kept" if r["safety radius r* + E"] == "kept" else r["safety radius r* + E"]
+
+
+def _crowd(s2: str, s3: str) -> str:
+    c2, o2 = _safety_rows(s2, "antipodal 2d", "100")
+    c3, o3 = _safety_rows(s3, "antipodal 3d", "100")
+    k2, q2 = _safety_rows(s2, "antipodal 2d", "1000")
+    both = [c2, c3]
+    orca = [o2, o3]
+    return (f"path ratio {_both(both, 'path ratio')} (ORCA {_both(orca, 'path ratio')}), "
+            f"makespan {_both(both, 'makespan (s)', 3, ' s')} "
             f"(ORCA {_both(orca, 'makespan (s)', 3, ' s')}), "
-            f"wall {_both(ours, 'wall (s)', 2, ' s')} (ORCA {_both(orca, 'wall (s)', 2, ' s')}), "
-            f"{col} collisions, statuses {' / '.join(r['status'] for r in ours)}")
+            f"wall {_both(both, 'wall (s)', 2, ' s')} (ORCA {_both(orca, 'wall (s)', 2, ' s')}); "
+            f"r* + E {_kept(c2)} / {_kept(c3)} (ORCA: {_kept(o2)} / {_kept(o3)}); "
+            f"at 1000 in 2D: {k2['status']}, ratio {g(num(k2['path ratio']), 4)}, "
+            f"makespan {g(num(k2['makespan (s)']), 3)} s, wall {g(num(k2['wall (s)']), 3)} s "
+            f"(ORCA {q2['status']}, {g(num(q2['path ratio']), 4)}, "
+            f"{g(num(q2['makespan (s)']), 3)} s, {g(num(q2['wall (s)']), 3)} s)")
 
 
 def _scp(s: str) -> str:
@@ -260,8 +277,9 @@ ROWS: tuple[Headline, ...] = (
              _table41, _table41_thesis),
     Headline("ten vehicles on a sphere with all 45 pairwise cones (5.6.2)",
              ("sphere-formation",), _sphere),
-    Headline("100-vehicle antipodal swap at 3 r* spacing, `crowd` (2D / 3D; ORCA beside it "
-             "in the same run)", ("crowds",), _crowd),
+    Headline("100-vehicle antipodal swap at 3 r* spacing, `crowd` keeping the safety radius "
+             "r* + E = 0.12 m (2D / 3D; ORCA at the same radius in the same run)",
+             ("crowds_safety_radius_2d", "crowds_safety_radius_3d"), _crowd),
     Headline("the same swaps, `scp` (horizon SCP warm-started from crowd)", ("crowds",), _scp),
     Headline("airspaces of 100 / 200 aircraft on the sphere, `relax` (filter)",
              ("airspace",), _airspace),
