@@ -19,6 +19,7 @@ from _report import markdown_table, write_section  # noqa: E402
 import trajopt  # noqa: E402
 from trajopt.cli import comparison_rows  # noqa: E402
 from trajopt.io.bundled import bundled_problems, describe  # noqa: E402
+from trajopt.sweep import is_rejected  # noqa: E402
 
 HEADERS = ["problem", "method", "status", "wall s", "steps", "min clear (m)", "collisions",
            "max viol", "path len (m)", "goal err (m)", "path gap %", "NLP objective",
@@ -81,6 +82,9 @@ def main(names: list[str]) -> None:
         rows = {s["method"]: s for s in comparison_rows([r.summary for r in results])}
         nlp = next(r for r in results if r.method == "nlp")
         for m, s in rows.items():
+            if is_rejected(s):  # the method declined the problem: no figures to show
+                table.append([name, m, "declined"] + [None] * (len(HEADERS) - 3))
+                continue
             table.append([name, m, s["status"], s["solve_wall_s"], s["steps"],
                           s["min_clearance"], s["collisions"], s["max_violation"],
                           s["path_length_total"], s["goal_error_max"], s["path_gap_pct"],
