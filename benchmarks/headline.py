@@ -266,6 +266,22 @@ def _assigned(s: str) -> str:
     return f"total path {p0} → {p1}, avoidance attempts {a0} → {a1}"
 
 
+def _flown(s: str) -> str:
+    t = table_with(s, "plan clearance vs r* + E (m)", "flights with contact")
+    ours = [r for r in t if r["method"] != "orca" and r["plan clearance vs r* + E (m)"] != "-"]
+    orca = [r for r in t if r["method"] == "orca" and r["flights with contact"] != "-"]
+    entered = sum(num(r["plan clearance vs r* + E (m)"]) < -1e-6 for r in ours)
+    flights = sum(int(r["flights with contact"].split("/")[1]) for r in ours)
+    touched = sum(int(r["flights with contact"].split("/")[0]) for r in ours)
+    o_entered = sum(num(r["plan clearance vs r* + E (m)"]) < -1e-6 for r in orca)
+    o_touched = sum(int(r["flights with contact"].split("/")[0]) for r in orca)
+    o_flights = sum(int(r["flights with contact"].split("/")[1]) for r in orca)
+    methods = ", ".join(sorted({r["method"] for r in ours}))
+    return (f"{methods}: {entered} of {len(ours)} plans enter r* + E, {touched} of {flights} "
+            f"flights touch; ORCA at the same radius: {o_entered} of {len(orca)} plans enter "
+            f"it, {o_touched} of {o_flights} flights touch")
+
+
 ROWS: tuple[Headline, ...] = (
     Headline("11 soccer robots across the pitch, Q-CAC relaxation (centralized)",
              ("soccer",), _soccer, _soccer_thesis),
@@ -281,6 +297,9 @@ ROWS: tuple[Headline, ...] = (
              "r* + E = 0.12 m (2D / 3D; ORCA at the same radius in the same run)",
              ("crowds_safety_radius_2d", "crowds_safety_radius_3d"), _crowd),
     Headline("the same swaps, `scp` (horizon SCP warm-started from crowd)", ("crowds",), _scp),
+    Headline("swaps of 20 and 100 (antipodal and random, 2D / 3D) planned at r* + E = 0.12 m, "
+             "retimed within E/4 and flown by the PID tracker with noise (3 seeds)",
+             ("flown",), _flown),
     Headline("airspaces of 100 / 200 aircraft on the sphere, `relax` (filter)",
              ("airspace",), _airspace),
     Headline("random teams of 6 / 10 spacecraft, 45° / 30° plume keep-out, `relax`",
