@@ -23,7 +23,10 @@ from trajopt.io.bundled import bundled_problems
 # search for tests that can fail by chance; not for CI).
 settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True,
                           database=None)
-settings.register_profile("random", deadline=None, print_blob=True, database=None)
+# explicit derandomize=False: under CI=true hypothesis makes its own "ci" profile the default,
+# and a profile registered without it would inherit derandomize=True (no random seed)
+settings.register_profile("random", deadline=None, print_blob=True, database=None,
+                          derandomize=False)
 _PROFILE = os.environ.get("TRAJOPT_HYPOTHESIS") or ("ci" if os.environ.get("CI") else "")
 if _PROFILE:
     settings.load_profile(_PROFILE)

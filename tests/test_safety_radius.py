@@ -378,7 +378,7 @@ def test_issue_crowds_keep_r_star_plus_e(kind: str, dim: int, method: str) -> No
     assert pair_gap(r.x, p.safety_radii) >= -SAFETY_TOL   # r* + E itself, for a margin
 
 
-@settings(max_examples=12, deadline=None, derandomize=True,
+@settings(max_examples=12, deadline=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(n=st.integers(2, 6), dim=st.sampled_from([2, 3]), seed=st.integers(0, 10_000),
        kind=st.sampled_from(["antipodal", "random_swap"]),
