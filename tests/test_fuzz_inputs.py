@@ -172,8 +172,10 @@ def test_the_runner_sees_each_kind_of_failure(tmp_path):
         assert run.verdict == "over_limit", (run.rc, run.stderr[-300:])
         job = small.job()
         (job / "p.toml").write_bytes(raw)
-        rc, _, _, wall = small.run(["solve", str(job / "p.toml"), "--out", str(job / "o")],
-                                   job, timeout_s=0.05)
+        # a run that cannot finish within its timeout: the soccer NLP takes seconds (head-on
+        # at 0.05 s was a race a pre-imported fork server could win: CI saw rc 0)
+        rc, _, _, wall = small.run(["solve", "soccer_play_off", "--method", "nlp", "--out",
+                                    str(job / "o")], job, timeout_s=0.5)
         assert rc is None  # killed at its timeout
     run = Run("solve", "x", None, "", "", 0.05, 3.0)
     judge_run(run, job / "p.toml", raw, job, job / "o", False)
