@@ -254,6 +254,48 @@ def test_the_rename_scheme_without_a_kill_replaces_whole(tmp_path, monkeypatch):
     assert _whole(out) == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
+@pytest.mark.parametrize("scheme", ["exchange", "rename"])
+def test_a_file_put_into_out_during_the_save_is_never_deleted(tmp_path, monkeypatch, scheme):
+    """The folder is checked before the (long) write; whatever lands in it meanwhile is
+    found when it is swapped out, put back, and the save refused."""
+    if scheme == "exchange" and not sys.platform.startswith("linux"):
+        pytest.skip("the one-step swap is Linux's renameat2")
+    monkeypatch.setattr(res, "_EXCHANGE", scheme == "exchange")
+    out = tmp_path / "out"
+    _result("old").save(out)
+
+    def drop(at: str) -> None:
+        if at == "written":
+            (out / "notes.txt").write_text("precious")
+
+    monkeypatch.setattr(res, "_fault_hook", drop)
+    with pytest.raises(ProblemError, match="notes.txt"):
+        _result("new").save(out)
+    assert (out / "notes.txt").read_text() == "precious"
+    assert _whole(out) == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_save_refuses_a_symbolic_link(tmp_path):
+    real = tmp_path / "real"
+    _result("old").save(real)
+    link = tmp_path / "link"
+    link.symlink_to(real)
+    with pytest.raises(ProblemError, match="symbolic link"):
+        _result("new").save(link)
+    assert link.is_symlink() and _whole(real) == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link", "real"]
+
+
+def test_a_leftover_writability_probe_does_not_block_a_folder(tmp_path):
+    out = tmp_path / "out"
+    _result("old").save(out)
+    (out / ".trajopt-probe-abc").mkdir()  # a check killed between its mkdir and rmdir
+    _result("new").save(out)
+    assert _whole(out) == "new" and sorted(p.name for p in out.iterdir()) == [
+        "summary.json", "trajectory.npz"]
+
+
 def test_the_api_saves_the_cli_s_results_the_same_way(tmp_path):
     r = trajopt.solve("head_on_2", "relax")
     r.save(tmp_path / "a" / "b")  # the API, like --out, makes the folder asked for

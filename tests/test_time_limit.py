@@ -199,15 +199,35 @@ def test_save_removes_stale_temporaries_and_keeps_live_ones(tmp_path: Path) -> N
     (stale / "trajectory.npz").write_bytes(b"PK\x03\x04 half")
     old = tmp_path / f".out.old-{dead}"
     old.mkdir()
-    live = tmp_path / f".out.tmp-{os.getpid()}-zzz"  # a save of a running process
-    live.mkdir()
-    other = tmp_path / ".other.tmp-1-x"  # another result's: not ours to judge
-    other.mkdir()
+    running = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    try:
+        live = tmp_path / f".out.tmp-{running.pid}-zzz"  # a save of a running process
+        live.mkdir()
+        other = tmp_path / ".other.tmp-1-x"  # another result's: not ours to judge
+        other.mkdir()
+        r = trajopt.solve("head_on_2", "relax")
+        r.save(tmp_path / "out")
+        names = sorted(p.name for p in tmp_path.iterdir())
+        assert names == sorted(["out", live.name, other.name])
+        assert recover_folder(tmp_path / "out") == []
+    finally:
+        running.kill()
+        running.wait()
+
+
+def test_a_backup_under_our_own_pid_is_stale(tmp_path: Path) -> None:
+    """In a container every run may have the same pid: a killed save's leftovers named
+    with this process's pid are not taken for a save in flight (they would block every
+    later save on a filesystem without renameat2)."""
     r = trajopt.solve("head_on_2", "relax")
-    r.save(tmp_path / "out")
-    names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == sorted(["out", live.name, other.name])
-    assert recover_folder(tmp_path / "out") == []
+    old = tmp_path / f".out.old-{os.getpid()}"
+    old.mkdir()
+    (old / "summary.json").write_text("{}")
+    tmp = tmp_path / f".out.tmp-{os.getpid()}-abc"
+    tmp.mkdir()
+    r.save(tmp_path / "out")  # `out` was missing: the backup was put back, then replaced
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["status"]
 
 
 def test_sigkill_during_save_leaves_a_folder_the_next_save_removes(tmp_path: Path) -> None:

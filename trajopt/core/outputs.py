@@ -43,7 +43,10 @@ def cannot_write(folder: Path) -> str | None:
         probe = tempfile.mkdtemp(prefix=PROBE_PREFIX, dir=folder)
     except OSError as e:
         return e.strerror or type(e).__name__
-    os.rmdir(probe)
+    try:
+        os.rmdir(probe)
+    except OSError:
+        pass  # the folder was replaced meanwhile (another save's exchange): still writable
     return None
 
 

@@ -11,6 +11,7 @@ previous result)::
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
@@ -26,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from trajopt.core.errors import ProblemError
+from trajopt.core.outputs import PROBE_PREFIX
 from trajopt.models.problem import Problem
 from trajopt.models.state import POSITIONS, QUATERNIONS, StateKind
 
@@ -175,17 +177,19 @@ class Result:
         recover_folder(out)
         check_replaceable(out)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-{os.getpid()}-", dir=out.parent))
-        umask = os.umask(0)
-        os.umask(umask)
-        tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; a result folder is not
+        _IN_FLIGHT.add(tmp.name)
+        tmp.chmod(0o777 & ~_UMASK)  # mkdtemp makes it private; a result folder is not
         try:
             np.savez_compressed(tmp / "trajectory.npz", **self.trajectory_arrays())
             (tmp / "summary.json").write_text(json.dumps(self.summary, indent=2) + "\n")
+            _fsync_folder(tmp)
             _fault("written")
             replace_folder(tmp, out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
+        finally:
+            _IN_FLIGHT.discard(tmp.name)
         return out
 
 
@@ -197,7 +201,8 @@ def not_a_result(folder: str | Path) -> str | None:
     """Why the existing folder ``folder`` may not be replaced by a result (None when it
     may: it is empty, or holds only a result's files)."""
     names = sorted(os.listdir(folder))
-    others = [n for n in names if n not in RESULT_FILES]
+    # a writability probe left by a killed check is ours, not the user's
+    others = [n for n in names if n not in RESULT_FILES and not n.startswith(PROBE_PREFIX)]
     if not others:
         return None
     shown = ", ".join(others[:3]) + (f" and {len(others) - 3} more" if len(others) > 3 else "")
@@ -208,6 +213,9 @@ def check_replaceable(out: str | Path, field: str = "out") -> None:
     """Raise :class:`ProblemError` unless a result may be saved to ``out``: a new path, an
     empty folder or a previous result (never a file, never a folder of other files)."""
     out = Path(out)
+    if out.is_symlink():
+        raise ProblemError("is a symbolic link (it is left untouched)", file=out,
+                           field=field, fix="name the folder itself, or a new folder")
     if out.exists() and not out.is_dir():
         raise ProblemError("is a file, not a result folder (it is left untouched)", file=out,
                            field=field, fix="name a new folder")
@@ -225,6 +233,55 @@ _fault_hook: Callable[[str], None] | None = None
 _EXCHANGE = True
 _RENAME_EXCHANGE = 2  # renameat2 flag (linux/fs.h)
 _AT_FDCWD = -100
+#: Names of this process's temporaries still being written (:func:`recover_folder` must
+#: not take them for a killed save's: in a container every run may have the same pid).
+_IN_FLIGHT: set[str] = set()
+#: The process's umask, read once at import (reading it means setting it, which is not
+#: safe once other threads create files).
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Flush the files of ``folder`` and the folder itself to the disk, so a renamed
+    result is whole after a power loss too (not only after SIGKILL)."""
+    for f in folder.iterdir():
+        fd = os.open(f, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _foreign(folder: Path, out: Path) -> ProblemError | None:
+    """The error to raise when the previous content of ``out``, now at ``folder``, holds
+    files that are not a result's (put there by someone else while the new result was
+    being written): None when it is only a previous result."""
+    why = not_a_result(folder)
+    if why is None:
+        return None
+    return ProblemError(f"{why}, put there while the result was being written (they are "
+                        "left in place and the result was not saved)", file=out,
+                        field="out", fix="name a new folder, or move those files away")
+
+
+def _remove_result(folder: Path) -> None:
+    """Remove a folder known to hold only a result's files, by name (never a blind
+    ``rmtree`` of something not re-listed)."""
+    for name in RESULT_FILES:
+        (folder / name).unlink(missing_ok=True)
+    for probe in folder.glob(PROBE_PREFIX + "*"):
+        with contextlib.suppress(OSError):
+            probe.rmdir()
+    try:
+        folder.rmdir()
+    except OSError:
+        pass  # something appeared since the listing: leave it (recover_folder reports)
 
 
 def _fault(point: str) -> None:
@@ -280,24 +337,40 @@ def replace_folder(new: Path, out: Path) -> None:
             continue
         if swapped:
             _fault("exchanged")
-            shutil.rmtree(new, ignore_errors=True)
+            err = _foreign(new, out)
+            if err is not None:
+                _exchange(new, out)  # its own inverse: the user's files back, in one step
+                raise err
+            _remove_result(new)
             return
-        old = out.parent / f".{out.name}.old-{os.getpid()}"
-        os.replace(out, old)
-        _fault("backed_up")
-        os.replace(new, out)
-        _fault("replaced")
-        shutil.rmtree(old, ignore_errors=True)
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-{os.getpid()}-",
+                                    dir=out.parent))
+        _IN_FLIGHT.add(old.name)
+        try:
+            os.replace(out, old)
+            _fault("backed_up")
+            err = _foreign(old, out)
+            if err is not None:
+                os.replace(old, out)
+                raise err
+            os.replace(new, out)
+            _fault("replaced")
+            _remove_result(old)
+        finally:
+            _IN_FLIGHT.discard(old.name)
         return
     raise FileExistsError(errno.EEXIST, "kept being created by another process", str(out))
 
 
 def write_whole(path: str | Path, write: Callable[[Path], None]) -> Path:
     """Write one file whole or not at all: ``write`` fills a temporary beside ``path``
-    (``.<name>.tmp-<pid>``), which then replaces ``path`` in one step; on any failure the
+    (``.<name>.tmp-<pid>-*``), which then replaces ``path`` in one step; on any failure the
     temporary is removed and the error raised. Returns ``path``."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
+    tmp.chmod(0o666 & ~_UMASK)  # mkstemp makes it private; the file it becomes is not
     try:
         write(tmp)
         os.replace(tmp, path)
@@ -341,8 +414,10 @@ def recover_folder(out: str | Path) -> list[Path]:
             continue
         kind, _, tail = rest.partition("-")
         pid_text = tail.split("-")[0] if kind in ("tmp", "old") else ""
-        if not pid_text.isdigit() or _pid_alive(int(pid_text)):
+        if not pid_text.isdigit() or p.name in _IN_FLIGHT:
             continue
+        if int(pid_text) != os.getpid() and _pid_alive(int(pid_text)):
+            continue  # another process's save, still running (on this machine)
         stale.append((kind, p))
     for kind, p in sorted(stale, key=lambda e: e[0] != "old"):  # backups first
         if kind == "old" and not out.exists():

@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from trajopt.core.errors import ProblemError
+from trajopt.core.outputs import check_output_file
 from trajopt.core.plugins import optional_module
 from trajopt.metrics import units_for
 from trajopt.models.problem import Problem
@@ -189,6 +191,10 @@ def write_recording(results: Sequence[Result], path: str | Path) -> Path:
     folder must exist (no folder is made for it).
     """
     path = Path(path)
+    try:
+        check_output_file(path, "path")  # its folder exists, it is not a folder, ...
+    except ProblemError as e:
+        raise RecordingError(str(e)) from e
 
     def write(tmp: Path) -> None:
         rec = new_recording()
