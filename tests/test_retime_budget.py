@@ -417,3 +417,73 @@ def test_the_budget_counts_e_only_where_the_plan_promises_it(write_problem, mean
     assert s["reference_min_safety_clearance"] == pytest.approx(1.0 - 2 * kept, abs=1e-9)
     assert s["reference_min_clearance"] == pytest.approx(0.6, abs=1e-9)
     assert s["tracking_budget"] == pytest.approx(width, abs=1e-12)
+
+
+# -- the flight's verdict: E is a margin the flight may spend -------------------------------
+
+TIGHT_FILE = """
+family = "tracking"
+[team]
+radius = 0.2
+safety = 0.1
+safety_meaning = "{meaning}"
+[[agents]]
+name = "a"
+start = [0, 0]
+[[agents]]
+name = "b"
+start = [0, 0.62]
+[plan]
+source = "waypoints"
+waypoints = {{ a = [[2, 0]], b = [[2, 0.62]] }}
+[sim]
+settle_time = 1.0
+"""
+
+
+def _flown_toward_b(r, offset: float):
+    """The run ``r`` judged again as if drone a had flown its reference shifted ``offset``
+    metres toward b on every sample but the first and last (goals still reached)."""
+    import dataclasses
+
+    from trajopt.metrics import evaluate
+
+    x = np.array(r.arrays["x_ref"], float)
+    x[1:-1, 0, 1] += offset
+    flown = dataclasses.replace(r, x=x, summary={})
+    return evaluate(flown), x
+
+
+@pytest.mark.parametrize("offset, status", [(0.0, "reached"), (0.05, "reached"),
+                                            (0.099, "reached"), (0.15, "unsafe")])
+def test_a_flight_may_spend_its_margin_but_not_more(write_problem, offset, status):
+    """Two drones fly parallel legs 0.62 m apart, 0.02 m outside r* + E (0.6 m): drone a
+    flown up to E = 0.1 m off its reference enters the safety radii (0.62 - offset < 0.6)
+    without contact, which is what E is for: ``reached``. Beyond E (0.15 m: 0.47 m apart,
+    still no contact at 0.4 m) the flight broke the budget: ``unsafe``, naming the drone."""
+    r = trajopt.solve(write_problem(TIGHT_FILE.format(meaning="margin")))
+    assert r.summary["status"] == "reached"
+    s, x = _flown_toward_b(r, offset)
+    gap = float(np.linalg.norm(x[:, 0] - x[:, 1], axis=-1).min())
+    assert gap == pytest.approx(0.62 - offset, abs=1e-9) and gap > 0.4  # never a contact
+    assert s["collisions"] == 0
+    assert s["status"] == status, s["message"]
+    if offset > 0.02:
+        assert s["min_safety_clearance"] < 0  # the safety radii were entered
+    if status == "unsafe":
+        assert "a flew 0.15 m off its reference, over its tracking budget of 0.1 m" \
+            in s["message"]
+
+
+def test_a_detection_width_promises_no_tracking_budget(write_problem):
+    """Where E is the thesis's detection width the plan promises r* only: a flight 0.15 m
+    off its reference without contact is ``reached`` (only a contact would fail it)."""
+    r = trajopt.solve(write_problem(TIGHT_FILE.format(meaning="detection")))
+    s, _ = _flown_toward_b(r, 0.15)
+    assert s["collisions"] == 0 and s["status"] == "reached", s["message"]
+
+
+def test_a_flight_that_touches_is_collided_not_unsafe(write_problem):
+    r = trajopt.solve(write_problem(TIGHT_FILE.format(meaning="margin")))
+    s, _ = _flown_toward_b(r, 0.3)  # 0.32 m apart < 2 r* = 0.4 m
+    assert s["collisions"] > 0 and s["status"] == "collided"

@@ -39,8 +39,13 @@ obstacle has collided, whatever the plan said. Tracking fields:
     Where the plan came from and its own verdict.
 
 A retimed reference that breaks its limits, or a drone that leaves the arena, makes the
-run ``collided`` (a hard-constraint violation); a flight that keeps r* but enters a kept
-safety radius is ``unsafe`` (the worst pair and time in the message), as a plan is.
+run ``collided`` (a hard-constraint violation), as does any contact (r*). The safety width
+E is judged as what it is for: a margin *spent* by the flight. A flown trajectory may enter
+r* + E (that is the margin doing its job); the run is ``unsafe`` when the promise behind
+the margin is broken: the plan itself enters its kept radii (``plan_status`` ``unsafe``),
+or a drone whose E is a kept margin (E > 0) flew with a tracking error larger than the
+budget its reference left it (``tracking_budget_margin`` below ``-SAFETY_TOL``, the drone
+and its figures in the message).
 """
 
 from __future__ import annotations
@@ -48,8 +53,8 @@ from __future__ import annotations
 import numpy as np
 
 from trajopt.metrics import FAMILY_UNIT_FIELDS, NO_UNIT, Measures, evaluate
+from trajopt.metrics.positions import SAFETY_TOL, clearance_fields, kept_radii_of
 from trajopt.metrics.positions import UNITS as POSITIONS_UNITS
-from trajopt.metrics.positions import clearance_fields, kept_radii_of, safety_check
 from trajopt.models.geometry import path_length
 from trajopt.models.problem import Problem
 from trajopt.models.result import Result
@@ -83,15 +88,25 @@ def arena_margin(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
 
 
 def _budget_fields(p: Problem, x: np.ndarray, x_ref: np.ndarray, deviation: np.ndarray
-                   ) -> dict[str, float]:
+                   ) -> tuple[dict[str, float], list[str]]:
     """``retime_path_deviation``, ``tracking_budget``, ``tracking_budget_margin`` of a
-    flight ``x`` (K, n, d) of the reference ``x_ref`` with per-drone deviations (n,)."""
+    flight ``x`` (K, n, d) of the reference ``x_ref`` with per-drone deviations (n,), and
+    the reasons the flight is ``unsafe``: each drone with a kept margin E > 0 whose flown
+    tracking error exceeded E - its reference's deviation."""
     promised = np.asarray(p.kept_radii, float) - np.asarray(p.radii, float)  # E, or 0
     budget = promised - deviation
     error = np.linalg.norm(x - x_ref, axis=-1).max(axis=0)
-    return {"retime_path_deviation": float(deviation.max(initial=0.0)),
-            "tracking_budget": float(budget.min()),
-            "tracking_budget_margin": float((budget - error).min())}
+    left = budget - error
+    over = np.nonzero((promised > 0) & (left < -SAFETY_TOL))[0]
+    names = [a.name for a in p.agents]
+    reasons = [f"{names[i]} flew {error[i]:.4g} m off its reference, over its tracking "
+               f"budget of {budget[i]:.4g} m (E = {promised[i]:.4g} m less the reference's "
+               f"deviation {deviation[i]:.2g} m)" for i in over[:3]]
+    if len(over) > 3:
+        reasons.append(f"and {len(over) - 3} more drones over their tracking budget")
+    return ({"retime_path_deviation": float(deviation.max(initial=0.0)),
+             "tracking_budget": float(budget.min()),
+             "tracking_budget_margin": float(left.min())}, reasons)
 
 
 def measure(result: Result) -> Measures:
@@ -113,6 +128,7 @@ def measure(result: Result) -> Measures:
              retime_duration=s.get("retime_duration"),
              loop_spectral_radius=s.get("loop_spectral_radius"))
     checks: list[str] = []
+    over_budget: list[str] = []
     if "x_ref" in arr:
         f["tracking_rmse"], f["tracking_max_error"] = tracking_errors(x, arr["x_ref"])
         ref = clearance_fields(np.asarray(arr["x_ref"]), radii, kept, obstacles)
@@ -130,8 +146,9 @@ def measure(result: Result) -> Measures:
             if np.size(arr["saturated"]) else 0.0
         f["dropouts"] = int(np.sum(arr["dropped"]))
         if "ref_deviation" in arr:
-            f.update(_budget_fields(p, x, np.asarray(arr["x_ref"]),
-                                    np.asarray(arr["ref_deviation"], float)))
+            budget, over_budget = _budget_fields(p, x, np.asarray(arr["x_ref"]),
+                                                 np.asarray(arr["ref_deviation"], float))
+            f.update(budget)
     if f["loop_spectral_radius"] is not None:
         f["closed_loop_stable"] = bool(f["loop_spectral_radius"] < 1.0)
     if getattr(p, "arena_lo", None) is not None:
@@ -140,5 +157,11 @@ def measure(result: Result) -> Measures:
             out = sorted({p.agents[i].name for i in np.nonzero(
                 ((x < p.arena_lo) | (x > p.arena_hi)).any(axis=(0, 2)))[0]})
             checks.append("left the arena: " + ", ".join(out))
+    unsafe: list[str] = []
+    if not f.get("collisions"):
+        if f["plan_status"] == "unsafe":
+            unsafe.append("the plan itself enters its kept safety radii (see the plan's "
+                          "own verdict)")
+        unsafe += over_budget
     return Measures(fields=f, goal_tolerance=float(p.goal_tolerance),
-                    extra_status_checks=checks, unsafe=safety_check(result, x, f, obstacles))
+                    extra_status_checks=checks, unsafe=unsafe)
