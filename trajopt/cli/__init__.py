@@ -1,9 +1,11 @@
 """The ``trajopt`` command. Thin: every subcommand is a call of the public API.
 
 Exit codes: 0 when every solved status is ``reached`` (for ``compare``: every method that
-plans avoidance; a baseline such as ``consensus`` may collide) or a check passes, 1 for any
-other solve outcome, 2 for bad input (an invalid problem file, an unknown method, a bad
-``--set``), 3 for an internal error, 141 when stdout's reader closed the pipe.
+ran and plans avoidance; a baseline such as ``consensus`` may collide, and a method that
+declines the problem is listed, not counted) or a check passes, 1 for any other solve
+outcome, 2 for bad input (an invalid problem file, an unknown method, a bad ``--set``, a
+``compare`` that no method takes), 3 for an internal error, 141 when stdout's reader closed
+the pipe.
 """
 
 from __future__ import annotations
@@ -70,9 +72,16 @@ COMPARE_COLUMNS = (
 )
 
 
+#: ``status`` of a ``compare`` row whose method declined the problem before any work (its
+#: ``message`` says why); such a row has no figures and does not count for the exit code.
+DECLINED = "declined"
+
+
 def comparison_rows(summaries: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Summaries with ``path_gap_pct``: path length relative to the first method's, in %."""
-    ref = summaries[0].get("path_length_total") if summaries else None
+    """Summaries with ``path_gap_pct``: path length relative to the first method's that
+    ran (rows with status :data:`DECLINED` have none and are not the reference), in %."""
+    ran = [s for s in summaries if s.get("status") != DECLINED]
+    ref = ran[0].get("path_length_total") if ran else None
     rows = []
     for s in summaries:
         r = dict(s)
@@ -92,10 +101,11 @@ def comparison_table(summaries: Sequence[dict[str, Any]],
         units = units_for(str(rows[0].get("family", ""))) if rows else {}
     units = {**units, **COMPARE_UNITS}
     extra = []
-    for s in rows:  # family-specific numeric fields common to every row
+    ran = [r for r in rows if r.get("status") != DECLINED]
+    for s in ran:  # family-specific numeric fields common to every row that ran
         for k, v in s.items():
             if k not in {c[1] for c in COMPARE_COLUMNS} and k not in extra and isinstance(
-                    v, float) and all(isinstance(r.get(k), float) for r in rows) and k not in (
+                    v, float) and all(isinstance(r.get(k), float) for r in ran) and k not in (
                     "min_safety_clearance",):
                 extra.append(k)
     def header(h: str, k: str) -> str:  # a field named for its unit (makespan_s) keeps its name
@@ -167,14 +177,16 @@ def parse_sets(items: Sequence[str] | None) -> dict[str, dict[str, Any]]:
 
 
 def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str],
-               declined: dict[str, str] | None = None) -> dict[str, dict]:
+               declined: dict[str, str] | None = None, *,
+               default_may_decline: bool = False) -> dict[str, dict]:
     """The ``--set`` overrides, each for a method that runs (else exit 2 naming it), and
     validated like the file's ``[method.<name>]`` tables before any work.
 
-    With ``declined`` (``check`` of every method), a method other than the file's default
-    that turns the problem down as a whole (an error on the field ``method.<name>``, e.g.
-    a team too large for the NLP, not on one of its options) is noted there instead of
-    failing the check: ``solve`` with the default method would run."""
+    With ``declined`` (``check`` and ``compare``), a method that turns the problem down as
+    a whole (an error on the field ``method.<name>``, e.g. a team too large for the NLP,
+    not on one of its options) is noted there, ``{name: reason}``, instead of failing:
+    other methods would run. The file's default method may decline only with
+    ``default_may_decline`` (``compare``; ``check`` fails, since ``solve`` would)."""
     try:
         sets = parse_sets(getattr(args, "set", None))
     except ProblemError as e:
@@ -195,7 +207,8 @@ def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str],
                 raise ProblemError(e.message, file=p.source, field=f"--set {m.name}.{key}",
                                    fix=e.fix) from None
             default = get_method(p.family, p.method or None).name
-            if declined is not None and e.field == f"method.{m.name}" and m.name != default:
+            if declined is not None and e.field == f"method.{m.name}" and (
+                    m.name != default or default_may_decline):
                 declined[m.name] = f"{e.message} (fix: {e.fix})" if e.fix else e.message
                 continue
             raise
@@ -316,12 +329,58 @@ def compare_methods(p: Any, text: str | None) -> list[Method]:
     return [get_method(p.family, n) for n in names]
 
 
-def cmd_compare(args: argparse.Namespace) -> int:
-    p = load(args.file)
+def declined_row(p: Any, method: Method, reason: str) -> dict[str, Any]:
+    """The ``compare`` row (table and JSON) of a method that declined problem ``p`` before
+    any work: status :data:`DECLINED`, ``message`` the reason (with its fix)."""
+    return {"problem": p.name, "family": p.family, "method": method.name,
+            "status": DECLINED, "message": reason, "baseline": not method.avoids}
+
+
+def compare_plan(p: Any, args: argparse.Namespace
+                 ) -> tuple[list[Method], list[Method], dict[str, str], dict[str, dict]]:
+    """What ``compare`` will do with problem ``p``, decided before any work: the methods
+    asked for (``--methods``, else the family's), those of them that take the problem,
+    ``{name: reason}`` for those that decline it (an error on the field
+    ``method.<name>``: :func:`_overrides`), and the ``--set`` overrides. A bad option or
+    ``--set`` is a :class:`ProblemError`, and so is a problem that no asked-for method
+    takes."""
+    check_default(p)
     ms = compare_methods(p, args.methods)
-    sets = _overrides(p, args, [m.name for m in ms])
+    declined: dict[str, str] = {}
+    sets = _overrides(p, args, [m.name for m in ms], declined, default_may_decline=True)
+    ran = [m for m in ms if m.name not in declined]
+    if not ran:
+        others = [m.name for m in family_methods(p.family) if m.name not in declined]
+        if args.methods and others:
+            others = [m.name for m in family_methods(p.family)
+                      if m.name in others and _declines(p, m) is None]
+        raise ProblemError(
+            "no method " + ("named by --methods " if args.methods else "")
+            + "takes this problem: " + "; ".join(f"{n}: {why}" for n, why in declined.items()),
+            file=p.source, field="--methods" if args.methods else "method",
+            fix=("compare with a method that takes it: " + ", ".join(others)) if others
+            else "each method's own fix is given with its reason")
+    return ms, ran, declined, sets
+
+
+def _declines(p: Any, m: Method) -> str | None:
+    """Why method ``m`` declines problem ``p`` as a whole (file options only), else None."""
+    try:
+        resolve_options(p, m, None)
+    except ProblemError as e:
+        if e.field == f"method.{m.name}":
+            return e.message
+    return None
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    """Every method that takes the file runs (one row each); a method that declines it
+    gets a row saying why (:func:`compare_plan`). Exit code from the methods that ran;
+    exit 2 when none takes the file."""
+    p = load(args.file)
+    ms, ran, declined, sets = compare_plan(p, args)
     check_outputs(args, per_method=True)
-    results = api.compare(p, [m.name for m in ms],
+    results = api.compare(p, [m.name for m in ran],
                           progress=True,
                           on_step=live_hook_of(args, p), options=sets,
                           time_limit=getattr(args, "time_limit", None))
@@ -329,9 +388,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
         for r in results:
             r.save(Path(args.out) / r.method)
     _record(results, args.record, args.stream)
-    rows = comparison_rows([r.summary for r in results])
-    for row, m in zip(rows, ms, strict=True):
-        row["baseline"] = not m.avoids
+    solved = dict(zip((m.name for m in ran), comparison_rows([r.summary for r in results]),
+                      strict=True))
+    for m in ran:
+        solved[m.name]["baseline"] = not m.avoids
+    rows = [solved[m.name] if m.name in solved else declined_row(p, m, declined[m.name])
+            for m in ms]
     if args.json:
         print(json.dumps(rows))
     else:
@@ -339,10 +401,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
         print(comparison_table(rows, units_for(p.family, p)))
         if any(row["baseline"] for row in rows):
             print("(baseline): plans no avoidance; its collisions do not fail the comparison")
+        for name, why in declined.items():
+            print(f"{DECLINED}: {name} does not take this problem: {why}")
     print_outputs(args)
-    # the comparison passes when every method that plans avoidance reached; the baselines
-    # are there to be compared against, and collide by design
-    judged = [row for row in rows if not row["baseline"]] or rows
+    # the comparison passes when every method that ran and plans avoidance reached; the
+    # baselines are there to be compared against, and collide by design; a method that
+    # declined the problem did not run and counts neither way
+    ran_rows = [solved[m.name] for m in ran]
+    judged = [row for row in ran_rows if not row["baseline"]] or ran_rows
     return EXIT_OK if all(row["status"] == "reached" for row in judged) else EXIT_OUTCOME
 
 
