@@ -1,14 +1,23 @@
-"""The README's headline table, computed from docs/BENCHMARKS.md (issue 24: one source).
+"""Every benchmark figure of the README and of docs/*.md, computed from docs/BENCHMARKS.md
+(issue 24: one source).
 
-Every figure of the README's "Measured" table is read from a table that a benchmark script
-wrote into docs/BENCHMARKS.md; nothing in the block is typed by hand but the wording and
-the thesis's own published numbers. ``python benchmarks/headline.py`` rewrites the block
-between ``<!-- BEGIN headline -->`` and ``<!-- END headline -->`` in README.md;
-tests/test_readme.py fails when the README and docs/BENCHMARKS.md disagree (rerun this
-script after a benchmark).
+One mechanism: a generated *block* is the text between two markers in a Markdown file,
+rewritten from the cells of the tables that benchmark scripts wrote into
+docs/BENCHMARKS.md; nothing in a block is typed by hand but the wording (and the thesis's
+own published numbers, labelled as the thesis's). The blocks are
 
-Each row names the section (``<!-- BEGIN name -->``) it reads; a row whose section or
-columns are missing raises, so a renamed column is a failing test, not a stale figure.
+- the README's "Measured" table, between ``<!-- BEGIN headline -->`` and
+  ``<!-- END headline -->`` (its rows: ``ROWS`` below);
+- every ``<!-- BEGIN figures NAME -->`` ... ``<!-- END figures NAME -->`` in docs/*.md
+  (their renderers: ``benchmarks/_doc_figures.py``, ``DOC_BLOCKS``), inline in a sentence
+  or whole tables.
+
+``python benchmarks/headline.py`` rewrites every block (rerun it after a benchmark);
+tests/test_readme.py fails when a block differs from what docs/BENCHMARKS.md gives, when a
+doc holds a figures marker no renderer knows, or when a renderer's block is missing.
+
+Each renderer names the sections (``<!-- BEGIN name -->``) it reads; a section or column
+that is missing raises, so a renamed column is a failing test, not a stale figure.
 """
 
 from __future__ import annotations
@@ -20,84 +29,24 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _cells import (  # noqa: E402  (re-exported: the tests read the cells through here)
+    Row,
+    anchor,
+    g,
+    num,
+    pick,
+    section,
+    span,
+    table_with,
+    tables,
+)
+
 ROOT = Path(__file__).resolve().parent.parent
 BENCHMARKS = ROOT / "docs" / "BENCHMARKS.md"
 README = ROOT / "README.md"
 BEGIN, END = "<!-- BEGIN headline -->", "<!-- END headline -->"
-
-Row = dict[str, str]
-
-
-def section(text: str, name: str) -> str:
-    """The body of section ``name`` of a BENCHMARKS.md text; raises KeyError if absent."""
-    m = re.search(rf"<!-- BEGIN {re.escape(name)} -->(.*?)<!-- END {re.escape(name)} -->",
-                  text, re.S)
-    if not m:
-        raise KeyError(f"docs/BENCHMARKS.md has no section '{name}': run its benchmark")
-    return m.group(1)
-
-
-def anchor(body: str) -> str:
-    """The GitHub anchor of a section's ``## title`` line."""
-    m = re.search(r"^## (.+)$", body, re.M)
-    if not m:
-        raise KeyError("section without a '## ' title")
-    slug = re.sub(r"[^\w\- ]", "", m.group(1).strip().lower())
-    return slug.replace(" ", "-")
-
-
-def tables(body: str) -> list[list[Row]]:
-    """The Markdown tables of a section, each a list of rows keyed by the header cells."""
-    out: list[list[Row]] = []
-    block: list[str] = []
-    for line in body.splitlines() + [""]:
-        if line.startswith("|"):
-            block.append(line)
-            continue
-        if len(block) >= 2:
-            cells = [[c.strip() for c in r.strip().strip("|").split("|")] for r in block]
-            head = cells[0]
-            out.append([dict(zip(head, r, strict=False)) for r in cells[2:]])
-        block = []
-    return out
-
-
-def table_with(body: str, *columns: str) -> list[Row]:
-    """The first table of ``body`` that has every one of ``columns``."""
-    for t in tables(body):
-        if t and all(c in t[0] for c in columns):
-            return t
-    raise KeyError(f"no table with columns {columns}")
-
-
-def pick(rows: list[Row], **match: str) -> list[Row]:
-    """The rows whose cells equal ``match`` (column name: value; ``_`` stands for a space
-    in a column name); raises when none does."""
-    keys = {k.replace("_", " "): v for k, v in match.items()}
-    got = [r for r in rows if all(r.get(k) == v for k, v in keys.items())]
-    if not got:
-        raise KeyError(f"no row with {keys}")
-    return got
-
-
-def num(cell: str) -> float:
-    """The first number in a cell ("2.56 (worst 13.6)" -> 2.56, "50 (100 %)" -> 50)."""
-    m = re.search(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?", cell)
-    if not m:
-        raise ValueError(f"no number in cell {cell!r}")
-    return float(m.group(0))
-
-
-def g(v: float, digits: int = 3) -> str:
-    """A figure with ``digits`` significant digits, no exponent for everyday sizes."""
-    return f"{v:.{digits}g}"
-
-
-def span(values: list[float], digits: int = 2, unit: str = "") -> str:
-    """"a–b unit" over values (one value when they agree to the digits shown)."""
-    lo, hi = g(min(values), digits), g(max(values), digits)
-    return (lo if lo == hi else f"{lo}–{hi}") + unit
-
 
 @dataclass(frozen=True)
 class Headline:
@@ -339,15 +288,80 @@ def current(readme: str | None = None) -> str:
     return readme[i:j + len(END)]
 
 
+@dataclass(frozen=True)
+class Block:
+    """One generated block: ``path`` (relative to the repository) holds ``begin`` +
+    ``render(BENCHMARKS.md text)`` + ``end``."""
+
+    path: str
+    begin: str
+    end: str
+    render: Callable[[str], str]
+
+
+def doc_markers(name: str) -> tuple[str, str]:
+    """The markers of the docs block ``name``."""
+    return f"<!-- BEGIN figures {name} -->", f"<!-- END figures {name} -->"
+
+
+#: a figures marker in a doc: its name
+DOC_MARKER = re.compile(r"<!-- (BEGIN|END) figures (\S+) -->")
+
+
+def blocks() -> list[Block]:
+    """Every generated block: the README's headline table, then the docs' blocks."""
+    from _doc_figures import DOC_BLOCKS
+
+    out = [Block("README.md", BEGIN, END, lambda text: render(text)[len(BEGIN):-len(END)])]
+    for name, (path, fn) in DOC_BLOCKS.items():
+        b, e = doc_markers(name)
+        out.append(Block(path, b, e, fn))
+    return out
+
+
+def block_text(block: Block, doc: str) -> str:
+    """What stands between ``block``'s markers in the text ``doc``; KeyError if the
+    markers are missing or not once each."""
+    if doc.count(block.begin) != 1 or doc.count(block.end) != 1:
+        raise KeyError(f"{block.path} must hold {block.begin} ... {block.end} once")
+    i, j = doc.index(block.begin) + len(block.begin), doc.index(block.end)
+    if j < i:
+        raise KeyError(f"{block.path}: {block.end} before {block.begin}")
+    return doc[i:j]
+
+
+def stale(text: str | None = None) -> list[str]:
+    """The blocks whose file differs from what ``text`` (default: docs/BENCHMARKS.md)
+    gives, and the figures markers of docs/*.md that no renderer knows: one line each
+    (empty: every figure is the benchmarks')."""
+    text = BENCHMARKS.read_text() if text is None else text
+    out = []
+    known = set()
+    for b in blocks():
+        known.add((b.path, b.begin))
+        if block_text(b, (ROOT / b.path).read_text()) != b.render(text):
+            out.append(f"{b.path}: {b.begin} differs from docs/BENCHMARKS.md")
+    for doc in sorted((ROOT / "docs").glob("*.md")):
+        rel = doc.relative_to(ROOT).as_posix()
+        for m in DOC_MARKER.finditer(doc.read_text()):
+            if m.group(1) == "BEGIN" and (rel, m.group(0)) not in known:
+                out.append(f"{rel}: {m.group(0)} has no renderer in benchmarks/_doc_figures.py")
+    return out
+
+
 def main() -> int:
-    readme = README.read_text()
-    block = render()
-    new = readme.replace(current(readme), block)
-    if new != readme:
-        README.write_text(new)
-        print("README.md: headline table rewritten from docs/BENCHMARKS.md")
-    else:
-        print("README.md: headline table already matches docs/BENCHMARKS.md")
+    text = BENCHMARKS.read_text()
+    changed = []
+    for b in blocks():
+        path = ROOT / b.path
+        doc = path.read_text()
+        old = b.begin + block_text(b, doc) + b.end
+        new = b.begin + b.render(text) + b.end
+        if old != new:
+            path.write_text(doc.replace(old, new, 1))
+            changed.append(f"{b.path} ({b.begin})")
+    print("rewritten from docs/BENCHMARKS.md: " + ", ".join(changed) if changed
+          else "every generated block already matches docs/BENCHMARKS.md")
     return 0
 
 

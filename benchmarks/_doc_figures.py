@@ -1,0 +1,132 @@
+"""The generated blocks of docs/*.md: each renders figures from docs/BENCHMARKS.md.
+
+``DOC_BLOCKS`` maps a block name to ``(doc path, render)``; the doc holds the block as
+``<!-- BEGIN figures NAME -->...<!-- END figures NAME -->`` (inline in a sentence or a
+whole table), and ``python benchmarks/headline.py`` rewrites it. ``render(text)`` reads
+the sections of the BENCHMARKS.md text it is given (never the files), so the tests can
+change a cell and see the block change.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+
+from _cells import g, num, pick, section, span, table_with
+
+DOC_BLOCKS: dict[str, tuple[str, Callable[[str], str]]] = {}
+
+
+def block(name: str, path: str) -> Callable[[Callable[[str], str]], Callable[[str], str]]:
+    """Register ``render`` as the block ``name`` of the doc ``path``."""
+
+    def deco(fn: Callable[[str], str]) -> Callable[[str], str]:
+        if name in DOC_BLOCKS:
+            raise ValueError(f"block '{name}' registered twice")
+        DOC_BLOCKS[name] = (path, fn)
+        return fn
+
+    return deco
+
+
+def _in_prose(body: str, pattern: str, what: str) -> str:
+    """The first group of ``pattern`` in a section's prose (a figure its benchmark writes
+    in a sentence); KeyError when the sentence changed."""
+    m = re.search(pattern, body)
+    if not m:
+        raise KeyError(f"no {what} in the section ({pattern!r})")
+    return m.group(1)
+
+
+# -- docs/results.md ---------------------------------------------------------------------
+
+@block("interrupts", "docs/results.md")
+def _interrupts(text: str) -> str:
+    s = section(text, "interrupts")
+    t = table_with(s, "latency median / max, s", "exit 130")
+    med = [num(r["latency median / max, s"].split("/")[0]) for r in t]
+    worst = max(num(r["latency median / max, s"].split("/")[1]) for r in t)
+    runs = sum(int(num(r["runs"])) for r in t)
+    exits = sum(int(num(r["exit 130"])) for r in t)
+    load = _in_prose(s, r"Load average ([\d.]+)", "load average")
+    return (f"{span(med)} s median from the signal to the exit, {g(worst, 2)} s at worst, "
+            f"{exits} of {runs} runs exited 130, measured on 2 shared cores at load {load}")
+
+
+# -- docs/attitudes.md ---------------------------------------------------------------------
+
+def _team_rows(body: str) -> list[dict[str, str]]:
+    return table_with(body, "keep-out (deg)", "method", "reached", "cone entered",
+                      "CPU s (median / max)")
+
+
+@block("attitude-teams", "docs/attitudes.md")
+def _attitude_teams(text: str) -> str:
+    quiet = pick(_team_rows(section(text, "attitude-teams-quiet")), n="20", method="relax")[0]
+    s = section(text, "attitude-teams")
+    t = _team_rows(s)
+    sizes = [(r["n"], r["keep-out (deg)"]) for r in t if r["method"] == "relax"]
+
+    def got(method: str) -> list[dict[str, str]]:
+        return [pick(t, n=n, method=method, **{"keep-out_(deg)": k})[0] for n, k in sizes]
+
+    def reached(r: dict[str, str]) -> str:
+        return f"{int(num(r['reached']))}/{r['teams']}"
+
+    relax, nlp = got("relax"), got("nlp")
+    wall_med, wall_max = (num(v) for v in quiet["wall s (median / max)"].split("/"))
+    cpu = [g(num(r["CPU s (median / max)"].split("/")[0]), 2) for r in nlp]
+    margin = _in_prose(s, r"relax stalled, nlp reached \(margin ([\d.]+) deg\)",
+                       "nlp margin on relax's stalled team")
+    return (f"on a quiet machine relax plans a {quiet['n']}-spacecraft ring team at "
+            f"{quiet['keep-out (deg)']}° in a median {g(wall_med, 2)} s of wall (the slowest "
+            f"{g(wall_max, 3)} s; docs/BENCHMARKS.md, \"relax on teams of 20, quiet "
+            f"machine\"). Reporting teams (docs/BENCHMARKS.md, \"random ring teams\"): relax "
+            f"reaches {', '.join(f'{reached(r)} at {n} × {k}°' for r, (n, k) in zip(relax, sizes, strict=True))} "
+            f"with {sum(int(num(r['cone entered'])) for r in relax)} cone entered; the NLP "
+            f"{', '.join(reached(r) for r in nlp)} (median CPU {', '.join(cpu)} s), "
+            f"{sum(int(num(r['cone entered'])) for r in nlp)} of its runs entering a cone; "
+            f"on the one team relax stalls on, the NLP reaches (margin {g(float(margin), 2)}°)")
+
+
+# -- docs/scp.md and docs/positions.md: the crowds ----------------------------------------
+
+def _crowd_table(text: str) -> list[dict[str, str]]:
+    return table_with(section(text, "crowds"), "case", "N", "method", "path ratio",
+                      "makespan (s)", "CPU (s)", "plan")
+
+
+def _goal_table(text: str) -> list[dict[str, str]]:
+    return table_with(section(text, "crowds"), "case (N = 100)", "method",
+                      "optimal: path ratio")
+
+
+def _dated(body: str) -> str:
+    """The section's machine and date line, without its underscores."""
+    return _in_prose(body, r"_Machine: (.+?)_", "machine line").rstrip(".")
+
+
+@block("scp-measured", "docs/scp.md")
+def _scp_measured(text: str) -> str:
+    s = section(text, "crowds")
+    rows = [r for r in _crowd_table(text) if r["method"] == "scp"]
+    if not rows:
+        raise KeyError("no scp rows in the crowds section")
+    load = _in_prose(s, r"(1-minute load average [\d.]+ at the start, [\d.]+ at the end)",
+                     "load average")
+    lines = [f"\n{_dated(s)}; {load}.\n",
+             "| case | N | status | path ratio | makespan (s) | wall (s) | CPU (s) | "
+             "collisions | plan |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['case']} | {r['N']} | {r['status']} | {r['path ratio']} | "
+                     f"{r['makespan (s)']} | {r['wall (s)']} | {r['CPU (s)']} | "
+                     f"{r['collisions']} | {r['plan']} |")
+    goals = [r for r in _goal_table(text) if r["method"] == "scp"]
+    lines.append("\nGoals at N = 100 (issue 15's optimal-method goals: path ratio, wall, "
+                 "makespan against twice the straight-line time):\n")
+    for r in goals:
+        lines.append(f"- {r['case (N = 100)']}: path ratio {r['optimal: path ratio']}; wall "
+                     f"{r['optimal: wall (s)']}; makespan "
+                     f"{r['optimal: makespan vs 2x straight line (s)']}")
+    return "\n".join(lines) + "\n"
