@@ -74,6 +74,7 @@ def _attitude_teams(text: str) -> str:
         return f"{int(num(r['reached']))}/{r['teams']}"
 
     relax, nlp = got("relax"), got("nlp")
+    at = [f"{reached(r)} at {n} × {k}°" for r, (n, k) in zip(relax, sizes, strict=True)]
     wall_med, wall_max = (num(v) for v in quiet["wall s (median / max)"].split("/"))
     cpu = [g(num(r["CPU s (median / max)"].split("/")[0]), 2) for r in nlp]
     margin = _in_prose(s, r"relax stalled, nlp reached \(margin ([\d.]+) deg\)",
@@ -82,7 +83,7 @@ def _attitude_teams(text: str) -> str:
             f"{quiet['keep-out (deg)']}° in a median {g(wall_med, 2)} s of wall (the slowest "
             f"{g(wall_max, 3)} s; docs/BENCHMARKS.md, \"relax on teams of 20, quiet "
             f"machine\"). Reporting teams (docs/BENCHMARKS.md, \"random ring teams\"): relax "
-            f"reaches {', '.join(f'{reached(r)} at {n} × {k}°' for r, (n, k) in zip(relax, sizes, strict=True))} "
+            f"reaches {', '.join(at)} "
             f"with {sum(int(num(r['cone entered'])) for r in relax)} cone entered; the NLP "
             f"{', '.join(reached(r) for r in nlp)} (median CPU {', '.join(cpu)} s), "
             f"{sum(int(num(r['cone entered'])) for r in nlp)} of its runs entering a cone; "

@@ -1,0 +1,79 @@
+"""Issue 24.2, figures with one source: every benchmark figure in docs/*.md stands in a
+generated block that benchmarks/headline.py renders from docs/BENCHMARKS.md, and these
+tests fail when a doc and BENCHMARKS.md disagree (the README's headline table, the same
+mechanism, is tests/test_readme.py's)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+from test_readme import _headline
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_every_doc_figure_block_is_the_benchmarks():
+    h = _headline()
+    assert h.stale() == [], "run `python benchmarks/headline.py`"
+
+
+def test_every_renderer_has_its_block_and_every_block_its_renderer():
+    h = _headline()
+    names = {b.begin for b in h.blocks()}
+    for doc in sorted((ROOT / "docs").glob("*.md")):
+        text = doc.read_text()
+        begins = re.findall(r"<!-- BEGIN figures \S+ -->", text)
+        ends = re.findall(r"<!-- END figures \S+ -->", text)
+        assert [b.replace("BEGIN", "END") for b in begins] == ends, doc.name
+        assert set(begins) <= names, f"{doc.name}: a block no renderer writes"
+    for b in h.blocks():
+        h.block_text(b, (ROOT / b.path).read_text())  # raises if the markers are missing
+
+
+def _row_line(text: str, section_name: str, *cells: str) -> str:
+    """The first table line of a section that starts with ``cells``."""
+    h = _headline()
+    body = h.section(text, section_name)
+    head = "| " + " | ".join(cells) + " |"
+    line = next((x for x in body.splitlines() if x.startswith(head)), None)
+    assert line, f"no row {head} in section {section_name}"
+    return line
+
+
+def _replace_cell(line: str, index: int, value: str) -> str:
+    cells = line.split("|")
+    cells[index + 1] = f" {value} "
+    return "|".join(cells)
+
+
+# (block, section it reads, the row's leading cells, cell index, new value, expected text)
+CASES = [
+    # the Ctrl-C latency of the first interrupted run, in docs/results.md
+    ("interrupts", "interrupts", ("soccer_play_off", "nlp"), 4, "1.12 / 3.5",
+     "3.5 s at worst"),
+    # the reached count of the NLP's teams of 20, in docs/attitudes.md
+    ("attitude-teams", "attitude-teams", ("20", "30", "nlp"), 4, "13 (26 %)", "13/50"),
+    # one SCP crowd's path ratio, in docs/scp.md's table
+    ("scp-measured", "crowds", ("antipodal 2d", "100", "scp"), 6, "1.777", "| 1.777 |"),
+]
+
+
+@pytest.mark.parametrize("name, section_name, lead, index, value, changed", CASES,
+                         ids=[c[0] for c in CASES])
+def test_a_doc_block_follows_its_cells(name, section_name, lead, index, value, changed):
+    """A block reads the cells, not a copy: change one cell of its section and the block
+    changes; remove the section and rendering is an error naming it."""
+    h = _headline()
+    from _doc_figures import DOC_BLOCKS
+
+    text = h.BENCHMARKS.read_text()
+    render = DOC_BLOCKS[name][1]
+    line = _row_line(text, section_name, *lead)
+    assert changed not in render(text)
+    assert changed in render(text.replace(line, _replace_cell(line, index, value), 1))
+    begin, end = f"<!-- BEGIN {section_name} -->", f"<!-- END {section_name} -->"
+    cut = text[:text.index(begin)] + text[text.index(end) + len(end):]
+    with pytest.raises(KeyError, match=section_name):
+        render(cut)
