@@ -131,3 +131,77 @@ def _scp_measured(text: str) -> str:
                      f"{r['optimal: wall (s)']}; makespan "
                      f"{r['optimal: makespan vs 2x straight line (s)']}")
     return "\n".join(lines) + "\n"
+
+
+@block("positions-scp", "docs/positions.md")
+def _positions_scp(text: str) -> str:
+    t = _crowd_table(text)
+    rows = [pick(t, case=c, N="100", method="scp")[0] for c in ("antipodal 2d", "antipodal 3d")]
+    goals = [pick(_goal_table(text), **{"case_(N_=_100)": c}, method="scp")[0]
+             for c in ("antipodal 2d", "antipodal 3d")]
+    made = " / ".join(r["optimal: makespan vs 2x straight line (s)"].rsplit(":", 1)[1].strip()
+                      for r in goals)
+    s = section(text, "crowds")
+    load = _in_prose(s, r"(1-minute load average [\d.]+ at the start, [\d.]+ at the end)",
+                     "load average")
+    return (f"path ratio {g(num(rows[0]['path ratio']), 3)} (2D) and "
+            f"{g(num(rows[1]['path ratio']), 3)} (3D), makespan "
+            f"{g(num(rows[0]['makespan (s)']), 3)} s and {g(num(rows[1]['makespan (s)']), 3)} s "
+            f"(within 2 straight-line times: {made}), in {g(num(rows[0]['wall (s)']), 3)} and "
+            f"{g(num(rows[1]['wall (s)']), 3)} s of wall ({g(num(rows[0]['CPU (s)']), 3)} and "
+            f"{g(num(rows[1]['CPU (s)']), 3)} s of CPU), statuses {rows[0]['status']} / "
+            f"{rows[1]['status']}, plans {rows[0]['plan']} / {rows[1]['plan']} ({_dated(s)}; "
+            f"{load})")
+
+
+@block("crowd-vs-orca", "docs/positions.md")
+def _crowd_vs_orca(text: str) -> str:
+    lines = ["", "| case | N | crowd | crowd wall (s) | crowd path ratio | ORCA | ORCA wall (s) "
+             "| ORCA path ratio | ORCA's safety radius r* + E |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name in ("crowds_safety_radius_2d", "crowds_safety_radius_3d"):
+        t = table_with(section(text, name), "case", "N", "method", "safety radius r* + E",
+                       "wall (s)")
+        for r in t:
+            if r["method"] != "crowd":
+                continue
+            o = pick(t, case=r["case"], N=r["N"], method="orca")[0]
+            lines.append(f"| {r['case']} | {r['N']} | {r['status']} | {r['wall (s)']} | "
+                         f"{r['path ratio']} | {o['status']} | {o['wall (s)']} | "
+                         f"{o['path ratio']} | {o['safety radius r* + E']} |")
+    return "\n".join(lines) + "\n"
+
+
+# -- docs/positions.md: relax at scale ----------------------------------------------------
+
+@block("relax-scale", "docs/positions.md")
+def _relax_scale(text: str) -> str:
+    st = section(text, "relax_stress")
+    target = _in_prose(st, r"Target sets: (\d+ of \d+ reached \([\d.]+ %\), \d+ collided)",
+                       "target-set count")
+    t = table_with(section(text, "scale"), "dim", "n", "mode", "reached %", "ms/step (mean)")
+
+    def count(mode: str) -> str:
+        rows = [r for r in t if r["mode"] == mode]
+        runs = sum(int(num(r["runs"])) for r in rows)
+        ok = sum(round(num(r["reached %"]) * int(num(r["runs"])) / 100) for r in rows)
+        col = sum(int(num(r["collided"])) for r in rows)
+        top = max(int(num(r["n"])) for r in rows)
+        return f"{ok} of {runs} {mode} runs reached, {col} collided (teams up to {top})"
+
+    step = {m: pick(t, dim="2D", n="100", mode=m)[0]["ms/step (mean)"]
+            for m in ("centralized", "decentralized")}
+    return (f"target sets: {target}; scale benchmark: {count('centralized')}, "
+            f"{count('decentralized')}. A 2D 100-vehicle step takes {step['centralized']} ms "
+            f"centralized and {step['decentralized']} ms decentralized (mean)")
+
+
+@block("relax-dense", "docs/positions.md")
+def _relax_dense(text: str) -> str:
+    t = table_with(section(text, "relax_stress"), "set", "runs", "reached",
+                   "not reached (seeds)")
+    r = next((x for x in t if x["set"].startswith("dense")), None)
+    if r is None:
+        raise KeyError("no dense set in the relax_stress section")
+    return (f"{r['reached']} of {r['runs']} seeds are reached, {r['collided']} collided; "
+            f"the others (seeds {r['not reached (seeds)']}) end stalled")
