@@ -9,6 +9,7 @@ change a cell and see the block change.
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Callable
 
@@ -205,3 +206,150 @@ def _relax_dense(text: str) -> str:
         raise KeyError("no dense set in the relax_stress section")
     return (f"{r['reached']} of {r['runs']} seeds are reached, {r['collided']} collided; "
             f"the others (seeds {r['not reached (seeds)']}) end stalled")
+
+
+# -- docs/nlp.md: the NLP's long horizons --------------------------------------------------
+
+def _compare_rows(text: str) -> list[dict[str, str]]:
+    return table_with(section(text, "compare"), "problem", "method", "NLP objective",
+                      "NLP mode")
+
+
+def _objective_gap(text: str, problem: str) -> tuple[float, str, str]:
+    t = _compare_rows(text)
+    relax, nlp = (pick(t, problem=problem, method=m)[0] for m in ("relax", "nlp"))
+    a, b = num(relax["NLP objective"]), num(nlp["NLP objective"])
+    return 100.0 * (b - a) / a, relax["NLP objective"], nlp["NLP objective"]
+
+
+@block("nlp-uav-tour", "docs/nlp.md")
+def _nlp_uav_tour(text: str) -> str:
+    r = pick(_compare_rows(text), problem="uav_three_region_tour", method="nlp")[0]
+    gap, a, b = _objective_gap(text, "uav_three_region_tour")
+    return (f"one program per leg ({r['NLP mode']}), status {r['status']}, "
+            f"{r['collisions']} collisions, {r['steps']} steps, {g(num(r['wall s']), 3)} s of "
+            f"wall on the 2-core benchmark machine, the relax warm start included; its "
+            f"objective {b} is {g(abs(gap), 2)} % {'below' if gap < 0 else 'above'} relax's "
+            f"trajectory's ({a})")
+
+
+SOCCER = ("soccer_corner_kick_defence", "soccer_free_kick_defence", "soccer_play_off")
+
+
+@block("nlp-soccer", "docs/nlp.md")
+def _nlp_soccer(text: str) -> str:
+    t = _compare_rows(text)
+    rows = [pick(t, problem=p, method="nlp")[0] for p in SOCCER]
+    walls = " / ".join(g(num(r["wall s"]), 2) for r in rows)
+    modes = " / ".join(r["NLP mode"] for r in rows)
+    objs = " / ".join(r["NLP objective"] for r in rows)
+    return (f"{modes} for corner kick / free kick / play-off: {walls} s in the benchmark, "
+            f"NLP objective {objs}")
+
+
+# -- docs/sphere.md ------------------------------------------------------------------------
+
+@block("sphere-nlp-formations", "docs/sphere.md")
+def _sphere_nlp_formations(text: str) -> str:
+    t = table_with(section(text, "sphere-formation"), "problem", "nlp status", "nlp wall s")
+    rows = [pick(t, problem=p)[0] for p in ("sphere_formation_t2", "sphere_formation_t4")]
+    return (f"{span([num(r['nlp wall s']) for r in rows], 3, ' s')} under Ipopt "
+            f"({' / '.join(r['nlp status'] for r in rows)})")
+
+
+@block("sphere-scp-200", "docs/sphere.md")
+def _sphere_scp_200(text: str) -> str:
+    t = table_with(section(text, "airspace"), "airspace", "method", "notes")
+    rows = [r for r in t if r["airspace"].startswith("200 (seed") and r["method"] == "nlp"]
+    if not rows:
+        raise KeyError("no nlp rows for 200 aircraft in the airspace section")
+    its = [_in_prose(r["notes"], r"(\d+/\d+) iterations accepted", "iterations") for r in rows]
+    var = [num(_in_prose(r["notes"], r"(\d+) variables", "variables")) for r in rows]
+    return (f"at 200 aircraft ({int(min(var)):,}–{int(max(var)):,} variables) the time "
+            f"budget allows a few "
+            f"iterations ({', '.join(its)} accepted)")
+
+
+# -- docs/tracking.md ----------------------------------------------------------------------
+
+TRACKING_WHAT = {
+    "track_a61_waypoints": "A.6.1 exact points: x(0) → A → B → C → D → x(0), 3 mm noise, "
+                           "2 % lost frames",
+    "track_a62_two_drone": "A.6.2 exact starts: follower joins its leader, drone 3 hovering "
+                           "on the line between them (an obstacle)",
+    "track_half_pitch_gusts": "three drones cross the 3025 × 4050 mm half pitch 1.2 m apart, "
+                              "gusts and downwash",
+}
+#: the thesis's A.6.1 start x(0) and printed final return point x(f), metres (appendix
+#: A.6.1): its return error, |x(f) - x(0)|, is the thesis's figure beside ours
+THESIS_A61_START_M = (-0.44362, 0.00027)
+THESIS_A61_RETURN_M = (-0.4355, -0.01563)
+CM_PER_M, MM_PER_M = 100.0, 1000.0
+
+
+@block("tracking-bundled", "docs/tracking.md")
+def _tracking_bundled(text: str) -> str:
+    t = table_with(section(text, "tracking"), "problem", "rmse m", "end err m",
+                   "budget left m", "after flight m")
+    lines = ["", "| file | what | result (seeded) |", "|---|---|---|"]
+    for name, what in TRACKING_WHAT.items():
+        r = pick(t, problem=name)[0]
+        end, rmse = num(r["end err m"]), num(r["rmse m"])
+        if name == "track_a61_waypoints":
+            thesis = math.dist(THESIS_A61_START_M, THESIS_A61_RETURN_M) * CM_PER_M
+            res = (f"{r['status']}: returns within {g(end * MM_PER_M, 2)} mm (thesis: "
+                   f"{g(thesis, 3)} cm, from its printed x(0) and x(f)), RMS tracking error "
+                   f"{g(rmse * MM_PER_M, 2)} mm, "
+                   f"{g(num(r['flight s']), 3)} s flight")
+        elif name == "track_a62_two_drone":
+            left, after = num(r["budget left m"]), num(r["after flight m"])
+            res = (f"{r['status']}: {r['plan']} plan, flown; end error {g(end * CM_PER_M, 2)} cm; "
+                   f"reference within {g(num(r['ref dev m']) * CM_PER_M, 2)} cm of the plan "
+                   f"(budget E/4 = 2.5 cm), {g(left * CM_PER_M, 2)} cm left for tracking, of "
+                   f"which the flight used {g((left - after) * CM_PER_M, 2)} cm")
+        else:
+            res = (f"`{r['status']}`: the PID does not reject the steady downwash, the outer "
+                   f"drones end up to {g(end, 2)} m off their goals (the thesis's A.7 finding)")
+        lines.append(f"| `{name}` | {what} | {res} |")
+    return "\n".join(lines) + "\n"
+
+
+def _columns(body: str, first: str) -> tuple[list[str], list[list[str]]]:
+    """A section's table whose header starts with ``first``, as (header, rows of cells):
+    for a table that repeats a column name (the tracking scaling table), which the
+    name-keyed rows of :func:`_cells.tables` would merge."""
+    lines = [x for x in body.splitlines() if x.startswith("|")]
+    for k, x in enumerate(lines):
+        cells = [c.strip() for c in x.strip().strip("|").split("|")]
+        if cells[0] == first:
+            rows = []
+            for y in lines[k + 2:]:
+                row = [c.strip() for c in y.strip().strip("|").split("|")]
+                if len(row) != len(cells):
+                    break
+                rows.append(row)
+            return cells, rows
+    raise KeyError(f"no table starting with column {first!r}")
+
+
+@block("tracking-timings", "docs/tracking.md")
+def _tracking_timings(text: str) -> str:
+    s = section(text, "tracking")
+    t = table_with(s, "problem", "total s")
+    head, rows = _columns(s, "drones")
+    big = next((r for r in rows if r[0] == "100"), None)
+    if big is None:
+        raise KeyError("no scaling row for 100 drones in the tracking section")
+
+    def col(name: str, occurrence: int = 0) -> float:
+        at = [k for k, h in enumerate(head) if h == name]
+        if len(at) <= occurrence:
+            raise KeyError(f"no column {name!r} (#{occurrence + 1}) in the scaling table")
+        return num(big[at[occurrence]])
+
+    return (f"the three files run in {span([num(r['total s']) for r in t], 2, ' s')} each "
+            f"after the toppra import; a joint retiming of {big[0]} drones of a wavy "
+            f"200-sample plan in {g(col('retime s'), 2)} s, {g(col('retime s', 1), 2)} s "
+            f"held to a 7.5 mm budget (E = 3 cm), which brings its certified deviation from "
+            f"{g(col('dev mm'), 2)} mm to {g(col('budget: dev mm'), 2)} mm (flight time "
+            f"{g(col('duration s'), 3)} s, budgeted {g(col('duration s', 1), 3)} s)")
