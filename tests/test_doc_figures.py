@@ -8,6 +8,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 from test_readme import _headline
 
@@ -77,3 +78,42 @@ def test_a_doc_block_follows_its_cells(name, section_name, lead, index, value, c
     cut = text[:text.index(begin)] + text[text.index(end) + len(end):]
     with pytest.raises(KeyError, match=section_name):
         render(cut)
+
+
+# -- facts the docs read from the code and pyproject.toml ---------------------------------
+
+def _toml_block_with(doc: str, table: str) -> str:
+    """The fenced ```toml block of ``doc`` that holds ``[table]``."""
+    text = (ROOT / "docs" / doc).read_text()
+    for block in re.findall(r"```toml\n(.*?)```", text, re.S):
+        if re.search(rf"^\[{re.escape(table)}\]", block, re.M):
+            return block
+    raise AssertionError(f"docs/{doc} has no toml block with [{table}]")
+
+
+def test_the_documented_pid_table_shows_the_defaults(tmp_path):
+    """docs/problem-format.md's tracking example says its [pid] values are the defaults:
+    the file loads to the same gains and switches as the file without the table."""
+    from trajopt.io.loader import load
+
+    block = _toml_block_with("problem-format.md", "pid")
+    with_pid = tmp_path / "with_pid.toml"
+    with_pid.write_text(block)
+    start = block.index("\n[pid]")
+    end = block.index("\n[", start + 1)
+    without = tmp_path / "without_pid.toml"
+    without.write_text(block[:start] + block[end:])
+    documented, default = load(with_pid).pid, load(without).pid
+    for field in ("kp", "ki", "kd", "command_limit", "anti_windup", "derivative_filter",
+                  "feedforward"):
+        a, b = getattr(documented, field), getattr(default, field)
+        assert np.array_equal(np.asarray(a), np.asarray(b)), (field, a, b)
+
+
+def test_recordings_doc_names_the_pinned_rerun_sdk():
+    import tomllib
+
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    pin = next(d for d in deps if d.replace(" ", "").startswith("rerun-sdk"))
+    text = (ROOT / "docs" / "recordings.md").read_text()
+    assert f"`{pin.replace(' ', '')}`" in text, f"docs/recordings.md must quote {pin}"
