@@ -353,3 +353,31 @@ def _tracking_timings(text: str) -> str:
             f"held to a 7.5 mm budget (E = 3 cm), which brings its certified deviation from "
             f"{g(col('dev mm'), 2)} mm to {g(col('budget: dev mm'), 2)} mm (flight time "
             f"{g(col('duration s'), 3)} s, budgeted {g(col('duration s', 1), 3)} s)")
+
+
+# -- docs/positions.md and docs/nlp.md: cluttered space and goal assignment ---------------
+
+@block("assignment", "docs/positions.md")
+def _assignment(text: str) -> str:
+    t = table_with(section(text, "cluttered"), "avoidance attempts", "assignment cost")
+    parts = []
+    for r in t:
+        if r["problem"].endswith("_assigned"):
+            continue
+        a = pick(t, problem=f"{r['problem']}_assigned")[0]
+        parts.append(f"{r['problem'].removeprefix('soccer_')} {r['path (m)']} → "
+                     f"{a['path (m)']} m, {r['avoidance attempts']} → "
+                     f"{a['avoidance attempts']} attempts")
+    if not parts:
+        raise KeyError("no assignment rows in the cluttered section")
+    return "total path and avoidance attempts, file's order → assigned: " + "; ".join(parts)
+
+
+@block("nlp-room", "docs/nlp.md")
+def _nlp_room(text: str) -> str:
+    t = table_with(section(text, "cluttered"), "problem", "method", "whole plan (s)",
+                   "path / shortest")
+    r = pick(t, problem="room_windows_4", method="nlp")[0]
+    return (f"the 4-vehicle room is {r['status']} in {g(num(r['whole plan (s)']), 2)} s of "
+            f"whole plan, its relax warm start included, path {r['path / shortest']} × the "
+            "lower bound of the shortest path")
