@@ -304,8 +304,9 @@ def doc_markers(name: str) -> tuple[str, str]:
     return f"<!-- BEGIN figures {name} -->", f"<!-- END figures {name} -->"
 
 
-#: a figures marker in a doc: its name
-DOC_MARKER = re.compile(r"<!-- (BEGIN|END) figures (\S+) -->")
+#: a figures marker in a doc: its name (one quoted in inline code, `<!-- ... -->`, is
+#: text about the markers, not a marker)
+DOC_MARKER = re.compile(r"(?<!`)<!-- (BEGIN|END) figures (\S+) -->")
 
 
 def blocks() -> list[Block]:

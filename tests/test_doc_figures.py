@@ -25,8 +25,8 @@ def test_every_renderer_has_its_block_and_every_block_its_renderer():
     names = {b.begin for b in h.blocks()}
     for doc in sorted((ROOT / "docs").glob("*.md")):
         text = doc.read_text()
-        begins = re.findall(r"<!-- BEGIN figures \S+ -->", text)
-        ends = re.findall(r"<!-- END figures \S+ -->", text)
+        begins = [m.group(0) for m in h.DOC_MARKER.finditer(text) if m.group(1) == "BEGIN"]
+        ends = [m.group(0) for m in h.DOC_MARKER.finditer(text) if m.group(1) == "END"]
         assert [b.replace("BEGIN", "END") for b in begins] == ends, doc.name
         assert set(begins) <= names, f"{doc.name}: a block no renderer writes"
     for b in h.blocks():
