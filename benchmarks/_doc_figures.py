@@ -16,15 +16,20 @@ from collections.abc import Callable
 from _cells import g, num, pick, section, span, table_with
 
 DOC_BLOCKS: dict[str, tuple[str, Callable[[str], str]]] = {}
+#: the BENCHMARKS.md sections each block reads (the tests cut each and expect an error)
+DOC_SECTIONS: dict[str, tuple[str, ...]] = {}
 
 
-def block(name: str, path: str) -> Callable[[Callable[[str], str]], Callable[[str], str]]:
-    """Register ``render`` as the block ``name`` of the doc ``path``."""
+def block(name: str, path: str, sections: tuple[str, ...]
+          ) -> Callable[[Callable[[str], str]], Callable[[str], str]]:
+    """Register ``render`` as the block ``name`` of the doc ``path``, rendered from the
+    BENCHMARKS.md ``sections``."""
 
     def deco(fn: Callable[[str], str]) -> Callable[[str], str]:
         if name in DOC_BLOCKS:
             raise ValueError(f"block '{name}' registered twice")
         DOC_BLOCKS[name] = (path, fn)
+        DOC_SECTIONS[name] = sections
         return fn
 
     return deco
@@ -41,7 +46,7 @@ def _in_prose(body: str, pattern: str, what: str) -> str:
 
 # -- docs/results.md ---------------------------------------------------------------------
 
-@block("interrupts", "docs/results.md")
+@block("interrupts", "docs/results.md", ("interrupts",))
 def _interrupts(text: str) -> str:
     s = section(text, "interrupts")
     t = table_with(s, "latency median / max, s", "exit 130")
@@ -61,7 +66,7 @@ def _team_rows(body: str) -> list[dict[str, str]]:
                       "CPU s (median / max)")
 
 
-@block("attitude-teams", "docs/attitudes.md")
+@block("attitude-teams", "docs/attitudes.md", ("attitude-teams-quiet", "attitude-teams"))
 def _attitude_teams(text: str) -> str:
     quiet = pick(_team_rows(section(text, "attitude-teams-quiet")), n="20", method="relax")[0]
     s = section(text, "attitude-teams")
@@ -108,7 +113,7 @@ def _dated(body: str) -> str:
     return _in_prose(body, r"_Machine: (.+?)_", "machine line").rstrip(".")
 
 
-@block("scp-measured", "docs/scp.md")
+@block("scp-measured", "docs/scp.md", ("crowds",))
 def _scp_measured(text: str) -> str:
     s = section(text, "crowds")
     rows = [r for r in _crowd_table(text) if r["method"] == "scp"]
@@ -134,7 +139,7 @@ def _scp_measured(text: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-@block("positions-scp", "docs/positions.md")
+@block("positions-scp", "docs/positions.md", ("crowds",))
 def _positions_scp(text: str) -> str:
     t = _crowd_table(text)
     rows = [pick(t, case=c, N="100", method="scp")[0] for c in ("antipodal 2d", "antipodal 3d")]
@@ -155,7 +160,7 @@ def _positions_scp(text: str) -> str:
             f"{load})")
 
 
-@block("crowd-vs-orca", "docs/positions.md")
+@block("crowd-vs-orca", "docs/positions.md", ("crowds_safety_radius_2d", "crowds_safety_radius_3d"))
 def _crowd_vs_orca(text: str) -> str:
     lines = ["", "| case | N | crowd | crowd wall (s) | crowd path ratio | ORCA | ORCA wall (s) "
              "| ORCA path ratio | ORCA's safety radius r* + E |",
@@ -175,7 +180,7 @@ def _crowd_vs_orca(text: str) -> str:
 
 # -- docs/positions.md: relax at scale ----------------------------------------------------
 
-@block("relax-scale", "docs/positions.md")
+@block("relax-scale", "docs/positions.md", ("relax_stress", "scale"))
 def _relax_scale(text: str) -> str:
     st = section(text, "relax_stress")
     target = _in_prose(st, r"Target sets: (\d+ of \d+ reached \([\d.]+ %\), \d+ collided)",
@@ -197,7 +202,7 @@ def _relax_scale(text: str) -> str:
             f"centralized and {step['decentralized']} ms decentralized (mean)")
 
 
-@block("relax-dense", "docs/positions.md")
+@block("relax-dense", "docs/positions.md", ("relax_stress",))
 def _relax_dense(text: str) -> str:
     t = table_with(section(text, "relax_stress"), "set", "runs", "reached",
                    "not reached (seeds)")
@@ -222,7 +227,7 @@ def _objective_gap(text: str, problem: str) -> tuple[float, str, str]:
     return 100.0 * (b - a) / a, relax["NLP objective"], nlp["NLP objective"]
 
 
-@block("nlp-uav-tour", "docs/nlp.md")
+@block("nlp-uav-tour", "docs/nlp.md", ("compare",))
 def _nlp_uav_tour(text: str) -> str:
     r = pick(_compare_rows(text), problem="uav_three_region_tour", method="nlp")[0]
     gap, a, b = _objective_gap(text, "uav_three_region_tour")
@@ -236,7 +241,7 @@ def _nlp_uav_tour(text: str) -> str:
 SOCCER = ("soccer_corner_kick_defence", "soccer_free_kick_defence", "soccer_play_off")
 
 
-@block("nlp-soccer", "docs/nlp.md")
+@block("nlp-soccer", "docs/nlp.md", ("compare",))
 def _nlp_soccer(text: str) -> str:
     t = _compare_rows(text)
     rows = [pick(t, problem=p, method="nlp")[0] for p in SOCCER]
@@ -249,7 +254,7 @@ def _nlp_soccer(text: str) -> str:
 
 # -- docs/sphere.md ------------------------------------------------------------------------
 
-@block("sphere-nlp-formations", "docs/sphere.md")
+@block("sphere-nlp-formations", "docs/sphere.md", ("sphere-formation",))
 def _sphere_nlp_formations(text: str) -> str:
     t = table_with(section(text, "sphere-formation"), "problem", "nlp status", "nlp wall s")
     rows = [pick(t, problem=p)[0] for p in ("sphere_formation_t2", "sphere_formation_t4")]
@@ -257,7 +262,7 @@ def _sphere_nlp_formations(text: str) -> str:
             f"({' / '.join(r['nlp status'] for r in rows)})")
 
 
-@block("sphere-scp-200", "docs/sphere.md")
+@block("sphere-scp-200", "docs/sphere.md", ("airspace",))
 def _sphere_scp_200(text: str) -> str:
     t = table_with(section(text, "airspace"), "airspace", "method", "notes")
     rows = [r for r in t if r["airspace"].startswith("200 (seed") and r["method"] == "nlp"]
@@ -287,7 +292,7 @@ THESIS_A61_RETURN_M = (-0.4355, -0.01563)
 CM_PER_M, MM_PER_M = 100.0, 1000.0
 
 
-@block("tracking-bundled", "docs/tracking.md")
+@block("tracking-bundled", "docs/tracking.md", ("tracking",))
 def _tracking_bundled(text: str) -> str:
     t = table_with(section(text, "tracking"), "problem", "rmse m", "end err m",
                    "budget left m", "after flight m")
@@ -332,7 +337,7 @@ def _columns(body: str, first: str) -> tuple[list[str], list[list[str]]]:
     raise KeyError(f"no table starting with column {first!r}")
 
 
-@block("tracking-timings", "docs/tracking.md")
+@block("tracking-timings", "docs/tracking.md", ("tracking",))
 def _tracking_timings(text: str) -> str:
     s = section(text, "tracking")
     t = table_with(s, "problem", "total s")
@@ -357,7 +362,7 @@ def _tracking_timings(text: str) -> str:
 
 # -- docs/positions.md and docs/nlp.md: cluttered space and goal assignment ---------------
 
-@block("assignment", "docs/positions.md")
+@block("assignment", "docs/positions.md", ("cluttered",))
 def _assignment(text: str) -> str:
     t = table_with(section(text, "cluttered"), "avoidance attempts", "assignment cost")
     parts = []
@@ -373,7 +378,7 @@ def _assignment(text: str) -> str:
     return "total path and avoidance attempts, file's order → assigned: " + "; ".join(parts)
 
 
-@block("nlp-room", "docs/nlp.md")
+@block("nlp-room", "docs/nlp.md", ("cluttered",))
 def _nlp_room(text: str) -> str:
     t = table_with(section(text, "cluttered"), "problem", "method", "whole plan (s)",
                    "path / shortest")

@@ -13,8 +13,9 @@ own published numbers, labelled as the thesis's). The blocks are
   or whole tables.
 
 ``python benchmarks/headline.py`` rewrites every block (rerun it after a benchmark);
-tests/test_readme.py fails when a block differs from what docs/BENCHMARKS.md gives, when a
-doc holds a figures marker no renderer knows, or when a renderer's block is missing.
+tests/test_readme.py (the README's block) and tests/test_doc_figures.py (every block) fail
+when a block differs from what docs/BENCHMARKS.md gives, when a doc holds a figures marker
+no renderer knows, or when a renderer's block is missing.
 
 Each renderer names the sections (``<!-- BEGIN name -->``) it reads; a section or column
 that is missing raises, so a renamed column is a failing test, not a stale figure.
@@ -47,6 +48,7 @@ ROOT = Path(__file__).resolve().parent.parent
 BENCHMARKS = ROOT / "docs" / "BENCHMARKS.md"
 README = ROOT / "README.md"
 BEGIN, END = "<!-- BEGIN headline -->", "<!-- END headline -->"
+
 
 @dataclass(frozen=True)
 class Headline:

@@ -80,6 +80,26 @@ def test_a_doc_block_follows_its_cells(name, section_name, lead, index, value, c
         render(cut)
 
 
+def _cut(text: str, name: str) -> str:
+    begin, end = f"<!-- BEGIN {name} -->", f"<!-- END {name} -->"
+    return text[:text.index(begin)] + text[text.index(end) + len(end):]
+
+
+def test_every_block_reads_the_sections_it_names():
+    """Each block is rendered from BENCHMARKS.md: without any one of its sections it is an
+    error naming that section (a block that typed its figures would render regardless)."""
+    h = _headline()
+    from _doc_figures import DOC_BLOCKS, DOC_SECTIONS
+
+    text = h.BENCHMARKS.read_text()
+    assert set(DOC_SECTIONS) == set(DOC_BLOCKS)
+    for name, (_, render) in DOC_BLOCKS.items():
+        assert DOC_SECTIONS[name], name
+        for sec in DOC_SECTIONS[name]:
+            with pytest.raises(KeyError, match=re.escape(sec)):
+                render(_cut(text, sec))
+
+
 # -- facts the docs read from the code and pyproject.toml ---------------------------------
 
 def _toml_block_with(doc: str, table: str) -> str:
