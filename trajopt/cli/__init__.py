@@ -350,10 +350,8 @@ def compare_plan(p: Any, args: argparse.Namespace
     sets = _overrides(p, args, [m.name for m in ms], declined, default_may_decline=True)
     ran = [m for m in ms if m.name not in declined]
     if not ran:
-        others = [m.name for m in family_methods(p.family) if m.name not in declined]
-        if args.methods and others:
-            others = [m.name for m in family_methods(p.family)
-                      if m.name in others and _declines(p, m) is None]
+        others = [m.name for m in family_methods(p.family)
+                  if m.name not in declined and _takes(p, m)]
         raise ProblemError(
             "no method " + ("named by --methods " if args.methods else "")
             + "takes this problem: " + "; ".join(f"{n}: {why}" for n, why in declined.items()),
@@ -363,14 +361,13 @@ def compare_plan(p: Any, args: argparse.Namespace
     return ms, ran, declined, sets
 
 
-def _declines(p: Any, m: Method) -> str | None:
-    """Why method ``m`` declines problem ``p`` as a whole (file options only), else None."""
+def _takes(p: Any, m: Method) -> bool:
+    """Whether method ``m`` would run problem ``p`` with the file's options."""
     try:
         resolve_options(p, m, None)
-    except ProblemError as e:
-        if e.field == f"method.{m.name}":
-            return e.message
-    return None
+    except TrajoptError:
+        return False
+    return True
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
