@@ -313,8 +313,11 @@ def _tracking_bundled(text: str) -> str:
                    f"(budget E/4 = 2.5 cm), {g(left * CM_PER_M, 2)} cm left for tracking, of "
                    f"which the flight used {g((left - after) * CM_PER_M, 2)} cm")
         else:
-            res = (f"`{r['status']}`: the PID does not reject the steady downwash, the outer "
-                   f"drones end up to {g(end, 2)} m off their goals (the thesis's A.7 finding)")
+            left, after = num(r["budget left m"]), num(r["after flight m"])
+            res = (f"`{r['status']}`: the PID does not reject the steady downwash; the drones "
+                   f"fly up to {g(left - after, 2)} m off their references, past the "
+                   f"{g(left, 2)} m budget their E leaves (no contact), and the outer drones "
+                   f"end up to {g(end, 2)} m off their goals (the thesis's A.7 finding)")
         lines.append(f"| `{name}` | {what} | {res} |")
     return "\n".join(lines) + "\n"
 

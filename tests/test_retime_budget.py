@@ -487,3 +487,20 @@ def test_a_flight_that_touches_is_collided_not_unsafe(write_problem):
     r = trajopt.solve(write_problem(TIGHT_FILE.format(meaning="margin")))
     s, _ = _flown_toward_b(r, 0.3)  # 0.32 m apart < 2 r* = 0.4 m
     assert s["collisions"] > 0 and s["status"] == "collided"
+
+
+@pytest.mark.parametrize("meaning, safety, budget", [("margin", 0.1, 0.025),
+                                                     ("margin", 0.0, None),
+                                                     ("detection", 0.1, None)])
+def test_the_deviation_budget_is_a_share_of_the_promised_margin(write_problem, meaning,
+                                                                safety, budget):
+    """E/4 where E is a kept margin; where the plan promises nothing beyond r* (E = 0, or
+    E a detection width) the best-effort bound, not a zero budget that would cut the
+    reference into rest-to-rest pieces at every sample (review M2)."""
+    from trajopt.families.tracking import BEST_EFFORT_DEVIATION
+
+    text = TIGHT_FILE.format(meaning=meaning).replace("safety = 0.1", f"safety = {safety}")
+    r = trajopt.solve(write_problem(text))
+    expected = BEST_EFFORT_DEVIATION if budget is None else budget
+    np.testing.assert_allclose(r.problem.deviation_budgets, expected, rtol=1e-12)
+    assert np.all(r.arrays["ref_deviation"] <= expected + DEVIATION_TOL)

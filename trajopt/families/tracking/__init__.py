@@ -69,6 +69,12 @@ DEFAULT_PLAN_METHODS = ("relax", "consensus")
 #: width E: the reference strays at most E/4 from the plan, which leaves 3E/4 of the
 #: margin the plan keeps for tracking error (docs/tracking.md, "the deviation budget").
 DEFAULT_DEVIATION_SHARE = 0.25
+#: Deviation budget of a drone whose plan promises no margin beyond r* (E = 0, or E the
+#: thesis's detection width), metres: a best-effort bound (the retimer's former fixed
+#: thinning tolerance) so that its reference is not split into rest-to-rest pieces at
+#: every sample; its deviation is reported in ``retime_path_deviation`` and, as nothing
+#: was promised, counted against no margin.
+BEST_EFFORT_DEVIATION = 0.01
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -137,9 +143,12 @@ class TrackingProblem(RadiiMixin, Problem):
 
     @property
     def deviation_budgets(self) -> np.ndarray:
-        """Per drone, how far its retimed reference may stray from the plan: the share
-        ``deviation_share`` of its safety width E, shape (n,), metres."""
-        return self.deviation_share * np.array([a.safety for a in self.agents])
+        """Per drone, how far its retimed reference may stray from the plan, shape (n,),
+        metres: the share ``deviation_share`` of the margin its plan promises (E where E
+        is a kept margin), or :data:`BEST_EFFORT_DEVIATION` where it promises none (E = 0,
+        or E the thesis's detection width)."""
+        promised = np.asarray(self.kept_radii, float) - np.asarray(self.radii, float)
+        return np.where(promised > 0, self.deviation_share * promised, BEST_EFFORT_DEVIATION)
 
 
 def from_positions(p: pos.PositionsProblem, **fields: Any) -> TrackingProblem:
