@@ -355,3 +355,36 @@ def test_makespan_matches_dense_sampling(seed):
     want = (fine_t[np.flatnonzero(out)[-1] + 1] if out.any() else fine_t[0]) - t[0]
     step = (t[1:] - t[:-1]).max() / 2000
     assert got == pytest.approx(want, abs=step + 1e-9)
+
+
+def _crowd(team: dict | None = None, **generate):
+    doc = {"family": "positions", "generate": {"kind": "antipodal", "dim": 2, "n": 20,
+                                               "radius": 0.09, **generate}}
+    if team is not None:
+        doc["team"] = team
+    return parse_data(doc)
+
+
+def test_a_generated_crowd_honours_the_file_s_safety_meaning():
+    """The thesis's regime (E >= r*/2, starts 3 r* apart) overlaps safety regions: refused
+    where E is a kept margin (the default), accepted where the file says E is the
+    detection width, and its starts then clear r* (review M3)."""
+    with pytest.raises(ProblemError, match="safety_meaning"):
+        _crowd(safety=0.09, spacing_radii=3)
+    p = _crowd({"safety_meaning": "detection"}, safety=0.09, spacing_radii=3)
+    assert p.n == 20 and np.allclose(p.kept_radii, 0.09)
+    gaps = np.linalg.norm(p.starts[:, None] - p.starts[None], axis=-1)
+    assert gaps[~np.eye(20, dtype=bool)].min() >= 2 * 0.09
+
+
+@pytest.mark.parametrize("team, limit", [(None, (0.27 - 2 * 0.12) / 2),
+                                         ({"safety_meaning": "detection"}, (0.27 - 0.18) / 2)])
+def test_jitter_is_checked_against_the_kept_radii_on_its_own_field(team, limit):
+    """A jitter that would let two starts enter each other's kept radii is refused on
+    ``generate.jitter`` (a field the user wrote), not later on a generated
+    ``agents[k].start`` the user cannot move."""
+    with pytest.raises(ProblemError, match=r"generate\.jitter") as e:
+        _crowd(team, safety=0.03, spacing_radii=3, jitter=limit * 1.001, seed=3)
+    assert f"{limit:.4g}" in str(e.value)
+    p = _crowd(team, safety=0.03, spacing_radii=3, jitter=limit * 0.999, seed=3)
+    assert p.n == 20

@@ -83,6 +83,8 @@ def apply_generate(data: dict[str, Any], file: str | Path | None,
         raise gen.error("kind", "is required but missing",
                         fix="add kind = \"...\", one of: " + ", ".join(sorted(generators)))
     kind = gen.str("kind", choices=sorted(generators))
+    team = data.get("team")
+    gen.context = {"team": team if isinstance(team, dict) else {}}
     generated = generators[kind](gen)
     gen.finish()
     for key in generated:

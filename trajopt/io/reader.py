@@ -69,6 +69,10 @@ class Reader:
         self.path = path
         self.units = dict(DEFAULT_UNITS if units is None else units)
         self._read: set[str] = set()
+        #: Read-only facts from the enclosing document that a table's reading depends on
+        #: (a ``[generate]`` table gets the file's ``team`` table: its ``safety_meaning``
+        #: decides which radii the generated starts must clear); never validated here.
+        self.context: dict[str, Any] = {}
 
     # -- plumbing ---------------------------------------------------------------------
     def field(self, key: str | int) -> str:

@@ -20,6 +20,7 @@ import numpy as np
 from trajopt.core.units import UNIT_KINDS
 from trajopt.io.reader import Reader
 from trajopt.io.tables import to_file_units
+from trajopt.models.problem import DETECTION, MARGIN
 
 
 def sample_points(rng: np.random.Generator, n: int, dim: int, half: float, spacing: float,
@@ -137,13 +138,18 @@ def _team_params(r: Reader) -> dict[str, Any]:
                       f"more than 2 radius = {2 * radius:.4g} m: they would overlap",
                       fix="use spacing > 2 radius (spacing_radii > 2); the standard crowd "
                       "case is spacing_radii = 3")
-    if spacing < 2 * (radius + safety):
-        # a generated crowd keeps E as a margin: its starts must clear the kept radii
+    # the file's [team] safety_meaning (validated by the family's parser) decides what the
+    # generated starts must clear: r* + E where E is a kept margin (the default), r* where
+    # it is the thesis's detection width
+    meaning = r.context.get("team", {}).get("safety_meaning", MARGIN)
+    kept = radius + safety if meaning != DETECTION else radius
+    if meaning != DETECTION and spacing < 2 * kept:
         raise r.error(key, f"gives {spacing:.4g} m between neighbouring vehicles, less than "
-                      f"2 (radius + safety) = {2 * (radius + safety):.4g} m: their safety "
+                      f"2 (radius + safety) = {2 * kept:.4g} m: their safety "
                       "radii r* + E, which every method keeps, would overlap at the start",
                       fix="use spacing >= 2 (radius + safety) (spacing_radii >= "
-                      f"{2 * (radius + safety) / radius:.4g}), or a smaller safety")
+                      f"{2 * kept / radius:.4g}), a smaller safety, or [team] "
+                      'safety_meaning = "detection" (E as the thesis\'s detection width)')
     given = [k for k in ("speed", "max_step", "dt") if r.has(k)]
     if len(given) == 3:
         raise r.error("dt", "speed, max_step and dt are all given, but max_step = speed dt "
@@ -165,8 +171,8 @@ def _team_params(r: Reader) -> dict[str, Any]:
         max_step = 0.5 * radius if max_step is None else max_step
         speed = max_step / dt
     seed = r.int("seed", 0, min=0)
-    return dict(n=n, dim=dim, radius=radius, safety=safety, spacing=spacing, speed=speed,
-                max_step=max_step, dt=dt, seed=seed)
+    return dict(n=n, dim=dim, radius=radius, safety=safety, kept=kept, spacing=spacing,
+                speed=speed, max_step=max_step, dt=dt, seed=seed)
 
 
 def _crowd_document(r: Reader, q: dict[str, Any], starts: np.ndarray, goals: np.ndarray,
@@ -196,10 +202,11 @@ def generate_antipodal(r: Reader) -> dict[str, Any]:
     q = _team_params(r)
     n, dim, spacing = q["n"], q["dim"], q["spacing"]
     jitter = r.float("jitter", 0.0, unit="length", min=0.0)
-    if 2 * jitter >= spacing - 2 * q["radius"]:
-        raise r.error("jitter", f"is {jitter:.4g} m: two jittered starts could overlap (the "
-                      f"gap between neighbours is {spacing - 2 * q['radius']:.4g} m)",
-                      fix=f"use jitter < {(spacing - 2 * q['radius']) / 2:.4g} m")
+    gap = spacing - 2 * q["kept"]  # what two neighbours' kept radii leave between them
+    if 2 * jitter >= gap:
+        raise r.error("jitter", f"is {jitter:.4g} m: two jittered starts could enter each "
+                      f"other's kept radii (the gap between neighbours' kept radii is "
+                      f"{gap:.4g} m)", fix=f"use jitter < {gap / 2:.4g} m")
     ring = antipodal_radius(n, dim, spacing)
     unit = circle_points(n) if dim == 2 else fibonacci_points(n)
     goals = -ring * unit
