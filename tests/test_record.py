@@ -352,6 +352,9 @@ def test_tracking_family(tmp_path):
     assert len(now) == len(r.t)
     _, u = data[f"{root}/metrics/control_norm/0"].series()
     np.testing.assert_allclose(u, np.linalg.norm(r.arrays["u"][:, 0], axis=-1)[: len(u)])
+    # the flight's u is the PID's acceleration command: its legend says m/s², not m/s
+    legend = data[f"{root}/metrics/control_norm/0"].static["SeriesLines:names"]
+    assert legend == [f"{root.strip('/')} |u| {p.agents[0].name} (m/s²)"], legend
 
 
 def test_progress_report_contract():

@@ -11,7 +11,8 @@ Entities under the method's root ``/<method>``::
     obstacles/<j>           spheres/circles, polygons (outline at z = 0), boxes; static
     metrics/min_clearance   closest approach minus radii over each interval, metres
     metrics/min_pair_clearance, metrics/min_obstacle_clearance   its two parts
-    metrics/control_norm/<i>  |u_i(k)|, m/s (the planner's ``u``, or the applied step / dt)
+    metrics/control_norm/<i>  |u_i(k)|: the planner's ``u`` (m/s; a tracked flight's ``u`` is
+                              the PID's acceleration command, m/s^2), or the applied step / dt
 
 A result that carries a reference (``arrays["x_ref"]``, a tracked flight) also gets the
 entities of :mod:`.tracking`.
@@ -236,8 +237,9 @@ def control_norms(t: np.ndarray, x: np.ndarray, u: np.ndarray | None
                   ) -> tuple[np.ndarray, np.ndarray]:
     """Per-vehicle control magnitude over time: (times (M,) s, norms (M, n)).
 
-    ``u`` is the planner's saved control (``arrays["u"]``, shape (K-1, n, d) applied at
-    t[0..K-2], or (K, n, d)); without it, the applied control of the discrete model
+    ``u`` is the result's saved control (``arrays["u"]``, shape (K-1, n, d) applied at
+    t[0..K-2], or (K, n, d)), in its own unit (a planner's velocity, m/s; the tracker's
+    acceleration command, m/s^2); without it, the applied control of the discrete model
     x(k+1) = x(k) + dt u(k), i.e. (x[k+1] - x[k]) / (t[k+1] - t[k]) at t[k], m/s.
     """
     if u is not None:
@@ -251,12 +253,15 @@ def control_norms(t: np.ndarray, x: np.ndarray, u: np.ndarray | None
 
 
 def log_controls(rec: rr.RecordingStream, root: str, t: np.ndarray, x: np.ndarray,
-                 u: np.ndarray | None, names: Sequence[str], colors: np.ndarray) -> None:
-    """``metrics/control_norm/<i>``: :func:`control_norms` per vehicle, m/s."""
+                 u: np.ndarray | None, names: Sequence[str], colors: np.ndarray,
+                 unit: str = "m/s") -> None:
+    """``metrics/control_norm/<i>``: :func:`control_norms` per vehicle, labelled with
+    ``unit`` (that of ``u``; the finite-difference fallback is always m/s)."""
     tt, norms = control_norms(t, x, u)
+    unit = unit if u is not None else "m/s"
     for i in range(norms.shape[1]):
         log_scalar_series(rec, entity(root, "metrics", "control_norm", i), tt, norms[:, i],
-                          f"{root} |u| {names[i]} (m/s)", colors[i])
+                          f"{root} |u| {names[i]} ({unit})", colors[i])
 
 
 def line_width(points3: np.ndarray, obstacles: Sequence[object] = ()) -> float:
@@ -300,9 +305,10 @@ def log_scene(rec: rr.RecordingStream, root: str, problem: object) -> None:
                         targets=goals, width=width)
 
 
-def log_positions_result(rec: rr.RecordingStream, result: Result, root: str) -> None:
+def log_positions_result(rec: rr.RecordingStream, result: Result, root: str,
+                         control_unit: str = "m/s") -> None:
     """Everything about a result with positions ``x``: vehicles, trails, goals, obstacles,
-    clearance and control series."""
+    clearance and control series (``arrays["u"]`` in ``control_unit``)."""
     x = np.asarray(result.x, float)
     t = np.asarray(result.t, float)
     n = x.shape[1]
@@ -319,7 +325,8 @@ def log_positions_result(rec: rr.RecordingStream, result: Result, root: str) -> 
     colors = palette(n)
     log_paths(rec, root, x3, colors, width)
     log_clearance(rec, root, t, x, radii, obstacles)
-    log_controls(rec, root, t, x, result.arrays.get("u"), agent_names(p, n), colors)
+    log_controls(rec, root, t, x, result.arrays.get("u"), agent_names(p, n), colors,
+                 control_unit)
 
 
 #: What :func:`trajopt.record.recorder_for` calls for a ``positions`` result.

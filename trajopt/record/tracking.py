@@ -99,10 +99,16 @@ def log_arena(rec: rr.RecordingStream, root: str, problem: object) -> None:
         radii=[line_width(np.stack([lo3, hi3]))]), static=True)
 
 
+#: Unit of a tracked flight's ``u``: the PID's acceleration command
+#: (:func:`trajopt.tracking.tracker.fly`).
+ACCEL_UNIT = "m/s²"
+
+
 def log_tracking_result(rec: rr.RecordingStream, result: Result, root: str) -> None:
     """A tracked flight: everything :func:`.positions.log_positions_result` logs for the
-    flown path, the reference, the plan, the measurements and the arena."""
-    log_positions_result(rec, result, root)
+    flown path, the reference, the plan, the measurements and the arena (``u`` is the
+    PID's acceleration command, m/s^2)."""
+    log_positions_result(rec, result, root, control_unit=ACCEL_UNIT)
     ref = reference_of(result)
     if ref is not None:
         x = np.asarray(result.x, float)
