@@ -416,3 +416,47 @@ def test_the_checker_sees_an_entry_between_samples() -> None:
                         np.array([0.2])) == pytest.approx(-0.1, abs=1e-9)
     z = np.array([[[-1.0, 0.0], [1.0, 0.1]], [[1.0, 0.0], [-1.0, 0.1]]])
     assert pair_gap(z, np.array([0.1, 0.1])) == pytest.approx(-0.1, abs=1e-12)
+
+
+def test_scp_s_crowd_fallback_flies_each_vehicle_at_its_own_kept_radius(write_problem):
+    """With different widths E the fallback at the kept radii flies each vehicle at its own
+    r* + E, not all at the smallest E (review M4): the crowd's trajectory keeps every
+    pair's kept sum on the continuous segments."""
+    from trajopt.metrics.positions import clearance_fields
+    from trajopt.planners.positions_scp import crowd_warm, pair_sigma
+
+    p = trajopt.load(write_problem("""
+        family = "positions"
+        [team]
+        radius = 0.1
+        max_step = 0.05
+        [graph]
+        topology = "complete"
+        [consensus]
+        protocol = "leaderless"
+        gain = 0.5
+        dt = 0.1
+        max_steps = 2000
+        [[agents]]
+        name = "a"
+        start = [-1.0, 0.0]
+        goal = [1.0, 0.0]
+        safety = 0.02
+        [[agents]]
+        name = "b"
+        start = [1.0, 0.05]
+        goal = [-1.0, 0.05]
+        safety = 0.02
+        [[agents]]
+        name = "c"
+        start = [0.0, -1.0]
+        goal = [0.0, 1.0]
+        safety = 0.2
+        """))
+    kept = np.asarray(p.kept_radii, float)
+    np.testing.assert_allclose(kept, [0.12, 0.12, 0.3])
+    sigma = pair_sigma(p.starts, p.goals, p.radii, kept)
+    x, why = crowd_warm(p, sigma, inflate=1.0)
+    assert x is not None, why
+    f = clearance_fields(x, np.asarray(p.radii, float), kept, ())
+    assert f["min_safety_clearance"] >= -1e-6, f

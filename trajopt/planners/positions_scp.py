@@ -465,6 +465,10 @@ def pair_sigma(starts: np.ndarray, targets: np.ndarray, radii: np.ndarray,
     return sigma
 
 
+#: Rounding allowed when testing that sigma leaves room for two vehicles' kept widths, m.
+KEPT_FIT_TOL = 1e-12
+
+
 def crowd_warm(p: PositionsProblem, sigma: np.ndarray, lateral_weight: float = 0.0,
                inflate: float = WARM_INFLATE) -> tuple[np.ndarray | None, str]:
     """The ``crowd`` method's trajectory (K+1, n, d) of ``p`` flown with radii r* + e
@@ -483,6 +487,13 @@ def crowd_warm(p: PositionsProblem, sigma: np.ndarray, lateral_weight: float = 0
     slack = sigma - (r[:, None] + r[None, :])
     np.fill_diagonal(slack, np.inf)
     e = inflate * np.minimum(p.safety_radii - r, max(0.0, 0.5 * float(slack.min())))
+    if inflate >= 1.0:
+        # the fallback at the kept radii: each vehicle at its own r* + E (a uniform e, the
+        # smallest E, would fly the large-E vehicles inside their promise), wherever
+        # sigma leaves room for every pair's two widths
+        own = np.asarray(p.kept_radii, float) - r
+        if np.all(own[:, None] + own[None, :] <= slack + KEPT_FIT_TOL):
+            e = own
     q = replace(p, agents=tuple(
         replace(a, radius=a.radius + ei, safety=0.0,
                 max_step=a.step_limit * (1 - WARM_STEP_MARGIN))
