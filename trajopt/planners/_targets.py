@@ -82,8 +82,10 @@ def fitted_safety_radii(p: PositionsProblem, targets: list[np.ndarray], margin: 
     kept radius plus 0.49 of the pair's free gap (distance - kept_i - kept_j - margin), so
     that no two targets are in conflict and both can be reached. The safety layer keeps the
     kept radii (``p.kept_radii``) apart whatever r' is: fitting widens nothing the run
-    promises; with E a margin (kept = r* + E) and targets at least the kept radii sum apart
-    it only trims Q-CAC's detection of pairs that end exactly at that distance."""
+    promises. With E a margin (kept = r* + E = r') the cap never goes below r', so it
+    changes nothing there: it matters for detection widths (kept = r*). (Trimming below
+    the kept radii for margin files was measured: the relax stalls of dense random swaps
+    at r* + E do not come from target conflicts and stay.)"""
     r = p.safety_radii.copy()
     kept = p.kept_radii
     for tg in targets:
