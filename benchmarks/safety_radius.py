@@ -7,7 +7,7 @@ antipodal 2D swap of N = 100 for the per-step methods. Every avoiding positions 
 the registry that accepts the case runs with its default options (each solve under
 ``--limit`` seconds, default 300). Columns: the verdict, the plan's smallest pair
 clearance beyond 2 r* on the continuous segments ("pair distance - 2 r*", the issue's
-column: r* + E is kept when it is at least E = 0.03 m), ``min_safety_clearance`` (against
+column: r* + E is kept by a pair when it is at least 2 E = 0.06 m), ``min_safety_clearance`` (against
 the kept radii r* + E; negative = entered) and the solve's wall time.
 
 Run it on another tree to compare (the numbers before this work):

@@ -249,6 +249,8 @@ def measure(result: Result) -> Measures:
     fields["min_clearance"] = min(margins)
     fields["collisions"] = collisions
     viol = max(0.0, -fields["min_clearance"]) if np.isfinite(fields["min_clearance"]) else 0.0
+    # a radial error | |x| - 1 | on the unit sphere is a length in sphere radii, which the
+    # field reports as its arc-length equivalent (rad), beside the angular violations
     fields["max_violation"] = max(viol, norm_err if norm_err > NORM_TOL else 0.0)
     if result.targets is not None:
         fields["goal_error_max"] = float(angle(xu[-1], result.targets).max())

@@ -222,7 +222,7 @@ class Expectation:
     ----------
     status
         The verdict a run is expected to get: ``reached``, ``stalled``, ``infeasible``,
-        ``collided`` or ``error`` (:class:`trajopt.models.result.Status`).
+        ``collided``, ``unsafe`` or ``error`` (:class:`trajopt.models.result.Status`).
     why
         Why, in words: required for every status but ``reached`` (a problem that ends
         short of its goals by design says what holds it back, as the thesis's results do).
