@@ -19,9 +19,10 @@ from trajopt.backends import (
 from trajopt.core.errors import SolverNotFound
 
 PSD_SOLVERS = [b.name for b in backends("conic", ["psd"])]
-#: Solvers that return an infeasibility certificate (CasADi's SuperSCS interface reports
-#: only "unknown" for an infeasible program, which must still not count as solved).
-CERTIFY_INFEASIBILITY = {"clarabel", "scs"}
+#: Solvers whose infeasible answers are certified: clarabel and scs themselves; superscs
+#: through scs (casadi 3.8's SuperSCS interface reports SuperSCS's own "Infeasible" as
+#: "unknown" with NaN, so the adapter asks scs for the certificate).
+CERTIFY_INFEASIBILITY = {"clarabel", "scs", "superscs"}
 
 
 @settings(max_examples=50, deadline=None)
@@ -64,6 +65,19 @@ def test_infeasible_is_reported(solver):
     assert not sol.status.ok and sol.x is None
     if solver in CERTIFY_INFEASIBILITY:
         assert sol.status == SolveStatus.INFEASIBLE
+
+
+@pytest.mark.parametrize("solver", [b.name for b in backends("conic", ["soc"])])
+def test_an_infeasible_soc_program_is_infeasible_not_an_error(solver):
+    """||(x0, x1)|| <= 1 and x0 >= 2: the conic route's tangent programs around an anchor
+    whose region holds no admissible direction are of this kind (soccer_play_off with
+    fast_path = false: 24 of 130), an answer, not a solver failure."""
+    A = np.vstack([-np.array([[0, 0], [1, 0], [0, 1.0]]), [[-1.0, 0.0]]])
+    prog = ConicProgram(q=[1.0, 0.0], A=A, b=[1.0, 0, 0, -2.0],
+                        cones=[("soc", 3), ("nonneg", 1)])
+    sol = solve_conic(prog, solver)
+    assert sol.status == SolveStatus.INFEASIBLE, sol.raw_status
+    assert sol.x is None
 
 
 def test_unknown_or_unsuitable_solver_lists_alternatives():

@@ -49,6 +49,27 @@ _STATUS = {
     "SOLVER_RET_NAN": SolveStatus.ERROR,
 }
 
+#: What casadi 3.8 reports for a SuperSCS run that ended without a solution, whatever
+#: SuperSCS said (its "Infeasible" included).
+UNKNOWN = "SOLVER_RET_UNKNOWN"
+
+
+def _confirm_infeasible(program: ConicProgram) -> str | None:
+    """Why ``program`` is infeasible, certified by SCS 3 (the ``scs`` backend, a counted
+    solver call of its own), or None when SCS does not certify it (then the SuperSCS
+    answer stays an ``error``)."""
+    from trajopt.backends import SolverNotFound, get_backend
+
+    try:
+        scs = get_backend("scs", kind="conic", cones=sorted(program.cone_kinds))
+    except SolverNotFound:  # scs not installed: nothing certifies it
+        return None
+    answer = scs.solve(program, {})
+    if answer.status == SolveStatus.INFEASIBLE:
+        return f"SuperSCS's 'Infeasible', hidden by casadi, certified by scs: {answer.raw_status}"
+    return None
+
+
 #: Default SuperSCS settings (tight enough for unit-vector geometry).
 DEFAULTS = {"eps": 1e-9, "max_iters": 20000, "verbose": 0}
 
@@ -208,6 +229,13 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> Solution:
         status = _STATUS[raw]
     x = np.array(sol["x"]).ravel()[:n_user]
     ok = status.ok and np.isfinite(x).all()
+    if raw == UNKNOWN and not st.get("success") and not np.isfinite(x).all():
+        # casadi 3.8's SuperSCS interface reports SuperSCS's own "Infeasible" (with its
+        # certificate) as SOLVER_RET_UNKNOWN and returns NaN and no certificate: ask SCS 3
+        # (the same splitting method, which reports certificates) whether it is one
+        verdict = _confirm_infeasible(original)
+        if verdict is not None:
+            status, raw = SolveStatus.INFEASIBLE, f"{raw} ({verdict})"
     return finish_conic("superscs", original, Solution(
         status=status if ok or not status.ok else SolveStatus.ERROR, x=x if ok else None,
         objective=float(sol["cost"]) if ok else None, iterations=int(st.get("iter_count", -1)),
