@@ -89,10 +89,12 @@ def test_list_shows_each_expected_status_and_why(capsys):
         assert out[i].split()[2] == e.status, out[i]
         if e.status != Status.REACHED:
             assert out[i + 1].strip() == f"why: {e.why}"
-    stalled = {n for n, p in bundled_problems().items() if expected(p).status == "stalled"}
-    # the thesis's own non-arrivals (issue 24): visible before anyone runs them
-    assert {"att_4_5_2_avoid_same_frame", "att_4_5_4_dynamic_avoidance",
-            "track_half_pitch_gusts"} <= stalled
+    short = {n: expected(p).status for n, p in bundled_problems().items()
+             if expected(p).status != "reached"}
+    # the thesis's own non-arrivals (issue 24), and the gusts flight that spends more than
+    # its safety width (A.7): visible before anyone runs them
+    assert {"att_4_5_2_avoid_same_frame": "stalled", "att_4_5_4_dynamic_avoidance": "stalled",
+            "track_half_pitch_gusts": "unsafe"}.items() <= short.items()
 
 
 # -- every bundled problem ends as declared, says why, prints its units ----------------------
