@@ -196,6 +196,71 @@ def _downwash(x: np.ndarray, accel: float, rng: float) -> np.ndarray:
     return (w[..., None] * diff).sum(axis=1)
 
 
+class PIDLoop:
+    """The controller of section A.4.2 (module docstring) for n vehicles in d axes, one
+    sample at a time: integral, (filtered) derivative, feed-forward, conditional
+    integration and the per-axis command limit. The double integrator
+    (:func:`simulate`) and the physics engine (:mod:`trajopt.tracking.mujoco_sim`) fly the
+    same loop.
+
+    Parameters
+    ----------
+    pid
+        Gains (shape (d,) or scalars), command limit and options.
+    dt
+        Sample period, seconds.
+    n, d
+        Vehicles and axes.
+    """
+
+    def __init__(self, pid: PID, dt: float, n: int, d: int) -> None:
+        self.kp, self.ki, self.kd = (np.broadcast_to(np.asarray(g, float), (d,))
+                                     for g in (pid.kp, pid.ki, pid.kd))
+        self.umax = np.broadcast_to(np.asarray(pid.command_limit, float), (d,))
+        self.anti_windup = pid.anti_windup
+        self.dt = dt
+        self.f = pid.derivative_filter / (pid.derivative_filter + dt)
+        self.integ = np.zeros((n, d))
+        self.dfilt = np.zeros((n, d))
+        self.e_prev: np.ndarray | None = None
+
+    def command(self, e: np.ndarray, ff: np.ndarray | float = 0.0
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """The saturated command (n, d) m/s^2 for the error ``e`` = reference - measured
+        (n, d) metres plus feed-forward ``ff`` (m/s^2), and where it hit its limit."""
+        dterm = np.zeros_like(e) if self.e_prev is None else (e - self.e_prev) / self.dt
+        self.dfilt = self.f * self.dfilt + (1 - self.f) * dterm
+        self.e_prev = e
+        base = self.kp * e + self.kd * self.dfilt + ff
+        cand = self.integ + e * self.dt
+        raw = base + self.ki * cand
+        if self.anti_windup:
+            hold = (np.abs(raw) > self.umax) & (np.sign(e) == np.sign(raw))
+            cand = np.where(hold, self.integ, cand)
+            raw = base + self.ki * cand
+        self.integ = cand
+        return np.clip(raw, -self.umax, self.umax), np.abs(raw) > self.umax
+
+
+def measurement_streams(dist: Disturbances, K: int, n: int, d: int
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Noise (K, n, d) metres, unit white gust draws (K, n, d) and drop-outs (K, n) of
+    ``dist``, drawn up front from its seed's independent streams (sample 0 never drops)."""
+    g_noise, g_gust, g_drop = _streams(dist.seed)
+    noise = dist.noise_std * g_noise.standard_normal((K, n, d))
+    white = g_gust.standard_normal((K, n, d))
+    dropped = g_drop.random((K, n)) < dist.dropout
+    dropped[0] = False
+    return noise, white, dropped
+
+
+def downwash(x: np.ndarray, dist: Disturbances) -> np.ndarray | float:
+    """The drones' downwash push (n, d) m/s^2 at positions ``x`` (n, d), or 0 if off."""
+    if dist.proximity_accel > 0 and dist.proximity_range > 0 and len(x) > 1:
+        return _downwash(x, dist.proximity_accel, dist.proximity_range)
+    return 0.0
+
+
 def simulate(x_ref: np.ndarray, dt: float, pid: PID, *,
              disturbances: Disturbances | None = None, v_ref: np.ndarray | None = None,
              a_ref: np.ndarray | None = None, x0: np.ndarray | None = None,
@@ -231,15 +296,9 @@ def simulate(x_ref: np.ndarray, dt: float, pid: PID, *,
         raise ValueError(f"x_ref must have shape (K, n, d), got {xr.shape}")
     dist = disturbances or Disturbances()
     K, n, d = xr.shape
-    kp, ki, kd = (np.broadcast_to(np.asarray(g, float), (d,)) for g in (pid.kp, pid.ki, pid.kd))
-    umax = np.broadcast_to(np.asarray(pid.command_limit, float), (d,))
+    loop = PIDLoop(pid, dt, n, d)
     alpha, b1, b2, b3 = zoh(dt, drag)
-    f = pid.derivative_filter / (pid.derivative_filter + dt)
-    g_noise, g_gust, g_drop = _streams(dist.seed)
-    noise = dist.noise_std * g_noise.standard_normal((K, n, d))
-    white = g_gust.standard_normal((K, n, d))
-    dropped = g_drop.random((K, n)) < dist.dropout
-    dropped[0] = False
+    noise, white, dropped = measurement_streams(dist, K, n, d)
     rho = math.exp(-dt / dist.gust_tau)
     x = np.empty((K, n, d))
     v = np.empty((K, n, d))
@@ -249,15 +308,12 @@ def simulate(x_ref: np.ndarray, dt: float, pid: PID, *,
     gust = np.zeros(u.shape)
     x[0] = xr[0] if x0 is None else x0
     v[0] = 0.0 if v0 is None else v0
-    integ = np.zeros((n, d))
-    dfilt = np.zeros((n, d))
     g = dist.gust_std * white[0]
     ff = np.zeros((K, n, d))
     if pid.feedforward and a_ref is not None:
         ff = ff + np.asarray(a_ref, float)
     if pid.feedforward and v_ref is not None and drag > 0:
         ff = ff + drag * np.asarray(v_ref, float)
-    e_prev = None
     for k in range(K):
         if k % 512 == 0:
             deadline.check()  # the solve's time limit and Ctrl-C (trajopt.core.deadline)
@@ -265,23 +321,8 @@ def simulate(x_ref: np.ndarray, dt: float, pid: PID, *,
         y[k] = np.where(dropped[k][:, None], y[k - 1], meas) if k else meas
         if k == K - 1:
             break
-        e = xr[k] - y[k]
-        dterm = np.zeros((n, d)) if e_prev is None else (e - e_prev) / dt
-        dfilt = f * dfilt + (1 - f) * dterm
-        e_prev = e
-        base = kp * e + kd * dfilt + ff[k]
-        cand = integ + e * dt
-        raw = base + ki * cand
-        if pid.anti_windup:
-            hold = (np.abs(raw) > umax) & (np.sign(e) == np.sign(raw))
-            cand = np.where(hold, integ, cand)
-            raw = base + ki * cand
-        integ = cand
-        u[k] = np.clip(raw, -umax, umax)
-        sat[k] = np.abs(raw) > umax
-        push = _downwash(x[k], dist.proximity_accel, dist.proximity_range) \
-            if dist.proximity_accel > 0 and dist.proximity_range > 0 and n > 1 else 0.0
-        gust[k] = g + push
+        u[k], sat[k] = loop.command(xr[k] - y[k], ff[k])
+        gust[k] = g + downwash(x[k], dist)
         w = u[k] + gust[k]
         x[k + 1] = x[k] + b1 * v[k] + b2 * w
         v[k + 1] = alpha * v[k] + b3 * w
