@@ -45,9 +45,9 @@ ROTOR_AZIMUTHS = np.deg2rad([45.0, 135.0, 225.0, 315.0])
 #: clockwise, +1; rear left and front right counter-clockwise, -1).
 ROTOR_SPIN = np.array([1.0, -1.0, 1.0, -1.0])
 #: The attitude loop's natural frequency is this share of 1 / motor lag: with damping 1
-#: the linearised cascade tau s^3 + s^2 + 2 w s + w^2 is Routh-stable with an 8x margin
-#: (a2 a1 = 1 / (2 tau) against a3 a0 = 1 / (16 tau)), whatever tau is.
-ATTITUDE_BANDWIDTH_PER_LAG = 0.25
+#: the linearised loop tau s^3 + s^2 + 2 w s + w^2 is Routh-stable with a 4x margin
+#: (a2 a1 = 2 w = 1 / tau against a3 a0 = tau w^2 = 1 / (4 tau)), whatever tau is.
+ATTITUDE_BANDWIDTH_PER_LAG = 0.5
 #: Damping ratio of the attitude loop.
 ATTITUDE_DAMPING = 1.0
 

@@ -28,6 +28,7 @@ X(s) / U(s) = w_a^2 / (s^2 (tau s^3 + s^2 + 2 zeta w_a s + w_a^2)).
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -37,6 +38,20 @@ from trajopt.tracking.airframes import ATTITUDE_DAMPING, GRAVITY, Airframe
 _MIN_ACCEL = 1e-9
 #: A rotor command this far (N) beyond its range counts as saturated.
 SATURATION_TOL = 1e-12
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of (n, 3) arrays (``numpy.cross`` without its axis
+    handling, which dominates at the inner loop's rate)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
+
+
+@lru_cache(maxsize=16)
+def _allocation(frame: Airframe) -> tuple[np.ndarray, np.ndarray]:
+    A = frame.allocation()
+    return A, np.linalg.inv(A)
 
 
 def vee(m: np.ndarray) -> np.ndarray:
@@ -49,14 +64,15 @@ def desired_rotation(a_des: np.ndarray, yaw: float = 0.0) -> np.ndarray:
     norm = np.linalg.norm(a_des, axis=-1, keepdims=True)
     b3 = np.where(norm > _MIN_ACCEL, a_des / np.maximum(norm, _MIN_ACCEL), [0.0, 0.0, 1.0])
     b1c = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    b2 = np.cross(b3, b1c)
+    b2 = cross(b3, np.broadcast_to(b1c, b3.shape))
     b2 /= np.linalg.norm(b2, axis=-1, keepdims=True)
-    b1 = np.cross(b2, b3)
+    b1 = cross(b2, b3)
     return np.stack([b1, b2, b3], axis=-1)
 
 
 def attitude_control(a_des: np.ndarray, R: np.ndarray, w: np.ndarray, frame: Airframe,
-                     yaw: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                     yaw: float = 0.0, Rd: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """Collective thrust (n,) N and body torques (n, 3) N m for desired accelerations.
 
     Parameters
@@ -71,13 +87,17 @@ def attitude_control(a_des: np.ndarray, R: np.ndarray, w: np.ndarray, frame: Air
         The airframe (mass, inertia, gains).
     yaw
         Desired heading, radians.
+    Rd
+        :func:`desired_rotation` of ``a_des`` and ``yaw`` if already known (the inner loop
+        holds one outer-loop command over several physics steps).
     """
     J = np.asarray(frame.inertia, float)
     wa = frame.attitude_frequency
-    f = frame.mass * np.einsum("ni,ni->n", a_des, R[:, :, 2])
-    Rd = desired_rotation(a_des, yaw)
-    e_R = 0.5 * vee(np.einsum("nji,njk->nik", Rd, R) - np.einsum("nji,njk->nik", R, Rd))
-    M = -J * wa ** 2 * e_R - 2 * ATTITUDE_DAMPING * wa * J * w + np.cross(w, J * w)
+    f = frame.mass * (a_des * R[:, :, 2]).sum(axis=1)
+    Rd = desired_rotation(a_des, yaw) if Rd is None else Rd
+    E = Rd.transpose(0, 2, 1) @ R
+    e_R = 0.5 * vee(E - E.transpose(0, 2, 1))
+    M = -J * wa ** 2 * e_R - 2 * ATTITUDE_DAMPING * wa * J * w + cross(w, J * w)
     return f, M
 
 
@@ -85,7 +105,8 @@ def mix(thrust: np.ndarray, torque: np.ndarray, frame: Airframe
         ) -> tuple[np.ndarray, np.ndarray]:
     """Rotor thrust commands (n, 4) N, clipped to [0, max], and where clipping changed one
     (n, 4) bool, from collective thrusts (n,) and torques (n, 3)."""
-    raw = np.linalg.solve(frame.allocation(), np.c_[thrust, torque].T).T
+    inv = _allocation(frame)[1]
+    raw = thrust[:, None] * inv[:, 0] + torque @ inv[:, 1:].T
     cmd = np.clip(raw, 0.0, frame.max_rotor_thrust)
     return cmd, np.abs(raw - cmd) > SATURATION_TOL
 
@@ -101,9 +122,9 @@ def motor_step(actual: np.ndarray, command: np.ndarray, h: float, frame: Airfram
 def body_wrench(rotor: np.ndarray, R: np.ndarray, frame: Airframe
                 ) -> tuple[np.ndarray, np.ndarray]:
     """World-frame force (n, 3) N and torque (n, 3) N m of rotor thrusts (n, 4)."""
-    ft = rotor @ frame.allocation().T  # (n, 4): thrust, body torques
+    ft = rotor @ _allocation(frame)[0].T  # (n, 4): thrust, body torques
     force = R[:, :, 2] * ft[:, :1]
-    torque = np.einsum("nij,nj->ni", R, ft[:, 1:])
+    torque = (R @ ft[:, 1:, None])[:, :, 0]
     return force, torque
 
 
@@ -116,5 +137,5 @@ def lateral_transfer(frame: Airframe) -> tuple[np.ndarray, np.ndarray]:
     return np.array([wa ** 2]), np.polymul(inner, [1.0, 0.0, 0.0])
 
 
-__all__ = ["GRAVITY", "attitude_control", "body_wrench", "desired_rotation",
+__all__ = ["GRAVITY", "attitude_control", "body_wrench", "cross", "desired_rotation",
            "lateral_transfer", "mix", "motor_step", "vee"]
