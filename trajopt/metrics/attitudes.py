@@ -19,6 +19,19 @@ Family fields of the summary (besides the common ones, see :mod:`trajopt.metrics
 ``unit_norm_error``
     Largest | |q| − 1 | over the samples.
 
+A plan flown in MuJoCo (``trajopt track FILE --sim mujoco``,
+:func:`trajopt.tracking.mujoco_bodies.fly_plan`) is judged on the *flown* attitudes, and adds:
+
+``engine``
+    ``mujoco``.
+``sim_drift_max_deg``, ``sim_drift_final_deg``
+    Largest and final rotation angle between a flown and a planned attitude (the plan's
+    ``arrays["q_plan"]``) at the plan's times, degrees: the planner's own model error.
+``plan_min_cone_margin_deg``
+    The plan's cone margin measured the same way, degrees (None without cones).
+``sim_real_time_factor``, ``sim_physics_steps``
+    Simulated seconds per wall-clock second, and the engine's steps.
+
 Common fields: ``goal_error_max`` is the largest final rotation angle to the target, rad;
 ``path_length_total`` the summed rotation angle of all spacecraft, rad; ``max_violation``
 the deepest cone violation, rad. Clearances and radii are None in this family. A rate or
@@ -42,7 +55,9 @@ UNITS: dict[str, str] = {
     "goal_error_max": "rad", "path_length_total": "rad", "max_violation": "rad",
     "min_cone_margin_deg": "deg", "min_cone_margin_where": NO_UNIT,
     "consensus_error_deg": "deg", "unit_norm_error": NO_UNIT, "max_rate": "rad/s",
-    "max_torque": "N m",
+    "max_torque": "N m", "engine": NO_UNIT, "sim_drift_max_deg": "deg",
+    "sim_drift_final_deg": "deg", "plan_min_cone_margin_deg": "deg",
+    "sim_real_time_factor": NO_UNIT, "sim_physics_steps": NO_UNIT,
 }
 #: Points per interval at which the cone margins are evaluated (1 = samples only).
 SUBSAMPLES = 4
@@ -131,5 +146,24 @@ def measure(result: Result) -> Measures:
             i = int(np.argmax(over))
             checks.append(f"{name} bound of '{p.spacecraft[i].name}' exceeded "
                           f"({peak[i]:.4g} > {limits[i]:.4g} {unit})")
+    if result.stats.get("engine") == "mujoco":
+        fields.update(_engine_fields(result, q))
     return Measures(fields=fields, goal_tolerance=p.goal_tolerance, violation_tolerance=1e-6,
                     extra_status_checks=checks)
+
+
+def _engine_fields(result: Result, q: np.ndarray) -> dict[str, Any]:
+    """The fields of a MuJoCo flight of a plan (module docstring)."""
+    out: dict[str, Any] = {"engine": "mujoco",
+                           "sim_real_time_factor": result.stats.get("sim_real_time_factor"),
+                           "sim_physics_steps": result.stats.get("sim_physics_steps")}
+    q_plan = result.arrays.get("q_plan")
+    if q_plan is not None and np.shape(q_plan) == q.shape:
+        drift = np.degrees(qt.angle_between(q, np.asarray(q_plan, float)))
+        out.update(sim_drift_max_deg=float(drift.max()), sim_drift_final_deg=float(
+            drift[-1].max()))
+    plan = result.parts.get("plan")
+    if plan is not None:
+        margin, _ = cone_margin_and_where(plan)
+        out["plan_min_cone_margin_deg"] = None if margin is None else float(np.degrees(margin))
+    return out

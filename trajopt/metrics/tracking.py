@@ -37,10 +37,22 @@ obstacle has collided, whatever the plan said. Tracking fields:
     Smallest distance of a drone centre inside the arena, metres (negative: it left).
 ``plan_method``, ``plan_status``
     Where the plan came from and its own verdict.
+``engine``
+    What flew the reference: ``double_integrator`` or ``mujoco``.
+``sim_airframe``, ``sim_contacts``, ``sim_contact_steps``
+    (and ``sim_rotor_saturation_fraction``, ``sim_real_time_factor``, ``sim_physics_dt``)
+    A MuJoCo flight's (:mod:`trajopt.tracking.mujoco_sim`): the quadrotor, the number of
+    contacts the engine recorded (onsets of a touch between two bodies) and the physics
+    steps with any contact, the share of rotor commands the mixer clipped to the rotors'
+    thrust range, simulated seconds per wall-clock second of the engine loop, and the
+    physics step (s). The flown clearances are those of the engine's body positions (in
+    the problem's d axes: a 2D plan's clearances ignore altitude, which can only make
+    them smaller).
 
-A retimed reference that breaks its limits, or a drone that leaves the arena, makes the
-run ``collided`` (a hard-constraint violation); a flight that keeps r* but enters a kept
-safety radius is ``unsafe`` (the worst pair and time in the message), as a plan is.
+A retimed reference that breaks its limits, a drone that leaves the arena, or a contact
+the engine recorded, makes the run ``collided`` (a hard-constraint violation); a flight
+that keeps r* but enters a kept safety radius is ``unsafe`` (the worst pair and time in
+the message), as a plan is.
 """
 
 from __future__ import annotations
@@ -66,8 +78,13 @@ UNITS: dict[str, str] = {
     "command_saturation_fraction": NO_UNIT, "dropouts": NO_UNIT, "arena_margin_min": "m",
     "plan_method": NO_UNIT, "plan_status": NO_UNIT,
     "reference_min_safety_clearance": "m", "retime_path_deviation": "m",
-    "tracking_budget": "m", "tracking_budget_margin": "m",
+    "tracking_budget": "m", "tracking_budget_margin": "m", "engine": NO_UNIT,
+    "sim_airframe": NO_UNIT, "sim_contacts": NO_UNIT, "sim_contact_steps": NO_UNIT,
+    "sim_rotor_saturation_fraction": NO_UNIT, "sim_real_time_factor": NO_UNIT,
+    "sim_physics_dt": "s",
 }
+#: Contacts named in a ``collided`` message.
+CONTACTS_NAMED = 3
 
 
 def tracking_errors(x: np.ndarray, x_ref: np.ndarray) -> tuple[float, float]:
@@ -92,6 +109,24 @@ def _budget_fields(p: Problem, x: np.ndarray, x_ref: np.ndarray, deviation: np.n
     return {"retime_path_deviation": float(deviation.max(initial=0.0)),
             "tracking_budget": float(budget.min()),
             "tracking_budget_margin": float((budget - error).min())}
+
+
+def _engine_fields(f: dict, s: dict) -> list[str]:
+    """A MuJoCo flight's fields into ``f`` (from the run's stats ``s``); the reasons its
+    run is ``collided`` (the engine's contacts)."""
+    f["engine"] = s.get("engine")
+    if s.get("engine") != "mujoco":
+        return []
+    f.update(sim_airframe=s.get("airframe"), sim_contacts=int(s.get("sim_contacts", 0)),
+             sim_contact_steps=int(s.get("sim_contact_steps", 0)),
+             sim_rotor_saturation_fraction=s.get("sim_rotor_saturation_fraction"),
+             sim_real_time_factor=s.get("sim_real_time_factor"),
+             sim_physics_dt=s.get("physics_dt"))
+    if not f["sim_contacts"]:
+        return []
+    named = ", ".join(f"{a} - {b} at t = {t:.3f} s" for t, a, b in
+                      s.get("sim_contact_events", [])[:CONTACTS_NAMED])
+    return [f"the engine recorded {f['sim_contacts']} contact(s): {named}"]
 
 
 def measure(result: Result) -> Measures:
@@ -132,6 +167,7 @@ def measure(result: Result) -> Measures:
         if "ref_deviation" in arr:
             f.update(_budget_fields(p, x, np.asarray(arr["x_ref"]),
                                     np.asarray(arr["ref_deviation"], float)))
+    checks += _engine_fields(f, s)
     if f["loop_spectral_radius"] is not None:
         f["closed_loop_stable"] = bool(f["loop_spectral_radius"] < 1.0)
     if getattr(p, "arena_lo", None) is not None:

@@ -9,14 +9,18 @@
    the output samples.
 3. Fly: sample the retimed reference every ``dt`` up to its end plus ``settle_time`` (the
    reference holds its end point) and simulate the PID on the double integrator with the
-   file's noise, drop-outs and gusts (:func:`trajopt.tracking.tracker.simulate`).
+   file's noise, drop-outs and gusts (:func:`trajopt.tracking.tracker.simulate`), or, with
+   ``sim = "mujoco"`` (option, or the file's ``[sim] engine``), fly quadrotor rigid bodies
+   in MuJoCo with the same PID as the outer loop (:func:`trajopt.tracking.mujoco_sim.fly`).
 
 The Result's ``x`` is the *flown* trajectory (K, n, d); ``arrays`` hold the reference on
 the same times (``x_ref``, ``v_ref``, ``a_ref``), the flown velocity ``v``, measurements
 ``y``, drop-outs ``dropped``, commands ``u`` and ``saturated``, disturbances ``gust``, and the
 plan (``x_plan`` (P, n, d) with ``t_plan`` (P,), the retimed time of each plan sample), and
 ``ref_deviation`` (n,), the certified bound on each drone's reference's distance from the plan,
-metres.
+metres. A MuJoCo flight adds ``body_x`` (K, n, 3) metres and ``body_q`` (K, n, 4)
+scalar-last (the engine's bodies; ``x`` is ``body_x`` in the problem's d axes),
+``rotor_thrust`` (K-1, n, 4) N, and in ``stats`` the engine's contacts and timings.
 """
 
 from __future__ import annotations
@@ -34,8 +38,16 @@ from trajopt.families.tracking import TrackingProblem
 from trajopt.models.result import Outcome, Result
 from trajopt.planners import check_range, methods, register
 from trajopt.planners import run as run_method
+from trajopt.tracking.airframes import AIRFRAMES, airframe
 from trajopt.tracking.retime import check_limits, retime
 from trajopt.tracking.tracker import simulate, spectral_radius
+
+#: Options of the method (the only keys a file's [method.pid] or ``--set`` may give):
+#: ``seed`` (-1: the file's ``[sim] seed``), ``sim`` and ``airframe`` ("": the file's
+#: ``[sim] engine`` / ``airframe``).
+DEFAULTS: dict[str, Any] = {"seed": -1, "sim": "", "airframe": ""}
+#: How many of a MuJoCo flight's contact onsets ``stats["sim_contact_events"]`` keeps.
+CONTACT_EVENTS_KEPT = 20
 
 
 def validate(p: TrackingProblem, options: dict[str, Any]) -> None:
@@ -46,6 +58,19 @@ def validate(p: TrackingProblem, options: dict[str, Any]) -> None:
     from trajopt.planners import get, resolve_options
 
     check_range("pid", options, "seed", lo=-1, hi=2**63 - 1, example=-1)
+    from trajopt.families.tracking import ENGINES
+
+    if options.get("sim", "") not in ("", *ENGINES):
+        raise ProblemError(f"sim = '{options['sim']}' is not an engine", file=p.source,
+                           field="method.pid.sim", fix="use one of: " + ", ".join(ENGINES))
+    if options.get("airframe", "") not in ("", *AIRFRAMES):
+        raise ProblemError(f"airframe = '{options['airframe']}' is not an airframe",
+                           file=p.source, field="method.pid.airframe",
+                           fix="use one of: " + ", ".join(AIRFRAMES))
+    if engine_of(p, options) == "mujoco":
+        from trajopt.tracking.mujoco_sim import require
+
+        require("method.pid.sim" if options.get("sim") else "sim.engine")
     if p.plan_source == "planner" and p.planner is not None:
         try:
             resolve_options(p.planner, get("positions", planner_method(p)), None)
@@ -55,6 +80,16 @@ def validate(p: TrackingProblem, options: dict[str, Any]) -> None:
                 field = "plan.options." + field.removeprefix("method.")
             raise ProblemError(e.message, file=p.source, field=field or "plan",
                                fix=e.fix) from None
+
+
+def engine_of(p: TrackingProblem, options: dict[str, Any]) -> str:
+    """The engine a run flies with: the option ``sim``, else the file's ``[sim] engine``."""
+    return options.get("sim") or p.engine
+
+
+def airframe_of(p: TrackingProblem, options: dict[str, Any]) -> str:
+    """The airframe of a MuJoCo flight: the option ``airframe``, else the file's."""
+    return options.get("airframe") or p.airframe
 
 
 def waypoint_plan(p: TrackingProblem) -> np.ndarray:
@@ -97,10 +132,11 @@ def _failed(p: TrackingProblem, outcome: Outcome, message: str, wall: float,
                   solve_wall_s=wall, stats=stats, message=message, parts=parts)
 
 
-@register("tracking", "pid", defaults={"seed": -1}, priority=50,
-          description="plan, retime with toppra, fly a PID per axis on the double integrator")
+@register("tracking", "pid", defaults=DEFAULTS, priority=50,
+          description="plan, retime with toppra, fly a PID per axis on the double integrator "
+          "(or quadrotors in MuJoCo)")
 def run(p: TrackingProblem, options: dict[str, Any], progress: Progress) -> Result:
-    """Plan, retime with toppra and fly the PID tracker (options: ``seed``, -1 = file's)."""
+    """Plan, retime with toppra and fly the PID tracker (options: :data:`DEFAULTS`)."""
     t0 = time.perf_counter()
     stats: dict[str, Any] = {"plan_source": p.plan_source}
     targets = None
@@ -121,18 +157,21 @@ def run(p: TrackingProblem, options: dict[str, Any], progress: Progress) -> Resu
         stats.update(plan_method="waypoints", plan_status="given")
         x_plan = waypoint_plan(p)
     return fly(p, x_plan, targets=targets, seed=options["seed"], progress=progress,
-               stats=stats, parts=parts, outcome=plan_outcome, t0=t0)
+               stats=stats, parts=parts, outcome=plan_outcome, t0=t0,
+               engine=engine_of(p, options), airframe_name=airframe_of(p, options))
 
 
 def fly(p: TrackingProblem, x_plan: np.ndarray, *, targets: np.ndarray | None = None,
         seed: int = -1, progress: Progress | None = None, stats: dict[str, Any] | None = None,
         parts: dict[str, Result] | None = None, outcome: Outcome = Outcome.CONVERGED,
-        t0: float | None = None) -> Result:
+        t0: float | None = None, engine: str | None = None,
+        airframe_name: str | None = None) -> Result:
     """Retime the plan ``x_plan`` (K, n, d), metres, with toppra within the problem's
     deviation budgets and fly it with the PID tracker on the double integrator (the second
     half of :func:`run`, for a plan made elsewhere: a benchmark flies ORCA's or a method's
     plan under several noise seeds without planning again). ``seed`` >= 0 replaces the
-    file's disturbance seed; ``targets`` (n, d) defaults to the reference's end. Returns
+    file's disturbance seed; ``targets`` (n, d) defaults to the reference's end;
+    ``engine`` and ``airframe_name`` (None: the problem's) choose what flies it. Returns
     the flight as an unjudged :class:`Result` of method ``pid``."""
     t0 = time.perf_counter() if t0 is None else t0
     stats = {"plan_source": p.plan_source} if stats is None else stats
@@ -157,8 +196,15 @@ def fly(p: TrackingProblem, x_plan: np.ndarray, *, targets: np.ndarray | None = 
         dist = replace(dist, seed=seed)
     progress.start(1, f"{p.name} pid")
     t2 = time.perf_counter()
-    flight = simulate(x_ref, p.dt, p.pid, disturbances=dist, v_ref=v_ref, a_ref=a_ref,
-                      drag=p.drag)
+    engine = engine or p.engine
+    extra: dict[str, np.ndarray] = {}
+    if engine == "mujoco":
+        flight, extra = _fly_engine(p, x_ref, a_ref, dist, airframe_name or p.airframe,
+                                    stats)
+    else:
+        flight = simulate(x_ref, p.dt, p.pid, disturbances=dist, v_ref=v_ref, a_ref=a_ref,
+                          drag=p.drag)
+    stats["engine"] = engine
     progress.update()
     rho = loop_stability(p)
     stats.update(steps=K - 1, seed=dist.seed, sim_wall_s=time.perf_counter() - t2,
@@ -175,5 +221,29 @@ def fly(p: TrackingProblem, x_plan: np.ndarray, *, targets: np.ndarray | None = 
         arrays={"x_ref": x_ref, "v_ref": v_ref, "a_ref": a_ref, "v": flight.v, "y": flight.y,
                 "dropped": flight.dropped, "u": flight.u, "saturated": flight.saturated,
                 "gust": flight.gust, "x_plan": x_plan, "t_plan": traj.sample_times,
-                "ref_deviation": traj.vehicle_deviation},
+                "ref_deviation": traj.vehicle_deviation, **extra},
     )
+
+
+def _fly_engine(p: TrackingProblem, x_ref: np.ndarray, a_ref: np.ndarray, dist: Any,
+                frame_name: str, stats: dict[str, Any]) -> tuple[Any, dict[str, np.ndarray]]:
+    """Fly the reference in MuJoCo; the flight in the problem's d axes (as the double
+    integrator's :class:`~trajopt.tracking.tracker.Flight`), the engine's own arrays, and
+    its figures in ``stats``."""
+    from trajopt.tracking.mujoco_sim import fly as fly_mujoco
+    from trajopt.tracking.tracker import Flight
+
+    frame = airframe(frame_name, file=p.source)
+    ef = fly_mujoco(x_ref, p.dt, p.pid, frame, p.radii, obstacles=tuple(p.obstacles),
+                    disturbances=dist, a_ref=a_ref if p.pid.feedforward else None)
+    d = p.dim
+    stats.update(airframe=frame.name, physics_dt=ef.physics_dt, sim_contacts=len(ef.contacts),
+                 sim_contact_steps=ef.contact_steps,
+                 sim_contact_events=[[t, a, b] for t, a, b in
+                                     ef.contacts[:CONTACT_EVENTS_KEPT]],
+                 sim_rotor_saturation_fraction=ef.rotor_saturation_fraction,
+                 sim_real_time_factor=ef.real_time_factor, sim_engine_wall_s=ef.sim_wall_s)
+    flight = Flight(t=ef.t, x=ef.x[..., :d], v=ef.v[..., :d], y=ef.y[..., :d],
+                    dropped=ef.dropped, u=ef.u[..., :d], saturated=ef.saturated[..., :d],
+                    gust=ef.gust[..., :d])
+    return flight, {"body_x": ef.x, "body_q": ef.q, "rotor_thrust": ef.rotor_thrust}

@@ -17,7 +17,8 @@ File layout (see docs/problem-format.md, "tracking")::
     [pid]         # gains = "a42" | "thesis_flight"; kp, ki, kd (scalars or per axis),
                   # command_limit, anti_windup,
                   # derivative_filter, feedforward
-    [sim]         # dt, settle_time, drag, goal_tolerance, seed
+    [sim]         # dt, settle_time, drag, goal_tolerance, seed; engine = "double_integrator"
+                  # | "mujoco" (optional extra [sim]), airframe = "ardrone2" | "crazyflie21"
     [noise]       # std, dropout
     [gusts]       # std, tau, proximity_accel, proximity_range
     [arena]       # lo, hi: the space the drones must stay in (optional)
@@ -44,6 +45,7 @@ from trajopt.models.problem import (
     frozen_array,
     frozen_mapping,
 )
+from trajopt.tracking.airframes import AIRFRAMES, DEFAULT_AIRFRAME
 from trajopt.tracking.retime import (
     DEFAULT_A_MAX,
     DEFAULT_CORNER_ANGLE,
@@ -65,6 +67,10 @@ DEFAULT_SIMPLIFY = 0.01
 FLIGHT_ARRAYS = 7
 #: Positions methods tried in order when a planner block names none.
 DEFAULT_PLAN_METHODS = ("relax", "consensus")
+#: What flies the reference: the per-axis double integrator of A.2 (the default), or
+#: quadrotor rigid bodies in the MuJoCo physics engine (:mod:`trajopt.tracking.mujoco_sim`).
+ENGINES = ("double_integrator", "mujoco")
+DEFAULT_ENGINE = "double_integrator"
 #: Default deviation budget of the retimed reference, as a share of each drone's safety
 #: width E: the reference strays at most E/4 from the plan, which leaves 3E/4 of the
 #: margin the plan keeps for tracking error (docs/tracking.md, "the deviation budget").
@@ -111,6 +117,10 @@ class TrackingProblem(RadiiMixin, Problem):
         Distance of the flown end point from its target for arrival, metres.
     arena_lo, arena_hi
         Corners of the space the drone centres must stay in (dim,), or None.
+    engine
+        What flies the reference (:data:`ENGINES`).
+    airframe
+        The quadrotor of a ``"mujoco"`` flight (:data:`trajopt.tracking.airframes.AIRFRAMES`).
     """
 
     dim: int
@@ -134,6 +144,8 @@ class TrackingProblem(RadiiMixin, Problem):
     goal_tolerance: float = DEFAULT_GOAL_TOL
     arena_lo: np.ndarray | None = None
     arena_hi: np.ndarray | None = None
+    engine: str = DEFAULT_ENGINE
+    airframe: str = DEFAULT_AIRFRAME
 
     @property
     def deviation_budgets(self) -> np.ndarray:
@@ -309,6 +321,8 @@ def parse(r: Reader, common: dict[str, Any]) -> TrackingProblem:
                goal_tolerance=s.float("goal_tolerance", DEFAULT_GOAL_TOL, unit="length",
                                       positive=True))
     seed = s.int("seed", 0, min=0)
+    sim.update(engine=s.str("engine", DEFAULT_ENGINE, choices=ENGINES),
+               airframe=s.str("airframe", DEFAULT_AIRFRAME, choices=tuple(AIRFRAMES)))
     s.check_si("drag", [sim["drag"]])  # 1/time: per ms is 1000 per second
     s.finish()
 
