@@ -28,10 +28,12 @@ RUNTIME = [Requirement(r) for r in PYPROJECT["project"]["dependencies"]]
 EXTRAS = PYPROJECT["project"]["optional-dependencies"]
 #: the sweep extra is in the test extra (as ``trajopt[sweep]``), so the lowest leg pins it too
 SWEEP = [Requirement(r) for r in EXTRAS["sweep"]]
+#: so is the sim extra (``trajopt[sim]``: MuJoCo)
+SIM = [Requirement(r) for r in EXTRAS["sim"]]
 TEST = [r for r in map(Requirement, EXTRAS["test"]) if r.name != "trajopt"]
 
 
-@pytest.mark.parametrize("req", RUNTIME + SWEEP + TEST, ids=lambda r: r.name)
+@pytest.mark.parametrize("req", RUNTIME + SWEEP + SIM + TEST, ids=lambda r: r.name)
 def test_every_dependency_has_a_lower_and_an_upper_bound(req):
     ops = {s.operator for s in req.specifier}
     assert ">=" in ops and "<" in ops, f"{req}: give it a tested lower and an upper bound"
@@ -40,7 +42,7 @@ def test_every_dependency_has_a_lower_and_an_upper_bound(req):
 def test_the_lowest_leg_pins_exactly_the_lower_bounds():
     pins = _pins("requirements-min.txt")
     lows = {r.name.lower(): next(Version(s.version) for s in r.specifier if s.operator == ">=")
-            for r in RUNTIME + SWEEP}
+            for r in RUNTIME + SWEEP + SIM}
     assert set(pins) == set(lows)
     for name, low in lows.items():
         assert pins[name] == low or (pins[name].release[:len(low.release)] == low.release
@@ -49,7 +51,7 @@ def test_the_lowest_leg_pins_exactly_the_lower_bounds():
 
 def test_the_lock_satisfies_every_bound_and_holds_every_dependency():
     pins = _pins("requirements-lock.txt")
-    for r in RUNTIME + SWEEP + TEST:
+    for r in RUNTIME + SWEEP + SIM + TEST:
         assert r.name.lower() in pins, f"{r.name} missing from requirements-lock.txt"
         assert r.specifier.contains(pins[r.name.lower()]), (r, pins[r.name.lower()])
     assert "trajopt" not in pins
