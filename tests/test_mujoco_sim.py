@@ -245,3 +245,24 @@ def test_bad_engine_or_airframe_names_the_field(write_problem):
         trajopt.load(write_problem(HEAD_ON.format(y=0.0, engine="bullet")))
     with pytest.raises(ProblemError, match="airframe"):
         trajopt.solve(trajopt.load("track_a61_waypoints"), "pid", airframe="x500")
+
+
+@needs_mujoco
+def test_recording_shows_the_flown_bodies_with_their_attitude(tmp_path, write_problem):
+    from trajopt.record import record_results
+    from trajopt.record.read import read_recording
+
+    p = trajopt.load(write_problem(HEAD_ON.format(y=0.3, engine="mujoco")))
+    r = trajopt.solve(p, "pid")
+    record_results([r], path=tmp_path / "f.rrd")
+    data = read_recording(tmp_path / "f.rrd")
+    body = data["/pid/vehicles/1/body"]
+    _, quat = body.values("Transform3D:quaternion")
+    q = np.array(quat).reshape(len(r.t), 4)
+    sign = np.sign(np.sum(q * r.arrays["body_q"][:, 1], axis=-1))[:, None]
+    assert np.abs(q - sign * r.arrays["body_q"][:, 1]).max() < 1e-6  # float32 storage
+    _, trans = body.values("Transform3D:translation")
+    np.testing.assert_allclose(np.array(trans).reshape(len(r.t), 3)[:, :2], r.x[:, 1],
+                               rtol=2e-6, atol=1e-6)
+    assert "Boxes3D:half_sizes" in data["/pid/vehicles/1/body/hull"].static
+    assert "/pid/vehicles/1/reference" in data  # beside the reference

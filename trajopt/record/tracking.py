@@ -7,6 +7,10 @@ Entities under ``/<method>`` besides those of :mod:`.positions`::
     vehicles/<i>/reference/now    where the reference is at the current time
     vehicles/<i>/plan             the planned path before retiming (``x_plan``), static
     vehicles/<i>/measured         what the tracker measured (``y``: noise, held drop-outs)
+    vehicles/<i>/body             a MuJoCo flight's rigid body (``body_x``, ``body_q``): a
+                                  moving Transform3D (translation, quaternion) holding a
+                                  static hull box, two rotor arms and four rotor discs,
+                                  sized to the drone's radius r*
     arena                         the box the drones must stay in (tracking problems)
     metrics/tracking_error/<i>    |x_i(k) - x_ref_i(k)|, metres
     metrics/control_norm/<i>      |u_i(k)|, the commanded acceleration, m/s^2
@@ -33,9 +37,15 @@ from trajopt.record.scene import (
     log_scalar_series,
     pad3,
     palette,
+    time_column,
     with_alpha,
 )
 
+#: Shares of the radius r* a drawn body spans: rotor arm (centre to rotor axis), rotor
+#: disc radius, hull half-width and half-height.
+ARM_SHARE, ROTOR_SHARE, HULL_SHARE, HULL_HEIGHT_SHARE = 0.7, 0.28, 0.22, 0.08
+#: Points on a drawn rotor disc.
+ROTOR_POINTS = 17
 #: Arrays that hold a reference trajectory, in order of preference.
 REFERENCE_ARRAYS = ("x_ref",)
 
@@ -88,6 +98,36 @@ def log_flight_extras(rec: rr.RecordingStream, root: str, t: np.ndarray, result:
                     static=True)
 
 
+def log_bodies(rec: rr.RecordingStream, root: str, t: np.ndarray, result: Result) -> None:
+    """A MuJoCo flight's bodies with their attitude: per drone a moving frame
+    ``vehicles/<i>/body`` (translation: the flown position, in 2D at z = 0 beside the
+    reference; rotation: ``body_q`` scalar-last) and static geometry in it."""
+    bq, bx = result.arrays.get("body_q"), result.arrays.get("body_x")
+    x = np.asarray(result.x, float)
+    if bq is None or bx is None or np.shape(bq)[:2] != x.shape[:2]:
+        return
+    pos = pad3(x) if x.shape[-1] == 2 else np.asarray(bx, float)
+    radii = np.asarray(result.radii if result.radii is not None else
+                       np.full(x.shape[1], 0.1), float)
+    colors = palette(x.shape[1])
+    ring = np.linspace(0, 2 * np.pi, ROTOR_POINTS)
+    for i in range(x.shape[1]):
+        path = entity(root, "vehicles", i, "body")
+        rec.send_columns(path, indexes=[time_column(t)], columns=rr.Transform3D.columns(
+            translation=pos[:, i], quaternion=np.asarray(bq, float)[:, i]))
+        r = float(radii[i])
+        arm = ARM_SHARE * r / np.sqrt(2)
+        tips = np.array([[arm, arm, 0], [-arm, arm, 0], [-arm, -arm, 0], [arm, -arm, 0]])
+        rec.log(entity(root, "vehicles", i, "body", "hull"), rr.Boxes3D(
+            half_sizes=[[HULL_SHARE * r, HULL_SHARE * r, HULL_HEIGHT_SHARE * r]],
+            colors=[colors[i]], fill_mode="solid"), static=True)
+        discs = [tip + ROTOR_SHARE * r * np.c_[np.cos(ring), np.sin(ring), np.zeros_like(ring)]
+                 for tip in tips]
+        rec.log(entity(root, "vehicles", i, "body", "rotors"), rr.LineStrips3D(
+            [tips[[0, 2]], tips[[1, 3]], *discs], colors=[colors[i]],
+            radii=[HULL_HEIGHT_SHARE * r / 4]), static=True)
+
+
 def log_arena(rec: rr.RecordingStream, root: str, problem: object) -> None:
     """The arena box ``arena_lo``..``arena_hi`` (d,) metres as a wireframe (static)."""
     lo, hi = getattr(problem, "arena_lo", None), getattr(problem, "arena_hi", None)
@@ -109,6 +149,7 @@ def log_tracking_result(rec: rr.RecordingStream, result: Result, root: str) -> N
         log_reference(rec, root, np.asarray(result.t, float), x, ref,
                       agent_names(result.problem, x.shape[1]))
     log_flight_extras(rec, root, np.asarray(result.t, float), result)
+    log_bodies(rec, root, np.asarray(result.t, float), result)
     log_arena(rec, root, result.problem)
 
 
@@ -118,7 +159,8 @@ def log_scene(rec: rr.RecordingStream, root: str, problem: object) -> None:
     log_arena(rec, root, problem)
 
 
-__all__ = ["agent_names", "log_reference", "log_scene", "log_tracking_result", "reference_of"]
+__all__ = ["agent_names", "log_bodies", "log_reference", "log_scene", "log_tracking_result",
+           "reference_of"]
 
 
 #: What :func:`trajopt.record.recorder_for` calls for a ``tracking`` result.
