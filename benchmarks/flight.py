@@ -38,6 +38,7 @@ from _report import markdown_table, write_section  # noqa: E402
 from flown import CASE, KINDS, case_problem  # noqa: E402
 
 import trajopt  # noqa: E402
+from trajopt.core.errors import TrajoptError  # noqa: E402
 from trajopt.families.tracking import as_tracking, from_positions  # noqa: E402
 from trajopt.io.bundled import bundled_problems  # noqa: E402
 from trajopt.metrics import evaluate  # noqa: E402
@@ -96,9 +97,12 @@ def bundled_rows(names: list[str], limit: float) -> list[list[Any]]:
     for name in names:
         t0 = time.perf_counter()
         tp = as_tracking(trajopt.load(name))
-        x_plan, targets, method, status = _plan(tp, limit)
-        rows.append(_row(name, tp.n, method, status,
-                         _flights(tp, x_plan, targets, BUNDLED_AIRFRAME)))
+        try:
+            x_plan, targets, method, status = _plan(tp, limit)
+            rows.append(_row(name, tp.n, method, status,
+                             _flights(tp, x_plan, targets, BUNDLED_AIRFRAME)))
+        except TrajoptError as e:  # reported in the table, the benchmark goes on
+            rows.append([name, tp.n, "-", f"error: {e}"[:REASON_CHARS]] + ["-"] * 9)
         print(f"{name}: {time.perf_counter() - t0:.1f} s", flush=True)
     return rows
 

@@ -2,10 +2,11 @@
 
 One MuJoCo model holds the whole team: a free rigid body per drone (the airframe's mass
 and principal inertia, :mod:`trajopt.tracking.airframes`) whose collision geometry is a
-sphere of the drone's physical radius r*, and the problem's obstacles as static geoms
-(balls, boxes, convex polytopes; in 2D extruded to vertical prisms, polygons split into
-triangles). Drone-drone and drone-obstacle contacts are enabled, so a touch is found and
-resolved by the engine itself; its contact list is the judge's.
+sphere of the drone's physical radius r* (a point drone, r* = 0, collides with nothing),
+and the problem's obstacles as static geoms (balls, boxes, convex polytopes; in 2D
+extruded to vertical prisms, polygons split into triangles). Drone-drone and
+drone-obstacle contacts are enabled, so a touch is found and resolved by the engine
+itself; its contact list is the judge's.
 
 Control, per drone:
 
@@ -43,6 +44,8 @@ from trajopt.tracking.tracker import PID, Disturbances, PIDLoop, downwash, measu
 MAX_PHYSICS_DT = 0.002
 #: Half-height of a 2D obstacle's prism, metres: well above and below the flight altitude.
 PRISM_HALF_HEIGHT = 2 * FLIGHT_ALTITUDE
+#: Size of the geom of a point drone (r* = 0), metres: it collides with nothing.
+POINT_GEOM_SIZE = 1e-3
 #: The install hint of every "MuJoCo is missing" error.
 INSTALL_HINT = "pip install -e '.[sim]' (MuJoCo from PyPI)"
 
@@ -151,7 +154,9 @@ def model_xml(starts: np.ndarray, radii: np.ndarray, obstacles: tuple, dim: int,
     bodies = [
         f'<body name="drone{i}" pos="{_v(s)}"><freejoint/>'
         f'<inertial pos="0 0 0" mass="{frame.mass:.9g}" diaginertia="{J}"/>'
-        f'<geom name="hull{i}" type="sphere" size="{float(r):.9g}"/></body>'
+        + (f'<geom name="hull{i}" type="sphere" size="{float(r):.9g}"/>' if r > 0 else
+           f'<geom name="hull{i}" type="sphere" size="{POINT_GEOM_SIZE}" contype="0" '
+           'conaffinity="0"/>') + '</body>'
         for i, (s, r) in enumerate(zip(starts, radii, strict=True))]
     assets: list[str] = []
     for k, ob in enumerate(obstacles):
