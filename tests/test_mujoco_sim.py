@@ -266,3 +266,21 @@ def test_recording_shows_the_flown_bodies_with_their_attitude(tmp_path, write_pr
                                rtol=2e-6, atol=1e-6)
     assert "Boxes3D:half_sizes" in data["/pid/vehicles/1/body/hull"].static
     assert "/pid/vehicles/1/reference" in data  # beside the reference
+
+
+@needs_mujoco
+def test_a_non_convex_polygon_is_its_own_shape_in_the_engine():
+    """An L-shaped obstacle: a drone in its notch (inside the convex hull, outside the
+    polygon) touches nothing; driven into the polygon's arm it touches the obstacle."""
+    from trajopt.models.problem import PolygonObstacle
+
+    ell = PolygonObstacle(name="ell", vertices=np.array(
+        [[0, 0], [2, 0], [2, 0.5], [0.5, 0.5], [0.5, 2], [0, 2]], float))
+    K = 151
+    notch = np.tile([1.5, 1.5], (K, 1, 1))
+    fl = _fly(notch, AIRFRAMES["crazyflie21"], obstacles=(ell,))
+    assert not fl.contacts
+    into = notch.copy()
+    into[:, 0, 1] = np.linspace(1.5, 0.3, K)  # ends 0.2 m inside the arm's top edge
+    fl = _fly(into, AIRFRAMES["crazyflie21"], obstacles=(ell,))
+    assert fl.contacts and set(fl.contacts[0][1:]) == {"drone0", "obstacle ell"}
