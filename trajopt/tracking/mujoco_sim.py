@@ -64,8 +64,8 @@ def require(field_name: str = "--sim") -> Any:
     try:
         import mujoco
     except ImportError:
-        raise SolverNotFound(f"{field_name} mujoco needs the MuJoCo physics engine, which "
-                             f"is not installed; install it with {INSTALL_HINT}") from None
+        raise SolverNotFound(f"the MuJoCo physics engine is not installed ({field_name} = "
+                             f"mujoco asks for it); install it with {INSTALL_HINT}") from None
     return mujoco
 
 
