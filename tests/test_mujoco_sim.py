@@ -284,3 +284,63 @@ def test_a_non_convex_polygon_is_its_own_shape_in_the_engine():
     into[:, 0, 1] = np.linspace(1.5, 0.3, K)  # ends 0.2 m inside the arm's top edge
     fl = _fly(into, AIRFRAMES["crazyflie21"], obstacles=(ell,))
     assert fl.contacts and set(fl.contacts[0][1:]) == {"drone0", "obstacle ell"}
+
+
+TWO_SPACECRAFT = """
+family = "attitudes"
+units = { angle = "deg", length = "m", time = "s" }
+[team]
+max_rate = 30.0
+max_torque = 0.1
+[graph]
+topology = "complete"
+[consensus]
+protocol = "rendezvous"
+dt = 0.2
+max_steps = 50
+[[spacecraft]]
+name = "A"
+q0 = [0.6882, 0.0340, 0.5727, 0.4441]
+inertia = [1.2, 1.0, 0.8]
+w0 = [2.0, -1.0, 0.5]
+[[spacecraft]]
+name = "B"
+q0 = [0.7146, -0.3404, -0.3689, -0.4872]
+inertia = [0.5, 1.4, 1.1]
+w0 = [-0.5, 0.0, 3.0]
+"""
+
+
+@needs_mujoco
+def test_a_plan_of_the_engines_own_motion_flies_with_no_drift(write_problem):
+    """A 'plan' that is itself an engine flight of random torques (each spacecraft its own
+    inertia and w0) flies back exactly: fly_plan hands every body its own inertia, start
+    and torques, and the judge's drift is ~0; the same torques on swapped inertias drift."""
+    from dataclasses import replace
+
+    from trajopt.metrics import evaluate
+    from trajopt.models.result import Outcome, Result
+    from trajopt.tracking.mujoco_bodies import fly_plan, fly_torques
+
+    p = trajopt.load(write_problem(TWO_SPACECRAFT))
+    K = 41
+    t = np.arange(K) * p.dt
+    tau = np.random.default_rng(3).uniform(-0.05, 0.05, (K, 2, 3))
+    made = fly_torques(t, p.q0, p.w0, tau, p.inertias, p.positions)
+    plan = Result(problem=p, method="made", outcome=Outcome.CONVERGED, t=t, q=made.q,
+                  stats={"steps": K - 1}, arrays={"w": made.w, "tau": tau})
+    s = evaluate(fly_plan(plan))
+    assert s["engine"] == "mujoco" and s["method"] == "made+mujoco"
+    # the judge's angle is 2 acos(|q . q'|), which resolves ~3e-8 rad (2e-6 deg) near 0
+    assert s["sim_drift_max_deg"] < 1e-4
+    swapped = replace(plan, q=fly_torques(t, p.q0, p.w0, tau, p.inertias[::-1],
+                                          p.positions).q)
+    assert evaluate(fly_plan(swapped))["sim_drift_max_deg"] > 1.0
+
+
+@needs_mujoco
+def test_an_inertia_no_rigid_body_has_is_a_clear_error(write_problem, capsys):
+    path = write_problem(TWO_SPACECRAFT.replace("[0.5, 1.4, 1.1]", "[0.5, 2.0, 1.1]"))
+    assert main(["track", str(path), "--sim", "mujoco"]) == 2
+    err = capsys.readouterr().err
+    assert "spacecraft[1].inertia" in err and "Traceback" not in err

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trajopt.core import deadline
-from trajopt.core.errors import SolverError
+from trajopt.core.errors import ProblemError, SolverError
 from trajopt.models.result import Result
 from trajopt.tracking.mujoco_sim import require
 
@@ -138,6 +138,24 @@ def fly_torques(t: np.ndarray, q0: np.ndarray, w0: np.ndarray, tau: np.ndarray,
                         sim_wall_s=time.perf_counter() - t0)
 
 
+#: Relative slack of the rigid-body triangle inequality (MuJoCo's own test is exact).
+_TRIANGLE_SLACK = 1e-12
+
+
+def check_inertias(p: object) -> None:
+    """A :class:`ProblemError` naming the spacecraft whose principal inertias break the
+    triangle inequality J_a + J_b >= J_c that every rigid body's moments satisfy (the
+    loader accepts them; a free body in MuJoCo cannot have them)."""
+    for i, J in enumerate(np.asarray(p.inertias, float)):
+        a, b, c = np.sort(J)
+        if a + b < c * (1 - _TRIANGLE_SLACK):
+            raise ProblemError(
+                f"inertia {J.tolist()} of '{p.spacecraft[i].name}' is no rigid body's: its "
+                f"two smaller moments sum to {a + b:g} < {c:g}, so MuJoCo cannot fly it",
+                file=getattr(p, "source", None), field=f"spacecraft[{i}].inertia",
+                fix="give principal moments with J1 + J2 >= J3 for every ordering")
+
+
 def fly_plan(plan: Result) -> Result:
     """An attitude plan's torques flown on free bodies (the problem's inertias, positions,
     q0 and w0): an unjudged :class:`Result` of method ``<plan method>+mujoco`` whose ``q``
@@ -149,6 +167,7 @@ def fly_plan(plan: Result) -> Result:
     if plan.q is None or tau is None:
         raise SolverError(f"the '{plan.method}' plan of {p.name} holds no torques to fly "
                           "(arrays['tau'])")
+    check_inertias(p)
     t0 = time.perf_counter()
     flight = fly_torques(plan.t, plan.q[0], np.asarray(p.w0, float), np.asarray(tau, float),
                          np.asarray(p.inertias, float), np.asarray(p.positions, float))
