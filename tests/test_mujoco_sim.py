@@ -219,7 +219,7 @@ def test_track_cli_flies_a_waypoints_file_and_an_attitudes_plan(capsys):
     # the flown end is 0.33 deg from the target (tolerance 0.25 deg): 'stalled', exit 1
     assert main(["track", "att_4_5_1_rendezvous", "--sim", "mujoco", "--json"]) in (0, 1)
     s = json.loads(capsys.readouterr().out)
-    assert s["method"] == "relax+mujoco" and s["engine"] == "mujoco"
+    assert s["method"] == "relax-mujoco" and s["engine"] == "mujoco"
     assert s["status"] in ("reached", "stalled") and s["max_violation"] == 0
     assert 0 < s["sim_drift_max_deg"] < 5.0  # the relax planner's Euler model, per step
     assert s["consensus_error_deg"] < 1.0
@@ -330,7 +330,7 @@ def test_a_plan_of_the_engines_own_motion_flies_with_no_drift(write_problem):
     plan = Result(problem=p, method="made", outcome=Outcome.CONVERGED, t=t, q=made.q,
                   stats={"steps": K - 1}, arrays={"w": made.w, "tau": tau})
     s = evaluate(fly_plan(plan))
-    assert s["engine"] == "mujoco" and s["method"] == "made+mujoco"
+    assert s["engine"] == "mujoco" and s["method"] == "made-mujoco"
     # the judge's angle is 2 acos(|q . q'|), which resolves ~3e-8 rad (2e-6 deg) near 0
     assert s["sim_drift_max_deg"] < 1e-4
     swapped = replace(plan, q=fly_torques(t, p.q0, p.w0, tau, p.inertias[::-1],
@@ -344,3 +344,15 @@ def test_an_inertia_no_rigid_body_has_is_a_clear_error(write_problem, capsys):
     assert main(["track", str(path), "--sim", "mujoco"]) == 2
     err = capsys.readouterr().err
     assert "spacecraft[1].inertia" in err and "Traceback" not in err
+
+
+@needs_mujoco
+def test_an_attitudes_recording_holds_the_plan_beside_the_flight(tmp_path, capsys):
+    from trajopt.record.read import read_recording
+
+    out = tmp_path / "a.rrd"
+    assert main(["track", "att_4_5_5_consensus_plumes", "--sim", "mujoco", "--record",
+                 str(out)]) in (0, 1)
+    assert f"recording: {out}" in capsys.readouterr().out
+    data = read_recording(out)
+    assert "/relax/spacecraft/0" in data and "/relax-mujoco/spacecraft/0" in data

@@ -15,7 +15,7 @@ import argparse
 
 from trajopt import api
 from trajopt.cli import add_time_limit, finish_run, live_hook_of
-from trajopt.cli.outputs import check_outputs
+from trajopt.cli.outputs import check_outputs, print_outputs
 from trajopt.core.errors import ProblemError
 from trajopt.families.tracking import ENGINES, as_tracking
 from trajopt.io.loader import load
@@ -77,6 +77,14 @@ def _track_bodies(p: Problem, args: argparse.Namespace) -> int:
                      time_limit=args.time_limit)
     r = fly_plan(plan)
     evaluate(r)
+    if args.record or args.stream:  # the plan beside the flight: entities <m>/, <m>-mujoco/
+        from trajopt import record
+
+        record.record_results([plan, r], path=args.record, stream=args.stream)
+        code = finish_run(r, argparse.Namespace(**{**vars(args), "record": None,
+                                                   "stream": False, "out": args.out}))
+        print_outputs(argparse.Namespace(**{**vars(args), "out": None}))  # the recording
+        return code
     return finish_run(r, args)
 
 

@@ -158,7 +158,7 @@ def check_inertias(p: object) -> None:
 
 def fly_plan(plan: Result) -> Result:
     """An attitude plan's torques flown on free bodies (the problem's inertias, positions,
-    q0 and w0): an unjudged :class:`Result` of method ``<plan method>+mujoco`` whose ``q``
+    q0 and w0): an unjudged :class:`Result` of method ``<plan method>-mujoco`` whose ``q``
     is the flown attitudes at the plan's times, ``arrays`` the flown ``w``, the plan's
     ``tau``, ``q_plan`` and ``w_plan``, ``parts["plan"]`` the plan, and ``stats["engine"]
     = "mujoco"`` (the attitudes judge then adds the drift fields)."""
@@ -174,7 +174,7 @@ def fly_plan(plan: Result) -> Result:
     stats = {"steps": len(plan.t) - 1, "engine": "mujoco", "plan_method": plan.method,
              "sim_real_time_factor": flight.real_time_factor,
              "sim_physics_steps": flight.physics_steps, "sim_wall_s": flight.sim_wall_s}
-    return Result(problem=p, method=f"{plan.method}+mujoco", outcome=plan.outcome,
+    return Result(problem=p, method=f"{plan.method}-mujoco", outcome=plan.outcome,
                   t=np.asarray(plan.t, float), q=flight.q, targets=plan.targets,
                   solve_wall_s=plan.solve_wall_s + time.perf_counter() - t0, stats=stats,
                   message=plan.message, parts={"plan": plan},
