@@ -107,6 +107,31 @@ class ConvexObstacle:
         """Vertex arrays of the convex pieces whose union it is: itself."""
         return [np.asarray(self.vertices, float)]
 
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Corners (lo, hi) (d,) of its axis-aligned bounding box, metres."""
+        return self.lo, self.hi
+
+    def convex_parts(self) -> list[ConvexObstacle]:
+        """Convex obstacles whose union it is: itself."""
+        return [self]
+
+    def segments_separation(self, a: np.ndarray, b: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A plane separating each segment ``a[k]``-``b[k]`` (m, d) from the polytope,
+        through its point nearest the segment: distances along the normal (m,) (0 where
+        they meet), unit normals (m, d) from the nearest polytope point towards the
+        segment (where they meet: from the centre towards the segment's midpoint) and
+        the polytope's nearest points (m, d), metres."""
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        _, p, q = segment_nearest(a, b, self)
+        nrm = unit_or(p - q, 0.5 * (a + b) - self.center)
+        return np.einsum("md,md->m", nrm, p - q), nrm, q
+
+    def nearest_on_pieces(self, x: np.ndarray) -> np.ndarray:
+        """Nearest points (n, 1, d) of the polytope to each position of ``x`` (n, d)
+        (the position itself inside), metres."""
+        return point_nearest(x, self)[1][:, None, :]
+
 
 def _frozen(a: np.ndarray, dtype: type = float) -> np.ndarray:
     out = np.array(a, dtype=dtype, copy=True)
@@ -242,6 +267,35 @@ def min_norm_on_segments(d0: np.ndarray, d1: np.ndarray) -> np.ndarray:
         s = np.where(ee > 0, -np.einsum("...i,...i->...", d0, e) / ee, 0.0)
     s = np.clip(s, 0.0, 1.0)
     return np.linalg.norm(d0 + s[..., None] * e, axis=-1)
+
+
+def closest_on_segments(d0: np.ndarray, d1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Point of each segment ``d0``-``d1`` (..., d) nearest the origin and its norm, metres
+    (the minimiser of :func:`min_norm_on_segments`)."""
+    e = d1 - d0
+    ee = np.einsum("...i,...i->...", e, e)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(ee > 0, -np.einsum("...i,...i->...", d0, e) / ee, 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    c = d0 + s[..., None] * e
+    return c, np.linalg.norm(c, axis=-1)
+
+
+#: Vectors shorter than this have no direction of their own (:func:`unit_or`), metres.
+SHORT_VECTOR = 1e-9
+#: Fallback vectors shorter than this are replaced by the first axis, metres.
+SHORT_FALLBACK = 1e-12
+
+
+def unit_or(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Rows of ``v`` (m, d) normalised; rows shorter than :data:`SHORT_VECTOR` take the
+    direction of ``fallback`` (m, d), and where that is shorter than
+    :data:`SHORT_FALLBACK` too, the first axis (deterministic)."""
+    nv = np.linalg.norm(v, axis=1, keepdims=True)
+    nf = np.linalg.norm(fallback, axis=1, keepdims=True)
+    f = np.where(nf > SHORT_FALLBACK, fallback / np.maximum(nf, 1e-300), 0.0)
+    f[nf[:, 0] <= SHORT_FALLBACK, 0] = 1.0
+    return np.where(nv > SHORT_VECTOR, v / np.maximum(nv, 1e-300), f)
 
 
 def closest_segment_segment(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray

@@ -1,10 +1,11 @@
 """Judging trajectories of vehicles in 2D/3D (positions, tracking and any family whose
 result holds ``x`` (K, n, d) in metres with radii).
 
-Clearances are measured on the continuous straight segments between samples: for two
-vehicles moving linearly during an interval the closest approach is found in closed form
-(:func:`trajopt.models.geometry.min_norm_on_segments`); for a static obstacle the distance from
-the segment to the obstacle.
+Clearances are measured on the continuous straight segments between samples, by the one
+clearance geometry (:mod:`trajopt.models.geometry`, never a planner's code): for two
+vehicles moving linearly during an interval the closest approach in closed form, for the
+pairs a k-d tree on the swept segments finds (never all pairs of a big team); for a
+static obstacle the exact distance from the segment to the obstacle.
 """
 
 from __future__ import annotations
@@ -14,7 +15,12 @@ from typing import Any
 import numpy as np
 
 from trajopt.metrics import NO_UNIT, Measures
-from trajopt.models.geometry import min_norm_on_segments, path_length, segments_obstacle_distance
+from trajopt.models.geometry import (
+    all_pair_clearances,
+    obstacle_clearances,
+    pair_clearance_stats,
+    path_length,
+)
 from trajopt.models.problem import Obstacle
 from trajopt.models.result import Result
 
@@ -39,16 +45,9 @@ def units(problem: Any) -> dict[str, str]:
     return {}
 
 
-#: Intervals processed at once in the pairwise clearance (bounds memory for big teams).
-_CHUNK = 256
-#: Pair-intervals processed at once: the chunk of intervals shrinks for big teams so that
-#: its arrays stay near 100 MB (1000 vehicles: 499 500 pairs; 256 intervals of them were
-#: a 1.9 GiB array, and the (K-1, P) result 4 GB over 1000 steps)
-_CHUNK_PAIRS = 2_000_000
-
-
 def pair_clearances(x: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closest approach minus the radii sum for every pair and interval.
+    """Closest approach minus the radii sum for every pair and interval (all pairs: for
+    small teams; the verdict uses the candidate search of :func:`clearance_fields`).
 
     Parameters
     ----------
@@ -62,44 +61,7 @@ def pair_clearances(x: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, np.nd
     (clearance, pairs): clearance of shape (K-1, P) in metres for the P = n(n-1)/2 pairs
     listed in ``pairs`` (P, 2); at K = 1 the single sample is used.
     """
-    K, n, _ = x.shape
-    iu, ju = np.triu_indices(n, 1)
-    out = np.empty((max(K - 1, 1), iu.size))
-    for s, e, c in _pair_clearance_chunks(x, radii, iu, ju):
-        out[s:e] = c
-    return out, np.stack([iu, ju], 1)
-
-
-def _pair_clearance_chunks(x: np.ndarray, radii: np.ndarray, iu: np.ndarray, ju: np.ndarray):
-    """(first interval, end interval, clearance (e - s, P)) over chunks of intervals of
-    at most :data:`_CHUNK_PAIRS` pair-intervals (one chunk of the single sample at K = 1)."""
-    K = x.shape[0]
-    rsum = radii[iu] + radii[ju]
-    if K == 1:
-        yield 0, 1, np.linalg.norm(x[0, iu] - x[0, ju], axis=-1)[None, :] - rsum
-        return
-    step = max(1, min(_CHUNK, _CHUNK_PAIRS // max(iu.size, 1)))
-    for s in range(0, K - 1, step):
-        e = min(K - 1, s + step)
-        d0 = x[s:e, iu] - x[s:e, ju]
-        d1 = x[s + 1:e + 1, iu] - x[s + 1:e + 1, ju]
-        yield s, e, min_norm_on_segments(d0, d1) - rsum
-
-
-def obstacle_clearances(x: np.ndarray, radii: np.ndarray, obstacles: tuple[Obstacle, ...]
-                        ) -> np.ndarray:
-    """Distance from every vehicle segment to every obstacle minus the vehicle radius.
-
-    Returns shape (K-1, n, m) (or (1, n, m) for a single sample), metres.
-    """
-    K, n, d = x.shape
-    a = x[:-1] if K > 1 else x
-    b = x[1:] if K > 1 else x
-    out = np.empty((a.shape[0], n, len(obstacles)))
-    for j, ob in enumerate(obstacles):
-        dist = segments_obstacle_distance(a.reshape(-1, d), b.reshape(-1, d), ob)
-        out[:, :, j] = dist.reshape(a.shape[0], n) - radii[None, :]
-    return out
+    return all_pair_clearances(x, np.asarray(radii, float))
 
 
 def clearance_fields(x: np.ndarray, radii: np.ndarray, kept_radii: np.ndarray,
@@ -112,25 +74,27 @@ def clearance_fields(x: np.ndarray, radii: np.ndarray, kept_radii: np.ndarray,
     where it is the thesis's detection width), both metres on the continuous segments.
     ``collisions`` counts (pair or vehicle-obstacle) x interval combinations with negative
     clearance. Obstacles have no safety width: the safety clearance to an obstacle uses the
-    vehicle's kept radius alone.
+    vehicle's kept radius alone. Pairs are measured only where they can come near
+    (:func:`trajopt.models.geometry.pair_clearance_stats`: a k-d tree on the swept
+    segments, exact minimum), so a team of thousands is judged without all its pairs.
     """
+    radii = np.asarray(radii, float)
+    kept_radii = np.asarray(kept_radii, float)
     mins, minsafe, collisions = [np.inf], [np.inf], 0
-    if x.shape[1] > 1:  # reduced chunk by chunk: no (K-1, P) array for big teams
-        i, j = np.triu_indices(x.shape[1], 1)
-        shift = (radii[i] + radii[j]) - (kept_radii[i] + kept_radii[j])
-        for _s, _e, c in _pair_clearance_chunks(x, radii, i, j):
-            mins.append(float(c.min()))
-            minsafe.append(float((c + shift).min()))
-            collisions += int((c < 0).sum())
+    if x.shape[1] > 1:
+        st = pair_clearance_stats(x, radii, kept_radii)
+        mins.append(st["min_clearance"])
+        minsafe.append(st["min_safety_clearance"])
+        collisions += st["collisions"]
     if obstacles:
         c = obstacle_clearances(x, radii, obstacles)
         mins.append(float(c.min()))
         minsafe.append(float((c + radii[None, :, None] - kept_radii[None, :, None]).min()))
         collisions += int((c < 0).sum())
-    return {
-        "min_clearance": min(mins),
+    return {  # np.min: a NaN (a non-finite position) is reported, not hidden
+        "min_clearance": float(np.min(mins)),
         "collisions": collisions,
-        "min_safety_clearance": min(minsafe),
+        "min_safety_clearance": float(np.min(minsafe)),
     }
 
 
@@ -166,12 +130,11 @@ def worst_safety_entry(t: np.ndarray, x: np.ndarray, kept_radii: np.ndarray,
         return float(t[min(k, K - 1)])
 
     if x.shape[1] > 1:
-        i, j = np.triu_indices(x.shape[1], 1)
-        for s, _e, c in _pair_clearance_chunks(x, kept_radii, i, j):
-            k, m = np.unravel_index(int(np.argmin(c)), c.shape)
-            if c[k, m] < worst:
-                worst = float(c[k, m])
-                where = (f"'{names[i[m]]}' and '{names[j[m]]}' at t = {at(s + k):.4g} s")
+        st = pair_clearance_stats(x, kept_radii, kept_radii)
+        if st["worst_safety"] is not None and st["min_clearance"] < worst:
+            k, i, j = st["worst_safety"]
+            worst = st["min_clearance"]
+            where = f"'{names[i]}' and '{names[j]}' at t = {at(k):.4g} s"
     if obstacles:
         c = obstacle_clearances(x, kept_radii, obstacles)
         k, a, b = np.unravel_index(int(np.argmin(c)), c.shape)

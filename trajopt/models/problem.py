@@ -11,6 +11,7 @@ scalar-last ``[x, y, z, w]``; arrays are read-only NumPy arrays.
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -105,6 +106,35 @@ class SphereObstacle:
         """A ball has no vertex pieces (its guards are separations, not half-spaces)."""
         raise TypeError(f"{self!r} is not a polygon or a box")
 
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Corners (lo, hi) (d,) of its axis-aligned bounding box, metres."""
+        c = np.asarray(self.center, float)
+        return c - self.radius, c + self.radius
+
+    def convex_parts(self) -> list[SphereObstacle]:
+        """Convex obstacles whose union it is: itself."""
+        return [self]
+
+    def segments_separation(self, a: np.ndarray, b: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A plane separating each segment ``a[k]``-``b[k]`` (m, d) from the ball, through
+        its surface point nearest the segment (see
+        :func:`trajopt.models.geometry.segments_separation`): signed distances (m,)
+        (negative: the segment enters the ball that deep), unit normals (m, d) away
+        from the ball and the surface points (m, d), metres."""
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        c, _ = _poly.closest_on_segments(a - self.center, b - self.center)
+        nrm = _poly.unit_or(c, 0.5 * (a + b) - self.center)
+        return (np.einsum("md,md->m", nrm, c) - self.radius, nrm,
+                self.center + self.radius * nrm)
+
+    def nearest_on_pieces(self, x: np.ndarray) -> np.ndarray:
+        """Nearest points (n, 1, d) of the ball to each position of ``x`` (n, d) (the
+        position itself inside), metres."""
+        r = x[:, None, :] - np.asarray(self.center, float)[None, None]
+        nr = np.linalg.norm(r, axis=-1, keepdims=True)
+        return self.center + r / np.where(nr > 0, nr, 1.0) * np.minimum(nr, self.radius)
+
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class PolygonObstacle:
@@ -161,6 +191,32 @@ class PolygonObstacle:
         tris = shapely.constrained_delaunay_triangles(poly)
         return [np.asarray(t.exterior.coords)[:-1] for t in tris.geoms]
 
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Corners (lo, hi) (2,) of its axis-aligned bounding box, metres."""
+        v = np.asarray(self.vertices, float)
+        return v.min(axis=0), v.max(axis=0)
+
+    def convex_parts(self) -> list[ConvexObstacle]:
+        """Convex polygons whose union it is (:meth:`pieces`), as exact
+        :class:`~trajopt.maths.obstacles.ConvexObstacle` (cached per polygon)."""
+        try:
+            return _PARTS[self]
+        except KeyError:
+            pass
+        out = [_poly.from_vertices(self.name, v, kind="polygon") for v in self.pieces()]
+        _PARTS[self] = out
+        return out
+
+    def nearest_on_pieces(self, x: np.ndarray) -> np.ndarray:
+        """Nearest points (n, m, d) of each of its m edges (the closed outline) to each
+        position of ``x`` (n, d), metres (a point inside is not on an edge: the safety
+        layer's pieces are the outline's segments)."""
+        a = np.asarray(self.vertices, float)
+        e = np.roll(a, -1, axis=0) - a
+        t = np.einsum("nmd,md->nm", x[:, None, :] - a[None], e) / np.einsum(
+            "md,md->m", e, e)[None]
+        return a[None] + np.clip(t, 0.0, 1.0)[..., None] * e[None]
+
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class BoxObstacle:
@@ -203,14 +259,33 @@ class BoxObstacle:
         corners = np.array(np.meshgrid(*[[0, 1]] * d, indexing="ij")).reshape(d, -1).T
         return [np.where(corners == 1, self.hi, self.lo)]
 
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Its corners (lo, hi) (d,), metres."""
+        return np.asarray(self.lo, float), np.asarray(self.hi, float)
+
+    def convex_parts(self) -> list[ConvexObstacle]:
+        """The box as one exact :class:`~trajopt.maths.obstacles.ConvexObstacle`."""
+        return [_poly.box_polytope(self)]
+
+    def nearest_on_pieces(self, x: np.ndarray) -> np.ndarray:
+        """Nearest points (n, 1, d) of the box to each position of ``x`` (n, d), metres."""
+        return np.clip(x[:, None, :], self.lo[None], self.hi[None])
+
 
 from trajopt.maths import obstacles as _poly  # noqa: E402
 from trajopt.maths.obstacles import ConvexObstacle  # noqa: E402  (oriented boxes, convex polytopes)
 
+#: A polygon's convex parts, computed once per polygon object.
+_PARTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
 #: A static obstacle. Every kind answers for itself (no ``isinstance`` chains in the
 #: geometry): ``distance(p) -> float``, ``segments_distance(a, b) -> (m,)``,
-#: ``nearest(p) -> (point, distance)`` and ``pieces() -> [vertices (k, d)]`` (its convex
-#: pieces; a ball has none), all exact, metres (:mod:`trajopt.models.geometry`).
+#: ``nearest(p) -> (point, distance)``, ``pieces() -> [vertices (k, d)]`` (its convex
+#: pieces; a ball has none), ``bounds() -> (lo, hi)`` (its axis-aligned bounding box),
+#: ``convex_parts()`` (convex obstacles -- balls and polytopes -- whose union it is; each
+#: answers ``segments_separation(a, b) -> (distance, normal, point)``, the plane through
+#: its nearest point) and ``nearest_on_pieces(x) -> (n, k, d)`` (the safety layer's
+#: nearest points), all exact, metres (:mod:`trajopt.models.geometry`).
 Obstacle = SphereObstacle | PolygonObstacle | BoxObstacle | ConvexObstacle
 
 

@@ -27,7 +27,7 @@ import numpy as np
 import rerun as rr
 
 from trajopt import families
-from trajopt.metrics.positions import obstacle_clearances, pair_clearances
+from trajopt.models.geometry import obstacle_clearances, pair_clearance_minima
 from trajopt.models.problem import BoxObstacle, ConvexObstacle, PolygonObstacle, SphereObstacle
 from trajopt.models.result import Result
 from trajopt.record.scene import (
@@ -200,8 +200,9 @@ def clearance_series(x: np.ndarray, radii: np.ndarray, obstacles: Sequence[objec
     """Clearances over time, each of shape (K,) metres (NaN where there is nothing to measure).
 
     Entry 0 is measured at the first sample; entry k >= 1 is the minimum over the straight
-    segment from sample k-1 to k (the continuous check of :mod:`trajopt.metrics.positions`),
-    so the minimum of ``min_clearance`` is the summary's ``min_clearance``.
+    segment from sample k-1 to k (the continuous check of :mod:`trajopt.models.geometry`,
+    the judge's: the pairs a k-d tree on the swept segments finds, each interval's exact
+    minimum), so the minimum of ``min_clearance`` is the summary's ``min_clearance``.
 
     Returns
     -------
@@ -213,9 +214,9 @@ def clearance_series(x: np.ndarray, radii: np.ndarray, obstacles: Sequence[objec
     out = {"min_pair_clearance": np.full(K, np.nan), "min_obstacle_clearance": np.full(K, np.nan)}
     obs = tuple(o for o in obstacles if isinstance(o, EUCLIDEAN_OBSTACLES))
     if n > 1:
-        out["min_pair_clearance"][0] = pair_clearances(x[:1], radii)[0].min()
+        out["min_pair_clearance"][0] = pair_clearance_minima(x[:1], radii)[0]
         if K > 1:
-            out["min_pair_clearance"][1:] = pair_clearances(x, radii)[0].min(axis=1)
+            out["min_pair_clearance"][1:] = pair_clearance_minima(x, radii)
     if obs:
         out["min_obstacle_clearance"][0] = obstacle_clearances(x[:1], radii, obs)[0].min()
         if K > 1:
