@@ -40,16 +40,16 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
-
 from trajopt.backends import ConicProgram
-from trajopt.models.problem import (
-    BoxObstacle,
-    ConvexObstacle,
-    Obstacle,
-    PolygonObstacle,
-    SphereObstacle,
+from trajopt.maths.obstacles import unit_or
+from trajopt.models.geometry import (
+    box_gaps,
+    closest_on_segments,
+    convex_parts,
+    swept_pairs,
 )
+from trajopt.models.geometry import segment_collisions as _segment_collisions
+from trajopt.models.problem import Obstacle
 
 #: Step cones use S s_i (1 - STEP_MARGIN), so that a solver's tolerance stays within the
 #: metrics' relative tolerance on the step bound.
@@ -59,31 +59,11 @@ STEP_MARGIN = 1e-7
 SLACK_BAND = 1e-3
 
 
-def closest_on_segments(d0: np.ndarray, d1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Point of each segment ``d0``-``d1`` (..., d) nearest the origin and its norm."""
-    e = d1 - d0
-    ee = np.einsum("...i,...i->...", e, e)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        s = np.where(ee > 0, -np.einsum("...i,...i->...", d0, e) / ee, 0.0)
-    s = np.clip(s, 0.0, 1.0)
-    c = d0 + s[..., None] * e
-    return c, np.linalg.norm(c, axis=-1)
-
-
 def reach(trust: float, d: int) -> float:
     """Largest change of a relative position on a segment when every knot moves within
     the trust region |x - xbar| <= ``trust`` (Euclidean), metres (``d`` is unused: the
     bound is the same in 2D and 3D)."""
     return 2.0 * trust
-
-
-def unit_or(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """Rows of ``v`` (m, d) normalised; rows shorter than 1e-9 take ``fallback`` (m, d)."""
-    nv = np.linalg.norm(v, axis=1, keepdims=True)
-    nf = np.linalg.norm(fallback, axis=1, keepdims=True)
-    f = np.where(nf > 1e-12, fallback / np.maximum(nf, 1e-300), 0.0)
-    f[nf[:, 0] <= 1e-12, 0] = 1.0
-    return np.where(nv > 1e-9, v / np.maximum(nv, 1e-300), f)
 
 
 @dataclass
@@ -140,9 +120,11 @@ class Cuts:
 def pair_cuts(knots: np.ndarray, sigma: np.ndarray, extra: float, margin: float,
               subset: np.ndarray | None = None) -> Cuts:
     """Pair half-spaces for every interval and pair of ``knots`` (M+1, n, d) whose relative
-    segment comes closer than ``sigma`` (n, n) plus ``extra`` (found with a k-d tree on the
-    segment midpoints); the wanted value is sigma + margin. With ``subset`` only the pairs
-    with an agent in it, listed with that agent as ``i``."""
+    segment comes closer than ``sigma`` (n, n) plus ``extra`` (the candidates from the
+    swept-segment k-d tree search, :func:`trajopt.models.geometry.swept_pairs`, which
+    misses no such pair; then the exact closest approach); the wanted value is sigma +
+    margin. With ``subset`` (ascending) only the pairs with an agent in it, listed with that
+    agent as ``i``. Cuts come in (k, i, j) order."""
     M1, n, d = knots.shape
     smax = float(sigma.max()) if n > 1 else 0.0
     ks, iis, js = [], [], []
@@ -150,20 +132,14 @@ def pair_cuts(knots: np.ndarray, sigma: np.ndarray, extra: float, margin: float,
     if subset is not None:
         inside[subset] = True
     for k in range(M1 - 1):
-        a, b = knots[k], knots[k + 1]
-        mid, half = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
-        r = smax + extra + 2 * half.max() + 1e-9
-        tree = cKDTree(mid)
-        if subset is None:
-            pr = tree.query_pairs(r, output_type="ndarray")
-        else:
-            lists = tree.query_ball_point(mid[subset], r)
-            cnt = np.fromiter((len(x) for x in lists), int, len(lists))
-            pi = np.repeat(subset, cnt)
-            pj = np.fromiter((y for x in lists for y in x), int, int(cnt.sum()))
-            keep = (pj != pi) & (~inside[pj] | (pi < pj))
-            pr = np.stack([pi[keep], pj[keep]], axis=1)
-        if pr.size:
+        pr = swept_pairs(knots[k:k + 2], 0.5 * (smax + extra))
+        if subset is not None and len(pr):
+            a, b = pr[:, 0], pr[:, 1]
+            pr = pr[inside[a] | inside[b]]
+            flip = ~inside[pr[:, 0]]             # the agent in the subset first
+            pr[flip] = pr[flip][:, ::-1]
+            pr = pr[np.lexsort((pr[:, 1], pr[:, 0]))]
+        if len(pr):
             ks.append(np.full(len(pr), k))
             iis.append(pr[:, 0])
             js.append(pr[:, 1])
@@ -183,54 +159,24 @@ def pair_cuts(knots: np.ndarray, sigma: np.ndarray, extra: float, margin: float,
     return Cuts(k, i, j, nrm, rhs, np.einsum("md,md->m", nrm, c), want)
 
 
-def _segment_polygon_nearest(a: np.ndarray, b: np.ndarray, piece: np.ndarray
-                             ) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest points (segment point, polygon point) for 2D segments and a convex piece."""
-    import shapely
-
-    lines = shapely.linestrings(np.stack([a, b], axis=1))
-    sl = shapely.shortest_line(lines, shapely.Polygon(piece))
-    co = shapely.get_coordinates(sl).reshape(-1, 2, 2)
-    return co[:, 0], co[:, 1]
-
-
-def obstacle_cuts(knots: np.ndarray, rho: np.ndarray, pieces: list[tuple[Obstacle, object]],
+def obstacle_cuts(knots: np.ndarray, rho: np.ndarray, pieces: list,
                   extra: float, margin: float) -> Cuts:
     """Half-spaces keeping every agent's knot segments at least ``rho`` (n,) from each
-    obstacle piece it comes within ``extra`` of: the plane through the nearest obstacle
-    point, normal to the nearest-point pair (spheres, boxes, convex polygon pieces)."""
+    convex obstacle part (``pieces``: :func:`obstacle_pieces`) whose bounding box comes
+    within ``extra`` of the segment's: the plane through the part's nearest point, as the
+    part answers it (``segments_separation``: balls and exact polytopes alike)."""
     M1, n, d = knots.shape
     a, b = knots[:-1].reshape(-1, d), knots[1:].reshape(-1, d)
     kk, ii = np.divmod(np.arange(a.shape[0]), n)
+    lo_all = np.min(np.stack([a, b]), axis=0)
+    hi_all = np.max(np.stack([a, b]), axis=0)
     parts = []
-    for ob, piece in pieces:
-        if isinstance(ob, SphereObstacle):
-            c, dc = closest_on_segments(a - ob.center, b - ob.center)
-            sel = dc - ob.radius < rho[ii] + extra
-            mids = 0.5 * (a[sel] + b[sel]) - ob.center
-            nrm = unit_or(c[sel], mids)
-            q = ob.center + ob.radius * nrm
-            dist = np.einsum("md,md->m", nrm, c[sel]) - ob.radius
-        else:
-            lo_all = np.min(np.stack([a, b]), axis=0)
-            hi_all = np.max(np.stack([a, b]), axis=0)
-            plo, phi = np.min(piece, axis=0), np.max(piece, axis=0)
-            gap = np.maximum(0, np.maximum(plo - hi_all, lo_all - phi))
-            sel = np.linalg.norm(gap, axis=1) < rho[ii] + extra
-            if not sel.any():
-                continue
-            if isinstance(ob, BoxObstacle | ConvexObstacle):  # exact (trajopt.maths.obstacles)
-                from trajopt.maths.obstacles import box_polytope, segment_nearest
-
-                poly = box_polytope(ob) if isinstance(ob, BoxObstacle) else ob
-                _, p, q = segment_nearest(a[sel], b[sel], poly)
-            else:
-                p, q = _segment_polygon_nearest(a[sel], b[sel], piece)
-            centre = piece.mean(axis=0)
-            nrm = unit_or(p - q, 0.5 * (a[sel] + b[sel]) - centre)
-            dist = np.einsum("md,md->m", nrm, p - q)
+    for part in pieces:
+        plo, phi = part.bounds()
+        sel = box_gaps(lo_all, hi_all, plo, phi) < rho[ii] + extra
         if not sel.any():
             continue
+        dist, nrm, q = part.segments_separation(a[sel], b[sel])
         want = rho[ii[sel]]
         rhs = np.einsum("md,md->m", nrm, q) + want + margin
         parts.append(Cuts(kk[sel], ii[sel], np.full(sel.sum(), -1), nrm,
@@ -238,20 +184,10 @@ def obstacle_cuts(knots: np.ndarray, rho: np.ndarray, pieces: list[tuple[Obstacl
     return Cuts.concat(parts) if parts else Cuts.empty(d)
 
 
-def obstacle_pieces(obstacles: tuple[Obstacle, ...]) -> list[tuple[Obstacle, object]]:
-    """(obstacle, convex piece vertices or None) for every obstacle: spheres whole, boxes
-    as their corners, polygons split into convex pieces."""
-    from trajopt.formulations.positions_nlp import convex_pieces
-
-    out: list[tuple[Obstacle, object]] = []
-    for ob in obstacles:
-        if isinstance(ob, SphereObstacle):
-            out.append((ob, None))
-        elif isinstance(ob, (BoxObstacle, PolygonObstacle, ConvexObstacle)):
-            out.extend((ob, pc) for pc in convex_pieces(ob))
-        else:
-            raise TypeError(f"unknown obstacle {ob!r}")
-    return out
+def obstacle_pieces(obstacles: tuple[Obstacle, ...]) -> list:
+    """The convex parts (balls and exact polytopes; a polygon's convex pieces) of every
+    obstacle, in order (:func:`trajopt.models.geometry.convex_parts`)."""
+    return convex_parts(obstacles)
 
 
 @dataclass
@@ -449,18 +385,7 @@ def retime(knots: np.ndarray, stride: int, step: np.ndarray, shortest: bool = Fa
 def segment_collisions(x: np.ndarray, radii: np.ndarray, obstacles: tuple[Obstacle, ...] = ()
                        ) -> tuple[int, float]:
     """(pair and obstacle intervals closer than ``radii`` (n,), the smallest clearance in
-    metres, inf when nothing is near) on the straight segments between the samples of
-    ``x`` (K, n, d), every agent moving at constant speed on each (the closest approach in
-    closed form; pairs found with a k-d tree per interval)."""
-    rho = np.asarray(radii, float)
-    x = np.asarray(x, float)
-    if x.shape[0] == 1:
-        x = np.concatenate([x, x])
-    cuts = [pair_cuts(x, rho[:, None] + rho[None, :], 0.0, 0.0)]
-    if obstacles:
-        cuts.append(obstacle_cuts(x, rho, obstacle_pieces(obstacles), 0.0, 0.0))
-    c = Cuts.concat(cuts)
-    if c.k.size == 0:
-        return 0, float("inf")
-    gap = c.dist - c.want
-    return int((gap < 0).sum()), float(gap.min())
+    metres) on the straight segments between the samples of ``x`` (K, n, d), every agent
+    moving at constant speed on each: the judge's geometry
+    (:func:`trajopt.models.geometry.segment_collisions`)."""
+    return _segment_collisions(x, radii, obstacles)

@@ -386,6 +386,23 @@ def box_gaps(lo: np.ndarray, hi: np.ndarray, blo: np.ndarray, bhi: np.ndarray) -
     return np.sqrt(np.einsum("...d,...d->...", g, g))
 
 
+def segment_collisions(x: np.ndarray, radii: np.ndarray, obstacles: Sequence[Obstacle] = ()
+                       ) -> tuple[int, float]:
+    """(pair and vehicle-obstacle intervals closer than ``radii`` (n,), the smallest
+    clearance in metres, inf for a lone vehicle without obstacles) on the straight
+    segments between the samples of ``x`` (K, n, d) (K = 1: the one sample), exact:
+    the guard a planner keeps before it calls a trajectory a plan."""
+    x = np.asarray(x, float)
+    rho = np.asarray(radii, float)
+    st = pair_clearance_stats(x, rho, rho)
+    bad, low = st["collisions"], st["min_clearance"]
+    if len(obstacles):
+        c = obstacle_clearances(x, rho, obstacles)
+        bad += int((c < 0).sum())
+        low = min(low, float(c.min()))
+    return bad, low
+
+
 def convex_parts(obstacles: Sequence[Obstacle]) -> list[Any]:
     """Convex obstacles (balls and exact polytopes) whose union is ``obstacles``, in order
     (``ob.convex_parts()``): each answers ``bounds()`` and ``segments_separation(a, b)``."""
