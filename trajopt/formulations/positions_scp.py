@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+
 from trajopt.backends import ConicProgram
 from trajopt.maths.obstacles import unit_or
 from trajopt.models.geometry import (
