@@ -5,8 +5,8 @@ convex programs over separating planes (the sampling front end's post-pass,
 The polyline x_0 .. x_K (x_0, x_K fixed) keeps the clearance ``rho`` from every obstacle
 on its continuous segments. One round:
 
-1. for every segment k and every convex piece P near it (exact closest points
-   :func:`trajopt.maths.obstacles.segment_nearest`; a sphere by its centre), the plane through
+1. for every segment k and every convex piece P near it (exact closest points, as the
+   piece answers them: ``segments_separation``), the plane through
    the piece's closest point q with normal n = (p - q) / |p - q| towards the segment's
    closest point p separates the piece from the segment, at distance |p - q| >= rho;
 2. the convex program (second-order cones, Clarabel)::
@@ -48,47 +48,13 @@ RHO_SLACK = 1e-7
 NEAR_SLACK = 0.05
 
 
-def convex_parts(obstacles: tuple) -> list[tuple[str, Any]]:
-    """The obstacles as convex parts: ("sphere", SphereObstacle) or ("poly",
-    ConvexObstacle) -- boxes as polytopes, a 2D polygon as the convex pieces of its
-    triangulation (their union is the polygon)."""
-    from trajopt.maths.obstacles import ConvexObstacle, box_polytope, from_vertices
-    from trajopt.models.geometry import convex_pieces
-    from trajopt.models.problem import BoxObstacle, PolygonObstacle, SphereObstacle
+def convex_parts(obstacles: tuple) -> list[Any]:
+    """The obstacles as convex parts (balls and exact polytopes -- boxes as polytopes, a
+    2D polygon as the convex pieces of its triangulation, whose union is the polygon),
+    each answering ``segments_separation`` (:func:`trajopt.models.geometry.convex_parts`)."""
+    from trajopt.models.geometry import convex_parts as parts
 
-    out: list[tuple[str, Any]] = []
-    for ob in obstacles:
-        if isinstance(ob, SphereObstacle):
-            out.append(("sphere", ob))
-        elif isinstance(ob, BoxObstacle):
-            out.append(("poly", box_polytope(ob)))
-        elif isinstance(ob, ConvexObstacle):
-            out.append(("poly", ob))
-        elif isinstance(ob, PolygonObstacle):
-            out.extend(("poly", from_vertices(ob.name, v, kind="polygon"))
-                       for v in convex_pieces(ob))
-        else:
-            raise TypeError(f"unknown obstacle {ob!r}")
-    return out
-
-
-def _nearest(a: np.ndarray, b: np.ndarray, part: tuple[str, Any]
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(distance (m,), closest point on the segment (m, d), on the part (m, d))."""
-    from trajopt.maths.obstacles import segment_nearest
-
-    kind, ob = part
-    if kind == "poly":
-        return segment_nearest(a, b, ob)
-    c = np.asarray(ob.center, float)
-    e = b - a
-    den = np.maximum(np.einsum("md,md->m", e, e), 1e-300)
-    t = np.clip(np.einsum("md,md->m", c - a, e) / den, 0.0, 1.0)
-    p = a + t[:, None] * e
-    v = p - c
-    r = np.linalg.norm(v, axis=1)
-    q = c + v / np.maximum(r, 1e-300)[:, None] * ob.radius
-    return np.maximum(r - ob.radius, 0.0), p, q
+    return parts(obstacles)
 
 
 def subdivide(path: np.ndarray, h: float) -> np.ndarray:
@@ -116,11 +82,10 @@ def _round(x: np.ndarray, parts: list, rho: float, T: float) -> np.ndarray | Non
     reach = rho + np.sqrt(d) * T + NEAR_SLACK
     ks, ns, offs = [], [], []  # planes: segment k, unit normal n, offset n.q + rho'
     for part in parts:
-        dist, p, q = _nearest(a, b, part)
+        dist, nrm, q = part.segments_separation(a, b)
         sel = np.flatnonzero(dist < reach)
         if sel.size:
-            n = p[sel] - q[sel]
-            n /= np.linalg.norm(n, axis=1, keepdims=True)  # dist >= rho > 0: path valid
+            n = nrm[sel]  # dist >= rho > 0 (the path is valid): n = (p - q) / |p - q|
             ks.append(sel)
             ns.append(n)
             offs.append(np.einsum("md,md->m", n, q[sel]) + rho + RHO_SLACK)

@@ -51,7 +51,11 @@ import numpy as np
 
 from trajopt.core.errors import ProblemError
 from trajopt.frontends.corridor import taut
-from trajopt.models.geometry import point_obstacle_distance, segments_obstacle_distance
+from trajopt.models.geometry import (
+    obstacle_bounds,
+    point_obstacle_distance,
+    segments_obstacle_distance,
+)
 
 PLANNERS = ("rrt_connect",)
 #: Vertex spacing of the taut pass (:func:`trajopt.frontends.corridor.taut`), metres: fine enough
@@ -121,17 +125,6 @@ def require_ompl(source: object = None) -> Any:
 
 
 # -- clearance checks --------------------------------------------------------------------
-def _extent(ob: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Axis-aligned bounding box of an obstacle, metres."""
-    if hasattr(ob, "lo") and hasattr(ob, "hi"):
-        return np.asarray(ob.lo, float), np.asarray(ob.hi, float)
-    if hasattr(ob, "vertices"):
-        v = np.asarray(ob.vertices, float)
-        return v.min(axis=0), v.max(axis=0)
-    c = np.asarray(ob.center, float)
-    return c - ob.radius, c + ob.radius
-
-
 class Clearance:
     """Exact clearance tests against static obstacles for a ball of radius ``rho``.
 
@@ -141,18 +134,15 @@ class Clearance:
     Other obstacles are pre-selected by their bounding boxes, then measured exactly."""
 
     def __init__(self, obstacles: tuple, rho: float) -> None:
-        from trajopt.models.problem import BoxObstacle
-
         self.rho = float(rho)
-        boxes = [o for o in obstacles if isinstance(o, BoxObstacle)]
-        self.others = tuple(o for o in obstacles if not isinstance(o, BoxObstacle))
-        d = (np.asarray(obstacles[0].center).size if obstacles else 0)
-        self.blo = np.array([o.lo for o in boxes], float).reshape(-1, d)
-        self.bhi = np.array([o.hi for o in boxes], float).reshape(-1, d)
+        boxes = [o.as_box() for o in obstacles]   # each obstacle says if it is a box
+        self.others = tuple(o for o, b in zip(obstacles, boxes, strict=True) if b is None)
+        boxes = [b for b in boxes if b is not None]
+        d = (np.asarray(obstacles[0].bounds()[0]).size if obstacles else 0)
+        self.blo = np.array([lo for lo, _ in boxes], float).reshape(-1, d)
+        self.bhi = np.array([hi for _, hi in boxes], float).reshape(-1, d)
         self.glo, self.ghi = self.blo - self.rho, self.bhi + self.rho
-        ext = [_extent(o) for o in self.others]
-        self.lo = np.array([e[0] for e in ext]).reshape(-1, d)
-        self.hi = np.array([e[1] for e in ext]).reshape(-1, d)
+        self.lo, self.hi = obstacle_bounds(self.others, d)
 
     def _near(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """Other obstacles whose bounding box comes within rho of the box lo..hi."""
@@ -366,7 +356,7 @@ def sampling_box(p: Any, spec: SamplingSpec) -> tuple[np.ndarray, np.ndarray]:
         return np.asarray(spec.lo, float), np.asarray(spec.hi, float)
     pts = [p.starts, p.goals]
     for ob in p.obstacles:
-        pts.extend(_extent(ob))
+        pts.extend(ob.bounds())
     pts = np.vstack([np.atleast_2d(q) for q in pts])
     return pts.min(axis=0), pts.max(axis=0)
 

@@ -111,6 +111,10 @@ class ConvexObstacle:
         """Corners (lo, hi) (d,) of its axis-aligned bounding box, metres."""
         return self.lo, self.hi
 
+    def as_box(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """None: a polytope is measured as a polytope (even an axis-aligned one)."""
+        return None
+
     def convex_parts(self) -> list[ConvexObstacle]:
         """Convex obstacles whose union it is: itself."""
         return [self]

@@ -111,6 +111,10 @@ class SphereObstacle:
         c = np.asarray(self.center, float)
         return c - self.radius, c + self.radius
 
+    def as_box(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Its corners (lo, hi) if it is an axis-aligned box, else None (a ball is not)."""
+        return None
+
     def convex_parts(self) -> list[SphereObstacle]:
         """Convex obstacles whose union it is: itself."""
         return [self]
@@ -196,6 +200,11 @@ class PolygonObstacle:
         v = np.asarray(self.vertices, float)
         return v.min(axis=0), v.max(axis=0)
 
+    def as_box(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Its corners (lo, hi) if it is an axis-aligned box, else None (a polygon is
+        measured as a polygon)."""
+        return None
+
     def convex_parts(self) -> list[ConvexObstacle]:
         """Convex polygons whose union it is (:meth:`pieces`), as exact
         :class:`~trajopt.maths.obstacles.ConvexObstacle` (cached per polygon)."""
@@ -263,6 +272,11 @@ class BoxObstacle:
         """Its corners (lo, hi) (d,), metres."""
         return np.asarray(self.lo, float), np.asarray(self.hi, float)
 
+    def as_box(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Its corners (lo, hi): it is an axis-aligned box (the front ends test boxes
+        together, vectorised)."""
+        return self.bounds()
+
     def convex_parts(self) -> list[ConvexObstacle]:
         """The box as one exact :class:`~trajopt.maths.obstacles.ConvexObstacle`."""
         return [_poly.box_polytope(self)]
@@ -282,6 +296,7 @@ _PARTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 #: geometry): ``distance(p) -> float``, ``segments_distance(a, b) -> (m,)``,
 #: ``nearest(p) -> (point, distance)``, ``pieces() -> [vertices (k, d)]`` (its convex
 #: pieces; a ball has none), ``bounds() -> (lo, hi)`` (its axis-aligned bounding box),
+#: ``as_box()`` (its corners if it is that box, else None),
 #: ``convex_parts()`` (convex obstacles -- balls and polytopes -- whose union it is; each
 #: answers ``segments_separation(a, b) -> (distance, normal, point)``, the plane through
 #: its nearest point) and ``nearest_on_pieces(x) -> (n, k, d)`` (the safety layer's

@@ -52,7 +52,7 @@ from trajopt.formulations.positions_qcac import choose_direction
 from trajopt.maths import conflicts as cf
 from trajopt.maths import consensus as cs
 from trajopt.models import network as nw
-from trajopt.models.geometry import nearest_point
+from trajopt.models.geometry import box_gaps, nearest_point, obstacle_bounds
 from trajopt.models.result import Outcome, Result
 from trajopt.planners import check_range, check_solver, register
 from trajopt.planners._boundary import _STILL, BoundaryFollowing, _unit_or_none
@@ -253,24 +253,15 @@ class _Planner(BoundaryFollowing):
         return out
 
     def _far_boxes(self, xi: np.ndarray, thr: float) -> np.ndarray:
-        """Per obstacle: whether it is an axis-aligned box farther than ``thr`` (plus a
-        1e-9 m slack) from ``xi`` -- one vectorised test instead of a call per box; the
-        others are measured by :func:`nearest_point` as before."""
+        """Per obstacle: whether its axis-aligned bounding box (``ob.bounds()``) is farther
+        than ``thr`` (plus a 1e-9 m slack) from ``xi`` -- one vectorised test instead of a
+        call per obstacle. The box holds the obstacle, so an obstacle it clears is farther
+        than ``thr`` too (it would get no cone); the others are measured by
+        :func:`nearest_point`."""
         if not hasattr(self, "_boxes"):
-            from trajopt.models.problem import BoxObstacle
-
-            obs = self.p.obstacles
-            idx = np.array([k for k, ob in enumerate(obs) if isinstance(ob, BoxObstacle)],
-                           int)
-            d = self.p.dim
-            self._boxes = (idx, np.array([obs[k].lo for k in idx], float).reshape(-1, d),
-                           np.array([obs[k].hi for k in idx], float).reshape(-1, d))
-        idx, lo, hi = self._boxes
-        far = np.zeros(len(self.p.obstacles), bool)
-        if idx.size:
-            g = np.maximum(0.0, np.maximum(lo - xi, xi - hi))
-            far[idx] = np.einsum("md,md->m", g, g) > (thr + 1e-9) ** 2
-        return far
+            self._boxes = obstacle_bounds(self.p.obstacles, self.p.dim)
+        lo, hi = self._boxes
+        return box_gaps(xi, xi, lo, hi) > thr + 1e-9
 
     def obstacle_cones(self, av: cf.Avoidance, xi: np.ndarray, i: int, reach: float) -> None:
         clear = getattr(self, "line_clear", None)  # sampling front end: trajopt.frontends.sampling

@@ -25,13 +25,7 @@ from itertools import combinations
 
 import numpy as np
 
-from trajopt.models.problem import (
-    BoxObstacle,
-    ConvexObstacle,
-    Obstacle,
-    PolygonObstacle,
-    SphereObstacle,
-)
+from trajopt.models.problem import Obstacle
 
 #: Sides of the 2D step polygon (worst direction keeps cos(pi/m) of the step bound).
 POLYGON_SIDES = 8
@@ -211,41 +205,18 @@ def clip(u: np.ndarray, s: np.ndarray, nu: np.ndarray | None = None) -> np.ndarr
 
 class Pieces:
     """Static obstacles as convex pieces (circles/balls, boxes, polygon edges, convex
-    polytopes)."""
+    polytopes), each obstacle answering for its own pieces
+    (``nearest_on_pieces``, :data:`trajopt.models.problem.Obstacle`), in the obstacles'
+    order."""
 
     def __init__(self, obstacles: Sequence[Obstacle]) -> None:
-        sph = [o for o in obstacles if isinstance(o, SphereObstacle)]
-        box = [o for o in obstacles if isinstance(o, BoxObstacle)]
-        pol = [o for o in obstacles if isinstance(o, PolygonObstacle)]
-        self.c = np.array([o.center for o in sph], float)
-        self.rad = np.array([o.radius for o in sph], float)
-        self.lo = np.array([o.lo for o in box], float)
-        self.hi = np.array([o.hi for o in box], float)
-        a = [o.vertices for o in pol]
-        self.a = np.vstack(a) if a else np.zeros((0, 2))
-        self.b = np.vstack([np.roll(v, -1, axis=0) for v in a]) if a else np.zeros((0, 2))
-        self.convex = [o for o in obstacles if isinstance(o, ConvexObstacle)]
-        self.count = len(self.c) + len(self.lo) + len(self.a) + len(self.convex)
+        self.obstacles = tuple(obstacles)
+        #: how many obstacles there are (0: nothing to keep away from)
+        self.count = len(self.obstacles)
 
     def nearest(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Nearest points (n, m, d) of the m pieces to each position of ``x`` (n, d) and
         their distances (n, m), metres (0 on or inside a piece)."""
-        qs = []
-        if len(self.c):
-            r = x[:, None, :] - self.c[None]
-            nr = np.linalg.norm(r, axis=-1, keepdims=True)
-            qs.append(self.c[None] + r / np.where(nr > 0, nr, 1.0) * np.minimum(
-                nr, self.rad[None, :, None]))
-        if len(self.lo):
-            qs.append(np.clip(x[:, None, :], self.lo[None], self.hi[None]))
-        if len(self.a):
-            e = self.b - self.a
-            t = np.einsum("nmd,md->nm", x[:, None, :] - self.a[None], e) / np.einsum(
-                "md,md->m", e, e)[None]
-            qs.append(self.a[None] + np.clip(t, 0.0, 1.0)[..., None] * e[None])
-        if self.convex:  # exact nearest points (trajopt.maths.obstacles)
-            from trajopt.maths.obstacles import point_nearest
-
-            qs += [point_nearest(x, o)[1][:, None, :] for o in self.convex]
+        qs = [o.nearest_on_pieces(x) for o in self.obstacles]
         q = np.concatenate(qs, axis=1) if qs else np.zeros((len(x), 0, x.shape[1]))
         return q, np.linalg.norm(x[:, None, :] - q, axis=-1)

@@ -43,11 +43,10 @@ from functools import cache
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from trajopt.backends import SolveStatus
 from trajopt.backends.osqp import QPSession
-from trajopt.models.geometry import min_norm_on_segments
+from trajopt.models.geometry import close_pairs, min_norm_on_segments
 from trajopt.models.problem import Obstacle
 from trajopt.safety.local import (
     ICO_NORMALS,
@@ -167,7 +166,7 @@ class SafetyFilter:
         rq = self._reach
         if len(x) < 2 or rq <= 0:
             return np.zeros((0, 2), int), np.zeros((0, x.shape[1])), np.zeros(0), np.zeros(0)
-        ij = cKDTree(x).query_pairs(rq, output_type="ndarray") if near is None else near
+        ij = close_pairs(x, rq) if near is None else near
         if not len(ij):
             return np.zeros((0, 2), int), np.zeros((0, x.shape[1])), np.zeros(0), np.zeros(0)
         # (take and compress: NumPy's row gathers and masks of 2-D arrays, several times
