@@ -166,3 +166,47 @@ def test_non_finite_positions_give_nan_not_an_error() -> None:
     x[1, 2] = np.nan
     f = clearance_fields(x, np.full(3, 0.1), np.full(3, 0.1), ())
     assert np.isnan(f["min_clearance"])
+
+
+def _obstacles_2d() -> list:
+    from trajopt.maths.obstacles import oriented_box, rotation_2d
+    from trajopt.models.problem import BoxObstacle, PolygonObstacle, SphereObstacle
+
+    return [
+        SphereObstacle(name="ball", center=np.array([0.5, -0.25]), radius=0.75),
+        BoxObstacle(name="box", lo=np.array([-1.0, 0.5]), hi=np.array([0.5, 1.25])),
+        PolygonObstacle(name="L", vertices=np.array(  # non-convex: two convex parts
+            [[1.0, 0.0], [3.0, 0.0], [3.0, 0.5], [1.5, 0.5], [1.5, 2.0], [1.0, 2.0]])),
+        oriented_box("turned", np.array([-2.0, -1.0]), np.array([0.5, 0.25]),
+                     rotation_2d(0.6)),
+    ]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.lists(st.integers(-16, 16), min_size=4, max_size=4), min_size=1,
+                max_size=6))
+def test_obstacles_answer_for_themselves(segs) -> None:
+    """Each obstacle's own answers agree: the bounding box holds every nearest point,
+    the convex parts' separating planes give the obstacle's exact segment distance (the
+    least over its parts) and hold a segment clear of the part on their near side."""
+    s = np.array(segs, float) / 4
+    a, b = s[:, :2], s[:, 2:]
+    for ob in _obstacles_2d():
+        lo, hi = ob.bounds()
+        exact = ob.segments_distance(a, b)
+        seps = []
+        for part in ob.convex_parts():
+            dist, nrm, q = part.segments_separation(a, b)
+            np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-12)
+            plo, phi = part.bounds()
+            assert ((q >= plo - ROUND) & (q <= phi + ROUND)).all()
+            # apart (dist > 0): both segment ends lie at least dist beyond the plane, so
+            # the whole segment does
+            apart = dist > ROUND
+            for end in (a, b):
+                assert (np.einsum("md,md->m", nrm, end - q) >= dist - ROUND)[apart].all()
+            seps.append(np.maximum(dist, 0.0))
+        np.testing.assert_allclose(np.min(seps, axis=0), exact, atol=ROUND)
+        near = ob.nearest_on_pieces(a)
+        assert ((near >= lo - ROUND) & (near <= hi + ROUND)).all()
+        assert ob.as_box() is None or np.allclose(ob.as_box(), (lo, hi))

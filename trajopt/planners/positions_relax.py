@@ -252,15 +252,15 @@ class _Planner(BoundaryFollowing):
                 out[back] = out[back] * min(1.0, f)
         return out
 
-    def _far_boxes(self, xi: np.ndarray, thr: float) -> np.ndarray:
+    def _far_obstacles(self, xi: np.ndarray, thr: float) -> np.ndarray:
         """Per obstacle: whether its axis-aligned bounding box (``ob.bounds()``) is farther
         than ``thr`` (plus a 1e-9 m slack) from ``xi`` -- one vectorised test instead of a
         call per obstacle. The box holds the obstacle, so an obstacle it clears is farther
         than ``thr`` too (it would get no cone); the others are measured by
         :func:`nearest_point`."""
-        if not hasattr(self, "_boxes"):
-            self._boxes = obstacle_bounds(self.p.obstacles, self.p.dim)
-        lo, hi = self._boxes
+        if not hasattr(self, "_bounds"):
+            self._bounds = obstacle_bounds(self.p.obstacles, self.p.dim)
+        lo, hi = self._bounds
         return box_gaps(xi, xi, lo, hi) > thr + 1e-9
 
     def obstacle_cones(self, av: cf.Avoidance, xi: np.ndarray, i: int, reach: float) -> None:
@@ -268,7 +268,7 @@ class _Planner(BoundaryFollowing):
         if clear is not None and clear[i]:
             reach = 0.0  # its line to its sub-goal keeps r* + E: no look-ahead widening
         thr = self.r[i] + self.o["margin"] + reach
-        far = self._far_boxes(xi, thr)
+        far = self._far_obstacles(xi, thr)
         for ob, skip in zip(self.p.obstacles, far, strict=True):
             if skip:
                 continue
