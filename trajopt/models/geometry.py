@@ -66,6 +66,9 @@ FAST_FACTOR = 2.0
 START_RADII = 1.0
 #: Fallback starting threshold for radius-free teams, metres.
 START_ABS = 1e-3
+#: Pair-intervals per chunk of :func:`all_pair_clearances` (its intermediate arrays stay
+#: near 100 MB).
+CHUNK_PAIRS = 2_000_000
 
 
 def _slack(r: np.ndarray | float) -> np.ndarray | float:
@@ -320,9 +323,14 @@ def all_pair_clearances(x: np.ndarray, radii: np.ndarray) -> tuple[np.ndarray, n
     if K == 1:
         return np.linalg.norm(x[0, iu] - x[0, ju], axis=-1)[None, :] - rsum, np.stack(
             [iu, ju], 1)
-    d0 = x[:-1, iu] - x[:-1, ju]
-    d1 = x[1:, iu] - x[1:, ju]
-    return min_norm_on_segments(d0, d1) - rsum, np.stack([iu, ju], 1)
+    out = np.empty((K - 1, iu.size))
+    step = max(1, CHUNK_PAIRS // max(iu.size, 1))  # bounded intermediate arrays
+    for s in range(0, K - 1, step):
+        e = min(K - 1, s + step)
+        d0 = x[s:e, iu] - x[s:e, ju]
+        d1 = x[s + 1:e + 1, iu] - x[s + 1:e + 1, ju]
+        out[s:e] = min_norm_on_segments(d0, d1) - rsum
+    return out, np.stack([iu, ju], 1)
 
 
 # -- obstacles ---------------------------------------------------------------------------
