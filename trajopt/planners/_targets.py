@@ -8,10 +8,10 @@ import time
 from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from trajopt.core.errors import ProblemError
 from trajopt.families.positions import PositionsProblem
+from trajopt.models.geometry import ball_pairs
 from trajopt.models.problem import MARGIN
 from trajopt.models.result import Outcome, Result
 
@@ -27,12 +27,13 @@ def unreached(x: np.ndarray, target: np.ndarray, tol: float, steps: int) -> str:
 def _close_pairs(x: np.ndarray, thr: np.ndarray, strict: bool
                  ) -> list[tuple[int, int, float]]:
     """Pairs (i < j, distance) of ``x`` (n, d) closer than ``thr[i] + thr[j]`` (or at
-    exactly that distance unless ``strict``), from a k-d tree."""
+    exactly that distance unless ``strict``), from the geometry's k-d tree search
+    (:func:`trajopt.models.geometry.ball_pairs`)."""
     if len(x) < 2 or thr.max() <= 0:
         return []
-    ij = cKDTree(x).query_pairs(2 * thr.max() * (1 + 1e-9), output_type="ndarray")
+    ij = ball_pairs(x, thr)
     out = []
-    for i, j in sorted(map(tuple, ij)):
+    for i, j in ij.tolist():
         d, t = float(np.linalg.norm(x[i] - x[j])), thr[i] + thr[j]
         if t > 0 and (d < t or (d == t and not strict)):
             out.append((int(i), int(j), d))

@@ -36,7 +36,6 @@ import time
 from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from trajopt.backends import get_backend
 from trajopt.core.errors import ProblemError
@@ -54,6 +53,7 @@ from trajopt.formulations.positions_scp import (
     segment_collisions,
 )
 from trajopt.frontends.sampling import front_guess, path_guess
+from trajopt.models.geometry import close_pairs
 from trajopt.models.problem import DETECTION
 from trajopt.models.result import Outcome, Result
 from trajopt.planners import check_range, check_solver, register
@@ -455,7 +455,7 @@ def pair_sigma(starts: np.ndarray, targets: np.ndarray, radii: np.ndarray,
     if n < 2:
         return sigma
     for pts in (starts, targets):
-        pr = cKDTree(pts).query_pairs(float(sigma.max()) + 2 * MARGIN, output_type="ndarray")
+        pr = close_pairs(pts, float(sigma.max()) + 2 * MARGIN)
         if not len(pr):
             continue
         i, j = pr[:, 0], pr[:, 1]

@@ -282,15 +282,16 @@ def check_free_space(r: Reader, agents: tuple[Agent, ...], obstacles: tuple[Obst
 
 def _first_overlap(points: list[np.ndarray], radii: list[float]) -> tuple[int, int] | None:
     """The first pair (x, y), x < y in lexicographic order, of discs or balls that overlap
-    (centres closer than the radii sum), or None. A k-d tree finds the candidates within
-    twice the largest radius, so a team of thousands is checked in milliseconds (the
-    pairwise loop took a minute for 2000 agents)."""
+    (centres closer than the radii sum), or None. The geometry's k-d tree search
+    (:func:`trajopt.models.geometry.ball_pairs`) finds the candidates, so a team of
+    thousands is checked in milliseconds (the pairwise loop took a minute for 2000
+    agents)."""
     if len(points) < 2:
         return None
-    from scipy.spatial import cKDTree
+    from trajopt.models.geometry import ball_pairs
 
     X, rad = np.asarray(points, dtype=float), np.asarray(radii, dtype=float)
-    pairs = cKDTree(X).query_pairs(2.0 * float(rad.max()), output_type="ndarray")
+    pairs = ball_pairs(X, rad)
     if not len(pairs):
         return None
     d = np.linalg.norm(X[pairs[:, 0]] - X[pairs[:, 1]], axis=1)
