@@ -211,10 +211,13 @@ def test_two_drones_driven_into_each_other_touch_in_the_engine_and_collide(write
 
 @needs_mujoco
 def test_track_cli_flies_a_waypoints_file_and_an_attitudes_plan(capsys):
-    assert main(["track", "track_a61_waypoints", "--sim", "mujoco", "--json"]) == 0
+    # the rigid body lags its reference by more than the 0.1 m its E leaves for tracking
+    # (no contact): the flight broke its margin's promise, 'unsafe', exit 1
+    assert main(["track", "track_a61_waypoints", "--sim", "mujoco", "--json"]) == 1
     s = json.loads(capsys.readouterr().out)
     assert s["engine"] == "mujoco" and s["sim_airframe"] == "ardrone2"
-    assert s["status"] == "reached" and s["sim_contacts"] == 0
+    assert s["status"] == "unsafe" and s["sim_contacts"] == 0
+    assert s["tracking_max_error"] > s["tracking_budget"] and "tracking budget" in s["message"]
     assert s["sim_real_time_factor"] > 0 and s["tracking_rmse"] > 0
     # the flown end is 0.33 deg from the target (tolerance 0.25 deg): 'stalled', exit 1
     assert main(["track", "att_4_5_1_rendezvous", "--sim", "mujoco", "--json"]) in (0, 1)
