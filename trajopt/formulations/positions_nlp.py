@@ -221,11 +221,21 @@ def _caps(start: float, target: float, physical: float) -> list[float]:
 def unreachable(targets: np.ndarray, radii: np.ndarray, obstacles: tuple[Obstacle, ...]
                 ) -> list[str]:
     """Why no collision-free trajectory can end at ``targets`` (n, d): pairs of targets
-    closer than the radii sum, targets inside an obstacle (empty list when none)."""
+    closer than the radii sum, targets inside an obstacle (empty list when none). The
+    candidate pairs come from a k-d tree (pairs within the largest radii sum), so a team of
+    thousands is checked in milliseconds, not in n^2 / 2 Python steps."""
+    from scipy.spatial import cKDTree
+
     out = []
     n = targets.shape[0]
+    close: dict[int, list[int]] = {}
+    if n > 1:
+        reach = 2.0 * float(np.max(radii))
+        for i, j in sorted(map(tuple, cKDTree(targets).query_pairs(reach,
+                                                                   output_type="ndarray"))):
+            close.setdefault(int(i), []).append(int(j))
     for i in range(n):
-        for j in range(i + 1, n):
+        for j in close.get(i, ()):
             dist = float(np.linalg.norm(targets[i] - targets[j]))
             if dist < radii[i] + radii[j]:
                 out.append(f"targets of agents {i} and {j} are {dist:.4g} m apart, less than "

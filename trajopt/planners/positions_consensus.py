@@ -43,7 +43,9 @@ def consensus_velocity(p: PositionsProblem, net: nw.Network | None = None) -> cs
     x_d = p.goals
     eps = p.gain
     b = p.bias
-    lam2 = p.graph.lambda2
+    # lambda_2 is an eigenvalue problem of the n x n Laplacian (tens of seconds, not
+    # interruptible, at n = 2000): only the log-scaled laws use it
+    lam2 = p.graph.lambda2 if p.log_scaled else 0.0
     if p.protocol == "rendezvous":
         return lambda x, k: cs.rendezvous(L, x, b)
     if p.protocol == "formation":
