@@ -27,7 +27,11 @@ or the time limit), and the solve then raises (``KeyboardInterrupt`` or
 a planner never retries it (with another barrier strategy, say) as if it had failed. A
 Ctrl-C during the call only sets the interrupt flag of :mod:`trajopt.core.deadline`
 (:func:`trajopt.core.deadline.native`; an exception raised inside the callback would be
-swallowed by CasADi), and the solve raises once the plugin has returned. Every iteration
+swallowed by CasADi), and the solve raises once the plugin has returned. The build (CasADi's
+derivatives) and every solve run in a worker thread
+(:func:`trajopt.core.deadline.run_interruptible`), so the main thread raises at a Ctrl-C
+within 0.05 s and at the time limit within 0.5 s even when one iteration or the build takes
+longer, leaving the worker to stop at its next callback. Every iteration
 is reported to the running solve's progress (iteration, objective, largest violation of
 the constraint bounds).
 
@@ -188,8 +192,8 @@ class Solver:
             args["p"] = p
         deadline.check()  # a solve already out of time or interrupted does not start
         t0 = time.perf_counter()
-        with deadline.native():
-            out = self(**args)
+        with deadline.native():  # in a worker: the main thread sees Ctrl-C and the limit
+            out = deadline.run_interruptible(lambda: self(**args), 0, force=True)
         wall = time.perf_counter() - t0
         if deadline.interrupted():
             raise KeyboardInterrupt
@@ -234,7 +238,11 @@ def build(plugin: Plugin, nlp: dict[str, Any], options: Mapping[str, Any] | None
     opts = plugin.options(options)
     callback = _iteration_callback(nlp, plugin.name)
     opts.setdefault("iteration_callback", callback)
-    return Solver(plugin, ca.nlpsol("trajopt_nlp", plugin.plugin, nlp, opts), callback)
+    # CasADi computes the Hessian and Jacobian here (tens of seconds for a large program,
+    # in native code that never looks at signals): in a worker, as a solve is
+    function = deadline.run_interruptible(
+        lambda: ca.nlpsol("trajopt_nlp", plugin.plugin, nlp, opts), 0, force=True)
+    return Solver(plugin, function, callback)
 
 
 def register_plugin(plugin: Plugin) -> Backend:

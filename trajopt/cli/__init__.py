@@ -411,7 +411,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not sys.stderr.isatty():  # piped or logged: no terminal colour codes from Rerun
         os.environ.setdefault("NO_COLOR", "1")
     try:
-        return args.func(args)
+        code = args.func(args)
+        from trajopt.core.deadline import exit_if_abandoned
+
+        exit_if_abandoned(code)  # a time-limited solve left a solver working: do not wait
+        return code
     except (ProblemError, SolverNotFound) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_INPUT

@@ -12,8 +12,10 @@ this module is the ONE place that decides whether a solve must stop:
   into a ``stalled`` result holding the states reported so far (a whole, judged result),
   the second ends the solve (the CLI exits 130, nothing saved);
 - conic backends cap their own solver's time limit at :func:`remaining` and run large
-  programs in a worker thread (:func:`run_interruptible`) so that a Ctrl-C does not wait
-  for a long Clarabel or OSQP factorisation.
+  programs in a worker thread (:func:`run_interruptible`), and NLP backends build and
+  solve every Ipopt program there, so that neither a Ctrl-C nor the time limit waits for a
+  long Clarabel or OSQP factorisation, CasADi's derivative build or one long Ipopt
+  iteration (the worker is left behind; the CLI ends with :func:`exit_if_abandoned`).
 
 SIGINT: while a deadline is active in the main thread, a handler is installed that sets a
 process-wide flag and raises :class:`KeyboardInterrupt` -- except inside a native solver
@@ -236,14 +238,19 @@ def record(backend: str, status: Any) -> None:
 THREAD_NNZ = 20_000
 #: How often the waiting main thread looks for a Ctrl-C, seconds.
 POLL_S = 0.05
+#: How long past the time limit the main thread waits for a worker of
+#: :func:`run_interruptible` before it leaves it, seconds: a solver whose own time limit
+#: was capped at :func:`remaining` returns within it (no thread left behind).
+GRACE_S = 0.5
 
 
 _ABANDONED: list[threading.Thread] = []  #: workers left running by an interrupt
 
 
 def exit_if_abandoned(code: int) -> None:
-    """End the process now with ``code`` if an interrupted solve left a solver working in
-    a worker thread (:func:`run_interruptible`). The interpreter's normal exit would
+    """End the process now with ``code`` if an interrupted or time-limited solve left a
+    solver working in a worker thread (:func:`run_interruptible`). The interpreter's normal
+    exit would
     either wait for it or, finalising under it, abort the process (the native solver
     cannot be unwound); the CLI calls this after a Ctrl-C. Standard streams are flushed
     first; returns when no solve was abandoned."""
@@ -258,21 +265,32 @@ def exit_if_abandoned(code: int) -> None:
     os._exit(code)
 
 
-def run_interruptible(fn: Callable[[], T], size: int) -> T:
+def run_interruptible(fn: Callable[[], T], size: int, *, force: bool = False) -> T:
     """``fn()``, in a worker thread when ``size`` (nonzeros of the program) is at least
-    :data:`THREAD_NNZ` and this is the main thread of a solve, so that a Ctrl-C is seen
-    within :data:`POLL_S` even while the solver (Clarabel, OSQP: they release the GIL but
-    never look at signals) works on a large program. On a Ctrl-C the worker is left to
-    finish on its own (a daemon thread); a program that exits right after the interrupt
-    should do so with :func:`exit_if_abandoned`, as the CLI does."""
-    if size < THREAD_NNZ or _ACTIVE.get() is None or \
+    :data:`THREAD_NNZ` (or ``force``: a call that may take long whatever its size, such as
+    building an Ipopt solver) and this is the main thread of a solve, so that a Ctrl-C is
+    seen within :data:`POLL_S` and the time limit within :data:`GRACE_S` even while native
+    code (Clarabel, OSQP, CasADi's derivatives, Ipopt: they release the GIL but never look
+    at signals) works on a large program. The worker runs in a copy of the caller's
+    context, so :func:`current`, :func:`should_stop` and the running progress are the
+    caller's there too.
+
+    On a Ctrl-C the caller gets :class:`KeyboardInterrupt`; once the time limit has passed
+    by :data:`GRACE_S` (a solver capped at :func:`remaining` has returned by then, an
+    uninterruptible setup or derivative build has not) it gets
+    :class:`TimeLimitReached`. Either way the worker is left to finish on its own (a daemon
+    thread that no one waits for); a program should end with :func:`exit_if_abandoned`, as
+    the CLI does after every command."""
+    d = _ACTIVE.get()
+    if (size < THREAD_NNZ and not force) or d is None or \
             threading.current_thread() is not threading.main_thread():
         return fn()
     box: dict[str, Any] = {}
+    ctx = contextvars.copy_context()
 
     def work() -> None:
         try:
-            box["value"] = fn()
+            box["value"] = ctx.run(fn)
         except BaseException as e:  # handed to the caller below
             box["error"] = e
 
@@ -283,6 +301,8 @@ def run_interruptible(fn: Callable[[], T], size: int) -> T:
             th.join(POLL_S)  # the SIGINT handler may raise in here
             if _INTERRUPTED.is_set():
                 raise KeyboardInterrupt
+            if th.is_alive() and time.monotonic() >= d.expires + GRACE_S:
+                raise TimeLimitReached(d.message())
     except BaseException:
         # also when the interrupt came inside th.start(), before the thread counted as
         # alive: it may still be starting the native solver
