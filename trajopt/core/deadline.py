@@ -24,6 +24,15 @@ call that looks at the flag itself (:func:`native`: Ipopt, whose iteration callb
 Ipopt returning ``NonIpopt_Exception_Thrown``, which a planner could retry with another
 barrier strategy and end ``reached``); the backend raises once Ipopt has returned.
 
+Time limit: the limit is checked at those points, and a backstop catches the stretches
+between them (a long Python loop over thousands of vehicles, building a large program's
+expressions): the outermost activation in the main thread arms a real-time timer whose
+SIGALRM raises :class:`TimeLimitReached` :data:`GRACE_S` after the limit, wherever the
+Python code is, as a Ctrl-C raises :class:`KeyboardInterrupt` (inside :func:`native` it
+waits for the call to return). So a solve ends by its limit + :data:`GRACE_S` + the
+longest single native call that runs in the main thread (long ones run in
+:func:`run_interruptible`'s worker).
+
 Solver accounting: every backend reports the status of each call to :func:`record`; the
 active deadline counts calls, failures (``error``, ``max_iter``, ``unbounded``, a point with
 NaN) and inaccurate answers, and :func:`trajopt.solve` puts them into the summary
@@ -157,6 +166,7 @@ class Deadline:
         parent = _ACTIVE.get()
         handler_installed = False
         previous: Any = None
+        alarm: Any = None
         if parent is not None:
             self._parent = parent
             self.expires = min(self.expires, parent.expires)
@@ -167,6 +177,7 @@ class Deadline:
                 if previous is signal.default_int_handler:
                     signal.signal(signal.SIGINT, _on_sigint)
                     handler_installed = True
+                alarm = self._arm_alarm()
         token = _ACTIVE.set(self)
         try:
             yield self
@@ -176,6 +187,34 @@ class Deadline:
                 parent.counts.add(self.counts)
             if handler_installed:
                 signal.signal(signal.SIGINT, previous)
+            if alarm is not None:
+                signal.setitimer(signal.ITIMER_REAL, 0.0)
+                signal.signal(signal.SIGALRM, alarm)
+
+    def _arm_alarm(self) -> Any:
+        """The backstop of the time limit (module docstring, "Time limit"): a real-time
+        timer whose SIGALRM raises :class:`TimeLimitReached` in the main thread
+        :data:`GRACE_S` after the limit, wherever the Python code is (a long expression
+        build, a loop over thousands of vehicles), again every :data:`GRACE_S` until the
+        solve ends. Armed only for a finite limit when SIGALRM has its default handler and
+        no timer runs (pytest-timeout's, a caller's ``signal.alarm``); returns the
+        handler to put back, or None when not armed."""
+        if not math.isfinite(self.expires) or not hasattr(signal, "setitimer"):
+            return None
+        if signal.getsignal(signal.SIGALRM) not in (signal.SIG_DFL, None) or \
+                signal.getitimer(signal.ITIMER_REAL)[0] > 0:
+            return None
+
+        def on_alarm(signum: int, frame: Any) -> None:
+            if getattr(_NATIVE, "depth", 0):  # a native call that polls the flag itself
+                signal.setitimer(signal.ITIMER_REAL, POLL_S)
+                return
+            signal.setitimer(signal.ITIMER_REAL, GRACE_S)  # again, if this one is caught
+            raise TimeLimitReached(self.message())
+
+        previous = signal.signal(signal.SIGALRM, on_alarm)
+        signal.setitimer(signal.ITIMER_REAL, self.remaining() + GRACE_S)
+        return previous
 
 
 def current() -> Deadline | None:
