@@ -9,6 +9,16 @@ teardown included). Time limits: ``trajopt.solve(problem, method, time_limit=L)`
 the overshoot is ``solve_wall_s - L``.
 
     python benchmarks/interrupts.py [--repeats 3] [--limit 1.0]
+    python benchmarks/interrupts.py --large [--limit 10] [--cap 240]
+
+``--large`` (issue 28) writes the "interrupts_large" section instead: every method on the
+generated teams of tests/test_signals_large.py, positions at N = 2000 (the NLP at 40, its
+largest team), sphere at 1000, attitudes at 100: ``trajopt solve FILE --method M
+--time-limit L --out DIR --json`` (the command's wall, the planner's ``solve_wall_s``,
+what came after it: loading, judging, saving), and SIGINT sent in the long part of each
+(the test's marker: a few steps in, or 1 s into an NLP's program construction), the
+latency from the signal to the exit. A run still going after ``--cap`` seconds is killed
+and reported so.
 """
 
 from __future__ import annotations
@@ -74,12 +84,126 @@ def time_limits(limit: float) -> str:
     return "\n".join(rows)
 
 
+#: Team size of the positions cases of ``--large`` (the test's 1000 scaled up).
+LARGE_N = 2000
+
+
+def _large_case(tmp: Path, problem: str) -> str:
+    from test_signals_large import PROBLEMS
+
+    text = PROBLEMS[problem]
+    if problem == "positions_1000":
+        text = text.replace("n = 1000", f"n = {LARGE_N}").replace("_1000", f"_{LARGE_N}")
+    path = tmp / f"{problem}.toml"
+    path.write_text(text)
+    return str(path)
+
+
+def _run_large(tmp: Path, problem: str, method: str, hook: str, delay: float,
+               limit: float | None, cap: float) -> dict:
+    """One child run: with ``limit`` a --time-limit run, else SIGINT at the marker."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from test_signals_large import CHILD
+
+    out = tmp / f"out-{problem}-{method}-{limit}"
+    args = ["solve", _large_case(tmp, problem), "--method", method, "--out", str(out),
+            "--json"] + ([] if limit is None else ["--time-limit", f"{limit:g}"])
+    t0 = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, hook,
+                             "1" if hook == "start" else "3", *args], cwd=tmp,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    row: dict = {}
+    if limit is None:
+        assert proc.stderr is not None
+        while True:
+            line = proc.stderr.readline()
+            if not line or "MARKER" in line:
+                break
+        time.sleep(delay)
+        ts = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+    try:
+        stdout, _ = proc.communicate(timeout=cap)
+        row["wall"] = time.monotonic() - t0
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        stdout, _ = proc.communicate()
+        row["wall"] = None
+    row["code"] = proc.returncode
+    if limit is None:
+        row["latency"] = None if row["wall"] is None else time.monotonic() - ts
+    else:
+        try:
+            row["summary"] = json.loads(stdout.strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            row["summary"] = {}
+    return row
+
+
+def large(limit: float, cap: float) -> str:
+    import tempfile
+
+    from test_signals_large import CASES
+
+    rows = [f"| team | method | exit | wall s (limit {limit:g} s) | planner s | "
+            "after the planner s | steps | SIGINT: exit | latency s |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    for problem, method, hook, delay in CASES:
+        with tempfile.TemporaryDirectory() as d:
+            lim = _run_large(Path(d), problem, method, hook, delay, limit, cap)
+            sig = _run_large(Path(d), problem, method, hook, delay, None, cap)
+        s = lim["summary"]
+        team = problem.replace("_1000", f"_{LARGE_N}") if problem == "positions_1000" \
+            else problem
+        wall = f"{lim['wall']:.1f}" if lim["wall"] is not None else f"killed at {cap:g}"
+        solve = s.get("solve_wall_s")
+        after = (f"{lim['wall'] - solve:.1f}" if lim["wall"] is not None and solve is not None
+                 else "-")
+        lat = f"{sig['latency']:.2f}" if sig["latency"] is not None else f"> {cap:g}"
+        rows.append(f"| {team} | {method} | {lim['code']} ({s.get('status', '-')}) | {wall} | "
+                    f"{solve if solve is None else f'{solve:.1f}'} | {after} | "
+                    f"{s.get('steps', '-')} | {sig['code']} | {lat} |")
+        print(rows[-1], flush=True)
+    return "\n".join(rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--limit", type=float, default=1.0)
+    ap.add_argument("--limit", type=float, default=None)
+    ap.add_argument("--large", action="store_true", help="issue 28's large teams")
+    ap.add_argument("--cap", type=float, default=240.0)
     a = ap.parse_args()
     import os
+
+    if a.large:
+        limit = 10.0 if a.limit is None else a.limit
+        start = os.getloadavg()[0]
+        table = large(limit, a.cap)
+        body = f"""
+Every method on generated teams (tests/test_signals_large.py's problems, positions at
+N = {LARGE_N}: `random_swap` 2D, r* = 0.09 m, E = 0.01 m, starts 3 r* apart; the positions
+NLP at 40, its largest team; sphere `airspace` at 1000 with 250 steps; attitudes `ring_team`
+at 100). Time limit: `trajopt solve FILE --method M --time-limit {limit:g} --out DIR --json`;
+"wall" is the whole command (start-up, loading, planner, judge, save), "planner" its
+`solve_wall_s`, "after the planner" the rest (mostly the judge on large teams; loading is
+1-4 s). SIGINT: sent at the test's marker (3 steps in, or 1 s into an NLP's program
+construction); latency from the signal to the exit. A run not ended after {a.cap:g} s is
+killed. 1-minute load average {start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end,
+on 2 shared cores. `python benchmarks/interrupts.py --large --limit {limit:g}`.
+
+{table}
+"""
+        write_section("interrupts_large", "Ctrl-C and time limits at N = 2000 (issue 28)",
+                      body)
+        return
+    a.limit = 1.0 if a.limit is None else a.limit
 
     load = os.getloadavg()[0]
     body = f"""

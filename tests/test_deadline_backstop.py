@@ -1,0 +1,105 @@
+"""The time limit's backstop and workers (trajopt/core/deadline.py, issue 28): a solve's
+time limit stops Python code that never reaches a check point (SIGALRM), and a native call
+run through ``run_interruptible`` (CasADi's derivative build, an Ipopt solve) is left at
+the limit, not waited for.
+
+Each case runs in a child process: pytest-timeout's own SIGALRM timer is running inside
+the test process, and the backstop rightly stays off there (a caller's timer wins)."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from trajopt.core import deadline
+
+#: A hang guard for the children, seconds (each ends well within a second of its limit).
+HANG_S = 60.0
+
+BUSY = textwrap.dedent("""
+    import signal, sys, time
+    from trajopt.core import deadline
+
+    t0 = time.monotonic()
+    with deadline.Deadline(0.3).activate():
+        try:
+            while True:  # Python code with no check point
+                pass
+        except deadline.TimeLimitReached as e:
+            print("STOPPED", e, time.monotonic() - t0 >= 0.3)
+    # the timer and the handler are put back once the solve ends
+    print("RESTORED", signal.getitimer(signal.ITIMER_REAL)[0] == 0,
+          signal.getsignal(signal.SIGALRM) is signal.SIG_DFL)
+""")
+
+WORKER = textwrap.dedent("""
+    import sys, time
+    from trajopt.core import deadline
+
+    with deadline.Deadline(0.3).activate():
+        try:
+            deadline.run_interruptible(lambda: time.sleep(3 * 60), 0, force=True)
+        except deadline.TimeLimitReached as e:
+            print("LEFT", e)
+    deadline.exit_if_abandoned(7)  # a worker was left: the process ends at once
+    print("not reached")
+""")
+
+NO_LIMIT = textwrap.dedent("""
+    import signal
+    from trajopt.core import deadline
+
+    with deadline.Deadline(None).activate():
+        print("ARMED", signal.getitimer(signal.ITIMER_REAL)[0] > 0)
+""")
+
+
+def _child(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=HANG_S)
+
+
+def test_time_limit_stops_python_code_without_a_check_point() -> None:
+    r = _child(BUSY)
+    assert r.returncode == 0, r.stderr
+    assert "STOPPED time limit of 0.3 s reached True" in r.stdout, r.stdout + r.stderr
+    assert "RESTORED True True" in r.stdout
+
+
+def test_time_limit_leaves_a_long_native_call_in_its_worker() -> None:
+    r = _child(WORKER)
+    assert "LEFT time limit of 0.3 s reached" in r.stdout, r.stdout + r.stderr
+    assert r.returncode == 7, r.stderr  # exit_if_abandoned ended it (no 3-minute wait)
+    assert "not reached" not in r.stdout
+
+
+def test_no_limit_arms_no_timer() -> None:
+    r = _child(NO_LIMIT)
+    assert r.returncode == 0, r.stderr
+    assert "ARMED False" in r.stdout
+
+
+def test_a_callers_alarm_handler_is_left_alone() -> None:
+    """With a SIGALRM handler of the caller's in place, the backstop is not armed: the
+    handler stays, and the check points still stop the solve."""
+    seen = []
+
+    def mine(signum: int, frame: object) -> None:  # pragma: no cover - never fires
+        seen.append(signum)
+
+    previous = signal.signal(signal.SIGALRM, mine)
+    try:
+        with deadline.Deadline(0.05).activate():
+            assert signal.getsignal(signal.SIGALRM) is mine
+            while not deadline.should_stop():
+                pass
+            with pytest.raises(deadline.TimeLimitReached):
+                deadline.check()
+        assert signal.getsignal(signal.SIGALRM) is mine
+    finally:
+        signal.signal(signal.SIGALRM, previous)
+    assert not seen
