@@ -103,3 +103,22 @@ def test_a_callers_alarm_handler_is_left_alone() -> None:
     finally:
         signal.signal(signal.SIGALRM, previous)
     assert not seen
+
+
+def test_clock_from_counts_an_outermost_limit_from_the_given_start() -> None:
+    """``trajopt solve`` counts ``--time-limit`` from the command's start
+    (:func:`deadline.clock_from`): a budget whose start lies before the limit has expired
+    from the first check, and a solve without a limit or outside the block is unaffected."""
+    import time
+
+    with deadline.clock_from(time.monotonic() - 3600.0):
+        with deadline.Deadline(60.0).activate() as d:
+            assert d.expired()
+            with pytest.raises(deadline.TimeLimitReached):
+                deadline.check()
+        with deadline.Deadline(None).activate() as d:
+            assert not d.expired()
+    with deadline.clock_from(None), deadline.Deadline(60.0).activate() as d:
+        assert d.remaining() > 59.0
+    with deadline.Deadline(60.0).activate() as d:
+        assert d.remaining() > 59.0

@@ -13,6 +13,7 @@ import contextlib
 import json
 import os
 import sys
+import time
 import tomllib
 import traceback
 from collections.abc import Callable, Sequence
@@ -277,7 +278,11 @@ def _solve_one(args: argparse.Namespace) -> Result:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    return finish_run(_solve_one(args), args)
+    from trajopt.core.deadline import clock_from
+
+    with clock_from(getattr(args, "started", None)):  # --time-limit counts from the command's start
+        result = _solve_one(args)
+    return finish_run(result, args)
 
 
 def finish_run(r: Result, args: argparse.Namespace) -> int:
@@ -407,7 +412,9 @@ def _extend_parser(sub: argparse._SubParsersAction) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``trajopt`` console script; returns the exit code."""
+    started = time.monotonic()
     args = build_parser().parse_args(argv)
+    args.started = started
     if not sys.stderr.isatty():  # piped or logged: no terminal colour codes from Rerun
         os.environ.setdefault("NO_COLOR", "1")
     try:

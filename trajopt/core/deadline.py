@@ -93,6 +93,22 @@ class SolverCounts:
 _ACTIVE: contextvars.ContextVar[Deadline | None] = contextvars.ContextVar(
     "trajopt_deadline", default=None)
 _INTERRUPTED = threading.Event()  #: set by the SIGINT handler, cleared by a new solve
+_CLOCK: contextvars.ContextVar[float | None] = contextvars.ContextVar(
+    "trajopt_clock", default=None)  #: set by :func:`clock_from`
+
+
+@contextlib.contextmanager
+def clock_from(t0: float | None) -> Iterator[None]:
+    """Count the time limit of a solve started in the block from ``t0``
+    (:func:`time.monotonic` seconds; None: from the planner's start, the default) instead
+    of from the planner's start: ``trajopt solve`` counts its ``--time-limit`` from the
+    command's start, so loading a file of thousands of vehicles is inside the budget. Only
+    an outermost solve reads it."""
+    token = _CLOCK.set(t0)
+    try:
+        yield
+    finally:
+        _CLOCK.reset(token)
 
 
 _NATIVE = threading.local()  #: depth of :func:`native` blocks in this thread
@@ -172,6 +188,10 @@ class Deadline:
             self.expires = min(self.expires, parent.expires)
         else:
             _INTERRUPTED.clear()
+            start = _CLOCK.get()
+            if start is not None and self.limit_s is not None:
+                self.t0 = min(self.t0, start)
+                self.expires = self.t0 + self.limit_s
             if threading.current_thread() is threading.main_thread():
                 previous = signal.getsignal(signal.SIGINT)
                 if previous is signal.default_int_handler:
