@@ -193,8 +193,12 @@ NLP at 40, its largest team; sphere `airspace` at 1000 with 250 steps; attitudes
 at 100). Time limit: `trajopt solve FILE --method M --time-limit {limit:g} --out DIR --json`;
 "wall" is the whole command (start-up, loading, planner, judge, save), "planner" its
 `solve_wall_s`, "after the planner" the rest (mostly the judge on large teams; loading is
-1-4 s). SIGINT: sent at the test's marker (3 steps in, or 1 s into an NLP's program
-construction); latency from the signal to the exit. A run not ended after {a.cap:g} s is
+1-4 s). `trajopt solve` counts the limit from the command's start, so the planner's own
+time is the limit less the loading; where "after the planner" is large, the judge of the
+kept states is the slow part (the all-pairs segment clearances of
+trajopt/metrics/positions.py, on 2000 vehicles). SIGINT: sent at the test's marker (3
+steps in, or 1 s into an NLP's program construction); latency from the signal to the exit.
+A run not ended after {a.cap:g} s is
 killed. 1-minute load average {start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end,
 on 2 shared cores. `python benchmarks/interrupts.py --large --limit {limit:g}`.
 
