@@ -108,6 +108,8 @@ CASES = [
     ("attitudes_100", "nlp", "start", BUILD_DELAY_S),
 ]
 IDS = [f"{p}-{m}" for p, m, _, _ in CASES]
+#: Methods that plan no avoidance (the consensus protocol alone).
+NOT_AVOIDING = {"consensus"}
 
 #: The child: ``trajopt solve`` through the CLI's main, a marker printed on stderr at the
 #: hook's third call (or first, for ``start``); SIGINT takes Python's own handler, as in a
@@ -216,10 +218,12 @@ def test_time_limit_ends_a_large_solve_stalled_and_saved_whole(
         pytest.fail(f"a --time-limit {LIMIT_S:g} run did not end within {HANG_S:g} s")
     assert proc.returncode == 1, err
     summary = json.loads(out.strip().splitlines()[-1])
-    assert summary["status"] == "stalled", summary
+    # the bare protocol plans no avoidance: the judge finds its collisions first
+    expected = "collided" if method in NOT_AVOIDING else "stalled"
+    assert summary["status"] == expected, summary
     assert f"time limit of {LIMIT_S:g} s reached" in summary["message"], summary["message"]
     saved, arrays = load_result_arrays(tmp_path / "out")  # whole: it loads
-    assert saved["status"] == "stalled"
+    assert saved["status"] == expected
     states = arrays["x"] if "x" in arrays else arrays["q"]
     assert states.shape[0] == summary["steps"] + 1
     assert np.isfinite(states).all()
