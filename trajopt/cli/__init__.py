@@ -15,6 +15,7 @@ import contextlib
 import json
 import os
 import sys
+import time
 import tomllib
 import traceback
 from collections.abc import Callable, Sequence
@@ -290,7 +291,11 @@ def _solve_one(args: argparse.Namespace) -> Result:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    return finish_run(_solve_one(args), args)
+    from trajopt.core.deadline import clock_from
+
+    with clock_from(getattr(args, "started", None)):  # --time-limit counts from the command's start
+        result = _solve_one(args)
+    return finish_run(result, args)
 
 
 def finish_run(r: Result, args: argparse.Namespace) -> int:
@@ -470,11 +475,17 @@ def _extend_parser(sub: argparse._SubParsersAction) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``trajopt`` console script; returns the exit code."""
+    started = time.monotonic()
     args = build_parser().parse_args(argv)
+    args.started = started
     if not sys.stderr.isatty():  # piped or logged: no terminal colour codes from Rerun
         os.environ.setdefault("NO_COLOR", "1")
     try:
-        return args.func(args)
+        code = args.func(args)
+        from trajopt.core.deadline import exit_if_abandoned
+
+        exit_if_abandoned(code)  # a time-limited solve left a solver working: do not wait
+        return code
     except (ProblemError, SolverNotFound) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_INPUT

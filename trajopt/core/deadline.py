@@ -12,8 +12,10 @@ this module is the ONE place that decides whether a solve must stop:
   into a ``stalled`` result holding the states reported so far (a whole, judged result),
   the second ends the solve (the CLI exits 130, nothing saved);
 - conic backends cap their own solver's time limit at :func:`remaining` and run large
-  programs in a worker thread (:func:`run_interruptible`) so that a Ctrl-C does not wait
-  for a long Clarabel or OSQP factorisation.
+  programs in a worker thread (:func:`run_interruptible`), and NLP backends build and
+  solve every Ipopt program there, so that neither a Ctrl-C nor the time limit waits for a
+  long Clarabel or OSQP factorisation, CasADi's derivative build or one long Ipopt
+  iteration (the worker is left behind; the CLI ends with :func:`exit_if_abandoned`).
 
 SIGINT: while a deadline is active in the main thread, a handler is installed that sets a
 process-wide flag and raises :class:`KeyboardInterrupt` -- except inside a native solver
@@ -21,6 +23,15 @@ call that looks at the flag itself (:func:`native`: Ipopt, whose iteration callb
 "stop"). CasADi would swallow an exception raised in its callback (with a warning, and
 Ipopt returning ``NonIpopt_Exception_Thrown``, which a planner could retry with another
 barrier strategy and end ``reached``); the backend raises once Ipopt has returned.
+
+Time limit: the limit is checked at those points, and a backstop catches the stretches
+between them (a long Python loop over thousands of vehicles, building a large program's
+expressions): the outermost activation in the main thread arms a real-time timer whose
+SIGALRM raises :class:`TimeLimitReached` :data:`GRACE_S` after the limit, wherever the
+Python code is, as a Ctrl-C raises :class:`KeyboardInterrupt` (inside :func:`native` it
+waits for the call to return). So a solve ends by its limit + :data:`GRACE_S` + the
+longest single native call that runs in the main thread (long ones run in
+:func:`run_interruptible`'s worker).
 
 Solver accounting: every backend reports the status of each call to :func:`record`; the
 active deadline counts calls, failures (``error``, ``max_iter``, ``unbounded``, a point with
@@ -82,6 +93,22 @@ class SolverCounts:
 _ACTIVE: contextvars.ContextVar[Deadline | None] = contextvars.ContextVar(
     "trajopt_deadline", default=None)
 _INTERRUPTED = threading.Event()  #: set by the SIGINT handler, cleared by a new solve
+_CLOCK: contextvars.ContextVar[float | None] = contextvars.ContextVar(
+    "trajopt_clock", default=None)  #: set by :func:`clock_from`
+
+
+@contextlib.contextmanager
+def clock_from(t0: float | None) -> Iterator[None]:
+    """Count the time limit of a solve started in the block from ``t0``
+    (:func:`time.monotonic` seconds; None: from the planner's start, the default) instead
+    of from the planner's start: ``trajopt solve`` counts its ``--time-limit`` from the
+    command's start, so loading a file of thousands of vehicles is inside the budget. Only
+    an outermost solve reads it."""
+    token = _CLOCK.set(t0)
+    try:
+        yield
+    finally:
+        _CLOCK.reset(token)
 
 
 _NATIVE = threading.local()  #: depth of :func:`native` blocks in this thread
@@ -155,16 +182,22 @@ class Deadline:
         parent = _ACTIVE.get()
         handler_installed = False
         previous: Any = None
+        alarm: Any = None
         if parent is not None:
             self._parent = parent
             self.expires = min(self.expires, parent.expires)
         else:
             _INTERRUPTED.clear()
+            start = _CLOCK.get()
+            if start is not None and self.limit_s is not None:
+                self.t0 = min(self.t0, start)
+                self.expires = self.t0 + self.limit_s
             if threading.current_thread() is threading.main_thread():
                 previous = signal.getsignal(signal.SIGINT)
                 if previous is signal.default_int_handler:
                     signal.signal(signal.SIGINT, _on_sigint)
                     handler_installed = True
+                alarm = self._arm_alarm()
         token = _ACTIVE.set(self)
         try:
             yield self
@@ -174,6 +207,34 @@ class Deadline:
                 parent.counts.add(self.counts)
             if handler_installed:
                 signal.signal(signal.SIGINT, previous)
+            if alarm is not None:
+                signal.setitimer(signal.ITIMER_REAL, 0.0)
+                signal.signal(signal.SIGALRM, alarm)
+
+    def _arm_alarm(self) -> Any:
+        """The backstop of the time limit (module docstring, "Time limit"): a real-time
+        timer whose SIGALRM raises :class:`TimeLimitReached` in the main thread
+        :data:`GRACE_S` after the limit, wherever the Python code is (a long expression
+        build, a loop over thousands of vehicles), again every :data:`GRACE_S` until the
+        solve ends. Armed only for a finite limit when SIGALRM has its default handler and
+        no timer runs (pytest-timeout's, a caller's ``signal.alarm``); returns the
+        handler to put back, or None when not armed."""
+        if not math.isfinite(self.expires) or not hasattr(signal, "setitimer"):
+            return None
+        if signal.getsignal(signal.SIGALRM) not in (signal.SIG_DFL, None) or \
+                signal.getitimer(signal.ITIMER_REAL)[0] > 0:
+            return None
+
+        def on_alarm(signum: int, frame: Any) -> None:
+            if getattr(_NATIVE, "depth", 0):  # a native call that polls the flag itself
+                signal.setitimer(signal.ITIMER_REAL, POLL_S)
+                return
+            signal.setitimer(signal.ITIMER_REAL, GRACE_S)  # again, if this one is caught
+            raise TimeLimitReached(self.message())
+
+        previous = signal.signal(signal.SIGALRM, on_alarm)
+        signal.setitimer(signal.ITIMER_REAL, self.remaining() + GRACE_S)
+        return previous
 
 
 def current() -> Deadline | None:
@@ -236,14 +297,19 @@ def record(backend: str, status: Any) -> None:
 THREAD_NNZ = 20_000
 #: How often the waiting main thread looks for a Ctrl-C, seconds.
 POLL_S = 0.05
+#: How long past the time limit the main thread waits for a worker of
+#: :func:`run_interruptible` before it leaves it, seconds: a solver whose own time limit
+#: was capped at :func:`remaining` returns within it (no thread left behind).
+GRACE_S = 0.5
 
 
 _ABANDONED: list[threading.Thread] = []  #: workers left running by an interrupt
 
 
 def exit_if_abandoned(code: int) -> None:
-    """End the process now with ``code`` if an interrupted solve left a solver working in
-    a worker thread (:func:`run_interruptible`). The interpreter's normal exit would
+    """End the process now with ``code`` if an interrupted or time-limited solve left a
+    solver working in a worker thread (:func:`run_interruptible`). The interpreter's normal
+    exit would
     either wait for it or, finalising under it, abort the process (the native solver
     cannot be unwound); the CLI calls this after a Ctrl-C. Standard streams are flushed
     first; returns when no solve was abandoned."""
@@ -258,21 +324,32 @@ def exit_if_abandoned(code: int) -> None:
     os._exit(code)
 
 
-def run_interruptible(fn: Callable[[], T], size: int) -> T:
+def run_interruptible(fn: Callable[[], T], size: int, *, force: bool = False) -> T:
     """``fn()``, in a worker thread when ``size`` (nonzeros of the program) is at least
-    :data:`THREAD_NNZ` and this is the main thread of a solve, so that a Ctrl-C is seen
-    within :data:`POLL_S` even while the solver (Clarabel, OSQP: they release the GIL but
-    never look at signals) works on a large program. On a Ctrl-C the worker is left to
-    finish on its own (a daemon thread); a program that exits right after the interrupt
-    should do so with :func:`exit_if_abandoned`, as the CLI does."""
-    if size < THREAD_NNZ or _ACTIVE.get() is None or \
+    :data:`THREAD_NNZ` (or ``force``: a call that may take long whatever its size, such as
+    building an Ipopt solver) and this is the main thread of a solve, so that a Ctrl-C is
+    seen within :data:`POLL_S` and the time limit within :data:`GRACE_S` even while native
+    code (Clarabel, OSQP, CasADi's derivatives, Ipopt: they release the GIL but never look
+    at signals) works on a large program. The worker runs in a copy of the caller's
+    context, so :func:`current`, :func:`should_stop` and the running progress are the
+    caller's there too.
+
+    On a Ctrl-C the caller gets :class:`KeyboardInterrupt`; once the time limit has passed
+    by :data:`GRACE_S` (a solver capped at :func:`remaining` has returned by then, an
+    uninterruptible setup or derivative build has not) it gets
+    :class:`TimeLimitReached`. Either way the worker is left to finish on its own (a daemon
+    thread that no one waits for); a program should end with :func:`exit_if_abandoned`, as
+    the CLI does after every command."""
+    d = _ACTIVE.get()
+    if (size < THREAD_NNZ and not force) or d is None or \
             threading.current_thread() is not threading.main_thread():
         return fn()
     box: dict[str, Any] = {}
+    ctx = contextvars.copy_context()
 
     def work() -> None:
         try:
-            box["value"] = fn()
+            box["value"] = ctx.run(fn)
         except BaseException as e:  # handed to the caller below
             box["error"] = e
 
@@ -283,6 +360,8 @@ def run_interruptible(fn: Callable[[], T], size: int) -> T:
             th.join(POLL_S)  # the SIGINT handler may raise in here
             if _INTERRUPTED.is_set():
                 raise KeyboardInterrupt
+            if th.is_alive() and time.monotonic() >= d.expires + GRACE_S:
+                raise TimeLimitReached(d.message())
     except BaseException:
         # also when the interrupt came inside th.start(), before the thread counted as
         # alive: it may still be starting the native solver
