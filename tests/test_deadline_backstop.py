@@ -122,3 +122,23 @@ def test_clock_from_counts_an_outermost_limit_from_the_given_start() -> None:
         assert d.remaining() > 59.0
     with deadline.Deadline(60.0).activate() as d:
         assert d.remaining() > 59.0
+
+
+@pytest.mark.parametrize("raw", ["interrupted", "Interrupted by user", "SCS interrupted"])
+def test_a_ctrl_c_a_native_solver_caught_itself_stops_the_solve(raw: str) -> None:
+    """OSQP and SCS install their own SIGINT handler while they iterate and return
+    'interrupted': Python's handler never sees that Ctrl-C. The answer's status must stop
+    the solve as any Ctrl-C does (crowd at N = 2000 went on for 49 s after it, taking the
+    interrupted QP for a failed one and its fallback)."""
+    import numpy as np
+
+    from trajopt.backends import Solution, SolveStatus, finish
+
+    with deadline.Deadline(None).activate():
+        with pytest.raises(KeyboardInterrupt):
+            finish("osqp", Solution(status=SolveStatus.ERROR, x=None, raw_status=raw))
+        assert deadline.interrupted()
+    with deadline.Deadline(None).activate():  # a new solve starts clear
+        sol = finish("osqp", Solution(status=SolveStatus.OPTIMAL, x=np.zeros(1),
+                                      raw_status="solved"))
+        assert sol.status.ok and not deadline.interrupted()

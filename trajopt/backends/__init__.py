@@ -489,6 +489,7 @@ def finish(name: str, sol: Any, *, violation: Callable[[np.ndarray], float] | No
             if conic:
                 sol.x, sol.objective = None, None
     deadline.record(name, sol.status)
+    deadline.note_native_interrupt(sol.raw_status)  # OSQP / SCS caught the Ctrl-C
     if deadline.interrupted():
         raise KeyboardInterrupt
     if not sol.status.ok:

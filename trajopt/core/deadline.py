@@ -264,6 +264,19 @@ def interrupted() -> bool:
     return _INTERRUPTED.is_set()
 
 
+#: Words in a native solver's status that mean it caught a Ctrl-C itself (OSQP and SCS
+#: install their own SIGINT handler while they iterate and return "interrupted": the
+#: signal never reaches Python's handler).
+INTERRUPTED_STATUS = "interrupt"
+
+
+def note_native_interrupt(raw_status: object) -> None:
+    """Set the interrupt flag when ``raw_status`` says the solver caught a Ctrl-C itself
+    (:data:`INTERRUPTED_STATUS`), so the solve stops as after any Ctrl-C."""
+    if INTERRUPTED_STATUS in str(raw_status).lower():
+        _INTERRUPTED.set()
+
+
 def remaining() -> float:
     """Seconds left to the running solve (``inf`` without a limit or outside a solve)."""
     d = _ACTIVE.get()

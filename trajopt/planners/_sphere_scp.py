@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from trajopt.core import deadline
 from trajopt.core.progress import Progress
 from trajopt.families.sphere import SphereProblem
 from trajopt.formulations import sphere_scp as fsc
@@ -99,6 +100,9 @@ def scp_run(p: SphereProblem, options: dict[str, Any], progress: Progress
             solver.setup(data["P"], data["q"], data["A"], data["l"], data["u"],
                          **OSQP_SETTINGS)
             res = solver.solve(**({"raise_error": False} if new_api else {}))
+            deadline.note_native_interrupt(res.info.status)  # OSQP caught a Ctrl-C
+            if deadline.interrupted():
+                raise KeyboardInterrupt
             if "infeasible" not in str(res.info.status).lower():
                 break
         stats["qp_s"] += time.perf_counter() - tq
