@@ -84,13 +84,14 @@ def test_near_goal_vehicles_no_longer_deadlock_a_dense_swap() -> None:
     """The dense swap of 100 that froze ("no vehicle moved for 400 steps": near-goal
     vehicles pushing straight at a traveller between them and their targets) reaches
     now that the QP weighs each vehicle by its distance to go; without the weights it
-    still freezes (so this case tests them)."""
+    still does not reach (the deadlock breaker keeps the knots turning, but they do not
+    come undone within the budget: so this case tests the weights)."""
     p = dense_swap(100, 2, seed=100)
     r = trajopt.solve(p, "crowd")
     assert r.summary["status"] == "reached", r.summary["message"]
     assert worst_entry(r.x, p.kept_radii) <= ROUND_OFF
     r0 = trajopt.solve(p, "crowd", yield_steps=0.0, lateral_weight=2.0)
-    assert r0.summary["status"] == "stalled" and "deadlock" in r0.summary["message"]
+    assert r0.summary["status"] == "stalled" and "not within" in r0.summary["message"]
 
 
 def test_detection_width_keeps_r_star_only() -> None:
@@ -145,3 +146,60 @@ def test_goals_inside_the_kept_radii_are_rejected_with_the_field() -> None:
         parse_data({"family": "positions", **d}, Path("close.toml"))
     assert "agents[1].goal" in str(e.value) and "close.toml" in str(e.value)
     assert "safety_meaning" in str(e.value)  # the fix names the other meaning
+
+
+def test_a_vehicle_pushed_off_its_target_comes_straight_back() -> None:
+    """A vehicle sitting on its target, pushed aside by a traveller crossing it for longer
+    than ``stuck_steps``, comes back on a straight line once the traveller is out of
+    reach: from then on its path is its distance to the target. (Its progress was
+    measured against its best distance ever, 0, so the way back never counted as
+    progress and the deadlock breaker turned it by ``unstick_deg`` every step; a 60 deg
+    turn of one step keeps the distance to a target one step away, so it circled round
+    its target, in one dense swap of 1000 for ever.)"""
+    from trajopt.families.positions.generate import team_document
+
+    step = R_STAR / 2
+    starts, goals = np.array([[0.0, 0.0], [-1.0, 0.0]]), np.array([[0.0, 0.0], [1.0, 0.0]])
+    d = team_document(starts, goals, radius=R_STAR, safety=E, dt=0.045, max_steps=600,
+                      bias=0.1, max_step=step)
+    p = parse_data({"family": "positions", **d}, Path("pushed.toml"))
+    r = trajopt.solve(p, "crowd", stuck_steps=2)
+    assert r.summary["status"] == "reached", r.summary["message"]
+    assert worst_entry(r.x, p.kept_radii) <= ROUND_OFF
+    off = np.linalg.norm(r.x[:, 0] - p.goals[0], axis=1)
+    assert off.max() > 2 * step  # pushed well off (else this tests nothing)
+    # out of the traveller's reach (kept radii sum and both steps) from sample k on
+    reach = 2 * (R_STAR + E) + 2 * step
+    gap = np.linalg.norm(r.x[:, 0] - r.x[:, 1], axis=1)
+    k = int(np.flatnonzero(gap <= reach).max()) + 1
+    assert off[k] > step  # still off its target when free (else this tests nothing)
+    path = np.linalg.norm(np.diff(r.x[k:, 0], axis=0), axis=1).sum()
+    assert path == pytest.approx(off[k], rel=1e-9)
+
+
+def test_a_stuck_vehicle_next_to_its_target_lands() -> None:
+    """A vehicle whose deadlock breaker is on (no progress for ``stuck_steps``) one step
+    and a hair from its target, next to a vehicle at rest within the layer's reach (so
+    it counts as crowded), lands within two steps. A 60 deg turn of one step keeps a
+    distance of one step (an equilateral triangle): turned, it circled its target for
+    ever (a dense swap of 1000 ended with one vehicle 0.045 m off for 5700 steps)."""
+    from trajopt.families.positions.generate import team_document
+    from trajopt.planners import get, resolve_options
+    from trajopt.planners.positions_crowd import _Crowd
+
+    step = R_STAR / 2
+    target = np.array([step * (1 + 1e-9), 0.0])
+    starts = np.array([[0.0, 0.0], [0.0, 0.31]])  # B at rest on its target, within reach
+    d = team_document(starts, np.array([target, starts[1]]), radius=R_STAR, safety=E,
+                      dt=0.045, max_steps=100, bias=0.1, max_step=step)
+    p = parse_data({"family": "positions", **d}, Path("landing.toml"))
+    m = get("positions", "crowd")
+    pl = _Crowd(p, resolve_options(p, m, {"stuck_steps": 1}))
+    pl.set_targets(p.goals.copy())
+    x = p.starts.astype(float)
+    pl.best[0] = 0.5 * step  # it was closer once: this step is not progress
+    pl.stuck[0] = 10
+    assert np.linalg.norm(x[1] - x[0]) <= pl.guard.reach()  # crowded (else this tests nothing)
+    for _ in range(2):
+        x = pl.step(x)
+    assert np.linalg.norm(x[0] - target) <= p.goal_tolerance

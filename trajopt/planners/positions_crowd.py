@@ -69,6 +69,11 @@ DEFAULTS: dict[str, Any] = {
 MIN_WEIGHT = 0.05
 
 
+#: The deadlock breaker does not turn a vehicle within this many cruise steps of its
+#: target (:meth:`_Crowd._desired`).
+NO_UNSTICK_STEPS = 2.0
+
+
 #: The safety layer's OSQP settings in 3D, over its defaults
 #: (:data:`trajopt.safety.positions.QP_SETTINGS`). With ``lateral_weight_3d`` = 0 the QP's
 #: objective is the identity and its rows unit normals, in step-bound units: Ruiz
@@ -156,12 +161,26 @@ class _Crowd:
         length = np.minimum(dist, self._cruise)
         # progress counters for the deadlock breaker
         better = dist < self.best - self._progress
-        self.best = np.where(better, dist, self.best)
+        # a vehicle at its target starts afresh: pushed off it later, its way back is
+        # progress (with the best ever, 0, it would never be, and the breaker's turn
+        # would circle it round its target at one step's distance for ever)
+        self.best = np.where(here, np.inf, np.where(better, dist, self.best))
         self.stuck = np.where(better | here, 0, self.stuck + 1)
         angle = np.zeros(len(x))
         ahead, sq = self._closing_ahead(x, g, length, near)
+        # a vehicle with no other vehicle or obstacle within the layer's reach is not
+        # stuck: its straight step is safe and comes closer (a turn only delays it)
+        crowded = np.zeros(len(x), bool)
+        crowded[np.compress(sq <= self._guard_sq, near, axis=0).ravel()] = True
+        if self.guard.pieces.count:
+            crowded[self.guard.obstacle_rows(x)[0]] = True
+        self.stuck[~crowded] = 0
         angle[ahead] = self._turn
-        stuck = self.stuck >= self.o["stuck_steps"]
+        # not within two steps of the target: from a distance d between one and about
+        # 1.25 steps a turn of 60 deg comes closer by less than the progress, and at
+        # d = one step not at all (an equilateral triangle), so a stuck vehicle whose
+        # turned steps pass would circle its target for ever
+        stuck = (self.stuck >= self.o["stuck_steps"]) & (dist > NO_UNSTICK_STEPS * self._cruise)
         angle[stuck] = self._unstick
         self.stats["turned"] += int(ahead.sum())
         self.stats["unstuck"] += int(stuck.sum())
