@@ -94,6 +94,11 @@ SAFETY_SIZES = (100, 300, 1000)
 #: Reporting seed of the random swaps at the safety radius (seed 0 and the tests' seeds
 #: 0-19 at N = 40 were the tuning seeds; none of them is reported here).
 REPORT_SEED = 100
+#: The tuning seeds, as the safety-radius sections state them.
+TUNING_SEEDS = ("the tuning seeds were 0 and 0-19 of the tests' N = 40 swaps, and in the "
+                "issue-26 session that fixed the deadlock breaker 0-3 at N = 300 and 1 at "
+                "N = 1000 (seed 100 at N = 1000 showed the breaker's circling, a bug fixed, "
+                "not a parameter tuned)")
 
 
 def fill_box(n: int, dim: int, fill: float = FILL, radii: float = FILL_RADII) -> float:
@@ -152,6 +157,7 @@ def _child(conn, label: str, n: int, method: str, extra: dict | None = None) -> 
         s["plan"] = "" if plan is None else str(plan).split(":")[0]
         s["qp_outcomes"] = r.stats.get("safety_qp_outcomes")
         s["qp_fallbacks"] = r.stats.get("safety_qp_fallbacks")
+        s["qp_solves"] = r.stats.get("safety_qp_solves")
         conn.send(("summary", s))
     except ProblemError as e:  # the method refuses the case (bad option, limits)
         conn.send(("rejected", str(e)))
@@ -276,23 +282,33 @@ def _exponent(ns: list[int], ms: list[float]) -> float | None:
     return float(np.polyfit(a[:, 0], a[:, 1], 1)[0])
 
 
+#: ``crowd`` in each of its modes, as the safety-radius tables name it.
+CROWD_MODES = {"centralized": "crowd", "decentralized": "crowd (decentralized)"}
+
+
 def safety_radius(sizes: list[int], kinds: list[str], limit: float, write: bool,
-                  section: str = "crowds_safety_radius") -> None:
-    """Issue 26: ``crowd`` against ORCA at the same radius, r* + E = 0.12 m, in one run.
-    Writes the section ``section`` after every case (marked partial until the last), so
-    that a run stopped early leaves the cases it finished."""
+                  section: str = "crowds_safety_radius",
+                  modes: tuple[str, ...] = ("centralized",)) -> None:
+    """Issue 26: ``crowd`` (in each of ``modes``) against ORCA at the same radius,
+    r* + E = 0.12 m, in one run. Writes the section ``section`` after every case (marked
+    partial until the last), so that a run stopped early leaves the cases it finished."""
     preloaded = preload()
     t0 = time.perf_counter()
     load0 = os.getloadavg()[0]
     rows, wins, res = [], [], {}
+    methods = [CROWD_MODES[m] for m in modes] + ["orca"]
     for label in kinds:
         for n in sizes:
-            for m in ("crowd", "orca"):
+            for m in methods:
+                seed = {"seed": REPORT_SEED} if KINDS[label]["kind"] == "random_swap" else {}
                 if m == "orca" and not _orca.available(KINDS[label]["dim"]):
                     s: dict[str, Any] = {"status": "not installed"}
-                else:
-                    seed = {"seed": REPORT_SEED} if KINDS[label]["kind"] == "random_swap" else {}
+                elif m == "orca":
                     s = run_one(label, n, m, limit, {"safety": SAFETY_E, **seed})
+                else:
+                    mode = next(k for k, v in CROWD_MODES.items() if v == m)
+                    s = run_one(label, n, "crowd", limit, {"safety": SAFETY_E, **seed,
+                                                            "options": {"mode": mode}})
                 res[(label, n, m)] = s
                 steps, wall = s.get("stats_steps"), s.get("solve_wall_s")
                 ms = 1000 * wall / steps if wall is not None and steps else None
@@ -302,39 +318,46 @@ def safety_radius(sizes: list[int], kinds: list[str], limit: float, write: bool,
                                                   f"entered by {-safe:.3f} m")
                 out = s.get("qp_outcomes")
                 calls = "" if m == "orca" or out is None else (
-                    f"{sum(out.values())}: " + ", ".join(
+                    f"{s.get('qp_solves')} per-vehicle programs, exact closed forms"
+                    if not out else f"{sum(out.values())}: " + ", ".join(
                         f"{v} {k}" for k, v in (out or {}).items())
                     + (f"; {s['qp_fallbacks']} fallbacks" if s.get("qp_fallbacks") else ""))
                 rows.append([label.replace("_", " "), n, m, s["status"], kept,
                              s.get("path_ratio"), s.get("makespan_s"), wall, ms, steps,
                              calls])
                 print(" | ".join(str(v) for v in rows[-1]), flush=True)
-            c, o = res[(label, n, "crowd")], res[(label, n, "orca")]
-            if c["status"] == "reached" and "path_ratio" in o:
-                won = [k for k, key in (("path ratio", "path_ratio"),
-                                        ("makespan", "makespan_s"), ("wall", "solve_wall_s"))
-                       if c.get(key) is not None and (o.get(key) is None
-                                                      or c[key] <= o[key])]
-                wins.append([label.replace("_", " "), n, ", ".join(won) or "none",
-                             o["status"]])
-            else:
-                wins.append([label.replace("_", " "), n, f"crowd {c['status']}", o["status"]])
+            o = res[(label, n, "orca")]
+            for m in methods[:-1]:
+                c = res[(label, n, m)]
+                if c["status"] == "reached" and "path_ratio" in o:
+                    won = [k for k, key in (("path ratio", "path_ratio"),
+                                            ("makespan", "makespan_s"),
+                                            ("wall", "solve_wall_s"))
+                           if c.get(key) is not None and (o.get(key) is None
+                                                          or c[key] <= o[key])]
+                    wins.append([label.replace("_", " "), n, m, ", ".join(won) or "none",
+                                 o["status"]])
+                else:
+                    wins.append([label.replace("_", " "), n, m, f"{m} {c['status']}",
+                                 o["status"]])
             if write:
                 _write_safety_radius(section, sizes, kinds, limit, res, rows, wins, t0,
-                                     load0, preloaded, final=False)
+                                     load0, preloaded, final=False, methods=methods)
     _write_safety_radius(section, sizes, kinds, limit, res, rows, wins, t0, load0, preloaded,
-                         final=True, write=write)
+                         final=True, write=write, methods=methods)
 
 
 def _write_safety_radius(section: str, sizes: list[int], kinds: list[str], limit: float,
                          res: dict, rows: list, wins: list, t0: float, load0: float,
-                         preloaded: list[str], final: bool, write: bool = True) -> None:
+                         preloaded: list[str], final: bool, write: bool = True,
+                         methods: list[str] | None = None) -> None:
     """The tables of :func:`safety_radius` so far, printed when ``final``, written when
     ``write`` (a partial run says how many cases it has)."""
     extra = {"safety": SAFETY_E}
+    methods = methods or ["crowd", "orca"]
     exps = []
     for label in kinds:
-        for m in ("crowd", "orca"):
+        for m in methods:
             ns = [n for n in sizes if res.get((label, n, m), {}).get("ms")]
             e = _exponent(ns, [res[(label, n, m)]["ms"] for n in ns])
             exps.append([label.replace("_", " "), m, "-" if e is None else f"{e:.2f}",
@@ -344,23 +367,26 @@ def _write_safety_radius(section: str, sizes: list[int], kinds: list[str], limit
     head = ["case", "N", "method", "status", "safety radius r* + E", "path ratio",
             "makespan (s)", "wall (s)", "ms/step", "steps", "safety-layer QPs (outcomes)"]
     md = markdown_table(head, rows)
-    mw = markdown_table(["case", "N", "crowd no worse than ORCA in", "ORCA's status"], wins)
+    mw = markdown_table(["case", "N", "method", "no worse than ORCA in", "ORCA's status"],
+                        wins)
     me = markdown_table(["case", "method", "per-step wall exponent (ms/step ~ N^k)",
                          "N fitted"], exps)
     if final:
         print(md, mw, me, f"benchmark wall {total:.0f} s; load {load}", sep="\n\n")
     if not write:
         return
-    done = f"{len(wins)} of {len(kinds) * len(sizes)} cases"
+    done = f"{len(wins) // max(len(methods) - 1, 1)} of {len(kinds) * len(sizes)} cases"
     partial = "" if final else (f"**Partial: {done} done when this was written; the run "
                                 "went on.** ")
     gen = ", ".join(f"{k} = {v!r}" for k, v in {**STANDARD, **extra}.items())
-    body = f"""{partial}Issue 26: `crowd` (default options, centralized) against ORCA at the same
+    modes = ", ".join(m for m in methods if m != "orca")
+    body = f"""{partial}Issue 26: {modes} (default options; `crowd` alone is the centralized mode)
+against ORCA at the same
 radius, r* + E = 0.12 m, in one run. Cases: `[generate]` tables with `{gen}`; the
 antipodal swaps (`kind = "antipodal"`, ORCA with its start jitter
 {_orca.OrcaConfig().start_jitter:g} m) and random swaps (`kind = "random_swap"`, seed
-{REPORT_SEED}: a reporting seed; seed 0 and seeds 0-19 of the tests' N = 40 swaps were
-the tuning seeds) in a square (cube) whose side makes discs (balls) of radius
+{REPORT_SEED}: the reporting seed; {TUNING_SEEDS}) in a square (cube) whose side makes
+discs (balls) of radius
 {FILL_RADII:g} r* around the starts cover {FILL:.0%} of it (`box = (N pi (1.5 r*)^2 /
 0.35)^(1/2)`, 3D `(N 4/3 pi (1.5 r*)^3 / 0.35)^(1/3)`). E is a kept margin (the default
 `safety_meaning`): `crowd` keeps r* + E, ORCA its radius r* + 0.03 m
@@ -454,6 +480,8 @@ def main() -> None:
                     "N = 100 300 1000 (writes the crowds_safety_radius section)")
     ap.add_argument("--section", default="crowds_safety_radius", help="with "
                     "--safety-radius: the BENCHMARKS.md section to write")
+    ap.add_argument("--modes", nargs="+", choices=list(CROWD_MODES), default=["centralized"],
+                    help="with --safety-radius: crowd's modes (default centralized)")
     ap.add_argument("--stall-rate", action="store_true", help="issue 26: reached/stalled "
                     "of crowd on 20 dense swaps of 40, both modes, 2D and 3D (writes the "
                     "crowds_stall_rate section)")
@@ -463,7 +491,7 @@ def main() -> None:
         return
     if a.safety_radius:
         safety_radius(a.n or list(SAFETY_SIZES), a.cases or list(SAFETY_KINDS),
-                      a.limit or 600.0, not a.no_write, a.section)
+                      a.limit or 600.0, not a.no_write, a.section, tuple(a.modes))
         return
     sizes = a.n or (QUICK_SIZES if a.quick else SIZES)
     limit = a.limit or (20.0 if a.quick else 60.0)

@@ -69,12 +69,13 @@ def worst_entry(x: np.ndarray, radii: np.ndarray) -> float:
 @pytest.mark.parametrize("mode", ["centralized", "decentralized"])
 def test_dense_swap_keeps_the_safety_radii(dim: int, mode: str) -> None:
     """No pair ever closer than the sum of the kept radii, in either mode; centralized
-    reaches (decentralized stalls at this density: docs/positions.md, "Limits")."""
+    reaches, and decentralized in 2D (in 3D it may stall at this density:
+    docs/positions.md, "Limits")."""
     p = dense_swap(40, dim, seed=11)
     assert np.allclose(p.kept_radii, R_STAR + E)
     r = trajopt.solve(p, "crowd", mode=mode)
     assert worst_entry(r.x, p.kept_radii) <= ROUND_OFF
-    assert r.summary["status"] in (("reached",) if mode == "centralized" else
+    assert r.summary["status"] in (("reached",) if mode == "centralized" or dim == 2 else
                                    ("reached", "stalled")), r.summary["message"]
     steps = np.linalg.norm(np.diff(r.x, axis=0), axis=-1)
     assert (steps <= p.step_limits * (1 + 1e-9)).all()
@@ -84,14 +85,29 @@ def test_near_goal_vehicles_no_longer_deadlock_a_dense_swap() -> None:
     """The dense swap of 100 that froze ("no vehicle moved for 400 steps": near-goal
     vehicles pushing straight at a traveller between them and their targets) reaches
     now that the QP weighs each vehicle by its distance to go; without the weights it
-    still does not reach (the deadlock breaker keeps the knots turning, but they do not
-    come undone within the budget: so this case tests the weights)."""
+    still does not reach (frozen, or the breaker keeps the knots turning without undoing
+    them within the budget: so this case tests the weights)."""
     p = dense_swap(100, 2, seed=100)
     r = trajopt.solve(p, "crowd")
     assert r.summary["status"] == "reached", r.summary["message"]
     assert worst_entry(r.x, p.kept_radii) <= ROUND_OFF
     r0 = trajopt.solve(p, "crowd", yield_steps=0.0, lateral_weight=2.0)
-    assert r0.summary["status"] == "stalled" and "not within" in r0.summary["message"]
+    assert r0.summary["status"] == "stalled", r0.summary["message"]
+
+
+def test_decentralized_vehicles_make_way_for_travellers() -> None:
+    """Decentralized, the dense 2D swap of 40 reaches because a vehicle at or near its
+    target steps out of a traveller's way (each keeps only its half of every pair's
+    room, so a vehicle resting on its target is a wall); with ``yield_steps`` = 0 (no
+    making way) the same swap stalls, so this case tests it."""
+    p = dense_swap(40, 2, seed=12)
+    r = trajopt.solve(p, "crowd", mode="decentralized")
+    assert r.summary["status"] == "reached", r.summary["message"]
+    assert r.stats["made_way"] > 0
+    assert worst_entry(r.x, p.kept_radii) <= ROUND_OFF
+    r0 = trajopt.solve(p, "crowd", mode="decentralized", yield_steps=0.0)
+    assert r0.summary["status"] == "stalled"
+    assert worst_entry(r0.x, p.kept_radii) <= ROUND_OFF
 
 
 def test_detection_width_keeps_r_star_only() -> None:
@@ -148,33 +164,44 @@ def test_goals_inside_the_kept_radii_are_rejected_with_the_field() -> None:
     assert "safety_meaning" in str(e.value)  # the fix names the other meaning
 
 
-def test_a_vehicle_pushed_off_its_target_comes_straight_back() -> None:
-    """A vehicle sitting on its target, pushed aside by a traveller crossing it for longer
-    than ``stuck_steps``, comes back on a straight line once the traveller is out of
-    reach: from then on its path is its distance to the target. (Its progress was
-    measured against its best distance ever, 0, so the way back never counted as
-    progress and the deadlock breaker turned it by ``unstick_deg`` every step; a 60 deg
-    turn of one step keeps the distance to a target one step away, so it circled round
-    its target, in one dense swap of 1000 for ever.)"""
+def _two_vehicles(a_start, a_goal, b_start, stuck_steps: int = 20):
+    """A planner state of two vehicles (the crowd benchmark's radii and step), B at
+    rest on its target, and the problem."""
     from trajopt.families.positions.generate import team_document
+    from trajopt.planners import get, resolve_options
+    from trajopt.planners.positions_crowd import _Crowd
 
+    starts, goals = np.array([a_start, b_start]), np.array([a_goal, b_start])
+    d = team_document(starts, goals, radius=R_STAR, safety=E, dt=0.045, max_steps=100,
+                      bias=0.1, max_step=R_STAR / 2)
+    p = parse_data({"family": "positions", **d}, Path("two.toml"))
+    pl = _Crowd(p, resolve_options(p, get("positions", "crowd"),
+                                   {"stuck_steps": stuck_steps}))
+    pl.set_targets(p.goals.copy())
+    return pl, p
+
+
+def test_a_vehicle_pushed_off_its_target_counts_its_way_back_as_progress() -> None:
+    """A vehicle that arrived, was pushed three steps off and held there (its deadlock
+    breaker on), then let go next to a vehicle at rest (so it counts as crowded), is
+    turned once and then steps straight at its target. (Its progress was measured
+    against its best distance ever, 0: the way back never counted, and the breaker
+    turned it by ``unstick_deg`` every step; a 60 deg turn of one step keeps a distance
+    of one step, so it circled its target, in one dense swap of 1000 for ever.)"""
     step = R_STAR / 2
-    starts, goals = np.array([[0.0, 0.0], [-1.0, 0.0]]), np.array([[0.0, 0.0], [1.0, 0.0]])
-    d = team_document(starts, goals, radius=R_STAR, safety=E, dt=0.045, max_steps=600,
-                      bias=0.1, max_step=step)
-    p = parse_data({"family": "positions", **d}, Path("pushed.toml"))
-    r = trajopt.solve(p, "crowd", stuck_steps=2)
-    assert r.summary["status"] == "reached", r.summary["message"]
-    assert worst_entry(r.x, p.kept_radii) <= ROUND_OFF
-    off = np.linalg.norm(r.x[:, 0] - p.goals[0], axis=1)
-    assert off.max() > 2 * step  # pushed well off (else this tests nothing)
-    # out of the traveller's reach (kept radii sum and both steps) from sample k on
-    reach = 2 * (R_STAR + E) + 2 * step
-    gap = np.linalg.norm(r.x[:, 0] - r.x[:, 1], axis=1)
-    k = int(np.flatnonzero(gap <= reach).max()) + 1
-    assert off[k] > step  # still off its target when free (else this tests nothing)
-    path = np.linalg.norm(np.diff(r.x[k:, 0], axis=0), axis=1).sum()
-    assert path == pytest.approx(off[k], rel=1e-9)
+    off = np.array([3 * step, 0.0])
+    pl, p = _two_vehicles([0.0, 0.0], [0.0, 0.0], [3 * step, 0.30])
+    x = p.starts.astype(float)
+    pl.desired(x)  # at its target
+    x[0] = off
+    assert np.linalg.norm(x[1] - x[0]) <= pl.guard.reach()  # crowded (else this tests nothing)
+    for _ in range(pl.o["stuck_steps"] + 5):  # held off its target
+        pl.desired(x)
+    assert pl.stuck[0] >= pl.o["stuck_steps"]
+    x = pl.step(x)  # the breaker's turn: closer by more than the progress
+    u = pl.desired(x)[0]
+    cos = u @ -x[0] / (np.linalg.norm(u) * np.linalg.norm(x[0]))
+    assert cos == pytest.approx(1.0, abs=1e-12)  # straight at its target
 
 
 def test_a_stuck_vehicle_next_to_its_target_lands() -> None:
@@ -183,19 +210,10 @@ def test_a_stuck_vehicle_next_to_its_target_lands() -> None:
     it counts as crowded), lands within two steps. A 60 deg turn of one step keeps a
     distance of one step (an equilateral triangle): turned, it circled its target for
     ever (a dense swap of 1000 ended with one vehicle 0.045 m off for 5700 steps)."""
-    from trajopt.families.positions.generate import team_document
-    from trajopt.planners import get, resolve_options
-    from trajopt.planners.positions_crowd import _Crowd
-
     step = R_STAR / 2
     target = np.array([step * (1 + 1e-9), 0.0])
-    starts = np.array([[0.0, 0.0], [0.0, 0.31]])  # B at rest on its target, within reach
-    d = team_document(starts, np.array([target, starts[1]]), radius=R_STAR, safety=E,
-                      dt=0.045, max_steps=100, bias=0.1, max_step=step)
-    p = parse_data({"family": "positions", **d}, Path("landing.toml"))
-    m = get("positions", "crowd")
-    pl = _Crowd(p, resolve_options(p, m, {"stuck_steps": 1}))
-    pl.set_targets(p.goals.copy())
+    # B at rest on its target, within reach
+    pl, p = _two_vehicles([0.0, 0.0], target, [0.0, 0.31], stuck_steps=1)
     x = p.starts.astype(float)
     pl.best[0] = 0.5 * step  # it was closer once: this step is not progress
     pl.stuck[0] = 10

@@ -11,7 +11,11 @@ Every step:
    one point circulates counter-clockwise instead of jamming); in 3D "right" is
    ``g x z`` for the goal direction ``g`` (about the x axis for a vertical ``g``);
 3. a vehicle that has not come closer to its target for ``stuck_steps`` steps turns by
-   ``unstick_deg`` instead until it makes progress again (the deadlock breaker);
+   ``unstick_deg`` instead until it makes progress again (the deadlock breaker): to the
+   right in centralized mode (a jam turns together), away from its neighbours in
+   decentralized mode (``unstick_side``); a vehicle counts as stuck only with another
+   vehicle or an obstacle within the layer's reach and more than two steps from its
+   target, and its progress restarts when it arrives;
 4. the safety layer (:class:`trajopt.safety.positions.SafetyFilter`, in the mode of the
    option ``mode``) gives the nearest steps that keep every pair and obstacle apart on
    the whole segment at the **kept radii** (``problem.kept_radii``: r* + E where the
@@ -24,7 +28,11 @@ Every step:
    ``yield_steps`` cruise steps (between :data:`MIN_WEIGHT` and 1), so that a vehicle at
    or near its target is pushed aside by one still travelling rather than pushing back
    (dense random swaps at r* + E froze with near-goal vehicles pressing straight at a
-   traveller between them and their targets).
+   traveller between them and their targets);
+6. decentralized: a vehicle of smaller weight (item 5) in the way of a neighbour (ahead
+   of it, before its target, nearer its line than their kept distance) makes way: its
+   desired step is a full step across the neighbour's heading (with only its half of
+   every pair's room, a vehicle resting on its target is a wall to a traveller).
 
 Every QP's outcome is counted (``safety_qp_outcomes``) and, when any was not plainly
 solved, said in the run's message with how it was used (``safety_qp_fallbacks``: the
@@ -60,6 +68,7 @@ DEFAULTS: dict[str, Any] = {
     "lateral_weight_3d": 0.0,
     "speed_spread": 0.0,
     "yield_steps": 4.0,
+    "unstick_side": "auto",
 }
 
 #: The smallest weight :meth:`_Crowd.weights` gives (a vehicle at its target): small
@@ -95,6 +104,9 @@ def _check_options(o: dict[str, Any]) -> None:
 
     if o["mode"] not in ("centralized", "decentralized"):
         raise bad("mode", f"'{o['mode']}' is not a mode", "centralized or decentralized")
+    if o["unstick_side"] not in ("auto", "free", "right"):
+        raise bad("unstick_side", f"'{o['unstick_side']}' is not a side",
+                  "auto, free or right")
     if not 0.0 <= o["turn_deg"] < 90.0:
         raise bad("turn_deg", f"is {o['turn_deg']:g}", "use 0 <= turn_deg < 90 degrees")
     if not 0.0 <= o["unstick_deg"] <= 180.0:
@@ -133,13 +145,17 @@ class _Crowd:
         self.speed = 1.0 - o["speed_spread"] * ((np.arange(p.n) * 0.6180339887498949) % 1.0)
         self.best = np.full(p.n, np.inf)
         self.stuck = np.zeros(p.n, int)
-        self.stats = {"turned": 0, "unstuck": 0}
+        self.stats = {"turned": 0, "unstuck": 0, "made_way": 0}
         #: closing on a vehicle ahead counts within this distance, metres
         self._ahead = 2 * float(self.r.max()) + o["look_ahead"] * 2 * float(self.s.max())
         self._cruise = self.s * self.speed  # full step of each vehicle, metres
         self._progress = 0.1 * self.s  # closer by this counts as progress, metres
         self._turn = np.deg2rad(o["turn_deg"])
         self._unstick = np.deg2rad(o["unstick_deg"])
+        #: the breaker turns away from the neighbours (``free``), or to the right (the
+        #: default of centralized mode, whose jams turn together; ``auto``: by mode)
+        side = o["unstick_side"]
+        self._free_unstick = side == "free" or (side == "auto" and o["mode"] == "decentralized")
         #: the k-d tree's radius, and the layer's (a little more: its own test is exact)
         self._search = max(self._ahead, self.guard.reach())
         self._guard_sq = (self.guard.reach() * (1 + 1e-9)) ** 2
@@ -173,7 +189,8 @@ class _Crowd:
         # a vehicle with no other vehicle or obstacle within the layer's reach is not
         # stuck: its straight step is safe and comes closer (a turn only delays it)
         crowded = np.zeros(len(x), bool)
-        crowded[np.compress(sq <= self._guard_sq, near, axis=0).ravel()] = True
+        close = sq <= self._guard_sq
+        crowded[np.compress(close, near, axis=0).ravel()] = True
         if self.guard.pieces.count:
             crowded[self.guard.obstacle_rows(x)[0]] = True
         self.stuck[~crowded] = 0
@@ -187,8 +204,70 @@ class _Crowd:
         self.stats["turned"] += int(ahead.sum())
         self.stats["unstuck"] += int(stuck.sum())
         angle[dist <= length] = 0.0  # the last step lands on the target
-        v = np.cos(angle)[:, None] * g + np.sin(angle)[:, None] * _right(g)
-        return length[:, None] * v, sq
+        side = _right(g)
+        if self._free_unstick and stuck.any():
+            side[stuck] = self._free_side(x, g, near, sq, close, stuck, side)
+        v = np.cos(angle)[:, None] * g + np.sin(angle)[:, None] * side
+        u = length[:, None] * v
+        if self.o["mode"] == "decentralized" and self.o["yield_steps"] and close.any():
+            self._make_way(x, g, dist, length, np.compress(close, near, axis=0), u)
+        return u, sq
+
+    def _make_way(self, x: np.ndarray, g: np.ndarray, dist: np.ndarray, length: np.ndarray,
+                  ij: np.ndarray, u: np.ndarray) -> None:
+        """Decentralized yielding (item 6 of the module docstring), in place on the
+        desired steps ``u`` (n, d): vehicle a makes way for a neighbour b within the
+        layer's reach (the pairs ``ij``) when a's weight (:meth:`weights`) is below b's
+        and a is ahead of b (``(x_a - x_b) . g_b > 0``): its desired step becomes a full
+        cruise step across b's heading, away from b's line (the sum over every such b,
+        nearer ones counting more), when a is in b's way (ahead of b, before b's target,
+        nearer b's line than their kept distance). What a uses of b is what it senses: b's position
+        and heading."""
+        w = np.clip(dist / (self.o["yield_steps"] * self._cruise), MIN_WEIGHT, 1.0)
+        acc = np.zeros_like(x)
+        for a, b in ((ij[:, 0], ij[:, 1]), (ij[:, 1], ij[:, 0])):
+            r = x.take(a, axis=0) - x.take(b, axis=0)
+            gb = g.take(b, axis=0)
+            along = np.einsum("kd,kd->k", r, gb)
+            perp = r - along[:, None] * gb
+            pn = np.linalg.norm(perp, axis=1)
+            R = self.r[a] + self.r[b]
+            # a is in b's way: ahead of b, before b's target, closer to b's line than
+            # the pair's kept distance
+            way = ((along > 0) & (along < dist[b] + R) & (pn < R) & (w[a] < w[b])
+                   & (length[b] > 0))
+            if not way.any():
+                continue
+            a, r, gb, perp, pn = a[way], r[way], gb[way], perp[way], pn[way]
+            flat = pn <= 1e-9 * np.linalg.norm(r, axis=1)  # right on b's line: b's right
+            perp = np.where(flat[:, None], _right(gb), perp / np.where(flat, 1.0, pn)[:, None])
+            wt = 1.0 / np.maximum(np.einsum("kd,kd->k", r, r), 1e-300)
+            for k in range(x.shape[1]):
+                acc[:, k] += np.bincount(a, perp[:, k] * wt, len(x))
+        an = np.linalg.norm(acc, axis=1)
+        ys = an > 0
+        self.stats["made_way"] += int(ys.sum())
+        u[ys] = acc[ys] * (self._cruise[ys] / an[ys])[:, None]
+
+    def _free_side(self, x: np.ndarray, g: np.ndarray, near: np.ndarray, sq: np.ndarray,
+                   close: np.ndarray, stuck: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """The unit directions (S, d) across the goal direction, away from the
+        neighbours within the layer's reach, of the ``stuck`` vehicles (S of them): the
+        part across ``g`` of ``-sum (x_j - x_i) / |x_j - x_i|^2`` (the nearer, the more it
+        counts); ``right`` where that vanishes. A jammed vehicle turned always to its
+        right presses into the neighbours on that side (in decentralized mode, where each
+        keeps only its half of every pair's room, a whole jam of 40 froze so)."""
+        ij = np.compress(close, near, axis=0)
+        i, j = ij[:, 0], ij[:, 1]
+        rel = (x.take(j, axis=0) - x.take(i, axis=0)) / np.maximum(sq[close], 1e-300)[:, None]
+        push = np.zeros_like(x)
+        for k in range(x.shape[1]):
+            push[:, k] = np.bincount(j, rel[:, k], len(x)) - np.bincount(i, rel[:, k], len(x))
+        push, gs = push[stuck], g[stuck]
+        across = push - np.einsum("kd,kd->k", push, gs)[:, None] * gs
+        nrm = np.linalg.norm(across, axis=1)
+        ok = nrm > 1e-9 * np.linalg.norm(push, axis=1)
+        return np.where(ok[:, None], across / np.where(ok, nrm, 1.0)[:, None], right[stuck])
 
     def _closing_ahead(self, x: np.ndarray, g: np.ndarray, length: np.ndarray,
                        near: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
