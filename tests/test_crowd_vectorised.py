@@ -317,16 +317,13 @@ def test_crowd_step_equals_the_layers_own_search(kind: str, dim: int) -> None:
 
 
 def test_3d_crowd_layer_settings_and_2d_defaults() -> None:
-    """The crowd's layer without a lateral weight (the default, 2D and 3D): no Ruiz
-    scaling, tolerance 1e-3; with a lateral weight, and relax's layer, the layer's own
-    settings."""
+    """The 3D crowd's layer: no Ruiz scaling, tolerance 1e-3; 2D and relax's layer keep
+    the layer's own settings."""
     three = _Crowd(crowd("antipodal", 11, 3), dict(DEFAULTS)).guard.session.settings
     two = _Crowd(crowd("antipodal", 11, 2), dict(DEFAULTS)).guard.session.settings
-    weighted = _Crowd(crowd("antipodal", 11, 2),
-                      {**DEFAULTS, "lateral_weight": 2.0}).guard.session.settings
     plain = SafetyFilter(np.full(2, 0.1), np.full(2, 0.05)).session.settings
     for k, v in QP_SETTINGS_3D.items():
-        assert three[k] == v and two[k] == v
+        assert three[k] == v
     for k, v in QP_SETTINGS.items():
-        assert weighted[k] == v and plain[k] == v
+        assert two[k] == v and plain[k] == v
     assert "scaling" not in QP_SETTINGS and QP_SETTINGS["eps_abs"] == 3e-4

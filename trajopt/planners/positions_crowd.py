@@ -83,11 +83,12 @@ MIN_WEIGHT = 0.05
 NO_UNSTICK_STEPS = 2.0
 
 
-#: The safety layer's OSQP settings when the lateral weight is 0 (3D by default, and 2D
-#: since issue 26), over its defaults (:data:`trajopt.safety.positions.QP_SETTINGS`).
-#: In 2D (random swaps of 300 at r* + E, tuning seeds 0 and 1) they took 41 to 45 % fewer
-#: iterations than the defaults for the same path ratio (1.97) and makespan (28 s).
-#: With ``lateral_weight_3d`` = 0 the QP's
+#: The safety layer's OSQP settings in 3D, over its defaults
+#: (:data:`trajopt.safety.positions.QP_SETTINGS`). (In 2D they took 41 to 45 % fewer
+#: iterations on the random swaps of 300 at r* + E, but froze the random swap of 1000:
+#: within a tolerance of 1e-3 absolute plus 1e-3 relative an answer can miss an exact
+#: row of a pair in contact, and the repair then scales the whole jam, some 900
+#: vehicles, to a standstill, every step.) With ``lateral_weight_3d`` = 0 the QP's
 #: objective is the identity and its rows unit normals, in step-bound units: Ruiz
 #: equilibration has nothing to even out (without it the antipodal 3D crowd of 100 took
 #: as many iterations, and each set-up a fifth less work), and a tolerance of 1e-3 stays
@@ -139,7 +140,8 @@ class _Crowd:
         lateral = o["lateral_weight_3d" if p.starts.shape[1] == 3 else "lateral_weight"]
         self.guard = SafetyFilter(self.r, self.s, p.obstacles, mode=o["mode"],
                                   lateral_weight=lateral,
-                                  qp_settings=None if lateral else QP_SETTINGS_3D)
+                                  qp_settings=QP_SETTINGS_3D if p.starts.shape[1] == 3
+                                  else None)
         # cruise speeds spread over [1 - speed_spread, 1] (golden-ratio sequence), so that
         # vehicles bound for one point do not all arrive there together
         self.speed = 1.0 - o["speed_spread"] * ((np.arange(p.n) * 0.6180339887498949) % 1.0)
