@@ -412,8 +412,9 @@ Per-step wall against N (least squares on log ms/step against log N):
 {me}
 """
     dims = sorted({KINDS[k]["dim"] for k in kinds})
-    write_section(section, "Crowds at the safety radius: crowd against ORCA (issue 26, "
-                  + " and ".join(f"{d}D" for d in dims) + ")", body)
+    what = "random swaps, " if all(KINDS[k]["kind"] == "random_swap" for k in kinds) else ""
+    write_section(section, f"Crowds at the safety radius: {what}{modes} against ORCA "
+                  "(issue 26, " + " and ".join(f"{d}D" for d in dims) + ")", body)
 
 
 #: The stall-rate sweep: dense random swaps of this many vehicles at 35 % fill, E = 0.03 m.
