@@ -149,6 +149,26 @@ def _crowd(s2: str, s3: str) -> str:
             f"{g(num(q2['makespan (s)']), 3)} s, {g(num(q2['wall (s)']), 3)} s)")
 
 
+def _random_swaps(s2: str, s3: str) -> str:
+    """Random swaps at 35 % fill, N = 100 and 1000, 2D / 3D, against ORCA."""
+    parts = []
+    for n in ("100", "1000"):
+        c2, o2 = _safety_rows(s2, "random35 2d", n)
+        c3, o3 = _safety_rows(s3, "random35 3d", n)
+        ours, orca = [c2, c3], [o2, o3]
+        span = _both(ours, "makespan (s)", 3, " s")
+        o_span = _both(orca, "makespan (s)", 3, " s")
+        parts.append(
+            f"N = {n}: {c2['status']} / {c3['status']}, path ratio "
+            f"{_both(ours, 'path ratio', 3)} (ORCA {_both(orca, 'path ratio', 3)}), makespan "
+            f"{span} (ORCA {o_span}), "
+            f"wall {_both(ours, 'wall (s)', 3, ' s')} (ORCA {_both(orca, 'wall (s)', 3, ' s')})")
+    kept = all(_safety_rows(b, c, n)[0]["safety radius r* + E"] == "kept"
+               for b, c in ((s2, "random35 2d"), (s3, "random35 3d")) for n in ("100", "1000"))
+    return "; ".join(parts) + ("; r* + E kept in every case" if kept else
+                               "; r* + E entered (see the sections)")
+
+
 def _scp(s: str) -> str:
     ours, _ = _crowd_rows(s, "scp")
     col = sum(int(num(r["collisions"])) for r in ours)
@@ -248,6 +268,9 @@ ROWS: tuple[Headline, ...] = (
              "r* + E = 0.12 m (2D / 3D; ORCA at the same radius in the same run)",
              ("crowds_safety_radius_2d", "crowds_safety_radius_3d"), _crowd),
     Headline("the same swaps, `scp` (horizon SCP warm-started from crowd)", ("crowds",), _scp),
+    Headline("random swaps at 35 % fill of 1.5 r* discs (reporting seed 100), `crowd` keeping "
+             "r* + E = 0.12 m (2D / 3D; ORCA at the same radius in the same run)",
+             ("crowds_random_swaps_2d", "crowds_random_swaps_3d"), _random_swaps),
     Headline("swaps of 20 and 100 (antipodal and random, 2D / 3D) planned at r* + E = 0.12 m, "
              "retimed within E/4 and flown by the PID tracker with noise (3 seeds)",
              ("flown",), _flown),
