@@ -287,6 +287,164 @@ def separations(starts: np.ndarray, targets: np.ndarray, radii: np.ndarray,
     return seps, guards
 
 
+@dataclass(frozen=True)
+class PairRows:
+    """Candidate pair separations, one row per (pair, knot): agents ``i[r] < j[r]`` keep
+    ``|x_k^i - x_k^j| >= kappa[r]`` at knot ``k[r]`` (1..N), the knot radius of
+    :func:`_knot_radius` (``guaranteed[r]`` on the segments, ``physical[r]`` the radii
+    sum), metres. The sparse form of the pair :class:`Separation` list: a crowd's program
+    holds only the pairs that come near, at the knots where they do (:func:`pair_rows`)."""
+
+    i: np.ndarray
+    j: np.ndarray
+    k: np.ndarray
+    kappa: np.ndarray
+    guaranteed: np.ndarray
+    physical: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.k.size)
+
+    def keys(self) -> np.ndarray:
+        """One integer per row, (k, i, j) packed (for set operations), shape (R,)."""
+        n = int(max(self.i.max(initial=0), self.j.max(initial=0))) + 1
+        return _pack(self.k, self.i, self.j, n)
+
+    def margin(self) -> float | None:
+        """Smallest guaranteed segment clearance minus the physical separation, metres
+        (None without rows; :func:`guaranteed_margin` of the dense form)."""
+        return float((self.guaranteed - self.physical).min()) if len(self) else None
+
+
+def _pack(k: np.ndarray, i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
+    """(k, i, j) as one int64 key each (n agents)."""
+    return (np.asarray(k, np.int64) * n + np.asarray(i, np.int64)) * n + np.asarray(j,
+                                                                                    np.int64)
+
+
+def pair_rows(k: np.ndarray, i: np.ndarray, j: np.ndarray, starts: np.ndarray,
+              targets: np.ndarray, radii: np.ndarray, safety_radii: np.ndarray,
+              step_limits: np.ndarray, stride: int = 1) -> PairRows:
+    """The :class:`PairRows` of the (knot, pair) list ``k``, ``i``, ``j`` (shape (R,),
+    duplicates and order of i, j free), with the knot radii of :func:`separations`
+    (vectorised): sigma = r_i + r_j (``safety_radii``, the wanted radii), l = S (s_i +
+    s_j), kappa = min(sqrt(sigma^2 + l^2/4), start distance, target distance when not
+    below the ``radii`` sum), metres."""
+    k, i, j = (np.asarray(v, np.int64).ravel() for v in (k, i, j))
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    n = starts.shape[0]
+    keys = np.unique(_pack(k, lo, hi, n)[lo != hi])
+    k, rest = np.divmod(keys, n * n)
+    lo, hi = np.divmod(rest, n)
+    s = stride * np.asarray(step_limits, float)
+    sigma = safety_radii[lo] + safety_radii[hi]
+    ell = s[lo] + s[hi]
+    phys = radii[lo] + radii[hi]
+    kappa = np.sqrt(sigma**2 + (ell / 2) ** 2)
+    start = np.linalg.norm(starts[lo] - starts[hi], axis=1)
+    target = np.linalg.norm(targets[lo] - targets[hi], axis=1)
+    kappa = np.minimum(kappa, start)
+    kappa = np.where(target >= phys, np.minimum(kappa, target), kappa)
+    g = np.sqrt(np.maximum(kappa**2 - (ell / 2) ** 2, 0.0))
+    keep = (sigma > 0) & (kappa > 0)
+    return PairRows(i=lo[keep], j=hi[keep], k=k[keep], kappa=kappa[keep],
+                    guaranteed=g[keep], physical=phys[keep])
+
+
+def _knot_vars(N: int, n: int, d: int) -> np.ndarray:
+    """Index of x_k^i[c] in the decision vector, shape (N+1, n, d); the parameter x_0
+    (k = 0) as -1 - (its index in ``p``)."""
+    idx = np.arange(N * n * d, dtype=np.int64).reshape(N, n, d)
+    return np.concatenate([-1 - np.arange(n * d, dtype=np.int64).reshape(1, n, d), idx])
+
+
+@dataclass(frozen=True)
+class SquareTerms:
+    """Constraints g_m = coef_m sum_c (w[a_mc] - b_mc)^2, numbered ``first + m``, where
+    b is w[b_mc] (a variable or a parameter, :func:`_knot_vars`) or the constant
+    ``const_mc`` (a sphere's centre): the step bounds, pair and sphere separations of the
+    program. Their gradients are linear and their Hessians constant in x, which
+    :meth:`HorizonNLP.derivative_options` builds numerically."""
+
+    a: np.ndarray
+    b: np.ndarray | None
+    const: np.ndarray | None
+    coef: np.ndarray
+    first: int
+
+
+def _derivatives(terms: list[SquareTerms], nx: int) -> tuple[tuple, tuple]:
+    """((Jacobian: rows, cols, w index, value, constant rows, constant cols, constant
+    values), (Hessian: upper rows, cols, constraint, value)) triplets of ``terms``; ``w``
+    is [x; p] (x has ``nx`` entries)."""
+    jr, jc, jw, jv, kr, kc, kv = ([] for _ in range(7))
+    hr, hc, hg, hv = ([] for _ in range(4))
+
+    def w(v: np.ndarray) -> np.ndarray:  # variable id -> index in [x; p]
+        return np.where(v >= 0, v, nx + (-1 - v))
+
+    for t in terms:
+        m, d = t.a.shape
+        g = np.repeat(t.first + np.arange(m), d)
+        c2 = np.repeat(2.0 * np.broadcast_to(np.asarray(t.coef, float), (m,)), d)
+        a = t.a.ravel()
+        ia = a >= 0
+        if t.b is None:  # d g / d x_a = 2 coef (x_a - const)
+            jr += [g[ia]]
+            jc += [a[ia]]
+            jw += [w(a)[ia]]
+            jv += [c2[ia]]
+            kr += [g[ia]]
+            kc += [a[ia]]
+            kv += [-c2[ia] * t.const.ravel()[ia]]
+            hr += [a[ia]]
+            hc += [a[ia]]
+            hg += [g[ia]]
+            hv += [c2[ia]]
+            continue
+        b = t.b.ravel()
+        ib = b >= 0
+        for col, sign, on in ((a, 1.0, ia), (b, -1.0, ib)):  # +-2 coef (w_a - w_b)
+            jr += [g[on], g[on]]
+            jc += [col[on], col[on]]
+            jw += [w(a)[on], w(b)[on]]
+            jv += [sign * c2[on], -sign * c2[on]]
+        both = ia & ib
+        hr += [a[ia], b[ib], np.minimum(a, b)[both]]
+        hc += [a[ia], b[ib], np.maximum(a, b)[both]]
+        hg += [g[ia], g[ib], g[both]]
+        hv += [c2[ia], c2[ib], -c2[both]]
+    cat = np.concatenate
+    return ((cat(jr), cat(jc), cat(jw), cat(jv), cat(kr or [np.zeros(0, int)]),
+             cat(kc or [np.zeros(0, int)]), cat(kv or [np.zeros(0)])),
+            (cat(hr), cat(hc), cat(hg), cat(hv)))
+
+
+def _pattern(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]
+             ) -> tuple[Any, np.ndarray, int]:
+    """(CasADi sparsity of the entries (rows, cols), the entry number of each given pair in
+    its column-major order, number of entries)."""
+    import casadi as ca
+
+    keys, entry = np.unique(np.asarray(cols, np.int64) * shape[0] + rows,
+                            return_inverse=True)
+    cc, rr = np.divmod(keys, shape[0])
+    colind = np.searchsorted(cc, np.arange(shape[1] + 1))
+    return ca.Sparsity(shape[0], shape[1], colind.tolist(), rr.tolist()), entry, keys.size
+
+
+def _sparse_dm(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray,
+               shape: tuple[int, int]) -> Any:
+    """A CasADi sparse DM from triplets (duplicates summed)."""
+    import casadi as ca
+    import scipy.sparse as sp
+
+    m = sp.coo_matrix((vals, (rows, cols)), shape=shape).tocsc()
+    m.sum_duplicates()
+    return ca.DM(ca.Sparsity(shape[0], shape[1], m.indptr.tolist(), m.indices.tolist()),
+                 m.data)
+
+
 # -- the program ---------------------------------------------------------------------------
 @dataclass
 class HorizonNLP:
@@ -315,12 +473,16 @@ class HorizonNLP:
     guards: list[HyperplaneGuard]
     terminal: str = "equality"
     stride: int = 1
+    #: the pair separations as sparse rows (knots 1..N); then ``seps`` holds only spheres
+    pairs: PairRows | None = None
     nlp: dict[str, Any] = field(init=False)
     lbx: np.ndarray = field(init=False)
     ubx: np.ndarray = field(init=False)
     lbg: np.ndarray = field(init=False)
     ubg: np.ndarray = field(init=False)
     n_knot_vars: int = field(init=False)
+    #: the quadratic constraints (all of them unless hyperplane guards are present: None)
+    square_terms: list[SquareTerms] | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
         import casadi as ca
@@ -335,6 +497,11 @@ class HorizonNLP:
         first = np.concatenate([[0], np.cumsum([len(s) for s in segs])]).astype(int)
         rows = [slice(i * d, (i + 1) * d) for i in range(n)]
         g, lo, hi = [], [], []
+        V = _knot_vars(N, n, d)
+        hess: list[SquareTerms] = []  # the quadratic constraints
+
+        def first() -> int:
+            return int(sum(len(v) for v in lo))
 
         def add(expr: Any, lower: float, upper: float) -> None:
             g.append(ca.vec(expr))
@@ -343,24 +510,31 @@ class HorizonNLP:
 
         f = 0
         S = self.stride
-        ta, tb, tc = _time_coefficients(S)
         for i in range(n):
             zi = Z[rows[i], :]
             sq = ca.sum1((zi[:, 1:] - zi[:, :-1]) ** 2)
+            hess.append(SquareTerms(V[1:, i], V[:-1, i], None, np.full(N, 1.0 / (
+                S * sc.s[i]) ** 2), first()))
             add(sq / (S * sc.s[i]) ** 2, -np.inf, 1.0 - STEP_MARGIN)
-            dl = sc.delta[i]
-            f += w.length * ca.sum2(ca.sqrt(sq + (S * dl) ** 2) - S * dl)
-            f += w.effort * ca.sum2(sq) / (S * sc.s[i])
-            e = zi - tg[i]
-            tm = tc * ca.sum1(e[:, 1:] ** 2)
-            if S > 1:
-                tm += ta * ca.sum1(e[:, :-1] ** 2) + tb * ca.sum1(e[:, :-1] * e[:, 1:])
-            f += w.time * ca.sum2(tm) / sc.L[i]
-            if self.terminal == "cost":
-                ef = ca.sqrt(ca.sumsqr(zi[:, N] - tg[i]) + dl**2) - dl
-                f += (w.length + w.effort) * ef + w.time * ef**3 / (3 * sc.s[i] * sc.L[i])
+            f = self._agent_cost(f, zi, sq, tg[i], sc.s[i], sc.L[i], sc.delta[i])
+        if self.pairs is not None and len(self.pairs):
+            pr, nd = self.pairs, n * d
+            z = ca.vec(Z)  # column-major: x_k^i[c] is z[k n d + i d + c]
+            comp = np.arange(d)[None, :]
+            ia = (pr.k[:, None] * nd + pr.i[:, None] * d + comp).ravel().tolist()
+            ib = (pr.k[:, None] * nd + pr.j[:, None] * d + comp).ravel().tolist()
+            diff = ca.reshape(z[ia] - z[ib], d, len(pr))
+            hess.append(SquareTerms(V[pr.k, pr.i], V[pr.k, pr.j], None, 1.0 / pr.kappa**2,
+                                    first()))
+            add(ca.sum1(diff**2) * ca.DM(1.0 / pr.kappa**2).T, 1.0, np.inf)
         for s in self.seps:
+            if self.pairs is not None and s.j is not None:
+                continue
             other = Z[rows[s.j], 1:] if s.j is not None else s.center
+            hess.append(SquareTerms(
+                V[1:, s.i], V[1:, s.j] if s.j is not None else None,
+                None if s.j is not None else np.broadcast_to(s.center, (N, d)),
+                np.full(N, 1.0 / s.kappa**2), first()))
             add(ca.sum1((Z[rows[s.i], 1:] - other) ** 2) / s.kappa**2, 1.0, np.inf)
         for q, gd in enumerate(self.guards):
             if not len(segs[q]):
@@ -385,6 +559,105 @@ class HorizonNLP:
             last = slice(n * d * (N - 1), n * d * N)
             self.lbx[last] = self.ubx[last] = tg.ravel()
         self.lbg, self.ubg = np.concatenate(lo), np.concatenate(hi)
+        if not any(len(sg) for sg in segs):  # every constraint quadratic in x
+            self.square_terms = hess
+
+    def _agent_cost(self, f: Any, zi: Any, sq: Any, target: Any, s: Any, L: Any, dl: Any
+                    ) -> Any:
+        """``f`` plus agent i's terms of the objective (module docstring): knots ``zi``
+        (d, N+1) with x_0 first, squared knot segments ``sq`` (1, N), its target (d,),
+        step bound s, length scale L and smoothing length dl (numbers or symbols)."""
+        import casadi as ca
+
+        w, S, N = self.weights, self.stride, self.N
+        ta, tb, tc = _time_coefficients(S)
+        f += w.length * ca.sum2(ca.sqrt(sq + (S * dl) ** 2) - S * dl)
+        f += w.effort * ca.sum2(sq) / (S * s)
+        e = zi - target
+        tm = tc * ca.sum1(e[:, 1:] ** 2)
+        if S > 1:
+            tm += ta * ca.sum1(e[:, :-1] ** 2) + tb * ca.sum1(e[:, :-1] * e[:, 1:])
+        f += w.time * ca.sum2(tm) / L
+        if self.terminal == "cost":
+            ef = ca.sqrt(ca.sumsqr(zi[:, N] - target) + dl**2) - dl
+            f += (w.length + w.effort) * ef + w.time * ef**3 / (3 * s * L)
+        return f
+
+    def _objective_derivatives(self, xm: Any, pm: Any) -> tuple[Any, Any, tuple]:
+        """The objective's gradient (nx,) and upper-triangle Hessian non-zeros at MX
+        ``xm``, ``pm``, from one agent's symbolic derivatives mapped over the team (the
+        objective is a sum over agents): (gradient, Hessian non-zeros, (rows, cols) of
+        those non-zeros in x)."""
+        import casadi as ca
+        import scipy.sparse as sp
+
+        N, (n, d) = self.N, self.targets.shape
+        sc = self.scales
+        zv, z0 = ca.SX.sym("zv", d * N), ca.SX.sym("z0", d)
+        tgt, prm = ca.SX.sym("t", d), ca.SX.sym("prm", 3)  # s, L, dl
+        zi = ca.horzcat(z0, ca.reshape(zv, d, N))
+        sq = ca.sum1((zi[:, 1:] - zi[:, :-1]) ** 2)
+        fi = self._agent_cost(0, zi, sq, tgt, prm[0], prm[1], prm[2])
+        hl = ca.triu(ca.hessian(fi, zv)[0])
+        hr, hc = (np.asarray(v, np.int64) for v in hl.sparsity().get_triplet())
+        one = ca.Function("agent", [zv, z0, tgt, prm],
+                          [ca.gradient(fi, zv), ca.vertcat(*hl.nonzeros())])
+        V = _knot_vars(N, n, d)[1:]  # (N, n, d)
+        glob = V.transpose(1, 0, 2).reshape(n, d * N)  # agent i's local var -> global
+        theta = ca.DM(np.stack([sc.s, sc.L, sc.delta]))
+        zm = ca.reshape(xm[glob.ravel().tolist()], d * N, n)
+        grads, hnz = one.map(n)(zm, ca.reshape(pm, d, n), ca.DM(self.targets.T), theta)
+        nx = xm.numel()
+        scatter = sp.coo_matrix((np.ones(glob.size), (glob.ravel(), np.arange(glob.size))),
+                                shape=(nx, glob.size))
+        grad = ca.mtimes(_sparse_dm(scatter.row, scatter.col, scatter.data, scatter.shape),
+                         ca.vec(grads))
+        rows, cols = glob[:, hr].ravel(), glob[:, hc].ravel()  # agent-major, as vec(hnz)
+        return grad, ca.vec(hnz), (rows, cols)
+
+    def derivative_program(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """The program as MX expressions (one call of the SX functions f, g) and the
+        ``grad_f``, ``jac_g`` and ``hess_lag`` options of ``casadi.nlpsol``: the exact
+        gradient, constraint Jacobian and Hessian of the Lagrangian (upper triangle). Every
+        constraint is quadratic (steps, pairs, spheres: :class:`SquareTerms`), so the
+        Jacobian is a constant sparse map of [x; p] and the constraints' Hessian the
+        constant map sum_m lam_m H_m, both built numerically; only the objective's Hessian
+        is symbolic, one agent's mapped over the team. CasADi's own symbolic derivatives
+        of the whole Lagrangian cost most of the build on a crowd's program (the same
+        values, tested). (:attr:`nlp`, no options) where hyperplane guards make the
+        constraints bilinear."""
+        import casadi as ca
+
+        if self.square_terms is None:
+            return self.nlp, {}
+        x, p, f, g = self.nlp["x"], self.nlp["p"], self.nlp["f"], self.nlp["g"]
+        nx, npar, ng = x.numel(), p.numel(), self.lbg.size
+        (jr, jc, jw, jv, kr, kc, kv), (hr, hc, hg, hv) = _derivatives(self.square_terms,
+                                                                      nx)
+        jsp, jentry, jn = _pattern(np.concatenate([jr, kr]), np.concatenate([jc, kc]),
+                                   (ng, nx))
+        lin = _sparse_dm(jentry[:jr.size], jw, jv, (jn, nx + npar))
+        const = _sparse_dm(jentry[jr.size:], np.zeros(kr.size, np.int64), kv, (jn, 1))
+        xm, pm = ca.MX.sym("x", nx), ca.MX.sym("p", npar)
+        lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
+        grad, fnz, (fr, fc) = self._objective_derivatives(xm, pm)
+        hsp, hentry, hn = _pattern(np.concatenate([hr, fr]), np.concatenate([hc, fc]),
+                                   (nx, nx))
+        hmap = _sparse_dm(hentry[:hr.size], hg, hv, (hn, ng))
+        fmap = _sparse_dm(hentry[hr.size:], np.arange(fr.size), np.ones(fr.size),
+                          (hn, fr.size))
+        fg = ca.Function("fg", [x, p], [f, g])
+        fm, gm = fg(xm, pm)
+        jac = ca.MX(jsp, ca.mtimes(lin, ca.vertcat(xm, pm)) + ca.densify(const))
+        hess = ca.MX(hsp, lf * ca.mtimes(fmap, fnz) + ca.mtimes(hmap, lg))
+        program = {"x": xm, "p": pm, "f": fm, "g": gm}
+        return program, {"grad_f": ca.Function("nlp_grad_f", [xm, pm], [fm, grad], ["x", "p"],
+                                      ["f", "grad_f_x"]),
+                "jac_g": ca.Function("nlp_jac_g", [xm, pm], [gm, jac],
+                                     ["x", "p"], ["g", "jac_g_x"]),
+                "hess_lag": ca.Function("nlp_hess_l", [xm, pm, lf, lg], [hess],
+                                        ["x", "p", "lam_f", "lam_g"],
+                                        ["triu_hess_gamma_x_x"])}
 
     def pack(self, knots: np.ndarray, planes: list[np.ndarray] | None = None
              ) -> np.ndarray:
