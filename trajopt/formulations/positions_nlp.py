@@ -238,7 +238,7 @@ def unreachable(targets: np.ndarray, radii: np.ndarray, obstacles: tuple[Obstacl
 
 def separations(starts: np.ndarray, targets: np.ndarray, radii: np.ndarray,
                 safety_radii: np.ndarray, step_limits: np.ndarray,
-                obstacles: tuple[Obstacle, ...], stride: int = 1
+                obstacles: tuple[Obstacle, ...], stride: int = 1, pairs: bool = True
                 ) -> tuple[list[Separation], list[HyperplaneGuard]]:
     """The knot separations and hyperplane guards of the program (module docstring).
 
@@ -252,11 +252,14 @@ def separations(starts: np.ndarray, targets: np.ndarray, radii: np.ndarray,
         The problem's static obstacles.
     stride
         Steps per knot segment S: the segments' length bound is S s.
+    pairs
+        Whether to list the pair separations (False: only the obstacles'; the candidate
+        pairs of a crowd are :func:`pair_rows`).
     """
     n = starts.shape[0]
     step_limits = stride * np.asarray(step_limits, float)
     seps: list[Separation] = []
-    for i in range(n):
+    for i in range(n if pairs else 0):
         for j in range(i + 1, n):
             sigma = safety_radii[i] + safety_radii[j]
             if sigma <= 0:
@@ -488,7 +491,7 @@ class HorizonNLP:
         import casadi as ca
 
         N, (n, d) = self.N, self.targets.shape
-        w, sc, tg = self.weights, self.scales, self.targets
+        sc, tg = self.scales, self.targets
         X = ca.SX.sym("x", n * d, N)
         P = ca.SX.sym("x0", n * d)
         Z = ca.horzcat(P, X)
@@ -500,7 +503,7 @@ class HorizonNLP:
         V = _knot_vars(N, n, d)
         hess: list[SquareTerms] = []  # the quadratic constraints
 
-        def first() -> int:
+        def row0() -> int:  # number of the next constraint
             return int(sum(len(v) for v in lo))
 
         def add(expr: Any, lower: float, upper: float) -> None:
@@ -514,7 +517,7 @@ class HorizonNLP:
             zi = Z[rows[i], :]
             sq = ca.sum1((zi[:, 1:] - zi[:, :-1]) ** 2)
             hess.append(SquareTerms(V[1:, i], V[:-1, i], None, np.full(N, 1.0 / (
-                S * sc.s[i]) ** 2), first()))
+                S * sc.s[i]) ** 2), row0()))
             add(sq / (S * sc.s[i]) ** 2, -np.inf, 1.0 - STEP_MARGIN)
             f = self._agent_cost(f, zi, sq, tg[i], sc.s[i], sc.L[i], sc.delta[i])
         if self.pairs is not None and len(self.pairs):
@@ -525,7 +528,7 @@ class HorizonNLP:
             ib = (pr.k[:, None] * nd + pr.j[:, None] * d + comp).ravel().tolist()
             diff = ca.reshape(z[ia] - z[ib], d, len(pr))
             hess.append(SquareTerms(V[pr.k, pr.i], V[pr.k, pr.j], None, 1.0 / pr.kappa**2,
-                                    first()))
+                                    row0()))
             add(ca.sum1(diff**2) * ca.DM(1.0 / pr.kappa**2).T, 1.0, np.inf)
         for s in self.seps:
             if self.pairs is not None and s.j is not None:
@@ -534,7 +537,7 @@ class HorizonNLP:
             hess.append(SquareTerms(
                 V[1:, s.i], V[1:, s.j] if s.j is not None else None,
                 None if s.j is not None else np.broadcast_to(s.center, (N, d)),
-                np.full(N, 1.0 / s.kappa**2), first()))
+                np.full(N, 1.0 / s.kappa**2), row0()))
             add(ca.sum1((Z[rows[s.i], 1:] - other) ** 2) / s.kappa**2, 1.0, np.inf)
         for q, gd in enumerate(self.guards):
             if not len(segs[q]):

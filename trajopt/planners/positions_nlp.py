@@ -42,15 +42,18 @@ from trajopt.families.positions import PositionsProblem, consensus_targets
 from trajopt.formulations.positions_nlp import (
     HorizonNLP,
     HyperplaneGuard,
+    PairRows,
     Scales,
     Weights,
     guaranteed_margin,
     objective,
+    pair_rows,
     resample,
     separations,
     subsample,
     unreachable,
 )
+from trajopt.formulations.positions_scp import pair_cuts
 from trajopt.frontends.sampling import front_guess, path_guess
 from trajopt.maths import consensus as cs
 from trajopt.models.result import Outcome, Result
@@ -103,6 +106,36 @@ NEAR_GUARD = 0.5
 #: on every knot segment of that vehicle
 GUARD_ROUNDS = 4
 
+#: Candidate pairs (option ``pairs``; ``"auto"``: teams of more than ALL_PAIRS_MAX): the
+#: program holds a pair at a knot only where the pair's relative knot segment on the
+#: initial guess comes within its wanted separation sigma plus CANDIDATE_REACH sigma plus
+#: the longest relative knot segment 2 S s (k-d tree per segment,
+#: :func:`trajopt.formulations.positions_scp.pair_cuts`), at both ends of that segment.
+ALL_PAIRS_MAX = 16
+CANDIDATE_REACH = 0.5
+#: ... after each solve every pair is re-checked on the solution's continuous knot
+#: segments: one that comes within sigma plus CHECK_REACH sigma where the program lacks
+#: its rows gets them on that segment and ACTIVE_WIDTH knots either side, and the program
+#: is built again and solved from the solution, at most ACTIVE_ROUNDS times.
+CHECK_REACH = 0.25
+ACTIVE_WIDTH = 3
+ACTIVE_ROUNDS = 5
+#: Memory estimate of the candidate program (validate): about this many candidate pairs
+#: per vehicle and knot, and this many bytes per row or variable (Ipopt's KKT matrix,
+#: MUMPS's factor and CasADi's functions; measured in benchmarks/nlp_scaling.py).
+CANDIDATES_PER_AGENT = 8
+#: ``warm_start = "auto"``: the relaxation for a team that holds every pair, this method
+#: (through :func:`trajopt.planners.run`) for a candidate program, and the fallback of a
+#: warm start that did not reach its targets clear of the kept radii
+CANDIDATE_WARM = "scp"
+WARM_FALLBACK = {"scp": "crowd"}
+#: A candidate program with the default weights weighs path length, effort and time as
+#: ``scp`` does (its path term is per step bound s, so w_length = 1 there is about 1/s
+#: here): the default weights' time term makes a crowd's paths longer and takes Ipopt
+#: several times the iterations from a near-optimal warm start.
+CROWD_WEIGHTS = Weights(length=1.0, effort=1.0, time=0.1)
+BYTES_PER_ROW = 4000
+
 DEFAULTS: dict[str, Any] = {
     "horizon": 0,              # N steps of the full program (0: from distances and bounds)
     "stride": 0,               # steps per knot segment (0: automatic, within SIZE_BUDGET)
@@ -113,7 +146,8 @@ DEFAULTS: dict[str, Any] = {
     "w_length": Weights.length,
     "w_effort": Weights.effort,
     "w_time": Weights.time,
-    "warm_start": "relax",     # "relax" | "consensus" | "straight"
+    "warm_start": "auto",  # "auto" | "relax" | "scp" | "crowd" | "consensus" | "straight"
+    "pairs": "auto",           # "auto" | "all" | "near" (candidate pairs, see ALL_PAIRS_MAX)
     "max_iter": 1000,          # Ipopt iterations per program
     "tol": 1e-8,               # Ipopt tolerance
     "max_wall_s": 0.0,         # Ipopt wall-time limit per program (0: none)
@@ -121,7 +155,8 @@ DEFAULTS: dict[str, Any] = {
     "solver": "ipopt",         # NLP backend (trajopt.backends, kind "nlp")
 }
 CHOICES = {"receding": ("auto", "on", "off"), "terminal": ("equality", "cost"),
-           "warm_start": ("relax", "consensus", "straight"),
+           "warm_start": ("auto", "relax", "scp", "crowd", "consensus", "straight"),
+           "pairs": ("auto", "all", "near"),
            "mu_strategy": ("monotone", "adaptive")}
 
 def _check(p: PositionsProblem, o: dict[str, Any]) -> None:
@@ -145,10 +180,12 @@ def _check(p: PositionsProblem, o: dict[str, Any]) -> None:
                            field="method.nlp.w_time", fix="w_time = 0.05")
 
 
-def weights_of(options: dict[str, Any]) -> Weights:
-    """The objective weights in ``options``."""
-    return Weights(length=options["w_length"], effort=options["w_effort"],
-                   time=options["w_time"])
+def weights_of(options: dict[str, Any], crowd: bool = False) -> Weights:
+    """The objective weights in ``options`` (``crowd``: :data:`CROWD_WEIGHTS` where they
+    are the defaults, for a candidate program)."""
+    w = Weights(length=options["w_length"], effort=options["w_effort"],
+                time=options["w_time"])
+    return CROWD_WEIGHTS if crowd and w == Weights() else w
 
 
 def auto_horizon(p: PositionsProblem, targets: np.ndarray) -> int:
@@ -292,13 +329,18 @@ class _Solver:
         if self.backend.name != "ipopt":
             self.order = self.order[:1]
         self.base, self.nlp, self.solvers = base, nlp, {}
+        self.program: tuple[dict[str, Any], dict[str, Any]] | None = None
 
     def _solver(self, mu: str) -> Any:
         """The solver with barrier update ``mu``, built on first use (a build costs about
         as much as a solve on the big programs)."""
         if mu not in self.solvers:
-            self.solvers[mu] = self.backend.build(self.nlp.nlp,
-                                                  {**self.base, "ipopt.mu_strategy": mu})
+            if self.program is None:  # a candidate program: its derivatives built fast
+                self.program = (self.nlp.derivative_program() if self.nlp.pairs is not None
+                                else (self.nlp.nlp, {}))
+            prog, extra = self.program
+            self.solvers[mu] = self.backend.build(prog, {**self.base, **extra,
+                                                         "ipopt.mu_strategy": mu})
         return self.solvers[mu]
 
     def __call__(self, guess: np.ndarray, x0: np.ndarray, planes: list | None = None
@@ -401,11 +443,130 @@ def score(result: Result, options: dict[str, Any]) -> float:
     p = result.problem
     legs = leg_problems(p)
     pieces = split_legs(np.asarray(result.x), result.arrays.get("leg_done"), len(legs))
-    total, w = 0.0, weights_of(options)
+    total, w = 0.0, weights_of(options, crowd=candidates(p, options))
     for leg, piece in zip(legs, pieces, strict=False):
         tg = consensus_targets(leg)
         total += objective(piece, tg, Scales.of(piece[0], tg, p.step_limits), w)
     return total
+
+
+def candidates(p: PositionsProblem, o: dict[str, Any]) -> bool:
+    """Whether the program holds candidate pairs (:func:`_candidate_leg`) rather than every
+    pair at every knot: option ``pairs = "near"``, or ``"auto"`` for a team of more than
+    :data:`ALL_PAIRS_MAX` (the candidate program has a full horizon: ``receding = "on"``
+    keeps every pair)."""
+    return o["receding"] != "on" and (o["pairs"] == "near" or (
+        o["pairs"] == "auto" and p.n > ALL_PAIRS_MAX))
+
+
+def near_pairs(knots: np.ndarray, sigma: np.ndarray, reach: float, last: int
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(k, i, j) of the knots 1..``last`` at either end of a knot segment of ``knots``
+    (M+1, n, d) on which a pair's relative position comes within ``sigma`` (n, n) plus
+    ``reach`` metres (on the continuous segment, closed form)."""
+    c = pair_cuts(knots, sigma, reach, 0.0)
+    k = np.concatenate([c.k, c.k + 1])
+    i, j = np.concatenate([c.i, c.i]), np.concatenate([c.j, c.j])
+    keep = (k >= 1) & (k <= last)
+    return k[keep], i[keep], j[keep]
+
+
+def missed_rows(knots: np.ndarray, rows: PairRows, sigma: np.ndarray, reach: float,
+                last: int, width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The active-set check: every pair re-checked on the continuous knot segments of a
+    solution ``knots`` (M+1, n, d); a pair within ``sigma + reach`` on segment k whose
+    rows at knot k or k+1 the program lacks, as (k, i, j) on knots k - width .. k + 1 +
+    width (within 1..``last``); empty arrays when the program holds every row it needs."""
+    n = knots.shape[1]
+    k, i, j = near_pairs(knots, sigma, reach, last)
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    have = rows.keys() if len(rows) else np.zeros(0, np.int64)
+    nn = int(max(rows.i.max(initial=0), rows.j.max(initial=0))) + 1 if len(rows) else n
+    new = ~np.isin((k.astype(np.int64) * nn + lo) * nn + hi, have) if nn >= n else (
+        np.ones(k.size, bool))
+    if not new.any():
+        return (np.zeros(0, np.int64),) * 3
+    off = np.arange(-width - 1, width + 2)
+    kk = (k[new][:, None] + off[None, :]).ravel()
+    ii, jj = np.repeat(lo[new], off.size), np.repeat(hi[new], off.size)
+    keep = (kk >= 1) & (kk <= last)
+    return kk[keep], ii[keep], jj[keep]
+
+
+def _candidate_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
+                   warm_ok: bool, progress: Progress) -> tuple[np.ndarray, Outcome, str,
+                                                               dict[str, Any]]:
+    """One single-goal problem as the candidate-pair program over the whole horizon:
+    (knots on the dt grid (K, n, d), outcome, message, stats). The knots are the warm
+    start's (every ``stride`` steps; straight lines without one), the pair rows those of
+    :func:`near_pairs` on them, grown by the active-set check (:func:`missed_rows`) after
+    each solve; spheres and polygons are held at every knot as in the dense program."""
+    targets = consensus_targets(p)
+    radii, safety, limits = _separation_args(p, targets)[2:5]
+    why = unreachable(targets, radii, p.obstacles)
+    if why and o["terminal"] == "equality":
+        return p.starts[None], Outcome.INFEASIBLE, ("no collision-free trajectory ends at "
+                                                    "the targets: " + "; ".join(why)), {}
+    S = o["stride"] or 1
+    N = o["horizon"] or auto_horizon(p, targets)
+    if not o["horizon"] and warm is not None and warm_ok:
+        N = warm.shape[0] - 1
+    M = int(np.ceil(N / S))
+    guess = (straight_guess(p.starts, targets, S * limits, M) if warm is None else
+             fit_guess(subsample(warm, S), M))
+    if warm is None:
+        guess = bump(guess, S * limits)
+    equality = o["terminal"] == "equality"
+    if equality:
+        guess[-1] = targets
+    last = M - 1 if equality else M
+    seps, guards = separations(p.starts, targets, radii, safety, limits, p.obstacles,
+                               stride=S, pairs=False)
+    sigma = safety[:, None] + safety[None, :]
+    smax = float(sigma.max()) if p.n > 1 else 0.0
+    reach = CANDIDATE_REACH * smax + 2 * S * float(limits.max())
+    rows = pair_rows(*near_pairs(guess, sigma, reach, last), p.starts, targets, radii,
+                     safety, limits, S)
+    stats: dict[str, Any] = {"mode": "candidates", "horizon": M * S, "knots": M,
+                             "stride": S, "build_s": 0.0, "ipopt_s": 0.0, "iterations": 0,
+                             "active_rounds": 0}
+    progress.start(1, f"{p.name} nlp (candidate pairs)")
+    x, outcome, msg = guess, Outcome.ERROR, ""
+    for rnd in range(ACTIVE_ROUNDS + 1):
+        tb = time.perf_counter()
+        nlp = HorizonNLP(N=M, targets=targets, scales=Scales.of(p.starts, targets, limits),
+                         weights=weights_of(o, crowd=True), seps=seps, guards=guards,
+                         terminal=o["terminal"], stride=S, pairs=rows)
+        solve = _Solver(nlp, o)
+        solve._solver(solve.order[0])
+        stats["build_s"] += time.perf_counter() - tb
+        sol, iters = solve(x, p.starts)
+        stats["ipopt_s"] += sol.solve_time_s
+        stats["iterations"] += iters
+        stats.update(pair_rows=len(rows), n_variables=int(nlp.lbx.size),
+                     n_constraints=int(nlp.lbg.size), ipopt_status=sol.raw_status,
+                     nlp_objective=sol.objective, guaranteed_margin=rows.margin())
+        outcome, msg = outcome_of(sol.status), sol.raw_status
+        if outcome != Outcome.CONVERGED:
+            break
+        x = nlp.decode(sol.x, p.starts)
+        add = missed_rows(x, rows, sigma, CHECK_REACH * smax, last, ACTIVE_WIDTH)
+        if not add[0].size:
+            break
+        if rnd == ACTIVE_ROUNDS:
+            msg = (f"the active set still missed {add[0].size} pair rows after "
+                   f"{ACTIVE_ROUNDS} rounds")
+            break  # the final guard checks the segments
+        stats["active_rounds"] = rnd + 1
+        rows = pair_rows(np.concatenate([rows.k, add[0]]), np.concatenate([rows.i, add[1]]),
+                         np.concatenate([rows.j, add[2]]), p.starts, targets, radii,
+                         safety, limits, S)
+    progress.update()
+    knots = resample(x, S)
+    if outcome == Outcome.CONVERGED:
+        knots = arrival_trim(knots, targets, ARRIVAL_FRACTION * p.goal_tolerance)
+        msg = ""
+    return knots, outcome, msg, stats
 
 
 def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
@@ -413,6 +574,8 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
                                                            dict[str, Any]]:
     """One single-goal problem (a plain problem, or one leg of a tour from its start):
     (knots (K, n, d), outcome, message, stats)."""
+    if candidates(p, o) and p.sampling is None:
+        return _candidate_leg(p, o, warm, warm_ok, progress)
     targets = consensus_targets(p)
     radii, safety, limits = _separation_args(p, targets)[2:5]
     why = unreachable(targets, radii, p.obstacles)
@@ -517,7 +680,15 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     """Direct NLP over a horizon, solved by Ipopt (full or receding horizon)."""
     t0 = time.perf_counter()
     o = options  # resolved: validate has checked them
-    warm, source, warm_s, warm_ok = warm_trajectory(p, o["warm_start"])
+    kind = o["warm_start"]
+    if kind == "auto":
+        kind = CANDIDATE_WARM if candidates(p, o) else "relax"
+    warm, source, warm_s, warm_ok = warm_trajectory(p, kind)
+    if not warm_ok and candidates(p, o) and kind in WARM_FALLBACK:  # e.g. crowd's plan
+        warm2, source2, s2, ok2 = warm_trajectory(p, WARM_FALLBACK[kind])
+        if ok2:
+            warm, source, warm_ok = warm2, f"{source2} ({kind} did not reach)", ok2
+        warm_s += s2
     legs = leg_problems(p)
     x, pieces, leg_done = p.starts, [], np.full(len(legs), -1)
     stats: dict[str, Any] = {"solver": o["solver"], "warm_start": source, "warm_start_s": warm_s,
@@ -550,15 +721,31 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
     return result
 
 
-#: Largest team the NLP takes. Its program holds every pair at every knot with dense
-#: Ipopt linear algebra: 32 vehicles took 48 s in 3D, and a 100-vehicle receding window
-#: grew past 7 GB without finishing; the ``scp`` method is the horizon method for crowds.
-MAX_AGENTS = 40
+def memory_estimate(p: PositionsProblem, options: dict[str, Any]) -> tuple[float, str]:
+    """(bytes, what) the NLP's program is estimated to hold, before any work: its knots
+    (``horizon`` / ``stride``, else the automatic horizon, at stride 1 for a candidate
+    program) times its rows per knot (every pair, or :data:`CANDIDATES_PER_AGENT` per
+    vehicle for candidate pairs; spheres and the step bounds), at :data:`BYTES_PER_ROW`.
+    The only limit on the team size (``trajopt.core.limits.check_memory``)."""
+    o = options
+    targets = consensus_targets(p)
+    near = candidates(p, o)
+    if o["receding"] == "on":
+        knots = o["window"]
+    else:
+        steps = o["horizon"] or auto_horizon(p, targets)
+        knots = -(-steps // (o["stride"] or 1)) if near or o["stride"] else 0
+    pairs = CANDIDATES_PER_AGENT * p.n if near else p.n * (p.n - 1) // 2
+    rows = pairs + p.n * len(p.obstacles) + p.n * (1 + p.dim)
+    kind = "candidate pairs" if near else "pairs"
+    return float(knots) * rows * BYTES_PER_ROW, (f"the NLP's {knots} knots x {rows} rows "
+                                                 f"({kind}, spheres, steps)")
 
 
 def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
     """Reject what the NLP cannot run with (``trajopt check`` and every solve): bad option
-    values, and teams larger than :data:`MAX_AGENTS`."""
+    values, and programs whose estimated memory (:func:`memory_estimate`) is over the
+    limit -- the only limit on the team size."""
     _check(p, options)
     check_solver("nlp", options, kind="nlp")
     for key, hi in (("horizon", 20000), ("stride", 1000), ("window", 1000),
@@ -567,18 +754,10 @@ def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
                     why="a bound on the size of a program")
     check_range("nlp", options, "tol", lo=0.0, hi=1.0, lo_open=True, example=1e-8)
     check_range("nlp", options, "max_wall_s", lo=0.0, example=0.0)
-    if p.n > MAX_AGENTS:
-        raise ProblemError(f"{p.n} vehicles are more than the NLP takes ({MAX_AGENTS}): its "
-                           "program holds every pair at every knot", file=p.source,
-                           field="method.nlp", fix="use --method scp, the horizon method "
-                           "for crowds (or relax / crowd)")
-    knots = options["window"] if options["receding"] == "on" else (
-        -(-options["horizon"] // options["stride"]) if options["receding"] == "off"
-        and options["horizon"] and options["stride"] else 0)  # 0: within SIZE_BUDGET
-    if knots:
-        from trajopt.core.limits import check_memory, grid_bytes
+    need, what = memory_estimate(p, options)
+    if need:
+        from trajopt.core.limits import check_memory
 
-        rows = p.n * (p.n - 1) // 2 + p.n * len(p.obstacles) + p.n
-        check_memory(grid_bytes(knots, rows, 250),  # about 2 kB per separation and knot
-                     f"the NLP's {knots} knots x {rows} separations", file=p.source,
-                     field="method.nlp", fix="lower horizon or window, or raise stride")
+        check_memory(need, what, file=p.source, field="method.nlp",
+                     fix="lower horizon or window, or raise stride, or use --method scp "
+                     "(the convex horizon method) for a crowd this large")
