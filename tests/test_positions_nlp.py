@@ -40,13 +40,13 @@ from trajopt.metrics.positions import leg_visits, pair_clearances
 from trajopt.models.geometry import min_norm_on_segments
 from trajopt.models.problem import BoxObstacle, PolygonObstacle, SphereObstacle
 from trajopt.planners import positions_nlp as nlp_method
-from trajopt.planners.positions_nlp import MAX_AGENTS
+from trajopt.planners.positions_nlp import ALL_PAIRS_MAX
 
 HAS_RELAX = "relax" in trajopt.methods("positions")
-#: the bundled positions problems the NLP takes (the 100-vehicle crowds are scp's: see
-#: test_a_crowd_is_rejected_by_the_nlp_with_a_fix)
+#: the bundled positions problems whose program holds every pair (the 100-vehicle crowds
+#: get candidate pairs: test_a_crowd_gets_candidate_pairs_and_keeps_the_safety_radii)
 POSITIONS = [n for n, p in bundled_problems().items() if describe(p)[0] == "positions"
-             and trajopt.load(n).n <= MAX_AGENTS]
+             and trajopt.load(n).n <= ALL_PAIRS_MAX]
 #: Fast problems solved in full with the default options.
 FULL = ["head_on_2", "cross_path_2d_3", "cross_path_2d_4",
         pytest.param("cross_path_3d_2", marks=pytest.mark.slow),  # 3D: cross_path_3d_* fast
@@ -491,14 +491,116 @@ def test_consensus_targets_are_the_nlp_goals():
     assert r.summary["goal_error_max"] <= r.problem.goal_tolerance
 
 
-def test_a_crowd_is_rejected_by_the_nlp_with_a_fix(capsys):
-    # a 100-vehicle receding window grew past 7 GB without finishing; now it is refused
-    # before any work, and a comparison records the refusal instead of stopping
+def _crowd(n: int, dim: int, kind: str = "antipodal", **extra: object) -> trajopt.Problem:
+    from trajopt.io.loader import parse_data
+
+    gen = {"kind": kind, "n": n, "dim": dim, "radius": 0.09, "safety": 0.01,
+           "spacing_radii": 3, "speed": 1.0, "max_step": 0.045, **extra}
+    return parse_data({"family": "positions", "generate": gen}, "crowd.toml")
+
+
+@pytest.mark.parametrize(("n", "dim", "kind"), [
+    (20, 2, "antipodal"), pytest.param(20, 3, "random_swap", marks=pytest.mark.slow)])
+def test_a_crowd_gets_candidate_pairs_and_keeps_the_safety_radii(n, dim, kind):
+    """Above ALL_PAIRS_MAX vehicles the program holds only candidate pairs; the judge
+    (trajopt.metrics, its own closed form on the continuous segments) finds no entry
+    into the safety radii r* + E, and the plan is the NLP's own (no repair)."""
+    p = _crowd(n, dim, kind)
+    r = trajopt.solve(p, "nlp")
+    assert r.stats["mode"] == "candidates" and r.stats["warm_start"] == "scp"
+    assert r.summary["status"] == "reached", r.message
+    assert r.summary["min_safety_clearance"] >= 0.0
+    assert not r.stats["repaired"] and r.stats["collisions_planned"] == 0
+    assert 0 < r.stats["pair_rows"] < n * (n - 1) // 2 * r.stats["knots"]
+    _judged_safe(r)
+
+
+def test_active_set_adds_the_pairs_the_program_missed():
+    """Two vehicles crossing on one knot segment: without rows, the check names that pair
+    on the knots around the crossing; with them, nothing."""
+    from trajopt.formulations.positions_nlp import PairRows, pair_rows
+    from trajopt.planners.positions_nlp import missed_rows
+
+    knots = np.zeros((7, 3, 2))
+    knots[:, 0, 0] = np.linspace(-1, 1, 7)   # agent 0 along x
+    knots[:, 1, 1] = np.linspace(-1, 1, 7)   # agent 1 along y: they meet at knot 3
+    knots[:, 2] = [5.0, 5.0]                 # agent 2 far away
+    sigma = np.full((3, 3), 0.2)
+    empty = PairRows(*(np.zeros(0, int),) * 3, *(np.zeros(0),) * 3)
+    k, i, j = missed_rows(knots, empty, sigma, 0.05, last=6, width=1)
+    assert set(zip(i.tolist(), j.tolist(), strict=True)) == {(0, 1)}
+    assert {2, 3, 4} <= set(k.tolist()) and k.min() >= 1 and k.max() <= 6
+    x0, tg = knots[0], knots[-1]
+    rows = pair_rows(k, i, j, x0, tg, np.full(3, 0.05), np.full(3, 0.1), np.full(3, 0.4))
+    assert missed_rows(knots, rows, sigma, 0.05, last=6, width=1)[0].size == 0
+
+
+@given(st.integers(0, 10**6), st.sampled_from(["equality", "cost"]),
+       st.integers(1, 3))
+@settings(max_examples=10, deadline=None)
+def test_numeric_derivatives_are_casadis(seed, terminal, stride):
+    """The candidate program's Jacobian, gradient and Hessian of the Lagrangian, built
+    numerically from the quadratic constraints and one agent's objective mapped over the
+    team, equal CasADi's symbolic derivatives of the same program at a random point."""
+    from trajopt.formulations.positions_nlp import pair_rows
+
+    rng = np.random.default_rng(seed)
+    starts, targets, radii = _team(4, 3, seed)
+    sphere = SphereObstacle(name="s", center=np.full(3, 0.3), radius=0.3)
+    lim = np.full(4, 0.3)
+    seps, _ = separations(starts, targets, radii, radii + 0.05, lim, (sphere,),
+                          stride=stride, pairs=False)
+    rows = pair_rows(rng.integers(1, 7, 6), rng.integers(0, 4, 6), rng.integers(0, 4, 6),
+                     starts, targets, radii, radii + 0.05, lim, stride)
+    nlp = HorizonNLP(N=6, targets=targets, scales=Scales.of(starts, targets, lim),
+                     weights=Weights(), seps=seps, guards=[], stride=stride,
+                     terminal=terminal, pairs=rows)
+    prog, opts = nlp.derivative_program()
+    x, p, f, g = (nlp.nlp[k] for k in ("x", "p", "f", "g"))
+    lf, lg = ca.SX.sym("lf"), ca.SX.sym("lg", g.numel())
+    ref = ca.Function("ref", [x, p, lf, lg], [
+        ca.gradient(f, x), ca.jacobian(g, x),
+        ca.triu(ca.hessian(lf * f + ca.dot(lg, g), x)[0])])
+    X, P = rng.standard_normal(x.numel()), rng.standard_normal(p.numel())
+    LF, LG = 0.7, rng.standard_normal(g.numel())
+    want = [np.array(ca.densify(v)) for v in ref(X, P, LF, LG)]
+    got = [np.array(ca.densify(opts["grad_f"](X, P)[1])),
+           np.array(ca.densify(opts["jac_g"](X, P)[1])),
+           np.array(ca.densify(opts["hess_lag"](X, P, LF, LG)))]
+    for a, b in zip(got, want, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * (1 + np.abs(b).max()))
+    fg = ca.Function("fg", [prog["x"], prog["p"]], [prog["f"], prog["g"]])
+    np.testing.assert_allclose(np.array(fg(X, P)[1]).ravel(),
+                               np.array(ca.Function("g", [x, p], [g])(X, P)).ravel())
+
+
+def test_pair_rows_are_the_dense_separations():
+    """The candidate rows' knot radii are those of the every-pair program (same caps)."""
+    from trajopt.formulations.positions_nlp import pair_rows
+
+    starts, targets, radii = _team(5, 2, 3)
+    lim = np.full(5, 0.2)
+    seps, _ = separations(starts, targets, radii, radii + 0.05, lim, (), stride=2)
+    ii, jj = np.triu_indices(5, 1)
+    rows = pair_rows(np.ones(ii.size, int), jj, ii, starts, targets, radii, radii + 0.05,
+                     lim, 2)
+    dense = {(s.i, s.j): (s.kappa, s.guaranteed) for s in seps}
+    got = {(int(a), int(b)): (k, g) for a, b, k, g in zip(rows.i, rows.j, rows.kappa,
+                                                          rows.guaranteed, strict=True)}
+    assert got.keys() == dense.keys()
+    for key, (k, g) in got.items():
+        assert k == pytest.approx(dense[key][0], rel=1e-12)
+        assert g == pytest.approx(dense[key][1], rel=1e-12, abs=1e-15)
+
+
+def test_a_program_past_the_memory_limit_is_refused_with_a_fix(monkeypatch, capsys):
+    """No team-size cap: the memory estimate is the limit, refused before any work and
+    recorded by compare instead of stopping it."""
     crowd = "crowd_antipodal_2d_100"
-    with pytest.raises(ProblemError, match="scp"):
+    monkeypatch.setenv("TRAJOPT_MAX_MEMORY_GB", "0.05")
+    with pytest.raises(ProblemError, match="TRAJOPT_MAX_MEMORY_GB") as e:
         trajopt.solve(crowd, "nlp")
+    assert e.value.field == "method.nlp" and "candidate pairs" in str(e.value)
     assert main(["solve", crowd, "--method", "nlp"]) == 2
-    assert main(["check", crowd]) == 0
-    assert "method nlp does not take this problem" in capsys.readouterr().out
     r = trajopt.compare(crowd, ["nlp"])[0]
     assert r.summary["status"] == "error" and r.message.startswith("rejected: ")

@@ -128,10 +128,11 @@ def test_a_bad_problem_file_of_a_sweep_gets_the_loaders_input_limits(tmp_path, t
     assert cli.main(["sweep", str(f), "--serial", "--out", str(tmp_path / "o")]) == 2
 
 
-def test_a_method_that_declines_the_problem_is_a_rejected_run(tmp_path):
+def test_a_method_that_declines_the_problem_is_a_rejected_run(tmp_path, monkeypatch):
     f = _write(tmp_path, 'methods = ["nlp"]\n[[generate]]\nfamily = "positions"\n'
                'name = "big"\nkind = "antipodal"\nn = 60\n', "big.toml")
-    sw = load_sweep(f)  # nlp refuses teams over 40 vehicles
+    monkeypatch.setenv("TRAJOPT_MAX_MEMORY_GB", "0.02")
+    sw = load_sweep(f)  # nlp refuses a program estimated past the memory limit
     assert len(sw.runs) == 1 and "rejected" in (sw.runs[0].rejected or "")
     out = run_sweep(sw, tmp_path / "o", serial=True)
     assert out.rows[0]["status"] == "error" and "rejected" in out.rows[0]["message"]

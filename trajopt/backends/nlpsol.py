@@ -113,6 +113,10 @@ def _iteration_callback(nlp: dict[str, Any], name: str) -> Any:
             ca.Callback.__init__(self)
             self.k = 0
             self.stopped = False
+            #: keep the best iterate whose constraint violation is at most this (None:
+            #: keep none), as (objective, x) in ``best``
+            self.keep_feasible: float | None = None
+            self.best: tuple[float, np.ndarray] | None = None
             self.lbg: Any = -np.inf
             self.ubg: Any = np.inf
             self.construct(f"trajopt_{name}_iterations", {})
@@ -144,11 +148,17 @@ def _iteration_callback(nlp: dict[str, Any], name: str) -> Any:
                 return [1]
             self.k += 1
             prog = active()
-            if prog is not None:
-                g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel()
+            if prog is not None or self.keep_feasible is not None:
+                names = ca.nlpsol_out()
+                g = np.asarray(arg[names.index("g")]).ravel()
                 viol = np.maximum(np.asarray(self.lbg) - g, g - np.asarray(self.ubg))
-                prog.iteration(self.k, float(arg[ca.nlpsol_out().index("f")]),
-                               float(max(0.0, np.max(viol))) if g.size else 0.0)
+                worst = float(max(0.0, np.max(viol))) if g.size else 0.0
+                f = float(arg[names.index("f")])
+                if prog is not None:
+                    prog.iteration(self.k, f, worst)
+                if self.keep_feasible is not None and worst <= self.keep_feasible and (
+                        self.best is None or f < self.best[0]):
+                    self.best = (f, np.asarray(arg[names.index("x")]).ravel().copy())
             return [0]
 
     return _Iterations()
@@ -167,7 +177,7 @@ class Solver:
         """The raw CasADi call (resets the callback's iteration count and bounds)."""
         cb = self.callback
         cb.k, cb.lbg, cb.ubg = 0, args.get("lbg", -np.inf), args.get("ubg", np.inf)
-        cb.stopped = False
+        cb.stopped, cb.best = False, None
         return self.function(**args)
 
     def stats(self) -> dict[str, Any]:

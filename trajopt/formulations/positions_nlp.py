@@ -308,9 +308,9 @@ class PairRows:
     def __len__(self) -> int:
         return int(self.k.size)
 
-    def keys(self) -> np.ndarray:
-        """One integer per row, (k, i, j) packed (for set operations), shape (R,)."""
-        n = int(max(self.i.max(initial=0), self.j.max(initial=0))) + 1
+    def keys(self, n: int) -> np.ndarray:
+        """One integer per row, (k, i, j) packed for a team of ``n`` (for set
+        operations), shape (R,)."""
         return _pack(self.k, self.i, self.j, n)
 
     def margin(self) -> float | None:

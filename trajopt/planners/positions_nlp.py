@@ -119,7 +119,11 @@ CANDIDATE_REACH = 0.5
 #: is built again and solved from the solution, at most ACTIVE_ROUNDS times.
 CHECK_REACH = 0.25
 ACTIVE_WIDTH = 3
-ACTIVE_ROUNDS = 5
+ACTIVE_ROUNDS = 3
+#: Ipopt's wall-time limit per candidate program (seconds) when ``max_wall_s`` is 0:
+#: past it the plan is Ipopt's best iterate within the constraints (its iteration
+#: callback keeps it), else the warm start's plan (``stats["plan"]`` says which)
+CROWD_WALL_S = 40.0
 #: Memory estimate of the candidate program (validate): about this many candidate pairs
 #: per vehicle and knot, and this many bytes per row or variable (Ipopt's KKT matrix,
 #: MUMPS's factor and CasADi's functions; measured in benchmarks/nlp_scaling.py).
@@ -480,10 +484,7 @@ def missed_rows(knots: np.ndarray, rows: PairRows, sigma: np.ndarray, reach: flo
     n = knots.shape[1]
     k, i, j = near_pairs(knots, sigma, reach, last)
     lo, hi = np.minimum(i, j), np.maximum(i, j)
-    have = rows.keys() if len(rows) else np.zeros(0, np.int64)
-    nn = int(max(rows.i.max(initial=0), rows.j.max(initial=0))) + 1 if len(rows) else n
-    new = ~np.isin((k.astype(np.int64) * nn + lo) * nn + hi, have) if nn >= n else (
-        np.ones(k.size, bool))
+    new = ~np.isin((k.astype(np.int64) * n + lo) * n + hi, rows.keys(n))
     if not new.any():
         return (np.zeros(0, np.int64),) * 3
     off = np.arange(-width - 1, width + 2)
@@ -537,19 +538,32 @@ def _candidate_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | No
         nlp = HorizonNLP(N=M, targets=targets, scales=Scales.of(p.starts, targets, limits),
                          weights=weights_of(o, crowd=True), seps=seps, guards=guards,
                          terminal=o["terminal"], stride=S, pairs=rows)
-        solve = _Solver(nlp, o)
-        solve._solver(solve.order[0])
+        solve = _Solver(nlp, {**o, "max_wall_s": o["max_wall_s"] or CROWD_WALL_S})
+        solve.order = solve.order[:1]  # one barrier strategy: a build is not free here
+        built = solve._solver(solve.order[0])
+        built.callback.keep_feasible = FEASIBLE_TOL
         stats["build_s"] += time.perf_counter() - tb
         sol, iters = solve(x, p.starts)
         stats["ipopt_s"] += sol.solve_time_s
         stats["iterations"] += iters
         stats.update(pair_rows=len(rows), n_variables=int(nlp.lbx.size),
                      n_constraints=int(nlp.lbg.size), ipopt_status=sol.raw_status,
-                     nlp_objective=sol.objective, guaranteed_margin=rows.margin())
+                     nlp_objective=sol.objective, guaranteed_margin=rows.margin(),
+                     plan="nlp")
         outcome, msg = outcome_of(sol.status), sol.raw_status
+        if outcome != Outcome.CONVERGED and sol.status != SolveStatus.INFEASIBLE:
+            best = built.callback.best
+            if best is not None:  # Ipopt's best iterate within the constraints: a plan
+                stats.update(plan="best feasible iterate", nlp_objective=best[0])
+                x, outcome = nlp.decode(best[1], p.starts), Outcome.CONVERGED
+            elif warm is not None and warm_ok:  # the warm start's plan stays the plan
+                stats["plan"] = "warm start"
+                x, outcome = guess, Outcome.CONVERGED
+                break
         if outcome != Outcome.CONVERGED:
             break
-        x = nlp.decode(sol.x, p.starts)
+        if stats["plan"] == "nlp":
+            x = nlp.decode(sol.x, p.starts)
         add = missed_rows(x, rows, sigma, CHECK_REACH * smax, last, ACTIVE_WIDTH)
         if not add[0].size:
             break
