@@ -39,6 +39,7 @@ from trajopt.core.errors import ProblemError  # noqa: E402
 from trajopt.core.progress import Progress  # noqa: E402
 from trajopt.metrics import evaluate  # noqa: E402
 from trajopt.planners import get, resolve_options  # noqa: E402
+from trajopt.planners.positions_nlp import ALL_PAIRS_MAX  # noqa: E402
 
 SIZES = (10, 30, 100, 300)
 CASES = ("antipodal_2d", "antipodal_3d", "random_2d", "random_3d")
@@ -137,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     for label in a.cases:
         for method in a.methods:
             done = [n for n in sorted(a.n) if results[(label, n, method)].get(
-                "solve_wall_s") is not None]
+                "solve_wall_s") is not None and (method != "nlp" or n > ALL_PAIRS_MAX)]
             get_ = [results[(label, n, method)] for n in done]
             exps.append([label.replace("_", " "), method,
                          exponent(done, [s["solve_wall_s"] for s in get_]),
@@ -180,7 +181,11 @@ shared the machine and the walls are pessimistic).
 
 {markdown_table(head, rows)}
 
-Growth exponents k (wall ~ N^k, memory ~ N^k; least squares over the N that finished):
+Growth exponents k (wall ~ N^k, memory ~ N^k; least squares over the N that finished;
+for the NLP only the candidate-pair program, N > {ALL_PAIRS_MAX}: a smaller team's program
+holds every pair, a different program). MUMPS ran single-threaded (`OMP_NUM_THREADS=1`
+in the environment: on this shared 2-core machine its threads halved nothing and doubled
+the system time).
 
 {markdown_table(["case", "method", "wall exponent", "memory exponent", "N fitted"], exps)}
 
