@@ -16,8 +16,17 @@ program within :data:`SIZE_BUDGET` knot separations, no longer than the inflatio
 margin limits allow; see :func:`auto_stride`), and the answer is resampled onto the
 problem's dt grid by splitting every knot segment into ``stride`` equal parts.
 
+Above :data:`ALL_PAIRS_MAX` vehicles (option ``pairs``) the program is the full horizon with
+**candidate pairs** only (:func:`_candidate_leg`): the pairs that come near on the warm
+start's knot segments (``scp``'s plan, through :func:`trajopt.planners.run`), grown by an
+active-set check of every pair on each solution's continuous segments, with exact
+derivatives built numerically (:meth:`HorizonNLP.derivative_program`); docs/nlp.md,
+"Crowds". Its size is bounded by the memory estimate (:func:`memory_estimate`), not by
+a team-size cap.
+
 The initial point comes from the ``relax`` method's trajectory (``warm_start =
-"relax"``, falling back to ``consensus`` while that method is not installed), from the
+"relax"``, the default below ALL_PAIRS_MAX vehicles, falling back to ``consensus`` while
+that method is not installed), from ``scp``'s or ``crowd``'s, from the
 ``consensus`` method's, or from straight lines at 95 % of the step bound. Ipopt's
 infeasible / failed statuses are the run's outcome (``infeasible`` / ``error``), never a
 success. The separations guarantee the kept radii (``p.kept_radii``: r* + E where E is a
