@@ -134,9 +134,12 @@ ACTIVE_ROUNDS = 3
 #: callback keeps it), else the warm start's plan (``stats["plan"]`` says which)
 CROWD_WALL_S = 40.0
 #: Memory estimate of the candidate program (validate): about this many candidate pairs
-#: per vehicle and knot, and this many bytes per row or variable (Ipopt's KKT matrix,
-#: MUMPS's factor and CasADi's functions; measured in benchmarks/nlp_scaling.py).
-CANDIDATES_PER_AGENT = 8
+#: per vehicle and knot, and this many bytes per row (Ipopt's KKT matrix, MUMPS's factor
+#: and CasADi's functions). Measured (benchmarks/nlp_scaling.py): the 2D antipodal swap
+#: of 100 held 1.8 pair rows per vehicle and knot and peaked 417 MB over 283 knots, about
+#: 14.7 kB per vehicle and knot; the estimate, 3 x 6 kB per pair row plus 6 kB per
+#: vehicle's step row, is 24 kB, on the automatic horizon (249 knots there): 0.6 GB.
+CANDIDATES_PER_AGENT = 3
 #: ``warm_start = "auto"``: the relaxation for a team that holds every pair, this method
 #: (through :func:`trajopt.planners.run`) for a candidate program, and the fallback of a
 #: warm start that did not reach its targets clear of the kept radii
@@ -147,7 +150,7 @@ WARM_FALLBACK = {"scp": "crowd"}
 #: here): the default weights' time term makes a crowd's paths longer and takes Ipopt
 #: several times the iterations from a near-optimal warm start.
 CROWD_WEIGHTS = Weights(length=1.0, effort=1.0, time=0.1)
-BYTES_PER_ROW = 4000
+BYTES_PER_ROW = 6000
 
 DEFAULTS: dict[str, Any] = {
     "horizon": 0,              # N steps of the full program (0: from distances and bounds)
@@ -759,7 +762,7 @@ def memory_estimate(p: PositionsProblem, options: dict[str, Any]) -> tuple[float
         steps = o["horizon"] or auto_horizon(p, targets)
         knots = -(-steps // (o["stride"] or 1)) if near or o["stride"] else 0
     pairs = CANDIDATES_PER_AGENT * p.n if near else p.n * (p.n - 1) // 2
-    rows = pairs + p.n * len(p.obstacles) + p.n * (1 + p.dim)
+    rows = pairs + p.n * len(p.obstacles) + p.n
     kind = "candidate pairs" if near else "pairs"
     return float(knots) * rows * BYTES_PER_ROW, (f"the NLP's {knots} knots x {rows} rows "
                                                  f"({kind}, spheres, steps)")
