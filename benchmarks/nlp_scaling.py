@@ -46,6 +46,9 @@ CASES = ("antipodal_2d", "antipodal_3d", "random_2d", "random_3d")
 METHODS = ("nlp", "scp", "relax")
 #: Issue 27's goals for the NLP: wall (s) per N, path ratio no worse than scp's.
 WALL_GOAL = {100: 60.0, 300: 600.0}
+#: Plans that are the NLP's own (``stats["plan"]``); ``warm start`` is scp's plan returned
+#: unchanged, so its path ratio says nothing of the NLP
+OWN_PLANS = ("nlp", "best feasible iterate")
 #: Kilobytes per megabyte (ru_maxrss is in kB on Linux).
 KB_PER_MB = 1024.0
 
@@ -151,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
             if s is None:
                 continue
             ok = s["status"] == "reached" and (s.get("min_safety_clearance") or -1) >= 0
+            own = s.get("plan") in OWN_PLANS  # else the scp plan came back unchanged
+            why = f"missed (plan: {s.get('plan')})"
             wall = s.get("solve_wall_s")
             ratio, sr = s.get("path_ratio"), (scp or {}).get("path_ratio")
             goals.append([label.replace("_", " "), n,
@@ -160,7 +165,8 @@ def main(argv: list[str] | None = None) -> int:
                           "met" if ok else f"missed ({s['status']})",
                           (f"{ratio:.4g} vs {sr:.4g}: " + ("met" if ratio <= sr else
                                                            "missed"))
-                          if ok and ratio is not None and sr is not None else "-"])
+                          if ok and own and ratio is not None and sr is not None else
+                          why if ok else "-"])
     head = ["case", "N", "method", "status", "min safety clearance (m)", "path ratio",
             "wall (s)", "memory (MB)", "plan", "iterations", "pair rows"]
     body = f"""
@@ -190,7 +196,8 @@ the system time).
 {markdown_table(["case", "method", "wall exponent", "memory exponent", "N fitted"], exps)}
 
 Issue 27's goals for the NLP (wall at N = 100 <= 60 s and N = 300 <= 600 s, no entry
-into r* + E, path ratio no worse than scp's on the same case):
+into r* + E, path ratio no worse than scp's on the same case; the path ratio counts only
+for the NLP's own plan, not for scp's plan returned as the `warm start`):
 
 {markdown_table(["case", "N", "wall", "safety radii kept", "path ratio vs scp"], goals)}
 """
