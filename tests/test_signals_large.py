@@ -135,15 +135,27 @@ CHILD = textwrap.dedent("""
 """)
 
 
-def _problem(tmp_path: Path, name: str) -> Path:
+#: How much shorter the steps of the positions team are in the time-limit runs: crowd and
+#: consensus now finish the team of 1000 within :data:`LIMIT_S` (the judge and the
+#: breaker got faster), and a time-limit test needs a run the limit really cuts short;
+#: ten times more steps of a tenth of the length take minutes.
+SLOW_STEPS = 10
+LONG_STEP = "max_step = 0.045"
+
+
+def _problem(tmp_path: Path, name: str, long: bool = False) -> Path:
+    text = PROBLEMS[name]
+    if long and name == "positions_1000":
+        assert LONG_STEP in text  # the slowed variant must really differ
+        text = text.replace(LONG_STEP, f"max_step = {0.045 / SLOW_STEPS:g}")
     path = tmp_path / f"{name}.toml"
-    path.write_text(PROBLEMS[name])
+    path.write_text(text)
     return path
 
 
-def _start(tmp_path: Path, problem: str, method: str, hook: str, *extra: str
-           ) -> subprocess.Popen:
-    args = ["solve", str(_problem(tmp_path, problem)), "--method", method,
+def _start(tmp_path: Path, problem: str, method: str, hook: str, *extra: str,
+           long: bool = False) -> subprocess.Popen:
+    args = ["solve", str(_problem(tmp_path, problem, long)), "--method", method,
             "--out", str(tmp_path / "out"), "--json", *extra]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen([sys.executable, "-c", CHILD, hook, "1" if hook == "start" else "3",
@@ -209,7 +221,7 @@ def test_sigterm_and_sigkill_leave_nothing_half_written(tmp_path: Path, problem:
 @pytest.mark.parametrize("problem,method,hook,delay", CASES, ids=IDS)
 def test_time_limit_ends_a_large_solve_stalled_and_saved_whole(
         tmp_path: Path, problem: str, method: str, hook: str, delay: float) -> None:
-    proc = _start(tmp_path, problem, method, hook, "--time-limit", f"{LIMIT_S:g}")
+    proc = _start(tmp_path, problem, method, hook, "--time-limit", f"{LIMIT_S:g}", long=True)
     try:
         out, err = proc.communicate(timeout=HANG_S)
     except subprocess.TimeoutExpired:  # pragma: no cover - a hang
