@@ -78,7 +78,7 @@ from typing import Any
 
 import numpy as np
 
-from trajopt.models.geometry import convex_pieces, point_obstacle_distance
+from trajopt.models.geometry import close_pairs, convex_pieces, point_obstacle_distance
 from trajopt.models.problem import (
     Obstacle,
     SphereObstacle,
@@ -224,15 +224,12 @@ def unreachable(targets: np.ndarray, radii: np.ndarray, obstacles: tuple[Obstacl
     closer than the radii sum, targets inside an obstacle (empty list when none). The
     candidate pairs come from a k-d tree (pairs within the largest radii sum), so a team of
     thousands is checked in milliseconds, not in n^2 / 2 Python steps."""
-    from scipy.spatial import cKDTree
-
     out = []
     n = targets.shape[0]
     close: dict[int, list[int]] = {}
     if n > 1:
         reach = 2.0 * float(np.max(radii))
-        for i, j in sorted(map(tuple, cKDTree(targets).query_pairs(reach,
-                                                                   output_type="ndarray"))):
+        for i, j in sorted(map(tuple, close_pairs(targets, reach).tolist())):
             close.setdefault(int(i), []).append(int(j))
     for i in range(n):
         for j in close.get(i, ()):
