@@ -384,7 +384,8 @@ def test_the_closed_form_pair_distance_knows_its_answers():
     assert continuous_pair_min(z)[0, 1] == pytest.approx(0.0, abs=1e-12)
 
 
-DETECTION_FILE = """
+#: Two drones on straight parallel legs ``gap`` metres apart (r* = 0.2 m, E = 0.1 m).
+PARALLEL_FILE = """
 family = "tracking"
 [team]
 radius = 0.2
@@ -395,13 +396,15 @@ name = "a"
 start = [0, 0]
 [[agents]]
 name = "b"
-start = [0, 1]
+start = [0, {gap}]
 [plan]
 source = "waypoints"
-waypoints = {{ a = [[2, 0]], b = [[2, 1]] }}
+waypoints = {{{{ a = [[2, 0]], b = [[2, {gap}]] }}}}
 [sim]
 settle_time = 1.0
 """
+#: The legs 1 m apart: 0.4 m clear of the kept radii sum 0.6 m.
+DETECTION_FILE = PARALLEL_FILE.format(meaning="{meaning}", gap=1)
 
 
 @pytest.mark.parametrize("meaning", ["margin", "detection"])
@@ -421,24 +424,8 @@ def test_the_budget_counts_e_only_where_the_plan_promises_it(write_problem, mean
 
 # -- the flight's verdict: E is a margin the flight may spend -------------------------------
 
-TIGHT_FILE = """
-family = "tracking"
-[team]
-radius = 0.2
-safety = 0.1
-safety_meaning = "{meaning}"
-[[agents]]
-name = "a"
-start = [0, 0]
-[[agents]]
-name = "b"
-start = [0, 0.62]
-[plan]
-source = "waypoints"
-waypoints = {{ a = [[2, 0]], b = [[2, 0.62]] }}
-[sim]
-settle_time = 1.0
-"""
+#: The legs 0.62 m apart: 0.02 m outside r* + E.
+TIGHT_FILE = PARALLEL_FILE.format(meaning="{meaning}", gap=0.62)
 
 
 def _flown_toward_b(r, offset: float):
