@@ -77,6 +77,28 @@ def test_time_limit_leaves_a_long_native_call_in_its_worker() -> None:
     assert "not reached" not in r.stdout
 
 
+def test_main_returns_with_a_worker_left_behind(capsys: pytest.CaptureFixture,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """Called from Python (a test, a notebook), :func:`trajopt.cli.main` returns its exit
+    code even when an earlier time-limited solve left a worker running: only the console
+    script may end the process (it did ``os._exit`` here once and took a pytest worker
+    with it). The console script ends at once (``WORKER`` above)."""
+    import threading
+
+    from trajopt.cli import main
+
+    release = threading.Event()
+    worker = threading.Thread(target=release.wait, daemon=True)
+    worker.start()
+    monkeypatch.setattr(deadline, "_ABANDONED", [worker])
+    try:
+        assert main(["list"]) == 0
+        assert "head_on_2" in capsys.readouterr().out
+    finally:
+        release.set()
+        worker.join()
+
+
 def test_no_limit_arms_no_timer() -> None:
     r = _child(NO_LIMIT)
     assert r.returncode == 0, r.stderr

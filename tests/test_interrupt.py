@@ -2,9 +2,9 @@
 traceback -- also when it arrives inside Ipopt, where CasADi would swallow the
 KeyboardInterrupt and the planner retry with another barrier strategy (issue 11).
 
-The child is ``trajopt solve`` run through :func:`trajopt.cli.main`, with the progress
-hooks wrapped to print a marker on stderr at the first Ipopt iteration (or per-step
-update), so that the signal is sent while the solver is known to be iterating."""
+The child is ``trajopt solve`` run through :func:`trajopt.cli.console` (the script), with
+the progress hooks wrapped to print a marker on stderr at the first Ipopt iteration (or
+per-step update), so that the signal is sent while the solver is known to be iterating."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ FOREGROUND = "import signal; signal.signal(signal.SIGINT, signal.default_int_han
 CHILD = FOREGROUND + textwrap.dedent("""
     import sys
     from trajopt.core import progress
-    from trajopt.cli import main
+    from trajopt.cli import console
 
     hook = sys.argv[1]
     original = getattr(progress.Progress, hook)
@@ -40,7 +40,7 @@ CHILD = FOREGROUND + textwrap.dedent("""
         return original(self, *a, **k)
 
     setattr(progress.Progress, hook, marked)
-    sys.exit(main(sys.argv[2:]))
+    sys.exit(console(sys.argv[2:]))
 """)
 
 

@@ -111,14 +111,15 @@ IDS = [f"{p}-{m}" for p, m, _, _ in CASES]
 #: Methods that plan no avoidance (the consensus protocol alone).
 NOT_AVOIDING = {"consensus"}
 
-#: The child: ``trajopt solve`` through the CLI's main, a marker printed on stderr at the
-#: hook's third call (or first, for ``start``); SIGINT takes Python's own handler, as in a
-#: terminal's foreground (a background job of a shell starts with it ignored).
+#: The child: ``trajopt solve`` through the CLI's console script, a marker printed on
+#: stderr at the hook's third call (or first, for ``start``); SIGINT takes Python's own
+#: handler, as in a terminal's foreground (a background job of a shell starts with it
+#: ignored).
 CHILD = textwrap.dedent("""
     import signal, sys
     signal.signal(signal.SIGINT, signal.default_int_handler)
     from trajopt.core import progress
-    from trajopt.cli import main
+    from trajopt.cli import console
 
     hook, at = sys.argv[1], int(sys.argv[2])
     original = getattr(progress.Progress, hook)
@@ -131,7 +132,7 @@ CHILD = textwrap.dedent("""
         return original(self, *a, **k)
 
     setattr(progress.Progress, hook, marked)
-    sys.exit(main(sys.argv[3:]))
+    sys.exit(console(sys.argv[3:]))
 """)
 
 

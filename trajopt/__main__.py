@@ -2,6 +2,6 @@
 
 import sys
 
-from trajopt.cli import main
+from trajopt.cli import console
 
-sys.exit(main())
+sys.exit(console())

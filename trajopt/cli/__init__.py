@@ -473,19 +473,31 @@ def _extend_parser(sub: argparse._SubParsersAction) -> None:
         mod.add_subcommand(sub)
 
 
+def console(argv: Sequence[str] | None = None) -> int:
+    """The ``trajopt`` console script (and ``python -m trajopt``): :func:`main`, and then,
+    if a time-limited or interrupted solve left a native solver working in a worker
+    thread, the process ends at once with the exit code
+    (:func:`trajopt.core.deadline.exit_if_abandoned`) instead of waiting for it or
+    aborting in the interpreter's finalisation. Only a process of its own may do that:
+    :func:`main`, called from Python, returns."""
+    from trajopt.core.deadline import exit_if_abandoned
+
+    code = main(argv)
+    exit_if_abandoned(code)
+    return code
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``trajopt`` console script; returns the exit code."""
+    """Run one ``trajopt`` command line (``argv``: its words, default ``sys.argv[1:]``) in
+    this process and return its exit code; never ends the process (:func:`console` is the
+    script that does)."""
     started = time.monotonic()
     args = build_parser().parse_args(argv)
     args.started = started
     if not sys.stderr.isatty():  # piped or logged: no terminal colour codes from Rerun
         os.environ.setdefault("NO_COLOR", "1")
     try:
-        code = args.func(args)
-        from trajopt.core.deadline import exit_if_abandoned
-
-        exit_if_abandoned(code)  # a time-limited solve left a solver working: do not wait
-        return code
+        return args.func(args)
     except (ProblemError, SolverNotFound) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_INPUT
@@ -494,9 +506,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_OUTCOME
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
-        from trajopt.core.deadline import exit_if_abandoned
-
-        exit_if_abandoned(130)  # a solver still working in a thread: leave at once
         return 130
     except BrokenPipeError:
         # the reader went away (``trajopt list | head -1``): stop quietly, as Unix tools

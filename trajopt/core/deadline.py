@@ -322,11 +322,14 @@ _ABANDONED: list[threading.Thread] = []  #: workers left running by an interrupt
 def exit_if_abandoned(code: int) -> None:
     """End the process now with ``code`` if an interrupted or time-limited solve left a
     solver working in a worker thread (:func:`run_interruptible`). The interpreter's normal
-    exit would
-    either wait for it or, finalising under it, abort the process (the native solver
-    cannot be unwound); the CLI calls this after a Ctrl-C. Standard streams are flushed
-    first; returns when no solve was abandoned."""
-    if not _ABANDONED:  # (a worker interrupted while starting is not yet "alive")
+    exit would either wait for it or, finalising under it, abort the process (the native
+    solver cannot be unwound); the console script (:func:`trajopt.cli.console`) calls this
+    after every command. Only a program that owns its process may call it. Standard
+    streams are flushed first; returns when no solve was abandoned. (Not "when no
+    abandoned worker is alive": after a signal interrupted ``join``, Python 3.11 may mark
+    a running thread stopped, bpo-45274; a worker interrupted inside ``start()`` is not
+    alive yet.)"""
+    if not _ABANDONED:
         return
     import os
     import sys
