@@ -32,7 +32,16 @@ METHODS = ["relax", "scp", "crowd"]
 EXTRA = [("crowd_antipodal_2d_100", "crowd"), ("crowd_antipodal_2d_100", "relax"),
          ("head_on_2", "nlp"), ("polygons_2d", "nlp"), ("room_windows_4", "nlp"),
          ("track_a62_two_drone", None), ("track_half_pitch_gusts", None),
-         ("uav_three_region_tour", None), ("soccer_play_off_assigned", None)]
+         ("uav_three_region_tour", None), ("soccer_play_off_assigned", None),
+         ("rendezvous_10", "consensus"), ("crowd_antipodal_3d_100", "crowd"),
+         # the sphere and attitude families, both methods each
+         ("sphere_formation_4", "relax"), ("sphere_formation_4", "nlp"),
+         ("sphere_no_fly_zones", "relax"), ("sphere_rendezvous_leader", "relax"),
+         ("sphere_rendezvous_t2", "relax"),
+         ("att_4_5_1_rendezvous", "relax"), ("att_4_5_1_rendezvous", "nlp"),
+         ("att_4_5_2_avoid_same_frame", "relax"), ("att_4_5_3_formation_same_frame", "relax"),
+         ("att_4_5_5_consensus_plumes", "relax"), ("att_4_5_5_consensus_plumes", "nlp"),
+         ("att_ring_team_6", "relax")]
 #: Wall-clock budget of each solve, seconds.
 TIME_LIMIT_S = 120.0
 TIMING_SUFFIXES = ("_ms", "_s")
@@ -57,9 +66,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--compare", type=Path, help="an earlier --out to compare with")
+    ap.add_argument("--only", default="", help="run only the cases whose 'problem/method' "
+                    "contains this text (e.g. 'sphere_', '/nlp')")
     a = ap.parse_args()
     out = {}
     for p, m in [(p, m) for p in PROBLEMS for m in METHODS] + EXTRA:
+        if a.only not in f"{p}/{m}":
+            continue
         t0 = time.perf_counter()
         out[f"{p}/{m}"] = run_hash(p, m)
         print(p, m, out[f"{p}/{m}"]["traj"], f"{time.perf_counter() - t0:.1f} s", flush=True)
