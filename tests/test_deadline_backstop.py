@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
@@ -140,10 +141,41 @@ def test_clock_from_counts_an_outermost_limit_from_the_given_start() -> None:
                 deadline.check()
         with deadline.Deadline(None).activate() as d:
             assert not d.expired()
+    planner_s = 60.0 * (1.0 - deadline.FINISH_SHARE)
     with deadline.clock_from(None), deadline.Deadline(60.0).activate() as d:
-        assert d.remaining() > 59.0
+        assert planner_s - 1.0 < d.remaining() <= planner_s
     with deadline.Deadline(60.0).activate() as d:
-        assert d.remaining() > 59.0
+        assert planner_s - 1.0 < d.remaining() <= planner_s
+
+
+def test_the_planner_gets_its_share_and_the_judge_the_rest() -> None:
+    """An outermost solve's planner stops at (1 - FINISH_SHARE) of the limit (the rest is
+    for the judge and the save); a nested solve (the NLP's warm start) shares its parent's
+    end and takes no second share; the stop message names the limit the user set."""
+    assert 0.0 < deadline.FINISH_SHARE <= 0.2
+    with deadline.Deadline(100.0).activate() as d:
+        assert d.expires - d.t0 == pytest.approx(100.0 * (1.0 - deadline.FINISH_SHARE))
+        with deadline.Deadline(1000.0).activate() as inner:
+            assert inner.expires == d.expires
+        with deadline.Deadline(1.0).activate() as short:  # a nested limit of its own
+            assert short.expires == pytest.approx(short.t0 + 1.0)
+        assert d.message() == "time limit of 100 s reached"
+
+
+def test_process_started_is_the_processes_start() -> None:
+    """``trajopt`` counts ``--time-limit`` from its process's start (start-up and imports
+    included): a child that sleeps 0.5 s after its imports is at least 0.5 s old (and
+    not older than the hang guard)."""
+    import os
+
+    assert deadline.process_started() <= time.monotonic()
+    if os.path.exists("/proc/self/stat"):
+        child = subprocess.run([sys.executable, "-c",
+                                "import time\nfrom trajopt.core import deadline\n"
+                                "time.sleep(0.5)\n"
+                                "print(time.monotonic() - deadline.process_started())"],
+                               capture_output=True, text=True, timeout=HANG_S, check=True)
+        assert 0.5 <= float(child.stdout) < HANG_S
 
 
 @pytest.mark.parametrize("raw", ["interrupted", "Interrupted by user", "SCS interrupted"])

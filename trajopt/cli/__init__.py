@@ -480,18 +480,19 @@ def console(argv: Sequence[str] | None = None) -> int:
     (:func:`trajopt.core.deadline.exit_if_abandoned`) instead of waiting for it or
     aborting in the interpreter's finalisation. Only a process of its own may do that:
     :func:`main`, called from Python, returns."""
-    from trajopt.core.deadline import exit_if_abandoned
+    from trajopt.core.deadline import exit_if_abandoned, process_started
 
-    code = main(argv)
+    code = main(argv, started=process_started())
     exit_if_abandoned(code)
     return code
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, *, started: float | None = None) -> int:
     """Run one ``trajopt`` command line (``argv``: its words, default ``sys.argv[1:]``) in
     this process and return its exit code; never ends the process (:func:`console` is the
-    script that does)."""
-    started = time.monotonic()
+    script that does). ``started``: the :func:`time.monotonic` a ``--time-limit`` counts
+    from (default: now; the script passes its process's start)."""
+    started = time.monotonic() if started is None else started
     args = build_parser().parse_args(argv)
     args.started = started
     if not sys.stderr.isatty():  # piped or logged: no terminal colour codes from Rerun

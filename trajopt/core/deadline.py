@@ -31,7 +31,9 @@ SIGALRM raises :class:`TimeLimitReached` :data:`GRACE_S` after the limit, wherev
 Python code is, as a Ctrl-C raises :class:`KeyboardInterrupt` (inside :func:`native` it
 waits for the call to return). So a solve ends by its limit + :data:`GRACE_S` + the
 longest single native call that runs in the main thread (long ones run in
-:func:`run_interruptible`'s worker).
+:func:`run_interruptible`'s worker). An outermost solve's planner gets
+``1 - FINISH_SHARE`` of the limit: the rest is for judging and saving what it kept, so
+that the judged result, not only the plan, is out by the limit.
 
 Solver accounting: every backend reports the status of each call to :func:`record`; the
 active deadline counts calls, failures (``error``, ``max_iter``, ``unbounded``, a point with
@@ -109,6 +111,34 @@ def clock_from(t0: float | None) -> Iterator[None]:
         yield
     finally:
         _CLOCK.reset(token)
+
+
+#: Share of an outermost solve's time limit kept for what follows the planner: judging the
+#: kept states and saving them (on teams of thousands, seconds). The planner stops at
+#: ``(1 - FINISH_SHARE)`` of the limit, so the judged result is out by the limit.
+FINISH_SHARE = 0.1
+#: Oldest process start :func:`process_started` believes, seconds before now (a larger age
+#: means a clock it cannot compare, and the caller's "now" is used).
+MAX_START_AGE_S = 600.0
+
+
+def process_started() -> float:
+    """:func:`time.monotonic` of this process's start (Linux: ``/proc/self/stat``, to the
+    kernel's clock tick), so that ``trajopt solve --time-limit`` counts the interpreter's
+    start-up and imports too, as a user timing the command does; the current time where
+    the start cannot be read."""
+    import os
+
+    now = time.monotonic()
+    try:
+        with open("/proc/self/stat", "rb") as f:
+            stat = f.read()
+        # field 22, starttime in clock ticks since boot (the name, field 2, may hold spaces)
+        ticks = int(stat[stat.rindex(b")") + 2:].split()[19])
+        age = time.clock_gettime(time.CLOCK_BOOTTIME) - ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, AttributeError):
+        return now
+    return now - age if 0.0 <= age <= MAX_START_AGE_S else now
 
 
 _NATIVE = threading.local()  #: depth of :func:`native` blocks in this thread
@@ -189,9 +219,10 @@ class Deadline:
         else:
             _INTERRUPTED.clear()
             start = _CLOCK.get()
-            if start is not None and self.limit_s is not None:
-                self.t0 = min(self.t0, start)
-                self.expires = self.t0 + self.limit_s
+            if self.limit_s is not None:
+                if start is not None:
+                    self.t0 = min(self.t0, start)
+                self.expires = self.t0 + self.limit_s * (1.0 - FINISH_SHARE)
             if threading.current_thread() is threading.main_thread():
                 previous = signal.getsignal(signal.SIGINT)
                 if previous is signal.default_int_handler:

@@ -35,6 +35,7 @@ against -- a run that stopped while the team still had somewhere to go (say, ste
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -71,12 +72,27 @@ FORMATION_TOL = 1e-2
 #: Largest accepted | |x| - 1 | of a stored unit vector.
 NORM_TOL = 1e-6
 #: Above this many (interval, pair) combinations only the pairs that can come near are
-#: bounded on the arcs (:func:`_pair_angles_near`, k-d trees); below it all of them.
+#: bounded on the arcs (:func:`_pair_bounds_near`, k-d trees); below it all of them.
 DENSE_LIMIT = 2_000_000
 
 
-def pair_margins(x: np.ndarray, sep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Certified smallest angle per pair and interval, and its margin over β^ij.
+@dataclass(frozen=True)
+class PairBounds:
+    """Certified pair angles of a run, reduced over the pairs per interval (what the judge
+    and the recording need; the (interval, pair) table itself is never formed for a large
+    team). Each array has one entry per interval k -> k+1, shape (max(K-1, 1),) (one
+    sample: its pair angles); angles and margins in radians."""
+
+    #: smallest certified lower bound on the angle of any pair (constrained or not)
+    min_angle: np.ndarray
+    #: smallest margin (angle - β^ij) over the constrained pairs; inf without any
+    min_margin: np.ndarray
+    #: constrained pairs whose margin is below ``-VIOLATION_TOL``
+    violations: np.ndarray
+
+
+def pair_bounds(x: np.ndarray, sep: np.ndarray) -> PairBounds:
+    """Certified smallest pair angles and margins over β^ij, per interval.
 
     Parameters
     ----------
@@ -85,32 +101,36 @@ def pair_margins(x: np.ndarray, sep: np.ndarray) -> tuple[np.ndarray, np.ndarray
     sep
         β^ij, shape (n, n), radians (0 where unconstrained).
 
-    Returns
-    -------
-    (angles, margins, pairs): angles and margins of shape (max(K-1, 1), P) in radians
-    for the P = n(n-1)/2 pairs listed in ``pairs`` (P, 2). Angles are lower bounds on the
-    continuous arcs; margins are ``angles - β^ij``.
+    Angles are lower bounds on the continuous arcs (a single sample: the angles at it).
+    Below :data:`DENSE_LIMIT` (interval, pair) combinations every pair is bounded on every
+    arc; above it only those that can come near (:func:`_pair_bounds_near`, k-d trees), the
+    others by a valid lower bound, so the smallest angle and every violation are exact.
     """
     K, n, _ = x.shape
     iu, ju = np.triu_indices(n, 1)
     beta = sep[iu, ju]
+    constrained = beta > 0
+    if K > 1 and (K - 1) * iu.size > DENSE_LIMIT:
+        return _pair_bounds_near(x, sep, float(beta.max(initial=0.0)))
     if K == 1:
         th = angle(x[0, iu], x[0, ju])[None]
-        return th, th - beta[None], np.stack([iu, ju], 1)
-    if (K - 1) * iu.size > DENSE_LIMIT:
-        th = _pair_angles_near(x, sep, float(beta.max(initial=0.0)))
-        return th, th - beta[None], np.stack([iu, ju], 1)
-    a0, a1 = x[:-1, iu].reshape(-1, 3), x[1:, iu].reshape(-1, 3)
-    b0, b1 = x[:-1, ju].reshape(-1, 3), x[1:, ju].reshape(-1, 3)
-    bb = np.tile(beta, K - 1)
-    # coarse pass: the smallest sampled margin bounds the global minimum from above, so
-    # only intervals whose coarse lower bound falls below it (or below beta) can matter
-    _, sampled = pair_arc_min_angles(a0, a1, b0, b1, refine_below=-np.inf)
-    upper = float((sampled - bb).min())
-    lower, _ = pair_arc_min_angles(a0, a1, b0, b1, refine_below=bb + max(upper, 0.0),
-                                   dot_tol=dot_tolerance(sep))
-    th = lower.reshape(K - 1, -1)
-    return th, th - beta[None], np.stack([iu, ju], 1)
+    else:
+        a0, a1 = x[:-1, iu].reshape(-1, 3), x[1:, iu].reshape(-1, 3)
+        b0, b1 = x[:-1, ju].reshape(-1, 3), x[1:, ju].reshape(-1, 3)
+        bb = np.tile(beta, K - 1)
+        # coarse pass: the smallest sampled margin bounds the global minimum from above,
+        # so only intervals whose coarse lower bound falls below it (or below beta) can
+        # matter
+        _, sampled = pair_arc_min_angles(a0, a1, b0, b1, refine_below=-np.inf)
+        upper = float((sampled - bb).min())
+        lower, _ = pair_arc_min_angles(a0, a1, b0, b1, refine_below=bb + max(upper, 0.0),
+                                       dot_tol=dot_tolerance(sep))
+        th = lower.reshape(K - 1, -1)
+    rows = th.shape[0]
+    if not constrained.any():
+        return PairBounds(th.min(axis=1), np.full(rows, np.inf), np.zeros(rows, int))
+    mc = th[:, constrained] - beta[None, constrained]
+    return PairBounds(th.min(axis=1), mc.min(axis=1), (mc < -VIOLATION_TOL).sum(axis=1))
 
 
 def dot_tolerance(sep: np.ndarray) -> float:
@@ -124,14 +144,24 @@ def dot_tolerance(sep: np.ndarray) -> float:
     return float(min(PAIR_DOT_TOL, 0.01 * VIOLATION_TOL * np.sin(b.min())))
 
 
-def _pair_angles_near(x: np.ndarray, sep: np.ndarray, beta_max: float) -> np.ndarray:
-    """:func:`pair_margins`' angles for large teams, (K-1, P): only the (interval, pair)
-    combinations that can come within ``T`` are bounded on the arcs, the others get the
-    valid lower bound ``T`` (at sample k a pair θ_k apart stays >= θ_k - ω_i - ω_j over
-    the interval, so pairs with θ_k >= T + 2 max ω are found out of reach by a k-d tree
-    on the chords). T starts at β_max + 2 max ω and doubles until some pair comes
-    closer than T, so the smallest angle is exact and every violation is counted."""
+def _pair_bounds_near(x: np.ndarray, sep: np.ndarray, beta_max: float) -> PairBounds:
+    """:func:`pair_bounds` for large teams: only the (interval, pair) combinations that can
+    come within ``T`` are bounded on the arcs, the others get the valid lower bound ``T``
+    (at sample k a pair θ_k apart stays >= θ_k - ω_i - ω_j over the interval, so pairs
+    with θ_k >= T + 2 max ω are found out of reach by a k-d tree on the chords). T starts
+    at β_max + 2 max ω and doubles until some pair comes closer than T and no pair out of
+    reach could have a smaller margin than the best constrained one within reach, so the
+    smallest angle and the smallest margin are exact and every violation is counted (a
+    pair out of reach has the margin T - β^ij >= 2 max ω > 0); per interval they are
+    lower bounds. Memory and time grow with the pairs that come near, not with all
+    n(n-1)/2."""
     K, n, _ = x.shape
+    iu, ju = np.triu_indices(n, 1)
+    beta = sep[iu, ju]
+    # the constrained pairs by decreasing β: the first one that is not a candidate of an
+    # interval has the smallest margin T - β^ij of that interval's pairs out of reach
+    order = np.flatnonzero(beta > 0)
+    order = order[np.argsort(-beta[order], kind="stable")]
     w = angle(x[:-1], x[1:])
     wk = w.max(axis=1)
     T = max(beta_max, 1e-6) + 2.0 * float(wk.max())
@@ -145,7 +175,7 @@ def _pair_angles_near(x: np.ndarray, sep: np.ndarray, beta_max: float) -> np.nda
             ii.append(pr[:, 0])
             jj.append(pr[:, 1])
         k_, i_, j_ = (np.concatenate(v).astype(int) for v in (ks, ii, jj))
-        th = np.full((K - 1, n * (n - 1) // 2), T)
+        lower = np.empty(0)
         if k_.size:
             bb = sep[i_, j_]
             _, sampled = pair_arc_min_angles(x[k_, i_], x[k_ + 1, i_], x[k_, j_],
@@ -154,13 +184,36 @@ def _pair_angles_near(x: np.ndarray, sep: np.ndarray, beta_max: float) -> np.nda
             lower, _ = pair_arc_min_angles(x[k_, i_], x[k_ + 1, i_], x[k_, j_],
                                            x[k_ + 1, j_], refine_below=bb + max(upper, 0.0),
                                            dot_tol=dot_tolerance(sep))
-            col = i_ * n - i_ * (i_ + 1) // 2 + (j_ - i_ - 1)
-            th[k_, col] = np.minimum(lower, T)
-            if lower.min() < T or T >= np.pi:
-                return th
-        elif T >= np.pi:
-            return th
+        if T >= np.pi:
+            break
+        if lower.size and lower.min() < T:
+            # the smallest angle is exact; the smallest margin is too once no pair out of
+            # reach (margin >= T - β_max) could undercut the best constrained candidate
+            mc = (lower - bb)[bb > 0]
+            if not order.size or (mc.size and mc.min() <= T - beta[order[0]]):
+                break
         T = min(2.0 * T, np.pi)
+    min_angle = np.full(K - 1, T)
+    min_margin = np.full(K - 1, np.inf)
+    violations = np.zeros(K - 1, int)
+    col = i_ * n - i_ * (i_ + 1) // 2 + (j_ - i_ - 1)
+    th = lower  # certified on the arcs (a pair within reach may still lie beyond T)
+    bounds = np.searchsorted(k_, np.arange(K))  # k_ ascends: interval k is [b_k, b_k+1)
+    for k in range(K - 1):
+        s = slice(bounds[k], bounds[k + 1])
+        cols, thk = col[s], th[s]
+        if thk.size:
+            min_angle[k] = min(T, float(thk.min()))
+            c = beta[cols] > 0
+            if c.any():
+                mk = thk[c] - beta[cols[c]]
+                min_margin[k] = float(mk.min())
+                violations[k] = int((mk < -VIOLATION_TOL).sum())
+        out = order[:cols.size + 1]
+        outside = ~np.isin(out, cols, assume_unique=True)
+        if outside.any():
+            min_margin[k] = min(min_margin[k], T - beta[out[np.argmax(outside)]])
+    return PairBounds(min_angle, min_margin, violations)
 
 
 def obstacle_margins(x: np.ndarray, obstacles: tuple) -> np.ndarray:
@@ -232,15 +285,15 @@ def measure(result: Result) -> Measures:
     margins = [np.inf]
     collisions = 0
     if x.shape[1] > 1:
-        th, marg, _ = pair_margins(xu, sep)
-        fields["min_pair_angle_deg"] = float(np.degrees(th.min()))
-        fields["min_separation_km"] = (float(th.min() * float(p.radius) / M_PER_KM)
+        pb = pair_bounds(xu, sep)
+        th_min = pb.min_angle.min()
+        fields["min_pair_angle_deg"] = float(np.degrees(th_min))
+        fields["min_separation_km"] = (float(th_min * float(p.radius) / M_PER_KM)
                                        if has_real_radius(p) else None)
         if constrained.any():
-            mc = marg[:, constrained]
-            fields["min_pair_margin"] = float(mc.min())
+            fields["min_pair_margin"] = float(pb.min_margin.min())
             margins.append(fields["min_pair_margin"])
-            collisions += int((mc < -VIOLATION_TOL).sum())
+            collisions += int(pb.violations.sum())
     if p.obstacles:
         om = obstacle_margins(xu, p.obstacles)
         fields["min_obstacle_margin"] = float(om.min())

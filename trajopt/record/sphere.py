@@ -108,9 +108,9 @@ def margin_series(x: np.ndarray, problem: object) -> dict[str, np.ndarray]:
     iu = np.triu_indices(n, 1)
     constrained = sep[iu] > 0
     if n > 1 and constrained.any():
-        out["min_pair_margin"][0] = ms.pair_margins(x[:1], sep)[1][:, constrained].min()
+        out["min_pair_margin"][0] = ms.pair_bounds(x[:1], sep).min_margin[0]
         if K > 1:
-            out["min_pair_margin"][1:] = ms.pair_margins(x, sep)[1][:, constrained].min(axis=1)
+            out["min_pair_margin"][1:] = ms.pair_bounds(x, sep).min_margin
     obstacles = tuple(getattr(problem, "obstacles", ()) or ())
     if obstacles:
         out["min_obstacle_margin"][0] = ms.obstacle_margins(x[:1], obstacles).min()
