@@ -271,6 +271,9 @@ def test_metrics_report_a_violation_as_collided():
     (('protocol = "rendezvous"', 'protocol = "formation"'), "protocol"),
     (('average = "arithmetic"', 'average = "arithmetic"\nbogus = 1'), "bogus"),
     (('protocol = "rendezvous"', 'protocol = "leaderless"'), "goal"),
+    # no rigid body has J3 > J1 + J2 (the triangle inequality of principal moments)
+    (("inertia = [1.2, 1.0, 0.8]", "inertia = [3.0, 1.0, 0.8]"), "inertia"),
+    (("inertia = [1.2, 1.0, 0.8]", "inertia = [1.0, 1.0, -1.0]"), "inertia"),
 ])
 def test_bad_files_raise_problem_errors_naming_the_field(edit, field):
     import tomllib
@@ -279,6 +282,17 @@ def test_bad_files_raise_problem_errors_naming_the_field(edit, field):
     with pytest.raises(ProblemError) as e:
         parse_data(tomllib.loads(text), "bad.toml")
     assert field in str(e.value)
+
+
+@pytest.mark.parametrize("inertia", [[1.0, 1.0, 2.0], [0.8, 1.0, 1.2], [1e-3, 1e-3, 1e-3]])
+def test_a_flat_plate_and_any_rigid_body_inertia_loads(inertia):
+    """The rigid-body test admits its edge: J3 = J1 + J2 (a flat plate) loads."""
+    import tomllib
+
+    text = (PROBLEMS / "att_4_5_1_rendezvous.toml").read_text().replace(
+        "inertia = [1.2, 1.0, 0.8]", f"inertia = {inertia}")
+    p = parse_data(tomllib.loads(text), "plate.toml")
+    np.testing.assert_allclose(p.inertias[0], inertia)
 
 
 def test_every_attitude_problem_loads_with_scalar_last_unit_quaternions():

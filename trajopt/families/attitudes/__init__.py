@@ -52,6 +52,9 @@ PROTOCOLS = {
 AVERAGES = ("sign_aware", "arithmetic")
 
 _DEFAULT_INERTIA = (1.0, 1.0, 1.0)
+#: Relative slack of the rigid-body test J_k <= J_i + J_j (a flat plate's equality
+#: written in decimals).
+INERTIA_RTOL = 1e-9
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -263,6 +266,11 @@ def _spacecraft(r: Reader, order: str, team: dict[str, Any]
     inertia = r.vector("inertia", 3, team["inertia"])
     if np.any(np.asarray(inertia) <= 0):
         raise r.error("inertia", "must be three positive principal moments (kg m^2)")
+    J = np.asarray(inertia, float)
+    if np.any(J > (J.sum() - J) * (1.0 + INERTIA_RTOL)):
+        raise r.error("inertia", f"{J.tolist()} is no rigid body's: each principal moment "
+                      "is at most the sum of the other two (J1 + J2 >= J3; equality is a "
+                      "flat plate), e.g. [1.2, 1.0, 0.8]")
     sc = Spacecraft(
         name=name, q0=q0, goal=_quat(r, "goal", order),
         offset=_quat(r, "offset", order, frozen_array(qt.IDENTITY)),
