@@ -3,7 +3,7 @@ below, module-level and lazy ones alike, and no modules import each other in a c
 
 The layers, lowest first (docs/architecture.md draws them)::
 
-    core < maths < models < io < backends, tracking, frontends < families < io.loader
+    core < maths < models < io < backends < tracking, frontends < families < io.loader
          < safety < formulations < planners | metrics < record < api, scenarios < sweep
          < cli < trajopt, __main__
 
@@ -14,6 +14,12 @@ above the families, which read their tables with the rest of ``io`` below them.
 independent of the planners. Plug-ins (families, planners, metrics, solver backends) are
 found by their registries with :func:`importlib.import_module`, which is not an import of
 this check: a registry names only its own package.
+
+Every solver call goes through the backend registry (``trajopt.backends``: answers vetted,
+counted, stoppable by the time limit, fault-injectable): no module outside
+``trajopt/backends`` imports a solver package or an adapter module
+(``trajopt.backends.<name>``), or builds a CasADi solver (``nlpsol``/``qpsol``/``conic``)
+itself.
 """
 
 from __future__ import annotations
@@ -30,7 +36,8 @@ LAYERS: list[set[str]] = [
     {"maths"},
     {"models"},
     {"io"},
-    {"backends", "tracking", "frontends"},
+    {"backends"},
+    {"tracking", "frontends"},
     {"families"},
     {"io.loader"},
     {"safety"},
@@ -198,3 +205,58 @@ def test_no_module_imports_another_modules_private_names():
                     bad.append(f"{path.relative_to(ROOT.parent)}:{node.lineno}: "
                                f"{a.name} from {node.module}")
     assert not bad, "private names imported across modules:\n" + "\n".join(bad)
+
+
+#: Solver packages only the adapters of ``trajopt/backends`` import.
+SOLVER_PACKAGES = {"osqp", "clarabel", "scs", "superscs", "cvxpy", "ecos", "qpsolvers",
+                   "gurobipy", "mosek", "highspy", "proxsuite", "piqp", "daqp", "quadprog"}
+#: CasADi's solver constructors: only the adapters call them.
+CASADI_SOLVERS = {"nlpsol", "qpsol", "conic"}
+
+
+def _solver_bypasses(name: str, tree: ast.AST, adapters: set[str]) -> list[str]:
+    """The places where module ``name`` reaches a solver without the registry: an import
+    of a solver package, of an adapter module (``trajopt.backends.<name>``, also as
+    ``from trajopt.backends import <name>``), or a call of CasADi's solver constructors.
+    Modules of ``trajopt.backends`` may do all of it."""
+    if name == "trajopt.backends" or name.startswith("trajopt.backends."):
+        return []
+    bad = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            mods = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            mod = node.module or ""
+            mods = [mod] + ([f"{mod}.{a.name}" for a in node.names]
+                            if mod == "trajopt.backends" else [])
+        elif isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) \
+                and node.func.attr in CASADI_SOLVERS:
+            bad.append(f"{name}:{node.lineno} calls {node.func.attr}()")
+            continue
+        else:
+            continue
+        for m in mods:
+            if m.split(".")[0] in SOLVER_PACKAGES or m in adapters:
+                bad.append(f"{name}:{node.lineno} imports {m}")
+    return bad
+
+
+def test_every_solver_call_goes_through_the_registry():
+    adapters = {m for m in MODULES if m.startswith("trajopt.backends.")}
+    bad = [b for name, path in sorted(MODULES.items())
+           for b in _solver_bypasses(name, ast.parse(path.read_text(), str(path)), adapters)]
+    assert not bad, "solver calls that skip the backend registry:\n" + "\n".join(bad)
+
+
+def test_the_solver_check_finds_what_it_looks_for():
+    adapters = {"trajopt.backends.osqp"}
+    cases = {"import osqp": 1, "from clarabel import DefaultSolver": 1,
+             "def f():\n    import scs": 1, "from trajopt.backends.osqp import setup": 1,
+             "from trajopt.backends import osqp, get_backend": 1,
+             "import casadi as ca\nS = ca.nlpsol('s', 'ipopt', {})": 1,
+             "from trajopt.backends import open_session, get_backend": 0,
+             "import numpy": 0, "import casadi as ca\nx = ca.MX.sym('x')": 0}
+    for src, want in cases.items():
+        got = _solver_bypasses("trajopt.planners.x", ast.parse(src), adapters)
+        assert len(got) == want, (src, got)
+        assert _solver_bypasses("trajopt.backends.y", ast.parse(src), adapters) == []

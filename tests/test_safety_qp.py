@@ -4,7 +4,8 @@ warm-started"), tested by counts and by cross-checks, never by timings:
 - :func:`trajopt.backends.osqp.setup` sets OSQP up with one factorisation (osqp 1.0-1.1's
   own ``setup`` factorises a second time when ``rho`` is a setting) and gives the same
   answers as osqp's own path, on a fresh set-up and on an update of the values;
-- a session sets up once per sparsity pattern and only updates the values after that;
+- the registry's OSQP session sets up once per sparsity pattern and only updates the
+  values after that;
 - on the 3D antipodal crowd the layer solves at most one QP per step (before the step
   polytope's cap was in the first round, four answers in five left the ball and were
   solved again: 104 QPs for 76 steps at N = 32);
@@ -24,8 +25,8 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 import trajopt
+from trajopt.backends import open_session
 from trajopt.backends import osqp as osqp_backend
-from trajopt.backends.osqp import QPSession
 from trajopt.io.loader import parse_data
 from trajopt.safety.positions import SafetyFilter, _components
 
@@ -65,12 +66,12 @@ def test_setup_factorises_once_and_matches_osqp(monkeypatch: pytest.MonkeyPatch)
     if osqp_backend.can_set_up_once(osqp.OSQP()):
         monkeypatch.setattr(osqp.OSQP, "setup", no_setup)
     # else (osqp 1.0.0, the lowest bound): setup falls back to osqp's own; same answers
-    session = QPSession(SETTINGS)
-    got = session.solve(P, q, A, lo, hi)
+    session = open_session("osqp", SETTINGS)
+    got = session.solve_qp(P, q, A, lo, hi)
     assert got.status.ok
     np.testing.assert_allclose(got.x, want, atol=1e-6)
     # same pattern, new values: an update of the one set-up, same answer as a fresh solve
-    got2 = session.solve(P, -q, A, lo - 0.5, hi)
+    got2 = session.solve_qp(P, -q, A, lo - 0.5, hi)
     np.testing.assert_allclose(got2.x, want2, atol=1e-6)
     assert (session.setups, session.updates) == (1, 1)
     assert session.iterations > 0 and session.last_y is not None
@@ -80,9 +81,9 @@ def test_setup_factorises_once_and_matches_osqp(monkeypatch: pytest.MonkeyPatch)
 def test_new_pattern_sets_up_again_and_old_values_do_not_leak() -> None:
     rng = np.random.default_rng(1)
     a, b = random_qp(rng), random_qp(rng, n=12, m=15)
-    session = QPSession(SETTINGS)
+    session = open_session("osqp", SETTINGS)
     for prog in (a, b, a):
-        np.testing.assert_allclose(session.solve(*prog).x, reference(*prog), atol=1e-6)
+        np.testing.assert_allclose(session.solve_qp(*prog).x, reference(*prog), atol=1e-6)
     assert (session.setups, session.updates) == (3, 0)
 
 

@@ -6,12 +6,17 @@ below) and declare which cones they accept; NLP backends (``kind = "nlp"``) solv
 :class:`NLPProgram` through CasADi's ``nlpsol`` (the generic adapter
 :mod:`trajopt.backends.nlpsol`: one registration per plugin, ``ipopt`` and ``sqpmethod``
 here), and also ``build`` a solver once for programs re-solved from new starts and
-parameters. Every answer is one :class:`Solution`, every solver status maps into
-:class:`SolveStatus`, and a planner turns a status into its outcome with
-:func:`trajopt.planners.outcome_of`. Each adapter lives in its own module of this package
-(``trajopt/backends/<name>.py``) and registers itself; modules are imported on first use,
-so adding a backend needs no edit here. Planners get every solver from the registry
-(:func:`get_backend`), never by importing an adapter module.
+parameters. A backend may also declare the *session* capability (:class:`QPSession`,
+opened with :func:`open_session`): one QP ``min 1/2 x^T P x + q^T x  s.t.  l <= A x <= u``
+kept across the solves of a run, set up once, updated in place and warm-started (OSQP
+has it; the per-step safety layer and the sphere SCP use it). Every answer is one
+:class:`Solution`, every solver status maps into :class:`SolveStatus`, and a planner
+turns a status into its outcome with :func:`trajopt.planners.outcome_of`. Each adapter
+lives in its own module of this package (``trajopt/backends/<name>.py``) and registers
+itself; modules are imported on first use, so adding a backend needs no edit here. Every
+solver call of trajopt goes through the registry (:func:`get_backend`,
+:func:`open_session`): no module outside this package imports a solver package or an
+adapter module (tests/test_architecture.py).
 
 Every adapter ends each solve with :func:`finish`, the one place where answers are vetted
 and counted: a point holding NaN or inf becomes an ``error``; an ``inaccurate`` point
@@ -43,7 +48,7 @@ import pkgutil
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import scipy.sparse as sp
@@ -241,6 +246,61 @@ class Backend:
     solve: Callable[[Any, dict[str, Any]], Solution]
     description: str = ""
     build: Callable[[dict[str, Any], dict[str, Any]], Any] | None = None
+    #: The session capability (conic backends): ``session(settings, keep_unconverged)``
+    #: opens a :class:`QPSession`; None when the backend has none.
+    session: Callable[[dict[str, Any], bool], QPSession] | None = None
+
+
+class QPSession(Protocol):
+    """One QP kept across the solves of a run (the *session* capability of a backend,
+    opened with :func:`open_session`).
+
+    The program is ``min 1/2 x^T P x + q^T x  s.t.  l <= A x <= u`` (the solver's own
+    units; ``P`` and ``A`` CSC matrices in canonical form, ``P`` symmetric or its upper
+    triangle; ``-inf``/``inf`` bounds for missing ones). The primitives:
+
+    - ``setup(P, q, A, l, u)``: a new program (a new factorisation at the next solve);
+    - ``update(q=, l=, u=, Px=, Ax=)``: new values of the same sparsity pattern (``Px``,
+      ``Ax``: the stored entries of ``P``'s upper triangle and of ``A``, in CSC order);
+    - ``warm_start(x=, y=)``: the start of the next solve (primal point and the
+      multipliers of the rows of ``A``);
+    - ``solve(vet=None) -> Solution``: solve, interruptible (Ctrl-C, time limit) and
+      through :func:`finish` like every answer of the registry (vetted, counted,
+      fault-injectable under the backend's name). ``vet``: the bounds ``(l, u)`` an
+      inaccurate answer must meet to be used (default the program's own).
+
+    and ``solve_qp(P, q, A, l, u, x0=None, y0=None, vet=None) -> Solution``, the step of
+    a run: ``setup`` when the sparsity pattern differs from the last one, else ``update``
+    of every value, then ``warm_start`` from ``x0``/``y0`` when given, then ``solve``.
+    With ``keep_unconverged`` (at opening) a solve that ran out of iterations keeps its
+    last finite iterate (for callers that repair or check the point themselves). The
+    counters ``setups``, ``updates`` and ``iterations`` add up over the session;
+    ``last_y`` holds the last answer's multipliers (None when it has no point).
+    """
+
+    setups: int
+    updates: int
+    iterations: int
+    last_y: np.ndarray | None
+
+    def setup(self, P: Any, q: np.ndarray, A: Any, l: np.ndarray, u: np.ndarray) -> None:
+        """Set up a new program (factorised at the next :meth:`solve`)."""
+
+    def update(self, q: np.ndarray | None = None, l: np.ndarray | None = None,
+               u: np.ndarray | None = None, Px: np.ndarray | None = None,
+               Ax: np.ndarray | None = None) -> None:
+        """New values of the program set up last (same sparsity pattern)."""
+
+    def warm_start(self, x: np.ndarray | None = None, y: np.ndarray | None = None) -> None:
+        """Start the next solve from the primal point ``x`` and the row multipliers ``y``."""
+
+    def solve(self, vet: tuple[np.ndarray, np.ndarray] | None = None) -> Solution:
+        """Solve the current program (see the class docstring)."""
+
+    def solve_qp(self, P: Any, q: np.ndarray, A: Any, l: np.ndarray, u: np.ndarray,
+                 x0: np.ndarray | None = None, y0: np.ndarray | None = None,
+                 vet: tuple[np.ndarray, np.ndarray] | None = None) -> Solution:
+        """Set up or update, warm-start, solve (see the class docstring)."""
 
 
 _REGISTRY: dict[str, Backend] = {}
@@ -274,24 +334,30 @@ def _load_all() -> None:
         _LOADED = True
 
 
-def backends(kind: str | None = None, cones: Sequence[str] = (), available_only: bool = True
-             ) -> list[Backend]:
-    """Registered backends of ``kind`` accepting all of ``cones``, sorted by name."""
+def backends(kind: str | None = None, cones: Sequence[str] = (), available_only: bool = True,
+             session: bool = False) -> list[Backend]:
+    """Registered backends of ``kind`` accepting all of ``cones`` (and with the session
+    capability when ``session``), sorted by name."""
     _load_all()
     out = [b for b in _REGISTRY.values() if (kind is None or b.kind == kind)
-           and set(cones) <= b.cones and (not available_only or _available(b))]
+           and set(cones) <= b.cones and (not available_only or _available(b))
+           and (not session or b.session is not None)]
     return sorted(out, key=lambda b: b.name)
 
 
-def get_backend(name: str, *, kind: str | None = None, cones: Sequence[str] = ()) -> Backend:
+def get_backend(name: str, *, kind: str | None = None, cones: Sequence[str] = (),
+                session: bool = False) -> Backend:
     """The backend ``name``; raises :class:`SolverNotFound` listing what is available
-    when it is unknown, not installed, of another kind, or lacks a needed cone."""
+    when it is unknown, not installed, of another kind, lacks a needed cone, or (with
+    ``session``) has no session capability (:class:`QPSession`)."""
     _load_all()
     b = _REGISTRY.get(name)
     missing = set(cones) - b.cones if b is not None else set()
-    if b is not None and _available(b) and not (kind and b.kind != kind) and not missing:
+    no_session = session and b is not None and b.session is None
+    if b is not None and _available(b) and not (kind and b.kind != kind) and not missing \
+            and not no_session:
         return b  # the common case: no need to list the alternatives
-    names = ", ".join(x.name for x in backends(kind, cones)) or "none"
+    names = ", ".join(x.name for x in backends(kind, cones, session=session)) or "none"
     need = f" {kind}" if kind else ""
     if b is None:
         raise SolverNotFound(f"unknown solver '{name}'; available{need} solvers: {names}")
@@ -301,6 +367,9 @@ def get_backend(name: str, *, kind: str | None = None, cones: Sequence[str] = ()
     if kind and b.kind != kind:
         raise SolverNotFound(f"solver '{name}' is a {b.kind} solver, a {kind} solver is "
                              f"needed; available: {names}")
+    if no_session:
+        raise SolverNotFound(f"solver '{name}' has no QP session (set up once, updated in "
+                             f"place, warm-started); solvers that have one: {names}")
     raise SolverNotFound(f"solver '{name}' does not accept {', '.join(sorted(missing))} "
                          f"cones; solvers that do: {names}")
 
@@ -310,6 +379,15 @@ def solve_conic(program: ConicProgram, solver: str, options: dict[str, Any] | No
     """Solve ``program`` with the conic backend ``solver``."""
     b = get_backend(solver, kind="conic", cones=sorted(program.cone_kinds))
     return b.solve(program, options or {})
+
+
+def open_session(name: str, settings: dict[str, Any] | None = None, *,
+                 keep_unconverged: bool = False) -> QPSession:
+    """A new :class:`QPSession` of the backend ``name`` (``settings``: the solver's own,
+    over the backend's defaults); raises :class:`SolverNotFound` when ``name`` has no
+    session capability, listing those that have one."""
+    opener = get_backend(name, kind="conic", session=True).session
+    return opener(dict(settings or {}), keep_unconverged)  # type: ignore[misc]
 
 
 def solve_nlp(program: NLPProgram, solver: str = "ipopt",
@@ -408,7 +486,7 @@ def inject(name: str, status: SolveStatus | str | None = SolveStatus.ERROR, *,
            limit: int | None = None) -> Iterator[Fault]:
     """Inject a fault into every answer of backend ``name`` while the block runs (for
     tests: it acts in :func:`finish`, so it reaches every way a planner calls the backend,
-    the registry, :class:`~trajopt.backends.osqp.QPSession` and the Ipopt builder alike).
+    the registry, a :class:`QPSession` and the Ipopt builder alike).
 
     >>> with inject("clarabel", SolveStatus.ERROR) as f:   # every Clarabel call fails
     ...     result = trajopt.solve(problem, "relax", solver="clarabel")

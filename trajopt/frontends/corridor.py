@@ -41,11 +41,15 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from trajopt.backends import ConicProgram, get_backend
+
 #: Extra clearance the program asks for beyond rho, metres (above the solver's tolerance,
 #: so that the exact check at rho accepts the solution).
 RHO_SLACK = 1e-7
 #: Pieces within rho + sqrt(d) T + NEAR_SLACK of a segment get a plane, metres.
 NEAR_SLACK = 0.05
+#: The conic backend of each round (second-order cones), from the registry.
+SOLVER = "clarabel"
 
 
 def convex_parts(obstacles: tuple) -> list[Any]:
@@ -72,9 +76,8 @@ def _length(x: np.ndarray) -> float:
 
 def _round(x: np.ndarray, parts: list, rho: float, T: float) -> np.ndarray | None:
     """One convex program (module docstring, item 2): the new polyline, or None when
-    Clarabel does not solve it."""
-    import clarabel
-
+    the solver (:data:`SOLVER`, through the registry: vetted, counted, stoppable) gives
+    no usable point."""
     K1, d = x.shape  # K + 1 points, K segments
     K = K1 - 1
     m = K1 - 2  # free points x_1 .. x_{K-1}
@@ -137,11 +140,10 @@ def _round(x: np.ndarray, parts: list, rho: float, T: float) -> np.ndarray | Non
     A = sp.csc_matrix((vals, (rows, cols)), shape=(r, nv))
     P = sp.csc_matrix((nv, nv))
     q = np.concatenate([np.zeros(m * d), np.ones(K)])
-    cones = [clarabel.NonnegativeConeT(n_nonneg)] + [clarabel.SecondOrderConeT(d + 1)] * K
-    st = clarabel.DefaultSettings()
-    st.verbose = False
-    sol = clarabel.DefaultSolver(P, q, A, np.concatenate(rhs), cones, st).solve()
-    if str(sol.status) not in ("Solved", "AlmostSolved"):
+    cones = [("nonneg", n_nonneg)] + [("soc", d + 1)] * K
+    program = ConicProgram(q=q, A=A, b=np.concatenate(rhs), cones=cones, P=P)
+    sol = get_backend(SOLVER, kind="conic", cones=("nonneg", "soc")).solve(program, {})
+    if sol.x is None:
         return None
     out = x.copy()
     out[1:-1] = np.asarray(sol.x)[:m * d].reshape(m, d)

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from trajopt.core import deadline
+from trajopt.backends import SolveStatus, open_session
 from trajopt.core.progress import Progress
 from trajopt.families.sphere import SphereProblem
 from trajopt.formulations import sphere_scp as fsc
@@ -34,6 +34,8 @@ from trajopt.models.result import Outcome
 from trajopt.planners._sphere_filter import filter_run
 from trajopt.safety.sphere import PAIR_PAD
 
+#: The backend of each iteration's QP (one with the registry's session capability).
+QP_BACKEND = "osqp"
 #: OSQP settings of each iteration.
 OSQP_SETTINGS = {"eps_abs": 1e-4, "eps_rel": 1e-4, "max_iter": 400, "verbose": False}
 #: The seed's step as a share of the knot step (inside the QP's octagon, 0.92).
@@ -49,10 +51,6 @@ REL_TOL = 1e-3
 def scp_run(p: SphereProblem, options: dict[str, Any], progress: Progress
             ) -> tuple[Outcome, np.ndarray, dict[str, Any], str]:
     """Run the SCP; returns (outcome, samples (K, n, 3), stats, message)."""
-    import osqp
-
-    new_api = int(osqp.__version__.split(".")[0]) >= 1  # 1.x: solve(raise_error=...)
-
     beta = float(np.asarray(p.separation).max(initial=0.0))
     t0 = time.perf_counter()
     # the seed's steps fit inside the octagon the QP bounds the knot steps by; a seed
@@ -87,6 +85,12 @@ def scp_run(p: SphereProblem, options: dict[str, Any], progress: Progress
     stats["variables"] = 2 * int(free.sum())
     progress.start(int(options["max_iter"]), f"{p.name} nlp (scp)")
     budget = float(options.get("time_budget", math.inf))
+    # each iteration's QP is a new program (set up afresh, no warm start). The exact check
+    # below judges every iterate, so an iterate that ran out of OSQP iterations is used
+    # too, and an inaccurate one needs to meet no row of the QP (its rows linearise the
+    # separations; vet: the bounds an inaccurate answer must meet, here none)
+    qp = open_session(QP_BACKEND, OSQP_SETTINGS, keep_unconverged=True)
+    no_point = (SolveStatus.INFEASIBLE, SolveStatus.UNBOUNDED)
     for _ in range(int(options["max_iter"])):
         if time.perf_counter() - t0 > budget:
             stats["stopped_by_time_budget"] = True
@@ -96,19 +100,15 @@ def scp_run(p: SphereProblem, options: dict[str, Any], progress: Progress
         for freeze in (False, True):  # tight contacts free first, fixed if infeasible
             data, e1, e2, varidx = fsc.build_qp(X, free, beta + PAIR_PAD, delta, rho, weight,
                                                 PROX, freeze_tight=freeze)
-            solver = osqp.OSQP()
-            solver.setup(data["P"], data["q"], data["A"], data["l"], data["u"],
-                         **OSQP_SETTINGS)
-            res = solver.solve(**({"raise_error": False} if new_api else {}))
-            deadline.note_native_interrupt(res.info.status)  # OSQP caught a Ctrl-C
-            if deadline.interrupted():
-                raise KeyboardInterrupt
-            if "infeasible" not in str(res.info.status).lower():
+            qp.setup(data["P"], data["q"], data["A"], data["l"], data["u"])
+            unchecked = np.full(len(data["l"]), np.inf)
+            # counted, NaN-vetted; stops on a Ctrl-C or the time limit
+            res = qp.solve(vet=(-unchecked, unchecked))
+            if res.status not in no_point:
                 break
         stats["qp_s"] += time.perf_counter() - tq
         progress.update()
-        status = str(res.info.status).lower()
-        if res.x is None or np.isnan(res.x).any() or "infeasible" in status:
+        if res.x is None:  # infeasible, failed, or a non-finite point
             rho /= 2
             continue
         Y = fsc.apply(X, data["scale"] * res.x, e1, e2, varidx)

@@ -44,8 +44,7 @@ from functools import cache
 import numpy as np
 import scipy.sparse as sp
 
-from trajopt.backends import SolveStatus
-from trajopt.backends.osqp import QPSession
+from trajopt.backends import SolveStatus, open_session
 from trajopt.models.geometry import close_pairs, min_norm_on_segments
 from trajopt.models.problem import Obstacle
 from trajopt.safety.local import (
@@ -75,6 +74,9 @@ CAP_SLACK = 1e-3
 #: desired step is held by them; one that leaves the ball gets the whole polytope).
 CAP_FACETS = {2: np.array([0, POLYGON_SIDES - 1]),
               3: np.argsort(-ICO_NORMALS[:, 2], kind="stable")[:5]}
+
+#: The backend of the layer's QP (one with the registry's session capability).
+QP_BACKEND = "osqp"
 
 #: OSQP settings of the layer's QP (its answer is repaired exactly afterwards, so a
 #: moderate accuracy with a clearance buffer 7 times the tolerance is enough).
@@ -127,8 +129,10 @@ class SafetyFilter:
         self.lateral = float(lateral_weight)
         self.scale = float(self.s.max())
         self.buffer = QP_BUFFER * self.scale
-        self.session = QPSession({**QP_SETTINGS, **(qp_settings or {})},
-                                 keep_unconverged=True)
+        #: the QP kept across steps (the registry's OSQP session: vetted, counted,
+        #: stoppable and fault-injectable like every solver call)
+        self.session = open_session(QP_BACKEND, {**QP_SETTINGS, **(qp_settings or {})},
+                                    keep_unconverged=True)
         self._last = np.zeros((len(self.r), 0))  # last QP answer of each vehicle, metres
         self._warm_ok = np.zeros(len(self.r), bool)
         self._eye: sp.csc_matrix | None = None  # the QP's P when W = I, kept per size
@@ -332,7 +336,8 @@ class SafetyFilter:
                 # its polytope by no more than the repair clips (CAP_SLACK)
                 vet = (np.concatenate([lo_exact, no_lo]),
                        np.concatenate([np.full(nr, np.inf), h * sa[owner] * (1 + CAP_SLACK)]))
-                res = self.session.solve(Pm, q, A, lo, hi, x0=(warm / S).ravel(), vet=vet)
+                res = self.session.solve_qp(Pm, q, A, lo, hi, x0=(warm / S).ravel(),
+                                            vet=vet)
                 self.stats["qp_solves"] += 1
                 key = str(res.status)
                 self.outcomes[key] = self.outcomes.get(key, 0) + 1
