@@ -225,18 +225,21 @@ class OSQPSession:
                        solve_time_s=float(res.info.run_time),
                        raw_status=str(res.info.status))
         if self.program is not None:
-            return finish_conic("osqp", self.program, sol)
+            sol = finish_conic("osqp", self.program, sol)
+        else:
+            lv, uv = (l, u) if vet is None else vet
 
-        lv, uv = (l, u) if vet is None else vet
+            def violation(z: np.ndarray) -> float:
+                Az = A @ z
+                v = np.maximum(np.maximum(lv - Az, Az - uv), 0.0)
+                finite = np.concatenate([np.abs(lv[np.isfinite(lv)]),
+                                         np.abs(uv[np.isfinite(uv)])])
+                return float(v.max(initial=0.0)) / (1.0 + float(finite.max(initial=0.0)))
 
-        def violation(z: np.ndarray) -> float:
-            Az = A @ z
-            v = np.maximum(np.maximum(lv - Az, Az - uv), 0.0)
-            finite = np.concatenate([np.abs(lv[np.isfinite(lv)]),
-                                     np.abs(uv[np.isfinite(uv)])])
-            return float(v.max(initial=0.0)) / (1.0 + float(finite.max(initial=0.0)))
-
-        return finish("osqp", sol, violation=violation)
+            sol = finish("osqp", sol, violation=violation)
+        if sol.x is None:  # vetting dropped the point: its multipliers go with it
+            self.last_y = None
+        return sol
 
 
 def open_session(settings: dict[str, Any], keep_unconverged: bool) -> OSQPSession:
