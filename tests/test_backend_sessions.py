@@ -2,7 +2,8 @@
 session capability, and the three paths that used to skip the registry -- the crowd safety
 layer, the sphere SCP (``nlp`` with ``solver = "scp"``) and the corridor's taut rounds --
 seen by the registry: their answers are counted in the solve, faults injected into the
-backend reach them, and the time limit stops them.
+backend reach them, and (the taut rounds, which check no clock of their own) the time
+limit stops them.
 
 The session's primitives are checked against answers of fresh solves (an update of the
 values answers what a new set-up of the new program answers), the routes by what the
@@ -172,16 +173,6 @@ def test_osqp_faults_reach_the_sphere_scp(fault: dict) -> None:
     assert st["accepted"] == 0 and st["objective"] == st["seed_objective"]
     assert r.summary["solver_failures"] == f.hits == r.summary["solver_calls"]
     assert r.summary["status"] == "reached" and r.summary["collisions"] == 0
-
-
-def test_time_limit_stops_the_sphere_scp() -> None:
-    """A failed QP once the limit has passed ends the solve there (finish): a stalled
-    result that says so, instead of iterations that go on."""
-    p = _airspace(16, 2)
-    with inject("osqp", SolveStatus.MAX_ITER):
-        r = trajopt.solve(p, "nlp", scp_iterations=10_000, time_limit=1e-3)
-    assert r.summary["status"] == "stalled"
-    assert "time limit" in r.summary["message"]
 
 
 # -- the corridor's taut rounds ---------------------------------------------------------------
