@@ -24,6 +24,7 @@ and reported so.
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import sys
 import tempfile
@@ -84,6 +85,11 @@ def time_limits(limit: float) -> str:
     return "\n".join(rows)
 
 
+#: Issue 28's goals: ``--time-limit T`` ends the command by T + max(LIMIT_SLACK_S,
+#: LIMIT_SLACK_SHARE T); a Ctrl-C within SIGINT_GOAL_S, seconds.
+LIMIT_SLACK_S = 2.0
+LIMIT_SLACK_SHARE = 0.05
+SIGINT_GOAL_S = 1.0
 #: Team size of the positions cases of ``--large`` (the test's 1000 scaled up).
 LARGE_N = 2000
 
@@ -154,6 +160,8 @@ def large(limit: float, cap: float) -> str:
     rows = [f"| team | method | exit | wall s (limit {limit:g} s) | planner s | "
             "after the planner s | steps | SIGINT: exit | latency s |",
             "|---|---|---|---|---|---|---|---|---|"]
+    walls: list[float] = []
+    latencies: list[float] = []
     for problem, method, hook, delay in CASES:
         with tempfile.TemporaryDirectory() as d:
             lim = _run_large(Path(d), problem, method, hook, delay, limit, cap)
@@ -170,6 +178,17 @@ def large(limit: float, cap: float) -> str:
                     f"{solve if solve is None else f'{solve:.1f}'} | {after} | "
                     f"{s.get('steps', '-')} | {sig['code']} | {lat} |")
         print(rows[-1], flush=True)
+        walls.append(math.inf if lim["wall"] is None else lim["wall"])
+        latencies.append(math.inf if sig["latency"] is None else sig["latency"])
+    goal = limit + max(LIMIT_SLACK_S, LIMIT_SLACK_SHARE * limit)
+    late = sum(w > goal for w in walls)
+    slow = sum(t > SIGINT_GOAL_S for t in latencies)
+    rows.append(f"\nGoals (issue 28): the whole command ends by the limit + max("
+                f"{LIMIT_SLACK_S:g} s, {LIMIT_SLACK_SHARE:.0%}) = {goal:g} s: "
+                f"{'met' if not late else 'missed'} (latest {max(walls):.1f} s, {late} of "
+                f"{len(walls)} later); Ctrl-C ends it within {SIGINT_GOAL_S:g} s: "
+                f"{'met' if not slow else 'missed'} (slowest {max(latencies):.2f} s, {slow} "
+                f"of {len(latencies)} slower).")
     return "\n".join(rows)
 
 
@@ -192,14 +211,13 @@ N = {LARGE_N}: `random_swap` 2D, r* = 0.09 m, E = 0.01 m, starts 3 r* apart; the
 NLP at 40, its largest team; sphere `airspace` at 1000 with 250 steps; attitudes `ring_team`
 at 100). Time limit: `trajopt solve FILE --method M --time-limit {limit:g} --out DIR --json`;
 "wall" is the whole command (start-up, loading, planner, judge, save), "planner" its
-`solve_wall_s`, "after the planner" the rest (mostly the judge on large teams; loading is
-1-4 s). `trajopt solve` counts the limit from the command's start, so the planner's own
-time is the limit less the loading; where "after the planner" is large, the judge of the
-kept states is the slow part (the all-pairs segment clearances of
-trajopt/metrics/positions.py, on 2000 vehicles). SIGINT: sent at the test's marker (3
-steps in, or 1 s into an NLP's program construction); latency from the signal to the exit.
-A run not ended after {a.cap:g} s is
-killed. 1-minute load average {start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end,
+`solve_wall_s`, "after the planner" the rest (start-up and loading, 1-4 s, the judge and
+the save). `trajopt solve` counts the limit from its process's start and its planner
+stops at 90 % of it (trajopt/core/deadline.py `FINISH_SHARE`: the rest is for judging and
+saving the kept states; the judges bound only the pairs that can come near). SIGINT:
+sent at the test's marker (3 steps in, or 1 s into an NLP's program construction);
+latency from the signal to the exit. A run not ended after {a.cap:g} s is killed.
+1-minute load average {start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end,
 on 2 shared cores. `python benchmarks/interrupts.py --large --limit {limit:g}`.
 
 {table}
