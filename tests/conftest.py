@@ -18,7 +18,9 @@ from trajopt.io.bundled import bundled_problems
 #   depends on what an earlier run left in .hypothesis/;
 # - "random" (TRAJOPT_HYPOTHESIS=random, CI's second leg): fresh examples, no database;
 #   pytest prints the seed it used (`--hypothesis-seed=N` replays it);
-# - local runs otherwise explore new examples every time, with the example database.
+# - "local" otherwise: new examples every time, with the example database.
+# None of them has a deadline: a test's examples take what the machine gives them (a
+# loaded machine is no failure; hypothesis's 200 ms default failed the README command).
 # TRAJOPT_HYPOTHESIS_STRESS=K multiplies every property test's example count by K (a
 # search for tests that can fail by chance; not for CI).
 settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True,
@@ -27,9 +29,9 @@ settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True
 # and a profile registered without it would inherit derandomize=True (no random seed)
 settings.register_profile("random", deadline=None, print_blob=True, database=None,
                           derandomize=False)
-_PROFILE = os.environ.get("TRAJOPT_HYPOTHESIS") or ("ci" if os.environ.get("CI") else "")
-if _PROFILE:
-    settings.load_profile(_PROFILE)
+settings.register_profile("local", deadline=None)
+_PROFILE = os.environ.get("TRAJOPT_HYPOTHESIS") or ("ci" if os.environ.get("CI") else "local")
+settings.load_profile(_PROFILE)
 _STRESS = int(os.environ.get("TRAJOPT_HYPOTHESIS_STRESS", "0") or 0)
 
 ROOT = Path(__file__).resolve().parent.parent
