@@ -1,17 +1,102 @@
-"""The public Python API: load a problem, solve it, compare its methods."""
+"""The public Python API: load a problem, check it, solve it, compare its methods."""
 
 from __future__ import annotations
 
+import copy
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from trajopt import planners
 from trajopt.core.errors import ProblemError, TrajoptError
 from trajopt.core.progress import Progress, StepHook
-from trajopt.io.loader import load
+from trajopt.io.loader import load, parse_data
 from trajopt.metrics import evaluate
 from trajopt.models.problem import Problem
 from trajopt.models.result import Result
+
+
+@dataclass(frozen=True)
+class Checked:
+    """What :func:`check` found.
+
+    Attributes
+    ----------
+    problem
+        The loaded, validated problem.
+    options
+        Method name -> its resolved options (defaults, the file's ``[method.<name>]``
+        table, the overrides), for every checked method that takes the problem.
+    declined
+        Method name -> why it turns the problem down as a whole (an error on the field
+        ``method.<name>``, e.g. a team too large for the NLP), as ``"message (fix: ...)"``.
+    """
+
+    problem: Problem
+    options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    declined: dict[str, str] = field(default_factory=dict)
+
+
+def check(problem: Problem | str | Path | Mapping[str, Any],
+          methods_: Sequence[str] | None = None, *,
+          options: Mapping[str, Mapping[str, Any]] | None = None,
+          file: str | Path | None = None, name: str = "problem") -> Checked:
+    """Load and validate ``problem`` and the options of its methods as :func:`solve`
+    would, without solving (``trajopt check``).
+
+    Parameters
+    ----------
+    problem
+        A :class:`Problem`, a path to a problem file, a bundled problem's name, or a
+        problem document (TOML data; copied, never changed) validated as the file
+        ``file`` (named in its error messages), named ``name`` unless it names itself.
+    methods_
+        The methods whose options to resolve (default: every method of the family;
+        empty: none, only the problem and its file's ``[method] default``).
+    options
+        Method name -> option overrides for it (as the keyword arguments of :func:`solve`).
+
+    Returns
+    -------
+    Checked
+        The problem, the resolved options of each method that takes it, and why each
+        other one declines it.
+
+    Raises
+    ------
+    ProblemError
+        For a bad problem, a ``[method] default`` that is no method of its family, or a
+        bad option (its field ``method.<name>.<key>``).
+    SolverNotFound
+        For a method its family does not have, or one whose solver is not installed.
+    """
+    if isinstance(problem, Mapping):
+        problem = parse_data(copy.deepcopy(dict(problem)), file, default_name=name)
+    elif not isinstance(problem, Problem):
+        problem = load(problem)
+    planners.check_default(problem)
+    names = methods(problem.family) if methods_ is None else list(methods_)
+    resolved: dict[str, dict[str, Any]] = {}
+    declined: dict[str, str] = {}
+    for n in names:
+        m = planners.get(problem.family, n)
+        try:
+            resolved[m.name] = planners.resolve_options(problem, m, (options or {}).get(n))
+        except ProblemError as e:
+            if e.field != f"method.{m.name}":
+                raise
+            declined[m.name] = f"{e.message} (fix: {e.fix})" if e.fix else e.message
+    return Checked(problem, resolved, declined)
+
+
+def failed(problem: Problem, method: str, message: str, wall: float = 0.0) -> Result:
+    """The judged result of a run of ``method`` that produced none (declined, raised,
+    timed out, crashed): the initial state only, status ``error``, ``message``, ``wall``
+    seconds spent."""
+    result = planners.failed(problem, method, message, wall)
+    evaluate(result)
+    return result
 
 
 def solve(problem: Problem | str | Path, method: str | None = None, *,
