@@ -159,7 +159,7 @@ FAULTS = "".join(f'[[generate]]\nfamily = "positions"\nname = "{n}"\nkind = "ant
 
 def test_a_run_that_raises_hangs_or_crashes_is_recorded_and_the_sweep_goes_on(tmp_path,
                                                                             monkeypatch):
-    import trajopt.sweep as sweep_mod
+    import trajopt.sweep.isolation as sweep_mod
 
     monkeypatch.setattr(sweep_mod, "KILL_GRACE_S", 1.0)  # the kill 4 s after the start
     sw = load_sweep(_write(tmp_path, 'methods = ["relax"]\ntime_limit_s = 3\n' + FAULTS))
@@ -372,7 +372,7 @@ def test_the_cli_on_a_local_cluster_of_two_workers_gives_the_serial_table(tmp_pa
 
 
 def test_an_unreachable_scheduler_is_an_input_error(tmp_path, capsys, monkeypatch):
-    import trajopt.sweep as sweep_mod
+    import trajopt.sweep.scheduler as sweep_mod
 
     monkeypatch.setattr(sweep_mod, "CONNECT_TIMEOUT_S", 1)
     f = _write(tmp_path, 'problems = ["head_on_2"]\n', "one.toml")

@@ -11,6 +11,8 @@ from pathlib import Path
 from typing import Any
 
 from trajopt.core.outputs import check_output_folder
+from trajopt.models.result import write_whole
+from trajopt.sweep.schema import Sweep
 
 
 def text_hash(text: str) -> str:
@@ -72,3 +74,21 @@ def complete_run(folder: Path) -> dict[str, Any] | None:
     if not zipfile.is_zipfile(folder / "trajectory.npz"):
         return None
     return s
+
+
+def check_sweep_folder(sweep: Sweep, out: str | Path, flag: str = "out") -> None:
+    """Check, before any run, that ``out`` can take ``sweep``'s folder: new, empty, or
+    this sweep file's own (:func:`trajopt.sweep.folder.check_folder`); a
+    :class:`ProblemError` naming the folder, ``flag`` and the fix otherwise."""
+    check_folder(out, flag, file=sweep.file, text=sweep.text, name=sweep.name)
+
+
+def write_meta(sweep: Sweep, out: Path) -> None:
+    """Make ``out`` the folder of ``sweep``: write ``sweep.json`` (its name, description,
+    file, the SHA-256 of its text, axes, number of runs: what :func:`not_this_sweep` reads)
+    and ``sweep.toml`` (its text), each whole."""
+    meta = {"name": sweep.name, "description": sweep.description,
+            "file": str(sweep.file.resolve()), "sha256": text_hash(sweep.text),
+            "axes": sweep.axes, "runs": len(sweep.runs), **sweep.meta}
+    write_whole(out / "sweep.json", lambda p: p.write_text(json.dumps(meta, indent=2) + "\n"))
+    write_whole(out / "sweep.toml", lambda p: p.write_text(sweep.text))

@@ -26,7 +26,7 @@ from typing import Any
 
 from trajopt.core.outputs import cannot_write
 from trajopt.models.result import write_whole
-from trajopt.sweep import is_rejected
+from trajopt.sweep.table import is_rejected
 
 #: The plotted metrics: (file stem, title, y label, value of one group of rows or None).
 Metric = tuple[str, str, str, Callable[[list[dict[str, Any]]], float | None]]
@@ -170,7 +170,7 @@ def _read_rows(d: Path) -> list[dict[str, Any]]:
     import pyarrow as pa
 
     from trajopt.core.errors import ProblemError
-    from trajopt.sweep import read_table
+    from trajopt.sweep.table import read_table
 
     table = d / "results.parquet"
     fix = ("run the sweep into the folder again (`trajopt sweep SWEEP.toml --out "
