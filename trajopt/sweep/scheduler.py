@@ -22,14 +22,11 @@ from trajopt.sweep.table import done_runs, row, write_table
 
 #: How long to try to reach a given Dask scheduler, seconds.
 CONNECT_TIMEOUT_S = 10
-
-
-def _execute_packed(run: Run, out: str, time_limit_s: float | None,
-                    solver: bytes | None) -> dict[str, Any]:
-    """:func:`execute` with the solver as cloudpickle bytes (a Dask task)."""
-    import cloudpickle
-
-    return execute(run, out, time_limit_s, None if solver is None else cloudpickle.loads(solver))
+#: Scheduler settings for sweeps (set for the local cluster; give them to a scheduler you
+#: start, e.g. as ``DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1`` and
+#: ``DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0``, see docs/sweeps.md).
+SCHEDULER_CONFIG = {"distributed.scheduler.allowed-failures": 1,
+                    "distributed.scheduler.worker-saturation": 1.0}
 
 
 @dataclass
@@ -42,25 +39,6 @@ class SweepOutcome:
     table: Path
 
 
-#: Scheduler settings for sweeps (set for the local cluster; give them to a scheduler you
-#: start, e.g. as ``DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=1`` and
-#: ``DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0``, see docs/sweeps.md).
-SCHEDULER_CONFIG = {"distributed.scheduler.allowed-failures": 1,
-                    "distributed.scheduler.worker-saturation": 1.0}
-
-
-def _local_cluster(workers: int | None) -> Any:
-    import dask
-    from distributed import LocalCluster
-
-    # a run that kills its worker is retried once on another (the kill may not have been
-    # the run's fault), then recorded as error; a worker holds one run at a time, so that a
-    # worker's death makes only the run it was executing suspect
-    with dask.config.set(SCHEDULER_CONFIG):
-        return LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                            processes=True, host="127.0.0.1", dashboard_address=None)
-
-
 def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
               workers: int | None = None, serial: bool = False,
               time_limit_s: float | None = None, retry_errors: bool = False,
@@ -71,11 +49,12 @@ def run_sweep(sweep: Sweep, out: str | Path, *, scheduler: str | None = None,
     Parameters
     ----------
     out
-        The sweep folder (see the module docstring): new, empty, or this sweep's own
-        (:func:`check_sweep_folder`; another sweep's folder, or one holding other files, is
-        a :class:`ProblemError` before any run). Runs whose result folder holds a whole
-        result there are skipped (with ``retry_errors``, except those recorded as
-        ``error``); an incomplete one (:func:`complete_run`) runs again.
+        The sweep folder (its layout: :mod:`trajopt.sweep`): new, empty, or this sweep's
+        own (:func:`~trajopt.sweep.folder.check_sweep_folder`; another sweep's folder, or
+        one holding other files, is a :class:`ProblemError` before any run). Runs whose
+        result folder holds a whole result there are skipped (with ``retry_errors``, except
+        those recorded as ``error``); an incomplete one
+        (:func:`~trajopt.sweep.folder.complete_run`) runs again.
     scheduler
         Address of an existing Dask scheduler (``tcp://HOST:PORT``); default: the sweep
         file's ``scheduler``, else a ``distributed.LocalCluster`` of ``workers`` processes
@@ -134,6 +113,18 @@ class _RunsProgress(Progress):
 
     def final_line(self, steps: int | None = None) -> str:
         return f"{self.desc}: {self._n} runs in {time.perf_counter() - self._t0:.1f} s"
+
+
+def _local_cluster(workers: int | None) -> Any:
+    import dask
+    from distributed import LocalCluster
+
+    # a run that kills its worker is retried once on another (the kill may not have been
+    # the run's fault), then recorded as error; a worker holds one run at a time, so that a
+    # worker's death makes only the run it was executing suspect
+    with dask.config.set(SCHEDULER_CONFIG):
+        return LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                            processes=True, host="127.0.0.1", dashboard_address=None)
 
 
 def _run_on_dask(todo: list[Run], out: Path, limit: float | None, solver: Solver | None,
@@ -196,3 +187,11 @@ def _run_on_dask(todo: list[Run], out: Path, limit: float | None, solver: Solver
     finally:
         for obj in own:
             obj.close()
+
+
+def _execute_packed(run: Run, out: str, time_limit_s: float | None,
+                    solver: bytes | None) -> dict[str, Any]:
+    """:func:`execute` with the solver as cloudpickle bytes (a Dask task)."""
+    import cloudpickle
+
+    return execute(run, out, time_limit_s, None if solver is None else cloudpickle.loads(solver))

@@ -12,6 +12,7 @@ method, resolved options, seed and repetition (:func:`run_key`).
 from __future__ import annotations
 
 import copy
+import difflib
 import hashlib
 import itertools
 import json
@@ -188,18 +189,26 @@ def run_key(document: dict[str, Any], method: str, options: dict[str, Any],
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def _list_of(data: dict[str, Any], key: str, kind: type, file: Path, message: str,
+             fix: str) -> list[Any]:
+    """``data[key]`` as a list of ``kind`` (none when absent; a single one as a list of
+    one), else a :class:`ProblemError` on the field ``key`` with ``message`` and ``fix``."""
+    value = data.get(key, [])
+    if isinstance(value, kind):
+        value = [value]
+    if not isinstance(value, list) or not all(isinstance(v, kind) for v in value):
+        raise _err(file, key, message, fix=fix)
+    return value
+
+
 def _problem_entries(r: dict[str, Any], file: Path) -> list[tuple[str, str, dict, str]]:
     """(label, source, document, validation file) of every problem of the sweep."""
     from trajopt.io.bundled import resolve
     from trajopt.io.tables import read_toml
 
     out = []
-    probs = r.get("problems", [])
-    if isinstance(probs, str):
-        probs = [probs]
-    if not isinstance(probs, list) or not all(isinstance(p, str) for p in probs):
-        raise _err(file, "problems", "must be a list of problem files or bundled names",
-                   fix='e.g. problems = ["head_on_2", "my_problem.toml"]')
+    probs = _list_of(r, "problems", str, file, "must be a list of problem files or bundled "
+                     "names", 'e.g. problems = ["head_on_2", "my_problem.toml"]')
     for i, name in enumerate(probs):
         p = Path(name)
         path = file.parent / p if not p.is_absolute() and (file.parent / p).exists() else (
@@ -211,12 +220,8 @@ def _problem_entries(r: dict[str, Any], file: Path) -> list[tuple[str, str, dict
                        "the sweep file) and no bundled problem",
                        fix="check the path, or run 'trajopt list'") from None
         out.append((p.stem, str(path), doc, str(path)))
-    gens = r.get("generate", [])
-    if isinstance(gens, dict):
-        gens = [gens]
-    if not isinstance(gens, list) or not all(isinstance(g, dict) for g in gens):
-        raise _err(file, "generate", "must be an array of tables",
-                   fix="write each entry as [[generate]] with family, kind and parameters")
+    gens = _list_of(r, "generate", dict, file, "must be an array of tables",
+                    "write each entry as [[generate]] with family, kind and parameters")
     for i, g in enumerate(gens):
         where = f"generate[{i}]"
         if "family" not in g:
@@ -272,50 +277,18 @@ def load_sweep(path: str | Path) -> Sweep:
     """Read and expand a sweep file (a path, or a bundled sweep's name) into its runs.
 
     Every run's problem is built and its method's options resolved here, as ``trajopt
-    check`` does, so a bad field fails the sweep before any work (a :class:`ProblemError`
-    naming the sweep file and the entry); a method that turns a problem down as a whole
-    makes a ``rejected`` run instead. Runs whose key repeats (a swept field that does not
-    apply to them) are kept once.
+    check`` does (:func:`trajopt.api.check`), so a bad field fails the sweep before any
+    work (a :class:`ProblemError` naming the sweep file and the entry); a method that turns
+    a problem down as a whole makes a ``rejected`` run instead. Runs whose key repeats (a
+    swept field that does not apply to them) are kept once.
     """
-    from trajopt.io.tables import read_toml
-
-    file = resolve_sweep(path)
-    try:
-        data = read_toml(file, syntax_doc="docs/sweeps.md")
-    except FileNotFoundError:
-        raise _err(file, None, "no such sweep file or bundled sweep",
-                   fix="check the path; bundled sweeps: " + ", ".join(
-                       sorted(p.stem for p in sweeps_dir().glob("*.toml")))) from None
-    text = file.read_text(encoding="utf-8-sig")  # kept with the sweep's results
-    for k in data:
-        if k not in SWEEP_KEYS:
-            import difflib
-
-            close = difflib.get_close_matches(k, SWEEP_KEYS, n=1)
-            raise _err(file, k, "is not a field of a sweep file",
-                       fix=(f"did you mean '{close[0]}'? " if close else "")
-                       + "fields: " + ", ".join(SWEEP_KEYS))
-    name = data.get("name", file.stem)
+    file, data, text = _read_sweep_file(path)
     entries = _problem_entries(data, file)
     methods = _method_names(data.get("methods"), file)
-    grid = data.get("grid", {})
-    if not isinstance(grid, dict):
-        raise _err(file, "grid", "must be a table of dotted field names and value lists",
-                   fix='e.g. [grid] "generate.n" = [11, 30]')
-    grid = _flatten(grid, file, "grid")
-    for k, v in grid.items():
-        if not isinstance(v, list) or not v:
-            raise _err(file, f"grid.{k}", "must be a non-empty list of values",
-                       fix=f'e.g. "{k}" = [1, 2]')
-    cases = data.get("cases", [{}])
-    if not isinstance(cases, list) or not all(isinstance(c, dict) for c in cases) or not cases:
-        raise _err(file, "cases", "must be an array of tables of dotted field names",
-                   fix='write each as [[cases]] with e.g. "team.safety" = 0.2')
-    cases = [_flatten(c, file, f"cases[{i}]") for i, c in enumerate(cases)]
+    grid = _grid(data.get("grid", {}), file)
+    cases = _cases(data.get("cases", [{}]), file)
     seeds = _int_list(data.get("seeds"), file, "seeds", [0])
-    reps = data.get("repetitions", 1)
-    if not isinstance(reps, int) or isinstance(reps, bool) or reps < 1:
-        raise _err(file, "repetitions", "must be a positive integer", fix="e.g. repetitions = 3")
+    reps = _positive_int(data.get("repetitions", 1), file, "repetitions", 3)
     seed_field = data.get("seed_field", "generate.seed")
     if not isinstance(seed_field, str) or not seed_field:
         raise _err(file, "seed_field", "must be a dotted field name",
@@ -329,18 +302,94 @@ def load_sweep(path: str | Path) -> Sweep:
     if scheduler is not None and not isinstance(scheduler, str):
         raise _err(file, "scheduler", "must be an address", fix='e.g. "tcp://127.0.0.1:8786"')
     workers = data.get("workers")
-    if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool)
-                                or workers < 1):
-        raise _err(file, "workers", "must be a positive integer", fix="e.g. workers = 2")
+    if workers is not None:
+        _positive_int(workers, file, "workers", 2)
     axes = list(dict.fromkeys([k for c in cases for k in c] + list(grid)))
     if seed_field in axes:
         raise _err(file, seed_field, f"is swept and is also the seed field (seed_field = "
                    f"'{seed_field}')", fix="sweep seeds with seeds = [...] instead")
 
-    runs: list[Run] = []
-    keys: set[str] = set()
-    problems: dict[str, Any] = {}
-    used_methods: set[str] = set()
+    per_entry, families, used_methods = _methods_per_problem(entries, methods)
+    check_size(file, per_entry, len(cases), [len(v) for v in grid.values()], len(seeds), reps)
+    _check_method_fields(file, axes, per_entry, families)
+    runs, applied = _expand(file, entries, per_entry, grid, cases, seeds, reps, seed_field,
+                            axes)
+    if isinstance(methods, list):
+        unknown = [m for m in methods if m not in used_methods]
+        if unknown:
+            known = sorted({m for f in families for m in _family_methods(f)})
+            raise _err(file, "methods", "no problem of the sweep has the method(s) "
+                       + ", ".join(unknown), fix="methods of its families: " + ", ".join(known))
+    unused = [k for k in axes if k not in applied]
+    if unused and runs:
+        raise _err(file, unused[0], "applies to no run of the sweep (a generate.* field "
+                   "with no [[generate]] entry of a kind that reads it, a method.M.* field "
+                   "of a method that does not run)",
+                   fix="remove it, or add the problems or methods it is meant for")
+    desc = data.get("description", "")
+    return Sweep(name=str(data.get("name", file.stem)), file=file, runs=runs, axes=axes,
+                 description=str(desc), time_limit_s=float(limit), scheduler=scheduler,
+                 workers=workers, text=text)
+
+
+def _read_sweep_file(path: str | Path) -> tuple[Path, dict[str, Any], str]:
+    """The sweep file's path (:func:`resolve_sweep`), its data (every key one of
+    :data:`SWEEP_KEYS`) and its text (kept with the sweep's results)."""
+    from trajopt.io.tables import read_toml
+
+    file = resolve_sweep(path)
+    try:
+        data = read_toml(file, syntax_doc="docs/sweeps.md")
+    except FileNotFoundError:
+        raise _err(file, None, "no such sweep file or bundled sweep",
+                   fix="check the path; bundled sweeps: " + ", ".join(
+                       sorted(p.stem for p in sweeps_dir().glob("*.toml")))) from None
+    text = file.read_text(encoding="utf-8-sig")
+    for k in data:
+        if k not in SWEEP_KEYS:
+            close = difflib.get_close_matches(k, SWEEP_KEYS, n=1)
+            raise _err(file, k, "is not a field of a sweep file",
+                       fix=(f"did you mean '{close[0]}'? " if close else "")
+                       + "fields: " + ", ".join(SWEEP_KEYS))
+    return file, data, text
+
+
+def _grid(grid: Any, file: Path) -> dict[str, list[Any]]:
+    """The ``[grid]`` table flattened to dotted field names, each a non-empty value list."""
+    if not isinstance(grid, dict):
+        raise _err(file, "grid", "must be a table of dotted field names and value lists",
+                   fix='e.g. [grid] "generate.n" = [11, 30]')
+    grid = _flatten(grid, file, "grid")
+    for k, v in grid.items():
+        if not isinstance(v, list) or not v:
+            raise _err(file, f"grid.{k}", "must be a non-empty list of values",
+                       fix=f'e.g. "{k}" = [1, 2]')
+    return grid
+
+
+def _cases(cases: Any, file: Path) -> list[dict[str, Any]]:
+    """The ``[[cases]]`` tables, each flattened to dotted field names."""
+    if not isinstance(cases, list) or not all(isinstance(c, dict) for c in cases) or not cases:
+        raise _err(file, "cases", "must be an array of tables of dotted field names",
+                   fix='write each as [[cases]] with e.g. "team.safety" = 0.2')
+    return [_flatten(c, file, f"cases[{i}]") for i, c in enumerate(cases)]
+
+
+def _positive_int(value: Any, file: Path, key: str, example: int) -> int:
+    """``value`` of the field ``key`` when a positive integer, else a :class:`ProblemError`
+    (its fix ``e.g. KEY = EXAMPLE``)."""
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise _err(file, key, "must be a positive integer", fix=f"e.g. {key} = {example}")
+    return value
+
+
+def _methods_per_problem(entries: Sequence[tuple[str, str, dict, str]],
+                         methods: list[str] | str | None
+                         ) -> tuple[list[list[str]], set[str], set[str]]:
+    """The methods each problem entry runs (``methods``: a list, ``"all"``, or None for
+    each problem's default), the families of the entries, and the listed methods that some
+    problem has."""
+    used: set[str] = set()
     families: set[str] = set()
     per_entry: list[list[str]] = []
     for _, _, base, _ in entries:
@@ -355,10 +404,22 @@ def load_sweep(path: str | Path) -> Sweep:
             names = family_methods
         else:
             names = [m for m in methods if m in family_methods]
-            used_methods.update(names)
+            used.update(names)
         per_entry.append(names)
-    check_size(file, per_entry, len(cases), [len(v) for v in grid.values()], len(seeds), reps)
-    _check_method_fields(file, axes, per_entry, families)
+    return per_entry, families, used
+
+
+def _expand(file: Path, entries: Sequence[tuple[str, str, dict, str]],
+            per_entry: Sequence[Sequence[str]], grid: dict[str, list[Any]],
+            cases: Sequence[dict[str, Any]], seeds: Sequence[int], reps: int,
+            seed_field: str, axes: Sequence[str]) -> tuple[list[Run], set[str]]:
+    """Every run: each problem entry x its methods x cases x grid points x seeds x
+    repetitions, the overrides and seed applied where they belong, each run checked
+    (:func:`trajopt.api.check`) and a repeated key kept once; and the swept fields that
+    applied to some run."""
+    runs: list[Run] = []
+    keys: set[str] = set()
+    problems: dict[str, Any] = {}  # canonical document -> its problem, built once
     applied: set[str] = set()
     points = [dict(zip(grid, vals, strict=True)) for vals in itertools.product(*grid.values())]
     for (label, source, base, vfile), names in zip(entries, per_entry, strict=True):
@@ -384,45 +445,40 @@ def load_sweep(path: str | Path) -> Sweep:
             elif seed != seeds[0]:
                 continue  # the seed does not change this problem: one run of it
             where = f"{source}" + (f" with {over}" if over else "")
-            ckey = json.dumps(doc, sort_keys=True, default=repr)
-            try:
-                if ckey not in problems:  # the problem and its file's default method
-                    problems[ckey] = api.check(doc, [], file=Path(vfile), name=label).problem
-            except (ProblemError, SolverNotFound) as e:
-                msg = e.message if isinstance(e, ProblemError) else str(e)
-                raise _err(file, getattr(e, "field", None),
-                           f"{where}: {msg}", getattr(e, "fix", None)) from None
-            try:
-                checked = api.check(problems[ckey], [mname])
-            except ProblemError as e:
-                raise _err(file, e.field, f"{where}, method {mname}: {e.message}",
-                           e.fix) from None
-            except SolverNotFound as e:
-                raise _err(file, "methods", f"{where}, method {mname}: {e}") from None
-            # one method checked: its options, or why it declines the problem as a whole
-            opts = next(iter(checked.options.values()), {})
-            rejected = next((f"{REJECTED}{why}" for why in checked.declined.values()), None)
+            opts, rejected = _check_run(file, where, problems, doc, vfile, label, mname)
             key = run_key(doc, mname, opts, applied_seed, rep)
             if key in keys:
                 continue
             keys.add(key)
             runs.append(Run(len(runs), key, label, source, mname, applied_seed, rep, coords,
                             doc, vfile, rejected))
-    if isinstance(methods, list):
-        unknown = [m for m in methods if m not in used_methods]
-        if unknown:
-            known = sorted({m for f in families for m in _family_methods(f)})
-            raise _err(file, "methods", "no problem of the sweep has the method(s) "
-                       + ", ".join(unknown), fix="methods of its families: " + ", ".join(known))
-    unused = [k for k in axes if k not in applied]
-    if unused and runs:
-        raise _err(file, unused[0], "applies to no run of the sweep (a generate.* field "
-                   "with no [[generate]] entry of a kind that reads it, a method.M.* field "
-                   "of a method that does not run)",
-                   fix="remove it, or add the problems or methods it is meant for")
-    desc = data.get("description", "")
-    return Sweep(name=str(name), file=file, runs=runs, axes=axes, description=str(desc),
-                 time_limit_s=float(limit), scheduler=scheduler, workers=workers, text=text)
+    return runs, applied
+
+
+def _check_run(file: Path, where: str, problems: dict[str, Any], doc: dict[str, Any],
+               vfile: str, label: str, method: str) -> tuple[dict[str, Any], str | None]:
+    """The resolved options of ``method`` on the problem ``doc`` (built once per document
+    into ``problems``) and, when the method declines the problem as a whole, why
+    (``rejected: ...``, the options then empty); a bad field is a :class:`ProblemError`
+    naming the sweep file and ``where``."""
+    ckey = json.dumps(doc, sort_keys=True, default=repr)
+    try:
+        if ckey not in problems:  # the problem and its file's default method
+            problems[ckey] = api.check(doc, [], file=Path(vfile), name=label).problem
+    except (ProblemError, SolverNotFound) as e:
+        msg = e.message if isinstance(e, ProblemError) else str(e)
+        raise _err(file, getattr(e, "field", None),
+                   f"{where}: {msg}", getattr(e, "fix", None)) from None
+    try:
+        checked = api.check(problems[ckey], [method])
+    except ProblemError as e:
+        raise _err(file, e.field, f"{where}, method {method}: {e.message}", e.fix) from None
+    except SolverNotFound as e:
+        raise _err(file, "methods", f"{where}, method {method}: {e}") from None
+    # one method checked: its options, or why it declines the problem as a whole
+    opts = next(iter(checked.options.values()), {})
+    rejected = next((f"{REJECTED}{why}" for why in checked.declined.values()), None)
+    return opts, rejected
 
 
 def check_size(file: Path, methods_per_problem: Sequence[Sequence[str]], cases: int,
