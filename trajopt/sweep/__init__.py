@@ -7,7 +7,9 @@ check`` before any work; :func:`run_sweep` executes the runs that are not done y
 ordinary :func:`trajopt.api.solve` in a forked child process whose result folder is
 written whole, and writes one table of every run (Parquet + CSV). The parts, each a module:
 
-- :mod:`~trajopt.sweep.schema`: the sweep file, its grid, its validation and size limit;
+- :mod:`~trajopt.sweep.schema`: the sweep file and its fields, validated;
+- :mod:`~trajopt.sweep.expand`: its runs (the grid, overrides, seeds), checked, keyed and
+  bounded in number;
 - :mod:`~trajopt.sweep.isolation`: one run in its own process (time limit, crash, signals);
 - :mod:`~trajopt.sweep.table`: the table of the runs, resume, comparing two tables;
 - :mod:`~trajopt.sweep.scheduler`: serial, local Dask or remote scheduler, progress;
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import sys
 
+from trajopt.sweep.expand import check_size, load_sweep, run_key, set_field
 from trajopt.sweep.folder import check_sweep_folder, complete_run
 from trajopt.sweep.isolation import KILL_GRACE_S, SELECT_SLICE_S, Solver, execute, hard_limit
 from trajopt.sweep.scheduler import CONNECT_TIMEOUT_S, SCHEDULER_CONFIG, SweepOutcome, run_sweep
@@ -36,11 +39,9 @@ from trajopt.sweep.schema import (
     SWEEP_KEYS,
     Run,
     Sweep,
-    check_size,
-    load_sweep,
+    SweepFile,
+    read_sweep_file,
     resolve_sweep,
-    run_key,
-    set_field,
     sweeps_dir,
 )
 from trajopt.sweep.table import (
@@ -57,10 +58,10 @@ from trajopt.sweep.table import (
 __all__ = [
     "CONNECT_TIMEOUT_S", "COORDINATES", "DEFAULT_TIME_LIMIT_S", "KILL_GRACE_S", "REJECTED",
     "SCHEDULER_CONFIG", "SELECT_SLICE_S", "SWEEP_KEYS", "TIMING_COLUMNS", "Run", "Solver",
-    "Sweep", "SweepOutcome", "check_size", "check_sweep_folder", "complete_run", "done_runs",
-    "execute", "hard_limit", "is_rejected", "load_sweep", "read_table", "resolve_sweep",
-    "row", "run_key", "run_sweep", "same_table", "set_field", "status_counts", "sweeps_dir",
-    "write_table",
+    "Sweep", "SweepFile", "SweepOutcome", "check_size", "check_sweep_folder",
+    "complete_run", "done_runs", "execute", "hard_limit", "is_rejected", "load_sweep",
+    "read_sweep_file", "read_table", "resolve_sweep", "row", "run_key", "run_sweep",
+    "same_table", "set_field", "status_counts", "sweeps_dir", "write_table",
 ]
 
 if __name__ == "__main__":  # pragma: no cover
