@@ -33,7 +33,9 @@ CHECK_TIMEOUT_S = 120
 #: a level far beyond any document here, so the scan never stops early
 NO_LIMIT = 10**9
 
-KEYS = st.sampled_from(["a", "b", "x_1", "k-2", "3", '"q.uoted"', "'lit'", '""'])
+#: Keys, some spelling one name several ways (a, "a", 'a', "\u0061"): TOML compares names.
+KEYS = st.sampled_from(["a", "b", "x_1", "k-2", "3", '"q.uoted"', "'lit'", '""', '"a"', "'a'",
+                        '"\\u0061"'])
 
 
 def _scalar() -> st.SearchStrategy[str]:
@@ -96,6 +98,9 @@ def test_bundled_files_count_exactly():
     ('t = {a.b = {c = 1}}', 4), ('a = """x\n[[[[\n"""\nb = 1', 1), ("a = '''x'''''\nb = [[1]]", 3),
     ('a = "\\"[[["\nb = 2', 1), ("x = [ # c [[\n 1,\n [2, {a = 1}],\n]\n", 4),
     ('"a.b".c = 1', 2), ("['a'.b]\nc.d = 1", 4), ('a = """a\\\\"""\nb = [[1]]', 3),
+    # an array of tables named bare, then quoted (or escaped): the same array
+    ('[[a]]\n[["a".b]]\nx = 1', 5), ("[[a]]\n[['a'.b]]\nx = 1", 5),
+    ('[["a"]]\n[a.b]\nc = {d = 1}', 5), ('[[a]]\n[["\\u0061".b]]\nx = 1', 5),
 ])
 def test_known_depths(text, depth):
     assert _parsed_depth(text) == depth

@@ -189,9 +189,11 @@ class _Scan:
             return None
         self.i += len(close)
         # each key of the path that names an array of tables adds its element's level
-        through = sum(tuple(parts[:k]) in self.aot for k in range(1, len(parts)))
+        # (keys compared by name: [[a]] and ["a".b] or ['a'.b] share the array a)
+        names = tuple(_key_name(k) for k in parts)
+        through = sum(names[:k] in self.aot for k in range(1, len(names)))
         if aot:
-            self.aot.add(tuple(parts))
+            self.aot.add(names)
         return 1 + len(parts) + through + aot
 
     def value(self, level: int) -> bool:
@@ -276,6 +278,20 @@ class _Scan:
             if self.seen(here):
                 break
         return self.best
+
+
+def _key_name(raw: str) -> str:
+    """The name a raw key part spells: a bare key as it is, a quoted one decoded (escapes
+    included) by the TOML parser itself (a short string; a part it cannot read is
+    compared raw, and the parser reports the file's error later)."""
+    if raw[:1] not in ('"', "'"):
+        return raw
+    import tomllib
+
+    try:
+        return str(tomllib.loads(f"k = {raw}")["k"])
+    except (tomllib.TOMLDecodeError, KeyError):
+        return raw
 
 
 def _escaped(s: str, k: int, start: int) -> bool:
