@@ -16,7 +16,8 @@ from trajopt.models.result import Result
 
 def solve(problem: Problem | str | Path, method: str | None = None, *,
           progress: bool | Progress = False, on_step: StepHook | None = None,
-          time_limit: float | None = None, **options: Any) -> Result:
+          time_limit: float | None = None, resolved: planners.ResolvedOptions | None = None,
+          **options: Any) -> Result:
     """Solve ``problem`` with ``method`` (the file's default, else the family's) and judge it.
 
     Parameters
@@ -37,8 +38,15 @@ def solve(problem: Problem | str | Path, method: str | None = None, *,
         time_limit``, else none). A solve that runs out of it returns a ``stalled`` result
         holding the states computed so far, its message saying so (docs/results.md).
         Inside another solve (a warm start) the enclosing budget applies too.
+    resolved
+        The method's options already resolved and validated for ``problem``
+        (:func:`trajopt.planners.resolve_options`, after
+        :func:`trajopt.planners.check_default`: what the CLI does before it checks its
+        output paths); they are trusted, not checked again. Without them (the default)
+        the file's default method is checked and the options resolved here, once.
     **options
-        Method options overriding the file's ``[method.<name>]`` table.
+        Method options overriding the file's ``[method.<name>]`` table (not with
+        ``resolved``).
 
     Returns
     -------
@@ -55,14 +63,30 @@ def solve(problem: Problem | str | Path, method: str | None = None, *,
     """
     if not isinstance(problem, Problem):
         problem = load(problem)
-    planners.check_default(problem)
+    resolved = _resolved(problem, method, options, resolved)
     prog = progress if isinstance(progress, Progress) else Progress(enabled=bool(progress))
     if on_step is not None:
         prog.on_step = on_step
-    result = planners.run(problem, method, options=options, progress=prog,
-                          time_limit=time_limit)
+    result = planners.run(problem, options=resolved, progress=prog, time_limit=time_limit)
     evaluate(result)
     return result
+
+
+def _resolved(problem: Problem, method: str | None, options: dict[str, Any],
+              resolved: planners.ResolvedOptions | None) -> planners.ResolvedOptions:
+    """The options of one solve, validated once: ``resolved`` when given (it must be for
+    ``problem`` and ``method``), else the file's default checked and ``options`` resolved
+    for ``method`` (the file's default, else the family's)."""
+    if resolved is None:
+        planners.check_default(problem)
+        m = planners.get(problem.family, method or problem.method or None)
+        return planners.resolve_options(problem, m, options)
+    if options or not resolved.trusted_for(problem, method):
+        raise ValueError(f"resolved options of method '{resolved.method.name}' for "
+                         f"problem '{resolved.problem.name}' given to a solve of "
+                         f"'{problem.name}' with method {method!r} and options {options}: "
+                         "resolve them for this problem and method, and pass no others")
+    return resolved
 
 
 def methods(family: str) -> list[str]:
@@ -73,13 +97,17 @@ def methods(family: str) -> list[str]:
 def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
             progress: bool = False, on_step: StepHook | None = None,
             options: dict[str, dict[str, Any]] | None = None,
-            time_limit: float | None = None) -> list[Result]:
+            time_limit: float | None = None,
+            resolved: dict[str, planners.ResolvedOptions] | None = None) -> list[Result]:
     """Solve ``problem`` with every method of its family (or ``methods_``); one result each.
 
     ``on_step`` receives the states of every method in turn (see :func:`solve`); each
     :class:`~trajopt.core.progress.StepState` names its method. ``options`` maps a method's name
-    to option overrides for it (as the keyword arguments of :func:`solve`). ``time_limit``
-    (seconds; default the file's) bounds each method's solve, not the whole comparison.
+    to option overrides for it (as the keyword arguments of :func:`solve`); ``resolved``
+    maps a method's name to its options already resolved and validated for ``problem``
+    (as :func:`solve`'s; the caller has checked the file's default method), which are
+    trusted. ``time_limit`` (seconds; default the file's) bounds each method's solve, not
+    the whole comparison.
 
     A method that fails with a :class:`TrajoptError` other than a bad problem, or that
     rejects the problem through its own options check (a :class:`ProblemError` on a field
@@ -88,13 +116,18 @@ def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
     """
     if not isinstance(problem, Problem):
         problem = load(problem)
-    planners.check_default(problem)
+    resolved = dict(resolved or {})
+    if not resolved:
+        planners.check_default(problem)
     names = methods_ or methods(problem.family)
     out = []
     for name in names:
         try:
+            if name not in resolved:
+                resolved[name] = planners.resolve_options(
+                    problem, planners.get(problem.family, name), (options or {}).get(name))
             out.append(solve(problem, name, progress=progress, on_step=on_step,
-                             time_limit=time_limit, **(options or {}).get(name, {})))
+                             time_limit=time_limit, resolved=resolved[name]))
         except ProblemError as e:
             if not (e.field or "").startswith(f"method.{name}"):
                 raise  # the problem itself is bad: no method can run it
@@ -105,24 +138,25 @@ def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
             r = planners.failed(problem, name, str(e), 0.0)
             evaluate(r)
             out.append(r)
-    score_in_objectives(problem, out)
+    score_in_objectives(problem, out, resolved)
     return out
 
 
-def score_in_objectives(problem: Problem, results: list[Result]) -> None:
-    """Score every result in the objective of each method of the family that has one (a
-    planner module's ``score(result, options) -> float``, e.g. ``nlp``), stored as
-    ``summary["<method>_objective"]``, so that methods compare in the same objective."""
-    import sys
-
+def score_in_objectives(problem: Problem, results: list[Result],
+                        resolved: dict[str, planners.ResolvedOptions] | None = None) -> None:
+    """Score every result in the objective of each method of the family that declares
+    one (:attr:`trajopt.planners.Method.score`, e.g. ``nlp``), with that method's options
+    from the file (``resolved[name]`` when they were resolved without overrides), stored
+    as ``summary["<method>_objective"]``, so that methods compare in the same objective."""
     for m in planners.methods(problem.family):
-        scorer = getattr(sys.modules.get(m.run.__module__), "score", None)
-        if scorer is None:
+        if m.score is None:
             continue
-        try:
-            opts = planners.resolve_options(problem, m, None)
-        except ProblemError:  # the method does not take this problem: no objective to score
-            continue
+        opts = (resolved or {}).get(m.name)
+        if opts is None or opts.overridden or not opts.trusted_for(problem, m.name):
+            try:
+                opts = planners.resolve_options(problem, m, None)
+            except ProblemError:  # the method does not take this problem: nothing to score
+                continue
         for r in results:
             if r.x is not None or r.q is not None:
-                r.summary[f"{m.name}_objective"] = float(scorer(r, opts))
+                r.summary[f"{m.name}_objective"] = float(m.score(r, opts))

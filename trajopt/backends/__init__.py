@@ -9,8 +9,9 @@ here), and also ``build`` a solver once for programs re-solved from new starts a
 parameters. Every answer is one :class:`Solution`, every solver status maps into
 :class:`SolveStatus`, and a planner turns a status into its outcome with
 :func:`trajopt.planners.outcome_of`. Each adapter lives in its own module of this package
-(``trajopt/backends/<name>.py``) and registers itself; modules are imported on first use,
-so adding a backend needs no edit here. Planners get every solver from the registry
+(``trajopt/backends/<name>.py``) and declares itself with :func:`register`; the registry
+(:class:`trajopt.core.plugins.Registry`) imports the package's modules on first use, so
+adding a backend needs no edit here. Planners get every solver from the registry
 (:func:`get_backend`), never by importing an adapter module.
 
 Every adapter ends each solve with :func:`finish`, the one place where answers are vetted
@@ -38,8 +39,6 @@ upper triangle column by column with off-diagonal entries scaled by sqrt(2).
 from __future__ import annotations
 
 import contextlib
-import importlib
-import pkgutil
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -50,6 +49,7 @@ import scipy.sparse as sp
 
 from trajopt.core import deadline
 from trajopt.core.errors import SolverNotFound
+from trajopt.core.plugins import Registry
 
 
 class SolveStatus(StrEnum):
@@ -243,8 +243,9 @@ class Backend:
     build: Callable[[dict[str, Any], dict[str, Any]], Any] | None = None
 
 
-_REGISTRY: dict[str, Backend] = {}
-_LOADED = False
+#: Every backend, by name: each adapter module of this package joins it with
+#: :func:`register` (found by the one scan of :class:`~trajopt.core.plugins.Registry`).
+_REGISTRY: Registry[Backend] = Registry("solver backend", __name__)
 _AVAILABLE: dict[str, bool] = {}  #: ``available()`` of each backend, asked once per process
 
 
@@ -260,24 +261,13 @@ def _available(b: Backend) -> bool:
 
 def register(backend: Backend) -> Backend:
     """Add a backend to the registry (called by the adapter modules)."""
-    _REGISTRY[backend.name] = backend
     _AVAILABLE.pop(backend.name, None)
-    return backend
-
-
-def _load_all() -> None:
-    global _LOADED
-    if not _LOADED:
-        for m in pkgutil.iter_modules(__path__):
-            if not m.name.startswith("_"):
-                importlib.import_module(f"{__name__}.{m.name}")
-        _LOADED = True
+    return _REGISTRY.add(backend)
 
 
 def backends(kind: str | None = None, cones: Sequence[str] = (), available_only: bool = True
              ) -> list[Backend]:
     """Registered backends of ``kind`` accepting all of ``cones``, sorted by name."""
-    _load_all()
     out = [b for b in _REGISTRY.values() if (kind is None or b.kind == kind)
            and set(cones) <= b.cones and (not available_only or _available(b))]
     return sorted(out, key=lambda b: b.name)
@@ -286,7 +276,6 @@ def backends(kind: str | None = None, cones: Sequence[str] = (), available_only:
 def get_backend(name: str, *, kind: str | None = None, cones: Sequence[str] = ()) -> Backend:
     """The backend ``name``; raises :class:`SolverNotFound` listing what is available
     when it is unknown, not installed, of another kind, or lacks a needed cone."""
-    _load_all()
     b = _REGISTRY.get(name)
     missing = set(cones) - b.cones if b is not None else set()
     if b is not None and _available(b) and not (kind and b.kind != kind) and not missing:

@@ -19,17 +19,19 @@ import time
 import tomllib
 import traceback
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn
 
 from trajopt import api
 from trajopt.cli.outputs import check_outputs, print_outputs
 from trajopt.core.errors import ProblemError, SolverNotFound, TrajoptError
+from trajopt.core.plugins import Registry
 from trajopt.io.bundled import bundled_problems, describe, expected
 from trajopt.io.loader import load
 from trajopt.metrics import NO_UNIT, units_for
 from trajopt.models.result import Result
-from trajopt.planners import Method, check_default, resolve_options
+from trajopt.planners import Method, ResolvedOptions, check_default, resolve_options
 from trajopt.planners import get as get_method
 from trajopt.planners import methods as family_methods
 
@@ -179,9 +181,11 @@ def parse_sets(items: Sequence[str] | None) -> dict[str, dict[str, Any]]:
 
 def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str],
                declined: dict[str, str] | None = None, *,
-               default_may_decline: bool = False) -> dict[str, dict]:
-    """The ``--set`` overrides, each for a method that runs (else exit 2 naming it), and
-    validated like the file's ``[method.<name>]`` tables before any work.
+               default_may_decline: bool = False) -> dict[str, ResolvedOptions]:
+    """The options of every method in ``names``, resolved once with the ``--set``
+    overrides (each for a method that runs, else exit 2 naming it) and validated like the
+    file's ``[method.<name>]`` tables before any work: ``{name: ResolvedOptions}``, which
+    the solves trust.
 
     With ``declined`` (``check`` and ``compare``), a method that turns the problem down as
     a whole (an error on the field ``method.<name>``, e.g. a team too large for the NLP,
@@ -197,11 +201,12 @@ def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str],
             raise ProblemError(f"--set names method '{method}', which does not run here",
                                file=p.source, field="--set",
                                fix="methods: " + ", ".join(names))
+    resolved: dict[str, ResolvedOptions] = {}
     for m in family_methods(p.family):
         if m.name not in names:
             continue
         try:
-            resolve_options(p, m, sets.get(m.name))
+            resolved[m.name] = resolve_options(p, m, sets.get(m.name))
         except ProblemError as e:
             key = (e.field or "").removeprefix(f"method.{m.name}.")
             if key in sets.get(m.name, {}):  # the bad value came from the command line
@@ -213,7 +218,7 @@ def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str],
                 declined[m.name] = f"{e.message} (fix: {e.fix})" if e.fix else e.message
                 continue
             raise
-    return sets
+    return resolved
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -283,11 +288,11 @@ def _solve_one(args: argparse.Namespace) -> Result:
                                m.name for m in family_methods(p.family))
                            + " (or leave --method out for the default)")
     m = get_method(p.family, args.method or p.method or None)  # unknown -> exit 2 first
-    sets = _overrides(p, args, [m.name])
+    resolved = _overrides(p, args, [m.name])[m.name]  # validated here, once
     check_outputs(args)
     return api.solve(p, m.name, progress=True,
                      on_step=live_hook_of(args, p), time_limit=getattr(args, "time_limit", None),
-                     **sets.get(m.name, {}))
+                     resolved=resolved)
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
@@ -342,13 +347,14 @@ def declined_row(p: Any, method: Method, reason: str) -> dict[str, Any]:
 
 
 def compare_plan(p: Any, args: argparse.Namespace
-                 ) -> tuple[list[Method], list[Method], dict[str, str], dict[str, dict]]:
+                 ) -> tuple[list[Method], list[Method], dict[str, str],
+                            dict[str, ResolvedOptions]]:
     """What ``compare`` will do with problem ``p``, decided before any work: the methods
     asked for (``--methods``, else the family's), those of them that take the problem,
     ``{name: reason}`` for those that decline it (an error on the field
-    ``method.<name>``: :func:`_overrides`), and the ``--set`` overrides. A bad option or
-    ``--set`` is a :class:`ProblemError`, and so is a problem that no asked-for method
-    takes."""
+    ``method.<name>``: :func:`_overrides`), and the options of those that take it,
+    resolved with the ``--set`` overrides. A bad option or ``--set`` is a
+    :class:`ProblemError`, and so is a problem that no asked-for method takes."""
     check_default(p)
     ms = compare_methods(p, args.methods)
     declined: dict[str, str] = {}
@@ -384,7 +390,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     check_outputs(args, per_method=True)
     results = api.compare(p, [m.name for m in ran],
                           progress=True,
-                          on_step=live_hook_of(args, p), options=sets,
+                          on_step=live_hook_of(args, p), resolved=sets,
                           time_limit=getattr(args, "time_limit", None))
     if args.out:
         for r in results:
@@ -460,17 +466,32 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+@dataclass(frozen=True)
+class Subcommand:
+    """A subcommand contributed by a module of this package (``track``, ``view``,
+    ``sweep`` and ``report``), declared there with :func:`register_subcommand`:
+    ``add(subparsers)`` adds its parser(s); lower ``priority`` comes first in ``--help``."""
+
+    name: str
+    add: Callable[[argparse._SubParsersAction], None]
+    priority: int = 100
+
+
+#: The contributed subcommands, found by the one scan of
+#: :class:`~trajopt.core.plugins.Registry` over this package.
+SUBCOMMANDS: Registry[Subcommand] = Registry("subcommand", __name__)
+
+
+def register_subcommand(name: str, add: Callable[[argparse._SubParsersAction], None], *,
+                        priority: int = 100) -> Subcommand:
+    """Declare the subcommand ``name``, whose parser(s) ``add(subparsers)`` adds."""
+    return SUBCOMMANDS.add(Subcommand(name, add, priority))
+
+
 def _extend_parser(sub: argparse._SubParsersAction) -> None:
-    """Subcommands contributed by optional modules (``track``, ``view``, ``sweep``,
-    ``report``)."""
-    for modname in ("trajopt.cli.tracking", "trajopt.cli.record", "trajopt.cli.sweep"):
-        try:
-            mod = __import__(modname, fromlist=["add_subcommand"])
-        except ModuleNotFoundError as e:
-            if e.name != modname:
-                raise
-            continue
-        mod.add_subcommand(sub)
+    """The subcommands the modules of this package declare (:data:`SUBCOMMANDS`)."""
+    for command in sorted(SUBCOMMANDS.values(), key=lambda c: c.priority):
+        command.add(sub)
 
 
 def console(argv: Sequence[str] | None = None) -> int:

@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import IO
 
-from trajopt.cli import int_arg
+from trajopt.cli import int_arg, register_subcommand
 from trajopt.core.errors import ProblemError
 
 #: Port of the web viewer Rerun serves by default (``--web`` takes a free one instead).
@@ -302,7 +302,7 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def add_subcommand(sub: argparse._SubParsersAction) -> None:
-    """Register ``trajopt view`` (called by :mod:`trajopt.cli`)."""
+    """Add ``trajopt view`` to the ``trajopt`` command's subparsers (:data:`SUBCOMMAND`)."""
     s = sub.add_parser("view", help="open a Rerun recording (.rrd) in the viewer")
     s.add_argument("file", help="recording written by --record")
     s.add_argument("--web", action="store_true",
@@ -315,3 +315,6 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--print", action="store_true",
                    help="list the recording's entities instead of opening a viewer")
     s.set_defaults(func=cmd_view)
+
+
+SUBCOMMAND = register_subcommand("view", add_subcommand, priority=20)

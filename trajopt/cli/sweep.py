@@ -12,7 +12,7 @@ import sys
 import webbrowser
 from pathlib import Path
 
-from trajopt.cli import int_arg, time_limit_arg
+from trajopt.cli import int_arg, register_subcommand, time_limit_arg
 from trajopt.core.errors import ProblemError
 
 
@@ -78,7 +78,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def add_subcommand(sub: argparse._SubParsersAction) -> None:
-    """Register ``trajopt sweep`` and ``trajopt report`` (called by :mod:`trajopt.cli`)."""
+    """Add ``trajopt sweep`` and ``trajopt report`` (:data:`SUBCOMMAND`)."""
     s = sub.add_parser("sweep", help="run a sweep: problems x methods x options x seeds, "
                        "on Dask")
     s.add_argument("file", help="sweep file (TOML), or a bundled sweep's name (crowds, ...)")
@@ -103,3 +103,6 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     s.add_argument("dir", help="the sweep folder (trajopt sweep --out)")
     s.add_argument("--open", action="store_true", help="open it in a browser")
     s.set_defaults(func=cmd_report)
+
+
+SUBCOMMAND = register_subcommand("sweep", add_subcommand, priority=30)  # sweep and report

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 
 from trajopt import api
-from trajopt.cli import add_time_limit, finish_run, live_hook_of
+from trajopt.cli import add_time_limit, finish_run, live_hook_of, register_subcommand
 from trajopt.cli.outputs import check_outputs, print_outputs
 from trajopt.core.errors import ProblemError
 from trajopt.families.tracking import ENGINES, as_tracking
@@ -108,3 +108,6 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
                    help="stream the recording to a running Rerun viewer")
     add_time_limit(s, "planning and flying")
     s.set_defaults(func=cmd_track)
+
+
+SUBCOMMAND = register_subcommand("track", add_subcommand, priority=10)

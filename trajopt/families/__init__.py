@@ -16,9 +16,6 @@ up by the same name, in :func:`trajopt.metrics.measure_for` and
 
 from __future__ import annotations
 
-import functools
-import importlib
-import pkgutil
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from types import MappingProxyType
@@ -26,6 +23,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 import numpy as np
 
+from trajopt.core.plugins import Registry
 from trajopt.models.problem import Problem
 from trajopt.models.state import StateKind
 
@@ -59,8 +57,8 @@ class MemoryEstimate(NamedTuple):
 
 class Family(ABC):
     """What a problem family provides. Subclass it once per family and put one instance,
-    ``FAMILY``, in the family's package (:func:`get` finds it there), or :func:`register`
-    an instance from anywhere.
+    ``FAMILY = register(MyFamily())``, in the family's package (:func:`get` finds it
+    there), or :func:`register` an instance from anywhere.
 
     Class attributes
     ----------------
@@ -118,45 +116,34 @@ class Family(ABC):
         return f"<family {self.name!r}>"
 
 
-_REGISTERED: dict[str, Family] = {}
+#: Every known family, by name: the bundled ones join it from their packages
+#: (``FAMILY = register(MyFamily())`` in ``trajopt/families/<name>/__init__.py``), found by
+#: the one scan of :class:`~trajopt.core.plugins.Registry`.
+FAMILIES: Registry[Family] = Registry("problem family", __name__)
 
 
 def register(family: Family) -> Family:
     """Make ``family`` known under ``family.name`` (replacing a family of that name);
-    returns it. The bundled families need no call: :func:`get` finds their ``FAMILY``."""
+    returns it. A bundled family's package calls it for its ``FAMILY``; a family outside
+    trajopt calls it from anywhere."""
     if not isinstance(family, Family):
         raise TypeError(f"{family!r} is not a trajopt.families.Family")
-    _REGISTERED[family.name] = family
-    return family
+    return FAMILIES.add(family)
 
 
 def unregister(name: str) -> None:
     """Forget a family added with :func:`register` (tests)."""
-    _REGISTERED.pop(name, None)
-
-
-@functools.cache
-def _bundled() -> tuple[str, ...]:
-    """Names of the family packages beside this module."""
-    return tuple(m.name for m in pkgutil.iter_modules(__path__) if not m.name.startswith("_"))
+    FAMILIES.remove(name)
 
 
 def names() -> list[str]:
     """Names of the problem families this installation knows, sorted."""
-    return sorted(set(_bundled()) | set(_REGISTERED))
+    return sorted(FAMILIES)
 
 
 def find(name: str) -> Family | None:
     """The family called ``name``, or None when there is none."""
-    if name in _REGISTERED:
-        return _REGISTERED[name]
-    if not isinstance(name, str) or name not in _bundled():
-        return None
-    module = importlib.import_module(f"{__name__}.{name}")
-    family = module.FAMILY
-    if not isinstance(family, Family) or family.name != name:
-        raise TypeError(f"{module.__name__}.FAMILY must be a Family named {name!r}")
-    return family
+    return FAMILIES.get(name) if isinstance(name, str) else None
 
 
 def get(name: str) -> Family:

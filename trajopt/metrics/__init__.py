@@ -1,8 +1,8 @@
 """The one place that judges a trajectory.
 
 :func:`evaluate` fills ``result.summary`` with the common fields (below) and the
-family's own, computed by the family's judge (:func:`measure_for`: the module
-``trajopt.metrics.<family>``'s ``measure(result) -> Measures``, or one given to
+family's own, computed by the family's judge (:func:`measure_for`: the :class:`Judge`
+that ``trajopt/metrics/<family>.py``, or a family outside trajopt, declares with
 :func:`register`), and decides the status. Every method of a family is judged by the same
 code, which imports no planner.
 
@@ -24,20 +24,20 @@ A verdict other than ``reached`` always has a message: the planner's, the family
 reasons, else :func:`why_not_reached`.
 
 Units: every field's unit, per family, is :func:`units_for` (:data:`COMMON_UNITS` and the
-``UNITS`` table of the family's judge).
+``units`` its :class:`Judge` declares).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from trajopt.core.errors import TrajoptError
-from trajopt.core.plugins import optional_module
+from trajopt.core.plugins import Registry
 from trajopt.models.result import Outcome, Result, Status
 
 COMMON_FIELDS = (
@@ -64,34 +64,54 @@ class Measures:
 
 #: A family's judge: the measures of one result.
 Measure = Callable[[Result], Measures]
+#: Units that depend on the problem (a positions assignment costed in m²): overrides.
+ProblemUnits = Callable[[Any], dict[str, str]]
 
-_MEASURES: dict[str, Measure] = {}
+
+@dataclass(frozen=True)
+class Judge:
+    """The judge of one family, declared by its module (``JUDGE = register(...)`` in
+    ``trajopt/metrics/<family>.py``, or from anywhere for a family outside trajopt).
+
+    ``measure(result) -> Measures`` measures one result; ``units`` is the unit of each of
+    the family's summary fields (and of the geometric common fields it fills,
+    :data:`FAMILY_UNIT_FIELDS`); ``problem_units(problem)`` the overrides that depend on
+    the problem (None: none)."""
+
+    family: str
+    measure: Measure
+    units: Mapping[str, str] = field(default_factory=dict)
+    problem_units: ProblemUnits | None = None
 
 
-def register(family: str, measure: Measure) -> Measure:
-    """Judge the results of ``family`` with ``measure`` (for a family outside trajopt;
-    a bundled family's judge is its module ``trajopt.metrics.<family>``). Returns it."""
-    _MEASURES[family] = measure
-    return measure
+#: Every family's judge, by family name, found by the one scan of
+#: :class:`~trajopt.core.plugins.Registry` over this package.
+JUDGES: Registry[Judge] = Registry("judge", __name__, key=lambda j: j.family)
+
+
+def register(family: str, measure: Measure, units: Mapping[str, str] | None = None,
+             problem_units: ProblemUnits | None = None) -> Judge:
+    """Judge the results of ``family`` with ``measure`` (field units ``units``, problem
+    dependent ones ``problem_units``); returns the :class:`Judge`. A bundled family's
+    module ``trajopt/metrics/<family>.py`` calls it; a family outside trajopt calls it
+    from anywhere."""
+    return JUDGES.add(Judge(family, measure, dict(units or {}), problem_units))
 
 
 def unregister(family: str) -> None:
     """Forget a judge given to :func:`register` (tests)."""
-    _MEASURES.pop(family, None)
+    JUDGES.remove(family)
 
 
 def measure_for(family: str) -> Measure:
-    """The judge of ``family``: one given to :func:`register`, else ``measure`` of the
-    module ``trajopt.metrics.<family>``. Raises :class:`TrajoptError` when it has none."""
-    if family in _MEASURES:
-        return _MEASURES[family]
-    module_name = f"{__name__}.{family}"
-    measure = getattr(optional_module(__name__, family), "measure", None)
-    if not callable(measure):
-        raise TrajoptError(f"family '{family}' has no judge: add {module_name} with "
-                           "measure(result) -> Measures, or call "
-                           f"trajopt.metrics.register('{family}', measure)")
-    return measure
+    """The judge of ``family`` (its :class:`Judge`'s ``measure``). Raises
+    :class:`TrajoptError` when it has none."""
+    judge = JUDGES.get(family)
+    if judge is None:
+        raise TrajoptError(f"family '{family}' has no judge: add trajopt/metrics/{family}.py "
+                           "declaring it with trajopt.metrics.register(family, measure), or "
+                           f"call trajopt.metrics.register('{family}', measure)")
+    return judge.measure
 
 
 #: A field without a unit (names, verdicts, counts, flags, ratios): printed bare.
@@ -117,19 +137,19 @@ def units_for(family: str, problem: Any = None) -> dict[str, str]:
     """The unit of every summary field of ``family``: ``{field: unit}``, :data:`NO_UNIT`
     for fields without one.
 
-    The common fields' (:data:`COMMON_UNITS`) and the ``UNITS`` table of the module
-    ``trajopt.metrics.<family>``; where a unit depends on the problem (a positions
-    assignment costed in m²), that module's ``units(problem)`` gives the overrides. A
-    family without a table (one given to :func:`register`) gets the common units only.
+    The common fields' (:data:`COMMON_UNITS`) and the ``units`` of the family's
+    :class:`Judge`; where a unit depends on the problem (a positions assignment costed in
+    m²), its ``problem_units(problem)`` gives the overrides. A family without a judge or
+    without units gets the common units only.
     This one table is what the CLI prints beside values, ``compare`` puts in its column
     headers, recordings show and docs/results.md lists.
     """
-    mod = optional_module(__name__, family)
+    judge = JUDGES.get(family)
     out = dict(COMMON_UNITS)
-    out.update(getattr(mod, "UNITS", {}))
-    per_problem = getattr(mod, "units", None)
-    if problem is not None and callable(per_problem):
-        out.update(per_problem(problem))
+    if judge is not None:
+        out.update(judge.units)
+        if problem is not None and judge.problem_units is not None:
+            out.update(judge.problem_units(problem))
     return out
 
 

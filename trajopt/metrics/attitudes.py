@@ -46,7 +46,7 @@ import numpy as np
 
 from trajopt.maths import keep_out as judge
 from trajopt.maths import quaternion as qt
-from trajopt.metrics import NO_UNIT, Measures
+from trajopt.metrics import NO_UNIT, Measures, register
 from trajopt.models.result import Result
 
 #: Unit of every summary field the family fills (with :data:`trajopt.metrics.COMMON_UNITS`;
@@ -167,3 +167,7 @@ def _engine_fields(result: Result, q: np.ndarray) -> dict[str, Any]:
         margin, _ = cone_margin_and_where(plan)
         out["plan_min_cone_margin_deg"] = None if margin is None else float(np.degrees(margin))
     return out
+
+
+#: The family's judge (found by :data:`trajopt.metrics.JUDGES`).
+JUDGE = register("attitudes", measure, UNITS)

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from trajopt.metrics import NO_UNIT, Measures
+from trajopt.metrics import NO_UNIT, Measures, register
 from trajopt.models.geometry import (
     all_pair_clearances,
     obstacle_clearances,
@@ -271,3 +271,7 @@ def measure(result: Result) -> Measures:
             unmet.append(f"visited {fields['legs_visited']} of {len(legs)} tour legs in order")
     return Measures(fields=fields, goal_tolerance=tol, unmet=unmet,
                     unsafe=safety_check(result, x, fields, obstacles))
+
+
+#: The family's judge (found by :data:`trajopt.metrics.JUDGES`).
+JUDGE = register("positions", measure, UNITS, problem_units=units)

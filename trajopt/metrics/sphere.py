@@ -47,7 +47,7 @@ from trajopt.maths.sphere_geometry import (
     arc_min_angle_to,
     pair_arc_min_angles,
 )
-from trajopt.metrics import NO_UNIT, Measures
+from trajopt.metrics import NO_UNIT, Measures, register
 from trajopt.models.result import Result
 
 #: Unit of every summary field of the family (with :data:`trajopt.metrics.COMMON_UNITS`):
@@ -268,3 +268,7 @@ def measure(result: Result) -> Measures:
                          f"{fields['formation_residual']:.3g} of the initial one remains")
     return Measures(fields=fields, goal_tolerance=float(p.goal_tolerance),
                     violation_tolerance=VIOLATION_TOL, unmet=unmet)
+
+
+#: The family's judge (found by :data:`trajopt.metrics.JUDGES`).
+JUDGE = register("sphere", measure, UNITS)

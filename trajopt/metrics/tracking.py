@@ -64,7 +64,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from trajopt.metrics import FAMILY_UNIT_FIELDS, NO_UNIT, Measures, evaluate
+from trajopt.metrics import FAMILY_UNIT_FIELDS, NO_UNIT, Measures, evaluate, register
 from trajopt.metrics.positions import SAFETY_TOL, clearance_fields, kept_radii_of
 from trajopt.metrics.positions import UNITS as POSITIONS_UNITS
 from trajopt.models.geometry import path_length
@@ -201,3 +201,7 @@ def measure(result: Result) -> Measures:
         unsafe += over_budget
     return Measures(fields=f, goal_tolerance=float(p.goal_tolerance),
                     extra_status_checks=checks, unsafe=unsafe)
+
+
+#: The family's judge (found by :data:`trajopt.metrics.JUDGES`).
+JUDGE = register("tracking", measure, UNITS)

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from scipy.sparse.csgraph import connected_components
@@ -238,8 +237,3 @@ def agreement(x: np.ndarray, off: np.ndarray | None = None) -> tuple[np.ndarray,
     spread = float(np.linalg.norm(z - c, axis=1).max())
     target = np.repeat(c[None, :], len(z), axis=0)
     return (target if off is None else target + off), spread
-
-
-def supports(method_module: Any) -> bool:
-    """Whether a planner module models the network (it sets ``NETWORK = True``)."""
-    return bool(getattr(method_module, "NETWORK", False))

@@ -53,6 +53,27 @@ class Outcome(StrEnum):
     ERROR = "error"
 
 
+class Guarantee(StrEnum):
+    """The safety rule a method declares that every trajectory it plans keeps (its
+    :class:`trajopt.planners.Method`'s ``guarantee``): its family's one rule, stated in the
+    family's doc ("The one safety rule"), which the family's judge checks independently."""
+
+    #: nothing promised: a baseline that plans no avoidance, or a flight of another plan
+    #: (judged against its tracking budget, docs/tracking.md)
+    NONE = "none"
+    #: positions: every pair at least the sum of the kept radii apart and every vehicle its
+    #: kept radius from every obstacle (r* + E, or r* where E is a detection width), on the
+    #: continuous straight segments (judge: ``min_safety_clearance`` >= -SAFETY_TOL)
+    KEPT_RADII = "kept_radii"
+    #: sphere: every constrained pair at least its separation beta apart and every vehicle
+    #: at least alpha from every keep-out cone's axis, on the great-circle arcs (judge:
+    #: ``min_clearance`` >= -VIOLATION_TOL rad)
+    SEPARATION = "separation"
+    #: attitudes: every camera at least the keep-out angle theta out of every active
+    #: keep-out cone, on the slerp between samples (judge: ``min_cone_margin_deg`` >= 0)
+    KEEP_OUT = "keep_out"
+
+
 @dataclass
 class Result:
     """One run of one method on one problem.

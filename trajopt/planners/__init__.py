@@ -1,27 +1,26 @@
-"""Methods by family: a registry that planners join with :func:`register`.
+"""Methods by family: declared :class:`Method` objects in one registry (:data:`METHODS`).
 
-A planner module lives in this package (``trajopt/planners/<family>_<method>.py``); it is
-imported on first use, so adding a method needs no edit here. A method is a function
-``run(problem, options, progress) -> Result`` plus its option defaults; the options a user
-may set are exactly the keys of ``defaults`` (file ``[method.<name>]`` table, then keyword
-arguments of :func:`trajopt.solve`).
+A planner module lives in this package (``trajopt/planners/<family>_<method>.py``) and
+ends with ``METHOD = register(Method(...))``: its run function, option defaults and
+validator, whether it models ``[network]``, the safety rule it guarantees, its score and
+whether it avoids (:class:`Method`). The registry scans this package on first use, so
+adding a method needs no edit here; a method outside trajopt calls :func:`register` from
+anywhere. The options a user may set are exactly the keys of ``defaults`` (file
+``[method.<name>]`` table, then keyword arguments of :func:`trajopt.solve`).
 
-A planner module may also define ``validate(problem, options) -> None``, which raises
-:class:`~trajopt.core.errors.ProblemError` (or
-:class:`~trajopt.core.errors.SolverNotFound`) for option
-values the method cannot run with (an unknown mode, an out-of-range angle, a solver that is
-not installed). :func:`resolve_options` calls it, so ``trajopt check`` rejects exactly what
-``trajopt solve`` would, before any work.
+:func:`resolve_options` merges and validates them once per solve (the method's
+``validate`` raises :class:`~trajopt.core.errors.ProblemError` or
+:class:`~trajopt.core.errors.SolverNotFound` for values it cannot run with: an unknown
+mode, an out-of-range angle, a solver that is not installed), so ``trajopt check`` rejects
+exactly what ``trajopt solve`` would, before any work; :func:`run` trusts the
+:class:`ResolvedOptions` it returns.
 """
 
 from __future__ import annotations
 
 import difflib
-import importlib
-import pkgutil
-import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
@@ -32,47 +31,99 @@ from trajopt import families
 from trajopt.backends import SolveStatus
 from trajopt.core import deadline
 from trajopt.core.errors import ProblemError, SolverError, SolverNotFound
+from trajopt.core.plugins import Registry
 from trajopt.core.progress import Progress
 from trajopt.models.problem import Problem
-from trajopt.models.result import Outcome, Result
+from trajopt.models.result import Guarantee, Outcome, Result
 
 Run = Callable[[Problem, dict[str, Any], Progress], Result]
+#: A method's options check: ``validate(problem, options)`` raises ProblemError (or
+#: SolverNotFound) for values it cannot run with; returns None.
+Validate = Callable[[Problem, dict[str, Any]], None]
+#: A method's objective, scored on any result of its family (``compare`` puts it in the
+#: summaries as ``<method>_objective``): ``score(result, options) -> float``.
+Score = Callable[[Result, Mapping[str, Any]], float]
 
 
 @dataclass(frozen=True)
 class Method:
-    """A registered method of one family."""
+    """A method of one family: everything the rest of trajopt asks of it, declared in one
+    object that its module adds with :func:`register` (docs/architecture.md, "How to add
+    a method").
+
+    Attributes
+    ----------
+    family, name
+        The family it solves and its name there (``--method``, ``[method.<name>]``).
+    run
+        ``run(problem, options, progress) -> Result``: the options resolved and validated
+        (:func:`resolve_options`), the result unjudged.
+    defaults
+        The only options a user may set, with their default values (their types are the
+        options' types).
+    validate
+        ``validate(problem, options)``: raises :class:`ProblemError` (or
+        :class:`SolverNotFound`) for values the method cannot run with, before any work
+        (None: the types and finiteness checks of :func:`resolve_options` only).
+    network
+        Whether it models a problem's ``[network]`` (switching graphs, range-limited and
+        lossy links, :mod:`trajopt.models.network`); a method that does not declines such
+        a problem.
+    guarantee
+        The safety rule of its family that every trajectory it returns keeps
+        (:class:`~trajopt.models.result.Guarantee`; ``NONE`` for a baseline).
+    score
+        Its objective, scored on any result of the family by ``compare`` (None: none).
+    avoids
+        False for a baseline that plans no avoidance (positions ``consensus``): it is
+        compared, but its collisions do not fail a comparison.
+    description
+        One line for ``trajopt list`` and the docs (default: the first line of ``run``'s
+        docstring).
+    priority
+        Lower sorts first; the lowest is the family's default method.
+    """
 
     family: str
     name: str
     run: Run
     defaults: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
-    description: str = ""
-    #: lower sorts first when choosing a family's default method
-    priority: int = 100
-    #: False for a baseline that plans no avoidance (positions ``consensus``): it is
-    #: compared, but its collisions do not fail a comparison
+    validate: Validate | None = None
+    network: bool = False
+    guarantee: Guarantee = Guarantee.NONE
+    score: Score | None = None
     avoids: bool = True
+    description: str = ""
+    priority: int = 100
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "defaults", MappingProxyType(dict(self.defaults)))
+        object.__setattr__(self, "guarantee", Guarantee(self.guarantee))
+        if not self.description:
+            object.__setattr__(self, "description",
+                               (self.run.__doc__ or "").strip().split("\n")[0])
+        if not self.avoids and self.guarantee != Guarantee.NONE:
+            raise ValueError(f"method '{self.name}' plans no avoidance (avoids=False), so "
+                             f"it cannot guarantee {self.guarantee.value}")
 
 
-_REGISTRY: dict[tuple[str, str], Method] = {}
-_LOADED = False
+#: Every method, by (family, name): each planner module of this package joins it with
+#: :func:`register`, found by the one scan of :class:`~trajopt.core.plugins.Registry`.
+METHODS: Registry[Method] = Registry("method", __name__, key=lambda m: (m.family, m.name))
 
 
-def register(family: str, name: str, *, defaults: Mapping[str, Any] | None = None,
-             description: str = "", priority: int = 100, avoids: bool = True
-             ) -> Callable[[Run], Run]:
-    """Decorator: register ``run`` as method ``name`` of ``family`` (``avoids=False`` for a
-    baseline without avoidance)."""
+def register(method: Method) -> Method:
+    """Make ``method`` known as method ``method.name`` of ``method.family`` (replacing one
+    of that name); returns it, so that a planner module ends with
+    ``METHOD = register(Method(...))``."""
+    if not isinstance(method, Method):
+        raise TypeError(f"{method!r} is not a trajopt.planners.Method")
+    return METHODS.add(method)
 
-    def deco(run: Run) -> Run:
-        _REGISTRY[(family, name)] = Method(family, name, run,
-                                           MappingProxyType(dict(defaults or {})),
-                                           description or (run.__doc__ or "").strip()
-                                           .split("\n")[0], priority, avoids)
-        return run
 
-    return deco
+def unregister(family: str, name: str) -> None:
+    """Forget method ``name`` of ``family`` (tests)."""
+    METHODS.remove((family, name))
 
 
 def check_solver(method: str, options: Mapping[str, Any], *, key: str = "solver",
@@ -133,20 +184,9 @@ def check_range(method: str, options: Mapping[str, Any], key: str, *,
                        f"use a value in {interval}")
 
 
-def _load_all() -> None:
-    global _LOADED
-    if _LOADED:
-        return
-    for m in pkgutil.iter_modules(__path__):
-        if not m.name.startswith("_"):
-            importlib.import_module(f"{__name__}.{m.name}")
-    _LOADED = True
-
-
 def methods(family: str) -> list[Method]:
     """The methods of ``family``, default first."""
-    _load_all()
-    return sorted((m for (f, _), m in _REGISTRY.items() if f == family),
+    return sorted((m for m in METHODS.values() if m.family == family),
                   key=lambda m: (m.priority, m.name))
 
 
@@ -204,10 +244,51 @@ def _check_number(v: Any, default: Any, *, file: Any, field: str) -> None:
                            fix=f"e.g. {key} = {default!r}")
 
 
+class ResolvedOptions(Mapping[str, Any]):
+    """A method's options for one problem, merged and validated once
+    (:func:`resolve_options`): what :func:`run` and :func:`trajopt.api.solve` trust
+    without checking again. A read-only mapping ``{option: value}``; ``problem`` and
+    ``method`` are what it was resolved for (a run of another problem or method resolves
+    again), ``overridden`` whether any value came from ``overrides``."""
+
+    __slots__ = ("_values", "method", "overridden", "problem")
+
+    def __init__(self, problem: Problem, method: Method, values: Mapping[str, Any],
+                 overridden: bool) -> None:
+        self.problem = problem
+        self.method = method
+        self.overridden = overridden
+        self._values = MappingProxyType(dict(values))
+
+    def __getitem__(self, key: str) -> Any:
+        return self._values[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def trusted_for(self, problem: Problem, method: str | None) -> bool:
+        """Whether these options were resolved for ``problem`` and for the method named
+        ``method`` (None: whichever they were resolved for)."""
+        return self.problem is problem and method in (None, "", self.method.name)
+
+    def __repr__(self) -> str:
+        return f"<options of {self.method.family} {self.method.name}: {dict(self._values)}>"
+
+
 def resolve_options(problem: Problem, method: Method, overrides: Mapping[str, Any] | None
-                    ) -> dict[str, Any]:
-    """Merge the method's defaults, the file's ``[method.<name>]`` table and ``overrides``;
-    an unknown key is a :class:`ProblemError` naming the field."""
+                    ) -> ResolvedOptions:
+    """Merge the method's defaults, the file's ``[method.<name>]`` table and ``overrides``,
+    and validate the result once: types and finite numbers, the ``[method.*]`` tables
+    naming methods of the family, a ``[network]`` only for a method that models it, then
+    the method's own ``validate``. An error is a :class:`ProblemError` naming the file and
+    the field (or :class:`SolverNotFound`).
+
+    Returns the :class:`ResolvedOptions` that :func:`run` trusts; the caller checks the
+    file's ``[method] default`` once with :func:`check_default` (as
+    :func:`trajopt.api.solve` does when it resolves the options itself)."""
     opts = dict(method.defaults)
     for source, table in (("file", problem.method_options(method.name)),
                           ("argument", overrides or {})):
@@ -228,30 +309,26 @@ def resolve_options(problem: Problem, method: Method, overrides: Mapping[str, An
             _check_number(v, d, file=problem.source if source == "file" else None,
                           field=f"method.{method.name}.{k}")
             opts[k] = float(v) if isinstance(d, float) else v
+    family = methods(problem.family)
     for k in problem.options:
-        if k not in {m.name for m in methods(problem.family)}:
+        if k not in {m.name for m in family}:
             raise ProblemError(f"'{k}' is not a method of family '{problem.family}'",
                                file=problem.source, field=f"method.{k}",
-                               fix="methods: " + ", ".join(
-                                   m.name for m in methods(problem.family)))
-    module = sys.modules.get(method.run.__module__)
-    if getattr(problem, "network", None) is not None and not getattr(module, "NETWORK", False):
+                               fix="methods: " + ", ".join(m.name for m in family))
+    if getattr(problem, "network", None) is not None and not method.network:
         raise ProblemError(f"method '{method.name}' does not model [network] (switching "
                            "graphs, range, message loss)",
                            file=problem.source, field=f"method.{method.name}",
                            fix="use a method that does (" + ", ".join(
-                               m.name for m in methods(problem.family)
-                               if getattr(sys.modules.get(m.run.__module__), "NETWORK", False))
-                           + "), or remove [network]")
-    validate = getattr(module, "validate", None)
-    if validate is not None:
+                               m.name for m in family if m.network) + "), or remove [network]")
+    if method.validate is not None:
         try:
-            validate(problem, opts)
+            method.validate(problem, opts)
         except ProblemError as e:
             raise e.located(problem.source) from None
         except SolverNotFound as e:
             raise SolverNotFound(f"{problem.source or '<problem>'}: {e}") from None
-    return opts
+    return ResolvedOptions(problem, method, opts, overridden=bool(overrides))
 
 
 def run(problem: Problem, method: str | None = None, *, options: Mapping[str, Any] | None = None,
@@ -260,14 +337,20 @@ def run(problem: Problem, method: str | None = None, *, options: Mapping[str, An
     resolved and validated, inside its time budget, unjudged (``result.summary`` empty).
 
     This is how a planner composes another (a warm start, the tracker's plan) and what
-    :func:`trajopt.api.solve` judges. ``time_limit`` (seconds; default the file's
-    ``[method] time_limit``) returns a ``stalled`` result with the states reported so far
-    when it runs out; inside another run the enclosing budget applies too. A
-    :class:`SolverError` gives an ``error`` result holding the initial state; a
-    :class:`ProblemError` is raised naming the problem's file.
+    :func:`trajopt.api.solve` judges. ``options`` are overrides of the file's
+    ``[method.<name>]`` table, or :class:`ResolvedOptions` resolved for this problem (and
+    this ``method``, when one is named), which are trusted: validated once, not again.
+    ``time_limit`` (seconds; default the file's ``[method] time_limit``) returns a
+    ``stalled`` result with the states reported so far when it runs out; inside another
+    run the enclosing budget applies too. A :class:`SolverError` gives an ``error``
+    result holding the initial state; a :class:`ProblemError` is raised naming the
+    problem's file.
     """
-    m = get(problem.family, method or problem.method or None)
-    opts = resolve_options(problem, m, options)
+    if isinstance(options, ResolvedOptions) and options.trusted_for(problem, method):
+        m, opts = options.method, options
+    else:
+        m = get(problem.family, method or problem.method or None)
+        opts = resolve_options(problem, m, options)
     prog = progress if progress is not None else Progress(enabled=False)
     prog.method = m.name
     prog.desc = prog.desc or f"{problem.name} {m.name}"  # until the planner names its phase
@@ -277,7 +360,7 @@ def run(problem: Problem, method: str | None = None, *, options: Mapping[str, An
     result: Result | None = None
     try:
         with budget.activate(), prog.activate():
-            result = m.run(problem, opts, prog)
+            result = m.run(problem, dict(opts), prog)
     except ProblemError as e:
         raise e.located(problem.source) from None
     except deadline.TimeLimitReached as e:

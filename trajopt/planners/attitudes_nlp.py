@@ -45,8 +45,8 @@ from trajopt.formulations import attitude_cones as cones_mod
 from trajopt.formulations import attitude_nlp as fn
 from trajopt.formulations.attitude_cones import segment_margins
 from trajopt.maths import quaternion as qt
-from trajopt.models.result import Outcome, Result
-from trajopt.planners import check_range, check_solver, nlp_backend, outcome_of, register
+from trajopt.models.result import Guarantee, Outcome, Result
+from trajopt.planners import Method, check_range, check_solver, nlp_backend, outcome_of, register
 
 DEFAULTS: dict[str, Any] = {
     "knots": 40,  #: N, number of intervals
@@ -175,8 +175,6 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
     return x, sol, pairs, rounds, iters, judged, where, margin, built[3]
 
 
-@register("attitudes", "nlp", defaults=DEFAULTS, priority=20,
-          description="direct NLP over a horizon (Ipopt): exact unit norm, dynamics, cones")
 def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Whole-team NLP with exact constraints, solved by Ipopt through CasADi."""
     from trajopt.core.errors import ProblemError
@@ -277,3 +275,10 @@ def validate(p: AttitudesProblem, options: dict[str, Any]) -> None:
     check_memory(grid_bytes(options["knots"], rows, 250),  # about 2 kB per row and knot
                  f"the NLP's {options['knots']} knots x {rows} rows", file=p.source,
                  field="method.nlp", fix="lower knots")
+
+
+#: The method (found by :data:`trajopt.planners.METHODS`).
+METHOD = register(Method(
+    "attitudes", "nlp", run, defaults=DEFAULTS, priority=20,
+    description="direct NLP over a horizon (Ipopt): exact unit norm, dynamics, cones",
+    validate=validate, guarantee=Guarantee.KEEP_OUT))

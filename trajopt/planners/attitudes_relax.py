@@ -45,8 +45,8 @@ from trajopt.formulations import attitude_qcac as qcac_prog
 from trajopt.maths import quaternion as qt
 from trajopt.models import dynamics as dyn
 from trajopt.models import network as nw
-from trajopt.models.result import Outcome, Result
-from trajopt.planners import check_range, check_solver, register
+from trajopt.models.result import Guarantee, Outcome, Result
+from trajopt.planners import Method, check_range, check_solver, register
 
 DEFAULTS: dict[str, Any] = {
     "look_ahead": 2,  #: β of 4.4.4, steps
@@ -127,8 +127,6 @@ CONSENSUS = ("auto", "sdp", "closed_form")
 _SDP_MAX_N = 8
 
 MODES = ("normalize", "norm_constraint")
-#: This method models the problem's [network] (trajopt.models.network.supports).
-NETWORK = True
 CONE_FORMS = ("soc", "lmi")
 
 
@@ -501,8 +499,6 @@ def _at(extra: np.ndarray, cone) -> float:
     return float(extra[cone.j]) if cone.j >= 0 else float(extra[cone.i])
 
 
-@register("attitudes", "relax", defaults=DEFAULTS, priority=10,
-          description="thesis CURR: SDP consensus + per-spacecraft Q-CAC SOC/LMI programs")
 def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Consensus-based Q-CAC (4.4.4) with the SDP-synthesised consensus (4.4.1).
     ``options`` are resolved (checked by :func:`validate`)."""
@@ -684,3 +680,10 @@ def validate(p: AttitudesProblem, options: dict[str, Any]) -> None:
                              ("mu_margin", 10.0, 0.1), ("rest_rate", 1.0, 1e-3)):
         check_range("relax", options, key, lo=0.0, lo_open=True, hi=hi, example=example)
     check_solver("relax", options, cones=["soc"] if options["cone_form"] == "soc" else ["psd"])
+
+
+#: The method (found by :data:`trajopt.planners.METHODS`).
+METHOD = register(Method(
+    "attitudes", "relax", run, defaults=DEFAULTS, priority=10,
+    description="thesis CURR: SDP consensus + per-spacecraft Q-CAC SOC/LMI programs",
+    validate=validate, network=True, guarantee=Guarantee.KEEP_OUT))

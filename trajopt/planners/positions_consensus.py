@@ -25,14 +25,12 @@ from trajopt.families.positions import PositionsProblem, consensus_targets
 from trajopt.maths import consensus as cs
 from trajopt.models import network as nw
 from trajopt.models.result import Outcome, Result
-from trajopt.planners import register
+from trajopt.planners import Method, register
 
 #: Protocols whose consensus value must survive saturation (see consensus.saturate_team).
 TEAM_SATURATED = ("rendezvous", "formation")
 #: Protocols without a set-point: under a network, the team only has to agree.
 AGREEMENT = TEAM_SATURATED
-#: This method models the problem's [network] (trajopt.models.network.supports).
-NETWORK = True
 
 
 def consensus_velocity(p: PositionsProblem, net: nw.Network | None = None) -> cs.Velocity:
@@ -66,8 +64,6 @@ def consensus_velocity(p: PositionsProblem, net: nw.Network | None = None) -> cs
     raise ValueError(f"unknown protocol {p.protocol}")
 
 
-@register("positions", "consensus", defaults={}, priority=50, avoids=False,
-          description="consensus protocol alone, steps saturated at r*/2, no avoidance")
 def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Consensus protocol alone (no avoidance)."""
     t0 = time.perf_counter()
@@ -125,3 +121,10 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
         f"after {steps} steps" + (f" (leg {int((leg_done >= 0).sum()) + 1} of {p.n_legs})"
                                   if p.n_legs > 1 else "") + (f"; {why}" if why else ""),
     )
+
+
+#: The method (found by :data:`trajopt.planners.METHODS`).
+METHOD = register(Method(
+    "positions", "consensus", run, defaults={}, priority=50, avoids=False,
+    description="consensus protocol alone, steps saturated at r*/2, no avoidance",
+    network=True))

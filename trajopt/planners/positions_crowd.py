@@ -52,8 +52,8 @@ from scipy.spatial import cKDTree
 from trajopt.core.errors import ProblemError
 from trajopt.core.progress import Progress
 from trajopt.families.positions import PositionsProblem, consensus_targets
-from trajopt.models.result import Outcome, Result
-from trajopt.planners import check_range, register
+from trajopt.models.result import Guarantee, Outcome, Result
+from trajopt.planners import Method, check_range, register
 from trajopt.planners._targets import _close_pairs, check_goals, unreached
 from trajopt.safety.positions import SafetyFilter
 
@@ -322,14 +322,11 @@ class _Crowd:
                                      weights=self.weights(x))
 
 
-@register("positions", "crowd", defaults=DEFAULTS, priority=30,
-          description="goal-directed steps with a right-hand rule through the separating "
-          "half-space safety layer (OSQP): collision-free for any E, for dense crowds")
 def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
-    """Goal-directed crowd planner (module docstring)."""
+    """Goal-directed crowd planner (module docstring); ``options`` resolved and checked by
+    :func:`validate` (once, before the run: :func:`trajopt.planners.resolve_options`)."""
     t0 = time.perf_counter()
     targets = [consensus_targets(p.leg(m)) for m in range(p.n_legs)]
-    validate(p, options, targets)
     from trajopt.planners._targets import front_end, no_path
 
     sub, front = front_end(p)  # [sampling]: the targets become moving sub-goals
@@ -442,3 +439,11 @@ def validate(p: PositionsProblem, options: dict[str, Any],
                 file=p.source, field=f"agents[{j}].{what}",
                 fix=f"move the {what.split('[')[0]}s at least r*_i + E_i + r*_j + E_j apart, "
                 "lower team.safety, or declare team.safety_meaning = \"detection\"")
+
+
+#: The method (found by :data:`trajopt.planners.METHODS`).
+METHOD = register(Method(
+    "positions", "crowd", run, defaults=DEFAULTS, priority=30,
+    description="goal-directed steps with a right-hand rule through the separating "
+    "half-space safety layer (OSQP): collision-free for any E, for dense crowds",
+    validate=validate, guarantee=Guarantee.KEPT_RADII))

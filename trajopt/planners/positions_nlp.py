@@ -65,8 +65,8 @@ from trajopt.formulations.positions_nlp import (
 from trajopt.formulations.positions_scp import pair_cuts
 from trajopt.frontends.sampling import front_guess, path_guess
 from trajopt.maths import consensus as cs
-from trajopt.models.result import Outcome, Result
-from trajopt.planners import check_range, check_solver, nlp_backend, outcome_of, register
+from trajopt.models.result import Guarantee, Outcome, Result
+from trajopt.planners import Method, check_range, check_solver, nlp_backend, outcome_of, register
 from trajopt.planners._positions_nlp_guess import (
     GUESS_SPEED,
     bump,
@@ -699,9 +699,6 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
 _SUMMED = ("build_s", "ipopt_s", "iterations", "windows", "windows_suboptimal")
 
 
-@register("positions", "nlp", defaults=DEFAULTS, priority=20,
-          description="one NLP over a horizon (exact separations, knots every few steps "
-          "on long horizons), Ipopt")
 def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Direct NLP over a horizon, solved by Ipopt (full or receding horizon)."""
     t0 = time.perf_counter()
@@ -787,3 +784,11 @@ def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
         check_memory(need, what, file=p.source, field="method.nlp",
                      fix="lower horizon or window, or raise stride, or use --method scp "
                      "(the convex horizon method) for a crowd this large")
+
+
+#: The method (found by :data:`trajopt.planners.METHODS`).
+METHOD = register(Method(
+    "positions", "nlp", run, defaults=DEFAULTS, priority=20,
+    description="one NLP over a horizon (exact separations, knots every few steps "
+    "on long horizons), Ipopt",
+    validate=validate, guarantee=Guarantee.KEPT_RADII, score=score))

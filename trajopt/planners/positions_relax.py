@@ -53,8 +53,8 @@ from trajopt.maths import conflicts as cf
 from trajopt.maths import consensus as cs
 from trajopt.models import network as nw
 from trajopt.models.geometry import box_gaps, nearest_point, obstacle_bounds
-from trajopt.models.result import Outcome, Result
-from trajopt.planners import check_range, check_solver, register
+from trajopt.models.result import Guarantee, Outcome, Result
+from trajopt.planners import Method, check_range, check_solver, register
 from trajopt.planners._boundary import _STILL, BoundaryFollowing, _unit_or_none
 from trajopt.planners._targets import check_goals as _check_goals
 from trajopt.planners._targets import fitted_safety_radii as _fitted_safety_radii
@@ -65,9 +65,6 @@ from trajopt.planners.positions_consensus import (
     consensus_velocity,
 )
 from trajopt.safety.positions import SafetyFilter
-
-#: This method models the problem's [network] (trajopt.models.network.supports).
-NETWORK = True
 
 #: Queueing behind the front end's paths (option ``queue``, :meth:`_Planner.queue`): two
 #: vehicles whose desired directions are within QUEUE_DEG and that are closer than their
@@ -410,9 +407,6 @@ class _Planner(BoundaryFollowing):
         return cur
 
 
-@register("positions", "relax", defaults=DEFAULTS, priority=10,
-          description="consensus with Q-CAC avoidance (thesis Algorithm 1): per-step cone "
-          "programs, closed forms as fast path")
 def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Consensus with Q-CAC avoidance (thesis chapter 3, Algorithm 1). ``options`` are
     resolved, so :func:`validate` has checked them and the goals."""
@@ -522,3 +516,11 @@ def validate(p: PositionsProblem, options: dict[str, Any]) -> None:
         _check_goals(p, consensus_targets(p.leg(m)), options["margin"],
                      "goal" if m == p.n_legs - 1 else f"waypoints[{m}]",
                      options["safety_layer"])
+
+
+#: The method (found by :data:`trajopt.planners.METHODS`).
+METHOD = register(Method(
+    "positions", "relax", run, defaults=DEFAULTS, priority=10,
+    description="consensus with Q-CAC avoidance (thesis Algorithm 1): per-step cone "
+    "programs, closed forms as fast path",
+    validate=validate, network=True, guarantee=Guarantee.KEPT_RADII))

@@ -55,8 +55,8 @@ from trajopt.formulations.positions_scp import (
 from trajopt.frontends.sampling import front_guess, path_guess
 from trajopt.models.geometry import close_pairs
 from trajopt.models.problem import DETECTION
-from trajopt.models.result import Outcome, Result
-from trajopt.planners import check_range, check_solver, register
+from trajopt.models.result import Guarantee, Outcome, Result
+from trajopt.planners import Method, check_range, check_solver, register
 from trajopt.planners._positions_nlp_guess import finish_legs, from_state, leg_problems
 from trajopt.planners.positions_nlp import ARRIVAL_FRACTION, arrival_trim
 
@@ -482,6 +482,7 @@ def crowd_warm(p: PositionsProblem, sigma: np.ndarray, lateral_weight: float = 0
 
     from trajopt.planners.positions_crowd import DEFAULTS as CROWD
     from trajopt.planners.positions_crowd import run as crowd_run
+    from trajopt.planners.positions_crowd import validate as crowd_validate
 
     r = p.radii
     slack = sigma - (r[:, None] + r[None, :])
@@ -498,9 +499,10 @@ def crowd_warm(p: PositionsProblem, sigma: np.ndarray, lateral_weight: float = 0
         replace(a, radius=a.radius + ei, safety=0.0,
                 max_step=a.step_limit * (1 - WARM_STEP_MARGIN))
         for a, ei in zip(p.agents, e, strict=True)))
+    opts = dict(CROWD, lateral_weight=lateral_weight, lateral_weight_3d=lateral_weight)
     try:
-        res = crowd_run(q, dict(CROWD, lateral_weight=lateral_weight,
-                                lateral_weight_3d=lateral_weight), Progress(enabled=False))
+        crowd_validate(q, opts)  # e.g. targets closer than the inflated radii allow
+        res = crowd_run(q, opts, Progress(enabled=False))
     except ProblemError as err:
         return None, str(err)
     if res.outcome != Outcome.CONVERGED:
@@ -638,9 +640,6 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
     return fine, Outcome.CONVERGED, "", stats
 
 
-@register("positions", "scp", defaults=DEFAULTS, priority=30,
-          description="sequential convex programming over a horizon (per-interval "
-          "separating half-spaces, k-d tree pairs, trust region), Clarabel")
 def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Sequential convex programming over a horizon (Clarabel QPs)."""
     t0 = time.perf_counter()
@@ -670,3 +669,11 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
                   x=X, targets=consensus_targets(legs[-1]), radii=p.radii,
                   safety_radii=p.safety_radii, solve_wall_s=time.perf_counter() - t0,
                   stats=stats, arrays={"leg_done": leg_done}, message=msg)
+
+
+#: The method (found by :data:`trajopt.planners.METHODS`).
+METHOD = register(Method(
+    "positions", "scp", run, defaults=DEFAULTS, priority=30,
+    description="sequential convex programming over a horizon (per-interval "
+    "separating half-spaces, k-d tree pairs, trust region), Clarabel",
+    validate=validate, guarantee=Guarantee.KEPT_RADII))

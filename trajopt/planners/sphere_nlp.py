@@ -19,8 +19,8 @@ from trajopt.core.progress import Progress
 from trajopt.families.sphere import SphereProblem
 from trajopt.formulations import sphere_nlp as fn
 from trajopt.maths.sphere_geometry import normalize
-from trajopt.models.result import Outcome, Result
-from trajopt.planners import check_range, nlp_backend, outcome_of, register
+from trajopt.models.result import Guarantee, Outcome, Result
+from trajopt.planners import Method, check_range, nlp_backend, outcome_of, register
 from trajopt.planners._sphere_filter import rotation_phase
 from trajopt.planners._sphere_scp import scp_run
 from trajopt.planners.sphere_relax import make_result
@@ -47,11 +47,6 @@ def chosen_solver(p: SphereProblem, options: dict[str, Any]) -> str:
     return s
 
 
-@register("sphere", "nlp", defaults={"knots": 0, "max_iter": 3000, "formation_weight": 10.0,
-                                     "solver": "auto", "stride": 2, "scp_iterations": 30,
-                                     "time_budget": 40.0},
-          priority=20, description="Ipopt over a horizon: exact |x| = 1 and exact angles "
-                                   "(airspaces: sequential convex programming on OSQP)")
 def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Horizon NLP with exact constraints (Ipopt), or for airspaces sequential convex
     programming on OSQP (:mod:`trajopt.planners._sphere_scp`).
@@ -130,3 +125,13 @@ def validate(p: SphereProblem, options: dict[str, Any]) -> None:
         if options[key] < 1:
             raise ProblemError(f"{key} must be >= 1", field=f"method.nlp.{key}",
                                fix=f"{key} = 3")
+
+
+#: The method (found by :data:`trajopt.planners.METHODS`).
+METHOD = register(Method(
+    "sphere", "nlp", run, defaults={"knots": 0, "max_iter": 3000, "formation_weight": 10.0,
+    "solver": "auto", "stride": 2, "scp_iterations": 30,
+    "time_budget": 40.0},
+    priority=20, description="Ipopt over a horizon: exact |x| = 1 and exact angles "
+    "(airspaces: sequential convex programming on OSQP)",
+    validate=validate, guarantee=Guarantee.SEPARATION))

@@ -46,12 +46,9 @@ from trajopt.maths.sphere_geometry import (
     unit_to_latlon,
 )
 from trajopt.models import network as nw
-from trajopt.models.result import Outcome, Result
-from trajopt.planners import check_range, check_solver, outcome_of, register
+from trajopt.models.result import Guarantee, Outcome, Result
+from trajopt.planners import Method, check_range, check_solver, outcome_of, register
 from trajopt.planners._sphere_filter import filter_run, rotation_phase
-
-#: This method models the problem's [network] (trajopt.models.network.supports).
-NETWORK = True
 
 #: A formation is settled when no pairwise angle changes by more than this in a step, rad.
 SHAPE_TOL = 1e-7
@@ -177,12 +174,6 @@ def chosen_mode(p: SphereProblem, options: dict[str, Any]) -> str:
     return mode
 
 
-@register("sphere", "relax",
-          defaults={"solver": "clarabel", "mu": 2.0, "rho": 1.0, "skew": False,
-                    "mode": "auto", "turn_deg": 45.0, "patience": 400},
-          priority=10,
-          description="per-step SDP: Λ^i in PSD cones, norm constraint, Q-CAC cones on arcs "
-                      "(airspaces: the tangent-plane filter)")
 def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Consensus on the sphere with Q-CAC cones, one SDP per step (thesis chapter 5).
 
@@ -342,3 +333,13 @@ def _validate_filter(p: SphereProblem, options: dict[str, Any]) -> None:
     if int(options["patience"]) < 1:
         raise ProblemError("method relax: patience must be at least 1 step",
                            field="method.relax.patience", fix="e.g. 400")
+
+
+#: The method (found by :data:`trajopt.planners.METHODS`).
+METHOD = register(Method(
+    "sphere", "relax", run, defaults={"solver": "clarabel", "mu": 2.0, "rho": 1.0, "skew": False,
+    "mode": "auto", "turn_deg": 45.0, "patience": 400},
+    priority=10,
+    description="per-step SDP: Λ^i in PSD cones, norm constraint, Q-CAC cones on arcs "
+    "(airspaces: the tangent-plane filter)",
+    validate=validate, network=True, guarantee=Guarantee.SEPARATION))

@@ -36,7 +36,7 @@ from trajopt.core.errors import SolverNotFound
 from trajopt.core.progress import Progress
 from trajopt.families.tracking import TrackingProblem
 from trajopt.models.result import Outcome, Result
-from trajopt.planners import check_range, methods, register
+from trajopt.planners import Method, check_range, methods, register
 from trajopt.planners import run as run_method
 from trajopt.tracking.airframes import AIRFRAMES, airframe
 from trajopt.tracking.retime import check_limits, retime
@@ -132,9 +132,6 @@ def _failed(p: TrackingProblem, outcome: Outcome, message: str, wall: float,
                   solve_wall_s=wall, stats=stats, message=message, parts=parts)
 
 
-@register("tracking", "pid", defaults=DEFAULTS, priority=50,
-          description="plan, retime with toppra, fly a PID per axis on the double integrator "
-          "(or quadrotors in MuJoCo)")
 def run(p: TrackingProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Plan, retime with toppra and fly the PID tracker (options: :data:`DEFAULTS`)."""
     t0 = time.perf_counter()
@@ -247,3 +244,11 @@ def _fly_engine(p: TrackingProblem, x_ref: np.ndarray, a_ref: np.ndarray, dist: 
                     dropped=ef.dropped, u=ef.u[..., :d], saturated=ef.saturated[..., :d],
                     gust=ef.gust[..., :d])
     return flight, {"body_x": ef.x, "body_q": ef.q, "rotor_thrust": ef.rotor_thrust}
+
+
+#: The method (found by :data:`trajopt.planners.METHODS`).
+METHOD = register(Method(
+    "tracking", "pid", run, defaults=DEFAULTS, priority=50,
+    description="plan, retime with toppra, fly a PID per axis on the double integrator "
+    "(or quadrotors in MuJoCo)",
+    validate=validate))

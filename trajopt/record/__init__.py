@@ -4,8 +4,9 @@ The library never touches Rerun's global recording: every recording is an explic
 :class:`rerun.RecordingStream` made by :func:`new_recording`. One entity tree per method
 (``/<method>/...``), one simulation timeline (``sim_time``, seconds), static things logged
 static; the family modules (:mod:`.positions`, :mod:`.attitudes`, :mod:`.sphere`,
-:mod:`.tracking`) have one ``log_...`` function per kind of thing, and each a
-``log_result`` and a ``log_scene`` that :func:`recorder_for` finds by the family's name.
+:mod:`.tracking`) have one ``log_...`` function per kind of thing, and each declares its
+:class:`FamilyRecorder` (result and scene) with :func:`register`, which
+:func:`recorder_for` finds by the family's name.
 See docs/recordings.md.
 
 Python use::
@@ -30,7 +31,7 @@ import rerun as rr
 
 from trajopt.core.errors import ProblemError
 from trajopt.core.outputs import check_output_file
-from trajopt.core.plugins import optional_module
+from trajopt.core.plugins import Registry
 from trajopt.metrics import units_for
 from trajopt.models.problem import Problem
 from trajopt.models.result import Result, write_whole
@@ -73,46 +74,42 @@ def new_recording(recording_id: str | None = None) -> rr.RecordingStream:
 
 @dataclass(frozen=True)
 class FamilyRecorder:
-    """How a family is recorded: its results and its static scene (before any result)."""
+    """How a family is recorded, declared by its module (``RECORDER = register(...)`` in
+    ``trajopt/record/<family>.py``): its results and its static scene (before any
+    result)."""
 
+    family: str
     log_result: FamilyLogger
     log_scene: SceneLogger
 
 
-_RECORDERS: dict[str, FamilyRecorder] = {}
+#: Every family's recorder, by family name, found by the one scan of
+#: :class:`~trajopt.core.plugins.Registry` over this package.
+RECORDERS: Registry[FamilyRecorder] = Registry("recorder", __name__, key=lambda r: r.family)
 
 
 def register(family: str, log_result: FamilyLogger, log_scene: SceneLogger | None = None
              ) -> FamilyRecorder:
     """Record the results of ``family`` with ``log_result`` (and its scene with
-    ``log_scene``; default: the positions scene), for a family outside trajopt; a bundled
-    family's recorder is its module ``trajopt.record.<family>``."""
+    ``log_scene``; default: the positions scene); returns the :class:`FamilyRecorder`.
+    A bundled family's module ``trajopt/record/<family>.py`` calls it; a family outside
+    trajopt calls it from anywhere."""
     if log_scene is None:
         from trajopt.record import positions
 
         log_scene = positions.log_scene
-    recorder = _RECORDERS[family] = FamilyRecorder(log_result, log_scene)
-    return recorder
+    return RECORDERS.add(FamilyRecorder(family, log_result, log_scene))
 
 
 def unregister(family: str) -> None:
     """Forget a recorder given to :func:`register` (tests)."""
-    _RECORDERS.pop(family, None)
+    RECORDERS.remove(family)
 
 
 def recorder_for(family: str) -> FamilyRecorder | None:
-    """The recorder of ``family``: one given to :func:`register`, else the module
-    ``trajopt.record.<family>``'s ``log_result`` and ``log_scene``; None when there is
-    none (:func:`log_result` then logs the trajectory generically)."""
-    if family in _RECORDERS:
-        return _RECORDERS[family]
-    module = optional_module(__name__, family)
-    if module is None:
-        return None
-    log, scene = getattr(module, "log_result", None), getattr(module, "log_scene", None)
-    if not (callable(log) and callable(scene)):
-        return None
-    return FamilyRecorder(log, scene)
+    """The recorder of ``family``; None when it has none (:func:`log_result` then logs
+    the trajectory generically)."""
+    return RECORDERS.get(family)
 
 
 def log_scene(rec: rr.RecordingStream, root: str, problem: Problem) -> None:

@@ -30,6 +30,7 @@ import rerun as rr
 
 from trajopt.maths.quaternion import angle_between, rotate
 from trajopt.models.result import Result
+from trajopt.record import register
 from trajopt.record.positions import agent_names
 from trajopt.record.scene import (
     GHOST_ALPHA,
@@ -268,5 +269,5 @@ def log_attitudes_result(rec: rr.RecordingStream, result: Result, root: str) -> 
     log_cones(rec, root, p, t, q, pos)
 
 
-#: What :func:`trajopt.record.recorder_for` calls for a ``attitudes`` result.
-log_result = log_attitudes_result
+#: How ``attitudes`` results and scenes are recorded (:data:`trajopt.record.RECORDERS`).
+RECORDER = register("attitudes", log_attitudes_result, log_scene)

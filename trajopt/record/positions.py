@@ -31,6 +31,7 @@ from trajopt import families
 from trajopt.models.geometry import obstacle_clearances, pair_clearance_minima
 from trajopt.models.problem import BoxObstacle, ConvexObstacle, PolygonObstacle, SphereObstacle
 from trajopt.models.result import Result
+from trajopt.record import register
 from trajopt.record.scene import (
     GHOST_ALPHA,
     GOAL_ALPHA,
@@ -330,5 +331,5 @@ def log_positions_result(rec: rr.RecordingStream, result: Result, root: str,
                  control_unit)
 
 
-#: What :func:`trajopt.record.recorder_for` calls for a ``positions`` result.
-log_result = log_positions_result
+#: How ``positions`` results and scenes are recorded (:data:`trajopt.record.RECORDERS`).
+RECORDER = register("positions", log_positions_result, log_scene)

@@ -22,6 +22,7 @@ import numpy as np
 import rerun as rr
 
 from trajopt.models.result import Result
+from trajopt.record import register
 from trajopt.record.positions import (
     agent_names,
     log_goals,
@@ -173,5 +174,5 @@ def log_sphere_result(rec: rr.RecordingStream, result: Result, root: str) -> Non
                           f"{root} angular speed {names[i]} (rad/s)", colors[i])
 
 
-#: What :func:`trajopt.record.recorder_for` calls for a ``sphere`` result.
-log_result = log_sphere_result
+#: How ``sphere`` results and scenes are recorded (:data:`trajopt.record.RECORDERS`).
+RECORDER = register("sphere", log_sphere_result, log_scene)

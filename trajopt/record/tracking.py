@@ -22,6 +22,7 @@ import numpy as np
 import rerun as rr
 
 from trajopt.models.result import Result
+from trajopt.record import register
 from trajopt.record.positions import (
     agent_names,
     line_width,
@@ -169,5 +170,5 @@ __all__ = ["agent_names", "log_bodies", "log_reference", "log_scene", "log_track
            "reference_of"]
 
 
-#: What :func:`trajopt.record.recorder_for` calls for a ``tracking`` result.
-log_result = log_tracking_result
+#: How ``tracking`` results and scenes are recorded (:data:`trajopt.record.RECORDERS`).
+RECORDER = register("tracking", log_tracking_result, log_scene)

@@ -31,7 +31,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from trajopt.families import Family, InitialState
+from trajopt.families import Family, InitialState, register
 from trajopt.families.attitudes.checks import check_cones
 from trajopt.io.reader import Reader
 from trajopt.io.tables import parse_graph, parse_network
@@ -413,4 +413,4 @@ class AttitudesFamily(Family):
         return 10
 
 
-FAMILY = AttitudesFamily()
+FAMILY = register(AttitudesFamily())

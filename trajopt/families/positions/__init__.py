@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from trajopt.core.errors import ProblemError
-from trajopt.families import Family, InitialState
+from trajopt.families import Family, InitialState, register
 from trajopt.families.positions import generate as _scenarios
 from trajopt.families.positions import obstacles as _convex
 from trajopt.frontends import assignment as _assignment
@@ -435,4 +435,4 @@ class PositionsFamily(Family):
                             problem.safety_radii)
 
 
-FAMILY = PositionsFamily()
+FAMILY = register(PositionsFamily())

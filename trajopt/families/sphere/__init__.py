@@ -33,7 +33,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from trajopt.core import limits
-from trajopt.families import Family, InitialState, MemoryEstimate
+from trajopt.families import Family, InitialState, MemoryEstimate, register
 from trajopt.families.sphere.airspace import GENERATORS  # noqa: F401  (the [generate] kinds)
 from trajopt.io.reader import Reader
 from trajopt.io.tables import parse_graph, parse_network, read_length
@@ -436,4 +436,4 @@ class SphereFamily(Family):
         return out
 
 
-FAMILY = SphereFamily()
+FAMILY = register(SphereFamily())

@@ -33,7 +33,7 @@ import numpy as np
 
 from trajopt.core.errors import ProblemError
 from trajopt.core.limits import MIN_POSITIVE
-from trajopt.families import Family, InitialState, MemoryEstimate
+from trajopt.families import Family, InitialState, MemoryEstimate, register
 from trajopt.families import positions as pos
 from trajopt.io.reader import Reader
 from trajopt.models.geometry import point_obstacle_distance
@@ -423,4 +423,4 @@ class TrackingFamily(Family):
         return out
 
 
-FAMILY = TrackingFamily()
+FAMILY = register(TrackingFamily())
