@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import pytest
 
@@ -97,8 +98,7 @@ def test_errors_raised_while_solving_name_the_file(write_problem, monkeypatch):
     def deep(p, o, prog):
         raise ProblemError("something deep", field="agents[1].goal", fix="move it")
 
-    monkeypatch.setitem(planners._REGISTRY, ("positions", "relax"),
-                        planners.Method("positions", "relax", deep, m.defaults))
+    monkeypatch.setitem(planners.METHODS, ("positions", "relax"), replace(m, run=deep))
     with pytest.raises(ProblemError) as e:
         trajopt.solve(f, "relax")
     assert str(e.value).startswith(str(f)) and "<problem>" not in str(e.value)

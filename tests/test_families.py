@@ -215,8 +215,8 @@ def _toy_log(rec: Any, result: Result, root: str) -> None:
 def toy(tmp_path):
     """The toy family, its methods, judge and recorder, registered for one test."""
     families.register(ToyFamily())
-    planners.register(TOY, "straight", priority=10)(_toy_run)
-    planners.register(TOY, "broken", priority=20)(_toy_broken)
+    planners.register(planners.Method(TOY, "straight", _toy_run, priority=10))
+    planners.register(planners.Method(TOY, "broken", _toy_broken, priority=20))
     metrics.register(TOY, _toy_measure)
     record.register(TOY, _toy_log)
     path = tmp_path / "toy.toml"
@@ -228,7 +228,7 @@ def toy(tmp_path):
     finally:
         families.unregister(TOY)
         for m in ("straight", "broken"):
-            planners._REGISTRY.pop((TOY, m), None)
+            planners.unregister(TOY, m)
         metrics.unregister(TOY)
         record.unregister(TOY)
 

@@ -175,7 +175,6 @@ def fake_nlp(monkeypatch: pytest.MonkeyPatch):
 
     fake = Backend(name="fake_nlp", kind="nlp", cones=frozenset(), available=lambda: True,
                    solve=solve, build=build, description="test double")
-    B._load_all()
     monkeypatch.setitem(B._REGISTRY, "fake_nlp", fake)
     yield calls
     B._AVAILABLE.pop("fake_nlp", None)

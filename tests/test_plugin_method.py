@@ -1,5 +1,5 @@
 """The method contract (docs/architecture.md, "How to add a method"): a method registered
-with ``planners.register`` -- and nothing else edited -- is solved, judged, compared,
+as a declared ``planners.Method`` -- and nothing else edited -- is solved, judged, compared,
 option-checked and composed like the built-in ones.
 
 The toy method flies every vehicle straight at its goal at the step bound, with no
@@ -49,18 +49,11 @@ def _validate(p: PositionsProblem, options: dict[str, Any]) -> None:
 
 @pytest.fixture
 def toy(monkeypatch: pytest.MonkeyPatch) -> planners.Method:
-    """The toy method in a copy of the registry (the real one is left as it was)."""
-    planners.methods("positions")  # load the built-in methods first
-    monkeypatch.setattr(planners, "_REGISTRY", dict(planners._REGISTRY))
-    import sys
-    import types
-
-    module = types.ModuleType("toy_method")
-    module.validate = _validate  # type: ignore[attr-defined]
-    _straight.__module__ = "toy_method"
-    monkeypatch.setitem(sys.modules, "toy_method", module)
-    planners.register("positions", "toy", defaults={"fraction": 1.0}, priority=900,
-                      avoids=False, description="straight at the goal (test)")(_straight)
+    """The toy method, declared and registered for one test (then forgotten)."""
+    method = planners.Method("positions", "toy", _straight, defaults={"fraction": 1.0},
+                             validate=_validate, priority=900, avoids=False,
+                             description="straight at the goal (test)")
+    monkeypatch.setitem(planners.METHODS, ("positions", "toy"), method)
     return planners.get("positions", "toy")
 
 
