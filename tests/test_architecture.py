@@ -198,3 +198,55 @@ def test_no_module_imports_another_modules_private_names():
                     bad.append(f"{path.relative_to(ROOT.parent)}:{node.lineno}: "
                                f"{a.name} from {node.module}")
     assert not bad, "private names imported across modules:\n" + "\n".join(bad)
+
+
+#: The one module that imports modules by name: the plug-in registry (it scans a
+#: registry's own package once, so no lookup points up the layers).
+PLUGIN_LOOKUP = "trajopt.core.plugins"
+#: Ways to reach a module by its name, bypassing an import statement this check sees:
+#: attribute chains (``sys.modules``, ``importlib.import_module``, ``pkgutil.*``) and the
+#: builtin ``__import__``.
+LOOKUPS = (("sys", "modules"), ("importlib", "import_module"), ("pkgutil", None))
+
+
+def _lookups(tree: ast.AST) -> list[tuple[int, str]]:
+    """(line, what) of every by-name module lookup in ``tree`` (see :data:`LOOKUPS`)."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Name) and node.id == "__import__":
+            found.append((node.lineno, "__import__"))
+        elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
+            for mod, attr in LOOKUPS:
+                if node.value.id == mod and attr in (None, node.attr):
+                    found.append((node.lineno, f"{mod}.{node.attr}"))
+        elif isinstance(node, ast.Import | ast.ImportFrom):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else [
+                f"{node.module}.{a.name}" for a in node.names]
+            found += [(node.lineno, n) for n in names
+                      if n == "pkgutil" or n.startswith(("pkgutil.", "importlib.import_module"))]
+    return found
+
+
+def test_one_lookup_mechanism():
+    """Families, methods, backends, judges, recorders and CLI subcommands are declared
+    objects found by one registry (:class:`trajopt.core.plugins.Registry`): no other module
+    finds a module by its name (``sys.modules``, ``__import__``, ``importlib.import_module``,
+    ``pkgutil``), and every registry is that class."""
+    bad = [f"{MODULES[name].relative_to(ROOT.parent)}:{line}: {what}"
+           for name in sorted(MODULES) if name != PLUGIN_LOOKUP
+           for line, what in _lookups(ast.parse(MODULES[name].read_text()))]
+    assert not bad, "module lookups outside the plug-in registry:\n" + "\n".join(bad)
+    from trajopt import backends, families, metrics, planners, record
+    from trajopt.cli import SUBCOMMANDS
+    from trajopt.core.plugins import Registry
+
+    registries = [families.FAMILIES, planners.METHODS, backends._REGISTRY, metrics.JUDGES,
+                  record.RECORDERS, SUBCOMMANDS]
+    assert all(isinstance(r, Registry) and len(r) for r in registries)
+
+
+def test_the_lookup_check_finds_what_it_looks_for():
+    src = ("import sys, pkgutil\nimport importlib\nm = sys.modules['x']\n"
+           "importlib.import_module('y')\nz = __import__('z')\nimportlib.util.find_spec('w')\n")
+    assert [w for _, w in _lookups(ast.parse(src))] == [
+        "pkgutil", "sys.modules", "importlib.import_module", "__import__"]

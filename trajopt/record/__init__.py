@@ -23,7 +23,6 @@ import os
 import uuid
 import weakref
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,11 +30,19 @@ import rerun as rr
 
 from trajopt.core.errors import ProblemError
 from trajopt.core.outputs import check_output_file
-from trajopt.core.plugins import Registry
 from trajopt.metrics import units_for
 from trajopt.models.problem import Problem
 from trajopt.models.result import Result, write_whole
 from trajopt.record.layout import blueprint
+from trajopt.record.recorders import (
+    RECORDERS,
+    FamilyLogger,
+    FamilyRecorder,
+    SceneLogger,
+    recorder_for,
+    register,
+    unregister,
+)
 from trajopt.record.scene import TIMELINE, RecordingError, entity
 
 #: Application id of every trajopt recording (the viewer groups recordings by it).
@@ -49,14 +56,10 @@ CONNECT_TIMEOUT_S = 2.0
 #: Seconds a final flush may take (a file, or a stream to a live viewer).
 FLUSH_TIMEOUT_S = 30.0
 
-#: Logs one result of a family under a root: (rec, result, root).
-FamilyLogger = Callable[[rr.RecordingStream, Result, str], None]
-#: Logs the static scene of a problem under a root: (rec, root, problem).
-SceneLogger = Callable[[rr.RecordingStream, str, Problem], None]
-
 __all__ = [
-    "APP_ID", "TIMELINE", "FamilyRecorder", "RecordingError", "blueprint", "live_hook",
-    "log_result", "new_recording", "record_results", "recorder_for", "register", "stream_url",
+    "APP_ID", "RECORDERS", "TIMELINE", "FamilyLogger", "FamilyRecorder", "RecordingError",
+    "SceneLogger", "blueprint", "live_hook", "log_result", "new_recording", "record_results",
+    "recorder_for", "register", "stream_url", "unregister",
 ]
 
 
@@ -72,46 +75,6 @@ def new_recording(recording_id: str | None = None) -> rr.RecordingStream:
     return rec
 
 
-@dataclass(frozen=True)
-class FamilyRecorder:
-    """How a family is recorded, declared by its module (``RECORDER = register(...)`` in
-    ``trajopt/record/<family>.py``): its results and its static scene (before any
-    result)."""
-
-    family: str
-    log_result: FamilyLogger
-    log_scene: SceneLogger
-
-
-#: Every family's recorder, by family name, found by the one scan of
-#: :class:`~trajopt.core.plugins.Registry` over this package.
-RECORDERS: Registry[FamilyRecorder] = Registry("recorder", __name__, key=lambda r: r.family)
-
-
-def register(family: str, log_result: FamilyLogger, log_scene: SceneLogger | None = None
-             ) -> FamilyRecorder:
-    """Record the results of ``family`` with ``log_result`` (and its scene with
-    ``log_scene``; default: the positions scene); returns the :class:`FamilyRecorder`.
-    A bundled family's module ``trajopt/record/<family>.py`` calls it; a family outside
-    trajopt calls it from anywhere."""
-    if log_scene is None:
-        from trajopt.record import positions
-
-        log_scene = positions.log_scene
-    return RECORDERS.add(FamilyRecorder(family, log_result, log_scene))
-
-
-def unregister(family: str) -> None:
-    """Forget a recorder given to :func:`register` (tests)."""
-    RECORDERS.remove(family)
-
-
-def recorder_for(family: str) -> FamilyRecorder | None:
-    """The recorder of ``family``; None when it has none (:func:`log_result` then logs
-    the trajectory generically)."""
-    return RECORDERS.get(family)
-
-
 def log_scene(rec: rr.RecordingStream, root: str, problem: Problem) -> None:
     """The static scene of ``problem`` under ``/<root>`` before any result exists (what a
     live stream shows first): obstacles, goals, the vehicles' looks, the sphere ..."""
@@ -119,7 +82,8 @@ def log_scene(rec: rr.RecordingStream, root: str, problem: Problem) -> None:
 
     rec.log(entity(root), rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     recorder = recorder_for(problem.family)
-    (recorder.log_scene if recorder else positions.log_scene)(rec, root, problem)
+    scene = recorder.log_scene if recorder and recorder.log_scene else positions.log_scene
+    scene(rec, root, problem)
 
 
 def log_generic(rec: rr.RecordingStream, result: Result, root: str) -> None:

@@ -30,8 +30,8 @@ import rerun as rr
 
 from trajopt.maths.quaternion import angle_between, rotate
 from trajopt.models.result import Result
-from trajopt.record import register
 from trajopt.record.positions import agent_names
+from trajopt.record.recorders import register
 from trajopt.record.scene import (
     GHOST_ALPHA,
     entity,

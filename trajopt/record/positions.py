@@ -31,7 +31,7 @@ from trajopt import families
 from trajopt.models.geometry import obstacle_clearances, pair_clearance_minima
 from trajopt.models.problem import BoxObstacle, ConvexObstacle, PolygonObstacle, SphereObstacle
 from trajopt.models.result import Result
-from trajopt.record import register
+from trajopt.record.recorders import register
 from trajopt.record.scene import (
     GHOST_ALPHA,
     GOAL_ALPHA,

@@ -22,7 +22,6 @@ import numpy as np
 import rerun as rr
 
 from trajopt.models.result import Result
-from trajopt.record import register
 from trajopt.record.positions import (
     agent_names,
     log_goals,
@@ -31,6 +30,7 @@ from trajopt.record.positions import (
     log_vehicle_styles,
     log_vehicles,
 )
+from trajopt.record.recorders import register
 from trajopt.record.scene import (
     GHOST_ALPHA,
     OBSTACLE_COLOR,

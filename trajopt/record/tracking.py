@@ -22,7 +22,6 @@ import numpy as np
 import rerun as rr
 
 from trajopt.models.result import Result
-from trajopt.record import register
 from trajopt.record.positions import (
     agent_names,
     line_width,
@@ -30,6 +29,7 @@ from trajopt.record.positions import (
     log_positions_result,
 )
 from trajopt.record.positions import log_scene as log_positions_scene
+from trajopt.record.recorders import register
 from trajopt.record.scene import (
     GHOST_ALPHA,
     POINT_UI_RADIUS,
