@@ -15,6 +15,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -98,6 +99,73 @@ def test_sigint_ends_solve_with_130_and_saves_nothing(tmp_path: Path, problem: s
     assert "interrupted" in err
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
+
+
+#: The child of :func:`test_sigint_ends_every_registered_method`: at the first progress
+#: call of the planner (a step or a solver iteration) it says so and waits there, inside
+#: the planner's loop, for the signal (a fast method could otherwise finish first).
+HELD = FOREGROUND + textwrap.dedent("""
+    import sys, time
+    from trajopt.core import deadline, progress
+    from trajopt.cli import console
+
+    def held(original):
+        def call(self, *a, **k):
+            if not getattr(progress, "_held", False):
+                progress._held = True
+                print("ITERATING", file=sys.stderr, flush=True)
+                t_end = time.monotonic() + 20.0
+                while time.monotonic() < t_end and not deadline.interrupted():
+                    time.sleep(0.01)
+            return original(self, *a, **k)
+        return call
+
+    for hook in ("update", "iteration", "report"):
+        setattr(progress.Progress, hook, held(getattr(progress.Progress, hook)))
+    sys.exit(console(sys.argv[1:]))
+""")
+
+
+def _registered() -> list[Any]:
+    """(problem, method) for every registered method: its family's first standard
+    problem (tests/test_method_contract.py, the contract every method keeps)."""
+    from test_method_contract import STANDARD
+
+    from trajopt import families, planners
+
+    return [pytest.param(STANDARD[f][0], m.name, id=f"{f}-{m.name}")
+            for f in families.names() for m in planners.methods(f)]
+
+
+@pytest.mark.parametrize("problem,method", _registered())
+def test_sigint_ends_every_registered_method(tmp_path: Path, problem: str, method: str
+                                             ) -> None:
+    """The Ctrl-C clause of the method contract, for every method the registry holds:
+    a signal that arrives inside the planner's loop ends the solve with 130, nothing
+    saved, no traceback."""
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-c", HELD, "solve", problem, "--method", method,
+                             "--out", str(out)], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    assert proc.stderr is not None
+    lines = []
+    for line in proc.stderr:
+        lines.append(line)
+        if "ITERATING" in line:
+            break
+    assert any("ITERATING" in ln for ln in lines), "".join(lines)
+    proc.send_signal(signal.SIGINT)
+    try:
+        _, err = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:  # pragma: no cover
+        proc.kill()
+        pytest.fail("the solve did not end within 30 s of SIGINT")
+    err = "".join(lines) + err
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "internal error" not in err, err
+    assert "interrupted" in err
+    assert not out.exists()
 
 
 BIG_PROGRAM = FOREGROUND + textwrap.dedent("""
