@@ -45,12 +45,12 @@ CHILD = FOREGROUND + textwrap.dedent("""
 """)
 
 
-def _interrupt(args: list[str], hook: str, tmp_path: Path, wait_s: float = 120.0
-               ) -> tuple[int, float, str]:
-    """Start the child, SIGINT it at the marker; (exit code, seconds from the signal to
-    its exit, stderr)."""
+def _interrupt(args: list[str], hook: str, tmp_path: Path, wait_s: float = 120.0, *,
+               child: str = CHILD, settle_s: float = 0.2) -> tuple[int, float, str]:
+    """Start the ``child`` script, SIGINT it ``settle_s`` after the marker; (exit code,
+    seconds from the signal to its exit, stderr)."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, hook, *args], cwd=tmp_path,
+    proc = subprocess.Popen([sys.executable, "-c", child, hook, *args], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=env)
     err_lines = []
@@ -67,7 +67,7 @@ def _interrupt(args: list[str], hook: str, tmp_path: Path, wait_s: float = 120.0
         proc.kill()
         pytest.fail("the solve never started iterating")
     assert any("ITERATING" in ln for ln in err_lines), "".join(err_lines)
-    time.sleep(0.2)  # well inside the solver's loop
+    time.sleep(settle_s)  # well inside the solver's loop
     t0 = time.monotonic()
     proc.send_signal(signal.SIGINT)
     try:
@@ -122,7 +122,7 @@ HELD = FOREGROUND + textwrap.dedent("""
 
     for hook in ("update", "iteration", "report"):
         setattr(progress.Progress, hook, held(getattr(progress.Progress, hook)))
-    sys.exit(console(sys.argv[1:]))
+    sys.exit(console(sys.argv[2:]))  # argv[1]: the hook argument of CHILD, unused here
 """)
 
 
@@ -144,25 +144,9 @@ def test_sigint_ends_every_registered_method(tmp_path: Path, problem: str, metho
     a signal that arrives inside the planner's loop ends the solve with 130, nothing
     saved, no traceback."""
     out = tmp_path / "out"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-c", HELD, "solve", problem, "--method", method,
-                             "--out", str(out)], cwd=tmp_path, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
-    assert proc.stderr is not None
-    lines = []
-    for line in proc.stderr:
-        lines.append(line)
-        if "ITERATING" in line:
-            break
-    assert any("ITERATING" in ln for ln in lines), "".join(lines)
-    proc.send_signal(signal.SIGINT)
-    try:
-        _, err = proc.communicate(timeout=30)
-    except subprocess.TimeoutExpired:  # pragma: no cover
-        proc.kill()
-        pytest.fail("the solve did not end within 30 s of SIGINT")
-    err = "".join(lines) + err
-    assert proc.returncode == 130, err
+    code, _, err = _interrupt(["solve", problem, "--method", method, "--out", str(out)],
+                              "held", tmp_path, child=HELD, settle_s=0.0)
+    assert code == 130, err
     assert "Traceback" not in err and "internal error" not in err, err
     assert "interrupted" in err
     assert not out.exists()
