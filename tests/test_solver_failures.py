@@ -255,6 +255,9 @@ def test_nan_in_per_sample_array_is_error() -> None:
 
 def test_nan_in_a_measure_is_error(monkeypatch: pytest.MonkeyPatch) -> None:
     """A NaN max_violation (it compares false with the tolerance) cannot pass as 0."""
+    from dataclasses import replace
+
+    import trajopt.metrics as metrics
     import trajopt.metrics.positions as mp
 
     real = mp.measure
@@ -264,7 +267,7 @@ def test_nan_in_a_measure_is_error(monkeypatch: pytest.MonkeyPatch) -> None:
         m.fields["max_violation"] = float("nan")
         return m
 
-    monkeypatch.setattr(mp, "measure", nan_violation)
+    monkeypatch.setitem(metrics.JUDGES, "positions", replace(mp.JUDGE, measure=nan_violation))
     r = _straight()
     evaluate(r)
     assert r.summary["status"] == "error"
