@@ -223,6 +223,24 @@ def test_an_api_solve_validates_once_and_trusts_resolved_options(monkeypatch, me
         api.solve(trajopt.load("head_on_2"), method, resolved=resolved)  # another problem
 
 
+def test_resolved_options_are_the_plain_dict_read_only():
+    """They hash into a sweep's run keys as the plain dict did, and cannot be changed
+    after their check (a copy is a plain dict, trusted nowhere)."""
+    import copy
+    import json
+
+    p = trajopt.load("head_on_2")
+    o = planners.resolve_options(p, planners.get("positions", "relax"), {"phi_deg": 100.0})
+    plain = dict(o)
+    assert o == plain and o["phi_deg"] == 100.0 and o.overridden
+    assert json.dumps(o, sort_keys=True, default=repr) == json.dumps(plain, sort_keys=True)
+    with pytest.raises(TypeError, match="read-only"):
+        o["phi_deg"] = 1.0
+    with pytest.raises(TypeError, match="read-only"):
+        o.update(phi_deg=1.0)
+    assert type(copy.deepcopy(o)) is dict and copy.deepcopy(o) == plain
+
+
 def test_a_cli_compare_validates_each_method_once(monkeypatch, capsys):
     counts = {m: _counting(monkeypatch, "positions", m) for m in ("relax", "crowd")}
     assert main(["compare", "head_on_2", "--methods", "relax,crowd", "--json"]) == 0

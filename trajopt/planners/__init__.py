@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import difflib
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
@@ -244,38 +244,42 @@ def _check_number(v: Any, default: Any, *, file: Any, field: str) -> None:
                            fix=f"e.g. {key} = {default!r}")
 
 
-class ResolvedOptions(Mapping[str, Any]):
+class ResolvedOptions(dict[str, Any]):
     """A method's options for one problem, merged and validated once
     (:func:`resolve_options`): what :func:`run` and :func:`trajopt.api.solve` trust
-    without checking again. A read-only mapping ``{option: value}``; ``problem`` and
+    without checking again. A read-only ``dict`` ``{option: value}`` (it serialises, hashes
+    into a sweep's run keys and compares as the plain dict it holds); ``problem`` and
     ``method`` are what it was resolved for (a run of another problem or method resolves
     again), ``overridden`` whether any value came from ``overrides``."""
 
-    __slots__ = ("_values", "method", "overridden", "problem")
+    __slots__ = ("method", "overridden", "problem")
 
     def __init__(self, problem: Problem, method: Method, values: Mapping[str, Any],
                  overridden: bool) -> None:
+        super().__init__(values)
         self.problem = problem
         self.method = method
         self.overridden = overridden
-        self._values = MappingProxyType(dict(values))
-
-    def __getitem__(self, key: str) -> Any:
-        return self._values[key]
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._values)
-
-    def __len__(self) -> int:
-        return len(self._values)
 
     def trusted_for(self, problem: Problem, method: str | None) -> bool:
         """Whether these options were resolved for ``problem`` and for the method named
         ``method`` (None: whichever they were resolved for)."""
         return self.problem is problem and method in (None, "", self.method.name)
 
+    def _read_only(self, *args: Any, **kwargs: Any) -> None:
+        raise TypeError("resolved options are read-only: resolve them again with the "
+                        "overrides (trajopt.planners.resolve_options)")
+
+    __setitem__ = __delitem__ = __ior__ = _read_only  # type: ignore[assignment]
+    clear = pop = popitem = setdefault = update = _read_only  # type: ignore[assignment]
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """A pickled or deep-copied copy is the plain dict: trust stays with the problem
+        object it was resolved for."""
+        return (dict, (dict(self),))
+
     def __repr__(self) -> str:
-        return f"<options of {self.method.family} {self.method.name}: {dict(self._values)}>"
+        return f"<options of {self.method.family} {self.method.name}: {dict(self)}>"
 
 
 def resolve_options(problem: Problem, method: Method, overrides: Mapping[str, Any] | None
