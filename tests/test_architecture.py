@@ -11,9 +11,10 @@ A module may import its own package and anything in a lower layer. ``io.loader``
 one module ranked apart from its package: it dispatches a file to its family, so it sits
 above the families, which read their tables with the rest of ``io`` below them.
 ``planners`` and ``metrics`` share a layer but never import each other: the judge is
-independent of the planners. Plug-ins (families, planners, metrics, solver backends) are
-found by their registries with :func:`importlib.import_module`, which is not an import of
-this check: a registry names only its own package.
+independent of the planners. Plug-ins (families, methods, judges, recorders, solver
+backends, CLI subcommands) are found by one registry, :class:`trajopt.core.plugins.Registry`,
+whose scan imports the public modules of the registry's own package by name: not an import
+of this check, and the only lookup by name in trajopt (:func:`test_one_lookup_mechanism`).
 """
 
 from __future__ import annotations

@@ -21,9 +21,14 @@ from __future__ import annotations
 import importlib
 import pkgutil
 from collections.abc import Callable, Hashable, Iterator, MutableMapping
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 T = TypeVar("T")
+
+
+def _name(obj: Any) -> Hashable:
+    """The default key of a declared object: its ``name``."""
+    return obj.name
 
 
 class Registry(MutableMapping[Hashable, T], Generic[T]):
@@ -45,10 +50,10 @@ class Registry(MutableMapping[Hashable, T], Generic[T]):
     """
 
     def __init__(self, kind: str, package: str | None,
-                 key: Callable[[T], Hashable] = lambda obj: obj.name) -> None:  # type: ignore[attr-defined]
+                 key: Callable[[T], Hashable] | None = None) -> None:
         self.kind = kind
         self.package = package
-        self._key = key
+        self._key = key if key is not None else _name
         self._entries: dict[Hashable, T] = {}
         self._loaded = package is None
 
