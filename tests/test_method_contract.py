@@ -241,7 +241,14 @@ def test_resolved_options_are_the_plain_dict_read_only():
     assert type(copy.deepcopy(o)) is dict and copy.deepcopy(o) == plain
 
 
-def test_a_cli_compare_validates_each_method_once(monkeypatch, capsys):
-    counts = {m: _counting(monkeypatch, "positions", m) for m in ("relax", "crowd")}
-    assert main(["compare", "head_on_2", "--methods", "relax,crowd", "--json"]) == 0
-    assert {m: len(c) for m, c in counts.items()} == {"relax": 1, "crowd": 1}
+@pytest.mark.parametrize("names,counted", [(("relax", "crowd"), ("relax", "crowd")),
+                                           (("crowd", "nlp"), ("nlp",))])
+def test_a_cli_compare_validates_each_method_once(monkeypatch, capsys, names, counted):
+    """Once each, the scoring of every result in the NLP's objective included (it reuses
+    the NLP's resolved options). A warm start is a solve of its own and resolves the
+    options of the method it starts from (the NLP's: relax or scp; scp's: crowd), so those
+    are not counted where a warm start runs them."""
+    counts = {m: _counting(monkeypatch, "positions", m) for m in counted}
+    assert main(["compare", "head_on_2", "--methods", ",".join(names), "--json"]) == 0
+    assert '"nlp_objective"' in capsys.readouterr().out
+    assert {m: len(c) for m, c in counts.items()} == dict.fromkeys(counted, 1)
