@@ -11,9 +11,10 @@ A module may import its own package and anything in a lower layer. ``io.loader``
 one module ranked apart from its package: it dispatches a file to its family, so it sits
 above the families, which read their tables with the rest of ``io`` below them.
 ``planners`` and ``metrics`` share a layer but never import each other: the judge is
-independent of the planners. Plug-ins (families, planners, metrics, solver backends) are
-found by their registries with :func:`importlib.import_module`, which is not an import of
-this check: a registry names only its own package.
+independent of the planners. Plug-ins (families, methods, judges, recorders, solver
+backends, CLI subcommands) are found by one registry, :class:`trajopt.core.plugins.Registry`,
+whose scan imports the public modules of the registry's own package by name: not an import
+of this check, and the only lookup by name in trajopt (:func:`test_one_lookup_mechanism`).
 
 Every solver call goes through the backend registry (``trajopt.backends``: answers vetted,
 counted, stoppable by the time limit, fault-injectable): no module outside
@@ -260,3 +261,55 @@ def test_the_solver_check_finds_what_it_looks_for():
         got = _solver_bypasses("trajopt.planners.x", ast.parse(src), adapters)
         assert len(got) == want, (src, got)
         assert _solver_bypasses("trajopt.backends.y", ast.parse(src), adapters) == []
+
+
+#: The one module that imports modules by name: the plug-in registry (it scans a
+#: registry's own package once, so no lookup points up the layers).
+PLUGIN_LOOKUP = "trajopt.core.plugins"
+#: Ways to reach a module by its name, bypassing an import statement this check sees:
+#: attribute chains (``sys.modules``, ``importlib.import_module``, ``pkgutil.*``) and the
+#: builtin ``__import__``.
+LOOKUPS = (("sys", "modules"), ("importlib", "import_module"), ("pkgutil", None))
+
+
+def _lookups(tree: ast.AST) -> list[tuple[int, str]]:
+    """(line, what) of every by-name module lookup in ``tree`` (see :data:`LOOKUPS`)."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Name) and node.id == "__import__":
+            found.append((node.lineno, "__import__"))
+        elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name):
+            for mod, attr in LOOKUPS:
+                if node.value.id == mod and attr in (None, node.attr):
+                    found.append((node.lineno, f"{mod}.{node.attr}"))
+        elif isinstance(node, ast.Import | ast.ImportFrom):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else [
+                f"{node.module}.{a.name}" for a in node.names]
+            found += [(node.lineno, n) for n in names
+                      if n == "pkgutil" or n.startswith(("pkgutil.", "importlib.import_module"))]
+    return found
+
+
+def test_one_lookup_mechanism():
+    """Families, methods, backends, judges, recorders and CLI subcommands are declared
+    objects found by one registry (:class:`trajopt.core.plugins.Registry`): no other module
+    finds a module by its name (``sys.modules``, ``__import__``, ``importlib.import_module``,
+    ``pkgutil``), and every registry is that class."""
+    bad = [f"{MODULES[name].relative_to(ROOT.parent)}:{line}: {what}"
+           for name in sorted(MODULES) if name != PLUGIN_LOOKUP
+           for line, what in _lookups(ast.parse(MODULES[name].read_text()))]
+    assert not bad, "module lookups outside the plug-in registry:\n" + "\n".join(bad)
+    from trajopt import backends, families, metrics, planners, record
+    from trajopt.cli import SUBCOMMANDS
+    from trajopt.core.plugins import Registry
+
+    registries = [families.FAMILIES, planners.METHODS, backends._REGISTRY, metrics.JUDGES,
+                  record.RECORDERS, SUBCOMMANDS]
+    assert all(isinstance(r, Registry) and len(r) for r in registries)
+
+
+def test_the_lookup_check_finds_what_it_looks_for():
+    src = ("import sys, pkgutil\nimport importlib\nm = sys.modules['x']\n"
+           "importlib.import_module('y')\nz = __import__('z')\nimportlib.util.find_spec('w')\n")
+    assert [w for _, w in _lookups(ast.parse(src))] == [
+        "pkgutil", "sys.modules", "importlib.import_module", "__import__"]

@@ -12,9 +12,10 @@ kept across the solves of a run, set up once, updated in place and warm-started 
 has it; the per-step safety layer and the sphere SCP use it). Every answer is one
 :class:`Solution`, every solver status maps into :class:`SolveStatus`, and a planner
 turns a status into its outcome with :func:`trajopt.planners.outcome_of`. Each adapter
-lives in its own module of this package (``trajopt/backends/<name>.py``) and registers
-itself; modules are imported on first use, so adding a backend needs no edit here. Every
-solver call of trajopt goes through the registry (:func:`get_backend`,
+lives in its own module of this package (``trajopt/backends/<name>.py``) and declares
+itself with :func:`register`; the registry (:class:`trajopt.core.plugins.Registry`)
+imports the package's modules on first use, so adding a backend needs no edit here.
+Every solver call of trajopt goes through the registry (:func:`get_backend`,
 :func:`open_session`): no module outside this package imports a solver package or an
 adapter module (tests/test_architecture.py).
 
@@ -43,8 +44,6 @@ upper triangle column by column with off-diagonal entries scaled by sqrt(2).
 from __future__ import annotations
 
 import contextlib
-import importlib
-import pkgutil
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -55,6 +54,7 @@ import scipy.sparse as sp
 
 from trajopt.core import deadline
 from trajopt.core.errors import SolverNotFound
+from trajopt.core.plugins import Registry
 
 
 class SolveStatus(StrEnum):
@@ -303,8 +303,9 @@ class QPSession(Protocol):
         """Set up or update, warm-start, solve (see the class docstring)."""
 
 
-_REGISTRY: dict[str, Backend] = {}
-_LOADED = False
+#: Every backend, by name: each adapter module of this package joins it with
+#: :func:`register` (found by the one scan of :class:`~trajopt.core.plugins.Registry`).
+_REGISTRY: Registry[Backend] = Registry("solver backend", __name__)
 _AVAILABLE: dict[str, bool] = {}  #: ``available()`` of each backend, asked once per process
 
 
@@ -320,25 +321,14 @@ def _available(b: Backend) -> bool:
 
 def register(backend: Backend) -> Backend:
     """Add a backend to the registry (called by the adapter modules)."""
-    _REGISTRY[backend.name] = backend
     _AVAILABLE.pop(backend.name, None)
-    return backend
-
-
-def _load_all() -> None:
-    global _LOADED
-    if not _LOADED:
-        for m in pkgutil.iter_modules(__path__):
-            if not m.name.startswith("_"):
-                importlib.import_module(f"{__name__}.{m.name}")
-        _LOADED = True
+    return _REGISTRY.add(backend)
 
 
 def backends(kind: str | None = None, cones: Sequence[str] = (), available_only: bool = True,
              session: bool = False) -> list[Backend]:
     """Registered backends of ``kind`` accepting all of ``cones`` (and with the session
     capability when ``session``), sorted by name."""
-    _load_all()
     out = [b for b in _REGISTRY.values() if (kind is None or b.kind == kind)
            and set(cones) <= b.cones and (not available_only or _available(b))
            and (not session or b.session is not None)]
@@ -350,7 +340,6 @@ def get_backend(name: str, *, kind: str | None = None, cones: Sequence[str] = ()
     """The backend ``name``; raises :class:`SolverNotFound` listing what is available
     when it is unknown, not installed, of another kind, lacks a needed cone, or (with
     ``session``) has no session capability (:class:`QPSession`)."""
-    _load_all()
     b = _REGISTRY.get(name)
     missing = set(cones) - b.cones if b is not None else set()
     no_session = session and b is not None and b.session is None

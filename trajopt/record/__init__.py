@@ -4,8 +4,9 @@ The library never touches Rerun's global recording: every recording is an explic
 :class:`rerun.RecordingStream` made by :func:`new_recording`. One entity tree per method
 (``/<method>/...``), one simulation timeline (``sim_time``, seconds), static things logged
 static; the family modules (:mod:`.positions`, :mod:`.attitudes`, :mod:`.sphere`,
-:mod:`.tracking`) have one ``log_...`` function per kind of thing, and each a
-``log_result`` and a ``log_scene`` that :func:`recorder_for` finds by the family's name.
+:mod:`.tracking`) have one ``log_...`` function per kind of thing, and each declares its
+:class:`FamilyRecorder` (result and scene) with :func:`register`, which
+:func:`recorder_for` finds by the family's name.
 See docs/recordings.md.
 
 Python use::
@@ -22,7 +23,6 @@ import os
 import uuid
 import weakref
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -30,11 +30,19 @@ import rerun as rr
 
 from trajopt.core.errors import ProblemError
 from trajopt.core.outputs import check_output_file
-from trajopt.core.plugins import optional_module
 from trajopt.metrics import units_for
 from trajopt.models.problem import Problem
 from trajopt.models.result import Result, write_whole
 from trajopt.record.layout import blueprint
+from trajopt.record.recorders import (
+    RECORDERS,
+    FamilyLogger,
+    FamilyRecorder,
+    SceneLogger,
+    recorder_for,
+    register,
+    unregister,
+)
 from trajopt.record.scene import TIMELINE, RecordingError, entity
 
 #: Application id of every trajopt recording (the viewer groups recordings by it).
@@ -48,14 +56,10 @@ CONNECT_TIMEOUT_S = 2.0
 #: Seconds a final flush may take (a file, or a stream to a live viewer).
 FLUSH_TIMEOUT_S = 30.0
 
-#: Logs one result of a family under a root: (rec, result, root).
-FamilyLogger = Callable[[rr.RecordingStream, Result, str], None]
-#: Logs the static scene of a problem under a root: (rec, root, problem).
-SceneLogger = Callable[[rr.RecordingStream, str, Problem], None]
-
 __all__ = [
-    "APP_ID", "TIMELINE", "FamilyRecorder", "RecordingError", "blueprint", "live_hook",
-    "log_result", "new_recording", "record_results", "recorder_for", "register", "stream_url",
+    "APP_ID", "RECORDERS", "TIMELINE", "FamilyLogger", "FamilyRecorder", "RecordingError",
+    "SceneLogger", "blueprint", "live_hook", "log_result", "new_recording", "record_results",
+    "recorder_for", "register", "stream_url", "unregister",
 ]
 
 
@@ -71,50 +75,6 @@ def new_recording(recording_id: str | None = None) -> rr.RecordingStream:
     return rec
 
 
-@dataclass(frozen=True)
-class FamilyRecorder:
-    """How a family is recorded: its results and its static scene (before any result)."""
-
-    log_result: FamilyLogger
-    log_scene: SceneLogger
-
-
-_RECORDERS: dict[str, FamilyRecorder] = {}
-
-
-def register(family: str, log_result: FamilyLogger, log_scene: SceneLogger | None = None
-             ) -> FamilyRecorder:
-    """Record the results of ``family`` with ``log_result`` (and its scene with
-    ``log_scene``; default: the positions scene), for a family outside trajopt; a bundled
-    family's recorder is its module ``trajopt.record.<family>``."""
-    if log_scene is None:
-        from trajopt.record import positions
-
-        log_scene = positions.log_scene
-    recorder = _RECORDERS[family] = FamilyRecorder(log_result, log_scene)
-    return recorder
-
-
-def unregister(family: str) -> None:
-    """Forget a recorder given to :func:`register` (tests)."""
-    _RECORDERS.pop(family, None)
-
-
-def recorder_for(family: str) -> FamilyRecorder | None:
-    """The recorder of ``family``: one given to :func:`register`, else the module
-    ``trajopt.record.<family>``'s ``log_result`` and ``log_scene``; None when there is
-    none (:func:`log_result` then logs the trajectory generically)."""
-    if family in _RECORDERS:
-        return _RECORDERS[family]
-    module = optional_module(__name__, family)
-    if module is None:
-        return None
-    log, scene = getattr(module, "log_result", None), getattr(module, "log_scene", None)
-    if not (callable(log) and callable(scene)):
-        return None
-    return FamilyRecorder(log, scene)
-
-
 def log_scene(rec: rr.RecordingStream, root: str, problem: Problem) -> None:
     """The static scene of ``problem`` under ``/<root>`` before any result exists (what a
     live stream shows first): obstacles, goals, the vehicles' looks, the sphere ..."""
@@ -122,7 +82,8 @@ def log_scene(rec: rr.RecordingStream, root: str, problem: Problem) -> None:
 
     rec.log(entity(root), rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     recorder = recorder_for(problem.family)
-    (recorder.log_scene if recorder else positions.log_scene)(rec, root, problem)
+    scene = recorder.log_scene if recorder and recorder.log_scene else positions.log_scene
+    scene(rec, root, problem)
 
 
 def log_generic(rec: rr.RecordingStream, result: Result, root: str) -> None:

@@ -30,6 +30,7 @@ from trajopt.record.positions import (
     log_vehicle_styles,
     log_vehicles,
 )
+from trajopt.record.recorders import register
 from trajopt.record.scene import (
     GHOST_ALPHA,
     OBSTACLE_COLOR,
@@ -173,5 +174,5 @@ def log_sphere_result(rec: rr.RecordingStream, result: Result, root: str) -> Non
                           f"{root} angular speed {names[i]} (rad/s)", colors[i])
 
 
-#: What :func:`trajopt.record.recorder_for` calls for a ``sphere`` result.
-log_result = log_sphere_result
+#: How ``sphere`` results and scenes are recorded (:data:`trajopt.record.RECORDERS`).
+RECORDER = register("sphere", log_sphere_result, log_scene)

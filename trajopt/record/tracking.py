@@ -29,6 +29,7 @@ from trajopt.record.positions import (
     log_positions_result,
 )
 from trajopt.record.positions import log_scene as log_positions_scene
+from trajopt.record.recorders import register
 from trajopt.record.scene import (
     GHOST_ALPHA,
     POINT_UI_RADIUS,
@@ -169,5 +170,5 @@ __all__ = ["agent_names", "log_bodies", "log_reference", "log_scene", "log_track
            "reference_of"]
 
 
-#: What :func:`trajopt.record.recorder_for` calls for a ``tracking`` result.
-log_result = log_tracking_result
+#: How ``tracking`` results and scenes are recorded (:data:`trajopt.record.RECORDERS`).
+RECORDER = register("tracking", log_tracking_result, log_scene)
