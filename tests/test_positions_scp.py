@@ -18,7 +18,7 @@ from trajopt.families.positions import PositionsProblem
 from trajopt.formulations.positions_scp import closest_on_segments, pair_cuts, retime
 from trajopt.io.loader import parse_data
 from trajopt.models.result import Outcome
-from trajopt.planners._positions_nlp_guess import guard
+from trajopt.planners._horizon import guard
 from trajopt.planners.positions_scp import guess, right_of
 from trajopt.scenarios import antipodal_swap, random_reconfiguration
 

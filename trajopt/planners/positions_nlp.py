@@ -32,7 +32,7 @@ infeasible / failed statuses are the run's outcome (``infeasible`` / ``error``),
 success. The separations guarantee the kept radii (``p.kept_radii``: r* + E where E is a
 margin, r* where it is the thesis's detection width) on the segments, and the final
 trajectory is checked on its continuous segments against them
-(:func:`~trajopt.planners._positions_nlp_guess.guard`): one that enters them (the knot
+(:func:`~trajopt.planners._horizon.guard`): one that enters them (the knot
 radii guard the segments only up to Ipopt's tolerance, and a suboptimal receding window
 is executed) is replayed through the safety layer, or reported as an ``error``.
 """
@@ -67,14 +67,11 @@ from trajopt.frontends.sampling import front_guess, path_guess
 from trajopt.maths import consensus as cs
 from trajopt.models.result import Guarantee, Outcome, Result
 from trajopt.planners import Method, check_range, check_solver, nlp_backend, outcome_of, register
+from trajopt.planners._horizon import leg_problems, run_legs, split_legs
 from trajopt.planners._positions_nlp_guess import (
     GUESS_SPEED,
     bump,
-    finish_legs,
     fit_guess,
-    from_state,
-    leg_problems,
-    split_legs,
     straight_guess,
     warm_trajectory,
 )
@@ -699,6 +696,18 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], warm: np.ndarray | None,
 _SUMMED = ("build_s", "ipopt_s", "iterations", "windows", "windows_suboptimal")
 
 
+def _merge_leg_stats(stats: dict[str, Any], st: dict[str, Any]) -> None:
+    """Add one leg's statistics into the run's: the counts of :data:`_SUMMED` add up, the
+    guaranteed margin is the worst leg's, each leg's stride is listed, the rest is the
+    last leg's."""
+    margin = stats.get("guaranteed_margin")
+    for k, v in st.items():
+        stats[k] = stats.get(k, 0) + v if k in _SUMMED else v
+    if margin is not None and st.get("guaranteed_margin") is not None:
+        stats["guaranteed_margin"] = min(margin, st["guaranteed_margin"])  # worst leg
+    stats.setdefault("strides", []).append(st.get("stride"))
+
+
 def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Direct NLP over a horizon, solved by Ipopt (full or receding horizon)."""
     t0 = time.perf_counter()
@@ -712,34 +721,18 @@ def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Res
         if ok2:
             warm, source, warm_ok = warm2, f"{source2} ({kind} did not reach)", ok2
         warm_s += s2
-    legs = leg_problems(p)
-    x, pieces, leg_done = p.starts, [], np.full(len(legs), -1)
-    stats: dict[str, Any] = {"solver": o["solver"], "warm_start": source, "warm_start_s": warm_s,
-                             "legs": len(legs)}
-    outcome, msg = Outcome.CONVERGED, ""
-    for m, leg in enumerate(legs):
-        leg = from_state(leg, x) if m else leg
+    stats: dict[str, Any] = {"solver": o["solver"], "warm_start": source, "warm_start_s": warm_s}
+
+    def solve_leg(m: int, leg: PositionsProblem) -> tuple[np.ndarray, Outcome, str, dict]:
         wl = warm[m] if warm is not None and warm[m].shape[0] > 1 else None
-        knots, outcome, msg, st = _solve_leg(leg, o, wl, warm_ok, progress)
-        margin = stats.get("guaranteed_margin")
-        for k, v in st.items():
-            stats[k] = stats.get(k, 0) + v if k in _SUMMED else v
-        if margin is not None and st.get("guaranteed_margin") is not None:
-            stats["guaranteed_margin"] = min(margin, st["guaranteed_margin"])  # worst leg
-        stats.setdefault("strides", []).append(st.get("stride"))
-        pieces.append(knots if m == 0 else knots[1:])
-        x = knots[-1]
-        if outcome != Outcome.CONVERGED:
-            if len(legs) > 1:
-                msg = f"leg {m + 1} of {len(legs)}: {msg}"
-            break
-        leg_done[m] = sum(len(q) for q in pieces) - 1
-    X, outcome, msg, leg_done = finish_legs(p, pieces, legs, leg_done, outcome, msg, stats)
-    targets = consensus_targets(legs[-1])
-    result = Result(problem=p, method="nlp", outcome=outcome, t=np.arange(X.shape[0]) * p.dt,
-                    x=X, targets=targets, radii=p.radii, safety_radii=p.safety_radii,
+        return _solve_leg(leg, o, wl, warm_ok, progress)
+
+    r = run_legs(p, solve_leg, stats, _merge_leg_stats)
+    result = Result(problem=p, method="nlp", outcome=r.outcome,
+                    t=np.arange(r.x.shape[0]) * p.dt, x=r.x, targets=r.targets, radii=p.radii,
+                    safety_radii=p.safety_radii,
                     solve_wall_s=time.perf_counter() - t0 + warm_s, stats=stats,
-                    arrays={"leg_done": leg_done}, message=msg)
+                    arrays={"leg_done": r.leg_done}, message=r.message)
     stats["objective"] = score(result, o)
     return result
 

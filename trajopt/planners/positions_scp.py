@@ -27,7 +27,7 @@ feasible iterate collision-free on the continuous segments are in
    segment is longer than the stride allows) and trimmed after arrival;
 4. a final check of the continuous segments against the kept radii: a trajectory that
    still enters them is replayed through the safety layer or reported as an ``error``
-   (:func:`~trajopt.planners._positions_nlp_guess.guard`), never returned as a plan.
+   (:func:`~trajopt.planners._horizon.guard`), never returned as a plan.
 """
 
 from __future__ import annotations
@@ -56,8 +56,9 @@ from trajopt.frontends.sampling import front_guess, path_guess
 from trajopt.models.geometry import close_pairs
 from trajopt.models.problem import DETECTION
 from trajopt.models.result import Guarantee, Outcome, Result
-from trajopt.planners import Method, check_range, check_solver, register
-from trajopt.planners._positions_nlp_guess import finish_legs, from_state, leg_problems
+from trajopt.planners import Method, check_range, check_solver, get, register
+from trajopt.planners import run as planners_run
+from trajopt.planners._horizon import run_legs
 from trajopt.planners.positions_nlp import ARRIVAL_FRACTION, arrival_trim
 
 #: Straight-line guesses move at this fraction of the step bound.
@@ -480,10 +481,6 @@ def crowd_warm(p: PositionsProblem, sigma: np.ndarray, lateral_weight: float = 0
     every step cone (within E of the separations, the knot segments cutting corners)."""
     from dataclasses import replace
 
-    from trajopt.planners.positions_crowd import DEFAULTS as CROWD
-    from trajopt.planners.positions_crowd import run as crowd_run
-    from trajopt.planners.positions_crowd import validate as crowd_validate
-
     r = p.radii
     slack = sigma - (r[:, None] + r[None, :])
     np.fill_diagonal(slack, np.inf)
@@ -499,10 +496,12 @@ def crowd_warm(p: PositionsProblem, sigma: np.ndarray, lateral_weight: float = 0
         replace(a, radius=a.radius + ei, safety=0.0,
                 max_step=a.step_limit * (1 - WARM_STEP_MARGIN))
         for a, ei in zip(p.agents, e, strict=True)))
-    opts = dict(CROWD, lateral_weight=lateral_weight, lateral_weight_3d=lateral_weight)
-    try:
-        crowd_validate(q, opts)  # e.g. targets closer than the inflated radii allow
-        res = crowd_run(q, opts, Progress(enabled=False))
+    # every option given (crowd's defaults, scp's lateral weight): the file's own
+    # [method.crowd] table does not reach the warm start
+    crowd = get("positions", "crowd")
+    opts = dict(crowd.defaults, lateral_weight=lateral_weight, lateral_weight_3d=lateral_weight)
+    try:  # validated as any run (e.g. targets closer than the inflated radii allow)
+        res = planners_run(q, "crowd", options=opts)
     except ProblemError as err:
         return None, str(err)
     if res.outcome != Outcome.CONVERGED:
@@ -640,35 +639,27 @@ def _solve_leg(p: PositionsProblem, o: dict[str, Any], progress: Progress
     return fine, Outcome.CONVERGED, "", stats
 
 
+#: Per-leg counts that add up over a tour (the rest of a leg's statistics is the last
+#: leg's).
+_SUMMED = ("iterations", "qp_solves", "accepted", "qp_iterations", "qp_s")
+
+
+def _merge_leg_stats(stats: dict[str, Any], st: dict[str, Any]) -> None:
+    """Add one leg's statistics into the run's (:data:`_SUMMED` add up)."""
+    for k, v in st.items():
+        stats[k] = stats[k] + v if k in _SUMMED and k in stats else v
+
+
 def run(p: PositionsProblem, options: dict[str, Any], progress: Progress) -> Result:
     """Sequential convex programming over a horizon (Clarabel QPs)."""
     t0 = time.perf_counter()
     o = options  # resolved: validate has checked them
-    legs = leg_problems(p)
-    x, pieces, leg_done = p.starts, [], np.full(len(legs), -1)
-    stats: dict[str, Any] = {"solver": o["solver"], "legs": len(legs)}
-    outcome, msg = Outcome.CONVERGED, ""
-    for m, leg in enumerate(legs):
-        leg = from_state(leg, x) if m else leg
-        traj, outcome, msg, st = _solve_leg(leg, o, progress)
-        for k, v in st.items():
-            if k in ("iterations", "qp_solves", "accepted", "qp_iterations", "qp_s") and (
-                    k in stats):
-                stats[k] += v
-            else:
-                stats[k] = v
-        pieces.append(traj if m == 0 else traj[1:])
-        x = traj[-1]
-        if outcome != Outcome.CONVERGED:
-            if len(legs) > 1:
-                msg = f"leg {m + 1} of {len(legs)}: {msg}"
-            break
-        leg_done[m] = sum(len(q) for q in pieces) - 1
-    X, outcome, msg, leg_done = finish_legs(p, pieces, legs, leg_done, outcome, msg, stats)
-    return Result(problem=p, method="scp", outcome=outcome, t=np.arange(X.shape[0]) * p.dt,
-                  x=X, targets=consensus_targets(legs[-1]), radii=p.radii,
+    stats: dict[str, Any] = {"solver": o["solver"]}
+    r = run_legs(p, lambda m, leg: _solve_leg(leg, o, progress), stats, _merge_leg_stats)
+    return Result(problem=p, method="scp", outcome=r.outcome,
+                  t=np.arange(r.x.shape[0]) * p.dt, x=r.x, targets=r.targets, radii=p.radii,
                   safety_radii=p.safety_radii, solve_wall_s=time.perf_counter() - t0,
-                  stats=stats, arrays={"leg_done": leg_done}, message=msg)
+                  stats=stats, arrays={"leg_done": r.leg_done}, message=r.message)
 
 
 #: The method (found by :data:`trajopt.planners.METHODS`).
