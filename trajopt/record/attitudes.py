@@ -142,29 +142,34 @@ def log_cones(rec: rr.RecordingStream, root: str, problem: object, t: np.ndarray
 
     Cone k of camera ``c`` of spacecraft ``i`` is the set of directions within
     ``cone.angle`` of its obstacle vector y_k(t) (plume entry, other camera or inertial
-    vector; :func:`trajopt.formulations.attitude_cones.obstacle_vector`): the camera
-    must stay outside it. Drawn at spacecraft i's position, world frame.
+    vector): the camera must stay outside it. Vectors and margins come from the judge's
+    geometry (:mod:`trajopt.maths.keep_out`), so the recording shows what the verdict
+    measured; an attitude separation has a margin (the rotation angle between the two
+    attitudes less its bound) but no fan. Drawn at spacecraft i's position, world frame.
     """
-    from trajopt.formulations.attitude_cones import obstacle_vector
+    from trajopt.maths import keep_out
 
     cones = tuple(getattr(problem, "cones", ()) or ())
     K = len(t)
-    margins = np.full((K, len(cones)), np.nan)
     if not cones:
-        return margins
+        return np.full((K, 0), np.nan)
+    qn = np.asarray(q, float)
+    qn = qn / np.linalg.norm(qn, axis=-1, keepdims=True)
+    spec = keep_out.cones_of(problem)
+    ys, active = keep_out.obstacle_vectors(spec, qn)
+    margins = keep_out.margins(spec, qn)
+    margins[~np.isfinite(margins)] = np.nan  # inactive: +inf in the judge's geometry
     length = FAN_FRACTION * spacing(positions)
     for k, cone in enumerate(cones):
         strips, cams = [], []
-        cam_body = np.asarray(problem.spacecraft[cone.i].cameras[cone.camera], float)
+        cam_body = np.asarray(spec.camera[k], float)
         for s in range(K):
-            y = obstacle_vector(problem, cone, q[s])
-            cam = rotate(q[s, cone.i], cam_body)
+            cam = rotate(qn[s, cone.i], cam_body)
             cams.append([cam * length * 1.2])
-            if y is None:
+            if not active[s, k]:
                 strips.append([])
                 continue
-            margins[s, k] = np.arccos(np.clip(cam @ y, -1.0, 1.0)) - cone.angle
-            strips.append(cone_fan(positions[cone.i], y, cone.angle, length))
+            strips.append(cone_fan(positions[cone.i], ys[s, k], cone.angle, length))
         path = entity(root, "cones", k)
         lengths = [len(st) for st in strips]
         rec.send_columns(path, indexes=[time_column(t)], columns=rr.LineStrips3D.columns(
