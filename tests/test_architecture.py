@@ -159,7 +159,11 @@ def test_no_import_cycles():
 
 
 @pytest.mark.parametrize("a,b", [("planners", "metrics"), ("metrics", "planners"),
-                                 ("metrics", "formulations"), ("metrics", "safety")])
+                                 ("metrics", "formulations"), ("metrics", "safety"),
+                                 # a recording shows what the judge measured, with its
+                                 # geometry, never a planner's
+                                 ("record", "planners"), ("record", "formulations"),
+                                 ("record", "safety")])
 def test_the_judge_and_the_planners_are_independent(a, b):
     bad = [f"{m} imports {t}" for m, ts in GRAPH.items() if _top(m) == a
            for t, _, _ in ts if _top(t) == b]
