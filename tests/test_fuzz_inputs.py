@@ -156,6 +156,10 @@ def test_fuzz_many_capped_runs(runner):
     assert all(r.verdict == "ok" for r in runs), _failures(runs)
 
 
+#: The time limit of the over-memory run below, seconds (it dies at the cap in about one).
+LONG_LIMIT_S = 60.0
+
+
 def test_the_runner_sees_each_kind_of_failure(tmp_path):
     """The capped runner and its judge catch what the fuzz tests fail on: a run past its
     timeout is a hang, a run that allocates past the cap is over the limit, a user's file
@@ -168,7 +172,9 @@ def test_the_runner_sees_each_kind_of_failure(tmp_path):
     raw = (Path(__file__).resolve().parent.parent / "problems" / "head_on_2.toml").read_bytes()
     with CappedRunner(tmp_path / "small", memory_bytes=300_000_000) as small:
         small.env["TRAJOPT_MAX_MEMORY_GB"] = "1000"  # let the estimate through: the cap acts
-        run = small.fuzz("solve", "long flight", long_flight())
+        # a limit the run never comes near: the memory cap must act, not the time limit
+        # (at 3 s a loaded machine can stop the plan before the flight allocates)
+        run = small.fuzz("solve", "long flight", long_flight(), time_limit_s=LONG_LIMIT_S)
         assert run.verdict == "over_limit", (run.rc, run.stderr[-300:])
         job = small.job()
         (job / "p.toml").write_bytes(raw)
