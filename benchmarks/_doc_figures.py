@@ -265,9 +265,9 @@ def _sphere_nlp_formations(text: str) -> str:
 @block("sphere-scp-200", "docs/sphere.md", ("airspace",))
 def _sphere_scp_200(text: str) -> str:
     t = table_with(section(text, "airspace"), "airspace", "method", "notes")
-    rows = [r for r in t if r["airspace"].startswith("200 (seed") and r["method"] == "nlp"]
+    rows = [r for r in t if r["airspace"].startswith("200 (seed") and r["method"] == "scp"]
     if not rows:
-        raise KeyError("no nlp rows for 200 aircraft in the airspace section")
+        raise KeyError("no scp rows for 200 aircraft in the airspace section")
     its = [_in_prose(r["notes"], r"(\d+/\d+) iterations accepted", "iterations") for r in rows]
     var = [num(_in_prose(r["notes"], r"(\d+) variables", "variables")) for r in rows]
     return (f"at 200 aircraft ({int(min(var)):,}–{int(max(var)):,} variables) the time "

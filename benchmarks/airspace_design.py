@@ -132,7 +132,7 @@ def main() -> None:
         "[method]",
         'default = "relax"',
         "",
-        "[method.nlp]",
+        "[method.scp]",
         "time_budget = 20.0         # s: the SCP (an anytime method) keeps its best feasible plan",
     ]
     for f in flights:

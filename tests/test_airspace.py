@@ -162,10 +162,10 @@ def test_filter_mode_needs_goals():
     assert e.value.field == "method.relax.mode"
 
 
-# -- the horizon method: nlp with solver = "scp" (OSQP) --------------------------------------
+# -- the horizon method for airspaces: scp (OSQP) -------------------------------------------
 def test_scp_horizon_is_feasible_on_the_arcs_and_shortens_the_seed():
     p = airspace(16, seed=2)
-    r = trajopt.solve(p, "nlp", scp_iterations=4)
+    r = trajopt.solve(p, "scp", max_iter=4)
     st = r.stats
     assert st["solver"] == "scp-osqp" and st["iterations"] >= 1
     assert r.summary["status"] == "reached" and r.summary["collisions"] == 0
@@ -189,22 +189,41 @@ def test_scp_resampling_keeps_the_motion():
     assert np.allclose(Y[7], slerp(X[1], X[2], 0.4))
 
 
-@pytest.mark.parametrize("opts, field", [
-    (dict(solver="gurobi"), "method.nlp.solver"),
-    (dict(stride=0), "method.nlp.stride"),
-    (dict(time_budget=0.0), "method.nlp.time_budget"),
+@pytest.mark.parametrize("method, opts, field", [
+    ("nlp", dict(solver="gurobi"), "method.nlp.solver"),
+    ("nlp", dict(solver="scp"), "method.nlp.solver"),  # an algorithm is a method, not a value
+    ("scp", dict(stride=0), "method.scp.stride"),
+    ("scp", dict(max_iter=0), "method.scp.max_iter"),
+    ("scp", dict(time_budget=0.0), "method.scp.time_budget"),
 ])
-def test_scp_options_are_validated(opts, field):
+def test_scp_options_are_validated(method, opts, field):
     with pytest.raises(ProblemError) as e:
-        trajopt.solve("atc_frankfurt_sector", "nlp", **opts)
+        trajopt.solve("atc_frankfurt_sector", method, **opts)
     assert e.value.field == field
 
 
-def test_scp_refuses_cones_and_formations():
+def test_scp_declines_cones_and_formations():
     for name in ("sphere_no_fly_zones", "sphere_formation_4"):
         with pytest.raises(ProblemError) as e:
-            trajopt.solve(name, "nlp", solver="scp")
-        assert e.value.field == "method.nlp.solver"
+            trajopt.solve(name, "scp")
+        assert e.value.field == "method.scp" and "--method relax" in e.value.fix
+
+
+def test_nlp_declines_an_airspace_and_names_scp():
+    """Ipopt over every pair does not finish an airspace: ``nlp`` (solver auto) declines a
+    reconfiguration of more than AUTO_IPOPT_MAX_N vehicles, naming ``scp``; compare lists
+    it as declined and runs relax and scp; an explicit solver = "ipopt" is taken."""
+    from trajopt.planners.sphere_nlp import AUTO_IPOPT_MAX_N
+
+    p = airspace(AUTO_IPOPT_MAX_N + 1, seed=2)
+    with pytest.raises(ProblemError) as e:
+        trajopt.solve(p, "nlp")
+    assert e.value.field == "method.nlp" and "--method scp" in e.value.fix
+    checked = trajopt.api.check(p)
+    assert list(checked.declined) == ["nlp"] and {"relax", "scp"} <= set(checked.options)
+    assert "nlp" in trajopt.api.check(p, ["nlp"], options={"nlp": {"solver": "ipopt"}}).options
+    small = airspace(AUTO_IPOPT_MAX_N, seed=2)
+    assert "nlp" in trajopt.api.check(small, ["nlp"]).options
 
 
 # -- the bundled airspace ---------------------------------------------------------------------

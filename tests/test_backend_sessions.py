@@ -153,7 +153,7 @@ SCP_ITERATIONS = 4
 
 
 def test_sphere_scp_qps_are_counted() -> None:
-    r = trajopt.solve(_airspace(16, 2), "nlp", scp_iterations=SCP_ITERATIONS)
+    r = trajopt.solve(_airspace(16, 2), "scp", max_iter=SCP_ITERATIONS)
     assert r.stats["solver"] == "scp-osqp"
     assert r.stats["iterations"] == SCP_ITERATIONS
     # one QP per iteration, two when the first is infeasible (tight contacts frozen)
@@ -167,7 +167,7 @@ def test_osqp_faults_reach_the_sphere_scp(fault: dict) -> None:
     relax filter's feasible knots) and still reaches, every failure counted."""
     p = _airspace(16, 2)
     with inject("osqp", **fault) as f:
-        r = trajopt.solve(p, "nlp", scp_iterations=SCP_ITERATIONS)
+        r = trajopt.solve(p, "scp", max_iter=SCP_ITERATIONS)
     st = r.stats
     assert f.hits == SCP_ITERATIONS == st["iterations"]
     assert st["accepted"] == 0 and st["objective"] == st["seed_objective"]

@@ -41,7 +41,7 @@ from trajopt.models.result import Guarantee, Outcome, Result, Status
 #: must keep cameras out of each other's cones; a tracked flight with gusts.
 STANDARD: dict[str, tuple[str, ...]] = {
     "positions": ("head_on_2", "cross_path_3d_4"),
-    "sphere": ("sphere_no_fly_zones",),
+    "sphere": ("sphere_no_fly_zones", "atc_frankfurt_sector"),  # cones; an airspace
     "attitudes": ("att_4_5_2_avoid_same_frame",),
     "tracking": ("track_half_pitch_gusts",),
 }
@@ -52,10 +52,16 @@ SPENT_LIMIT_S = 1e-9
 TIMING_SUFFIXES = ("_ms", "_s")
 
 
+def _takers(problem: str) -> list[str]:
+    """The methods that take ``problem`` with its file's options (the others decline it
+    before any work, as ``trajopt compare`` lists them)."""
+    return list(trajopt.api.check(problem).options)
+
+
 def _cases() -> list[Any]:
     return [pytest.param(problem, m.name, id=f"{m.family}-{m.name}-{problem}")
-            for family in families.names() for m in planners.methods(family)
-            for problem in STANDARD.get(family, ())]
+            for family in families.names() for problem in STANDARD.get(family, ())
+            for m in planners.methods(family) if m.name in _takers(problem)]
 
 
 CASES = _cases()
@@ -97,6 +103,9 @@ def test_every_registered_family_has_standard_problems_and_methods():
         assert planners.methods(family), f"family '{family}' has no registered method"
         for name in STANDARD[family]:
             assert trajopt.load(name).family == family
+        taken = {m for name in STANDARD[family] for m in _takers(name)}
+        for m in planners.methods(family):  # every method meets the contract somewhere
+            assert m.name in taken, f"no standard problem of '{family}' is taken by {m.name}"
 
 
 def test_every_method_declares_the_contract():

@@ -202,11 +202,11 @@ def test_unknown_nlp_solver_names_the_field_and_the_solvers(problem: str) -> Non
         trajopt.solve(problem, "nlp", solver="clarabel")
 
 
-def test_sphere_nlp_solver_takes_its_modes_and_the_nlp_backends() -> None:
+def test_sphere_nlp_solver_takes_auto_and_the_nlp_backends() -> None:
     with pytest.raises(ProblemError) as e:
         trajopt.solve("sphere_formation_4", "nlp", solver="gurobi")
     assert e.value.field == "method.nlp.solver"
-    assert "auto, scp, ipopt" in str(e.value) and "sqpmethod" in str(e.value)
+    assert "auto, ipopt" in str(e.value) and "sqpmethod" in str(e.value)
 
 
 def test_sqpmethod_plans_a_positions_problem_and_is_counted_under_its_name() -> None:

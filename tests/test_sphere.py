@@ -52,7 +52,8 @@ def test_every_sphere_problem_is_bundled():
             "sphere_no_fly_zones", "atc_frankfurt_sector"} <= set(SPHERE)
 
 
-@pytest.mark.parametrize("name, method", [(n, m) for n in SPHERE for m in ("relax", "nlp")
+@pytest.mark.parametrize("name, method", [(n, m) for n in SPHERE
+                                           for m in trajopt.api.check(n).options
                                            if not (m == "nlp" and n in SLOW_NLP)])
 def test_bundled_problem_is_reached_without_violation(solved, name, method):
     r = solve(solved, name, method)
@@ -326,10 +327,14 @@ def test_unknown_solver_is_reported():
         trajopt.solve("sphere_formation_4", "relax", solver="nosuchsolver")
 
 
-def test_compare_runs_both_methods(solved):
-    rs = trajopt.compare("sphere_formation_4")
-    assert [r.method for r in rs] == ["relax", "nlp"]
-    assert all(r.summary["status"] == "reached" for r in rs)
+def test_compare_runs_every_method_and_reports_a_decline(solved):
+    """A formation: relax and nlp reach; scp (reconfigurations only) declines, its result
+    an ``error`` saying it was rejected before any work."""
+    by = {r.method: r for r in trajopt.compare("sphere_formation_4")}
+    assert list(by) == ["relax", "nlp", "scp"]
+    assert by["relax"].summary["status"] == by["nlp"].summary["status"] == "reached"
+    assert by["scp"].summary["status"] == "error"
+    assert by["scp"].message.startswith("rejected: ")
 
 
 def test_sampling_a_result_stays_on_the_sphere(solved):

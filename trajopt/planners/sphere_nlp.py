@@ -22,49 +22,42 @@ from trajopt.maths.sphere_geometry import normalize
 from trajopt.models.result import Guarantee, Outcome, Result
 from trajopt.planners import Method, check_range, nlp_backend, outcome_of, register
 from trajopt.planners._sphere_filter import rotation_phase
-from trajopt.planners._sphere_scp import scp_run
 from trajopt.planners.sphere_relax import make_result
 
-#: ``solver = "auto"`` uses Ipopt up to this many vehicles, the SCP beyond (reconfigure).
+#: ``solver = "auto"`` (Ipopt) declines reconfigurations of more than this many vehicles
+#: without keep-out cones (airspaces): Ipopt over every pair did not finish 30 aircraft in
+#: 600 s (issue 27); method ``scp`` plans them. ``solver = "ipopt"`` runs it anyway.
 AUTO_IPOPT_MAX_N = 12
-#: The values of ``solver`` besides the NLP backends (``ipopt``, ...: trajopt.backends).
-MODES = ("auto", "scp")
+#: The value of ``solver`` besides the NLP backends (``ipopt``, ...: trajopt.backends).
+AUTO = "auto"
 
 
 def solvers() -> tuple[str, ...]:
-    """Every value ``solver`` takes: ``auto``, ``scp`` and the installed NLP backends."""
-    return MODES + tuple(b.name for b in backends("nlp"))
+    """Every value ``solver`` takes: ``auto`` and the installed NLP backends."""
+    return (AUTO,) + tuple(b.name for b in backends("nlp"))
 
 
-def chosen_solver(p: SphereProblem, options: dict[str, Any]) -> str:
-    """``scp`` or the NLP backend to use (``ipopt``, ...): ``auto`` is the SCP for
-    reconfigurations of more than :data:`AUTO_IPOPT_MAX_N` vehicles without keep-out cones
-    (airspaces), Ipopt otherwise."""
+def chosen_solver(options: dict[str, Any]) -> str:
+    """The NLP backend to use: ``auto`` is Ipopt."""
     s = str(options["solver"])
-    if s == "auto":
-        return ("scp" if p.protocol == "reconfigure" and p.n > AUTO_IPOPT_MAX_N
-                and not p.obstacles else "ipopt")
-    return s
+    return "ipopt" if s == AUTO else s
+
+
+def airspace_sized(p: SphereProblem) -> bool:
+    """Whether ``p`` is a reconfiguration of more than :data:`AUTO_IPOPT_MAX_N` vehicles
+    without keep-out cones: ``solver = "auto"`` declines it (method ``scp`` plans it)."""
+    return p.protocol == "reconfigure" and p.n > AUTO_IPOPT_MAX_N and not p.obstacles
 
 
 def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result:
-    """Horizon NLP with exact constraints (Ipopt), or for airspaces sequential convex
-    programming on OSQP (:mod:`trajopt.planners._sphere_scp`).
+    """Horizon NLP with exact constraints (Ipopt).
 
     Options: ``knots`` (horizon N; 0 chooses it from the longest route and the step
     bound), ``max_iter`` (Ipopt iterations), ``formation_weight`` (w_f); ``solver``
-    (``auto``, ``scp``, or an NLP backend: ``ipopt``, ``sqpmethod``), ``stride`` (SCP
-    knots every stride steps), ``scp_iterations`` (most SCP iterations), ``time_budget``
-    (s after which the SCP returns its best feasible iterate).
+    (``auto``: Ipopt, or an NLP backend: ``ipopt``, ``sqpmethod``).
     """
     t0 = time.perf_counter()
-    if chosen_solver(p, options) == "scp":
-        outcome, X, stats, message = scp_run(
-            p, {"stride": options["stride"], "max_iter": options["scp_iterations"],
-                "time_budget": options["time_budget"]}, progress)
-        stats["steps"] = X.shape[0] - 1
-        return make_result(p, "nlp", outcome, X, time.perf_counter() - t0, stats, message)
-    backend = nlp_backend("nlp", {"solver": chosen_solver(p, options)})
+    backend = nlp_backend("nlp", {"solver": chosen_solver(options)})
     prob = fn.build(p, knots=int(options["knots"]),
                     formation_weight=float(options["formation_weight"]))
     progress.start(None, f"{p.name} nlp")
@@ -99,39 +92,31 @@ def validate(p: SphereProblem, options: dict[str, Any]) -> None:
                            fix="formation_weight = 10.0")
     if options["solver"] not in solvers():
         raise ProblemError(f"solver '{options['solver']}' is not one of "
-                           f"{', '.join(solvers())} (auto, scp, or an installed NLP "
-                           "backend)", field="method.nlp.solver", fix='solver = "auto"')
-    if options["solver"] == "scp" and (p.protocol != "reconfigure" or p.obstacles):
-        raise ProblemError("solver 'scp' plans reconfigurations without keep-out cones",
-                           field="method.nlp.solver", fix='solver = "ipopt"')
-    if not options["time_budget"] > 0:
-        raise ProblemError("time_budget must be > 0 s", field="method.nlp.time_budget",
-                           fix="time_budget = 40.0")
-    for key, hi, example in (("knots", 100000, 0), ("max_iter", 100000, 3000),
-                             ("stride", 100, 2), ("scp_iterations", 10000, 30)):
+                           f"{', '.join(solvers())} (auto, or an installed NLP backend)",
+                           field="method.nlp.solver", fix='solver = "auto"')
+    for key, hi, example in (("knots", 100000, 0), ("max_iter", 100000, 3000)):
         check_range("nlp", options, key, hi=hi, example=example,
                     why="a bound on the size of the program")
-    if chosen_solver(p, options) != "scp":
-        from trajopt.core.limits import check_memory, grid_bytes
+    if options["solver"] == AUTO and airspace_sized(p):
+        raise ProblemError(f"Ipopt over every pair does not finish reconfigurations of "
+                           f"more than {AUTO_IPOPT_MAX_N} vehicles (an airspace of "
+                           f"{p.n}; 30 aircraft took over 600 s)", field="method.nlp",
+                           fix='--method scp (the horizon method for airspaces), or '
+                           '[method.nlp] solver = "ipopt" to run Ipopt anyway')
+    from trajopt.core.limits import check_memory, grid_bytes
 
-        knots = int(options["knots"]) or fn.horizon(p)
-        edges = int(np.count_nonzero(p.graph.adjacency))
-        rows = p.n * (1 + len(p.obstacles)) + edges + p.n * (p.n - 1) // 2
-        check_memory(grid_bytes(knots, rows, 250),  # about 2 kB per constraint and knot
-                     f"the NLP's {knots} knots x {rows} constraints", file=p.source,
-                     field="method.nlp", fix="lower knots, or raise "
-                     "consensus.max_step (knots = 0 takes the route over the step bound)")
-    for key in ("stride", "scp_iterations"):
-        if options[key] < 1:
-            raise ProblemError(f"{key} must be >= 1", field=f"method.nlp.{key}",
-                               fix=f"{key} = 3")
+    knots = int(options["knots"]) or fn.horizon(p)
+    edges = int(np.count_nonzero(p.graph.adjacency))
+    rows = p.n * (1 + len(p.obstacles)) + edges + p.n * (p.n - 1) // 2
+    check_memory(grid_bytes(knots, rows, 250),  # about 2 kB per constraint and knot
+                 f"the NLP's {knots} knots x {rows} constraints", file=p.source,
+                 field="method.nlp", fix="lower knots, or raise "
+                 "consensus.max_step (knots = 0 takes the route over the step bound)")
 
 
 #: The method (found by :data:`trajopt.planners.METHODS`).
 METHOD = register(Method(
     "sphere", "nlp", run, defaults={"knots": 0, "max_iter": 3000, "formation_weight": 10.0,
-    "solver": "auto", "stride": 2, "scp_iterations": 30,
-    "time_budget": 40.0},
-    priority=20, description="Ipopt over a horizon: exact |x| = 1 and exact angles "
-    "(airspaces: sequential convex programming on OSQP)",
+    "solver": AUTO},
+    priority=20, description="Ipopt over a horizon: exact |x| = 1 and exact angles",
     validate=validate, guarantee=Guarantee.SEPARATION))

@@ -1,5 +1,7 @@
-"""``nlp`` with ``solver = "scp"``: sequential convex programming on OSQP over the
-whole horizon, for reconfigurations of airspace size (:mod:`trajopt.formulations.sphere_scp`).
+"""Method ``scp`` of the sphere family: sequential convex programming on OSQP over the
+whole horizon, for reconfigurations of airspace size (:mod:`trajopt.formulations.sphere_scp`;
+the horizon method that scales to hundreds of aircraft, where ``nlp``'s Ipopt over every
+pair does not).
 
 1. **Seed**: the ``relax`` filter (:mod:`trajopt.planners._sphere_filter`) run with steps
    of 0.9 ``stride`` δ: its samples are knots whose great-circle arcs keep every
@@ -10,7 +12,7 @@ whole horizon, for reconfigurations of airspace size (:mod:`trajopt.formulations
    accepted only if it passes the exact check (knot steps <= stride δ, certified pair
    bound >= β on every arc) *and* shortens the paths; otherwise ρ is halved. Every
    accepted iterate is feasible, so the result is, whenever the iterations stop (after
-   ``scp_iterations``, on a relative gain below 1e-3, or once ``time_budget`` seconds
+   ``max_iter``, on a relative gain below 1e-3, or once ``time_budget`` seconds
    have passed: the SCP is an anytime method).
 3. **Output**: each knot interval is cut into ``stride`` equal pieces of its arc (the same
    continuous motion), so samples are dt apart and steps at most δ.
@@ -26,12 +28,15 @@ from typing import Any
 import numpy as np
 
 from trajopt.backends import SolveStatus, open_session
+from trajopt.core.errors import ProblemError
 from trajopt.core.progress import Progress
 from trajopt.families.sphere import SphereProblem
 from trajopt.formulations import sphere_scp as fsc
 from trajopt.maths.sphere_geometry import angle
-from trajopt.models.result import Outcome
+from trajopt.models.result import Guarantee, Outcome, Result
+from trajopt.planners import Method, check_range, register
 from trajopt.planners._sphere_filter import filter_run
+from trajopt.planners.sphere_relax import make_result
 from trajopt.safety.sphere import PAIR_PAD
 
 #: The backend of each iteration's QP (one with the registry's session capability).
@@ -128,3 +133,41 @@ def scp_run(p: SphereProblem, options: dict[str, Any], progress: Progress
     progress.close()
     stats["objective"] = J
     return Outcome.CONVERGED, fsc.resample(X, stride), stats, ""
+
+
+#: Option defaults: knots every ``stride`` steps, at most ``max_iter`` SCP iterations, an
+#: anytime stop after ``time_budget`` seconds with the best feasible iterate.
+DEFAULTS = {"stride": 2, "max_iter": 30, "time_budget": 40.0}
+
+
+def run(p: SphereProblem, options: dict[str, Any], progress: Progress) -> Result:
+    """Sequential convex programming on OSQP over the horizon (module docstring), from a
+    feasible filter seed; every accepted iterate keeps every separation on the arcs."""
+    t0 = time.perf_counter()
+    outcome, X, stats, message = scp_run(p, options, progress)
+    stats["steps"] = X.shape[0] - 1
+    return make_result(p, "scp", outcome, X, time.perf_counter() - t0, stats, message)
+
+
+def validate(p: SphereProblem, options: dict[str, Any]) -> None:
+    """The SCP plans reconfigurations (every vehicle to its goal) without keep-out cones:
+    any other problem is declined (the field ``method.scp``); option values in range."""
+    if p.protocol != "reconfigure" or p.obstacles:
+        why = (f"a {p.protocol}" if p.protocol != "reconfigure"
+               else "a reconfiguration with keep-out cones")
+        raise ProblemError(f"the SCP plans reconfigurations without keep-out cones, and "
+                           f"this is {why}", field="method.scp",
+                           fix="--method relax or --method nlp")
+    for key, hi in (("stride", 100), ("max_iter", 10000)):
+        check_range("scp", options, key, lo=1, hi=hi, example=DEFAULTS[key],
+                    why="a bound on the size of the program")
+    check_range("scp", options, "time_budget", lo=0.0, lo_open=True,
+                example=DEFAULTS["time_budget"])
+
+
+#: The method (found by :data:`trajopt.planners.METHODS`).
+METHOD = register(Method(
+    "sphere", "scp", run, defaults=DEFAULTS, priority=30,
+    description="sequential convex programming over a horizon (bisector caps, trust "
+    "region, a feasible filter seed), OSQP; reconfigurations without cones (airspaces)",
+    validate=validate, guarantee=Guarantee.SEPARATION))
