@@ -309,6 +309,17 @@ _REGISTRY: Registry[Backend] = Registry("solver backend", __name__)
 _AVAILABLE: dict[str, bool] = {}  #: ``available()`` of each backend, asked once per process
 
 
+def installed(package: str) -> Callable[[], bool]:
+    """A :attr:`Backend.available` for an adapter whose solver is the Python package
+    ``package``: whether it can be imported here (found, not imported)."""
+    import importlib.util
+
+    def available() -> bool:
+        return importlib.util.find_spec(package) is not None
+
+    return available
+
+
 def _available(b: Backend) -> bool:
     """``b.available()``, cached: whether a solver is installed does not change while
     trajopt runs, and finding out costs tens of microseconds per ask (the per-step

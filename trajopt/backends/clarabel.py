@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import importlib.util
 from typing import Any
 
 import numpy as np
@@ -14,6 +13,7 @@ from trajopt.backends import (
     Solution,
     SolveStatus,
     finish_conic,
+    installed,
     register,
     time_capped,
     upper_triangle,
@@ -32,10 +32,6 @@ _STATUS = {
     "NumericalError": SolveStatus.ERROR,
     "InsufficientProgress": SolveStatus.INACCURATE,
 }
-
-
-def _available() -> bool:
-    return importlib.util.find_spec("clarabel") is not None
 
 
 @functools.cache
@@ -82,5 +78,5 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> Solution:
 
 
 register(Backend(name="clarabel", kind="conic",
-                 cones=frozenset({"zero", "nonneg", "soc", "psd"}), available=_available,
+                 cones=frozenset({"zero", "nonneg", "soc", "psd"}), available=installed("clarabel"),
                  solve=solve, description="Clarabel interior-point conic solver (PSD cones)"))

@@ -14,7 +14,6 @@ Two entry points:
 
 from __future__ import annotations
 
-import importlib.util
 from typing import Any
 
 import numpy as np
@@ -27,6 +26,7 @@ from trajopt.backends import (
     SolveStatus,
     finish,
     finish_conic,
+    installed,
     register,
     time_capped,
     upper_triangle,
@@ -47,10 +47,6 @@ _STATUS = {
 #: Settings of every solve unless the caller overrides them.
 DEFAULT_SETTINGS: dict[str, Any] = {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6,
                                     "polishing": False, "max_iter": 4000}
-
-
-def _available() -> bool:
-    return importlib.util.find_spec("osqp") is not None
 
 
 def status_of(raw: str) -> SolveStatus:
@@ -263,5 +259,5 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> Solution:
 
 
 register(Backend(name="osqp", kind="conic", cones=frozenset({"zero", "nonneg"}),
-                 available=_available, solve=solve, session=open_session,
+                 available=installed("osqp"), solve=solve, session=open_session,
                  description="OSQP operator-splitting QP solver (linear constraints)"))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 from typing import Any
 
 import numpy as np
@@ -14,6 +13,7 @@ from trajopt.backends import (
     Solution,
     SolveStatus,
     finish_conic,
+    installed,
     register,
     svec_indices,
     time_capped,
@@ -28,10 +28,6 @@ _STATUS = {
     "unbounded": SolveStatus.UNBOUNDED,
     "unbounded_inaccurate": SolveStatus.UNBOUNDED,
 }
-
-
-def _available() -> bool:
-    return importlib.util.find_spec("scs") is not None
 
 
 def _scs_psd_permutation(n: int) -> np.ndarray:
@@ -94,5 +90,5 @@ def solve(program: ConicProgram, options: dict[str, Any]) -> Solution:
 
 
 register(Backend(name="scs", kind="conic", cones=frozenset({"zero", "nonneg", "soc", "psd"}),
-                 available=_available, solve=solve,
+                 available=installed("scs"), solve=solve,
                  description="SCS splitting conic solver (PSD cones)"))
