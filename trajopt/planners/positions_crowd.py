@@ -69,6 +69,9 @@ DEFAULTS: dict[str, Any] = {
     "speed_spread": 0.0,
     "yield_steps": 4.0,
     "unstick_side": "auto",
+    "slide": 0.5,
+    "stuck_steps_decentralized": 50,
+    "sensing_range": 0.0,
 }
 
 #: The smallest weight :meth:`_Crowd.weights` gives (a vehicle at its target): small
@@ -130,18 +133,43 @@ def _right(g: np.ndarray) -> np.ndarray:
     return r / np.maximum(np.linalg.norm(r, axis=1, keepdims=True), 1e-300)
 
 
+def _check_decentralized(p: PositionsProblem, o: dict[str, Any], reach: float) -> None:
+    """Reject the decentralized options ``crowd`` cannot run with: a ``slide`` outside
+    [0, 1], a ``stuck_steps_decentralized`` below 1, and a ``sensing_range`` (metres)
+    shorter than ``reach``, the distance within which the safety layer must see every
+    neighbour that can meet this step (any shorter, and a vehicle could step into one it
+    does not see)."""
+    for key, lo, hi, example in (("slide", 0.0, 1.0, 0.5),
+                                 ("stuck_steps_decentralized", 1, 10**7, 50),
+                                 ("sensing_range", 0.0, 1e6, 0.0)):
+        check_range("crowd", o, key, lo=lo, hi=hi, example=example)
+    rng = o["sensing_range"]
+    if o["mode"] == "decentralized" and rng and rng < reach:
+        raise ProblemError(
+            f"is {rng:g} m, shorter than the safety layer's reach {reach:.4g} m "
+            "(2 max(r* + E) + 2 max_step: a neighbour closer than that can meet a vehicle "
+            "this step, so the vehicle must sense it)", file=p.source,
+            field="method.crowd.sensing_range",
+            fix=f"use sensing_range >= {reach:.4g}, or 0 (automatic)")
+
+
 class _Crowd:
     """State of one run: targets, progress counters, the safety layer."""
 
     def __init__(self, p: PositionsProblem, o: dict[str, Any]) -> None:
         self.p, self.o = p, o
+        decentral = o["mode"] == "decentralized"
         self.s = p.step_limits
         self.r = p.kept_radii  # r* + E (a kept margin) or r* (detection width)
         lateral = o["lateral_weight_3d" if p.starts.shape[1] == 3 else "lateral_weight"]
         self.guard = SafetyFilter(self.r, self.s, p.obstacles, mode=o["mode"],
                                   lateral_weight=lateral,
                                   qp_settings=QP_SETTINGS_3D if p.starts.shape[1] == 3
-                                  else None)
+                                  else None,
+                                  slide=o["slide"] if decentral else 0.0)
+        _check_decentralized(p, o, self.guard.reach())
+        #: steps without progress before the breaker turns (decentralized: its own count)
+        self._stuck_steps = o["stuck_steps_decentralized" if decentral else "stuck_steps"]
         # cruise speeds spread over [1 - speed_spread, 1] (golden-ratio sequence), so that
         # vehicles bound for one point do not all arrive there together
         self.speed = 1.0 - o["speed_spread"] * ((np.arange(p.n) * 0.6180339887498949) % 1.0)
@@ -158,8 +186,13 @@ class _Crowd:
         #: default of centralized mode, whose jams turn together; ``auto``: by mode)
         side = o["unstick_side"]
         self._free_unstick = side == "free" or (side == "auto" and o["mode"] == "decentralized")
-        #: the k-d tree's radius, and the layer's (a little more: its own test is exact)
+        #: the k-d tree's radius, and the layer's (a little more: its own test is exact);
+        #: decentralized with a ``sensing_range``: what a vehicle senses, no more (the
+        #: right-hand rule's look-ahead is cut to it)
         self._search = max(self._ahead, self.guard.reach())
+        if decentral and o["sensing_range"]:
+            self._search = float(o["sensing_range"])
+            self._ahead = min(self._ahead, self._search)
         self._guard_sq = (self.guard.reach() * (1 + 1e-9)) ** 2
 
     def set_targets(self, target: np.ndarray) -> None:
@@ -201,7 +234,7 @@ class _Crowd:
         # 1.25 steps a turn of 60 deg comes closer by less than the progress, and at
         # d = one step not at all (an equilateral triangle), so a stuck vehicle whose
         # turned steps pass would circle its target for ever
-        stuck = (self.stuck >= self.o["stuck_steps"]) & (dist > NO_UNSTICK_STEPS * self._cruise)
+        stuck = (self.stuck >= self._stuck_steps) & (dist > NO_UNSTICK_STEPS * self._cruise)
         angle[stuck] = self._unstick
         self.stats["turned"] += int(ahead.sum())
         self.stats["unstuck"] += int(stuck.sum())
@@ -234,10 +267,13 @@ class _Crowd:
             perp = r - along[:, None] * gb
             pn = np.linalg.norm(perp, axis=1)
             R = self.r[a] + self.r[b]
-            # a is in b's way: ahead of b, before b's target, closer to b's line than
-            # the pair's kept distance
-            way = ((along > 0) & (along < dist[b] + R) & (pn < R) & (w[a] < w[b])
-                   & (length[b] > 0))
+            # a is in b's way: ahead of b and closer to b's path (the segment from x_b
+            # to b's target) than the pair's kept distance (beyond the target it is
+            # not: targets are kept apart, and a vehicle resting on its target next to
+            # b's made way and came back in turn, for ever)
+            t = np.minimum(along, dist[b])
+            off = np.linalg.norm(r - t[:, None] * gb, axis=1)
+            way = ((along > 0) & (off < R) & (w[a] < w[b]) & (length[b] > 0))
             if not way.any():
                 continue
             a, r, gb, perp, pn = a[way], r[way], gb[way], perp[way], pn[way]

@@ -75,6 +75,11 @@ CAP_SLACK = 1e-3
 CAP_FACETS = {2: np.array([0, POLYGON_SIDES - 1]),
               3: np.argsort(-ICO_NORMALS[:, 2], kind="stable")[:5]}
 
+#: Decentralized sliding (``slide``): the step of most progress is found as the projection
+#: of the desired step times this factor (dimensionless; the nearest feasible point of a
+#: far point maximises the progress, within |p|^2 / (2 SLIDE_FAR) of the best, metres^2).
+SLIDE_FAR = 100.0
+
 #: The backend of the layer's QP (one with the registry's session capability).
 QP_BACKEND = "osqp"
 
@@ -116,7 +121,7 @@ class SafetyFilter:
     def __init__(self, radii: np.ndarray, max_step: np.ndarray,
                  obstacles: Sequence[Obstacle] = (), margin: float = 1e-9,
                  mode: str = "centralized", lateral_weight: float = 0.0,
-                 qp_settings: dict | None = None) -> None:
+                 qp_settings: dict | None = None, slide: float = 0.0) -> None:
         if mode not in ("centralized", "decentralized"):
             raise ValueError(f"mode '{mode}': centralized or decentralized")
         self.r = np.asarray(radii, float).copy()
@@ -127,6 +132,7 @@ class SafetyFilter:
         self.margin = float(margin)
         self.mode = mode
         self.lateral = float(lateral_weight)
+        self.slide = float(slide)
         self.scale = float(self.s.max())
         self.buffer = QP_BUFFER * self.scale
         #: the QP kept across steps (the registry's OSQP session: vetted, counted,
@@ -139,7 +145,7 @@ class SafetyFilter:
         self._weights: np.ndarray | None = None  # the objective's weights of this call
         self._tri_pattern: tuple | None = None  # P's pattern with a lateral weight
         self.stats = {"qp_solves": 0, "qp_failed": 0, "qp_fallbacks": 0,
-                      "scaled_groups": 0, "stopped_groups": 0, "pairs": 0}
+                      "scaled_groups": 0, "stopped_groups": 0, "pairs": 0, "slid": 0}
         #: every QP's outcome (:class:`~trajopt.backends.SolveStatus` value -> count);
         #: ``infeasible`` with the buffer is re-solved without it (docs/positions.md)
         self.outcomes: dict[str, int] = {}
@@ -434,17 +440,40 @@ class SafetyFilter:
         p = u0[active]
         out = np.zeros_like(p)
         todo = np.ones(len(active), bool)
+        B = np.zeros((len(active), m))  # the bounds each vehicle's answer met
         for bounds in (rows.bb[use], np.minimum(rows.bb[use], rows.b[use])):
             b = np.repeat(-1e3 * s[:, None], m, axis=1)
             b[owner, slot] = bounds
             idx = np.flatnonzero(todo)
             sol, ok = project(p[idx], A[idx], b[idx], valid[idx], s[idx])
             out[idx[ok]] = sol[ok]
+            B[idx[ok]] = b[idx[ok]]
             todo[idx[ok]] = False
             if count:
                 self.stats["qp_solves"] += len(idx)
             if not todo.any():
                 break
+        if self.slide and count:
+            out = self._slide(p, out, A, B, valid, ~todo)
+        return out
+
+    def _slide(self, p: np.ndarray, out: np.ndarray, A: np.ndarray, B: np.ndarray,
+               valid: np.ndarray, solved: np.ndarray) -> np.ndarray:
+        """Decentralized sliding: a vehicle whose nearest step ``out`` is shorter than
+        ``slide`` times its desired step ``p`` takes instead the step of most
+        progress along ``p`` within the same program (no longer than ``p``): the
+        projection of a far point ``SLIDE_FAR p`` (for a far point the nearest feasible
+        point maximises the progress ``p . u``, ties broken by nearness)."""
+        lp = np.linalg.norm(p, axis=1)
+        lo = np.linalg.norm(out, axis=1)
+        idx = np.flatnonzero(solved & (lp > 0) & (lo < self.slide * lp))
+        if not len(idx):
+            return out
+        sol, ok = project(SLIDE_FAR * p[idx], A[idx], B[idx], valid[idx], lp[idx])
+        better = ok & (np.einsum("kd,kd->k", sol, p[idx]) > np.einsum(
+            "kd,kd->k", out[idx], p[idx]))
+        self.stats["slid"] += int(better.sum())
+        out[idx[better]] = sol[better]
         return out
 
     # -- exactness ----------------------------------------------------------------------
