@@ -466,6 +466,113 @@ safe where they stopped (never an entry into r* + E). Whole sweep {total:.0f} s.
 """)
 
 
+#: Fresh reporting seeds of the decentralized section (issue 26, deliverable 3): the
+#: seed-start default (20 seeds at N = 40, the first few at N = 100 and 300; decentralized
+#: mode was tuned on seeds 0-19 at N = 40 and 0-2 at N = 100 and 300).
+DECENTRAL_SEED = 200
+#: Its team sizes: (N, number of seeds from the seed-start).
+DECENTRAL_SIZES = ((40, 20), (100, 2), (300, 1))
+#: Its per-step wall at N = 1000: each mode's run of the 2D swap for this long, s.
+STEP_WALL_S = 30.0
+
+
+def _sweep(label: str, n: int, mode: str, seeds: range, limit: float) -> dict[str, Any]:
+    """``crowd`` in ``mode`` on the random swap ``label`` of ``n`` over ``seeds``: the
+    tally of statuses, the runs entering r* + E, median path ratio and makespan of the
+    reached runs, and the mean wall."""
+    import numpy as np
+
+    tally: dict[str, int] = {}
+    entries, ratios, spans, walls = 0, [], [], []
+    for seed in seeds:
+        s = run_one(label, n, "crowd", limit, {"safety": SAFETY_E, "seed": seed,
+                                               "options": {"mode": mode}})
+        tally[s["status"]] = tally.get(s["status"], 0) + 1
+        safe = s.get("min_safety_clearance")
+        entries += int(safe is None or safe < -1e-9)
+        if s.get("solve_wall_s") is not None:
+            walls.append(s["solve_wall_s"])
+        if s["status"] == "reached":
+            ratios.append(s["path_ratio"])
+            spans.append(s["makespan_s"])
+        print(label, n, mode, seed, s["status"], s.get("path_ratio"), safe, flush=True)
+    def med(v: list[float]) -> str:
+        return f"{np.median(v):.3g}" if v else "-"
+
+    return {"tally": ", ".join(f"{v} {k}" for k, v in sorted(tally.items())),
+            "entries": entries, "ratio": med(ratios), "makespan": med(spans),
+            "wall": f"{np.mean(walls):.3g}" if walls else "-"}
+
+
+def _step_wall(n: int, mode: str, seconds: float) -> dict[str, Any]:
+    """``crowd`` in ``mode`` on the 2D random swap of ``n`` (seed :data:`DECENTRAL_SEED`)
+    with a time limit of ``seconds``: steps done and ms per step (planner wall / steps)."""
+    p = case_problem("random35_2d", n, safety=SAFETY_E, seed=DECENTRAL_SEED)
+    t0 = time.perf_counter()
+    r = trajopt.solve(p, "crowd", mode=mode, time_limit=seconds)
+    wall = time.perf_counter() - t0
+    steps = int(r.stats.get("steps", len(r.t) - 1))
+    return {"steps": steps, "ms": 1000 * wall / max(steps, 1), "status": r.summary["status"]}
+
+
+def decentralized(seed0: int, limit: float, write: bool) -> None:
+    """Issue 26, deliverable 3: ``crowd`` decentralized on fresh seeds from ``seed0``
+    (random swaps at 35 % fill, r* + E kept, 2D and 3D; both modes at N = 40, the
+    decentralized mode at N = 100 and 300) and the per-step wall of both modes at
+    N = 1000; writes the ``crowds_decentralized`` section."""
+    t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
+    preload()
+    rows = []
+    for n, count in DECENTRAL_SIZES:
+        seeds = range(seed0, seed0 + count)
+        modes = ("centralized", "decentralized") if n == STALL_N else ("decentralized",)
+        for dim in (2, 3):
+            for mode in modes:
+                r = _sweep(f"random35_{dim}d", n, mode, seeds, limit)
+                rows.append([f"{dim}D", n, mode, f"{seeds.start}-{seeds.stop - 1}",
+                             r["tally"], r["entries"], r["ratio"], r["makespan"], r["wall"]])
+                print(rows[-1], flush=True)
+    md = markdown_table(["case", "N", "mode", "seeds", "runs", "runs entering r* + E",
+                         "median path ratio (reached)", "median makespan (s, reached)",
+                         "mean wall (s)"], rows)
+    walls = {m: _step_wall(1000, m, STEP_WALL_S) for m in ("centralized", "decentralized")}
+    mw = markdown_table(["mode", "steps in the limit", "ms/step"],
+                        [[m, w["steps"], f"{w['ms']:.1f}"] for m, w in walls.items()])
+    ratio = walls["decentralized"]["ms"] / walls["centralized"]["ms"]
+    total = time.perf_counter() - t0
+    load = f"{load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
+    print(md, mw, f"decentralized / centralized ms per step at N = 1000: {ratio:.2f}",
+          f"benchmark wall {total:.0f} s; load {load}", sep="\n\n")
+    if not write:
+        return
+    write_section("crowds_decentralized", "Crowds at the safety radius: decentralized "
+                  "crowd on fresh seeds (issue 26)", f"""Issue 26, deliverable 3. Random swaps at
+the safety radius (`[generate]` `kind = "random_swap"` with `radius = 0.09, safety =
+{SAFETY_E:g}, spacing_radii = 3, speed = 1.0, max_step = 0.045`, box at {FILL:.0%} fill of
+{FILL_RADII:g} r* discs; E kept, r* + E = 0.12 m), `crowd` with its default options in the
+mode shown, on seeds never used in tuning: {seed0} onwards (decentralized mode was tuned
+on seeds 0-19 at N = 40 and 0-2 at N = 100 and 300). Each vehicle's program uses only
+the neighbours within its sensing range (the layer's reach, 2 (r* + E) + 2 max_step =
+0.33 m, or the right-hand rule's look-ahead, 0.6 m, whichever is larger; option
+`sensing_range`), all vehicles' programs solved in one vectorised call per step
+(`trajopt.safety.local.project`). "runs entering r* + E" is the judge's
+`min_safety_clearance` on the continuous segments (a run without a verdict counts as
+entering). Each run in its own process limited to {limit:g} s.
+
+{md}
+
+Per-step wall at N = 1000 (2D random swap, seed {DECENTRAL_SEED}): each mode run with a
+time limit of {STEP_WALL_S:g} s from the start (the same first steps; the planner's
+wall over the steps it did). Decentralized / centralized: {ratio:.2f}.
+
+{mw}
+
+Whole benchmark {total:.0f} s; 1-minute load average {load} (on {os.cpu_count()} cores:
+other work shared the machine, so wall times are pessimistic).
+""")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="N = 11 and 32 only, limit 20 s")
@@ -486,8 +593,20 @@ def main() -> None:
     ap.add_argument("--stall-rate", action="store_true", help="issue 26: reached/stalled "
                     "of crowd on 20 dense swaps of 40, both modes, 2D and 3D (writes the "
                     "crowds_stall_rate section)")
+    ap.add_argument("--decentralized", action="store_true", help="issue 26: decentralized "
+                    "crowd on fresh seeds at N = 40, 100, 300 and both modes' per-step wall "
+                    "at N = 1000 (writes the crowds_decentralized section)")
+    ap.add_argument("--seed-start", type=int, default=DECENTRAL_SEED, help="with "
+                    "--decentralized or --stall-rate: the first seed (default 200; "
+                    "--stall-rate alone: 100)")
     a = ap.parse_args()
+    if a.decentralized:
+        decentralized(a.seed_start, a.limit or 300.0, not a.no_write)
+        return
     if a.stall_rate:
+        if "--seed-start" in sys.argv:
+            global STALL_SEEDS
+            STALL_SEEDS = range(a.seed_start, a.seed_start + len(STALL_SEEDS))
         stall_rate(a.limit or 120.0, not a.no_write)
         return
     if a.safety_radius:
