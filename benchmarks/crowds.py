@@ -468,7 +468,7 @@ safe where they stopped (never an entry into r* + E). Whole sweep {total:.0f} s.
 
 #: Fresh reporting seeds of the decentralized section (issue 26, deliverable 3): the
 #: seed-start default (20 seeds at N = 40, the first few at N = 100 and 300; decentralized
-#: mode was tuned on seeds 0-19 at N = 40 and 0-2 at N = 100 and 300).
+#: mode was tuned on seeds 0-19 at N = 40, 0-2 at N = 100 and 0-1 at N = 300).
 DECENTRAL_SEED = 200
 #: Its team sizes: (N, number of seeds from the seed-start).
 DECENTRAL_SIZES = ((40, 20), (100, 2), (300, 1))
@@ -483,7 +483,7 @@ def _sweep(label: str, n: int, mode: str, seeds: range, limit: float) -> dict[st
     import numpy as np
 
     tally: dict[str, int] = {}
-    entries, ratios, spans, walls = 0, [], [], []
+    entries, ratios, spans, walls, why = 0, [], [], [], []
     for seed in seeds:
         s = run_one(label, n, "crowd", limit, {"safety": SAFETY_E, "seed": seed,
                                                "options": {"mode": mode}})
@@ -495,13 +495,15 @@ def _sweep(label: str, n: int, mode: str, seeds: range, limit: float) -> dict[st
         if s["status"] == "reached":
             ratios.append(s["path_ratio"])
             spans.append(s["makespan_s"])
+        else:
+            why.append(f"{seed}: " + s.get("message", "").split(";")[0])
         print(label, n, mode, seed, s["status"], s.get("path_ratio"), safe, flush=True)
     def med(v: list[float]) -> str:
         return f"{np.median(v):.3g}" if v else "-"
 
     return {"tally": ", ".join(f"{v} {k}" for k, v in sorted(tally.items())),
             "entries": entries, "ratio": med(ratios), "makespan": med(spans),
-            "wall": f"{np.mean(walls):.3g}" if walls else "-"}
+            "wall": f"{np.mean(walls):.3g}" if walls else "-", "why": "; ".join(why)}
 
 
 def _step_wall(n: int, mode: str, seconds: float) -> dict[str, Any]:
@@ -531,11 +533,12 @@ def decentralized(seed0: int, limit: float, write: bool) -> None:
             for mode in modes:
                 r = _sweep(f"random35_{dim}d", n, mode, seeds, limit)
                 rows.append([f"{dim}D", n, mode, f"{seeds.start}-{seeds.stop - 1}",
-                             r["tally"], r["entries"], r["ratio"], r["makespan"], r["wall"]])
+                             r["tally"], r["entries"], r["ratio"], r["makespan"], r["wall"],
+                             r["why"]])
                 print(rows[-1], flush=True)
     md = markdown_table(["case", "N", "mode", "seeds", "runs", "runs entering r* + E",
                          "median path ratio (reached)", "median makespan (s, reached)",
-                         "mean wall (s)"], rows)
+                         "mean wall (s)", "runs not reached (seed: message)"], rows)
     walls = {m: _step_wall(1000, m, STEP_WALL_S) for m in ("centralized", "decentralized")}
     mw = markdown_table(["mode", "steps in the limit", "ms/step"],
                         [[m, w["steps"], f"{w['ms']:.1f}"] for m, w in walls.items()])
@@ -552,7 +555,7 @@ the safety radius (`[generate]` `kind = "random_swap"` with `radius = 0.09, safe
 {SAFETY_E:g}, spacing_radii = 3, speed = 1.0, max_step = 0.045`, box at {FILL:.0%} fill of
 {FILL_RADII:g} r* discs; E kept, r* + E = 0.12 m), `crowd` with its default options in the
 mode shown, on seeds never used in tuning: {seed0} onwards (decentralized mode was tuned
-on seeds 0-19 at N = 40 and 0-2 at N = 100 and 300). Each vehicle's program uses only
+on seeds 0-19 at N = 40, 0-2 at N = 100 and 0-1 at N = 300). Each vehicle's program uses only
 the neighbours within its sensing range (the layer's reach, 2 (r* + E) + 2 max_step =
 0.33 m, or the right-hand rule's look-ahead, 0.6 m, whichever is larger; option
 `sensing_range`), all vehicles' programs solved in one vectorised call per step
@@ -563,8 +566,8 @@ entering). Each run in its own process limited to {limit:g} s.
 {md}
 
 Per-step wall at N = 1000 (2D random swap, seed {DECENTRAL_SEED}): each mode run with a
-time limit of {STEP_WALL_S:g} s from the start (the same first steps; the planner's
-wall over the steps it did). Decentralized / centralized: {ratio:.2f}.
+time limit of {STEP_WALL_S:g} s from the start (each mode's own first steps; the wall
+of the solve over the steps it did). Decentralized / centralized: {ratio:.2f}.
 
 {mw}
 

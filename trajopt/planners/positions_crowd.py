@@ -32,7 +32,12 @@ Every step:
 6. decentralized: a vehicle of smaller weight (item 5) in the way of a neighbour (ahead
    of it, before its target, nearer its line than their kept distance) makes way: its
    desired step is a full step across the neighbour's heading (with only its half of
-   every pair's room, a vehicle resting on its target is a wall to a traveller).
+   every pair's room, a vehicle resting on its target is a wall to a traveller);
+7. decentralized: the layer slides (``slide``: a vehicle pinned by its contacts takes the
+   step of most progress within its half-planes instead of the nearest, often zero, one),
+   the breaker waits ``stuck_steps_decentralized`` steps, and every rule uses only the
+   neighbours within ``sensing_range`` (0: automatic; at least the layer's reach, else
+   rejected).
 
 Every QP's outcome is counted (``safety_qp_outcomes``) and, when any was not plainly
 solved, said in the run's message with how it was used (``safety_qp_fallbacks``: the

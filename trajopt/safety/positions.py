@@ -25,7 +25,11 @@ Modes. ``centralized``: one sparse QP ``min sum |u_i - u_des,i|^2`` over all veh
 in a constraint (OSQP, kept across steps, warm-started). ``decentralized``: each vehicle
 takes half of every pair constraint (``n . u_i >= (R~ - d) / 2`` and
 ``-n . u_j >= (R~ - d) / 2``, which add up to the pair's), so it needs only the
-neighbours' current positions; the per-vehicle QPs are independent (solved together).
+neighbours' current positions; the per-vehicle QPs are independent (solved together, in
+one vectorised call). With ``slide`` > 0 a vehicle whose nearest step is shorter than
+``slide`` times its desired step p takes the step of most progress ``p . u`` within the
+same program instead (at contact the halves forbid any approach, so the nearest step is
+zero whenever p lies in the cone of the contact normals).
 
 OSQP is approximate; the answer is made exact afterwards: steps longer than ``s_i`` are
 shortened onto the ball; then every group of vehicles coupled by constraints (centralized:
@@ -116,6 +120,9 @@ class SafetyFilter:
         OSQP settings that replace those of :data:`QP_SETTINGS` (the answer is made exact
         afterwards whatever they are: they change the steps' quality and cost, never their
         safety).
+    slide
+        Decentralized: the fraction of its desired step below which a vehicle's nearest
+        step makes it slide (module docstring; 0: never).
     """
 
     def __init__(self, radii: np.ndarray, max_step: np.ndarray,
