@@ -164,11 +164,13 @@ def test_a_decentralized_swap_that_froze_reaches(dim: int, seed: int) -> None:
     """Dense swaps of 40 (tuning seeds) that froze in decentralized mode ("no vehicle
     moved for 400 steps": vehicles whose goal direction lay in the cone of their contact
     normals got the nearest step 0) reach, without an entry into r* + E; without sliding
-    they still freeze (so this case tests it)."""
+    and backing away (and with the breaker's old 20 steps) they still freeze (so this case
+    tests them)."""
     p = dense_swap(40, dim, seed=seed)
     r = trajopt.solve(p, "crowd", mode="decentralized")
     assert r.summary["status"] == "reached", r.summary["message"]
     assert worst_entry(r.x, p.kept_radii) <= ROUND_OFF
-    r0 = trajopt.solve(p, "crowd", mode="decentralized", slide=0.0, stuck_steps_decentralized=20)
+    r0 = trajopt.solve(p, "crowd", mode="decentralized", slide=0.0, back_away=False,
+                       stuck_steps_decentralized=20)
     assert r0.summary["status"] == "stalled"
     assert worst_entry(r0.x, p.kept_radii) <= ROUND_OFF

@@ -76,6 +76,7 @@ DEFAULTS: dict[str, Any] = {
     "unstick_side": "auto",
     "slide": 0.5,
     "stuck_steps_decentralized": 50,
+    "back_away": True,
     "sensing_range": 0.0,
 }
 
@@ -89,6 +90,13 @@ MIN_WEIGHT = 0.05
 #: The deadlock breaker does not turn a vehicle within this many cruise steps of its
 #: target (:meth:`_Crowd._desired`).
 NO_UNSTICK_STEPS = 2.0
+
+
+#: Decentralized: a vehicle stuck for this many times ``stuck_steps_decentralized`` steps
+#: backs away from its neighbours (:meth:`_Crowd._back_away`) ...
+BACK_AWAY_FROM = 2
+#: ... until this many times, when its counter starts afresh.
+BACK_AWAY_UNTIL = 4
 
 
 #: The safety layer's OSQP settings in 3D, over its defaults
@@ -140,7 +148,8 @@ def _right(g: np.ndarray) -> np.ndarray:
 
 def _check_decentralized(p: PositionsProblem, o: dict[str, Any], reach: float) -> None:
     """Reject the decentralized options ``crowd`` cannot run with: a ``slide`` outside
-    [0, 1], a ``stuck_steps_decentralized`` below 1, and a ``sensing_range`` (metres)
+    [0, 1], a ``stuck_steps_decentralized`` below 1, a ``back_away`` that is not a
+    boolean, and a ``sensing_range`` (metres)
     shorter than ``reach``, the distance within which the safety layer must see every
     neighbour that can meet this step (any shorter, and a vehicle could step into one it
     does not see)."""
@@ -148,6 +157,9 @@ def _check_decentralized(p: PositionsProblem, o: dict[str, Any], reach: float) -
                                  ("stuck_steps_decentralized", 1, 10**7, 50),
                                  ("sensing_range", 0.0, 1e6, 0.0)):
         check_range("crowd", o, key, lo=lo, hi=hi, example=example)
+    if not isinstance(o["back_away"], bool):
+        raise ProblemError(f"is {o['back_away']!r}", field="method.crowd.back_away",
+                           fix="true or false")
     rng = o["sensing_range"]
     if o["mode"] == "decentralized" and rng and rng < reach:
         raise ProblemError(
@@ -181,6 +193,8 @@ class _Crowd:
         self.best = np.full(p.n, np.inf)
         self.stuck = np.zeros(p.n, int)
         self.stats = {"turned": 0, "unstuck": 0, "made_way": 0}
+        if decentral:
+            self.stats["backed_away"] = 0
         #: closing on a vehicle ahead counts within this distance, metres
         self._ahead = 2 * float(self.r.max()) + o["look_ahead"] * 2 * float(self.s.max())
         self._cruise = self.s * self.speed  # full step of each vehicle, metres
@@ -245,9 +259,13 @@ class _Crowd:
         self.stats["unstuck"] += int(stuck.sum())
         angle[dist <= length] = 0.0  # the last step lands on the target
         side = _right(g)
+        push = None
         if self._free_unstick and stuck.any():
-            side[stuck] = self._free_side(x, g, near, sq, close, stuck, side)
+            push = self._away(x, near, sq, close)
+            side[stuck] = self._free_side(push, g, stuck, side)
         v = np.cos(angle)[:, None] * g + np.sin(angle)[:, None] * side
+        if push is not None and self.o["mode"] == "decentralized" and self.o["back_away"]:
+            self._back_away(push, stuck, v)
         u = length[:, None] * v
         if self.o["mode"] == "decentralized" and self.o["yield_steps"] and close.any():
             self._make_way(x, g, dist, length, np.compress(close, near, axis=0), u)
@@ -292,20 +310,43 @@ class _Crowd:
         self.stats["made_way"] += int(ys.sum())
         u[ys] = acc[ys] * (self._cruise[ys] / an[ys])[:, None]
 
-    def _free_side(self, x: np.ndarray, g: np.ndarray, near: np.ndarray, sq: np.ndarray,
-                   close: np.ndarray, stuck: np.ndarray, right: np.ndarray) -> np.ndarray:
-        """The unit directions (S, d) across the goal direction, away from the
-        neighbours within the layer's reach, of the ``stuck`` vehicles (S of them): the
-        part across ``g`` of ``-sum (x_j - x_i) / |x_j - x_i|^2`` (the nearer, the more it
-        counts); ``right`` where that vanishes. A jammed vehicle turned always to its
-        right presses into the neighbours on that side (in decentralized mode, where each
-        keeps only its half of every pair's room, a whole jam of 40 froze so)."""
+    def _back_away(self, push: np.ndarray, stuck: np.ndarray, v: np.ndarray) -> None:
+        """Decentralized, in place on the unit desired directions ``v`` (n, d): a vehicle
+        stuck for :data:`BACK_AWAY_FROM` to :data:`BACK_AWAY_UNTIL` times
+        ``stuck_steps_decentralized`` steps backs away from its neighbours (along
+        ``push``, :meth:`_away`), then its counter starts afresh. Within its halves a
+        vehicle in a core of travellers in contact has only outward steps, and turning
+        never loosens the core; a rim vehicle that backs away gives its neighbours room."""
+        k = self.stuck
+        n_push = np.linalg.norm(push, axis=1)
+        back = stuck & (k >= BACK_AWAY_FROM * self._stuck_steps) & (n_push > 0)
+        if not back.any():
+            return
+        v[back] = push[back] / n_push[back, None]
+        self.stats["backed_away"] += int(back.sum())
+        self.stuck[back & (k >= BACK_AWAY_UNTIL * self._stuck_steps)] = 0
+
+    def _away(self, x: np.ndarray, near: np.ndarray, sq: np.ndarray, close: np.ndarray
+              ) -> np.ndarray:
+        """``-sum (x_j - x_i) / |x_j - x_i|^2`` over each vehicle's neighbours within the
+        layer's reach (the pairs ``near`` where ``close``), (n, d), 1/metres: away from
+        them, the nearer counting more."""
         ij = np.compress(close, near, axis=0)
         i, j = ij[:, 0], ij[:, 1]
         rel = (x.take(j, axis=0) - x.take(i, axis=0)) / np.maximum(sq[close], 1e-300)[:, None]
         push = np.zeros_like(x)
         for k in range(x.shape[1]):
             push[:, k] = np.bincount(j, rel[:, k], len(x)) - np.bincount(i, rel[:, k], len(x))
+        return push
+
+    def _free_side(self, push: np.ndarray, g: np.ndarray, stuck: np.ndarray,
+                   right: np.ndarray) -> np.ndarray:
+        """The unit directions (S, d) across the goal direction, away from the
+        neighbours within the layer's reach, of the ``stuck`` vehicles (S of them): the
+        part across ``g`` of ``push`` (:meth:`_away`); ``right`` where that vanishes. A
+        jammed vehicle turned always to its right presses into the neighbours on that
+        side (in decentralized mode, where each keeps only its half of every pair's room,
+        a whole jam of 40 froze so)."""
         push, gs = push[stuck], g[stuck]
         across = push - np.einsum("kd,kd->k", push, gs)[:, None] * gs
         nrm = np.linalg.norm(across, axis=1)
