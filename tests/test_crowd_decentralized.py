@@ -174,3 +174,17 @@ def test_a_decentralized_swap_that_froze_reaches(dim: int, seed: int) -> None:
                        stuck_steps_decentralized=20)
     assert r0.summary["status"] == "stalled"
     assert worst_entry(r0.x, p.kept_radii) <= ROUND_OFF
+
+
+def test_backing_away_undoes_a_core_that_sliding_leaves() -> None:
+    """The dense 2D swap of 40 (tuning seed 10) that slides but still ends with a core of
+    travellers in contact, each with only outward steps within its halves, reaches once
+    a long-stuck vehicle backs away from its neighbours; without it, it does not."""
+    p = dense_swap(40, 2, seed=10)
+    r = trajopt.solve(p, "crowd", mode="decentralized")
+    assert r.summary["status"] == "reached", r.summary["message"]
+    assert r.stats["backed_away"] > 0
+    assert worst_entry(r.x, p.kept_radii) <= ROUND_OFF
+    r0 = trajopt.solve(p, "crowd", mode="decentralized", back_away=False)
+    assert r0.summary["status"] == "stalled"
+    assert worst_entry(r0.x, p.kept_radii) <= ROUND_OFF
