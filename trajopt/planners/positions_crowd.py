@@ -164,8 +164,8 @@ def _check_decentralized(p: PositionsProblem, o: dict[str, Any], reach: float) -
     if o["mode"] == "decentralized" and rng and rng < reach:
         raise ProblemError(
             f"is {rng:g} m, shorter than the safety layer's reach {reach:.4g} m "
-            "(2 max(r* + E) + 2 max_step: a neighbour closer than that can meet a vehicle "
-            "this step, so the vehicle must sense it)", file=p.source,
+            "(twice the largest kept radius and step: a neighbour closer than that can "
+            "meet a vehicle this step, so the vehicle must sense it)", file=p.source,
             field="method.crowd.sensing_range",
             fix=f"use sensing_range >= {reach:.4g}, or 0 (automatic)")
 
