@@ -32,7 +32,12 @@ Every step:
 6. decentralized: a vehicle of smaller weight (item 5) in the way of a neighbour (ahead
    of it, before its target, nearer its line than their kept distance) makes way: its
    desired step is a full step across the neighbour's heading (with only its half of
-   every pair's room, a vehicle resting on its target is a wall to a traveller).
+   every pair's room, a vehicle resting on its target is a wall to a traveller);
+7. decentralized: the layer slides (``slide``: a vehicle pinned by its contacts takes the
+   step of most progress within its half-planes instead of the nearest, often zero, one),
+   the breaker waits ``stuck_steps_decentralized`` steps, and every rule uses only the
+   neighbours within ``sensing_range`` (0: automatic; at least the layer's reach, else
+   rejected).
 
 Every QP's outcome is counted (``safety_qp_outcomes``) and, when any was not plainly
 solved, said in the run's message with how it was used (``safety_qp_fallbacks``: the
@@ -69,6 +74,10 @@ DEFAULTS: dict[str, Any] = {
     "speed_spread": 0.0,
     "yield_steps": 4.0,
     "unstick_side": "auto",
+    "slide": 0.5,
+    "stuck_steps_decentralized": 50,
+    "back_away": True,
+    "sensing_range": 0.0,
 }
 
 #: The smallest weight :meth:`_Crowd.weights` gives (a vehicle at its target): small
@@ -81,6 +90,13 @@ MIN_WEIGHT = 0.05
 #: The deadlock breaker does not turn a vehicle within this many cruise steps of its
 #: target (:meth:`_Crowd._desired`).
 NO_UNSTICK_STEPS = 2.0
+
+
+#: Decentralized: a vehicle stuck for this many times ``stuck_steps_decentralized`` steps
+#: backs away from its neighbours (:meth:`_Crowd._back_away`) ...
+BACK_AWAY_FROM = 2
+#: ... until this many times, when its counter starts afresh.
+BACK_AWAY_UNTIL = 4
 
 
 #: The safety layer's OSQP settings in 3D, over its defaults
@@ -130,24 +146,55 @@ def _right(g: np.ndarray) -> np.ndarray:
     return r / np.maximum(np.linalg.norm(r, axis=1, keepdims=True), 1e-300)
 
 
+def _check_decentralized(p: PositionsProblem, o: dict[str, Any], reach: float) -> None:
+    """Reject the decentralized options ``crowd`` cannot run with: a ``slide`` outside
+    [0, 1], a ``stuck_steps_decentralized`` below 1, a ``back_away`` that is not a
+    boolean, and a ``sensing_range`` (metres)
+    shorter than ``reach``, the distance within which the safety layer must see every
+    neighbour that can meet this step (any shorter, and a vehicle could step into one it
+    does not see)."""
+    for key, lo, hi, example in (("slide", 0.0, 1.0, 0.5),
+                                 ("stuck_steps_decentralized", 1, 10**7, 50),
+                                 ("sensing_range", 0.0, 1e6, 0.0)):
+        check_range("crowd", o, key, lo=lo, hi=hi, example=example)
+    if not isinstance(o["back_away"], bool):
+        raise ProblemError(f"is {o['back_away']!r}", field="method.crowd.back_away",
+                           fix="true or false")
+    rng = o["sensing_range"]
+    if o["mode"] == "decentralized" and rng and rng < reach:
+        raise ProblemError(
+            f"is {rng:g} m, shorter than the safety layer's reach {reach:.4g} m "
+            "(twice the largest kept radius and step: a neighbour closer than that can "
+            "meet a vehicle this step, so the vehicle must sense it)", file=p.source,
+            field="method.crowd.sensing_range",
+            fix=f"use sensing_range >= {reach:.4g}, or 0 (automatic)")
+
+
 class _Crowd:
     """State of one run: targets, progress counters, the safety layer."""
 
     def __init__(self, p: PositionsProblem, o: dict[str, Any]) -> None:
         self.p, self.o = p, o
+        decentral = o["mode"] == "decentralized"
         self.s = p.step_limits
         self.r = p.kept_radii  # r* + E (a kept margin) or r* (detection width)
         lateral = o["lateral_weight_3d" if p.starts.shape[1] == 3 else "lateral_weight"]
         self.guard = SafetyFilter(self.r, self.s, p.obstacles, mode=o["mode"],
                                   lateral_weight=lateral,
                                   qp_settings=QP_SETTINGS_3D if p.starts.shape[1] == 3
-                                  else None)
+                                  else None,
+                                  slide=o["slide"] if decentral else 0.0)
+        _check_decentralized(p, o, self.guard.reach())
+        #: steps without progress before the breaker turns (decentralized: its own count)
+        self._stuck_steps = o["stuck_steps_decentralized" if decentral else "stuck_steps"]
         # cruise speeds spread over [1 - speed_spread, 1] (golden-ratio sequence), so that
         # vehicles bound for one point do not all arrive there together
         self.speed = 1.0 - o["speed_spread"] * ((np.arange(p.n) * 0.6180339887498949) % 1.0)
         self.best = np.full(p.n, np.inf)
         self.stuck = np.zeros(p.n, int)
         self.stats = {"turned": 0, "unstuck": 0, "made_way": 0}
+        if decentral:
+            self.stats["backed_away"] = 0
         #: closing on a vehicle ahead counts within this distance, metres
         self._ahead = 2 * float(self.r.max()) + o["look_ahead"] * 2 * float(self.s.max())
         self._cruise = self.s * self.speed  # full step of each vehicle, metres
@@ -158,8 +205,13 @@ class _Crowd:
         #: default of centralized mode, whose jams turn together; ``auto``: by mode)
         side = o["unstick_side"]
         self._free_unstick = side == "free" or (side == "auto" and o["mode"] == "decentralized")
-        #: the k-d tree's radius, and the layer's (a little more: its own test is exact)
+        #: the k-d tree's radius, and the layer's (a little more: its own test is exact);
+        #: decentralized with a ``sensing_range``: what a vehicle senses, no more (the
+        #: right-hand rule's look-ahead is cut to it)
         self._search = max(self._ahead, self.guard.reach())
+        if decentral and o["sensing_range"]:
+            self._search = float(o["sensing_range"])
+            self._ahead = min(self._ahead, self._search)
         self._guard_sq = (self.guard.reach() * (1 + 1e-9)) ** 2
 
     def set_targets(self, target: np.ndarray) -> None:
@@ -201,15 +253,19 @@ class _Crowd:
         # 1.25 steps a turn of 60 deg comes closer by less than the progress, and at
         # d = one step not at all (an equilateral triangle), so a stuck vehicle whose
         # turned steps pass would circle its target for ever
-        stuck = (self.stuck >= self.o["stuck_steps"]) & (dist > NO_UNSTICK_STEPS * self._cruise)
+        stuck = (self.stuck >= self._stuck_steps) & (dist > NO_UNSTICK_STEPS * self._cruise)
         angle[stuck] = self._unstick
         self.stats["turned"] += int(ahead.sum())
         self.stats["unstuck"] += int(stuck.sum())
         angle[dist <= length] = 0.0  # the last step lands on the target
         side = _right(g)
+        push = None
         if self._free_unstick and stuck.any():
-            side[stuck] = self._free_side(x, g, near, sq, close, stuck, side)
+            push = self._away(x, near, sq, close)
+            side[stuck] = self._free_side(push, g, stuck, side)
         v = np.cos(angle)[:, None] * g + np.sin(angle)[:, None] * side
+        if push is not None and self.o["mode"] == "decentralized" and self.o["back_away"]:
+            self._back_away(push, stuck, v)
         u = length[:, None] * v
         if self.o["mode"] == "decentralized" and self.o["yield_steps"] and close.any():
             self._make_way(x, g, dist, length, np.compress(close, near, axis=0), u)
@@ -234,10 +290,13 @@ class _Crowd:
             perp = r - along[:, None] * gb
             pn = np.linalg.norm(perp, axis=1)
             R = self.r[a] + self.r[b]
-            # a is in b's way: ahead of b, before b's target, closer to b's line than
-            # the pair's kept distance
-            way = ((along > 0) & (along < dist[b] + R) & (pn < R) & (w[a] < w[b])
-                   & (length[b] > 0))
+            # a is in b's way: ahead of b and closer to b's path (the segment from x_b
+            # to b's target) than the pair's kept distance (beyond the target it is
+            # not: targets are kept apart, and a vehicle resting on its target next to
+            # b's made way and came back in turn, for ever)
+            t = np.minimum(along, dist[b])
+            off = np.linalg.norm(r - t[:, None] * gb, axis=1)
+            way = ((along > 0) & (off < R) & (w[a] < w[b]) & (length[b] > 0))
             if not way.any():
                 continue
             a, r, gb, perp, pn = a[way], r[way], gb[way], perp[way], pn[way]
@@ -251,20 +310,43 @@ class _Crowd:
         self.stats["made_way"] += int(ys.sum())
         u[ys] = acc[ys] * (self._cruise[ys] / an[ys])[:, None]
 
-    def _free_side(self, x: np.ndarray, g: np.ndarray, near: np.ndarray, sq: np.ndarray,
-                   close: np.ndarray, stuck: np.ndarray, right: np.ndarray) -> np.ndarray:
-        """The unit directions (S, d) across the goal direction, away from the
-        neighbours within the layer's reach, of the ``stuck`` vehicles (S of them): the
-        part across ``g`` of ``-sum (x_j - x_i) / |x_j - x_i|^2`` (the nearer, the more it
-        counts); ``right`` where that vanishes. A jammed vehicle turned always to its
-        right presses into the neighbours on that side (in decentralized mode, where each
-        keeps only its half of every pair's room, a whole jam of 40 froze so)."""
+    def _back_away(self, push: np.ndarray, stuck: np.ndarray, v: np.ndarray) -> None:
+        """Decentralized, in place on the unit desired directions ``v`` (n, d): a vehicle
+        stuck for :data:`BACK_AWAY_FROM` to :data:`BACK_AWAY_UNTIL` times
+        ``stuck_steps_decentralized`` steps backs away from its neighbours (along
+        ``push``, :meth:`_away`), then its counter starts afresh. Within its halves a
+        vehicle in a core of travellers in contact has only outward steps, and turning
+        never loosens the core; a rim vehicle that backs away gives its neighbours room."""
+        k = self.stuck
+        n_push = np.linalg.norm(push, axis=1)
+        back = stuck & (k >= BACK_AWAY_FROM * self._stuck_steps) & (n_push > 0)
+        if not back.any():
+            return
+        v[back] = push[back] / n_push[back, None]
+        self.stats["backed_away"] += int(back.sum())
+        self.stuck[back & (k >= BACK_AWAY_UNTIL * self._stuck_steps)] = 0
+
+    def _away(self, x: np.ndarray, near: np.ndarray, sq: np.ndarray, close: np.ndarray
+              ) -> np.ndarray:
+        """``-sum (x_j - x_i) / |x_j - x_i|^2`` over each vehicle's neighbours within the
+        layer's reach (the pairs ``near`` where ``close``), (n, d), 1/metres: away from
+        them, the nearer counting more."""
         ij = np.compress(close, near, axis=0)
         i, j = ij[:, 0], ij[:, 1]
         rel = (x.take(j, axis=0) - x.take(i, axis=0)) / np.maximum(sq[close], 1e-300)[:, None]
         push = np.zeros_like(x)
         for k in range(x.shape[1]):
             push[:, k] = np.bincount(j, rel[:, k], len(x)) - np.bincount(i, rel[:, k], len(x))
+        return push
+
+    def _free_side(self, push: np.ndarray, g: np.ndarray, stuck: np.ndarray,
+                   right: np.ndarray) -> np.ndarray:
+        """The unit directions (S, d) across the goal direction, away from the
+        neighbours within the layer's reach, of the ``stuck`` vehicles (S of them): the
+        part across ``g`` of ``push`` (:meth:`_away`); ``right`` where that vanishes. A
+        jammed vehicle turned always to its right presses into the neighbours on that
+        side (in decentralized mode, where each keeps only its half of every pair's room,
+        a whole jam of 40 froze so)."""
         push, gs = push[stuck], g[stuck]
         across = push - np.einsum("kd,kd->k", push, gs)[:, None] * gs
         nrm = np.linalg.norm(across, axis=1)
