@@ -157,6 +157,11 @@ def test_a_sensing_range_shorter_than_the_layers_reach_is_rejected() -> None:
         trajopt.solve(p, "crowd", mode="decentralized", sensing_range=0.5 * REACH)
     assert "method.crowd.sensing_range" in str(e.value)
     assert f"{REACH:.4g}" in str(e.value)
+    # `trajopt check` rejects exactly what `solve` would, before any work
+    with pytest.raises(ProblemError) as e:
+        trajopt.api.check(p, ["crowd"], options={"crowd": {"mode": "decentralized",
+                                                           "sensing_range": 0.5 * REACH}})
+    assert e.value.field == "method.crowd.sensing_range"
 
 
 @pytest.mark.parametrize("dim,seed", [(2, 4), (2, 15)])

@@ -60,7 +60,7 @@ from trajopt.families.positions import PositionsProblem, consensus_targets
 from trajopt.models.result import Guarantee, Outcome, Result
 from trajopt.planners import Method, check_range, register
 from trajopt.planners._targets import _close_pairs, check_goals, unreached
-from trajopt.safety.positions import SafetyFilter
+from trajopt.safety.positions import SafetyFilter, reach_of
 
 DEFAULTS: dict[str, Any] = {
     "mode": "centralized",
@@ -184,7 +184,6 @@ class _Crowd:
                                   qp_settings=QP_SETTINGS_3D if p.starts.shape[1] == 3
                                   else None,
                                   slide=o["slide"] if decentral else 0.0)
-        _check_decentralized(p, o, self.guard.reach())
         #: steps without progress before the breaker turns (decentralized: its own count)
         self._stuck_steps = o["stuck_steps_decentralized" if decentral else "stuck_steps"]
         # cruise speeds spread over [1 - speed_spread, 1] (golden-ratio sequence), so that
@@ -501,6 +500,7 @@ def validate(p: PositionsProblem, options: dict[str, Any],
     physical radii sum (they cannot both be occupied). ``targets``: each leg's, when the
     caller has them already (the protocol's equilibrium is a linear solve)."""
     _check_options(options)
+    _check_decentralized(p, options, reach_of(p.kept_radii, p.step_limits))
     for key, lo, hi, example in (("look_ahead", 0.0, 100.0, 4.0), ("stuck_steps", 1, 10**7, 20),
                                  ("stall_steps", 1, 10**7, 400),
                                  ("lateral_weight", 0.0, 1e6, 0.0),

@@ -95,6 +95,18 @@ QP_SETTINGS = {"eps_abs": 3e-4, "eps_rel": 3e-4, "max_iter": 4000, "rho": 1.0,
                "check_termination": 5}
 
 
+def reach_of(radii: np.ndarray, max_step: np.ndarray, margin: float = 1e-9) -> float:
+    """The distance (metres) within which a safety layer of these radii r* (n,) and step
+    bounds (n,) must see a neighbour: two vehicles farther apart cannot meet this step
+    (twice the largest radius and step, the margin and the QP's buffer; 0 for a team of
+    points). :meth:`SafetyFilter.reach` of such a layer."""
+    r = np.asarray(radii, float)
+    s = np.asarray(max_step, float)
+    rmax = 2 * float(r.max(initial=0.0)) + 2 * float(s.max(initial=0.0))
+    buffer = QP_BUFFER * float(s.max(initial=0.0))
+    return rmax * (1 + 1e-9) + margin + buffer if rmax > 0 else 0.0
+
+
 class SafetyFilter:
     """The safety layer (module docstring) for a team of ``n`` vehicles in 2D or 3D.
 
@@ -156,8 +168,7 @@ class SafetyFilter:
         #: every QP's outcome (:class:`~trajopt.backends.SolveStatus` value -> count);
         #: ``infeasible`` with the buffer is re-solved without it (docs/positions.md)
         self.outcomes: dict[str, int] = {}
-        rmax = 2 * float(self.r.max(initial=0.0)) + 2 * float(self.s.max(initial=0.0))
-        self._reach = rmax * (1 + 1e-9) + self.margin + self.buffer if rmax > 0 else 0.0
+        self._reach = reach_of(self.r, self.s, self.margin)
         #: the pair test's constant part: margin and twice the buffer, metres
         self._pair_slack = self.margin + 2 * self.buffer
 
