@@ -24,16 +24,12 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from trajopt import api
+from trajopt.api import NO_UNIT, Method, units_for
 from trajopt.cli.outputs import check_outputs, print_outputs
 from trajopt.core.errors import ProblemError, SolverNotFound, TrajoptError
 from trajopt.core.plugins import Registry
 from trajopt.io.bundled import bundled_problems, describe, expected
-from trajopt.io.loader import load
-from trajopt.metrics import NO_UNIT, units_for
 from trajopt.models.result import Result
-from trajopt.planners import Method, ResolvedOptions, check_default, resolve_options
-from trajopt.planners import get as get_method
-from trajopt.planners import methods as family_methods
 
 EXIT_OK, EXIT_OUTCOME, EXIT_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 #: exit code after the reader of stdout closed the pipe (128 + SIGPIPE, as a shell reports)
@@ -179,19 +175,17 @@ def parse_sets(items: Sequence[str] | None) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str],
-               declined: dict[str, str] | None = None, *,
-               default_may_decline: bool = False) -> dict[str, ResolvedOptions]:
-    """The options of every method in ``names``, resolved once with the ``--set``
-    overrides (each for a method that runs, else exit 2 naming it) and validated like the
-    file's ``[method.<name>]`` tables before any work: ``{name: ResolvedOptions}``, which
-    the solves trust.
+def checked(p: Any, args: argparse.Namespace, names: Sequence[str],
+            must_take: Sequence[str] = ()) -> api.Checked:
+    """:func:`trajopt.api.check` of problem ``p`` for the methods ``names`` with the
+    ``--set`` overrides, before any work: the options of each method that takes the file,
+    resolved once (the solves trust them), and why each other one declines it (an error
+    on the field ``method.<name>``, e.g. a team too large for the NLP), except a method of
+    ``must_take``, whose refusal is the error.
 
-    With ``declined`` (``check`` and ``compare``), a method that turns the problem down as
-    a whole (an error on the field ``method.<name>``, e.g. a team too large for the NLP,
-    not on one of its options) is noted there, ``{name: reason}``, instead of failing:
-    other methods would run. The file's default method may decline only with
-    ``default_may_decline`` (``compare``; ``check`` fails, since ``solve`` would)."""
+    The command line's own rules: a ``--set`` for a method that does not run here, or one
+    that is not ``METHOD.KEY=VALUE``, is an error on the field ``--set``; a bad value given
+    by ``--set`` is reported on the field ``--set METHOD.KEY``."""
     try:
         sets = parse_sets(getattr(args, "set", None))
     except ProblemError as e:
@@ -201,34 +195,26 @@ def _overrides(p: Any, args: argparse.Namespace, names: Sequence[str],
             raise ProblemError(f"--set names method '{method}', which does not run here",
                                file=p.source, field="--set",
                                fix="methods: " + ", ".join(names))
-    resolved: dict[str, ResolvedOptions] = {}
-    for m in family_methods(p.family):
-        if m.name not in names:
-            continue
-        try:
-            resolved[m.name] = resolve_options(p, m, sets.get(m.name))
-        except ProblemError as e:
-            key = (e.field or "").removeprefix(f"method.{m.name}.")
-            if key in sets.get(m.name, {}):  # the bad value came from the command line
-                raise ProblemError(e.message, file=p.source, field=f"--set {m.name}.{key}",
-                                   fix=e.fix) from None
-            default = get_method(p.family, p.method or None).name
-            if declined is not None and e.field == f"method.{m.name}" and (
-                    m.name != default or default_may_decline):
-                declined[m.name] = f"{e.message} (fix: {e.fix})" if e.fix else e.message
-                continue
-            raise
-    return resolved
+    try:
+        return api.check(p, [n for n in api.methods(p.family) if n in names], options=sets,
+                         must_take=must_take)
+    except ProblemError as e:
+        method, _, key = (e.field or "").removeprefix("method.").partition(".")
+        if key and key in sets.get(method, {}):  # the bad value came from the command line
+            raise ProblemError(e.message, file=p.source, field=f"--set {method}.{key}",
+                               fix=e.fix) from None
+        raise
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    p = load(args.file)
-    check_default(p)  # the file's default method must exist
-    declined: dict[str, str] = {}
-    _overrides(p, args, [m.name for m in family_methods(p.family)], declined)
+    """Check a file as ``solve`` would: its default method must take it, and every other
+    method that declines it is listed."""
+    p = api.load(args.file)
+    default = api.default_method(p)  # the file's default method must exist
+    names = api.methods(p.family)
+    declined = checked(p, args, names, must_take=[default.name]).declined
     print(f"{p.source}: ok ({p.family}, {getattr(p, 'n', '?')} agents; methods: "
-          + ", ".join(m.name for m in family_methods(p.family) if m.name not in declined)
-          + ")")
+          + ", ".join(n for n in names if n not in declined) + ")")
     for name, why in declined.items():
         print(f"  method {name} does not take this problem: {why}")
     return EXIT_OK
@@ -280,15 +266,14 @@ def add_time_limit(s: argparse.ArgumentParser, what: str = "the solve") -> None:
 
 
 def _solve_one(args: argparse.Namespace) -> Result:
-    p = load(args.file)
-    check_default(p)
+    p = api.load(args.file)
+    default = api.default_method(p)  # the file's default method must exist
     if args.method is not None and not args.method.strip():
         raise ProblemError("names no method", file=p.source, field="--method",
-                           fix="name one of: " + ", ".join(
-                               m.name for m in family_methods(p.family))
+                           fix="name one of: " + ", ".join(api.methods(p.family))
                            + " (or leave --method out for the default)")
-    m = get_method(p.family, args.method or p.method or None)  # unknown -> exit 2 first
-    resolved = _overrides(p, args, [m.name])[m.name]  # validated here, once
+    m = api.method(p.family, args.method) if args.method else default  # unknown: exit 2
+    resolved = checked(p, args, [m.name], must_take=[m.name]).options[m.name]  # once
     check_outputs(args)
     return api.solve(p, m.name, progress=True,
                      on_step=live_hook_of(args, p), time_limit=getattr(args, "time_limit", None),
@@ -321,9 +306,9 @@ def compare_methods(p: Any, text: str | None) -> list[Method]:
     """The methods of ``compare --methods`` (comma-separated names; None: every method of
     the family); an empty or repeated name is a :class:`ProblemError`."""
     if text is None:
-        return family_methods(p.family)
+        return [api.method(p.family, n) for n in api.methods(p.family)]
     names = [n.strip() for n in text.split(",")]
-    known = ", ".join(m.name for m in family_methods(p.family))
+    known = ", ".join(api.methods(p.family))
     if not any(names):
         raise ProblemError("names no method", file=p.source, field="--methods",
                            fix=f"name one or more of: {known} (or leave --methods out for "
@@ -336,7 +321,7 @@ def compare_methods(p: Any, text: str | None) -> list[Method]:
     if twice:
         raise ProblemError(f"names {', '.join(twice)} more than once", file=p.source,
                            field="--methods", fix="name each method once")
-    return [get_method(p.family, n) for n in names]
+    return [api.method(p.family, n) for n in names]
 
 
 def declined_row(p: Any, method: Method, reason: str) -> dict[str, Any]:
@@ -347,45 +332,43 @@ def declined_row(p: Any, method: Method, reason: str) -> dict[str, Any]:
 
 
 def compare_plan(p: Any, args: argparse.Namespace
-                 ) -> tuple[list[Method], list[Method], dict[str, str],
-                            dict[str, ResolvedOptions]]:
+                 ) -> tuple[list[Method], list[Method], dict[str, str], dict[str, Any]]:
     """What ``compare`` will do with problem ``p``, decided before any work: the methods
     asked for (``--methods``, else the family's), those of them that take the problem,
     ``{name: reason}`` for those that decline it (an error on the field
-    ``method.<name>``: :func:`_overrides`), and the options of those that take it,
-    resolved with the ``--set`` overrides. A bad option or ``--set`` is a
-    :class:`ProblemError`, and so is a problem that no asked-for method takes."""
-    check_default(p)
+    ``method.<name>``, :func:`checked`; the file's default method may decline too), and
+    the options of those that take it, resolved with the ``--set`` overrides. A bad option
+    or ``--set`` is a :class:`ProblemError`, and so is a problem that no asked-for method
+    takes."""
+    api.default_method(p)  # the file's default method must exist
     ms = compare_methods(p, args.methods)
-    declined: dict[str, str] = {}
-    sets = _overrides(p, args, [m.name for m in ms], declined, default_may_decline=True)
+    c = checked(p, args, [m.name for m in ms])
+    declined = c.declined
     ran = [m for m in ms if m.name not in declined]
     if not ran:
-        others = [m.name for m in family_methods(p.family)
-                  if m.name not in declined and _takes(p, m)]
+        others = [n for n in api.methods(p.family) if n not in declined and _takes(p, n)]
         raise ProblemError(
             "no method " + ("named by --methods " if args.methods else "")
             + "takes this problem: " + "; ".join(f"{n}: {why}" for n, why in declined.items()),
             file=p.source, field="--methods" if args.methods else "method",
             fix=("compare with a method that takes it: " + ", ".join(others)) if others
             else "each method's own fix is given with its reason")
-    return ms, ran, declined, sets
+    return ms, ran, declined, c.options
 
 
-def _takes(p: Any, m: Method) -> bool:
-    """Whether method ``m`` would run problem ``p`` with the file's options."""
+def _takes(p: Any, name: str) -> bool:
+    """Whether the method ``name`` would run problem ``p`` with the file's options."""
     try:
-        resolve_options(p, m, None)
+        return name in api.check(p, [name]).options
     except TrajoptError:
         return False
-    return True
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
     """Every method that takes the file runs (one row each); a method that declines it
     gets a row saying why (:func:`compare_plan`). Exit code from the methods that ran;
     exit 2 when none takes the file."""
-    p = load(args.file)
+    p = api.load(args.file)
     ms, ran, declined, sets = compare_plan(p, args)
     check_outputs(args, per_method=True)
     results = api.compare(p, [m.name for m in ran],

@@ -14,73 +14,36 @@ from __future__ import annotations
 import argparse
 
 from trajopt import api
+from trajopt.api import Problem
 from trajopt.cli import add_time_limit, finish_run, live_hook_of, register_subcommand
 from trajopt.cli.outputs import check_outputs, print_outputs
-from trajopt.core.errors import ProblemError
-from trajopt.families.tracking import ENGINES, as_tracking
-from trajopt.io.loader import load
-from trajopt.metrics import evaluate
-from trajopt.models.problem import Problem
-from trajopt.tracking.airframes import AIRFRAMES
 
-#: Families whose plans ``trajopt track --sim mujoco`` flies as free rigid bodies.
-BODY_FAMILIES = ("attitudes",)
-#: Options of ``trajopt track`` handed to the ``pid`` method, with the name of each.
-_PID_OPTIONS = {"seed": "--seed", "sim": "--sim", "airframe": "--airframe"}
+
+def flag(name: str, value: str | None = None) -> str:
+    """An argument of :func:`trajopt.api.track` as this command spells it (``--sim``,
+    ``--sim mujoco``), in the errors of :func:`trajopt.api.check_track`."""
+    return f"--{name}" if value is None else f"--{name} {value}"
 
 
 def tracking_problem(path: str) -> Problem:
-    """The tracking problem of ``path``: a tracking file as is, a positions file wrapped."""
-    return as_tracking(load(path))
+    """The problem ``trajopt track`` flies for ``path`` (:func:`trajopt.api.check_track`): a
+    tracking file as is, a positions file wrapped."""
+    return api.check_track(path).problem
 
 
 def cmd_track(args: argparse.Namespace) -> int:
-    """Run ``trajopt track``."""
-    loaded = load(args.file)
-    if loaded.family in BODY_FAMILIES:
-        return _track_bodies(loaded, args)
-    if args.method:
-        raise ProblemError("--method picks the attitude planner of an attitudes file",
-                           file=args.file, field="--method",
-                           fix="leave it out: a tracking file names its plan in [plan]")
-    p = as_tracking(loaded)
+    """Run ``trajopt track``: the flight checked (:func:`trajopt.api.check_track`), then
+    the output paths, then :func:`trajopt.api.track`."""
+    flight = api.check_track(args.file, args.method, seed=args.seed, sim=args.sim,
+                             airframe=args.airframe, spell=flag)
     check_outputs(args)
-    given = {k: getattr(args, k) for k in _PID_OPTIONS if getattr(args, k) is not None}
-    try:
-        r = api.solve(p, "pid", progress=True,
-                      on_step=live_hook_of(args, p), time_limit=args.time_limit, **given)
-    except ProblemError as e:  # e.g. --seed out of range: name the file given
-        flag = _PID_OPTIONS.get((e.field or "").removeprefix("method.pid."))
-        if flag:
-            e = ProblemError(e.message, file=args.file, field=flag, fix=e.fix)
-        raise e.located(p.source or args.file) from None
-    return finish_run(r, args)
-
-
-def _track_bodies(p: Problem, args: argparse.Namespace) -> int:
-    """``trajopt track`` of an attitudes file: plan, then fly the torques in MuJoCo."""
-    if args.sim != "mujoco":
-        raise ProblemError(f"is a '{p.family}' problem: its plan is flown only on free rigid "
-                           "bodies in MuJoCo", file=p.source or args.file, field="--sim",
-                           fix="add --sim mujoco (pip install -e '.[sim]')")
-    for flag in ("seed", "airframe"):
-        if getattr(args, flag) is not None:
-            raise ProblemError(f"--{flag} applies to quadrotor flights only",
-                               file=p.source or args.file, field=f"--{flag}",
-                               fix=f"leave --{flag} out for an attitudes file")
-    from trajopt.tracking.mujoco_bodies import fly_plan
-    from trajopt.tracking.mujoco_sim import require
-
-    require("--sim")
-    check_outputs(args)
-    plan = api.solve(p, args.method, progress=True, on_step=live_hook_of(args, p),
-                     time_limit=args.time_limit)
-    r = fly_plan(plan)
-    evaluate(r)
-    if args.record or args.stream:  # the plan beside the flight: entities <m>/, <m>-mujoco/
+    r = api.track(flight, progress=True, on_step=live_hook_of(args, flight.problem),
+                  time_limit=args.time_limit)
+    if flight.bodies and (args.record or args.stream):
+        # the plan beside the flight: entities <m>/, <m>-mujoco/
         from trajopt import record
 
-        record.record_results([plan, r], path=args.record, stream=args.stream)
+        record.record_results([r.parts["plan"], r], path=args.record, stream=args.stream)
         code = finish_run(r, argparse.Namespace(**{**vars(args), "record": None,
                                                    "stream": False, "out": args.out}))
         print_outputs(argparse.Namespace(**{**vars(args), "out": None}))  # the recording
@@ -97,9 +60,9 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
                    "trajectory.npz with x_ref, u, ...)")
     s.add_argument("--json", action="store_true", help="print JSON on stdout only")
     s.add_argument("--seed", type=int, help="override the file's [sim] seed")
-    s.add_argument("--sim", choices=ENGINES, help="what flies the plan (default: the file's "
-                   "[sim] engine, else double_integrator); mujoco needs the [sim] extra")
-    s.add_argument("--airframe", choices=tuple(AIRFRAMES),
+    s.add_argument("--sim", choices=api.TRACK_ENGINES, help="what flies the plan (default: "
+                   "the file's [sim] engine, else double_integrator); mujoco needs the [sim] extra")
+    s.add_argument("--airframe", choices=api.TRACK_AIRFRAMES,
                    help="the quadrotor of a mujoco flight (default: the file's [sim] airframe)")
     s.add_argument("--method", help="attitudes files only: the planner whose torques are "
                    "flown (default: the family's)")
