@@ -317,3 +317,74 @@ def test_the_lookup_check_finds_what_it_looks_for():
            "importlib.import_module('y')\nz = __import__('z')\nimportlib.util.find_spec('w')\n")
     assert [w for _, w in _lookups(ast.parse(src))] == [
         "pkgutil", "sys.modules", "importlib.import_module", "__import__"]
+
+
+#: The front ends (the ``trajopt`` command and the sweep) reach the layers below through
+#: ``trajopt.api`` (check, solve, compare, track: options resolved once per solve, the
+#: track flow in one place); besides it they import only ``core``, their own package and
+#: these, each for a reason that is not solving: (front, imported module) -> why.
+FRONT_ALLOWED = {
+    ("cli", "trajopt.io.bundled"): "`trajopt list` shows the bundled problems and what "
+                                   "each is expected to reach",
+    ("cli", "trajopt.record"): "recordings (--record, --stream) and `trajopt view`, "
+                               "which the api does not make",
+    ("cli", "trajopt.models.result"): "the Result type and a result folder's layout "
+                                      "(RESULT_FILES, not_a_result) that --out checks",
+    ("cli", "trajopt.sweep"): "`trajopt sweep` and `trajopt report` run the sweep, "
+                              "itself through the api",
+    ("sweep", "trajopt.models.result"): "whole-or-nothing writes (write_whole) of the "
+                                        "table, the meta file and the report",
+    ("sweep", "trajopt.io.tables"): "the bounded TOML read (size limit, nesting "
+                                    "pre-scan) every input file shares",
+    ("sweep", "trajopt.io.bundled"): "a bundled sweep's name resolves to its file",
+}
+#: The front-end packages held to :data:`FRONT_ALLOWED`.
+FRONTS = ("cli", "sweep")
+
+
+def _front_reaches(graph: dict[str, set[tuple[str, int, bool]]],
+                   allowed: dict[tuple[str, str], str]) -> tuple[list[str], set[tuple[str, str]]]:
+    """The imports of the front ends that go below the api unexplained, and the
+    allow-list entries they used."""
+    bad, used = [], set()
+    for mod, targets in sorted(graph.items()):
+        front = _top(mod)
+        if front not in FRONTS:
+            continue
+        for target, line, _ in sorted(targets):
+            if _top(target) in {"api", "core", front}:
+                continue
+            entry = next((k for k in allowed if k[0] == front and (
+                target == k[1] or target.startswith(k[1] + "."))), None)
+            if entry is None:
+                bad.append(f"{mod}:{line} imports {target}")
+            else:
+                used.add(entry)
+    return bad, used
+
+
+def test_the_front_goes_through_the_api():
+    """``trajopt/cli`` and ``trajopt/sweep`` import nothing of trajopt but ``api``,
+    ``core``, their own package and :data:`FRONT_ALLOWED` (issue 29, deliverable 5: the
+    CLI's check, solve, compare and track are calls of the api, not copies of it); every
+    allow-list entry is still needed."""
+    bad, used = _front_reaches(GRAPH, FRONT_ALLOWED)
+    assert not bad, ("front-end imports below the api (call trajopt.api, or add the module "
+                     "to FRONT_ALLOWED with a reason):\n" + "\n".join(bad))
+    stale = sorted(set(FRONT_ALLOWED) - used)
+    assert not stale, f"allow-list entries no front end uses any more: {stale}"
+
+
+def test_the_front_check_finds_what_it_looks_for():
+    graph = {"trajopt.cli": {("trajopt.planners", 3, True), ("trajopt.api", 4, True),
+                             ("trajopt.core.errors", 5, True), ("trajopt.cli.outputs", 6, True),
+                             ("trajopt.record.read", 7, False)},
+             "trajopt.sweep.expand": {("trajopt.io.loader", 9, False),
+                                      ("trajopt.io.bundled", 10, False)},
+             "trajopt.planners.x": {("trajopt.metrics", 1, True)}}  # not a front end
+    allowed = {("cli", "trajopt.record"): "r", ("sweep", "trajopt.io.bundled"): "b",
+               ("cli", "trajopt.io.bundled"): "unused"}
+    bad, used = _front_reaches(graph, allowed)
+    assert bad == ["trajopt.cli:3 imports trajopt.planners",
+                   "trajopt.sweep.expand:9 imports trajopt.io.loader"]
+    assert used == {("cli", "trajopt.record"), ("sweep", "trajopt.io.bundled")}
