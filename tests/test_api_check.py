@@ -5,6 +5,7 @@ a run that produced no result."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -78,3 +79,35 @@ def test_failed_is_a_judged_error_result_holding_the_initial_state():
     assert r.x.shape == (1, 2, 2)
     starts = np.array([a.start for a in p.agents])
     np.testing.assert_array_equal(r.x[0], starts)
+
+
+def test_must_take_turns_a_decline_into_the_error(monkeypatch):
+    """``must_take``: a method that may not decline (the one ``trajopt solve`` runs, the
+    file's default for ``trajopt check``) raises its reason; the others are still listed."""
+    monkeypatch.setenv("TRAJOPT_MAX_MEMORY_GB", "0.02")  # the NLP of 60 vehicles is past it
+    big = {"family": "positions", "generate": {"kind": "antipodal", "n": 60}}
+    with pytest.raises(ProblemError) as e:
+        api.check(big, ["nlp", "relax"], must_take=["nlp"])
+    assert e.value.field == "method.nlp" and "0.02 GB" in e.value.message
+    c = api.check(big, ["nlp", "relax"], must_take=["relax"])
+    assert list(c.options) == ["relax"] and list(c.declined) == ["nlp"]
+
+
+def test_the_resolved_options_are_what_solve_trusts():
+    """The options :func:`api.check` returns are the ones a solve runs with (trusted, not
+    resolved again), and they give the result a solve that resolves its own gives."""
+    c = api.check(DOC, ["relax"])
+    p, opts = c.problem, c.options["relax"]
+    a = api.solve(p, "relax", resolved=opts)
+    b = api.solve(p, "relax")
+    np.testing.assert_array_equal(a.x, b.x)
+    assert a.summary["status"] == b.summary["status"] == "reached"
+
+
+def test_default_method_checks_the_files_default():
+    assert api.default_method(api.check(DOC, []).problem).name == api.methods("positions")[0]
+    with pytest.raises(ProblemError) as e:
+        api.default_method(dataclasses.replace(api.load("head_on_2"), method="relaxx"))
+    assert e.value.field == "method.default" and "did you mean 'relax'" in e.value.fix
+    with pytest.raises(SolverNotFound, match="no method 'warp'"):
+        api.method("positions", "warp")
