@@ -57,7 +57,7 @@ def test_a_bad_argument_is_an_error_on_it_before_any_work(monkeypatch, problem, 
     def no_work(*a, **k):
         raise AssertionError("the work started on a bad argument")
 
-    monkeypatch.setattr(api, "solve", no_work)
+    monkeypatch.setattr("trajopt.planners.run", no_work)  # every solve runs through it
     with pytest.raises(ProblemError) as e:
         api.track(problem, **kwargs)
     assert e.value.field == field and words in e.value.message
