@@ -12,7 +12,7 @@ Quick start::
 Conventions: SI units inside the code (m, rad, s); quaternions scalar-last [x, y, z, w].
 """
 
-from trajopt.api import compare, methods, solve
+from trajopt.api import compare, methods, solve, track
 from trajopt.core.errors import ProblemError, SolverError, SolverNotFound, TrajoptError
 from trajopt.io.bundled import bundled_problems
 from trajopt.io.loader import load
@@ -25,4 +25,5 @@ __version__ = "0.1.0"
 __all__ = [
     "Problem", "ProblemError", "Result", "SolverError", "SolverNotFound", "Status",
     "TrajoptError", "bundled_problems", "compare", "evaluate", "load", "methods", "solve",
+    "track",
 ]
