@@ -1,4 +1,5 @@
-"""The public Python API: load a problem, check it, solve it, compare its methods."""
+"""Check, solve and compare: a problem's methods' options resolved and validated once
+(:func:`check`), then trusted by the solves (:func:`solve`, :func:`compare`)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from trajopt.io.loader import load, parse_data
 from trajopt.metrics import evaluate
 from trajopt.models.problem import Problem
 from trajopt.models.result import Result
+from trajopt.planners import Method
 
 
 @dataclass(frozen=True)
@@ -41,7 +43,8 @@ class Checked:
 def check(problem: Problem | str | Path | Mapping[str, Any],
           methods_: Sequence[str] | None = None, *,
           options: Mapping[str, Mapping[str, Any]] | None = None,
-          file: str | Path | None = None, name: str = "problem") -> Checked:
+          file: str | Path | None = None, name: str = "problem",
+          must_take: Sequence[str] = ()) -> Checked:
     """Load and validate ``problem`` and the options of its methods as :func:`solve`
     would, without solving (``trajopt check``).
 
@@ -56,18 +59,25 @@ def check(problem: Problem | str | Path | Mapping[str, Any],
         empty: none, only the problem and its file's ``[method] default``).
     options
         Method name -> option overrides for it (as the keyword arguments of :func:`solve`).
+    must_take
+        Methods that may not decline the problem: a refusal by one of them raises its
+        :class:`ProblemError` instead of being listed in ``declined`` (``trajopt check``:
+        the file's default method, which ``trajopt solve`` would run; ``trajopt solve``:
+        its one method).
 
     Returns
     -------
     Checked
-        The problem, the resolved options of each method that takes it, and why each
-        other one declines it.
+        The problem, the resolved options of each method that takes it (in the order of
+        ``methods_``), and why each other one declines it.
 
     Raises
     ------
     ProblemError
-        For a bad problem, a ``[method] default`` that is no method of its family, or a
-        bad option (its field ``method.<name>.<key>``).
+        For a bad problem, a ``[method] default`` that is no method of its family, a
+        bad option (its field ``method.<name>.<key>``; without a file when the value is
+        an override), or a method of ``must_take`` that declines the problem (its field
+        ``method.<name>``).
     SolverNotFound
         For a method its family does not have, or one whose solver is not installed.
     """
@@ -84,7 +94,7 @@ def check(problem: Problem | str | Path | Mapping[str, Any],
         try:
             resolved[m.name] = planners.resolve_options(problem, m, (options or {}).get(n))
         except ProblemError as e:
-            if e.field != f"method.{m.name}":
+            if e.field != f"method.{m.name}" or m.name in must_take:
                 raise
             declined[m.name] = f"{e.message} (fix: {e.fix})" if e.fix else e.message
     return Checked(problem, resolved, declined)
@@ -177,6 +187,32 @@ def _resolved(problem: Problem, method: str | None, options: dict[str, Any],
 def methods(family: str) -> list[str]:
     """Names of the methods of ``family``, default first."""
     return [m.name for m in planners.methods(family)]
+
+
+def method(family: str, name: str | None = None) -> Method:
+    """The declared method ``name`` of ``family`` (None or empty: the family's default):
+    what it is called, whether it plans avoidance (``avoids``), its options' defaults.
+
+    Raises
+    ------
+    SolverNotFound
+        When the family has no method of that name (the message lists those it has).
+    """
+    return planners.get(family, name)
+
+
+def default_method(problem: Problem) -> Method:
+    """The method a solve of ``problem`` runs when none is named: the file's ``[method]
+    default``, else the family's.
+
+    Raises
+    ------
+    ProblemError
+        When the file's ``[method] default`` is no method of its family (field
+        ``method.default``, with the closest name).
+    """
+    planners.check_default(problem)
+    return planners.get(problem.family, problem.method or None)
 
 
 def compare(problem: Problem | str | Path, methods_: list[str] | None = None, *,
