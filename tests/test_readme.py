@@ -74,3 +74,16 @@ def test_headline_reads_the_benchmark_tables():
     start = text.index("<!-- BEGIN soccer -->")
     with pytest.raises(KeyError, match="soccer"):
         h.render(text[:start] + text[text.index("<!-- END soccer -->") + 20:])
+
+
+def test_readme_python_example_runs(tmp_path, monkeypatch, capsys):
+    """The README's "From Python" block runs as written (in a scratch folder: it saves a
+    result) and prints what it says it prints."""
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), re.S)
+    assert blocks, "README has no python block"
+    monkeypatch.chdir(tmp_path)
+    exec(compile(blocks[0], "README.md", "exec"), {"__name__": "readme"})
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].split()[0] == "reached"  # rendezvous_10, its default method
+    assert (tmp_path / "runs" / "rendezvous_10" / "summary.json").exists()
+    assert out[-1].split()[0] == "reached"  # the tracked flight (seeded noise: deterministic)
