@@ -127,13 +127,15 @@ HELD = FOREGROUND + textwrap.dedent("""
 
 
 def _registered() -> list[Any]:
-    """(problem, method) for every registered method: its family's first standard
-    problem (tests/test_method_contract.py, the contract every method keeps)."""
-    from test_method_contract import STANDARD
+    """(problem, method) for every registered method: the first of its family's standard
+    problems that it takes (tests/test_method_contract.py, the contract every method
+    keeps; a method declines the others before any work)."""
+    from test_method_contract import STANDARD, _takers
 
     from trajopt import families, planners
 
-    return [pytest.param(STANDARD[f][0], m.name, id=f"{f}-{m.name}")
+    return [pytest.param(next(s for s in STANDARD[f] if m.name in _takers(s)), m.name,
+                         id=f"{f}-{m.name}")
             for f in families.names() for m in planners.methods(f)]
 
 
