@@ -67,7 +67,8 @@ import casadi as ca
 import numpy as np
 
 from trajopt.families.attitudes import AttitudesProblem, ConeSpec
-from trajopt.formulations.attitude_cones import obstacle_vector
+from trajopt.formulations import local_hessian
+from trajopt.formulations.attitude_cones import geometry
 from trajopt.maths import quaternion as qt
 from trajopt.maths import quaternion_casadi as qc
 from trajopt.models import dynamics as dyn
@@ -156,9 +157,15 @@ def _sweep(w: ca.SX, v: np.ndarray) -> ca.SX:
     return ca.sqrt(ca.sumsqr(c) + _SMOOTH**2)
 
 
-def _cos_keep(angle: float, mu: ca.SX | float) -> ca.SX | float:
-    """``cos(angle + mu)`` with the sum capped at π (a margin never wraps the cone)."""
-    return ca.cos(ca.fmin(angle + mu, np.pi)) if isinstance(mu, ca.SX) else \
+def _symbolic(*values: object) -> bool:
+    """Whether any of ``values`` is a CasADi expression (else all are numbers)."""
+    return any(isinstance(v, ca.SX) for v in values)
+
+
+def _cos_keep(angle: ca.SX | float, mu: ca.SX | float) -> ca.SX | float:
+    """``cos(angle + mu)`` with the sum capped at π (a margin never wraps the cone);
+    ``angle`` or ``mu`` may be symbolic (a margin parameter, a knot margin)."""
+    return ca.cos(ca.fmin(angle + mu, np.pi)) if _symbolic(angle, mu) else \
         np.cos(min(angle + mu, np.pi))
 
 
@@ -182,7 +189,7 @@ MISS_GAIN = 3.1
 GRAZE = 0.05
 
 
-def _entry_root(raw: ca.SX, r2: float) -> ca.SX:
+def _entry_root(raw: ca.SX, r2: ca.SX | float) -> ca.SX:
     """``sqrt(raw)``, the half-chord of the ray in the sphere (``raw`` the discriminant,
     ``r2`` = r²), made once differentiable across grazing: exact for ``raw >= δ``
     (``δ = GRAZE r²``), ``sqrt(δ) (2u² − u³)`` with ``u = (raw/δ + 1)/2`` for ``|raw| < δ``
@@ -195,55 +202,90 @@ def _entry_root(raw: ca.SX, r2: float) -> ca.SX:
     dl = GRAZE * r2
     u = (raw / dl + 1) / 2
     return ca.if_else(raw >= dl, ca.sqrt(ca.fabs(raw)),
-                      ca.if_else(raw > -dl, np.sqrt(dl) * (2 * u**2 - u**3), 0.0))
+                      ca.if_else(raw > -dl, ca.sqrt(dl) * (2 * u**2 - u**3), 0.0))
 
 
-def _plume_expr(p: AttitudesProblem, cone: ConeSpec, qj: ca.SX, qi: ca.SX, angle: float,
-                mu: ca.SX | float = 0.0, band: float = MISS_BAND) -> ca.SX:
+def _plume_base(p: AttitudesProblem, cone: ConeSpec, qj: ca.SX, qi: ca.SX,
+                band: ca.SX | float = MISS_BAND) -> ca.SX:
+    """``rotate(q_i, c) · y(q_j) − MISS_GAIN · miss`` with the smooth ray-sphere entry
+    ``y``: the part of a plume row that does not depend on the kept angle."""
+    own, src = p.spacecraft[cone.i], p.spacecraft[cone.j]
+    return _plume_core(qi, qj, ca.DM(src.position - own.position),
+                       ca.DM(src.thrusters[cone.source].direction),
+                       ca.DM(own.cameras[cone.camera]), own.sphere_radius, band)
+
+
+def _plume_core(qi: ca.SX, qj: ca.SX, m: ca.SX | ca.DM, thruster: ca.SX | ca.DM,
+                camera: ca.SX | ca.DM, r: ca.SX | float, band: ca.SX | float) -> ca.SX:
+    """:func:`_plume_base` from its constants (any of them symbolic): ``m`` the offset of
+    the thruster's spacecraft from the camera's (m), ``thruster`` and ``camera`` body
+    unit vectors, ``r`` the sphere radius (m)."""
+    d = qc.rotate(qj, thruster)
+    r2 = r**2
+    b = ca.dot(m, d)
+    raw = b * b - ca.dot(m, m) + r2
+    s = -b - _entry_root(raw, r2)
+    y = (m + s * d) / r
+    cam = qc.rotate(qi, camera)
+    miss = ca.fmax(-raw / r2 - band, 0.0) ** 2 + ca.fmax(b, 0.0) ** 2 / r2  # C1
+    return ca.dot(cam, y) / ca.norm_2(y) - MISS_GAIN * miss
+
+
+def _plume_expr(p: AttitudesProblem, cone: ConeSpec, qj: ca.SX, qi: ca.SX,
+                angle: ca.SX | float, mu: ca.SX | float = 0.0,
+                band: ca.SX | float = MISS_BAND) -> ca.SX:
     """``rotate(q_i, c) · y(q_j) − cos(angle + mu)`` with the smooth ray-sphere entry ``y``
     (``mu`` the knot margin, rad)."""
-    own, src = p.spacecraft[cone.i], p.spacecraft[cone.j]
-    m = ca.DM(src.position - own.position)
-    d = qc.rotate(qj, src.thrusters[cone.source].direction)
-    r2 = own.sphere_radius**2
-    b = ca.dot(m, d)
-    raw = b * b - float(m.T @ m) + r2
-    s = -b - _entry_root(raw, r2)
-    y = (m + s * d) / own.sphere_radius
-    cam = qc.rotate(qi, own.cameras[cone.camera])
-    miss = ca.fmax(-raw / r2 - band, 0.0) ** 2 + ca.fmax(b, 0.0) ** 2 / r2  # C1
-    return ca.dot(cam, y) / ca.norm_2(y) - _cos_keep(angle, mu) - MISS_GAIN * miss
+    return _plume_base(p, cone, qj, qi, band) - _cos_keep(angle, mu)
+
+
+def cone_rows(p: AttitudesProblem, cone: ConeSpec, Q: list[list[ca.SX]], k: int,
+              margin: ca.SX | float, sweeps: list[tuple[ca.SX, ca.SX]] | None = None,
+              band: ca.SX | float = MISS_BAND) -> list[ca.SX]:
+    """The constraints ``g <= 0`` of ``cone`` at knot ``k``, one per entry of ``sweeps``
+    (:func:`cone_expr` with that sweep; None: one row without a knot margin). The rows
+    share one expression of the cone's geometry (camera, obstacle vector), so a pair of
+    rows costs about one in the program's derivatives. ``margin`` (rad) and ``band`` may
+    be parameters."""
+    qi = Q[cone.i][k]
+    angle = cone.angle + margin
+    if cone.kind == "attitude":  # rotation angle between q_i and q_j >= angle + μ
+        c2 = ca.dot(qi, Q[cone.j][k]) ** 2
+        if sweeps is None:
+            half = ca.cos(angle / 2) if _symbolic(angle) else np.cos(angle / 2)
+            return [c2 - half ** 2]
+        return [c2 - ca.cos(ca.fmin((angle + ca.sqrt(ca.sumsqr(hi) + _SMOOTH**2)
+                                     + ca.sqrt(ca.sumsqr(hj) + _SMOOTH**2)) / 2,
+                                    np.pi / 2)) ** 2 for hi, hj in sweeps]
+    body = p.spacecraft[cone.i].cameras[cone.camera]
+    cam = qc.rotate(qi, body)
+    if cone.kind == "inertial":
+        base = ca.dot(cam, ca.DM(cone.vector))
+    elif cone.kind == "camera":
+        other_body = p.spacecraft[cone.j].cameras[cone.source]
+        base = ca.dot(cam, qc.rotate(Q[cone.j][k], other_body))
+    else:  # the plume's source moves are not in its knot margin (module docstring)
+        base = _plume_base(p, cone, Q[cone.j][k], qi, band)
+    if sweeps is None:
+        return [base - _cos_keep(angle, 0.0)]
+    out = []
+    for hi, hj in sweeps:
+        mu = _sweep(hi, body)
+        if cone.kind == "camera":
+            mu = mu + _sweep(hj, p.spacecraft[cone.j].cameras[cone.source])
+        out.append(base - _cos_keep(angle, mu))
+    return out
 
 
 def cone_expr(p: AttitudesProblem, cone: ConeSpec, Q: list[list[ca.SX]], k: int,
-              margin: float, sweep: tuple[ca.SX, ca.SX] | None = None,
-              band: float = MISS_BAND) -> ca.SX:
+              margin: ca.SX | float, sweep: tuple[ca.SX, ca.SX] | None = None,
+              band: ca.SX | float = MISS_BAND) -> ca.SX:
     """The constraint ``g <= 0`` of ``cone`` at knot ``k`` (``Q[i][k]`` symbolic attitudes).
 
     ``sweep`` = (``f h · w^i``, ``f h · w^j``) of the segment the knot margin covers
     (``f`` its factor, ``w^j`` ignored for inertial and plume cones); None = no knot
     margin (a plume's source is not in it: module docstring)."""
-    qi = Q[cone.i][k]
-    angle = cone.angle + margin
-    if sweep is not None:
-        hi, hj = sweep
-    if cone.kind == "attitude":  # rotation angle between q_i and q_j >= angle + μ
-        if sweep is None:
-            return ca.dot(qi, Q[cone.j][k]) ** 2 - np.cos(angle / 2) ** 2
-        mu = ca.sqrt(ca.sumsqr(hi) + _SMOOTH**2) + ca.sqrt(ca.sumsqr(hj) + _SMOOTH**2)
-        return ca.dot(qi, Q[cone.j][k]) ** 2 - ca.cos(ca.fmin((angle + mu) / 2,
-                                                              np.pi / 2)) ** 2
-    body = p.spacecraft[cone.i].cameras[cone.camera]
-    cam = qc.rotate(qi, body)
-    mu_i = 0.0 if sweep is None else _sweep(hi, body)
-    if cone.kind == "inertial":
-        return ca.dot(cam, ca.DM(cone.vector)) - _cos_keep(angle, mu_i)
-    if cone.kind == "camera":
-        other_body = p.spacecraft[cone.j].cameras[cone.source]
-        other = qc.rotate(Q[cone.j][k], other_body)
-        mu = mu_i if sweep is None else mu_i + _sweep(hj, other_body)
-        return ca.dot(cam, other) - _cos_keep(angle, mu)
-    return _plume_expr(p, cone, Q[cone.j][k], qi, angle, mu_i, band)
+    return cone_rows(p, cone, Q, k, margin, None if sweep is None else [sweep], band)[0]
 
 
 def _at_team_states(p: AttitudesProblem, rows, states: list[tuple[np.ndarray, np.ndarray]]
@@ -265,13 +307,19 @@ def _at_team_states(p: AttitudesProblem, rows, states: list[tuple[np.ndarray, np
     return [c for c, _ in pairs], values
 
 
-def unbanded_cones(p: AttitudesProblem, margin: float) -> frozenset[int]:
+def _of(margin: float | np.ndarray, c: int) -> float:
+    """Cone ``c``'s margin (rad) from one margin for all or one per cone."""
+    return float(margin) if np.ndim(margin) == 0 else float(margin[c])
+
+
+def unbanded_cones(p: AttitudesProblem, margin: float | np.ndarray) -> frozenset[int]:
     """Plume cones whose grazing band (:data:`MISS_BAND`) the start or the targets
     violate: the band is not a cone, so a team may rest in it; those cones are imposed
-    without it (else the program is infeasible at knot 1, which the start fixes)."""
+    without it (else the program is infeasible at knot 1, which the start fixes).
+    ``margin``: rad, one for every cone or one per cone."""
     rest = np.zeros((p.n, 3))
     cones, g = _at_team_states(
-        p, lambda Q, R: [(c, cone_expr(p, cone, Q, 0, margin))
+        p, lambda Q, R: [(c, cone_expr(p, cone, Q, 0, _of(margin, c)))
                          for c, cone in enumerate(p.cones) if cone.kind == "plume"],
         [(p.q0, rest), (p.targets(), rest)])
     return frozenset(c for c, v in zip(cones, (g > 0.0).any(axis=0), strict=True) if v)
@@ -281,7 +329,7 @@ def unbanded_cones(p: AttitudesProblem, margin: float) -> frozenset[int]:
 START_KNOTS = 4
 
 
-def start_allowance(p: AttitudesProblem, h: float, margin: float,
+def start_allowance(p: AttitudesProblem, h: float, margin: float | np.ndarray,
                     unbanded: frozenset[int] = frozenset(), knot_margin: bool = True
                     ) -> dict[int, float]:
     """Cone index -> how far the *start* violates the program's form of that cone
@@ -294,9 +342,10 @@ def start_allowance(p: AttitudesProblem, h: float, margin: float,
     to meet the cone and reported local infeasibility from every guess). Such a cone's
     bound at knot ``k`` is raised to ``allowance · max(0, 1 − (k − 1)/START_KNOTS)``: the
     start is admitted and must leave the conservative zone within :data:`START_KNOTS`
-    knots; the exact cone is still the judge's and the planner's dense check's."""
+    knots; the exact cone is still the judge's and the planner's dense check's.
+    ``margin``: rad, one for every cone or one per cone."""
     def rows(Q, R):
-        return [(c, cone_expr(p, cone, Q, 0, margin,
+        return [(c, cone_expr(p, cone, Q, 0, _of(margin, c),
                               (h * R[cone.i], h * R[cone.j if cone.j >= 0 else cone.i])
                               if knot_margin else None,
                               0.0 if c in unbanded else MISS_BAND))
@@ -323,102 +372,322 @@ def knot_sweeps(k: int, N: int) -> list[tuple[int, float]]:
 def active_pairs(p: AttitudesProblem, lay: Layout, x: np.ndarray, inflate: float
                  ) -> set[tuple[int, int]]:
     """(cone index, knot) pairs active at the point ``x``: every non-plume cone at every
-    knot, and plume cones whose ray meets the sphere inflated by ``inflate``."""
-    out = set()
-    for k in range(1, lay.N + 1):
-        q = np.array([qt.normalize(x[lay.q[i, k]]) for i in range(p.n)])
-        for c, cone in enumerate(p.cones):
-            if cone.kind != "plume" or obstacle_vector(p, cone, q, inflate) is not None:
-                out.add((c, k))
-    return out
+    knot 1..N, and plume cones whose ray meets the sphere inflated by ``inflate``
+    (:func:`~trajopt.formulations.attitude_cones.obstacle_vector` is not None), for all
+    knots and cones at once (:class:`~trajopt.formulations.attitude_cones.ConeGeometry`:
+    the same test, value for value)."""
+    if not p.cones:
+        return set()
+    q = qt.normalize(np.transpose(x[lay.q[:, 1:]], (1, 0, 2)))  # (N, n, 4)
+    g = geometry(p)
+    _, on = g.obstacles(q, inflate)
+    on = on | ~g.plume
+    ks, cs = np.nonzero(on)
+    return set(zip(cs.tolist(), (ks + 1).tolist(), strict=True))
+
+
+def candidate_pairs(p: AttitudesProblem, lay: Layout, x: np.ndarray, inflate: float,
+                    reach: float, window: int) -> set[tuple[int, int]]:
+    """(cone, knot) pairs a solution near ``x`` may activate, for a program built once:
+    every non-plume cone at every knot, and a plume cone at knot ``k`` when at some knot
+    within ``window`` of ``k`` the thruster ray of ``x`` passes within ``reach`` (rad) of
+    the sphere inflated by ``inflate`` (the angle between the ray and the direction to the
+    sphere's centre, less the sphere's angular radius ``asin(inflate r / D)``, ``D`` the
+    distance of the centre; ``reach = 0`` is :func:`active_pairs`' test for a sphere in
+    front of the thruster)."""
+    if not p.cones:
+        return set()
+    g = geometry(p)
+    q = qt.normalize(np.transpose(x[lay.q], (1, 0, 2)))  # (N+1, n, 4)
+    d = qt.rotate(q[:, g.j], g.source)  # (N+1, m, 3); rows of non-plume cones unused
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    to = g.centre - g.origin
+    dist = np.maximum(np.linalg.norm(to, axis=-1), 1e-12)
+    off = np.arccos(np.clip(np.sum(d * to, axis=-1) / dist, -1.0, 1.0))
+    near = off - np.arcsin(np.minimum(1.0, inflate * g.radius / dist)) <= reach
+    near |= ~g.plume
+    # grow along the knots by ``window`` on either side (a running OR)
+    grown = near.copy()
+    for s in range(1, window + 1):
+        grown[s:] |= near[:-s]
+        grown[:-s] |= near[s:]
+    ks, cs = np.nonzero(grown[1:])
+    return set(zip(cs.tolist(), (ks + 1).tolist(), strict=True))
+
+
+def segment_keys(pairs: set[tuple[int, int]], N: int) -> list[tuple[int, int]]:
+    """(cone, segment k) whose knots both lie in ``pairs`` (segment 0: knot 1, the start
+    being fixed), sorted: where a cone may be imposed inside a segment."""
+    return sorted((c, k) for c, k in pairs if k < N and (c, k + 1) in pairs) + sorted(
+        (c, 0) for c, k in pairs if k == 1)
+
+
+def slot_parts(h: float, fracs: tuple[float, ...]) -> list[float]:
+    """The knot-margin factor (s) of each point ``fracs`` inside a segment of ``h`` s: half
+    the larger gap to its neighbours (the segment's ends included), so the points and the
+    ends together cover the segment (``h / (2 (P + 1))`` for ``P`` equal gaps)."""
+    pts = [0.0, *sorted(fracs), 1.0]
+    return [h * max(pts[i] - pts[i - 1], pts[i + 1] - pts[i]) / 2
+            for i in range(1, len(pts) - 1)]
 
 
 class Program:
-    """The program of one horizon, built for a growing active set: the variables, the
-    objective and the dynamics once, and every cone row once per (cone, knot, segment,
-    margin, band), kept across the active-set rounds (only the rows a round adds are
-    built; the program is the same expression :func:`build` makes)."""
+    """The program of one horizon, built once for a set of candidate (cone, knot) pairs and
+    switched by its bounds and parameters (CasADi ``nlpsol`` is built once and re-solved).
+
+    Rows of ``g``: the dynamics (``7 n N``), then for every candidate pair (sorted) its
+    rows (one per segment of :func:`knot_sweeps`, or one without the knot margin), then
+    ``slots[(c, k)]`` points inside segment ``k`` for cone ``c`` (sorted by key), each at
+    a parametric fraction ``s`` (the chord point ``((1 − s) q_k + s q_{k+1}) / |…|``, on
+    the slerp arc) with a parametric knot-margin factor (:func:`slot_parts`). A row is on
+    when its upper bound is finite (:meth:`bounds`), off with ``ubg = +inf``.
+
+    Parameters ``p``: the margin of every cone (rad, ``m`` values), the grazing band of
+    every cone (:data:`MISS_BAND` or 0, :func:`unbanded_cones`), an extra margin of every
+    candidate pair (rad, added to its cone's at that knot: a cone entered between two knots
+    is kept further off at both), an extra band of every candidate pair (widening the
+    grazing band there: the camera is kept off the ray's closest point as if the ray met
+    the sphere, which is what a ray that grazes the sphere between two knots needs), then
+    the fraction and the factor of every slot (:meth:`params`)."""
 
     def __init__(self, p: AttitudesProblem, lay: Layout, h: float, weights: Weights,
-                 knot_margin: bool = True) -> None:
+                 knot_margin: bool = True,
+                 candidates: set[tuple[int, int]] | frozenset = frozenset(),
+                 slots: dict[tuple[int, int], int] | None = None) -> None:
         self.p, self.lay, self.h, self.knot_margin = p, lay, h, knot_margin
+        self.weights = weights
+        n, N = p.n, lay.N
         X = self.X = ca.SX.sym("x", lay.size)
-        Q = self.Q = [[X[lay.q[i, k].tolist()] for k in range(lay.N + 1)]
-                      for i in range(p.n)]
-        W = self.W = [[X[lay.w[i, k].tolist()] for k in range(lay.N + 1)]
-                      for i in range(p.n)]
-        T = [[X[lay.tau[i, k].tolist()] for k in range(lay.N)] for i in range(p.n)]
+        Q = self.Q = [[X[lay.q[i, k].tolist()] for k in range(N + 1)] for i in range(n)]
+        W = self.W = [[X[lay.w[i, k].tolist()] for k in range(N + 1)] for i in range(n)]
         targets = p.targets()
+        m = len(p.cones)
+        self.candidates = frozenset(candidates)
+        self.slots = [(key, j) for key, count in sorted((slots or {}).items())
+                      for j in range(count)]
+        ns, nc = len(self.slots), len(self.candidates)
+        self.pair_index = {key: r for r, key in enumerate(sorted(self.candidates))}
+        P = self.P = ca.SX.sym("p", 2 * m + 2 * nc + 2 * ns)
+        margin, band, extra = P[:m], P[m:2 * m], P[2 * m:2 * m + nc]
+        wider = P[2 * m + nc:2 * m + 2 * nc]
+        frac, part = P[2 * m + 2 * nc:2 * m + 2 * nc + ns], P[2 * m + 2 * nc + ns:]
+        lam_f, lam_g_dyn = ca.SX.sym("lam_f"), ca.SX.sym("lam_dyn", 7 * n * N)
+        # dynamics and running cost: one step function per spacecraft, mapped over knots
         f = 0
-        g = []
-        for i in range(p.n):
-            J = p.inertias[i]
+        g: list[ca.SX] = []
+        hess_groups = []
+        steps = np.concatenate([lay.q[:, :-1], lay.q[:, 1:], lay.w[:, :-1], lay.w[:, 1:],
+                                lay.tau], axis=2)  # (n, N, 17)
+        for i in range(n):
+            F = self._step_function(np.asarray(p.inertias[i], float))
+            z = ca.reshape(X[steps[i].ravel().tolist()], 17, N)
+            t = np.repeat(targets[i][:, None], N, axis=1)
+            out = ca.reshape(local_hessian.mapped(F, [z, t]), 8, N)
+            f += ca.sum2(out[0, :])
+            g.append(ca.vec(out[1:, :]))
+            lam = ca.vertcat(ca.repmat(lam_f, 1, N),
+                             ca.reshape(lam_g_dyn[7 * N * i:7 * N * (i + 1)], 7, N))
+            hess_groups.append((steps[i], local_hessian.mapped(
+                local_hessian.local_hessian(F), [z, t, lam])))
+        terminal = 0
+        for i in range(n):
             t = ca.DM(targets[i])
-            for k in range(lay.N):
-                f += weights.attitude * (1 - ca.dot(Q[i][k + 1], t) ** 2) * h
-                f += (weights.rate * ca.sumsqr(W[i][k]) * h
-                      + weights.torque * ca.sumsqr(T[i][k]) * h)
-                g += [ca.sumsqr(Q[i][k + 1]) - 1,
-                      qc.kinematics_residual(Q[i][k], Q[i][k + 1], W[i][k], h),
-                      W[i][k + 1] - dyn.step_rate_ca(J, W[i][k], T[i][k], h)]
-            f += weights.terminal * ((1 - ca.dot(Q[i][lay.N], t) ** 2)
-                                     + ca.sumsqr(W[i][lay.N]))
-        self.f, self.dynamics = f, g
-        self._rows: dict[tuple, ca.SX] = {}
+            terminal += weights.terminal * ((1 - ca.dot(Q[i][N], t) ** 2)
+                                            + ca.sumsqr(W[i][N]))
+        f += terminal
+        self.f, self.n_dynamics = f, 7 * n * N
+        # cone rows: grouped by row function, mapped, then put in the candidates' order
+        self._functions: dict[tuple, tuple[ca.Function, ca.Function]] = {}
+        by_key: dict[tuple, list] = {}
+        offsets, row = [], 0
+        for r, (c, k) in enumerate(sorted(self.candidates)):
+            key, F, HF, idx, par = self._pair(c, k, margin[c] + extra[r],
+                                              band[c] + wider[r])
+            by_key.setdefault(key, []).append((row, idx, par))
+            offsets.append(row)
+            row += F.size1_out(0)
+        n_cone = row
+        self.row_pairs: list[tuple[int, int]] = []
+        for r, (c, k) in enumerate(sorted(self.candidates)):
+            end = offsets[r + 1] if r + 1 < len(offsets) else n_cone
+            self.row_pairs += [(c, k)] * (end - offsets[r])
+        lam_g_cone = ca.SX.sym("lam_cone", n_cone)
+        values, where = [], []
+        for key, items in by_key.items():
+            F, HF = self._functions[key]
+            rows = F.size1_out(0)
+            idx = np.stack([it[1] for it in items])  # (count, kz)
+            z = ca.reshape(X[idx.ravel().tolist()], idx.shape[1], len(items))
+            par = ca.horzcat(*[it[2] for it in items])
+            pos = np.array([[it[0] + s for s in range(rows)] for it in items])  # (count, rows)
+            values.append(local_hessian.mapped(F, [z, par]))
+            where.append(pos.ravel())
+            lam = ca.reshape(lam_g_cone[pos.ravel().tolist()], rows, len(items))
+            hess_groups.append((idx, local_hessian.mapped(HF, [z, par, lam])))
+        if values:
+            order = np.argsort(np.concatenate(where))
+            g.append(ca.vertcat(*values)[order.tolist()])
+        first_slot = self.n_dynamics + n_cone
+        for r, ((c, k), _) in enumerate(self.slots):
+            cone = p.cones[c]
+            own = [cone.i] + ([cone.j] if cone.j >= 0 else [])
+            Qs: dict[int, dict[int, ca.SX]] = {}
+            for i in own:
+                mid = (1 - frac[r]) * Q[i][k] + frac[r] * Q[i][k + 1]
+                Qs[i] = {0: mid / ca.norm_2(mid)}
+            wj = W[cone.j][k] if cone.j >= 0 else W[cone.i][k]
+            sweep = (part[r] * W[cone.i][k], part[r] * wj) if knot_margin else None
+            g.append(cone_expr(p, cone, Qs, 0, margin[c], sweep, band[c]))
+        G = ca.vertcat(*g)
+        self.nlp = {"x": X, "f": f, "g": G, "p": P}
+        self.n_g = int(G.numel())
+        # the Hessian of the Lagrangian from the local Hessians of the steps and the cone
+        # rows (local_hessian.assemble), CasADi's own for the terminal cost and the slots
+        lam_g = ca.vertcat(lam_g_dyn, lam_g_cone, ca.SX.sym("lam_slots", self.n_g - first_slot))
+        aux = lam_f * terminal
+        if self.n_g > first_slot:
+            aux += ca.dot(lam_g[first_slot:], G[first_slot:])
+        H = ca.triu(ca.hessian(aux, X)[0]) + local_hessian.assemble(lay.size, hess_groups)
+        self.hess_lag = ca.Function("nlp_hess_l", [X, P, lam_f, lam_g], [H],
+                                    ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
-    def _row(self, key: tuple, make) -> ca.SX:
-        if key not in self._rows:
-            self._rows[key] = make()
-        return self._rows[key]
+    def _step_function(self, J: np.ndarray) -> ca.Function:
+        """``(z, t) -> [running cost; the 7 dynamics rows]`` of one spacecraft and step,
+        ``z = [q_k, q_k+1, w_k, w_k+1, τ_k]`` (17), ``t`` its target (4)."""
+        h, wt = self.h, self.weights
+        z, t = ca.SX.sym("z", 17), ca.SX.sym("t", 4)
+        qk, qk1, wk, wk1, tk = z[0:4], z[4:8], z[8:11], z[11:14], z[14:17]
+        cost = (wt.attitude * (1 - ca.dot(qk1, t) ** 2) * h + wt.rate * ca.sumsqr(wk) * h
+                + wt.torque * ca.sumsqr(tk) * h)
+        rows = ca.vertcat(cost, ca.sumsqr(qk1) - 1, qc.kinematics_residual(qk, qk1, wk, h),
+                          wk1 - dyn.step_rate_ca(J, wk, tk, h))
+        return ca.Function("step", [z, t], [rows])
 
-    def build(self, pairs: set[tuple[int, int]], margin: float,
-              subs: dict[tuple[int, int], tuple[float, ...]] | None = None,
-              unbanded: frozenset[int] = frozenset(),
-              allowance: dict[int, float] | None = None
-              ) -> tuple[dict, np.ndarray, np.ndarray]:
-        """The NLP and its bounds for this active set (:func:`build`)."""
-        p, lay, h, Q, W = self.p, self.lay, self.h, self.Q, self.W
+    def _pair(self, c: int, k: int, margin: ca.SX, band: ca.SX
+              ) -> tuple[tuple, ca.Function, ca.Function, np.ndarray, ca.SX]:
+        """The key of the row function of cone ``c`` at knot ``k``, the function, its
+        local Hessian, the indices
+        of its variables in ``x`` and its parameters (SX): one function per kind and
+        number of rows for plumes (the cone's geometry is a parameter), per cone
+        otherwise (the few inertial, camera and attitude cones of a file)."""
+        p, lay, h = self.p, self.lay, self.h
+        cone = p.cones[c]
+        sweeps = knot_sweeps(k, lay.N) if self.knot_margin else []
+        segs = [seg for seg, _ in sweeps]
+        factors = [factor * h for _, factor in sweeps]
+        idx = [lay.q[cone.i, k]] + ([lay.q[cone.j, k]] if cone.j >= 0 else [])
+        idx += [lay.w[cone.i, seg] for seg in segs]
+        if cone.kind in ("camera", "attitude"):
+            idx += [lay.w[cone.j, seg] for seg in segs]
+        idx = np.concatenate(idx)
+        if cone.kind == "plume":
+            own, src = p.spacecraft[cone.i], p.spacecraft[cone.j]
+            consts = np.concatenate([src.position - own.position,
+                                     src.thrusters[cone.source].direction,
+                                     own.cameras[cone.camera], [own.sphere_radius]])
+            par = ca.vertcat(ca.DM(consts), cone.angle + margin, band, ca.DM(factors))
+            key: tuple = ("plume", len(segs), self.knot_margin)
+        else:
+            par = ca.vertcat(margin, band)
+            key = (c, tuple(factors), self.knot_margin)
+        if key not in self._functions:
+            F = (self._plume_function(len(segs)) if cone.kind == "plume"
+                 else self._cone_function(cone, factors))
+            self._functions[key] = (F, local_hessian.local_hessian(F))
+        F, HF = self._functions[key]
+        return key, F, HF, idx, par
+
+    def _plume_function(self, nseg: int) -> ca.Function:
+        """``(z, par) -> rows`` of a plume cone: ``z = [q_i, q_j, w_i of each segment]``,
+        ``par = [m, thruster, camera, r, angle + margin, band, factor h of each segment]``
+        (:func:`cone_rows`; no segment: one row without the knot margin)."""
+        z = ca.SX.sym("z", 8 + 3 * nseg)
+        par = ca.SX.sym("par", 12 + nseg)
+        qi, qj = z[0:4], z[4:8]
+        base = _plume_core(qi, qj, par[0:3], par[3:6], par[6:9], par[9], par[11])
+        angle, camera = par[10], par[6:9]
+        if not nseg:
+            rows = [base - _cos_keep(angle, 0.0)]
+        else:
+            rows = [base - _cos_keep(angle, ca.sqrt(ca.sumsqr(ca.cross(
+                par[12 + s] * z[8 + 3 * s:11 + 3 * s], camera)) + _SMOOTH**2))
+                for s in range(nseg)]
+        return ca.Function(f"plume_rows_{nseg}", [z, par], [ca.vertcat(*rows)])
+
+    def _cone_function(self, cone: ConeSpec, factors: list[float]) -> ca.Function:
+        """``(z, par) -> rows`` of a non-plume cone (:func:`cone_rows` on local symbols):
+        ``z = [q_i, (q_j), w_i of each segment, (w_j of each segment)]``, ``par = [margin,
+        band]``."""
+        nseg, two = len(factors), cone.j >= 0
+        z = ca.SX.sym("z", 4 * (1 + two) + 3 * nseg * (1 + (cone.kind in ("camera",
+                                                                         "attitude"))))
+        par = ca.SX.sym("par", 2)
+        Q = {cone.i: {0: z[0:4]}}
+        if two:
+            Q[cone.j] = {0: z[4:8]}
+        o = 4 * (1 + two)
+        wi = [z[o + 3 * s:o + 3 * s + 3] for s in range(nseg)]
+        wj = [z[o + 3 * (nseg + s):o + 3 * (nseg + s) + 3] for s in range(nseg)] \
+            if cone.kind in ("camera", "attitude") else wi
+        sweeps = [(f * wi[s], f * wj[s]) for s, f in enumerate(factors)] or None
+        rows = cone_rows(self.p, cone, Q, 0, par[0], sweeps, par[1])
+        return ca.Function("cone_rows", [z, par], [ca.vertcat(*rows)])
+
+    def bounds(self, pairs: set[tuple[int, int]],
+               subs: dict[tuple[int, int], tuple[float, ...]] | None = None,
+               allowance: dict[int, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(lbg, ubg): the dynamics equalities; the rows of every pair in ``pairs`` (a
+        subset of the candidates) and of the first ``len(fracs)`` slots of every
+        ``subs`` entry on (upper bound 0, or the start's fading :func:`start_allowance`),
+        every other cone row off (``+inf``)."""
         allowance = allowance or {}
-        g = list(self.dynamics)
-        lbg = [0.0] * (7 * p.n * lay.N)
-        ubg = [0.0] * (7 * p.n * lay.N)
-        for c, k in sorted(pairs):
-            cone = p.cones[c]
-            ub = _fade(allowance.get(c, 0.0), k)
-            band = 0.0 if c in unbanded else MISS_BAND
-            if not self.knot_margin:
-                g.append(self._row((c, k, margin, band), lambda cone=cone, k=k, band=band:
-                                   cone_expr(p, cone, Q, k, margin, band=band)))
-                lbg.append(-np.inf)
-                ubg.append(ub)
-                continue
-            for seg, factor in knot_sweeps(k, lay.N):
-                def make(cone=cone, k=k, seg=seg, factor=factor, band=band):
-                    wj = W[cone.j][seg] if cone.j >= 0 else W[cone.i][seg]
-                    return cone_expr(p, cone, Q, k, margin,
-                                     (factor * h * W[cone.i][seg], factor * h * wj), band)
-                g.append(self._row((c, k, seg, factor, margin, band), make))
-                lbg.append(-np.inf)
-                ubg.append(ub)
-        for (c, k), fracs in sorted((subs or {}).items()):
-            cone = p.cones[c]
-            parts = len(fracs) + 1
-            band = 0.0 if c in unbanded else MISS_BAND
-            for frac in fracs:
-                def make(cone=cone, k=k, frac=frac, parts=parts, band=band):
-                    own = [cone.i] + ([cone.j] if cone.j >= 0 else [])
-                    Qs = {}
-                    for i in own:
-                        mid = (1 - frac) * Q[i][k] + frac * Q[i][k + 1]
-                        Qs[i] = {0: mid / ca.norm_2(mid)}
-                    wj = W[cone.j][k] if cone.j >= 0 else W[cone.i][k]
-                    part = h / (2 * parts)
-                    sweep = (part * W[cone.i][k], part * wj) if self.knot_margin else None
-                    return cone_expr(p, cone, Qs, 0, margin, sweep, band)
-                g.append(self._row(("sub", c, k, frac, parts, margin, band), make))
-                lbg.append(-np.inf)
-                ubg.append(_fade(allowance.get(c, 0.0), k + frac))
-        return {"x": self.X, "f": self.f, "g": ca.vertcat(*g)}, np.array(lbg), np.array(ubg)
+        subs = subs or {}
+        lbg = np.full(self.n_g, -np.inf)
+        ubg = np.full(self.n_g, np.inf)
+        lbg[:self.n_dynamics] = ubg[:self.n_dynamics] = 0.0
+        r = self.n_dynamics
+        for c, k in self.row_pairs:
+            if (c, k) in pairs:
+                ubg[r] = _fade(allowance.get(c, 0.0), k)
+            r += 1
+        for key, j in self.slots:
+            fracs = subs.get(key, ())
+            if j < len(fracs):
+                ubg[r] = _fade(allowance.get(key[0], 0.0), key[1] + sorted(fracs)[j])
+            r += 1
+        return lbg, ubg
+
+    def params(self, margins: np.ndarray, unbanded: frozenset[int] = frozenset(),
+               subs: dict[tuple[int, int], tuple[float, ...]] | None = None,
+               extra: dict[tuple[int, int], float] | None = None,
+               wider: dict[tuple[int, int], float] | None = None) -> np.ndarray:
+        """The parameter vector: ``margins`` (rad, one per cone), the bands (0 for the
+        cones in ``unbanded``), the ``extra`` margin of candidate pairs (rad, 0 if not
+        given), their ``wider`` band (0 if not given), each slot's fraction and factor
+        (the slots of a ``subs`` entry take its sorted fractions; an unused slot sits at
+        the midpoint, off)."""
+        m = len(self.p.cones)
+        bands = np.full(m, MISS_BAND)
+        bands[list(unbanded)] = 0.0
+        subs = subs or {}
+        frac = np.full(len(self.slots), 0.5)
+        part = np.zeros(len(self.slots))
+        for r, (key, j) in enumerate(self.slots):
+            fracs = tuple(sorted(subs.get(key, ())))
+            if j < len(fracs):
+                frac[r], part[r] = fracs[j], slot_parts(self.h, fracs)[j]
+        more = np.zeros(len(self.pair_index))
+        for key, v in (extra or {}).items():
+            more[self.pair_index[key]] = v
+        band_more = np.zeros(len(self.pair_index))
+        for key, v in (wider or {}).items():
+            band_more[self.pair_index[key]] = v
+        return np.concatenate([np.broadcast_to(np.asarray(margins, float), (m,)), bands,
+                               more, band_more, frac, part])
+
+    def slot_count(self, key: tuple[int, int]) -> int:
+        """How many points inside segment ``key = (cone, k)`` the program can impose."""
+        return sum(1 for k, _ in self.slots if k == key)
 
 
 def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]],
@@ -427,20 +696,27 @@ def build(p: AttitudesProblem, lay: Layout, h: float, pairs: set[tuple[int, int]
           unbanded: frozenset[int] = frozenset(),
           allowance: dict[int, float] | None = None
           ) -> tuple[dict, np.ndarray, np.ndarray]:
-    """The CasADi NLP ``{"x", "f", "g"}`` and the bounds (lbg, ubg) of ``g``; with
-    ``knot_margin`` every cone pair carries the knot margins of its two segments
-    (:class:`Program` builds the same, keeping its rows across calls).
+    """The CasADi NLP ``{"x", "f", "g"}`` of exactly these pairs and points, and the bounds
+    (lbg, ubg) of ``g``: the :class:`Program` of candidates ``pairs`` with one slot per
+    point of ``subs``, every row on, its parameters substituted (``margin`` for every
+    cone). With ``knot_margin`` every cone pair carries the knot margins of its two
+    segments.
 
     ``subs`` maps (cone, segment k) to fractions ``s`` in (0, 1): the cone is imposed also
     inside segment k, at the points ``((1 − s) q_k + s q_{k+1}) / |...|``, which lie on
     the slerp arc from ``q_k`` to ``q_{k+1}`` (a normalised chord point is on the great
-    circle), each with the knot margin of ``1/(2(P+1))`` of the segment (``P``
-    fractions). For a plume, whose source's motion no knot margin covers, this is what
-    keeps a plan out of a cone its knots straddle. Cones in ``unbanded`` are imposed
-    without the grazing band (:func:`unbanded_cones`); a cone in ``allowance`` has its
-    bound raised near the start (:func:`start_allowance`)."""
-    return Program(p, lay, h, weights, knot_margin).build(pairs, margin, subs, unbanded,
-                                                          allowance)
+    circle), each with the knot margin of half the larger gap to its neighbours
+    (:func:`slot_parts`). For a plume, whose source's motion no knot margin covers, this
+    is what keeps a plan out of a cone its knots straddle. Cones in ``unbanded`` are
+    imposed without the grazing band (:func:`unbanded_cones`); a cone in ``allowance`` has
+    its bound raised near the start (:func:`start_allowance`)."""
+    subs = subs or {}
+    prog = Program(p, lay, h, weights, knot_margin, pairs,
+                   {key: len(v) for key, v in subs.items()})
+    lbg, ubg = prog.bounds(set(pairs), subs, allowance)
+    values = prog.params(np.full(len(p.cones), margin), unbanded, subs)
+    g = ca.substitute(prog.nlp["g"], prog.P, ca.SX(ca.DM(values)))
+    return {"x": prog.X, "f": prog.f, "g": g}, lbg, ubg
 
 
 def bounds(p: AttitudesProblem, lay: Layout) -> tuple[np.ndarray, np.ndarray]:

@@ -38,10 +38,8 @@ from typing import Any
 
 import numpy as np
 
-from trajopt.backends import NLPProgram
 from trajopt.core.progress import Progress
 from trajopt.families.attitudes import AttitudesProblem
-from trajopt.formulations import attitude_cones as cones_mod
 from trajopt.formulations import attitude_nlp as fn
 from trajopt.formulations.attitude_cones import segment_margins
 from trajopt.maths import quaternion as qt
@@ -54,6 +52,8 @@ DEFAULTS: dict[str, Any] = {
     "margin_deg": 1.0,  #: added to every keep-out angle (deg), on top of the knot margin
     "knot_margin": True,  #: every cone carries the sweep of its segments (safe between knots)
     "inflate": 1.5,  #: plume rays meeting a sphere this much larger are constrained
+    "reach_deg": 8.0,  #: the program is built for plume rays passing this near the
+    # inflated sphere on the first guess (then switched by bounds; docs/attitudes.md)
     "outer_iterations": 8,  #: active-set rounds at most
     "max_iter": 600,  #: Ipopt iterations per round (a converging round needs < 400)
     "tol": 1e-8,  #: Ipopt tolerance
@@ -69,24 +69,6 @@ MU_STRATEGIES = ("adaptive", "monotone")
 MU_GLOBALIZATIONS = ("kkt-error", "obj-constr-filter", "never-monotone-mode")
 #: A judged margin below this (rad) on the slerp motion means the plan enters a cone.
 _ENTRY_TOL = 1e-6
-#: Most points inside a segment where one cone is imposed before margins widen.
-_MAX_POINTS = 12
-
-
-def _deepest(p: AttitudesProblem, q: np.ndarray, k: int, c: int, points: int = 257
-             ) -> float:
-    """The fraction ``s`` of segment ``k`` of the knots ``q`` (N+1, n, 4) where cone ``c``
-    is entered most deeply (the chord point ``(1−s) q_k + s q_{k+1}``, normalised, on the
-    slerp arc): where a plume ray first grazes a sphere its entry point moves fast, so the
-    quarters of a segment can all miss the few percent of it inside the cone."""
-    a, b = q[k], q[k + 1]
-    b = np.where(np.sum(a * b, axis=-1)[:, None] < 0, -b, b)
-    s = np.linspace(0.0, 1.0, points)[1:-1]
-    frames = (1 - s)[:, None, None] * a + s[:, None, None] * b
-    frames /= np.linalg.norm(frames, axis=-1, keepdims=True)
-    return float(s[int(np.argmin(cones_mod.geometry(p).margins(frames)[:, c]))])
-
-
 def _relax_guess(p: AttitudesProblem, lay: fn.Layout, h: float) -> np.ndarray | None:
     """The relax method's trajectory on the knot grid (held at its last sample), or None
     when relax produced no usable motion; rates and torques those the program's own
@@ -106,40 +88,83 @@ def _near(pairs: set[tuple[int, int]], N: int, reach: int = 1) -> set[tuple[int,
     return {(c, j) for c, k in pairs for j in range(max(1, k - reach), min(N, k + reach) + 1)}
 
 
+class _Built:
+    """The team's one program and its solver (:class:`fn.Program`, built once through the
+    backend), shared by every guess and round: built for candidate pairs around the first
+    guess (:func:`fn.candidate_pairs`); a round switches rows on with bounds and widens
+    margins with parameters.
+    Only a solution that activates a pair outside the candidates makes it build again
+    (counted in ``builds``, the run's ``stats["builds"]``)."""
+
+    def __init__(self, p: AttitudesProblem, lay: fn.Layout, h: float,
+                 options: dict[str, Any]) -> None:
+        self.p, self.lay, self.h, self.options = p, lay, h, options
+        self.backend = nlp_backend("nlp", options)
+        # "ipopt."-prefixed: every other backend skips it (trajopt.backends.nlpsol)
+        self.opts = {"max_iter": int(options["max_iter"]), "tol": options["tol"],
+                     "ipopt.mu_strategy": options["mu_strategy"],
+                     "ipopt.adaptive_mu_globalization": options["mu_globalization"]}
+        self.builds = 0
+        self.program: fn.Program | None = None
+        self.solver: Any = None
+
+    def ensure(self, need: set[tuple[int, int]], x: np.ndarray) -> None:
+        """Build (again) unless every pair of ``need`` is a candidate of the program."""
+        if self.program is not None and need <= self.program.candidates:
+            return
+        o = self.options
+        cands = set(need) | fn.candidate_pairs(self.p, self.lay, x, o["inflate"],
+                                                np.radians(float(o["reach_deg"])), WINDOW)
+        if self.program is not None:
+            cands |= self.program.candidates
+        self.program = fn.Program(self.p, self.lay, self.h, fn.Weights(),
+                                  bool(o["knot_margin"]), cands)
+        # the program's own Hessian of the Lagrangian, assembled from its rows' local ones
+        # (a CasADi option, read by every nlpsol plugin that uses an exact Hessian)
+        self.solver = self.backend.build(self.program.nlp,
+                                         {**self.opts, "hess_lag": self.program.hess_lag})
+        self.builds += 1
+
+
+#: Knots on either side of a near pass that are candidates too (:func:`fn.candidate_pairs`).
+WINDOW = 3
+#: Least extra margin of the two knots of a segment inside which a cone was entered, rad.
+WIDEN = float(np.radians(0.5))
+#: Extra grazing band there (in units of the miss ``(dist² − r²)/r²``): the camera is kept
+#: off the ray's closest point up to a miss of 1.5 r too, as if the ray met the sphere.
+WIDER_BAND = 1.25 - fn.MISS_BAND
+
+
 def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin: float,
-           options: dict[str, Any], progress: Progress):
-    """Active-set rounds from the guess ``x``; returns (x, sol, pairs, rounds, iterations,
-    judged margin (rad), where, margin, constraints of the final program).
+           options: dict[str, Any], progress: Progress, built: _Built):
+    """Active-set rounds from the guess ``x`` on the team's one solver ``built``; returns
+    (x, sol, pairs, rounds, iterations, judged margin (rad), where, largest margin (rad),
+    constraints of the program).
 
     After every solve the planner's own check (:func:`segment_margins`) looks at each
     cone on each segment of the slerp motion. A cone entered on a segment whose two knots
-    it does not constrain yet is added there (and around); only a cone entered *between*
-    two knots that both carry it widens the margin, by 0.5 deg a round: widening every
-    cone by the depth of a violation of a cone that was simply not imposed over-constrains
-    the program (the cause of most iteration-limit failures on random teams, issue 17)."""
+    it does not constrain yet is switched on there (and around); a cone entered *between*
+    two knots that both carry it gets an extra margin at those two knots, the depth of
+    the entry and at least :data:`WIDEN`, and a wider grazing band (:data:`WIDER_BAND`)
+    there (parameters of the program: only those rows move, and nothing is built again).
+    Widening every cone by the depth of a violation of a cone that was simply not imposed
+    over-constrains the program (the cause of most iteration-limit failures on random
+    teams, issue 17)."""
     lbx, ubx = fn.bounds(p, lay)
-    pairs = _near(fn.active_pairs(p, lay, x, options["inflate"]), lay.N)
-    backend = nlp_backend("nlp", options)
-    # "ipopt."-prefixed: every other backend skips it (trajopt.backends.nlpsol)
-    opts = {"max_iter": int(options["max_iter"]), "tol": options["tol"],
-            "ipopt.mu_strategy": options["mu_strategy"],
-            "ipopt.adaptive_mu_globalization": options["mu_globalization"]}
+    need = fn.active_pairs(p, lay, x, options["inflate"])
+    built.ensure(need, x)
+    pairs = _near(need, lay.N) & built.program.candidates
     rounds, iters, sol, judged, where = 0, 0, None, np.inf, -1
-    subs: dict[tuple[int, int], tuple[float, ...]] = {}
-    unbanded = fn.unbanded_cones(p, margin)
-    allowances: dict[float, dict[int, float]] = {}  # per margin: every cone at the start
-
-    def allowance(m: float) -> dict[int, float]:
-        if m not in allowances:
-            allowances[m] = fn.start_allowance(p, h, m, unbanded, bool(options["knot_margin"]))
-        return allowances[m]
-
-    program = fn.Program(p, lay, h, fn.Weights(), bool(options["knot_margin"]))
-    built: tuple = (None, None, None, 0)
+    extra: dict[tuple[int, int], float] = {}
+    wider: dict[tuple[int, int], float] = {}
+    margins = np.full(len(p.cones), margin)
+    unbanded = fn.unbanded_cones(p, margins)
+    allowance = fn.start_allowance(p, h, margins, unbanded, bool(options["knot_margin"]))
     for rounds in range(1, int(options["outer_iterations"]) + 1):  # noqa: B007
-        nlp, lbg, ubg = program.build(pairs, margin, subs, unbanded, allowance(margin))
-        built = (frozenset(pairs), frozenset(subs.items()), margin, len(lbg))
-        sol = backend.solve(NLPProgram(nlp, x0=x, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg), opts)
+        prog = built.program
+        lbg, ubg = prog.bounds(pairs, None, allowance)
+        sol = built.solver.solve(x0=x, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
+                                 p=prog.params(margins, unbanded, None, extra, wider))
         iters += sol.iterations
         progress.update()
         if not sol.status.ok:
@@ -150,29 +175,25 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
         per_cone = seg.min(axis=0)
         where = int(np.argmin(per_cone)) if len(per_cone) else -1
         judged = float(per_cone[where]) if len(per_cone) else np.inf
-        new = _near(fn.active_pairs(p, lay, x, options["inflate"]), lay.N) - pairs
-        widen, grown = False, False
+        need = fn.active_pairs(p, lay, x, options["inflate"])
+        wanted = _near(need, lay.N)
+        widened = False
         for k, c in zip(*np.nonzero(seg < _ENTRY_TOL), strict=True):
             ends = {(int(c), j) for j in (k, k + 1) if j >= 1}
             if ends <= pairs:  # imposed at both knots, entered between them
-                key = (int(c), int(k))
-                have = subs.get(key, ())
-                if len(have) >= _MAX_POINTS:
-                    widen = True
-                else:  # the quarters, then where the cone is entered most deeply
-                    more = (0.25, 0.5, 0.75) if not have else (_deepest(p, q, k, c),)
-                    subs[key] = tuple(sorted(set(have) | set(more)))
-                    grown = True
-            new |= _near(ends, lay.N, 2) - pairs
-        if widen:
-            margin += np.radians(0.5)
-        if not new and not widen and not grown:
+                for key in ends:
+                    extra[key] = extra.get(key, 0.0) + max(WIDEN, -float(seg[k, c]))
+                    wider[key] = WIDER_BAND
+                widened = True
+            need |= ends
+            wanted |= _near(ends, lay.N, 2)
+        built.ensure(need | pairs, x)
+        new = (wanted | need) & built.program.candidates - pairs
+        if not new and not widened:
             break
         pairs |= new
-    if built[:3] != (frozenset(pairs), frozenset(subs.items()), margin):  # grown after the solve
-        built = (None, None, None,
-                 len(program.build(pairs, margin, subs, unbanded, allowance(margin))[1]))
-    return x, sol, pairs, rounds, iters, judged, where, margin, built[3]
+    return (x, sol, pairs, rounds, iters, judged, where,
+            margin + max(extra.values(), default=0.0), built.program.n_g)
 
 
 @register("attitudes", "nlp", defaults=DEFAULTS, priority=20,
@@ -195,11 +216,12 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         options["guess"]]
     targets = p.targets()
     best, best_score, total_iters = None, -1, 0
+    built = _Built(p, lay, h, options)
     for used in tries:
         x0 = fn.initial_guess(p, lay, h) if used == "slerp" else _relax_guess(p, lay, h)
         if x0 is None:
             continue
-        out = _solve(p, lay, h, x0, margin0, options, progress)
+        out = _solve(p, lay, h, x0, margin0, options, progress, built)
         total_iters += out[4]
         sol, judged = out[1], out[5]
         safe = sol is not None and sol.status.ok and judged >= -_ENTRY_TOL
@@ -239,6 +261,8 @@ def run(p: AttitudesProblem, options: dict[str, Any], progress: Progress) -> Res
         stats={"steps": N, "iterations": iters, "rounds": rounds,
                "solver": str(options["solver"]),
                "variables": lay.size, "constraints": n_g, "cone_constraints": len(pairs),
+               "builds": built.builds,
+               "candidate_pairs": len(built.program.candidates) if built.program else 0,
                "objective": float(sol.objective) if sol is not None else None,
                "ipopt_status": sol.raw_status if sol is not None else "", "guess": used,
                "margin_deg": float(np.degrees(margin))},
@@ -257,6 +281,7 @@ def validate(p: AttitudesProblem, options: dict[str, Any]) -> None:
                            field="method.nlp.guess", fix="one of: " + ", ".join(GUESSES))
     for key, lo, hi, example in (("knots", 2, 10000, 40), ("horizon", 0.0, 1e6, 0.0),
                                  ("margin_deg", 0.0, 89.0, 0.5), ("inflate", 1.0, 100.0, 1.3),
+                                 ("reach_deg", 0.0, 180.0, 8.0),
                                  ("outer_iterations", 1, 100, 4),
                                  ("max_iter", 1, 100000, 1000)):
         check_range("nlp", options, key, lo=lo, hi=hi, example=example)
