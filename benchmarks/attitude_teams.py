@@ -40,6 +40,9 @@ sys.path.insert(0, str(HERE))
 from _report import markdown_table, write_section  # noqa: E402
 
 SEED0 = 3000  #: first reporting seed (tuning: 0-149; reported, then studied: 1000.., 2000..)
+#: First seeds of fresh reports (``--seed0``): 3000 (issue 17), 4000 (issue 27: the NLP built
+#: once per team, never looked at while tuning it).
+REPORT_SEEDS = (3000, 4000)
 STATUSES = ("reached", "stalled", "infeasible", "error", "collided")
 
 
@@ -63,7 +66,8 @@ def one(job: tuple) -> dict:
                "braking": r.stats.get("braking_steps", 0),
                "rescues": r.stats.get("commit_rescues", 0),
                "fallback": sum(v for k, v in r.stats.get("fallback_steps", {}).items()
-                               if k != "full")}
+                               if k != "full"),
+               "builds": r.stats.get("builds")}
     except Exception as e:  # a crash is reported, not hidden
         out = {"status": "error", "steps": 0, "margin": None, "message": repr(e),
                "braking": 0, "fallback": 0, "rescues": 0}
@@ -84,6 +88,7 @@ def table(rows: list[dict]) -> str:
         cpus = [r.get("cpu", float("nan")) for r in rs]
         margins = [r["margin"] for r in rs if r["margin"] is not None]
         entered = sum(1 for m in margins if m < -1e-4)
+        builds = [r["builds"] for r in rs if r.get("builds") is not None]
         body.append([f"{n}", f"{keep:g}", method, f"{len(rs)}",
                      f"{count['reached']} ({100 * count['reached'] / len(rs):.0f} %)",
                      f"{count['stalled']}", f"{count['infeasible']}", f"{count['error']}",
@@ -93,12 +98,15 @@ def table(rows: list[dict]) -> str:
                      f"{statistics.median([r['steps'] for r in rs]):.0f}",
                      f"{min(margins):.2f}" if margins else "-",
                      f"{sum(r['fallback'] for r in rs)} / {sum(r['braking'] for r in rs)}"
-                     f" / {sum(r['rescues'] for r in rs)}"])
+                     f" / {sum(r['rescues'] for r in rs)}",
+                     (f"{sum(b == 1 for b in builds)} / {statistics.median(builds):.0f} / "
+                      f"{max(builds)}") if builds else "-"])
     return markdown_table(
         ["n", "keep-out (deg)", "method", "teams", "reached", "stalled", "infeasible",
          "error", "collided", "cone entered", "wall s (median / max)",
          "CPU s (median / max)", "steps (median)",
-         "min cone margin (deg)", "fallback / braking steps / rescues"], body)
+         "min cone margin (deg)", "fallback / braking steps / rescues",
+         "nlp built once / builds median / max"], body)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -186,11 +194,13 @@ def main(argv: list[str] | None = None) -> None:
         "Generated ring teams (`[generate] kind = \"ring_team\"`, admissible starts and "
         "rendezvous attitude, 5 deg clearance), rendezvous on the complete graph, camera "
         "+x vs every other rear plume, 6 deg/s and 0.1 N m. Reporting seeds "
-        f"{SEED0}.. (the planners were tuned on seeds 0-149, the tests use seeds below "
+        f"{seed0}.. (the planners were tuned on seeds 0-149, the tests use seeds below "
         "100, and seeds 1000-1049 and 2000-2049 were reported, and their failures studied, "
-        "before: the "
+        + ("and seeds 3000-3049 reported " if seed0 > SEED0 else "")
+        + "before: the "
         "reporting seeds were never looked at while tuning); "
         f"`python benchmarks/attitude_teams.py --configs {args.configs}"
+        + (f" --seed0 {seed0}" if seed0 != SEED0 else "")
         + (f" --nlp-configs {args.nlp_configs}" if args.nlp_configs else "")
         + (" --nlp-failures" if args.nlp_failures else "")
         + f" --nlp-time-limit {args.nlp_time_limit:g} --jobs {args.jobs}"
@@ -208,11 +218,14 @@ def main(argv: list[str] | None = None) -> None:
         "steps / rescues\" are relax's steps planned by a lower rung of the fallback chain "
         "/ by braking / steps whose committed motion would have entered a cone and whose "
         "spacecraft braked instead (summed over the teams). The nlp carries the knot "
-        "margin (docs/attitudes.md).\n\n" + table(rows)
+        "margin (docs/attitudes.md); \"nlp built once / builds\" counts the runs whose "
+        "Ipopt solver was built once, and the builds per run (median / max).\n\n"
+        + table(rows)
         + (f"\n\n{args.note}" if args.note else "")
         + ("\n\nRuns that did not reach:\n\n" + lines if lines else "") + cross)
-    if seed0 != SEED0 and not args.no_write:
-        raise SystemExit(f"--seed0 {seed0} is not the reporting seed {SEED0}: add --no-write")
+    if seed0 not in REPORT_SEEDS and not args.no_write:
+        raise SystemExit(f"--seed0 {seed0} is not a reporting seed {REPORT_SEEDS}: "
+                         "add --no-write")
     if not args.no_write:
         write_section(args.section, args.title, body)
     print(body)

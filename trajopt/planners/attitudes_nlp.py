@@ -41,7 +41,7 @@ import numpy as np
 from trajopt.core.progress import Progress
 from trajopt.families.attitudes import AttitudesProblem
 from trajopt.formulations import attitude_nlp as fn
-from trajopt.formulations.attitude_cones import segment_margins
+from trajopt.formulations.attitude_cones import geometry, segment_margins
 from trajopt.maths import quaternion as qt
 from trajopt.models.result import Outcome, Result
 from trajopt.planners import check_range, check_solver, nlp_backend, outcome_of, register
@@ -69,6 +69,20 @@ MU_STRATEGIES = ("adaptive", "monotone")
 MU_GLOBALIZATIONS = ("kkt-error", "obj-constr-filter", "never-monotone-mode")
 #: A judged margin below this (rad) on the slerp motion means the plan enters a cone.
 _ENTRY_TOL = 1e-6
+def _deepest(p: AttitudesProblem, q: np.ndarray, k: int, c: int, points: int = 257
+             ) -> float:
+    """The fraction ``s`` of segment ``k`` of the knots ``q`` (N+1, n, 4) where cone ``c``
+    is entered most deeply (the chord point ``(1−s) q_k + s q_{k+1}``, normalised, on the
+    slerp arc): where a plume ray first grazes a sphere its entry point moves fast, so a
+    few fixed points of a segment can all miss the few percent of it inside the cone."""
+    a, b = q[k], q[k + 1]
+    b = np.where(np.sum(a * b, axis=-1)[:, None] < 0, -b, b)
+    s = np.linspace(0.0, 1.0, points)[1:-1]
+    frames = (1 - s)[:, None, None] * a + s[:, None, None] * b
+    frames /= np.linalg.norm(frames, axis=-1, keepdims=True)
+    return float(s[int(np.argmin(geometry(p).margins(frames)[:, c]))])
+
+
 def _relax_guess(p: AttitudesProblem, lay: fn.Layout, h: float) -> np.ndarray | None:
     """The relax method's trajectory on the knot grid (held at its last sample), or None
     when relax produced no usable motion; rates and torques those the program's own
@@ -108,17 +122,23 @@ class _Built:
         self.program: fn.Program | None = None
         self.solver: Any = None
 
-    def ensure(self, need: set[tuple[int, int]], x: np.ndarray) -> None:
-        """Build (again) unless every pair of ``need`` is a candidate of the program."""
-        if self.program is not None and need <= self.program.candidates:
+    def ensure(self, need: set[tuple[int, int]], x: np.ndarray,
+               slotted: set[tuple[int, int]] | frozenset = frozenset()) -> None:
+        """Build (again) unless every pair of ``need`` is a candidate of the program and
+        every segment key of ``slotted`` has its :data:`SLOTS` points inside."""
+        prog = self.program
+        if prog is not None and need <= prog.candidates and all(
+                prog.slot_count(key) for key in slotted):
             return
         o = self.options
         cands = set(need) | fn.candidate_pairs(self.p, self.lay, x, o["inflate"],
                                                 np.radians(float(o["reach_deg"])), WINDOW)
-        if self.program is not None:
-            cands |= self.program.candidates
+        slots = {key: SLOTS for key in slotted}
+        if prog is not None:
+            cands |= prog.candidates
+            slots.update({key: SLOTS for key, _ in prog.slots})
         self.program = fn.Program(self.p, self.lay, self.h, fn.Weights(),
-                                  bool(o["knot_margin"]), cands)
+                                  bool(o["knot_margin"]), cands, slots)
         # the program's own Hessian of the Lagrangian, assembled from its rows' local ones
         # (a CasADi option, read by every nlpsol plugin that uses an exact Hessian)
         self.solver = self.backend.build(self.program.nlp,
@@ -126,6 +146,9 @@ class _Built:
         self.builds += 1
 
 
+#: Points inside one segment where a program can impose one cone (its margin widens
+#: after them).
+SLOTS = 3
 #: Knots on either side of a near pass that are candidates too (:func:`fn.candidate_pairs`).
 WINDOW = 3
 #: Least extra margin of the two knots of a segment inside which a cone was entered, rad.
@@ -146,7 +169,10 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
     it does not constrain yet is switched on there (and around); a cone entered *between*
     two knots that both carry it gets an extra margin at those two knots, the depth of
     the entry and at least :data:`WIDEN`, and a wider grazing band (:data:`WIDER_BAND`)
-    there (parameters of the program: only those rows move, and nothing is built again).
+    there (parameters of the program: only those rows move, and nothing is built again);
+    entered there again, it is imposed inside the segment where it is entered most deeply
+    (one point a round, up to :data:`SLOTS`: the program is then built again with slots
+    in that segment, counted in ``builds``), then its margin widens by :data:`WIDEN`.
     Widening every cone by the depth of a violation of a cone that was simply not imposed
     over-constrains the program (the cause of most iteration-limit failures on random
     teams, issue 17)."""
@@ -157,14 +183,16 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
     rounds, iters, sol, judged, where = 0, 0, None, np.inf, -1
     extra: dict[tuple[int, int], float] = {}
     wider: dict[tuple[int, int], float] = {}
+    subs: dict[tuple[int, int], tuple[float, ...]] = {}
+    entered: set[tuple[int, int]] = set()
     margins = np.full(len(p.cones), margin)
     unbanded = fn.unbanded_cones(p, margins)
     allowance = fn.start_allowance(p, h, margins, unbanded, bool(options["knot_margin"]))
     for rounds in range(1, int(options["outer_iterations"]) + 1):  # noqa: B007
         prog = built.program
-        lbg, ubg = prog.bounds(pairs, None, allowance)
+        lbg, ubg = prog.bounds(pairs, subs, allowance)
         sol = built.solver.solve(x0=x, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg,
-                                 p=prog.params(margins, unbanded, None, extra, wider))
+                                 p=prog.params(margins, unbanded, subs, extra, wider))
         iters += sol.iterations
         progress.update()
         if not sol.status.ok:
@@ -177,17 +205,27 @@ def _solve(p: AttitudesProblem, lay: fn.Layout, h: float, x: np.ndarray, margin:
         judged = float(per_cone[where]) if len(per_cone) else np.inf
         need = fn.active_pairs(p, lay, x, options["inflate"])
         wanted = _near(need, lay.N)
-        widened = False
+        widened, slotted = False, set()
         for k, c in zip(*np.nonzero(seg < _ENTRY_TOL), strict=True):
             ends = {(int(c), j) for j in (k, k + 1) if j >= 1}
+            key = (int(c), int(k))
             if ends <= pairs:  # imposed at both knots, entered between them
-                for key in ends:
-                    extra[key] = extra.get(key, 0.0) + max(WIDEN, -float(seg[k, c]))
-                    wider[key] = WIDER_BAND
+                have = subs.get(key, ())
+                if key not in entered:  # first: wider margins and band at both knots
+                    for end in ends:
+                        extra[end] = extra.get(end, 0.0) + max(WIDEN, -float(seg[k, c]))
+                        wider[end] = WIDER_BAND
+                elif len(have) < SLOTS:  # again: inside the segment, where entered deepest
+                    subs[key] = tuple(sorted({*have, _deepest(p, q, k, c)}))
+                    slotted.add(key)
+                else:
+                    for end in ends:
+                        extra[end] = extra.get(end, 0.0) + WIDEN
+                entered.add(key)
                 widened = True
             need |= ends
             wanted |= _near(ends, lay.N, 2)
-        built.ensure(need | pairs, x)
+        built.ensure(need | pairs, x, slotted)
         new = (wanted | need) & built.program.candidates - pairs
         if not new and not widened:
             break
