@@ -618,9 +618,9 @@ def test_nlp_hands_its_barrier_globalization_to_ipopt_only():
         def __init__(self, backend):
             self.backend = backend
 
-        def solve(self, program, opts):
+        def build(self, nlp, opts):
             seen.append(dict(opts))
-            return self.backend.solve(program, opts)
+            return self.backend.build(nlp, opts)
 
     with mock.patch.object(an, "nlp_backend", lambda *a, **k: Spy(real(*a, **k))):
         trajopt.solve(ring(3, 30, 1), "nlp", mu_globalization="never-monotone-mode",
