@@ -394,7 +394,8 @@ def candidate_pairs(p: AttitudesProblem, lay: Layout, x: np.ndarray, inflate: fl
     the sphere inflated by ``inflate`` (the angle between the ray and the direction to the
     sphere's centre, less the sphere's angular radius ``asin(inflate r / D)``, ``D`` the
     distance of the centre; ``reach = 0`` is :func:`active_pairs`' test for a sphere in
-    front of the thruster)."""
+    front of the thruster), and every pair active at ``x``: a superset of
+    :func:`active_pairs` for any ``reach`` and ``window``."""
     if not p.cones:
         return set()
     g = geometry(p)
@@ -405,7 +406,7 @@ def candidate_pairs(p: AttitudesProblem, lay: Layout, x: np.ndarray, inflate: fl
     dist = np.maximum(np.linalg.norm(to, axis=-1), 1e-12)
     off = np.arccos(np.clip(np.sum(d * to, axis=-1) / dist, -1.0, 1.0))
     near = off - np.arcsin(np.minimum(1.0, inflate * g.radius / dist)) <= reach
-    near |= ~g.plume
+    near |= ~g.plume | g.obstacles(q, inflate)[1]  # and every pair active at x
     # grow along the knots by ``window`` on either side (a running OR)
     grown = near.copy()
     for s in range(1, window + 1):
