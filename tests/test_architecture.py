@@ -388,3 +388,16 @@ def test_the_front_check_finds_what_it_looks_for():
     assert bad == ["trajopt.cli:3 imports trajopt.planners",
                    "trajopt.sweep.expand:9 imports trajopt.io.loader"]
     assert used == {("cli", "trajopt.record"), ("sweep", "trajopt.io.bundled")}
+
+
+def test_a_family_is_spelt_one_way():
+    """A module that belongs to a family is named by the family's registered name
+    (``attitudes_nlp``, ``positions_crowd``), never by another spelling of it (the
+    formulations once said ``attitude_*`` where everything else said ``attitudes_*``)."""
+    from trajopt import families
+
+    names = families.names()
+    variants = {f[:-1] for f in names if f.endswith("s")} - set(names)
+    bad = [m for m in MODULES for part in [m.rsplit(".", 1)[-1].lstrip("_")]
+           if any(part == v or part.startswith(v + "_") for v in variants)]
+    assert not bad, f"modules named by another spelling of a family: {bad}"

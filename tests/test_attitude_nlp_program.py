@@ -12,9 +12,9 @@ import pytest
 from test_attitude_teams import _through_keep_out, general, ring
 
 import trajopt
-from trajopt.formulations import attitude_nlp as fn
+from trajopt.formulations import attitudes_nlp as fn
 from trajopt.formulations import local_hessian
-from trajopt.formulations.attitude_cones import obstacle_vector
+from trajopt.formulations.attitudes_cones import obstacle_vector
 from trajopt.io.loader import load
 from trajopt.maths import quaternion as qt
 from trajopt.planners import attitudes_nlp

@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 
 import trajopt
 from trajopt.core.errors import ProblemError
-from trajopt.formulations import attitude_cones as planner
-from trajopt.formulations import attitude_consensus as ac
+from trajopt.formulations import attitudes_cones as planner
+from trajopt.formulations import attitudes_consensus as ac
 from trajopt.io.loader import parse_data
 from trajopt.maths import quaternion as qt
 from trajopt.planners import attitudes_relax as relax

@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 import trajopt
 from trajopt.core.errors import ProblemError
 from trajopt.families.attitudes.teams import random_attitudes, ring_positions, team_cones
-from trajopt.formulations import attitude_cones as planner
-from trajopt.formulations import attitude_plumes as pl
+from trajopt.formulations import attitudes_cones as planner
+from trajopt.formulations import attitudes_plumes as pl
 from trajopt.io.loader import parse_data
 from trajopt.maths import keep_out as judge
 from trajopt.maths import quaternion as qt
@@ -73,7 +73,7 @@ def test_judge_and_planner_cones_agree_on_random_configurations(seed, n):
 @given(st.integers(0, 10_000), st.integers(2, 5))
 def test_the_planners_motion_check_agrees_with_the_judges(seed, n):
     """The NLP certifies its plan between knots with the planners' own slerp check
-    (formulations.attitude_cones.min_margin_on_motion), never the judge's: on random
+    (formulations.attitudes_cones.min_margin_on_motion), never the judge's: on random
     motions both find the same smallest margin (to the sub-step's resolution) and, where
     the smallest is clear of the others, the same cone."""
     rng = np.random.default_rng(seed)
@@ -312,7 +312,7 @@ def _through_keep_out():
 
 
 def test_nlp_refuses_a_plan_through_a_cone(monkeypatch):
-    from trajopt.formulations import attitude_nlp as fn
+    from trajopt.formulations import attitudes_nlp as fn
     p = _through_keep_out()
     monkeypatch.setattr(fn, "active_pairs", lambda *a, **k: set())  # knots see no cone
     r = trajopt.solve(p, "nlp", knots=12, outer_iterations=1, guess="slerp")
@@ -443,7 +443,7 @@ def _plume_g(p, cone, q):
     """The NLP's plume constraint (no margin) at team attitudes ``q`` (n, 4)."""
     import casadi as ca
 
-    from trajopt.formulations import attitude_nlp as fn
+    from trajopt.formulations import attitudes_nlp as fn
     X = ca.SX.sym("x", 4 * p.n)
     Q = [[X[4 * i:4 * i + 4]] for i in range(p.n)]
     return float(ca.Function("g", [X], [fn.cone_expr(p, cone, Q, 0, 0.0)])(q.ravel()))
@@ -457,7 +457,7 @@ def test_nlp_plume_constraint_is_the_cone_where_the_ray_meets_and_slack_far_off(
     the angle to the entry point minus cos of the keep-out); where it misses a sphere
     ``inflate`` (1.5) times larger it holds whatever the camera does (a ray that misses is
     no cone: relax's cone-free plans must be feasible for it)."""
-    from trajopt.formulations import attitude_nlp as fn
+    from trajopt.formulations import attitudes_nlp as fn
     rng = np.random.default_rng(seed)
     p = ring(4, 45, 0)
     inflate = attitudes_nlp.DEFAULTS["inflate"]
@@ -485,7 +485,7 @@ def test_nlp_entry_root_is_exact_off_grazing_and_once_differentiable_across_it()
     cause of Ipopt's iteration-limit failures on random teams, issue 17)."""
     import casadi as ca
 
-    from trajopt.formulations import attitude_nlp as fn
+    from trajopt.formulations import attitudes_nlp as fn
     r2 = 2.3**2
     dl = fn.GRAZE * r2
     x = ca.SX.sym("raw")
@@ -508,7 +508,7 @@ def test_guess_from_attitudes_meets_the_dynamics():
     equations need: on a slow smooth motion (no clipping) every equality holds."""
     import casadi as ca
 
-    from trajopt.formulations import attitude_nlp as fn
+    from trajopt.formulations import attitudes_nlp as fn
     p = ring(3, 30, 1)
     lay = fn.Layout(n=p.n, N=20)
     h = 1.5
@@ -546,7 +546,7 @@ def test_nlp_admits_a_start_inside_its_conservative_cone_and_fades_the_allowance
     gone after ``START_KNOTS`` knots."""
     import casadi as ca
 
-    from trajopt.formulations import attitude_nlp as fn
+    from trajopt.formulations import attitudes_nlp as fn
     p = ring(6, 45, 17)
     assert judge.min_margin_on_motion(judge.cones_of(p), np.stack([p.q0, p.q0]))[0] > 0
     lay = fn.Layout(n=p.n, N=10)
@@ -587,7 +587,7 @@ def test_nlp_reaches_random_teams_of_six_outside_every_cone(seed):
 def test_nlp_without_rounds_returns_a_plan_through_a_cone_as_error():
     """One round and no cone imposed: Ipopt converges through a plume cone of a random
     team; the planner's own check refuses it."""
-    from trajopt.formulations import attitude_nlp as fn
+    from trajopt.formulations import attitudes_nlp as fn
     p = ring(6, 45, 0)
     import unittest.mock as mock
     with mock.patch.object(fn, "active_pairs", lambda *a, **k: set()):

@@ -14,9 +14,9 @@ from oracles import thesis
 
 import trajopt
 from trajopt.core.errors import ProblemError
-from trajopt.formulations import attitude_cones as cones
-from trajopt.formulations import attitude_consensus as ac
-from trajopt.formulations import attitude_qcac as aq
+from trajopt.formulations import attitudes_cones as cones
+from trajopt.formulations import attitudes_consensus as ac
+from trajopt.formulations import attitudes_qcac as aq
 from trajopt.io.loader import load, parse_data
 from trajopt.maths import qcac
 from trajopt.maths import quaternion as qt

@@ -1,13 +1,13 @@
 """The fast twins added for issue #5 equal the plain forms they replace, bit for bit where
 the relax method's answers depend on it.
 
-* ``attitude_qcac.ProgramBuilder.build`` (the one Q-CAC program) == the program stacked
+* ``attitudes_qcac.ProgramBuilder.build`` (the one Q-CAC program) == the program stacked
   block by block from its docstring (same A entries, pattern and order, b, q, P, cones);
-* ``attitude_consensus.sdp_program`` == the SDP stacked block by block as sparse matrices
+* ``attitudes_consensus.sdp_program`` == the SDP stacked block by block as sparse matrices
   (the construction it replaced, written out here from its docstring);
 * ``backends.csc_from_dense`` == ``scipy.sparse.csc_matrix``; ``backends.upper_triangle``
   == ``scipy.sparse.triu``; ``quaternion.cross`` == ``np.cross``;
-* ``attitude_cones.ConeGeometry`` (all cones, all frames at once) == the per-cone
+* ``attitudes_cones.ConeGeometry`` (all cones, all frames at once) == the per-cone
   ``obstacle_vector`` / ``active_cones`` / the per-frame cone margins;
 * the backend registry asks a solver's availability once and still refuses a missing one.
 """
@@ -29,9 +29,9 @@ from trajopt import backends
 from trajopt.backends import Backend, csc_from_dense, smat, svec, svec_operator, upper_triangle
 from trajopt.core.errors import SolverNotFound
 from trajopt.families.attitudes import ConeSpec
-from trajopt.formulations import attitude_cones as cones
-from trajopt.formulations import attitude_consensus as ac
-from trajopt.formulations import attitude_qcac as aq
+from trajopt.formulations import attitudes_cones as cones
+from trajopt.formulations import attitudes_consensus as ac
+from trajopt.formulations import attitudes_qcac as aq
 from trajopt.io.loader import load
 from trajopt.maths import qcac as qcac_math
 from trajopt.maths import quaternion as qt
@@ -67,7 +67,7 @@ def _written_out(J: np.ndarray, q_next: np.ndarray, w: np.ndarray, q_goal: np.nd
                  cones: list, dt: float, max_rate: float, max_torque: float,
                  weight: float, cone_form: str = "soc", mu_margin: float = 0.1,
                  separations: list[tuple[np.ndarray, float]] = ()):
-    """The Q-CAC program stacked block by block from attitude_qcac's docstring (the
+    """The Q-CAC program stacked block by block from attitudes_qcac's docstring (the
     construction ProgramBuilder replaced; the oracle of the test below)."""
     F, y = dyn.dynamics_constraint(J, q_next, w, dt)
     q_goal = -q_goal if q_goal @ q_next < 0 else q_goal

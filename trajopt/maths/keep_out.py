@@ -2,7 +2,7 @@
 (:mod:`trajopt.metrics.attitudes`) and the loader's start checks
 (:mod:`trajopt.families.attitudes.checks`), independent of the planners'.
 
-The planners find obstacle vectors with :mod:`trajopt.formulations.attitude_cones`; the
+The planners find obstacle vectors with :mod:`trajopt.formulations.attitudes_cones`; the
 judge must not trust that code, so this module computes the same quantities from the
 definitions with different formulas and libraries:
 

@@ -2,12 +2,12 @@
 
 The program (exact unit norm, normalised kinematics, Euler's equations, rate and torque
 bounds, the exact nonconvex keep-out constraints) is in
-:mod:`trajopt.formulations.attitude_nlp`. Plume constraints are imposed on an active set
+:mod:`trajopt.formulations.attitudes_nlp`. Plume constraints are imposed on an active set
 of (cone, knot) pairs grown between solves until the solution activates no new pair.
 The targets are the relax method's, so ``trajopt compare`` judges both on one footing.
 
 Every cone carries a knot margin derived from the knot spacing and the segment's rates
-(:mod:`trajopt.formulations.attitude_nlp`, "Safety between knots"): an exact bound of
+(:mod:`trajopt.formulations.attitudes_nlp`, "Safety between knots"): an exact bound of
 the sweep between knots for every camera (and every source but a plume, whose motion
 between knots the dense check below covers).
 
@@ -15,14 +15,14 @@ The guess is the slerp from every start to its target, or the relax method's run
 ``guess``; ``auto`` tries slerp, then relax when the first solve fails, enters a cone or
 stops short of the targets), resampled to the knots with the rates and torques the
 program's own dynamics need
-(:func:`~trajopt.formulations.attitude_nlp.guess_from_attitudes`).
+(:func:`~trajopt.formulations.attitudes_nlp.guess_from_attitudes`).
 Ipopt runs with the adaptive barrier update (``mu_strategy``): with the monotone one a
 random team of 6 spent its 1000 iterations in the restoration phase (issue 17); and with
 the KKT-error globalization of it (``mu_globalization``): with Ipopt's default filter the
 barrier fell to 1e-11 within 10 iterations and oscillated for 600 on teams of 10.
 
 Every solution is checked with the planners' own cone geometry on the slerp motion, per
-segment and cone (:func:`trajopt.formulations.attitude_cones.segment_margins`; the judge
+segment and cone (:func:`trajopt.formulations.attitudes_cones.segment_margins`; the judge
 checks it again with its own). A cone entered on a segment whose knots it does not
 constrain yet is added there and at two knots around; a cone entered *between* two knots
 that carry it is imposed inside the segment (at its quarters, then at the point entered
@@ -40,8 +40,8 @@ import numpy as np
 
 from trajopt.core.progress import Progress
 from trajopt.families.attitudes import AttitudesProblem
-from trajopt.formulations import attitude_nlp as fn
-from trajopt.formulations.attitude_cones import geometry, segment_margins
+from trajopt.formulations import attitudes_nlp as fn
+from trajopt.formulations.attitudes_cones import geometry, segment_margins
 from trajopt.maths import quaternion as qt
 from trajopt.models.result import Guarantee, Outcome, Result
 from trajopt.planners import Method, check_range, check_solver, nlp_backend, outcome_of, register

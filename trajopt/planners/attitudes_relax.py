@@ -3,7 +3,7 @@
 Each step ``k`` (sections 4.4.1-4.4.4, "first way" with look-ahead β):
 
 1. The consensus reference ``p`` (offset-removed attitudes, :mod:`..formulations.
-   attitude_consensus`) is propagated up to step ``k + β`` by the SDP-synthesised
+   attitudes_consensus`) is propagated up to step ``k + β`` by the SDP-synthesised
    ``P = Λ (L ⊗ I4)`` (real PSD cones; Clarabel by default). For protocol
    ``independent`` the reference is each spacecraft's goal. With a ``[network]`` table
    (:mod:`trajopt.models.network`) reference step m uses the graph of step m and the reference
@@ -11,12 +11,12 @@ Each step ``k`` (sections 4.4.1-4.4.4, "first way" with look-ahead β):
 2. Spacecraft ``i`` takes as guidance ``q_N = q_off^i ⊗ p^i(k+s)`` for the largest
    ``s <= β`` whose attitude is safe against the obstacle vectors predicted for ``k + 2``
    (``q_safe`` of 4.4.4; the largest ``s`` when none is).
-3. Every spacecraft solves its own convex program (:mod:`..formulations.attitude_qcac`):
+3. Every spacecraft solves its own convex program (:mod:`..formulations.attitudes_qcac`):
    torque ``τ(k)`` out, dynamics (4.3.4), rate/torque bounds and one cone (4.4.14) per
    active obstacle vector, found by ray-sphere intersection (4.4.3) from the other
    spacecraft's attitudes predicted two steps ahead; plume cones ramp in continuously and
    the plume's owner keeps its plume off the other cameras
-   (:mod:`..formulations.attitude_plumes`, docs/attitudes.md "Why relax does not give
+   (:mod:`..formulations.attitudes_plumes`, docs/attitudes.md "Why relax does not give
    up"). A program that fails goes down the fallback chain :data:`FALLBACKS`, ending in
    braking at full torque; every rung is counted in ``stats["fallback_steps"]``.
 4. The bodies are propagated with (4.3.1)/(4.3.3) (the attitude renormalised, 4.6).
@@ -38,10 +38,10 @@ import numpy as np
 from trajopt.backends import get_backend
 from trajopt.core.progress import Progress
 from trajopt.families.attitudes import AttitudesProblem
-from trajopt.formulations import attitude_cones as cones_mod
-from trajopt.formulations import attitude_consensus as ac
-from trajopt.formulations import attitude_plumes as pl
-from trajopt.formulations import attitude_qcac as qcac_prog
+from trajopt.formulations import attitudes_cones as cones_mod
+from trajopt.formulations import attitudes_consensus as ac
+from trajopt.formulations import attitudes_plumes as pl
+from trajopt.formulations import attitudes_qcac as qcac_prog
 from trajopt.maths import quaternion as qt
 from trajopt.models import dynamics as dyn
 from trajopt.models import network as nw

@@ -68,7 +68,7 @@ import numpy as np
 
 from trajopt.families.attitudes import AttitudesProblem, ConeSpec
 from trajopt.formulations import local_hessian
-from trajopt.formulations.attitude_cones import geometry
+from trajopt.formulations.attitudes_cones import geometry
 from trajopt.maths import quaternion as qt
 from trajopt.maths import quaternion_casadi as qc
 from trajopt.models import dynamics as dyn
@@ -373,8 +373,8 @@ def active_pairs(p: AttitudesProblem, lay: Layout, x: np.ndarray, inflate: float
                  ) -> set[tuple[int, int]]:
     """(cone index, knot) pairs active at the point ``x``: every non-plume cone at every
     knot 1..N, and plume cones whose ray meets the sphere inflated by ``inflate``
-    (:func:`~trajopt.formulations.attitude_cones.obstacle_vector` is not None), for all
-    knots and cones at once (:class:`~trajopt.formulations.attitude_cones.ConeGeometry`:
+    (:func:`~trajopt.formulations.attitudes_cones.obstacle_vector` is not None), for all
+    knots and cones at once (:class:`~trajopt.formulations.attitudes_cones.ConeGeometry`:
     the same test, value for value)."""
     if not p.cones:
         return set()
