@@ -103,7 +103,7 @@ CASES = [
     ("positions_1000", "consensus", "update", 0.0),
     ("positions_40", "nlp", "start", BUILD_DELAY_S),
     ("sphere_1000", "relax", "update", 0.0),
-    ("sphere_1000", "nlp", "start", BUILD_DELAY_S),
+    ("sphere_1000", "scp", "update", 0.0),  # the airspace horizon method (nlp declines it)
     ("attitudes_100", "relax", "update", 0.0),
     ("attitudes_100", "nlp", "start", BUILD_DELAY_S),
 ]
