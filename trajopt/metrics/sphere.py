@@ -111,26 +111,31 @@ def pair_bounds(x: np.ndarray, sep: np.ndarray) -> PairBounds:
     beta = sep[iu, ju]
     constrained = beta > 0
     if K > 1 and (K - 1) * iu.size > DENSE_LIMIT:
-        return _pair_bounds_near(x, sep, float(beta.max(initial=0.0)))
+        return _pair_bounds_near(x, sep, beta)
     if K == 1:
         th = angle(x[0, iu], x[0, ju])[None]
     else:
-        a0, a1 = x[:-1, iu].reshape(-1, 3), x[1:, iu].reshape(-1, 3)
-        b0, b1 = x[:-1, ju].reshape(-1, 3), x[1:, ju].reshape(-1, 3)
-        bb = np.tile(beta, K - 1)
-        # coarse pass: the smallest sampled margin bounds the global minimum from above,
-        # so only intervals whose coarse lower bound falls below it (or below beta) can
-        # matter
-        _, sampled = pair_arc_min_angles(a0, a1, b0, b1, refine_below=-np.inf)
-        upper = float((sampled - bb).min())
-        lower, _ = pair_arc_min_angles(a0, a1, b0, b1, refine_below=bb + max(upper, 0.0),
-                                       dot_tol=dot_tolerance(sep))
-        th = lower.reshape(K - 1, -1)
+        th = _certified(x[:-1, iu].reshape(-1, 3), x[1:, iu].reshape(-1, 3),
+                        x[:-1, ju].reshape(-1, 3), x[1:, ju].reshape(-1, 3),
+                        np.tile(beta, K - 1), sep).reshape(K - 1, -1)
     rows = th.shape[0]
     if not constrained.any():
         return PairBounds(th.min(axis=1), np.full(rows, np.inf), np.zeros(rows, int))
     mc = th[:, constrained] - beta[None, constrained]
     return PairBounds(th.min(axis=1), mc.min(axis=1), (mc < -VIOLATION_TOL).sum(axis=1))
+
+
+def _certified(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
+               bb: np.ndarray, sep: np.ndarray) -> np.ndarray:
+    """Certified lower bounds (m,) on the smallest angle of the pairs of arcs a0 -> a1,
+    b0 -> b1 (each (m, 3)) whose bounds are ``bb`` (m,), refined only where it can matter:
+    a coarse pass's smallest sampled margin bounds the global minimum from above, so only
+    intervals whose coarse lower bound falls below it (or below their bound) are refined."""
+    _, sampled = pair_arc_min_angles(a0, a1, b0, b1, refine_below=-np.inf)
+    upper = float((sampled - bb).min())
+    lower, _ = pair_arc_min_angles(a0, a1, b0, b1, refine_below=bb + max(upper, 0.0),
+                                   dot_tol=dot_tolerance(sep))
+    return lower
 
 
 def dot_tolerance(sep: np.ndarray) -> float:
@@ -144,7 +149,7 @@ def dot_tolerance(sep: np.ndarray) -> float:
     return float(min(PAIR_DOT_TOL, 0.01 * VIOLATION_TOL * np.sin(b.min())))
 
 
-def _pair_bounds_near(x: np.ndarray, sep: np.ndarray, beta_max: float) -> PairBounds:
+def _pair_bounds_near(x: np.ndarray, sep: np.ndarray, beta: np.ndarray) -> PairBounds:
     """:func:`pair_bounds` for large teams: only the (interval, pair) combinations that can
     come within ``T`` are bounded on the arcs, the others get the valid lower bound ``T``
     (at sample k a pair θ_k apart stays >= θ_k - ω_i - ω_j over the interval, so pairs
@@ -154,17 +159,15 @@ def _pair_bounds_near(x: np.ndarray, sep: np.ndarray, beta_max: float) -> PairBo
     smallest angle and the smallest margin are exact and every violation is counted (a
     pair out of reach has the margin T - β^ij >= 2 max ω > 0); per interval they are
     lower bounds. Memory and time grow with the pairs that come near, not with all
-    n(n-1)/2."""
+    n(n-1)/2. ``beta``: β^ij of every pair i < j, in :func:`numpy.triu_indices` order."""
     K, n, _ = x.shape
-    iu, ju = np.triu_indices(n, 1)
-    beta = sep[iu, ju]
     # the constrained pairs by decreasing β: the first one that is not a candidate of an
     # interval has the smallest margin T - β^ij of that interval's pairs out of reach
     order = np.flatnonzero(beta > 0)
     order = order[np.argsort(-beta[order], kind="stable")]
     w = angle(x[:-1], x[1:])
     wk = w.max(axis=1)
-    T = max(beta_max, 1e-6) + 2.0 * float(wk.max())
+    T = max(float(beta.max(initial=0.0)), 1e-6) + 2.0 * float(wk.max())
     while True:
         ks, ii, jj = [], [], []
         for k in range(K - 1):
@@ -178,12 +181,7 @@ def _pair_bounds_near(x: np.ndarray, sep: np.ndarray, beta_max: float) -> PairBo
         lower = np.empty(0)
         if k_.size:
             bb = sep[i_, j_]
-            _, sampled = pair_arc_min_angles(x[k_, i_], x[k_ + 1, i_], x[k_, j_],
-                                             x[k_ + 1, j_], refine_below=-np.inf)
-            upper = float((sampled - bb).min())
-            lower, _ = pair_arc_min_angles(x[k_, i_], x[k_ + 1, i_], x[k_, j_],
-                                           x[k_ + 1, j_], refine_below=bb + max(upper, 0.0),
-                                           dot_tol=dot_tolerance(sep))
+            lower = _certified(x[k_, i_], x[k_ + 1, i_], x[k_, j_], x[k_ + 1, j_], bb, sep)
         if T >= np.pi:
             break
         if lower.size and lower.min() < T:
