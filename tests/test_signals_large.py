@@ -182,13 +182,19 @@ def _signal_at_marker(proc: subprocess.Popen, sig: int, delay: float) -> tuple[s
         pytest.fail("the solve never reached its long part:\n" + "".join(lines) + err)
     time.sleep(delay)
     proc.send_signal(sig)
+    out, err = _wait(proc, f"the solve did not end within {HANG_S:g} s of signal {sig}")
+    return out, "".join(lines) + err
+
+
+def _wait(proc: subprocess.Popen, hang: str) -> tuple[str, str]:
+    """The child's (stdout, stderr) once it ends; killed, and the test failed with
+    ``hang``, when it has not ended within :data:`HANG_S`."""
     try:
-        out, err = proc.communicate(timeout=HANG_S)
+        return proc.communicate(timeout=HANG_S)
     except subprocess.TimeoutExpired:  # pragma: no cover - a hang
         proc.kill()
         proc.communicate()
-        pytest.fail(f"the solve did not end within {HANG_S:g} s of signal {sig}")
-    return out, "".join(lines) + err
+        pytest.fail(hang)
 
 
 def _nothing_written(tmp_path: Path) -> None:
@@ -223,12 +229,7 @@ def test_sigterm_and_sigkill_leave_nothing_half_written(tmp_path: Path, problem:
 def test_time_limit_ends_a_large_solve_stalled_and_saved_whole(
         tmp_path: Path, problem: str, method: str, hook: str, delay: float) -> None:
     proc = _start(tmp_path, problem, method, hook, "--time-limit", f"{LIMIT_S:g}", long=True)
-    try:
-        out, err = proc.communicate(timeout=HANG_S)
-    except subprocess.TimeoutExpired:  # pragma: no cover - a hang
-        proc.kill()
-        proc.communicate()
-        pytest.fail(f"a --time-limit {LIMIT_S:g} run did not end within {HANG_S:g} s")
+    out, err = _wait(proc, f"a --time-limit {LIMIT_S:g} run did not end within {HANG_S:g} s")
     assert proc.returncode == 1, err
     summary = json.loads(out.strip().splitlines()[-1])
     # the bare protocol plans no avoidance: the judge finds its collisions first
