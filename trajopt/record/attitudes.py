@@ -161,11 +161,9 @@ def log_cones(rec: rr.RecordingStream, root: str, problem: object, t: np.ndarray
     margins[~np.isfinite(margins)] = np.nan  # inactive: +inf in the judge's geometry
     length = FAN_FRACTION * spacing(positions)
     for k, cone in enumerate(cones):
-        strips, cams = [], []
-        cam_body = np.asarray(spec.camera[k], float)
+        strips = []
+        cams = rotate(qn[:, cone.i], np.asarray(spec.camera[k], float)) * length * 1.2
         for s in range(K):
-            cam = rotate(qn[s, cone.i], cam_body)
-            cams.append([cam * length * 1.2])
             if not active[s, k]:
                 strips.append([])
                 continue
@@ -179,7 +177,7 @@ def log_cones(rec: rr.RecordingStream, root: str, problem: object, t: np.ndarray
             labels=[f"{cone.kind} cone of camera {cone.camera} of {cone.i}"]), static=True)
         cam_path = entity(root, "cones", k, "camera")
         rec.send_columns(cam_path, indexes=[time_column(t)], columns=rr.Arrows3D.columns(
-            vectors=np.array(cams).reshape(-1, 3)).partition([1] * K))
+            vectors=cams).partition([1] * K))
         rec.log(cam_path, rr.Arrows3D.from_fields(
             origins=[positions[cone.i]], colors=[CAMERA_COLOR]), static=True)
         log_scalar_series(rec, entity(root, "metrics", "cone_margin", k), t, margins[:, k],
